@@ -1,0 +1,375 @@
+# Copyright 2026 rw_allocator maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Distribution laws: exact L-inf (minimax), L2 (pseudo-inverse) and their blend (paper Eq. 46).
+
+The same laws serve momentum (``kind='momentum'``: ``H_B`` [N m s] -> wheel momenta
+[N m s], limits ``h_max``) and torque (``kind='torque'``: ``W u`` [N m] -> wheel torques
+[N m], limits ``tau_max``, paper Eq. 47). The vector distributed is always ``W @ values``; the
+sign convention of a body-torque command (``W u = -torque_B``) belongs to the caller.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Tuple
+
+import numpy as np
+
+from rw_allocator.core.minimax import MinimaxLevel, orthonormal_basis, top_level
+from rw_allocator.core.wheel_array import check_kind, WheelArray
+
+#: A wheel whose |value| is within this fraction of its limit counts as saturated.
+SATURATION_TOL = 1e-9
+
+LAWS = ('linf', 'l2', 'blend')
+
+
+@dataclass(frozen=True)
+class Allocation:
+    """
+    What an allocation achieved and what it could not.
+
+    Array fields have a leading batch axis N when the command was a batch (N, 3).
+    """
+
+    law: str                     #: 'linf', 'l2' or 'blend'
+    kind: str                    #: 'momentum' or 'torque'
+    values: np.ndarray           #: (n,) wheel momenta [N m s] or torques [N m]
+    command: np.ndarray          #: (3,) the vector asked for, W-space [N m s] or [N m]
+    achieved: np.ndarray         #: (3,) W @ values
+    unallocated: np.ndarray      #: (3,) command - achieved
+    utilization: np.ndarray      #: envelope fraction of the command, max_f |w_f . command|
+    peak_fraction: np.ndarray    #: max_k |values_k| / L_k after any scaling
+    scale: np.ndarray            #: factor applied to the command (1, or < 1 when saturated)
+    saturated: np.ndarray        #: (n,) bool, wheel at its limit
+    facet: np.ndarray            #: active facet pair of the envelope (index), L-inf only
+    facet_side: np.ndarray       #: +1 or -1: which of the two parallel facets
+    facet_pair: np.ndarray       #: (2,) ordered pair (i, j) of the paper's facet ij, or -1
+    #: 0-based; (-1, -1) where the facet is a zonogon of three or more coplanar wheels
+
+    @property
+    def margin(self) -> np.ndarray:
+        """Distance to the envelope edge along the command, ``1 - utilization`` (< 0 outside)."""
+        return 1.0 - self.utilization
+
+    @property
+    def within_envelope(self) -> np.ndarray:
+        """True when the command lies inside the envelope (utilization <= 1)."""
+        return self.utilization <= 1.0 + SATURATION_TOL
+
+
+class _Law:
+    """Shared configure-time data and result assembly of the distribution laws."""
+
+    law = ''
+
+    def __init__(self, array: WheelArray, kind: str = 'momentum'):
+        check_kind(kind)
+        self.array = array
+        self.kind = kind
+        self.limits = array.limits(kind)
+        self.generators = array.axes * self.limits[:, None]
+        self.level: MinimaxLevel = array.cached(
+            ('level', kind), lambda: top_level(self.generators))
+        basis = orthonormal_basis(array.axes)
+        #: projector onto the reachable subspace (identity for a rank-3 array)
+        self.projector = basis.T @ basis if basis.shape[0] < 3 else None
+        #: unit vectors the array cannot act along (shape (3 - rank, 3))
+        self.lost_axes = _complement(basis)
+        self._pinv = array.pinv()
+        self._W = array.W
+
+    def _prepare(self, command) -> Tuple[np.ndarray, bool]:
+        c = np.asarray(command, dtype=float)
+        single = c.ndim == 1
+        if c.shape[-1:] != (3,) or c.ndim > 2:
+            raise ValueError(f'command must have shape (3,) or (N, 3), got shape {c.shape}')
+        if not np.all(np.isfinite(c)):
+            raise ValueError('command must be finite (no NaN or Inf)')
+        return np.atleast_2d(c), single
+
+    def _reachable(self, c: np.ndarray) -> np.ndarray:
+        return c if self.projector is None else c @ self.projector
+
+    def _linf(self, y: np.ndarray):
+        """Minimax fractions (N, n), facet (N,), signed utilization (N,)."""
+        return self.level.solve(y)
+
+    def _finish(self, c, values, single, saturate, util, facet, side) -> Allocation:
+        peak = np.max(np.abs(values) / self.limits, axis=1)
+        scale = np.ones(c.shape[0])
+        if saturate:
+            over = peak > 1.0
+            scale[over] = 1.0 / peak[over]
+            values = values * scale[:, None]
+            peak = peak * scale
+        achieved = values @ self._W.T
+        saturated = np.abs(values) >= self.limits * (1.0 - SATURATION_TOL)
+        pairs = self._facet_pairs(facet, side)
+        out = dict(values=values, command=c, achieved=achieved, unallocated=c - achieved,
+                   utilization=util, peak_fraction=peak, scale=scale, saturated=saturated,
+                   facet=facet, facet_side=side, facet_pair=pairs)
+        if single:
+            out = {k: (val[0] if np.ndim(val) else val) for k, val in out.items()}
+            out = {k: (float(val) if np.ndim(val) == 0 and k in (
+                'utilization', 'peak_fraction', 'scale') else val) for k, val in out.items()}
+        return Allocation(law=self.law, kind=self.kind, **out)
+
+    def _facet_pairs(self, facet: np.ndarray, side: np.ndarray) -> np.ndarray:
+        table = self.array.cached(('facet_pairs', self.kind), self._pair_lookup)
+        pairs = table[facet].copy()
+        flip = side < 0
+        pairs[flip] = pairs[flip][:, ::-1]
+        return pairs
+
+    def _pair_lookup(self) -> np.ndarray:
+        """Ordered pair (a, b) per facet with (w_a x w_b) along the canonical normal."""
+        lvl = self.level
+        out = np.full((len(lvl.free), 2), -1, dtype=int)
+        if lvl.dim != 3:
+            return out
+        a = self.array.axes
+        for f, free in enumerate(lvl.free):
+            if len(free) == 2:
+                i, j = free
+                if np.cross(a[i], a[j]) @ lvl.normals[f] < 0:
+                    i, j = j, i
+                out[f] = (i, j)
+        return out
+
+    def utilization(self, c: np.ndarray) -> np.ndarray:
+        """
+        Envelope fraction of commands (see :meth:`Envelope.utilization`).
+
+        :param c: shape (N, 3)
+        :return: (N,)
+        """
+        return np.max(np.abs(self._reachable(c) @ self.level.w.T), axis=1)
+
+
+class LinfAllocator(_Law):
+    """
+    Exact minimax (L-inf) distribution by facet selection (paper Eqs. 11-15, 20).
+
+    The configure-time products are the facet vectors w_ij and one matrix W*_ij per pair of
+    parallel facets; :meth:`allocate` selects the facet by ``max |w_ij . H|`` and applies its
+    matrix. For any command ``W @ values == command`` (the part outside the span of a
+    rank-deficient array excepted); ``utilization > 1`` says the wheels cannot deliver it.
+    """
+
+    law = 'linf'
+
+    @property
+    def w_star(self) -> np.ndarray:
+        """
+        W*_ij per pair of parallel facets, shape (F, n, 3), in physical units (paper Eq. 15).
+
+        ``values = w_star[f] @ command`` on facet pair f. Zonogon facets of defective arrays
+        (three or more coplanar axes) have no single matrix: their rows hold only the
+        saturated wheels; the allocator recurses into the facet plane for them.
+        """
+        return self.limits[None, :, None] * self.level.matrices
+
+    def allocate(self, command, saturate: bool = False) -> Allocation:
+        """
+        Distribute a vector over the wheels with the minimax (L-inf) law.
+
+        :param command: total wheel momentum [N m s] or W-space torque [N m], (3,) or (N, 3)
+        :param saturate: scale a command outside the envelope back to the boundary along its
+            own direction (never per-wheel clipping, which would turn it); the rest is reported
+            as ``unallocated``
+        :return: the allocation and what it could not do
+        """
+        c, single = self._prepare(command)
+        x, facet, ts = self._linf(self._reachable(c))
+        values = x * self.limits
+        return self._finish(c, values, single, saturate, np.abs(ts), facet, np.sign(ts))
+
+    def values(self, command, saturate: bool = False) -> np.ndarray:
+        """
+        Return only the wheel values of :meth:`allocate` (the fast path).
+
+        :param command: (3,) or (N, 3) [N m s] or [N m]
+        :param saturate: see :meth:`allocate`
+        :return: (n,) or (N, n)
+        """
+        c = np.asarray(command, dtype=float)
+        if c.ndim == 1:
+            x, _, ts = self.level.solve1(c if self.projector is None else self.projector @ c)
+            if saturate and abs(ts) > 1.0:
+                x = x / abs(ts)
+            return x * self.limits
+        x, _, ts = self.level.solve(self._reachable(c))
+        if saturate:
+            t = np.abs(ts)
+            x = np.where(t[:, None] > 1.0, x / np.maximum(t, 1.0)[:, None], x)
+        return x * self.limits
+
+
+class L2Allocator(_Law):
+    """Pseudo-inverse (L2) distribution ``values = W+ command`` (paper Eqs. 21-22)."""
+
+    law = 'l2'
+
+    def allocate(self, command, saturate: bool = False) -> Allocation:
+        """
+        Distribute a vector with the minimum-norm (L2) law.
+
+        :param command: (3,) or (N, 3) [N m s] or [N m]
+        :param saturate: scale back along the command until no wheel exceeds its limit
+        :return: the allocation
+        """
+        c, single = self._prepare(command)
+        values = c @ self._pinv.T
+        return self._finish(c, values, single, saturate, self.utilization(c),
+                            *self._no_facet(c.shape[0]))
+
+    def values(self, command, saturate: bool = False) -> np.ndarray:
+        """
+        Return only the wheel values of :meth:`allocate`.
+
+        :param command: (3,) or (N, 3)
+        :param saturate: see :meth:`allocate`
+        :return: (n,) or (N, n)
+        """
+        return self.allocate(command, saturate).values
+
+    @staticmethod
+    def _no_facet(n_rows: int):
+        return np.full(n_rows, -1), np.zeros(n_rows)
+
+
+class BlendAllocator(LinfAllocator):
+    """
+    The L-inf/L2 blend ``(1 - k) W*_ij H + k W+ H`` (paper Eq. 46), 0 <= k <= 1.
+
+    Every column of ``W*_ij - W+`` lies in null(W), so the blend is a null-space offset of the
+    L-inf distribution that separates wheel speeds at the cost of some capacity.
+    """
+
+    law = 'blend'
+
+    def __init__(self, array: WheelArray, k: float, kind: str = 'momentum'):
+        """
+        Build the blend.
+
+        :param array: the wheel array
+        :param k: blend factor, 0 (pure L-inf) to 1 (pure L2)
+        :param kind: ``'momentum'`` or ``'torque'``
+        """
+        if not (isinstance(k, (int, float, np.floating)) and 0.0 <= float(k) <= 1.0):
+            raise ValueError(f'blend k must be a number in [0, 1], got {k!r}')
+        super().__init__(array, kind)
+        self.k = float(k)
+
+    def allocate(self, command, saturate: bool = False) -> Allocation:
+        """
+        Distribute a vector with the blend law.
+
+        :param command: (3,) or (N, 3) [N m s] or [N m]
+        :param saturate: scale back along the command until no wheel exceeds its limit
+        :return: the allocation
+        """
+        c, single = self._prepare(command)
+        y = self._reachable(c)
+        x, facet, ts = self._linf(y)
+        values = (1.0 - self.k) * x * self.limits + self.k * (c @ self._pinv.T)
+        return self._finish(c, values, single, saturate, np.abs(ts), facet, np.sign(ts))
+
+    def values(self, command, saturate: bool = False) -> np.ndarray:
+        """
+        Return only the wheel values of :meth:`allocate`.
+
+        :param command: (3,) or (N, 3)
+        :param saturate: see :meth:`allocate`
+        :return: (n,) or (N, n)
+        """
+        return self.allocate(command, saturate).values
+
+
+def _complement(basis: np.ndarray) -> np.ndarray:
+    """Orthonormal basis of the orthogonal complement of span(basis) in R^3."""
+    if basis.shape[0] == 3:
+        return np.zeros((0, 3))
+    if basis.shape[0] == 0:
+        return np.eye(3)
+    _, _, vt = np.linalg.svd(basis, full_matrices=True)
+    return vt[basis.shape[0]:].copy()
+
+
+def allocator(array: WheelArray, law: str = 'linf', kind: str = 'momentum',
+              k: float = 0.0) -> _Law:
+    """
+    Return the (cached) allocator of a law for an array.
+
+    :param array: the wheel array
+    :param law: ``'linf'``, ``'l2'`` or ``'blend'``
+    :param kind: ``'momentum'`` or ``'torque'``
+    :param k: blend factor for ``law='blend'``
+    :return: the allocator
+    """
+    if law == 'linf':
+        return array.cached(('linf', kind), lambda: LinfAllocator(array, kind))
+    if law == 'l2':
+        return array.cached(('l2', kind), lambda: L2Allocator(array, kind))
+    if law == 'blend':
+        return array.cached(('blend', kind, float(k)), lambda: BlendAllocator(array, k, kind))
+    raise ValueError(f"law must be one of 'linf', 'l2', 'blend', got {law!r}")
+
+
+def allocate_linf(array: WheelArray, command, kind: str = 'momentum',
+                  saturate: bool = False) -> np.ndarray:
+    """
+    Exact minimax (L-inf) wheel values for a command (paper Eq. 15).
+
+    :param array: the wheel array
+    :param command: (3,) or (N, 3), total wheel momentum [N m s] or torque [N m]
+    :param kind: ``'momentum'`` (limits h_max) or ``'torque'`` (limits tau_max)
+    :param saturate: scale commands outside the envelope back to it along their direction
+    :return: wheel values, (n,) or (N, n)
+    """
+    return allocator(array, 'linf', kind).values(command, saturate)
+
+
+def allocate_l2(array: WheelArray, command, kind: str = 'momentum',
+                saturate: bool = False) -> np.ndarray:
+    """
+    Pseudo-inverse (L2) wheel values ``W+ command`` (paper Eq. 21).
+
+    :param array: the wheel array
+    :param command: (3,) or (N, 3)
+    :param kind: limits used when ``saturate`` is set
+    :param saturate: scale back until no wheel exceeds its limit
+    :return: wheel values, (n,) or (N, n)
+    """
+    return allocator(array, 'l2', kind).values(command, saturate)
+
+
+def allocate_blend(array: WheelArray, command, k: float, kind: str = 'momentum',
+                   saturate: bool = False) -> np.ndarray:
+    """
+    Blend of the L-inf and L2 laws (paper Eq. 46).
+
+    :param array: the wheel array
+    :param command: (3,) or (N, 3)
+    :param k: blend factor in [0, 1]
+    :param kind: ``'momentum'`` or ``'torque'``
+    :param saturate: scale back until no wheel exceeds its limit
+    :return: wheel values, (n,) or (N, n)
+    """
+    return allocator(array, 'blend', kind, k).values(command, saturate)
+
+
