@@ -24,7 +24,6 @@ sign convention of a body-torque command (``W u = -torque_B``) belongs to the ca
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Tuple
 
 import numpy as np
 
@@ -91,54 +90,56 @@ class _Law:
         self.lost_axes = _complement(basis)
         self._pinv = array.pinv()
         self._W = array.W
+        self._pairs = array.cached(('facet_pairs', kind), self._pair_lookup)
 
-    def _prepare(self, command) -> Tuple[np.ndarray, bool]:
+    def _prepare(self, command) -> np.ndarray:
         c = np.asarray(command, dtype=float)
-        single = c.ndim == 1
         if c.shape[-1:] != (3,) or c.ndim > 2:
             raise ValueError(f'command must have shape (3,) or (N, 3), got shape {c.shape}')
         if not np.all(np.isfinite(c)):
             raise ValueError('command must be finite (no NaN or Inf)')
-        return np.atleast_2d(c), single
+        return c
 
     def _reachable(self, c: np.ndarray) -> np.ndarray:
         return c if self.projector is None else c @ self.projector
 
     def _linf(self, y: np.ndarray):
-        """Minimax fractions (N, n), facet (N,), signed utilization (N,)."""
+        """Minimax fractions, active facet and signed utilization, for (3,) or (N, 3)."""
+        if y.ndim == 1:
+            x, f, ts = self.level.solve1(y)
+            return x, np.intp(f), ts
         return self.level.solve(y)
 
-    def _finish(self, c, values, single, saturate, util, facet, side) -> Allocation:
-        peak = np.max(np.abs(values) / self.limits, axis=1)
-        scale = np.ones(c.shape[0])
+    def _finish(self, c, values, saturate, util, facet, side) -> Allocation:
+        peak = np.max(np.abs(values) / self.limits, axis=-1)
+        scale = np.minimum(1.0, 1.0 / np.maximum(peak, 1e-300)) if saturate else np.ones_like(
+            peak)
         if saturate:
-            over = peak > 1.0
-            scale[over] = 1.0 / peak[over]
-            values = values * scale[:, None]
+            values = values * np.expand_dims(scale, -1)
             peak = peak * scale
         achieved = values @ self._W.T
-        saturated = np.abs(values) >= self.limits * (1.0 - SATURATION_TOL)
-        pairs = self._facet_pairs(facet, side)
-        out = dict(values=values, command=c, achieved=achieved, unallocated=c - achieved,
-                   utilization=util, peak_fraction=peak, scale=scale, saturated=saturated,
-                   facet=facet, facet_side=side, facet_pair=pairs)
-        if single:
-            out = {k: (val[0] if np.ndim(val) else val) for k, val in out.items()}
-            out = {k: (float(val) if np.ndim(val) == 0 and k in (
-                'utilization', 'peak_fraction', 'scale') else val) for k, val in out.items()}
-        return Allocation(law=self.law, kind=self.kind, **out)
-
-    def _facet_pairs(self, facet: np.ndarray, side: np.ndarray) -> np.ndarray:
-        table = self.array.cached(('facet_pairs', self.kind), self._pair_lookup)
-        pairs = table[facet].copy()
-        flip = side < 0
-        pairs[flip] = pairs[flip][:, ::-1]
-        return pairs
+        pairs = self._pairs[facet]
+        flip = np.asarray(side) < 0
+        if flip.ndim == 0:
+            pairs = pairs[::-1] if flip else pairs
+        else:
+            pairs[flip] = pairs[flip][:, ::-1]
+        if c.ndim == 1:
+            util, peak, scale = float(util), float(peak), float(scale)
+        return Allocation(
+            law=self.law, kind=self.kind, values=values, command=c, achieved=achieved,
+            unallocated=c - achieved, utilization=util, peak_fraction=peak, scale=scale,
+            saturated=np.abs(values) >= self.limits * (1.0 - SATURATION_TOL),
+            facet=facet, facet_side=side, facet_pair=pairs)
 
     def _pair_lookup(self) -> np.ndarray:
-        """Ordered pair (a, b) per facet with (w_a x w_b) along the canonical normal."""
+        """
+        Ordered pair (a, b) per facet with (w_a x w_b) along the canonical normal.
+
+        The last row, (-1, -1), serves laws and facets without a parallelogram pair.
+        """
         lvl = self.level
-        out = np.full((len(lvl.free), 2), -1, dtype=int)
+        out = np.full((len(lvl.free) + 1, 2), -1, dtype=int)
         if lvl.dim != 3:
             return out
         a = self.array.axes
@@ -148,16 +149,17 @@ class _Law:
                 if np.cross(a[i], a[j]) @ lvl.normals[f] < 0:
                     i, j = j, i
                 out[f] = (i, j)
+        out.setflags(write=False)
         return out
 
     def utilization(self, c: np.ndarray) -> np.ndarray:
         """
         Envelope fraction of commands (see :meth:`Envelope.utilization`).
 
-        :param c: shape (N, 3)
-        :return: (N,)
+        :param c: shape (3,) or (N, 3)
+        :return: scalar or (N,)
         """
-        return np.max(np.abs(self._reachable(c) @ self.level.w.T), axis=1)
+        return np.max(np.abs(self._reachable(c) @ self.level.w.T), axis=-1)
 
 
 class LinfAllocator(_Law):
@@ -193,10 +195,9 @@ class LinfAllocator(_Law):
             as ``unallocated``
         :return: the allocation and what it could not do
         """
-        c, single = self._prepare(command)
+        c = self._prepare(command)
         x, facet, ts = self._linf(self._reachable(c))
-        values = x * self.limits
-        return self._finish(c, values, single, saturate, np.abs(ts), facet, np.sign(ts))
+        return self._finish(c, x * self.limits, saturate, np.abs(ts), facet, np.sign(ts))
 
     def values(self, command, saturate: bool = False) -> np.ndarray:
         """
@@ -232,10 +233,10 @@ class L2Allocator(_Law):
         :param saturate: scale back along the command until no wheel exceeds its limit
         :return: the allocation
         """
-        c, single = self._prepare(command)
-        values = c @ self._pinv.T
-        return self._finish(c, values, single, saturate, self.utilization(c),
-                            *self._no_facet(c.shape[0]))
+        c = self._prepare(command)
+        none = np.full(c.shape[:-1], -1, dtype=np.intp)
+        return self._finish(c, c @ self._pinv.T, saturate, self.utilization(c), none,
+                            np.zeros(c.shape[:-1]))
 
     def values(self, command, saturate: bool = False) -> np.ndarray:
         """
@@ -246,10 +247,6 @@ class L2Allocator(_Law):
         :return: (n,) or (N, n)
         """
         return self.allocate(command, saturate).values
-
-    @staticmethod
-    def _no_facet(n_rows: int):
-        return np.full(n_rows, -1), np.zeros(n_rows)
 
 
 class BlendAllocator(LinfAllocator):
@@ -283,11 +280,10 @@ class BlendAllocator(LinfAllocator):
         :param saturate: scale back along the command until no wheel exceeds its limit
         :return: the allocation
         """
-        c, single = self._prepare(command)
-        y = self._reachable(c)
-        x, facet, ts = self._linf(y)
+        c = self._prepare(command)
+        x, facet, ts = self._linf(self._reachable(c))
         values = (1.0 - self.k) * x * self.limits + self.k * (c @ self._pinv.T)
-        return self._finish(c, values, single, saturate, np.abs(ts), facet, np.sign(ts))
+        return self._finish(c, values, saturate, np.abs(ts), facet, np.sign(ts))
 
     def values(self, command, saturate: bool = False) -> np.ndarray:
         """

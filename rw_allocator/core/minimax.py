@@ -116,8 +116,14 @@ class MinimaxLevel:
                 sub = orthonormal_basis(g_all[free])
                 self.children[f] = MinimaxLevel(g_all, np.array(free), sub)
         self.all_leaves = bool(np.all(self.leaf))
+        # both facets of each parallel pair, so that selection is one argmax without abs:
+        # row f is facet f on the +normal side, row f + F the same facet on the -normal side
+        self._w2 = np.vstack([self.w, -self.w])
+        self._bits = max(1, int(np.ceil(np.log2(2 * n_f))))
+        self._low = np.int64((1 << self._bits) - 1)
+        self._tag = np.arange(2 * n_f, dtype=np.int64)[:, None]
         for arr in (self.normals, self.distances, self.w, self.v, self.signs,
-                    self.residual, self.matrices):
+                    self.residual, self.matrices, self._w2):
             arr.setflags(write=False)
 
     # ------------------------------------------------------------------ construction
@@ -160,9 +166,13 @@ class MinimaxLevel:
         :param y: shape (3,), in span(basis)
         :return: (x shape (n_total,) with |x_k| <= t, active facet index, signed w_f . y)
         """
-        proj = self.w @ y
-        f = int(np.argmax(np.abs(proj)))
-        ts = float(proj[f])
+        proj = self._w2 @ y
+        f2 = int(proj.argmax())
+        n_f = self.w.shape[0]
+        if f2 < n_f:
+            f, ts = f2, float(proj[f2])
+        else:
+            f, ts = f2 - n_f, -float(proj[f2])
         if self.leaf[f]:
             return self.matrices[f] @ y, f, ts
         x, _, _ = self.children[f].solve1(self.residual[f] @ y)
@@ -184,10 +194,30 @@ class MinimaxLevel:
             x[lo:hi], facet[lo:hi], ts[lo:hi] = self._solve_block(y[lo:hi])
         return x, facet, ts
 
+    def select(self, y: np.ndarray) -> np.ndarray:
+        """
+        Active facet of a batch: ``argmax_f |w_f . y|`` as an index into [+facets, -facets].
+
+        One matrix product and one vectorized reduction: the facet index is packed into the
+        low mantissa bits of the (non-negative) projections, whose int64 view orders like the
+        floats, so a plain column maximum yields the arg-maximum. The packing perturbs a
+        projection by at most 2^(bits - 52) relative, which only decides between facets tied
+        to that precision, where both give the same minimax distribution.
+
+        :param y: shape (B, 3)
+        :return: (B,) index in 0 .. 2F - 1
+        """
+        proj = self._w2 @ y.T                                  # (2F, B)
+        tagged = proj.view(np.int64)
+        tagged &= ~self._low
+        tagged |= self._tag
+        return tagged.max(axis=0) & self._low
+
     def _solve_block(self, y: np.ndarray):
-        proj = y @ self.w.T                                    # (N, F)
-        f = np.argmax(np.abs(proj), axis=1)
-        ts = np.take_along_axis(proj, f[:, None], axis=1)[:, 0]
+        f2 = self.select(y)
+        n_f = self.w.shape[0]
+        f = np.where(f2 >= n_f, f2 - n_f, f2)
+        ts = np.einsum('bj,bj->b', self.w[f], y)
         x = np.einsum('nkj,nj->nk', self.matrices[f], y)
         if not self.all_leaves:
             for fi, child in self.children.items():
