@@ -61,12 +61,12 @@ class Allocation:
 
     @property
     def margin(self) -> np.ndarray:
-        """Distance to the envelope edge along the command, ``1 - utilization`` (< 0 outside)."""
+        """Return the distance to the envelope edge along the command, 1 - utilization."""
         return 1.0 - self.utilization
 
     @property
     def within_envelope(self) -> np.ndarray:
-        """True when the command lies inside the envelope (utilization <= 1)."""
+        """Tell whether the command lies inside the envelope (utilization <= 1)."""
         return self.utilization <= 1.0 + SATURATION_TOL
 
 
@@ -367,5 +367,3 @@ def allocate_blend(array: WheelArray, command, k: float, kind: str = 'momentum',
     :return: wheel values, (n,) or (N, n)
     """
     return allocator(array, 'blend', kind, k).values(command, saturate)
-
-

@@ -152,7 +152,7 @@ class Envelope:
 
     def structure(self) -> Dict[int, int]:
         """
-        Return the envelope's structure (paper Sec. II).
+        Count the vertices by the number of facets that meet there (paper Sec. II).
 
         :return: {number of facets meeting at a vertex: number of such vertices}
         """

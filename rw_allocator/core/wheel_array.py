@@ -229,37 +229,37 @@ class WheelArray:
     # ------------------------------------------------------------------ properties
     @property
     def n(self) -> int:
-        """Number of wheels."""
+        """Return the number of wheels."""
         return self._axes.shape[0]
 
     @property
     def axes(self) -> np.ndarray:
-        """Unit spin axes, shape (n, 3), body frame (read-only)."""
+        """Return the unit spin axes, shape (n, 3), body frame (read-only)."""
         return self._axes
 
     @property
     def W(self) -> np.ndarray:  # noqa: N802  (the paper's name)
-        """Distribution matrix W = [w_1 ... w_n], shape (3, n) (paper Eq. 3)."""
+        """Return the distribution matrix W = [w_1 ... w_n], shape (3, n) (paper Eq. 3)."""
         return self._axes.T
 
     @property
     def h_max(self) -> np.ndarray:
-        """Per-wheel momentum limits [N m s], shape (n,)."""
+        """Return the per-wheel momentum limits [N m s], shape (n,)."""
         return self._h_max
 
     @property
     def tau_max(self) -> np.ndarray:
-        """Per-wheel torque limits [N m], shape (n,)."""
+        """Return the per-wheel torque limits [N m], shape (n,)."""
         return self._tau_max
 
     @property
     def names(self) -> Tuple[str, ...]:
-        """Wheel names, in configured order."""
+        """Return the wheel names, in configured order."""
         return self._names
 
     @property
     def rank(self) -> int:
-        """Rank of W: 3 for an array that controls every body axis."""
+        """Return the rank of W: 3 for an array that controls every body axis."""
         return self._rank
 
     def limits(self, kind: str) -> np.ndarray:

@@ -1,0 +1,57 @@
+# Developer entry points. Everything runs from the project venv in .venv, which `make venv`
+# builds on first use and refreshes when a requirements file, setup.py or setup.cfg changes.
+
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+# Inside the venv, so `rm -rf .venv` also forgets that it was installed.
+STAMP := $(VENV)/.rw_allocator.stamp
+PIP := $(BIN)/python -m pip --quiet --disable-pip-version-check
+
+# DDS must never leave this machine, and each caller gets its own domain. `:=` keeps a
+# stray environment value from widening the range; ROS_DOMAIN_ID honours the environment
+# (.ci/run sets it) and tests that start DDS pick their own.
+export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
+export ROS_DOMAIN_ID ?= 42
+
+BENCHES := $(sort $(wildcard bench/*.py))
+
+.DEFAULT_GOAL := help
+.PHONY: help venv run test lint bench clean
+
+help:
+	@echo 'make venv   create/refresh .venv (runtime + dev requirements, editable install)'
+	@echo 'make run    envelope report of the default six-wheel array'
+	@echo 'make test   all tests, linters included'
+	@echo 'make lint   linter tests only (pytest -m linter)'
+	@echo 'make bench  run every bench/*.py'
+	@echo 'make clean  remove .venv, build/install/log and caches'
+
+venv: $(STAMP)
+
+# `--use-pep517 -e .` makes pip build a PEP 660 editable wheel and install its console
+# scripts (rw-allocator, allocator_node) into .venv/bin. Without it, pip 23.2 falls back to
+# `setup.py develop` whenever `wheel` is in the venv; that honours setup.cfg's [develop]
+# script_dir (kept for colcon and `ros2 run`) and puts them into .venv/lib/rw_allocator.
+$(STAMP): requirements.txt requirements-dev.txt setup.py setup.cfg package.xml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(PIP) install -r requirements-dev.txt
+	$(PIP) install --use-pep517 -e .
+	touch $@
+
+run: $(STAMP)
+	$(BIN)/rw-allocator envelope config/six_wheel.yaml
+
+test: $(STAMP)
+	$(BIN)/python -m pytest
+
+lint: $(STAMP)
+	$(BIN)/python -m pytest -m linter
+
+bench: $(STAMP)
+	@test -n '$(BENCHES)' || echo 'no bench/*.py to run'
+	@set -e; for b in $(BENCHES); do echo "== $$b"; $(BIN)/python "$$b"; done
+
+clean:
+	rm -rf $(VENV) build install log .pytest_cache *.egg-info
+	find . -name __pycache__ -type d -prune -exec rm -rf {} +
