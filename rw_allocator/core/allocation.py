@@ -36,28 +36,59 @@ SATURATION_TOL = 1e-9
 LAWS = ('linf', 'l2', 'blend')
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Allocation:
     """
-    What an allocation achieved and what it could not.
+    What an allocation achieved and what it could not (treat as read-only).
 
-    Array fields have a leading batch axis N when the command was a batch (N, 3).
+    Array fields have a leading batch axis N when the command was a batch (N, 3). The
+    derived quantities (achieved, unallocated, saturation, facet pair) are computed on access,
+    so the per-command cost is only what the caller reads.
     """
 
     law: str                     #: 'linf', 'l2' or 'blend'
     kind: str                    #: 'momentum' or 'torque'
     values: np.ndarray           #: (n,) wheel momenta [N m s] or torques [N m]
     command: np.ndarray          #: (3,) the vector asked for, W-space [N m s] or [N m]
-    achieved: np.ndarray         #: (3,) W @ values
-    unallocated: np.ndarray      #: (3,) command - achieved
     utilization: np.ndarray      #: envelope fraction of the command, max_f |w_f . command|
-    peak_fraction: np.ndarray    #: max_k |values_k| / L_k after any scaling
+    peak_fraction: np.ndarray    #: max_k |values_k| / L_k after any scaling (H0 / L)
     scale: np.ndarray            #: factor applied to the command (1, or < 1 when saturated)
-    saturated: np.ndarray        #: (n,) bool, wheel at its limit
-    facet: np.ndarray            #: active facet pair of the envelope (index), L-inf only
-    facet_side: np.ndarray       #: +1 or -1: which of the two parallel facets
-    facet_pair: np.ndarray       #: (2,) ordered pair (i, j) of the paper's facet ij, or -1
-    #: 0-based; (-1, -1) where the facet is a zonogon of three or more coplanar wheels
+    facet: np.ndarray            #: active facet pair of the envelope (index), -1 for L2
+    facet_side: np.ndarray       #: +1 or -1: which of the two parallel facets, 0 for L2
+    limits: np.ndarray           #: (n,) the limits used [N m s] or [N m]
+    W: np.ndarray                #: (3, n) distribution matrix
+    pair_table: np.ndarray       #: (F + 1, 2) ordered pair per facet (last row: none)
+    projector: object = None     #: projector onto the reachable subspace, None at rank 3
+
+    @property
+    def achieved(self) -> np.ndarray:
+        """Return W @ values, the vector the wheels deliver."""
+        return self.values @ self.W.T
+
+    @property
+    def unallocated(self) -> np.ndarray:
+        """Return command - achieved: what the wheels could not deliver."""
+        return self.command - self.achieved
+
+    @property
+    def saturated(self) -> np.ndarray:
+        """Return per wheel whether it sits at its limit (bool, (n,))."""
+        return np.abs(self.values) >= self.limits * (1.0 - SATURATION_TOL)
+
+    @property
+    def facet_pair(self) -> np.ndarray:
+        """
+        Return the paper's ordered facet pair (i, j), 0-based, of the active facet.
+
+        ``(-1, -1)`` for the L2 law and for zonogon facets of three or more coplanar wheels.
+        """
+        pairs = self.pair_table[self.facet]
+        side = np.asarray(self.facet_side)
+        if side.ndim == 0:
+            return pairs[::-1].copy() if side < 0 else pairs.copy()
+        pairs = pairs.copy()
+        pairs[side < 0] = pairs[side < 0][:, ::-1]
+        return pairs
 
     @property
     def margin(self) -> np.ndarray:
@@ -65,9 +96,25 @@ class Allocation:
         return 1.0 - self.utilization
 
     @property
+    def lost(self) -> np.ndarray:
+        """Return the part of the command along axes the wheels cannot act on (rank < 3)."""
+        if self.projector is None:
+            return np.zeros_like(self.command)
+        return self.command - self.command @ self.projector
+
+    @property
     def within_envelope(self) -> np.ndarray:
-        """Tell whether the command lies inside the envelope (utilization <= 1)."""
-        return self.utilization <= 1.0 + SATURATION_TOL
+        """
+        Tell whether the wheels can deliver the whole command.
+
+        True when the utilization is at most 1 and no part of the command lies along a lost
+        axis of a rank-deficient array.
+        """
+        inside = self.utilization <= 1.0 + SATURATION_TOL
+        if self.projector is None:
+            return inside
+        lost = np.linalg.norm(self.lost, axis=-1)
+        return inside & (lost <= 1e-9 * np.maximum(1.0, np.linalg.norm(self.command, axis=-1)))
 
 
 class _Law:
@@ -96,7 +143,7 @@ class _Law:
         c = np.asarray(command, dtype=float)
         if c.shape[-1:] != (3,) or c.ndim > 2:
             raise ValueError(f'command must have shape (3,) or (N, 3), got shape {c.shape}')
-        if not np.all(np.isfinite(c)):
+        if not np.isfinite(c).all():
             raise ValueError('command must be finite (no NaN or Inf)')
         return c
 
@@ -111,26 +158,24 @@ class _Law:
         return self.level.solve(y)
 
     def _finish(self, c, values, saturate, util, facet, side) -> Allocation:
-        peak = np.max(np.abs(values) / self.limits, axis=-1)
-        scale = np.minimum(1.0, 1.0 / np.maximum(peak, 1e-300)) if saturate else np.ones_like(
-            peak)
-        if saturate:
-            values = values * np.expand_dims(scale, -1)
-            peak = peak * scale
-        achieved = values @ self._W.T
-        pairs = self._pairs[facet]
-        flip = np.asarray(side) < 0
-        if flip.ndim == 0:
-            pairs = pairs[::-1] if flip else pairs
-        else:
-            pairs[flip] = pairs[flip][:, ::-1]
+        peak = (np.abs(values) / self.limits).max(axis=-1)
         if c.ndim == 1:
-            util, peak, scale = float(util), float(peak), float(scale)
-        return Allocation(
-            law=self.law, kind=self.kind, values=values, command=c, achieved=achieved,
-            unallocated=c - achieved, utilization=util, peak_fraction=peak, scale=scale,
-            saturated=np.abs(values) >= self.limits * (1.0 - SATURATION_TOL),
-            facet=facet, facet_side=side, facet_pair=pairs)
+            util, peak, facet, side = float(util), float(peak), int(facet), int(side)
+            scale = 1.0
+            if saturate and peak > 1.0:
+                scale = 1.0 / peak
+                values = values * scale
+                peak = 1.0
+        else:
+            scale = np.ones(c.shape[0])
+            if saturate:
+                over = peak > 1.0
+                scale[over] = 1.0 / peak[over]
+                values = values * scale[:, None]
+                peak = np.minimum(peak, 1.0)
+            side = side.astype(np.int8)
+        return Allocation(self.law, self.kind, values, c, util, peak, scale, facet, side,
+                          self.limits, self._W, self._pairs, self.projector)
 
     def _pair_lookup(self) -> np.ndarray:
         """
@@ -174,6 +219,20 @@ class LinfAllocator(_Law):
 
     law = 'linf'
 
+    def __init__(self, array: WheelArray, kind: str = 'momentum'):
+        """
+        Build the facet tables of an array (configure time).
+
+        :param array: the wheel array
+        :param kind: ``'momentum'`` (limits h_max) or ``'torque'`` (limits tau_max)
+        """
+        super().__init__(array, kind)
+        self._direct = None
+        if self.level.all_leaves and self.projector is None:
+            ws = self.w_star
+            self._direct = np.concatenate([ws, ws])
+            self._direct.setflags(write=False)
+
     @property
     def w_star(self) -> np.ndarray:
         """
@@ -209,15 +268,26 @@ class LinfAllocator(_Law):
         """
         c = np.asarray(command, dtype=float)
         if c.ndim == 1:
+            if self._direct is not None:
+                # every facet a parallelogram: one argmax and one W*_ij (limits folded in)
+                f2 = self.level._w2.dot(c).argmax()
+                h = self._direct[f2].dot(c)
+                if saturate:
+                    t = self.level._w2[f2].dot(c)
+                    if t > 1.0:
+                        h = h / t
+                return h
             x, _, ts = self.level.solve1(c if self.projector is None else self.projector @ c)
             if saturate and abs(ts) > 1.0:
                 x = x / abs(ts)
             return x * self.limits
-        x, _, ts = self.level.solve(self._reachable(c))
+        x, _, ts = self.level.solve(self._reachable(c), signed=saturate)
         if saturate:
             t = np.abs(ts)
-            x = np.where(t[:, None] > 1.0, x / np.maximum(t, 1.0)[:, None], x)
-        return x * self.limits
+            over = t > 1.0
+            x[over] /= t[over, None]
+        x *= self.limits
+        return x
 
 
 class L2Allocator(_Law):
@@ -267,7 +337,8 @@ class BlendAllocator(LinfAllocator):
         :param k: blend factor, 0 (pure L-inf) to 1 (pure L2)
         :param kind: ``'momentum'`` or ``'torque'``
         """
-        if not (isinstance(k, (int, float, np.floating)) and 0.0 <= float(k) <= 1.0):
+        if isinstance(k, bool) or not (
+                isinstance(k, (int, float, np.floating, np.integer)) and 0.0 <= float(k) <= 1.0):
             raise ValueError(f'blend k must be a number in [0, 1], got {k!r}')
         super().__init__(array, kind)
         self.k = float(k)

@@ -42,9 +42,6 @@ import numpy as np
 #: Tolerance on |g_hat . m| below which a wheel lies in a facet plane.
 PLANE_TOL = 1e-9
 
-#: Two candidate facet normals closer than this in 1 - |cos| are the same facet.
-NORMAL_TOL = 1e-12
-
 #: Rows per block in batch evaluation (keeps the gathered matrices in cache).
 BLOCK = 4096
 
@@ -102,26 +99,28 @@ class MinimaxLevel:
         self.free = [tuple(int(k) for k in self.members[in_plane[f]]) for f in range(n_f)]
         self.leaf = np.array([len(p) == self.dim - 1 for p in self.free], dtype=bool)
         self.residual = np.eye(3)[None, :, :] - self.v[:, :, None] * self.w[:, None, :]
-        self.matrices = np.zeros((n_f, self.n_total, 3))       # x = matrices[f] @ y (leaves)
+        # x = matrices[f] @ y: the saturated wheels (Eq. 14) plus, for leaves, the free ones
+        self.matrices = self.signs[:, :, None] * self.w[:, None, :]
         self.children: Dict[int, MinimaxLevel] = {}
+        leaves = [f for f in range(n_f) if self.leaf[f] and self.free[f]]
+        if leaves:
+            # all leaves of one level have dim - 1 free wheels: one stacked pseudo-inverse
+            free = np.array([self.free[f] for f in leaves])           # (K, p)
+            gp = np.transpose(g_all[free], (0, 2, 1))                 # (K, 3, p)
+            sol = np.linalg.pinv(gp) @ self.residual[leaves]          # (K, p, 3)
+            self.matrices[np.array(leaves)[:, None], free] = sol
         for f in range(n_f):
-            self.matrices[f] = self.signs[f][:, None] * self.w[f][None, :]
-            free = list(self.free[f])
-            if not free:
-                continue
-            if self.leaf[f]:
-                gp = g_all[free].T                             # (3, p)
-                self.matrices[f][free] = np.linalg.pinv(gp) @ self.residual[f]
-            else:
+            if not self.leaf[f]:
+                free = list(self.free[f])
                 sub = orthonormal_basis(g_all[free])
                 self.children[f] = MinimaxLevel(g_all, np.array(free), sub)
         self.all_leaves = bool(np.all(self.leaf))
-        # both facets of each parallel pair, so that selection is one argmax without abs:
-        # row f is facet f on the +normal side, row f + F the same facet on the -normal side
-        self._w2 = np.vstack([self.w, -self.w])
-        self._bits = max(1, int(np.ceil(np.log2(2 * n_f))))
+        self._bits = max(1, int(np.ceil(np.log2(max(n_f, 2)))))
         self._low = np.int64((1 << self._bits) - 1)
-        self._tag = np.arange(2 * n_f, dtype=np.int64)[:, None]
+        self._tag = np.arange(n_f, dtype=np.int64)[:, None]
+        # both facets of each parallel pair, so that one argmax without abs selects the facet
+        # of a single command: row f is facet f on the +normal side, row f + F the -normal one
+        self._w2 = np.vstack([self.w, -self.w])
         for arr in (self.normals, self.distances, self.w, self.v, self.signs,
                     self.residual, self.matrices, self._w2):
             arr.setflags(write=False)
@@ -145,7 +144,11 @@ class MinimaxLevel:
     @staticmethod
     def _unique_normals(c: np.ndarray) -> np.ndarray:
         """Merge candidate normals equal up to sign; give each a canonical sign."""
-        close = np.abs(c @ c.T) > 1.0 - NORMAL_TOL
+        # same plane iff the sine of the angle between the normals is below the in-plane
+        # tolerance, so that merging and the in-plane test of a wheel agree
+        # (the sine from the cross product: 1 - cos^2 cancels below ~1e-8)
+        sine = np.linalg.norm(np.cross(c[:, None, :], c[None, :, :]), axis=2)
+        close = sine < PLANE_TOL
         taken = np.zeros(c.shape[0], dtype=bool)
         keep = []
         for i in range(c.shape[0]):
@@ -166,7 +169,7 @@ class MinimaxLevel:
         :param y: shape (3,), in span(basis)
         :return: (x shape (n_total,) with |x_k| <= t, active facet index, signed w_f . y)
         """
-        proj = self._w2 @ y
+        proj = self._w2.dot(y)
         f2 = int(proj.argmax())
         n_f = self.w.shape[0]
         if f2 < n_f:
@@ -174,59 +177,63 @@ class MinimaxLevel:
         else:
             f, ts = f2 - n_f, -float(proj[f2])
         if self.leaf[f]:
-            return self.matrices[f] @ y, f, ts
-        x, _, _ = self.children[f].solve1(self.residual[f] @ y)
+            return self.matrices[f].dot(y), f, ts
+        x, _, _ = self.children[f].solve1(self.residual[f].dot(y))
         return x + ts * self.signs[f], f, ts
 
-    def solve(self, y: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def solve(self, y: np.ndarray, signed: bool = True
+              ) -> Tuple[np.ndarray, np.ndarray, Optional[np.ndarray]]:
         """
         Minimax fractions for a batch of vectors in the subspace.
 
         :param y: shape (N, 3)
-        :return: (x (N, n_total), active facet index (N,), signed w_f . y (N,))
+        :param signed: also return ``w_f . y`` (needed for utilization and saturation)
+        :return: (x (N, n_total), active facet index (N,), signed w_f . y (N,) or None)
         """
         n_rows = y.shape[0]
         x = np.empty((n_rows, self.n_total))
         facet = np.empty(n_rows, dtype=np.intp)
-        ts = np.empty(n_rows)
+        ts = np.empty(n_rows) if (signed or not self.all_leaves) else None
         for lo in range(0, n_rows, BLOCK):
             hi = min(lo + BLOCK, n_rows)
-            x[lo:hi], facet[lo:hi], ts[lo:hi] = self._solve_block(y[lo:hi])
+            yb = y[lo:hi]
+            f = self.select(yb)
+            facet[lo:hi] = f
+            np.einsum('nkj,nj->nk', np.take(self.matrices, f, axis=0), yb, out=x[lo:hi])
+            if ts is not None:
+                ts[lo:hi] = np.einsum('bj,bj->b', np.take(self.w, f, axis=0), yb)
+            if not self.all_leaves:
+                self._recurse(yb, f, ts[lo:hi], x[lo:hi])
         return x, facet, ts
 
     def select(self, y: np.ndarray) -> np.ndarray:
         """
-        Active facet of a batch: ``argmax_f |w_f . y|`` as an index into [+facets, -facets].
+        Active facet pair of a batch: ``argmax_f |w_f . y|``.
 
         One matrix product and one vectorized reduction: the facet index is packed into the
-        low mantissa bits of the (non-negative) projections, whose int64 view orders like the
+        low mantissa bits of the non-negative projections, whose int64 view orders like the
         floats, so a plain column maximum yields the arg-maximum. The packing perturbs a
-        projection by at most 2^(bits - 52) relative, which only decides between facets tied
-        to that precision, where both give the same minimax distribution.
+        projection by at most 2^(bits - 52) relative; that only decides between facets tied
+        to that precision, which give the same minimax distribution.
 
         :param y: shape (B, 3)
-        :return: (B,) index in 0 .. 2F - 1
+        :return: (B,) facet index in 0 .. F - 1
         """
-        proj = self._w2 @ y.T                                  # (2F, B)
+        proj = self.w.dot(y.T)                                 # (F, B)
+        np.abs(proj, out=proj)
         tagged = proj.view(np.int64)
         tagged &= ~self._low
         tagged |= self._tag
         return tagged.max(axis=0) & self._low
 
-    def _solve_block(self, y: np.ndarray):
-        f2 = self.select(y)
-        n_f = self.w.shape[0]
-        f = np.where(f2 >= n_f, f2 - n_f, f2)
-        ts = np.einsum('bj,bj->b', self.w[f], y)
-        x = np.einsum('nkj,nj->nk', self.matrices[f], y)
-        if not self.all_leaves:
-            for fi, child in self.children.items():
-                rows = np.nonzero(f == fi)[0]
-                if rows.size == 0:
-                    continue
-                xc, _, _ = child.solve(y[rows] @ self.residual[fi].T)
-                x[rows] = xc + ts[rows, None] * self.signs[fi][None, :]
-        return x, f, ts
+    def _recurse(self, y, f, ts, x):
+        """Solve the rows whose facet is a zonogon inside that facet's plane."""
+        for fi, child in self.children.items():
+            rows = np.nonzero(f == fi)[0]
+            if rows.size == 0:
+                continue
+            xc, _, _ = child.solve(y[rows] @ self.residual[fi].T)
+            x[rows] = xc + ts[rows, None] * self.signs[fi][None, :]
 
     def depth(self) -> int:
         """Return the depth of the recursion (1 when every facet is a parallelogram)."""

@@ -32,7 +32,11 @@ KINDS = ('momentum', 'torque')
 
 def _per_wheel(value, n: int, field: str, unit: str, reasons: list) -> np.ndarray:
     """Broadcast a scalar or per-wheel limit to shape (n,) and collect what is wrong with it."""
-    arr = np.asarray(value, dtype=float).reshape(-1)
+    raw = np.asarray(value)
+    if raw.dtype == bool or raw.dtype.kind not in 'iuf':
+        reasons.append(f'{field} must be numbers [{unit}], got {value!r}')
+        return np.full(n, np.nan)
+    arr = raw.astype(float).reshape(-1)
     if arr.size == 1:
         arr = np.full(n, float(arr[0]))
     if arr.size != n:
@@ -171,6 +175,9 @@ class WheelArray:
         if not (math.isfinite(eta) and abs(eta) < math.pi / 2):
             raise ValueError(f'elevation_deg must be finite and in (-90, 90) [deg], '
                              f'got {elevation_deg!r}')
+        if math.sin(eta) == 0.0:
+            raise ValueError('elevation_deg must be non-zero: at 0 deg every spin axis lies in '
+                             'the plane normal to the symmetry axis (rank 2)')
         if axis not in SYMMETRY_AXES:
             raise ValueError(f"axis (symmetry axis) must be one of 'x', 'y', 'z', got {axis!r}")
         az = 2.0 * math.pi * np.arange(n) / n
