@@ -202,7 +202,22 @@ class Envelope:
         g = self.generators
         lvl = self.level
         rows = []
+        pairs = [f for f, free in enumerate(lvl.free) if len(free) == 2]
+        if pairs:
+            # parallelogram facets, all at once: the four sign pairs of the two free wheels
+            free = np.array([lvl.free[f] for f in pairs])              # (K, 2)
+            base = np.concatenate([lvl.signs[pairs], -lvl.signs[pairs]])  # (2K, n)
+            free = np.concatenate([free, free])
+            corners = np.array([[1, 1], [1, -1], [-1, -1], [-1, 1]], dtype=float)
+            s = np.repeat(base[:, None, :], 4, axis=1)                 # (2K, 4, n)
+            k = np.arange(free.shape[0])
+            for c in range(4):
+                s[k, c, free[:, 0]] = corners[c, 0]
+                s[k, c, free[:, 1]] = corners[c, 1]
+            rows.append(s.reshape(-1, g.shape[0]))
         for f in range(len(lvl.free)):
+            if len(lvl.free[f]) == 2:
+                continue
             free = list(lvl.free[f])
             corners = _zonogon_signs(g[free], lvl.normals[f])
             for side in (1.0, -1.0):
