@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rw_allocator.core.minimax import MinimaxLevel, orthonormal_basis, top_level
+from rw_allocator.core.minimax import BLOCK, MinimaxLevel, orthonormal_basis, top_level
 from rw_allocator.core.wheel_array import check_kind, WheelArray
 
 #: A wheel whose |value| is within this fraction of its limit counts as saturated.
@@ -281,6 +281,8 @@ class LinfAllocator(_Law):
             if saturate and abs(ts) > 1.0:
                 x = x / abs(ts)
             return x * self.limits
+        if self._direct is not None:
+            return self._batch_direct(c, saturate)
         x, _, ts = self.level.solve(self._reachable(c), signed=saturate)
         if saturate:
             t = np.abs(ts)
@@ -288,6 +290,23 @@ class LinfAllocator(_Law):
             x[over] /= t[over, None]
         x *= self.limits
         return x
+
+
+    def _batch_direct(self, c: np.ndarray, saturate: bool) -> np.ndarray:
+        """Batch of a rank-3 array whose facets are all parallelograms: W*_ij in blocks."""
+        lvl = self.level
+        ws = self._direct[:lvl.w.shape[0]]
+        out = np.empty((c.shape[0], self.array.n))
+        for lo in range(0, c.shape[0], BLOCK):
+            yb = c[lo:lo + BLOCK]
+            f = lvl.select(yb)
+            ob = out[lo:lo + BLOCK]
+            np.einsum('nkj,nj->nk', np.take(ws, f, axis=0), yb, out=ob)
+            if saturate:
+                t = np.abs(np.einsum('bj,bj->b', np.take(lvl.w, f, axis=0), yb))
+                over = t > 1.0
+                ob[over] /= t[over, None]
+        return out
 
 
 class L2Allocator(_Law):
