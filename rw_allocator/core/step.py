@@ -194,6 +194,9 @@ class AllocationStep:
         self.inertia = j
         self.enabled = en
         self.settings = settings
+        self._enabled_idx = np.nonzero(en)[0]
+        self._tau_sat = array.tau_max * (1.0 - SATURATION_TOL)
+        self._h_sat = array.h_max * (1.0 - SATURATION_TOL)
         self._subsets: Dict[FrozenSet[int], _Subset] = {}
         self.base = self._subset(frozenset())
         self.lost_axes = self.base.lost_axes
@@ -408,16 +411,17 @@ class AllocationStep:
         """Usable wheels at h_max that the torque would drive further out."""
         if h_meas is None:
             return frozenset()
-        at = np.abs(h_meas) >= self.array.h_max * (1.0 - SATURATION_TOL)
-        out = at & sub.usable & (np.sign(u) == np.sign(h_meas)) & (np.abs(u) > 0)
+        out = (np.abs(h_meas) >= self._h_sat) & sub.usable & (u * h_meas > 0.0)
+        if not out.any():
+            return frozenset()
         return frozenset(int(k) for k in np.nonzero(out)[0])
 
     def _saturation(self, u, h_meas, blocked) -> np.ndarray:
-        sat = np.full(self.n, SAT_NONE)
-        sat[np.abs(u) >= self.array.tau_max * (1.0 - SATURATION_TOL)] = SAT_TORQUE
+        sat = np.where(np.abs(u) >= self._tau_sat, SAT_TORQUE, SAT_NONE)
         if h_meas is not None:
-            sat[np.abs(h_meas) >= self.array.h_max * (1.0 - SATURATION_TOL)] = SAT_MOMENTUM
-        sat[list(blocked)] = SAT_MOMENTUM
+            sat[np.abs(h_meas) >= self._h_sat] = SAT_MOMENTUM
+        if blocked:
+            sat[list(blocked)] = SAT_MOMENTUM
         sat[~self.enabled] = SAT_DISABLED
         return sat
 
@@ -460,31 +464,34 @@ class AllocationStep:
     # ------------------------------------------------------------------ report
     def _report(self, *, u, torque_B, achieved, ff, sat, u_ns, ns_scale, speeds, h_meas,
                 fresh, sep_ok, k_used, mode, notes, sub: _Subset, h_cmd) -> StepReport:
-        en = np.nonzero(self.enabled)[0]
+        en = self._enabled_idx
         sep = math.inf
         zero: Tuple[int, ...] = ()
         if speeds is not None and en.size:
             w = np.sort(speeds[en])
             if w.size > 1:
-                sep = float(np.min(np.diff(w)))
+                sep = float((w[1:] - w[:-1]).min())
             band = self.settings.zero_speed_band
-            zero = tuple(int(k) for k in en if abs(speeds[k]) < band)
+            if band > 0.0:
+                zero = tuple(int(k) for k in en[np.abs(speeds[en]) < band])
         mom_util = math.nan
         if h_meas is not None and self.base.sub is not None:
-            H = self.base.sub.W @ h_meas[self.base.idx]
-            mom_util = float(self.base.momentum.utilization(H))
+            H = self.base.sub.W.dot(h_meas[self.base.idx])
+            mom_util = float(np.abs(self.base.momentum.level.w.dot(H)).max())
         ttl = math.inf
         if h_meas is not None:
-            outward = (np.sign(u) == np.sign(h_meas)) & (np.abs(u) > 0) & self.enabled
-            if np.any(outward):
+            outward = (u * h_meas > 0.0) & self.enabled
+            if outward.any():
                 room = np.maximum(self.array.h_max - np.abs(h_meas), 0.0)
-                ttl = float(np.min(room[outward] / np.abs(u[outward])))
+                ttl = float((room[outward] / np.abs(u[outward])).min())
         facet = (-1, -1)
         util_t = 0.0
         if ff is not None:
-            util_t = float(ff.utilization)
-            if ff.facet_pair[0] >= 0:
-                facet = (int(sub.idx[ff.facet_pair[0]]), int(sub.idx[ff.facet_pair[1]]))
+            util_t = ff.utilization
+            pair = ff.pair_table[ff.facet]
+            if pair[0] >= 0:
+                i, j = (pair[1], pair[0]) if ff.facet_side < 0 else (pair[0], pair[1])
+                facet = (int(sub.idx[i]), int(sub.idx[j]))
         return StepReport(
             wheel_torques=u, momentum_commands=h_cmd,
             speed_commands=None if h_cmd is None else h_cmd / self.inertia,
@@ -506,16 +513,11 @@ def _headroom_scale(base: np.ndarray, delta: np.ndarray, limit: np.ndarray) -> f
     :param limit: (n,) positive limits
     :return: s
     """
-    s = 1.0
-    room_up = limit - base
-    room_dn = -limit - base
-    pos = delta > 0
-    neg = delta < 0
-    if np.any(pos):
-        s = min(s, float(np.min(np.maximum(room_up[pos], 0.0) / delta[pos])))
-    if np.any(neg):
-        s = min(s, float(np.min(np.minimum(room_dn[neg], 0.0) / delta[neg])))
-    return max(s, 0.0)
+    room = np.where(delta > 0.0, np.maximum(limit - base, 0.0),
+                    np.minimum(-limit - base, 0.0))
+    ratio = np.full(delta.shape, np.inf)
+    np.divide(room, delta, out=ratio, where=delta != 0.0)
+    return float(min(1.0, max(0.0, ratio.min())))
 
 
 def _spread_vector(null: np.ndarray, samples: int = 4096) -> np.ndarray:
