@@ -17,7 +17,6 @@ allocator_node:
     wheel_inertia: [0.02]             # wheel spin inertia, one value for all [kg m^2]
     allocation_law: 'linf'            # 'linf' (exact minimax) | 'l2' | 'blend'
     blend_k: 0.0                      # blend factor for 'blend', 0 = linf .. 1 = l2 [-]
-    saturate: true                    # scale over-envelope commands back along themselves
     null_space:
       gain: 0.5                       # null-space momentum feedback gain [1/s]
       min_speed_separation: 0.0       # smallest kept wheel speed difference [rad/s]

@@ -273,8 +273,8 @@ def test_allocate_saturate_scales_along_the_command(capsys):
 def test_allocate_with_a_disabled_wheel(capsys, tmp_path):
     cfg = tmp_path / 'failed.yaml'
     cfg.write_text(Path(SIX).read_text(encoding='utf-8').replace(
-        '    saturate: true', '    saturate: true\n    enabled: [true, true, true, true, true, '
-        'false]'), encoding='utf-8')
+        '    allocation_law:', '    enabled: [true, true, true, true, true, false]\n'
+        '    allocation_law:'), encoding='utf-8')
     H = np.array([1.0, 2.0, 3.0])
     rep = run_json(capsys, 'allocate', cfg, *H)
     assert rep['wheels'][5]['enabled'] is False and rep['values'][5] == 0.0

@@ -70,7 +70,6 @@ def test_table_has_the_specified_names_types_and_defaults():
         'null_space.zero_speed_band': ('double', 0.0),
         'null_space.zero_band_mode': ('string', 'avoid'),
         'momentum_torque': ('string', 'derivative'),
-        'saturate': ('bool', True),
         'tach_timeout': ('double', 0.5),
         'margin_warn': ('double', 0.1),
         'control_rate_hz': ('double', 50.0),
@@ -150,7 +149,7 @@ def test_defaults_are_valid_six_wheel_array():
     np.testing.assert_allclose(cfg.h_max, 4.0)
     np.testing.assert_allclose(cfg.tau_max, 0.2)
     np.testing.assert_allclose(cfg.inertia, 0.02)
-    assert cfg.enabled.all() and cfg.law == 'linf' and cfg.saturate is True
+    assert cfg.enabled.all() and cfg.law == 'linf'
     assert cfg.qos_reliability == 'reliable' and cfg.qos_depth == 10
     # paper Eq. 34 columns, independent of the code under test
     az = np.radians(60.0 * np.arange(6))
@@ -369,8 +368,6 @@ def test_step_settings_and_allocation_step_follow_the_parameters():
      r"null_space.zero_band_mode must be one of 'avoid', 'cross', got 'skip'"),
     # momentum torque mode unknown
     ({'momentum_torque': 'rate'}, r"momentum_torque must be one of 'derivative', 'none'"),
-    # saturate must be a bool
-    ({'saturate': 'yes'}, r"saturate must be true or false, got 'yes'"),
     # unknown names list the known ones
     ({'max_speed': 600.0},
      r"unknown parameter\(s\) \['max_speed'\] \(known parameters: wheel_names, wheel_axes, "),

@@ -314,10 +314,6 @@ PARAMETERS: Tuple[ParamSpec, ...] = (
     ParamSpec('blend_k', 'double', 0.0, '',
               'Blend factor k of allocation_law blend: 0 is pure linf, 1 is pure l2.',
               min=0.0, max=1.0),
-    ParamSpec('saturate', 'bool', True, '',
-              'Scale a command outside the envelope back to the envelope along its own '
-              'direction (never per-wheel clipping) and report the rest as unallocated; '
-              'false: pass over-limit wheel values through.'),
     ParamSpec('null_space.gain', 'double', 0.5, '1/s',
               'Rate at which null-space wheel torques drive the measured wheel momenta to '
               'the desired distribution without torquing the body; 0 disables.', min=0.0),
@@ -389,7 +385,6 @@ class AllocatorConfig:
     enabled: np.ndarray                 #: (n,) bool, wheel may be commanded
     law: str                            #: 'linf', 'l2' or 'blend'
     blend_k: float                      #: blend factor in [0, 1]
-    saturate: bool                      #: scale over-envelope commands back to the envelope
     null_space_gain: float              #: [1/s]
     null_space_min_speed_separation: float  #: [rad/s]
     null_space_zero_speed_band: float   #: [rad/s]
@@ -581,7 +576,7 @@ def config_from_parameters(values: Mapping[str, Any]) -> AllocatorConfig:
             wheel_names=names, axes=_readonly(axes),
             h_max=_readonly(limits['max_momentum']), tau_max=_readonly(limits['max_torque']),
             inertia=_readonly(limits['wheel_inertia']), enabled=_readonly(enabled),
-            law=v['allocation_law'], blend_k=v['blend_k'], saturate=v['saturate'],
+            law=v['allocation_law'], blend_k=v['blend_k'],
             null_space_gain=v['null_space.gain'],
             null_space_min_speed_separation=v['null_space.min_speed_separation'],
             null_space_zero_speed_band=v['null_space.zero_speed_band'],
