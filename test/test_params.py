@@ -73,6 +73,10 @@ def test_table_has_the_specified_names_types_and_defaults():
         'tach_timeout': ('double', 0.5),
         'margin_warn': ('double', 0.1),
         'control_rate_hz': ('double', 50.0),
+        'feedforward_timeout': ('double', 0.5),
+        'stamp_tolerance': ('double', 0.1),
+        'diagnostics_rate_hz': ('double', 5.0),
+        'qos.tach_deadline': ('bool', False),
         'qos.reliability': ('string', 'reliable'),
         'qos.depth': ('integer', 10),
     }
@@ -82,7 +86,8 @@ def test_table_has_the_specified_names_types_and_defaults():
     assert len({p.name for p in PARAMETERS}) == len(PARAMETERS)
     assert all(p.type in TYPES for p in PARAMETERS)
     # only the QoS settings are fixed once the node runs
-    assert {p.name for p in PARAMETERS if p.read_only} == {'qos.reliability', 'qos.depth'}
+    assert {p.name for p in PARAMETERS if p.read_only} == {
+        'qos.reliability', 'qos.depth', 'qos.tach_deadline'}
     assert math.isclose(PARAMETERS_BY_NAME['symmetric.elevation_deg'].default,
                         math.degrees(ETA), abs_tol=1e-8)
 

@@ -339,6 +339,21 @@ PARAMETERS: Tuple[ParamSpec, ...] = (
               'below this fraction.', min=0.0, max=1.0),
     ParamSpec('control_rate_hz', 'double', 50.0, 'Hz',
               'Rate of the allocation and null-space loop.', min=0.0, exclusive_min=True),
+    ParamSpec('feedforward_timeout', 'double', 0.5, 's',
+              'A torque_feedforward message older than this is no longer added to the torque '
+              'command.', min=0.0, exclusive_min=True),
+    ParamSpec('stamp_tolerance', 'double', 0.1, 's',
+              'An input whose header stamp lies further than this in the future, or before the '
+              'previous stamp on its topic, is rejected (a zero stamp means "now").',
+              min=0.0),
+    ParamSpec('diagnostics_rate_hz', 'double', 5.0, 'Hz',
+              'Rate of the /diagnostics status (a change of level is published at once).',
+              min=0.0, exclusive_min=True),
+    ParamSpec('qos.tach_deadline', 'bool', False, '',
+              'Request a QoS deadline of tach_timeout on wheel_speeds and wheel_speeds_array, '
+              'so that the middleware reports a silent tachometer (publishers must then offer '
+              'a deadline no longer than tach_timeout, or they do not match).',
+              read_only=True),
     ParamSpec('qos.reliability', 'string', 'reliable', '',
               'Reliability QoS of the command and wheel topics.',
               choices=('reliable', 'best_effort'), read_only=True),

@@ -52,6 +52,10 @@ SATURATION_NAMES = ('none', 'torque_limit', 'momentum_limit', 'disabled')
 BLEND_STEPS = tuple(np.round(np.linspace(0.05, 1.0, 20), 2))
 
 
+class StepInputError(ValueError):
+    """An input of the step has the wrong shape or a non-finite value."""
+
+
 @dataclass(frozen=True)
 class StepSettings:
     """Constants of the allocation step, one per parameter of the node."""
@@ -239,8 +243,9 @@ class AllocationStep:
         fresh = (inputs.wheel_speeds is not None and inputs.tach_age <= s.tach_timeout)
         if inputs.wheel_speeds is not None:
             speeds = np.asarray(inputs.wheel_speeds, dtype=float).reshape(-1)
-            if speeds.shape != (n,) or not np.all(np.isfinite(speeds)):
-                raise ValueError(f'wheel_speeds must be {n} finite values [rad/s]')
+            if speeds.shape != (n,) or not np.isfinite(speeds).all():
+                raise StepInputError(f'wheel_speeds must be {n} finite values [rad/s], '
+                                     f'got {speeds.tolist()}')
         if inputs.wheel_speeds is not None and not fresh:
             notes.append(f'tach data stale ({inputs.tach_age:.3g} s > {s.tach_timeout} s): '
                          f'null-space feedback off')

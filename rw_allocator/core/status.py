@@ -1,0 +1,118 @@
+# Copyright 2026 rw_allocator maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+What the node and the bag replay report about a step: status fields and diagnostic level.
+
+Kept in the core (no ROS) so that the live node and the offline replay say the same thing.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import List, Optional, Tuple
+
+import numpy as np
+
+from rw_allocator.core.step import SAT_MOMENTUM, SAT_TORQUE, StepReport
+
+#: Kinds of rejected or flagged input, counted by the node and shown in diagnostics.
+INPUT_FAULTS = ('nonfinite', 'joint_names', 'wrong_length', 'future_stamp', 'stamp_backwards',
+                'invalid_enable', 'invalid_input', 'nonfinite_output', 'out_of_envelope')
+
+#: Meaning of each value of the ``allocation_status`` array, in order (its layout label).
+#: Quantities that do not apply (no tach data, nothing moving outward) are -1.
+STATUS_FIELDS = (
+    'torque_utilization', 'torque_margin', 'momentum_utilization', 'momentum_margin',
+    'facet_i', 'facet_j', 'unallocated_x', 'unallocated_y', 'unallocated_z',
+    'null_space_torque_norm', 'null_space_scale', 'min_speed_separation',
+    'wheels_in_zero_band', 'separation_ok', 'time_to_saturation', 'tach_age', 'tach_fresh',
+    'saturated_wheels', 'mode',
+)
+
+#: Codes of the ``mode`` status field.
+MODES = {'idle': 0.0, 'torque': 1.0, 'momentum': 2.0}
+
+
+def _finite(x: float) -> float:
+    return float(x) if math.isfinite(x) else -1.0
+
+
+def status_values(report: StepReport, tach_age: float) -> List[float]:
+    """
+    Flatten a step report into the ``allocation_status`` values (all finite).
+
+    :param report: the step's report
+    :param tach_age: age of the wheel speeds used [s] (inf when none)
+    :return: one float per :data:`STATUS_FIELDS` entry
+    """
+    sat = int(np.count_nonzero((report.saturation == SAT_TORQUE)
+                               | (report.saturation == SAT_MOMENTUM)))
+    u = report.unallocated_torque_B
+    return [
+        _finite(report.torque_utilization), _finite(report.torque_margin),
+        _finite(report.momentum_utilization), _finite(report.momentum_margin),
+        float(report.active_facet[0]), float(report.active_facet[1]),
+        float(u[0]), float(u[1]), float(u[2]),
+        float(np.linalg.norm(report.null_space_torque)), float(report.null_space_scale),
+        _finite(report.min_speed_separation), float(len(report.wheels_in_zero_band)),
+        1.0 if report.separation_ok else 0.0, _finite(report.time_to_saturation),
+        _finite(tach_age), 1.0 if report.tach_fresh else 0.0, float(sat),
+        MODES[report.mode],
+    ]
+
+
+def status_level(report: Optional[StepReport], config, rejected: bool) -> Tuple[str, str]:
+    """
+    Diagnostic level and message for the latest step.
+
+    ERROR: an input was rejected since the last status, or the enabled wheels have lost a
+    body axis. WARN: a wheel is disabled, the command was outside the envelope (scaled back),
+    a margin is below ``margin_warn``, a wheel is at its momentum limit, the tach data are
+    stale, or the speed separation could not be had. OK otherwise.
+
+    :param report: the latest step report, or None before the first command
+    :param config: the :class:`AllocatorConfig` in force
+    :param rejected: an input was rejected since the last status
+    :return: ('OK' | 'WARN' | 'ERROR', message)
+    """
+    errors, warns = [], []
+    if rejected:
+        errors.append('input rejected')
+    if config.active_rank < 3:
+        errors.append(f'enabled wheels span rank {config.active_rank}: '
+                      f'{3 - config.active_rank} body axis(es) lost')
+    disabled = [config.wheel_names[k] for k in range(config.n) if not config.enabled[k]]
+    if disabled:
+        warns.append(f'disabled: {" ".join(disabled)}')
+    if report is not None:
+        if report.torque_utilization > 1.0 + 1e-9:
+            warns.append(f'torque command outside the envelope '
+                         f'({report.torque_utilization:.3f}), scaled along its direction')
+        elif report.mode == 'torque' and report.torque_margin < config.margin_warn:
+            warns.append(f'torque margin {report.torque_margin:.3f}')
+        if math.isfinite(report.momentum_margin) and (
+                report.momentum_margin < config.margin_warn):
+            warns.append(f'momentum margin {report.momentum_margin:.3f}')
+        if np.any(report.saturation == SAT_MOMENTUM):
+            warns.append('wheel at momentum limit')
+        if not report.tach_fresh:
+            warns.append('no fresh wheel speeds: null-space feedback off')
+        if not report.separation_ok:
+            warns.append('speed separation not achievable')
+    if errors:
+        return 'ERROR', '; '.join(errors + warns)
+    if warns:
+        return 'WARN', '; '.join(warns)
+    return 'OK', 'allocating' if report is not None else 'waiting for commands'
