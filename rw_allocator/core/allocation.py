@@ -291,7 +291,6 @@ class LinfAllocator(_Law):
         x *= self.limits
         return x
 
-
     def _batch_direct(self, c: np.ndarray, saturate: bool) -> np.ndarray:
         """Batch of a rank-3 array whose facets are all parallelograms: W*_ij in blocks."""
         lvl = self.level
