@@ -45,8 +45,10 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
                                 ParameterType, SetParametersResult)
 import rclpy
 from rclpy.duration import Duration
-from rclpy.event_handler import SubscriptionEventCallbacks
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import (QoSDurabilityPolicy, QoSHistoryPolicy, QoSProfile,
@@ -132,14 +134,24 @@ class AllocatorNode(Node):
         """
         super().__init__(NODE_NAME, **kwargs)
         self._specs: Dict[str, ParamSpec] = {p.name: p for p in PARAMETERS}
+        refused = []                               # file values rclpy's descriptors refuse
         for spec in PARAMETERS:
             default = list(spec.default) if spec.is_array else spec.default
-            self.declare_parameter(spec.name, default, descriptor(spec))
+            try:
+                self.declare_parameter(spec.name, default, descriptor(spec))
+            except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
+                refused.append(f'{spec.name}: {exc}')
+                self.declare_parameter(spec.name, default, descriptor(spec),
+                                       ignore_override=True)
         values = self._values()
         try:
             self._config: AllocatorConfig = config_from_parameters(values)
         except ValueError as exc:
-            raise ConfigurationError(str(exc)) from None
+            reasons = str(exc).replace('invalid configuration: ', '', 1)
+            raise ConfigurationError('invalid configuration: '
+                                     + '; '.join(refused + [reasons])) from None
+        if refused:
+            raise ConfigurationError('invalid configuration: ' + '; '.join(refused))
         self._step = self._config.allocation_step()
         self._pending: Optional[AllocatorConfig] = None
         self._state = StepState()
@@ -172,27 +184,44 @@ class AllocatorNode(Node):
             durability=QoSDurabilityPolicy.VOLATILE)
         tach_qos = QoSProfile(history=qos.history, depth=qos.depth,
                               reliability=qos.reliability, durability=qos.durability)
-        events = None
+        # rclpy gives every publisher and subscription default QoS-event handlers, each one
+        # more waitable that the executor re-arms on every wake-up (a measurable share of the
+        # per-message cost): the node keeps only the events it acts on.
+        quiet_sub = SubscriptionEventCallbacks(use_default_callbacks=False)
+        quiet_pub = PublisherEventCallbacks(use_default_callbacks=False)
+        tach_events = SubscriptionEventCallbacks(
+            incompatible_qos=self._on_tach_incompatible, use_default_callbacks=False)
         if cfg.values['qos.tach_deadline']:
             tach_qos.deadline = Duration(seconds=cfg.tach_timeout)
-            events = SubscriptionEventCallbacks(deadline=self._on_tach_deadline)
-        self.pub_torque = self.create_publisher(Float64MultiArray, 'wheel_torque_commands', qos)
-        self.pub_speed = self.create_publisher(Float64MultiArray, 'wheel_speed_commands', qos)
-        self.pub_status = self.create_publisher(Float64MultiArray, 'allocation_status', qos)
-        self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.create_subscription(Vector3Stamped, 'torque_command', self._on_torque, qos)
-        self.create_subscription(Vector3Stamped, 'momentum_command', self._on_momentum, qos)
-        self.create_subscription(Vector3Stamped, 'torque_feedforward', self._on_feedforward,
-                                 qos)
-        self.create_subscription(JointState, 'wheel_speeds', self._on_joint_state, tach_qos,
-                                 event_callbacks=events)
-        self.create_subscription(Float64MultiArray, 'wheel_speeds_array', self._on_speed_array,
-                                 tach_qos, event_callbacks=events)
-        self.create_subscription(UInt8MultiArray, 'wheel_enabled', self._on_wheel_enabled, qos)
-        self._control_timer = self.create_timer(1.0 / cfg.control_rate_hz, self._on_control)
+            tach_events = SubscriptionEventCallbacks(
+                deadline=self._on_tach_deadline, incompatible_qos=self._on_tach_incompatible,
+                use_default_callbacks=False)
+
+        def pub(msg_type, topic, profile):
+            return self.create_publisher(msg_type, topic, profile, event_callbacks=quiet_pub)
+
+        def sub(msg_type, topic, callback, profile=qos, events=quiet_sub):
+            return self.create_subscription(msg_type, topic, callback, profile,
+                                            event_callbacks=events)
+
+        self.pub_torque = pub(Float64MultiArray, 'wheel_torque_commands', qos)
+        self.pub_speed = pub(Float64MultiArray, 'wheel_speed_commands', qos)
+        self.pub_status = pub(Float64MultiArray, 'allocation_status', qos)
+        self.pub_diag = pub(DiagnosticArray, '/diagnostics', 10)
+        sub(Vector3Stamped, 'torque_command', self._on_torque)
+        sub(Vector3Stamped, 'momentum_command', self._on_momentum)
+        sub(Vector3Stamped, 'torque_feedforward', self._on_feedforward)
+        sub(JointState, 'wheel_speeds', self._on_joint_state, tach_qos, tach_events)
+        sub(Float64MultiArray, 'wheel_speeds_array', self._on_speed_array, tach_qos,
+            tach_events)
+        sub(UInt8MultiArray, 'wheel_enabled', self._on_wheel_enabled)
+        # runs only in momentum mode (started by the first momentum command)
+        self._control_timer = self.create_timer(1.0 / cfg.control_rate_hz, self._on_control,
+                                                autostart=False)
         self._diag_timer = self.create_timer(1.0 / cfg.values['diagnostics_rate_hz'],
                                              self._publish_diagnostics)
-        self._status_layout = self._layout()
+        self._torque_msg = Float64MultiArray()
+        self._status_msg = Float64MultiArray(layout=self._layout())
         self.get_logger().info(
             f'{cfg.n} wheels ({len(cfg.active_indices)} enabled, rank {cfg.active_rank}), '
             f'law {cfg.law}, config {cfg.config_id}')
@@ -231,7 +260,8 @@ class AllocatorNode(Node):
         self._step = cfg.allocation_step()
         if abs(self._control_timer.timer_period_ns * 1e-9 - 1.0 / cfg.control_rate_hz) > 1e-12:
             self._control_timer.timer_period_ns = int(1e9 / cfg.control_rate_hz)
-            self._control_timer.reset()
+            if self._momentum_cmd is not None:
+                self._control_timer.reset()
         if changed:
             self._state = StepState()
             self.get_logger().info(
@@ -279,18 +309,25 @@ class AllocatorNode(Node):
         torque_B = self._vector('torque_command', msg)
         if torque_B is None:
             return
-        self._momentum_cmd = None
-        ff = self._feedforward_now()
-        self._run(StepInputs(torque_B=torque_B + ff, **self._tach_inputs()))
+        if self._momentum_cmd is not None:
+            self._momentum_cmd = None
+            self._control_timer.cancel()
+        now = self.get_clock().now()
+        if self._feedforward_time is not None:
+            torque_B = torque_B + self._feedforward_at(now)
+        self._run(StepInputs(torque_B=torque_B, **self._tach_inputs(now)))
 
     def _on_momentum(self, msg: Vector3Stamped) -> None:
         H = self._vector('momentum_command', msg)
         if H is not None:
+            if self._momentum_cmd is None:
+                self._control_timer.reset()
             self._momentum_cmd = H
 
     def _on_control(self) -> None:
         if self._momentum_cmd is not None:
-            self._run(StepInputs(momentum_B=self._momentum_cmd, **self._tach_inputs(),
+            self._run(StepInputs(momentum_B=self._momentum_cmd,
+                                 **self._tach_inputs(self.get_clock().now()),
                                  dt=1.0 / self._config.control_rate_hz))
 
     def _on_feedforward(self, msg: Vector3Stamped) -> None:
@@ -299,10 +336,8 @@ class AllocatorNode(Node):
             self._feedforward = v
             self._feedforward_time = self.get_clock().now()
 
-    def _feedforward_now(self) -> np.ndarray:
-        if self._feedforward_time is None:
-            return self._feedforward
-        age = (self.get_clock().now() - self._feedforward_time).nanoseconds * 1e-9
+    def _feedforward_at(self, now) -> np.ndarray:
+        age = (now.nanoseconds - self._feedforward_time.nanoseconds) * 1e-9
         return self._feedforward if age <= self._config.values['feedforward_timeout'] else (
             np.zeros(3))
 
@@ -342,18 +377,25 @@ class AllocatorNode(Node):
         self._speeds_stamp = now
         self._deadline_missed = False
 
+    def _on_tach_incompatible(self, info) -> None:
+        self.get_logger().error(
+            'a wheel-speed publisher has incompatible QoS (with qos.tach_deadline, it must '
+            'offer a deadline no longer than tach_timeout): its messages are not received',
+            throttle_duration_sec=5.0)
+
     def _on_tach_deadline(self, info) -> None:
         self._deadline_missed = True
         self.get_logger().warn('wheel speeds missed their QoS deadline: null-space feedback '
                                'off', throttle_duration_sec=1.0)
         self._publish_diagnostics(force=True)
 
-    def _tach_inputs(self) -> Dict[str, Any]:
+    def _tach_inputs(self, now) -> Dict[str, Any]:
+        """Wheel speeds and their age at ``now`` (rclpy Time), as StepInputs fields."""
         if self._speeds is None:
             return {}
-        age = (self.get_clock().now() - self._speeds_stamp).nanoseconds * 1e-9
+        age = (now.nanoseconds - self._speeds_stamp.nanoseconds) * 1e-9
         if self._deadline_missed:
-            age = max(age, math.inf)
+            age = math.inf
         return {'wheel_speeds': self._speeds, 'tach_age': max(age, 0.0)}
 
     def _on_wheel_enabled(self, msg: UInt8MultiArray) -> None:
@@ -376,14 +418,14 @@ class AllocatorNode(Node):
         if not np.isfinite(u).all():               # never publish a non-finite number
             self._reject('nonfinite_output', f'allocation gave {u.tolist()}')
             return
-        if report.torque_utilization > 1.0 + 1e-9:
-            self.faults['out_of_envelope'] += 1
-        self.pub_torque.publish(Float64MultiArray(data=u.tolist()))
+        self._torque_msg.data = u.tolist()         # the answer first; bookkeeping after
+        self.pub_torque.publish(self._torque_msg)
         if report.speed_commands is not None:
             self.pub_speed.publish(Float64MultiArray(data=report.speed_commands.tolist()))
-        self.pub_status.publish(Float64MultiArray(
-            layout=self._status_layout,
-            data=status_values(report, self._tach_inputs().get('tach_age', math.inf))))
+        if report.torque_utilization > 1.0 + 1e-9:
+            self.faults['out_of_envelope'] += 1
+        self._status_msg.data = status_values(report, inputs.tach_age)
+        self.pub_status.publish(self._status_msg)
         self._last_report = report
         level, _ = status_level(report, self._config, self.faults_since_diag())
         if level != self._level_published:
@@ -407,7 +449,7 @@ class AllocatorNode(Node):
             message = f'rejected input ({self._last_fault}); ' + message
         st = DiagnosticStatus(level=_LEVEL[level], name='rw_allocator: allocation',
                               message=message, hardware_id=cfg.config_id)
-        tach = self._tach_inputs()
+        tach = self._tach_inputs(self.get_clock().now())
         kv = {
             'config_id': cfg.config_id,
             'law': cfg.law,
@@ -458,7 +500,11 @@ def main(args=None) -> int:
     :param args: command-line arguments for rclpy (``--ros-args ...``)
     :return: exit status (2 for an invalid configuration)
     """
-    rclpy.init(args=args)
+    try:
+        rclpy.init(args=args)
+    except _rclpy.RCLError as exc:                 # e.g. a missing or unparsable params file
+        print(f'{NODE_NAME}: error: {exc}', file=sys.stderr)
+        return 2
     node = None
     try:
         node = AllocatorNode()

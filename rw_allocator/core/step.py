@@ -109,9 +109,13 @@ class StepState:
     momentum_command: Optional[np.ndarray] = None   #: last wheel momentum command [N m s]
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class StepReport:
-    """Everything one tick did and could not do (all per-wheel arrays in configured order)."""
+    """
+    Everything one tick did and could not do (all per-wheel arrays in configured order).
+
+    Treat as read-only (a plain slotted dataclass: it is built on every tick).
+    """
 
     wheel_torques: np.ndarray             #: motor torque commands u [N m], (n,)
     momentum_commands: Optional[np.ndarray]   #: wheel momentum commands [N m s] (momentum mode)
@@ -170,6 +174,37 @@ class _Subset:
         self.null[idx] = ns
         self.null_projector = self.null @ self.null.T       # (n, n)
         self.spread = _spread_vector(ns)
+        self.all_usable = bool(usable.all())
+        # the L-inf feed-forward of a rank-3 array of parallelogram facets, unpacked: one
+        # argmax over [w; -w] and one W*_ij (limits folded in) per tick
+        self.fast = None
+        direct = getattr(self.torque, '_direct', None)
+        if law == 'linf' and direct is not None:
+            self.fast = (self.torque.level._w2, direct, self.torque.level.w.shape[0],
+                         self.torque._pairs)
+
+    def feedforward(self, c: np.ndarray) -> Tuple[np.ndarray, float, Tuple[int, int]]:
+        """
+        Distribute ``c = W u`` over the usable wheels, scaled back along c outside the envelope.
+
+        :param c: W-space torque [N m], (3,)
+        :return: (usable wheels' torques, utilization of c, active facet pair as global
+            wheel indices or (-1, -1))
+        """
+        if self.fast is not None:
+            w2, direct, n_f, pairs = self.fast
+            f2 = int(w2.dot(c).argmax())
+            t = float(w2[f2].dot(c))
+            vals = direct[f2].dot(c)
+            if t > 1.0:
+                vals = vals / t
+            i, j = pairs[f2] if f2 < n_f else pairs[f2 - n_f][::-1]
+        else:
+            res = self.torque.allocate(c, saturate=True)
+            vals, t = res.values, res.utilization
+            i, j = res.facet_pair
+        pair = (int(self.idx[i]), int(self.idx[j])) if i >= 0 else (-1, -1)
+        return vals, t, pair
 
 
 class AllocationStep:
@@ -282,8 +317,9 @@ class AllocationStep:
         u = np.zeros(n)
         if sub.sub is None:
             return u, None, np.zeros(n), 0.0, (True, 0.0)
-        ff = sub.torque.allocate(-torque_B, saturate=True)
-        u[sub.idx] = ff.values
+        vals, util, pair = sub.feedforward(-torque_B)
+        ff = (util, pair)
+        u[sub.idx] = vals
         u_ns = np.zeros(n)
         scale = 0.0
         target_info = (True, 0.0)
@@ -292,9 +328,13 @@ class AllocationStep:
             u_ns = self.settings.null_gain * (sub.null_projector @ (target - h_meas))
             if self.settings.zero_band_mode == 'cross' and self.settings.zero_speed_band > 0:
                 u_ns = self._cross_boost(u_ns, speeds, target, sub, u)
-            scale = _headroom_scale(u, u_ns, self.array.tau_max)
-            u = u + scale * u_ns
-            u_ns = scale * u_ns
+            total = u + u_ns
+            if (np.abs(total) <= self.array.tau_max).all():
+                scale, u = 1.0, total
+            else:
+                scale = _headroom_scale(u, u_ns, self.array.tau_max)
+                u = u + scale * u_ns
+                u_ns = scale * u_ns
         return u, ff, u_ns, scale, target_info
 
     def momentum_target(self, h_meas: np.ndarray, sub: Optional[_Subset] = None,
@@ -323,7 +363,7 @@ class AllocationStep:
         base = np.zeros(n)
         base[sub.idx] = h_linf
         if not need:
-            return np.where(sub.usable, base, h_meas), (True, 0.0)
+            return (base if sub.all_usable else np.where(sub.usable, base, h_meas)), (True, 0.0)
         ref = speeds if speeds is not None else h_meas / self.inertia
         cand, ok = self._separate(base, sub, ref)
         k_used = 0.0
@@ -492,11 +532,7 @@ class AllocationStep:
         facet = (-1, -1)
         util_t = 0.0
         if ff is not None:
-            util_t = ff.utilization
-            pair = ff.pair_table[ff.facet]
-            if pair[0] >= 0:
-                i, j = (pair[1], pair[0]) if ff.facet_side < 0 else (pair[0], pair[1])
-                facet = (int(sub.idx[i]), int(sub.idx[j]))
+            util_t, facet = ff
         return StepReport(
             wheel_torques=u, momentum_commands=h_cmd,
             speed_commands=None if h_cmd is None else h_cmd / self.inertia,
