@@ -85,7 +85,7 @@ def build_parser() -> argparse.ArgumentParser:
     """
     Build the argument parser of ``rw-allocator``.
 
-    :return: the parser, with the subcommands ``envelope`` and ``allocate``
+    :return: the parser, with the subcommands ``envelope``, ``allocate`` and ``simulate``
     """
     parser = _Parser(
         prog=PROG,
@@ -134,6 +134,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help='scale a vector outside the envelope back to it along its own '
                           'direction and report the rest as unallocated')
     alo.add_argument('--json', action='store_true', help='print one JSON document instead')
+    from rw_allocator.sim_cli import add_simulate_parser
+    add_simulate_parser(sub)
     return parser
 
 
@@ -466,7 +468,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         args = parser.parse_args(argv)
         if args.command == 'envelope':
             return _cmd_envelope(args)
-        return _cmd_allocate(args)
+        if args.command == 'allocate':
+            return _cmd_allocate(args)
+        return args.func(args)
     except UsageError as exc:
         print(f'{PROG}: error: {exc}', file=sys.stderr)
         return EXIT_USAGE
