@@ -136,6 +136,8 @@ def build_parser() -> argparse.ArgumentParser:
     alo.add_argument('--json', action='store_true', help='print one JSON document instead')
     from rw_allocator.sim_cli import add_simulate_parser
     add_simulate_parser(sub)
+    from rw_allocator.bag_cli import add_bag_parsers
+    add_bag_parsers(sub)                        # replay, play, record
     return parser
 
 

@@ -136,13 +136,11 @@ class AllocatorNode(Node):
         self._specs: Dict[str, ParamSpec] = {p.name: p for p in PARAMETERS}
         refused = []                               # file values rclpy's descriptors refuse
         for spec in PARAMETERS:
-            default = list(spec.default) if spec.is_array else spec.default
             try:
-                self.declare_parameter(spec.name, default, descriptor(spec))
+                self._declare(spec)
             except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
                 refused.append(f'{spec.name}: {exc}')
-                self.declare_parameter(spec.name, default, descriptor(spec),
-                                       ignore_override=True)
+                self._declare(spec, ignore_override=True)
         values = self._values()
         try:
             self._config: AllocatorConfig = config_from_parameters(values)
@@ -158,11 +156,6 @@ class AllocatorNode(Node):
         self.add_pre_set_parameters_callback(self._pre_set)
         self.add_on_set_parameters_callback(self._on_set)
         self.add_post_set_parameters_callback(self._post_set)
-        normalized = [_as_double(self.get_parameter(p.name), p) for p in PARAMETERS]
-        ints = [p for p, spec in zip(normalized, PARAMETERS)
-                if spec.element_type == 'double' and p.type_ != self.get_parameter(p.name).type_]
-        if ints:
-            self.set_parameters(ints)              # store file integers as doubles
 
         self.faults = dict.fromkeys(INPUT_FAULTS, 0)
         self._speeds: Optional[np.ndarray] = None
@@ -222,6 +215,12 @@ class AllocatorNode(Node):
                                              self._publish_diagnostics)
         self._torque_msg = Float64MultiArray()
         self._status_msg = Float64MultiArray(layout=self._layout())
+        # store file integers as doubles; the hooks need everything above (post-set: timers)
+        normalized = [_as_double(self.get_parameter(p.name), p) for p in PARAMETERS]
+        ints = [p for p, spec in zip(normalized, PARAMETERS)
+                if spec.element_type == 'double' and p.type_ != self.get_parameter(p.name).type_]
+        if ints:
+            self.set_parameters(ints)              # store file integers as doubles
         self.get_logger().info(
             f'{cfg.n} wheels ({len(cfg.active_indices)} enabled, rank {cfg.active_rank}), '
             f'law {cfg.law}, config {cfg.config_id}')
@@ -229,6 +228,19 @@ class AllocatorNode(Node):
             self.get_logger().warn(w)
 
     # ------------------------------------------------------------------ parameters
+    def _declare(self, spec: ParamSpec, ignore_override: bool = False) -> None:
+        """Declare one parameter of the table; an empty array default keeps its type."""
+        d = descriptor(spec)
+        if spec.is_array and not spec.default and not d.dynamic_typing:
+            # rclpy types an empty list as a byte array: declare the type, then the value
+            ptype = Parameter.Type(d.type)
+            p = self.declare_parameter(spec.name, ptype, d, ignore_override)
+            if p.type_ == Parameter.Type.NOT_SET:
+                self.set_parameters([Parameter(spec.name, ptype, [])])
+            return
+        default = list(spec.default) if spec.is_array else spec.default
+        self.declare_parameter(spec.name, default, d, ignore_override)
+
     def _values(self) -> Dict[str, Any]:
         return {p.name: self.get_parameter(p.name).value for p in PARAMETERS}
 
@@ -256,6 +268,8 @@ class AllocatorNode(Node):
         if cfg is None:
             return
         changed = cfg.config_id != self._config.config_id
+        if cfg.wheel_names != self._config.wheel_names:
+            self._speeds = None                    # measured for wheels no longer configured
         self._config = cfg
         self._step = cfg.allocation_step()
         if abs(self._control_timer.timer_period_ns * 1e-9 - 1.0 / cfg.control_rate_hz) > 1e-12:

@@ -307,10 +307,6 @@ def test_separation_scenario_cruise():
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason='known weakness of core/step.py: when H returns to 0 '
-                   'the separation target with the measured signs is infeasible, the wheels '
-                   'go to the L-inf distribution (0) and sit in the zero band for about 70 s '
-                   'until a tie-break jump, and P-only feedback leaves a friction offset')
 def test_separation_scenario_rest_out_of_band():
     res = run('slew90_separation')
     done = res.t > res.summary()['slew_time_s']
@@ -322,7 +318,7 @@ def test_separation_scenario_rest_out_of_band():
 @pytest.mark.parametrize('law, gain, capacity', [
     ('linf', 0.5, 'linf'),   # L-inf torque, L-inf momentum feedback: saturates at C_linf
     ('l2', 0.0, 'l2'),       # pure L2 (no feedback): saturates at the L2 capacity
-    ('l2', 0.5, 'linf'),     # L2 torque with the step's L-inf momentum feedback: C_linf
+    ('l2', 0.5, 'l2'),       # L2 torque with L2 momentum feedback (the law's own target)
 ])
 def test_momentum_buildup_time_to_saturation(law, gain, capacity):
     sc = get_scenario('momentum_buildup', law=law, null_gain=gain, duration=320.0)

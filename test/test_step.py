@@ -386,10 +386,6 @@ def test_separation_target_keeps_total_and_separates(speeds, sep, band):
     assert np.all(np.abs(target) <= H_MAX * (1 + 1e-12))
 
 
-@pytest.mark.xfail(strict=True, reason='known weakness of core/step.py: the separation keeps '
-                   'the measured wheel order, and 3 null-space dimensions realize few of the '
-                   '720 orders; 1e-3 rad/s of tachometer noise on wheels at rest makes it '
-                   'infeasible in most draws (exact ties work through the spread vector)')
 def test_separation_target_with_tach_noise_at_rest():
     arr, step = six(min_speed_separation=10.0)
     rng = np.random.default_rng(5)
@@ -399,10 +395,6 @@ def test_separation_target_with_tach_noise_at_rest():
         assert ok
 
 
-@pytest.mark.xfail(strict=True, reason='known weakness of core/step.py: with the measured '
-                   'signs infeasible (H near 0, five wheels slightly negative) the target '
-                   'falls back to the plain L-inf distribution inside the zero band instead '
-                   'of trying another sign pattern')
 def test_separation_target_near_rest_leaves_the_band():
     arr, step = six(min_speed_separation=10.0, zero_speed_band=15.0)
     speeds = np.array([-2.05, -2.11, -1.99, -0.83, 2.02, -1.64])   # from the slew scenario
@@ -410,9 +402,6 @@ def test_separation_target_near_rest_leaves_the_band():
     assert np.min(np.abs(target / J)) >= 15.0 * (1 - 1e-9)
 
 
-@pytest.mark.xfail(strict=True, reason="known weakness of core/step.py: zero_band_mode 'cross' "
-                   'drives a wheel inside the band with full authority toward a target that '
-                   'is itself inside the band, a +-tau_max limit cycle')
 def test_cross_mode_settles_when_target_in_band():
     arr, step = six(zero_speed_band=15.0, zero_band_mode='cross')
     N = arr.null_space()

@@ -327,6 +327,10 @@ PARAMETERS: Tuple[ParamSpec, ...] = (
               'How null-space motion treats null_space.zero_speed_band: avoid (shift the '
               'momentum targets out of the band) or cross (drive a wheel through it quickly).',
               choices=('avoid', 'cross')),
+    ParamSpec('momentum_limit_margin', 'double', 0.001, '',
+              'A wheel within this fraction of its momentum limit counts as at the limit: it is '
+              'not driven further out, and the torque that would need it is reported '
+              'unallocated.', min=0.0, max=0.5),
     ParamSpec('momentum_torque', 'string', 'derivative', '',
               'Wheel torques in momentum mode (a commanded total wheel momentum): derivative '
               '(the rate of the L-inf momentum commands, paper Sec. VI) or none (momentum and '
@@ -467,6 +471,7 @@ class AllocatorConfig:
             min_speed_separation=self.null_space_min_speed_separation,
             zero_speed_band=self.null_space_zero_speed_band,
             zero_band_mode=self.null_space_zero_band_mode, tach_timeout=self.tach_timeout,
+            momentum_limit_margin=self.values['momentum_limit_margin'],
             momentum_torque=self.momentum_torque)
 
     def allocation_step(self) -> AllocationStep:

@@ -56,7 +56,8 @@ def nnls(A: np.ndarray, b: np.ndarray, max_iter: Optional[int] = None) -> np.nda
             if np.all(z[cols] > 0.0):
                 break
             neg = cols[z[cols] <= 0.0]
-            alpha = np.min(x[neg] / (x[neg] - z[neg]))
+            gap = x[neg] - z[neg]
+            alpha = float(np.min(x[neg][gap > 0] / gap[gap > 0])) if np.any(gap > 0) else 0.0
             x = x + alpha * (z - x)
             passive &= ~(x <= tol)
             x[~passive] = 0.0

@@ -48,6 +48,9 @@ from rw_allocator.core.wheel_array import WheelArray
 SAT_NONE, SAT_TORQUE, SAT_MOMENTUM, SAT_DISABLED = 0, 1, 2, 3
 SATURATION_NAMES = ('none', 'torque_limit', 'momentum_limit', 'disabled')
 
+#: Margin of the separation targets beyond min_speed_separation and zero_speed_band.
+TARGET_MARGIN = 0.05
+
 #: Blend factors tried, smallest first, when the null-space shift cannot separate the speeds.
 BLEND_STEPS = tuple(np.round(np.linspace(0.05, 1.0, 20), 2))
 
@@ -66,6 +69,8 @@ class StepSettings:
     min_speed_separation: float = 0.0      #: keep any two wheel speeds this far apart [rad/s]
     zero_speed_band: float = 0.0           #: keep |speed| above this [rad/s]
     zero_band_mode: str = 'avoid'          #: 'avoid' (shift targets) or 'cross' (drive through)
+    #: a wheel within this fraction of h_max counts as at its momentum limit
+    momentum_limit_margin: float = 1e-3
     tach_timeout: float = 0.5              #: tachometer data older than this is stale [s]
     momentum_torque: str = 'derivative'    #: momentum mode torque: 'derivative' or 'none'
 
@@ -75,6 +80,7 @@ class StepSettings:
         if self.law not in ('linf', 'l2', 'blend'):
             reasons.append(f"law must be 'linf', 'l2' or 'blend', got {self.law!r}")
         for name, lo, hi in (('blend_k', 0.0, 1.0), ('null_gain', 0.0, math.inf),
+                             ('momentum_limit_margin', 0.0, 0.5),
                              ('min_speed_separation', 0.0, math.inf),
                              ('zero_speed_band', 0.0, math.inf),
                              ('tach_timeout', 0.0, math.inf)):
@@ -168,6 +174,8 @@ class _Subset:
         self.torque_linf = allocator(self.sub, 'linf', 'torque')
         self.momentum = allocator(self.sub, 'linf', 'momentum')
         self.momentum_l2 = allocator(self.sub, 'l2', 'momentum')
+        #: the law's own momentum distribution, the target of the feedback (Eq. 15, 21, 46)
+        self.momentum_law = allocator(self.sub, law, 'momentum', blend_k)
         self.lost_axes = self.torque.lost_axes
         ns = self.sub.null_space()
         self.null = np.zeros((n, ns.shape[1]))
@@ -235,7 +243,7 @@ class AllocationStep:
         self.settings = settings
         self._enabled_idx = np.nonzero(en)[0]
         self._tau_sat = array.tau_max * (1.0 - SATURATION_TOL)
-        self._h_sat = array.h_max * (1.0 - SATURATION_TOL)
+        self._h_sat = array.h_max * (1.0 - max(settings.momentum_limit_margin, SATURATION_TOL))
         self._subsets: Dict[FrozenSet[int], _Subset] = {}
         self.base = self._subset(frozenset())
         self.lost_axes = self.base.lost_axes
@@ -340,11 +348,13 @@ class AllocationStep:
     def momentum_target(self, h_meas: np.ndarray, sub: Optional[_Subset] = None,
                         speeds: Optional[np.ndarray] = None) -> Tuple[np.ndarray, Tuple]:
         """
-        Wheel momentum the feedback drives toward: L-inf of the wheels' own total momentum.
+        Wheel momentum the feedback drives toward: the law's distribution of their own total.
 
-        The L-inf distribution of ``H = W h_meas`` (usable wheels) is shifted in null(W) to keep
-        the speeds ``min_speed_separation`` apart and out of ``zero_speed_band`` (never past
-        h_max); where that fails, the smallest blend factor k of Eq. 46 that works is used.
+        The distribution of ``H = W h_meas`` over the usable wheels by the configured law (L-inf
+        Eq. 15, L2 Eq. 21 or the blend Eq. 46, so that a torque law and its momentum target
+        agree) is shifted in null(W) to keep the speeds ``min_speed_separation`` apart and out
+        of ``zero_speed_band`` (never past h_max); where no shift works, the smallest blend
+        factor k of Eq. 46 that is separated by itself is used.
 
         :param h_meas: measured wheel momenta [N m s], (n,)
         :param sub: usable-wheel products (default: the enabled wheels)
@@ -357,7 +367,7 @@ class AllocationStep:
         if sub.sub is None:
             return target, (True, 0.0)
         H = sub.sub.W @ h_meas[sub.idx]
-        h_linf = sub.momentum.values(H)
+        h_linf = sub.momentum_law.values(H)
         need = self.settings.min_speed_separation > 0 or (
             self.settings.zero_speed_band > 0 and self.settings.zero_band_mode == 'avoid')
         base = np.zeros(n)
@@ -384,42 +394,58 @@ class AllocationStep:
         """
         Smallest null-space shift of h0 that separates the speeds (Sec. V).
 
-        The wheels keep the order and signs of the measured speeds (ties and speeds near zero
-        are broken by the subset's spread vector, so the shift is continuous in time); with
-        those fixed, "any two speeds at least ``min_speed_separation`` apart", "every
-        ``|speed| >= zero_speed_band``" and "``|h| <= h_max``" are half-spaces in the
-        null-space coordinates ``a``; the minimum-norm ``a`` is a least-distance problem,
-        solved exactly by one small NNLS (Lawson-Hanson).
+        With the order and signs of the wheel speeds fixed, "any two speeds at least
+        ``min_speed_separation`` apart", "every ``|speed| >= zero_speed_band``" and
+        "``|h| <= h_max``" are half-spaces in the null-space coordinates ``a``, and the
+        minimum-norm ``a`` is a least-distance problem, solved exactly by one small NNLS
+        (Lawson-Hanson). The order and signs tried, first feasible wins: those of the measured
+        speeds (continuity: no wheel has to overtake another), those of the unshifted target,
+        and those of the subset's spread vector (always realizable in the null space, the
+        resting pattern when the wheels are near rest and nearly equal).
 
         :return: (shifted momenta (n,), whether every constraint is met)
         """
-        st = self.settings
         if sub.null.shape[1] == 0:
             return h0, False
         idx = sub.idx
         J = self.inertia[idx]
+        st = self.settings
+        scale = max(1.0, st.min_speed_separation, st.zero_speed_band)
+        tie = sub.spread / J * 1e-6 * scale
+        keys = (ref[idx] + tie, h0[idx] / J + tie, sub.spread / J * scale + 1e-9 * ref[idx])
+        for key in keys:
+            h, ok = self._separate_ordered(h0, sub, key)
+            if ok:
+                return h, True
+        return h0, False
+
+    def _separate_ordered(self, h0: np.ndarray, sub: _Subset, key: np.ndarray):
+        """Solve the separation problem for the order and signs of ``key`` (usable wheels)."""
+        st = self.settings
+        idx = sub.idx
+        J = self.inertia[idx]
         N = sub.null[idx] / J[:, None]                        # d(speed)/da, (p, m)
         w0 = h0[idx] / J
-        tie = sub.spread / J * 1e-6 * max(1.0, st.min_speed_separation, st.zero_speed_band)
-        key = ref[idx] + tie
         order = np.argsort(key, kind='stable')
         rows = []
         rhs = []
+        # aim a little beyond the limits, so that a proportional loop that settles short of
+        # its target (friction) still keeps them
+        sep = st.min_speed_separation * (1.0 + TARGET_MARGIN)
+        band = st.zero_speed_band * (1.0 + TARGET_MARGIN)
         if st.min_speed_separation > 0 and idx.size > 1:
             lo, hi = order[:-1], order[1:]
             rows.append(N[hi] - N[lo])
-            rhs.append(st.min_speed_separation - (w0[hi] - w0[lo]))
+            rhs.append(sep - (w0[hi] - w0[lo]))
         if st.zero_speed_band > 0 and st.zero_band_mode == 'avoid':
             sgn = np.where(key >= 0, 1.0, -1.0)
             rows.append(sgn[:, None] * N)
-            rhs.append(st.zero_speed_band - sgn * w0)
+            rhs.append(band - sgn * w0)
         hmax = self.array.h_max[idx]
         Nh = sub.null[idx]
         rows += [-Nh, Nh]
         rhs += [h0[idx] - hmax, -hmax - h0[idx]]
-        C = np.vstack(rows)
-        r = np.concatenate(rhs)
-        a, ok = least_distance(C, r)
+        a, ok = least_distance(np.vstack(rows), np.concatenate(rhs))
         h = h0.copy()
         if ok:
             h[idx] = h0[idx] + sub.null[idx] @ a
@@ -439,17 +465,23 @@ class AllocationStep:
         return True
 
     def _cross_boost(self, u_ns, speeds, target, sub, u_ff):
-        """Drive wheels inside the zero band through zero with full null-space authority."""
+        """
+        Drive wheels through the zero band with full null-space authority.
+
+        Only a wheel that is inside the band and whose target lies outside it is pushed, toward
+        its target's side of zero; a target inside the band gets the plain feedback (no limit
+        cycle around a target that is itself in the band).
+        """
         band = self.settings.zero_speed_band
-        inside = sub.idx[np.abs(speeds[sub.idx]) < band]
-        if inside.size == 0:
+        idx = sub.idx
+        w_t = target[idx] / self.inertia[idx]
+        push = idx[(np.abs(speeds[idx]) < band) & (np.abs(w_t) >= band)]
+        if push.size == 0:
             return u_ns
         boost = np.zeros(self.n)
-        for k in inside:
-            direction = np.sign(target[k] - self.inertia[k] * speeds[k]) or 1.0
-            boost[k] = direction * self.array.tau_max[k]
+        boost[push] = np.sign(target[push]) * self.array.tau_max[push]
         dn = sub.null_projector @ boost
-        peak = np.max(np.abs(dn) / self.array.tau_max)
+        peak = float((np.abs(dn) / self.array.tau_max).max())
         return u_ns + dn / peak if peak > 0 else u_ns
 
     def _outward_at_limit(self, u, h_meas, sub: _Subset) -> FrozenSet[int]:
