@@ -21,7 +21,7 @@ BENCHES := $(sort $(wildcard bench/*.py))
 
 help:
 	@echo 'make venv   create/refresh .venv (runtime + dev requirements, editable install)'
-	@echo 'make run    envelope report of the default six-wheel array'
+	@echo 'make run    closed-loop ROS 2 demo (sim_node + allocator_node), then the envelope report'
 	@echo 'make test   all tests, linters included'
 	@echo 'make lint   linter tests only (pytest -m linter)'
 	@echo 'make bench  run every bench/*.py'
@@ -39,7 +39,10 @@ $(STAMP): requirements.txt requirements-dev.txt setup.py setup.cfg package.xml
 	$(PIP) install --use-pep517 -e .
 	touch $@
 
+# The main job: the closed-loop ROS 2 demo (sim_node + allocator_node on loopback, recorded
+# to out/demo/bag), then the envelope report of the same array.
 run: $(STAMP)
+	$(BIN)/rw-allocator demo --out out/demo
 	$(BIN)/rw-allocator envelope config/six_wheel.yaml
 
 test: $(STAMP)

@@ -41,6 +41,7 @@ setup(
         'console_scripts': [
             'rw-allocator = rw_allocator.cli:main',
             'allocator_node = rw_allocator.node:main',
+            'sim_node = rw_allocator.sim_node:main',
         ],
     },
 )

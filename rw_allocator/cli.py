@@ -134,8 +134,10 @@ def build_parser() -> argparse.ArgumentParser:
                      help='scale a vector outside the envelope back to it along its own '
                           'direction and report the rest as unallocated')
     alo.add_argument('--json', action='store_true', help='print one JSON document instead')
+    from rw_allocator.demo import add_demo_parser
     from rw_allocator.sim_cli import add_simulate_parser
     add_simulate_parser(sub)
+    add_demo_parser(sub)
     from rw_allocator.bag_cli import add_bag_parsers
     add_bag_parsers(sub)                        # replay, play, record
     return parser

@@ -56,7 +56,7 @@ from rclpy.qos import (QoSDurabilityPolicy, QoSHistoryPolicy, QoSProfile,
 import rclpy.time
 from rw_allocator.core.params import (AllocatorConfig, config_from_parameters, PARAMETERS,
                                       ParamSpec)
-from rw_allocator.core.status import INPUT_FAULTS, STATUS_FIELDS, status_level, status_values
+from rw_allocator.core.status import INPUT_FAULTS, status_fields, status_level, status_values
 from rw_allocator.core.step import StepInputError, StepInputs, StepState
 from sensor_msgs.msg import JointState
 from std_msgs.msg import (Float64MultiArray, MultiArrayDimension, MultiArrayLayout,
@@ -201,12 +201,14 @@ class AllocatorNode(Node):
         self.pub_speed = pub(Float64MultiArray, 'wheel_speed_commands', qos)
         self.pub_status = pub(Float64MultiArray, 'allocation_status', qos)
         self.pub_diag = pub(DiagnosticArray, '/diagnostics', 10)
-        sub(Vector3Stamped, 'torque_command', self._on_torque)
-        sub(Vector3Stamped, 'momentum_command', self._on_momentum)
-        sub(Vector3Stamped, 'torque_feedforward', self._on_feedforward)
+        # wheel speeds first: the executor serves ready subscriptions in creation order, so a
+        # tach reading and a command that arrive together are taken tach first
         sub(JointState, 'wheel_speeds', self._on_joint_state, tach_qos, tach_events)
         sub(Float64MultiArray, 'wheel_speeds_array', self._on_speed_array, tach_qos,
             tach_events)
+        sub(Vector3Stamped, 'torque_feedforward', self._on_feedforward)
+        sub(Vector3Stamped, 'torque_command', self._on_torque)
+        sub(Vector3Stamped, 'momentum_command', self._on_momentum)
         sub(UInt8MultiArray, 'wheel_enabled', self._on_wheel_enabled)
         # runs only in momentum mode (started by the first momentum command)
         self._control_timer = self.create_timer(1.0 / cfg.control_rate_hz, self._on_control,
@@ -272,6 +274,7 @@ class AllocatorNode(Node):
             self._speeds = None                    # measured for wheels no longer configured
         self._config = cfg
         self._step = cfg.allocation_step()
+        self._status_msg.layout = self._layout()
         if abs(self._control_timer.timer_period_ns * 1e-9 - 1.0 / cfg.control_rate_hz) > 1e-12:
             self._control_timer.timer_period_ns = int(1e9 / cfg.control_rate_hz)
             if self._momentum_cmd is not None:
@@ -450,9 +453,9 @@ class AllocatorNode(Node):
         return self._last_fault is not None
 
     def _layout(self) -> MultiArrayLayout:
+        fields = status_fields(self._config.wheel_names)
         return MultiArrayLayout(dim=[MultiArrayDimension(
-            label=','.join(STATUS_FIELDS), size=len(STATUS_FIELDS),
-            stride=len(STATUS_FIELDS))], data_offset=0)
+            label=','.join(fields), size=len(fields), stride=len(fields))], data_offset=0)
 
     # ------------------------------------------------------------------ diagnostics
     def _publish_diagnostics(self, force: bool = False) -> None:

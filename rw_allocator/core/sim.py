@@ -81,7 +81,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 import math
-from typing import Any, Dict, List, Optional, Sequence, Tuple
+from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -705,7 +705,10 @@ def simulate(plant: Plant, settings: StepSettings = StepSettings(), *, duration:
              wheel_speeds0: Optional[Sequence[float]] = None, control: str = 'attitude',
              gains: SlewGains = SlewGains(), disturbance_B: Optional[Sequence[float]] = None,
              failures: Sequence[WheelFailure] = (), enabled: Optional[Sequence[bool]] = None,
-             tach_delay: float = 0.0, name: str = '') -> SimResult:
+             tach_delay: float = 0.0, name: str = '',
+             step_factory: Optional[Callable[[np.ndarray], Any]] = None,
+             on_tick: Optional[Callable[[float, np.ndarray, np.ndarray, np.ndarray], None]] = None
+             ) -> SimResult:
     """
     Run the closed loop: tachometers, slew law, allocation step, dynamics.
 
@@ -730,6 +733,12 @@ def simulate(plant: Plant, settings: StepSettings = StepSettings(), *, duration:
     :param tach_delay: age of the tachometer data handed to the step [s] (the reading is
         the one ``round(tach_delay / dt)`` ticks old)
     :param name: label of the run
+    :param step_factory: ``step_factory(enabled_mask)`` returns the allocation step to use
+        (anything with :meth:`AllocationStep.step`'s signature), called at the start and at
+        each failure detection; default: a local :class:`AllocationStep`. The ROS simulator
+        passes one that asks the running ``allocator_node`` over DDS.
+    :param on_tick: called as ``on_tick(t, q, omega_B, wheel_speeds)`` at every tick before
+        the allocation step (the ROS simulator publishes its clock and state there)
     :return: the time series
     """
     if control not in CONTROL_MODES:
@@ -762,7 +771,10 @@ def simulate(plant: Plant, settings: StepSettings = StepSettings(), *, duration:
     law, blend_k = settings.law, settings.blend_k
 
     def build(mask):
-        stp = AllocationStep(array, J, mask, settings)
+        if step_factory is not None:
+            stp = step_factory(mask.copy())
+        else:
+            stp = AllocationStep(array, J, mask, settings)
         ctl = None
         if control == 'attitude':
             usable = array.subset(np.nonzero(mask)[0], allow_rank_deficient=True)
@@ -825,6 +837,8 @@ def simulate(plant: Plant, settings: StepSettings = StepSettings(), *, duration:
         else:
             torque_B, omega_ref = None, np.zeros(3)
             e = attitude_error(q, target_q)
+        if on_tick is not None:
+            on_tick(t, q, w, tach)
         u, state, rep = step.step(StepInputs(torque_B=torque_B, wheel_speeds=tach,
                                              tach_age=delay_ticks * dt, dt=dt), state)
         for note in rep.notes:

@@ -21,7 +21,7 @@ Kept in the core (no ROS) so that the live node and the offline replay say the s
 from __future__ import annotations
 
 import math
-from typing import List, Optional, Tuple
+from typing import List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -31,8 +31,10 @@ from rw_allocator.core.step import SAT_MOMENTUM, SAT_TORQUE, StepReport
 INPUT_FAULTS = ('nonfinite', 'joint_names', 'wrong_length', 'future_stamp', 'stamp_backwards',
                 'invalid_enable', 'invalid_input', 'nonfinite_output', 'out_of_envelope')
 
-#: Meaning of each value of the ``allocation_status`` array, in order (its layout label).
-#: Quantities that do not apply (no tach data, nothing moving outward) are -1.
+#: Meaning of the first values of the ``allocation_status`` array, in order; then come one
+#: ``null_space_torque.<wheel>`` [N m] and one ``saturation.<wheel>`` (SAT_* code) per wheel
+#: (:func:`status_fields`). Quantities that do not apply (no tach data, nothing moving
+#: outward) are -1.
 STATUS_FIELDS = (
     'torque_utilization', 'torque_margin', 'momentum_utilization', 'momentum_margin',
     'facet_i', 'facet_j', 'unallocated_x', 'unallocated_y', 'unallocated_z',
@@ -49,13 +51,24 @@ def _finite(x: float) -> float:
     return float(x) if math.isfinite(x) else -1.0
 
 
+def status_fields(wheel_names: Sequence[str]) -> Tuple[str, ...]:
+    """
+    Name every value of the ``allocation_status`` array of a configuration.
+
+    :param wheel_names: configured wheel names, in order
+    :return: :data:`STATUS_FIELDS` and the per-wheel fields
+    """
+    return (STATUS_FIELDS + tuple(f'null_space_torque.{w}' for w in wheel_names)
+            + tuple(f'saturation.{w}' for w in wheel_names))
+
+
 def status_values(report: StepReport, tach_age: float) -> List[float]:
     """
     Flatten a step report into the ``allocation_status`` values (all finite).
 
     :param report: the step's report
     :param tach_age: age of the wheel speeds used [s] (inf when none)
-    :return: one float per :data:`STATUS_FIELDS` entry
+    :return: one float per :func:`status_fields` entry
     """
     sat = int(np.count_nonzero((report.saturation == SAT_TORQUE)
                                | (report.saturation == SAT_MOMENTUM)))
@@ -70,7 +83,52 @@ def status_values(report: StepReport, tach_age: float) -> List[float]:
         1.0 if report.separation_ok else 0.0, _finite(report.time_to_saturation),
         _finite(tach_age), 1.0 if report.tach_fresh else 0.0, float(sat),
         MODES[report.mode],
-    ]
+    ] + report.null_space_torque.tolist() + report.saturation.astype(float).tolist()
+
+
+def report_from_status(values: Sequence[float], wheel_torques: Sequence[float],
+                       torque_B: Sequence[float]) -> StepReport:
+    """
+    Rebuild the numeric part of a step report from an ``allocation_status`` array.
+
+    What a remote caller of the node (the ROS simulator, a bag reader) needs to treat the
+    node's answer like a local :meth:`AllocationStep.step`; the notes are not carried.
+
+    :param values: the status values (:func:`status_fields` order)
+    :param wheel_torques: the matching ``wheel_torque_commands`` [N m]
+    :param torque_B: the torque command that was sent [N m]
+    :return: the report (-1 fields mapped back to inf where they mean "none")
+    """
+    v = list(values)
+    n = len(wheel_torques)
+    base = len(STATUS_FIELDS)
+    if len(v) != base + 2 * n:
+        raise ValueError(f'allocation_status has {len(v)} values, expected {base + 2 * n} '
+                         f'for {n} wheels')
+    f = dict(zip(STATUS_FIELDS, v[:base]))
+
+    def inf_if_none(x):
+        return math.inf if x == -1.0 else x
+
+    u = np.asarray(wheel_torques, dtype=float)
+    torque = np.asarray(torque_B, dtype=float)
+    unalloc = np.array([f['unallocated_x'], f['unallocated_y'], f['unallocated_z']])
+    mode = {code: name for name, code in MODES.items()}[f['mode']]
+    return StepReport(
+        wheel_torques=u, momentum_commands=None, speed_commands=None, torque_B=torque,
+        achieved_torque_B=torque - unalloc, unallocated_torque_B=unalloc,
+        torque_utilization=f['torque_utilization'],
+        momentum_utilization=(math.nan if f['momentum_utilization'] == -1.0
+                              else f['momentum_utilization']),
+        active_facet=(int(f['facet_i']), int(f['facet_j'])),
+        saturation=np.asarray(v[base + n:], dtype=float).astype(int),
+        null_space_torque=np.asarray(v[base:base + n], dtype=float),
+        null_space_scale=f['null_space_scale'],
+        min_speed_separation=inf_if_none(f['min_speed_separation']),
+        wheels_in_zero_band=tuple(range(int(f['wheels_in_zero_band']))),
+        separation_ok=bool(f['separation_ok']), blend_k_used=0.0,
+        time_to_saturation=inf_if_none(f['time_to_saturation']),
+        tach_fresh=bool(f['tach_fresh']), lost_axes=np.zeros((0, 3)), mode=mode)
 
 
 def status_level(report: Optional[StepReport], config, rejected: bool) -> Tuple[str, str]:
