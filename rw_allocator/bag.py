@@ -54,7 +54,7 @@ from rosbags.interfaces import QosTime
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.typesys import get_typestore, Stores
 from rw_allocator.core.params import AllocatorConfig, config_from_parameters
-from rw_allocator.core.status import INPUT_FAULTS, STATUS_FIELDS, status_level, status_values
+from rw_allocator.core.status import INPUT_FAULTS, status_fields, status_level, status_values
 from rw_allocator.core.step import StepInputError, StepInputs, StepReport, StepState
 
 #: The message types of ROS 2 Kilted (what the rclpy wheels of the venv are).
@@ -395,6 +395,25 @@ def iter_messages(reader: Reader, connections=()) -> Iterator[Tuple[Any, int, by
                            f'at {t} ns after {last} ns); convert the bag into one file first')
         last = t
         yield conn, t, bytes(raw)
+
+
+#: The node creates its subscriptions in this order, and its executor serves ready ones in
+#: creation order: messages that share a log time are handled in this order (a recorder
+#: running on sim time logs a whole tick at one time).
+NODE_ORDER = {'wheel_speeds': 0, 'wheel_speeds_array': 1, 'torque_feedforward': 2,
+              'torque_command': 3, 'momentum_command': 4, 'wheel_enabled': 5}
+
+
+def _node_order(messages: Iterator[Tuple[Any, int, bytes]], roles: Dict[int, str]
+                ) -> Iterator[Tuple[Any, int, bytes]]:
+    """Reorder the messages of each log time as the node would take them (stable)."""
+    group: List[Tuple[Any, int, bytes]] = []
+    for item in messages:
+        if group and item[1] != group[0][1]:
+            yield from sorted(group, key=lambda m: NODE_ORDER.get(roles.get(m[0].id), -1))
+            group = []
+        group.append(item)
+    yield from sorted(group, key=lambda m: NODE_ORDER.get(roles.get(m[0].id), -1))
 
 
 # ---------------------------------------------------------------------- writing
@@ -890,6 +909,8 @@ class OfflineAllocator:
             self._reject(now, 'invalid_enable', str(exc))
             return self._flush()
         changed = cfg.config_id != self.config.config_id
+        if cfg.wheel_names != self.config.wheel_names:
+            self._speeds = None
         self.config = cfg
         self._step = cfg.allocation_step()
         if changed:
@@ -915,7 +936,8 @@ class OfflineAllocator:
         if report.torque_utilization > 1.0 + 1e-9:
             self.faults['out_of_envelope'] += 1
         s = np.array(status_values(report, inputs.tach_age), dtype=float)
-        self._out.append(Output('allocation_status', now, float64_array(s, STATUS_FIELDS), s))
+        self._out.append(Output('allocation_status', now,
+                                float64_array(s, status_fields(self.config.wheel_names)), s))
         self._last_report = report
         level, _ = status_level(report, self.config, self._last_fault is not None)
         if level != self._level_published:
@@ -1008,19 +1030,24 @@ def _match(rec_t: np.ndarray, new_t: np.ndarray) -> Tuple[List[Tuple[int, int]],
 
 def compare_outputs(recorded: Dict[str, List[Tuple[int, np.ndarray]]],
                     replayed: Dict[str, Tuple[np.ndarray, np.ndarray]],
-                    names: Sequence[str], topic_prefix: str, start_ns: int) -> List[CompareRow]:
+                    names: Sequence[str], topic_prefix: str, start_ns: int,
+                    recorded_labels: Optional[Dict[str, Sequence[str]]] = None
+                    ) -> List[CompareRow]:
     """
     Compare replayed outputs with the ones recorded in the input bag, per topic.
 
     Messages pair up by order when both have as many, else each recorded message pairs with
     the latest replayed one at or before its log time (a recorder logs a command after the
-    node received its input).
+    node received its input). ``allocation_status`` values pair up by their layout label, so
+    a recording of a node version with other status fields compares on the common ones;
+    ``tach_age`` is left out (it depends on the live clock).
 
     :param recorded: {relative topic: [(log time [ns], values)]} from the input bag
     :param replayed: {relative topic: (log times, values)} from the replay
     :param names: wheel names (elements of the wheel topics)
     :param topic_prefix: namespace prefix of the topics (for the row names)
     :param start_ns: bag start [ns] (times are reported from it)
+    :param recorded_labels: {relative topic: field names} of the recorded messages' layout
     :return: one row per compared topic
     """
     rows = []
@@ -1028,28 +1055,39 @@ def compare_outputs(recorded: Dict[str, List[Tuple[int, np.ndarray]]],
         rec_t, rec_v = _stack(recorded.get(topic, []))
         new_t, new_v = replayed.get(topic, (np.zeros(0, dtype=np.int64), np.zeros((0, 0))))
         pairs, method = _match(rec_t, new_t)
-        labels = list(STATUS_FIELDS) if topic == 'allocation_status' else list(names)
+        labels = list(status_fields(names) if topic == 'allocation_status' else names)
         unit = {'wheel_torque_commands': 'N m', 'wheel_speed_commands': 'rad/s'}.get(topic, '')
-        skipped = ('tach_age',) if topic == 'allocation_status' else ()
+        skipped: List[str] = []
         best, at, where = math.nan, math.nan, ''
         if pairs:
             i_idx = np.array([p[0] for p in pairs])
             j_idx = np.array([p[1] for p in pairs])
             a, b = rec_v[i_idx], new_v[j_idx]
+            rec_labels = list((recorded_labels or {}).get(topic) or ())
+            if topic == 'allocation_status' and len(rec_labels) == a.shape[1]:
+                common = [f for f in labels if f in rec_labels and f != 'tach_age']
+                skipped = ['tach_age']
+                only = len(set(labels) ^ set(rec_labels))
+                if only:
+                    skipped.append(f'{only} field(s) not in both')
+                a = a[:, [rec_labels.index(f) for f in common]]
+                b = b[:, [labels.index(f) for f in common]]
+                labels = common
             width = max(a.shape[1], b.shape[1])
             a = np.pad(a, ((0, 0), (0, width - a.shape[1])), constant_values=np.nan)
             b = np.pad(b, ((0, 0), (0, width - b.shape[1])), constant_values=np.nan)
             d = np.abs(a - b)
             d[np.isnan(a) & np.isnan(b)] = 0.0
             d[np.isnan(d)] = np.inf             # a missing element is a difference
-            for s in skipped:
-                d[:, labels.index(s)] = 0.0
+            if topic == 'allocation_status' and 'tach_age' in labels:
+                d[:, labels.index('tach_age')] = 0.0
+                skipped = ['tach_age']
             k, e = np.unravel_index(int(np.argmax(d)), d.shape)
             best = float(d[k, e])
             at = (int(rec_t[i_idx[k]]) - start_ns) * 1e-9
             where = labels[e] if e < len(labels) else f'[{e}]'
         rows.append(CompareRow(topic_prefix + '/' + topic, int(rec_t.size), int(new_t.size),
-                               len(pairs), best, at, where, method, unit, skipped))
+                               len(pairs), best, at, where, method, unit, tuple(skipped)))
     return rows
 
 
@@ -1066,17 +1104,20 @@ def format_compare(rows: Sequence[CompareRow], input_path: Path) -> str:
              f'  {"topic":<{width}}  {"recorded":>8}  {"replayed":>8}  {"matched":>7}  '
              f'{"max |diff|":>10}  {"at [s]":>9}  where']
     for r in rows:
+        if not (r.recorded or r.replayed):
+            continue
         if r.matched:
             diff = f'{r.max_abs_diff:10.3e}'
-            at = f'{r.at_s:9.3f}'
-            where = f'{r.where}' + (f' [{r.unit}]' if r.unit else '')
+            exact = r.max_abs_diff == 0.0
+            at = f'{"-":>9}' if exact else f'{r.at_s:9.3f}'
+            where = 'identical' if exact else r.where + (f' [{r.unit}]' if r.unit else '')
             if r.method == 'time':
                 where += ', matched by time'
             if r.skipped:
                 where += f' ({", ".join(r.skipped)} not compared)'
         else:
-            diff, at, where = f'{"-":>10}', f'{"-":>9}', ('nothing recorded' if not r.recorded
-                                                          else 'nothing to match')
+            diff, at = f'{"-":>10}', f'{"-":>9}'
+            where = 'nothing recorded' if not r.recorded else 'nothing replayed'
         lines.append(f'  {r.topic:<{width}}  {r.recorded:>8}  {r.replayed:>8}  {r.matched:>7}  '
                      f'{diff}  {at}  {where}')
     return '\n'.join(lines)
@@ -1270,6 +1311,7 @@ def _replay_into(reader: Reader, writer: Optional[BagWriter], config: AllocatorC
                                  qos=[default_qos(10)] if topic == '/diagnostics' else qos)
     node = OfflineAllocator(config, result.start_ns)
     recorded: Dict[str, List[Tuple[int, np.ndarray]]] = {t: [] for t in COMPARED_TOPICS}
+    labels: Dict[str, List[str]] = {}
     replayed: Dict[str, List[Tuple[int, np.ndarray]]] = {t: [] for t in COMPARED_TOPICS}
     undecodable: Dict[str, int] = {}
     first_bad: Dict[str, str] = {}
@@ -1282,7 +1324,7 @@ def _replay_into(reader: Reader, writer: Optional[BagWriter], config: AllocatorC
                 writer.write_msg(_absolute(o.topic, ns), OUTPUT_TOPICS[o.topic], o.t_ns, o.msg)
 
     last_t = result.start_ns
-    for c, t, raw in iter_messages(reader):
+    for c, t, raw in _node_order(iter_messages(reader), roles):
         last_t = t
         emit(node.advance(t))
         if writer is not None and c.id in out_name and c.id in kept:
@@ -1303,6 +1345,8 @@ def _replay_into(reader: Reader, writer: Optional[BagWriter], config: AllocatorC
             emit(_HANDLERS[role](node, t, msg))
         elif c.msgtype == FLOAT64_ARRAY:
             recorded[rec].append((t, np.asarray(msg.data, dtype=float)))
+            if rec not in labels and msg.layout.dim and msg.layout.dim[0].label:
+                labels[rec] = msg.layout.dim[0].label.split(',')
     emit(node.advance(last_t))
     for topic, count in undecodable.items():
         warning(f'skipped {count} undecodable message(s) on {topic} (the node would never '
@@ -1319,11 +1363,12 @@ def _replay_into(reader: Reader, writer: Optional[BagWriter], config: AllocatorC
     for t in ('wheel_torque_commands', 'wheel_speed_commands', 'allocation_status'):
         times, vals = result.outputs[t]
         if vals.size == 0:
-            width = config.n if t != 'allocation_status' else len(STATUS_FIELDS)
+            names = node.config.wheel_names
+            width = len(status_fields(names)) if t == 'allocation_status' else len(names)
             result.outputs[t] = (times, np.zeros((0, width)))
     if compare:
         result.compare = compare_outputs(recorded, result.outputs, node.config.wheel_names, ns,
-                                         result.start_ns)
+                                         result.start_ns, labels)
 
 
 def _absolute(topic: str, ns: str) -> str:
@@ -1342,8 +1387,8 @@ def format_summary(result: ReplayResult) -> str:
         steps += f' and {result.momentum_steps} momentum-mode tick(s)'
     where = (f'into {result.output_path} ({result.storage})' if result.output_path is not None
              else '(no output bag)')
-    lines = [f'replayed {result.input_path}: allocated {steps} with law {result.law}, config '
-             f'{result.config_id}, namespace {result.namespace}, {where}']
+    lines = [f'replayed {result.input_path}: allocated {steps} with law {result.law}, wheel '
+             f'config {result.config_id}, namespace {result.namespace}, {where}']
     if result.counts:
         lines.append('  wrote ' + ', '.join(f'{t} {n}' for t, n in sorted(result.counts.items())))
     return '\n'.join(lines)

@@ -164,8 +164,15 @@ def add_bag_parsers(subparsers) -> None:
                       metavar='S',
                       help='wait up to S seconds until every publisher (/clock included) '
                            'has a matched subscription')
-    play.add_argument('--qos-depth', type=int, default=100, metavar='N',
-                      help='history depth of the publishers (default 100, reliable)')
+    play.add_argument('--lockstep', metavar='IN_TOPIC:REPLY_TOPIC',
+                      help='after each message on IN_TOPIC, wait for one message on '
+                           'REPLY_TOPIC before going on (e.g. torque_command:'
+                           'wheel_torque_commands): the node then takes every input in '
+                           'bag order even when it or this player falls behind')
+    play.add_argument('--lockstep-timeout', type=_positive, default=5.0, metavar='S',
+                      help='longest wait for one reply [s] (default 5)')
+    play.add_argument('--qos-depth', type=int, default=1000, metavar='N',
+                      help='history depth of the publishers (default 1000, reliable)')
     play.set_defaults(func=run_play)
 
     rec = subparsers.add_parser(
@@ -182,8 +189,8 @@ def add_bag_parsers(subparsers) -> None:
     rec.add_argument('--duration', type=_positive, default=None, metavar='S',
                      help='stop after S seconds (wall clock)')
     rec.add_argument('--use-sim-time', action='store_true',
-                     help='log times from /clock (messages before the first /clock are '
-                          'dropped and counted)')
+                     help='log times from /clock (messages that come before the first '
+                          '/clock are logged at its time)')
     rec.add_argument('--progress', action='store_true',
                      help='print the message counts whenever they change (at most 5 per s)')
     rec.set_defaults(func=run_record)
@@ -345,6 +352,14 @@ def _stop_ros(context, node) -> None:
 
 
 # ---------------------------------------------------------------------- play
+def _parse_lockstep(text: str):
+    from rw_allocator import bag
+    cmd, sep, reply = text.partition(':')
+    if not sep or not cmd.strip() or not reply.strip():
+        raise _Error(f'--lockstep takes IN_TOPIC:REPLY_TOPIC, got {text!r}')
+    return bag._norm_topic(cmd.strip()), bag._norm_topic(reply.strip())
+
+
 def run_play(args: argparse.Namespace) -> int:
     """
     Run ``rw-allocator play``.
@@ -356,8 +371,9 @@ def run_play(args: argparse.Namespace) -> int:
     if args.qos_depth < 1:
         return _error(f'--qos-depth must be >= 1, got {args.qos_depth}')
     try:
+        lockstep = _parse_lockstep(args.lockstep) if args.lockstep else None
         reader = bag.open_bag(args.input)
-    except bag.BagError as exc:
+    except (_Error, bag.BagError) as exc:
         return _error(str(exc))
     stop = _Stop()
     context = node = None
@@ -375,8 +391,10 @@ def run_play(args: argparse.Namespace) -> int:
         conns = [c for c in conns if bag._norm_topic(c.topic) in classes]
         if not conns:
             raise _Error(f'nothing to play in {args.input}')
+        if lockstep and lockstep[0] not in classes:
+            raise _Error(f'--lockstep: {lockstep[0]} is not among the played topics '
+                         f'({", ".join(sorted(classes))})')
         has_clock = '/clock' in classes
-        synth_clock = not args.no_clock and not has_clock
         if has_clock and not args.no_clock:
             _info('play', 'the bag has /clock: playing it as recorded')
         context, node = _start_ros('rw_allocator_play')
@@ -388,13 +406,11 @@ def run_play(args: argparse.Namespace) -> int:
                     classes[topic], topic,
                     _qos_to_rclpy(c.ext.offered_qos_profiles, args.qos_depth))
         clock_pub = None
-        if synth_clock:
+        if not args.no_clock and not has_clock:
             from rosgraph_msgs.msg import Clock
             clock_pub = node.create_publisher(Clock, '/clock', _qos_to_rclpy([], 10))
-        _play(reader, conns, pubs, clock_pub, args, stop)
-    except _Error as exc:
-        return _error(str(exc))
-    except bag.BagError as exc:
+        _Player(node, context, pubs, clock_pub, args, stop, lockstep).run(reader, conns)
+    except (_Error, bag.BagError) as exc:
         return _error(str(exc))
     finally:
         stop.restore()
@@ -418,75 +434,167 @@ def _select(reader, topics: Optional[List[str]]):
     return [c for c in conns if bag._norm_topic(c.topic) in wanted]
 
 
-def _play(reader, conns, pubs, clock_pub, args, stop: _Stop) -> None:
-    from rw_allocator import bag
-    from builtin_interfaces.msg import Time
-    from rclpy.duration import Duration
-    if clock_pub is not None:
-        from rosgraph_msgs.msg import Clock
+def _subscription_qos(node, topic: str, depth: int):
+    """Subscription QoS that matches every publisher of a topic (as ros2 bag record does)."""
+    from rclpy.qos import (QoSDurabilityPolicy, QoSHistoryPolicy, QoSProfile,
+                           QoSReliabilityPolicy)
+    infos = node.get_publishers_info_by_topic(topic)
+    best_effort = any(int(i.qos_profile.reliability) == int(QoSReliabilityPolicy.BEST_EFFORT)
+                      for i in infos)
+    transient = bool(infos) and all(
+        int(i.qos_profile.durability) == int(QoSDurabilityPolicy.TRANSIENT_LOCAL)
+        for i in infos)
+    qos = QoSProfile(
+        history=QoSHistoryPolicy.KEEP_LAST, depth=depth,
+        reliability=(QoSReliabilityPolicy.BEST_EFFORT if best_effort
+                     else QoSReliabilityPolicy.RELIABLE),
+        durability=(QoSDurabilityPolicy.TRANSIENT_LOCAL if transient
+                    else QoSDurabilityPolicy.VOLATILE))
+    return qos, infos
 
-    everything = list(pubs.values()) + ([clock_pub] if clock_pub is not None else [])
-    if args.wait_for_subscribers > 0:
-        deadline = time.monotonic() + args.wait_for_subscribers
-        while not stop.event.is_set():
-            lonely = [p.topic_name for p in everything if p.get_subscription_count() < 1]
-            if not lonely:
-                break
-            if time.monotonic() >= deadline:
-                _warn(f'no subscriber after {args.wait_for_subscribers:g} s on: '
-                      f'{", ".join(lonely)}; playing anyway')
-                break
-            stop.event.wait(0.02)
-    first = None
-    last_clock = [None]
 
-    def publish_clock(t_ns: int) -> None:
-        if clock_pub is None or (last_clock[0] is not None and t_ns <= last_clock[0]):
+class _Player:
+    """Publish a bag's messages on their (scaled) log times; optionally in lockstep."""
+
+    def __init__(self, node, context, pubs, clock_pub, args, stop: _Stop, lockstep):
+        self.node = node
+        self.pubs = pubs
+        self.clock_pub = clock_pub
+        self.args = args
+        self.stop = stop
+        self.lockstep = lockstep
+        self.replies = 0
+        self.missed = 0
+        self.reply_sub = None
+        self.executor = None
+        self.last_clock: Optional[int] = None
+        if lockstep:
+            from rclpy.executors import SingleThreadedExecutor
+            self.executor = SingleThreadedExecutor(context=context)
+            self.executor.add_node(node)
+
+    def _pause(self, seconds: float) -> None:
+        """Wait (spinning for lockstep replies), returning early on a stop signal."""
+        if self.executor is None:
+            self.stop.event.wait(max(seconds, 0.0))
             return
-        clock_pub.publish(Clock(clock=Time(sec=t_ns // 1_000_000_000,
-                                           nanosec=t_ns % 1_000_000_000)))
-        last_clock[0] = t_ns
-
-    period = 1.0 / args.clock_rate if args.clock_rate > 0 else None
-    count = 0
-    wall0 = None
-    for c, t, raw in bag.iter_messages(reader, conns):
-        if first is None:
-            first = t
-            _info('play', f'playing {len(pubs)} topic(s) from {args.input} at rate '
-                          f'{args.rate:g}' + (', publishing /clock' if clock_pub else ''))
-            end = time.monotonic() + args.delay
-            publish_clock(t)
-            while clock_pub is not None and period and not stop.event.is_set():
-                if time.monotonic() >= end:
-                    break
-                stop.event.wait(min(period, max(end - time.monotonic(), 0.0)))
-                clock_pub.publish(Clock(clock=Time(sec=t // 1_000_000_000,
-                                                   nanosec=t % 1_000_000_000)))
-            if clock_pub is None or not period:
-                stop.event.wait(args.delay)
-            wall0 = time.monotonic()
-        target = wall0 + (t - first) * 1e-9 / args.rate
-        while not stop.event.is_set():
-            remaining = target - time.monotonic()
-            if remaining <= 0:
+        end = time.monotonic() + seconds
+        while not self.stop.event.is_set():
+            left = end - time.monotonic()
+            if left <= 0:
                 break
-            if period is not None and clock_pub is not None:
-                stop.event.wait(min(remaining, period))
-                now_bag = first + int((time.monotonic() - wall0) * args.rate * 1e9)
-                publish_clock(min(now_bag, t))
-            else:
-                stop.event.wait(remaining)
-        if stop.event.is_set():
-            break
-        publish_clock(t)
-        pubs[bag._norm_topic(c.topic)].publish(raw)
-        count += 1
-    for p in everything:                        # let reliable readers get the last ones
-        p.wait_for_all_acked(Duration(seconds=2.0))
-    how = 'stopped by a signal after' if stop.event.is_set() else 'done:'
-    span = 0.0 if wall0 is None else time.monotonic() - wall0
-    _info('play', f'{how} {count} message(s) in {span:.2f} s')
+            self.executor.spin_once(timeout_sec=min(left, 0.01))
+
+    def _on_reply(self, data: bytes) -> None:
+        self.replies += 1
+
+    def _prepare(self) -> None:
+        """Wait for subscribers (--wait-for-subscribers) and the lockstep reply topic."""
+        args = self.args
+        start = time.monotonic()
+        limit = max(args.wait_for_subscribers, args.lockstep_timeout if self.lockstep else 0)
+        everything = list(self.pubs.values()) + (
+            [self.clock_pub] if self.clock_pub is not None else [])
+        while not self.stop.event.is_set():
+            waited = time.monotonic() - start
+            if self.lockstep and self.reply_sub is None:
+                graph = dict(self.node.get_topic_names_and_types())
+                types = graph.get(self.lockstep[1])
+                if types:
+                    qos, _ = _subscription_qos(self.node, self.lockstep[1], 1000)
+                    self.reply_sub = self.node.create_subscription(
+                        message_class(types[0]), self.lockstep[1], self._on_reply, qos,
+                        raw=True)
+            lonely = []
+            if waited < args.wait_for_subscribers:
+                lonely = [p.topic_name for p in everything if p.get_subscription_count() < 1]
+            unmatched = self.lockstep is not None and (
+                self.reply_sub is None or self.reply_sub.get_publisher_count() < 1)
+            if not lonely and not unmatched:
+                break
+            if waited >= limit:
+                if lonely:
+                    _warn(f'no subscriber after {args.wait_for_subscribers:g} s on: '
+                          f'{", ".join(lonely)}; playing anyway')
+                if unmatched:
+                    raise _Error(f'--lockstep: nobody publishes {self.lockstep[1]} '
+                                 f'(waited {limit:g} s)')
+                break
+            self._pause(0.02)
+
+    def _clock(self, t_ns: int, force: bool = False) -> None:
+        from builtin_interfaces.msg import Time
+        from rosgraph_msgs.msg import Clock
+        if self.clock_pub is None:
+            return
+        if not force and self.last_clock is not None and t_ns <= self.last_clock:
+            return
+        self.clock_pub.publish(Clock(clock=Time(sec=t_ns // 1_000_000_000,
+                                                nanosec=t_ns % 1_000_000_000)))
+        self.last_clock = t_ns
+
+    def _await_reply(self, before: int, t_ns: int, first_ns: int) -> None:
+        end = time.monotonic() + self.args.lockstep_timeout
+        while self.replies <= before and not self.stop.event.is_set():
+            left = end - time.monotonic()
+            if left <= 0:
+                self.missed += 1
+                if self.missed == 1:
+                    _warn(f'--lockstep: no {self.lockstep[1]} within '
+                          f'{self.args.lockstep_timeout:g} s of the {self.lockstep[0]} at '
+                          f'{(t_ns - first_ns) * 1e-9:.3f} s; going on')
+                return
+            self.executor.spin_once(timeout_sec=min(left, 0.01))
+
+    def run(self, reader, conns) -> None:
+        """Play the messages of ``conns`` in log-time order."""
+        from rw_allocator import bag
+        args = self.args
+        self._prepare()
+        period = 1.0 / args.clock_rate if args.clock_rate > 0 else None
+        first = wall0 = None
+        count = 0
+        for c, t, raw in bag.iter_messages(reader, conns):
+            if self.stop.event.is_set():
+                break
+            if first is None:
+                first = t
+                what = ', publishing /clock' if self.clock_pub else ''
+                if self.lockstep:
+                    what += f', in lockstep {self.lockstep[0]} -> {self.lockstep[1]}'
+                _info('play', f'playing {len(self.pubs)} topic(s) from {args.input} at rate '
+                              f'{args.rate:g}{what}')
+                self._clock(t)
+                end = time.monotonic() + args.delay
+                while not self.stop.event.is_set() and time.monotonic() < end:
+                    self._pause(min(period or args.delay, end - time.monotonic()))
+                    self._clock(t, force=True)      # a clock for late subscribers
+                wall0 = time.monotonic()
+            target = wall0 + (t - first) * 1e-9 / args.rate
+            while not self.stop.event.is_set():
+                left = target - time.monotonic()
+                if left <= 0:
+                    break
+                self._pause(min(left, period) if period else left)
+                if period:
+                    self._clock(min(first + int((time.monotonic() - wall0) * args.rate * 1e9),
+                                    t))
+            if self.stop.event.is_set():
+                break
+            self._clock(t)
+            topic = bag._norm_topic(c.topic)
+            before = self.replies
+            self.pubs[topic].publish(raw)
+            count += 1
+            if self.lockstep and topic == self.lockstep[0]:
+                self._await_reply(before, t, first)
+        if self.executor is not None:
+            self.executor.remove_node(self.node)
+            self.executor.shutdown(timeout_sec=1.0)
+        how = 'stopped by a signal after' if self.stop.event.is_set() else 'done:'
+        span = 0.0 if wall0 is None else time.monotonic() - wall0
+        note = f', {self.missed} without a reply' if self.missed else ''
+        _info('play', f'{how} {count} message(s) in {span:.2f} s{note}')
 
 
 # ---------------------------------------------------------------------- record
@@ -533,22 +641,24 @@ def run_record(args: argparse.Namespace) -> int:
         if t not in writer.counts:
             _warn(f'{t} was never published: not in the bag')
     if stats['before_clock']:
-        _warn(f'{stats["before_clock"]} message(s) arrived before the first /clock and were '
-              f'not recorded (--use-sim-time)')
+        _warn(f'{stats["before_clock"]} message(s) arrived before the first /clock: logged at '
+              f'the time of the first /clock (--use-sim-time)')
+    if stats['unclocked']:
+        _warn(f'{stats["unclocked"]} message(s) arrived but no /clock ever did: not recorded '
+              f'(--use-sim-time)')
     return 0
 
 
 def _record(node, context, writer: Any, topics: List[str], args,
             stop: _Stop) -> Dict[str, Any]:
-    from rw_allocator import bag
     from rclpy.executors import SingleThreadedExecutor
-    from rclpy.qos import (QoSDurabilityPolicy, QoSHistoryPolicy, QoSProfile,
-                           QoSReliabilityPolicy)
+    from rw_allocator import bag
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     subs: Dict[str, Any] = {}
     skipped: Dict[str, str] = {}
-    stats = {'before_clock': 0, '_subs': []}
+    stats = {'before_clock': 0, 'unclocked': 0, '_subs': []}
+    early: List[tuple] = []                     # (topic, type, bytes) before the first /clock
     start = time.monotonic()
     next_discovery = 0.0
     ready = False
@@ -558,15 +668,23 @@ def _record(node, context, writer: Any, topics: List[str], args,
     def callback(topic: str, msgtype: str):
         def on_message(data: bytes) -> None:
             t = node.get_clock().now().nanoseconds
-            if args.use_sim_time and t == 0:
-                stats['before_clock'] += 1
-                return
             try:
                 data = bag.normalize_cdr(data, msgtype)
             except bag.MessageError:
                 pass                            # keep rclpy's bytes as they came
+            if args.use_sim_time and t == 0:    # no /clock yet: log it at the first one
+                early.append((topic, msgtype, data))
+                return
+            flush(t)
             writer.write(topic, msgtype, t, data)
         return on_message
+
+    def flush(t: int) -> None:
+        if early:
+            stats['before_clock'] += len(early)
+            for topic, msgtype, data in early:
+                writer.write(topic, msgtype, t, data)
+            early.clear()
 
     try:
         while not stop.event.is_set():
@@ -595,18 +713,7 @@ def _record(node, context, writer: Any, topics: List[str], args,
                         skipped[topic] = msgtype
                         _warn(f'not recording {topic}: {exc}')
                         continue
-                    infos = node.get_publishers_info_by_topic(topic)
-                    best_effort = any(int(i.qos_profile.reliability)
-                                      == int(QoSReliabilityPolicy.BEST_EFFORT) for i in infos)
-                    transient = bool(infos) and all(
-                        int(i.qos_profile.durability)
-                        == int(QoSDurabilityPolicy.TRANSIENT_LOCAL) for i in infos)
-                    qos = QoSProfile(
-                        history=QoSHistoryPolicy.KEEP_LAST, depth=1000,
-                        reliability=(QoSReliabilityPolicy.BEST_EFFORT if best_effort
-                                     else QoSReliabilityPolicy.RELIABLE),
-                        durability=(QoSDurabilityPolicy.TRANSIENT_LOCAL if transient
-                                    else QoSDurabilityPolicy.VOLATILE))
+                    qos, infos = _subscription_qos(node, topic, 1000)
                     offered = [_qos_from_rclpy(i.qos_profile) for i in infos[:1]]
                     writer.add_topic(topic, msgtype, qos=offered or [bag.default_qos()])
                     subs[topic] = node.create_subscription(
@@ -618,6 +725,8 @@ def _record(node, context, writer: Any, topics: List[str], args,
                 ready = True
                 _info('record', f'ready: recording {len(subs)} topic(s) into {args.output}')
             executor.spin_once(timeout_sec=0.02)
+            if early and node.get_clock().now().nanoseconds:
+                flush(node.get_clock().now().nanoseconds)
             if args.progress and shown != writer.counts and now - last_progress >= 0.2:
                 shown = dict(writer.counts)
                 last_progress = now
@@ -625,6 +734,7 @@ def _record(node, context, writer: Any, topics: List[str], args,
     finally:
         executor.remove_node(node)
         executor.shutdown(timeout_sec=1.0)
+    stats['unclocked'] = len(early)
     if args.progress:
         _info('record', 'recorded ' + ' '.join(f'{t}={n}' for t, n in writer.counts.items()))
     return stats

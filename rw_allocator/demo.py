@@ -111,20 +111,12 @@ def run_demo(out_dir: str, scenario: str = 'slew90_wheel6_fails',
             env=env, stdout=logs['allocator_node'], stderr=subprocess.STDOUT)
         wait_subs = 1
         if record:
+            # the recorder subscribes to each topic as soon as a publisher appears; sim_node
+            # waits for two subscribers (allocator and recorder) before its first tick
             procs['recorder'] = subprocess.Popen(
                 _exe('rw-allocator') + ['record', str(bag), '--storage', storage,
-                                        '--topics', *DEMO_TOPICS, '--ready-file',
-                                        str(out / 'recorder.ready')],
+                                        '--use-sim-time', '--topics', *DEMO_TOPICS],
                 env=env, stdout=logs['recorder'], stderr=subprocess.STDOUT)
-            ready = out / 'recorder.ready'
-            deadline = time.monotonic() + 30.0
-            while not ready.exists():
-                if procs['recorder'].poll() is not None or time.monotonic() > deadline:
-                    print(f'demo: error: the recorder did not start (see {out}/recorder.log)',
-                          file=sys.stderr)
-                    return 1
-                time.sleep(0.05)
-            ready.unlink()
             wait_subs = 2
         sim = subprocess.run(
             _exe('sim_node') + ['--ros-args', '-p', f'scenario:={scenario}',

@@ -35,6 +35,7 @@ Topics (all relative, so they remap):
 from __future__ import annotations
 
 import math
+import signal
 import sys
 from typing import Any, Dict, List, Optional
 
@@ -462,6 +463,9 @@ class AllocatorNode(Node):
         cfg = self._config
         report = self._last_report
         level, message = status_level(report, cfg, self._last_fault is not None)
+        if self._deadline_missed:                  # the watchdog speaks before the next step
+            note = 'wheel speeds missed their QoS deadline: null-space feedback off'
+            level, message = ('WARN', note) if level == 'OK' else (level, f'{message}; {note}')
         if self._last_fault is not None:
             message = f'rejected input ({self._last_fault}); ' + message
         st = DiagnosticStatus(level=_LEVEL[level], name='rw_allocator: allocation',
@@ -517,24 +521,37 @@ def main(args=None) -> int:
     :param args: command-line arguments for rclpy (``--ros-args ...``)
     :return: exit status (2 for an invalid configuration)
     """
+    # Ctrl-C: rclpy's handler (installed by init, chained to this one) shuts the context down
+    # and spin ends. Python's own handler would also raise KeyboardInterrupt wherever the
+    # main thread is, even inside rclpy's C++ taking a message (a RuntimeError then), so it
+    # does nothing while the node runs.
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: None)
     try:
-        rclpy.init(args=args)
-    except _rclpy.RCLError as exc:                 # e.g. a missing or unparsable params file
-        print(f'{NODE_NAME}: error: {exc}', file=sys.stderr)
-        return 2
-    node = None
-    try:
-        node = AllocatorNode()
-        rclpy.spin(node)
-    except ConfigurationError as exc:
-        print(f'{NODE_NAME}: error: {exc}', file=sys.stderr)
-        return 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        try:
+            rclpy.init(args=args)
+        except _rclpy.RCLError as exc:             # e.g. a missing or unparsable params file
+            print(f'{NODE_NAME}: error: {exc}', file=sys.stderr)
+            return 2
+        node = None
+        try:
+            node = AllocatorNode()
+            rclpy.spin(node)
+        except ConfigurationError as exc:
+            print(f'{NODE_NAME}: error: {exc}', file=sys.stderr)
+            return 2
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        except _rclpy.RCLError:
+            # the context was shut down by the signal handler's thread while the executor
+            # was building its wait set ("context is not valid")
+            if rclpy.ok():
+                raise
+        finally:
+            if node is not None:
+                node.destroy_node()
+            rclpy.try_shutdown()
     finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+        signal.signal(signal.SIGINT, previous)
     return 0
 
 

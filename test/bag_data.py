@@ -1,0 +1,140 @@
+# Copyright 2026 rw_allocator maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Input bags of the bag tests, from a short closed-loop simulator run (no ROS).
+
+The run is the ``null_space_settle`` scenario on the six-wheel configuration with a constant
+disturbance: the wheels start off their L-inf distribution, so the null-space tachometer
+feedback is active on every tick and the wheel commands depend on the recorded wheel speeds.
+Tick k (period ``dt`` = 1 / control_rate_hz = 20 ms) logs ``/wheel_speeds`` at
+``T0 + k dt`` and ``/torque_command`` at ``T0 + k dt + dt / 2``, each stamped with its log
+time, so the tach age of every command is ``dt / 2`` (10 ms, fresh) and a live node has
+10 ms of play time between the two topics (it takes a ready ``torque_command`` before a
+ready ``wheel_speeds``, so they must not pile up).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Optional, Sequence
+
+import numpy as np
+from rw_allocator import bag
+from rw_allocator.core.config import load_config
+from rw_allocator.core.params import AllocatorConfig
+from rw_allocator.core.step import StepInputs, StepState
+
+ROOT = Path(__file__).resolve().parents[1]
+SIX = ROOT / 'config' / 'six_wheel.yaml'
+
+#: Log time of the first tick [ns]: a plausible epoch time, far from 0.
+T0_NS = 1_700_000_000 * 1_000_000_000
+
+#: Constant disturbance of the run [N m] (the controller's torque command is not zero).
+DISTURBANCE_B = (0.05, -0.02, 0.03)
+
+
+@dataclass
+class Run:
+    """A closed-loop run's allocator inputs, and the wheel commands the loop used."""
+
+    config: AllocatorConfig
+    speeds_t_ns: np.ndarray        #: (N,) log times of the wheel speeds
+    wheel_speeds: np.ndarray       #: (N, n) [rad/s]
+    torque_t_ns: np.ndarray        #: (N,) log times of the torque commands
+    torque_B: np.ndarray           #: (N, 3) [N m]
+    u_loop: np.ndarray             #: (N, n) the simulator's wheel commands [N m]
+
+    @property
+    def names(self) -> Sequence[str]:
+        """Return the wheel names."""
+        return self.config.wheel_names
+
+    def write(self, path: Path, storage: str = 'mcap', stamped: bool = True) -> Path:
+        """
+        Write the inputs as a bag.
+
+        :param path: bag directory to create
+        :param storage: ``'mcap'`` or ``'sqlite3'``
+        :param stamped: header stamps = log times (else zero stamps)
+        :return: ``path``
+        """
+        return bag.write_inputs_bag(
+            path, self.names, speeds_t_ns=self.speeds_t_ns, wheel_speeds_rad_s=self.wheel_speeds,
+            torque_t_ns=self.torque_t_ns, torque_B=self.torque_B, storage=storage,
+            stamped=stamped)
+
+
+def closed_loop(duration_s: float = 3.0, params_file: Path = SIX) -> Run:
+    """
+    Simulate the closed loop and collect the allocator's inputs.
+
+    :param duration_s: simulated time [s]
+    :param params_file: the node configuration the simulator runs on
+    :return: the run
+    """
+    from rw_allocator.core.scenarios import apply_config, get_scenario
+    cfg = load_config(params_file)
+    sc = apply_config(get_scenario('null_space_settle', duration=duration_s,
+                                   disturbance_B=DISTURBANCE_B), cfg)
+    res = sc.run()
+    dt_ns = int(round(res.dt * 1e9))
+    t = T0_NS + np.arange(res.t.size, dtype=np.int64) * dt_ns
+    return Run(cfg, t, np.array(res.wheel_speeds), t + dt_ns // 2, np.array(res.torque_B_cmd),
+               np.array(res.u_cmd))
+
+
+def allocate(config: AllocatorConfig, run: Run, tach: bool = True,
+             tach_age: Optional[float] = None) -> np.ndarray:
+    """
+    Allocate the run's torque commands with the core's step directly (the reference).
+
+    :param config: the configuration
+    :param run: the run (its wheel speeds reach each command 10 ms old)
+    :param tach: hand the wheel speeds to the step
+    :param tach_age: tach age [s] (default: the run's, torque time - speeds time)
+    :return: (N, n) wheel torques [N m]
+    """
+    step = config.allocation_step()
+    state = StepState()
+    out = []
+    for k in range(run.torque_B.shape[0]):
+        age = (int(run.torque_t_ns[k]) - int(run.speeds_t_ns[k])) * 1e-9
+        kw = {'wheel_speeds': run.wheel_speeds[k],
+              'tach_age': age if tach_age is None else tach_age} if tach else {}
+        u, state, _ = step.step(StepInputs(torque_B=run.torque_B[k], **kw), state)
+        out.append(u)
+    return np.array(out)
+
+
+def read_topic(path: Path, topic: str) -> tuple:
+    """
+    Read one Float64MultiArray topic of a bag.
+
+    :param path: the bag
+    :param topic: e.g. ``'/wheel_torque_commands'``
+    :return: (log times [ns] (k,), values (k, m))
+    """
+    reader = bag.open_bag(path)
+    try:
+        conns = [c for c in reader.connections if c.topic == topic]
+        rows = [(t, np.asarray(bag.deserialize(raw, c.msgtype).data, dtype=float))
+                for c, t, raw in bag.iter_messages(reader, conns)] if conns else []
+    finally:
+        reader.close()
+    if not rows:
+        return np.zeros(0, dtype=np.int64), np.zeros((0, 0))
+    return np.array([r[0] for r in rows]), np.vstack([r[1] for r in rows])
