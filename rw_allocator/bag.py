@@ -64,6 +64,7 @@ VECTOR3_STAMPED = 'geometry_msgs/msg/Vector3Stamped'
 JOINT_STATE = 'sensor_msgs/msg/JointState'
 FLOAT64_ARRAY = 'std_msgs/msg/Float64MultiArray'
 UINT8_ARRAY = 'std_msgs/msg/UInt8MultiArray'
+PARAMETER_EVENT = 'rcl_interfaces/msg/ParameterEvent'
 DIAGNOSTIC_ARRAY = 'diagnostic_msgs/msg/DiagnosticArray'
 CLOCK = 'rosgraph_msgs/msg/Clock'
 
@@ -398,22 +399,63 @@ def iter_messages(reader: Reader, connections=()) -> Iterator[Tuple[Any, int, by
 
 
 #: The node creates its subscriptions in this order, and its executor serves ready ones in
-#: creation order: messages that share a log time are handled in this order (a recorder
-#: running on sim time logs a whole tick at one time).
-NODE_ORDER = {'wheel_speeds': 0, 'wheel_speeds_array': 1, 'torque_feedforward': 2,
-              'torque_command': 3, 'momentum_command': 4, 'wheel_enabled': 5}
+#: creation order: inputs stamped at the same time are handled in this order.
+NODE_ORDER = {'parameter_events': 9, 'wheel_speeds': 0, 'wheel_speeds_array': 1,
+              'torque_feedforward': 2, 'torque_command': 3, 'momentum_command': 4,
+              'wheel_enabled': 5}
+
+#: Inputs whose header stamp orders them (a recorder's log time says when the recorder got
+#: a message, which across topics need not be the order the sender meant).
+STAMPED_ROLES = ('wheel_speeds', 'torque_feedforward', 'torque_command', 'momentum_command',
+                 'parameter_events')
+
+#: How far a message's log time may lag its stamp and still be reordered [ns] (a recorder
+#: that falls behind a simulation running faster than real time logs late).
+REORDER_WINDOW_NS = 10_000_000_000
 
 
-def _node_order(messages: Iterator[Tuple[Any, int, bytes]], roles: Dict[int, str]
-                ) -> Iterator[Tuple[Any, int, bytes]]:
-    """Reorder the messages of each log time as the node would take them (stable)."""
-    group: List[Tuple[Any, int, bytes]] = []
+def _cdr_stamp(raw: bytes) -> int:
+    """Header stamp [ns] of a message whose first field is std_msgs/Header (0 if unreadable)."""
+    try:
+        sec, nsec = struct.unpack_from('<iI' if raw[1] else '>iI', raw, 4)
+    except (struct.error, IndexError):
+        return 0
+    return sec * 1_000_000_000 + nsec
+
+
+def _node_order(messages: Iterator[Tuple[Any, int, bytes]], roles: Dict[int, str],
+                tolerance_ns: int = 0) -> Iterator[Tuple[Any, int, bytes, int]]:
+    """
+    Hand the allocator its inputs in the order their senders meant.
+
+    A stamped input (see :data:`STAMPED_ROLES`) counts at its header stamp, anything else at
+    its log time; ties go in the node's subscription order (tach before command). So each
+    command meets the wheel speeds stamped at or before it even where the recorder logged the
+    speeds later (two topics, no order between them), and is handled at its stamp, as a
+    node that keeps up would. A stamp later than the log time plus ``tolerance_ns`` does not
+    count (the message is handled at its log time, where the node's future-stamp check sees
+    it). Yields (connection, log time, raw, handling time) through a reorder window of
+    :data:`REORDER_WINDOW_NS`.
+    """
+    import heapq
+    heap: List[Tuple[int, int, int, Tuple[Any, int, bytes]]] = []
+    seq = 0
     for item in messages:
-        if group and item[1] != group[0][1]:
-            yield from sorted(group, key=lambda m: NODE_ORDER.get(roles.get(m[0].id), -1))
-            group = []
-        group.append(item)
-    yield from sorted(group, key=lambda m: NODE_ORDER.get(roles.get(m[0].id), -1))
+        conn, t, raw = item
+        role = roles.get(conn.id)
+        eff = t
+        if role in STAMPED_ROLES:
+            stamp = _cdr_stamp(raw)
+            if 0 < stamp <= t + tolerance_ns and stamp > t - REORDER_WINDOW_NS:
+                eff = stamp
+        heapq.heappush(heap, (eff, NODE_ORDER.get(role, -2), seq, item))
+        seq += 1
+        while heap and heap[0][0] + REORDER_WINDOW_NS <= t:
+            eff, _, _, (conn, t_log, raw) = heapq.heappop(heap)
+            yield conn, t_log, raw, eff
+    while heap:
+        eff, _, _, (conn, t_log, raw) = heapq.heappop(heap)
+        yield conn, t_log, raw, eff
 
 
 # ---------------------------------------------------------------------- writing
@@ -697,6 +739,8 @@ class OfflineAllocator:
         self.config = config
         self._step = config.allocation_step()
         self._state = StepState()
+        #: fully qualified node name whose /parameter_events apply
+        self.node_name = '/allocator_node'
         self.faults: Dict[str, int] = dict.fromkeys(INPUT_FAULTS, 0)
         #: every rejected input: (time [ns], kind, text)
         self.rejections: List[Tuple[int, str, str]] = []
@@ -900,13 +944,41 @@ class OfflineAllocator:
             self._reject(now, 'wrong_length', f'wheel_enabled has {len(flags)} values, '
                                               f'expected {self.config.n}')
             return self._flush()
+        return self._set_parameters(now, {'enabled': [bool(f) for f in flags]},
+                                    'invalid_enable')
+
+    def on_parameter_event(self, now: int, msg: Any) -> List[Output]:
+        """
+        Apply a parameter change the node itself announced on ``/parameter_events``.
+
+        Only the events of this allocator (``self.node_name``) and of parameters of the table
+        count: an operator's ``enabled`` change through the parameter service, say. An event
+        is what the node accepted, so a change the replay's configuration rejects is counted
+        as ``invalid_input``.
+
+        :param now: receive time [ns]
+        :param msg: rcl_interfaces/msg/ParameterEvent
+        :return: what the node publishes
+        """
+        if msg.node != self.node_name:
+            return self._flush()
+        changes = {}
+        for p in list(msg.new_parameters) + list(msg.changed_parameters):
+            if p.name in self.config.values:
+                changes[p.name] = _parameter_value(p.value)
+        if not changes:
+            return self._flush()
+        return self._set_parameters(now, changes, 'invalid_input')
+
+    def _set_parameters(self, now: int, changes: Dict[str, Any], fault: str) -> List[Output]:
+        """Validate the candidate configuration as a whole and swap it in, as the node does."""
         values = dict(self.config.values)
-        values['enabled'] = [bool(f) for f in flags]
+        values.update(changes)
         try:
             cfg = config_from_parameters(values)
             cfg.allocation_step()
         except ValueError as exc:
-            self._reject(now, 'invalid_enable', str(exc))
+            self._reject(now, fault, str(exc))
             return self._flush()
         changed = cfg.config_id != self.config.config_id
         if cfg.wheel_names != self.config.wheel_names:
@@ -1130,6 +1202,7 @@ _HANDLERS: Dict[str, Callable[[OfflineAllocator, int, Any], List[Output]]] = {
     'wheel_speeds': OfflineAllocator.on_joint_state,
     'wheel_speeds_array': OfflineAllocator.on_speed_array,
     'wheel_enabled': OfflineAllocator.on_wheel_enabled,
+    'parameter_events': OfflineAllocator.on_parameter_event,
 }
 
 
@@ -1213,6 +1286,8 @@ def replay(input_path: os.PathLike, output_path: Optional[os.PathLike],
         for c in conns:
             topic = _norm_topic(c.topic)
             rel = _relative(topic, ns)
+            if topic == '/parameter_events' and c.msgtype == PARAMETER_EVENT:
+                roles[c.id] = 'parameter_events'      # the allocator's own changes
             if rel in INPUT_TOPICS:
                 if c.msgtype != INPUT_TOPICS[rel]:
                     raise BagError(f'{topic} has type {c.msgtype}, the allocator expects '
@@ -1255,6 +1330,19 @@ def replay(input_path: os.PathLike, output_path: Optional[os.PathLike],
     finally:
         reader.close()
     return result
+
+
+def _parameter_value(v: Any) -> Any:
+    """Python value of an rcl_interfaces/msg/ParameterValue (rosbags object)."""
+    field_of = {1: 'bool_value', 2: 'integer_value', 3: 'double_value', 4: 'string_value',
+                5: 'byte_array_value', 6: 'bool_array_value', 7: 'integer_array_value',
+                8: 'double_array_value', 9: 'string_array_value'}
+    name = field_of.get(int(v.type))
+    if name is None:
+        return None
+    value = getattr(v, name)
+    return value.tolist() if isinstance(value, np.ndarray) else (
+        list(value) if isinstance(value, (list, tuple)) else value)
 
 
 def _storage_of(reader: Reader, path: Path) -> str:
@@ -1310,6 +1398,7 @@ def _replay_into(reader: Reader, writer: Optional[BagWriter], config: AllocatorC
                 writer.add_topic(_absolute(topic, ns), msgtype,
                                  qos=[default_qos(10)] if topic == '/diagnostics' else qos)
     node = OfflineAllocator(config, result.start_ns)
+    node.node_name = (ns or '') + '/allocator_node'
     recorded: Dict[str, List[Tuple[int, np.ndarray]]] = {t: [] for t in COMPARED_TOPICS}
     labels: Dict[str, List[str]] = {}
     replayed: Dict[str, List[Tuple[int, np.ndarray]]] = {t: [] for t in COMPARED_TOPICS}
@@ -1324,16 +1413,19 @@ def _replay_into(reader: Reader, writer: Optional[BagWriter], config: AllocatorC
                 writer.write_msg(_absolute(o.topic, ns), OUTPUT_TOPICS[o.topic], o.t_ns, o.msg)
 
     last_t = result.start_ns
-    for c, t, raw in _node_order(iter_messages(reader), roles):
+    tolerance = int(config.values['stamp_tolerance'] * 1e9)
+    for c, t_log, raw, t in _node_order(iter_messages(reader), roles, tolerance):
+        t = max(t, last_t)                      # reordered: the node's clock never goes back
         last_t = t
         emit(node.advance(t))
         if writer is not None and c.id in out_name and c.id in kept:
-            writer.write(out_name[c.id], c.msgtype, t, raw)
+            writer.write(out_name[c.id], c.msgtype, t_log, raw)
         role = roles.get(c.id)
         rec = recorded_conns.get(c.id)
         if role is None and not (compare and rec in COMPARED_TOPICS):
             continue
-        msgtype = INPUT_TOPICS[role] if role else OUTPUT_TOPICS[rec]
+        msgtype = (PARAMETER_EVENT if role == 'parameter_events' else INPUT_TOPICS[role]) if role \
+            else OUTPUT_TOPICS[rec]
         try:
             msg = deserialize(raw, msgtype)
         except MessageError as exc:

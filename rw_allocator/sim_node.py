@@ -60,6 +60,9 @@ from std_msgs.msg import Float64MultiArray
 
 NODE_NAME = 'sim_node'
 
+#: Times a command is sent again when the node answered it with the previous tick's speeds.
+MAX_RESEND = 3
+
 
 class SimError(RuntimeError):
     """The simulator could not run (no allocator, no answer, bad parameter)."""
@@ -89,6 +92,9 @@ class SimNode(Node):
         self.declare_parameter('output_dir', '')
         self.declare_parameter('duration', 0.0)
         self.declare_parameter('wait_subscribers', 1)
+        # ROS reads a zero stamp as "unset" (the node takes it as "now"): simulation time t
+        # goes out as t + time_offset
+        self.declare_parameter('time_offset', 1.0)
         name = self.get_parameter('scenario').value
         if name not in list_scenarios():
             raise SimError(f'unknown scenario {name!r}; known: {", ".join(list_scenarios())}')
@@ -117,6 +123,12 @@ class SimNode(Node):
         self._t_ns = 0
         self._u_applied = np.zeros(len(self.names))
         self._wall0 = None
+        self._enabled = np.ones(len(self.names), dtype=bool)
+        self._speeds_sent: Optional[np.ndarray] = None
+        #: commands sent again because the node had not yet taken that tick's wheel speeds
+        self.resent = 0
+        self._fingerprints = {}
+        self._inertia = np.asarray(self.scenario.plant().wheel_inertia, dtype=float)
 
     # ------------------------------------------------------------------ DDS plumbing
     def _on_answer(self, msg: Float64MultiArray) -> None:
@@ -159,6 +171,7 @@ class SimNode(Node):
         result = future.result().results[0]
         if not result.successful:
             raise SimError(f'allocator refused enabled={list(mask)}: {result.reason}')
+        self._enabled = np.asarray(mask, dtype=bool)
         off = [self.names[k] for k in range(len(mask)) if not mask[k]]
         self.get_logger().info(f'allocator enabled set: wheels out {off or "none"}')
 
@@ -173,11 +186,18 @@ class SimNode(Node):
                              'wall clock')
             self._t_ns = self.get_clock().now().nanoseconds
         else:
-            self._t_ns = int(round(t * 1e9))
+            self._t_ns = int(round((t + self.get_parameter('time_offset').value) * 1e9))
             clock = Clock()
             clock.clock.sec = int(self._t_ns // 1_000_000_000)
             clock.clock.nanosec = int(self._t_ns % 1_000_000_000)
             self.pub_clock.publish(clock)
+        speeds = JointState()
+        _stamp(speeds.header, self._t_ns)
+        speeds.name = self.names
+        speeds.velocity = [float(v) for v in wheel_speeds]
+        speeds.effort = [float(v) for v in self._u_applied]
+        self.pub_speeds.publish(speeds)             # well ahead of this tick's command
+        self._speeds_sent = np.asarray(wheel_speeds, dtype=float)
         att = QuaternionStamped()
         _stamp(att.header, self._t_ns)
         att.header.frame_id = 'inertial'
@@ -204,26 +224,45 @@ class SimNode(Node):
         :param state: carried through unchanged (the node keeps its own)
         :return: (wheel torques [N m], state, report rebuilt from ``allocation_status``)
         """
-        speeds = JointState()
-        _stamp(speeds.header, self._t_ns)
-        speeds.name = self.names
-        speeds.velocity = [float(v) for v in inputs.wheel_speeds]
-        speeds.effort = [float(v) for v in self._u_applied]
-        self.pub_speeds.publish(speeds)
         torque_B = np.zeros(3) if inputs.torque_B is None else np.asarray(inputs.torque_B)
         cmd = Vector3Stamped()
         _stamp(cmd.header, self._t_ns)
         cmd.header.frame_id = 'body'
         cmd.vector.x, cmd.vector.y, cmd.vector.z = (float(v) for v in torque_B)
-        self._answer = None
-        self._status = None
-        self.pub_torque.publish(cmd)
-        self._spin_until(lambda: self._answer is not None and self._status is not None,
-                         self.get_parameter('response_timeout').value,
-                         'wheel_torque_commands / allocation_status answer')
-        u = np.asarray(self._answer, dtype=float)
-        report = report_from_status(self._status, u, torque_B)
-        return u, state, report
+        # The wheel speeds and the command travel on two topics, which DDS does not order: the
+        # node may take the command before this tick's speeds. The answer's momentum
+        # utilization is a fingerprint of the speeds it used; if it is not this tick's, the
+        # command goes again (the node has the speeds by then), at most MAX_RESEND times.
+        expected = self._momentum_fingerprint()
+        for attempt in range(MAX_RESEND + 1):
+            self._answer = None
+            self._status = None
+            self.pub_torque.publish(cmd)
+            self._spin_until(lambda: self._answer is not None and self._status is not None,
+                             self.get_parameter('response_timeout').value,
+                             'wheel_torque_commands / allocation_status answer')
+            report = report_from_status(self._status, self._answer, torque_B)
+            if expected is None or abs(report.momentum_utilization - expected) <= 1e-9 * max(
+                    1.0, expected):
+                break
+            if attempt < MAX_RESEND:
+                self.resent += 1
+        return np.asarray(self._answer, dtype=float), state, report
+
+    def _momentum_fingerprint(self) -> Optional[float]:
+        """Momentum utilization the node reports for this tick's speeds (None: unknown)."""
+        if self._speeds_sent is None or not self._enabled.any():
+            return None
+        key = self._enabled.tobytes()
+        if key not in self._fingerprints:
+            idx = np.nonzero(self._enabled)[0]
+            array = self.scenario.array.subset(idx, allow_rank_deficient=True)
+            env = array.envelope('momentum') if array.rank == 3 else None
+            self._fingerprints[key] = (idx, array.W, env)
+        idx, W, env = self._fingerprints[key]
+        if env is None:
+            return None
+        return float(env.utilization(W @ (self._inertia * self._speeds_sent)[idx]))
 
     def step_factory(self, mask: np.ndarray) -> 'SimNode':
         """Make the allocator use the wheels of ``mask`` (simulate()'s step factory)."""
@@ -280,6 +319,7 @@ def main(args=None) -> int:
         node = SimNode()
         result = node.run()
         print(summary_table([result.summary()]))
+        print(f'commands sent again for a late wheel-speed message: {node.resent}')
         out = node.get_parameter('output_dir').value
         if out:
             for p in write_outputs(result, out):
