@@ -229,9 +229,6 @@ def test_torque_near_float_max_never_gives_a_nonfinite_command(rig):
     count_flag(client, before)                        # dropped or scaled, but flagged
 
 
-@pytest.mark.xfail(strict=True, reason='core: the L-inf facet search overflows for |torque| '
-                   '~ 1e308 (NaN or all-zero wheel torques with utilization inf, instead of '
-                   'the envelope point along the command)')
 def test_torque_near_float_max_is_scaled_like_any_other(rig):
     client = rig.client
     W = rig.cfg.allocation_step().array.W

@@ -48,6 +48,9 @@ from rw_allocator.core.wheel_array import WheelArray
 SAT_NONE, SAT_TORQUE, SAT_MOMENTUM, SAT_DISABLED = 0, 1, 2, 3
 SATURATION_NAMES = ('none', 'torque_limit', 'momentum_limit', 'disabled')
 
+#: Above this magnitude [N m] a torque command is distributed by its direction alone.
+HUGE = 1e100
+
 #: Margin of the separation targets beyond min_speed_separation and zero_speed_band.
 TARGET_MARGIN = 0.05
 
@@ -199,6 +202,11 @@ class _Subset:
         :return: (usable wheels' torques, utilization of c, active facet pair as global
             wheel indices or (-1, -1))
         """
+        big = float(np.abs(c).max())
+        if big > HUGE:
+            # far outside any envelope: distribute the direction (no overflow), report the size
+            vals, t, pair = self.feedforward(c / big)
+            return vals / max(t, 1.0), t * big, pair
         if self.fast is not None:
             w2, direct, n_f, pairs = self.fast
             f2 = int(w2.dot(c).argmax())
