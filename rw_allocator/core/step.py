@@ -205,8 +205,10 @@ class _Subset:
         big = float(np.abs(c).max())
         if big > HUGE:
             # far outside any envelope: distribute the direction (no overflow), report the size
-            vals, t, pair = self.feedforward(c / big)
-            return vals / max(t, 1.0), t * big, pair
+            vals, t, pair = self.feedforward(c / big)     # scaled back to the envelope
+            if t <= 1.0:
+                vals = vals / t if t > 0.0 else vals       # the boundary along c
+            return vals, t * big, pair
         if self.fast is not None:
             w2, direct, n_f, pairs = self.fast
             f2 = int(w2.dot(c).argmax())
