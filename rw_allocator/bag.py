@@ -1238,9 +1238,10 @@ def replay(input_path: os.PathLike, output_path: Optional[os.PathLike],
     """
     Re-allocate every command of a bag offline and write the inputs and new outputs.
 
-    Every message on an allocator input topic (``<namespace>/torque_command``, ...) goes, in
-    log-time order, through :class:`OfflineAllocator` (the node's rules, the same
-    :meth:`AllocationStep.step`). The output bag gets every input-bag topic except the
+    Every message on an allocator input topic (``<namespace>/torque_command``, ...) and the
+    allocator's own ``/parameter_events`` go through :class:`OfflineAllocator` (the node's
+    rules, the same :meth:`AllocationStep.step`), in the order of :func:`_node_order`: at
+    their header stamps, tach before command. The output bag gets every input-bag topic except the
     allocator's outputs, copied unchanged, plus the replayed ``wheel_torque_commands``,
     ``wheel_speed_commands`` (momentum mode), ``allocation_status`` and ``/diagnostics``, at
     the log times of the inputs (or timer ticks) that produced them.

@@ -111,8 +111,10 @@ def add_bag_parsers(subparsers) -> None:
         description='Re-allocate every recorded torque_command / momentum_command of a '
                     'rosbag2 bag with the recorded wheel speeds, offline and '
                     'deterministically, through the same allocation step the node runs (its '
-                    'input rules on the log time: stamps, tach age, feed-forward timeout, '
-                    'wheel_enabled, momentum-mode timer). Writes a new bag with the inputs '
+                    'input rules: stamp checks, tach age, feed-forward timeout, wheel_enabled '
+                    "and the node's own /parameter_events, momentum-mode timer), each "
+                    'stamped input at its header stamp, wheel speeds before a command stamped '
+                    'at the same time. Writes a new bag with the inputs '
                     'plus wheel_torque_commands, wheel_speed_commands (momentum mode), '
                     'allocation_status and /diagnostics. No DDS needed.')
     rep.add_argument('input', metavar='INPUT_BAG', help='rosbag2 bag directory to replay')
