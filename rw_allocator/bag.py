@@ -54,7 +54,8 @@ from rosbags.interfaces import QosTime
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.typesys import get_typestore, Stores
 from rw_allocator.core.params import AllocatorConfig, config_from_parameters
-from rw_allocator.core.status import INPUT_FAULTS, status_fields, status_level, status_values
+from rw_allocator.core.status import (diagnostic_values, INPUT_FAULTS, status_fields,
+                                      status_level, status_values)
 from rw_allocator.core.step import StepInputError, StepInputs, StepReport, StepState
 
 #: The message types of ROS 2 Kilted (what the rclpy wheels of the venv are).
@@ -666,56 +667,6 @@ class Output:
     t_ns: int         #: log time [ns]
     msg: Any          #: the rosbags message
     values: Optional[np.ndarray] = None   #: the data of a Float64MultiArray
-
-
-def diagnostic_values(cfg: AllocatorConfig, report: Optional[StepReport],
-                      tach_age: float, deadline_missed: bool,
-                      faults: Dict[str, int]) -> Dict[str, str]:
-    """
-    Key-value pairs of the ``/diagnostics`` status, as the node writes them.
-
-    :param cfg: the configuration in force
-    :param report: the latest step report, or None
-    :param tach_age: age of the wheel speeds [s] (inf when none)
-    :param deadline_missed: the tach QoS deadline was missed
-    :param faults: rejected input counts by kind
-    :return: {key: value text}
-    """
-    kv = {
-        'config_id': cfg.config_id,
-        'law': cfg.law,
-        'enabled_wheels': ' '.join(cfg.wheel_names[k] for k in cfg.active_indices),
-        'disabled_wheels': ' '.join(cfg.wheel_names[k] for k in range(cfg.n)
-                                    if not cfg.enabled[k]),
-        'rank': str(cfg.active_rank),
-        'lost_axes': str([[round(float(x), 6) for x in r] for r in cfg.lost_axes]),
-        'tach_age_s': f'{tach_age:.4g}',
-        'tach_deadline_missed': str(deadline_missed),
-    }
-    if report is not None:
-        sat = [cfg.wheel_names[k] for k in range(cfg.n) if report.saturation[k] in (1, 2)]
-        kv.update({
-            'mode': report.mode,
-            'torque_utilization': f'{report.torque_utilization:.6g}',
-            'torque_margin': f'{report.torque_margin:.6g}',
-            'momentum_utilization': f'{report.momentum_utilization:.6g}',
-            'momentum_margin': f'{report.momentum_margin:.6g}',
-            'active_facet': ' '.join(cfg.wheel_names[k] for k in report.active_facet
-                                     if k >= 0) or 'none',
-            'saturated_wheels': ' '.join(sat) or 'none',
-            'unallocated_torque_Nm': ' '.join(f'{x:.6g}' for x in report.unallocated_torque_B),
-            'null_space_torque_Nm': f'{float(np.linalg.norm(report.null_space_torque)):.6g}',
-            'null_space_scale': f'{report.null_space_scale:.6g}',
-            'min_speed_separation_rad_s': f'{report.min_speed_separation:.6g}',
-            'wheels_in_zero_band': ' '.join(cfg.wheel_names[k]
-                                            for k in report.wheels_in_zero_band) or 'none',
-            'separation_ok': str(report.separation_ok),
-            'time_to_saturation_s': f'{report.time_to_saturation:.6g}',
-            'notes': ' | '.join(report.notes),
-        })
-    for kind, count in faults.items():
-        kv[f'rejected.{kind}'] = str(count)
-    return kv
 
 
 class OfflineAllocator:

@@ -57,7 +57,8 @@ from rclpy.qos import (QoSDurabilityPolicy, QoSHistoryPolicy, QoSProfile,
 import rclpy.time
 from rw_allocator.core.params import (AllocatorConfig, config_from_parameters, PARAMETERS,
                                       ParamSpec)
-from rw_allocator.core.status import INPUT_FAULTS, status_fields, status_level, status_values
+from rw_allocator.core.status import (diagnostic_values, INPUT_FAULTS, status_fields,
+                                      status_key, status_level, status_values)
 from rw_allocator.core.step import StepInputError, StepInputs, StepState
 from sensor_msgs.msg import JointState
 from std_msgs.msg import (Float64MultiArray, MultiArrayDimension, MultiArrayLayout,
@@ -169,6 +170,7 @@ class AllocatorNode(Node):
         self._last_report = None
         self._last_fault: Optional[str] = None
         self._level_published: Optional[str] = None
+        self._status_key = None
 
         cfg = self._config
         qos = QoSProfile(
@@ -445,9 +447,13 @@ class AllocatorNode(Node):
         self._status_msg.data = status_values(report, inputs.tach_age)
         self.pub_status.publish(self._status_msg)
         self._last_report = report
-        level, _ = status_level(report, self._config, self.faults_since_diag())
-        if level != self._level_published:
-            self._publish_diagnostics(force=True)
+        # the diagnostic level can only change with these flags: recompute it only then
+        key = status_key(report, self._config)
+        if key != self._status_key:
+            self._status_key = key
+            level, _ = status_level(report, self._config, self.faults_since_diag())
+            if level != self._level_published:
+                self._publish_diagnostics(force=True)
 
     def faults_since_diag(self) -> bool:
         """Tell whether an input was rejected since the last diagnostics status."""
@@ -471,41 +477,8 @@ class AllocatorNode(Node):
         st = DiagnosticStatus(level=_LEVEL[level], name='rw_allocator: allocation',
                               message=message, hardware_id=cfg.config_id)
         tach = self._tach_inputs(self.get_clock().now())
-        kv = {
-            'config_id': cfg.config_id,
-            'law': cfg.law,
-            'enabled_wheels': ' '.join(cfg.wheel_names[k] for k in cfg.active_indices),
-            'disabled_wheels': ' '.join(cfg.wheel_names[k] for k in range(cfg.n)
-                                        if not cfg.enabled[k]),
-            'rank': str(cfg.active_rank),
-            'lost_axes': str([[round(float(x), 6) for x in r] for r in cfg.lost_axes]),
-            'tach_age_s': f'{tach.get("tach_age", math.inf):.4g}',
-            'tach_deadline_missed': str(self._deadline_missed),
-        }
-        if report is not None:
-            sat = [cfg.wheel_names[k] for k in range(cfg.n) if report.saturation[k] in (1, 2)]
-            kv.update({
-                'mode': report.mode,
-                'torque_utilization': f'{report.torque_utilization:.6g}',
-                'torque_margin': f'{report.torque_margin:.6g}',
-                'momentum_utilization': f'{report.momentum_utilization:.6g}',
-                'momentum_margin': f'{report.momentum_margin:.6g}',
-                'active_facet': ' '.join(cfg.wheel_names[k] for k in report.active_facet
-                                         if k >= 0) or 'none',
-                'saturated_wheels': ' '.join(sat) or 'none',
-                'unallocated_torque_Nm': ' '.join(
-                    f'{x:.6g}' for x in report.unallocated_torque_B),
-                'null_space_torque_Nm': f'{float(np.linalg.norm(report.null_space_torque)):.6g}',
-                'null_space_scale': f'{report.null_space_scale:.6g}',
-                'min_speed_separation_rad_s': f'{report.min_speed_separation:.6g}',
-                'wheels_in_zero_band': ' '.join(cfg.wheel_names[k]
-                                                for k in report.wheels_in_zero_band) or 'none',
-                'separation_ok': str(report.separation_ok),
-                'time_to_saturation_s': f'{report.time_to_saturation:.6g}',
-                'notes': ' | '.join(report.notes),
-            })
-        for kind, count in self.faults.items():
-            kv[f'rejected.{kind}'] = str(count)
+        kv = diagnostic_values(cfg, report, tach.get('tach_age', math.inf),
+                               self._deadline_missed, self.faults)
         st.values = [KeyValue(key=k, value=v) for k, v in kv.items()]
         arr = DiagnosticArray(status=[st])
         arr.header.stamp = self.get_clock().now().to_msg()

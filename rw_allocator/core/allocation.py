@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rw_allocator.core.minimax import BLOCK, MinimaxLevel, orthonormal_basis, top_level
+from rw_allocator.core.minimax import BLOCK, MinimaxLevel, orthonormal_basis
 from rw_allocator.core.wheel_array import check_kind, WheelArray
 
 #: A wheel whose |value| is within this fraction of its limit counts as saturated.
@@ -128,8 +128,7 @@ class _Law:
         self.kind = kind
         self.limits = array.limits(kind)
         self.generators = array.axes * self.limits[:, None]
-        self.level: MinimaxLevel = array.cached(
-            ('level', kind), lambda: top_level(self.generators))
+        self.level: MinimaxLevel = array.minimax_level(kind)
         basis = orthonormal_basis(array.axes)
         #: projector onto the reachable subspace (identity for a rank-3 array)
         self.projector = basis.T @ basis if basis.shape[0] < 3 else None

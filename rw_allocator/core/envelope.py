@@ -27,7 +27,7 @@ from typing import Dict, Tuple
 
 import numpy as np
 
-from rw_allocator.core.minimax import MinimaxLevel, PLANE_TOL, top_level
+from rw_allocator.core.minimax import MinimaxLevel, PLANE_TOL
 from rw_allocator.core.wheel_array import check_kind, WheelArray
 
 
@@ -88,8 +88,7 @@ class Envelope:
         self.kind = kind
         self.limits = array.limits(kind)
         self.generators = array.axes * self.limits[:, None]
-        self.level: MinimaxLevel = array.cached(
-            ('level', kind), lambda: top_level(self.generators))
+        self.level: MinimaxLevel = array.minimax_level(kind)
         lvl = self.level
         self.normals = lvl.normals          #: (F, 3) one unit normal per pair of parallel facets
         self.distances = lvl.distances      #: (F,) distance of those facets from the origin

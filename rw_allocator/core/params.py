@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import array as _array
 from dataclasses import dataclass, field
+import functools
 import hashlib
 import json
 import math
@@ -501,7 +502,7 @@ class AllocatorConfig:
         """Rank of the enabled wheels' axes (3 unless wheels were disabled)."""
         return 3 - self.lost_axes.shape[0]
 
-    @property
+    @functools.cached_property
     def config_id(self) -> str:
         """
         Short stable hash of the wheel configuration, for diagnostics.

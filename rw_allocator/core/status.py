@@ -21,7 +21,7 @@ Kept in the core (no ROS) so that the live node and the offline replay say the s
 from __future__ import annotations
 
 import math
-from typing import List, Optional, Sequence, Tuple
+from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -70,20 +70,20 @@ def status_values(report: StepReport, tach_age: float) -> List[float]:
     :param tach_age: age of the wheel speeds used [s] (inf when none)
     :return: one float per :func:`status_fields` entry
     """
-    sat = int(np.count_nonzero((report.saturation == SAT_TORQUE)
-                               | (report.saturation == SAT_MOMENTUM)))
-    u = report.unallocated_torque_B
+    sat_codes = report.saturation.tolist()
+    sat = sat_codes.count(SAT_TORQUE) + sat_codes.count(SAT_MOMENTUM)
+    u = report.unallocated_torque_B.tolist()
+    ns = report.null_space_torque.tolist()
     return [
         _finite(report.torque_utilization), _finite(report.torque_margin),
         _finite(report.momentum_utilization), _finite(report.momentum_margin),
         float(report.active_facet[0]), float(report.active_facet[1]),
-        float(u[0]), float(u[1]), float(u[2]),
-        float(np.linalg.norm(report.null_space_torque)), float(report.null_space_scale),
+        u[0], u[1], u[2], math.sqrt(sum(x * x for x in ns)), float(report.null_space_scale),
         _finite(report.min_speed_separation), float(len(report.wheels_in_zero_band)),
         1.0 if report.separation_ok else 0.0, _finite(report.time_to_saturation),
         _finite(tach_age), 1.0 if report.tach_fresh else 0.0, float(sat),
         MODES[report.mode],
-    ] + report.null_space_torque.tolist() + report.saturation.astype(float).tolist()
+    ] + ns + [float(c) for c in sat_codes]
 
 
 def report_from_status(values: Sequence[float], wheel_torques: Sequence[float],
@@ -131,6 +131,21 @@ def report_from_status(values: Sequence[float], wheel_torques: Sequence[float],
         tach_fresh=bool(f['tach_fresh']), lost_axes=np.zeros((0, 3)), mode=mode)
 
 
+def status_key(report: StepReport, config) -> tuple:
+    """
+    Return the flags :func:`status_level` decides on for a report (cheap to compare).
+
+    :param report: the step report
+    :param config: the configuration in force
+    :return: a tuple that changes whenever the level of :func:`status_level` may change
+    """
+    mm = report.momentum_margin
+    return (report.torque_utilization > 1.0 + 1e-9,
+            report.mode == 'torque' and report.torque_margin < config.margin_warn,
+            mm == mm and mm < config.margin_warn, SAT_MOMENTUM in report.saturation,
+            report.tach_fresh, report.separation_ok, id(config))
+
+
 def status_level(report: Optional[StepReport], config, rejected: bool) -> Tuple[str, str]:
     """
     Diagnostic level and message for the latest step.
@@ -174,3 +189,53 @@ def status_level(report: Optional[StepReport], config, rejected: bool) -> Tuple[
     if warns:
         return 'WARN', '; '.join(warns)
     return 'OK', 'allocating' if report is not None else 'waiting for commands'
+
+
+def diagnostic_values(cfg, report: Optional[StepReport],
+                      tach_age: float, deadline_missed: bool,
+                      faults: Mapping[str, int]) -> Dict[str, str]:
+    """
+    Key-value pairs of the ``/diagnostics`` status, as the node writes them.
+
+    :param cfg: the configuration in force
+    :param report: the latest step report, or None
+    :param tach_age: age of the wheel speeds [s] (inf when none)
+    :param deadline_missed: the tach QoS deadline was missed
+    :param faults: rejected input counts by kind
+    :return: {key: value text}
+    """
+    kv = {
+        'config_id': cfg.config_id,
+        'law': cfg.law,
+        'enabled_wheels': ' '.join(cfg.wheel_names[k] for k in cfg.active_indices),
+        'disabled_wheels': ' '.join(cfg.wheel_names[k] for k in range(cfg.n)
+                                    if not cfg.enabled[k]),
+        'rank': str(cfg.active_rank),
+        'lost_axes': str([[round(float(x), 6) for x in r] for r in cfg.lost_axes]),
+        'tach_age_s': f'{tach_age:.4g}',
+        'tach_deadline_missed': str(deadline_missed),
+    }
+    if report is not None:
+        sat = [cfg.wheel_names[k] for k in range(cfg.n) if report.saturation[k] in (1, 2)]
+        kv.update({
+            'mode': report.mode,
+            'torque_utilization': f'{report.torque_utilization:.6g}',
+            'torque_margin': f'{report.torque_margin:.6g}',
+            'momentum_utilization': f'{report.momentum_utilization:.6g}',
+            'momentum_margin': f'{report.momentum_margin:.6g}',
+            'active_facet': ' '.join(cfg.wheel_names[k] for k in report.active_facet
+                                     if k >= 0) or 'none',
+            'saturated_wheels': ' '.join(sat) or 'none',
+            'unallocated_torque_Nm': ' '.join(f'{x:.6g}' for x in report.unallocated_torque_B),
+            'null_space_torque_Nm': f'{float(np.linalg.norm(report.null_space_torque)):.6g}',
+            'null_space_scale': f'{report.null_space_scale:.6g}',
+            'min_speed_separation_rad_s': f'{report.min_speed_separation:.6g}',
+            'wheels_in_zero_band': ' '.join(cfg.wheel_names[k]
+                                            for k in report.wheels_in_zero_band) or 'none',
+            'separation_ok': str(report.separation_ok),
+            'time_to_saturation_s': f'{report.time_to_saturation:.6g}',
+            'notes': ' | '.join(report.notes),
+        })
+    for kind, count in faults.items():
+        kv[f'rejected.{kind}'] = str(count)
+    return kv

@@ -118,6 +118,10 @@ class StepState:
     momentum_command: Optional[np.ndarray] = None   #: last wheel momentum command [N m s]
 
 
+#: The state a torque-mode tick leaves (nothing to carry).
+_NO_STATE = StepState()
+
+
 @dataclass(slots=True)
 class StepReport:
     """
@@ -325,7 +329,7 @@ class AllocationStep:
         sep_ok, k_used = target_info
         if not sep_ok:
             notes.append('speed separation / zero band not achievable in the null space')
-        return u, StepState(momentum_command=None), self._report(
+        return u, _NO_STATE, self._report(
             u=u, torque_B=torque_B, achieved=achieved, ff=ff, sat=sat, u_ns=u_ns,
             ns_scale=ns_scale, speeds=speeds, h_meas=h_meas, fresh=fresh, sep_ok=sep_ok,
             k_used=k_used, mode=mode, notes=notes, sub=sub, h_cmd=None)
@@ -555,7 +559,7 @@ class AllocationStep:
         sep = math.inf
         zero: Tuple[int, ...] = ()
         if speeds is not None and en.size:
-            w = np.sort(speeds[en])
+            w = np.sort(speeds if en.size == self.n else speeds[en])
             if w.size > 1:
                 sep = float((w[1:] - w[:-1]).min())
             band = self.settings.zero_speed_band

@@ -322,6 +322,17 @@ class WheelArray:
         check_kind(kind)
         return self.cached(('envelope', kind), lambda: Envelope(self, kind))
 
+    def minimax_level(self, kind: str = 'momentum'):
+        """
+        Return the minimax facet tables of this array's generators ``L_k w_k`` (cached).
+
+        :param kind: ``'momentum'`` (limits h_max) or ``'torque'`` (limits tau_max)
+        :return: :class:`rw_allocator.core.minimax.MinimaxLevel` spanning the column space of W
+        """
+        from rw_allocator.core.minimax import top_level
+        gen = self._axes * self.limits(kind)[:, None]
+        return self.cached(('level', kind), lambda: top_level(gen))
+
     def pinv(self) -> np.ndarray:
         """
         Return the Moore-Penrose pseudo-inverse W+ (paper Eq. 22), shape (n, 3), cached.
