@@ -40,7 +40,7 @@ from __future__ import annotations
 
 
 from benchlib import (fmt_int, fmt_ratio, fmt_sci, machine_report, median, parse_args,
-                      print_report, Table, time_calls, time_once, verdict)
+                      print_report, Table, time_calls, time_once, unit_vectors, verdict)
 import numpy as np
 from rw_allocator.core import L2Allocator, LinfAllocator, WheelArray
 from scipy.optimize import linprog
@@ -108,18 +108,6 @@ def random_commands(array: WheelArray, count: int, rng: np.random.Generator) -> 
     u = unit_vectors(count, rng)
     reach = array.envelope('momentum').capacity(u)
     return u * (reach * rng.uniform(0.0, 1.2, count))[:, None]
-
-
-def unit_vectors(count: int, rng: np.random.Generator) -> np.ndarray:
-    """
-    Draw directions uniformly on the unit sphere.
-
-    :param count: number of vectors
-    :param rng: random generator
-    :return: (count, 3)
-    """
-    v = rng.standard_normal((count, 3))
-    return v / np.linalg.norm(v, axis=1, keepdims=True)
 
 
 def single_command(cfg: dict, rng: np.random.Generator, markdown: bool) -> dict:

@@ -59,7 +59,7 @@ import math
 import sys
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
-from benchlib import machine_report, parse_args, print_report, Table
+from benchlib import machine_report, parse_args, print_report, Table, unit_vectors
 import numpy as np
 from rw_allocator.core import allocator, scenarios, WheelArray
 from rw_allocator.core.sim import (Plant, quat_from_rotation_vector, SLEW_DONE_DEG,
@@ -303,18 +303,6 @@ class Ours:
 
 
 # ---------------------------------------------------------------------- helpers
-def unit_vectors(count: int, rng: np.random.Generator) -> np.ndarray:
-    """
-    Draw directions uniformly on the unit sphere.
-
-    :param count: number of vectors
-    :param rng: random generator
-    :return: (count, 3)
-    """
-    v = rng.standard_normal((count, 3))
-    return v / np.linalg.norm(v, axis=1, keepdims=True)
-
-
 def fibonacci_sphere(count: int) -> np.ndarray:
     """
     Return a deterministic, nearly uniform set of unit vectors.

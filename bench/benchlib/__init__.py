@@ -362,3 +362,15 @@ def _numeric(cell: str) -> bool:
     except ValueError:
         return False
     return True
+
+
+def unit_vectors(count: int, rng: np.random.Generator) -> np.ndarray:
+    """
+    Draw directions uniformly on the unit sphere.
+
+    :param count: number of vectors
+    :param rng: random generator
+    :return: (count, 3)
+    """
+    v = rng.standard_normal((count, 3))
+    return v / np.linalg.norm(v, axis=1, keepdims=True)
