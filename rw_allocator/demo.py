@@ -80,7 +80,7 @@ def _stop(proc: subprocess.Popen, what: str, timeout: float = 15.0) -> int:
 
 def run_demo(out_dir: str, scenario: str = 'slew90_wheel6_fails',
              config: Optional[str] = None, record: bool = True,
-             storage: str = 'mcap') -> int:
+             storage: str = 'mcap', duration: float = 0.0) -> int:
     """
     Run the closed-loop demo.
 
@@ -89,6 +89,7 @@ def run_demo(out_dir: str, scenario: str = 'slew90_wheel6_fails',
     :param config: allocator parameter file (default ``config/six_wheel.yaml``)
     :param record: record every topic into ``out_dir/bag``
     :param storage: bag storage, ``mcap`` or ``sqlite3``
+    :param duration: simulated time [s], 0 for the scenario's own
     :return: exit status (0 when the simulation completed and everything stopped cleanly)
     """
     env: Dict[str, str] = dict(os.environ)
@@ -121,7 +122,8 @@ def run_demo(out_dir: str, scenario: str = 'slew90_wheel6_fails',
         sim = subprocess.run(
             _exe('sim_node') + ['--ros-args', '-p', f'scenario:={scenario}',
                                 '-p', f'output_dir:={out}', '-p', 'mode:=fast',
-                                '-p', f'wait_subscribers:={wait_subs}'],
+                                '-p', f'wait_subscribers:={wait_subs}',
+                                '-p', f'duration:={float(duration)}'],
             env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
             timeout=600)
         print(sim.stdout, end='')
@@ -159,6 +161,8 @@ def add_demo_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument('--no-record', action='store_true', help='do not record a bag')
     p.add_argument('--storage', choices=('mcap', 'sqlite3'), default='mcap',
                    help='bag storage (default mcap)')
+    p.add_argument('--duration', type=float, default=0.0,
+                   help="simulated time [s] (default: the scenario's)")
     p.set_defaults(func=lambda a: run_demo(a.out, a.scenario, a.config, not a.no_record,
-                                           a.storage))
+                                           a.storage, a.duration))
     return p
