@@ -53,10 +53,10 @@ from rosbags.interfaces import QosDurability, QosHistory, QosLiveliness, QosReli
 from rosbags.interfaces import QosTime
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.typesys import get_typestore, Stores
+from rw_allocator.core.inputs import InputRules
+from rw_allocator.core.inputs import stamp_ns, vector_of  # noqa: F401 (part of this API)
 from rw_allocator.core.params import AllocatorConfig, config_from_parameters
-from rw_allocator.core.status import (diagnostic_values, INPUT_FAULTS, status_fields,
-                                      status_level, status_values)
-from rw_allocator.core.step import StepInputError, StepInputs, StepReport, StepState
+from rw_allocator.core.status import status_fields
 
 #: The message types of ROS 2 Kilted (what the rclpy wheels of the venv are).
 TYPESTORE = get_typestore(Stores.ROS2_KILTED)
@@ -204,16 +204,6 @@ def known_type(msgtype: str) -> bool:
 
 
 # ---------------------------------------------------------------------- messages <-> numpy
-def stamp_ns(stamp: Any) -> int:
-    """
-    Return a ``builtin_interfaces/Time`` as integer nanoseconds.
-
-    :param stamp: the Time
-    :return: ``sec * 1e9 + nanosec``
-    """
-    return int(stamp.sec) * _NS + int(stamp.nanosec)
-
-
 def time_msg(t_ns: int) -> Any:
     """
     Build a ``builtin_interfaces/Time``.
@@ -317,17 +307,6 @@ def diagnostic_array(level: str, name: str, message: str, hardware_id: str,
     st = T['diagnostic_msgs/msg/DiagnosticStatus'](
         level=_LEVEL[level], name=name, message=message, hardware_id=hardware_id, values=kv)
     return T[DIAGNOSTIC_ARRAY](header=_header(t_ns), status=[st])
-
-
-def vector_of(msg: Any) -> np.ndarray:
-    """
-    Return the vector of a Vector3Stamped (or Vector3) as an array.
-
-    :param msg: the message
-    :return: (3,)
-    """
-    v = getattr(msg, 'vector', msg)
-    return np.array([v.x, v.y, v.z], dtype=float)
 
 
 # ---------------------------------------------------------------------- reading
@@ -669,315 +648,35 @@ class Output:
     values: Optional[np.ndarray] = None   #: the data of a Float64MultiArray
 
 
-class OfflineAllocator:
+class OfflineAllocator(InputRules):
     """
-    The allocator node's input handling on log time: what ``allocator_node`` does, no ROS.
+    The node's input rules (:class:`rw_allocator.core.inputs.InputRules`) on log time.
 
-    Each ``on_*`` method takes a decoded message and the time it was received (its log time),
-    applies the node's checks and bookkeeping, runs :meth:`AllocationStep.step` for a torque
-    command, and returns the messages the node would publish. :meth:`advance` runs the node's
-    timers (momentum-mode control loop, diagnostics) up to a time; call it before every
-    message (timers that are due run first, as in rclpy's executor).
+    The same class the node runs; here each output becomes the rosbags message the node would
+    publish, collected as :class:`Output` records.
     """
 
-    def __init__(self, config: AllocatorConfig, start_ns: int):
-        """
-        Start the allocator at ``start_ns`` (its diagnostics timer runs from there).
-
-        :param config: the configuration (as the node's parameters would give it)
-        :param start_ns: the time the node starts [ns]
-        """
-        self.config = config
-        self._step = config.allocation_step()
-        self._state = StepState()
-        #: fully qualified node name whose /parameter_events apply
-        self.node_name = '/allocator_node'
-        self.faults: Dict[str, int] = dict.fromkeys(INPUT_FAULTS, 0)
-        #: every rejected input: (time [ns], kind, text)
-        self.rejections: List[Tuple[int, str, str]] = []
-        self._speeds: Optional[np.ndarray] = None
-        self._speeds_stamp: Optional[int] = None
-        self._last_stamp: Dict[str, int] = {}
-        self._feedforward = np.zeros(3)
-        self._feedforward_time: Optional[int] = None
-        self._momentum_cmd: Optional[np.ndarray] = None
-        self._last_report: Optional[StepReport] = None
-        self._last_fault: Optional[str] = None
-        self._level_published: Optional[str] = None
-        self._control_period = int(float(1.0 / config.control_rate_hz) * _NS)
-        self._control_next: Optional[int] = None
-        self._diag_period = int(float(1.0 / config.values['diagnostics_rate_hz']) * _NS)
-        self._diag_next = int(start_ns) + self._diag_period
-        self._out: List[Output] = []
-        #: number of steps run: (torque commands, momentum ticks)
-        self.steps = [0, 0]
-
-    # ------------------------------------------------------------------ timers
-    def advance(self, now_ns: int) -> List[Output]:
-        """
-        Run the timers due at or before ``now_ns``, in time order.
-
-        :param now_ns: the time [ns]
-        :return: what they published
-        """
-        while True:
-            ctl = self._control_next if self._momentum_cmd is not None else None
-            due = [t for t in (ctl, self._diag_next) if t is not None and t <= now_ns]
-            if not due:
-                break
-            t = min(due)
-            if ctl is not None and ctl == t:    # control timer was created first
-                self._control_next = ctl + self._control_period
-                self._on_control(t)
-            else:
-                self._diag_next += self._diag_period
-                self._publish_diagnostics(t)
-        return self._flush()
-
-    def _flush(self) -> List[Output]:
-        out, self._out = self._out, []
-        return out
-
-    # ------------------------------------------------------------------ inputs
-    def _reject(self, now: int, kind: str, text: str) -> None:
-        self.faults[kind] += 1
-        self._last_fault = f'{kind}: {text}'
-        self.rejections.append((now, kind, text))
-        self._publish_diagnostics(now)
-
-    def _stamp_ok(self, now: int, topic: str, ns: int) -> bool:
-        if ns == 0:
-            return True
-        tol = int(self.config.values['stamp_tolerance'] * 1e9)
-        if ns > now + tol:
-            self._reject(now, 'future_stamp', f'{topic} stamped {(ns - now) * 1e-9:.3f} s ahead')
-            return False
-        last = self._last_stamp.get(topic)
-        if last is not None and ns < last - tol:
-            self._reject(now, 'stamp_backwards',
-                         f'{topic} stamped {(last - ns) * 1e-9:.3f} s before the previous one')
-            return False
-        self._last_stamp[topic] = max(ns, last or 0)
-        return True
-
-    def _vector(self, now: int, topic: str, msg: Any) -> Optional[np.ndarray]:
-        v = vector_of(msg)
-        if not np.isfinite(v).all():
-            self._reject(now, 'nonfinite', f'{topic} has NaN or Inf: {v.tolist()}')
-            return None
-        if not self._stamp_ok(now, topic, stamp_ns(msg.header.stamp)):
-            return None
-        return v
-
-    def _tach_inputs(self, now: int) -> Dict[str, Any]:
-        if self._speeds is None:
-            return {}
-        age = (now - self._speeds_stamp) * 1e-9
-        return {'wheel_speeds': self._speeds, 'tach_age': max(age, 0.0)}
-
-    def on_torque(self, now: int, msg: Any) -> List[Output]:
-        """
-        Handle a ``torque_command`` (Vector3Stamped [N m]) received at ``now`` [ns].
-
-        :param now: receive time [ns]
-        :param msg: the message
-        :return: what the node publishes
-        """
-        torque_B = self._vector(now, 'torque_command', msg)
-        if torque_B is not None:
-            self._momentum_cmd = None
-            if self._feedforward_time is not None:
-                torque_B = torque_B + self._feedforward_at(now)
-            self._run(now, StepInputs(torque_B=torque_B, **self._tach_inputs(now)))
-        return self._flush()
-
-    def on_momentum(self, now: int, msg: Any) -> List[Output]:
-        """
-        Handle a ``momentum_command`` (Vector3Stamped [N m s]): start the control timer.
-
-        :param now: receive time [ns]
-        :param msg: the message
-        :return: what the node publishes
-        """
-        H = self._vector(now, 'momentum_command', msg)
-        if H is not None:
-            if self._momentum_cmd is None:
-                self._control_next = now + self._control_period
-            self._momentum_cmd = H
-        return self._flush()
-
-    def _on_control(self, now: int) -> None:
-        if self._momentum_cmd is not None:
-            self._run(now, StepInputs(momentum_B=self._momentum_cmd, **self._tach_inputs(now),
-                                      dt=1.0 / self.config.control_rate_hz))
-
-    def on_feedforward(self, now: int, msg: Any) -> List[Output]:
-        """
-        Handle a ``torque_feedforward`` (Vector3Stamped [N m]).
-
-        :param now: receive time [ns]
-        :param msg: the message
-        :return: what the node publishes
-        """
-        v = self._vector(now, 'torque_feedforward', msg)
-        if v is not None:
-            self._feedforward = v
-            self._feedforward_time = now
-        return self._flush()
-
-    def _feedforward_at(self, now: int) -> np.ndarray:
-        age = (now - self._feedforward_time) * 1e-9
-        return self._feedforward if age <= self.config.values['feedforward_timeout'] else (
-            np.zeros(3))
-
-    def on_joint_state(self, now: int, msg: Any) -> List[Output]:
-        """
-        Handle ``wheel_speeds`` (JointState, velocity [rad/s], names in any order).
-
-        :param now: receive time [ns]
-        :param msg: the message
-        :return: what the node publishes
-        """
-        names = self.config.wheel_names
-        index = {name: k for k, name in enumerate(msg.name)}
-        missing = [name for name in names if name not in index]
-        if missing:
-            self._reject(now, 'joint_names',
-                         f'wheel_speeds lacks {missing} (got {list(msg.name)})')
-        elif len(msg.velocity) != len(msg.name):
-            self._reject(now, 'wrong_length', f'wheel_speeds has {len(msg.velocity)} '
-                                              f'velocities for {len(msg.name)} names')
-        else:
-            v = np.asarray(msg.velocity, dtype=float)[[index[name] for name in names]]
-            self._accept_speeds(now, 'wheel_speeds', v, stamp_ns(msg.header.stamp))
-        return self._flush()
-
-    def on_speed_array(self, now: int, msg: Any) -> List[Output]:
-        """
-        Handle ``wheel_speeds_array`` (Float64MultiArray [rad/s], configured order).
-
-        :param now: receive time [ns]
-        :param msg: the message
-        :return: what the node publishes
-        """
-        v = np.asarray(msg.data, dtype=float)
-        if v.shape != (self.config.n,):
-            self._reject(now, 'wrong_length', f'wheel_speeds_array has {v.size} values, '
-                                              f'expected {self.config.n}')
-        else:
-            self._accept_speeds(now, 'wheel_speeds_array', v, None)
-        return self._flush()
-
-    def _accept_speeds(self, now: int, topic: str, v: np.ndarray,
-                       stamp: Optional[int]) -> None:
-        if not np.isfinite(v).all():
-            self._reject(now, 'nonfinite', f'{topic} has NaN or Inf')
-            return
-        t = now
-        if stamp is not None:
-            if not self._stamp_ok(now, topic, stamp):
-                return
-            if stamp:
-                t = stamp
-        self._speeds = v
-        self._speeds_stamp = t
-
-    def on_wheel_enabled(self, now: int, msg: Any) -> List[Output]:
-        """
-        Handle ``wheel_enabled`` (UInt8MultiArray, 0 = failed): the ``enabled`` parameter.
-
-        :param now: receive time [ns]
-        :param msg: the message
-        :return: what the node publishes
-        """
-        flags = [int(f) for f in msg.data]
-        if len(flags) != self.config.n:
-            self._reject(now, 'wrong_length', f'wheel_enabled has {len(flags)} values, '
-                                              f'expected {self.config.n}')
-            return self._flush()
-        return self._set_parameters(now, {'enabled': [bool(f) for f in flags]},
-                                    'invalid_enable')
-
-    def on_parameter_event(self, now: int, msg: Any) -> List[Output]:
-        """
-        Apply a parameter change the node itself announced on ``/parameter_events``.
-
-        Only the events of this allocator (``self.node_name``) and of parameters of the table
-        count: an operator's ``enabled`` change through the parameter service, say. An event
-        is what the node accepted, so a change the replay's configuration rejects is counted
-        as ``invalid_input``.
-
-        :param now: receive time [ns]
-        :param msg: rcl_interfaces/msg/ParameterEvent
-        :return: what the node publishes
-        """
-        if msg.node != self.node_name:
-            return self._flush()
-        changes = {}
-        for p in list(msg.new_parameters) + list(msg.changed_parameters):
-            if p.name in self.config.values:
-                changes[p.name] = _parameter_value(p.value)
-        if not changes:
-            return self._flush()
-        return self._set_parameters(now, changes, 'invalid_input')
-
-    def _set_parameters(self, now: int, changes: Dict[str, Any], fault: str) -> List[Output]:
-        """Validate the candidate configuration as a whole and swap it in, as the node does."""
-        values = dict(self.config.values)
-        values.update(changes)
-        try:
-            cfg = config_from_parameters(values)
-            cfg.allocation_step()
-        except ValueError as exc:
-            self._reject(now, fault, str(exc))
-            return self._flush()
-        changed = cfg.config_id != self.config.config_id
-        if cfg.wheel_names != self.config.wheel_names:
-            self._speeds = None
-        self.config = cfg
-        self._step = cfg.allocation_step()
-        if changed:
-            self._state = StepState()
-        return self._flush()
-
-    # ------------------------------------------------------------------ the step
-    def _run(self, now: int, inputs: StepInputs) -> None:
-        try:
-            u, self._state, report = self._step.step(inputs, self._state)
-        except StepInputError as exc:
-            self._reject(now, 'invalid_input', str(exc))
-            return
-        if not np.isfinite(u).all():
-            self._reject(now, 'nonfinite_output', f'allocation gave {u.tolist()}')
-            return
-        self.steps[0 if report.mode != 'momentum' else 1] += 1
+    def emit_commands(self, now: int, u: np.ndarray) -> None:
+        """Collect ``wheel_torque_commands``."""
         u = np.array(u, dtype=float)
         self._out.append(Output('wheel_torque_commands', now, float64_array(u), u))
-        if report.speed_commands is not None:
-            w = np.array(report.speed_commands, dtype=float)
-            self._out.append(Output('wheel_speed_commands', now, float64_array(w), w))
-        if report.torque_utilization > 1.0 + 1e-9:
-            self.faults['out_of_envelope'] += 1
-        s = np.array(status_values(report, inputs.tach_age), dtype=float)
-        self._out.append(Output('allocation_status', now,
-                                float64_array(s, status_fields(self.config.wheel_names)), s))
-        self._last_report = report
-        level, _ = status_level(report, self.config, self._last_fault is not None)
-        if level != self._level_published:
-            self._publish_diagnostics(now)
 
-    def _publish_diagnostics(self, now: int) -> None:
-        cfg = self.config
-        report = self._last_report
-        level, message = status_level(report, cfg, self._last_fault is not None)
-        if self._last_fault is not None:
-            message = f'rejected input ({self._last_fault}); ' + message
-        tach = self._tach_inputs(now)
-        kv = diagnostic_values(cfg, report, tach.get('tach_age', math.inf), False, self.faults)
+    def emit_speed_commands(self, now: int, w: np.ndarray) -> None:
+        """Collect ``wheel_speed_commands``."""
+        w = np.array(w, dtype=float)
+        self._out.append(Output('wheel_speed_commands', now, float64_array(w), w))
+
+    def emit_status(self, now: int, values: List[float]) -> None:
+        """Collect ``allocation_status`` with its labelled layout."""
+        s = np.array(values, dtype=float)
+        self._out.append(Output('allocation_status', now,
+                                float64_array(s, self.status_labels()), s))
+
+    def emit_diagnostics(self, now: int, level: str, message: str,
+                         kv: Dict[str, str]) -> None:
+        """Collect the ``/diagnostics`` array."""
         self._out.append(Output('/diagnostics', now, diagnostic_array(
-            level, 'rw_allocator: allocation', message, cfg.config_id, kv, now)))
-        self._level_published = level
-        self._last_fault = None
+            level, 'rw_allocator: allocation', message, self.config.config_id, kv, now)))
 
 
 # ---------------------------------------------------------------------- replay
@@ -1282,19 +981,6 @@ def replay(input_path: os.PathLike, output_path: Optional[os.PathLike],
     finally:
         reader.close()
     return result
-
-
-def _parameter_value(v: Any) -> Any:
-    """Python value of an rcl_interfaces/msg/ParameterValue (rosbags object)."""
-    field_of = {1: 'bool_value', 2: 'integer_value', 3: 'double_value', 4: 'string_value',
-                5: 'byte_array_value', 6: 'bool_array_value', 7: 'integer_array_value',
-                8: 'double_array_value', 9: 'string_array_value'}
-    name = field_of.get(int(v.type))
-    if name is None:
-        return None
-    value = getattr(v, name)
-    return value.tolist() if isinstance(value, np.ndarray) else (
-        list(value) if isinstance(value, (list, tuple)) else value)
 
 
 def _storage_of(reader: Reader, path: Path) -> str:

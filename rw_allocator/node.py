@@ -34,7 +34,6 @@ Topics (all relative, so they remap):
 
 from __future__ import annotations
 
-import math
 import signal
 import sys
 from typing import Any, Dict, List, Optional
@@ -48,23 +47,24 @@ import rclpy
 from rclpy.duration import Duration
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import (QoSDurabilityPolicy, QoSHistoryPolicy, QoSProfile,
                        QoSReliabilityPolicy)
-import rclpy.time
+from rw_allocator.core.inputs import InputRules
 from rw_allocator.core.params import (AllocatorConfig, config_from_parameters, PARAMETERS,
                                       ParamSpec)
-from rw_allocator.core.status import (diagnostic_values, INPUT_FAULTS, status_fields,
-                                      status_key, status_level, status_values)
-from rw_allocator.core.step import StepInputError, StepInputs, StepState
+from rw_allocator.core.status import status_fields
 from sensor_msgs.msg import JointState
 from std_msgs.msg import (Float64MultiArray, MultiArrayDimension, MultiArrayLayout,
                           UInt8MultiArray)
 
 NODE_NAME = 'allocator_node'
+
+#: Longest single wait of the executor [s] (how soon a stop request is seen when idle).
+SPIN_PERIOD_S = 0.25
 
 _PTYPE = {
     'bool': ParameterType.PARAMETER_BOOL, 'integer': ParameterType.PARAMETER_INTEGER,
@@ -152,25 +152,12 @@ class AllocatorNode(Node):
                                      + '; '.join(refused + [reasons])) from None
         if refused:
             raise ConfigurationError('invalid configuration: ' + '; '.join(refused))
-        self._step = self._config.allocation_step()
         self._pending: Optional[AllocatorConfig] = None
-        self._state = StepState()
         self.add_pre_set_parameters_callback(self._pre_set)
         self.add_on_set_parameters_callback(self._on_set)
         self.add_post_set_parameters_callback(self._post_set)
-
-        self.faults = dict.fromkeys(INPUT_FAULTS, 0)
-        self._speeds: Optional[np.ndarray] = None
-        self._speeds_stamp = None                  # rclpy Time of the last accepted tach
-        self._deadline_missed = False
-        self._last_stamp: Dict[str, int] = {}
-        self._feedforward = np.zeros(3)
-        self._feedforward_time = None
-        self._momentum_cmd: Optional[np.ndarray] = None
-        self._last_report = None
-        self._last_fault: Optional[str] = None
-        self._level_published: Optional[str] = None
-        self._status_key = None
+        # the input rules: the same class the offline bag replay runs
+        self.rules = _NodeRules(self, self._config, self._now())
 
         cfg = self._config
         qos = QoSProfile(
@@ -216,8 +203,9 @@ class AllocatorNode(Node):
         # runs only in momentum mode (started by the first momentum command)
         self._control_timer = self.create_timer(1.0 / cfg.control_rate_hz, self._on_control,
                                                 autostart=False)
-        self._diag_timer = self.create_timer(1.0 / cfg.values['diagnostics_rate_hz'],
-                                             self._publish_diagnostics)
+        self._diag_timer = self.create_timer(
+            1.0 / cfg.values['diagnostics_rate_hz'],
+            lambda: self.rules.publish_diagnostics(self._now()))
         self._torque_msg = Float64MultiArray()
         self._status_msg = Float64MultiArray(layout=self._layout())
         # store file integers as doubles; the hooks need everything above (post-set: timers)
@@ -273,17 +261,17 @@ class AllocatorNode(Node):
         if cfg is None:
             return
         changed = cfg.config_id != self._config.config_id
-        if cfg.wheel_names != self._config.wheel_names:
-            self._speeds = None                    # measured for wheels no longer configured
         self._config = cfg
-        self._step = cfg.allocation_step()
+        self.rules.set_config(cfg)
         self._status_msg.layout = self._layout()
         if abs(self._control_timer.timer_period_ns * 1e-9 - 1.0 / cfg.control_rate_hz) > 1e-12:
             self._control_timer.timer_period_ns = int(1e9 / cfg.control_rate_hz)
-            if self._momentum_cmd is not None:
+            if self.rules.momentum_mode:
                 self._control_timer.reset()
+        diag_period = int(1e9 / cfg.values['diagnostics_rate_hz'])
+        if self._diag_timer.timer_period_ns != diag_period:
+            self._diag_timer.timer_period_ns = diag_period
         if changed:
-            self._state = StepState()
             self.get_logger().info(
                 f'configuration {cfg.config_id}: {len(cfg.active_indices)} of {cfg.n} wheels '
                 f'enabled, rank {cfg.active_rank}')
@@ -291,111 +279,38 @@ class AllocatorNode(Node):
                 self.get_logger().warn(w)
 
     # ------------------------------------------------------------------ inputs
-    def _reject(self, kind: str, text: str) -> None:
-        """Count a rejected input, log it (throttled) and raise the diagnostics to ERROR."""
-        self.faults[kind] += 1
-        self._last_fault = f'{kind}: {text}'
-        self.get_logger().error(f'rejected {kind}: {text}', throttle_duration_sec=1.0)
-        self._publish_diagnostics(force=True)
+    def _now(self) -> int:
+        return self.get_clock().now().nanoseconds
 
-    def _stamp_ok(self, topic: str, msg_stamp) -> bool:
-        """Check a header stamp: not in the future, not going backwards; zero means now."""
-        ns = msg_stamp.sec * 1_000_000_000 + msg_stamp.nanosec
-        if ns == 0:
-            return True
-        tol = int(self._config.values['stamp_tolerance'] * 1e9)
-        now = self.get_clock().now().nanoseconds
-        if ns > now + tol:
-            self._reject('future_stamp', f'{topic} stamped {(ns - now) * 1e-9:.3f} s ahead')
-            return False
-        last = self._last_stamp.get(topic)
-        if last is not None and ns < last - tol:
-            self._reject('stamp_backwards',
-                         f'{topic} stamped {(last - ns) * 1e-9:.3f} s before the previous one')
-            return False
-        self._last_stamp[topic] = max(ns, last or 0)
-        return True
-
-    def _vector(self, topic: str, msg: Vector3Stamped) -> Optional[np.ndarray]:
-        v = np.array([msg.vector.x, msg.vector.y, msg.vector.z])
-        if not np.isfinite(v).all():
-            self._reject('nonfinite', f'{topic} has NaN or Inf: {v.tolist()}')
-            return None
-        if not self._stamp_ok(topic, msg.header.stamp):
-            return None
-        return v
+    def _momentum_timer(self) -> None:
+        """Run the control timer exactly while a momentum command is in force."""
+        if self.rules.momentum_mode and self._control_timer.is_canceled():
+            self._control_timer.reset()
+        elif not self.rules.momentum_mode and not self._control_timer.is_canceled():
+            self._control_timer.cancel()
 
     def _on_torque(self, msg: Vector3Stamped) -> None:
-        torque_B = self._vector('torque_command', msg)
-        if torque_B is None:
-            return
-        if self._momentum_cmd is not None:
-            self._momentum_cmd = None
-            self._control_timer.cancel()
-        now = self.get_clock().now()
-        if self._feedforward_time is not None:
-            torque_B = torque_B + self._feedforward_at(now)
-        self._run(StepInputs(torque_B=torque_B, **self._tach_inputs(now)))
+        self.rules.on_torque(self._now(), msg)
+        self._momentum_timer()
 
     def _on_momentum(self, msg: Vector3Stamped) -> None:
-        H = self._vector('momentum_command', msg)
-        if H is not None:
-            if self._momentum_cmd is None:
-                self._control_timer.reset()
-            self._momentum_cmd = H
+        self.rules.on_momentum(self._now(), msg)
+        self._momentum_timer()
 
     def _on_control(self) -> None:
-        if self._momentum_cmd is not None:
-            self._run(StepInputs(momentum_B=self._momentum_cmd,
-                                 **self._tach_inputs(self.get_clock().now()),
-                                 dt=1.0 / self._config.control_rate_hz))
+        self.rules.on_control(self._now())
 
     def _on_feedforward(self, msg: Vector3Stamped) -> None:
-        v = self._vector('torque_feedforward', msg)
-        if v is not None:
-            self._feedforward = v
-            self._feedforward_time = self.get_clock().now()
-
-    def _feedforward_at(self, now) -> np.ndarray:
-        age = (now.nanoseconds - self._feedforward_time.nanoseconds) * 1e-9
-        return self._feedforward if age <= self._config.values['feedforward_timeout'] else (
-            np.zeros(3))
+        self.rules.on_feedforward(self._now(), msg)
 
     def _on_joint_state(self, msg: JointState) -> None:
-        names = self._config.wheel_names
-        index = {name: k for k, name in enumerate(msg.name)}
-        missing = [name for name in names if name not in index]
-        if missing:
-            self._reject('joint_names', f'wheel_speeds lacks {missing} (got {list(msg.name)})')
-            return
-        if len(msg.velocity) != len(msg.name):
-            self._reject('wrong_length', f'wheel_speeds has {len(msg.velocity)} velocities '
-                                         f'for {len(msg.name)} names')
-            return
-        v = np.asarray(msg.velocity, dtype=float)[[index[name] for name in names]]
-        self._accept_speeds('wheel_speeds', v, msg.header.stamp)
+        self.rules.on_joint_state(self._now(), msg)
 
     def _on_speed_array(self, msg: Float64MultiArray) -> None:
-        v = np.asarray(msg.data, dtype=float)
-        if v.shape != (self._config.n,):
-            self._reject('wrong_length', f'wheel_speeds_array has {v.size} values, '
-                                         f'expected {self._config.n}')
-            return
-        self._accept_speeds('wheel_speeds_array', v, None)
+        self.rules.on_speed_array(self._now(), msg)
 
-    def _accept_speeds(self, topic: str, v: np.ndarray, stamp) -> None:
-        if not np.isfinite(v).all():
-            self._reject('nonfinite', f'{topic} has NaN or Inf')
-            return
-        now = self.get_clock().now()
-        if stamp is not None:
-            if not self._stamp_ok(topic, stamp):
-                return
-            if stamp.sec or stamp.nanosec:
-                now = rclpy.time.Time.from_msg(stamp, clock_type=now.clock_type)
-        self._speeds = v
-        self._speeds_stamp = now
-        self._deadline_missed = False
+    def _on_wheel_enabled(self, msg: UInt8MultiArray) -> None:
+        self.rules.on_wheel_enabled(self._now(), msg)
 
     def _on_tach_incompatible(self, info) -> None:
         self.get_logger().error(
@@ -404,87 +319,68 @@ class AllocatorNode(Node):
             throttle_duration_sec=5.0)
 
     def _on_tach_deadline(self, info) -> None:
-        self._deadline_missed = True
+        self.rules.deadline_missed = True
         self.get_logger().warn('wheel speeds missed their QoS deadline: null-space feedback '
                                'off', throttle_duration_sec=1.0)
-        self._publish_diagnostics(force=True)
+        self.rules.publish_diagnostics(self._now())
 
-    def _tach_inputs(self, now) -> Dict[str, Any]:
-        """Wheel speeds and their age at ``now`` (rclpy Time), as StepInputs fields."""
-        if self._speeds is None:
-            return {}
-        age = (now.nanoseconds - self._speeds_stamp.nanoseconds) * 1e-9
-        if self._deadline_missed:
-            age = math.inf
-        return {'wheel_speeds': self._speeds, 'tach_age': max(age, 0.0)}
-
-    def _on_wheel_enabled(self, msg: UInt8MultiArray) -> None:
-        flags = list(msg.data)
-        if len(flags) != self._config.n:
-            self._reject('wrong_length', f'wheel_enabled has {len(flags)} values, '
-                                         f'expected {self._config.n}')
-            return
-        result = self.set_parameters([Parameter('enabled', value=[bool(f) for f in flags])])[0]
-        if not result.successful:
-            self._reject('invalid_enable', result.reason)
-
-    # ------------------------------------------------------------------ the step
-    def _run(self, inputs: StepInputs) -> None:
-        try:
-            u, self._state, report = self._step.step(inputs, self._state)
-        except StepInputError as exc:
-            self._reject('invalid_input', str(exc))
-            return
-        if not np.isfinite(u).all():               # never publish a non-finite number
-            self._reject('nonfinite_output', f'allocation gave {u.tolist()}')
-            return
-        self._torque_msg.data = u.tolist()         # the answer first; bookkeeping after
-        self.pub_torque.publish(self._torque_msg)
-        if report.speed_commands is not None:
-            self.pub_speed.publish(Float64MultiArray(data=report.speed_commands.tolist()))
-        if report.torque_utilization > 1.0 + 1e-9:
-            self.faults['out_of_envelope'] += 1
-        self._status_msg.data = status_values(report, inputs.tach_age)
-        self.pub_status.publish(self._status_msg)
-        self._last_report = report
-        # the diagnostic level can only change with these flags: recompute it only then
-        key = status_key(report, self._config)
-        if key != self._status_key:
-            self._status_key = key
-            level, _ = status_level(report, self._config, self.faults_since_diag())
-            if level != self._level_published:
-                self._publish_diagnostics(force=True)
-
-    def faults_since_diag(self) -> bool:
-        """Tell whether an input was rejected since the last diagnostics status."""
-        return self._last_fault is not None
+    @property
+    def faults(self) -> Dict[str, int]:
+        """Return the rejected-input counters by kind."""
+        return self.rules.faults
 
     def _layout(self) -> MultiArrayLayout:
         fields = status_fields(self._config.wheel_names)
         return MultiArrayLayout(dim=[MultiArrayDimension(
             label=','.join(fields), size=len(fields), stride=len(fields))], data_offset=0)
 
-    # ------------------------------------------------------------------ diagnostics
-    def _publish_diagnostics(self, force: bool = False) -> None:
-        cfg = self._config
-        report = self._last_report
-        level, message = status_level(report, cfg, self._last_fault is not None)
-        if self._deadline_missed:                  # the watchdog speaks before the next step
-            note = 'wheel speeds missed their QoS deadline: null-space feedback off'
-            level, message = ('WARN', note) if level == 'OK' else (level, f'{message}; {note}')
-        if self._last_fault is not None:
-            message = f'rejected input ({self._last_fault}); ' + message
+
+class _NodeRules(InputRules):
+    """The shared input rules, publishing through the node's publishers."""
+
+    def __init__(self, node: AllocatorNode, config: AllocatorConfig, start_ns: int):
+        super().__init__(config, start_ns)
+        self.node = node
+        self.keep_rejections = False               # counted, not stored (runs for days)
+
+    def request_parameters(self, now: int, changes: Dict[str, Any], fault: str) -> None:
+        """Go through the parameter server: its hooks validate, then call set_config."""
+        result = self.node.set_parameters(
+            [Parameter(name, value=value) for name, value in changes.items()])
+        for r in result:
+            if not r.successful:
+                self._reject(now, fault, r.reason)
+                return
+
+    def log_rejection(self, kind: str, text: str) -> None:
+        """Log a rejected input (throttled)."""
+        self.node.get_logger().error(f'rejected {kind}: {text}', throttle_duration_sec=1.0)
+
+    def emit_commands(self, now: int, u: np.ndarray) -> None:
+        """Publish ``wheel_torque_commands``."""
+        msg = self.node._torque_msg
+        msg.data = u.tolist()
+        self.node.pub_torque.publish(msg)
+
+    def emit_speed_commands(self, now: int, w: np.ndarray) -> None:
+        """Publish ``wheel_speed_commands``."""
+        self.node.pub_speed.publish(Float64MultiArray(data=np.asarray(w).tolist()))
+
+    def emit_status(self, now: int, values: List[float]) -> None:
+        """Publish ``allocation_status``."""
+        msg = self.node._status_msg
+        msg.data = values
+        self.node.pub_status.publish(msg)
+
+    def emit_diagnostics(self, now: int, level: str, message: str,
+                         kv: Dict[str, str]) -> None:
+        """Publish the ``/diagnostics`` array."""
         st = DiagnosticStatus(level=_LEVEL[level], name='rw_allocator: allocation',
-                              message=message, hardware_id=cfg.config_id)
-        tach = self._tach_inputs(self.get_clock().now())
-        kv = diagnostic_values(cfg, report, tach.get('tach_age', math.inf),
-                               self._deadline_missed, self.faults)
+                              message=message, hardware_id=self.config.config_id)
         st.values = [KeyValue(key=k, value=v) for k, v in kv.items()]
         arr = DiagnosticArray(status=[st])
-        arr.header.stamp = self.get_clock().now().to_msg()
-        self.pub_diag.publish(arr)
-        self._level_published = level
-        self._last_fault = None
+        arr.header.stamp = self.node.get_clock().now().to_msg()
+        self.node.pub_diag.publish(arr)
 
 
 def main(args=None) -> int:
@@ -494,11 +390,14 @@ def main(args=None) -> int:
     :param args: command-line arguments for rclpy (``--ros-args ...``)
     :return: exit status (2 for an invalid configuration)
     """
-    # Ctrl-C: rclpy's handler (installed by init, chained to this one) shuts the context down
-    # and spin ends. Python's own handler would also raise KeyboardInterrupt wherever the
-    # main thread is, even inside rclpy's C++ taking a message (a RuntimeError then), so it
-    # does nothing while the node runs.
-    previous = signal.signal(signal.SIGINT, lambda signum, frame: None)
+    # Ctrl-C / SIGTERM: rclpy's handler (installed by init, chained to this one) shuts the
+    # context down and spin ends. Python's own handler would also raise KeyboardInterrupt
+    # wherever the main thread is, even inside rclpy's C++ taking a message (a RuntimeError
+    # then), so it only sets a flag; the executor waits at most SPIN_PERIOD_S at a time, so
+    # the flag is seen even when rclpy's wake-up is lost (seen here: 1 stop in 4 hung in
+    # the wait set with a recorder on the graph).
+    stop = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: stop.append(signum))
     try:
         try:
             rclpy.init(args=args)
@@ -508,7 +407,10 @@ def main(args=None) -> int:
         node = None
         try:
             node = AllocatorNode()
-            rclpy.spin(node)
+            executor = SingleThreadedExecutor()
+            executor.add_node(node)
+            while rclpy.ok() and not stop:
+                executor.spin_once(timeout_sec=SPIN_PERIOD_S)
         except ConfigurationError as exc:
             print(f'{NODE_NAME}: error: {exc}', file=sys.stderr)
             return 2
