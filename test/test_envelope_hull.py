@@ -25,6 +25,7 @@ defective arrays (coplanar axes, parallel and antiparallel pairs) and a near-cop
 import itertools
 import math
 
+from array_cases import in_plane
 import numpy as np
 import pytest
 from rw_allocator import WheelArray
@@ -78,16 +79,6 @@ def random_array(n, seed):
     rng = np.random.default_rng(seed)
     return WheelArray(rng.normal(size=(n, 3)), h_max=rng.uniform(0.4, 2.5, n),
                       tau_max=rng.uniform(0.05, 0.3, n))
-
-
-def in_plane(normal, phis):
-    """Return unit axes at angles phis in the plane normal to ``normal``."""
-    m = np.asarray(normal, dtype=float)
-    m = m / np.linalg.norm(m)
-    b1 = np.cross(m, [1.0, 0.0, 0.0] if abs(m[0]) < 0.9 else [0.0, 1.0, 0.0])
-    b1 /= np.linalg.norm(b1)
-    b2 = np.cross(m, b1)
-    return np.cos(phis)[:, None] * b1 + np.sin(phis)[:, None] * b2
 
 
 def limited(axes, seed):

@@ -22,6 +22,7 @@ defective ones: exactly coplanar axes, parallel and antiparallel (redundant) pai
 combinations. An LP costs a millisecond or two, so each test solves a few dozen.
 """
 
+from array_cases import in_plane
 import numpy as np
 import pytest
 from rw_allocator import (
@@ -82,17 +83,6 @@ def lp_extreme(wmat, cap, h, k, sense):
 
 
 # ---------------------------------------------------------------- arrays
-def in_plane(normal, phis):
-    """Return unit axes at angles phis in the plane normal to ``normal``."""
-    m = np.asarray(normal, dtype=float)
-    m = m / np.linalg.norm(m)
-    b1 = np.cross(m, [1.0, 0.0, 0.0] if abs(m[0]) < 0.9 else [0.0, 1.0, 0.0])
-    b1 /= np.linalg.norm(b1)
-    b2 = np.cross(m, b1)
-    phis = np.asarray(phis, dtype=float)
-    return np.cos(phis)[:, None] * b1 + np.sin(phis)[:, None] * b2
-
-
 def random_array(n, seed):
     """Seeded random array: Gaussian axes, unequal momentum and torque limits."""
     rng = np.random.default_rng(seed)
