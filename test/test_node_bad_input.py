@@ -345,7 +345,8 @@ def test_tach_deadline_watchdog_turns_feedback_off(launch_fresh):
     assert reply['tach_fresh'] == 0.0 and reply['null_space_torque_norm'] == 0.0
     np.testing.assert_allclose(reply.u, core(cfg, torque_B, speeds, fresh=False), rtol=0,
                                atol=1e-12)
-    d = client.wait_diag(lambda d: d.level == WARN, since=n0)
+    # (a deadline event between n0 and the step publishes a status without a report first)
+    d = client.wait_diag(lambda d: d.level == WARN and 'mode' in d.values, since=n0)
     assert 'no fresh wheel speeds' in d.message
     # speeds again: the watchdog clears
     client.send_speeds(speeds + 1.0, NAMES)

@@ -413,13 +413,14 @@ class InputRules:
         if report.torque_utilization > 1.0 + 1e-9:
             self.faults['out_of_envelope'] += 1
         self.emit_status(now, status_values(report, inputs.tach_age))
+        first = self._last_report is None
         self._last_report = report
         # the diagnostic level can only change with these flags: recompute it only then
         key = status_key(report, self.config)
         if key != self._status_key:
             self._status_key = key
             level, _ = status_level(report, self.config, self._last_fault is not None)
-            if level != self._level_published:
+            if level != self._level_published or first:
                 self.publish_diagnostics(now)
 
     def publish_diagnostics(self, now: int) -> None:
