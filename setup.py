@@ -39,9 +39,9 @@ setup(
     },
     entry_points={
         'console_scripts': [
-            'rw-allocator = rw_allocator.cli:main',
-            'allocator_node = rw_allocator.node:main',
-            'sim_node = rw_allocator.sim_node:main',
+            'rw-allocator = rw_allocator.tools.cli.main:main',
+            'allocator_node = rw_allocator.ros.allocator_node:main',
+            'sim_node = rw_allocator.ros.sim_node:main',
         ],
     },
 )

@@ -42,7 +42,9 @@ from __future__ import annotations
 from benchlib import (fmt_int, fmt_ratio, fmt_sci, machine_report, median, parse_args,
                       print_report, Table, time_calls, time_once, unit_vectors, verdict)
 import numpy as np
-from rw_allocator.core import L2Allocator, LinfAllocator, WheelArray
+from rw_allocator import L2Allocator, LinfAllocator, WheelArray
+from rw_allocator.allocation.envelope import Envelope
+from rw_allocator.geometry.linalg import pseudo_inverse
 from scipy.optimize import linprog
 
 #: Spin-axis elevation of the paper's symmetric arrays (most nearly spherical envelope) [deg].
@@ -106,7 +108,7 @@ def random_commands(array: WheelArray, count: int, rng: np.random.Generator) -> 
     :return: (count, 3) [N m s]; about one in six lies outside the envelope
     """
     u = unit_vectors(count, rng)
-    reach = array.envelope('momentum').capacity(u)
+    reach = Envelope(array, 'momentum').capacity(u)
     return u * (reach * rng.uniform(0.0, 1.2, count))[:, None]
 
 
@@ -128,7 +130,7 @@ def single_command(cfg: dict, rng: np.random.Generator, markdown: bool) -> dict:
         array = WheelArray.symmetric(n, ELEVATION_DEG)
         linf = LinfAllocator(array)
         l2 = L2Allocator(array)
-        pinv = array.pinv()
+        pinv = pseudo_inverse(array.W)
         lp = LinfLP(array)
         cmds = list(random_commands(array, cfg['commands'], rng))
         lp_cmds = cmds[:cfg['lp_commands']]
@@ -175,7 +177,7 @@ def capacity_gain(cfg: dict, rng: np.random.Generator, markdown: bool) -> None:
                'sampled L-inf min: the smallest L-inf capacity among the directions '
                '(>= the exact min cap).'])
     for n in SIZES:
-        env = WheelArray.symmetric(n, ELEVATION_DEG).envelope('momentum')
+        env = Envelope(WheelArray.symmetric(n, ELEVATION_DEG), 'momentum')
         cap = env.capacity(u)
         ratio = cap / env.l2_capacity(u)
         table.add(n, f'{ratio.min():.3f}', f'{np.median(ratio):.3f}', f'{ratio.max():.3f}',
@@ -188,7 +190,7 @@ def batch(cfg: dict, rng: np.random.Generator, markdown: bool) -> dict:
     """Measure and print batch throughput at n = 6; return ns per command."""
     array = WheelArray.symmetric(BATCH_N, ELEVATION_DEG)
     linf = LinfAllocator(array)
-    pinv_t = np.ascontiguousarray(array.pinv().T)
+    pinv_t = np.ascontiguousarray(pseudo_inverse(array.W).T)
     cmds = random_commands(array, cfg['batch'], rng)
     methods = {
         'floor': lambda: cmds @ pinv_t,

@@ -43,7 +43,7 @@ Tables:
     each reaches before a wheel saturates).
 (b) Body torque leaked with wheel 6 unavailable: rwMotorTorque -> rwNullSpace chained as in
     Basilisk's examples, against our ``AllocationStep`` with ``enabled[5] = False``.
-(c) A rest-to-rest 90 deg slew on the project's simulator (rw_allocator.core.sim: Plant and the
+(c) A rest-to-rest 90 deg slew on the project's simulator (rw_allocator.sim.loop: Plant and the
     eigen-axis rate-limited PD SlewController, whose command saturates the wheels), allocated
     by our L-inf step or by rwMotorTorque (clipped per wheel, as Basilisk's
     reactionWheelStateEffector does, or scaled back along its direction); two gain sets.
@@ -61,10 +61,12 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 from benchlib import machine_report, parse_args, print_report, Table, unit_vectors
 import numpy as np
-from rw_allocator.core import allocator, scenarios, WheelArray
-from rw_allocator.core.sim import (Plant, quat_from_rotation_vector, SLEW_DONE_DEG,
+from rw_allocator import allocator, WheelArray
+from rw_allocator.allocation.envelope import Envelope
+from rw_allocator.control.step import AllocationStep, StepInputs, StepSettings
+from rw_allocator.sim import scenarios
+from rw_allocator.sim.loop import (Plant, quat_from_rotation_vector, SLEW_DONE_DEG,
                                    SlewController, SlewGains)
-from rw_allocator.core.step import AllocationStep, StepInputs, StepSettings
 
 #: Spin-axis elevation of the paper's symmetric array [deg].
 ELEVATION_DEG = 35.26438968
@@ -80,7 +82,7 @@ UNAVAILABLE_WHEEL = 5  #: 0-based index of "wheel 6"
 #: rwNullSpace gain K [N m / (rad/s)]: d = -K (Omega - Omega_d); ours: null_gain = K / Js.
 OMEGA_GAIN = 1e-3
 
-#: Slew: angle [rad]; gain sets of the project's slew law (rw_allocator.core.sim): its defaults,
+#: Slew: angle [rad]; gain sets of the project's slew law (rw_allocator.sim.loop): its defaults,
 #: whose k_p |e| branch takes over below 2 alpha_max / k_p^2 (about 40 deg on the small
 #: spacecraft), and a stiff set whose sqrt braking curve runs down to about 2.5 deg; control
 #: period [s], RK4 substeps per period.
@@ -493,7 +495,7 @@ def part_a(bsk, array: WheelArray, cfg: dict, rng: np.random.Generator, markdown
         lin = allocator(sub, 'linf', 'torque')
         cap_o = 1.0 / np.max(np.abs(lin.values(-dirs)) / sub.tau_max, axis=1)
         rc = stats(cap_o / cap_b)
-        env = sub.envelope('torque')
+        env = Envelope(sub, 'torque')
         cap_table.add(name, f'{cap_b.min():.4f}', f'{env.l2_min_capacity:.4f}',
                       f'{cap_o.min():.4f}', f'{env.min_capacity:.4f}', f'{rc[0]:.3f}',
                       f'{rc[1]:.3f}', f'{rc[2]:.3f}', f'{cap_o.min() / cap_b.min():.3f}')
@@ -598,7 +600,7 @@ def slew_axis(array: WheelArray, avail: Sequence[bool], grid: int,
     :return: (slew axis e, torque direction d, L-inf capacity, L2 capacity)
     """
     idx = np.nonzero(avail)[0]
-    env = array.subset(idx).envelope('torque')
+    env = Envelope(array.subset(idx), 'torque')
     dirs = fibonacci_sphere(grid)
     cap = env.capacity(dirs)
     cap2 = l2_capacity(array, avail, dirs)
@@ -615,7 +617,7 @@ def slew(plant: Plant, avail: Sequence[bool], allocate, controller: SlewControll
     """
     Run the rest-to-rest slew with one allocation, on the project's plant (core/sim.py).
 
-    The tick is the one of :func:`rw_allocator.core.sim.simulate` (slew law, allocation,
+    The tick is the one of :func:`rw_allocator.sim.loop.simulate` (slew law, allocation,
     zero-order hold, ``Plant.applied_torque`` per RK4 substep: clip at tau_max, speed limit),
     with the allocation passed in so that Basilisk's module can take its place.
 
@@ -683,7 +685,7 @@ def part_c(bsk, array: WheelArray, cfg: dict, markdown: bool) -> None:
         f'{SLEW_DONE_DEG} deg and to 1 deg [s]',
         ['config', 'spacecraft, gains', 'tuned for', 'allocation', f'{SLEW_DONE_DEG} deg',
          'ratio', '1 deg', 'ratio', 'cmd peak', 'peak speed', 'off-axis rate'],
-        notes=['Plant and slew law: rw_allocator.core.sim (Plant, SlewController), eigen-axis '
+        notes=['Plant and slew law: rw_allocator.sim.loop (Plant, SlewController), eigen-axis '
                'rate-limited PD: omega_ref = -e_hat min(k_p |e|, omega_max, '
                'sqrt(2 alpha_max |e|)),',
                'torque_B = I_B k_d (omega_ref - omega) + omega x (I_B omega + W h); omega_max '
@@ -694,7 +696,7 @@ def part_c(bsk, array: WheelArray, cfg: dict, markdown: bool) -> None:
                'pseudo-inverse capability (what a Basilisk user would tune).',
                f'Spacecraft: small = I_B diag({small}) kg m^2, Js = {WHEEL_JS} kg m^2, no '
                'friction (torque-limited); project = the default spacecraft of',
-               f'rw_allocator.core.scenarios (I_B diag({proj}) kg m^2, Js = '
+               f'rw_allocator.sim.scenarios (I_B diag({proj}) kg m^2, Js = '
                f'{proj_sc.wheel_inertia:g} kg m^2, its wheel friction; momentum-limited). '
                f'{1 / SLEW_DT:.0f} Hz zero-order hold, RK4 ({SLEW_SUBSTEPS} substeps);',
                'the plant clips every motor at tau_max and holds it at the speed limit '

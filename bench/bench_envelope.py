@@ -24,7 +24,7 @@ on which other rows run) it times, interleaved inside each repeat and on a fresh
 :class:`WheelArray` every time so that nothing is cached:
 
 - ``WheelArray(axes)`` alone,
-- ``WheelArray(axes).envelope('momentum')`` (array, facet table, pair table and vertices),
+- ``Envelope(WheelArray(axes), 'momentum')`` (array, facet table, pair table and vertices),
 - ``LinfAllocator(array)`` on a fresh array (the facet table and W*_ij matrices only),
 
 beside the reference: scipy.spatial.ConvexHull (Qhull) of all 2^n projected hypercube vertices
@@ -38,7 +38,8 @@ from __future__ import annotations
 from benchlib import (fmt_ratio, machine_report, median, parse_args, print_report, Table,
                       time_once, verdict)
 import numpy as np
-from rw_allocator.core import LinfAllocator, WheelArray
+from rw_allocator import LinfAllocator, WheelArray
+from rw_allocator.allocation.envelope import Envelope
 from scipy.spatial import cKDTree, ConvexHull
 
 SIZES = tuple(range(4, 25))
@@ -108,7 +109,7 @@ def main(argv=None) -> int:
         f"{cfg['hull_repeats']} runs), fresh array every repeat",
         ['n', 'facet pairs', 'vertices', 'hull vertices', 'n(n-1)+2', 'max dist',
          'WheelArray()', 'envelope()', 'LinfAllocator()', 'hull (Qhull)', 'hull/envelope'],
-        notes=['envelope() = WheelArray(axes).envelope("momentum"), array construction '
+        notes=['envelope() = Envelope(WheelArray(axes), "momentum"), array construction '
                'included; LinfAllocator() on a fresh array, array construction excluded;',
                'hull = ConvexHull of the 2^n projected hypercube vertices, generating them '
                'included; facet pairs: the envelope has twice as many facets;',
@@ -121,13 +122,13 @@ def main(argv=None) -> int:
         samples = {'array': [], 'envelope': [], 'linf': []}
         for _ in range(cfg['repeats']):
             samples['array'].append(time_once(lambda: WheelArray(axes)))
-            samples['envelope'].append(time_once(lambda: WheelArray(axes).envelope('momentum')))
+            samples['envelope'].append(time_once(lambda: Envelope(WheelArray(axes), 'momentum')))
             fresh = WheelArray(axes)
             samples['linf'].append(time_once(lambda: LinfAllocator(fresh)))
         ms = {k: median(v) * 1e3 for k, v in samples.items()}
         env_ms[n] = ms['envelope']
         array = WheelArray(axes)
-        env = array.envelope('momentum')
+        env = Envelope(array, 'momentum')
         hull_cells = ['-', '-', '-', '-']
         if hull_on and n <= cfg['hull_max_n']:
             gens = array.axes * array.h_max[:, None]

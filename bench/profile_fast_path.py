@@ -40,7 +40,9 @@ import pstats
 from benchlib import (machine_report, median, parse_args, print_report, Table, time_calls,
                       time_once)
 import numpy as np
-from rw_allocator.core import LinfAllocator, WheelArray
+from rw_allocator import LinfAllocator, WheelArray
+from rw_allocator.allocation.envelope import Envelope
+from rw_allocator.geometry.linalg import pseudo_inverse
 
 ELEVATION_DEG = 35.26
 
@@ -206,7 +208,7 @@ def single_section(cfg, n, rng, markdown):
     """Time the pieces of values() and allocate() for one command."""
     array = WheelArray.symmetric(n, ELEVATION_DEG)
     linf = LinfAllocator(array)
-    cmds = list(rng.standard_normal((cfg['commands'], 3)) * 0.5 * array.envelope().min_capacity)
+    cmds = list(rng.standard_normal((cfg['commands'], 3)) * 0.5 * Envelope(array).min_capacity)
     y = cmds[0]
     lvl = linf.level
     n_f = lvl.w.shape[0]
@@ -237,7 +239,7 @@ def single_section(cfg, n, rng, markdown):
         ('  _linf(y) (facet selection, values)',
          replay(spy(linf, '_linf', lambda: linf.allocate(y)))),
         ('  _finish(...) (result object)', replay(spy(linf, '_finish', lambda: linf.allocate(y)))),
-        ('pinv @ H (L2 floor)', array.pinv().__matmul__),
+        ('pinv @ H (L2 floor)', pseudo_inverse(array.W).__matmul__),
         ('building blocks:', None),
         ('  np.asarray(H, dtype=float)', lambda c: np.asarray(c, dtype=float)),
         (f'  w2 @ H  ({2 * n_f}x3 mat-vec, @ operator)', w2.__matmul__),
@@ -293,7 +295,7 @@ def batch_section(cfg, n, rng, markdown):
     array = WheelArray.symmetric(n, ELEVATION_DEG)
     linf = LinfAllocator(array)
     lvl = linf.level
-    big = rng.standard_normal((cfg['batch'], 3)) * 0.5 * array.envelope().min_capacity
+    big = rng.standard_normal((cfg['batch'], 3)) * 0.5 * Envelope(array).min_capacity
     count = cfg['batch']
     proto = BatchProto(linf)
     diff = float(np.max(np.abs(proto.values(big) - linf.values(big))))
@@ -301,7 +303,7 @@ def batch_section(cfg, n, rng, markdown):
         raise AssertionError(f'batch prototype disagrees with values(): {diff}')
     x = lvl.solve(big)[0]
     limits = np.asarray(linf.limits)
-    pinv_t = np.ascontiguousarray(array.pinv().T)
+    pinv_t = np.ascontiguousarray(pseudo_inverse(array.W).T)
 
     def batch_spy(obj, name, call):
         return replay(spy(obj, name, call), per_item=False)

@@ -14,14 +14,17 @@
 
 """rw_allocator: exact L-inf reaction-wheel torque and momentum allocation for ROS 2."""
 
-from rw_allocator.core import (
+from rw_allocator.allocation.envelope import Envelope, PairTable
+from rw_allocator.allocation.laws import (
     allocate_blend, allocate_l2, allocate_linf, Allocation, allocator, BlendAllocator,
-    Envelope, KINDS, L2Allocator, LAWS, LinfAllocator, PairTable, WheelArray)
+    L2Allocator, LAWS, LinfAllocator)
+from rw_allocator.control.step import AllocationStep
+from rw_allocator.geometry.wheel_array import KINDS, WheelArray
 
 __version__ = '0.1.0'
 
 __all__ = [
-    'Allocation', 'BlendAllocator', 'Envelope', 'KINDS', 'L2Allocator', 'LAWS',
-    'LinfAllocator', 'PairTable', 'WheelArray', 'allocate_blend', 'allocate_l2',
+    'AllocationStep', 'Allocation', 'BlendAllocator', 'Envelope', 'KINDS', 'L2Allocator',
+    'LAWS', 'LinfAllocator', 'PairTable', 'WheelArray', 'allocate_blend', 'allocate_l2',
     'allocate_linf', 'allocator',
 ]

@@ -16,7 +16,7 @@
 
 import sys
 
-from rw_allocator.cli import main
+from rw_allocator.tools.cli.main import main
 
 if __name__ == '__main__':
     sys.exit(main())

@@ -32,10 +32,11 @@ from pathlib import Path
 from typing import Optional, Sequence
 
 import numpy as np
-from rw_allocator import bag
-from rw_allocator.core.config import load_config
-from rw_allocator.core.params import AllocatorConfig
-from rw_allocator.core.step import StepInputs, StepState
+from rw_allocator.bag.messages import deserialize
+from rw_allocator.bag.storage import iter_messages, open_bag, write_inputs_bag
+from rw_allocator.config.params_file import load_config
+from rw_allocator.config.table import AllocatorConfig
+from rw_allocator.control.step import StepInputs, StepState
 
 ROOT = Path(__file__).resolve().parents[1]
 SIX = ROOT / 'config' / 'six_wheel.yaml'
@@ -72,7 +73,7 @@ class Run:
         :param stamped: header stamps = log times (else zero stamps)
         :return: ``path``
         """
-        return bag.write_inputs_bag(
+        return write_inputs_bag(
             path, self.names, speeds_t_ns=self.speeds_t_ns, wheel_speeds_rad_s=self.wheel_speeds,
             torque_t_ns=self.torque_t_ns, torque_B=self.torque_B, storage=storage,
             stamped=stamped)
@@ -86,7 +87,7 @@ def closed_loop(duration_s: float = 3.0, params_file: Path = SIX) -> Run:
     :param params_file: the node configuration the simulator runs on
     :return: the run
     """
-    from rw_allocator.core.scenarios import apply_config, get_scenario
+    from rw_allocator.sim.scenarios import apply_config, get_scenario
     cfg = load_config(params_file)
     sc = apply_config(get_scenario('null_space_settle', duration=duration_s,
                                    disturbance_B=DISTURBANCE_B), cfg)
@@ -128,11 +129,11 @@ def read_topic(path: Path, topic: str) -> tuple:
     :param topic: e.g. ``'/wheel_torque_commands'``
     :return: (log times [ns] (k,), values (k, m))
     """
-    reader = bag.open_bag(path)
+    reader = open_bag(path)
     try:
         conns = [c for c in reader.connections if c.topic == topic]
-        rows = [(t, np.asarray(bag.deserialize(raw, c.msgtype).data, dtype=float))
-                for c, t, raw in bag.iter_messages(reader, conns)] if conns else []
+        rows = [(t, np.asarray(deserialize(raw, c.msgtype).data, dtype=float))
+                for c, t, raw in iter_messages(reader, conns)] if conns else []
     finally:
         reader.close()
     if not rows:

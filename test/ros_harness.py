@@ -55,7 +55,7 @@ from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import QoSProfile
 from rclpy.signals import SignalHandlerOptions
 from rclpy.time import Time
-from rw_allocator.core.status import STATUS_FIELDS
+from rw_allocator.runtime.status import STATUS_FIELDS
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, UInt8MultiArray
 import yaml

@@ -1,0 +1,284 @@
+# Copyright 2026 rw_allocator maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Torque and momentum envelopes of a wheel array: the projected hypercube (paper Sec. II).
+
+All lengths are physical: [N m s] for ``kind='momentum'`` (limits ``h_max``), [N m] for
+``kind='torque'`` (limits ``tau_max``). With every limit equal to 1 the numbers are the paper's
+(units of one wheel).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Dict, List, Tuple
+
+import numpy as np
+
+from rw_allocator.allocation.minimax import MinimaxLevel, PLANE_TOL, top_level
+from rw_allocator.geometry.linalg import pseudo_inverse
+from rw_allocator.geometry.wheel_array import check_kind, WheelArray
+
+#: Relative distance within which an envelope vertex counts as on a facet plane (plots).
+FACET_PLANE_TOL = 1e-7
+
+
+@dataclass(frozen=True)
+class PairTable:
+    """
+    The paper's per-facet quantities for every ordered pair (i, j), i != j (Eqs. 4-10, 13, 18).
+
+    Row r describes facet ij (the one on the side of ``w_i x w_j``); facet ji is row
+    ``reverse[r]``. Rows of parallel pairs (no facet) hold NaN vectors and ``parallel=True``.
+    """
+
+    i: np.ndarray                 #: (M,) first wheel (0-based)
+    j: np.ndarray                 #: (M,) second wheel
+    n: np.ndarray                 #: (M, 3) unit normal (w_i x w_j) / |w_i x w_j|, Eq. 4
+    v: np.ndarray                 #: (M, 3) sum_k L_k w_k sign(w_k . n_ij), Eq. 8 [limit unit]
+    d: np.ndarray                 #: (M,) facet distance v . n = sum_k L_k |w_k . n|, Eq. 10
+    w: np.ndarray                 #: (M, 3) n_ij / d_ij, Eq. 13 [1 / limit unit]
+    g: np.ndarray                 #: (M,) g_ij of Eq. 18 (dimensionless, per unit of L_i)
+    normal_on_facet: np.ndarray   #: (M,) the point d_ij n_ij lies on the facet
+    parallel: np.ndarray          #: (M,) w_i and w_j are parallel (no facet)
+    coplanar: np.ndarray          #: (M,) some third axis lies in the ij plane (zonogon facet)
+    facet: np.ndarray             #: (M,) index of the merged facet pair, -1 if parallel
+    reverse: np.ndarray           #: (M,) row of the ji facet
+
+    def row(self, i: int, j: int) -> int:
+        """
+        Return the row of the ordered pair (i, j).
+
+        :param i: first wheel (0-based)
+        :param j: second wheel (0-based)
+        :return: row index
+        """
+        hit = np.nonzero((self.i == i) & (self.j == j))[0]
+        if hit.size == 0:
+            raise ValueError(f'no ordered pair ({i}, {j}) in this array')
+        return int(hit[0])
+
+
+class Envelope:
+    """
+    The envelope of a wheel array: facets, vertices, structure and capacities.
+
+    Built once per array and kind (configure time); the caller keeps it.
+    """
+
+    def __init__(self, array: WheelArray, kind: str = 'momentum'):
+        """
+        Build every facet and vertex of the envelope (configure time).
+
+        :param array: the wheel array (rank 3)
+        :param kind: ``'momentum'`` or ``'torque'``
+        """
+        check_kind(kind)
+        if array.rank != 3:
+            raise ValueError(f'an envelope needs axes that span 3-D, got rank {array.rank}')
+        self.array = array
+        self.kind = kind
+        self.limits = array.limits(kind)
+        self.generators = array.generators(kind)
+        self.level: MinimaxLevel = top_level(self.generators)
+        #: the pseudo-inverse W+ (paper Eq. 22), for the L2 capacities
+        self.pinv = pseudo_inverse(array.W)
+        lvl = self.level
+        self.normals = lvl.normals          #: (F, 3) one unit normal per pair of parallel facets
+        self.distances = lvl.distances      #: (F,) distance of those facets from the origin
+        self.w = lvl.w                      #: (F, 3) normal / distance (Eq. 13)
+        self.free_wheels = lvl.free         #: wheels lying in each facet plane
+        self.pairs = self._pair_table()
+        self.vertices, self.vertex_signs, self.vertex_facets = self._vertices()
+        f = int(np.argmin(self.distances))
+        self.min_capacity = float(self.distances[f])
+        self.worst_direction = self.normals[f].copy()
+
+    # ------------------------------------------------------------------ capacities
+    def utilization(self, vec) -> np.ndarray:
+        """
+        Fraction of the envelope a vector uses along its own direction.
+
+        ``max_f |w_f . H|``: 1.0 on the boundary, above 1 outside (the wheels cannot deliver
+        it). It equals the L-inf distribution's largest wheel fraction ``max_k |h_k| / L_k``.
+
+        :param vec: momentum [N m s] or torque [N m], shape (3,) or (N, 3)
+        :return: scalar or (N,)
+        """
+        v = np.asarray(vec, dtype=float)
+        return np.max(np.abs(v @ self.w.T), axis=-1)
+
+    def capacity(self, direction) -> np.ndarray:
+        """
+        Largest magnitude the array can reach along a direction.
+
+        :param direction: shape (3,) or (N, 3), any non-zero length
+        :return: [N m s] or [N m], scalar or (N,)
+        """
+        u = np.asarray(direction, dtype=float)
+        u = u / np.linalg.norm(u, axis=-1, keepdims=True)
+        return 1.0 / self.utilization(u)
+
+    def l2_capacity(self, direction) -> np.ndarray:
+        """
+        Largest magnitude the pseudo-inverse (L2) law reaches along a direction.
+
+        :param direction: shape (3,) or (N, 3)
+        :return: [N m s] or [N m], scalar or (N,)
+        """
+        u = np.asarray(direction, dtype=float)
+        u = u / np.linalg.norm(u, axis=-1, keepdims=True)
+        frac = np.abs(u @ self.pinv.T) / self.limits
+        return 1.0 / np.max(frac, axis=-1)
+
+    @property
+    def l2_min_capacity(self) -> float:
+        """Smallest L2 capacity over all directions: ``min_k L_k / |row_k(W+)|``."""
+        return float(np.min(self.limits / np.linalg.norm(self.pinv, axis=1)))
+
+    @property
+    def l2_worst_direction(self) -> np.ndarray:
+        """Direction of the smallest L2 capacity (unit vector)."""
+        rows = self.pinv
+        k = int(np.argmax(np.linalg.norm(rows, axis=1) / self.limits))
+        return rows[k] / np.linalg.norm(rows[k])
+
+    def structure(self) -> Dict[int, int]:
+        """
+        Count the vertices by the number of facets that meet there (paper Sec. II).
+
+        :return: {number of facets meeting at a vertex: number of such vertices}
+        """
+        counts, num = np.unique(self.vertex_facets, return_counts=True)
+        return {int(c): int(k) for c, k in zip(counts, num)}
+
+    def facet_polygons(self) -> List[Tuple[np.ndarray, np.ndarray]]:
+        """
+        Build every facet of the envelope as a convex polygon.
+
+        Each pair of parallel facets gives two polygons, one per side. A polygon is made of the
+        envelope vertices ``x`` on its plane (``n . x == d``), ordered counter-clockwise about the
+        outward normal, by angle around their centroid.
+
+        :return: [(outward unit normal (3,), vertices (k, 3) in envelope units), ...], 2 F items
+        """
+        verts = self.vertices
+        scale = max(1.0, float(np.max(np.abs(verts))))
+        out = []
+        for normal, dist in zip(self.normals, self.distances):
+            for side in (1.0, -1.0):
+                m = side * normal
+                on = np.abs(verts @ m - dist) <= FACET_PLANE_TOL * scale
+                pts = verts[on]
+                if pts.shape[0] < 3:
+                    continue
+                c = pts.mean(axis=0)
+                e1 = pts[0] - c
+                e1 /= np.linalg.norm(e1)
+                e2 = np.cross(m, e1)
+                ang = np.arctan2((pts - c) @ e2, (pts - c) @ e1)
+                out.append((m, pts[np.argsort(ang)]))
+        return out
+
+    # ------------------------------------------------------------------ construction
+    def _pair_table(self) -> PairTable:
+        a = self.array.axes
+        lim = self.limits
+        n = a.shape[0]
+        i, j = np.nonzero(~np.eye(n, dtype=bool))
+        c = np.cross(a[i], a[j])
+        s = np.linalg.norm(c, axis=1)
+        parallel = s < PLANE_TOL
+        with np.errstate(invalid='ignore', divide='ignore'):
+            nrm = c / s[:, None]
+        nrm[parallel] = np.nan
+        t = nrm @ a.T                                          # (M, n) triple products
+        t[np.arange(len(i)), i] = 0.0
+        t[np.arange(len(i)), j] = 0.0
+        small = np.abs(t) < PLANE_TOL
+        sgn = np.where(small, 0.0, np.sign(t))
+        coplanar = ~parallel & (np.sum(small, axis=1) > 2)
+        v = (sgn * lim) @ a
+        d = np.sum(np.abs(t) * lim * ~small, axis=1)
+        with np.errstate(invalid='ignore', divide='ignore'):
+            w = nrm / d[:, None]
+            cij = np.einsum('mk,mk->m', a[i], a[j])
+            wi_v = np.einsum('mk,mk->m', a[i], v)
+            wj_v = np.einsum('mk,mk->m', a[j], v)
+            g = (wi_v - cij * wj_v) / (s ** 2) / lim[i]
+        # the normal point d n lies on the facet iff it is not outside the envelope
+        util = np.max(np.abs((d[:, None] * nrm) @ self.w.T), axis=1)
+        on_facet = ~parallel & (util <= 1.0 + 1e-9)
+        facet = np.full(len(i), -1)
+        ok = ~parallel
+        facet[ok] = np.argmax(np.abs(nrm[ok] @ self.normals.T), axis=1)
+        reverse = (j * (n - 1) + np.where(i < j, i, i - 1))
+        for arr in (nrm, v, d, w, g):
+            arr.setflags(write=False)
+        return PairTable(i=i, j=j, n=nrm, v=v, d=d, w=w, g=g, normal_on_facet=on_facet,
+                         parallel=parallel, coplanar=coplanar, facet=facet, reverse=reverse)
+
+    def _vertices(self) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Vertices of every facet polygon, merged: (points, sign vectors, facets at each)."""
+        g = self.generators
+        lvl = self.level
+        rows = []
+        pairs = [f for f, free in enumerate(lvl.free) if len(free) == 2]
+        if pairs:
+            # parallelogram facets, all at once: the four sign pairs of the two free wheels
+            free = np.array([lvl.free[f] for f in pairs])              # (K, 2)
+            base = np.concatenate([lvl.signs[pairs], -lvl.signs[pairs]])  # (2K, n)
+            free = np.concatenate([free, free])
+            corners = np.array([[1, 1], [1, -1], [-1, -1], [-1, 1]], dtype=float)
+            s = np.repeat(base[:, None, :], 4, axis=1)                 # (2K, 4, n)
+            k = np.arange(free.shape[0])
+            for c in range(4):
+                s[k, c, free[:, 0]] = corners[c, 0]
+                s[k, c, free[:, 1]] = corners[c, 1]
+            rows.append(s.reshape(-1, g.shape[0]))
+        for f in range(len(lvl.free)):
+            if len(lvl.free[f]) == 2:
+                continue
+            free = list(lvl.free[f])
+            corners = _zonogon_signs(g[free], lvl.normals[f])
+            for side in (1.0, -1.0):
+                s = np.repeat(side * lvl.signs[f][None, :], corners.shape[0], axis=0)
+                s[:, free] = corners
+                rows.append(s)
+        signs = np.concatenate(rows).astype(np.int8)
+        uniq, count = np.unique(signs, axis=0, return_counts=True)
+        return uniq.astype(float) @ g, uniq, count
+
+
+def _zonogon_signs(g: np.ndarray, normal: np.ndarray) -> np.ndarray:
+    """
+    Sign vectors of the vertices of the zonogon spanned by in-plane generators.
+
+    :param g: in-plane generators, shape (p, 3), p >= 1
+    :param normal: unit normal of the plane
+    :return: shape (2 q, p) with entries +-1, q = number of distinct generator directions
+    """
+    b1 = g[0] / np.linalg.norm(g[0])
+    b2 = np.cross(normal, b1)
+    phi = np.arctan2(g @ b2, g @ b1)
+    crit = np.mod(np.concatenate([phi + np.pi / 2, phi - np.pi / 2]), 2 * np.pi)
+    crit = np.sort(crit)
+    keep = np.concatenate([[True], np.diff(crit) > 1e-9])
+    crit = crit[keep]
+    if crit.size > 1 and crit[-1] - crit[0] > 2 * np.pi - 1e-9:
+        crit = crit[:-1]
+    mids = (crit + np.diff(np.concatenate([crit, crit[:1] + 2 * np.pi])) / 2)
+    e = np.cos(mids)[:, None] * b1 + np.sin(mids)[:, None] * b2
+    return np.sign(e @ g.T)

@@ -1,0 +1,467 @@
+# Copyright 2026 rw_allocator maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+rosbag2 bags without ROS: reading, writing and offline replay through the allocation step.
+
+Bags are real rosbag2 directories (``metadata.yaml`` plus one ``.mcap`` or ``.db3`` file,
+format version 9) read and written with `rosbags`_, so ``ros2 bag info``, Foxglove and
+PlotJuggler open them. This module imports neither rclpy nor any ``*_msgs`` package:
+:func:`replay` needs no DDS. Messages are the Kilted type store's (``Stores.ROS2_KILTED``).
+
+Offline replay (:func:`replay`) feeds every allocator input of a bag, in log-time order, to
+:class:`OfflineAllocator`, which applies the node's input rules with the log time as the
+receive time (the node's clock): header stamps checked against ``stamp_tolerance`` (zero
+stamp = receive time), tach age = command time - tach time (the ``wheel_speeds`` header stamp
+when non-zero, else its log time), feed-forward timeout, ``wheel_enabled`` as a parameter
+change, the momentum-mode control timer and the diagnostics timer on log time. Each command
+then goes through the same :meth:`AllocationStep.step` the node calls, and the outputs are
+written with the log time of what produced them.
+
+The output bag is written into a hidden temporary directory beside the destination and
+renamed into place only when complete: a failed or interrupted replay (or ``record``) leaves
+no bag that looks complete.
+
+.. _rosbags: https://gitlab.com/ternaris/rosbags
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+import os
+from pathlib import Path
+import struct
+from typing import Any, Callable, Dict, Iterable, Iterator, List, Optional, Tuple
+
+import numpy as np
+from rosbags.interfaces import MessageDefinitionFormat
+from rosbags.rosbag2 import Reader
+from rw_allocator.bag.compare import _stack, compare_outputs, CompareRow
+from rw_allocator.bag.messages import (
+    BagError, COMPARED_TOPICS, default_qos, deserialize, diagnostic_array, FLOAT64_ARRAY,
+    float64_array, INPUT_TOPICS, known_type, MessageError, OUTPUT_TOPICS, PARAMETER_EVENT,
+    STORAGES)
+from rw_allocator.bag.storage import (
+    _norm_topic, _why, BagWriter, iter_messages, normalize_namespace, open_bag)
+from rw_allocator.config.table import AllocatorConfig, config_from_parameters
+from rw_allocator.runtime.allocator_runtime import InputRules
+from rw_allocator.runtime.status import status_fields
+
+
+NODE_ORDER = {'parameter_events': 9, 'wheel_speeds': 0, 'wheel_speeds_array': 1,
+              'torque_feedforward': 2, 'torque_command': 3, 'momentum_command': 4,
+              'wheel_enabled': 5}
+
+#: Inputs whose header stamp orders them (a recorder's log time says when the recorder got
+#: a message, which across topics need not be the order the sender meant).
+STAMPED_ROLES = ('wheel_speeds', 'torque_feedforward', 'torque_command', 'momentum_command',
+                 'parameter_events')
+
+#: How far a message's log time may lag its stamp and still be reordered [ns] (a recorder
+#: that falls behind a simulation running faster than real time logs late).
+REORDER_WINDOW_NS = 10_000_000_000
+
+
+def _cdr_stamp(raw: bytes) -> int:
+    """Header stamp [ns] of a message whose first field is std_msgs/Header (0 if unreadable)."""
+    try:
+        sec, nsec = struct.unpack_from('<iI' if raw[1] else '>iI', raw, 4)
+    except (struct.error, IndexError):
+        return 0
+    return sec * 1_000_000_000 + nsec
+
+
+def _node_order(messages: Iterator[Tuple[Any, int, bytes]], roles: Dict[int, str],
+                tolerance_ns: int = 0) -> Iterator[Tuple[Any, int, bytes, int]]:
+    """
+    Hand the allocator its inputs in the order their senders meant.
+
+    A stamped input (see :data:`STAMPED_ROLES`) counts at its header stamp, anything else at
+    its log time; ties go in the node's subscription order (tach before command). So each
+    command meets the wheel speeds stamped at or before it even where the recorder logged the
+    speeds later (two topics, no order between them), and is handled at its stamp, as a
+    node that keeps up would. A stamp later than the log time plus ``tolerance_ns`` does not
+    count (the message is handled at its log time, where the node's future-stamp check sees
+    it). Yields (connection, log time, raw, handling time) through a reorder window of
+    :data:`REORDER_WINDOW_NS`.
+    """
+    import heapq
+    heap: List[Tuple[int, int, int, Tuple[Any, int, bytes]]] = []
+    seq = 0
+    for item in messages:
+        conn, t, raw = item
+        role = roles.get(conn.id)
+        eff = t
+        if role in STAMPED_ROLES:
+            stamp = _cdr_stamp(raw)
+            if 0 < stamp <= t + tolerance_ns and stamp > t - REORDER_WINDOW_NS:
+                eff = stamp
+        heapq.heappush(heap, (eff, NODE_ORDER.get(role, -2), seq, item))
+        seq += 1
+        while heap and heap[0][0] + REORDER_WINDOW_NS <= t:
+            eff, _, _, (conn, t_log, raw) = heapq.heappop(heap)
+            yield conn, t_log, raw, eff
+    while heap:
+        eff, _, _, (conn, t_log, raw) = heapq.heappop(heap)
+        yield conn, t_log, raw, eff
+
+
+# ---------------------------------------------------------------------- the node's rules
+@dataclass
+class Output:
+    """One message the allocator publishes."""
+
+    topic: str        #: key of :data:`OUTPUT_TOPICS` (relative name or ``/diagnostics``)
+    t_ns: int         #: log time [ns]
+    msg: Any          #: the rosbags message
+    values: Optional[np.ndarray] = None   #: the data of a Float64MultiArray
+
+
+class OfflineAllocator(InputRules):
+    """
+    The node's input rules (:class:`~rw_allocator.runtime.allocator_runtime.InputRules`), log time.
+
+    The same class the node runs; here each output becomes the rosbags message the node would
+    publish, collected as :class:`Output` records.
+    """
+
+    def emit_commands(self, now: int, u: np.ndarray) -> None:
+        """Collect ``wheel_torque_commands``."""
+        u = np.array(u, dtype=float)
+        self._out.append(Output('wheel_torque_commands', now, float64_array(u), u))
+
+    def emit_speed_commands(self, now: int, w: np.ndarray) -> None:
+        """Collect ``wheel_speed_commands``."""
+        w = np.array(w, dtype=float)
+        self._out.append(Output('wheel_speed_commands', now, float64_array(w), w))
+
+    def emit_status(self, now: int, values: List[float]) -> None:
+        """Collect ``allocation_status`` with its labelled layout."""
+        s = np.array(values, dtype=float)
+        self._out.append(Output('allocation_status', now,
+                                float64_array(s, self.status_labels()), s))
+
+    def emit_diagnostics(self, now: int, level: str, message: str,
+                         kv: Dict[str, str]) -> None:
+        """Collect the ``/diagnostics`` array."""
+        self._out.append(Output('/diagnostics', now, diagnostic_array(
+            level, 'rw_allocator: allocation', message, self.config.config_id, kv, now)))
+
+
+# ---------------------------------------------------------------------- replay
+
+@dataclass
+class ReplayResult:
+    """What :func:`replay` did."""
+
+    input_path: Path
+    output_path: Optional[Path]
+    config_id: str
+    law: str
+    storage: str
+    namespace: str
+    start_ns: int                                  #: log time of the input's first message
+    torque_steps: int = 0                          #: torque commands allocated
+    momentum_steps: int = 0                        #: momentum-mode control ticks
+    counts: Dict[str, int] = field(default_factory=dict)   #: messages written per topic
+    warnings: List[str] = field(default_factory=list)
+    rejected: Dict[str, int] = field(default_factory=dict)  #: rejected inputs by kind
+    undecodable: Dict[str, int] = field(default_factory=dict)   #: skipped messages per topic
+    compare: List[CompareRow] = field(default_factory=list)
+    #: the replayed outputs: {relative topic: (log times [ns] (k,), values (k, m))}
+    outputs: Dict[str, Tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
+
+    @property
+    def wheel_torques(self) -> np.ndarray:
+        """Return the replayed wheel torque commands [N m], (k, n)."""
+        return self.outputs['wheel_torque_commands'][1]
+
+
+_HANDLERS: Dict[str, Callable[[OfflineAllocator, int, Any], List[Output]]] = {
+    'torque_command': OfflineAllocator.on_torque,
+    'momentum_command': OfflineAllocator.on_momentum,
+    'torque_feedforward': OfflineAllocator.on_feedforward,
+    'wheel_speeds': OfflineAllocator.on_joint_state,
+    'wheel_speeds_array': OfflineAllocator.on_speed_array,
+    'wheel_enabled': OfflineAllocator.on_wheel_enabled,
+    'parameter_events': OfflineAllocator.on_parameter_event,
+}
+
+
+def load_replay_config(params_file: Optional[os.PathLike] = None, law: Optional[str] = None,
+                       blend_k: Optional[float] = None) -> AllocatorConfig:
+    """
+    Build the configuration of a replay: a parameter file with optional overrides.
+
+    :param params_file: ROS 2 parameter file of the node (default: the parameter defaults,
+        as a node started without one)
+    :param law: ``allocation_law`` override
+    :param blend_k: ``blend_k`` override
+    :return: the configuration
+    :raises ValueError: as ``load_params_file`` / ``config_from_parameters``
+    """
+    from rw_allocator.config.params_file import load_params_file
+    values: Dict[str, Any] = {} if params_file is None else load_params_file(params_file)
+    if law is not None:
+        values['allocation_law'] = law
+    if blend_k is not None:
+        values['blend_k'] = float(blend_k)
+    try:
+        return config_from_parameters(values)
+    except ValueError as exc:
+        where = f'{params_file}: ' if params_file is not None else ''
+        raise ValueError(f'{where}{exc}') from None
+
+
+def replay(input_path: os.PathLike, output_path: Optional[os.PathLike],
+           config: AllocatorConfig, *, namespace: str = '', storage: Optional[str] = None,
+           compare: bool = False, strict: bool = False, keep_recorded: bool = False,
+           warn: Optional[Callable[[str], None]] = None) -> ReplayResult:
+    """
+    Re-allocate every command of a bag offline and write the inputs and new outputs.
+
+    Every message on an allocator input topic (``<namespace>/torque_command``, ...) and the
+    allocator's own ``/parameter_events`` go through :class:`OfflineAllocator` (the node's
+    rules, the same :meth:`AllocationStep.step`), in the order of :func:`_node_order`: at
+    their header stamps, tach before command. The output bag gets every input-bag topic except the
+    allocator's outputs, copied unchanged, plus the replayed ``wheel_torque_commands``,
+    ``wheel_speed_commands`` (momentum mode), ``allocation_status`` and ``/diagnostics``, at
+    the log times of the inputs (or timer ticks) that produced them.
+
+    :param input_path: the bag to replay
+    :param output_path: the bag to create (None: replay and compare only, write nothing)
+    :param config: the allocator configuration
+    :param namespace: the node's namespace in the bag (``'/sat1'``: ``/sat1/torque_command``)
+    :param storage: ``'mcap'`` or ``'sqlite3'`` (default: the input's)
+    :param compare: compare the replayed outputs with those recorded in the input
+    :param strict: treat warnings about the bag (undecodable messages, dropped topics) as
+        errors
+    :param keep_recorded: keep the input's recorded outputs, renamed ``/recorded<topic>``
+    :param warn: called with each warning as it arises (they are also in the result)
+    :return: what was done
+    :raises BagError: unreadable bag, no command topic, an allocator topic of the wrong
+        type, an existing output, or (``strict``) any warning; no output bag is left
+    """
+    src = Path(input_path)
+    dst = None if output_path is None else Path(output_path)
+    if dst is not None and (dst.exists() or dst.is_symlink()):
+        raise BagError(f'{dst} exists already, not overwriting it')
+    if dst is not None and src.exists() and dst.resolve() == src.resolve():
+        raise BagError('the output bag must differ from the input bag')
+    ns = normalize_namespace(namespace)
+    warnings: List[str] = []
+
+    def warning(text: str, bag_problem: bool = True) -> None:
+        if strict and bag_problem:
+            raise BagError(text + ' (--strict)')
+        warnings.append(text)
+        if warn is not None:
+            warn(text)
+
+    reader = open_bag(src)
+    try:
+        conns = list(reader.connections)
+        storage = storage or _storage_of(reader, src)
+        roles: Dict[int, str] = {}
+        recorded_conns: Dict[int, str] = {}
+        copied = []
+        topics_seen = sorted({_norm_topic(c.topic) for c in conns})
+        for c in conns:
+            topic = _norm_topic(c.topic)
+            rel = _relative(topic, ns)
+            if topic == '/parameter_events' and c.msgtype == PARAMETER_EVENT:
+                roles[c.id] = 'parameter_events'      # the allocator's own changes
+            if rel in INPUT_TOPICS:
+                if c.msgtype != INPUT_TOPICS[rel]:
+                    raise BagError(f'{topic} has type {c.msgtype}, the allocator expects '
+                                   f'{INPUT_TOPICS[rel]}')
+                roles[c.id] = rel
+            if rel in OUTPUT_TOPICS or topic == '/diagnostics':
+                key = '/diagnostics' if topic == '/diagnostics' else rel
+                recorded_conns[c.id] = key
+                if keep_recorded:
+                    copied.append((c, '/recorded' + topic))
+                continue
+            copied.append((c, topic))
+        present = set(roles.values())
+        if not present & {'torque_command', 'momentum_command'}:
+            raise BagError(
+                f'nothing to replay: {src} has no {ns}/torque_command or {ns}/momentum_command '
+                f'(topics: {", ".join(topics_seen) or "none"})'
+                + ('; give the node namespace with --namespace' if topics_seen else ''))
+        if not present & {'wheel_speeds', 'wheel_speeds_array'}:
+            warning(f'no wheel speeds in {src} (neither {ns}/wheel_speeds nor '
+                    f'{ns}/wheel_speeds_array): every command is allocated without null-space '
+                    f'feedback, as the node does without tachometer data')
+        start = reader.start_time if reader.message_count else 0
+        result = ReplayResult(src, dst, config.config_id, config.law, storage, ns or '/',
+                              start, warnings=warnings)
+        writer = BagWriter(dst, storage) if dst is not None else None
+        try:
+            _replay_into(reader, writer, config, ns, roles, recorded_conns, copied, result,
+                         warning, compare)
+            if writer is not None:
+                writer.set_custom_data('rw_allocator.replay_of', str(src))
+                writer.set_custom_data('rw_allocator.config_id', config.config_id)
+                writer.set_custom_data('rw_allocator.allocation_law', config.law)
+                result.counts = dict(writer.counts)
+                writer.commit()
+        except BaseException:
+            if writer is not None:
+                writer.abort()
+            raise
+    finally:
+        reader.close()
+    return result
+
+
+def _storage_of(reader: Reader, path: Path) -> str:
+    ident = ''
+    meta = path / 'metadata.yaml'
+    if meta.exists():
+        try:
+            import yaml
+            doc = yaml.safe_load(meta.read_text(encoding='utf-8'))
+            ident = doc['rosbag2_bagfile_information']['storage_identifier']
+        except Exception:                       # the reader has accepted the bag already
+            ident = ''
+    elif path.suffix == '.db3':
+        ident = 'sqlite3'
+    return ident if ident in STORAGES else 'mcap'
+
+
+def _relative(topic: str, ns: str) -> str:
+    if topic == '/diagnostics':
+        return '/diagnostics'
+    prefix = ns + '/'
+    return topic[len(prefix):] if topic.startswith(prefix) else ''
+
+
+def _replay_into(reader: Reader, writer: Optional[BagWriter], config: AllocatorConfig,
+                 ns: str, roles: Dict[int, str], recorded_conns: Dict[int, str],
+                 copied: List[Tuple[Any, str]], result: ReplayResult,
+                 warning: Callable[..., None], compare: bool) -> None:
+    out_name = {c.id: name for c, name in copied}
+    kept: Dict[int, Any] = {}
+    if writer is not None:
+        for c, name in copied:
+            msgdef = c.msgdef.data if c.msgdef.format != MessageDefinitionFormat.NONE else None
+            if not msgdef and not known_type(c.msgtype):
+                warning(f'{c.topic} ({c.msgtype}) left out of the output: its type is not in '
+                        f'the Kilted type store and the bag has no definition of it')
+                continue
+            if not known_type(c.msgtype):
+                warning(f'{c.topic} has type {c.msgtype}, unknown here: copied unchanged')
+            try:
+                conn = writer.add_topic(name, c.msgtype, msgdef=msgdef, digest=c.digest or None,
+                                        qos=c.ext.offered_qos_profiles)
+            except BagError as exc:
+                warning(f'{c.topic} left out of the output: {exc}')
+                continue
+            except Exception as exc:            # rosbags WriterError (e.g. a bad definition)
+                warning(f'{c.topic} left out of the output: {_why(exc)}')
+                continue
+            kept[c.id] = conn
+        qos = [default_qos(config.qos_depth, config.qos_reliability == 'reliable')]
+        for topic, msgtype in OUTPUT_TOPICS.items():
+            if topic != 'wheel_speed_commands':
+                writer.add_topic(_absolute(topic, ns), msgtype,
+                                 qos=[default_qos(10)] if topic == '/diagnostics' else qos)
+    node = OfflineAllocator(config, result.start_ns)
+    node.node_name = (ns or '') + '/allocator_node'
+    recorded: Dict[str, List[Tuple[int, np.ndarray]]] = {t: [] for t in COMPARED_TOPICS}
+    labels: Dict[str, List[str]] = {}
+    replayed: Dict[str, List[Tuple[int, np.ndarray]]] = {t: [] for t in COMPARED_TOPICS}
+    undecodable: Dict[str, int] = {}
+    first_bad: Dict[str, str] = {}
+
+    def emit(outputs: Iterable[Output]) -> None:
+        for o in outputs:
+            if o.values is not None:
+                replayed[o.topic].append((o.t_ns, o.values))
+            if writer is not None:
+                writer.write_msg(_absolute(o.topic, ns), OUTPUT_TOPICS[o.topic], o.t_ns, o.msg)
+
+    last_t = result.start_ns
+    tolerance = int(config.values['stamp_tolerance'] * 1e9)
+    for c, t_log, raw, t in _node_order(iter_messages(reader), roles, tolerance):
+        t = max(t, last_t)                      # reordered: the node's clock never goes back
+        last_t = t
+        emit(node.advance(t))
+        if writer is not None and c.id in out_name and c.id in kept:
+            writer.write(out_name[c.id], c.msgtype, t_log, raw)
+        role = roles.get(c.id)
+        rec = recorded_conns.get(c.id)
+        if role is None and not (compare and rec in COMPARED_TOPICS):
+            continue
+        msgtype = (PARAMETER_EVENT if role == 'parameter_events' else INPUT_TOPICS[role]) if role \
+            else OUTPUT_TOPICS[rec]
+        try:
+            msg = deserialize(raw, msgtype)
+        except MessageError as exc:
+            topic = _norm_topic(c.topic)
+            undecodable[topic] = undecodable.get(topic, 0) + 1
+            first_bad.setdefault(topic, f'first at {(t - result.start_ns) * 1e-9:.3f} s: {exc}')
+            continue
+        if role is not None:
+            emit(_HANDLERS[role](node, t, msg))
+        elif c.msgtype == FLOAT64_ARRAY:
+            recorded[rec].append((t, np.asarray(msg.data, dtype=float)))
+            if rec not in labels and msg.layout.dim and msg.layout.dim[0].label:
+                labels[rec] = msg.layout.dim[0].label.split(',')
+    emit(node.advance(last_t))
+    for topic, count in undecodable.items():
+        warning(f'skipped {count} undecodable message(s) on {topic} (the node would never '
+                f'have received them; copied unchanged into the output): {first_bad[topic]}')
+    result.undecodable = undecodable
+    result.torque_steps, result.momentum_steps = node.steps
+    result.rejected = {k: v for k, v in node.faults.items() if v and k != 'out_of_envelope'}
+    if result.rejected:
+        text = ', '.join(f'{k} {v}' for k, v in result.rejected.items())
+        first = node.rejections[0]
+        warning(f'the allocator rejected inputs, as the node would: {text} (first at '
+                f'{(first[0] - result.start_ns) * 1e-9:.3f} s: {first[2]})', bag_problem=False)
+    result.outputs = {t: _stack(rows) for t, rows in replayed.items()}
+    for t in ('wheel_torque_commands', 'wheel_speed_commands', 'allocation_status'):
+        times, vals = result.outputs[t]
+        if vals.size == 0:
+            names = node.config.wheel_names
+            width = len(status_fields(names)) if t == 'allocation_status' else len(names)
+            result.outputs[t] = (times, np.zeros((0, width)))
+    if compare:
+        result.compare = compare_outputs(recorded, result.outputs, node.config.wheel_names, ns,
+                                         result.start_ns, labels)
+
+
+def _absolute(topic: str, ns: str) -> str:
+    return topic if topic.startswith('/') else f'{ns}/{topic}'
+
+
+def format_summary(result: ReplayResult) -> str:
+    """
+    One-paragraph summary of a replay.
+
+    :param result: from :func:`replay`
+    :return: the text
+    """
+    steps = f'{result.torque_steps} torque command(s)'
+    if result.momentum_steps:
+        steps += f' and {result.momentum_steps} momentum-mode tick(s)'
+    where = (f'into {result.output_path} ({result.storage})' if result.output_path is not None
+             else '(no output bag)')
+    lines = [f'replayed {result.input_path}: allocated {steps} with law {result.law}, wheel '
+             f'config {result.config_id}, namespace {result.namespace}, {where}']
+    if result.counts:
+        lines.append('  wrote ' + ', '.join(f'{t} {n}' for t, n in sorted(result.counts.items())))
+    return '\n'.join(lines)

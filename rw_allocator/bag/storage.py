@@ -1,0 +1,307 @@
+# Copyright 2026 rw_allocator maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Reading and writing rosbag2 bags (mcap or sqlite3, metadata version 9) without ROS.
+
+The output bag is written into a hidden temporary directory beside the destination and
+renamed into place only when complete: a failed or interrupted replay (or ``record``) leaves
+no bag that looks complete.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+import shutil
+import tempfile
+from typing import Any, Dict, Iterator, Optional, Sequence, Tuple
+
+import numpy as np
+from rosbags.interfaces import Qos
+from rosbags.rosbag2 import Reader, Writer
+from rw_allocator.bag.messages import (
+    _PLUGINS, BAG_VERSION, BagError, default_qos, JOINT_STATE, joint_state, known_type, serialize,
+    STORAGES, TYPESTORE, VECTOR3_STAMPED, vector3_stamped)
+
+
+# ---------------------------------------------------------------------- reading
+def open_bag(path: os.PathLike) -> Reader:
+    """
+    Open a rosbag2 bag for reading, with a clear error when it cannot be.
+
+    :param path: the bag directory (or a single ``.mcap`` / ``.db3`` file)
+    :return: the open reader (close it when done)
+    :raises BagError: missing, not a bag, unreadable metadata or storage
+    """
+    p = Path(path)
+    if not p.exists():
+        raise BagError(f'bag not found: {p}')
+    if p.is_dir() and not (p / 'metadata.yaml').exists():
+        raise BagError(f'{p} is not a rosbag2 bag: it has no metadata.yaml (an unfinished '
+                       f'recording, or not a bag)')
+    try:
+        reader = Reader(p)
+        reader.open()
+    except Exception as exc:                    # ReaderError, OSError, storage errors
+        raise BagError(f'cannot read bag {p}: {_why(exc)}') from None
+    return reader
+
+
+def _why(exc: BaseException) -> str:
+    text = str(exc).strip().rstrip('.')
+    return f'{type(exc).__name__}: {text}' if not text or type(exc).__name__ not in (
+        'ReaderError', 'WriterError', 'BagError') else text
+
+
+def _norm_topic(topic: str) -> str:
+    return topic if topic.startswith('/') else '/' + topic
+
+
+def normalize_namespace(namespace: str) -> str:
+    """
+    Normalize a node namespace: ``''``, ``'/'`` -> ``''``; ``'sat1'``, ``'/sat1/'`` -> ``'/sat1'``.
+
+    :param namespace: the namespace the node ran in
+    :return: the prefix of its relative topics
+    """
+    ns = (namespace or '').strip().strip('/')
+    return '/' + ns if ns else ''
+
+
+def iter_messages(reader: Reader, connections=()) -> Iterator[Tuple[Any, int, bytes]]:
+    """
+    Iterate a bag's messages in log-time order.
+
+    :param reader: an open reader
+    :param connections: only these connections (default: all)
+    :return: iterator of (connection, log time [ns], raw bytes)
+    :raises BagError: the storage is corrupted, or its messages are out of log-time order
+    """
+    last = -1
+    it = reader.messages(connections=list(connections))
+    while True:
+        try:
+            conn, t, raw = next(it)
+        except StopIteration:
+            return
+        except Exception as exc:                # a corrupted storage file
+            raise BagError(f'cannot read the messages of {reader.path}: {_why(exc)}') from None
+        if t < last:
+            raise BagError(f'{reader.path}: messages are not in log-time order ({conn.topic} '
+                           f'at {t} ns after {last} ns); convert the bag into one file first')
+        last = t
+        yield conn, t, bytes(raw)
+
+
+#: The node creates its subscriptions in this order, and its executor serves ready ones in
+#: creation order: inputs stamped at the same time are handled in this order.
+
+# ---------------------------------------------------------------------- writing
+class BagWriter:
+    """
+    Write a rosbag2 bag atomically: into a hidden directory, renamed into place on commit.
+
+    Use as a context manager: leaving the block normally commits (closes the storage, writes
+    ``metadata.yaml`` and renames the bag into place); leaving it by an exception aborts and
+    removes everything written. Not thread-safe: the sqlite3 storage must be written from
+    the thread that created the writer.
+    """
+
+    def __init__(self, path: os.PathLike, storage: str = 'mcap'):
+        """
+        Create the hidden temporary bag beside ``path``.
+
+        :param path: the bag directory to create; must not exist
+        :param storage: ``'mcap'`` or ``'sqlite3'``
+        :raises BagError: ``path`` exists, its parent directory is missing, unknown storage
+        """
+        self.path = Path(path)
+        if storage not in STORAGES:
+            raise BagError(f"storage must be 'mcap' or 'sqlite3', got {storage!r}")
+        if self.path.exists() or self.path.is_symlink():
+            raise BagError(f'{self.path} exists already, not overwriting it')
+        parent = self.path.parent
+        if not parent.is_dir():
+            raise BagError(f'directory {parent} does not exist (for {self.path})')
+        self.storage = storage
+        self.counts: Dict[str, int] = {}
+        self._connections: Dict[Tuple[str, str], Any] = {}
+        self._custom: Dict[str, str] = {}
+        try:
+            self._tmp = Path(tempfile.mkdtemp(prefix=f'.{self.path.name}.', suffix='.partial',
+                                              dir=parent))
+        except OSError as exc:
+            raise BagError(f'cannot write in {parent}: {exc}') from None
+        self._writer: Optional[Writer] = Writer(self._tmp / self.path.name,
+                                                version=BAG_VERSION,
+                                                storage_plugin=_PLUGINS[storage])
+        try:
+            self._writer.open()
+        except Exception as exc:
+            self._writer = None
+            shutil.rmtree(self._tmp, ignore_errors=True)
+            raise BagError(f'cannot create bag {self.path}: {_why(exc)}') from None
+
+    def add_topic(self, topic: str, msgtype: str, *, msgdef: Optional[str] = None,
+                  digest: Optional[str] = None, qos: Sequence[Qos] = ()) -> Any:
+        """
+        Register a topic (once per topic and type; later calls return the same connection).
+
+        :param topic: topic name
+        :param msgtype: message type name
+        :param msgdef: message definition text (default: from the type store)
+        :param digest: RIHS01 type hash (default: from the type store)
+        :param qos: offered QoS profiles to record with it
+        :return: the connection
+        :raises BagError: a type the type store lacks, without a definition
+        """
+        key = (topic, msgtype)
+        if key in self._connections:
+            return self._connections[key]
+        assert self._writer is not None, 'the bag was committed or aborted'
+        if not msgdef or not digest:
+            if not known_type(msgtype):
+                raise BagError(f'cannot write {topic}: type {msgtype} is not in the Kilted '
+                               f'type store and no message definition was given')
+            msgdef, digest = None, None
+        conn = self._writer.add_connection(topic, msgtype, typestore=TYPESTORE, msgdef=msgdef,
+                                           rihs01=digest, offered_qos_profiles=list(qos))
+        self._connections[key] = conn
+        self.counts.setdefault(topic, 0)
+        return conn
+
+    def write(self, topic: str, msgtype: str, t_ns: int, data: bytes) -> None:
+        """
+        Write one serialized message (its topic must have been added, or be in the store).
+
+        :param topic: topic name
+        :param msgtype: message type name
+        :param t_ns: log time [ns]
+        :param data: CDR bytes
+        """
+        conn = self._connections.get((topic, msgtype)) or self.add_topic(topic, msgtype)
+        self._writer.write(conn, int(t_ns), data)
+        self.counts[topic] += 1
+
+    def write_msg(self, topic: str, msgtype: str, t_ns: int, msg: Any) -> None:
+        """
+        Serialize and write one rosbags message object.
+
+        :param topic: topic name
+        :param msgtype: message type name
+        :param t_ns: log time [ns]
+        :param msg: the message
+        """
+        self.write(topic, msgtype, t_ns, serialize(msg, msgtype))
+
+    def set_custom_data(self, key: str, value: str) -> None:
+        """
+        Store a key-value pair in the bag's metadata (``custom_data``).
+
+        :param key: key
+        :param value: text
+        """
+        self._custom[key] = str(value)
+
+    def commit(self) -> Path:
+        """
+        Finish the bag: close the storage, write ``metadata.yaml``, rename it into place.
+
+        :return: the bag's path
+        :raises BagError: the bag cannot be finished (it is removed)
+        """
+        writer, self._writer = self._writer, None
+        if writer is None:
+            return self.path
+        try:
+            for k, v in self._custom.items():
+                writer.set_custom_data(k, v)
+            writer.close()
+            if self.path.exists():
+                raise BagError(f'{self.path} appeared while writing, not overwriting it')
+            os.rename(self._tmp / self.path.name, self.path)
+        except BagError:
+            shutil.rmtree(self._tmp, ignore_errors=True)
+            raise
+        except Exception as exc:
+            shutil.rmtree(self._tmp, ignore_errors=True)
+            raise BagError(f'cannot finish bag {self.path}: {_why(exc)}') from None
+        shutil.rmtree(self._tmp, ignore_errors=True)
+        return self.path
+
+    def abort(self) -> None:
+        """Discard everything written; nothing is left at ``path``."""
+        writer, self._writer = self._writer, None
+        if writer is not None:
+            try:
+                writer.abort()
+            except Exception:                   # the directory goes anyway
+                pass
+        shutil.rmtree(self._tmp, ignore_errors=True)
+
+    def __enter__(self) -> 'BagWriter':
+        """Return the writer."""
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        """Commit on normal exit, abort on an exception (which propagates)."""
+        if exc_type is None:
+            self.commit()
+        else:
+            self.abort()
+        return False
+
+
+def write_inputs_bag(path: os.PathLike, wheel_names: Sequence[str], *,
+                     speeds_t_ns: Sequence[int], wheel_speeds_rad_s: np.ndarray,
+                     torque_t_ns: Sequence[int], torque_B: np.ndarray,
+                     storage: str = 'mcap', namespace: str = '',
+                     stamped: bool = True) -> Path:
+    """
+    Write allocator inputs into a bag: ``wheel_speeds`` and ``torque_command`` series.
+
+    For example the tachometer readings and controller commands of a simulation, or a
+    synthetic test sequence. Each message's header stamp is its log time (``stamped``) or 0.
+
+    :param path: the bag to create
+    :param wheel_names: the wheels, in configured order
+    :param speeds_t_ns: log times of the wheel speed readings [ns], (m,)
+    :param wheel_speeds_rad_s: wheel speeds [rad/s], (m, n)
+    :param torque_t_ns: log times of the torque commands [ns], (k,)
+    :param torque_B: torque on the body [N m], (k, 3)
+    :param storage: ``'mcap'`` or ``'sqlite3'``
+    :param namespace: the node's namespace
+    :param stamped: stamp the headers with the log times (else zero stamps)
+    :return: the bag's path
+    """
+    ns = normalize_namespace(namespace)
+    speeds = np.asarray(wheel_speeds_rad_s, dtype=float)
+    torques = np.asarray(torque_B, dtype=float)
+    events = [(int(t), 0, k) for k, t in enumerate(speeds_t_ns)]
+    events += [(int(t), 1, k) for k, t in enumerate(torque_t_ns)]
+    events.sort()
+    qos = [default_qos()]
+    with BagWriter(path, storage) as w:
+        w.add_topic(ns + '/wheel_speeds', JOINT_STATE, qos=qos)
+        w.add_topic(ns + '/torque_command', VECTOR3_STAMPED, qos=qos)
+        for t, kind, k in events:
+            stamp = t if stamped else 0
+            if kind == 0:
+                w.write_msg(ns + '/wheel_speeds', JOINT_STATE, t,
+                            joint_state(wheel_names, speeds[k], stamp))
+            else:
+                w.write_msg(ns + '/torque_command', VECTOR3_STAMPED, t,
+                            vector3_stamped(torques[k], stamp))
+    return Path(path)

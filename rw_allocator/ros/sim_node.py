@@ -1,0 +1,341 @@
+# Copyright 2026 rw_allocator maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+``sim_node``: the core closed-loop simulator as a ROS 2 node, with the allocation over DDS.
+
+It runs a scenario of :mod:`rw_allocator.sim.scenarios` through the same loop as
+``rw-allocator simulate`` (:func:`rw_allocator.sim.loop.simulate`), but every allocation step
+is asked of the running ``allocator_node``: at each control tick the simulator publishes
+``/clock``, ``wheel_speeds`` (sensor_msgs/JointState: names, velocity = relative speed
+[rad/s], effort = applied motor torque [N m]), the spacecraft state (``attitude``
+geometry_msgs/QuaternionStamped body to inertial, ``body_rate`` and ``attitude_error``
+geometry_msgs/Vector3Stamped [rad/s], [rad]) and the slew law's ``torque_command``, then waits
+for the node's ``wheel_torque_commands`` and ``allocation_status`` and applies the torques
+through the wheel model (limits, friction). A wheel failure of the scenario stops the wheel
+and disables it in the allocator through its parameter service, as an operator would.
+
+``mode:=fast`` runs as fast as the node answers (lock-step, the node runs with
+``use_sim_time`` and follows ``/clock``); ``mode:=wall`` paces the ticks to the wall clock
+(times ``real_time_factor``). At the end it prints the summary and, with ``output_dir``, writes
+``summary.json`` and the plots of ``rw-allocator simulate --plot``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+import sys
+import time
+from typing import List, Optional
+
+from geometry_msgs.msg import QuaternionStamped, Vector3Stamped
+import numpy as np
+from rcl_interfaces.msg import Parameter as ParameterMsg
+from rcl_interfaces.msg import ParameterType, ParameterValue
+from rcl_interfaces.srv import SetParameters
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, QoSReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from rw_allocator.allocation.envelope import Envelope
+from rw_allocator.control.step import StepState
+from rw_allocator.runtime.status import report_from_status
+from rw_allocator.sim.loop import attitude_error, simulate
+from rw_allocator.sim.scenarios import get_scenario, list_scenarios
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+NODE_NAME = 'sim_node'
+
+#: Times a command is sent again when the node answered it with the previous tick's speeds.
+MAX_RESEND = 3
+
+
+class SimError(RuntimeError):
+    """The simulator could not run (no allocator, no answer, bad parameter)."""
+
+
+def _stamp(msg_header, t_ns: int) -> None:
+    msg_header.stamp.sec = int(t_ns // 1_000_000_000)
+    msg_header.stamp.nanosec = int(t_ns % 1_000_000_000)
+
+
+class SimNode(Node):
+    """Spacecraft and wheels in closed loop with a live ``allocator_node``."""
+
+    def __init__(self, **kwargs):
+        """
+        Declare the parameters and create the topics.
+
+        :param kwargs: passed to :class:`rclpy.node.Node`
+        """
+        super().__init__(NODE_NAME, **kwargs)
+        self.declare_parameter('scenario', 'slew90_wheel6_fails')
+        self.declare_parameter('mode', 'fast')
+        self.declare_parameter('real_time_factor', 1.0)
+        self.declare_parameter('allocator_node', 'allocator_node')
+        self.declare_parameter('response_timeout', 5.0)
+        self.declare_parameter('discovery_timeout', 30.0)
+        self.declare_parameter('output_dir', '')
+        self.declare_parameter('duration', 0.0)
+        self.declare_parameter('wait_subscribers', 1)
+        # ROS reads a zero stamp as "unset" (the node takes it as "now"): simulation time t
+        # goes out as t + time_offset
+        self.declare_parameter('time_offset', 1.0)
+        name = self.get_parameter('scenario').value
+        if name not in list_scenarios():
+            raise SimError(f'unknown scenario {name!r}; known: {", ".join(list_scenarios())}')
+        self.mode = self.get_parameter('mode').value
+        if self.mode not in ('fast', 'wall'):
+            raise SimError(f"mode must be 'fast' or 'wall', got {self.mode!r}")
+        overrides = {}
+        if self.get_parameter('duration').value > 0:
+            overrides['duration'] = float(self.get_parameter('duration').value)
+        self.scenario = get_scenario(name, **overrides)
+        self.names = list(self.scenario.array.names)
+        qos = QoSProfile(depth=10, reliability=QoSReliabilityPolicy.RELIABLE)
+        self.pub_clock = self.create_publisher(Clock, '/clock', 10)
+        self.pub_speeds = self.create_publisher(JointState, 'wheel_speeds', qos)
+        self.pub_torque = self.create_publisher(Vector3Stamped, 'torque_command', qos)
+        self.pub_att = self.create_publisher(QuaternionStamped, 'attitude', qos)
+        self.pub_rate = self.create_publisher(Vector3Stamped, 'body_rate', qos)
+        self.pub_err = self.create_publisher(Vector3Stamped, 'attitude_error', qos)
+        self._answer: Optional[List[float]] = None
+        self._status: Optional[List[float]] = None
+        self.create_subscription(Float64MultiArray, 'wheel_torque_commands', self._on_answer,
+                                 qos)
+        self.create_subscription(Float64MultiArray, 'allocation_status', self._on_status, qos)
+        target = self.get_parameter('allocator_node').value
+        self._set_params = self.create_client(SetParameters, f'{target}/set_parameters')
+        self._t_ns = 0
+        self._u_applied = np.zeros(len(self.names))
+        self._wall0 = None
+        self._enabled = np.ones(len(self.names), dtype=bool)
+        self._speeds_sent: Optional[np.ndarray] = None
+        #: commands sent again because the node had not yet taken that tick's wheel speeds
+        self.resent = 0
+        self._fingerprints = {}
+        self._inertia = np.asarray(self.scenario.plant().wheel_inertia, dtype=float)
+
+    # ------------------------------------------------------------------ DDS plumbing
+    def _on_answer(self, msg: Float64MultiArray) -> None:
+        self._answer = list(msg.data)
+
+    def _on_status(self, msg: Float64MultiArray) -> None:
+        self._status = list(msg.data)
+
+    def _spin_until(self, done, timeout: float, what: str) -> None:
+        deadline = time.monotonic() + timeout
+        while not done():
+            if time.monotonic() > deadline:
+                raise SimError(f'no {what} within {timeout:.1f} s')
+            rclpy.spin_once(self, timeout_sec=0.01)
+
+    def wait_for_allocator(self) -> None:
+        """Wait (bounded) until the allocator's topics and parameter service are matched."""
+        timeout = self.get_parameter('discovery_timeout').value
+        subs = self.get_parameter('wait_subscribers').value      # a recorder counts too
+        self._spin_until(
+            lambda: (self.pub_torque.get_subscription_count() >= subs
+                     and self.pub_speeds.get_subscription_count() >= subs
+                     and self.count_publishers('wheel_torque_commands') > 0
+                     and self.count_publishers('allocation_status') > 0
+                     and self._set_params.service_is_ready()),
+            timeout, 'allocator_node (topics and parameter service)')
+
+    def set_enabled(self, mask: np.ndarray) -> None:
+        """
+        Set the allocator's ``enabled`` parameter, as an operator would after a failure.
+
+        :param mask: per-wheel availability
+        """
+        value = ParameterValue(type=ParameterType.PARAMETER_BOOL_ARRAY,
+                               bool_array_value=[bool(x) for x in mask])
+        req = SetParameters.Request(parameters=[ParameterMsg(name='enabled', value=value)])
+        future = self._set_params.call_async(req)
+        self._spin_until(future.done, self.get_parameter('response_timeout').value,
+                         'answer of the allocator parameter service')
+        result = future.result().results[0]
+        if not result.successful:
+            raise SimError(f'allocator refused enabled={list(mask)}: {result.reason}')
+        self._enabled = np.asarray(mask, dtype=bool)
+        off = [self.names[k] for k in range(len(mask)) if not mask[k]]
+        self.get_logger().info(f'allocator enabled set: wheels out {off or "none"}')
+
+    # ------------------------------------------------------------------ the loop hooks
+    def on_tick(self, t: float, q, omega_B, wheel_speeds) -> None:
+        """Publish the clock and the spacecraft state of tick t (called by simulate())."""
+        if self.mode == 'wall':
+            rtf = self.get_parameter('real_time_factor').value
+            if self._wall0 is None:
+                self._wall0 = time.monotonic()
+            self._spin_until(lambda: time.monotonic() >= self._wall0 + t / rtf, math.inf,
+                             'wall clock')
+            self._t_ns = self.get_clock().now().nanoseconds
+        else:
+            self._t_ns = int(round((t + self.get_parameter('time_offset').value) * 1e9))
+            clock = Clock()
+            clock.clock.sec = int(self._t_ns // 1_000_000_000)
+            clock.clock.nanosec = int(self._t_ns % 1_000_000_000)
+            self.pub_clock.publish(clock)
+        speeds = JointState()
+        _stamp(speeds.header, self._t_ns)
+        speeds.name = self.names
+        speeds.velocity = [float(v) for v in wheel_speeds]
+        speeds.effort = [float(v) for v in self._u_applied]
+        self.pub_speeds.publish(speeds)             # well ahead of this tick's command
+        self._speeds_sent = np.asarray(wheel_speeds, dtype=float)
+        att = QuaternionStamped()
+        _stamp(att.header, self._t_ns)
+        att.header.frame_id = 'inertial'
+        att.quaternion.x, att.quaternion.y, att.quaternion.z, att.quaternion.w = (
+            float(v) for v in q)
+        self.pub_att.publish(att)
+        rate = Vector3Stamped()
+        _stamp(rate.header, self._t_ns)
+        rate.header.frame_id = 'body'
+        rate.vector.x, rate.vector.y, rate.vector.z = (float(v) for v in omega_B)
+        self.pub_rate.publish(rate)
+        err = Vector3Stamped()
+        _stamp(err.header, self._t_ns)
+        err.header.frame_id = 'body'
+        err.vector.x, err.vector.y, err.vector.z = (
+            float(v) for v in attitude_error(q, self.scenario.target_q))
+        self.pub_err.publish(err)
+
+    def step(self, inputs, state: StepState):
+        """
+        One allocation step asked of ``allocator_node`` (the AllocationStep.step signature).
+
+        :param inputs: the step inputs of this tick
+        :param state: carried through unchanged (the node keeps its own)
+        :return: (wheel torques [N m], state, report rebuilt from ``allocation_status``)
+        """
+        torque_B = np.zeros(3) if inputs.torque_B is None else np.asarray(inputs.torque_B)
+        cmd = Vector3Stamped()
+        _stamp(cmd.header, self._t_ns)
+        cmd.header.frame_id = 'body'
+        cmd.vector.x, cmd.vector.y, cmd.vector.z = (float(v) for v in torque_B)
+        # The wheel speeds and the command travel on two topics, which DDS does not order: the
+        # node may take the command before this tick's speeds. The answer's momentum
+        # utilization is a fingerprint of the speeds it used; if it is not this tick's, the
+        # command goes again (the node has the speeds by then), at most MAX_RESEND times.
+        expected = self._momentum_fingerprint()
+        for attempt in range(MAX_RESEND + 1):
+            self._answer = None
+            self._status = None
+            self.pub_torque.publish(cmd)
+            self._spin_until(lambda: self._answer is not None and self._status is not None,
+                             self.get_parameter('response_timeout').value,
+                             'wheel_torque_commands / allocation_status answer')
+            report = report_from_status(self._status, self._answer, torque_B)
+            if expected is None or abs(report.momentum_utilization - expected) <= 1e-9 * max(
+                    1.0, expected):
+                break
+            if attempt < MAX_RESEND:
+                self.resent += 1
+        return np.asarray(self._answer, dtype=float), state, report
+
+    def _momentum_fingerprint(self) -> Optional[float]:
+        """Momentum utilization the node reports for this tick's speeds (None: unknown)."""
+        if self._speeds_sent is None or not self._enabled.any():
+            return None
+        key = self._enabled.tobytes()
+        if key not in self._fingerprints:
+            idx = np.nonzero(self._enabled)[0]
+            array = self.scenario.array.subset(idx, allow_rank_deficient=True)
+            env = Envelope(array, 'momentum') if array.rank == 3 else None
+            self._fingerprints[key] = (idx, array.W, env)
+        idx, W, env = self._fingerprints[key]
+        if env is None:
+            return None
+        return float(env.utilization(W @ (self._inertia * self._speeds_sent)[idx]))
+
+    def step_factory(self, mask: np.ndarray) -> 'SimNode':
+        """Make the allocator use the wheels of ``mask`` (simulate()'s step factory)."""
+        self.set_enabled(mask)
+        return self
+
+    def run(self):
+        """
+        Run the scenario to its end.
+
+        :return: the :class:`rw_allocator.sim.loop.SimResult`
+        """
+        sc = self.scenario
+        self.wait_for_allocator()
+        self.get_logger().info(f'scenario {sc.name}: {sc.description}')
+        result = simulate(
+            sc.plant(), sc.settings, duration=sc.duration, dt=sc.dt, substeps=sc.substeps,
+            target_q=sc.target_q, omega0_B=sc.initial_omega_B,
+            wheel_speeds0=sc.initial_wheel_speeds, control=sc.control, gains=sc.gains,
+            disturbance_B=sc.disturbance_B, failures=sc.failures, enabled=sc.enabled,
+            tach_delay=sc.tach_delay, name=f'{sc.name} (ROS 2, allocator_node)',
+            step_factory=self.step_factory, on_tick=self.on_tick)
+        return result
+
+
+def write_outputs(result, directory: str) -> List[str]:
+    """
+    Write ``summary.json`` and the plots of a run.
+
+    :param result: the run
+    :param directory: output directory (created)
+    :return: the written paths
+    """
+    from rw_allocator.tools.plots.sim import write_plots
+    out = Path(directory)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / 'summary.json'
+    path.write_text(json.dumps(result.summary(), indent=2, default=str) + '\n',
+                    encoding='utf-8')
+    return [str(path)] + [str(p) for p in write_plots(result, out)]
+
+
+def main(args=None) -> int:
+    """
+    Run ``sim_node`` once through its scenario.
+
+    :param args: command-line arguments for rclpy (``--ros-args ...``)
+    :return: 0 on success, 1 when the simulation could not run, 130 on Ctrl-C
+    """
+    from rw_allocator.tools.cli.simulate import summary_table
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = SimNode()
+        result = node.run()
+        print(summary_table([result.summary()]))
+        print(f'commands sent again for a late wheel-speed message: {node.resent}')
+        out = node.get_parameter('output_dir').value
+        if out:
+            for p in write_outputs(result, out):
+                print(f'wrote {p}')
+        return 0
+    except SimError as exc:
+        print(f'{NODE_NAME}: error: {exc}', file=sys.stderr)
+        return 1
+    except (KeyboardInterrupt, ExternalShutdownException):
+        return 130
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,168 @@
+# Copyright 2026 rw_allocator maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+``rw-allocator demo``: the closed-loop ROS 2 demo (the README's main command).
+
+Starts ``allocator_node`` (``config/six_wheel.yaml``, ``use_sim_time``), a bag recorder and
+``sim_node`` as three processes on this machine's loopback only, runs the default scenario (the
+six-wheel array, a 90 deg slew, wheel 6 failing half-way), stops them cleanly, and prints the
+simulator's summary, the plots it wrote and the recorded bag.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from typing import Dict, List, Optional
+
+#: Topics the demo records (everything the three processes exchange).
+DEMO_TOPICS = ('/clock', '/torque_command', '/wheel_speeds', '/wheel_torque_commands',
+               '/allocation_status', '/diagnostics', '/attitude', '/body_rate',
+               '/attitude_error', '/parameter_events')
+
+
+def find_config(name: str) -> Path:
+    """
+    Locate a shipped parameter file (source tree or installed share directory).
+
+    :param name: file name in ``config/``
+    :return: its path
+    :raises FileNotFoundError: when it is in neither place
+    """
+    here = Path(__file__).resolve().parents[2] / 'config' / name     # the source tree
+    if here.is_file():
+        return here
+    shared = Path(sys.prefix) / 'share' / 'rw_allocator' / 'config' / name
+    if shared.is_file():
+        return shared
+    raise FileNotFoundError(f'config/{name} not found (looked in {here.parent} and '
+                            f'{shared.parent})')
+
+
+def _exe(name: str) -> List[str]:
+    found = shutil.which(name, path=str(Path(sys.executable).parent)) or shutil.which(name)
+    if not found:
+        raise FileNotFoundError(f'{name} is not installed (pip install -e . puts it next to '
+                                f'{sys.executable})')
+    return [found]
+
+
+def _stop(proc: subprocess.Popen, what: str, timeout: float = 15.0) -> int:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+            print(f'demo: {what} did not stop on SIGINT within {timeout:.0f} s: killed',
+                  file=sys.stderr)
+    return proc.returncode
+
+
+def run_demo(out_dir: str, scenario: str = 'slew90_wheel6_fails',
+             config: Optional[str] = None, record: bool = True,
+             storage: str = 'mcap', duration: float = 0.0) -> int:
+    """
+    Run the closed-loop demo.
+
+    :param out_dir: directory for the plots, ``summary.json``, the bag and the logs
+    :param scenario: scenario name (``rw-allocator simulate --list``)
+    :param config: allocator parameter file (default ``config/six_wheel.yaml``)
+    :param record: record every topic into ``out_dir/bag``
+    :param storage: bag storage, ``mcap`` or ``sqlite3``
+    :param duration: simulated time [s], 0 for the scenario's own
+    :return: exit status (0 when the simulation completed and everything stopped cleanly)
+    """
+    env: Dict[str, str] = dict(os.environ)
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'     # never off this machine
+    env.setdefault('ROS_DOMAIN_ID', '42')
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    bag = out / 'bag'
+    if bag.exists():
+        shutil.rmtree(bag)
+    cfg = Path(config) if config else find_config('six_wheel.yaml')
+    t0 = time.monotonic()
+    logs = {k: open(out / f'{k}.log', 'w', encoding='utf-8')
+            for k in ('allocator_node', 'recorder')}
+    procs: Dict[str, subprocess.Popen] = {}
+    try:
+        procs['allocator_node'] = subprocess.Popen(
+            _exe('allocator_node') + ['--ros-args', '--params-file', str(cfg),
+                                      '-p', 'use_sim_time:=true'],
+            env=env, stdout=logs['allocator_node'], stderr=subprocess.STDOUT)
+        wait_subs = 1
+        if record:
+            # the recorder subscribes to each topic as soon as a publisher appears; sim_node
+            # waits for two subscribers (allocator and recorder) before its first tick
+            procs['recorder'] = subprocess.Popen(
+                _exe('rw-allocator') + ['record', str(bag), '--storage', storage,
+                                        '--use-sim-time', '--topics', *DEMO_TOPICS],
+                env=env, stdout=logs['recorder'], stderr=subprocess.STDOUT)
+            wait_subs = 2
+        sim = subprocess.run(
+            _exe('sim_node') + ['--ros-args', '-p', f'scenario:={scenario}',
+                                '-p', f'output_dir:={out}', '-p', 'mode:=fast',
+                                '-p', f'wait_subscribers:={wait_subs}',
+                                '-p', f'duration:={float(duration)}'],
+            env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+            timeout=600)
+        print(sim.stdout, end='')
+    finally:
+        codes = {name: _stop(p, name) for name, p in reversed(list(procs.items()))}
+        for f in logs.values():
+            f.close()
+    wall = time.monotonic() - t0
+    ok = sim.returncode == 0 and all(c == 0 for c in codes.values())
+    if record and (bag / 'metadata.yaml').is_file():
+        size = sum(p.stat().st_size for p in bag.iterdir())
+        print(f'recorded {bag} ({storage}, {size / 1e6:.1f} MB): '
+              f'rw-allocator replay {bag} {out / "replayed"} --compare')
+    for name, code in codes.items():
+        if code != 0:
+            print(f'demo: {name} exited with {code} (see {out}/{name}.log)', file=sys.stderr)
+    print(f'demo: {"done" if ok else "FAILED"} in {wall:.1f} s wall time; output in {out}')
+    return 0 if ok else 1
+
+
+def add_demo_parser(subparsers) -> argparse.ArgumentParser:
+    """
+    Add the ``demo`` subcommand to ``rw-allocator``.
+
+    :param subparsers: the subparsers of the main parser
+    :return: the new parser
+    """
+    p = subparsers.add_parser(
+        'demo', help='closed-loop ROS 2 demo: sim_node + allocator_node, recorded',
+        description=__doc__.strip().splitlines()[2].strip() + ' ' + ' '.join(
+            line.strip() for line in __doc__.strip().splitlines()[3:6]))
+    p.add_argument('--out', default='out/demo', help='output directory (default out/demo)')
+    p.add_argument('--scenario', default='slew90_wheel6_fails', help='scenario name')
+    p.add_argument('--config', default=None, help='allocator parameter file')
+    p.add_argument('--no-record', action='store_true', help='do not record a bag')
+    p.add_argument('--storage', choices=('mcap', 'sqlite3'), default='mcap',
+                   help='bag storage (default mcap)')
+    p.add_argument('--duration', type=float, default=0.0,
+                   help="simulated time [s] (default: the scenario's)")
+    p.set_defaults(func=lambda a: run_demo(a.out, a.scenario, a.config, not a.no_record,
+                                           a.storage, a.duration))
+    return p

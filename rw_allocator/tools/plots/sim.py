@@ -1,0 +1,257 @@
+# Copyright 2026 rw_allocator maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Plots of a closed-loop run (:class:`rw_allocator.sim.loop.SimResult`), one PNG each.
+
+matplotlib is imported only inside the plotting functions, on an Agg canvas (no pyplot, no
+global backend state), so importing this module costs nothing; :func:`facet_polygons` is
+numpy only.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import List, Union
+
+import numpy as np
+
+from rw_allocator.allocation.envelope import Envelope
+from rw_allocator.sim.loop import SimResult, SLEW_DONE_DEG
+
+#: Relative distance below which a vertex counts as lying on a facet plane.
+ON_PLANE_TOL = 1e-7
+
+#: File names written by :func:`write_plots`, in order.
+PLOT_FILES = ('wheel_speeds.png', 'wheel_torques.png', 'margins.png', 'attitude_error.png',
+              'momentum_envelope.png')
+
+PathLike = Union[str, Path]
+
+
+def _figure(figsize=(9.0, 5.5)):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    fig = Figure(figsize=figsize)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _title(result: SimResult, what: str) -> str:
+    law = result.law + (f' (k = {result.blend_k:g})' if result.law == 'blend' else '')
+    return f'{result.name or "simulation"}: {what}, law {law}'
+
+
+def _mark_events(ax, result: SimResult) -> None:
+    for t, text in result.events:
+        if 'failed' in text:
+            ax.axvline(t, color='k', linestyle=':', linewidth=1.0)
+
+
+def _save(fig, path: PathLike) -> Path:
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    return path
+
+
+def plot_wheel_speeds(result: SimResult, path: PathLike) -> Path:
+    """
+    Plot the relative wheel speeds with their limits and the zero-speed band.
+
+    :param result: the run
+    :param path: PNG file
+    :return: the path written
+    """
+    fig = _figure()
+    ax = fig.add_subplot(1, 1, 1)
+    names = result.plant.array.names
+    for k in range(result.plant.n):
+        ax.plot(result.t, result.wheel_speeds[:, k], label=names[k], linewidth=1.2)
+    lim = float(np.min(result.plant.speed_limit))
+    ax.axhline(lim, color='r', linestyle='--', linewidth=0.8, label='speed limit h_max / J')
+    ax.axhline(-lim, color='r', linestyle='--', linewidth=0.8)
+    band = result.settings.zero_speed_band
+    if band > 0:
+        ax.axhspan(-band, band, color='orange', alpha=0.2, label='zero-speed band')
+    _mark_events(ax, result)
+    ax.set_xlabel('time [s]')
+    ax.set_ylabel('wheel speed relative to body [rad/s]')
+    ax.set_title(_title(result, 'wheel speeds'))
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc='best', fontsize='small', ncol=2)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_wheel_torques(result: SimResult, path: PathLike) -> Path:
+    """
+    Plot commanded (dashed) and applied (solid) wheel motor torques.
+
+    :param result: the run
+    :param path: PNG file
+    :return: the path written
+    """
+    fig = _figure()
+    ax = fig.add_subplot(1, 1, 1)
+    names = result.plant.array.names
+    for k in range(result.plant.n):
+        line, = ax.plot(result.t, result.u_applied[:, k], label=names[k], linewidth=1.2)
+        ax.plot(result.t, result.u_cmd[:, k], linestyle='--', linewidth=0.8,
+                color=line.get_color())
+    lim = float(np.max(result.plant.tau_max))
+    ax.axhline(lim, color='r', linestyle='--', linewidth=0.8, label='tau_max')
+    ax.axhline(-lim, color='r', linestyle='--', linewidth=0.8)
+    _mark_events(ax, result)
+    ax.set_xlabel('time [s]')
+    ax.set_ylabel('wheel motor torque [N m] (solid applied, dashed commanded)')
+    ax.set_title(_title(result, 'wheel torques'))
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc='best', fontsize='small', ncol=2)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_margins(result: SimResult, path: PathLike) -> Path:
+    """
+    Plot the torque and momentum envelope margins (1 - utilization).
+
+    :param result: the run
+    :param path: PNG file
+    :return: the path written
+    """
+    fig = _figure((9.0, 6.5))
+    ax1 = fig.add_subplot(2, 1, 1)
+    ax1.plot(result.t, result.torque_margin, label='torque margin of the command')
+    achieved = result.torque_B_achieved
+    if result.plant.array.rank == 3:
+        env = Envelope(result.plant.array, 'torque')
+        ax1.plot(result.t, 1.0 - env.utilization(achieved), linestyle='--',
+                 label='torque margin of the achieved torque (all wheels)')
+    ax1.axhline(0.0, color='k', linewidth=0.8)
+    low = max(-1.0, float(np.min(result.torque_margin)) - 0.05)
+    ax1.set_ylim(low, 1.05)
+    ax1.set_ylabel('1 - torque utilization')
+    ax1.set_title(_title(result, 'envelope margins') + ' (command clipped at -1)')
+    ax1.grid(True, alpha=0.3)
+    ax1.legend(loc='best', fontsize='small')
+    _mark_events(ax1, result)
+    ax2 = fig.add_subplot(2, 1, 2, sharex=ax1)
+    ax2.plot(result.t, result.momentum_margin, color='tab:green',
+             label='momentum margin (enabled wheels)')
+    ax2.axhline(0.0, color='k', linewidth=0.8)
+    ax2.set_ylim(-0.05, 1.05)
+    ax2.set_xlabel('time [s]')
+    ax2.set_ylabel('1 - momentum utilization')
+    ax2.grid(True, alpha=0.3)
+    ax2.legend(loc='best', fontsize='small')
+    _mark_events(ax2, result)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_attitude_error(result: SimResult, path: PathLike) -> Path:
+    """
+    Plot the attitude error angle on a log scale, with the completion threshold.
+
+    :param result: the run
+    :param path: PNG file
+    :return: the path written
+    """
+    fig = _figure()
+    ax = fig.add_subplot(1, 1, 1)
+    err = np.maximum(result.error_deg, 1e-9)
+    ax.semilogy(result.t, err, label='attitude error')
+    ax.axhline(SLEW_DONE_DEG, color='r', linestyle='--', linewidth=0.8,
+               label=f'{SLEW_DONE_DEG:g} deg')
+    done = result.slew_time()
+    if done is not None and done > 0:
+        ax.axvline(done, color='g', linestyle='--', linewidth=0.8,
+                   label=f'slew done at {done:.1f} s')
+    _mark_events(ax, result)
+    ax.set_xlabel('time [s]')
+    ax.set_ylabel('attitude error [deg]')
+    ax.set_title(_title(result, 'attitude error'))
+    ax.grid(True, which='both', alpha=0.3)
+    ax.legend(loc='best', fontsize='small')
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_momentum_envelope(result: SimResult, path: PathLike) -> Path:
+    """
+    Draw the wheel momentum trajectory ``W h`` inside the momentum envelope (3-D).
+
+    The envelope is that of the wheels enabled at the start (translucent polyhedron); after a
+    wheel failure the envelope of the remaining wheels is drawn too (red, fainter), centred
+    on the failed wheels' momentum at the end of the run.
+
+    :param result: the run
+    :param path: PNG file
+    :return: the path written
+    """
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+    fig = _figure((7.5, 7.0))
+    ax = fig.add_subplot(1, 1, 1, projection='3d')
+    arr = result.plant.array
+    first = np.nonzero(result.enabled[0])[0]
+    last = np.nonzero(result.enabled[-1])[0]
+    reach = 0.0
+    for idx, color, alpha, offset in (
+            (first, 'tab:blue', 0.10, np.zeros(3)),
+            (last, 'tab:red', 0.06,
+             arr.W[:, ~result.enabled[-1]] @ result.h[-1, ~result.enabled[-1]])):
+        if color == 'tab:red' and np.array_equal(first, last):
+            continue
+        sub = arr.subset(idx, allow_rank_deficient=True)
+        if sub.rank < 3:
+            continue
+        env = Envelope(sub, 'momentum')
+        polys = [p + offset for _, p in env.facet_polygons()]
+        ax.add_collection3d(Poly3DCollection(polys, facecolor=color, edgecolor=color,
+                                             alpha=alpha, linewidths=0.4))
+        reach = max(reach, float(np.max(np.abs(env.vertices))) + float(np.max(np.abs(offset))))
+    H = result.momentum_B
+    ax.plot(H[:, 0], H[:, 1], H[:, 2], color='k', linewidth=1.5, label='W h')
+    ax.scatter(*H[0], color='g', s=20, label='start')
+    ax.scatter(*H[-1], color='m', s=20, label='end')
+    for t, text in result.events:
+        if 'failed' in text:
+            k = min(int(np.searchsorted(result.t, t)), len(result.t) - 1)
+            ax.scatter(*H[k], color='r', marker='x', s=40, label=f'failure, t = {t:g} s')
+    reach = reach or float(np.max(np.abs(H))) or 1.0
+    for setter in (ax.set_xlim, ax.set_ylim, ax.set_zlim):
+        setter(-reach, reach)
+    ax.set_box_aspect((1.0, 1.0, 1.0))
+    ax.set_xlabel('H_x [N m s]')
+    ax.set_ylabel('H_y [N m s]')
+    ax.set_zlabel('H_z [N m s]')
+    ax.set_title(_title(result, 'wheel momentum in the envelope'), fontsize='medium')
+    ax.legend(loc='upper left', fontsize='small')
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def write_plots(result: SimResult, directory: PathLike) -> List[Path]:
+    """
+    Write every plot of a run into a directory (created if needed).
+
+    :param result: the run
+    :param directory: output directory
+    :return: the files written, in :data:`PLOT_FILES` order
+    """
+    out = Path(directory)
+    out.mkdir(parents=True, exist_ok=True)
+    funcs = (plot_wheel_speeds, plot_wheel_torques, plot_margins, plot_attitude_error,
+             plot_momentum_envelope)
+    return [f(result, out / name) for f, name in zip(funcs, PLOT_FILES)]

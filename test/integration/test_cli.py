@@ -1,0 +1,410 @@
+# Copyright 2026 rw_allocator maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""The rw-allocator command, in-process and as ``python -m rw_allocator``."""
+
+import itertools
+import json
+import math
+import os
+from pathlib import Path
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from rw_allocator.allocation.envelope import Envelope
+from rw_allocator.tools.cli.main import main
+from scipy.optimize import linprog
+from scipy.spatial import ConvexHull
+
+ROOT = Path(__file__).resolve().parents[2]
+CONFIG = ROOT / 'config'
+SIX = str(CONFIG / 'six_wheel.yaml')
+INVALID = str(ROOT / 'test' / 'data' / 'invalid_example.yaml')
+
+ETA = math.asin(1.0 / math.sqrt(3.0))
+S, C = math.sin(ETA), math.cos(ETA)
+
+
+def six_wheel_w() -> np.ndarray:
+    """Paper Eq. 34: the six-wheel distribution matrix W (3 x 6) at 35.26 deg."""
+    r = math.sqrt(3.0) / 2.0 * C
+    return np.array([[S] * 6,
+                     [0.0, r, r, 0.0, -r, -r],
+                     [C, C / 2, -C / 2, -C, -C / 2, C / 2]])
+
+
+def run(capsys, *argv):
+    """Run main in-process: (exit status, stdout, stderr)."""
+    rc = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def run_json(capsys, *argv) -> dict:
+    """Run main with --json and parse the document."""
+    rc, out, err = run(capsys, *argv, '--json')
+    assert rc == 0, err
+    assert err == ''
+    return json.loads(out)
+
+
+def hull_capacity(W: np.ndarray, limits: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+    """Brute-force L-inf capacity: hull of all 2^n saturated corners (independent truth)."""
+    signs = np.array(list(itertools.product((-1.0, 1.0), repeat=W.shape[1])))
+    hull = ConvexHull((signs * limits) @ W.T)
+    normal, offset = hull.equations[:, :3], -hull.equations[:, 3]
+    return 1.0 / np.max((dirs @ normal.T) / offset, axis=1)
+
+
+def minimax_lp(W: np.ndarray, limits: np.ndarray, target: np.ndarray) -> float:
+    """Smallest max_k |h_k| / L_k with W h = target (scipy HiGHS LP, independent truth)."""
+    n = W.shape[1]
+    cost = np.r_[np.zeros(n), 1.0]
+    eye = np.eye(n)
+    a_ub = np.block([[eye, -limits[:, None]], [-eye, -limits[:, None]]])
+    res = linprog(cost, A_ub=a_ub, b_ub=np.zeros(2 * n), A_eq=np.c_[W, np.zeros(3)],
+                  b_eq=target, bounds=[(None, None)] * n + [(0, None)], method='highs')
+    assert res.status == 0, res.message
+    return float(res.x[-1])
+
+
+# ---------------------------------------------------------------------- envelope
+def test_envelope_text_six_wheel(capsys):
+    rc, out, err = run(capsys, 'envelope', SIX)
+    assert rc == 0 and err == ''
+    assert 'vertices: 32, structure {3: 12, 4: 18, 6: 2}' in out
+    assert 'facets: 15 pairs of parallel facets' in out
+    for name in ('rw1', 'rw2', 'rw3', 'rw4', 'rw5', 'rw6'):
+        assert name in out
+    # paper Sec. IV.C at 35.26 deg: d12 = 6/sqrt(5), d13 = 8/3 (minimum), d14 = 2 sqrt(2)
+    assert f'{6 / math.sqrt(5):.4f}' in out and f'{2 * math.sqrt(2):.4f}' in out
+    assert 'min capacity (L-inf): 2.6667 limits = 10.667 N m s' in out
+    # the pseudo-inverse reaches 2 wheel limits: 75 % of 8/3
+    assert 'min capacity (L2, pseudo-inverse): 2.0000 limits = 8 N m s' in out
+    assert 'worst L2 / L-inf over all directions: 0.7500' in out
+    assert out.count('<- minimum') == 1
+
+
+# (file, vertices, structure, worst L2/L-inf ratio over all directions)
+ENVELOPES = [
+    # cube: L2 and L-inf coincide for three wheels
+    ('three_orthogonal.yaml', 8, {'3': 8}, 1.0),
+    # four-wheel pyramid: the L2 law gives 2/3 of the capacity in its worst direction
+    ('four_pyramid.yaml', 14, {'3': 8, '4': 6}, 2.0 / 3.0),
+    # the six-wheel array: 3/4
+    ('six_wheel.yaml', 32, {'3': 12, '4': 18, '6': 2}, 0.75),
+    # JWST geometry
+    ('jwst_six_wheel.yaml', 32, {'3': 12, '4': 18, '6': 2}, None),
+    # six minus one
+    ('five_wheel.yaml', 22, {'3': 10, '4': 10, '5': 2}, None),
+]
+
+
+@pytest.mark.parametrize('name, n_vertices, structure, worst_ratio', ENVELOPES)
+def test_envelope_json(capsys, name, n_vertices, structure, worst_ratio):
+    rep = run_json(capsys, 'envelope', CONFIG / name)
+    assert rep['vertex_count'] == n_vertices == len(rep['vertices'])
+    assert rep['structure'] == structure
+    assert rep['kind'] == 'momentum' and rep['unit'] == 'N m s' and rep['unit_limit'] == 4.0
+    n = len(rep['wheels'])
+    assert rep['facet_count'] == len(rep['facets']) == n * (n - 1) // 2
+    W = np.array([w['axis'] for w in rep['wheels']]).T
+    limits = np.array([w['max_momentum'] for w in rep['wheels']])
+    # minimum capacity and its direction against the brute-force hull
+    dirs = np.random.default_rng(1).normal(size=(4000, 3))
+    dirs /= np.linalg.norm(dirs, axis=1)[:, None]
+    truth = hull_capacity(W, limits, np.vstack([dirs, rep['worst_direction']]))
+    assert rep['min_capacity'] == pytest.approx(truth[-1], rel=1e-9)
+    assert rep['min_capacity'] <= truth.min() * (1 + 1e-9)
+    assert rep['min_capacity_limits'] == pytest.approx(rep['min_capacity'] / 4.0)
+    facet_d = [f['distance'] for f in rep['facets']]
+    assert min(facet_d) == pytest.approx(rep['min_capacity'])
+    # the L2 figures against the pseudo-inverse and the hull
+    pinv = np.linalg.pinv(W)
+    l2_cap = 1.0 / np.max(np.abs(dirs @ pinv.T) / limits, axis=1)
+    l2 = rep['l2']
+    assert l2['min_capacity'] == pytest.approx(np.min(limits / np.linalg.norm(pinv, axis=1)))
+    assert l2['min_capacity'] <= l2_cap.min() * (1 + 1e-9)
+    sampled = np.min(l2_cap / truth[:-1])
+    assert l2['worst_ratio'] <= sampled * (1 + 1e-9)            # exact: no sample is worse
+    assert l2['worst_ratio'] == pytest.approx(sampled, abs=0.02)
+    assert l2['worst_ratio'] <= l2['worst_ratio_sampled'] * (1 + 1e-9)
+    assert l2['worst_ratio'] <= min(l2['min_ratio'], l2['ratio_at_linf_worst'],
+                                    l2['ratio_at_l2_worst']) * (1 + 1e-9)
+    if worst_ratio is not None:
+        assert l2['worst_ratio'] == pytest.approx(worst_ratio, rel=1e-9)
+
+
+def test_envelope_facet_table_six_wheel(capsys):
+    rep = run_json(capsys, 'envelope', SIX)
+    by_pair = {tuple(f['wheel_numbers']): f for f in rep['facets']}
+    # paper Eqs. 36, 38, 40 and 41: every normal point lies on its facet at 35.26 deg
+    assert by_pair[(1, 2)]['distance_limits'] == pytest.approx(6 / math.sqrt(5))
+    assert by_pair[(1, 3)]['distance_limits'] == pytest.approx(8 / 3)
+    assert by_pair[(1, 4)]['distance_limits'] == pytest.approx(2 * math.sqrt(2))
+    assert all(f['normal_on_facet'] for f in rep['facets'])
+    assert sum(f['minimum'] for f in rep['facets']) == 1
+    for f in rep['facets']:
+        assert np.linalg.norm(f['normal']) == pytest.approx(1.0)
+        assert f['distance'] == pytest.approx(4.0 * f['distance_limits'])
+
+
+def test_envelope_torque_kind(capsys):
+    rep = run_json(capsys, 'envelope', SIX, '--kind', 'torque')
+    assert rep['unit'] == 'N m' and rep['limit_parameter'] == 'max_torque'
+    assert rep['min_capacity'] == pytest.approx(8.0 / 3.0 * 0.2)
+    assert rep['min_capacity_limits'] == pytest.approx(8.0 / 3.0)
+
+
+def test_envelope_plot_writes_png(capsys, tmp_path):
+    png = tmp_path / 'six.png'
+    rc, out, err = run(capsys, 'envelope', SIX, '--plot', png)
+    assert rc == 0, err
+    assert f'plot written to {png}' in out
+    data = png.read_bytes()
+    assert data[:8] == b'\x89PNG\r\n\x1a\n' and len(data) > 10000
+
+
+def test_facet_polygons_close_the_envelope():
+    from rw_allocator.config.params_file import load_config
+    env = Envelope(load_config(SIX).active_array())
+    polys = env.facet_polygons()
+    assert len(polys) == 2 * len(env.normals)
+    area = 0.0
+    for normal, pts in polys:
+        # a counter-clockwise parallelogram about its outward normal
+        assert pts.shape == (4, 3)
+        rolled = np.roll(pts, -1, axis=0)
+        vec_area = 0.5 * np.sum(np.cross(pts, rolled), axis=0)
+        assert vec_area @ normal > 0
+        area += np.linalg.norm(vec_area) * (pts[0] @ normal) / 3.0
+    assert area == pytest.approx(ConvexHull(env.vertices).volume, rel=1e-9)   # a closed hull
+
+
+# ---------------------------------------------------------------------- allocate
+@pytest.mark.parametrize('vector', [
+    (1.0, 2.0, 3.0),          # a general direction, well inside
+    (0.0, 0.0, -10.0),        # along an axis, near the envelope
+    (5.0, -3.0, 0.5),         # another octant
+])
+def test_allocate_linf_is_exact_and_minimax(capsys, vector):
+    rep = run_json(capsys, 'allocate', SIX, *vector)
+    W = six_wheel_w()
+    h = np.array(rep['values'])
+    np.testing.assert_allclose(W @ h, vector, atol=1e-9)               # W h = H
+    np.testing.assert_allclose(rep['achieved'], vector, atol=1e-9)
+    np.testing.assert_allclose(rep['unallocated'], 0.0, atol=1e-9)
+    peak = minimax_lp(W, np.full(6, 4.0), np.array(vector))
+    assert np.max(np.abs(h)) / 4.0 == pytest.approx(peak, rel=1e-7)
+    assert rep['utilization'] == pytest.approx(peak, rel=1e-7)
+    assert rep['margin'] == pytest.approx(1.0 - rep['utilization'])
+    assert rep['law'] == 'linf' and rep['within_envelope']
+    assert [w['name'] for w in rep['wheels']] == [f'rw{k}' for k in range(1, 7)]
+    for w in rep['wheels']:
+        assert w['fraction'] == pytest.approx(w['value'] / 4.0)
+    pair = rep['facet']['wheel_numbers']
+    assert len(pair) == 2 and set(pair) <= set(range(1, 7))
+    # the wheels off the active facet are saturated at the minimax level (paper Eq. 14)
+    others = [k for k in range(6) if k + 1 not in pair]
+    np.testing.assert_allclose(np.abs(h[others]) / 4.0, peak, rtol=1e-7)
+
+
+def test_allocate_text(capsys):
+    rc, out, err = run(capsys, 'allocate', SIX, '1', '2', '3')
+    assert rc == 0 and err == ''
+    assert 'total wheel momentum W h = [1 2 3] N m s (W-space, body frame)' in out
+    for name in ('rw1', 'rw2', 'rw3', 'rw4', 'rw5', 'rw6'):
+        assert f'  {name} ' in out
+    assert 'utilization 0.3180, margin +0.6820' in out
+    assert 'active facet pair: ' in out
+    assert 'unallocated  [+0.000000 +0.000000 +0.000000] N m s' in out
+
+
+def test_allocate_torque_l2_and_blend(capsys):
+    W = six_wheel_w()
+    u_cmd = np.array([0.1, -0.05, 0.2])
+    l2 = run_json(capsys, 'allocate', SIX, *u_cmd, '--kind', 'torque', '--law', 'l2')
+    np.testing.assert_allclose(l2['values'], np.linalg.pinv(W) @ u_cmd, atol=1e-12)
+    assert l2['unit'] == 'N m' and l2['facet'] is None
+    linf = run_json(capsys, 'allocate', SIX, *u_cmd, '--kind', 'torque')
+    blend = run_json(capsys, 'allocate', SIX, *u_cmd, '--kind', 'torque', '--law', 'blend',
+                     '--k', '0.25')
+    np.testing.assert_allclose(
+        blend['values'], 0.75 * np.array(linf['values']) + 0.25 * np.array(l2['values']),
+        atol=1e-12)                                                     # paper Eq. 46
+    for rep in (l2, linf, blend):
+        np.testing.assert_allclose(W @ np.array(rep['values']), u_cmd, atol=1e-12)
+        for w in rep['wheels']:
+            assert w['fraction'] == pytest.approx(w['value'] / 0.2)
+    assert blend['k'] == 0.25 and linf['k'] is None
+
+
+def test_allocate_saturate_scales_along_the_command(capsys):
+    H = np.array([10.0, -20.0, 5.0])                                    # outside the envelope
+    rep = run_json(capsys, 'allocate', SIX, *H, '--saturate')
+    W = six_wheel_w()
+    peak = minimax_lp(W, np.full(6, 4.0), H)
+    assert peak > 1.0 and not rep['within_envelope']
+    assert rep['scale'] == pytest.approx(1.0 / peak, rel=1e-7)
+    np.testing.assert_allclose(rep['achieved'], rep['scale'] * H, atol=1e-9)
+    np.testing.assert_allclose(np.array(rep['achieved']) + rep['unallocated'], H, atol=1e-9)
+    np.testing.assert_allclose(W @ np.array(rep['values']), rep['achieved'], atol=1e-9)
+    assert max(abs(w['fraction']) for w in rep['wheels']) == pytest.approx(1.0)
+    assert any(w['saturated'] for w in rep['wheels'])
+    # without --saturate the over-limit distribution is passed through, still exact
+    raw = run_json(capsys, 'allocate', SIX, *H)
+    np.testing.assert_allclose(W @ np.array(raw['values']), H, atol=1e-9)
+    assert raw['peak_fraction'] == pytest.approx(peak, rel=1e-7)
+
+
+def test_allocate_with_a_disabled_wheel(capsys, tmp_path):
+    cfg = tmp_path / 'failed.yaml'
+    cfg.write_text(Path(SIX).read_text(encoding='utf-8').replace(
+        '    allocation_law:', '    enabled: [true, true, true, true, true, false]\n'
+        '    allocation_law:'), encoding='utf-8')
+    H = np.array([1.0, 2.0, 3.0])
+    rep = run_json(capsys, 'allocate', cfg, *H)
+    assert rep['wheels'][5]['enabled'] is False and rep['values'][5] == 0.0
+    W = six_wheel_w()
+    np.testing.assert_allclose(W @ np.array(rep['values']), H, atol=1e-9)
+    assert np.max(np.abs(rep['values'])) / 4.0 == pytest.approx(
+        minimax_lp(W[:, :5], np.full(5, 4.0), H), rel=1e-7)
+    rc, out, err = run(capsys, 'allocate', cfg, *H)
+    assert rc == 0 and 'disabled' in out
+    env = run_json(capsys, 'envelope', cfg)
+    assert env['vertex_count'] == 22 and env['enabled_wheels'] == ['rw1', 'rw2', 'rw3', 'rw4',
+                                                                   'rw5']
+
+
+def test_rank_deficient_enabled_wheels(capsys, tmp_path):
+    cfg = tmp_path / 'two_left.yaml'
+    cfg.write_text('allocator_node:\n  ros__parameters:\n'
+                   '    enabled: [true, false, false, true, false, false]\n', encoding='utf-8')
+    rep = run_json(capsys, 'allocate', cfg, 1.0, 2.0, 3.0)
+    assert rep['rank'] == 2 and len(rep['lost_axes']) == 1
+    # rw1 and rw4 span the xz plane: the y component is left unallocated
+    np.testing.assert_allclose(rep['achieved'], [1.0, 0.0, 3.0], atol=1e-9)
+    np.testing.assert_allclose(rep['unallocated'], [0.0, 2.0, 0.0], atol=1e-9)
+    rc, out, err = run(capsys, 'allocate', cfg, 1.0, 2.0, 3.0)
+    assert rc == 0 and 'warning: the enabled wheels span rank 2' in out
+    rc, out, err = run(capsys, 'envelope', cfg)
+    assert rc == 2 and out == ''
+    assert err.startswith('rw-allocator: error: ') and 'rank 2' in err
+    assert err.count('\n') == 1
+
+
+def test_no_enabled_wheel(capsys, tmp_path):
+    cfg = tmp_path / 'none_left.yaml'
+    cfg.write_text('allocator_node:\n  ros__parameters:\n    enabled: [false, false, false, '
+                   'false, false, false]\n', encoding='utf-8')
+    for argv in (['envelope', cfg], ['allocate', cfg, 1, 0, 0]):
+        rc, out, err = run(capsys, *argv)
+        assert rc == 2 and out == '' and err.count('\n') == 1
+        assert err.startswith('rw-allocator: error: ') and 'no wheel is enabled' in err
+
+
+# ---------------------------------------------------------------------- errors
+@pytest.mark.parametrize('argv, message', [
+    # no subcommand
+    ([], 'the following arguments are required: COMMAND'),
+    # unknown subcommand
+    (['plan', SIX], "invalid choice: 'plan'"),
+    # missing file
+    (['envelope', 'no_such_file.yaml'], 'parameter file not found: no_such_file.yaml'),
+    # the deliberately invalid configuration: every reason on the one line
+    (['envelope', INVALID], 'invalid configuration: max_torque elements must be > 0'),
+    (['allocate', INVALID, '1', '2', '3'], 'wheel_axes must have 3*n values (n >= 3), got 8'),
+    # a vector component that is not a number
+    (['allocate', SIX, '1', 'two', '3'], "argument Y: not a number: 'two'"),
+    # NaN and Inf are refused
+    (['allocate', SIX, '1', '2', 'nan'], "argument Z: must be finite, got 'nan'"),
+    (['allocate', SIX, 'inf', '2', '3'], "argument X: must be finite, got 'inf'"),
+    # too few components
+    (['allocate', SIX, '1', '2'], 'the following arguments are required: Z'),
+    # bad --kind
+    (['envelope', SIX, '--kind', 'power'], "argument --kind: invalid choice: 'power'"),
+    # --k outside [0, 1]
+    (['allocate', SIX, '1', '2', '3', '--law', 'blend', '--k', '2'],
+     "argument --k: must be in [0, 1], got '2'"),
+    # --k without the blend law
+    (['allocate', SIX, '1', '2', '3', '--k', '0.5'], '--k applies to --law blend only'),
+    # an unknown option
+    (['envelope', SIX, '--colour'], 'unrecognized arguments: --colour'),
+    # a plot file that cannot be written
+    (['envelope', SIX, '--plot', '/nonexistent_dir/x.png'], 'cannot write --plot'),
+])
+def test_errors_are_one_line_exit_2(capsys, argv, message):
+    rc, out, err = run(capsys, *argv)
+    assert rc == 2
+    assert out == ''
+    assert err.count('\n') == 1 and err.startswith('rw-allocator: error: '), err
+    assert message in err, err
+    assert 'Traceback' not in err
+
+
+@pytest.mark.parametrize('body, message', [
+    # YAML syntax error, with the line
+    ('allocator_node:\n  ros__parameters:\n    blend_k: 0.1\n   margin_warn: 0.2\n',
+     'YAML syntax error at line 4'),
+    # an unknown parameter lists the known ones
+    ('allocator_node:\n  ros__parameters:\n    max_speed: 1.0\n',
+     "unknown parameter(s) ['max_speed'] (known"),
+    # a section for another node only
+    ('other_node:\n  ros__parameters:\n    blend_k: 0.1\n', 'no "ros__parameters" section'),
+])
+def test_bad_files_are_one_line_exit_2(capsys, tmp_path, body, message):
+    p = tmp_path / 'bad.yaml'
+    p.write_text(body, encoding='utf-8')
+    rc, out, err = run(capsys, 'allocate', p, '1', '0', '0')
+    assert rc == 2 and out == '' and err.count('\n') == 1
+    assert message in err and 'Traceback' not in err
+
+
+def test_help_exits_0(capsys):
+    rc, out, err = run(capsys, 'allocate', '--help')
+    assert rc == 0 and 'W-space' in out and 'total wheel momentum' in out
+
+
+# ---------------------------------------------------------------------- python -m
+def _python_m(*argv):
+    env = dict(os.environ)
+    env['PYTHONPATH'] = os.pathsep.join(filter(None, [str(ROOT), env.get('PYTHONPATH')]))
+    return subprocess.run([sys.executable, '-m', 'rw_allocator', *map(str, argv)], cwd=ROOT,
+                          env=env, capture_output=True, text=True, timeout=120)
+
+
+def test_python_m_envelope_json():
+    proc = _python_m('envelope', 'config/six_wheel.yaml', '--json')
+    assert proc.returncode == 0, proc.stderr
+    rep = json.loads(proc.stdout)
+    assert rep['vertex_count'] == 32 and rep['structure'] == {'3': 12, '4': 18, '6': 2}
+    assert rep['min_capacity_limits'] == pytest.approx(8.0 / 3.0)
+    # matplotlib is loaded only for --plot
+    proc = subprocess.run(
+        [sys.executable, '-c', 'import sys; from rw_allocator.tools.cli.main import main; '
+         'main(["envelope", "config/six_wheel.yaml"]); '
+         'sys.exit(int("matplotlib" in sys.modules))'],
+        cwd=ROOT, env={**os.environ, 'PYTHONPATH': str(ROOT)}, capture_output=True,
+        text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+
+
+def test_python_m_error_has_no_traceback():
+    proc = _python_m('allocate', 'test/data/invalid_example.yaml', '1', '2', '3')
+    assert proc.returncode == 2 and proc.stdout == ''
+    assert proc.stderr.startswith('rw-allocator: error: test/data/invalid_example.yaml: '
+                                  'invalid configuration: ')
+    assert proc.stderr.count('\n') == 1 and 'Traceback' not in proc.stderr

@@ -1,0 +1,461 @@
+# Copyright 2026 rw_allocator maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+The closed-loop simulator, its scenarios and the ``simulate`` command.
+
+Truth: conservation laws and closed forms (inertial momentum, the viscous decay of a free
+wheel, its energy balance), scipy's Rotation for attitudes, an LP (scipy HiGHS) for envelope
+capacities and the minimax distribution, and the discrete-time solution of the null-space
+loop; never the simulator's own bookkeeping alone.
+"""
+
+import argparse
+import functools
+import json
+import math
+
+import numpy as np
+import pytest
+from rw_allocator.allocation.envelope import Envelope
+from rw_allocator.allocation.laws import allocate_linf
+from rw_allocator.control.step import StepSettings
+from rw_allocator.geometry.wheel_array import WheelArray
+from rw_allocator.sim.loop import (
+    Plant, quat_from_rotation_vector, simulate, SLEW_DONE_DEG, SlewGains, WheelFailure)
+from rw_allocator.sim.scenarios import (
+    default_array, get_scenario, INERTIA_B, list_scenarios, STANDARD_SLEWS)
+from rw_allocator.tools.cli.simulate import add_simulate_parser, run_simulate
+from scipy.optimize import linprog
+from scipy.spatial.transform import Rotation
+
+J = 0.02
+H_MAX = 4.0
+TAU_MAX = 0.2
+
+
+@functools.lru_cache(maxsize=None)
+def run(name, law='linf', blend_k=0.0, **kw):
+    """Run a library scenario once per module (several tests read the same run)."""
+    return get_scenario(name, law=law, blend_k=blend_k, **kw).run()
+
+
+def inertial_momentum(res):
+    """R(q) (I_B omega + W h) from the recorded state, scipy's rotation as the truth."""
+    R = Rotation.from_quat(res.q).as_matrix()            # scalar-last, body to inertial
+    L_B = res.omega_B @ res.plant.inertia_B.T + res.h @ res.plant.W.T
+    return np.einsum('kij,kj->ki', R, L_B)
+
+
+def lp_capacity(W, limits, direction):
+    """Largest s with W x = s d and |x_k| <= limits_k (HiGHS)."""
+    n = W.shape[1]
+    d = np.asarray(direction, float) / np.linalg.norm(direction)
+    c = np.zeros(n + 1)
+    c[-1] = -1.0
+    res = linprog(c, A_eq=np.hstack([W, -d[:, None]]), b_eq=np.zeros(3),
+                  bounds=[(-x, x) for x in limits] + [(0.0, None)], method='highs')
+    return -res.fun
+
+
+# ---------------------------------------------------------------------- momentum, energy
+@pytest.mark.parametrize('viscous, coulomb, failure', [
+    (0.0, 0.0, False),     # frictionless
+    (1e-4, 5e-3, False),   # strong friction (internal: must not change L)
+    (1e-4, 5e-3, True),    # friction and a wheel failure mid-run
+])
+def test_momentum_conserved_without_external_torque(viscous, coulomb, failure):
+    rng = np.random.default_rng(1)
+    plant = Plant(default_array(), J, INERTIA_B, viscous, coulomb)
+    target = quat_from_rotation_vector(np.radians(40.0) * np.array([0.6, -0.8, 0.0]))
+    fails = (WheelFailure(time=20.0, wheel=2),) if failure else ()
+    res = simulate(plant, StepSettings(), duration=60.0, dt=0.1, substeps=2,
+                   omega0_B=[0.02, -0.01, 0.015], wheel_speeds0=rng.uniform(-120, 120, 6),
+                   target_q=target, failures=fails)
+    L = inertial_momentum(res)
+    L0 = np.linalg.norm(L[0])
+    assert L0 > 10.0                                      # a real test: |L| of order 10 N m s
+    assert np.max(np.linalg.norm(L - L[0], axis=1)) / L0 <= 1e-9
+    assert res.summary()['max_momentum_error'] <= 1e-9
+    # the wheels did work: torques applied, wheel momenta changed by far more than 1e-9
+    assert np.max(np.abs(res.u_applied)) > 0.1
+    assert np.max(np.abs(res.h - res.h[0])) > 0.5
+
+
+def test_free_wheel_viscous_decay_matches_closed_form():
+    # one wheel along the body x (a principal axis), the body free: the relative speed decays
+    # as exp(-c (1/J + 1/I_x) t), the lost energy is the friction work int c Omega^2 dt
+    c = 2e-3
+    I_x = 5.0
+    arr = WheelArray(np.eye(3), h_max=100.0, tau_max=1.0)
+    plant = Plant(arr, J, np.diag([I_x, 7.0, 9.0]), viscous_friction=c)
+    omega0 = 100.0
+    res = simulate(plant, StepSettings(null_gain=0.0), duration=40.0, dt=0.1, substeps=4,
+                   wheel_speeds0=[omega0, 0.0, 0.0], control='off')
+    assert np.all(res.u_cmd == 0.0)
+    lam = c * (1.0 / J + 1.0 / I_x)
+    expect = omega0 * np.exp(-lam * res.t)
+    np.testing.assert_allclose(res.wheel_speeds[:, 0], expect, rtol=1e-8)
+    assert res.wheel_speeds[-1, 0] < 0.1 * omega0                 # decayed by > 10x
+    np.testing.assert_allclose(res.wheel_speeds[:, 1:], 0.0, atol=1e-12)
+    # momentum: the body takes what the wheel loses
+    L = res.omega_B[:, 0] * I_x + res.h[:, 0]
+    np.testing.assert_allclose(L, J * omega0, rtol=1e-12)
+    # energy: monotone, and the loss is the closed-form friction work
+    assert np.all(np.diff(res.energy) <= 1e-15)
+    work = c * omega0 ** 2 * (1.0 - np.exp(-2.0 * lam * res.t)) / (2.0 * lam)
+    np.testing.assert_allclose(res.energy[0] - res.energy, work, rtol=1e-6, atol=1e-12)
+
+
+def test_coulomb_friction_decelerates_at_constant_rate():
+    f = 1e-3
+    I_x = 5.0
+    arr = WheelArray(np.eye(3), h_max=100.0, tau_max=1.0)
+    plant = Plant(arr, J, np.diag([I_x, 7.0, 9.0]), coulomb_friction=f, coulomb_smoothing=1e-3)
+    res = simulate(plant, StepSettings(null_gain=0.0), duration=20.0, dt=0.1,
+                   wheel_speeds0=[50.0, 0.0, 0.0], control='off')
+    # far from zero speed, tanh(Omega / eps) = 1: dOmega/dt = -f (1/J + 1/I_x)
+    expect = 50.0 - f * (1.0 / J + 1.0 / I_x) * res.t
+    np.testing.assert_allclose(res.wheel_speeds[:, 0], expect, rtol=1e-9)
+
+
+# ---------------------------------------------------------------------- standard slews
+@pytest.mark.slow
+@pytest.mark.parametrize('name', STANDARD_SLEWS)   # each standard rest-to-rest slew, L-inf
+def test_standard_slew_completes(name):
+    sc = get_scenario(name)
+    res = run(name)
+    s = res.summary()
+    assert s['slew_time_s'] is not None and s['slew_time_s'] < sc.duration
+    assert s['final_error_deg'] < SLEW_DONE_DEG
+    # independent check of the end attitude: scipy's rotation of the slew
+    target = Rotation.from_rotvec(math.radians(sc.slew_angle_deg) * np.array(sc.slew_axis_B))
+    miss = (target.inv() * Rotation.from_quat(res.q[-1])).magnitude()
+    assert math.degrees(miss) < SLEW_DONE_DEG
+    # the quaternion stays unit
+    assert np.max(np.abs(np.linalg.norm(res.q, axis=1) - 1.0)) <= 1e-12
+    # the wheels stay inside their limits; the momentum margin stays near the slew margin
+    assert s['peak_speed_fraction'] <= 1.0
+    assert s['peak_torque_fraction'] <= 1.0 + 1e-12
+    assert s['min_momentum_margin'] > 0.05
+    assert s['max_momentum_error'] <= 1e-9
+    # the acceleration command left the torque envelope (it is scaled back along itself)
+    assert s['min_torque_margin'] < 0.0
+    cmd, ach = res.torque_B_cmd, res.torque_B_alloc
+    sat = res.torque_utilization > 1.0
+    cos = np.einsum('ki,ki->k', cmd[sat], ach[sat]) / (
+        np.linalg.norm(cmd[sat], axis=1) * np.linalg.norm(ach[sat], axis=1))
+    assert np.min(cos) > 1.0 - 1e-12
+
+
+@pytest.mark.slow
+def test_wheel6_failure_completes_on_five():
+    sc = get_scenario('slew90_wheel6_fails')
+    res = run('slew90_wheel6_fails')
+    s = res.summary()
+    t_fail = sc.failures[0].time
+    assert s['slew_time_s'] is not None and s['slew_time_s'] > t_fail
+    assert s['final_error_deg'] < SLEW_DONE_DEG
+    assert s['failed_wheels'] == [5]
+    assert s['enabled_wheels_final'] == [0, 1, 2, 3, 4]
+    after = res.t >= t_fail
+    assert np.all(res.u_applied[after, 5] == 0.0)        # exactly no torque
+    assert np.all(res.u_cmd[after, 5] == 0.0)            # and no command once rebuilt
+    assert np.max(np.abs(res.u_applied[~after, 5])) > 0.1  # it did work before
+    # it coasts: only friction changes its momentum, so |h| decays slowly and monotonically
+    h6 = np.abs(res.h[after, 5])
+    assert np.all(np.diff(h6) <= 0.0) and h6[-1] > 0.5 * h6[0]
+    # the others take over and stay inside their limits
+    assert s['peak_speed_fraction'] <= 1.0
+    assert np.max(np.linalg.norm(inertial_momentum(res) - inertial_momentum(res)[0],
+                                 axis=1)) <= 1e-9 * max(1.0, np.max(np.abs(res.h)))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize('name', [
+    'slew30_z',      # small slew, torque-limited acceleration: L2 has 75 % of the torque
+    'slew90_skew',   # mid-size slew about [1, 1, 1]
+    'slew90_x',      # about the symmetry axis, where L2 reaches the L-inf capacity
+])
+def test_linf_not_slower_than_l2(name):
+    lin = run(name).summary()
+    l2 = run(name, 'l2').summary()
+    blend = run(name, 'blend', 0.3).summary()
+    # the wheels saturate in torque during the acceleration, with either law
+    for s in (lin, l2, blend):
+        assert s['peak_torque_fraction'] == pytest.approx(1.0, abs=1e-9)
+        assert s['slew_time_s'] is not None
+    assert lin['slew_time_s'] <= l2['slew_time_s']
+    assert lin['slew_time_s'] <= blend['slew_time_s'] <= l2['slew_time_s']
+    if name != 'slew90_x':
+        assert lin['slew_time_s'] < 0.95 * l2['slew_time_s']
+
+
+# ---------------------------------------------------------------------- Fig. 6 loop
+@pytest.mark.parametrize('disabled', [
+    None,   # six wheels: three null-space dimensions
+    2,      # wheel 3 disabled: it keeps its momentum, the other five converge
+])
+def test_fig6_loop_converges_to_linf_distribution(disabled):
+    rng = np.random.default_rng(7)
+    arr = default_array()
+    plant = Plant(arr, J, INERTIA_B)                       # no friction
+    speeds0 = rng.normal(size=6) * 8.0
+    enabled = np.ones(6, dtype=bool)
+    if disabled is not None:
+        enabled[disabled] = False
+    gain, dt = 0.5, 0.1
+    res = simulate(plant, StepSettings(null_gain=gain), duration=20.0, dt=dt, control='off',
+                   wheel_speeds0=speeds0, enabled=enabled)
+    h0 = J * speeds0
+    sub = arr.subset(np.nonzero(enabled)[0])
+    target = h0.copy()
+    target[enabled] = allocate_linf(sub, sub.W @ h0[enabled])
+    # minimax truth: the LP's capacity along H puts the largest wheel at the L-inf level
+    H = sub.W @ h0[enabled]
+    assert np.max(np.abs(target[enabled])) == pytest.approx(
+        H_MAX * np.linalg.norm(H) / lp_capacity(sub.W, sub.h_max, H), rel=1e-9)
+    assert np.all(res.null_space_scale == 1.0)              # never torque-limited here
+    err = np.linalg.norm(res.h - target, axis=1)
+    k = np.arange(len(res.t))
+    np.testing.assert_allclose(err, err[0] * (1.0 - gain * dt) ** k, rtol=1e-6, atol=1e-14)
+    rate = -np.polyfit(res.t[:100], np.log(err[:100]), 1)[0]
+    assert rate == pytest.approx(-math.log(1.0 - gain * dt) / dt, rel=1e-6)
+    assert rate == pytest.approx(gain, rel=0.05)            # ~ the gain
+    assert err[-1] < 1e-4 * err[0]
+    # through the null space only: total wheel momentum and the body untouched
+    np.testing.assert_allclose(res.h @ arr.W.T, np.tile(arr.W @ h0, (len(res.t), 1)),
+                               atol=1e-12)
+    assert np.max(np.abs(res.omega_B)) <= 1e-15
+    if disabled is not None:
+        assert np.all(res.u_cmd[:, disabled] == 0.0)
+        assert np.all(res.h[:, disabled] == h0[disabled])
+
+
+@pytest.mark.parametrize('enabled', [
+    None,                   # all six wheels
+    (1, 1, 0, 1, 1, 1),     # wheel 3 disabled: nothing may leak through it
+])
+def test_null_space_feedback_leaves_body_torque_unchanged(enabled):
+    rng = np.random.default_rng(8)
+    plant = Plant(default_array(), J, INERTIA_B)           # friction off: same body load
+    target = quat_from_rotation_vector(np.radians(30.0) * np.array([0.0, 0.6, 0.8]))
+    speeds0 = rng.uniform(-100, 100, 6)
+    runs = [simulate(plant, StepSettings(null_gain=g), duration=40.0, dt=0.1,
+                     target_q=target, wheel_speeds0=speeds0, enabled=enabled)
+            for g in (0.0, 0.5)]
+    off, on = runs
+    assert np.max(on.null_space_norm) > 1e-2                # the feedback did act
+    W = plant.W
+    assert np.max(np.abs(on.null_space_torque @ W.T)) <= 1e-12
+    np.testing.assert_allclose(on.torque_B_alloc, off.torque_B_alloc, atol=1e-12)
+    np.testing.assert_allclose(on.omega_B, off.omega_B, atol=1e-12)
+    np.testing.assert_allclose(on.q, off.q, atol=1e-12)
+    if enabled is not None:
+        assert np.all(on.u_cmd[:, 2] == 0.0)
+        assert np.all(on.u_applied[:, 2] == 0.0)
+        assert np.all(on.null_space_torque[:, 2] == 0.0)
+
+
+# ---------------------------------------------------------------------- separation
+@pytest.mark.parametrize('speeds0, sep, band', [
+    ([50.0] * 6, 10.0, 0.0),                             # equal speeds get separated
+    ([0.0] * 6, 10.0, 15.0),                             # all at rest: separated, out of band
+    ([60.0, -70.0, 80.0, 2.0, 90.0, -100.0], 0.0, 15.0),  # one wheel near zero: pushed out
+])
+def test_separation_and_zero_band(speeds0, sep, band):
+    plant = Plant(default_array(), J, INERTIA_B)
+    res = simulate(plant, StepSettings(min_speed_separation=sep, zero_speed_band=band),
+                   duration=40.0, dt=0.1, control='off', wheel_speeds0=speeds0)
+    w = np.sort(res.wheel_speeds[-1])
+    if sep > 0:
+        assert res.min_speed_separation[0] < sep
+        assert np.min(np.diff(w)) >= sep * (1 - 1e-4)
+    if band > 0:
+        assert res.wheels_in_zero_band[0] >= 1
+        # the target sits on the band edge and the loop approaches it from inside, so the
+        # step may still count a wheel as in the band at 1 - 1e-6 of it: check the speeds
+        assert np.min(np.abs(w)) >= band * (1 - 1e-4)
+    assert res.separation_ok[-1]
+    np.testing.assert_allclose(res.h @ plant.W.T, np.tile(plant.W @ res.h[0], (len(res.t), 1)),
+                               atol=1e-12)
+    assert np.max(np.abs(res.omega_B)) <= 1e-14
+
+
+@pytest.mark.slow
+def test_separation_scenario_cruise():
+    res = run('slew90_separation')
+    s = res.summary()
+    assert s['slew_time_s'] is not None
+    cruise = res.momentum_utilization > 0.85        # the slew's cruise, wheels near 180 rad/s
+    assert np.sum(cruise) * res.dt > 100.0
+    settled = cruise & (res.t > res.t[np.argmax(cruise)] + 20.0)    # 10 loop time constants
+    assert np.sum(settled) * res.dt > 80.0
+    assert np.min(res.min_speed_separation[settled]) >= 9.9
+    assert np.all(res.wheels_in_zero_band[cruise] == 0)
+    assert s['peak_speed_fraction'] <= 1.0
+
+
+@pytest.mark.slow
+def test_separation_scenario_rest_out_of_band():
+    res = run('slew90_separation')
+    done = res.t > res.summary()['slew_time_s']
+    assert np.all(res.wheels_in_zero_band[done] == 0)
+
+
+# ---------------------------------------------------------------------- momentum build-up
+@pytest.mark.slow
+@pytest.mark.parametrize('law, gain, capacity', [
+    ('linf', 0.5, 'linf'),   # L-inf torque, L-inf momentum feedback: saturates at C_linf
+    ('l2', 0.0, 'l2'),       # pure L2 (no feedback): saturates at the L2 capacity
+    ('l2', 0.5, 'l2'),       # L2 torque with L2 momentum feedback (the law's own target)
+])
+def test_momentum_buildup_time_to_saturation(law, gain, capacity):
+    sc = get_scenario('momentum_buildup', law=law, null_gain=gain, duration=320.0)
+    res = run('momentum_buildup', law, 0.0, null_gain=gain, duration=320.0)
+    d = np.array(sc.disturbance_B)
+    W = sc.array.W
+    if capacity == 'linf':
+        cap = lp_capacity(W, sc.h_max, d)
+    else:
+        cap = 1.0 / np.max(np.abs(np.linalg.pinv(W) @ (d / np.linalg.norm(d))) / sc.h_max)
+    expect = cap / np.linalg.norm(d)
+    s = res.summary()
+    assert s['time_to_saturation_s'] == pytest.approx(expect, rel=0.01)
+    # wheels never exceed h_max: relative speed (what the allocator and the drive limit)
+    frac = J * np.abs(res.wheel_speeds) / H_MAX
+    assert np.max(frac) <= 1.0 + 1e-9
+    assert s['peak_speed_fraction'] <= 1.0 + 1e-9
+    # before saturation the attitude holds (the PD's offset tau / (I k_p k_d) is 0.014 deg
+    # about the weakest axis); the step predicted a finite time left
+    before = res.t < 0.9 * expect
+    assert np.max(res.error_deg[before]) < 0.02
+    assert np.all(np.isfinite(res.time_to_saturation[(res.t > 20) & before]))
+    assert s['final_momentum_headroom'] < 0.05     # at (or, pure L2, near) the envelope edge
+
+
+@pytest.mark.parametrize('delay, fresh', [
+    (0.0, True),    # live tachometers: feedback on
+    (0.3, True),    # 0.3 s old, within tach_timeout 0.5 s
+    (1.0, False),   # older than tach_timeout: the step turns the feedback off
+])
+def test_tach_delay_and_staleness(delay, fresh):
+    res = run('null_space_settle', tach_delay=delay, duration=10.0, coulomb_friction=0.0,
+              viscous_friction=0.0)
+    assert np.all(res.tach_fresh == fresh)
+    if fresh:
+        assert np.max(res.null_space_norm) > 0.1
+    else:
+        assert np.all(res.null_space_torque == 0.0)
+        np.testing.assert_allclose(res.h, np.tile(res.h[0], (len(res.t), 1)), atol=1e-9)
+
+
+@pytest.mark.parametrize('build, match', [
+    # inertia not positive definite
+    (lambda: Plant(default_array(), J, np.diag([1.0, -1.0, 1.0])), 'inertia_B must be'),
+    # wheel inertia of the wrong length
+    (lambda: Plant(default_array(), [J, J], INERTIA_B), 'wheel_inertia must be 1 or 6'),
+    # negative friction
+    (lambda: Plant(default_array(), J, INERTIA_B, viscous_friction=-1.0),
+     'viscous_friction must be'),
+    # a failure of a wheel the array does not have
+    (lambda: simulate(Plant(default_array(), J, INERTIA_B), duration=1.0,
+                      failures=(WheelFailure(1.0, 6),)), r'failure wheel index must be in 0\.\.5'),
+    # unknown control mode
+    (lambda: simulate(Plant(default_array(), J, INERTIA_B), duration=1.0, control='auto'),
+     'control must be'),
+    # gains out of range
+    (lambda: SlewGains(k_p=0.0, momentum_margin=1.5), 'k_p must be .*; momentum_margin'),
+])
+def test_invalid_inputs(build, match):
+    with pytest.raises(ValueError, match=match):
+        build()
+
+
+# ---------------------------------------------------------------------- library, CLI, plots
+def test_library_and_overrides():
+    names = list_scenarios()
+    assert set(STANDARD_SLEWS) <= set(names)
+    for n in ('slew90_wheel6_fails', 'momentum_buildup', 'slew90_separation'):
+        assert n in names
+    sc = get_scenario('slew90_skew', law='blend', blend_k=0.3, null_gain=0.1, k_p=0.1,
+                      duration=10.0)
+    assert (sc.law, sc.settings.blend_k, sc.settings.null_gain) == ('blend', 0.3, 0.1)
+    assert sc.gains == SlewGains(k_p=0.1) and sc.duration == 10.0
+    with pytest.raises(ValueError, match='unknown scenario .nope.; known scenarios: slew30_z'):
+        get_scenario('nope')
+    with pytest.raises(ValueError, match='unknown scenario field'):
+        get_scenario('slew30_z', warp=9)
+    fail = get_scenario('slew90_wheel6_fails').failures
+    assert len(fail) == 1 and fail[0].wheel == 5
+
+
+def cli(argv):
+    parser = argparse.ArgumentParser(prog='rw-allocator')
+    sub = parser.add_subparsers(dest='command')
+    add_simulate_parser(sub)
+    args = parser.parse_args(['simulate', *argv])
+    return run_simulate(args)
+
+
+def test_cli_unknown_scenario(capsys):
+    assert cli(['warp9']) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1
+    assert err[0].startswith("rw-allocator: error: unknown scenario 'warp9'; known scenarios:")
+    assert 'slew90_wheel6_fails' in err[0]
+
+
+def test_cli_json_and_compare(capsys):
+    assert cli(['null_space_settle', '--json']) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc['summary']['law'] == 'linf'
+    assert cli(['null_space_settle', '--compare', '--k', '0.3']) == 0
+    out = capsys.readouterr().out
+    assert 'linf' in out and 'l2' in out and 'blend k=0.3' in out
+    assert cli(['null_space_settle', '--compare', '--law', 'l2']) == 2
+    assert cli(['null_space_settle', '--law', 'l2', '--k', '0.3']) == 2
+
+
+def test_cli_config(capsys, tmp_path):
+    cfg = tmp_path / 'five.yaml'
+    cfg.write_text('allocator_node:\n  ros__parameters:\n    enabled: [true, true, true, true, '
+                   'true, false]\n    allocation_law: l2\n    control_rate_hz: 10.0\n')
+    assert cli(['null_space_settle', '--config', str(cfg), '--json']) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc['summary']['law'] == 'l2'
+    assert doc['summary']['enabled_wheels_final'] == [0, 1, 2, 3, 4]
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('allocator_node:\n  ros__parameters:\n    max_torque: [-1.0]\n')
+    assert cli(['null_space_settle', '--config', str(bad)]) == 2
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1
+
+
+def test_plots_written(tmp_path):
+    pytest.importorskip('matplotlib')
+    from rw_allocator.tools.plots.sim import PLOT_FILES, write_plots
+    res = get_scenario('slew90_wheel6_fails', duration=120.0).run()
+    paths = write_plots(res, tmp_path / 'plots')
+    assert [p.name for p in paths] == list(PLOT_FILES)
+    for p in paths:
+        assert p.stat().st_size > 10_000 and p.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+    env = Envelope(default_array(), 'momentum')
+    polys = [pts for _, pts in env.facet_polygons()]
+    assert len(polys) == 2 * len(env.normals)
+    # every facet polygon is planar on its facet and the polygons tile the whole surface
+    for poly in polys:
+        assert len(poly) >= 4
+        spread = np.ptp(poly @ np.linalg.svd(poly - poly.mean(0))[2][-1])
+        assert spread < 1e-9
+    assert len({tuple(np.round(v, 9)) for p in polys for v in p}) == len(env.vertices)

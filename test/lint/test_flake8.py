@@ -1,0 +1,36 @@
+# Copyright 2026 rw_allocator maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+from pathlib import Path
+
+from ament_flake8.main import main_with_errors
+import pytest
+
+# Like the ROS template (argv=[]), this checks the current directory, so the test first moves
+# to the repo root: it then works wherever pytest is started (ament_flake8 also walks the whole
+# cwd looking for AMENT_IGNORE). Trees that are not ours are excluded: the venv and colcon's
+# build/install/log. ament_flake8 already skips directories starting with '.' or '_' (.venv,
+# .git, __pycache__); .venv is listed anyway, to be explicit.
+ROOT = Path(__file__).resolve().parents[2]
+EXCLUDES = ['.venv', 'build', 'install', 'log']
+
+
+@pytest.mark.flake8
+@pytest.mark.linter
+def test_flake8(monkeypatch):
+    monkeypatch.chdir(ROOT)
+    rc, errors = main_with_errors(argv=['--exclude', *EXCLUDES])
+    assert rc == 0, \
+        'Found %d code style errors / warnings:\n' % len(errors) + \
+        '\n'.join(errors)

@@ -1,0 +1,89 @@
+# Copyright 2026 rw_allocator maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+The closed-loop ROS 2 demo end to end: sim_node + allocator_node + recorder on real DDS.
+
+The demo (shortened to just past the wheel failure) must finish cleanly, its summary must match
+the same scenario simulated in-process through the core (the same step, now behind DDS), the
+failed wheel must get exactly 0 after the operator's parameter change, and the offline replay
+of its bag must reproduce the recorded wheel commands.
+"""
+
+import json
+from pathlib import Path
+import re
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from ros_harness import allocate_domain_id, ros_env
+from rw_allocator.bag.messages import deserialize
+from rw_allocator.bag.storage import iter_messages, open_bag
+from rw_allocator.sim.scenarios import get_scenario
+
+DURATION = 110.0            # s of simulated time: the failure is at 95 s
+
+
+def _cli(*args, env, timeout=240):
+    return subprocess.run([sys.executable, '-m', 'rw_allocator', *args], env=env,
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def _commands(path: Path):
+    reader = open_bag(path)
+    out = []
+    try:
+        for conn, t, raw in iter_messages(reader):
+            if conn.topic == '/wheel_torque_commands':
+                out.append(np.asarray(deserialize(raw, conn.msgtype).data, dtype=float))
+    finally:
+        reader.close()
+    return np.array(out)
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_demo_runs_records_and_replays(tmp_path):
+    env = ros_env(allocate_domain_id('test_demo'))
+    out = tmp_path / 'demo'
+    res = _cli('demo', '--out', str(out), '--duration', str(DURATION), env=env)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert 'Traceback' not in res.stdout + res.stderr
+    assert 'demo: done' in res.stdout
+    summary = json.loads((out / 'summary.json').read_text())
+    assert summary['failed_wheels'] == [5]
+    for name in ('wheel_speeds', 'wheel_torques', 'margins', 'attitude_error',
+                 'momentum_envelope'):
+        assert (out / f'{name}.png').stat().st_size > 10_000
+    # the same scenario in-process: the ROS loop is the core loop with the step behind DDS
+    local = get_scenario('slew90_wheel6_fails', duration=DURATION).run().summary()
+    for key in ('peak_speed_fraction', 'min_momentum_margin', 'final_error_deg'):
+        assert summary[key] == pytest.approx(local[key], rel=1e-6, abs=1e-9), key
+    # the recorded commands: one per tick, wheel 6 exactly 0 once the operator disabled it
+    recorded = _commands(out / 'bag')
+    resent = int(re.search(r'sent again for a late wheel-speed message: (\d+)',
+                           res.stdout).group(1))
+    assert len(recorded) == int(round(DURATION / 0.1)) + 1 + resent
+    assert np.all(np.isfinite(recorded))
+    assert np.all(recorded[-100:, 5] == 0.0)
+    assert np.any(recorded[:900, 5] != 0.0)
+    # offline replay of the bag reproduces them (a re-sent command's first answer excepted)
+    rep = _cli('replay', str(out / 'bag'), str(tmp_path / 'replayed'), env=env)
+    assert rep.returncode == 0, rep.stdout + rep.stderr
+    replayed = _commands(tmp_path / 'replayed')
+    assert replayed.shape == recorded.shape
+    differ = np.max(np.abs(replayed - recorded), axis=1) > 1e-12
+    assert int(differ.sum()) <= resent

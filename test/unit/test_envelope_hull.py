@@ -1,0 +1,239 @@
+# Copyright 2026 rw_allocator maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+The envelope against a brute-force hull of all 2^n projected hypercube vertices (paper Sec. II).
+
+``scipy.spatial.ConvexHull`` (qhull) triangulates the facets; its simplices are merged into
+planes, and a true vertex is a corner that lies on three or more planes whose normals span
+3-D (points inside a facet or on an edge are not vertices even if qhull lists them). Arrays:
+seeded random ones with unequal limits (n <= 10, so at most 1024 points), the paper's arrays,
+defective arrays (coplanar axes, parallel and antiparallel pairs) and a near-coplanar one.
+"""
+
+import itertools
+import math
+
+from array_cases import in_plane
+import numpy as np
+import pytest
+from rw_allocator import WheelArray
+from rw_allocator.allocation.envelope import Envelope
+from scipy.spatial import ConvexHull
+
+ETA_OPT = math.degrees(math.asin(1.0 / math.sqrt(3.0)))
+
+#: Points, planes and offsets agree to this fraction of the envelope's size.
+TOL = 1e-9
+
+
+class Hull:
+    """Brute-force envelope: the convex hull of the 2^n saturated corners."""
+
+    def __init__(self, generators):
+        """Build the hull of sum_k s_k g_k over every sign vector s."""
+        n = generators.shape[0]
+        self.signs = np.array(list(itertools.product((-1, 1), repeat=n)), dtype=np.int8)
+        self.corners = self.signs.astype(float) @ generators
+        self.scale = float(np.sum(np.linalg.norm(generators, axis=1)))
+        hull = ConvexHull(self.corners)
+        planes = []
+        for eq in hull.equations:
+            if not any(np.allclose(eq, p, rtol=0, atol=TOL * max(1.0, self.scale))
+                       for p in planes):
+                planes.append(eq)
+        planes = np.array(planes)
+        self.normals = planes[:, :3]                 # outward unit normals
+        self.offsets = -planes[:, 3]                 # distance from the origin, > 0
+        on = np.abs(self.corners @ self.normals.T - self.offsets) < TOL * self.scale
+        is_vertex = np.array([row.sum() >= 3 and np.linalg.matrix_rank(
+            self.normals[row], tol=1e-10) == 3 for row in on])
+        pts = self.corners[is_vertex]
+        # a vertex is one point: a single sign vector reaches it
+        keep = np.unique(np.round(pts / (TOL * self.scale * 10)), axis=0, return_index=True)[1]
+        assert len(keep) == len(pts), 'two sign vectors reach the same vertex'
+        self.vertices = pts
+        self.vertex_signs = self.signs[is_vertex]
+        self.vertex_planes = on[is_vertex].sum(axis=1)
+        self.qhull_vertices = hull.vertices
+
+    def capacity(self, u):
+        """Ray from the origin along unit u to the hull: min over planes facing u."""
+        dots = self.normals @ u
+        face = dots > 1e-12
+        return float(np.min(self.offsets[face] / dots[face]))
+
+
+def random_array(n, seed):
+    """Seeded random array with unequal momentum and torque limits."""
+    rng = np.random.default_rng(seed)
+    return WheelArray(rng.normal(size=(n, 3)), h_max=rng.uniform(0.4, 2.5, n),
+                      tau_max=rng.uniform(0.05, 0.3, n))
+
+
+def limited(axes, seed):
+    """Return an array of the given axes with seeded unequal limits."""
+    rng = np.random.default_rng(seed)
+    n = len(axes)
+    return WheelArray(axes, h_max=rng.uniform(0.5, 2.0, n), tau_max=rng.uniform(0.05, 0.3, n))
+
+
+def build(case):
+    """Build a case of CASES."""
+    kind, arg = case
+    x, y, z = np.eye(3)
+    if kind == 'random':
+        return random_array(arg, 1000 + arg)
+    if kind == 'paper':
+        if arg == 5:
+            return WheelArray.symmetric(6, ETA_OPT).without(5)
+        if arg == 'jwst':
+            return WheelArray.symmetric(6, 30.0, axis='z')
+        return WheelArray.symmetric(arg, ETA_OPT)
+    if arg == 'coplanar':
+        return limited(np.vstack([in_plane(z, np.array([0.1, 0.9, 1.7, 2.6])),
+                                  [[0.2, 0.3, 0.9], [-0.4, 0.1, 0.8]]]), 1)
+    if arg == 'parallel':
+        pyr = WheelArray.symmetric(4, 35.0).axes
+        return limited(np.vstack([pyr, pyr[:1], -pyr[2:3]]), 2)
+    if arg == 'mixed':
+        return limited(np.array([x, y, (x + y) / np.sqrt(2), z, z, (x - z) / np.sqrt(2),
+                                 [0.4, 0.5, 0.6]]), 3)
+    if arg == 'box':
+        return limited(np.array([x, x, y, -y, z, z]), 4)
+    if arg == 'near_coplanar':
+        return WheelArray([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 1.0, 1e-7], [0.3, -0.5, 0.8]])
+    if arg == 'near_parallel':
+        return WheelArray([x, [1.0, 1e-7, 2e-7], y, z, [0.5, 0.5, 0.7]])
+    raise KeyError(case)
+
+
+CASES = [
+    ('random', 3),                # three wheels: a parallelepiped
+    ('random', 4),                # four
+    ('random', 5),                # five
+    ('random', 6),                # six
+    ('random', 7),                # seven
+    ('random', 8),                # eight
+    ('random', 9),                # nine
+    ('random', 10),               # ten: 1024 corners
+    ('paper', 3),                 # Sec. IV.A, 35.26 deg
+    ('paper', 4),                 # Sec. IV.B
+    ('paper', 6),                 # Sec. IV.C
+    ('paper', 5),                 # Sec. IV.D, wheel 6 failed
+    ('paper', 'jwst'),            # six wheels, 30 deg, symmetry axis z
+    ('defective', 'coplanar'),    # four axes in the xy plane: a zonogon facet (octagon)
+    ('defective', 'parallel'),    # pyramid plus a parallel and an antiparallel wheel
+    ('defective', 'mixed'),       # two coplanar sets sharing x, a redundant z pair
+    ('defective', 'box'),         # three redundant pairs: a box
+    ('defective', 'near_coplanar'),  # a wheel 1e-7 rad off the plane of two others
+    ('defective', 'near_parallel'),  # a redundant pair 1e-7 rad apart
+]
+
+IDS = [f'{k}-{a}' for k, a in CASES]
+
+
+@pytest.fixture(scope='module', params=list(zip(CASES, itertools.cycle(['momentum', 'torque']))),
+                ids=IDS)
+def pair(request):
+    """(envelope, brute-force hull) of one case, kind alternating between the two."""
+    case, kind = request.param
+    array = build(case)
+    env = Envelope(array, kind)
+    return env, Hull(array.axes * array.limits(kind)[:, None])
+
+
+def match(points, reference, scale):
+    """Index into ``reference`` of each point, asserting a one-to-one match within TOL."""
+    dist = np.linalg.norm(points[:, None, :] - reference[None, :, :], axis=2)
+    idx = np.argmin(dist, axis=1)
+    assert np.all(dist[np.arange(len(points)), idx] <= TOL * scale)
+    assert len(set(idx.tolist())) == len(points)
+    return idx
+
+
+def test_vertices_and_signs(pair):
+    env, hull = pair
+    assert len(env.vertices) == len(hull.vertices)
+    idx = match(env.vertices, hull.vertices, hull.scale)
+    assert np.array_equal(env.vertex_signs, hull.vertex_signs[idx])
+    # a vertex is the image of its sign vector (Eq. 2)
+    np.testing.assert_allclose(env.vertex_signs @ env.generators, env.vertices,
+                               atol=1e-12 * hull.scale)
+    # qhull's own vertex list agrees with the plane-based one
+    assert set(map(tuple, hull.corners[hull.qhull_vertices].round(9))) >= set(
+        map(tuple, hull.vertices.round(9)))
+
+
+def test_facet_planes(pair):
+    env, hull = pair
+    # one envelope normal stands for a pair of opposite planes at the same distance
+    assert 2 * len(env.normals) == len(hull.normals)
+    np.testing.assert_allclose(np.linalg.norm(env.normals, axis=1), 1.0, atol=1e-14)
+    for sign in (1.0, -1.0):
+        idx = match(sign * env.normals, hull.normals, 1.0)
+        np.testing.assert_allclose(env.distances, hull.offsets[idx], rtol=TOL)
+    np.testing.assert_allclose(env.w, env.normals / env.distances[:, None], rtol=1e-14)
+
+
+def test_min_capacity(pair):
+    env, hull = pair
+    assert env.min_capacity == pytest.approx(np.min(hull.offsets), rel=TOL)
+    # the worst direction is the normal of a nearest hull plane
+    k = np.argmax(np.abs(hull.normals @ env.worst_direction))
+    assert abs(hull.normals[k] @ env.worst_direction) == pytest.approx(1.0, abs=1e-12)
+    assert hull.offsets[k] == pytest.approx(np.min(hull.offsets), rel=TOL)
+    assert env.capacity(env.worst_direction) == pytest.approx(env.min_capacity, rel=TOL)
+
+
+def test_structure(pair):
+    env, hull = pair
+    uniq, num = np.unique(hull.vertex_planes, return_counts=True)
+    assert env.structure() == {int(k): int(m) for k, m in zip(uniq, num)}
+    idx = match(env.vertices, hull.vertices, hull.scale)
+    assert np.array_equal(env.vertex_facets, hull.vertex_planes[idx])
+
+
+def test_capacity_and_utilization(pair):
+    env, hull = pair
+    dirs = np.random.default_rng(5).normal(size=(64, 3))
+    dirs /= np.linalg.norm(dirs, axis=1)[:, None]
+    expect = np.array([hull.capacity(u) for u in dirs])
+    np.testing.assert_allclose(env.capacity(dirs), expect, rtol=TOL)
+    # the utilization of a vector is its hull gauge: max over planes of n.H / offset
+    vecs = dirs * np.random.default_rng(6).uniform(0.1, 3.0, (64, 1)) * hull.scale / 3
+    gauge = np.max(vecs @ hull.normals.T / hull.offsets, axis=1)
+    np.testing.assert_allclose(env.utilization(vecs), gauge, rtol=TOL)
+    # every corner, and so the whole hull, is inside: the vertices exactly on the boundary
+    assert np.all(env.utilization(hull.corners) <= 1 + TOL)
+    np.testing.assert_allclose(env.utilization(hull.vertices), 1.0, rtol=TOL)
+    # L2 never reaches farther than the envelope
+    assert np.all(env.l2_capacity(dirs) <= expect * (1 + TOL))
+    assert env.l2_min_capacity <= env.min_capacity * (1 + TOL)
+
+
+@pytest.mark.parametrize('n', [
+    4,   # the paper's smallest redundant case
+    6,   # six
+    9,   # nine
+])
+def test_vertex_count_of_non_defective_arrays(n):
+    # Sec. II: each of the n(n-1)/2 pairs gives two parallelogram facets (8 vertex sightings)
+    array = random_array(n, 77 + n)
+    env = Envelope(array)
+    assert not array.is_defective()
+    assert len(env.normals) == n * (n - 1) // 2
+    assert int(np.sum(env.vertex_facets)) == 4 * n * (n - 1)
+    # inversion symmetry
+    match(-env.vertices, env.vertices, 1.0)

@@ -1,0 +1,573 @@
+# Copyright 2026 rw_allocator maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""The parameter table, whole-configuration validation and the ROS 2 parameter files."""
+
+import array
+import dataclasses
+import math
+from pathlib import Path
+import re
+
+import numpy as np
+import pytest
+from rw_allocator.allocation.envelope import Envelope
+from rw_allocator.config.params_file import load_config, load_params_file
+from rw_allocator.config.table import (
+    AllocatorConfig, config_from_parameters, defaults, parameter_table_markdown, PARAMETERS,
+    PARAMETERS_BY_NAME, ParamSpec, TYPES)
+import yaml
+
+ROOT = Path(__file__).resolve().parents[2]
+CONFIG = ROOT / 'config'
+INVALID = ROOT / 'test' / 'data' / 'invalid_example.yaml'
+
+ETA = math.asin(1.0 / math.sqrt(3.0))       # the paper's 35.26 deg
+S, C = math.sin(ETA), math.cos(ETA)
+S30, C30 = math.sin(math.radians(30.0)), math.cos(math.radians(30.0))
+
+
+def reasons_of(exc: pytest.ExceptionInfo) -> list:
+    """Split a gathered configuration error into its reasons."""
+    text = str(exc.value)
+    assert text.count('invalid configuration: ') == 1, text
+    return text.split('invalid configuration: ', 1)[1].split('; ')
+
+
+def write_params(tmp_path: Path, body: str, name: str = 'params.yaml') -> Path:
+    """Write a parameter file and return its path."""
+    p = tmp_path / name
+    p.write_text(body, encoding='utf-8')
+    return p
+
+
+# ---------------------------------------------------------------------- the table
+def test_table_has_the_specified_names_types_and_defaults():
+    expected = {
+        'wheel_names': ('string[]', ()),
+        'wheel_axes': ('double[]', ()),
+        'symmetric.count': ('integer', 6),
+        'symmetric.elevation_deg': ('double', 35.26438968),
+        'symmetric.axis': ('string', 'x'),
+        'max_torque': ('double[]', (0.2,)),
+        'max_momentum': ('double[]', (4.0,)),
+        'wheel_inertia': ('double[]', (0.02,)),
+        'enabled': ('bool[]', ()),
+        'allocation_law': ('string', 'linf'),
+        'blend_k': ('double', 0.0),
+        'null_space.gain': ('double', 0.5),
+        'null_space.min_speed_separation': ('double', 0.0),
+        'null_space.zero_speed_band': ('double', 0.0),
+        'null_space.zero_band_mode': ('string', 'avoid'),
+        'momentum_torque': ('string', 'derivative'),
+        'tach_timeout': ('double', 0.5),
+        'margin_warn': ('double', 0.1),
+        'control_rate_hz': ('double', 50.0),
+        'feedforward_timeout': ('double', 0.5),
+        'stamp_tolerance': ('double', 0.1),
+        'diagnostics_rate_hz': ('double', 5.0),
+        'qos.tach_deadline': ('bool', False),
+        'qos.reliability': ('string', 'reliable'),
+        'qos.depth': ('integer', 10),
+    }
+    for name, (typ, default) in expected.items():
+        spec = PARAMETERS_BY_NAME[name]
+        assert (spec.type, spec.default) == (typ, default), name
+    assert len({p.name for p in PARAMETERS}) == len(PARAMETERS)
+    assert all(p.type in TYPES for p in PARAMETERS)
+    # only the QoS settings are fixed once the node runs
+    assert {p.name for p in PARAMETERS if p.read_only} == {
+        'qos.reliability', 'qos.depth', 'qos.tach_deadline'}
+    assert math.isclose(PARAMETERS_BY_NAME['symmetric.elevation_deg'].default,
+                        math.degrees(ETA), abs_tol=1e-8)
+
+
+@pytest.mark.parametrize('name, unit, text', [
+    ('max_torque', 'N m', '> 0'),                           # strict bound, per element
+    ('max_momentum', 'N m s', '> 0'),
+    ('wheel_inertia', 'kg m^2', '> 0'),
+    ('symmetric.elevation_deg', 'deg', '(-90, 90)'),        # open interval
+    ('blend_k', '', '[0, 1]'),                              # closed interval
+    ('null_space.gain', '1/s', '>= 0'),
+    ('null_space.min_speed_separation', 'rad/s', '>= 0'),
+    ('null_space.zero_speed_band', 'rad/s', '>= 0'),
+    ('tach_timeout', 's', '> 0'),
+    ('margin_warn', '', '[0, 1]'),
+    ('control_rate_hz', 'Hz', '> 0'),
+    ('qos.depth', '', '>= 1'),
+    ('symmetric.count', '', '>= 3'),
+    ('allocation_law', '', "'linf' | 'l2' | 'blend'"),      # choices
+    ('symmetric.axis', '', "'x' | 'y' | 'z'"),
+    ('qos.reliability', '', "'reliable' | 'best_effort'"),
+    ('null_space.zero_band_mode', '', "'avoid' | 'cross'"),
+    ('momentum_torque', '', "'derivative' | 'none'"),
+])
+def test_units_and_ranges(name, unit, text):
+    spec = PARAMETERS_BY_NAME[name]
+    assert spec.unit == unit
+    assert spec.range_text() == text
+    if unit:
+        assert f'[{unit}]' in spec.ros_description()
+
+
+def test_ros_type_names():
+    assert PARAMETERS_BY_NAME['wheel_axes'].ros_type == 'PARAMETER_DOUBLE_ARRAY'
+    assert PARAMETERS_BY_NAME['enabled'].ros_type == 'PARAMETER_BOOL_ARRAY'
+    assert PARAMETERS_BY_NAME['qos.depth'].ros_type == 'PARAMETER_INTEGER'
+
+
+def test_a_wrong_declaration_is_refused():
+    with pytest.raises(ValueError, match='type must be one of'):
+        ParamSpec('x', 'float', 1.0, '', 'wrong type name')
+    with pytest.raises(ValueError, match='invalid default'):
+        ParamSpec('x', 'double', -1.0, '', 'default out of range', min=0.0)
+
+
+def test_markdown_table_lists_every_parameter():
+    md = parameter_table_markdown()
+    lines = md.strip().splitlines()
+    assert lines[0] == '| name | type | unit | default | range | read-only | description |'
+    assert len(lines) == 2 + len(PARAMETERS)
+    for spec in PARAMETERS:
+        row = next(line for line in lines if line.startswith(f'| `{spec.name}` |'))
+        assert row.count(' | ') == 6, row          # '|' inside a cell is escaped
+        assert ('| yes |' in row) == spec.read_only
+    assert "'linf' \\| 'l2' \\| 'blend'" in md
+
+
+# ---------------------------------------------------------------------- valid values
+def test_defaults_are_valid_six_wheel_array():
+    cfg = config_from_parameters({})
+    assert cfg.n == 6 and cfg.wheel_names == tuple(f'rw{k}' for k in range(1, 7))
+    assert cfg.array().rank == 3 and cfg.active_rank == 3 and cfg.lost_axes.shape == (0, 3)
+    assert cfg.warnings == ()
+    np.testing.assert_allclose(cfg.h_max, 4.0)
+    np.testing.assert_allclose(cfg.tau_max, 0.2)
+    np.testing.assert_allclose(cfg.inertia, 0.02)
+    assert cfg.enabled.all() and cfg.law == 'linf'
+    assert cfg.qos_reliability == 'reliable' and cfg.qos_depth == 10
+    # paper Eq. 34 columns, independent of the code under test
+    az = np.radians(60.0 * np.arange(6))
+    axes = np.column_stack([np.full(6, S), C * np.sin(az), C * np.cos(az)])
+    np.testing.assert_allclose(cfg.axes, axes, atol=1e-9)
+    # paper Sec. IV.C: d13 = 8/3 wheel limits at 35.26 deg
+    env = Envelope(cfg.active_array(), 'momentum')
+    assert env.min_capacity == pytest.approx(8.0 / 3.0 * 4.0, rel=1e-9)
+    assert dict(cfg.values) == {**defaults(), **cfg.values}
+
+
+def test_config_is_a_frozen_snapshot():
+    cfg = config_from_parameters({})
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cfg.law = 'l2'
+    for arr in (cfg.axes, cfg.h_max, cfg.tau_max, cfg.inertia, cfg.enabled):
+        with pytest.raises(ValueError):
+            arr[0] = 0
+    with pytest.raises(TypeError):
+        cfg.values['blend_k'] = 1.0
+    # the wheel arrays are built once: their envelopes and allocators are cached with them
+    assert cfg.array() is cfg.array() and cfg.active_array() is cfg.array()
+    assert config_from_parameters({}) == cfg
+    assert hash(config_from_parameters({})) == hash(cfg)
+    assert config_from_parameters({'blend_k': 0.5}) != cfg
+
+
+def test_config_id_covers_the_wheel_configuration_only():
+    base = config_from_parameters({})
+    assert re.fullmatch(r'[0-9a-f]{12}', base.config_id)
+    assert config_from_parameters({}).config_id == base.config_id
+    # same geometry, limits and enabled flags: same id, whatever the law or the loop settings
+    assert config_from_parameters({'allocation_law': 'l2', 'control_rate_hz': 10.0,
+                                   'max_torque': [0.2] * 6}).config_id == base.config_id
+    for change in ({'enabled': [True] * 5 + [False]},         # a failed wheel
+                   {'max_momentum': [5.0]},                   # a limit
+                   {'symmetric.elevation_deg': 30.0},         # the geometry
+                   {'wheel_inertia': [0.03]}):
+        assert config_from_parameters(change).config_id != base.config_id, change
+
+
+@pytest.mark.parametrize('values, check', [
+    # YAML integers where doubles are meant: [1, 0, 0] axes, integer limits and rates
+    ({'wheel_axes': [1, 0, 0, 0, 1, 0, 0, 0, 1], 'max_torque': [1], 'control_rate_hz': 50},
+     lambda c: c.n == 3 and c.tau_max.tolist() == [1.0, 1.0, 1.0]
+     and isinstance(c.control_rate_hz, float)),
+    # axes are normalized on input
+    ({'wheel_axes': [2, 0, 0, 0, 3, 0, 0, 0, 0.5]},
+     lambda c: np.allclose(c.axes, np.eye(3))),
+    # rclpy hands array parameters over as array.array
+    ({'wheel_axes': array.array('d', [1, 0, 0, 0, 1, 0, 0, 0, 1]),
+      'enabled': [True, True, True], 'wheel_names': ['a', 'b', 'c']},
+     lambda c: c.wheel_names == ('a', 'b', 'c')),
+    # numpy arrays and numpy scalars too
+    ({'wheel_axes': np.eye(3).ravel(), 'blend_k': np.float64(0.25), 'qos.depth': np.int64(3)},
+     lambda c: c.blend_k == 0.25 and c.qos_depth == 3),
+    # one limit per wheel
+    ({'max_momentum': [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]},
+     lambda c: c.h_max.tolist() == [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]),
+    # explicit names, symmetric geometry
+    ({'symmetric.count': 4, 'wheel_names': ['a', 'b', 'c', 'd']},
+     lambda c: c.n == 4 and c.wheel_names == ('a', 'b', 'c', 'd')),
+    # JWST: symmetry axis z, every spin axis 30 deg above the xy plane
+    ({'symmetric.elevation_deg': 30, 'symmetric.axis': 'z'},
+     lambda c: np.allclose(c.axes[:, 2], 0.5)),
+    # the exact bounds of closed ranges are allowed
+    ({'blend_k': 1.0, 'margin_warn': 0.0, 'null_space.gain': 0.0, 'qos.depth': 1},
+     lambda c: c.blend_k == 1.0),
+])
+def test_valid_values(values, check):
+    assert check(config_from_parameters(values))
+
+
+def test_rank_deficient_enabled_subset_is_a_warning_not_an_error():
+    # rw1 and rw4 of the six-wheel array are coplanar with the x axis: rank 2
+    cfg = config_from_parameters({'enabled': [True, False, False, True, False, False]})
+    assert cfg.active_indices == (0, 3) and cfg.active_rank == 2
+    assert cfg.active_array().rank == 2 and cfg.active_array().names == ('rw1', 'rw4')
+    assert cfg.array().rank == 3
+    np.testing.assert_allclose(np.abs(cfg.lost_axes), [[0.0, 1.0, 0.0]], atol=1e-12)
+    assert len(cfg.warnings) == 1 and 'rank 2' in cfg.warnings[0]
+    one = config_from_parameters({'enabled': [False, False, True, False, False, False]})
+    assert one.active_rank == 1 and one.lost_axes.shape == (2, 3)
+    np.testing.assert_allclose(one.lost_axes @ one.axes[2], 0.0, atol=1e-12)
+    # every wheel off: still a configuration (rank 0), with nothing to allocate over
+    none = config_from_parameters({'enabled': [False] * 6})
+    assert none.active_array() is None and none.active_rank == 0
+    np.testing.assert_allclose(none.lost_axes, np.eye(3))
+    assert none.warnings == ('no wheel is enabled: every command is unallocated',)
+    assert none.allocation_step().lost_axes.shape == (3, 3)
+
+
+def test_step_settings_and_allocation_step_follow_the_parameters():
+    cfg = config_from_parameters({
+        'allocation_law': 'blend', 'blend_k': 0.3, 'null_space.gain': 2.0,
+        'null_space.min_speed_separation': 5.0, 'null_space.zero_speed_band': 10.0,
+        'null_space.zero_band_mode': 'cross', 'tach_timeout': 0.2,
+        'momentum_torque': 'none', 'wheel_inertia': [0.01, 0.02, 0.03, 0.04, 0.05, 0.06],
+        'enabled': [True, True, True, True, True, False]})
+    st = cfg.step_settings()
+    assert (st.law, st.blend_k, st.null_gain, st.min_speed_separation, st.zero_speed_band,
+            st.zero_band_mode, st.tach_timeout, st.momentum_torque) == (
+        'blend', 0.3, 2.0, 5.0, 10.0, 'cross', 0.2, 'none')
+    step = cfg.allocation_step()
+    assert step is cfg.allocation_step()                  # built once per snapshot
+    assert step.array is cfg.array() and step.settings == st
+    np.testing.assert_allclose(step.inertia, cfg.inertia)
+    assert step.enabled.tolist() == [True] * 5 + [False]
+    # the null space of the enabled wheels: W N = 0, nothing on the disabled wheel
+    N = step.null_space_basis()
+    assert N.shape == (6, 2)
+    np.testing.assert_allclose(cfg.array().W @ N, 0.0, atol=1e-12)
+    np.testing.assert_allclose(N[5], 0.0)
+
+
+# ---------------------------------------------------------------------- invalid values
+@pytest.mark.parametrize('values, pattern', [
+    # wheel_axes: not 3 values per wheel
+    ({'wheel_axes': [1, 0, 0, 0, 1, 0, 0, 0]},
+     r'wheel_axes must have 3\*n values \(n >= 3\), got 8'),
+    # wheel_axes: only two wheels
+    ({'wheel_axes': [1, 0, 0, 0, 1, 0]}, r'wheel_axes must have 3\*n values \(n >= 3\), got 6'),
+    # wheel_axes: a zero-length row
+    ({'wheel_axes': [1, 0, 0, 0, 0, 0, 0, 0, 1]}, r'wheel_axes rows must have non-zero length'),
+    # wheel_axes: all in the xy plane
+    ({'wheel_axes': [1, 0, 0, 0, 1, 0, 1, 1, 0]}, r'wheel_axes must span 3-D \(rank 3\), got '
+                                                  r'rank 2'),
+    # wheel_axes: parallel axes
+    ({'wheel_axes': [1, 0, 0, -2, 0, 0, 0, 0, 1, 0, 0, 3]}, r'must span 3-D.*got rank 2'),
+    # wheel_axes: NaN
+    ({'wheel_axes': [1, 0, 0, 0, 1, 0, 0, 0, math.nan]},
+     r'wheel_axes must contain only finite numbers, element\(s\) \[8\]'),
+    # wheel_axes: Inf
+    ({'wheel_axes': [math.inf, 0, 0, 0, 1, 0, 0, 0, 1]}, r'wheel_axes must contain only finite'),
+    # wheel_axes: a string
+    ({'wheel_axes': '1 0 0 0 1 0 0 0 1'}, r'wheel_axes must be a list \(double\[\]\)'),
+    # wheel_axes: a bool is not a number
+    ({'wheel_axes': [True, 0, 0, 0, 1, 0, 0, 0, 1]}, r'wheel_axes must contain only finite'),
+    # symmetric.count too small
+    ({'symmetric.count': 2}, r'symmetric.count must be >= 3, got 2'),
+    # symmetric.count must be an integer, not 6.0
+    ({'symmetric.count': 6.0}, r'symmetric.count must be an integer, got 6.0'),
+    # elevation at the pole
+    ({'symmetric.elevation_deg': 90.0}, r'symmetric.elevation_deg must be in \(-90, 90\) '
+                                        r'\[deg\], got 90.0'),
+    # elevation zero: coplanar axes
+    ({'symmetric.elevation_deg': 0.0}, r'symmetric.elevation_deg must not be 0 .*rank 2'),
+    # elevation NaN
+    ({'symmetric.elevation_deg': math.nan}, r'symmetric.elevation_deg must be a finite number'),
+    # unknown symmetry axis
+    ({'symmetric.axis': 'w'}, r"symmetric.axis must be one of 'x', 'y', 'z', got 'w'"),
+    # wheel_names: wrong count
+    ({'wheel_names': ['a', 'b']}, r'wheel_names must have 0 or 6 values \(one per wheel\), '
+                                  r'got 2'),
+    # wheel_names: repeated
+    ({'wheel_names': ['a', 'b', 'c', 'd', 'e', 'a']},
+     r"wheel_names must be unique, repeated: \['a'\]"),
+    # wheel_names: empty name
+    ({'wheel_names': ['a', 'b', 'c', 'd', 'e', ' ']}, r'wheel_names must be non-empty'),
+    # wheel_names: not strings
+    ({'wheel_names': [1, 2, 3, 4, 5, 6]}, r'wheel_names must contain only strings'),
+    # max_torque: neither 1 nor n values
+    ({'max_torque': [0.1, 0.2]}, r'max_torque must have 1 or 6 values \(one per wheel\), got 2'),
+    # max_torque: empty
+    ({'max_torque': []}, r'max_torque must have 1 or 6 values \(one per wheel\), got 0'),
+    # max_torque: zero
+    ({'max_torque': [0.0]}, r'max_torque elements must be > 0 \[N m\], element\(s\) \[0\]'),
+    # max_momentum: negative for one wheel
+    ({'max_momentum': [4, 4, -4, 4, 4, 4]}, r'max_momentum elements must be > 0 \[N m s\], '
+                                            r'element\(s\) \[2\] have \[-4\]'),
+    # max_momentum: NaN
+    ({'max_momentum': [math.nan]}, r'max_momentum must contain only finite numbers'),
+    # max_momentum: a scalar instead of a list
+    ({'max_momentum': 4.0}, r'max_momentum must be a list \(double\[\]\), got 4.0'),
+    # wheel_inertia: Inf
+    ({'wheel_inertia': [math.inf]}, r'wheel_inertia must contain only finite numbers'),
+    # wheel_inertia: bool
+    ({'wheel_inertia': [True]}, r'wheel_inertia must contain only finite numbers'),
+    # enabled: wrong count
+    ({'enabled': [True, False]}, r'enabled must have 0 or 6 values \(one per wheel\), got 2'),
+    # enabled: 0/1 are not booleans
+    ({'enabled': [1, 1, 1, 1, 1, 0]}, r'enabled must contain only true/false values'),
+    # law: unknown
+    ({'allocation_law': 'minimax'}, r"allocation_law must be one of 'linf', 'l2', 'blend', "
+                                    r"got 'minimax'"),
+    # blend_k: above 1
+    ({'blend_k': 1.5}, r'blend_k must be in \[0, 1\], got 1.5'),
+    # blend_k: a bool is not a number
+    ({'blend_k': True}, r'blend_k must be a finite number, got True'),
+    # blend_k: Inf
+    ({'blend_k': math.inf}, r'blend_k must be a finite number, got inf'),
+    # null-space gain negative
+    ({'null_space.gain': -0.1}, r'null_space.gain must be >= 0 \[1/s\], got -0.1'),
+    # separation negative
+    ({'null_space.min_speed_separation': -1.0},
+     r'null_space.min_speed_separation must be >= 0 \[rad/s\]'),
+    # zero-speed band NaN
+    ({'null_space.zero_speed_band': math.nan}, r'null_space.zero_speed_band must be a finite'),
+    # tach_timeout zero: strict bound
+    ({'tach_timeout': 0.0}, r'tach_timeout must be > 0 \[s\], got 0.0'),
+    # margin_warn above 1
+    ({'margin_warn': 1.1}, r'margin_warn must be in \[0, 1\], got 1.1'),
+    # control rate zero
+    ({'control_rate_hz': 0}, r'control_rate_hz must be > 0 \[Hz\], got 0'),
+    # control rate as a string
+    ({'control_rate_hz': '50'}, r"control_rate_hz must be a finite number, got '50'"),
+    # qos.reliability unknown
+    ({'qos.reliability': 'best-effort'}, r"qos.reliability must be one of 'reliable', "
+                                         r"'best_effort'"),
+    # qos.depth zero
+    ({'qos.depth': 0}, r'qos.depth must be >= 1, got 0'),
+    # qos.depth bool
+    ({'qos.depth': True}, r'qos.depth must be an integer, got True'),
+    # zero-band mode unknown
+    ({'null_space.zero_band_mode': 'skip'},
+     r"null_space.zero_band_mode must be one of 'avoid', 'cross', got 'skip'"),
+    # momentum torque mode unknown
+    ({'momentum_torque': 'rate'}, r"momentum_torque must be one of 'derivative', 'none'"),
+    # unknown names list the known ones
+    ({'max_speed': 600.0},
+     r"unknown parameter\(s\) \['max_speed'\] \(known parameters: wheel_names, wheel_axes, "),
+])
+def test_invalid_value_names_the_parameter(values, pattern):
+    with pytest.raises(ValueError, match=r'^invalid configuration: ') as exc:
+        config_from_parameters(values)
+    assert re.search(pattern, str(exc.value)), str(exc.value)
+    assert len(reasons_of(exc)) == 1, str(exc.value)
+
+
+def test_every_reason_is_gathered_into_one_message():
+    bad = {
+        'max_torque': [0.1, 0.2],                # length
+        'max_momentum': [math.nan],              # NaN
+        'allocation_law': 'minimax',             # choice
+        'blend_k': 2.0,                          # range
+        'tach_timeout': 0.0,                     # strict bound
+        'enabled': [True] * 5,                   # length
+        'wheel_names': ['a', 'a', 'b', 'c', 'd', 'e'],   # repeated
+        'qos.depth': True,                       # bool is not an integer
+        'unknown_thing': 1,                      # unknown name
+    }
+    with pytest.raises(ValueError, match='invalid configuration') as exc:
+        config_from_parameters(bad)
+    reasons = reasons_of(exc)
+    assert len(reasons) == len(bad), reasons
+    for name in bad:
+        assert any(name in r for r in reasons), (name, reasons)
+
+
+def test_bad_axes_still_report_the_other_fields():
+    with pytest.raises(ValueError) as exc:
+        config_from_parameters({'wheel_axes': [1, 0, 0, 0, 1, 0, 0, 0],
+                                'max_torque': [-1.0], 'blend_k': -1.0})
+    text = str(exc.value)
+    assert 'wheel_axes must have 3*n values (n >= 3), got 8' in text
+    assert 'max_torque elements must be > 0' in text and 'blend_k must be in [0, 1]' in text
+
+
+# ---------------------------------------------------------------------- parameter files
+def test_nested_sections_are_flattened(tmp_path):
+    p = write_params(tmp_path, """
+allocator_node:
+  ros__parameters:
+    symmetric: {count: 4, elevation_deg: 30.0}
+    null_space:
+      gain: 1.0
+    qos: {depth: 5}
+    use_sim_time: false        # ROS's own: ignored
+""")
+    assert load_params_file(p) == {'symmetric.count': 4, 'symmetric.elevation_deg': 30.0,
+                                   'null_space.gain': 1.0, 'qos.depth': 5}
+
+
+@pytest.mark.parametrize('body, expected', [
+    # the /** wildcard applies to every node
+    ("'/**':\n  ros__parameters:\n    blend_k: 0.25\n", {'blend_k': 0.25}),
+    # fully qualified name with a namespace
+    ('/sc/allocator_node:\n  ros__parameters:\n    blend_k: 0.5\n', {'blend_k': 0.5}),
+    # namespace as a nested mapping
+    ('sc:\n  allocator_node:\n    ros__parameters:\n      blend_k: 0.75\n', {'blend_k': 0.75}),
+    # wildcard first, then the node's own section wins, other nodes are ignored
+    ("'/**':\n  ros__parameters:\n    blend_k: 0.25\n    margin_warn: 0.2\n"
+     'allocator_node:\n  ros__parameters:\n    blend_k: 0.5\n'
+     'other_node:\n  ros__parameters:\n    speed: 3\n', {'blend_k': 0.5, 'margin_warn': 0.2}),
+    # an empty section is allowed: all defaults
+    ('allocator_node:\n  ros__parameters:\n', {}),
+])
+def test_sections_that_apply_to_the_node(tmp_path, body, expected):
+    assert load_params_file(write_params(tmp_path, body)) == expected
+
+
+def test_another_node_name(tmp_path):
+    p = write_params(tmp_path, 'alloc2:\n  ros__parameters:\n    blend_k: 0.5\n')
+    assert load_params_file(p, node_name='alloc2') == {'blend_k': 0.5}
+    with pytest.raises(ValueError, match='no "ros__parameters" section for node '
+                                         r"'allocator_node'.*top-level keys: \['alloc2'\]"):
+        load_params_file(p)
+
+
+@pytest.mark.parametrize('body, pattern', [
+    # YAML syntax error: the message gives the line
+    ('allocator_node:\n  ros__parameters:\n    blend_k: [0.1,\n    margin_warn: 0.2\n  x: ]\n',
+     r'YAML syntax error at line \d+, column \d+'),
+    # tab indentation is a YAML error too
+    ('allocator_node:\n\tros__parameters: {}\n', r'YAML syntax error at line 2'),
+    # not a mapping
+    ('- 1\n- 2\n', r'must be a mapping'),
+    # an empty file
+    ('', r'must be a mapping'),
+    # no ros__parameters
+    ('allocator_node:\n  parameters:\n    blend_k: 0.1\n', r'no "ros__parameters" section'),
+    # ros__parameters is a list
+    ('allocator_node:\n  ros__parameters: [1, 2]\n', r'must be a mapping of parameter names'),
+    # unknown names: the error lists the known ones
+    ('allocator_node:\n  ros__parameters:\n    max_speed: 600.0\n    symmetric: {n: 6}\n',
+     r"unknown parameter\(s\) \['max_speed', 'symmetric.n'\] \(known parameters: "
+     r'wheel_names, wheel_axes, symmetric.count'),
+])
+def test_bad_parameter_files(tmp_path, body, pattern):
+    p = write_params(tmp_path, body)
+    with pytest.raises(ValueError, match=pattern) as exc:
+        load_params_file(p)
+    assert str(p) in str(exc.value)
+
+
+def test_missing_file():
+    with pytest.raises(ValueError, match=r'parameter file not found: .*no_such\.yaml'):
+        load_params_file(ROOT / 'config' / 'no_such.yaml')
+
+
+def test_invalid_example_file_is_rejected_with_every_reason():
+    with pytest.raises(ValueError, match=r'invalid_example\.yaml: invalid configuration: ') \
+            as exc:
+        load_config(INVALID)
+    text = str(exc.value)
+    for reason in ('wheel_axes must have 3*n values (n >= 3), got 8',
+                   'max_torque elements must be > 0 [N m], element(s) [1] have [-0.1]',
+                   'max_momentum must contain only finite numbers',
+                   "allocation_law must be one of 'linf', 'l2', 'blend', got 'minimax'",
+                   'blend_k must be in [0, 1], got 1.5',
+                   'tach_timeout must be > 0 [s], got 0.0',
+                   'qos.depth must be >= 1, got 0'):
+        assert reason in text, (reason, text)
+
+
+# The shipped configurations, with the paper's numbers (Sec. IV) as the truth:
+# (file, wheels, names, vertices, structure, min capacity in wheel limits)
+SHIPPED = [
+    # three orthogonal wheels: a cube, capacity 1 along each axis
+    ('three_orthogonal.yaml', 3, ('rw_x', 'rw_y', 'rw_z'), 8, {3: 8}, 1.0),
+    # four-wheel pyramid: 14 vertices, d12 = d13 = sqrt(8/3) (Sec. IV.B)
+    ('four_pyramid.yaml', 4, None, 14, {3: 8, 4: 6}, 4 * C * S / math.sqrt(1 + S * S)),
+    # six wheels at 35.26 deg: 32 vertices, d13 = 8 c s / sqrt(1 + 3 s^2) = 8/3 (Eq. 38)
+    ('six_wheel.yaml', 6, None, 32, {3: 12, 4: 18, 6: 2}, 8 * C * S / math.sqrt(1 + 3 * S * S)),
+    # JWST: six wheels at 30 deg, d12 = 6 sqrt(3) c s / sqrt(3 + s^2) = 2.4962 (Eq. 36)
+    ('jwst_six_wheel.yaml', 6, None, 32, {3: 12, 4: 18, 6: 2},
+     6 * math.sqrt(3) * C30 * S30 / math.sqrt(3 + S30 * S30)),
+    # six minus wheel 6: d24 = 5 c s / sqrt(1 + 3 s^2) = 5/3, 5/8 of the six-wheel (Eq. 42f)
+    ('five_wheel.yaml', 5, ('rw1', 'rw2', 'rw3', 'rw4', 'rw5'), 22, {3: 10, 4: 10, 5: 2},
+     5 * C * S / math.sqrt(1 + 3 * S * S)),
+]
+
+
+def test_every_shipped_config_has_a_row():
+    assert sorted(p.name for p in CONFIG.glob('*.yaml')) == sorted(row[0] for row in SHIPPED)
+
+
+@pytest.mark.parametrize('name, n, names, n_vertices, structure, d_min', SHIPPED)
+def test_shipped_configs(name, n, names, n_vertices, structure, d_min):
+    cfg = load_config(CONFIG / name)
+    assert cfg.n == n and cfg.array().rank == 3 and cfg.active_rank == 3
+    assert cfg.warnings == ()
+    if names:
+        assert cfg.wheel_names == names
+    for kind, limit in (('momentum', 4.0), ('torque', 0.2)):
+        env = Envelope(cfg.active_array(), kind)
+        assert len(env.vertices) == n_vertices and env.structure() == structure
+        assert env.min_capacity == pytest.approx(d_min * limit, rel=1e-8), kind
+    np.testing.assert_allclose(cfg.h_max, 4.0)
+    np.testing.assert_allclose(cfg.tau_max, 0.2)
+    np.testing.assert_allclose(cfg.inertia, 0.02)
+
+
+@pytest.mark.parametrize('name', [row[0] for row in SHIPPED])
+def test_shipped_configs_type_numbers_as_ros_does(name):
+    # ROS 2 types a YAML list of integers as an integer array, which a double[] parameter
+    # refuses: every number of a double or double[] parameter must be written as a double.
+    raw = load_params_file(CONFIG / name)
+    for key, value in raw.items():
+        spec = PARAMETERS_BY_NAME[key]
+        items = value if isinstance(value, list) else [value]
+        if spec.element_type == 'double':
+            assert all(isinstance(x, float) for x in items), (key, value)
+        if spec.element_type == 'integer':
+            assert all(isinstance(x, int) and not isinstance(x, bool) for x in items)
+        assert spec.check(value)[1] == [], key
+    with open(CONFIG / name, encoding='utf-8') as f:
+        assert list(yaml.safe_load(f)) == ['allocator_node']
+
+
+def test_five_wheel_is_six_wheel_without_wheel_6():
+    five = load_config(CONFIG / 'five_wheel.yaml')
+    six = load_config(CONFIG / 'six_wheel.yaml')
+    failed = config_from_parameters({**load_params_file(CONFIG / 'six_wheel.yaml'),
+                                     'enabled': [True] * 5 + [False]})
+    np.testing.assert_allclose(five.axes, six.axes[:5], atol=1e-9)
+    assert failed.active_array().names == five.wheel_names
+    np.testing.assert_allclose(failed.active_array().axes, five.axes, atol=1e-9)
+    assert (Envelope(failed.active_array()).min_capacity
+            == pytest.approx(Envelope(five.array()).min_capacity, rel=1e-8))
+
+
+def test_load_config_returns_allocator_config():
+    assert isinstance(load_config(CONFIG / 'six_wheel.yaml'), AllocatorConfig)
+    assert load_config(CONFIG / 'six_wheel.yaml') == config_from_parameters({})
