@@ -43,7 +43,7 @@ Tables:
     each reaches before a wheel saturates).
 (b) Body torque leaked with wheel 6 unavailable: rwMotorTorque -> rwNullSpace chained as in
     Basilisk's examples, against our ``AllocationStep`` with ``enabled[5] = False``.
-(c) A rest-to-rest 90 deg slew on the project's simulator (rw_allocator.sim.loop: Plant and the
+(c) A rest-to-rest 90 deg slew on the project's simulator (rw_allocator.sim: Plant and the
     eigen-axis rate-limited PD SlewController, whose command saturates the wheels), allocated
     by our L-inf step or by rwMotorTorque (clipped per wheel, as Basilisk's
     reactionWheelStateEffector does, or scaled back along its direction); two gain sets.
@@ -65,8 +65,9 @@ from rw_allocator import allocator, WheelArray
 from rw_allocator.allocation.envelope import Envelope
 from rw_allocator.control.step import AllocationStep, StepInputs, StepSettings
 from rw_allocator.sim import scenarios
-from rw_allocator.sim.loop import (Plant, quat_from_rotation_vector, SLEW_DONE_DEG,
-                                   SlewController, SlewGains)
+from rw_allocator.sim.controller import SlewController, SlewGains
+from rw_allocator.sim.dynamics import Plant, quat_from_rotation_vector
+from rw_allocator.sim.result import SLEW_DONE_DEG
 
 #: Spin-axis elevation of the paper's symmetric array [deg].
 ELEVATION_DEG = 35.26438968
@@ -82,10 +83,10 @@ UNAVAILABLE_WHEEL = 5  #: 0-based index of "wheel 6"
 #: rwNullSpace gain K [N m / (rad/s)]: d = -K (Omega - Omega_d); ours: null_gain = K / Js.
 OMEGA_GAIN = 1e-3
 
-#: Slew: angle [rad]; gain sets of the project's slew law (rw_allocator.sim.loop): its defaults,
-#: whose k_p |e| branch takes over below 2 alpha_max / k_p^2 (about 40 deg on the small
-#: spacecraft), and a stiff set whose sqrt braking curve runs down to about 2.5 deg; control
-#: period [s], RK4 substeps per period.
+#: Slew: angle [rad]; gain sets of the project's slew law (rw_allocator.sim.controller): its
+#: defaults, whose k_p |e| branch takes over below 2 alpha_max / k_p^2 (about 40 deg on the
+#: small spacecraft), and a stiff set whose sqrt braking curve runs down to about 2.5 deg;
+#: control period [s], RK4 substeps per period.
 SLEW_ANGLE = math.radians(90.0)
 DEFAULT_GAINS = SlewGains()
 STIFF_GAINS = SlewGains(k_p=1.0, k_d=4.0, torque_margin=0.9)
@@ -685,7 +686,7 @@ def part_c(bsk, array: WheelArray, cfg: dict, markdown: bool) -> None:
         f'{SLEW_DONE_DEG} deg and to 1 deg [s]',
         ['config', 'spacecraft, gains', 'tuned for', 'allocation', f'{SLEW_DONE_DEG} deg',
          'ratio', '1 deg', 'ratio', 'cmd peak', 'peak speed', 'off-axis rate'],
-        notes=['Plant and slew law: rw_allocator.sim.loop (Plant, SlewController), eigen-axis '
+        notes=['Plant and slew law: rw_allocator.sim (Plant, SlewController), eigen-axis '
                'rate-limited PD: omega_ref = -e_hat min(k_p |e|, omega_max, '
                'sqrt(2 alpha_max |e|)),',
                'torque_B = I_B k_d (omega_ref - omega) + omega x (I_B omega + W h); omega_max '

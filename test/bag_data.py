@@ -34,9 +34,10 @@ from typing import Optional, Sequence
 import numpy as np
 from rw_allocator.bag.messages import deserialize
 from rw_allocator.bag.storage import iter_messages, open_bag, write_inputs_bag
+from rw_allocator.config.config import AllocatorConfig
 from rw_allocator.config.params_file import load_config
-from rw_allocator.config.table import AllocatorConfig
 from rw_allocator.control.step import StepInputs, StepState
+from rw_allocator.runtime.allocator_runtime import build_step
 
 ROOT = Path(__file__).resolve().parents[1]
 SIX = ROOT / 'config' / 'six_wheel.yaml'
@@ -109,7 +110,7 @@ def allocate(config: AllocatorConfig, run: Run, tach: bool = True,
     :param tach_age: tach age [s] (default: the run's, torque time - speeds time)
     :return: (N, n) wheel torques [N m]
     """
-    step = config.allocation_step()
+    step = build_step(config)
     state = StepState()
     out = []
     for k in range(run.torque_B.shape[0]):

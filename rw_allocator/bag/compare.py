@@ -12,7 +12,13 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""Compare the outputs of a replay with the ones recorded in the input bag, per topic."""
+"""
+Compare the outputs of a replay with the ones recorded in the input bag, per topic.
+
+Numbers only: the caller decodes the messages (:mod:`.messages`) into (log time, values)
+series; :func:`compare_outputs` pairs and differences them, :func:`format_compare` prints the
+``--compare`` table.
+"""
 
 from __future__ import annotations
 
@@ -22,8 +28,15 @@ from pathlib import Path
 from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
-from rw_allocator.bag.messages import COMPARED_TOPICS
 from rw_allocator.runtime.status import status_fields
+from rw_allocator.runtime.topics import (
+    ALLOCATION_STATUS, COMPARED_TOPICS, WHEEL_SPEED_COMMANDS, WHEEL_TORQUE_COMMANDS)
+
+#: Unit of the values of each compared topic.
+UNITS = {WHEEL_TORQUE_COMMANDS: 'N m', WHEEL_SPEED_COMMANDS: 'rad/s', ALLOCATION_STATUS: ''}
+
+#: The status field left out of comparisons: it depends on the live clock.
+CLOCK_DEPENDENT = 'tach_age'
 
 
 @dataclass
@@ -42,7 +55,13 @@ class CompareRow:
     skipped: Tuple[str, ...] = ()     #: elements left out (e.g. the clock-dependent tach_age)
 
 
-def _stack(rows: List[Tuple[int, np.ndarray]]) -> Tuple[np.ndarray, np.ndarray]:
+def stack_series(rows: List[Tuple[int, np.ndarray]]) -> Tuple[np.ndarray, np.ndarray]:
+    """
+    Stack a topic's (log time, values) messages into arrays, NaN-padded to the widest.
+
+    :param rows: [(log time [ns], values)]
+    :return: log times (m,) and values (m, width)
+    """
     if not rows:
         return np.zeros(0, dtype=np.int64), np.zeros((0, 0))
     t = np.array([r[0] for r in rows], dtype=np.int64)
@@ -93,11 +112,11 @@ def compare_outputs(recorded: Dict[str, List[Tuple[int, np.ndarray]]],
     """
     rows = []
     for topic in COMPARED_TOPICS:
-        rec_t, rec_v = _stack(recorded.get(topic, []))
+        rec_t, rec_v = stack_series(recorded.get(topic, []))
         new_t, new_v = replayed.get(topic, (np.zeros(0, dtype=np.int64), np.zeros((0, 0))))
         pairs, method = _match(rec_t, new_t)
-        labels = list(status_fields(names) if topic == 'allocation_status' else names)
-        unit = {'wheel_torque_commands': 'N m', 'wheel_speed_commands': 'rad/s'}.get(topic, '')
+        labels = list(status_fields(names) if topic == ALLOCATION_STATUS else names)
+        unit = UNITS[topic]
         skipped: List[str] = []
         best, at, where = math.nan, math.nan, ''
         if pairs:
@@ -105,9 +124,9 @@ def compare_outputs(recorded: Dict[str, List[Tuple[int, np.ndarray]]],
             j_idx = np.array([p[1] for p in pairs])
             a, b = rec_v[i_idx], new_v[j_idx]
             rec_labels = list((recorded_labels or {}).get(topic) or ())
-            if topic == 'allocation_status' and len(rec_labels) == a.shape[1]:
-                common = [f for f in labels if f in rec_labels and f != 'tach_age']
-                skipped = ['tach_age']
+            if topic == ALLOCATION_STATUS and len(rec_labels) == a.shape[1]:
+                common = [f for f in labels if f in rec_labels and f != CLOCK_DEPENDENT]
+                skipped = [CLOCK_DEPENDENT]
                 only = len(set(labels) ^ set(rec_labels))
                 if only:
                     skipped.append(f'{only} field(s) not in both')
@@ -120,9 +139,9 @@ def compare_outputs(recorded: Dict[str, List[Tuple[int, np.ndarray]]],
             d = np.abs(a - b)
             d[np.isnan(a) & np.isnan(b)] = 0.0
             d[np.isnan(d)] = np.inf             # a missing element is a difference
-            if topic == 'allocation_status' and 'tach_age' in labels:
-                d[:, labels.index('tach_age')] = 0.0
-                skipped = ['tach_age']
+            if topic == ALLOCATION_STATUS and CLOCK_DEPENDENT in labels:
+                d[:, labels.index(CLOCK_DEPENDENT)] = 0.0
+                skipped = [CLOCK_DEPENDENT]
             k, e = np.unravel_index(int(np.argmax(d)), d.shape)
             best = float(d[k, e])
             at = (int(rec_t[i_idx[k]]) - start_ns) * 1e-9

@@ -15,8 +15,11 @@
 """
 Messages without ROS: the Kilted type store, CDR (de)serialization and message builders.
 
-Bags are real rosbag2 directories read and written with `rosbags`_; this module and the rest
-of :mod:`rw_allocator.bag` import neither rclpy nor any ``*_msgs`` package.
+Bags are real rosbag2 directories read and written with `rosbags`_ (:mod:`.storage`); this
+module gives their messages as rosbags objects: QoS records for a connection's metadata,
+CDR bytes that tolerate rclpy's end padding, and builders of every message type the allocator
+reads or writes (type names from :mod:`rw_allocator.runtime.topics`). Neither this module nor
+the rest of :mod:`rw_allocator.bag` imports rclpy or any ``*_msgs`` package.
 
 .. _rosbags: https://gitlab.com/ternaris/rosbags
 """
@@ -30,23 +33,13 @@ import numpy as np
 from rosbags.interfaces import Qos
 from rosbags.interfaces import QosDurability, QosHistory, QosLiveliness, QosReliability
 from rosbags.interfaces import QosTime
-from rosbags.rosbag2 import StoragePlugin
 from rosbags.typesys import get_typestore, Stores
-from rw_allocator.runtime.allocator_runtime import stamp_ns, vector_of  # noqa: F401 (API)
-from rw_allocator.runtime.topics import (  # noqa: F401 (the bag API names them too)
-    CLOCK, COMPARED_TOPICS, DIAGNOSTIC_ARRAY, FLOAT64_ARRAY, INPUT_TOPICS, JOINT_STATE,
-    OUTPUT_TOPICS, PARAMETER_EVENT, UINT8_ARRAY, VECTOR3_STAMPED)
+from rw_allocator.runtime.topics import (
+    CLOCK, DIAGNOSTIC_ARRAY, FLOAT64_ARRAY, JOINT_STATE, UINT8_ARRAY, VECTOR3_STAMPED)
 
 
 #: The message types of ROS 2 Kilted (what the rclpy wheels of the venv are).
 TYPESTORE = get_typestore(Stores.ROS2_KILTED)
-
-#: Storage plugins a bag can be written with.
-STORAGES = ('mcap', 'sqlite3')
-_PLUGINS = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
-
-#: rosbag2 metadata version written (Kilted's).
-BAG_VERSION = 9
 
 #: Trailing bytes tolerated after a CDR message: rclpy's (Fast CDR's) serializer pads the end
 #: of a message whose last field is an empty sequence (JointState with no ``effort``, an empty
@@ -57,10 +50,6 @@ CDR_TRAILING_PADDING = 8
 _LEVEL = {'OK': 0, 'WARN': 1, 'ERROR': 2}
 
 _NS = 1_000_000_000
-
-
-class BagError(Exception):
-    """A bag cannot be read, written or replayed; the message says why, on one line."""
 
 
 class MessageError(ValueError):

@@ -21,13 +21,14 @@ PlotJuggler open them. This module imports neither rclpy nor any ``*_msgs`` pack
 :func:`replay` needs no DDS. Messages are the Kilted type store's (``Stores.ROS2_KILTED``).
 
 Offline replay (:func:`replay`) feeds every allocator input of a bag, in log-time order, to
-:class:`OfflineAllocator`, which applies the node's input rules with the log time as the
-receive time (the node's clock): header stamps checked against ``stamp_tolerance`` (zero
-stamp = receive time), tach age = command time - tach time (the ``wheel_speeds`` header stamp
-when non-zero, else its log time), feed-forward timeout, ``wheel_enabled`` as a parameter
-change, the momentum-mode control timer and the diagnostics timer on log time. Each command
-then goes through the same :meth:`AllocationStep.step` the node calls, and the outputs are
-written with the log time of what produced them.
+the node's own runtime core (:class:`rw_allocator.runtime.allocator_runtime.AllocatorRuntime`)
+with the log time as the receive time (the node's clock): header stamps checked against
+``stamp_tolerance`` (zero stamp = receive time), tach age = command time - tach time (the
+``wheel_speeds`` header stamp when non-zero, else its log time), feed-forward timeout,
+``wheel_enabled`` as a parameter change, the momentum-mode control timer and the diagnostics
+timer on log time (:meth:`AllocatorRuntime.advance`). Each command then goes through the same
+:meth:`AllocationStep.step` the node calls, and the records the runtime returns are written as
+the messages the node publishes, at the log time of what produced them.
 
 The output bag is written into a hidden temporary directory beside the destination and
 renamed into place only when complete: a failed or interrupted replay (or ``record``) leaves
@@ -47,16 +48,18 @@ from typing import Any, Callable, Dict, Iterable, Iterator, List, Optional, Tupl
 import numpy as np
 from rosbags.interfaces import MessageDefinitionFormat
 from rosbags.rosbag2 import Reader
-from rw_allocator.bag.compare import _stack, compare_outputs, CompareRow
-from rw_allocator.bag.messages import (
-    BagError, COMPARED_TOPICS, default_qos, deserialize, diagnostic_array, FLOAT64_ARRAY,
-    float64_array, INPUT_TOPICS, known_type, MessageError, OUTPUT_TOPICS, PARAMETER_EVENT,
-    STORAGES)
-from rw_allocator.bag.storage import (
-    _norm_topic, _why, BagWriter, iter_messages, normalize_namespace, open_bag)
-from rw_allocator.config.table import AllocatorConfig, config_from_parameters
-from rw_allocator.runtime.allocator_runtime import InputRules
-from rw_allocator.runtime.status import status_fields
+from rw_allocator.bag.base import BagError, normalize_namespace, normalize_topic, STORAGES
+from rw_allocator.bag.compare import compare_outputs, CompareRow, stack_series
+from rw_allocator.bag.messages import (default_qos, deserialize, diagnostic_array,
+                                       float64_array, known_type, MessageError)
+from rw_allocator.bag.storage import BagWriter, iter_messages, open_bag, why
+from rw_allocator.config.config import AllocatorConfig, config_from_parameters
+from rw_allocator.runtime.allocator_runtime import (AllocatorRuntime, ArrayOutput,
+                                                    DiagnosticOutput, NODE_NAME, Output,
+                                                    ParameterRequest, Rejection)
+from rw_allocator.runtime.status import DIAGNOSTIC_NAME, status_fields
+from rw_allocator.runtime.topics import (COMPARED_TOPICS, FLOAT64_ARRAY, INPUT_TOPICS,
+                                         OUTPUT_TOPICS, PARAMETER_EVENT)
 
 
 NODE_ORDER = {'parameter_events': 9, 'wheel_speeds': 0, 'wheel_speeds_array': 1,
@@ -117,48 +120,6 @@ def _node_order(messages: Iterator[Tuple[Any, int, bytes]], roles: Dict[int, str
         yield conn, t_log, raw, eff
 
 
-# ---------------------------------------------------------------------- the node's rules
-@dataclass
-class Output:
-    """One message the allocator publishes."""
-
-    topic: str        #: key of :data:`OUTPUT_TOPICS` (relative name or ``/diagnostics``)
-    t_ns: int         #: log time [ns]
-    msg: Any          #: the rosbags message
-    values: Optional[np.ndarray] = None   #: the data of a Float64MultiArray
-
-
-class OfflineAllocator(InputRules):
-    """
-    The node's input rules (:class:`~rw_allocator.runtime.allocator_runtime.InputRules`), log time.
-
-    The same class the node runs; here each output becomes the rosbags message the node would
-    publish, collected as :class:`Output` records.
-    """
-
-    def emit_commands(self, now: int, u: np.ndarray) -> None:
-        """Collect ``wheel_torque_commands``."""
-        u = np.array(u, dtype=float)
-        self._out.append(Output('wheel_torque_commands', now, float64_array(u), u))
-
-    def emit_speed_commands(self, now: int, w: np.ndarray) -> None:
-        """Collect ``wheel_speed_commands``."""
-        w = np.array(w, dtype=float)
-        self._out.append(Output('wheel_speed_commands', now, float64_array(w), w))
-
-    def emit_status(self, now: int, values: List[float]) -> None:
-        """Collect ``allocation_status`` with its labelled layout."""
-        s = np.array(values, dtype=float)
-        self._out.append(Output('allocation_status', now,
-                                float64_array(s, self.status_labels()), s))
-
-    def emit_diagnostics(self, now: int, level: str, message: str,
-                         kv: Dict[str, str]) -> None:
-        """Collect the ``/diagnostics`` array."""
-        self._out.append(Output('/diagnostics', now, diagnostic_array(
-            level, 'rw_allocator: allocation', message, self.config.config_id, kv, now)))
-
-
 # ---------------------------------------------------------------------- replay
 
 @dataclass
@@ -188,14 +149,15 @@ class ReplayResult:
         return self.outputs['wheel_torque_commands'][1]
 
 
-_HANDLERS: Dict[str, Callable[[OfflineAllocator, int, Any], List[Output]]] = {
-    'torque_command': OfflineAllocator.on_torque,
-    'momentum_command': OfflineAllocator.on_momentum,
-    'torque_feedforward': OfflineAllocator.on_feedforward,
-    'wheel_speeds': OfflineAllocator.on_joint_state,
-    'wheel_speeds_array': OfflineAllocator.on_speed_array,
-    'wheel_enabled': OfflineAllocator.on_wheel_enabled,
-    'parameter_events': OfflineAllocator.on_parameter_event,
+#: The runtime's handler of each allocator input, by role.
+_HANDLERS: Dict[str, Callable[[AllocatorRuntime, int, Any], List[Output]]] = {
+    'torque_command': AllocatorRuntime.handle_torque,
+    'momentum_command': AllocatorRuntime.handle_momentum,
+    'torque_feedforward': AllocatorRuntime.handle_feedforward,
+    'wheel_speeds': AllocatorRuntime.handle_joint_state,
+    'wheel_speeds_array': AllocatorRuntime.handle_speed_array,
+    'wheel_enabled': AllocatorRuntime.handle_wheel_enabled,
+    'parameter_events': AllocatorRuntime.handle_parameter_event,
 }
 
 
@@ -232,7 +194,7 @@ def replay(input_path: os.PathLike, output_path: Optional[os.PathLike],
     Re-allocate every command of a bag offline and write the inputs and new outputs.
 
     Every message on an allocator input topic (``<namespace>/torque_command``, ...) and the
-    allocator's own ``/parameter_events`` go through :class:`OfflineAllocator` (the node's
+    allocator's own ``/parameter_events`` go through the node's runtime core (the same
     rules, the same :meth:`AllocationStep.step`), in the order of :func:`_node_order`: at
     their header stamps, tach before command. The output bag gets every input-bag topic except the
     allocator's outputs, copied unchanged, plus the replayed ``wheel_torque_commands``,
@@ -276,9 +238,9 @@ def replay(input_path: os.PathLike, output_path: Optional[os.PathLike],
         roles: Dict[int, str] = {}
         recorded_conns: Dict[int, str] = {}
         copied = []
-        topics_seen = sorted({_norm_topic(c.topic) for c in conns})
+        topics_seen = sorted({normalize_topic(c.topic) for c in conns})
         for c in conns:
-            topic = _norm_topic(c.topic)
+            topic = normalize_topic(c.topic)
             rel = _relative(topic, ns)
             if topic == '/parameter_events' and c.msgtype == PARAMETER_EVENT:
                 roles[c.id] = 'parameter_events'      # the allocator's own changes
@@ -370,7 +332,7 @@ def _replay_into(reader: Reader, writer: Optional[BagWriter], config: AllocatorC
                 warning(f'{c.topic} left out of the output: {exc}')
                 continue
             except Exception as exc:            # rosbags WriterError (e.g. a bad definition)
-                warning(f'{c.topic} left out of the output: {_why(exc)}')
+                warning(f'{c.topic} left out of the output: {why(exc)}')
                 continue
             kept[c.id] = conn
         qos = [default_qos(config.qos_depth, config.qos_reliability == 'reliable')]
@@ -378,27 +340,38 @@ def _replay_into(reader: Reader, writer: Optional[BagWriter], config: AllocatorC
             if topic != 'wheel_speed_commands':
                 writer.add_topic(_absolute(topic, ns), msgtype,
                                  qos=[default_qos(10)] if topic == '/diagnostics' else qos)
-    node = OfflineAllocator(config, result.start_ns)
-    node.node_name = (ns or '') + '/allocator_node'
+    runtime = AllocatorRuntime(config, result.start_ns, f'{ns}/{NODE_NAME}')
     recorded: Dict[str, List[Tuple[int, np.ndarray]]] = {t: [] for t in COMPARED_TOPICS}
     labels: Dict[str, List[str]] = {}
     replayed: Dict[str, List[Tuple[int, np.ndarray]]] = {t: [] for t in COMPARED_TOPICS}
     undecodable: Dict[str, int] = {}
     first_bad: Dict[str, str] = {}
+    rejections: List[Rejection] = []
 
     def emit(outputs: Iterable[Output]) -> None:
+        """Write what the runtime returns, as the node publishes it."""
         for o in outputs:
-            if o.values is not None:
-                replayed[o.topic].append((o.t_ns, o.values))
+            if isinstance(o, ParameterRequest):         # the node's parameter server
+                emit(runtime.change_parameters(o.t_ns, o.changes, o.fault))
+                continue
+            if isinstance(o, Rejection):
+                rejections.append(o)
+                continue
+            if isinstance(o, ArrayOutput):
+                replayed[o.topic].append((o.t_ns, np.array(o.values, dtype=float)))
+                msg = float64_array(o.values, o.labels or None)
+            elif isinstance(o, DiagnosticOutput):
+                msg = diagnostic_array(o.level, DIAGNOSTIC_NAME, o.message, o.hardware_id,
+                                       o.key_values, o.t_ns)
             if writer is not None:
-                writer.write_msg(_absolute(o.topic, ns), OUTPUT_TOPICS[o.topic], o.t_ns, o.msg)
+                writer.write_msg(_absolute(o.topic, ns), OUTPUT_TOPICS[o.topic], o.t_ns, msg)
 
     last_t = result.start_ns
-    tolerance = int(config.values['stamp_tolerance'] * 1e9)
+    tolerance = int(config.stamp_tolerance * 1e9)
     for c, t_log, raw, t in _node_order(iter_messages(reader), roles, tolerance):
         t = max(t, last_t)                      # reordered: the node's clock never goes back
         last_t = t
-        emit(node.advance(t))
+        emit(runtime.advance(t))
         if writer is not None and c.id in out_name and c.id in kept:
             writer.write(out_name[c.id], c.msgtype, t_log, raw)
         role = roles.get(c.id)
@@ -410,37 +383,38 @@ def _replay_into(reader: Reader, writer: Optional[BagWriter], config: AllocatorC
         try:
             msg = deserialize(raw, msgtype)
         except MessageError as exc:
-            topic = _norm_topic(c.topic)
+            topic = normalize_topic(c.topic)
             undecodable[topic] = undecodable.get(topic, 0) + 1
             first_bad.setdefault(topic, f'first at {(t - result.start_ns) * 1e-9:.3f} s: {exc}')
             continue
         if role is not None:
-            emit(_HANDLERS[role](node, t, msg))
+            emit(_HANDLERS[role](runtime, t, msg))
         elif c.msgtype == FLOAT64_ARRAY:
             recorded[rec].append((t, np.asarray(msg.data, dtype=float)))
             if rec not in labels and msg.layout.dim and msg.layout.dim[0].label:
                 labels[rec] = msg.layout.dim[0].label.split(',')
-    emit(node.advance(last_t))
+    emit(runtime.advance(last_t))
     for topic, count in undecodable.items():
         warning(f'skipped {count} undecodable message(s) on {topic} (the node would never '
                 f'have received them; copied unchanged into the output): {first_bad[topic]}')
     result.undecodable = undecodable
-    result.torque_steps, result.momentum_steps = node.steps
-    result.rejected = {k: v for k, v in node.faults.items() if v and k != 'out_of_envelope'}
+    result.torque_steps, result.momentum_steps = runtime.steps
+    result.rejected = {k: v for k, v in runtime.faults.items() if v and k != 'out_of_envelope'}
     if result.rejected:
         text = ', '.join(f'{k} {v}' for k, v in result.rejected.items())
-        first = node.rejections[0]
+        first = rejections[0]
         warning(f'the allocator rejected inputs, as the node would: {text} (first at '
-                f'{(first[0] - result.start_ns) * 1e-9:.3f} s: {first[2]})', bag_problem=False)
-    result.outputs = {t: _stack(rows) for t, rows in replayed.items()}
+                f'{(first.t_ns - result.start_ns) * 1e-9:.3f} s: {first.text})',
+                bag_problem=False)
+    result.outputs = {t: stack_series(rows) for t, rows in replayed.items()}
     for t in ('wheel_torque_commands', 'wheel_speed_commands', 'allocation_status'):
         times, vals = result.outputs[t]
         if vals.size == 0:
-            names = node.config.wheel_names
+            names = runtime.config.wheel_names
             width = len(status_fields(names)) if t == 'allocation_status' else len(names)
             result.outputs[t] = (times, np.zeros((0, width)))
     if compare:
-        result.compare = compare_outputs(recorded, result.outputs, node.config.wheel_names, ns,
+        result.compare = compare_outputs(recorded, result.outputs, runtime.config.wheel_names, ns,
                                          result.start_ns, labels)
 
 

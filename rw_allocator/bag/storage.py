@@ -15,6 +15,11 @@
 """
 Reading and writing rosbag2 bags (mcap or sqlite3, metadata version 9) without ROS.
 
+:func:`open_bag` and :func:`iter_messages` read a bag in log-time order with one-line errors
+(:class:`~rw_allocator.bag.base.BagError`); :class:`BagWriter` writes one; and
+:func:`write_inputs_bag` writes a series of allocator inputs (wheel speeds and torque
+commands), e.g. from a simulation.
+
 The output bag is written into a hidden temporary directory beside the destination and
 renamed into place only when complete: a failed or interrupted replay (or ``record``) leaves
 no bag that looks complete.
@@ -30,10 +35,17 @@ from typing import Any, Dict, Iterator, Optional, Sequence, Tuple
 
 import numpy as np
 from rosbags.interfaces import Qos
-from rosbags.rosbag2 import Reader, Writer
+from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+from rw_allocator.bag.base import BagError, normalize_namespace, STORAGES
 from rw_allocator.bag.messages import (
-    _PLUGINS, BAG_VERSION, BagError, default_qos, JOINT_STATE, joint_state, known_type, serialize,
-    STORAGES, TYPESTORE, VECTOR3_STAMPED, vector3_stamped)
+    default_qos, joint_state, known_type, serialize, TYPESTORE, vector3_stamped)
+from rw_allocator.runtime.topics import (
+    JOINT_STATE, TORQUE_COMMAND, VECTOR3_STAMPED, WHEEL_SPEEDS)
+
+#: rosbag2 metadata version written (Kilted's).
+BAG_VERSION = 9
+
+_PLUGINS = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
 
 
 # ---------------------------------------------------------------------- reading
@@ -55,29 +67,20 @@ def open_bag(path: os.PathLike) -> Reader:
         reader = Reader(p)
         reader.open()
     except Exception as exc:                    # ReaderError, OSError, storage errors
-        raise BagError(f'cannot read bag {p}: {_why(exc)}') from None
+        raise BagError(f'cannot read bag {p}: {why(exc)}') from None
     return reader
 
 
-def _why(exc: BaseException) -> str:
+def why(exc: BaseException) -> str:
+    """
+    Say on one line why rosbags (or the file system) failed, for a :class:`BagError`.
+
+    :param exc: the exception
+    :return: its text, prefixed with its type unless it is a rosbags reader/writer error
+    """
     text = str(exc).strip().rstrip('.')
     return f'{type(exc).__name__}: {text}' if not text or type(exc).__name__ not in (
         'ReaderError', 'WriterError', 'BagError') else text
-
-
-def _norm_topic(topic: str) -> str:
-    return topic if topic.startswith('/') else '/' + topic
-
-
-def normalize_namespace(namespace: str) -> str:
-    """
-    Normalize a node namespace: ``''``, ``'/'`` -> ``''``; ``'sat1'``, ``'/sat1/'`` -> ``'/sat1'``.
-
-    :param namespace: the namespace the node ran in
-    :return: the prefix of its relative topics
-    """
-    ns = (namespace or '').strip().strip('/')
-    return '/' + ns if ns else ''
 
 
 def iter_messages(reader: Reader, connections=()) -> Iterator[Tuple[Any, int, bytes]]:
@@ -97,16 +100,13 @@ def iter_messages(reader: Reader, connections=()) -> Iterator[Tuple[Any, int, by
         except StopIteration:
             return
         except Exception as exc:                # a corrupted storage file
-            raise BagError(f'cannot read the messages of {reader.path}: {_why(exc)}') from None
+            raise BagError(f'cannot read the messages of {reader.path}: {why(exc)}') from None
         if t < last:
             raise BagError(f'{reader.path}: messages are not in log-time order ({conn.topic} '
                            f'at {t} ns after {last} ns); convert the bag into one file first')
         last = t
         yield conn, t, bytes(raw)
 
-
-#: The node creates its subscriptions in this order, and its executor serves ready ones in
-#: creation order: inputs stamped at the same time are handled in this order.
 
 # ---------------------------------------------------------------------- writing
 class BagWriter:
@@ -152,7 +152,7 @@ class BagWriter:
         except Exception as exc:
             self._writer = None
             shutil.rmtree(self._tmp, ignore_errors=True)
-            raise BagError(f'cannot create bag {self.path}: {_why(exc)}') from None
+            raise BagError(f'cannot create bag {self.path}: {why(exc)}') from None
 
     def add_topic(self, topic: str, msgtype: str, *, msgdef: Optional[str] = None,
                   digest: Optional[str] = None, qos: Sequence[Qos] = ()) -> Any:
@@ -237,7 +237,7 @@ class BagWriter:
             raise
         except Exception as exc:
             shutil.rmtree(self._tmp, ignore_errors=True)
-            raise BagError(f'cannot finish bag {self.path}: {_why(exc)}') from None
+            raise BagError(f'cannot finish bag {self.path}: {why(exc)}') from None
         shutil.rmtree(self._tmp, ignore_errors=True)
         return self.path
 
@@ -293,15 +293,17 @@ def write_inputs_bag(path: os.PathLike, wheel_names: Sequence[str], *,
     events += [(int(t), 1, k) for k, t in enumerate(torque_t_ns)]
     events.sort()
     qos = [default_qos()]
+    speeds_topic = f'{ns}/{WHEEL_SPEEDS}'
+    torque_topic = f'{ns}/{TORQUE_COMMAND}'
     with BagWriter(path, storage) as w:
-        w.add_topic(ns + '/wheel_speeds', JOINT_STATE, qos=qos)
-        w.add_topic(ns + '/torque_command', VECTOR3_STAMPED, qos=qos)
+        w.add_topic(speeds_topic, JOINT_STATE, qos=qos)
+        w.add_topic(torque_topic, VECTOR3_STAMPED, qos=qos)
         for t, kind, k in events:
             stamp = t if stamped else 0
             if kind == 0:
-                w.write_msg(ns + '/wheel_speeds', JOINT_STATE, t,
+                w.write_msg(speeds_topic, JOINT_STATE, t,
                             joint_state(wheel_names, speeds[k], stamp))
             else:
-                w.write_msg(ns + '/torque_command', VECTOR3_STAMPED, t,
+                w.write_msg(torque_topic, VECTOR3_STAMPED, t,
                             vector3_stamped(torques[k], stamp))
     return Path(path)

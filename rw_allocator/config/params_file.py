@@ -37,7 +37,8 @@ from typing import Any, Dict, List, Tuple, Union
 
 # Google import order without application-import-names (as ament_flake8 runs it): one
 # third-party group in alphabetical order, so rw_allocator sorts before yaml.
-from rw_allocator.config.table import AllocatorConfig, config_from_parameters, PARAMETERS_BY_NAME
+from rw_allocator.config.config import AllocatorConfig, config_from_parameters
+from rw_allocator.config.table import PARAMETERS_BY_NAME
 import yaml
 
 #: Parameters every ROS 2 node has; a parameter file may set them, the allocator ignores them.

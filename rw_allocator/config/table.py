@@ -13,34 +13,24 @@
 # limitations under the License.
 
 """
-The one parameter table of the allocator and the validation of a whole configuration.
+The one parameter table of the allocator: names, types, defaults, units, ranges, choices.
 
 :data:`PARAMETERS` is the single source of truth (the generate_parameter_library idea): the
 ROS node turns each :class:`ParamSpec` into an rclpy ``ParameterDescriptor`` (type, range,
 read-only, description with unit), the README's parameter table is
-:func:`parameter_table_markdown`, and :func:`config_from_parameters` checks a candidate set of
-values against the table and across fields (array lengths against the wheel count, axes that
-span 3-D, positive limits), gathering every reason into one ``ValueError``.
+:func:`parameter_table_markdown`, and :func:`rw_allocator.config.config.config_from_parameters`
+checks each value with :meth:`ParamSpec.check` before its cross-field rules. No other module
+spells a range or a list of choices.
 
-The result is a frozen :class:`AllocatorConfig` snapshot; a consumer swaps the whole snapshot
-when a configuration is applied, never single fields.
-
-Rank of the enabled wheels: the configured wheels (all of them, enabled or not) must span 3-D,
-otherwise the configuration is rejected. The *enabled* subset may be rank-deficient (wheels
-disabled after failures): that is a state to report, not a configuration error, so it is
-accepted and described by :attr:`AllocatorConfig.lost_axes` and
-:attr:`AllocatorConfig.warnings`; the allocator then reaches only the spanned subspace and
-reports the rest as unallocated. With no wheel enabled at all (rank 0) the configuration is
-accepted too, every command is unallocated, and :meth:`AllocatorConfig.active_array` is None.
+The defaults of the allocation step's parameters are the field defaults of
+:class:`~rw_allocator.control.step.StepSettings` (each default exists once); the choices of
+``allocation_law`` are :data:`~rw_allocator.allocation.laws.LAWS`.
 """
 
 from __future__ import annotations
 
 import array as _array
-from dataclasses import dataclass, field
-import functools
-import hashlib
-import json
+from dataclasses import dataclass
 import math
 from types import MappingProxyType
 from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
@@ -48,9 +38,11 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 import numpy as np
 
 from rw_allocator.allocation.laws import LAWS
-from rw_allocator.control.step import AllocationStep, StepSettings
-from rw_allocator.geometry.linalg import lost_axes as _lost_axes, rank as _rank
-from rw_allocator.geometry.wheel_array import SYMMETRY_AXES, WheelArray
+from rw_allocator.control.step import StepSettings
+from rw_allocator.geometry.wheel_array import SYMMETRY_AXES
+
+#: The allocation step's defaults: the table takes its step parameters' defaults from here.
+_STEP = StepSettings()
 
 #: Parameter types, named as in ROS 2 (``rcl_interfaces/msg/ParameterType`` without prefix).
 TYPES = ('bool', 'integer', 'double', 'string', 'bool[]', 'integer[]', 'double[]', 'string[]')
@@ -310,34 +302,35 @@ PARAMETERS: Tuple[ParamSpec, ...] = (
     ParamSpec('enabled', 'bool[]', (), '',
               'Which wheels may be commanded, one per wheel; a disabled (failed) wheel gets no '
               'command and the allocation uses the others; empty list: all enabled.'),
-    ParamSpec('allocation_law', 'string', 'linf', '',
+    ParamSpec('allocation_law', 'string', _STEP.law, '',
               'Distribution law: exact minimax (linf), pseudo-inverse (l2) or their blend '
               '(1 - k) linf + k l2 (blend).', choices=LAWS),
-    ParamSpec('blend_k', 'double', 0.0, '',
+    ParamSpec('blend_k', 'double', _STEP.blend_k, '',
               'Blend factor k of allocation_law blend: 0 is pure linf, 1 is pure l2.',
               min=0.0, max=1.0),
-    ParamSpec('null_space.gain', 'double', 0.5, '1/s',
+    ParamSpec('null_space.gain', 'double', _STEP.null_gain, '1/s',
               'Rate at which null-space wheel torques drive the measured wheel momenta to '
               'the desired distribution without torquing the body; 0 disables.', min=0.0),
-    ParamSpec('null_space.min_speed_separation', 'double', 0.0, 'rad/s',
+    ParamSpec('null_space.min_speed_separation', 'double', _STEP.min_speed_separation,
+              'rad/s',
               'Smallest speed difference the null-space motion keeps between any two wheels; '
               '0 disables.', min=0.0),
-    ParamSpec('null_space.zero_speed_band', 'double', 0.0, 'rad/s',
+    ParamSpec('null_space.zero_speed_band', 'double', _STEP.zero_speed_band, 'rad/s',
               'Band of wheel speeds around zero that null-space motion keeps the wheels out '
               'of or drives them through (null_space.zero_band_mode); 0 disables.', min=0.0),
-    ParamSpec('null_space.zero_band_mode', 'string', 'avoid', '',
+    ParamSpec('null_space.zero_band_mode', 'string', _STEP.zero_band_mode, '',
               'How null-space motion treats null_space.zero_speed_band: avoid (shift the '
               'momentum targets out of the band) or cross (drive a wheel through it quickly).',
               choices=('avoid', 'cross')),
-    ParamSpec('momentum_limit_margin', 'double', 0.001, '',
+    ParamSpec('momentum_limit_margin', 'double', _STEP.momentum_limit_margin, '',
               'A wheel within this fraction of its momentum limit counts as at the limit: it is '
               'not driven further out, and the torque that would need it is reported '
               'unallocated.', min=0.0, max=0.5),
-    ParamSpec('momentum_torque', 'string', 'derivative', '',
+    ParamSpec('momentum_torque', 'string', _STEP.momentum_torque, '',
               'Wheel torques in momentum mode (a commanded total wheel momentum): derivative '
               '(the rate of the L-inf momentum commands, paper Sec. VI) or none (momentum and '
               'speed commands only).', choices=('derivative', 'none')),
-    ParamSpec('tach_timeout', 'double', 0.5, 's',
+    ParamSpec('tach_timeout', 'double', _STEP.tach_timeout, 's',
               'A wheel whose tachometer has not reported for this long is treated as '
               'unmeasured (null-space feedback off for it).', min=0.0, exclusive_min=True),
     ParamSpec('margin_warn', 'double', 0.1, '',
@@ -379,315 +372,6 @@ def defaults() -> Dict[str, Any]:
     :return: {name: default}, array defaults as tuples
     """
     return {p.name: p.default for p in PARAMETERS}
-
-
-def _readonly(a: np.ndarray) -> np.ndarray:
-    a = np.array(a)
-    a.setflags(write=False)
-    return a
-
-
-@dataclass(frozen=True, eq=False)
-class AllocatorConfig:
-    """
-    A validated wheel configuration and allocator settings: one immutable snapshot.
-
-    Build it with :func:`config_from_parameters` (or ``params_file.load_config``),
-    which checks every field; the arrays are read-only. ``array()`` and ``active_array()``
-    return the same cached :class:`WheelArray` objects on every call, so their envelopes and
-    allocators are built once per snapshot.
-    """
-
-    wheel_names: Tuple[str, ...]        #: (n,) names, configured order
-    axes: np.ndarray                    #: (n, 3) unit spin axes, body frame
-    h_max: np.ndarray                   #: (n,) momentum limits [N m s]
-    tau_max: np.ndarray                 #: (n,) torque limits [N m]
-    inertia: np.ndarray                 #: (n,) wheel spin inertias [kg m^2]
-    enabled: np.ndarray                 #: (n,) bool, wheel may be commanded
-    law: str                            #: 'linf', 'l2' or 'blend'
-    blend_k: float                      #: blend factor in [0, 1]
-    null_space_gain: float              #: [1/s]
-    null_space_min_speed_separation: float  #: [rad/s]
-    null_space_zero_speed_band: float   #: [rad/s]
-    null_space_zero_band_mode: str      #: 'avoid' or 'cross'
-    momentum_torque: str                #: 'derivative' or 'none'
-    tach_timeout: float                 #: [s]
-    margin_warn: float                  #: envelope margin below which diagnostics warn
-    control_rate_hz: float              #: [Hz]
-    qos_reliability: str                #: 'reliable' or 'best_effort'
-    qos_depth: int                      #: history depth, >= 1
-    #: (3 - rank, 3) unit vectors the enabled wheels cannot act along (empty when rank 3)
-    lost_axes: np.ndarray
-    #: human-readable notes about an accepted but degraded configuration
-    warnings: Tuple[str, ...] = ()
-    #: every parameter value of the table after defaults and normalization
-    values: Mapping[str, Any] = field(default_factory=dict)
-    _array: Optional[WheelArray] = field(default=None, repr=False)
-    _active: Optional[WheelArray] = field(default=None, repr=False)
-    _step: Optional[AllocationStep] = field(default=None, repr=False)
-
-    def __post_init__(self):
-        """Build the wheel arrays once (and re-check the geometry through WheelArray)."""
-        if self._array is None:
-            object.__setattr__(self, '_array', WheelArray(
-                self.axes, self.h_max, self.tau_max, names=self.wheel_names))
-        if self._active is None:
-            idx = self.active_indices
-            if len(idx) == self.n:
-                active = self._array
-            elif idx:
-                active = self._array.subset(idx, allow_rank_deficient=True)
-            else:
-                active = None
-            object.__setattr__(self, '_active', active)
-        object.__setattr__(self, 'values', MappingProxyType(dict(self.values)))
-
-    # ------------------------------------------------------------------ wheel arrays
-    def array(self) -> WheelArray:
-        """
-        Return the wheel array of all configured wheels, enabled or not (rank 3).
-
-        :return: the cached :class:`WheelArray`
-        """
-        return self._array
-
-    def active_array(self) -> Optional[WheelArray]:
-        """
-        Return the wheel array of the enabled wheels only, in configured order.
-
-        It may be rank-deficient (``allow_rank_deficient=True``); see :attr:`lost_axes`.
-
-        :return: the cached :class:`WheelArray` (the same object as :meth:`array` when every
-            wheel is enabled), or None when no wheel is enabled
-        """
-        return self._active
-
-    def step_settings(self) -> StepSettings:
-        """
-        Return the constants of the allocation step, taken from this configuration.
-
-        :return: :class:`rw_allocator.control.step.StepSettings`
-        """
-        return StepSettings(
-            law=self.law, blend_k=self.blend_k, null_gain=self.null_space_gain,
-            min_speed_separation=self.null_space_min_speed_separation,
-            zero_speed_band=self.null_space_zero_speed_band,
-            zero_band_mode=self.null_space_zero_band_mode, tach_timeout=self.tach_timeout,
-            momentum_limit_margin=self.values['momentum_limit_margin'],
-            momentum_torque=self.momentum_torque)
-
-    def allocation_step(self) -> AllocationStep:
-        """
-        Return the allocation step of this configuration (built on first use, then cached).
-
-        :return: :class:`rw_allocator.control.step.AllocationStep` over every configured wheel,
-            with the enabled flags and inertias of this configuration
-        """
-        if self._step is None:
-            object.__setattr__(self, '_step', AllocationStep(
-                self._array, self.inertia, self.enabled, self.step_settings()))
-        return self._step
-
-    @property
-    def n(self) -> int:
-        """Return the number of configured wheels."""
-        return len(self.wheel_names)
-
-    @property
-    def active_indices(self) -> Tuple[int, ...]:
-        """0-based indices of the enabled wheels into the configured order."""
-        return tuple(int(k) for k in np.nonzero(self.enabled)[0])
-
-    @property
-    def active_rank(self) -> int:
-        """Rank of the enabled wheels' axes (3 unless wheels were disabled)."""
-        return 3 - self.lost_axes.shape[0]
-
-    @functools.cached_property
-    def config_id(self) -> str:
-        """
-        Short stable hash of the wheel configuration, for diagnostics.
-
-        It covers the names, axes, limits, inertias and enabled flags (not the law or the
-        loop settings), with numbers rounded to 12 significant digits, so equal
-        configurations give equal ids on every platform.
-        """
-        def nums(a):
-            return [f'{float(x):.12g}' for x in np.ravel(a)]
-        doc = {'names': list(self.wheel_names), 'axes': nums(self.axes),
-               'h_max': nums(self.h_max), 'tau_max': nums(self.tau_max),
-               'inertia': nums(self.inertia), 'enabled': [bool(x) for x in self.enabled]}
-        text = json.dumps(doc, sort_keys=True, separators=(',', ':'))
-        return hashlib.sha256(text.encode('utf-8')).hexdigest()[:12]
-
-    def _key(self) -> tuple:
-        return tuple(sorted((k, _hashable(v)) for k, v in self.values.items()))
-
-    def __eq__(self, other) -> bool:
-        """Compare every parameter value."""
-        if not isinstance(other, AllocatorConfig):
-            return NotImplemented
-        return self._key() == other._key()
-
-    def __hash__(self) -> int:
-        """Hash every parameter value."""
-        return hash(self._key())
-
-
-def _hashable(v: Any) -> Any:
-    return tuple(v) if isinstance(v, (list, tuple)) else v
-
-
-# ---------------------------------------------------------------------- validation
-def config_from_parameters(values: Mapping[str, Any]) -> AllocatorConfig:
-    """
-    Validate a candidate set of parameter values as a whole and build the configuration.
-
-    Starts from the table's defaults and overlays ``values``. Every reason the candidate is
-    wrong is gathered into one ``ValueError`` that names the parameter, the expected shape or
-    range and what came, e.g. ``'invalid configuration: wheel_axes must have 3*n values
-    (n >= 3), got 8; max_torque must have 1 or 6 values (one per wheel), got 2'``.
-
-    Cross-field rules: ``wheel_axes`` (when non-empty) has 3 values per wheel, at least 3
-    wheels, no zero-length row, and the wheels span 3-D; otherwise ``symmetric.*`` builds the
-    axes. ``wheel_names`` is empty or has n unique non-empty names; ``max_torque``,
-    ``max_momentum`` and ``wheel_inertia`` have 1 or n values; ``enabled`` is empty or has n
-    values. A rank-deficient *enabled* subset (even an empty one) is accepted and reported in
-    ``lost_axes`` and ``warnings`` (see the module docstring).
-
-    :param values: {parameter name: value}; names not in :data:`PARAMETERS` are an error
-    :return: the validated, immutable configuration
-    :raises ValueError: ``'invalid configuration: '`` followed by every reason, '; '-separated
-    """
-    reasons: List[str] = []
-    unknown = sorted(str(k) for k in values if k not in PARAMETERS_BY_NAME)
-    if unknown:
-        reasons.append(f'unknown parameter(s) {unknown} (known parameters: '
-                       f'{", ".join(p.name for p in PARAMETERS)})')
-    v: Dict[str, Any] = {}
-    for spec in PARAMETERS:
-        norm, why = spec.check(values.get(spec.name, spec.default))
-        reasons.extend(why)
-        v[spec.name] = norm                     # None marks a value that failed its check
-
-    axes, n = _axes(v, reasons)
-    names = _names(v, n, reasons)
-    limits = {name: _per_wheel(v, name, n, reasons)
-              for name in ('max_torque', 'max_momentum', 'wheel_inertia')}
-    enabled = _enabled(v, n, reasons)
-    if axes is not None:
-        rank = _rank(axes)
-        if rank < 3:
-            src = 'wheel_axes' if v['wheel_axes'] else 'the symmetric.* axes'
-            reasons.append(f'{src} must span 3-D (rank 3), got rank {rank}: the wheels cannot '
-                           f'act about every body axis')
-    if reasons:
-        raise ValueError('invalid configuration: ' + '; '.join(reasons))
-
-    lost = _lost_axes(axes[enabled])
-    warnings = ()
-    if not enabled.any():
-        warnings = ('no wheel is enabled: every command is unallocated',)
-    elif lost.shape[0]:
-        disabled = [names[k] for k in range(n) if not enabled[k]]
-        warnings = (f'the enabled wheels span rank {3 - lost.shape[0]} only (disabled: '
-                    f'{disabled}); no torque or momentum along '
-                    f'{[[round(float(x), 6) + 0.0 for x in row] for row in lost]}',)
-    try:
-        return AllocatorConfig(
-            wheel_names=names, axes=_readonly(axes),
-            h_max=_readonly(limits['max_momentum']), tau_max=_readonly(limits['max_torque']),
-            inertia=_readonly(limits['wheel_inertia']), enabled=_readonly(enabled),
-            law=v['allocation_law'], blend_k=v['blend_k'],
-            null_space_gain=v['null_space.gain'],
-            null_space_min_speed_separation=v['null_space.min_speed_separation'],
-            null_space_zero_speed_band=v['null_space.zero_speed_band'],
-            null_space_zero_band_mode=v['null_space.zero_band_mode'],
-            momentum_torque=v['momentum_torque'],
-            tach_timeout=v['tach_timeout'], margin_warn=v['margin_warn'],
-            control_rate_hz=v['control_rate_hz'], qos_reliability=v['qos.reliability'],
-            qos_depth=v['qos.depth'], lost_axes=_readonly(lost), warnings=warnings,
-            values=v)
-    except ValueError as exc:                   # the checks above should make this unreachable
-        raise ValueError(f'invalid configuration: {exc}') from None
-
-
-def _axes(v: Dict[str, Any], reasons: List[str]) -> Tuple[Optional[np.ndarray], Optional[int]]:
-    """Axes (n, 3) and n, from wheel_axes or symmetric.*; (None, None) when they are wrong."""
-    flat = v['wheel_axes']
-    if flat is None:
-        return None, None
-    if flat:
-        if len(flat) % 3 or len(flat) < 9:
-            reasons.append(f'wheel_axes must have 3*n values (n >= 3), got {len(flat)}')
-            return None, None
-        axes = np.array(flat, dtype=float).reshape(-1, 3)
-        zero = [k + 1 for k in range(axes.shape[0]) if not np.linalg.norm(axes[k]) > 1e-12]
-        if zero:
-            reasons.append(f'wheel_axes rows must have non-zero length, row(s) {zero} '
-                           f'(1-based) are zero')
-            return None, axes.shape[0]
-        return axes / np.linalg.norm(axes, axis=1)[:, None], axes.shape[0]
-    count, elev, axis = (v['symmetric.count'], v['symmetric.elevation_deg'],
-                         v['symmetric.axis'])
-    if count is None or elev is None or axis is None:
-        return None, count
-    if elev == 0.0:
-        reasons.append('symmetric.elevation_deg must not be 0 [deg]: every axis would lie in '
-                       'the plane normal to symmetric.axis (rank 2, not 3-D)')
-        return None, count
-    try:
-        return np.array(WheelArray.symmetric(count, elev, axis=axis).axes), count
-    except ValueError as exc:                   # not expected after the table's checks
-        reasons.append(f'symmetric.* give no valid wheel array: {exc}')
-        return None, count
-
-
-def _names(v: Dict[str, Any], n: Optional[int], reasons: List[str]) -> Tuple[str, ...]:
-    names = v['wheel_names']
-    if names is None:
-        return ()
-    if not names:
-        return tuple(f'rw{k + 1}' for k in range(n or 0))
-    bad = []
-    if n is not None and len(names) != n:
-        bad.append(f'wheel_names must have 0 or {n} values (one per wheel), got {len(names)}')
-    empty = [k for k, s in enumerate(names) if not s.strip()]
-    if empty:
-        bad.append(f'wheel_names must be non-empty strings, element(s) {empty} are empty')
-    dup = sorted({s for s in names if names.count(s) > 1})
-    if dup:
-        bad.append(f'wheel_names must be unique, repeated: {dup}')
-    reasons.extend(bad)
-    return tuple(names)
-
-
-def _per_wheel(v: Dict[str, Any], name: str, n: Optional[int],
-               reasons: List[str]) -> Optional[np.ndarray]:
-    """Broadcast a 1-or-n limit list to (n,); ranges were checked by the table."""
-    vals = v[name]
-    if vals is None:
-        return None
-    if n is None:
-        if len(vals) == 0:
-            reasons.append(f'{name} must have 1 or n values (one per wheel), got 0')
-        return None
-    if len(vals) not in (1, n):
-        reasons.append(f'{name} must have 1 or {n} values (one per wheel), got {len(vals)}')
-        return None
-    return np.array(vals * n if len(vals) == 1 else vals, dtype=float)
-
-
-def _enabled(v: Dict[str, Any], n: Optional[int], reasons: List[str]) -> np.ndarray:
-    flags = v['enabled']
-    if flags is None or n is None:
-        return np.ones(n or 0, dtype=bool)
-    if not flags:
-        return np.ones(n, dtype=bool)
-    if len(flags) != n:
-        reasons.append(f'enabled must have 0 or {n} values (one per wheel), got {len(flags)}')
-        return np.ones(n, dtype=bool)
-    return np.array(flags, dtype=bool)
 
 
 # ---------------------------------------------------------------------- documentation

@@ -13,10 +13,12 @@
 # limitations under the License.
 
 """
-``allocator_node``: the ROS 2 shell around the allocation step of :mod:`rw_allocator.runtime`.
+``allocator_node``: the ROS 2 shell around the runtime core (:mod:`rw_allocator.runtime`).
 
-Messages become arrays, :meth:`AllocationStep.step` runs, results become messages; nothing
-else. Run it as ``allocator_node --ros-args --params-file config/six_wheel.yaml``.
+Each callback hands its message and the node's time to the runtime and publishes the records
+it returns (the answer first); the parameter hooks call the runtime's ``prepare`` (on-set) and
+``apply`` (post-set); nothing else. Run it as
+``allocator_node --ros-args --params-file config/six_wheel.yaml``.
 
 Topics (all relative, so they remap):
 
@@ -35,11 +37,10 @@ Topics (all relative, so they remap):
 from __future__ import annotations
 
 import sys
-from typing import Any, Dict, List, Optional
+from typing import Callable, Dict, Iterable, List, Optional
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Vector3Stamped
-import numpy as np
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 ParameterType, SetParametersResult)
 from rclpy.duration import Duration
@@ -50,25 +51,18 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import (QoSDurabilityPolicy, QoSHistoryPolicy, QoSProfile,
                        QoSReliabilityPolicy)
-from rw_allocator.config.table import (AllocatorConfig, config_from_parameters, PARAMETERS,
-                                       ParamSpec)
+from rclpy.time import Time
+from rw_allocator.config.config import config_from_parameters
+from rw_allocator.config.table import PARAMETERS, PARAMETERS_BY_NAME, ParamSpec
 from rw_allocator.ros import spin
-from rw_allocator.runtime.allocator_runtime import InputRules
-from rw_allocator.runtime.status import status_fields
+from rw_allocator.runtime import topics
+from rw_allocator.runtime.allocator_runtime import (
+    AllocatorRuntime, ArrayOutput, Candidate, DEADLINE_NOTE, DiagnosticOutput, NODE_NAME,
+    Output, ParameterRequest, Rejection)
+from rw_allocator.runtime.status import DIAGNOSTIC_NAME
 from sensor_msgs.msg import JointState
 from std_msgs.msg import (Float64MultiArray, MultiArrayDimension, MultiArrayLayout,
                           UInt8MultiArray)
-
-NODE_NAME = 'allocator_node'
-
-_PTYPE = {
-    'bool': ParameterType.PARAMETER_BOOL, 'integer': ParameterType.PARAMETER_INTEGER,
-    'double': ParameterType.PARAMETER_DOUBLE, 'string': ParameterType.PARAMETER_STRING,
-    'bool[]': ParameterType.PARAMETER_BOOL_ARRAY,
-    'integer[]': ParameterType.PARAMETER_INTEGER_ARRAY,
-    'double[]': ParameterType.PARAMETER_DOUBLE_ARRAY,
-    'string[]': ParameterType.PARAMETER_STRING_ARRAY,
-}
 
 #: ROS status levels by name
 _LEVEL = {'OK': DiagnosticStatus.OK, 'WARN': DiagnosticStatus.WARN,
@@ -90,7 +84,7 @@ def descriptor(spec: ParamSpec) -> ParameterDescriptor:
     :param spec: the table entry
     :return: the descriptor (type, description with unit and range, ranges, read-only)
     """
-    d = ParameterDescriptor(name=spec.name, type=_PTYPE[spec.type],
+    d = ParameterDescriptor(name=spec.name, type=getattr(ParameterType, spec.ros_type),
                             description=spec.ros_description(), read_only=spec.read_only)
     if spec.choices is not None:
         d.additional_constraints = 'one of: ' + ', '.join(spec.choices)
@@ -119,18 +113,24 @@ def _as_double(param: Parameter, spec: Optional[ParamSpec]) -> Parameter:
     return param
 
 
+def _layout(labels: Iterable[str]) -> MultiArrayLayout:
+    """Return the labelled one-dimension layout of ``allocation_status``."""
+    labels = tuple(labels)
+    return MultiArrayLayout(dim=[MultiArrayDimension(
+        label=','.join(labels), size=len(labels), stride=len(labels))], data_offset=0)
+
+
 class AllocatorNode(Node):
     """Reaction-wheel allocator: commanded torque or momentum in, wheel commands out."""
 
     def __init__(self, **kwargs):
         """
-        Declare the parameters, build the configuration and create the topics.
+        Declare the parameters, build the runtime and create the topics.
 
         :param kwargs: passed to :class:`rclpy.node.Node`
         :raises ConfigurationError: when the parameters do not make a valid configuration
         """
         super().__init__(NODE_NAME, **kwargs)
-        self._specs: Dict[str, ParamSpec] = {p.name: p for p in PARAMETERS}
         refused = []                               # file values rclpy's descriptors refuse
         for spec in PARAMETERS:
             try:
@@ -138,23 +138,45 @@ class AllocatorNode(Node):
             except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
                 refused.append(f'{spec.name}: {exc}')
                 self._declare(spec, ignore_override=True)
-        values = self._values()
         try:
-            self._config: AllocatorConfig = config_from_parameters(values)
+            cfg = config_from_parameters(
+                {p.name: self.get_parameter(p.name).value for p in PARAMETERS})
         except ValueError as exc:
             reasons = str(exc).replace('invalid configuration: ', '', 1)
             raise ConfigurationError('invalid configuration: '
                                      + '; '.join(refused + [reasons])) from None
         if refused:
             raise ConfigurationError('invalid configuration: ' + '; '.join(refused))
-        self._pending: Optional[AllocatorConfig] = None
+        #: the node's rules (the same core the offline replay runs); it holds the configuration
+        self.runtime = AllocatorRuntime(cfg, self._now(), self.get_fully_qualified_name())
+        self._pending: Optional[Candidate] = None
         self.add_pre_set_parameters_callback(self._pre_set)
         self.add_on_set_parameters_callback(self._on_set)
         self.add_post_set_parameters_callback(self._post_set)
-        # the input rules: the same class the offline bag replay runs
-        self.rules = _NodeRules(self, self._config, self._now())
+        self._create_topics()
+        self._control_timer = self.create_timer(  # runs only in momentum mode
+            1.0 / cfg.control_rate_hz,
+            lambda: self._publish(self.runtime.handle_control_tick(self._now())),
+            autostart=False)
+        self._diag_timer = self.create_timer(
+            1.0 / cfg.diagnostics_rate_hz,
+            lambda: self._publish(self.runtime.handle_diagnostics_tick(self._now())))
+        # store file integers as doubles; the hooks need everything above (post-set: timers)
+        current = [self.get_parameter(p.name) for p in PARAMETERS]
+        ints = [d for d, p, spec in zip([_as_double(p, s) for p, s in zip(current, PARAMETERS)],
+                                        current, PARAMETERS)
+                if spec.element_type == 'double' and d.type_ != p.type_]
+        if ints:
+            self.set_parameters(ints)
+        self.get_logger().info(
+            f'{cfg.n} wheels ({len(cfg.active_indices)} enabled, rank {cfg.active_rank}), '
+            f'law {cfg.law}, config {cfg.config_id}')
+        for w in cfg.warnings:
+            self.get_logger().warn(w)
 
-        cfg = self._config
+    def _create_topics(self) -> None:
+        """Create the publishers and subscriptions (QoS of the configuration, read-only)."""
+        cfg = self.runtime.config
         qos = QoSProfile(
             history=QoSHistoryPolicy.KEEP_LAST, depth=cfg.qos_depth,
             reliability=(QoSReliabilityPolicy.RELIABLE if cfg.qos_reliability == 'reliable'
@@ -169,51 +191,54 @@ class AllocatorNode(Node):
         quiet_pub = PublisherEventCallbacks(use_default_callbacks=False)
         tach_events = SubscriptionEventCallbacks(
             incompatible_qos=self._on_tach_incompatible, use_default_callbacks=False)
-        if cfg.values['qos.tach_deadline']:
+        if cfg.qos_tach_deadline:
             tach_qos.deadline = Duration(seconds=cfg.tach_timeout)
             tach_events = SubscriptionEventCallbacks(
                 deadline=self._on_tach_deadline, incompatible_qos=self._on_tach_incompatible,
                 use_default_callbacks=False)
+        self._pub = {
+            topic: self.create_publisher(
+                DiagnosticArray if topic == topics.DIAGNOSTICS else Float64MultiArray, topic,
+                10 if topic == topics.DIAGNOSTICS else qos, event_callbacks=quiet_pub)
+            for topic in (topics.WHEEL_TORQUE_COMMANDS, topics.WHEEL_SPEED_COMMANDS,
+                          topics.ALLOCATION_STATUS, topics.DIAGNOSTICS)}
+        #: one reused message per array topic (allocation_status keeps its layout)
+        self._array_msg = {topic: Float64MultiArray() for topic in (
+            topics.WHEEL_TORQUE_COMMANDS, topics.WHEEL_SPEED_COMMANDS, topics.ALLOCATION_STATUS)}
+        self._status_labels = ()
+        rt = self.runtime
 
-        def pub(msg_type, topic, profile):
-            return self.create_publisher(msg_type, topic, profile, event_callbacks=quiet_pub)
+        def sub(msg_type, topic, handler, profile=qos, events=quiet_sub):
+            self.create_subscription(msg_type, topic, self._callback(handler), profile,
+                                     event_callbacks=events)
 
-        def sub(msg_type, topic, callback, profile=qos, events=quiet_sub):
-            return self.create_subscription(msg_type, topic, callback, profile,
-                                            event_callbacks=events)
-
-        self.pub_torque = pub(Float64MultiArray, 'wheel_torque_commands', qos)
-        self.pub_speed = pub(Float64MultiArray, 'wheel_speed_commands', qos)
-        self.pub_status = pub(Float64MultiArray, 'allocation_status', qos)
-        self.pub_diag = pub(DiagnosticArray, '/diagnostics', 10)
         # wheel speeds first: the executor serves ready subscriptions in creation order, so a
         # tach reading and a command that arrive together are taken tach first
-        sub(JointState, 'wheel_speeds', self._on_joint_state, tach_qos, tach_events)
-        sub(Float64MultiArray, 'wheel_speeds_array', self._on_speed_array, tach_qos,
+        sub(JointState, topics.WHEEL_SPEEDS, rt.handle_joint_state, tach_qos, tach_events)
+        sub(Float64MultiArray, topics.WHEEL_SPEEDS_ARRAY, rt.handle_speed_array, tach_qos,
             tach_events)
-        sub(Vector3Stamped, 'torque_feedforward', self._on_feedforward)
-        sub(Vector3Stamped, 'torque_command', self._on_torque)
-        sub(Vector3Stamped, 'momentum_command', self._on_momentum)
-        sub(UInt8MultiArray, 'wheel_enabled', self._on_wheel_enabled)
-        # runs only in momentum mode (started by the first momentum command)
-        self._control_timer = self.create_timer(1.0 / cfg.control_rate_hz, self._on_control,
-                                                autostart=False)
-        self._diag_timer = self.create_timer(
-            1.0 / cfg.values['diagnostics_rate_hz'],
-            lambda: self.rules.publish_diagnostics(self._now()))
-        self._torque_msg = Float64MultiArray()
-        self._status_msg = Float64MultiArray(layout=self._layout())
-        # store file integers as doubles; the hooks need everything above (post-set: timers)
-        normalized = [_as_double(self.get_parameter(p.name), p) for p in PARAMETERS]
-        ints = [p for p, spec in zip(normalized, PARAMETERS)
-                if spec.element_type == 'double' and p.type_ != self.get_parameter(p.name).type_]
-        if ints:
-            self.set_parameters(ints)              # store file integers as doubles
-        self.get_logger().info(
-            f'{cfg.n} wheels ({len(cfg.active_indices)} enabled, rank {cfg.active_rank}), '
-            f'law {cfg.law}, config {cfg.config_id}')
-        for w in cfg.warnings:
-            self.get_logger().warn(w)
+        sub(Vector3Stamped, topics.TORQUE_FEEDFORWARD, rt.handle_feedforward)
+        sub(Vector3Stamped, topics.TORQUE_COMMAND, self._mode_switch(rt.handle_torque))
+        sub(Vector3Stamped, topics.MOMENTUM_COMMAND, self._mode_switch(rt.handle_momentum))
+        sub(UInt8MultiArray, topics.WHEEL_ENABLED, rt.handle_wheel_enabled)
+
+    def _callback(self, handler: Callable[[int, object], List[Output]]) -> Callable:
+        """Return a subscription callback: the runtime's handler at the node's time, published."""
+        def callback(msg) -> None:
+            self._publish(handler(self._now(), msg))
+        return callback
+
+    def _mode_switch(self, handler: Callable[[int, object], List[Output]]) -> Callable:
+        """Wrap a command handler: then run the control timer exactly in momentum mode."""
+        def switching(now: int, msg) -> List[Output]:
+            out = handler(now, msg)
+            momentum = self.runtime.momentum_mode
+            if momentum and self._control_timer.is_canceled():
+                self._control_timer.reset()
+            elif not momentum and not self._control_timer.is_canceled():
+                self._control_timer.cancel()
+            return out
+        return switching
 
     # ------------------------------------------------------------------ parameters
     def _declare(self, spec: ParamSpec, ignore_override: bool = False) -> None:
@@ -229,43 +254,34 @@ class AllocatorNode(Node):
         default = list(spec.default) if spec.is_array else spec.default
         self.declare_parameter(spec.name, default, d, ignore_override)
 
-    def _values(self) -> Dict[str, Any]:
-        return {p.name: self.get_parameter(p.name).value for p in PARAMETERS}
-
     def _pre_set(self, params: List[Parameter]) -> List[Parameter]:
         """Normalize: integers given for double parameters become doubles."""
-        return [_as_double(p, self._specs.get(p.name)) for p in params]
+        return [_as_double(p, PARAMETERS_BY_NAME.get(p.name)) for p in params]
 
     def _on_set(self, params: List[Parameter]) -> SetParametersResult:
-        """Validate the candidate configuration as a whole: current values plus the request."""
-        values = self._values()
-        for p in params:
-            values[p.name] = p.value
+        """Validate the candidate as a whole (configuration in force plus the request)."""
         try:
-            cfg = config_from_parameters(values)
-            cfg.allocation_step()                  # build the facet tables now, not per tick
+            self._pending = self.runtime.prepare({p.name: p.value for p in params})
         except ValueError as exc:
             self._pending = None
             return SetParametersResult(successful=False, reason=str(exc))
-        self._pending = cfg
         return SetParametersResult(successful=True)
 
     def _post_set(self, params: List[Parameter]) -> None:
-        """Swap the validated configuration in, between two commands."""
-        cfg, self._pending = self._pending, None
-        if cfg is None:
+        """Swap the validated configuration in, between two inputs; follow with the timers."""
+        candidate, self._pending = self._pending, None
+        if candidate is None:
             return
-        changed = cfg.config_id != self._config.config_id
-        self._config = cfg
-        self.rules.set_config(cfg)
-        self._status_msg.layout = self._layout()
+        changed = candidate.config.config_id != self.runtime.config.config_id
+        self.runtime.apply(candidate)
+        cfg = candidate.config
         if abs(self._control_timer.timer_period_ns * 1e-9 - 1.0 / cfg.control_rate_hz) > 1e-12:
             self._control_timer.timer_period_ns = int(1e9 / cfg.control_rate_hz)
-            if self.rules.momentum_mode:
+            if self.runtime.momentum_mode:
                 self._control_timer.reset()
-        diag_period = int(1e9 / cfg.values['diagnostics_rate_hz'])
-        if self._diag_timer.timer_period_ns != diag_period:
-            self._diag_timer.timer_period_ns = diag_period
+        diag_ns = int(1e9 / cfg.diagnostics_rate_hz)
+        if self._diag_timer.timer_period_ns != diag_ns:
+            self._diag_timer.timer_period_ns = diag_ns
         if changed:
             self.get_logger().info(
                 f'configuration {cfg.config_id}: {len(cfg.active_indices)} of {cfg.n} wheels '
@@ -273,40 +289,47 @@ class AllocatorNode(Node):
             for w in cfg.warnings:
                 self.get_logger().warn(w)
 
-    # ------------------------------------------------------------------ inputs
+    # ------------------------------------------------------------------ outputs
     def _now(self) -> int:
         return self.get_clock().now().nanoseconds
 
-    def _momentum_timer(self) -> None:
-        """Run the control timer exactly while a momentum command is in force."""
-        if self.rules.momentum_mode and self._control_timer.is_canceled():
-            self._control_timer.reset()
-        elif not self.rules.momentum_mode and not self._control_timer.is_canceled():
-            self._control_timer.cancel()
+    def _publish(self, outputs: List[Output]) -> None:
+        """Turn the runtime's records into messages, in order (the answer comes first)."""
+        for out in outputs:
+            if isinstance(out, ArrayOutput):
+                msg = self._array_msg[out.topic]
+                if out.labels and out.labels is not self._status_labels:
+                    self._status_labels = out.labels
+                    msg.layout = _layout(out.labels)
+                msg.data = out.values.tolist()
+                self._pub[out.topic].publish(msg)
+            elif isinstance(out, DiagnosticOutput):
+                self._pub[out.topic].publish(self._diagnostic_array(out))
+            elif isinstance(out, Rejection):
+                self.get_logger().error(f'rejected {out.kind}: {out.text}',
+                                        throttle_duration_sec=1.0)
+            elif isinstance(out, ParameterRequest):
+                self._route(out)
 
-    def _on_torque(self, msg: Vector3Stamped) -> None:
-        self.rules.on_torque(self._now(), msg)
-        self._momentum_timer()
+    def _route(self, request: ParameterRequest) -> None:
+        """Set a requested parameter change through the parameter server (its hooks apply)."""
+        results = self.set_parameters(
+            [Parameter(name, value=value) for name, value in request.changes.items()])
+        for r in results:
+            if not r.successful:
+                self._publish(self.runtime.reject(request.t_ns, request.fault, r.reason))
+                return
 
-    def _on_momentum(self, msg: Vector3Stamped) -> None:
-        self.rules.on_momentum(self._now(), msg)
-        self._momentum_timer()
+    @staticmethod
+    def _diagnostic_array(out: DiagnosticOutput) -> DiagnosticArray:
+        st = DiagnosticStatus(level=_LEVEL[out.level], name=DIAGNOSTIC_NAME,
+                              message=out.message, hardware_id=out.hardware_id)
+        st.values = [KeyValue(key=k, value=v) for k, v in out.key_values.items()]
+        arr = DiagnosticArray(status=[st])
+        arr.header.stamp = Time(nanoseconds=out.t_ns).to_msg()
+        return arr
 
-    def _on_control(self) -> None:
-        self.rules.on_control(self._now())
-
-    def _on_feedforward(self, msg: Vector3Stamped) -> None:
-        self.rules.on_feedforward(self._now(), msg)
-
-    def _on_joint_state(self, msg: JointState) -> None:
-        self.rules.on_joint_state(self._now(), msg)
-
-    def _on_speed_array(self, msg: Float64MultiArray) -> None:
-        self.rules.on_speed_array(self._now(), msg)
-
-    def _on_wheel_enabled(self, msg: UInt8MultiArray) -> None:
-        self.rules.on_wheel_enabled(self._now(), msg)
-
+    # ------------------------------------------------------------------ QoS events
     def _on_tach_incompatible(self, info) -> None:
         self.get_logger().error(
             'a wheel-speed publisher has incompatible QoS (with qos.tach_deadline, it must '
@@ -314,68 +337,13 @@ class AllocatorNode(Node):
             throttle_duration_sec=5.0)
 
     def _on_tach_deadline(self, info) -> None:
-        self.rules.deadline_missed = True
-        self.get_logger().warn('wheel speeds missed their QoS deadline: null-space feedback '
-                               'off', throttle_duration_sec=1.0)
-        self.rules.publish_diagnostics(self._now())
+        self.get_logger().warn(DEADLINE_NOTE, throttle_duration_sec=1.0)
+        self._publish(self.runtime.handle_tach_deadline(self._now()))
 
     @property
     def faults(self) -> Dict[str, int]:
         """Return the rejected-input counters by kind."""
-        return self.rules.faults
-
-    def _layout(self) -> MultiArrayLayout:
-        fields = status_fields(self._config.wheel_names)
-        return MultiArrayLayout(dim=[MultiArrayDimension(
-            label=','.join(fields), size=len(fields), stride=len(fields))], data_offset=0)
-
-
-class _NodeRules(InputRules):
-    """The shared input rules, publishing through the node's publishers."""
-
-    def __init__(self, node: AllocatorNode, config: AllocatorConfig, start_ns: int):
-        super().__init__(config, start_ns)
-        self.node = node
-        self.keep_rejections = False               # counted, not stored (runs for days)
-
-    def request_parameters(self, now: int, changes: Dict[str, Any], fault: str) -> None:
-        """Go through the parameter server: its hooks validate, then call set_config."""
-        result = self.node.set_parameters(
-            [Parameter(name, value=value) for name, value in changes.items()])
-        for r in result:
-            if not r.successful:
-                self._reject(now, fault, r.reason)
-                return
-
-    def log_rejection(self, kind: str, text: str) -> None:
-        """Log a rejected input (throttled)."""
-        self.node.get_logger().error(f'rejected {kind}: {text}', throttle_duration_sec=1.0)
-
-    def emit_commands(self, now: int, u: np.ndarray) -> None:
-        """Publish ``wheel_torque_commands``."""
-        msg = self.node._torque_msg
-        msg.data = u.tolist()
-        self.node.pub_torque.publish(msg)
-
-    def emit_speed_commands(self, now: int, w: np.ndarray) -> None:
-        """Publish ``wheel_speed_commands``."""
-        self.node.pub_speed.publish(Float64MultiArray(data=np.asarray(w).tolist()))
-
-    def emit_status(self, now: int, values: List[float]) -> None:
-        """Publish ``allocation_status``."""
-        msg = self.node._status_msg
-        msg.data = values
-        self.node.pub_status.publish(msg)
-
-    def emit_diagnostics(self, now: int, level: str, message: str,
-                         kv: Dict[str, str]) -> None:
-        """Publish the ``/diagnostics`` array."""
-        st = DiagnosticStatus(level=_LEVEL[level], name='rw_allocator: allocation',
-                              message=message, hardware_id=self.config.config_id)
-        st.values = [KeyValue(key=k, value=v) for k, v in kv.items()]
-        arr = DiagnosticArray(status=[st])
-        arr.header.stamp = self.node.get_clock().now().to_msg()
-        self.node.pub_diag.publish(arr)
+        return self.runtime.faults
 
 
 def main(args=None) -> int:

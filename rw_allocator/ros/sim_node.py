@@ -29,14 +29,15 @@ and disables it in the allocator through its parameter service, as an operator w
 ``mode:=fast`` runs as fast as the node answers (lock-step, the node runs with
 ``use_sim_time`` and follows ``/clock``); ``mode:=wall`` paces the ticks to the wall clock
 (times ``real_time_factor``). At the end it prints the summary and, with ``output_dir``, writes
-``summary.json`` and the plots of ``rw-allocator simulate --plot``.
+``summary.json`` and the whole run as ``result.npz`` (:func:`rw_allocator.sim.result.write_run`;
+``rw-allocator demo`` draws the plots of ``rw-allocator simulate --plot`` from it). SIGINT or
+SIGTERM stops it within one short wait (exit status 130).
 """
 
 from __future__ import annotations
 
-import json
+from dataclasses import replace
 import math
-from pathlib import Path
 import sys
 import time
 from typing import List, Optional
@@ -46,15 +47,19 @@ import numpy as np
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.msg import ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
-import rclpy
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, QoSReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from rw_allocator.allocation.envelope import Envelope
 from rw_allocator.control.step import StepState
+from rw_allocator.ros import spin
+from rw_allocator.runtime import topics
 from rw_allocator.runtime.status import report_from_status
-from rw_allocator.sim.loop import attitude_error, simulate
+from rw_allocator.sim import topics as sim_topics
+from rw_allocator.sim.dynamics import attitude_error
+from rw_allocator.sim.loop import simulate
+from rw_allocator.sim.result import SimResult, summary_table, write_run
 from rw_allocator.sim.scenarios import get_scenario, list_scenarios
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
@@ -64,9 +69,19 @@ NODE_NAME = 'sim_node'
 #: Times a command is sent again when the node answered it with the previous tick's speeds.
 MAX_RESEND = 3
 
+#: Longest single wait for a message [s]: how soon a stop request is seen.
+WAIT_SLICE_S = 0.01
+
+#: Exit status after SIGINT / SIGTERM.
+EXIT_INTERRUPTED = 130
+
 
 class SimError(RuntimeError):
     """The simulator could not run (no allocator, no answer, bad parameter)."""
+
+
+class SimStopped(Exception):
+    """SIGINT or SIGTERM asked the simulator to stop."""
 
 
 def _stamp(msg_header, t_ns: int) -> None:
@@ -77,13 +92,15 @@ def _stamp(msg_header, t_ns: int) -> None:
 class SimNode(Node):
     """Spacecraft and wheels in closed loop with a live ``allocator_node``."""
 
-    def __init__(self, **kwargs):
+    def __init__(self, stop: spin.Shutdown, **kwargs):
         """
         Declare the parameters and create the topics.
 
+        :param stop: the stop flag every wait of the node checks
         :param kwargs: passed to :class:`rclpy.node.Node`
         """
         super().__init__(NODE_NAME, **kwargs)
+        self._stop = stop
         self.declare_parameter('scenario', 'slew90_wheel6_fails')
         self.declare_parameter('mode', 'fast')
         self.declare_parameter('real_time_factor', 1.0)
@@ -108,17 +125,18 @@ class SimNode(Node):
         self.scenario = get_scenario(name, **overrides)
         self.names = list(self.scenario.array.names)
         qos = QoSProfile(depth=10, reliability=QoSReliabilityPolicy.RELIABLE)
-        self.pub_clock = self.create_publisher(Clock, '/clock', 10)
-        self.pub_speeds = self.create_publisher(JointState, 'wheel_speeds', qos)
-        self.pub_torque = self.create_publisher(Vector3Stamped, 'torque_command', qos)
-        self.pub_att = self.create_publisher(QuaternionStamped, 'attitude', qos)
-        self.pub_rate = self.create_publisher(Vector3Stamped, 'body_rate', qos)
-        self.pub_err = self.create_publisher(Vector3Stamped, 'attitude_error', qos)
+        self.pub_clock = self.create_publisher(Clock, sim_topics.CLOCK_TOPIC, 10)
+        self.pub_speeds = self.create_publisher(JointState, topics.WHEEL_SPEEDS, qos)
+        self.pub_torque = self.create_publisher(Vector3Stamped, topics.TORQUE_COMMAND, qos)
+        self.pub_att = self.create_publisher(QuaternionStamped, sim_topics.ATTITUDE, qos)
+        self.pub_rate = self.create_publisher(Vector3Stamped, sim_topics.BODY_RATE, qos)
+        self.pub_err = self.create_publisher(Vector3Stamped, sim_topics.ATTITUDE_ERROR, qos)
         self._answer: Optional[List[float]] = None
         self._status: Optional[List[float]] = None
-        self.create_subscription(Float64MultiArray, 'wheel_torque_commands', self._on_answer,
+        self.create_subscription(Float64MultiArray, topics.WHEEL_TORQUE_COMMANDS,
+                                 self._on_answer, qos)
+        self.create_subscription(Float64MultiArray, topics.ALLOCATION_STATUS, self._on_status,
                                  qos)
-        self.create_subscription(Float64MultiArray, 'allocation_status', self._on_status, qos)
         target = self.get_parameter('allocator_node').value
         self._set_params = self.create_client(SetParameters, f'{target}/set_parameters')
         self._t_ns = 0
@@ -130,6 +148,8 @@ class SimNode(Node):
         self.resent = 0
         self._fingerprints = {}
         self._inertia = np.asarray(self.scenario.plant().wheel_inertia, dtype=float)
+        self._executor = SingleThreadedExecutor(context=self.context)
+        self._executor.add_node(self)
 
     # ------------------------------------------------------------------ DDS plumbing
     def _on_answer(self, msg: Float64MultiArray) -> None:
@@ -139,11 +159,14 @@ class SimNode(Node):
         self._status = list(msg.data)
 
     def _spin_until(self, done, timeout: float, what: str) -> None:
+        """Take messages until ``done()``; raise on timeout or a stop request."""
         deadline = time.monotonic() + timeout
         while not done():
+            if self._stop.requested:
+                raise SimStopped()
             if time.monotonic() > deadline:
                 raise SimError(f'no {what} within {timeout:.1f} s')
-            rclpy.spin_once(self, timeout_sec=0.01)
+            self._executor.spin_once(timeout_sec=WAIT_SLICE_S)
 
     def wait_for_allocator(self) -> None:
         """Wait (bounded) until the allocator's topics and parameter service are matched."""
@@ -152,8 +175,8 @@ class SimNode(Node):
         self._spin_until(
             lambda: (self.pub_torque.get_subscription_count() >= subs
                      and self.pub_speeds.get_subscription_count() >= subs
-                     and self.count_publishers('wheel_torque_commands') > 0
-                     and self.count_publishers('allocation_status') > 0
+                     and self.count_publishers(topics.WHEEL_TORQUE_COMMANDS) > 0
+                     and self.count_publishers(topics.ALLOCATION_STATUS) > 0
                      and self._set_params.service_is_ready()),
             timeout, 'allocator_node (topics and parameter service)')
 
@@ -270,40 +293,25 @@ class SimNode(Node):
         self.set_enabled(mask)
         return self
 
-    def run(self):
+    def run(self) -> SimResult:
         """
         Run the scenario to its end.
 
-        :return: the :class:`rw_allocator.sim.loop.SimResult`
+        :return: the run
+        :raises SimError: no allocator, no answer, a refused parameter change
+        :raises SimStopped: on SIGINT / SIGTERM
         """
         sc = self.scenario
         self.wait_for_allocator()
         self.get_logger().info(f'scenario {sc.name}: {sc.description}')
-        result = simulate(
-            sc.plant(), sc.settings, duration=sc.duration, dt=sc.dt, substeps=sc.substeps,
-            target_q=sc.target_q, omega0_B=sc.initial_omega_B,
-            wheel_speeds0=sc.initial_wheel_speeds, control=sc.control, gains=sc.gains,
-            disturbance_B=sc.disturbance_B, failures=sc.failures, enabled=sc.enabled,
-            tach_delay=sc.tach_delay, name=f'{sc.name} (ROS 2, allocator_node)',
-            step_factory=self.step_factory, on_tick=self.on_tick)
-        return result
+        return simulate(replace(sc, name=f'{sc.name} (ROS 2, allocator_node)'),
+                        step_factory=self.step_factory, on_tick=self.on_tick)
 
-
-def write_outputs(result, directory: str) -> List[str]:
-    """
-    Write ``summary.json`` and the plots of a run.
-
-    :param result: the run
-    :param directory: output directory (created)
-    :return: the written paths
-    """
-    from rw_allocator.tools.plots.sim import write_plots
-    out = Path(directory)
-    out.mkdir(parents=True, exist_ok=True)
-    path = out / 'summary.json'
-    path.write_text(json.dumps(result.summary(), indent=2, default=str) + '\n',
-                    encoding='utf-8')
-    return [str(path)] + [str(p) for p in write_plots(result, out)]
+    def destroy_node(self) -> None:
+        """Remove the node from its executor, then destroy it."""
+        self._executor.remove_node(self)
+        self._executor.shutdown(timeout_sec=0.0)
+        super().destroy_node()
 
 
 def main(args=None) -> int:
@@ -311,30 +319,32 @@ def main(args=None) -> int:
     Run ``sim_node`` once through its scenario.
 
     :param args: command-line arguments for rclpy (``--ros-args ...``)
-    :return: 0 on success, 1 when the simulation could not run, 130 on Ctrl-C
+    :return: 0 on success, 1 when the simulation could not run, 130 on SIGINT / SIGTERM
     """
-    from rw_allocator.tools.cli.simulate import summary_table
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = SimNode()
-        result = node.run()
-        print(summary_table([result.summary()]))
-        print(f'commands sent again for a late wheel-speed message: {node.resent}')
-        out = node.get_parameter('output_dir').value
-        if out:
-            for p in write_outputs(result, out):
-                print(f'wrote {p}')
-        return 0
-    except SimError as exc:
-        print(f'{NODE_NAME}: error: {exc}', file=sys.stderr)
-        return 1
-    except (KeyboardInterrupt, ExternalShutdownException):
-        return 130
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    with spin.Shutdown() as stop:
+        try:
+            context = spin.init(args)
+        except spin.RCLError as exc:               # e.g. an unparsable --ros-args
+            print(f'{NODE_NAME}: error: {exc}', file=sys.stderr)
+            return 1
+        node = None
+        try:
+            node = SimNode(stop)
+            result = node.run()
+            print(summary_table([result.summary()]))
+            print(f'commands sent again for a late wheel-speed message: {node.resent}')
+            out = node.get_parameter('output_dir').value
+            if out:
+                for p in write_run(result, out):
+                    print(f'wrote {p}')
+            return 0
+        except SimError as exc:
+            print(f'{NODE_NAME}: error: {exc}', file=sys.stderr)
+            return 1
+        except (SimStopped, KeyboardInterrupt, ExternalShutdownException):
+            return EXIT_INTERRUPTED
+        finally:
+            spin.finish(context, [node])
 
 
 if __name__ == '__main__':

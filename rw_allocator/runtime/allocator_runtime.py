@@ -13,27 +13,60 @@
 # limitations under the License.
 
 """
-The allocator's input rules, ROS-free: shared by ``allocator_node`` and the offline replay.
+The allocator's rules as a functional core: messages and times in, output records out.
+
+:class:`AllocatorRuntime` is the whole ``allocator_node`` minus ROS. Each ``handle_*`` method
+takes the receive time [ns] (the node's clock, or a bag's log time) and a message, applies the
+input rules (finite values, wheel names, lengths, stamps, feed-forward timeout, momentum mode)
+and returns what the node publishes as plain records (:class:`ArrayOutput`,
+:class:`DiagnosticOutput`), the rejections it logs (:class:`Rejection`) and the parameter
+changes it must route through its parameter server (:class:`ParameterRequest`). There are no
+hooks and no subclasses: ``allocator_node`` and the offline replay both call these methods and
+turn the records into messages.
+
+State that belongs together lives in one immutable :class:`Snapshot` (configuration, its
+allocation step, the status layout, the timer periods, the last report, the wheel speeds of
+these wheels, the step state and the counters), replaced whole on every change. Applying a
+configuration (:meth:`AllocatorRuntime.apply`) builds a new snapshot that starts without a
+report, so a report of the old wheels can never be read against the new configuration.
 
 Message objects are read by field name only (``header.stamp``, ``vector``, ``name``,
-``velocity``, ``data``), which rclpy's and rosbags' messages share.
+``velocity``, ``data``, ``node``, ``new_parameters``), which rclpy's and rosbags' messages
+share; :func:`parameter_value` knows the ``rcl_interfaces/msg/ParameterValue`` type codes
+(duck-typed, so no ROS import is needed here).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
+import functools
 import math
-from typing import Any, Dict, List, Optional, Tuple
+from types import MappingProxyType
+from typing import Any, Dict, List, Mapping, Optional, Tuple, Union
 
 import numpy as np
 
-from rw_allocator.config.table import AllocatorConfig, config_from_parameters
-from rw_allocator.control.step import StepInputError, StepInputs, StepReport, StepState
+from rw_allocator.config.config import AllocatorConfig, config_from_parameters
+from rw_allocator.control.step import (AllocationStep, StepInputError, StepInputs, StepReport,
+                                       StepState)
+from rw_allocator.runtime import topics
 from rw_allocator.runtime.status import (diagnostic_values, INPUT_FAULTS, status_fields,
                                          status_key, status_level, status_values)
 
 #: Nanoseconds per second.
 NS = 1_000_000_000
+
+#: The node's name as ``/parameter_events`` gives it, without a namespace.
+NODE_NAME = 'allocator_node'
+
+#: ``rcl_interfaces/msg/ParameterValue.type`` codes and the field that holds each value.
+_PARAMETER_VALUE_FIELDS = {
+    1: 'bool_value', 2: 'integer_value', 3: 'double_value', 4: 'string_value',
+    5: 'byte_array_value', 6: 'bool_array_value', 7: 'integer_array_value',
+    8: 'double_array_value', 9: 'string_array_value'}
+
+#: The note diagnostics add while the wheel speeds' QoS deadline is missed.
+DEADLINE_NOTE = 'wheel speeds missed their QoS deadline: null-space feedback off'
 
 
 def stamp_ns(stamp: Any) -> int:
@@ -64,10 +97,7 @@ def parameter_value(v: Any) -> Any:
     :param v: the message
     :return: the value (lists for the array types), None for NOT_SET
     """
-    field_of = {1: 'bool_value', 2: 'integer_value', 3: 'double_value', 4: 'string_value',
-                5: 'byte_array_value', 6: 'bool_array_value', 7: 'integer_array_value',
-                8: 'double_array_value', 9: 'string_array_value'}
-    name = field_of.get(int(v.type))
+    name = _PARAMETER_VALUE_FIELDS.get(int(v.type))
     if name is None:
         return None
     value = getattr(v, name)
@@ -76,392 +106,551 @@ def parameter_value(v: Any) -> Any:
     return value if isinstance(value, (bool, int, float, str)) else list(value)
 
 
-@dataclass
-class Output:
-    """One message the allocator publishes."""
-
-    topic: str                             #: relative name, or ``/diagnostics``
-    t_ns: int                              #: time [ns]
-    values: Optional[np.ndarray] = None    #: the data of a Float64MultiArray topic
-    diagnostic: Optional[Tuple[str, str, Dict[str, str]]] = None   #: (level, message, kv)
-
-
-class InputRules:
+def build_step(config: AllocatorConfig) -> AllocationStep:
     """
-    The allocator's input handling with the time injected: the one copy of the node's rules.
+    Build the allocation step of a configuration (every facet table, once).
 
-    ``allocator_node`` (with its clock) and the offline bag replay (with log times) both run
-    this class, so they cannot drift apart. Each ``on_*`` method takes a message (rclpy's and
-    rosbags' message objects have the same fields) and the time it was received [ns], applies
-    the checks (finite values, wheel names, lengths, stamps), counts rejected inputs by kind,
-    runs :meth:`AllocationStep.step` for a command and emits what the node publishes through
-    the ``emit_*`` methods (by default collected as :class:`Output` records, returned by each
-    call). :meth:`advance` runs the node's timers (momentum-mode control loop, diagnostics)
-    up to a time, for callers without timers of their own.
+    :param config: the configuration
+    :return: the step over every configured wheel, with the configuration's enabled flags,
+        inertias and :meth:`~AllocatorConfig.step_settings`
+    """
+    return AllocationStep(config.array(), config.inertia, config.enabled,
+                          config.step_settings())
+
+
+# ---------------------------------------------------------------------- output records
+@dataclass(frozen=True, eq=False)
+class ArrayOutput:
+    """A ``std_msgs/Float64MultiArray`` to publish (wheel commands or the status)."""
+
+    topic: str                  #: :data:`topics.WHEEL_TORQUE_COMMANDS`, ... (relative name)
+    t_ns: int                   #: time of the input or timer tick that produced it [ns]
+    values: np.ndarray          #: the data: [N m], [rad/s] or the status values
+    #: the ``allocation_status`` layout (:func:`status_fields`), () for the commands
+    labels: Tuple[str, ...] = ()
+
+
+@dataclass(frozen=True, eq=False)
+class DiagnosticOutput:
+    """The ``/diagnostics`` status to publish; its key-values are formatted when first read."""
+
+    t_ns: int                               #: time [ns] (the header stamp)
+    level: str                              #: 'OK', 'WARN' or 'ERROR'
+    message: str                            #: one line
+    config: AllocatorConfig                 #: the configuration in force
+    report: Optional[StepReport]            #: the last report of that configuration
+    tach_age: float                         #: age of the wheel speeds [s], inf when none
+    deadline_missed: bool                   #: the tach QoS deadline was missed
+    faults: Mapping[str, int]               #: rejected inputs by kind, at this time
+    topic: str = topics.DIAGNOSTICS         #: where it goes
+
+    @property
+    def hardware_id(self) -> str:
+        """Return the status's hardware id: the configuration's ``config_id``."""
+        return self.config.config_id
+
+    @functools.cached_property
+    def key_values(self) -> Dict[str, str]:
+        """Return the status's key-value pairs (formatted on first use, after the answer)."""
+        return diagnostic_values(self.config, self.report, self.tach_age,
+                                 self.deadline_missed, self.faults)
+
+
+@dataclass(frozen=True)
+class Rejection:
+    """An input the rules rejected (counted in the diagnostics; the node logs it)."""
+
+    t_ns: int                   #: receive time [ns]
+    kind: str                   #: one of :data:`INPUT_FAULTS`
+    text: str                   #: what was wrong
+
+
+@dataclass(frozen=True)
+class ParameterRequest:
+    """
+    A parameter change the shell must route (``wheel_enabled`` sets ``enabled``).
+
+    The node sets it through its parameter server (whose hooks call
+    :meth:`AllocatorRuntime.prepare` and :meth:`AllocatorRuntime.apply`) and hands a refusal
+    to :meth:`AllocatorRuntime.reject` as ``fault``; an offline caller passes it to
+    :meth:`AllocatorRuntime.change_parameters`.
     """
 
-    def __init__(self, config: AllocatorConfig, start_ns: int = 0):
+    t_ns: int                   #: receive time [ns]
+    changes: Mapping[str, Any]  #: {parameter name: value}
+    fault: str                  #: the rejection kind to count when the change is refused
+
+
+#: Any record a ``handle_*`` method returns.
+Output = Union[ArrayOutput, DiagnosticOutput, Rejection, ParameterRequest]
+
+
+# ---------------------------------------------------------------------- the snapshot
+@dataclass(frozen=True)
+class Candidate:
+    """A validated configuration with its allocation step built, ready to apply."""
+
+    config: AllocatorConfig
+    step: AllocationStep
+
+
+def _period_ns(rate_hz: float) -> int:
+    return int(float(1.0 / rate_hz) * NS)
+
+
+def _counted(faults: Mapping[str, int], kind: str) -> Mapping[str, int]:
+    counts = dict(faults)
+    counts[kind] += 1
+    return MappingProxyType(counts)
+
+
+@dataclass(frozen=True, eq=False)
+class Snapshot:
+    """
+    Everything that must stay consistent with one configuration, replaced whole.
+
+    The report, the step state and the wheel speeds are those of this configuration's wheels;
+    the counters carry over from one configuration to the next.
+    """
+
+    config: AllocatorConfig                 #: the configuration in force
+    step: AllocationStep                    #: its allocation step (facet tables)
+    status_labels: Tuple[str, ...]          #: the ``allocation_status`` layout
+    control_period_ns: int                  #: momentum-mode control period [ns]
+    diagnostics_period_ns: int              #: diagnostics period [ns]
+    #: rejected inputs by kind (:data:`INPUT_FAULTS`)
+    faults: Mapping[str, int] = field(
+        default_factory=lambda: MappingProxyType(dict.fromkeys(INPUT_FAULTS, 0)))
+    steps: Tuple[int, int] = (0, 0)         #: steps run: (torque commands, momentum ticks)
+    report: Optional[StepReport] = None     #: last report of this configuration
+    status_key: Optional[tuple] = None      #: :func:`status_key` of that report
+    step_state: StepState = StepState()     #: what the step carries to its next tick
+    speeds: Optional[np.ndarray] = None     #: last accepted wheel speeds [rad/s], (n,)
+    speeds_t_ns: int = 0                    #: their time (stamp, or receive time) [ns]
+
+    @classmethod
+    def of(cls, candidate: Candidate, **state: Any) -> 'Snapshot':
+        """
+        Build the snapshot of a configuration.
+
+        :param candidate: the configuration and its step
+        :param state: the state fields to carry over (``faults``, ``steps``, ...)
+        :return: the snapshot
+        """
+        cfg = candidate.config
+        return cls(cfg, candidate.step, status_fields(cfg.wheel_names),
+                   _period_ns(cfg.control_rate_hz), _period_ns(cfg.diagnostics_rate_hz),
+                   **state)
+
+
+# ---------------------------------------------------------------------- the runtime
+class AllocatorRuntime:
+    """
+    The node's rules with the time injected: one copy, run by the node and the replay.
+
+    Timers: a caller with timers of its own (the node) calls :meth:`handle_control_tick` and
+    :meth:`handle_diagnostics_tick` from them, runs its control timer exactly while
+    :attr:`momentum_mode` is set, and takes the periods from :attr:`config`; a caller without
+    (the replay, the unit tests) calls :meth:`advance` before each input, which runs both
+    timers on the same schedule (diagnostics every period from the start, the control tick
+    one period after the first momentum command, then every period).
+    """
+
+    def __init__(self, config: AllocatorConfig, start_ns: int = 0,
+                 node_name: str = '/' + NODE_NAME):
         """
         Start the allocator at ``start_ns`` (its diagnostics timer runs from there).
 
-        :param config: the configuration (as the node's parameters would give it)
+        :param config: the configuration (as the node's parameters give it)
         :param start_ns: the time the node starts [ns]
+        :param node_name: fully qualified node name whose ``/parameter_events`` apply
         """
-        self.config = config
-        self._step = config.allocation_step()
-        self._state = StepState()
-        #: fully qualified node name whose /parameter_events apply
-        self.node_name = '/allocator_node'
-        self.faults: Dict[str, int] = dict.fromkeys(INPUT_FAULTS, 0)
-        #: every rejected input: (time [ns], kind, text), while keep_rejections is set
-        self.rejections: List[Tuple[int, str, str]] = []
-        self.keep_rejections = True
-        self._speeds: Optional[np.ndarray] = None
-        self._speeds_stamp: Optional[int] = None
+        self._snap = Snapshot.of(Candidate(config, build_step(config)))
+        self.node_name = node_name
         self._last_stamp: Dict[str, int] = {}
         self._feedforward = np.zeros(3)
-        self._feedforward_time: Optional[int] = None
+        self._feedforward_t: Optional[int] = None
         self._momentum_cmd: Optional[np.ndarray] = None
-        self._last_report: Optional[StepReport] = None
         self._last_fault: Optional[str] = None
         self._level_published: Optional[str] = None
-        self._control_period = int(float(1.0 / config.control_rate_hz) * NS)
+        self._deadline_missed = False
         self._control_next: Optional[int] = None
-        self._diag_period = int(float(1.0 / config.values['diagnostics_rate_hz']) * NS)
-        self._diag_next = int(start_ns) + self._diag_period
-        self._out: List[Output] = []
-        self._status_key = None
-        #: the wheel-speed QoS deadline was missed (the node's watchdog sets it)
-        self.deadline_missed = False
-        #: number of steps run: (torque commands, momentum ticks)
-        self.steps = [0, 0]
+        self._diag_next = int(start_ns) + self._snap.diagnostics_period_ns
+
+    # ------------------------------------------------------------------ read-only views
+    @property
+    def snapshot(self) -> Snapshot:
+        """Return the snapshot in force."""
+        return self._snap
+
+    @property
+    def config(self) -> AllocatorConfig:
+        """Return the configuration in force."""
+        return self._snap.config
+
+    @property
+    def faults(self) -> Dict[str, int]:
+        """Return the rejected-input counters by kind (a copy)."""
+        return dict(self._snap.faults)
+
+    @property
+    def steps(self) -> Tuple[int, int]:
+        """Return the number of steps run: (torque commands, momentum-mode ticks)."""
+        return self._snap.steps
+
+    @property
+    def momentum_mode(self) -> bool:
+        """Tell whether a momentum command is in force (the control timer runs)."""
+        return self._momentum_cmd is not None
+
+    @property
+    def deadline_missed(self) -> bool:
+        """Tell whether the wheel speeds missed their QoS deadline since the last reading."""
+        return self._deadline_missed
+
+    # ------------------------------------------------------------------ configuration
+    def prepare(self, changes: Mapping[str, Any]) -> Candidate:
+        """
+        Validate a parameter change as a whole and build its tables (nothing is applied).
+
+        :param changes: {parameter name: value}, merged into the configuration in force
+        :return: the candidate, for :meth:`apply`
+        :raises ValueError: ``'invalid configuration: ...'`` with every reason
+        """
+        values = dict(self._snap.config.parameters())
+        values.update(changes)
+        config = config_from_parameters(values)
+        return Candidate(config, build_step(config))
+
+    def apply(self, candidate: Candidate) -> None:
+        """
+        Swap a prepared configuration in, between two inputs: a new snapshot, no report.
+
+        The counters carry over; the wheel speeds too while the wheel names stay, the step
+        state while the wheel configuration (``config_id``) stays.
+
+        :param candidate: from :meth:`prepare`
+        """
+        old = self._snap
+        same_wheels = candidate.config.wheel_names == old.config.wheel_names
+        same_id = candidate.config.config_id == old.config.config_id
+        self._snap = Snapshot.of(
+            candidate, faults=old.faults, steps=old.steps,
+            step_state=old.step_state if same_id else StepState(),
+            speeds=old.speeds if same_wheels else None,
+            speeds_t_ns=old.speeds_t_ns if same_wheels else 0)
+
+    def change_parameters(self, now_ns: int, changes: Mapping[str, Any],
+                          fault: str) -> List[Output]:
+        """
+        Prepare and apply a parameter change, or count it as ``fault`` (offline routing).
+
+        :param now_ns: time [ns]
+        :param changes: {parameter name: value}
+        :param fault: rejection kind when the change is invalid
+        :return: what to publish (the rejection and its diagnostics, or nothing)
+        """
+        try:
+            candidate = self.prepare(changes)
+        except ValueError as exc:
+            return self.reject(now_ns, fault, str(exc))
+        self.apply(candidate)
+        return []
+
+    def reject(self, now_ns: int, kind: str, text: str) -> List[Output]:
+        """
+        Count a rejected input and report it (also for a refused :class:`ParameterRequest`).
+
+        :param now_ns: time [ns]
+        :param kind: one of :data:`INPUT_FAULTS`
+        :param text: what was wrong
+        :return: the :class:`Rejection` and the diagnostics published at once
+        """
+        self._snap = replace(self._snap, faults=_counted(self._snap.faults, kind))
+        self._last_fault = f'{kind}: {text}'
+        return [Rejection(now_ns, kind, text), self._diagnostics(now_ns)]
 
     # ------------------------------------------------------------------ timers
     def advance(self, now_ns: int) -> List[Output]:
         """
-        Run the timers due at or before ``now_ns``, in time order.
+        Run the timers due at or before ``now_ns``, in time order (for callers without timers).
 
         :param now_ns: the time [ns]
         :return: what they published
         """
+        out: List[Output] = []
         while True:
             ctl = self._control_next if self._momentum_cmd is not None else None
             due = [t for t in (ctl, self._diag_next) if t is not None and t <= now_ns]
             if not due:
-                break
+                return out
             t = min(due)
-            if ctl is not None and ctl == t:    # control timer was created first
-                self._control_next = ctl + self._control_period
-                self.on_control(t)
+            if ctl is not None and ctl == t:    # the control timer was created first
+                self._control_next = ctl + self._snap.control_period_ns
+                out += self.handle_control_tick(t)
             else:
-                self._diag_next += self._diag_period
-                self.publish_diagnostics(t)
-        return self._flush()
+                self._diag_next += self._snap.diagnostics_period_ns
+                out += self.handle_diagnostics_tick(t)
 
-    def _flush(self) -> List[Output]:
-        out, self._out = self._out, []
+    def handle_control_tick(self, now_ns: int) -> List[Output]:
+        """
+        Run one momentum-mode control tick (the control timer; nothing outside momentum mode).
+
+        :param now_ns: time [ns]
+        :return: what to publish
+        """
+        if self._momentum_cmd is None:
+            return []
+        inputs = StepInputs(momentum_B=self._momentum_cmd, **self._tach_inputs(now_ns),
+                            dt=1.0 / self._snap.config.control_rate_hz)
+        return self._run(now_ns, inputs)
+
+    def handle_diagnostics_tick(self, now_ns: int) -> List[Output]:
+        """
+        Report the status of the latest step (the diagnostics timer).
+
+        :param now_ns: time [ns]
+        :return: the :class:`DiagnosticOutput`
+        """
+        return [self._diagnostics(now_ns)]
+
+    def handle_tach_deadline(self, now_ns: int) -> List[Output]:
+        """
+        Note that the wheel speeds missed their QoS deadline (the node's watchdog).
+
+        Until the next wheel speeds, the tach data count as stale (age inf).
+
+        :param now_ns: time [ns]
+        :return: the diagnostics, published at once
+        """
+        self._deadline_missed = True
+        return [self._diagnostics(now_ns)]
+
+    # ------------------------------------------------------------------ commands
+    def handle_torque(self, now_ns: int, msg: Any) -> List[Output]:
+        """
+        Handle a ``torque_command`` (Vector3Stamped [N m]): ends momentum mode, one step.
+
+        The feed-forward is added while younger than ``feedforward_timeout``.
+
+        :param now_ns: receive time [ns]
+        :param msg: the message
+        :return: what to publish: ``wheel_torque_commands`` first, then the status
+        """
+        out: List[Output] = []
+        torque_B = self._vector(now_ns, topics.TORQUE_COMMAND, msg, out)
+        if torque_B is None:
+            return out
+        self._momentum_cmd = None
+        if self._feedforward_t is not None and (
+                (now_ns - self._feedforward_t) * 1e-9 <= self._snap.config.feedforward_timeout):
+            torque_B = torque_B + self._feedforward
+        return self._run(now_ns, StepInputs(torque_B=torque_B, **self._tach_inputs(now_ns)))
+
+    def handle_momentum(self, now_ns: int, msg: Any) -> List[Output]:
+        """
+        Handle a ``momentum_command`` (Vector3Stamped [N m s]): momentum mode.
+
+        The first one starts the control timer (first tick one period later).
+
+        :param now_ns: receive time [ns]
+        :param msg: the message
+        :return: what to publish (a rejection only)
+        """
+        out: List[Output] = []
+        momentum_B = self._vector(now_ns, topics.MOMENTUM_COMMAND, msg, out)
+        if momentum_B is not None:
+            if self._momentum_cmd is None:
+                self._control_next = now_ns + self._snap.control_period_ns
+            self._momentum_cmd = momentum_B
         return out
 
-    # ------------------------------------------------------------------ inputs
-    def _reject(self, now: int, kind: str, text: str) -> None:
-        self.faults[kind] += 1
-        self._last_fault = f'{kind}: {text}'
-        if self.keep_rejections:
-            self.rejections.append((now, kind, text))
-        self.log_rejection(kind, text)
-        self.publish_diagnostics(now)
+    def handle_feedforward(self, now_ns: int, msg: Any) -> List[Output]:
+        """
+        Handle a ``torque_feedforward`` (Vector3Stamped [N m]), added to later torque commands.
 
-    def log_rejection(self, kind: str, text: str) -> None:
-        """Report a rejected input (override to log; the node logs throttled)."""
+        :param now_ns: receive time [ns]
+        :param msg: the message
+        :return: what to publish (a rejection only)
+        """
+        out: List[Output] = []
+        torque_B = self._vector(now_ns, topics.TORQUE_FEEDFORWARD, msg, out)
+        if torque_B is not None:
+            self._feedforward = torque_B
+            self._feedforward_t = now_ns
+        return out
 
-    def _stamp_ok(self, now: int, topic: str, ns: int) -> bool:
+    # ------------------------------------------------------------------ wheel inputs
+    def handle_joint_state(self, now_ns: int, msg: Any) -> List[Output]:
+        """
+        Handle ``wheel_speeds`` (JointState, velocity [rad/s], names in any order).
+
+        Every configured name must be there (others are ignored) with one velocity per name.
+
+        :param now_ns: receive time [ns]
+        :param msg: the message
+        :return: what to publish (a rejection only)
+        """
+        names = self._snap.config.wheel_names
+        index = {name: k for k, name in enumerate(msg.name)}
+        missing = [name for name in names if name not in index]
+        if missing:
+            return self.reject(now_ns, 'joint_names',
+                               f'wheel_speeds lacks {missing} (got {list(msg.name)})')
+        if len(msg.velocity) != len(msg.name):
+            return self.reject(now_ns, 'wrong_length', f'wheel_speeds has {len(msg.velocity)} '
+                                                       f'velocities for {len(msg.name)} names')
+        speeds = np.asarray(msg.velocity, dtype=float)[[index[name] for name in names]]
+        return self._accept_speeds(now_ns, topics.WHEEL_SPEEDS, speeds,
+                                   stamp_ns(msg.header.stamp))
+
+    def handle_speed_array(self, now_ns: int, msg: Any) -> List[Output]:
+        """
+        Handle ``wheel_speeds_array`` (Float64MultiArray [rad/s], configured order, n values).
+
+        :param now_ns: receive time [ns]
+        :param msg: the message
+        :return: what to publish (a rejection only)
+        """
+        speeds = np.asarray(msg.data, dtype=float)
+        n = self._snap.config.n
+        if speeds.shape != (n,):
+            return self.reject(now_ns, 'wrong_length',
+                               f'wheel_speeds_array has {speeds.size} values, expected {n}')
+        return self._accept_speeds(now_ns, topics.WHEEL_SPEEDS_ARRAY, speeds, None)
+
+    def handle_wheel_enabled(self, now_ns: int, msg: Any) -> List[Output]:
+        """
+        Handle ``wheel_enabled`` (UInt8MultiArray, one per wheel, 0 = failed).
+
+        :param now_ns: receive time [ns]
+        :param msg: the message
+        :return: a :class:`ParameterRequest` for ``enabled`` (fault ``invalid_enable``), or
+            the rejection of a wrong length
+        """
+        flags = [int(f) for f in msg.data]
+        n = self._snap.config.n
+        if len(flags) != n:
+            return self.reject(now_ns, 'wrong_length',
+                               f'wheel_enabled has {len(flags)} values, expected {n}')
+        return [ParameterRequest(now_ns, MappingProxyType({'enabled': [bool(f) for f in flags]}),
+                                 'invalid_enable')]
+
+    def handle_parameter_event(self, now_ns: int, msg: Any) -> List[Output]:
+        """
+        Apply a parameter change the node itself announced on ``/parameter_events``.
+
+        Only the events of this allocator (:attr:`node_name`) and of parameters of the table
+        count (an operator's ``enabled`` change through the parameter service, say). An event
+        is what the node accepted, so a change this configuration refuses is counted as
+        ``invalid_input``.
+
+        :param now_ns: receive time [ns]
+        :param msg: rcl_interfaces/msg/ParameterEvent
+        :return: what to publish
+        """
+        if msg.node != self.node_name:
+            return []
+        known = self._snap.config.parameters()
+        changes = {p.name: parameter_value(p.value)
+                   for p in list(msg.new_parameters) + list(msg.changed_parameters)
+                   if p.name in known}
+        return self.change_parameters(now_ns, changes, 'invalid_input') if changes else []
+
+    # ------------------------------------------------------------------ rules
+    def _stamp_ok(self, now: int, topic: str, ns: int, out: List[Output]) -> bool:
+        """Check a header stamp: not ahead of now, not behind the previous one (tolerance)."""
         if ns == 0:
             return True
-        tol = int(self.config.values['stamp_tolerance'] * 1e9)
+        tol = int(self._snap.config.stamp_tolerance * 1e9)
         if ns > now + tol:
-            self._reject(now, 'future_stamp', f'{topic} stamped {(ns - now) * 1e-9:.3f} s ahead')
+            out += self.reject(now, 'future_stamp',
+                               f'{topic} stamped {(ns - now) * 1e-9:.3f} s ahead')
             return False
         last = self._last_stamp.get(topic)
         if last is not None and ns < last - tol:
-            self._reject(now, 'stamp_backwards',
-                         f'{topic} stamped {(last - ns) * 1e-9:.3f} s before the previous one')
+            out += self.reject(now, 'stamp_backwards', f'{topic} stamped '
+                               f'{(last - ns) * 1e-9:.3f} s before the previous one')
             return False
         self._last_stamp[topic] = max(ns, last or 0)
         return True
 
-    def _vector(self, now: int, topic: str, msg: Any) -> Optional[np.ndarray]:
+    def _vector(self, now: int, topic: str, msg: Any,
+                out: List[Output]) -> Optional[np.ndarray]:
+        """Return a Vector3Stamped's vector, or None (rejection in ``out``)."""
         v = vector_of(msg)
         if not np.isfinite(v).all():
-            self._reject(now, 'nonfinite', f'{topic} has NaN or Inf: {v.tolist()}')
+            out += self.reject(now, 'nonfinite', f'{topic} has NaN or Inf: {v.tolist()}')
             return None
-        if not self._stamp_ok(now, topic, stamp_ns(msg.header.stamp)):
+        if not self._stamp_ok(now, topic, stamp_ns(msg.header.stamp), out):
             return None
         return v
 
-    def _tach_inputs(self, now: int) -> Dict[str, Any]:
-        if self._speeds is None:
-            return {}
-        age = math.inf if self.deadline_missed else (now - self._speeds_stamp) * 1e-9
-        return {'wheel_speeds': self._speeds, 'tach_age': max(age, 0.0)}
-
-    @property
-    def momentum_mode(self) -> bool:
-        """Tell whether a momentum command is in force (the control loop runs)."""
-        return self._momentum_cmd is not None
-
-    def on_torque(self, now: int, msg: Any) -> List[Output]:
-        """
-        Handle a ``torque_command`` (Vector3Stamped [N m]) received at ``now`` [ns].
-
-        :param now: receive time [ns]
-        :param msg: the message
-        :return: what the node publishes
-        """
-        torque_B = self._vector(now, 'torque_command', msg)
-        if torque_B is not None:
-            self._momentum_cmd = None
-            if self._feedforward_time is not None:
-                torque_B = torque_B + self._feedforward_at(now)
-            self._run(now, StepInputs(torque_B=torque_B, **self._tach_inputs(now)))
-        return self._flush()
-
-    def on_momentum(self, now: int, msg: Any) -> List[Output]:
-        """
-        Handle a ``momentum_command`` (Vector3Stamped [N m s]): start the control timer.
-
-        :param now: receive time [ns]
-        :param msg: the message
-        :return: what the node publishes
-        """
-        H = self._vector(now, 'momentum_command', msg)
-        if H is not None:
-            if self._momentum_cmd is None:
-                self._control_next = now + self._control_period
-            self._momentum_cmd = H
-        return self._flush()
-
-    def on_control(self, now: int) -> None:
-        """Run one momentum-mode control tick (the node's control timer)."""
-        if self._momentum_cmd is not None:
-            self._run(now, StepInputs(momentum_B=self._momentum_cmd, **self._tach_inputs(now),
-                                      dt=1.0 / self.config.control_rate_hz))
-
-    def on_feedforward(self, now: int, msg: Any) -> List[Output]:
-        """
-        Handle a ``torque_feedforward`` (Vector3Stamped [N m]).
-
-        :param now: receive time [ns]
-        :param msg: the message
-        :return: what the node publishes
-        """
-        v = self._vector(now, 'torque_feedforward', msg)
-        if v is not None:
-            self._feedforward = v
-            self._feedforward_time = now
-        return self._flush()
-
-    def _feedforward_at(self, now: int) -> np.ndarray:
-        age = (now - self._feedforward_time) * 1e-9
-        return self._feedforward if age <= self.config.values['feedforward_timeout'] else (
-            np.zeros(3))
-
-    def on_joint_state(self, now: int, msg: Any) -> List[Output]:
-        """
-        Handle ``wheel_speeds`` (JointState, velocity [rad/s], names in any order).
-
-        :param now: receive time [ns]
-        :param msg: the message
-        :return: what the node publishes
-        """
-        names = self.config.wheel_names
-        index = {name: k for k, name in enumerate(msg.name)}
-        missing = [name for name in names if name not in index]
-        if missing:
-            self._reject(now, 'joint_names',
-                         f'wheel_speeds lacks {missing} (got {list(msg.name)})')
-        elif len(msg.velocity) != len(msg.name):
-            self._reject(now, 'wrong_length', f'wheel_speeds has {len(msg.velocity)} '
-                                              f'velocities for {len(msg.name)} names')
-        else:
-            v = np.asarray(msg.velocity, dtype=float)[[index[name] for name in names]]
-            self._accept_speeds(now, 'wheel_speeds', v, stamp_ns(msg.header.stamp))
-        return self._flush()
-
-    def on_speed_array(self, now: int, msg: Any) -> List[Output]:
-        """
-        Handle ``wheel_speeds_array`` (Float64MultiArray [rad/s], configured order).
-
-        :param now: receive time [ns]
-        :param msg: the message
-        :return: what the node publishes
-        """
-        v = np.asarray(msg.data, dtype=float)
-        if v.shape != (self.config.n,):
-            self._reject(now, 'wrong_length', f'wheel_speeds_array has {v.size} values, '
-                                              f'expected {self.config.n}')
-        else:
-            self._accept_speeds(now, 'wheel_speeds_array', v, None)
-        return self._flush()
-
-    def _accept_speeds(self, now: int, topic: str, v: np.ndarray,
-                       stamp: Optional[int]) -> None:
-        if not np.isfinite(v).all():
-            self._reject(now, 'nonfinite', f'{topic} has NaN or Inf')
-            return
+    def _accept_speeds(self, now: int, topic: str, speeds: np.ndarray,
+                       stamp: Optional[int]) -> List[Output]:
+        out: List[Output] = []
+        if not np.isfinite(speeds).all():
+            return self.reject(now, 'nonfinite', f'{topic} has NaN or Inf')
         t = now
         if stamp is not None:
-            if not self._stamp_ok(now, topic, stamp):
-                return
-            if stamp:
-                t = stamp
-        self._speeds = v
-        self._speeds_stamp = t
-        self.deadline_missed = False
+            if not self._stamp_ok(now, topic, stamp, out):
+                return out
+            t = stamp or now
+        self._snap = replace(self._snap, speeds=speeds, speeds_t_ns=t)
+        self._deadline_missed = False
+        return out
 
-    def on_wheel_enabled(self, now: int, msg: Any) -> List[Output]:
-        """
-        Handle ``wheel_enabled`` (UInt8MultiArray, 0 = failed): the ``enabled`` parameter.
+    def _tach_inputs(self, now: int) -> Dict[str, Any]:
+        snap = self._snap
+        if snap.speeds is None:
+            return {}
+        age = math.inf if self._deadline_missed else (now - snap.speeds_t_ns) * 1e-9
+        return {'wheel_speeds': snap.speeds, 'tach_age': max(age, 0.0)}
 
-        :param now: receive time [ns]
-        :param msg: the message
-        :return: what the node publishes
-        """
-        flags = [int(f) for f in msg.data]
-        if len(flags) != self.config.n:
-            self._reject(now, 'wrong_length', f'wheel_enabled has {len(flags)} values, '
-                                              f'expected {self.config.n}')
-            return self._flush()
-        self.request_parameters(now, {'enabled': [bool(f) for f in flags]}, 'invalid_enable')
-        return self._flush()
-
-    def on_parameter_event(self, now: int, msg: Any) -> List[Output]:
-        """
-        Apply a parameter change the node itself announced on ``/parameter_events``.
-
-        Only the events of this allocator (``self.node_name``) and of parameters of the table
-        count: an operator's ``enabled`` change through the parameter service, say. An event
-        is what the node accepted, so a change the replay's configuration rejects is counted
-        as ``invalid_input``.
-
-        :param now: receive time [ns]
-        :param msg: rcl_interfaces/msg/ParameterEvent
-        :return: what the node publishes
-        """
-        if msg.node != self.node_name:
-            return self._flush()
-        changes = {}
-        for p in list(msg.new_parameters) + list(msg.changed_parameters):
-            if p.name in self.config.values:
-                changes[p.name] = parameter_value(p.value)
-        if changes:
-            self.request_parameters(now, changes, 'invalid_input')
-        return self._flush()
-
-    def request_parameters(self, now: int, changes: Dict[str, Any], fault: str) -> None:
-        """
-        Ask for a parameter change (``wheel_enabled``, a replayed parameter event).
-
-        Here: validate the candidate configuration as a whole and swap it in, or count the
-        rejection as ``fault``. The node overrides this to go through its parameter server
-        (whose hooks end in :meth:`set_config`).
-
-        :param now: time [ns]
-        :param changes: {parameter name: value}
-        :param fault: rejection kind to count when the change is invalid
-        """
-        values = dict(self.config.values)
-        values.update(changes)
+    def _run(self, now: int, inputs: StepInputs) -> List[Output]:
+        """Run one step; the answer first, then the status and (on a level change) diagnostics."""
+        snap = self._snap
         try:
-            cfg = config_from_parameters(values)
-            cfg.allocation_step()
-        except ValueError as exc:
-            self._reject(now, fault, str(exc))
-            return
-        self.set_config(cfg)
-
-    def set_config(self, cfg: AllocatorConfig) -> None:
-        """
-        Swap a validated configuration in, between two commands.
-
-        :param cfg: the new configuration (its facet tables already built)
-        """
-        changed = cfg.config_id != self.config.config_id
-        if cfg.wheel_names != self.config.wheel_names:
-            self._speeds = None                    # measured for wheels no longer configured
-        self.config = cfg
-        self._step = cfg.allocation_step()
-        self._control_period = int(float(1.0 / cfg.control_rate_hz) * NS)
-        self._diag_period = int(float(1.0 / cfg.values['diagnostics_rate_hz']) * NS)
-        self._status_key = None
-        if changed:
-            self._state = StepState()
-
-    # ------------------------------------------------------------------ the step
-    def _run(self, now: int, inputs: StepInputs) -> None:
-        try:
-            u, self._state, report = self._step.step(inputs, self._state)
+            u, state, report = snap.step.step(inputs, snap.step_state)
         except StepInputError as exc:
-            self._reject(now, 'invalid_input', str(exc))
-            return
+            return self.reject(now, 'invalid_input', str(exc))
         if not np.isfinite(u).all():               # never publish a non-finite number
-            self._reject(now, 'nonfinite_output', f'allocation gave {u.tolist()}')
-            return
-        self.steps[0 if report.mode != 'momentum' else 1] += 1
-        self.emit_commands(now, u)                  # the answer first; bookkeeping after
+            return self.reject(now, 'nonfinite_output', f'allocation gave {u.tolist()}')
+        out: List[Output] = [ArrayOutput(topics.WHEEL_TORQUE_COMMANDS, now, u)]
         if report.speed_commands is not None:
-            self.emit_speed_commands(now, report.speed_commands)
+            out.append(ArrayOutput(topics.WHEEL_SPEED_COMMANDS, now, report.speed_commands))
+        out.append(ArrayOutput(topics.ALLOCATION_STATUS, now,
+                               np.array(status_values(report, inputs.tach_age)),
+                               snap.status_labels))
+        torque_steps, momentum_steps = snap.steps
+        faults = snap.faults
+        if report.mode == 'momentum':
+            momentum_steps += 1
+        else:
+            torque_steps += 1
         if report.torque_utilization > 1.0 + 1e-9:
-            self.faults['out_of_envelope'] += 1
-        self.emit_status(now, status_values(report, inputs.tach_age))
-        first = self._last_report is None
-        self._last_report = report
+            faults = _counted(faults, 'out_of_envelope')
         # the diagnostic level can only change with these flags: recompute it only then
-        key = status_key(report, self.config)
-        if key != self._status_key:
-            self._status_key = key
-            level, _ = status_level(report, self.config, self._last_fault is not None)
-            if level != self._level_published or first:
-                self.publish_diagnostics(now)
+        key = status_key(report, snap.config)
+        self._snap = replace(snap, report=report, status_key=key, step_state=state,
+                             steps=(torque_steps, momentum_steps), faults=faults)
+        if key != snap.status_key:
+            level, _ = status_level(report, snap.config, self._last_fault is not None)
+            if level != self._level_published or snap.report is None:
+                out.append(self._diagnostics(now))
+        return out
 
-    def publish_diagnostics(self, now: int) -> None:
-        """
-        Emit the diagnostic status (level, message, key-values) of the latest step.
-
-        :param now: time [ns]
-        """
-        cfg = self.config
-        report = self._last_report
-        level, message = status_level(report, cfg, self._last_fault is not None)
-        if self.deadline_missed:                   # the watchdog speaks before the next step
-            note = 'wheel speeds missed their QoS deadline: null-space feedback off'
-            level, message = ('WARN', note) if level == 'OK' else (level, f'{message}; {note}')
+    def _diagnostics(self, now: int) -> DiagnosticOutput:
+        """Build the status of the latest step; the pending rejection is reported with it."""
+        snap = self._snap
+        level, message = status_level(snap.report, snap.config, self._last_fault is not None)
+        if self._deadline_missed:                  # the watchdog speaks before the next step
+            level, message = (('WARN', DEADLINE_NOTE) if level == 'OK'
+                              else (level, f'{message}; {DEADLINE_NOTE}'))
         if self._last_fault is not None:
             message = f'rejected input ({self._last_fault}); ' + message
-        tach = self._tach_inputs(now)
-        kv = diagnostic_values(cfg, report, tach.get('tach_age', math.inf),
-                               self.deadline_missed, self.faults)
-        self.emit_diagnostics(now, level, message, kv)
+        tach_age = self._tach_inputs(now).get('tach_age', math.inf)
         self._level_published = level
         self._last_fault = None
-
-    # ------------------------------------------------------------------ outputs
-    def status_labels(self) -> Tuple[str, ...]:
-        """Return the names of the ``allocation_status`` values of the configuration."""
-        return status_fields(self.config.wheel_names)
-
-    def emit_commands(self, now: int, u: np.ndarray) -> None:
-        """Emit ``wheel_torque_commands`` [N m] (override to publish)."""
-        self._out.append(Output('wheel_torque_commands', now, np.array(u, dtype=float)))
-
-    def emit_speed_commands(self, now: int, w: np.ndarray) -> None:
-        """Emit ``wheel_speed_commands`` [rad/s] (override to publish)."""
-        self._out.append(Output('wheel_speed_commands', now, np.array(w, dtype=float)))
-
-    def emit_status(self, now: int, values: List[float]) -> None:
-        """Emit ``allocation_status`` (:meth:`status_labels` order; override to publish)."""
-        self._out.append(Output('allocation_status', now, np.array(values, dtype=float)))
-
-    def emit_diagnostics(self, now: int, level: str, message: str,
-                         kv: Dict[str, str]) -> None:
-        """Emit the ``/diagnostics`` status (override to publish)."""
-        self._out.append(Output('/diagnostics', now, None, (level, message, kv)))
+        return DiagnosticOutput(now, level, message, snap.config, snap.report, tach_age,
+                                self._deadline_missed, snap.faults)

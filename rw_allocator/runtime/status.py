@@ -43,6 +43,9 @@ STATUS_FIELDS = (
     'saturated_wheels', 'mode',
 )
 
+#: Name of the allocator's ``/diagnostics`` status.
+DIAGNOSTIC_NAME = 'rw_allocator: allocation'
+
 #: Codes of the ``mode`` status field.
 MODES = {'idle': 0.0, 'torque': 1.0, 'momentum': 2.0}
 
@@ -136,14 +139,15 @@ def status_key(report: StepReport, config) -> tuple:
     Return the flags :func:`status_level` decides on for a report (cheap to compare).
 
     :param report: the step report
-    :param config: the configuration in force
+    :param config: the configuration in force (the key is only compared with keys of the
+        same configuration: the runtime's snapshot holds both)
     :return: a tuple that changes whenever the level of :func:`status_level` may change
     """
     mm = report.momentum_margin
     return (report.torque_utilization > 1.0 + 1e-9,
             report.mode == 'torque' and report.torque_margin < config.margin_warn,
             mm == mm and mm < config.margin_warn, SAT_MOMENTUM in report.saturation,
-            report.tach_fresh, report.separation_ok, id(config))
+            report.tach_fresh, report.separation_ok)
 
 
 def status_level(report: Optional[StepReport], config, rejected: bool) -> Tuple[str, str]:

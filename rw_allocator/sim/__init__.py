@@ -12,4 +12,11 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""Closed-loop simulator: rigid body with reaction wheels, slew controller, scenarios."""
+"""
+Closed-loop simulator: rigid body with reaction wheels, slew controller, scenarios.
+
+``dynamics`` (quaternions, :class:`Plant`, the default spacecraft) <- ``controller`` (slew
+law) <- ``result`` (:class:`SimResult`, summary, its table, save/load) <- ``loop``
+(:class:`Scenario`, :func:`simulate`) <- ``scenarios`` (the named library, ``apply_config``);
+``topics`` names what ``sim_node`` publishes besides the allocator's topics.
+"""

@@ -15,162 +15,39 @@
 """
 Named closed-loop scenarios for :func:`rw_allocator.sim.loop.simulate`.
 
-Every scenario starts from the project's default spacecraft: the paper's six-wheel array
-(``WheelArray.symmetric(6, 35.26438968)``, symmetry axis body x, Eq. 34 wheel order),
-``tau_max = 0.2 N m`` and ``h_max = 4 N m s`` per wheel, ``J = 0.02 kg m^2`` (speed limit
-200 rad/s), ``I_B = diag(1200, 1000, 800) kg m^2``, small wheel friction (viscous 5e-6
-N m s/rad, Coulomb 1 mN m), a 10 Hz control loop with two RK4 steps per period, and the
-default :class:`StepSettings` (L-inf, null-space gain 0.5 1/s). With these numbers the body
-rate limit is about 0.01 rad/s, so a 90 deg slew takes about three minutes of simulated time
-and a few seconds of wall time.
+Every scenario starts from the project's default spacecraft
+(:mod:`rw_allocator.sim.dynamics`: the paper's six-wheel array, ``tau_max = 0.2 N m``,
+``h_max = 4 N m s``, ``J = 0.02 kg m^2``, ``I_B = diag(1200, 1000, 800) kg m^2``) with small
+wheel friction (viscous 5e-6 N m s/rad, Coulomb 1 mN m), a 10 Hz control loop with two RK4
+steps per period, and the default :class:`StepSettings` (L-inf, null-space gain 0.5 1/s). With
+these numbers the body rate limit is about 0.01 rad/s, so a 90 deg slew takes about three
+minutes of simulated time and a few seconds of wall time.
 
 :func:`get_scenario` returns a scenario with the law and any field replaced; fields of
 :class:`StepSettings` (``null_gain``, ``min_speed_separation``, ...) and of
 :class:`SlewGains` (``k_p``, ``momentum_margin``, ...) can be overridden by name too.
+:func:`apply_config` puts a scenario on the wheels and settings of a node configuration.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields, replace
-import math
-from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
+from dataclasses import fields, replace
+from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
 from rw_allocator.allocation.envelope import Envelope
 from rw_allocator.control.step import StepSettings
-from rw_allocator.geometry.wheel_array import WheelArray
-from rw_allocator.sim.loop import (
-    CONTROL_MODES, Plant, quat_from_rotation_vector, SimResult, simulate, SlewGains,
-    WheelFailure)
-
-#: Elevation of the paper's symmetric arrays, asin(1 / sqrt(3)) [deg] (Eq. 27).
-ELEVATION_DEG = 35.26438968
-
-#: The project's default wheel limits.
-TAU_MAX = 0.2        #: [N m]
-H_MAX = 4.0          #: [N m s]
-WHEEL_INERTIA = 0.02  #: [kg m^2]
-
-#: Default spacecraft inertia without the wheels' spin inertia [kg m^2].
-INERTIA_B = ((1200.0, 0.0, 0.0), (0.0, 1000.0, 0.0), (0.0, 0.0, 800.0))
-
-
-def default_array(n: int = 6) -> WheelArray:
-    """
-    Return the paper's symmetric array with the project's default limits.
-
-    :param n: number of wheels
-    :return: ``WheelArray.symmetric(n, 35.26438968, h_max=4, tau_max=0.2)``
-    """
-    return WheelArray.symmetric(n, ELEVATION_DEG, h_max=H_MAX, tau_max=TAU_MAX)
+from rw_allocator.sim.controller import SlewGains
+from rw_allocator.sim.dynamics import (
+    default_array, ELEVATION_DEG, H_MAX, INERTIA_B, TAU_MAX, WHEEL_INERTIA)
+from rw_allocator.sim.loop import Scenario, WheelFailure
 
 
 def _unit(v: Sequence[float]) -> Tuple[float, float, float]:
     a = np.asarray(v, dtype=float)
     a = a / np.linalg.norm(a)
     return (float(a[0]), float(a[1]), float(a[2]))
-
-
-@dataclass(frozen=True, eq=False)
-class Scenario:
-    """
-    One closed-loop scenario: spacecraft, wheels, manoeuvre, events and allocator settings.
-
-    The manoeuvre is a rest-to-rest rotation by ``slew_angle_deg`` about ``slew_axis_B``
-    from the identity attitude (0 deg: attitude hold), or no attitude control at all
-    (``control='off'``).
-    """
-
-    name: str
-    description: str = ''
-    array: WheelArray = field(default_factory=default_array)   #: axes, tau_max, h_max
-    wheel_inertia: Any = WHEEL_INERTIA                         #: J [kg m^2], scalar or (n,)
-    inertia_B: Any = INERTIA_B                                 #: [kg m^2], (3, 3)
-    slew_axis_B: Tuple[float, float, float] = (1.0, 0.0, 0.0)  #: unit slew axis, body frame
-    slew_angle_deg: float = 0.0                                #: [deg]; 0 holds attitude
-    duration: float = 300.0                                    #: simulated time [s]
-    dt: float = 0.1                                            #: control period [s]
-    substeps: int = 2                                          #: RK4 steps per period
-    failures: Tuple[WheelFailure, ...] = ()                    #: scheduled wheel failures
-    disturbance_B: Tuple[float, float, float] = (0.0, 0.0, 0.0)   #: external torque [N m]
-    settings: StepSettings = StepSettings()                    #: allocation step settings
-    gains: SlewGains = SlewGains()                             #: slew-law gains, margins
-    viscous_friction: Any = 5e-6                               #: c [N m s/rad]
-    coulomb_friction: Any = 1e-3                               #: f [N m]
-    coulomb_smoothing: float = 0.05                            #: [rad/s]
-    initial_wheel_speeds: Optional[Tuple[float, ...]] = None   #: Omega(0) [rad/s], default 0
-    initial_omega_B: Tuple[float, float, float] = (0.0, 0.0, 0.0)   #: [rad/s]
-    enabled: Optional[Tuple[bool, ...]] = None                 #: enabled at start, default all
-    tach_delay: float = 0.0                                    #: tachometer data age [s]
-    control: str = 'attitude'                                  #: 'attitude' or 'off'
-
-    def __post_init__(self):
-        """Check what the simulator would otherwise reject late."""
-        if self.control not in CONTROL_MODES:
-            raise ValueError(f"scenario {self.name!r}: control must be 'attitude' or 'off', "
-                             f'got {self.control!r}')
-        if not math.isfinite(self.slew_angle_deg):
-            raise ValueError(f'scenario {self.name!r}: slew_angle_deg must be finite')
-        n = self.array.n
-        for f in self.failures:
-            if not 0 <= f.wheel < n:
-                raise ValueError(f'scenario {self.name!r}: failure of wheel {f.wheel}, but the '
-                                 f'array has wheels 0..{n - 1}')
-
-    @property
-    def tau_max(self) -> np.ndarray:
-        """Return the per-wheel torque limits [N m]."""
-        return self.array.tau_max
-
-    @property
-    def h_max(self) -> np.ndarray:
-        """Return the per-wheel momentum limits [N m s]."""
-        return self.array.h_max
-
-    @property
-    def law(self) -> str:
-        """Return the allocation law of the scenario's step settings."""
-        return self.settings.law
-
-    @property
-    def target_q(self) -> np.ndarray:
-        """Return the target attitude [x, y, z, w], body to inertial."""
-        return quat_from_rotation_vector(
-            math.radians(self.slew_angle_deg) * np.asarray(self.slew_axis_B, dtype=float))
-
-    def plant(self) -> Plant:
-        """
-        Build the spacecraft model of the scenario.
-
-        :return: the plant
-        """
-        return Plant(self.array, self.wheel_inertia, self.inertia_B, self.viscous_friction,
-                     self.coulomb_friction, self.coulomb_smoothing)
-
-    def with_law(self, law: str, blend_k: Optional[float] = None) -> 'Scenario':
-        """
-        Return the scenario with another allocation law.
-
-        :param law: ``'linf'``, ``'l2'`` or ``'blend'``
-        :param blend_k: blend factor (default: keep the settings' value)
-        :return: the new scenario
-        """
-        k = self.settings.blend_k if blend_k is None else float(blend_k)
-        return replace(self, settings=replace(self.settings, law=law, blend_k=k))
-
-    def run(self) -> SimResult:
-        """
-        Simulate the scenario.
-
-        :return: the time series (:meth:`SimResult.summary` for the numbers)
-        """
-        return simulate(
-            self.plant(), self.settings, duration=self.duration, dt=self.dt,
-            substeps=self.substeps, target_q=self.target_q, omega0_B=self.initial_omega_B,
-            wheel_speeds0=self.initial_wheel_speeds, control=self.control, gains=self.gains,
-            disturbance_B=self.disturbance_B, failures=self.failures, enabled=self.enabled,
-            tach_delay=self.tach_delay, name=self.name)
 
 
 # ---------------------------------------------------------------------- the library
@@ -295,40 +172,33 @@ def apply_config(scenario: Scenario, config) -> Scenario:
     """
     Run a scenario on the wheels and allocator settings of a node configuration.
 
-    Takes the array, wheel inertias, enabled flags, law, blend factor, null-space settings,
-    tachometer timeout and control rate of an ``AllocatorConfig`` (from
-    ``rw_allocator.config.params_file.load_config``); the spacecraft, manoeuvre and events stay.
+    Takes the array, wheel inertias, enabled flags and control rate of an ``AllocatorConfig``
+    (from ``rw_allocator.config.params_file.load_config``) and its step settings, all of them,
+    through the one mapping ``AllocatorConfig.step_settings()``; the spacecraft, manoeuvre and
+    events stay.
 
     :param scenario: the scenario
     :param config: an ``AllocatorConfig``
     :return: the scenario on the configured wheels
     :raises ValueError: when a scheduled failure names a wheel the configuration lacks
     """
-    values = dict(getattr(config, 'values', {}) or {})
     array = config.array()
     n = array.n
     bad = [f.wheel for f in scenario.failures if not 0 <= f.wheel < n]
     if bad:
         raise ValueError(f'scenario {scenario.name!r} fails wheel(s) {bad}, the configuration '
                          f'has wheels 0..{n - 1}')
-    st = replace(
-        scenario.settings, law=config.law, blend_k=float(config.blend_k),
-        null_gain=float(config.null_space_gain),
-        min_speed_separation=float(config.null_space_min_speed_separation),
-        zero_speed_band=float(config.null_space_zero_speed_band),
-        tach_timeout=float(config.tach_timeout))
-    mode = values.get('null_space.zero_band_mode')
-    if mode is not None:
-        st = replace(st, zero_band_mode=mode)
     speeds = scenario.initial_wheel_speeds
     if speeds is not None and len(speeds) != n:
         speeds = None
     return replace(scenario, array=array, wheel_inertia=tuple(float(x) for x in config.inertia),
-                   enabled=tuple(bool(x) for x in config.enabled), settings=st,
-                   dt=1.0 / float(config.control_rate_hz), initial_wheel_speeds=speeds)
+                   enabled=tuple(bool(x) for x in config.enabled),
+                   settings=config.step_settings(), dt=1.0 / float(config.control_rate_hz),
+                   initial_wheel_speeds=speeds)
 
 
 __all__ = [
     'ELEVATION_DEG', 'H_MAX', 'INERTIA_B', 'STANDARD_SLEWS', 'Scenario', 'TAU_MAX',
-    'WHEEL_INERTIA', 'apply_config', 'default_array', 'get_scenario', 'list_scenarios',
+    'WHEEL_INERTIA', 'WheelFailure', 'apply_config', 'default_array', 'get_scenario',
+    'list_scenarios',
 ]

@@ -17,8 +17,9 @@
 
 Starts ``allocator_node`` (``config/six_wheel.yaml``, ``use_sim_time``), a bag recorder and
 ``sim_node`` as three processes on this machine's loopback only, runs the default scenario (the
-six-wheel array, a 90 deg slew, wheel 6 failing half-way), stops them cleanly, and prints the
-simulator's summary, the plots it wrote and the recorded bag.
+six-wheel array, a 90 deg slew, wheel 6 failing half-way), stops them cleanly, draws the plots
+of the simulator's run (the ``result.npz`` it wrote) and prints its summary, the files and the
+recorded bag.
 """
 
 from __future__ import annotations
@@ -33,10 +34,21 @@ import sys
 import time
 from typing import Dict, List, Optional
 
+from rw_allocator.runtime import topics
+from rw_allocator.sim import topics as sim_topics
+from rw_allocator.sim.result import load_result, RESULT_FILE
+
+
+def _absolute(name: str) -> str:
+    return name if name.startswith('/') else '/' + name
+
+
 #: Topics the demo records (everything the three processes exchange).
-DEMO_TOPICS = ('/clock', '/torque_command', '/wheel_speeds', '/wheel_torque_commands',
-               '/allocation_status', '/diagnostics', '/attitude', '/body_rate',
-               '/attitude_error', '/parameter_events')
+DEMO_TOPICS = tuple(_absolute(name) for name in (
+    sim_topics.CLOCK_TOPIC, topics.TORQUE_COMMAND, topics.WHEEL_SPEEDS,
+    topics.WHEEL_TORQUE_COMMANDS, topics.ALLOCATION_STATUS, topics.DIAGNOSTICS,
+    sim_topics.ATTITUDE, sim_topics.BODY_RATE, sim_topics.ATTITUDE_ERROR,
+    topics.PARAMETER_EVENTS))
 
 
 def find_config(name: str) -> Path:
@@ -78,6 +90,23 @@ def _stop(proc: subprocess.Popen, what: str, timeout: float = 15.0) -> int:
     return proc.returncode
 
 
+def _plot_run(out: Path) -> bool:
+    """
+    Draw the plots of the run ``sim_node`` saved in ``out``.
+
+    :param out: the demo's output directory
+    :return: False when there is no run to plot
+    """
+    path = out / RESULT_FILE
+    if not path.is_file():
+        print(f'demo: sim_node wrote no {path}: no plots', file=sys.stderr)
+        return False
+    from rw_allocator.tools.plots.sim import write_plots
+    for p in write_plots(load_result(path), out):
+        print(f'wrote {p}')
+    return True
+
+
 def run_demo(out_dir: str, scenario: str = 'slew90_wheel6_fails',
              config: Optional[str] = None, record: bool = True,
              storage: str = 'mcap', duration: float = 0.0) -> int:
@@ -100,6 +129,7 @@ def run_demo(out_dir: str, scenario: str = 'slew90_wheel6_fails',
     bag = out / 'bag'
     if bag.exists():
         shutil.rmtree(bag)
+    (out / RESULT_FILE).unlink(missing_ok=True)        # never plot a previous run
     cfg = Path(config) if config else find_config('six_wheel.yaml')
     t0 = time.monotonic()
     logs = {k: open(out / f'{k}.log', 'w', encoding='utf-8')
@@ -131,8 +161,10 @@ def run_demo(out_dir: str, scenario: str = 'slew90_wheel6_fails',
         codes = {name: _stop(p, name) for name, p in reversed(list(procs.items()))}
         for f in logs.values():
             f.close()
-    wall = time.monotonic() - t0
     ok = sim.returncode == 0 and all(c == 0 for c in codes.values())
+    if sim.returncode == 0:
+        ok = _plot_run(out) and ok
+    wall = time.monotonic() - t0
     if record and (bag / 'metadata.yaml').is_file():
         size = sum(p.stat().st_size for p in bag.iterdir())
         print(f'recorded {bag} ({storage}, {size / 1e6:.1f} MB): '

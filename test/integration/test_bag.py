@@ -26,15 +26,18 @@ import pytest
 from rosbags.rosbag2 import Reader
 from rosbags.serde import SerdeError
 from rw_allocator.bag.messages import (
-    BAG_VERSION, deserialize, DIAGNOSTIC_ARRAY, JOINT_STATE, joint_state, MessageError,
-    normalize_cdr, serialize, TYPESTORE, UINT8_ARRAY, uint8_array, VECTOR3_STAMPED,
-    vector3_stamped, vector_of)
+    deserialize, joint_state, MessageError, normalize_cdr, serialize, TYPESTORE, uint8_array,
+    vector3_stamped)
 from rw_allocator.bag.replay import load_replay_config, replay
-from rw_allocator.bag.storage import BagWriter, iter_messages, open_bag, write_inputs_bag
+from rw_allocator.bag.storage import (
+    BAG_VERSION, BagWriter, iter_messages, open_bag, write_inputs_bag)
+from rw_allocator.config.config import config_from_parameters
 from rw_allocator.config.params_file import load_config
-from rw_allocator.config.table import config_from_parameters
 from rw_allocator.control.step import StepInputs, StepState
+from rw_allocator.runtime.allocator_runtime import build_step, vector_of
 from rw_allocator.runtime.status import status_fields
+from rw_allocator.runtime.topics import (
+    DIAGNOSTIC_ARRAY, JOINT_STATE, UINT8_ARRAY, VECTOR3_STAMPED)
 from rw_allocator.tools.cli.main import main
 import yaml
 
@@ -287,7 +290,7 @@ def test_momentum_mode_runs_on_the_control_timer(run, tmp_path):
     assert np.array_equal(ticks, t_m + DT_NS * np.arange(1, (end - t_m) // DT_NS + 1))
     assert res.momentum_steps == ticks.size and res.torque_steps == 5
     # the core's momentum step with the same tach data, tick by tick
-    step, state = cfg.allocation_step(), StepState()
+    step, state = build_step(cfg), StepState()
     for k, t in enumerate(ticks):
         j = int(np.searchsorted(run.speeds_t_ns, t, side='right')) - 1
         age = (int(t) - int(run.speeds_t_ns[j])) * 1e-9
@@ -305,7 +308,7 @@ def test_wheel_enabled_reconfigures_like_the_node(run, tmp_path):
     msgs.append(('/wheel_enabled', UINT8_ARRAY, t_e + 1, uint8_array([1, 0])))
     msgs.sort(key=lambda m: m[2])
     res = replay(custom_bag(tmp_path / 'en', msgs), tmp_path / 'out', load_config(SIX))
-    values = dict(load_config(SIX).values)
+    values = dict(load_config(SIX).parameters())
     values['enabled'] = [True] * 5 + [False]
     five = config_from_parameters(values)
     sub = Run(five, run.speeds_t_ns[10:20], run.wheel_speeds[10:20],
@@ -546,5 +549,5 @@ def test_play_and_record_check_their_arguments_before_dds(input_bag, tmp_path, c
 
 def test_storages_constant_matches():
     """The CLI's storage choices are the bag module's."""
-    from rw_allocator.tools.cli import bag as bag_cli
+    from rw_allocator.tools.cli import replay as bag_cli
     assert bag_cli.STORAGES == STORAGES

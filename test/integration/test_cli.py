@@ -345,6 +345,20 @@ def test_no_enabled_wheel(capsys, tmp_path):
     (['envelope', SIX, '--colour'], 'unrecognized arguments: --colour'),
     # a plot file that cannot be written
     (['envelope', SIX, '--plot', '/nonexistent_dir/x.png'], 'cannot write --plot'),
+    # play: a lockstep without its reply topic, checked before the bag is opened
+    (['play', 'no_such_bag', '--lockstep', 'torque_command'],
+     "--lockstep takes IN_TOPIC:REPLY_TOPIC, got 'torque_command'"),
+    # play: a history depth of 0
+    (['play', 'no_such_bag', '--qos-depth', '0'], '--qos-depth must be >= 1, got 0'),
+    # play: a bag that does not exist
+    (['play', 'no_such_bag'], 'bag not found: no_such_bag'),
+    # record: an unknown storage plugin
+    (['record', 'out', '--topics', '/x', '--storage', 'zip'],
+     "argument --storage: invalid choice: 'zip'"),
+    # record: no topic
+    (['record', 'out'], 'the following arguments are required: --topics'),
+    # replay: --k outside [0, 1], the same check as allocate's
+    (['replay', 'in', 'out', '--k', '-0.5'], "argument --k: must be in [0, 1], got '-0.5'"),
 ])
 def test_errors_are_one_line_exit_2(capsys, argv, message):
     rc, out, err = run(capsys, *argv)
@@ -400,6 +414,50 @@ def test_python_m_envelope_json():
         cwd=ROOT, env={**os.environ, 'PYTHONPATH': str(ROOT)}, capture_output=True,
         text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
+
+
+# (argv, what the run must not load)
+LAZY = [
+    # the envelope report: numpy only (no DDS, no bag library, no plotting)
+    (['envelope', 'config/six_wheel.yaml'], ('rclpy', 'rosbags', 'matplotlib')),
+    # one allocation: the same
+    (['allocate', 'config/six_wheel.yaml', '1', '2', '3'], ('rclpy', 'rosbags', 'matplotlib')),
+    # the help of the DDS subcommands: the parser only
+    (['play', '--help'], ('rclpy', 'rosbags')),
+    (['record', '--help'], ('rclpy', 'rosbags')),
+    (['replay', '--help'], ('rclpy', 'rosbags')),
+]
+
+
+@pytest.mark.parametrize('argv, unloaded', LAZY)
+def test_subcommands_load_only_what_they_need(argv, unloaded):
+    """Only play and record import rclpy (from rw_allocator.ros), and only when they run."""
+    code = ('import sys\n'
+            'from rw_allocator.tools.cli.main import main\n'
+            f'rc = main({argv!r})\n'
+            'print(rc, sorted({m.split(".")[0] for m in sys.modules} & '
+            f'{set(unloaded)!r}))\n')
+    proc = subprocess.run([sys.executable, '-c', code], cwd=ROOT,
+                          env={**os.environ, 'PYTHONPATH': str(ROOT)}, capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip().splitlines()[-1] == '0 []'
+
+
+def test_shared_argument_types_are_one_copy():
+    """Every subcommand's [0, 1], > 0 and >= 0 arguments use the types of cli.common."""
+    from rw_allocator.tools.cli import common
+    from rw_allocator.tools.cli.main import build_parser
+    parser = build_parser()
+    sub = next(a for a in parser._actions if a.dest == 'command')
+    used = {(name, a.dest): a.type for name, p in sub.choices.items() for a in p._actions
+            if a.type is not None}
+    assert used[('allocate', 'k')] is common.unit_interval
+    assert used[('replay', 'k')] is common.unit_interval
+    assert used[('play', 'rate')] is common.positive
+    assert used[('play', 'delay')] is common.non_negative
+    assert used[('record', 'duration')] is common.positive
+    assert used[('allocate', 'x')] is common.finite
 
 
 def test_python_m_error_has_no_traceback():

@@ -32,11 +32,14 @@ from rw_allocator.allocation.envelope import Envelope
 from rw_allocator.allocation.laws import allocate_linf
 from rw_allocator.control.step import StepSettings
 from rw_allocator.geometry.wheel_array import WheelArray
-from rw_allocator.sim.loop import (
-    Plant, quat_from_rotation_vector, simulate, SLEW_DONE_DEG, SlewGains, WheelFailure)
+from rw_allocator.sim.controller import SlewGains
+from rw_allocator.sim.dynamics import Plant
+from rw_allocator.sim.loop import Scenario, simulate, WheelFailure
+from rw_allocator.sim.result import load_result, SLEW_DONE_DEG, STATE_COLUMNS, summary_table
 from rw_allocator.sim.scenarios import (
-    default_array, get_scenario, INERTIA_B, list_scenarios, STANDARD_SLEWS)
-from rw_allocator.tools.cli.simulate import add_simulate_parser, run_simulate
+    apply_config, default_array, get_scenario, INERTIA_B, list_scenarios, STANDARD_SLEWS)
+from rw_allocator.tools.cli.main import main as rw_allocator_main
+from rw_allocator.tools.cli.simulate import add_simulate_parser, build_runs, run_simulate
 from scipy.optimize import linprog
 from scipy.spatial.transform import Rotation
 
@@ -77,12 +80,13 @@ def lp_capacity(W, limits, direction):
 ])
 def test_momentum_conserved_without_external_torque(viscous, coulomb, failure):
     rng = np.random.default_rng(1)
-    plant = Plant(default_array(), J, INERTIA_B, viscous, coulomb)
-    target = quat_from_rotation_vector(np.radians(40.0) * np.array([0.6, -0.8, 0.0]))
     fails = (WheelFailure(time=20.0, wheel=2),) if failure else ()
-    res = simulate(plant, StepSettings(), duration=60.0, dt=0.1, substeps=2,
-                   omega0_B=[0.02, -0.01, 0.015], wheel_speeds0=rng.uniform(-120, 120, 6),
-                   target_q=target, failures=fails)
+    res = simulate(Scenario(
+        name='momentum', array=default_array(), wheel_inertia=J, inertia_B=INERTIA_B,
+        viscous_friction=viscous, coulomb_friction=coulomb, settings=StepSettings(),
+        duration=60.0, dt=0.1, substeps=2, initial_omega_B=(0.02, -0.01, 0.015),
+        initial_wheel_speeds=tuple(rng.uniform(-120, 120, 6)), slew_axis_B=(0.6, -0.8, 0.0),
+        slew_angle_deg=40.0, failures=fails))
     L = inertial_momentum(res)
     L0 = np.linalg.norm(L[0])
     assert L0 > 10.0                                      # a real test: |L| of order 10 N m s
@@ -99,10 +103,12 @@ def test_free_wheel_viscous_decay_matches_closed_form():
     c = 2e-3
     I_x = 5.0
     arr = WheelArray(np.eye(3), h_max=100.0, tau_max=1.0)
-    plant = Plant(arr, J, np.diag([I_x, 7.0, 9.0]), viscous_friction=c)
     omega0 = 100.0
-    res = simulate(plant, StepSettings(null_gain=0.0), duration=40.0, dt=0.1, substeps=4,
-                   wheel_speeds0=[omega0, 0.0, 0.0], control='off')
+    res = simulate(Scenario(
+        name='free wheel', array=arr, wheel_inertia=J, inertia_B=np.diag([I_x, 7.0, 9.0]),
+        viscous_friction=c, coulomb_friction=0.0, settings=StepSettings(null_gain=0.0),
+        duration=40.0, dt=0.1, substeps=4, initial_wheel_speeds=(omega0, 0.0, 0.0),
+        control='off'))
     assert np.all(res.u_cmd == 0.0)
     lam = c * (1.0 / J + 1.0 / I_x)
     expect = omega0 * np.exp(-lam * res.t)
@@ -122,9 +128,11 @@ def test_coulomb_friction_decelerates_at_constant_rate():
     f = 1e-3
     I_x = 5.0
     arr = WheelArray(np.eye(3), h_max=100.0, tau_max=1.0)
-    plant = Plant(arr, J, np.diag([I_x, 7.0, 9.0]), coulomb_friction=f, coulomb_smoothing=1e-3)
-    res = simulate(plant, StepSettings(null_gain=0.0), duration=20.0, dt=0.1,
-                   wheel_speeds0=[50.0, 0.0, 0.0], control='off')
+    res = simulate(Scenario(
+        name='coulomb', array=arr, wheel_inertia=J, inertia_B=np.diag([I_x, 7.0, 9.0]),
+        viscous_friction=0.0, coulomb_friction=f, coulomb_smoothing=1e-3,
+        settings=StepSettings(null_gain=0.0), duration=20.0, dt=0.1,
+        initial_wheel_speeds=(50.0, 0.0, 0.0), control='off'))
     # far from zero speed, tanh(Omega / eps) = 1: dOmega/dt = -f (1/J + 1/I_x)
     expect = 50.0 - f * (1.0 / J + 1.0 / I_x) * res.t
     np.testing.assert_allclose(res.wheel_speeds[:, 0], expect, rtol=1e-9)
@@ -210,14 +218,15 @@ def test_linf_not_slower_than_l2(name):
 def test_fig6_loop_converges_to_linf_distribution(disabled):
     rng = np.random.default_rng(7)
     arr = default_array()
-    plant = Plant(arr, J, INERTIA_B)                       # no friction
     speeds0 = rng.normal(size=6) * 8.0
     enabled = np.ones(6, dtype=bool)
     if disabled is not None:
         enabled[disabled] = False
     gain, dt = 0.5, 0.1
-    res = simulate(plant, StepSettings(null_gain=gain), duration=20.0, dt=dt, control='off',
-                   wheel_speeds0=speeds0, enabled=enabled)
+    res = simulate(Scenario(                               # no friction
+        name='fig6', array=arr, wheel_inertia=J, inertia_B=INERTIA_B, viscous_friction=0.0,
+        coulomb_friction=0.0, settings=StepSettings(null_gain=gain), duration=20.0, dt=dt,
+        control='off', initial_wheel_speeds=tuple(speeds0), enabled=tuple(enabled)))
     h0 = J * speeds0
     sub = arr.subset(np.nonzero(enabled)[0])
     target = h0.copy()
@@ -249,15 +258,15 @@ def test_fig6_loop_converges_to_linf_distribution(disabled):
 ])
 def test_null_space_feedback_leaves_body_torque_unchanged(enabled):
     rng = np.random.default_rng(8)
-    plant = Plant(default_array(), J, INERTIA_B)           # friction off: same body load
-    target = quat_from_rotation_vector(np.radians(30.0) * np.array([0.0, 0.6, 0.8]))
-    speeds0 = rng.uniform(-100, 100, 6)
-    runs = [simulate(plant, StepSettings(null_gain=g), duration=40.0, dt=0.1,
-                     target_q=target, wheel_speeds0=speeds0, enabled=enabled)
-            for g in (0.0, 0.5)]
+    speeds0 = tuple(rng.uniform(-100, 100, 6))
+    runs = [simulate(Scenario(                             # friction off: same body load
+        name='null space', array=default_array(), wheel_inertia=J, inertia_B=INERTIA_B,
+        viscous_friction=0.0, coulomb_friction=0.0, settings=StepSettings(null_gain=g),
+        duration=40.0, dt=0.1, slew_axis_B=(0.0, 0.6, 0.8), slew_angle_deg=30.0,
+        initial_wheel_speeds=speeds0, enabled=enabled)) for g in (0.0, 0.5)]
     off, on = runs
     assert np.max(on.null_space_norm) > 1e-2                # the feedback did act
-    W = plant.W
+    W = on.plant.W
     assert np.max(np.abs(on.null_space_torque @ W.T)) <= 1e-12
     np.testing.assert_allclose(on.torque_B_alloc, off.torque_B_alloc, atol=1e-12)
     np.testing.assert_allclose(on.omega_B, off.omega_B, atol=1e-12)
@@ -275,9 +284,12 @@ def test_null_space_feedback_leaves_body_torque_unchanged(enabled):
     ([60.0, -70.0, 80.0, 2.0, 90.0, -100.0], 0.0, 15.0),  # one wheel near zero: pushed out
 ])
 def test_separation_and_zero_band(speeds0, sep, band):
-    plant = Plant(default_array(), J, INERTIA_B)
-    res = simulate(plant, StepSettings(min_speed_separation=sep, zero_speed_band=band),
-                   duration=40.0, dt=0.1, control='off', wheel_speeds0=speeds0)
+    res = simulate(Scenario(
+        name='separation', array=default_array(), wheel_inertia=J, inertia_B=INERTIA_B,
+        viscous_friction=0.0, coulomb_friction=0.0,
+        settings=StepSettings(min_speed_separation=sep, zero_speed_band=band), duration=40.0,
+        dt=0.1, control='off', initial_wheel_speeds=tuple(speeds0)))
+    plant = res.plant
     w = np.sort(res.wheel_speeds[-1])
     if sep > 0:
         assert res.min_speed_separation[0] < sep
@@ -370,11 +382,14 @@ def test_tach_delay_and_staleness(delay, fresh):
     (lambda: Plant(default_array(), J, INERTIA_B, viscous_friction=-1.0),
      'viscous_friction must be'),
     # a failure of a wheel the array does not have
-    (lambda: simulate(Plant(default_array(), J, INERTIA_B), duration=1.0,
-                      failures=(WheelFailure(1.0, 6),)), r'failure wheel index must be in 0\.\.5'),
+    (lambda: Scenario(name='bad', duration=1.0, failures=(WheelFailure(1.0, 6),)),
+     r'failure wheel index must be in 0\.\.5'),
     # unknown control mode
-    (lambda: simulate(Plant(default_array(), J, INERTIA_B), duration=1.0, control='auto'),
-     'control must be'),
+    (lambda: Scenario(name='bad', duration=1.0, control='auto'), 'control must be'),
+    # initial wheel speeds of the wrong length, and a non-positive control period
+    (lambda: Scenario(name='bad', initial_wheel_speeds=(1.0, 2.0), dt=0.0),
+     r"invalid scenario 'bad': dt must be finite and > 0 .*; initial_wheel_speeds must have "
+     r'6 values'),
     # gains out of range
     (lambda: SlewGains(k_p=0.0, momentum_margin=1.5), 'k_p must be .*; momentum_margin'),
 ])
@@ -459,3 +474,91 @@ def test_plots_written(tmp_path):
         spread = np.ptp(poly @ np.linalg.svd(poly - poly.mean(0))[2][-1])
         assert spread < 1e-9
     assert len({tuple(np.round(v, 9)) for p in polys for v in p}) == len(env.vertices)
+
+
+# ---------------------------------------------------------------------- --config honours all
+MARGIN_FILE = ('allocator_node:\n  ros__parameters:\n    control_rate_hz: 10.0\n'
+               '    momentum_limit_margin: 0.05\n    momentum_torque: none\n')
+
+
+def test_cli_config_reaches_every_step_setting(tmp_path):
+    # regression: apply_config mapped config -> StepSettings a second time and dropped
+    # momentum_limit_margin and momentum_torque (0.05 reached the scenario as 0.001)
+    cfg = tmp_path / 'margin.yaml'
+    cfg.write_text(MARGIN_FILE)
+    parser = argparse.ArgumentParser(prog='rw-allocator')
+    add_simulate_parser(parser.add_subparsers(dest='command'))
+    for extra in ([], ['--compare']):          # the single run and each of the three laws
+        runs = build_runs(parser.parse_args(['simulate', 'null_space_settle', '--config',
+                                             str(cfg), *extra]))
+        for sc in runs:
+            assert sc.settings.momentum_limit_margin == 0.05
+            assert sc.settings.momentum_torque == 'none'
+            assert sc.dt == pytest.approx(0.1, rel=1e-15)
+    assert [sc.law for sc in runs] == ['linf', 'l2', 'blend']
+    # the library call the CLI uses, against the file's values and the table's defaults
+    from rw_allocator.config.params_file import load_config
+    st = apply_config(get_scenario('slew90_separation'), load_config(cfg)).settings
+    assert (st.momentum_limit_margin, st.momentum_torque) == (0.05, 'none')
+    assert (st.min_speed_separation, st.zero_speed_band) == (0.0, 0.0)   # config, not scenario
+
+
+def test_command_line_config_reaches_the_scenario(tmp_path, capsys):
+    cfg = tmp_path / 'margin.yaml'
+    cfg.write_text(MARGIN_FILE)
+    assert rw_allocator_main(['simulate', 'null_space_settle', '--config', str(cfg),
+                              '--json']) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc['config'] == str(cfg)
+    assert doc['settings']['momentum_limit_margin'] == 0.05
+    assert doc['settings']['momentum_torque'] == 'none'
+    assert rw_allocator_main(['simulate', 'null_space_settle', '--json']) == 0
+    assert json.loads(capsys.readouterr().out)['settings']['momentum_limit_margin'] == 0.001
+
+
+@pytest.mark.slow
+def test_command_line_margin_holds_the_wheels_below_the_limit(tmp_path, capsys):
+    # the physical effect: against a constant disturbance the wheels stop at
+    # (1 - margin) h_max (one tick of tau_max beyond at most), not at h_max
+    cfg = tmp_path / 'margin.yaml'
+    cfg.write_text(MARGIN_FILE)
+    assert rw_allocator_main(['simulate', 'momentum_buildup', '--config', str(cfg),
+                              '--json']) == 0
+    s = json.loads(capsys.readouterr().out)['summary']
+    one_tick = TAU_MAX * 0.1 / H_MAX
+    assert 0.95 - one_tick <= s['peak_speed_fraction'] <= 0.95 + one_tick
+
+
+# ---------------------------------------------------------------------- saved runs, text
+def test_saved_run_reads_back_identical(tmp_path):
+    res = get_scenario('slew90_wheel6_fails', duration=100.0).run()   # failure at 95 s
+    path = res.save(tmp_path / 'run.npz')
+    back = load_result(path)
+    assert back.summary() == res.summary()
+    assert back.events == res.events and len(back.events) == 2
+    assert back.name == res.name and back.settings == res.settings and back.dt == res.dt
+    for name in STATE_COLUMNS + ('u_cmd', 'torque_B_cmd', 'torque_utilization',
+                                 'null_space_torque', 'saturation', 'active_facet',
+                                 'wheels_in_zero_band', 'tach_fresh', 'time_to_saturation'):
+        a, b = getattr(res, name), getattr(back, name)
+        assert a.dtype == b.dtype and np.array_equal(a, b, equal_nan=True), name
+    for ra, rb in zip(res.reports, back.reports, strict=True):
+        np.testing.assert_array_equal(ra.lost_axes, rb.lost_axes)
+        assert (ra.mode, ra.notes, ra.wheels_in_zero_band, ra.active_facet) == (
+            rb.mode, rb.notes, rb.wheels_in_zero_band, rb.active_facet)
+    assert back.reports[-1].lost_axes.shape == (0, 3)     # five wheels still span 3-D
+    np.testing.assert_allclose(back.plant.W, res.plant.W, rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(back.plant.wheel_inertia, res.plant.wheel_inertia)
+    with pytest.raises(ValueError, match='not a saved simulation run'):
+        np.savez(tmp_path / 'other.npz', t=np.zeros(3))
+        load_result(tmp_path / 'other.npz')
+
+
+def test_summary_table_rows():
+    s = {'law': 'blend', 'blend_k': 0.3, 'slew_time_s': 204.94, 'final_error_deg': None,
+         'failed_wheels': [5]}
+    lines = summary_table([s, dict(s, law='linf')]).splitlines()
+    assert lines[0].split() == ['blend', 'k=0.3', 'linf']
+    assert lines[1].split()[-2:] == ['204.9', '204.9']
+    assert lines[2].split()[-2:] == ['-', '-']             # None prints as '-'
+    assert lines[-1].split()[-1] == '[5]' and len(lines) == 17

@@ -37,6 +37,7 @@ import pytest
 from ros_harness import allocate_domain_id, assert_clean_exit, NodeProcess, ros_env
 from rosbags.rosbag2 import Reader
 from rw_allocator.bag.replay import replay
+from rw_allocator.bag.storage import write_inputs_bag
 from rw_allocator.config.params_file import load_config
 from rw_allocator.runtime.status import status_fields
 import yaml
@@ -219,3 +220,39 @@ def test_record_duration_without_publishers(domain, tmp_path):
     with Reader(tmp_path / 'empty') as reader:
         assert reader.message_count == 0
     assert [p.name for p in tmp_path.iterdir()] == ['empty']
+
+
+def slow_bag(path: Path, n: int = 50) -> Path:
+    """Write a bag of n wheel speed readings and n torque commands, 0.1 s apart (5 s)."""
+    t = 1_000_000_000 + 100_000_000 * np.arange(n)
+    return write_inputs_bag(path, ['rw1', 'rw2', 'rw3'], speeds_t_ns=t,
+                            wheel_speeds_rad_s=np.zeros((n, 3)), torque_t_ns=t + 1,
+                            torque_B=np.zeros((n, 3)))
+
+
+def test_play_stops_on_sigterm(domain, tmp_path):
+    """SIGTERM stops ``play`` between two messages: exit 0, the count of what it published."""
+    play = Tool(['play', slow_bag(tmp_path / 'slow'), '--no-clock'], domain)
+    try:
+        play.wait_for_line(r'play: playing 2 topic\(s\)', READY_TIMEOUT)
+        assert play.finish(signal.SIGTERM) == 0, play.text()
+    finally:
+        play.kill()
+    m = re.search(r'stopped by a signal after (\d+) message\(s\)', play.text())
+    assert m, play.text()
+    assert int(m.group(1)) < 100                    # the 5 s bag of 100 was cut short
+    assert 'Traceback' not in play.text()
+
+
+def test_play_lockstep_without_a_replier_is_one_line(domain, tmp_path):
+    """``--lockstep`` with nobody publishing the reply topic: one error line, exit 2."""
+    play = Tool(['play', slow_bag(tmp_path / 'slow', 5), '--lockstep',
+                 'torque_command:no_reply_here', '--lockstep-timeout', '0.5'], domain)
+    try:
+        rc = play.finish(timeout=20.0)
+    finally:
+        play.kill()
+    err = ''.join(play.err)
+    assert rc == 2, play.text()
+    assert err == ('rw-allocator: error: --lockstep: nobody publishes /no_reply_here '
+                   '(waited 0.5 s)\n'), err

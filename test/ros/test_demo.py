@@ -32,6 +32,7 @@ import pytest
 from ros_harness import allocate_domain_id, ros_env
 from rw_allocator.bag.messages import deserialize
 from rw_allocator.bag.storage import iter_messages, open_bag
+from rw_allocator.sim.result import load_result
 from rw_allocator.sim.scenarios import get_scenario
 
 DURATION = 110.0            # s of simulated time: the failure is at 95 s
@@ -65,6 +66,10 @@ def test_demo_runs_records_and_replays(tmp_path):
     assert 'demo: done' in res.stdout
     summary = json.loads((out / 'summary.json').read_text())
     assert summary['failed_wheels'] == [5]
+    # the run sim_node saved (what the demo plotted) is the ROS run, whole
+    saved = load_result(out / 'result.npz')
+    assert saved.name == 'slew90_wheel6_fails (ROS 2, allocator_node)'
+    assert saved.summary() == summary
     for name in ('wheel_speeds', 'wheel_torques', 'margins', 'attitude_error',
                  'momentum_envelope'):
         assert (out / f'{name}.png').stat().st_size > 10_000

@@ -16,7 +16,7 @@
 ``allocator_node`` over real DDS: its wheel commands are the core step's, bit for bit.
 
 One node (config/six_wheel.yaml with named wheels) serves the module; the truth model is
-``load_config(params_file).allocation_step()`` built from the same file, stepped with the same
+``build_step(load_config(params_file))`` built from the same file, stepped with the same
 torque and wheel speeds. Tests that change parameters put them back.
 """
 
@@ -30,9 +30,10 @@ import pytest
 from rclpy.parameter import Parameter
 from ros_harness import (allocate_domain_id, assert_clean_exit, FIELD, run_node_to_exit,
                          write_params)
+from rw_allocator.config.config import config_from_parameters
 from rw_allocator.config.params_file import load_config, load_params_file
-from rw_allocator.config.table import config_from_parameters
 from rw_allocator.control.step import StepInputs, StepState
+from rw_allocator.runtime.allocator_runtime import build_step
 from rw_allocator.runtime.status import INPUT_FAULTS, status_fields, status_values
 import yaml
 
@@ -71,7 +72,7 @@ def core(cfg, torque_B, speeds=None, fresh=True):
     inputs = StepInputs(torque_B=np.asarray(torque_B, dtype=float),
                         wheel_speeds=None if speeds is None else np.asarray(speeds, float),
                         tach_age=0.0 if fresh else math.inf)
-    u, _, report = cfg.allocation_step().step(inputs, StepState())
+    u, _, report = build_step(cfg).step(inputs, StepState())
     return u, report
 
 
@@ -216,7 +217,7 @@ def test_momentum_mode_speed_commands_equal_the_core(rig):
     # previous command (a constant command: zero torque)
     dt = 1.0 / cfg.control_rate_hz
     state = StepState()
-    step = cfg.allocation_step()
+    step = build_step(cfg)
     for k in range(3):
         u, state, report = step.step(StepInputs(momentum_B=H, wheel_speeds=speeds,
                                                 tach_age=0.0, dt=dt), state)
@@ -224,7 +225,7 @@ def test_momentum_mode_speed_commands_equal_the_core(rig):
         np.testing.assert_allclose(client.speed_cmds[n_w + k], report.speed_commands,
                                    rtol=0, atol=1e-12)
         np.testing.assert_allclose(client.torques[n_u + k], u, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(cfg.allocation_step().array.W
+    np.testing.assert_allclose(build_step(cfg).array.W
                                @ (report.speed_commands * np.asarray(cfg.inertia)), H,
                                rtol=0, atol=1e-12)
 
@@ -259,7 +260,7 @@ def test_diagnostics_levels_and_contents(rig):
 
 def test_torque_outside_the_envelope_is_scaled_along_its_direction(rig):
     client, cfg = rig.client, rig.cfg
-    W = cfg.allocation_step().array.W
+    W = build_step(cfg).array.W
     for scale in (1.0, 10.0, 1e3):
         torque_B = scale * unit([0.3, -0.8, 0.5])
         reply = client.command(torque_B)
@@ -333,7 +334,7 @@ def test_lost_axes_allocate_what_is_reachable_and_report_error(rig, enabled, ran
     client.send_speeds(speeds, NAMES)                 # all wheels on: a unique fingerprint
     cfg = config_with(rig, enabled=enabled)
     assert cfg.active_rank == rank
-    W = cfg.allocation_step().array.W
+    W = build_step(cfg).array.W
     off = ~np.asarray(enabled)
     try:
         set_enabled(rig, enabled)

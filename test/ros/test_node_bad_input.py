@@ -34,6 +34,7 @@ from rclpy.qos import QoSProfile
 from ros_harness import FIELD
 from rw_allocator.config.params_file import load_config
 from rw_allocator.control.step import StepInputs, StepState
+from rw_allocator.runtime.allocator_runtime import build_step
 from rw_allocator.runtime.status import INPUT_FAULTS
 from sensor_msgs.msg import JointState
 import yaml
@@ -65,7 +66,7 @@ def core(cfg, torque_B, speeds=None, fresh=True):
     inputs = StepInputs(torque_B=np.asarray(torque_B, dtype=float),
                         wheel_speeds=None if speeds is None else np.asarray(speeds, float),
                         tach_age=0.0 if fresh else INF)
-    return cfg.allocation_step().step(inputs, StepState())[0]
+    return build_step(cfg).step(inputs, StepState())[0]
 
 
 def counters(client):
@@ -194,7 +195,7 @@ def test_arrays_of_the_wrong_length_are_rejected(rig):
 @pytest.mark.parametrize('magnitude', [1.0, 10.0, 1e6, 1e300])
 def test_torque_far_outside_the_envelope_is_scaled_along_its_direction(rig, magnitude):
     client = rig.client
-    W = rig.cfg.allocation_step().array.W
+    W = build_step(rig.cfg).array.W
     direction = np.array([-0.2, 0.9, 0.4]) / np.linalg.norm([-0.2, 0.9, 0.4])
     before = counters(client)['out_of_envelope']
     n0 = len(client.diags)
@@ -231,7 +232,7 @@ def test_torque_near_float_max_never_gives_a_nonfinite_command(rig):
 
 def test_torque_near_float_max_is_scaled_like_any_other(rig):
     client = rig.client
-    W = rig.cfg.allocation_step().array.W
+    W = build_step(rig.cfg).array.W
     before = counters(client)
     direction = np.array([1.0, -1.0, 1.0]) / math.sqrt(3.0)
     n_u = len(client.torques)
@@ -345,8 +346,10 @@ def test_tach_deadline_watchdog_turns_feedback_off(launch_fresh):
     assert reply['tach_fresh'] == 0.0 and reply['null_space_torque_norm'] == 0.0
     np.testing.assert_allclose(reply.u, core(cfg, torque_B, speeds, fresh=False), rtol=0,
                                atol=1e-12)
-    # (a deadline event between n0 and the step publishes a status without a report first)
-    d = client.wait_diag(lambda d: d.level == WARN and 'mode' in d.values, since=n0)
+    # (a deadline event or timer tick between n0 and the step publishes a status of the
+    # previous report, a zero-torque probe, first: wait for the status of this step)
+    d = client.wait_diag(lambda d: d.level == WARN and 'mode' in d.values
+                         and float(d.values['torque_utilization']) > 0.0, since=n0)
     assert 'no fresh wheel speeds' in d.message
     # speeds again: the watchdog clears
     client.send_speeds(speeds + 1.0, NAMES)

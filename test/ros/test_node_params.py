@@ -29,10 +29,12 @@ import pytest
 from rcl_interfaces.msg import ParameterType
 from rclpy.parameter import Parameter
 from ros_harness import FIELD
+from rw_allocator.config.config import config_from_parameters
 from rw_allocator.config.params_file import load_config, load_params_file
-from rw_allocator.config.table import config_from_parameters, MAGIC_ELEVATION_DEG
+from rw_allocator.config.table import MAGIC_ELEVATION_DEG
 from rw_allocator.control.step import StepInputs, StepState
 from rw_allocator.geometry.wheel_array import WheelArray
+from rw_allocator.runtime.allocator_runtime import build_step
 
 pytestmark = pytest.mark.ros
 
@@ -73,7 +75,7 @@ def file_values():
     """Return the node's file as flat, validated values (integers turned into doubles)."""
     cfg = config_from_parameters({
         k: v for k, v in PARAMS.items() if k != 'null_space'} | {'null_space.gain': 1.0})
-    return cfg.values
+    return cfg.parameters()
 
 
 #: What the tests change, as the file has it: put back after every test.
@@ -110,7 +112,7 @@ def expect(cfg, torque_B, speeds):
     """Return the core step's wheel torques for a torque and fresh wheel speeds."""
     inputs = StepInputs(torque_B=np.asarray(torque_B, float), tach_age=0.0,
                         wheel_speeds=None if speeds is None else np.asarray(speeds, float))
-    return cfg.allocation_step().step(inputs, StepState())[0]
+    return build_step(cfg).step(inputs, StepState())[0]
 
 
 def check_command(rig, cfg, speeds, torque_B=(0.03, -0.08, 0.05)):
@@ -192,7 +194,7 @@ def test_a_control_rate_change_sets_the_momentum_step(rig):
     res = client.set_parameters([param('control_rate_hz', 100)])     # an integer, too
     assert res[0].successful, res[0].reason
     cfg = config_with(control_rate_hz=100.0)
-    step = cfg.allocation_step()
+    step = build_step(cfg)
     # wheels at the L-inf distribution of H0, commanded to H0 plus a little: the first
     # momentum tick's torque is (h_cmd - h_measured) / dt, well inside the torque limits
     H0 = np.array([0.5, -0.2, 0.3])
@@ -238,6 +240,39 @@ def test_changing_the_wheel_count_needs_the_atomic_service(rig):
     d = client.wait_diag(lambda d: d.hardware_id == cfg4.config_id)
     assert d.values['enabled_wheels'] == 'p1 p2 p3 p4'
     assert client.get_parameters(['wheel_names'])['wheel_names'] == FOUR['wheel_names']
+
+
+EIGHT = {                                  # eight wheels: more than the file's six
+    'wheel_names': [f'e{k}' for k in range(1, 9)],
+    'wheel_axes': [float(x) for x in
+                   np.ravel(WheelArray.symmetric(8, MAGIC_ELEVATION_DEG, axis='x').axes)],
+    'max_torque': [0.2],
+    'enabled': [True] * 8,
+}
+
+
+@pytest.mark.parametrize('change', [EIGHT, FOUR], ids=['6 to 8 wheels', '6 to 4 wheels'])
+def test_a_wheel_count_change_after_commands_keeps_the_node_alive(rig, change):
+    # issue 8: after a command, the diagnostics timer read the old report against the new
+    # wheels (IndexError in status.py) and the node died
+    client = rig.client
+    speeds = fresh_speeds(rig, 9)
+    check_command(rig, rig.cfg, speeds)
+    check_command(rig, rig.cfg, speeds, (0.3, 0.3, 0.3))     # a saturated facet too
+    res = client.set_parameters_atomically([param(k, v) for k, v in change.items()])
+    assert res.successful, res.reason
+    cfg = config_with(**{k: tuple(v) for k, v in change.items()})
+    # two diagnostics periods (5 Hz) against the new wheels, before any command of theirs
+    start = len(client.diags)
+    client.wait_diag(lambda d: d.hardware_id == cfg.config_id, since=start)
+    second = client.wait_diag(lambda d: d.hardware_id == cfg.config_id,
+                              since=len(client.diags))
+    assert 'mode' not in second.values                  # no report of the old wheels
+    assert second.values['enabled_wheels'] == ' '.join(change['wheel_names'])
+    assert rig.proc.alive, rig.proc.output()
+    reply = check_command(rig, cfg, None)                # answered with the new length
+    assert reply.u.size == cfg.n and reply.status.size == len(FIELD) + 2 * cfg.n
+    assert rig.proc.alive
 
 
 # ---------------------------------------------------------------------- invalid changes

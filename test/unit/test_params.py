@@ -19,14 +19,17 @@ import dataclasses
 import math
 from pathlib import Path
 import re
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 from rw_allocator.allocation.envelope import Envelope
+from rw_allocator.config.config import AllocatorConfig, config_from_parameters
 from rw_allocator.config.params_file import load_config, load_params_file
 from rw_allocator.config.table import (
-    AllocatorConfig, config_from_parameters, defaults, parameter_table_markdown, PARAMETERS,
-    PARAMETERS_BY_NAME, ParamSpec, TYPES)
+    defaults, parameter_table_markdown, PARAMETERS, PARAMETERS_BY_NAME, ParamSpec, TYPES)
+from rw_allocator.control.step import StepSettings
+from rw_allocator.runtime.allocator_runtime import AllocatorRuntime, build_step
 import yaml
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -164,7 +167,7 @@ def test_defaults_are_valid_six_wheel_array():
     # paper Sec. IV.C: d13 = 8/3 wheel limits at 35.26 deg
     env = Envelope(cfg.active_array(), 'momentum')
     assert env.min_capacity == pytest.approx(8.0 / 3.0 * 4.0, rel=1e-9)
-    assert dict(cfg.values) == {**defaults(), **cfg.values}
+    assert dict(cfg.parameters()) == {**defaults(), **cfg.parameters()}
 
 
 def test_config_is_a_frozen_snapshot():
@@ -175,7 +178,7 @@ def test_config_is_a_frozen_snapshot():
         with pytest.raises(ValueError):
             arr[0] = 0
     with pytest.raises(TypeError):
-        cfg.values['blend_k'] = 1.0
+        cfg.parameters()['blend_k'] = 1.0
     # the wheel arrays are built once: their envelopes and allocators are cached with them
     assert cfg.array() is cfg.array() and cfg.active_array() is cfg.array()
     assert config_from_parameters({}) == cfg
@@ -245,7 +248,7 @@ def test_rank_deficient_enabled_subset_is_a_warning_not_an_error():
     assert none.active_array() is None and none.active_rank == 0
     np.testing.assert_allclose(none.lost_axes, np.eye(3))
     assert none.warnings == ('no wheel is enabled: every command is unallocated',)
-    assert none.allocation_step().lost_axes.shape == (3, 3)
+    assert build_step(none).lost_axes.shape == (3, 3)
 
 
 def test_step_settings_and_allocation_step_follow_the_parameters():
@@ -259,8 +262,11 @@ def test_step_settings_and_allocation_step_follow_the_parameters():
     assert (st.law, st.blend_k, st.null_gain, st.min_speed_separation, st.zero_speed_band,
             st.zero_band_mode, st.tach_timeout, st.momentum_torque) == (
         'blend', 0.3, 2.0, 5.0, 10.0, 'cross', 0.2, 'none')
-    step = cfg.allocation_step()
-    assert step is cfg.allocation_step()                  # built once per snapshot
+    runtime = AllocatorRuntime(cfg)
+    step = runtime.snapshot.step
+    runtime.handle_torque(0, _torque((0.01, 0.0, 0.0)))
+    runtime.handle_torque(1, _torque((0.0, 0.01, 0.0)))
+    assert runtime.snapshot.step is step                  # built once per snapshot
     assert step.array is cfg.array() and step.settings == st
     np.testing.assert_allclose(step.inertia, cfg.inertia)
     assert step.enabled.tolist() == [True] * 5 + [False]
@@ -269,6 +275,57 @@ def test_step_settings_and_allocation_step_follow_the_parameters():
     assert N.shape == (6, 2)
     np.testing.assert_allclose(cfg.array().W @ N, 0.0, atol=1e-12)
     np.testing.assert_allclose(N[5], 0.0)
+
+
+def _torque(torque_B):
+    """Return a Vector3Stamped stand-in with a zero stamp (plain data, field names of ROS)."""
+    x, y, z = torque_B
+    return SimpleNamespace(vector=SimpleNamespace(x=x, y=y, z=z),
+                           header=SimpleNamespace(stamp=SimpleNamespace(sec=0, nanosec=0)))
+
+
+#: A value for every step parameter that differs from its default (the table's default is
+#: StepSettings' field default).
+NON_DEFAULT_STEP = {
+    'allocation_law': ('law', 'blend'), 'blend_k': ('blend_k', 0.3),
+    'null_space.gain': ('null_gain', 2.0),
+    'null_space.min_speed_separation': ('min_speed_separation', 5.0),
+    'null_space.zero_speed_band': ('zero_speed_band', 10.0),
+    'null_space.zero_band_mode': ('zero_band_mode', 'cross'),
+    'momentum_limit_margin': ('momentum_limit_margin', 0.05),
+    'tach_timeout': ('tach_timeout', 0.2), 'momentum_torque': ('momentum_torque', 'none'),
+}
+
+
+def test_step_settings_maps_every_field_from_the_configuration():
+    fields = {f.name: f.default for f in dataclasses.fields(StepSettings)}
+    # every StepSettings field has a parameter here, and the table's default is the field's
+    assert sorted(field for field, _ in NON_DEFAULT_STEP.values()) == sorted(fields)
+    for name, (field, value) in NON_DEFAULT_STEP.items():
+        assert PARAMETERS_BY_NAME[name].default == fields[field], name
+        assert value != fields[field], name
+    st = config_from_parameters({name: v for name, (_, v) in NON_DEFAULT_STEP.items()}
+                                ).step_settings()
+    for name, (field, value) in NON_DEFAULT_STEP.items():
+        assert getattr(st, field) == value, (name, field)    # none left at its default
+    assert config_from_parameters({}).step_settings() == StepSettings()
+
+
+def test_typed_fields_carry_every_value_the_code_reads():
+    cfg = config_from_parameters({
+        'stamp_tolerance': 0.25, 'feedforward_timeout': 0.75, 'diagnostics_rate_hz': 2.0,
+        'momentum_limit_margin': 0.01, 'qos.tach_deadline': True, 'symmetric.axis': 'z'})
+    assert (cfg.stamp_tolerance, cfg.feedforward_timeout, cfg.diagnostics_rate_hz,
+            cfg.momentum_limit_margin, cfg.qos_tach_deadline) == (0.25, 0.75, 2.0, 0.01, True)
+    assert cfg.symmetric_axis == 'z'
+    # explicit axes: there is no symmetry axis, whatever symmetric.axis says
+    explicit = config_from_parameters({'wheel_axes': [1, 0, 0, 0, 1, 0, 0, 0, 1],
+                                       'symmetric.axis': 'z'})
+    assert explicit.symmetric_axis is None
+    assert not hasattr(cfg, 'values') and not hasattr(cfg, 'allocation_step')
+    # the table-named values, as given: an empty wheel_names stays empty (not rw1 .. rw6)
+    assert cfg.parameters()['wheel_names'] == () and cfg.parameters()['max_torque'] == (0.2,)
+    assert set(cfg.parameters()) == set(PARAMETERS_BY_NAME)
 
 
 # ---------------------------------------------------------------------- invalid values

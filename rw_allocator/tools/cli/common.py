@@ -12,13 +12,24 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""What every subcommand of ``rw-allocator`` shares: the name, exit codes, argument types."""
+"""
+What every subcommand of ``rw-allocator`` shares: the name, exit codes, errors, argument types.
+
+A subcommand handler returns an exit status or raises :class:`UsageError`, which
+:func:`rw_allocator.tools.cli.main.main` prints as one line, ``rw-allocator: error: ...``,
+exiting with :data:`EXIT_USAGE`.
+"""
 
 from __future__ import annotations
 
 import argparse
 import math
 import sys
+from typing import List, Sequence
+
+import numpy as np
+from rw_allocator.config.config import AllocatorConfig
+from rw_allocator.config.params_file import load_config
 
 PROG = 'rw-allocator'
 
@@ -28,9 +39,25 @@ EXIT_USAGE = 2
 #: Exit status after Ctrl-C.
 EXIT_INTERRUPTED = 130
 
+#: Unit of the W-space vectors of each envelope kind.
+UNITS = {'momentum': 'N m s', 'torque': 'N m'}
+
 
 class UsageError(Exception):
     """A configuration or argument error: reported on one line, exit status 2."""
+
+
+class Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors raise :class:`UsageError` instead of exiting."""
+
+    def error(self, message: str):
+        """
+        Raise :class:`UsageError`; argparse would print the usage and exit.
+
+        :param message: what argparse found wrong
+        :raises UsageError: always
+        """
+        raise UsageError(message)
 
 
 def error(text: str) -> int:
@@ -42,6 +69,72 @@ def error(text: str) -> int:
     """
     print(f'{PROG}: error: {text}', file=sys.stderr)
     return EXIT_USAGE
+
+
+def warn(text: str) -> None:
+    """
+    Print a one-line warning on stderr, ``rw-allocator: warning: ...``.
+
+    :param text: what is wrong
+    """
+    print(f'{PROG}: warning: {text}', file=sys.stderr, flush=True)
+
+
+def info(command: str, text: str) -> None:
+    """
+    Print a progress line of a subcommand on stdout, ``rw-allocator COMMAND: ...``.
+
+    :param command: the subcommand, e.g. ``'play'``
+    :param text: the message
+    """
+    print(f'{PROG} {command}: {text}', flush=True)
+
+
+def load(path: str) -> AllocatorConfig:
+    """
+    Read a ROS 2 parameter file of the node.
+
+    :param path: the file
+    :return: the configuration
+    :raises UsageError: the file is missing or its configuration is invalid (every reason)
+    """
+    try:
+        return load_config(path)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def as_list(values: np.ndarray) -> List[float]:
+    """
+    Convert an array into a flat list of floats for JSON (no ``-0.0``).
+
+    :param values: any array
+    :return: its elements, flattened
+    """
+    return [float(x) + 0.0 for x in np.ravel(values)]
+
+
+def fmt_num(x: float, fmt: str) -> str:
+    """
+    Format a number, never as a negative zero (``'-0.0000'``).
+
+    :param x: the number
+    :param fmt: a format spec, e.g. ``'+.4f'``
+    :return: the text
+    """
+    text = format(float(x), fmt)
+    return format(0.0, fmt) if float(text) == 0.0 else text
+
+
+def fmt_vec(values: Sequence[float], fmt: str = '+.4f') -> str:
+    """
+    Format a vector as ``[a b c]``.
+
+    :param values: the elements
+    :param fmt: a format spec for each
+    :return: the text
+    """
+    return '[' + ' '.join(fmt_num(x, fmt) for x in np.ravel(values)) + ']'
 
 
 def finite(text: str) -> float:

@@ -26,7 +26,6 @@ from pathlib import Path
 from typing import Optional, Union
 
 import numpy as np
-
 from rw_allocator.allocation.envelope import Envelope
 
 #: Relative distance below which a vertex counts as lying on a facet plane.

@@ -13,11 +13,11 @@
 # limitations under the License.
 
 """
-Plots of a closed-loop run (:class:`rw_allocator.sim.loop.SimResult`), one PNG each.
+Plots of a closed-loop run (:class:`rw_allocator.sim.result.SimResult`), one PNG each.
 
 matplotlib is imported only inside the plotting functions, on an Agg canvas (no pyplot, no
-global backend state), so importing this module costs nothing; :func:`facet_polygons` is
-numpy only.
+global backend state), so importing this module costs nothing. A run saved by ``sim_node``
+(:func:`rw_allocator.sim.result.load_result`) plots like one simulated in-process.
 """
 
 from __future__ import annotations
@@ -28,10 +28,7 @@ from typing import List, Union
 import numpy as np
 
 from rw_allocator.allocation.envelope import Envelope
-from rw_allocator.sim.loop import SimResult, SLEW_DONE_DEG
-
-#: Relative distance below which a vertex counts as lying on a facet plane.
-ON_PLANE_TOL = 1e-7
+from rw_allocator.sim.result import SimResult, SLEW_DONE_DEG
 
 #: File names written by :func:`write_plots`, in order.
 PLOT_FILES = ('wheel_speeds.png', 'wheel_torques.png', 'margins.png', 'attitude_error.png',

@@ -1,0 +1,201 @@
+# Copyright 2026 rw_allocator maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Record topics from DDS into a rosbag2 bag (``rw-allocator record``).
+
+A stand-in for ``ros2 bag record``: each topic is subscribed as soon as a publisher appears,
+with a QoS that matches every publisher, and its raw CDR bytes (re-encoded the way rosbags
+writes them) go into a :class:`rw_allocator.bag.storage.BagWriter`. The caller owns the
+writer: it commits the bag when :func:`record` returns and aborts it on an exception. Stops on
+SIGINT, SIGTERM (:class:`rw_allocator.ros.spin.Shutdown`) or after a duration.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import time
+from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
+
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rw_allocator.bag import messages
+from rw_allocator.bag.storage import BagWriter
+from rw_allocator.ros.bag_bridge import (
+    message_class, MessageTypeError, qos_record, start_node, subscription_qos)
+from rw_allocator.ros.spin import finish, Shutdown
+
+#: History depth of the subscriptions.
+DEPTH = 1000
+
+#: How often the graph is searched for topics not subscribed yet [s].
+DISCOVERY_PERIOD_S = 0.05
+
+#: Longest single wait of the executor [s].
+SPIN_TIMEOUT_S = 0.02
+
+#: Shortest interval between two progress lines [s].
+PROGRESS_PERIOD_S = 0.2
+
+
+@dataclass
+class RecordStats:
+    """What happened to the messages that were not written at their arrival time."""
+
+    before_clock: int = 0   #: arrived before the first /clock, written at its time
+    unclocked: int = 0      #: arrived, but no /clock ever did: not written
+
+
+def record(writer: BagWriter, topics: Sequence[str], info: Callable[[str], None],
+           warn: Callable[[str], None], duration_s: Optional[float] = None,
+           use_sim_time: bool = False, progress: bool = False) -> RecordStats:
+    """
+    Record topics into a bag writer until a signal or the duration ends it.
+
+    :param writer: the open bag (the caller commits or aborts it)
+    :param topics: absolute topic names
+    :param info: prints a progress line
+    :param warn: prints a warning
+    :param duration_s: stop after this long [s] (wall clock; None: only on a signal)
+    :param use_sim_time: log times from /clock (messages before the first are logged at it)
+    :param progress: print the message counts whenever they change (at most 5 per second)
+    :return: the counts of late and unwritten messages
+    """
+    context = node = None
+    try:
+        with Shutdown() as shutdown:
+            context, node = start_node('rw_allocator_record', use_sim_time)
+            recorder = _Recorder(node, writer, topics, info, warn, use_sim_time)
+            executor = SingleThreadedExecutor(context=context)
+            executor.add_node(node)
+            try:
+                recorder.run(executor, shutdown, duration_s, progress)
+            finally:
+                executor.remove_node(node)
+                executor.shutdown(timeout_sec=1.0)
+            for sub in recorder.subs.values():
+                node.destroy_subscription(sub)
+            return RecordStats(recorder.before_clock, len(recorder.early))
+    finally:
+        if context is not None:
+            finish(context, [node])
+
+
+class _Recorder:
+    """Subscribe to topics as they appear and write what arrives."""
+
+    def __init__(self, node: Node, writer: BagWriter, topics: Sequence[str],
+                 info: Callable[[str], None], warn: Callable[[str], None],
+                 use_sim_time: bool):
+        self.node = node
+        self.writer = writer
+        self.topics = list(topics)
+        self.info = info
+        self.warn = warn
+        self.use_sim_time = use_sim_time
+        self.subs: Dict[str, Any] = {}
+        self.skipped: Dict[str, str] = {}
+        self.early: List[Tuple[str, str, bytes]] = []    # before the first /clock
+        self.before_clock = 0
+
+    def _callback(self, topic: str, msgtype: str) -> Callable[[bytes], None]:
+        def on_message(data: bytes) -> None:
+            t = self.node.get_clock().now().nanoseconds
+            try:
+                data = messages.normalize_cdr(data, msgtype)
+            except messages.MessageError:
+                pass                            # keep rclpy's bytes as they came
+            if self.use_sim_time and t == 0:    # no /clock yet: log it at the first one
+                self.early.append((topic, msgtype, data))
+                return
+            self.flush(t)
+            self.writer.write(topic, msgtype, t, data)
+        return on_message
+
+    def flush(self, t_ns: int) -> None:
+        """Write the messages that came before the first /clock at its time ``t_ns``."""
+        if self.early:
+            self.before_clock += len(self.early)
+            for topic, msgtype, data in self.early:
+                self.writer.write(topic, msgtype, t_ns, data)
+            self.early.clear()
+
+    def _subscribe(self, topic: str, types: Sequence[str]) -> None:
+        """Subscribe to one topic that appeared in the graph (or note why not)."""
+        msgtype = types[0]
+        if len(types) > 1:
+            self.warn(f'{topic} is published with several types {list(types)}: recording '
+                      f'{msgtype}')
+        if not messages.known_type(msgtype):
+            self.skipped[topic] = msgtype
+            self.warn(f'not recording {topic}: type {msgtype} is not in the Kilted type store')
+            return
+        try:
+            cls = message_class(msgtype)
+        except MessageTypeError as exc:
+            self.skipped[topic] = msgtype
+            self.warn(f'not recording {topic}: {exc}')
+            return
+        qos, infos = subscription_qos(self.node, topic, DEPTH)
+        offered = [qos_record(i.qos_profile) for i in infos[:1]]
+        self.writer.add_topic(topic, msgtype, qos=offered or [messages.default_qos()])
+        self.subs[topic] = self.node.create_subscription(
+            cls, topic, self._callback(topic, msgtype), qos, raw=True)
+        self.info(f'subscribed to {topic} [{msgtype}]')
+
+    def _discover(self) -> None:
+        graph = dict(self.node.get_topic_names_and_types())
+        for topic in self.topics:
+            if topic not in self.subs and topic not in self.skipped and topic in graph:
+                self._subscribe(topic, graph[topic])
+
+    def _counts(self) -> str:
+        return 'recorded ' + ' '.join(f'{t}={n}' for t, n in self.writer.counts.items())
+
+    def run(self, executor: Any, shutdown: Shutdown, duration_s: Optional[float],
+            progress: bool) -> None:
+        """
+        Discover, subscribe and spin until a stop is requested or the duration is over.
+
+        :param executor: an executor with the node added
+        :param shutdown: the stop flag
+        :param duration_s: stop after this long [s] (None: only on a signal)
+        :param progress: print the counts whenever they change
+        """
+        start = time.monotonic()
+        next_discovery = 0.0
+        ready = False
+        last_progress = 0.0
+        shown: Dict[str, int] = {}
+        while not shutdown.requested:
+            now = time.monotonic()
+            if duration_s is not None and now - start >= duration_s:
+                break
+            if now >= next_discovery and len(self.subs) + len(self.skipped) < len(self.topics):
+                next_discovery = now + DISCOVERY_PERIOD_S
+                self._discover()
+            if not ready and len(self.subs) + len(self.skipped) == len(self.topics) and all(
+                    s.get_publisher_count() > 0 for s in self.subs.values()):
+                ready = True
+                self.info(f'ready: recording {len(self.subs)} topic(s) into {self.writer.path}')
+            executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
+            if self.early and self.node.get_clock().now().nanoseconds:
+                self.flush(self.node.get_clock().now().nanoseconds)
+            due = now - last_progress >= PROGRESS_PERIOD_S
+            if progress and due and shown != self.writer.counts:
+                shown = dict(self.writer.counts)
+                last_progress = now
+                self.info(self._counts())
+        if progress:
+            self.info(self._counts())

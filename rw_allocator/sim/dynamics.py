@@ -1,0 +1,397 @@
+# Copyright 2026 rw_allocator maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+
+"""
+The plant of the closed-loop simulator: a rigid spacecraft with reaction wheels.
+
+Everything is numpy; the same inputs give the same outputs bit for bit (no randomness, no
+wall clock).
+
+Conventions (all vectors in the body frame B unless the name says ``_I``, inertial):
+
+* Attitude quaternion ``q = [x, y, z, w]``: scalar last, Hamilton product, body-to-inertial,
+  ``v_I = R(q) v_B``; kinematics ``dq/dt = 1/2 q (x) [omega_B, 0]``.
+* ``omega_B`` [rad/s]: body rate. ``h`` [N m s]: absolute angular momentum of each wheel about
+  its spin axis, ``h_k = J_k (Omega_k + w_k . omega_B)``. ``Omega`` [rad/s]: wheel speed
+  relative to the body, what a tachometer measures. ``W = [w_1 ... w_n]`` (3 x n).
+* ``I_B`` [kg m^2]: spacecraft inertia *without* the wheels' spin-axis inertia (the wheels'
+  transverse inertia and mass belong to ``I_B``). Total angular momentum
+  ``L_B = I_B omega_B + W h``.
+* Dynamics::
+
+      I_B domega_B/dt = tau_ext_B - omega_B x (I_B omega_B + W h) - W dh/dt
+      dh/dt           = u_applied + tau_friction(Omega)
+
+  ``u_applied`` is the motor command clipped to ``+-tau_max``, zero for a failed wheel, and
+  limited so that a wheel never passes its speed limit ``h_max / J`` (relative speed, what the
+  motor drive limits): the outward torque is at most ``J (h_max / J - |Omega|) / dt_int``, so
+  a wheel at its limit gets 0. Friction ``-c Omega - f tanh(Omega / eps)`` (viscous c
+  [N m s/rad], Coulomb f [N m] smoothed over ``eps`` [rad/s]) acts between wheel and body, so
+  it never changes ``L``.
+* Sign convention of the allocator: ``torque_B`` is the torque the wheels exert on the body,
+  ``W u = -torque_B``; the wheel momenta the allocator sees are ``J Omega`` (tachometer).
+
+Integration: classical RK4 with a fixed step ``dt / substeps``; the applied wheel torques are
+held over each integration step and the commands over each control period. Exact momentum
+bookkeeping: the inertial momentum ``R(q) L_B`` is integrated alongside as
+``dL_I/dt = R(q) tau_ext_B``; with no external torque it must stay constant, and
+:meth:`rw_allocator.sim.result.SimResult.summary` reports the largest relative difference.
+The body equation uses the same ``dh/dt`` as the wheels, so ``dL_B/dt = tau_ext_B - omega_B x
+L_B`` holds at every RK4 stage whatever the wheel torques and friction are; ``R(q) L_B`` is
+not linear in the state, so it drifts by the RK4 truncation error only (about 1e-15 relative
+at these body rates).
+
+The project's default spacecraft (the scenarios' starting point): the paper's six-wheel array
+(``WheelArray.symmetric(6, 35.26438968)``, symmetry axis body x, Eq. 34 wheel order),
+``tau_max = 0.2 N m`` and ``h_max = 4 N m s`` per wheel, ``J = 0.02 kg m^2`` (speed limit
+200 rad/s) and ``I_B = diag(1200, 1000, 800) kg m^2``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import List
+
+import numpy as np
+
+from rw_allocator.geometry.linalg import per_wheel
+from rw_allocator.geometry.wheel_array import WheelArray
+
+#: Elevation of the paper's symmetric arrays, asin(1 / sqrt(3)) [deg] (Eq. 27).
+ELEVATION_DEG = 35.26438968
+
+#: The project's default wheel limits.
+TAU_MAX = 0.2        #: [N m]
+H_MAX = 4.0          #: [N m s]
+WHEEL_INERTIA = 0.02  #: [kg m^2]
+
+#: Default spacecraft inertia without the wheels' spin inertia [kg m^2].
+INERTIA_B = ((1200.0, 0.0, 0.0), (0.0, 1000.0, 0.0), (0.0, 0.0, 800.0))
+
+IDENTITY_Q = np.array([0.0, 0.0, 0.0, 1.0])
+IDENTITY_Q.setflags(write=False)
+
+
+def default_array(n: int = 6) -> WheelArray:
+    """
+    Return the paper's symmetric array with the project's default limits.
+
+    :param n: number of wheels
+    :return: ``WheelArray.symmetric(n, 35.26438968, h_max=4, tau_max=0.2)``
+    """
+    return WheelArray.symmetric(n, ELEVATION_DEG, h_max=H_MAX, tau_max=TAU_MAX)
+
+
+# ---------------------------------------------------------------------- quaternions
+def quat_multiply(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """
+    Multiply two scalar-last quaternions (Hamilton product ``p (x) q``).
+
+    :param p: [x, y, z, w]
+    :param q: [x, y, z, w]
+    :return: [x, y, z, w]
+    """
+    px, py, pz, pw = p
+    qx, qy, qz, qw = q
+    return np.array([pw * qx + px * qw + py * qz - pz * qy,
+                     pw * qy - px * qz + py * qw + pz * qx,
+                     pw * qz + px * qy - py * qx + pz * qw,
+                     pw * qw - px * qx - py * qy - pz * qz])
+
+
+def quat_conjugate(q: np.ndarray) -> np.ndarray:
+    """
+    Return the conjugate (the inverse of a unit quaternion).
+
+    :param q: [x, y, z, w]
+    :return: [-x, -y, -z, w]
+    """
+    return np.array([-q[0], -q[1], -q[2], q[3]])
+
+
+def quat_from_rotation_vector(rotvec: np.ndarray) -> np.ndarray:
+    """
+    Build the unit quaternion of a rotation vector (axis times angle).
+
+    :param rotvec: rotation vector [rad], (3,)
+    :return: [x, y, z, w]
+    """
+    v = np.asarray(rotvec, dtype=float)
+    angle = float(np.linalg.norm(v))
+    if angle < 1e-300:
+        return IDENTITY_Q.copy()
+    return np.concatenate([math.sin(angle / 2.0) * v / angle, [math.cos(angle / 2.0)]])
+
+
+def quat_to_rotation_vector(q: np.ndarray) -> np.ndarray:
+    """
+    Return the rotation vector of a unit quaternion, shortest way round (angle <= pi).
+
+    :param q: [x, y, z, w]
+    :return: axis times angle [rad], (3,)
+    """
+    if q[3] < 0.0:
+        q = -q
+    v = q[:3]
+    s = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    if s < 1e-300:
+        return 2.0 * v
+    return v * (2.0 * math.atan2(s, q[3]) / s)
+
+
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """
+    Return the rotation matrix R(q), body to inertial (``v_I = R v_B``).
+
+    :param q: unit quaternion [x, y, z, w]
+    :return: (3, 3)
+    """
+    x, y, z, w = q
+    return np.array([
+        [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - z * w), 2.0 * (x * z + y * w)],
+        [2.0 * (x * y + z * w), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - x * w)],
+        [2.0 * (x * z - y * w), 2.0 * (y * z + x * w), 1.0 - 2.0 * (x * x + y * y)]])
+
+
+def attitude_error(q: np.ndarray, target_q: np.ndarray) -> np.ndarray:
+    """
+    Return the rotation vector of the attitude error, body frame.
+
+    ``q_err = target_q* (x) q`` takes body to target axes; its axis has the same components in
+    both, and rotating the body by ``-e`` reaches the target.
+
+    :param q: body-to-inertial attitude [x, y, z, w]
+    :param target_q: target body-to-inertial attitude [x, y, z, w]
+    :return: e [rad], (3,)
+    """
+    return quat_to_rotation_vector(quat_multiply(quat_conjugate(target_q), q))
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """
+    Return the cross product of two 3-vectors (cheaper than ``np.cross`` for one pair).
+
+    :param a: (3,)
+    :param b: (3,)
+    :return: a x b, (3,)
+    """
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
+                     a[0] * b[1] - a[1] * b[0]])
+
+
+# ---------------------------------------------------------------------- plant
+def _wheel_values(value, n: int, name: str, unit: str, allow_zero: bool = False) -> np.ndarray:
+    """Broadcast with :func:`per_wheel` and raise at once, naming the field, count and unit."""
+    reasons: List[str] = []
+    arr = per_wheel(value, n, name, unit, reasons, allow_zero)
+    if reasons:
+        bound = '>= 0' if allow_zero else '> 0'
+        raise ValueError(f'{name} must be 1 or {n} finite values {bound} [{unit}]: '
+                         + '; '.join(reasons))
+    arr.setflags(write=False)
+    return arr
+
+
+class Plant:
+    """A rigid spacecraft with n reaction wheels: parameters and equations of motion."""
+
+    def __init__(self, array: WheelArray, wheel_inertia, inertia_B, viscous_friction=0.0,
+                 coulomb_friction=0.0, coulomb_smoothing: float = 0.05):
+        """
+        Build the plant.
+
+        :param array: wheel spin axes and limits (tau_max [N m], h_max [N m s])
+        :param wheel_inertia: spin inertia J [kg m^2], scalar or (n,)
+        :param inertia_B: spacecraft inertia without the wheels' spin inertia [kg m^2], (3, 3)
+            symmetric positive definite
+        :param viscous_friction: c [N m s/rad], scalar or (n,), default 0
+        :param coulomb_friction: f [N m], scalar or (n,), default 0
+        :param coulomb_smoothing: speed scale eps of the smoothed Coulomb term [rad/s]
+        """
+        n = array.n
+        self.array = array
+        self.n = n
+        self.wheel_inertia = _wheel_values(wheel_inertia, n, 'wheel_inertia', 'kg m^2')
+        inertia = np.array(inertia_B, dtype=float)
+        if inertia.shape != (3, 3) or not np.all(np.isfinite(inertia)) \
+                or not np.allclose(inertia, inertia.T) \
+                or np.min(np.linalg.eigvalsh(inertia)) <= 0:
+            raise ValueError(f'inertia_B must be a symmetric positive definite 3 x 3 matrix '
+                             f'[kg m^2], got {inertia.tolist()}')
+        inertia.setflags(write=False)
+        self.inertia_B = inertia
+        self.inertia_B_inv = np.linalg.inv(inertia)
+        self.viscous_friction = _wheel_values(viscous_friction, n, 'viscous_friction',
+                                              'N m s/rad', allow_zero=True)
+        self.coulomb_friction = _wheel_values(coulomb_friction, n, 'coulomb_friction', 'N m',
+                                              allow_zero=True)
+        if not (math.isfinite(coulomb_smoothing) and coulomb_smoothing > 0):
+            raise ValueError(f'coulomb_smoothing must be > 0 [rad/s], got {coulomb_smoothing}')
+        self.coulomb_smoothing = float(coulomb_smoothing)
+        self._inv_J = 1.0 / self.wheel_inertia
+        self._inv_eps = 1.0 / self.coulomb_smoothing
+        self.W = np.ascontiguousarray(array.W)
+        #: [omega_B, h] -> relative speeds, and -> L_B; I_B^-1 W
+        self._speed_map = np.hstack([-array.axes, np.diag(self._inv_J)])
+        self._momentum_map = np.hstack([inertia, self.W])
+        self._iw = self.inertia_B_inv @ self.W
+        self.axes = array.axes
+        self.tau_max = array.tau_max
+        self.h_max = array.h_max
+        #: relative wheel speed limit h_max / J [rad/s]
+        self.speed_limit = array.h_max / self.wheel_inertia
+        self._friction_on = bool(np.any(self.viscous_friction > 0)
+                                 or np.any(self.coulomb_friction > 0))
+
+    # ------------------------------------------------------------------ state helpers
+    def pack(self, q: np.ndarray, omega_B: np.ndarray, h: np.ndarray) -> np.ndarray:
+        """
+        Pack a state vector ``[q (4), omega_B (3), h (n), L_I (3)]``.
+
+        The last three entries carry the reference inertial momentum of the bookkeeping,
+        started at ``R(q) L_B``.
+
+        :param q: attitude [x, y, z, w]
+        :param omega_B: body rate [rad/s]
+        :param h: absolute wheel momenta [N m s]
+        :return: (10 + n,)
+        """
+        q = np.asarray(q, dtype=float)
+        q = q / np.linalg.norm(q)
+        omega_B = np.asarray(omega_B, dtype=float)
+        h = np.asarray(h, dtype=float)
+        L_I = quat_to_matrix(q) @ (self.inertia_B @ omega_B + self.W @ h)
+        return np.concatenate([q, omega_B, h, L_I])
+
+    def relative_speeds(self, omega_B: np.ndarray, h: np.ndarray) -> np.ndarray:
+        """
+        Wheel speeds relative to the body, what the tachometers measure.
+
+        :param omega_B: body rate [rad/s]
+        :param h: absolute wheel momenta [N m s]
+        :return: Omega [rad/s], (n,)
+        """
+        return h / self.wheel_inertia - self.axes @ omega_B
+
+    def absolute_momenta(self, omega_B: np.ndarray, speeds: np.ndarray) -> np.ndarray:
+        """
+        Absolute wheel momenta from relative speeds.
+
+        :param omega_B: body rate [rad/s]
+        :param speeds: relative wheel speeds Omega [rad/s]
+        :return: h [N m s], (n,)
+        """
+        return self.wheel_inertia * (speeds + self.axes @ omega_B)
+
+    def friction(self, speeds: np.ndarray) -> np.ndarray:
+        """
+        Return the friction torque on each wheel (the body gets minus its W-sum).
+
+        :param speeds: relative wheel speeds [rad/s]
+        :return: [N m], (n,)
+        """
+        return (-self.viscous_friction * speeds
+                - self.coulomb_friction * np.tanh(speeds * self._inv_eps))
+
+    def applied_torque(self, u_cmd: np.ndarray, speeds: np.ndarray, failed: np.ndarray,
+                       dt: float) -> np.ndarray:
+        """
+        Motor torques the wheels actually get for a command.
+
+        :param u_cmd: motor torque commands [N m], (n,)
+        :param speeds: relative wheel speeds [rad/s], (n,)
+        :param failed: per-wheel failure flags (a failed wheel gets 0)
+        :param dt: integration step over which the torque is held [s]
+        :return: u_applied [N m], (n,)
+        """
+        u = np.clip(u_cmd, -self.tau_max, self.tau_max)
+        u[failed] = 0.0
+        outward = u * speeds > 0.0
+        if np.any(outward):
+            room = np.maximum(self.speed_limit - np.abs(speeds), 0.0) * self.wheel_inertia
+            cap = room / dt
+            u = np.where(outward, np.sign(u) * np.minimum(np.abs(u), cap), u)
+        return u
+
+    def derivatives(self, x: np.ndarray, u_applied: np.ndarray,
+                    tau_ext_B: np.ndarray) -> np.ndarray:
+        """
+        Time derivative of the state for held wheel torques.
+
+        :param x: state ``[q, omega_B, h, L_I]``
+        :param u_applied: motor torques [N m], (n,)
+        :param tau_ext_B: external torque on the body [N m], (3,)
+        :return: dx/dt
+        """
+        n = self.n
+        wh = x[4:7 + n]
+        if self._friction_on:
+            speeds = self._speed_map @ wh
+            h_dot = u_applied - self.viscous_friction * speeds - self.coulomb_friction * np.tanh(
+                speeds * self._inv_eps)
+        else:
+            h_dot = u_applied
+        wx, wy, wz = x[4:7].tolist()
+        lx, ly, lz = (self._momentum_map @ wh).tolist()
+        torque = tau_ext_B - np.array([wy * lz - wz * ly, wz * lx - wx * lz, wx * ly - wy * lx])
+        out = np.empty_like(x)
+        out[4:7] = self.inertia_B_inv @ torque - self._iw @ h_dot
+        out[7:7 + n] = h_dot
+        qx, qy, qz, qw = x[0:4].tolist()
+        out[0:4] = (0.5 * (qw * wx + qy * wz - qz * wy), 0.5 * (qw * wy - qx * wz + qz * wx),
+                    0.5 * (qw * wz + qx * wy - qy * wx), -0.5 * (qx * wx + qy * wy + qz * wz))
+        if tau_ext_B.any():
+            out[7 + n:] = quat_to_matrix(x[0:4]) @ tau_ext_B
+        else:
+            out[7 + n:] = 0.0
+        return out
+
+    def rk4(self, x: np.ndarray, dt: float, u_applied: np.ndarray,
+            tau_ext_B: np.ndarray) -> np.ndarray:
+        """
+        Advance the state by one RK4 step with held torques; the quaternion is renormalized.
+
+        :param x: state
+        :param dt: step [s]
+        :param u_applied: motor torques [N m], (n,)
+        :param tau_ext_B: external torque [N m], (3,)
+        :return: the new state
+        """
+        f = self.derivatives
+        k1 = f(x, u_applied, tau_ext_B)
+        k2 = f(x + 0.5 * dt * k1, u_applied, tau_ext_B)
+        k3 = f(x + 0.5 * dt * k2, u_applied, tau_ext_B)
+        k4 = f(x + dt * k3, u_applied, tau_ext_B)
+        out = x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        out[0:4] /= np.linalg.norm(out[0:4])
+        return out
+
+    def kinetic_energy(self, omega_B: np.ndarray, h: np.ndarray) -> float:
+        """
+        Kinetic energy of body and wheels.
+
+        :param omega_B: body rate [rad/s]
+        :param h: absolute wheel momenta [N m s]
+        :return: ``1/2 omega . I_B omega + sum h_k^2 / (2 J_k)`` [J]
+        """
+        return float(0.5 * omega_B @ self.inertia_B @ omega_B
+                     + 0.5 * np.sum(h * h / self.wheel_inertia))
+
+
+__all__ = [
+    'ELEVATION_DEG', 'H_MAX', 'IDENTITY_Q', 'INERTIA_B', 'Plant', 'TAU_MAX', 'WHEEL_INERTIA',
+    'attitude_error', 'cross', 'default_array', 'quat_conjugate', 'quat_from_rotation_vector',
+    'quat_multiply', 'quat_to_matrix', 'quat_to_rotation_vector',
+]

@@ -1,0 +1,488 @@
+# Copyright 2026 rw_allocator maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+
+"""
+The record of one closed-loop run: time series, the step's reports, the summary and its table.
+
+:class:`SimResult` keeps the plant state of every tick as arrays and the
+:class:`~rw_allocator.control.step.StepReport` of every tick as it came from the step; the
+report columns (``u_cmd``, ``torque_utilization``, ...) are stacked from the reports when first
+read. :meth:`SimResult.save` and :func:`load_result` write and read a run as one ``.npz`` file
+(arrays plus a JSON header, no pickle), so a process that cannot plot (``sim_node``) hands its
+run to one that can (``rw-allocator demo``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+import json
+import math
+from pathlib import Path
+from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
+
+import numpy as np
+
+from rw_allocator.control.step import StepReport, StepSettings
+from rw_allocator.geometry.wheel_array import WheelArray
+from rw_allocator.sim.dynamics import Plant
+
+#: Attitude error below which a slew counts as complete [deg].
+SLEW_DONE_DEG = 0.01
+
+#: A wheel counts as momentum-saturated above this fraction of h_max (time to saturation).
+SATURATION_FRACTION = 0.999
+
+#: Plant-state columns of a run, one row per tick (what :meth:`SimResult.save` writes).
+STATE_COLUMNS = ('t', 'q', 'error_deg', 'omega_B', 'omega_ref_B', 'wheel_speeds', 'h',
+                 'u_applied', 'torque_B_achieved', 'enabled', 'failed', 'momentum_I',
+                 'momentum_I_ref', 'energy')
+
+#: StepReport fields of one shape on every tick (stacked columns) and their dtypes.
+_REPORT_ARRAYS = {
+    'wheel_torques': float, 'torque_B': float, 'achieved_torque_B': float,
+    'unallocated_torque_B': float, 'torque_utilization': float, 'momentum_utilization': float,
+    'active_facet': int, 'saturation': int, 'null_space_torque': float,
+    'null_space_scale': float, 'min_speed_separation': float, 'separation_ok': bool,
+    'blend_k_used': float, 'time_to_saturation': float, 'tach_fresh': bool,
+}
+
+#: The scalar fields among them.
+_REPORT_SCALARS = ('torque_utilization', 'momentum_utilization', 'null_space_scale',
+                   'min_speed_separation', 'separation_ok', 'blend_k_used',
+                   'time_to_saturation', 'tach_fresh')
+
+#: (summary key, label, unit, format) of :func:`summary_table`, in order.
+SUMMARY_ROWS = (
+    ('slew_time_s', 'slew time to 0.01 deg', 's', '.1f'),
+    ('final_error_deg', 'final attitude error', 'deg', '.2e'),
+    ('peak_speed_fraction', 'peak wheel speed / limit', '', '.3f'),
+    ('peak_torque_fraction', 'peak wheel torque / tau_max', '', '.3f'),
+    ('min_torque_margin', 'min torque margin (command)', '', '.3f'),
+    ('time_torque_saturated_s', 'time command outside torque envelope', 's', '.1f'),
+    ('min_momentum_margin', 'min momentum margin', '', '.3f'),
+    ('min_speed_separation', 'min speed separation', 'rad/s', '.3f'),
+    ('final_speed_separation', 'final speed separation', 'rad/s', '.3f'),
+    ('time_in_zero_band_s', 'time a wheel is in the zero band', 's', '.1f'),
+    ('max_unallocated_torque', 'max unallocated torque', 'N m', '.3f'),
+    ('max_null_space_torque', 'max null-space torque', 'N m', '.3f'),
+    ('time_to_saturation_s', 'time to momentum saturation', 's', '.1f'),
+    ('final_momentum_headroom', 'final momentum headroom', '', '.3f'),
+    ('max_momentum_error', 'max momentum conservation error', 'rel', '.1e'),
+)
+
+PathLike = Union[str, Path]
+
+
+def _finite_or_none(x) -> Optional[float]:
+    if x is None:
+        return None
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+@dataclass(eq=False)
+class SimResult:
+    """
+    Time series of one closed-loop run, one row per control tick (``t = k dt``, k = 0..N).
+
+    State columns are sampled at the tick; ``reports[k]`` is the step's report of tick k, whose
+    commands are held until the next tick; ``u_applied`` is the mean applied motor torque over
+    the period that follows (at the last tick: what the plant would apply). The report columns
+    below are read-only arrays stacked from ``reports``.
+    """
+
+    name: str
+    plant: Plant
+    settings: StepSettings
+    dt: float                          #: control period [s]
+    t: np.ndarray                      #: (N+1,) [s]
+    q: np.ndarray                      #: (N+1, 4) attitude, scalar last, body to inertial
+    error_deg: np.ndarray              #: (N+1,) attitude error angle [deg]
+    omega_B: np.ndarray                #: (N+1, 3) body rate [rad/s]
+    omega_ref_B: np.ndarray            #: (N+1, 3) rate reference of the slew law [rad/s]
+    wheel_speeds: np.ndarray           #: (N+1, n) relative speeds Omega [rad/s]
+    h: np.ndarray                      #: (N+1, n) absolute wheel momenta [N m s]
+    u_applied: np.ndarray              #: (N+1, n) applied motor torques [N m]
+    torque_B_achieved: np.ndarray      #: (N+1, 3) -W u_applied [N m]
+    enabled: np.ndarray                #: (N+1, n) allocator's enabled wheels
+    failed: np.ndarray                 #: (N+1, n) physically failed wheels
+    momentum_I: np.ndarray             #: (N+1, 3) R(q) (I_B omega + W h) [N m s]
+    momentum_I_ref: np.ndarray         #: (N+1, 3) bookkeeping reference [N m s]
+    energy: np.ndarray                 #: (N+1,) kinetic energy [J]
+    reports: Tuple[StepReport, ...]    #: (N+1,) the allocation step's report of each tick
+    events: List[Tuple[float, str]] = field(default_factory=list)   #: (time [s], what)
+    _columns: Dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+
+    def _column(self, name: str) -> np.ndarray:
+        """Stack one report field over the ticks (once), read-only."""
+        col = self._columns.get(name)
+        if col is None:
+            col = np.array([getattr(r, name) for r in self.reports], dtype=_REPORT_ARRAYS[name])
+            col.setflags(write=False)
+            self._columns[name] = col
+        return col
+
+    # ------------------------------------------------------------------ report columns
+    @property
+    def law(self) -> str:
+        """Return the allocation law of the run."""
+        return self.settings.law
+
+    @property
+    def blend_k(self) -> float:
+        """Return the blend factor of the run's settings."""
+        return self.settings.blend_k
+
+    @property
+    def u_cmd(self) -> np.ndarray:
+        """Return the motor torque commands [N m], (N+1, n)."""
+        return self._column('wheel_torques')
+
+    @property
+    def torque_B_cmd(self) -> np.ndarray:
+        """Return the controller's torque command [N m], (N+1, 3)."""
+        return self._column('torque_B')
+
+    @property
+    def torque_B_alloc(self) -> np.ndarray:
+        """Return -W u_cmd, what the allocator delivered [N m], (N+1, 3)."""
+        return self._column('achieved_torque_B')
+
+    @property
+    def unallocated_torque_B(self) -> np.ndarray:
+        """Return the torque the allocator could not deliver [N m], (N+1, 3)."""
+        return self._column('unallocated_torque_B')
+
+    @property
+    def torque_utilization(self) -> np.ndarray:
+        """Return the torque-envelope fraction of the command, (N+1,)."""
+        return self._column('torque_utilization')
+
+    @property
+    def momentum_utilization(self) -> np.ndarray:
+        """Return the momentum-envelope fraction of the wheels' momentum, (N+1,)."""
+        return self._column('momentum_utilization')
+
+    @property
+    def null_space_torque(self) -> np.ndarray:
+        """Return the null-space feedback torque [N m], (N+1, n)."""
+        return self._column('null_space_torque')
+
+    @property
+    def null_space_scale(self) -> np.ndarray:
+        """Return the factor applied to the feedback for the torque limits, (N+1,)."""
+        return self._column('null_space_scale')
+
+    @property
+    def min_speed_separation(self) -> np.ndarray:
+        """Return the smallest speed difference of two enabled wheels [rad/s], (N+1,)."""
+        return self._column('min_speed_separation')
+
+    @property
+    def wheels_in_zero_band(self) -> np.ndarray:
+        """Return how many enabled wheels are inside the zero-speed band, (N+1,) int."""
+        col = self._columns.get('wheels_in_zero_band')
+        if col is None:
+            col = np.array([len(r.wheels_in_zero_band) for r in self.reports], dtype=int)
+            col.setflags(write=False)
+            self._columns['wheels_in_zero_band'] = col
+        return col
+
+    @property
+    def separation_ok(self) -> np.ndarray:
+        """Return whether the momentum target met separation and band, (N+1,) bool."""
+        return self._column('separation_ok')
+
+    @property
+    def blend_k_used(self) -> np.ndarray:
+        """Return the blend factor the momentum target needed, (N+1,)."""
+        return self._column('blend_k_used')
+
+    @property
+    def time_to_saturation(self) -> np.ndarray:
+        """Return the step's prediction of the time to momentum saturation [s], (N+1,)."""
+        return self._column('time_to_saturation')
+
+    @property
+    def tach_fresh(self) -> np.ndarray:
+        """Return whether the step used the wheel speeds, (N+1,) bool."""
+        return self._column('tach_fresh')
+
+    @property
+    def active_facet(self) -> np.ndarray:
+        """Return the active torque facet pair (-1, -1 if none), (N+1, 2) int."""
+        return self._column('active_facet')
+
+    @property
+    def saturation(self) -> np.ndarray:
+        """Return the per-wheel SAT_* codes, (N+1, n) int."""
+        return self._column('saturation')
+
+    @property
+    def notes(self) -> Dict[str, float]:
+        """Return each note of the step with the first time it appeared [s]."""
+        notes: Dict[str, float] = {}
+        for t, rep in zip(self.t, self.reports):
+            for note in rep.notes:
+                notes.setdefault(note, float(t))
+        return notes
+
+    # ------------------------------------------------------------------ derived
+    @property
+    def torque_margin(self) -> np.ndarray:
+        """Return 1 - torque utilization of the command, per tick."""
+        return 1.0 - self.torque_utilization
+
+    @property
+    def momentum_margin(self) -> np.ndarray:
+        """Return 1 - momentum utilization of the wheels, per tick."""
+        return 1.0 - self.momentum_utilization
+
+    @property
+    def momentum_B(self) -> np.ndarray:
+        """Return the total wheel momentum W h per tick [N m s], (N+1, 3)."""
+        return self.h @ self.plant.W.T
+
+    @property
+    def unallocated_norm(self) -> np.ndarray:
+        """Return the norm of the unallocated torque per tick [N m]."""
+        return np.linalg.norm(self.unallocated_torque_B, axis=1)
+
+    @property
+    def null_space_norm(self) -> np.ndarray:
+        """Return the norm of the null-space torque per tick [N m]."""
+        return np.linalg.norm(self.null_space_torque, axis=1)
+
+    def momentum_error(self) -> np.ndarray:
+        """
+        Relative error of the inertial momentum bookkeeping, per tick.
+
+        ``|R(q) L_B - L_I,ref| / scale`` with scale the largest momentum in play over the
+        run: ``max(|L_I,ref|, |I_B omega_B|, sum_k |h_k|)`` (never below 1e-300).
+
+        :return: (N+1,)
+        """
+        diff = np.linalg.norm(self.momentum_I - self.momentum_I_ref, axis=1)
+        body = np.linalg.norm(self.omega_B @ self.plant.inertia_B.T, axis=1)
+        scale = max(float(np.max(np.linalg.norm(self.momentum_I_ref, axis=1))),
+                    float(np.max(body)), float(np.max(np.sum(np.abs(self.h), axis=1))),
+                    1e-300)
+        return diff / scale
+
+    def slew_time(self, threshold_deg: float = SLEW_DONE_DEG) -> Optional[float]:
+        """
+        First time after which the attitude error stays below a threshold.
+
+        :param threshold_deg: [deg]
+        :return: [s], or None if the error is not below it at the end
+        """
+        above = np.nonzero(self.error_deg >= threshold_deg)[0]
+        if above.size == 0:
+            return float(self.t[0])
+        k = int(above[-1])
+        return None if k == len(self.t) - 1 else float(self.t[k + 1])
+
+    def saturation_time(self) -> Optional[float]:
+        """
+        First time an enabled wheel's momentum ``J |Omega|`` reaches its limit.
+
+        :return: [s] (within :data:`SATURATION_FRACTION` of h_max), None if never
+        """
+        frac = self.plant.wheel_inertia * np.abs(self.wheel_speeds) / self.plant.h_max
+        hit = np.any((frac >= SATURATION_FRACTION) & self.enabled, axis=1)
+        idx = np.nonzero(hit)[0]
+        return float(self.t[idx[0]]) if idx.size else None
+
+    def summary(self) -> Dict[str, Any]:
+        """
+        Summarize the run (JSON-serializable; non-finite numbers become None).
+
+        :return: {name: value}; times [s], speeds [rad/s], torques [N m], fractions of the
+            limits, margins ``1 - utilization``, errors [deg]
+        """
+        p = self.plant
+        dt = self.dt
+        en = self.enabled
+        speed_frac = np.abs(self.wheel_speeds) / p.speed_limit
+        torque_frac = np.abs(self.u_applied) / p.tau_max
+        band = self.settings.zero_speed_band
+        in_band = self.wheels_in_zero_band > 0
+        sep = self.min_speed_separation
+        failed = sorted({int(k) for k in np.nonzero(np.any(self.failed, axis=0))[0]})
+        return {
+            'scenario': self.name,
+            'law': self.law,
+            'blend_k': self.blend_k if self.law == 'blend' else None,
+            'duration_s': float(self.t[-1]),
+            'slew_time_s': self.slew_time(),
+            'final_error_deg': float(self.error_deg[-1]),
+            'peak_speed_fraction': float(np.max(speed_frac)),
+            'peak_torque_fraction': float(np.max(torque_frac)),
+            'min_torque_margin': float(np.min(self.torque_margin)),
+            'time_torque_saturated_s': float(np.sum(self.torque_utilization > 1.0) * dt),
+            'min_momentum_margin': _finite_or_none(np.min(self.momentum_margin)),
+            'min_speed_separation': _finite_or_none(np.min(sep)),
+            'final_speed_separation': _finite_or_none(sep[-1]),
+            'time_in_zero_band_s': float(np.sum(in_band) * dt) if band > 0 else 0.0,
+            'max_unallocated_torque': float(np.max(self.unallocated_norm)),
+            'max_null_space_torque': float(np.max(self.null_space_norm)),
+            'time_to_saturation_s': self.saturation_time(),
+            'final_time_to_saturation_s': _finite_or_none(self.time_to_saturation[-1]),
+            'final_momentum_headroom': _finite_or_none(self.momentum_margin[-1]),
+            'max_momentum_error': float(np.max(self.momentum_error())),
+            'failed_wheels': failed,
+            'enabled_wheels_final': [int(k) for k in np.nonzero(en[-1])[0]],
+        }
+
+    def save(self, path: PathLike) -> Path:
+        """
+        Write the run as one ``.npz`` file (arrays and a JSON header; :func:`load_result`).
+
+        :param path: the file (``.npz`` is appended by numpy when missing)
+        :return: the path written
+        """
+        p = self.plant
+        meta = {
+            'name': self.name, 'dt': self.dt, 'events': self.events,
+            'settings': asdict(self.settings),
+            'plant': {'axes': p.array.axes.tolist(), 'h_max': p.h_max.tolist(),
+                      'tau_max': p.tau_max.tolist(), 'names': list(p.array.names),
+                      'wheel_inertia': p.wheel_inertia.tolist(),
+                      'inertia_B': p.inertia_B.tolist(),
+                      'viscous_friction': p.viscous_friction.tolist(),
+                      'coulomb_friction': p.coulomb_friction.tolist(),
+                      'coulomb_smoothing': p.coulomb_smoothing},
+            'reports': {
+                'momentum_commands': [_list_or_none(r.momentum_commands) for r in self.reports],
+                'speed_commands': [_list_or_none(r.speed_commands) for r in self.reports],
+                'wheels_in_zero_band': [list(r.wheels_in_zero_band) for r in self.reports],
+                'lost_axes': [np.asarray(r.lost_axes).tolist() for r in self.reports],
+                'mode': [r.mode for r in self.reports],
+                'notes': [list(r.notes) for r in self.reports]},
+        }
+        arrays = {name: getattr(self, name) for name in STATE_COLUMNS}
+        arrays.update({f'report.{name}': self._column(name) for name in _REPORT_ARRAYS})
+        path = Path(path)
+        np.savez_compressed(path, meta=np.array(json.dumps(meta)), **arrays)
+        return path if path.suffix == '.npz' else path.with_name(path.name + '.npz')
+
+
+def _list_or_none(x) -> Optional[list]:
+    return None if x is None else np.asarray(x).tolist()
+
+
+def load_result(path: PathLike) -> SimResult:
+    """
+    Read a run written by :meth:`SimResult.save`.
+
+    :param path: the ``.npz`` file
+    :return: the run, with its plant, settings and step reports rebuilt
+    :raises ValueError: when the file is not a saved run
+    """
+    with np.load(Path(path), allow_pickle=False) as data:
+        if 'meta' not in data.files:
+            raise ValueError(f'{path}: not a saved simulation run (no meta entry)')
+        meta = json.loads(str(data['meta']))
+        arrays = {name: data[name] for name in data.files if name != 'meta'}
+    pm = meta['plant']
+    array = WheelArray(np.array(pm['axes']), pm['h_max'], pm['tau_max'], names=pm['names'])
+    plant = Plant(array, pm['wheel_inertia'], pm['inertia_B'], pm['viscous_friction'],
+                  pm['coulomb_friction'], pm['coulomb_smoothing'])
+    lists = meta['reports']
+    reports = []
+    for k in range(arrays['t'].shape[0]):
+        row = {name: arrays[f'report.{name}'][k] for name in _REPORT_ARRAYS}
+        for name in _REPORT_SCALARS:
+            row[name] = row[name].item()
+        row['active_facet'] = tuple(int(i) for i in row['active_facet'])
+        momentum, speed = lists['momentum_commands'][k], lists['speed_commands'][k]
+        reports.append(StepReport(
+            **row, momentum_commands=None if momentum is None else np.array(momentum),
+            speed_commands=None if speed is None else np.array(speed),
+            wheels_in_zero_band=tuple(lists['wheels_in_zero_band'][k]),
+            lost_axes=np.array(lists['lost_axes'][k], dtype=float).reshape(-1, 3),
+            mode=lists['mode'][k], notes=tuple(lists['notes'][k])))
+    return SimResult(name=meta['name'], plant=plant, settings=StepSettings(**meta['settings']),
+                     dt=float(meta['dt']), events=[(float(t), str(e)) for t, e in meta['events']],
+                     reports=tuple(reports), **{c: arrays[c] for c in STATE_COLUMNS})
+
+
+# ---------------------------------------------------------------------- text and files
+#: Files :func:`write_run` writes.
+SUMMARY_FILE = 'summary.json'
+RESULT_FILE = 'result.npz'
+
+
+def write_run(result: SimResult, directory: PathLike) -> List[Path]:
+    """
+    Write ``summary.json`` (:meth:`SimResult.summary`) and ``result.npz`` (the whole run).
+
+    :param result: the run
+    :param directory: output directory (created)
+    :return: the written paths
+    """
+    out = Path(directory)
+    out.mkdir(parents=True, exist_ok=True)
+    summary = out / SUMMARY_FILE
+    summary.write_text(json.dumps(result.summary(), indent=2, default=str) + '\n',
+                       encoding='utf-8')
+    return [summary, result.save(out / RESULT_FILE)]
+
+
+def run_label(summary: Dict[str, Any]) -> str:
+    """
+    Name a run by its law (``linf``, ``l2``, ``blend k=0.3``).
+
+    :param summary: a :meth:`SimResult.summary` dict
+    :return: the label
+    """
+    if summary['law'] == 'blend':
+        return f'blend k={summary["blend_k"]:g}'
+    return summary['law']
+
+
+def _fmt(value: Any, fmt: str) -> str:
+    if value is None:
+        return '-'
+    if isinstance(value, float):
+        return format(value, fmt)
+    return str(value)
+
+
+def summary_table(summaries: Sequence[Dict[str, Any]]) -> str:
+    """
+    Format one or more run summaries as a text table, one column per run.
+
+    :param summaries: :meth:`SimResult.summary` dicts
+    :return: the table
+    """
+    labels = [f'{label} [{unit}]' if unit else label for _, label, unit, _ in SUMMARY_ROWS]
+    width = max(len(s) for s in labels)
+    heads = [run_label(s) for s in summaries]
+    cells = [[_fmt(s.get(row[0]), row[3]) for s in summaries] for row in SUMMARY_ROWS]
+    colw = [max(len(heads[j]), *(len(c[j]) for c in cells)) for j in range(len(summaries))]
+    lines = [f'{"":<{width}}  ' + '  '.join(f'{h:>{w}}' for h, w in zip(heads, colw))]
+    for label, row in zip(labels, cells):
+        lines.append(f'{label:<{width}}  ' + '  '.join(f'{c:>{w}}' for c, w in zip(row, colw)))
+    failed = summaries[0].get('failed_wheels') if summaries else None
+    if failed:
+        lines.append(f'{"failed wheels (0-based)":<{width}}  {failed}')
+    return '\n'.join(lines)
+
+
+__all__ = [
+    'RESULT_FILE', 'SATURATION_FRACTION', 'SLEW_DONE_DEG', 'STATE_COLUMNS', 'SUMMARY_FILE',
+    'SUMMARY_ROWS', 'SimResult', 'load_result', 'run_label', 'summary_table', 'write_run',
+]

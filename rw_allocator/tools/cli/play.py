@@ -1,0 +1,112 @@
+# Copyright 2026 rw_allocator maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+``rw-allocator play``: publish a bag's messages over DDS with their recorded timing.
+
+::
+
+    rw-allocator play IN_BAG [--rate R] [--topics T ...] [--wait-for-subscribers S]
+
+Stands in for ``ros2 bag play`` (neither ros2cli nor rosbag2 is on PyPI). The DDS side is
+:mod:`rw_allocator.ros.bag_player`, imported only when the subcommand runs, so that
+``--help`` and the other subcommands never load rclpy.
+"""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any, Tuple
+
+from rw_allocator.bag.base import BagError, normalize_topic
+from rw_allocator.tools.cli.common import info, non_negative, positive, UsageError, warn
+
+
+def add_play_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """
+    Register the ``play`` subcommand.
+
+    :param subparsers: the object ``ArgumentParser.add_subparsers()`` returned
+    :return: the subcommand's parser (its default ``func`` is :func:`run_play`)
+    """
+    p = subparsers.add_parser(
+        'play', help="publish a bag's messages over DDS with their original timing",
+        description="Publish a bag's messages over DDS with their original timing (scaled "
+                    'by --rate), like ros2 bag play, so that a live node can be driven from '
+                    'a bag. Publishes /clock at the bag times (for nodes with use_sim_time), '
+                    'before every message and at --clock-rate in between.')
+    p.add_argument('input', metavar='INPUT_BAG', help='rosbag2 bag directory')
+    p.add_argument('--rate', type=positive, default=1.0, metavar='R',
+                   help='playback speed factor (default 1: real time)')
+    p.add_argument('--topics', nargs='+', metavar='TOPIC',
+                   help='play only these topics (default: all)')
+    p.add_argument('--clock-rate', type=non_negative, default=100.0, metavar='HZ',
+                   help='also publish /clock at this wall-clock rate between messages '
+                        '(default 100; 0: only before each message)')
+    p.add_argument('--no-clock', action='store_true', help='do not publish /clock')
+    p.add_argument('--delay', type=non_negative, default=0.0, metavar='S',
+                   help='wait this long [s] before the first message, publishing /clock '
+                        'at the start time (so sim-time nodes have a clock)')
+    p.add_argument('--wait-for-subscribers', type=non_negative, default=0.0, metavar='S',
+                   help='wait up to S seconds until every publisher (/clock included) '
+                        'has a matched subscription')
+    p.add_argument('--lockstep', metavar='IN_TOPIC:REPLY_TOPIC',
+                   help='after each message on IN_TOPIC, wait for one message on '
+                        'REPLY_TOPIC before going on (e.g. torque_command:'
+                        'wheel_torque_commands): the node then takes every input in '
+                        'bag order even when it or this player falls behind')
+    p.add_argument('--lockstep-timeout', type=positive, default=5.0, metavar='S',
+                   help='longest wait for one reply [s] (default 5)')
+    p.add_argument('--qos-depth', type=int, default=1000, metavar='N',
+                   help='history depth of the publishers (default 1000, reliable)')
+    p.set_defaults(func=run_play)
+    return p
+
+
+def parse_lockstep(text: str) -> Tuple[str, str]:
+    """
+    Parse ``--lockstep IN_TOPIC:REPLY_TOPIC``.
+
+    :param text: the argument
+    :return: the two topics, absolute
+    :raises UsageError: not two non-empty names separated by ``:``
+    """
+    cmd, sep, reply = text.partition(':')
+    if not sep or not cmd.strip() or not reply.strip():
+        raise UsageError(f'--lockstep takes IN_TOPIC:REPLY_TOPIC, got {text!r}')
+    return normalize_topic(cmd.strip()), normalize_topic(reply.strip())
+
+
+def run_play(args: argparse.Namespace) -> int:
+    """
+    Run ``rw-allocator play``.
+
+    :param args: the parsed arguments
+    :return: exit status 0, also when stopped by a signal
+    :raises UsageError: for a bad argument or bag, or a lockstep reply nobody publishes
+    """
+    if args.qos_depth < 1:
+        raise UsageError(f'--qos-depth must be >= 1, got {args.qos_depth}')
+    lockstep = parse_lockstep(args.lockstep) if args.lockstep else None
+    from rw_allocator.ros.bag_player import play, PlayError, PlayOptions
+    options = PlayOptions(
+        rate=args.rate, topics=args.topics, clock=not args.no_clock,
+        clock_rate_hz=args.clock_rate, delay_s=args.delay,
+        wait_for_subscribers_s=args.wait_for_subscribers, lockstep=lockstep,
+        lockstep_timeout_s=args.lockstep_timeout, qos_depth=args.qos_depth)
+    try:
+        play(args.input, options, lambda text: info('play', text), warn)
+    except (BagError, PlayError) as exc:
+        raise UsageError(str(exc)) from None
+    return 0

@@ -1,0 +1,107 @@
+# Copyright 2026 rw_allocator maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+``rw-allocator record``: record topics into a rosbag2 bag, like ``ros2 bag record``.
+
+::
+
+    rw-allocator record OUT_BAG --topics T ... [--duration S] [--use-sim-time]
+
+The bag is written atomically (:class:`rw_allocator.bag.storage.BagWriter`): it appears at
+OUTPUT_BAG, with its metadata.yaml, only when finished. The DDS side is
+:mod:`rw_allocator.ros.bag_recorder`, imported only when the subcommand runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any, List, Sequence
+
+from rw_allocator.bag.base import BagError, normalize_topic, STORAGES
+from rw_allocator.tools.cli.common import info, positive, UsageError, warn
+
+
+def add_record_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """
+    Register the ``record`` subcommand.
+
+    :param subparsers: the object ``ArgumentParser.add_subparsers()`` returned
+    :return: the subcommand's parser (its default ``func`` is :func:`run_record`)
+    """
+    p = subparsers.add_parser(
+        'record', help='record topics into a bag, like ros2 bag record',
+        description='Subscribe to topics (each as soon as a publisher appears, with QoS '
+                    'matching it) and record them into a rosbag2 bag, like ros2 bag record. '
+                    'Stops on Ctrl-C, SIGTERM or after --duration; the bag appears at '
+                    'OUTPUT_BAG, with its metadata.yaml, only when finished.')
+    p.add_argument('output', metavar='OUTPUT_BAG', help='bag directory to create')
+    p.add_argument('--topics', nargs='+', required=True, metavar='TOPIC',
+                   help='topics to record')
+    p.add_argument('--storage', choices=STORAGES, default='mcap',
+                   help='storage plugin (default mcap)')
+    p.add_argument('--duration', type=positive, default=None, metavar='S',
+                   help='stop after S seconds (wall clock)')
+    p.add_argument('--use-sim-time', action='store_true',
+                   help='log times from /clock (messages that come before the first '
+                        '/clock are logged at its time)')
+    p.add_argument('--progress', action='store_true',
+                   help='print the message counts whenever they change (at most 5 per s)')
+    p.set_defaults(func=run_record)
+    return p
+
+
+def _unique_topics(topics: Sequence[str]) -> List[str]:
+    """Make the names absolute and drop repeats, keeping the order."""
+    names: List[str] = []
+    for t in topics:
+        name = normalize_topic(t.strip())
+        if name not in names:
+            names.append(name)
+    return names
+
+
+def run_record(args: argparse.Namespace) -> int:
+    """
+    Run ``rw-allocator record``.
+
+    :param args: the parsed arguments
+    :return: exit status 0 when stopped by a signal or --duration
+    :raises UsageError: the bag cannot be created, or recording failed (no bag is written)
+    """
+    from rw_allocator.bag.storage import BagWriter
+    from rw_allocator.ros.bag_recorder import record
+    topics = _unique_topics(args.topics)
+    try:
+        with BagWriter(args.output, args.storage) as writer:    # aborted on an exception
+            stats = record(writer, topics, lambda text: info('record', text), warn,
+                           duration_s=args.duration, use_sim_time=args.use_sim_time,
+                           progress=args.progress)
+    except BagError as exc:
+        raise UsageError(str(exc)) from None
+    except Exception as exc:
+        raise UsageError(f'recording failed, no bag written: {type(exc).__name__}: '
+                         f'{exc}') from None
+    counts = ', '.join(f'{t} {n}' for t, n in writer.counts.items()) or 'nothing'
+    info('record', f'wrote {args.output} ({args.storage}): {counts}')
+    for t in topics:
+        if t not in writer.counts:
+            warn(f'{t} was never published: not in the bag')
+    if stats.before_clock:
+        warn(f'{stats.before_clock} message(s) arrived before the first /clock: logged at '
+             f'the time of the first /clock (--use-sim-time)')
+    if stats.unclocked:
+        warn(f'{stats.unclocked} message(s) arrived but no /clock ever did: not recorded '
+             f'(--use-sim-time)')
+    return 0

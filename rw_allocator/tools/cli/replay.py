@@ -1,0 +1,149 @@
+# Copyright 2026 rw_allocator maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+``rw-allocator replay``: re-allocate the commands of a bag offline, into a new bag.
+
+::
+
+    rw-allocator replay IN_BAG OUT_BAG [--params-file FILE] [--law l2] [--compare]
+
+No DDS and no rclpy (:mod:`rw_allocator.bag.replay`); rosbags is imported only when the
+subcommand runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from typing import Any, Dict
+
+from rw_allocator.allocation.laws import LAWS
+from rw_allocator.bag.base import BagError, STORAGES
+from rw_allocator.tools.cli.common import (
+    EXIT_INTERRUPTED, PROG, unit_interval, UsageError, warn)
+
+
+def add_replay_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """
+    Register the ``replay`` subcommand.
+
+    :param subparsers: the object ``ArgumentParser.add_subparsers()`` returned
+    :return: the subcommand's parser (its default ``func`` is :func:`run_replay`)
+    """
+    p = subparsers.add_parser(
+        'replay', help='re-allocate the commands of a bag offline, into a new bag',
+        description='Re-allocate every recorded torque_command / momentum_command of a '
+                    'rosbag2 bag with the recorded wheel speeds, offline and '
+                    'deterministically, through the same allocation step the node runs (its '
+                    'input rules: stamp checks, tach age, feed-forward timeout, wheel_enabled '
+                    "and the node's own /parameter_events, momentum-mode timer), each "
+                    'stamped input at its header stamp, wheel speeds before a command stamped '
+                    'at the same time. Writes a new bag with the inputs '
+                    'plus wheel_torque_commands, wheel_speed_commands (momentum mode), '
+                    'allocation_status and /diagnostics. No DDS needed.')
+    p.add_argument('input', metavar='INPUT_BAG', help='rosbag2 bag directory to replay')
+    p.add_argument('output', metavar='OUTPUT_BAG',
+                   help='bag directory to create (must not exist); written only when '
+                        'complete')
+    p.add_argument('--params-file', metavar='FILE',
+                   help='ROS 2 parameter file of the node (default: the parameter '
+                        'defaults, as a node started without one)')
+    p.add_argument('--law', choices=LAWS, default=None,
+                   help='allocation law (default: allocation_law of --params-file)')
+    p.add_argument('--k', type=unit_interval, default=None, metavar='K',
+                   help='blend factor in [0, 1] (default: blend_k of --params-file)')
+    p.add_argument('--namespace', default='', metavar='NS',
+                   help="the node's namespace in the bag (default: none, /torque_command)")
+    p.add_argument('--storage', choices=STORAGES, default=None,
+                   help='storage of the output bag (default: that of the input)')
+    p.add_argument('--compare', action='store_true',
+                   help='print, per output topic, how many messages matched the ones '
+                        'recorded in the input bag and the largest |difference|')
+    p.add_argument('--keep-recorded', action='store_true',
+                   help='keep the outputs recorded in the input bag, renamed '
+                        '/recorded/<topic> (default: left out, replaced by the replay)')
+    p.add_argument('--strict', action='store_true',
+                   help='fail on any warning about the bag (undecodable messages, topics '
+                        'that cannot be copied, no wheel speeds)')
+    p.add_argument('--json', action='store_true', help='print one JSON document instead')
+    p.set_defaults(func=run_replay)
+    return p
+
+
+def replay_json(result: Any) -> Dict[str, Any]:
+    """
+    Convert a replay result into the ``--json`` document (non-finite numbers as null).
+
+    :param result: what :func:`rw_allocator.bag.replay.replay` returned
+    :return: a JSON-serializable document
+    """
+    def num(x: float) -> Any:
+        return float(x) if math.isfinite(x) else None
+
+    return {
+        'input': str(result.input_path),
+        'output': None if result.output_path is None else str(result.output_path),
+        'config_id': result.config_id,
+        'law': result.law,
+        'storage': result.storage,
+        'namespace': result.namespace,
+        'torque_steps': result.torque_steps,
+        'momentum_steps': result.momentum_steps,
+        'counts': result.counts,
+        'warnings': result.warnings,
+        'rejected': result.rejected,
+        'undecodable': result.undecodable,
+        'compare': [{'topic': r.topic, 'recorded': r.recorded, 'replayed': r.replayed,
+                     'matched': r.matched, 'max_abs_diff': num(r.max_abs_diff),
+                     'at_s': num(r.at_s), 'where': r.where, 'method': r.method,
+                     'unit': r.unit, 'not_compared': list(r.skipped)}
+                    for r in result.compare],
+    }
+
+
+def run_replay(args: argparse.Namespace) -> int:
+    """
+    Run ``rw-allocator replay``.
+
+    :param args: the parsed arguments
+    :return: exit status (0, 130 when interrupted: no output bag written)
+    :raises UsageError: for a bad parameter file, ``--k`` without the blend law, a bad bag
+    """
+    from rw_allocator.bag import compare, replay
+    try:
+        cfg = replay.load_replay_config(args.params_file, args.law, args.k)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    if args.k is not None and cfg.law != 'blend':
+        raise UsageError(f'--k applies to --law blend only, the law is {cfg.law!r}')
+    try:
+        result = replay.replay(args.input, args.output, cfg, namespace=args.namespace,
+                               storage=args.storage, compare=args.compare, strict=args.strict,
+                               keep_recorded=args.keep_recorded,
+                               warn=None if args.json else warn)
+    except BagError as exc:
+        raise UsageError(str(exc)) from None
+    except KeyboardInterrupt:
+        print(f'{PROG}: interrupted, no output bag written', file=sys.stderr)
+        return EXIT_INTERRUPTED
+    if args.json:
+        print(json.dumps(replay_json(result), indent=2))
+        return 0
+    print(replay.format_summary(result))
+    if args.compare:
+        print(compare.format_compare(result.compare, result.input_path))
+    return 0

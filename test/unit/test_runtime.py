@@ -1,0 +1,506 @@
+# Copyright 2026 rw_allocator maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Every input rule of the runtime core, in process (no DDS; the whole file runs in about a second).
+
+Messages are plain data with the field names of the ROS messages (``types.SimpleNamespace``);
+the reference for a wheel command is the allocation step called directly with the inputs the
+rule should have given it.
+"""
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from rw_allocator.config.config import config_from_parameters
+from rw_allocator.control.step import StepInputs, StepState
+from rw_allocator.runtime.allocator_runtime import (
+    AllocatorRuntime, ArrayOutput, build_step, DEADLINE_NOTE, DiagnosticOutput, NS,
+    ParameterRequest, Rejection)
+from rw_allocator.runtime.status import INPUT_FAULTS, STATUS_FIELDS, status_fields
+from rw_allocator.runtime.topics import (ALLOCATION_STATUS, DIAGNOSTICS, WHEEL_SPEED_COMMANDS,
+                                         WHEEL_TORQUE_COMMANDS)
+
+T0 = 1_700_000_000 * NS                     #: start time [ns], a plausible epoch time
+MS = 1_000_000                              #: one millisecond [ns]
+FIELD = {name: k for k, name in enumerate(STATUS_FIELDS)}
+NAMES = ('rw1', 'rw2', 'rw3', 'rw4', 'rw5', 'rw6')
+TORQUE_B = (0.03, -0.08, 0.05)              #: inside the default torque envelope [N m]
+SPEEDS = np.array([12.0, -30.0, 45.0, -5.0, 60.0, -70.0])   #: [rad/s]
+
+
+# ---------------------------------------------------------------------- message stand-ins
+def stamp(t_ns: int) -> SimpleNamespace:
+    """Return a builtin_interfaces/Time stand-in."""
+    return SimpleNamespace(sec=t_ns // NS, nanosec=t_ns % NS)
+
+
+def vector3(v, t_ns: int = 0) -> SimpleNamespace:
+    """Return a geometry_msgs/Vector3Stamped stand-in (stamp 0: "now")."""
+    x, y, z = (float(c) for c in v)
+    return SimpleNamespace(header=SimpleNamespace(stamp=stamp(t_ns)),
+                           vector=SimpleNamespace(x=x, y=y, z=z))
+
+
+def joint_state(names, velocity, t_ns: int = 0) -> SimpleNamespace:
+    """Return a sensor_msgs/JointState stand-in."""
+    return SimpleNamespace(header=SimpleNamespace(stamp=stamp(t_ns)), name=list(names),
+                           velocity=list(velocity))
+
+
+def array(data) -> SimpleNamespace:
+    """Return a std_msgs Float64MultiArray / UInt8MultiArray stand-in."""
+    return SimpleNamespace(data=list(data))
+
+
+def parameter_event(node: str, **values) -> SimpleNamespace:
+    """Return an rcl_interfaces/ParameterEvent stand-in (doubles, double arrays, strings)."""
+    params = []
+    for name, value in values.items():
+        name = name.replace('__', '.')
+        if isinstance(value, str):
+            pv = SimpleNamespace(type=4, string_value=value)
+        elif isinstance(value, (list, tuple)):
+            pv = SimpleNamespace(type=8, double_array_value=[float(x) for x in value])
+        else:
+            pv = SimpleNamespace(type=3, double_value=float(value))
+        params.append(SimpleNamespace(name=name, value=pv))
+    return SimpleNamespace(node=node, new_parameters=[], changed_parameters=params,
+                           deleted_parameters=[])
+
+
+# ---------------------------------------------------------------------- helpers
+def runtime(**params) -> AllocatorRuntime:
+    """Return a runtime on the default six-wheel configuration with some parameters set."""
+    return AllocatorRuntime(config_from_parameters(params), T0)
+
+
+def of(outputs, kind=None, topic=None) -> list:
+    """Return the records of one type and/or topic, in order."""
+    return [o for o in outputs if (kind is None or isinstance(o, kind))
+            and (topic is None or getattr(o, 'topic', None) == topic)]
+
+
+def answer(outputs) -> np.ndarray:
+    """Return the wheel torque command of a handler's outputs (exactly one)."""
+    cmds = of(outputs, ArrayOutput, WHEEL_TORQUE_COMMANDS)
+    assert len(cmds) == 1, outputs
+    return cmds[0].values
+
+
+def expected(rt: AllocatorRuntime, torque_B, speeds=None, tach_age=math.inf) -> np.ndarray:
+    """Return the step's wheel torques for these inputs (a fresh step of the same config)."""
+    kw = {} if speeds is None else {'wheel_speeds': np.asarray(speeds), 'tach_age': tach_age}
+    return build_step(rt.config).step(StepInputs(torque_B=np.asarray(torque_B, float), **kw),
+                                      StepState())[0]
+
+
+def rejected(outputs, kind: str) -> Rejection:
+    """Return the one rejection of a handler's outputs, of this kind, with its diagnostics."""
+    rej = of(outputs, Rejection)
+    assert [r.kind for r in rej] == [kind], outputs
+    diag = of(outputs, DiagnosticOutput)
+    assert len(diag) == 1 and diag[0].level == 'ERROR', outputs
+    assert diag[0].message.startswith(f'rejected input ({kind}: ')
+    assert diag[0].key_values[f'rejected.{kind}'] != '0'
+    return rej[0]
+
+
+def status(outputs) -> np.ndarray:
+    """Return the allocation_status values of a handler's outputs."""
+    (st,) = of(outputs, ArrayOutput, ALLOCATION_STATUS)
+    return st.values
+
+
+# ---------------------------------------------------------------------- commands
+def test_a_command_is_answered_first_and_equals_the_step():
+    rt = runtime()
+    out = rt.handle_torque(T0 + MS, vector3(TORQUE_B))
+    assert [type(o) for o in out] == [ArrayOutput, ArrayOutput, DiagnosticOutput]
+    assert [o.topic for o in out] == [WHEEL_TORQUE_COMMANDS, ALLOCATION_STATUS, DIAGNOSTICS]
+    assert all(o.t_ns == T0 + MS for o in out)
+    np.testing.assert_array_equal(answer(out), expected(rt, TORQUE_B))
+    assert out[1].labels == status_fields(NAMES) and len(out[1].values) == len(out[1].labels)
+    assert out[2].level == 'WARN'            # no wheel speeds: null-space feedback off
+    assert rt.steps == (1, 0) and rt.snapshot.report is not None
+
+
+@pytest.mark.parametrize('offset_s, kind', [
+    (0.0, None),                    # zero stamp means "now"
+    (0.05, None),                   # ahead, within stamp_tolerance 0.1 s
+    (0.2, 'future_stamp'),          # ahead beyond the tolerance
+    (-5.0, None),                   # old, but not before the previous stamp
+])
+def test_stamps_in_the_future(offset_s, kind):
+    rt = runtime()
+    now = T0 + 10 * NS
+    t = 0 if offset_s == 0.0 else now + int(offset_s * NS)
+    out = rt.handle_torque(now, vector3(TORQUE_B, t))
+    if kind is None:
+        assert of(out, Rejection) == [] and len(of(out, ArrayOutput, WHEEL_TORQUE_COMMANDS)) == 1
+    else:
+        assert 'torque_command stamped 0.200 s ahead' in rejected(out, kind).text
+        assert of(out, ArrayOutput) == [] and rt.faults[kind] == 1
+
+
+def test_stamps_going_backwards_beyond_the_tolerance_are_rejected_per_topic():
+    rt = runtime(stamp_tolerance=0.05)
+    now = T0 + 10 * NS
+    assert of(rt.handle_torque(now, vector3(TORQUE_B, now)), Rejection) == []
+    # 40 ms back: within the tolerance
+    assert of(rt.handle_torque(now, vector3(TORQUE_B, now - 40 * MS)), Rejection) == []
+    out = rt.handle_torque(now, vector3(TORQUE_B, now - 60 * MS))
+    assert '0.060 s before the previous one' in rejected(out, 'stamp_backwards').text
+    # another topic has its own history; a zero stamp is never checked
+    assert of(rt.handle_feedforward(now, vector3((0, 0, 0), now - NS)), Rejection) == []
+    assert of(rt.handle_torque(now, vector3(TORQUE_B, 0)), Rejection) == []
+    assert rt.faults['stamp_backwards'] == 1
+
+
+# ---------------------------------------------------------------------- wheel speeds
+def test_tach_age_is_command_time_minus_the_speeds_stamp():
+    rt = runtime()
+    t_speeds = T0 + NS
+    assert rt.handle_joint_state(t_speeds + 3 * MS, joint_state(NAMES, SPEEDS, t_speeds)) == []
+    now = t_speeds + 20 * MS
+    out = rt.handle_torque(now, vector3(TORQUE_B))
+    assert status(out)[FIELD['tach_age']] == pytest.approx(0.020, abs=1e-12)
+    assert status(out)[FIELD['tach_fresh']] == 1.0
+    np.testing.assert_array_equal(answer(out), expected(rt, TORQUE_B, SPEEDS, 0.020))
+    # a zero stamp and the array topic: the receive time
+    rt.handle_joint_state(now + 5 * MS, joint_state(NAMES, SPEEDS))
+    assert status(rt.handle_torque(now + 15 * MS, vector3(TORQUE_B)))[
+        FIELD['tach_age']] == pytest.approx(0.010, abs=1e-12)
+    rt.handle_speed_array(now + 20 * MS, array(SPEEDS))
+    assert status(rt.handle_torque(now + 21 * MS, vector3(TORQUE_B)))[
+        FIELD['tach_age']] == pytest.approx(0.001, abs=1e-12)
+
+
+def test_stale_tach_turns_the_null_space_feedback_off_and_warns():
+    rt = runtime(tach_timeout=0.1)
+    rt.handle_speed_array(T0, array(SPEEDS))
+    fresh = rt.handle_torque(T0 + 50 * MS, vector3(TORQUE_B))
+    assert status(fresh)[FIELD['tach_fresh']] == 1.0
+    assert status(fresh)[FIELD['null_space_torque_norm']] > 0.0
+    stale = rt.handle_torque(T0 + 150 * MS, vector3(TORQUE_B))
+    assert status(stale)[FIELD['tach_fresh']] == 0.0
+    assert status(stale)[FIELD['null_space_torque_norm']] == 0.0
+    np.testing.assert_array_equal(answer(stale), expected(rt, TORQUE_B))   # feed-forward only
+    (diag,) = of(stale, DiagnosticOutput)    # the level changed (OK -> WARN): at once
+    assert diag.level == 'WARN' and 'no fresh wheel speeds' in diag.message
+
+
+def test_joint_state_names_match_in_any_order_extra_names_ignored():
+    rt = runtime()
+    order = [4, 0, 5, 2, 1, 3]
+    names = [NAMES[k] for k in order] + ['other_joint']
+    speeds = [SPEEDS[k] for k in order] + [999.0]
+    assert rt.handle_joint_state(T0, joint_state(names, speeds)) == []
+    np.testing.assert_array_equal(rt.snapshot.speeds, SPEEDS)
+    out = rt.handle_torque(T0 + MS, vector3(TORQUE_B))
+    np.testing.assert_array_equal(answer(out), expected(rt, TORQUE_B, SPEEDS, 0.001))
+
+
+def test_joint_state_missing_names_and_length_mismatch_are_rejected():
+    rt = runtime()
+    out = rt.handle_joint_state(T0, joint_state(NAMES[:5], SPEEDS[:5]))
+    assert "wheel_speeds lacks ['rw6']" in rejected(out, 'joint_names').text
+    out = rt.handle_joint_state(T0, joint_state(NAMES, SPEEDS[:4]))
+    assert 'has 4 velocities for 6 names' in rejected(out, 'wrong_length').text
+    assert rt.snapshot.speeds is None
+
+
+def test_speed_array_must_have_one_value_per_wheel():
+    rt = runtime()
+    out = rt.handle_speed_array(T0, array(SPEEDS[:5]))
+    assert 'has 5 values, expected 6' in rejected(out, 'wrong_length').text
+    assert rt.handle_speed_array(T0, array(SPEEDS)) == []
+
+
+@pytest.mark.parametrize('bad', [math.nan, math.inf, -math.inf])
+def test_non_finite_values_are_rejected_on_every_input(bad):
+    rt = runtime()
+    v = (0.01, bad, 0.0)
+    for handler in (rt.handle_torque, rt.handle_momentum, rt.handle_feedforward):
+        out = handler(T0, vector3(v))
+        assert 'has NaN or Inf' in rejected(out, 'nonfinite').text
+    speeds = SPEEDS.copy()
+    speeds[2] = bad
+    rejected(rt.handle_joint_state(T0, joint_state(NAMES, speeds)), 'nonfinite')
+    rejected(rt.handle_speed_array(T0, array(speeds)), 'nonfinite')
+    assert rt.faults['nonfinite'] == 5 and rt.steps == (0, 0)
+    assert not rt.momentum_mode and rt.snapshot.speeds is None
+
+
+# ---------------------------------------------------------------------- feed-forward
+def test_feedforward_is_added_until_its_timeout():
+    rt = runtime(feedforward_timeout=0.2)
+    ff = np.array([0.01, 0.02, -0.03])
+    assert rt.handle_feedforward(T0, vector3(ff)) == []
+    out = rt.handle_torque(T0 + 200 * MS, vector3(TORQUE_B))     # exactly at the timeout
+    np.testing.assert_array_equal(answer(out), expected(rt, np.add(TORQUE_B, ff)))
+    out = rt.handle_torque(T0 + 201 * MS, vector3(TORQUE_B))     # older: dropped
+    np.testing.assert_array_equal(answer(out), expected(rt, TORQUE_B))
+
+
+# ---------------------------------------------------------------------- wheel_enabled
+def test_wheel_enabled_asks_for_the_enabled_parameter():
+    rt = runtime()
+    (req,) = rt.handle_wheel_enabled(T0, array([1, 1, 1, 1, 0, 1]))
+    assert isinstance(req, ParameterRequest) and req.fault == 'invalid_enable'
+    assert dict(req.changes) == {'enabled': [True, True, True, True, False, True]}
+    assert rt.config.enabled.all()                  # nothing applied until routed
+    assert rt.change_parameters(req.t_ns, req.changes, req.fault) == []
+    assert rt.config.enabled.tolist() == [True] * 4 + [False, True]
+    u = answer(rt.handle_torque(T0 + MS, vector3(TORQUE_B)))
+    assert u[4] == 0.0
+    np.testing.assert_array_equal(u, expected(rt, TORQUE_B))
+
+
+def test_wheel_enabled_of_the_wrong_length_is_rejected():
+    rt = runtime()
+    out = rt.handle_wheel_enabled(T0, array([1, 1, 1]))
+    assert 'has 3 values, expected 6' in rejected(out, 'wrong_length').text
+    assert of(out, ParameterRequest) == []
+
+
+def test_wheel_enabled_may_leave_the_wheels_rank_deficient():
+    rt = runtime()
+    # rw1 and rw4 of the six-wheel array are coplanar with the x axis: rank 2
+    (req,) = rt.handle_wheel_enabled(T0, array([1, 0, 0, 1, 0, 0]))
+    assert rt.change_parameters(req.t_ns, req.changes, req.fault) == []
+    assert rt.config.active_rank == 2
+    out = rt.handle_torque(T0 + MS, vector3(TORQUE_B))
+    (diag,) = of(out, DiagnosticOutput)
+    assert diag.level == 'ERROR' and 'enabled wheels span rank 2' in diag.message
+    assert diag.key_values['rank'] == '2' and diag.key_values['disabled_wheels'] == (
+        'rw2 rw3 rw5 rw6')
+    u = answer(out)
+    assert np.count_nonzero(u) <= 2 and np.all(np.isfinite(u))
+    assert np.abs(status(out)[FIELD['unallocated_y']]) > 0.0     # y is lost
+
+
+def test_a_refused_request_is_counted_as_its_fault():
+    # the node's parameter server refused the request: the shell hands the reason back
+    rt = runtime()
+    out = rt.reject(T0, 'invalid_enable', 'parameter server said no')
+    assert rejected(out, 'invalid_enable').text == 'parameter server said no'
+    assert rt.faults['invalid_enable'] == 1
+
+
+# ---------------------------------------------------------------------- parameter events
+def test_parameter_events_of_this_node_and_of_table_parameters_only():
+    rt = runtime()
+    assert rt.handle_parameter_event(T0, parameter_event('/other_node', blend_k=0.5)) == []
+    assert rt.handle_parameter_event(
+        T0, parameter_event('/allocator_node', use_sim_time=1.0)) == []
+    assert rt.config.blend_k == 0.0 and rt.faults['invalid_input'] == 0
+    assert rt.handle_parameter_event(T0, parameter_event(
+        '/allocator_node', allocation_law='blend', blend_k=0.5)) == []
+    assert (rt.config.law, rt.config.blend_k) == ('blend', 0.5)
+    # a value the configuration refuses: counted, the configuration stays
+    out = rt.handle_parameter_event(T0, parameter_event('/allocator_node',
+                                                        max_torque=[0.1, 0.2]))
+    assert 'max_torque must have 1 or 6 values' in rejected(out, 'invalid_input').text
+    assert rt.config.tau_max.tolist() == [0.2] * 6
+
+
+def test_parameter_events_of_a_namespaced_node():
+    rt = AllocatorRuntime(config_from_parameters({}), T0, '/sat1/allocator_node')
+    assert rt.handle_parameter_event(T0, parameter_event('/allocator_node', blend_k=0.5)) == []
+    rt.handle_parameter_event(T0, parameter_event('/sat1/allocator_node', blend_k=0.25))
+    assert rt.config.blend_k == 0.25
+
+
+# ---------------------------------------------------------------------- timers
+def test_momentum_mode_ticks_at_control_rate_until_a_torque_command():
+    rt = runtime(control_rate_hz=20.0, diagnostics_rate_hz=0.1)
+    rt.handle_speed_array(T0, array(SPEEDS))
+    assert rt.handle_momentum(T0 + 10 * MS, vector3((0.2, -0.1, 0.3))) == []
+    assert rt.momentum_mode
+    out = rt.advance(T0 + 10 * MS + NS)
+    ticks = of(out, ArrayOutput, WHEEL_TORQUE_COMMANDS)
+    assert [o.t_ns for o in ticks] == [T0 + 10 * MS + k * 50 * MS for k in range(1, 21)]
+    assert len(of(out, ArrayOutput, WHEEL_SPEED_COMMANDS)) == 20
+    assert all(status([o])[FIELD['mode']] == 2.0 for o in of(out, ArrayOutput,
+                                                             ALLOCATION_STATUS))
+    assert rt.steps == (0, 20)
+    out = rt.handle_torque(T0 + 2 * NS, vector3(TORQUE_B))
+    assert not rt.momentum_mode and status(out)[FIELD['mode']] == 1.0
+    assert of(rt.advance(T0 + 4 * NS), ArrayOutput) == []        # no more ticks
+    assert rt.steps == (1, 20)
+
+
+def test_the_first_momentum_tick_is_the_step_with_dt_of_the_control_rate():
+    rt = runtime(control_rate_hz=100.0)
+    step = build_step(rt.config)
+    H0 = np.array([0.5, -0.2, 0.3])
+    h0 = step.step(StepInputs(momentum_B=H0), StepState())[2].momentum_commands
+    speeds = h0 / rt.config.inertia
+    rt.handle_speed_array(T0, array(speeds))
+    H = H0 + np.array([0.002, 0.001, -0.001])
+    rt.handle_momentum(T0, vector3(H))
+    (tick,) = of(rt.advance(T0 + 10 * MS), ArrayOutput, WHEEL_TORQUE_COMMANDS)
+    u = step.step(StepInputs(momentum_B=H, wheel_speeds=speeds, tach_age=0.01, dt=0.01),
+                  StepState())[0]
+    np.testing.assert_allclose(tick.values, u, rtol=0, atol=1e-15)
+
+
+def test_diagnostics_run_at_their_rate_and_at_once_on_a_level_change():
+    rt = runtime(diagnostics_rate_hz=4.0)
+    out = rt.advance(T0 + 2 * NS)
+    assert [o.t_ns for o in of(out, DiagnosticOutput)] == [T0 + k * 250 * MS
+                                                           for k in range(1, 9)]
+    assert of(out, DiagnosticOutput)[0].message == 'waiting for commands'
+    rt.handle_speed_array(T0 + 2 * NS, array(np.zeros(6)))
+    first = rt.handle_torque(T0 + 2 * NS + MS, vector3((0.001, 0.0, 0.0)))
+    assert len(of(first, DiagnosticOutput)) == 1                 # the first step: at once
+    # the same flags again: no status outside the timer
+    assert of(rt.handle_torque(T0 + 2 * NS + 2 * MS, vector3((0.001, 0.0, 0.0))),
+              DiagnosticOutput) == []
+    # outside the envelope: WARN at once, and counted
+    far = rt.handle_torque(T0 + 2 * NS + 3 * MS, vector3((5.0, 0.0, 0.0)))
+    (diag,) = of(far, DiagnosticOutput)
+    assert diag.level == 'WARN' and 'outside the envelope' in diag.message
+    assert rt.faults['out_of_envelope'] == 1
+    assert diag.key_values['rejected.out_of_envelope'] == '1'
+
+
+def test_a_missed_tach_deadline_warns_until_the_next_speeds():
+    rt = runtime()
+    rt.handle_speed_array(T0, array(SPEEDS))
+    (diag,) = rt.handle_tach_deadline(T0 + MS)
+    assert diag.level == 'WARN' and diag.message == DEADLINE_NOTE
+    assert diag.key_values['tach_deadline_missed'] == 'True'
+    assert diag.key_values['tach_age_s'] == 'inf'
+    out = rt.handle_torque(T0 + 2 * MS, vector3(TORQUE_B))
+    assert status(out)[FIELD['tach_fresh']] == 0.0
+    rt.handle_speed_array(T0 + 3 * MS, array(SPEEDS))
+    assert not rt.deadline_missed
+    assert status(rt.handle_torque(T0 + 4 * MS, vector3(TORQUE_B)))[FIELD['tach_fresh']] == 1.0
+
+
+# ---------------------------------------------------------------------- counters, guards
+def test_counters_count_each_kind_and_survive_a_reconfiguration():
+    rt = runtime()
+    rt.handle_torque(T0, vector3((math.nan, 0, 0)))
+    rt.handle_speed_array(T0, array([1.0]))
+    rt.handle_torque(T0 + MS, vector3(TORQUE_B))
+    assert rt.faults == {**dict.fromkeys(INPUT_FAULTS, 0), 'nonfinite': 1, 'wrong_length': 1}
+    rt.apply(rt.prepare({'symmetric.count': 4}))
+    assert rt.faults['nonfinite'] == 1 and rt.steps == (1, 0)
+    (diag,) = rt.handle_diagnostics_tick(T0 + 2 * MS)
+    assert diag.key_values['rejected.nonfinite'] == '1'
+
+
+def test_a_non_finite_allocation_is_never_published():
+    # a finite command plus a finite feed-forward that overflow together: the step gives NaN
+    rt = runtime()
+    rt.handle_feedforward(T0, vector3((1.7e308, 0.0, 0.0)))
+    with np.errstate(over='ignore', invalid='ignore'):
+        out = rt.handle_torque(T0 + MS, vector3((1.7e308, 0.0, 0.0)))
+    assert of(out, ArrayOutput) == []
+    assert rejected(out, 'nonfinite_output').text.startswith('allocation gave [nan')
+    assert rt.faults['nonfinite_output'] == 1 and rt.steps == (0, 0)
+    assert rt.snapshot.report is None                # nothing of it was kept
+
+
+# ---------------------------------------------------------------------- reconfiguration
+def _cycle_diagnostics(rt: AllocatorRuntime, t: int) -> list:
+    """Run the diagnostics timer past two periods and format every status."""
+    out = rt.advance(t + 2 * rt.snapshot.diagnostics_period_ns + MS)
+    diags = of(out, DiagnosticOutput)
+    assert len(diags) >= 2
+    return [d.key_values for d in diags]
+
+
+@pytest.mark.parametrize('change, n', [
+    ({'symmetric.count': 8}, 8),                                 # 6 -> 8 wheels
+    ({'symmetric.count': 4}, 4),                                 # 6 -> 4 wheels
+    ({'wheel_axes': [1, 0, 0, 0, 1, 0, 0, 0, 1, 1, 1, 1, -1, 1, 1]}, 5),   # 6 -> 5, explicit
+])
+def test_the_wheel_count_changes_after_commands_both_directions(change, n):
+    # the bug of issue 8: the diagnostics timer read the old report against the new wheels
+    rt = runtime()
+    rt.handle_speed_array(T0, array(SPEEDS))
+    rt.handle_torque(T0 + MS, vector3(TORQUE_B))
+    rt.handle_torque(T0 + 2 * MS, vector3((0.3, 0.3, 0.3)))     # a saturated facet too
+    rt.apply(rt.prepare(change))
+    assert rt.config.n == n and rt.snapshot.report is None       # no report of other wheels
+    assert rt.snapshot.speeds is None                           # speeds of other wheels
+    for kv in _cycle_diagnostics(rt, T0 + 2 * MS):
+        assert 'mode' not in kv and kv['enabled_wheels'].count('rw') == n
+    out = rt.handle_torque(T0 + NS, vector3(TORQUE_B))
+    assert answer(out).shape == (n,)
+    np.testing.assert_array_equal(answer(out), expected(rt, TORQUE_B))
+    assert len(status(out)) == len(STATUS_FIELDS) + 2 * n
+    assert of(out, ArrayOutput, ALLOCATION_STATUS)[0].labels == rt.snapshot.status_labels
+    # and back to six, from the new count: the other direction
+    rt.apply(rt.prepare({'wheel_axes': [], 'symmetric.count': 6}))
+    _cycle_diagnostics(rt, T0 + NS)
+    assert answer(rt.handle_torque(T0 + 3 * NS, vector3(TORQUE_B))).shape == (6,)
+
+
+def test_prepare_validates_the_whole_candidate_and_applies_nothing():
+    rt = runtime()
+    before = rt.snapshot
+    with pytest.raises(ValueError, match=r'^invalid configuration: wheel_names must have 0 or '
+                                         r'4 values \(one per wheel\), got 6'):
+        rt.prepare({'symmetric.count': 4, 'wheel_names': list(NAMES)})
+    assert rt.snapshot is before
+    candidate = rt.prepare({'symmetric.count': 4})
+    assert rt.snapshot is before and candidate.step.n == 4       # tables built, not applied
+
+
+def test_random_interleavings_keep_outputs_consistent_with_the_configuration():
+    # commands, bad inputs, reconfigurations and timers in a seeded random order: every
+    # output has the shape of the configuration in force when it was produced
+    rng = np.random.default_rng(8)
+    rt = runtime()
+    counts = (3, 4, 5, 6, 8)
+    t = T0
+    for _ in range(600):
+        t += int(rng.integers(1, 80)) * MS
+        n = rt.config.n
+        names = rt.config.wheel_names
+        action = rng.integers(0, 9)
+        if action == 0:
+            rt.apply(rt.prepare({'symmetric.count': int(rng.choice(counts)), 'enabled': []}))
+            continue
+        if action == 1:
+            out = rt.handle_momentum(t, vector3(rng.normal(size=3) * 0.2))
+        elif action == 2:
+            out = rt.handle_speed_array(t, array(rng.normal(size=int(rng.choice(counts))) * 50))
+        elif action == 3:
+            out = rt.handle_joint_state(t, joint_state(names, rng.normal(size=n) * 50, t))
+        elif action == 4:
+            flags = rng.integers(0, 2, size=n)
+            out = []
+            for o in rt.handle_wheel_enabled(t, array(flags)):
+                out += rt.change_parameters(o.t_ns, o.changes, o.fault)
+        elif action == 5:
+            out = rt.handle_torque(t, vector3((math.nan, 0.0, 0.0)))
+        else:
+            out = rt.handle_torque(t, vector3(rng.normal(size=3) * 0.1))
+        out += rt.advance(t)
+        for o in out:
+            if isinstance(o, ArrayOutput) and o.topic != ALLOCATION_STATUS:
+                assert o.values.shape == (rt.config.n,)
+            elif isinstance(o, ArrayOutput):
+                assert len(o.values) == len(o.labels) == len(STATUS_FIELDS) + 2 * rt.config.n
+            elif isinstance(o, DiagnosticOutput):
+                assert o.key_values['config_id'] == rt.config.config_id
+    assert sum(rt.steps) > 100
