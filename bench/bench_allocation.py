@@ -30,8 +30,12 @@ Three tables, every number measured in this one run:
    ``|t_ours - t_LP|`` and ``||W h - H||`` over every command.
 2. Capacity gain: L-inf capacity over L2 capacity along seeded unit directions, and the
    worst-direction capacities of both laws.
-3. Batch throughput at n = 6: ``values`` and ``allocate`` on one (N, 3) batch, beside the numpy
-   floor ``H @ pinv.T``.
+3. Batch throughput at n = 6 of every law through the function forms of the README
+   (``allocate_linf(array, H)``, ``allocate_l2``, ``allocate_blend``, with and without
+   ``saturate``) and the full ``allocate`` results, beside the numpy floor ``H @ pinv.T``, the
+   previous L-inf batch path (a per-row gather of W*_f and an einsum) and a bench-only
+   compiled C kernel (bench/benchlib/linf_kernel.c, built with the system compiler if there is
+   one), all interleaved in each repeat, with medians, minima and ratios.
 
 The targets are printed with PASS/MISS; they are informational and the exit code is 0.
 """
@@ -39,11 +43,16 @@ The targets are printed with PASS/MISS; they are informational and the exit code
 from __future__ import annotations
 
 
-from benchlib import (fmt_int, fmt_ratio, fmt_sci, machine_report, median, parse_args,
-                      print_report, Table, time_calls, time_once, unit_vectors, verdict)
+import ctypes
+
+from benchlib import (compile_c, fmt_int, fmt_ratio, fmt_sci, machine_report, median,
+                      parse_args, print_report, Table, time_calls, time_once, unit_vectors,
+                      verdict)
 import numpy as np
-from rw_allocator import L2Allocator, LinfAllocator, WheelArray
+from rw_allocator import (allocate_blend, allocate_l2, allocate_linf, allocator, L2Allocator,
+                          LinfAllocator, WheelArray)
 from rw_allocator.allocation.envelope import Envelope
+from rw_allocator.allocation.minimax import BLOCK
 from rw_allocator.geometry.linalg import pseudo_inverse
 from scipy.optimize import linprog
 
@@ -59,7 +68,7 @@ TARGET_LP_RATIO = 500.0
 TARGET_BATCH_NS = 50.0
 
 FULL = {'commands': 2000, 'repeats': 15, 'lp_commands': 200, 'directions': 20000,
-        'batch': 10 ** 6, 'batch_repeats': 5}
+        'batch': 10 ** 6, 'batch_repeats': 9}
 QUICK = {'commands': 200, 'repeats': 3, 'lp_commands': 20, 'directions': 2000,
          'batch': 10 ** 5, 'batch_repeats': 2}
 
@@ -186,39 +195,121 @@ def capacity_gain(cfg: dict, rng: np.random.Generator, markdown: bool) -> None:
     table.show(markdown)
 
 
+class CompiledLinf:
+    """
+    Bench-only compiled L-inf batch kernel (bench/benchlib/linf_kernel.c through ctypes).
+
+    It shows what a compiled kernel would buy; the package stays numpy only.
+    """
+
+    def __init__(self, linf: LinfAllocator):
+        """
+        Compile the kernel and keep the allocator's facet table (None members if no compiler).
+
+        :param linf: a rank-3 allocator whose facets are all parallelograms
+        """
+        self.lib, self.how = compile_c('linf_kernel.c')
+        self.w = np.ascontiguousarray(linf.level.w)
+        self.w_star = np.ascontiguousarray(linf.w_star)
+        if self.lib is not None:
+            ptr = ctypes.POINTER(ctypes.c_double)
+            self.lib.linf_batch.argtypes = [ptr, ctypes.c_long, ptr, ctypes.c_long, ptr,
+                                            ctypes.c_long, ptr, ctypes.c_int]
+            self.lib.linf_batch.restype = None
+
+    def values(self, commands: np.ndarray, saturate: bool = False) -> np.ndarray:
+        """
+        Wheel values of a batch.
+
+        :param commands: (N, 3) C-contiguous float64
+        :param saturate: scale rows outside the envelope back to it
+        :return: (N, n)
+        """
+        rows = commands.shape[0]
+        n_f, n, _ = self.w_star.shape
+        out = np.empty((rows, n))
+        ptr = ctypes.POINTER(ctypes.c_double)
+        self.lib.linf_batch(commands.ctypes.data_as(ptr), rows, self.w.ctypes.data_as(ptr), n_f,
+                            self.w_star.ctypes.data_as(ptr), n, out.ctypes.data_as(ptr),
+                            int(saturate))
+        return out
+
+
+def gather_einsum(linf: LinfAllocator, commands: np.ndarray) -> np.ndarray:
+    """
+    Run the previous batch L-inf path (the reference the new one is measured against).
+
+    Per block of :data:`BLOCK` rows: the facet of each row, the (n, 3) matrix W*_f of each row
+    gathered with ``np.take`` and contracted with an einsum over the tiny axes.
+
+    :param linf: a rank-3 allocator whose facets are all parallelograms
+    :param commands: (N, 3)
+    :return: (N, n) wheel values
+    """
+    w_star = linf.w_star
+    out = np.empty((commands.shape[0], w_star.shape[1]))
+    for lo in range(0, commands.shape[0], BLOCK):
+        yb = commands[lo:lo + BLOCK]
+        np.einsum('nkj,nj->nk', np.take(w_star, linf.level.select(yb), axis=0), yb,
+                  out=out[lo:lo + BLOCK])
+    return out
+
+
 def batch(cfg: dict, rng: np.random.Generator, markdown: bool) -> dict:
-    """Measure and print batch throughput at n = 6; return ns per command."""
+    """Measure and print batch throughput of every law at n = 6; return ns per command."""
     array = WheelArray.symmetric(BATCH_N, ELEVATION_DEG)
-    linf = LinfAllocator(array)
+    linf = allocator(array, 'linf')
+    l2 = allocator(array, 'l2')
+    blend = allocator(array, 'blend', k=0.3)
     pinv_t = np.ascontiguousarray(pseudo_inverse(array.W).T)
     cmds = random_commands(array, cfg['batch'], rng)
+    compiled = CompiledLinf(linf)
     methods = {
-        'floor': lambda: cmds @ pinv_t,
-        'values': lambda: linf.values(cmds),
-        'allocate': lambda: linf.allocate(cmds),
+        'floor': ('H @ pinv.T (numpy floor: one GEMM)', lambda: cmds @ pinv_t),
+        'l2': ('allocate_l2(array, H)', lambda: allocate_l2(array, cmds)),
+        'l2_sat': ('allocate_l2(array, H, saturate=True)',
+                   lambda: allocate_l2(array, cmds, saturate=True)),
+        'linf': ('allocate_linf(array, H)  (README call)', lambda: allocate_linf(array, cmds)),
+        'linf_sat': ('allocate_linf(array, H, saturate=True)',
+                     lambda: allocate_linf(array, cmds, saturate=True)),
+        'blend': ('allocate_blend(array, H, 0.3)', lambda: allocate_blend(array, cmds, 0.3)),
+        'allocate': ('LinfAllocator.allocate(H)  (full result)', lambda: linf.allocate(cmds)),
+        'l2_allocate': ('L2Allocator.allocate(H)  (full result)', lambda: l2.allocate(cmds)),
+        'einsum': ('previous L-inf path: per-row W*_f gather + einsum',
+                   lambda: gather_einsum(linf, cmds)),
     }
+    if compiled.lib is not None:
+        methods['compiled'] = ('compiled C kernel (bench-only prototype, ctypes)',
+                               lambda: compiled.values(cmds))
     samples = {k: [] for k in methods}
     for _ in range(cfg['batch_repeats']):
-        for key, fn in methods.items():
+        for key, (_, fn) in methods.items():
             samples[key].append(time_once(fn) * 1e9 / cfg['batch'])
     ns = {k: median(v) for k, v in samples.items()}
     x = linf.values(cmds)
-    full = linf.allocate(cmds)
-    residual = float(np.max(np.linalg.norm(x @ array.W.T - cmds, axis=1)))
-    agree = float(np.max(np.abs(full.values - x)))
+    checks = {
+        'max||W h - H|| (L-inf)': float(np.max(np.linalg.norm(x @ array.W.T - cmds, axis=1))),
+        'max|allocate.values - values|': float(np.max(np.abs(linf.allocate(cmds).values - x))),
+        'max|previous path - values|': float(np.max(np.abs(gather_einsum(linf, cmds) - x))),
+        'max|L2 - H @ pinv.T|': float(np.max(np.abs(l2.values(cmds) - cmds @ pinv_t))),
+        'max|blend - (0.7 L-inf + 0.3 L2)|': float(np.max(np.abs(
+            blend.values(cmds) - (0.7 * x + 0.3 * (cmds @ pinv_t))))),
+    }
+    if compiled.lib is not None:
+        checks['max|compiled - values|'] = float(np.max(np.abs(compiled.values(cmds) - x)))
     sample = cmds[:min(1000, cfg['batch'])]
-    single = float(np.max(np.abs(np.array([linf.values(h) for h in sample]) - x[:len(sample)])))
+    checks[f'max|batch - single| (first {len(sample)})'] = float(np.max(np.abs(
+        np.array([linf.single(h)[0] for h in sample]) - x[:len(sample)])))
     table = Table(
         f"Batch at n = {BATCH_N}: {cfg['batch']:,} commands in one (N, 3) array, median of "
-        f"{cfg['batch_repeats']} runs",
-        ['call', 'ns / command', 'x floor', 'M commands / s'],
-        notes=[f'floor = numpy L2 batch H @ pinv.T (one GEMM). max||W h - H|| = '
-               f'{residual:.1e}; max|allocate.values - values| = {agree:.1e}; '
-               f'max|batch - single| (first {len(sample)}) = {single:.1e}.'])
-    for key, label in (('values', 'LinfAllocator.values(H)'),
-                       ('allocate', 'LinfAllocator.allocate(H)'),
-                       ('floor', 'H @ pinv.T (L2 floor)')):
-        table.add(label, f'{ns[key]:.1f}', fmt_ratio(ns[key] / ns['floor']),
+        f"{cfg['batch_repeats']} runs (interleaved)",
+        ['call', 'ns / command', 'min ns', 'x floor', 'x L-inf', 'M commands / s'],
+        notes=['x floor = over H @ pinv.T; x L-inf = over allocate_linf(array, H).',
+               'Checks: ' + '; '.join(f'{k} = {v:.1e}' for k, v in checks.items()) + '.',
+               'compiled: ' + compiled.how])
+    for key, (label, _) in methods.items():
+        table.add(label, f'{ns[key]:.1f}', f'{min(samples[key]):.1f}',
+                  fmt_ratio(ns[key] / ns['floor']), fmt_ratio(ns[key] / ns['linf']),
                   f'{1e3 / ns[key]:.1f}')
     table.show(markdown)
     return ns
@@ -233,10 +324,12 @@ def targets(single: dict, batch_ns: dict, markdown: bool) -> None:
     ratio = single['lp'] / single['values']
     table.add(f'single command n = {BATCH_N}: >= {TARGET_LP_RATIO:g}x faster than the LP',
               fmt_ratio(ratio), verdict(ratio >= TARGET_LP_RATIO))
-    table.add(f'batch n = {BATCH_N}, values(H_batch): < {TARGET_BATCH_NS:g} ns / command',
-              f"{batch_ns['values']:.1f} ns", verdict(batch_ns['values'] < TARGET_BATCH_NS))
-    table.add(f'batch n = {BATCH_N}, allocate(H_batch): < {TARGET_BATCH_NS:g} ns / command',
-              f"{batch_ns['allocate']:.1f} ns", verdict(batch_ns['allocate'] < TARGET_BATCH_NS))
+    table.add(f'batch n = {BATCH_N}, allocate_linf(array, H): <= {TARGET_BATCH_NS:g} ns / '
+              f'command', f"{batch_ns['linf']:.1f} ns",
+              verdict(batch_ns['linf'] <= TARGET_BATCH_NS))
+    cheapest = min(('l2', 'linf', 'blend'), key=batch_ns.get)
+    table.add(f'batch n = {BATCH_N}: L2 is the cheapest law', f'cheapest: {cheapest}',
+              verdict(cheapest == 'l2'))
     table.show(markdown)
 
 

@@ -40,6 +40,7 @@ from benchlib import (fmt_ratio, machine_report, median, parse_args, print_repor
 import numpy as np
 from rw_allocator import LinfAllocator, WheelArray
 from rw_allocator.allocation.envelope import Envelope
+from rw_allocator.allocation.laws import clear_allocators
 from scipy.spatial import cKDTree, ConvexHull
 
 SIZES = tuple(range(4, 25))
@@ -122,6 +123,7 @@ def main(argv=None) -> int:
         samples = {'array': [], 'envelope': [], 'linf': []}
         for _ in range(cfg['repeats']):
             samples['array'].append(time_once(lambda: WheelArray(axes)))
+            clear_allocators()           # an equal array would reuse the cached facet table
             samples['envelope'].append(time_once(lambda: Envelope(WheelArray(axes), 'momentum')))
             fresh = WheelArray(axes)
             samples['linf'].append(time_once(lambda: LinfAllocator(fresh)))

@@ -41,6 +41,7 @@ from benchlib import (machine_report, median, parse_args, print_report, Table, t
                       time_once)
 import numpy as np
 from rw_allocator import LinfAllocator, WheelArray
+from rw_allocator.allocation import laws
 from rw_allocator.allocation.envelope import Envelope
 from rw_allocator.geometry.linalg import pseudo_inverse
 
@@ -186,11 +187,15 @@ def spy(obj, name, call):
             seen.append((args, kwargs))
         return orig(*args, **kwargs)
 
+    own = name in vars(obj)        # a module's function or an instance attribute: put back
     setattr(obj, name, wrapper)
     try:
         call()
     finally:
-        delattr(obj, name)
+        if own:
+            setattr(obj, name, orig)
+        else:
+            delattr(obj, name)
     return (orig, *seen[0]) if seen else None
 
 
@@ -232,12 +237,13 @@ def single_section(cfg, n, rng, markdown):
 
     rows = [
         ('values(H) total', linf.values),
-        ('  level.solve1(H) total', replay(spy(lvl, 'solve1', lambda: linf.values(y)))),
+        ('  single(H) total', replay(spy(linf, 'single', lambda: linf.values(y)))),
+        ('    _one(H) (facet choice + W*_f)', replay(spy(linf, '_one', lambda: linf.values(y)))),
         ('allocate(H) total', linf.allocate),
         ('  _prepare(H)', replay(spy(linf, '_prepare', lambda: linf.allocate(y)))),
         ('  _reachable(c)', replay(spy(linf, '_reachable', lambda: linf.allocate(y)))),
-        ('  _linf(y) (facet selection, values)',
-         replay(spy(linf, '_linf', lambda: linf.allocate(y)))),
+        ('  _one(y) (facet selection, values)',
+         replay(spy(linf, '_one', lambda: linf.allocate(y)))),
         ('  _finish(...) (result object)', replay(spy(linf, '_finish', lambda: linf.allocate(y)))),
         ('pinv @ H (L2 floor)', pseudo_inverse(array.W).__matmul__),
         ('building blocks:', None),
@@ -310,11 +316,13 @@ def batch_section(cfg, n, rng, markdown):
 
     rows = [
         ('values(H) total', lambda: linf.values(big)),
-        ('  level.solve(H) (all blocks)', batch_spy(lvl, 'solve', lambda: linf.values(big))),
+        ('  _direct_batch (grouped products)',
+         batch_spy(laws, '_direct_batch', lambda: linf.values(big))),
+        ('  level.solve(H) (previous path)', lambda: lvl.solve(big, signed=False)),
         ('  x * limits', lambda: x * limits),
         ('allocate(H) total', lambda: linf.allocate(big)),
         ('  _prepare(H)', batch_spy(linf, '_prepare', lambda: linf.allocate(big))),
-        ('  _linf(y)', batch_spy(linf, '_linf', lambda: linf.allocate(big))),
+        ('  _many(y)', batch_spy(linf, '_many', lambda: linf.allocate(big))),
         ('  _finish(...) (result arrays)',
          batch_spy(linf, '_finish', lambda: linf.allocate(big))),
         ('H @ pinv.T (L2 floor)', lambda: big @ pinv_t),
@@ -337,8 +345,8 @@ def batch_section(cfg, n, rng, markdown):
     mats = np.ascontiguousarray(lvl.matrices)
     gathered = mats[f]
     rows = [
-        ('_solve_block(y) total', batch_spy(lvl, '_solve_block', lambda: lvl.solve(y))),
-        ('  select(y) (facet choice)', batch_spy(lvl, 'select', lambda: lvl.solve(y))),
+        ('values(y) total (one block)', lambda: linf.values(y)),
+        ('  select(y) (facet choice)', batch_spy(lvl, 'select', lambda: linf.values(y))),
         ('building blocks:', None),
         (f'  w2 @ y.T  ({2 * n_f}, B) projections', lambda: w2 @ y.T),
         (f'  w @ y.T  ({n_f}, B) projections', lambda: w @ y.T),
@@ -356,8 +364,8 @@ def batch_section(cfg, n, rng, markdown):
     ]
     result = measure(rows, cfg['block_repeats'], lambda fn: time_once(fn) * 1e9 / blk)
     table_of(f'One block of {blk} commands, n = {n}: median ns per command over '
-             f"{cfg['block_repeats']} runs", result, '_solve_block(y) total',
-             notes=['share = of _solve_block total.']).show(markdown)
+             f"{cfg['block_repeats']} runs", result, 'values(y) total (one block)',
+             notes=['share = of values(y) total.']).show(markdown)
 
 
 def main(argv=None) -> int:

@@ -28,11 +28,13 @@ import ctypes
 import gc
 import os
 import platform
+import shutil
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
-from typing import Callable, Dict, Iterable, List, Optional, Sequence
+from typing import Callable, Dict, Iterable, List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -256,6 +258,32 @@ def median(values: Iterable[float]) -> float:
     :return: their median
     """
     return float(statistics.median(list(values)))
+
+
+# ---------------------------------------------------------------------- compiled prototypes
+def compile_c(source: str, flags: Sequence[str] = ('-O3', '-march=native', '-ffp-contract=off')
+              ) -> Tuple[Optional[ctypes.CDLL], str]:
+    """
+    Compile a C file of bench/benchlib into a temporary shared library and load it.
+
+    Bench-only: the package itself needs no compiler. The library stays in a temporary
+    directory for the life of the process.
+
+    :param source: file name inside bench/benchlib
+    :param flags: compiler flags (default: optimized for this CPU, no FMA contraction, so
+        that the results round like numpy's)
+    :return: (the loaded library or None, the compiler command or why it is missing)
+    """
+    cc = shutil.which('cc') or shutil.which('gcc')
+    if cc is None:
+        return None, 'no C compiler on PATH'
+    src = os.path.join(os.path.dirname(os.path.abspath(__file__)), source)
+    out = os.path.join(tempfile.mkdtemp(prefix='rw_bench_'), source.replace('.c', '.so'))
+    cmd = [cc, *flags, '-shared', '-fPIC', src, '-o', out, '-lm']
+    res = subprocess.run(cmd, capture_output=True, text=True)
+    if res.returncode != 0:
+        return None, f'compile failed: {res.stderr.strip()[:200]}'
+    return ctypes.CDLL(out), ' '.join(os.path.basename(c) if c == cc else c for c in cmd[:-4])
 
 
 # ---------------------------------------------------------------------- tables

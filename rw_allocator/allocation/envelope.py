@@ -27,8 +27,8 @@ from typing import Dict, List, Tuple
 
 import numpy as np
 
-from rw_allocator.allocation.minimax import MinimaxLevel, PLANE_TOL, top_level
-from rw_allocator.geometry.linalg import pseudo_inverse
+from rw_allocator.allocation.laws import allocator
+from rw_allocator.allocation.minimax import MinimaxLevel, PLANE_TOL
 from rw_allocator.geometry.wheel_array import check_kind, WheelArray
 
 #: Relative distance within which an envelope vertex counts as on a facet plane (plots).
@@ -75,7 +75,9 @@ class Envelope:
     """
     The envelope of a wheel array: facets, vertices, structure and capacities.
 
-    Built once per array and kind (configure time); the caller keeps it.
+    Built once per array and kind (configure time); the caller keeps it. The facet table
+    and W+ are those of the array's L-inf allocator (:func:`allocator`, kept there), so an
+    envelope and an allocator of the same array share one facet table.
     """
 
     def __init__(self, array: WheelArray, kind: str = 'momentum'):
@@ -92,9 +94,11 @@ class Envelope:
         self.kind = kind
         self.limits = array.limits(kind)
         self.generators = array.generators(kind)
-        self.level: MinimaxLevel = top_level(self.generators)
+        linf = allocator(array, 'linf', kind)
+        self.level: MinimaxLevel = linf.level
         #: the pseudo-inverse W+ (paper Eq. 22), for the L2 capacities
-        self.pinv = pseudo_inverse(array.W)
+        self.pinv = linf.pinv
+        self._linf = linf
         lvl = self.level
         self.normals = lvl.normals          #: (F, 3) one unit normal per pair of parallel facets
         self.distances = lvl.distances      #: (F,) distance of those facets from the origin
@@ -117,8 +121,7 @@ class Envelope:
         :param vec: momentum [N m s] or torque [N m], shape (3,) or (N, 3)
         :return: scalar or (N,)
         """
-        v = np.asarray(vec, dtype=float)
-        return np.max(np.abs(v @ self.w.T), axis=-1)
+        return self._linf.utilization(vec)
 
     def capacity(self, direction) -> np.ndarray:
         """

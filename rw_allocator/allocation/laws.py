@@ -25,6 +25,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import functools
+import threading
+from typing import Tuple
 
 import numpy as np
 
@@ -119,6 +121,10 @@ class Allocation:
         return inside & (lost <= 1e-9 * np.maximum(1.0, np.linalg.norm(self.command, axis=-1)))
 
 
+#: A single-command result: (wheel values (n,), utilization, active facet pair (i, j)).
+Single = Tuple[np.ndarray, float, Tuple[int, int]]
+
+
 class _Law:
     """Shared configure-time data and result assembly of the distribution laws."""
 
@@ -129,16 +135,22 @@ class _Law:
         self.array = array
         self.kind = kind
         self.limits = array.limits(kind)
-        self.generators = array.generators(kind)
-        self.level: MinimaxLevel = top_level(self.generators)
+        self.generators = _frozen(array.generators(kind))
         basis = orthonormal_basis(array.axes)
-        #: projector onto the reachable subspace (identity for a rank-3 array)
-        self.projector = basis.T @ basis if basis.shape[0] < 3 else None
+        self.level: MinimaxLevel = top_level(self.generators, basis)
+        #: projector onto the reachable subspace (None for a rank-3 array: the identity)
+        self.projector = _frozen(basis.T @ basis) if basis.shape[0] < 3 else None
         #: unit vectors the array cannot act along (shape (3 - rank, 3))
-        self.lost_axes = complement(basis)
-        self._pinv = pseudo_inverse(array.W)
+        self.lost_axes = _frozen(complement(basis))
+        #: the pseudo-inverse W+ (paper Eq. 22), shape (n, 3)
+        self.pinv = pseudo_inverse(array.W)
+        self._pinv_t = _frozen(np.ascontiguousarray(self.pinv.T))
         self._W = array.W
         self._pairs = self._pair_lookup()
+        n_f = self._pairs.shape[0] - 1
+        # facet pair per row f2 of level.w2 (the -normal side names the pair reversed)
+        self._pair2 = ([(int(i), int(j)) for i, j in self._pairs[:n_f]]
+                       + [(int(j), int(i)) for i, j in self._pairs[:n_f]])
 
     def _prepare(self, command) -> np.ndarray:
         c = np.asarray(command, dtype=float)
@@ -151,15 +163,8 @@ class _Law:
     def _reachable(self, c: np.ndarray) -> np.ndarray:
         return c if self.projector is None else c @ self.projector
 
-    def _linf(self, y: np.ndarray):
-        """Minimax fractions, active facet and signed utilization, for (3,) or (N, 3)."""
-        if y.ndim == 1:
-            x, f, ts = self.level.solve1(y)
-            return x, np.intp(f), ts
-        return self.level.solve(y)
-
     def _finish(self, c, values, saturate, util, facet, side) -> Allocation:
-        peak = (np.abs(values) / self.limits).max(axis=-1)
+        peak = _peak(values, self.limits)
         if c.ndim == 1:
             util, peak, facet, side = float(util), float(peak), int(facet), int(side)
             scale = 1.0
@@ -186,25 +191,36 @@ class _Law:
         """
         lvl = self.level
         out = np.full((len(lvl.free) + 1, 2), -1, dtype=int)
-        if lvl.dim != 3:
-            return out
-        a = self.array.axes
-        for f, free in enumerate(lvl.free):
-            if len(free) == 2:
-                i, j = free
-                if np.cross(a[i], a[j]) @ lvl.normals[f] < 0:
-                    i, j = j, i
-                out[f] = (i, j)
+        if lvl.dim == 3:
+            a = self.array.axes
+            for f, free in enumerate(lvl.free):
+                if len(free) == 2:
+                    i, j = free
+                    if np.cross(a[i], a[j]) @ lvl.normals[f] < 0:
+                        i, j = j, i
+                    out[f] = (i, j)
         out.setflags(write=False)
         return out
+
+    def _scale_to_limits(self, values: np.ndarray) -> np.ndarray:
+        """Scale each row back along itself until no wheel exceeds its limit (saturate)."""
+        peak = _peak(values, self.limits)
+        if values.ndim == 1:
+            return values * (1.0 / peak) if peak > 1.0 else values
+        over = peak > 1.0
+        values[over] *= (1.0 / peak[over])[:, None]
+        return values
 
     def utilization(self, c: np.ndarray) -> np.ndarray:
         """
         Envelope fraction of commands (see :meth:`Envelope.utilization`).
 
         :param c: shape (3,) or (N, 3)
-        :return: scalar or (N,)
+        :return: float or (N,)
         """
+        c = np.asarray(c, dtype=float)
+        if c.ndim == 1:
+            return float(abs(self.level.w.dot(self._reachable(c))).max())
         return np.max(np.abs(self._reachable(c) @ self.level.w.T), axis=-1)
 
 
@@ -228,11 +244,14 @@ class LinfAllocator(_Law):
         :param kind: ``'momentum'`` (limits h_max) or ``'torque'`` (limits tau_max)
         """
         super().__init__(array, kind)
+        # a rank-3 array whose facets are all parallelograms: one W*_ij (limits folded in) per
+        # row of level.w2, and W*_ij^T per facet pair for the batch products
         self._direct = None
+        self._direct_t = None
         if self.level.all_leaves and self.projector is None:
             ws = self.w_star
-            self._direct = np.concatenate([ws, ws])
-            self._direct.setflags(write=False)
+            self._direct = _frozen(np.concatenate([ws, ws]))
+            self._direct_t = _frozen(np.ascontiguousarray(np.transpose(ws, (0, 2, 1))))
 
     @property
     def w_star(self) -> np.ndarray:
@@ -245,6 +264,42 @@ class LinfAllocator(_Law):
         """
         return self.limits[None, :, None] * self.level.matrices
 
+    def _one(self, c: np.ndarray) -> Tuple[np.ndarray, float, int]:
+        """Minimax of one command: (values, utilization t >= 0, active row f2 of level.w2)."""
+        if self._direct is not None:
+            f2 = int(self.level.w2.dot(c).argmax())
+            return self._direct[f2].dot(c), float(self.level.w2[f2].dot(c)), f2
+        x, f, ts = self.level.solve1(c if self.projector is None else self.projector @ c)
+        return x * self.limits, abs(ts), (f if ts >= 0.0 else f + self.level.w.shape[0])
+
+    def _many(self, c: np.ndarray, saturate: bool = False, signed: bool = True):
+        """Minimax of a batch: (values (N, n), facet (N,), signed w_f . c (N,)) (see signed)."""
+        if self._direct is not None:
+            return _direct_batch(self.level, self._direct_t, c, saturate, signed)
+        x, facet, ts = self.level.solve(self._reachable(c), signed=signed or saturate)
+        if saturate:
+            t = np.abs(ts)
+            over = t > 1.0
+            x[over] /= t[over, None]
+        x *= self.limits
+        return x, facet, ts
+
+    def single(self, command: np.ndarray, saturate: bool = False) -> Single:
+        """
+        Distribute one command: the fast path :meth:`values` and the allocation step use.
+
+        :param command: (3,) total wheel momentum [N m s] or W-space torque [N m], finite
+            (not checked here: see :meth:`allocate`)
+        :param saturate: scale a command outside the envelope back to the boundary along
+            its own direction
+        :return: (wheel values (n,) [N m s] or [N m], utilization ``max_f |w_f . command|``,
+            active facet pair (i, j) of this array's wheels or (-1, -1) for a zonogon facet)
+        """
+        h, t, f2 = self._one(np.asarray(command, dtype=float))
+        if saturate and t > 1.0:
+            h = h / t
+        return h, t, self._pair2[f2]
+
     def allocate(self, command, saturate: bool = False) -> Allocation:
         """
         Distribute a vector over the wheels with the minimax (L-inf) law.
@@ -256,8 +311,13 @@ class LinfAllocator(_Law):
         :return: the allocation and what it could not do
         """
         c = self._prepare(command)
-        x, facet, ts = self._linf(self._reachable(c))
-        return self._finish(c, x * self.limits, saturate, np.abs(ts), facet, np.sign(ts))
+        if c.ndim == 1:
+            h, t, f2 = self._one(c)
+            n_f = self.level.w.shape[0]
+            side = 0 if t == 0.0 else (1 if f2 < n_f else -1)
+            return self._finish(c, h, saturate, t, f2 % n_f, side)
+        h, facet, ts = self._many(c)
+        return self._finish(c, h, saturate, np.abs(ts), facet, np.sign(ts))
 
     def values(self, command, saturate: bool = False) -> np.ndarray:
         """
@@ -269,50 +329,28 @@ class LinfAllocator(_Law):
         """
         c = np.asarray(command, dtype=float)
         if c.ndim == 1:
-            if self._direct is not None:
-                # every facet a parallelogram: one argmax and one W*_ij (limits folded in)
-                f2 = self.level._w2.dot(c).argmax()
-                h = self._direct[f2].dot(c)
-                if saturate:
-                    t = self.level._w2[f2].dot(c)
-                    if t > 1.0:
-                        h = h / t
-                return h
-            x, _, ts = self.level.solve1(c if self.projector is None else self.projector @ c)
-            if saturate and abs(ts) > 1.0:
-                x = x / abs(ts)
-            return x * self.limits
-        if self._direct is not None:
-            return self._batch_direct(c, saturate)
-        x, _, ts = self.level.solve(self._reachable(c), signed=saturate)
-        if saturate:
-            t = np.abs(ts)
-            over = t > 1.0
-            x[over] /= t[over, None]
-        x *= self.limits
-        return x
-
-    def _batch_direct(self, c: np.ndarray, saturate: bool) -> np.ndarray:
-        """Batch of a rank-3 array whose facets are all parallelograms: W*_ij in blocks."""
-        lvl = self.level
-        ws = self._direct[:lvl.w.shape[0]]
-        out = np.empty((c.shape[0], self.array.n))
-        for lo in range(0, c.shape[0], BLOCK):
-            yb = c[lo:lo + BLOCK]
-            f = lvl.select(yb)
-            ob = out[lo:lo + BLOCK]
-            np.einsum('nkj,nj->nk', np.take(ws, f, axis=0), yb, out=ob)
-            if saturate:
-                t = np.abs(np.einsum('bj,bj->b', np.take(lvl.w, f, axis=0), yb))
-                over = t > 1.0
-                ob[over] /= t[over, None]
-        return out
+            return self.single(c, saturate)[0]
+        return self._many(c, saturate, signed=False)[0]
 
 
 class L2Allocator(_Law):
     """Pseudo-inverse (L2) distribution ``values = W+ command`` (paper Eqs. 21-22)."""
 
     law = 'l2'
+
+    def single(self, command: np.ndarray, saturate: bool = False) -> Single:
+        """
+        Distribute one command: the fast path :meth:`values` and the allocation step use.
+
+        :param command: (3,) [N m s] or [N m], finite
+        :param saturate: scale back along the command until no wheel exceeds its limit
+        :return: (wheel values (n,), the command's L-inf envelope utilization, (-1, -1))
+        """
+        c = np.asarray(command, dtype=float)
+        h = self.pinv.dot(c)
+        if saturate:
+            h = self._scale_to_limits(h)
+        return h, self.utilization(c), (-1, -1)
 
     def allocate(self, command, saturate: bool = False) -> Allocation:
         """
@@ -324,18 +362,22 @@ class L2Allocator(_Law):
         """
         c = self._prepare(command)
         none = np.full(c.shape[:-1], -1, dtype=np.intp)
-        return self._finish(c, c @ self._pinv.T, saturate, self.utilization(c), none,
+        return self._finish(c, c @ self._pinv_t, saturate, self.utilization(c), none,
                             np.zeros(c.shape[:-1]))
 
     def values(self, command, saturate: bool = False) -> np.ndarray:
         """
-        Return only the wheel values of :meth:`allocate`.
+        Return only the wheel values of :meth:`allocate`: one (N, 3) x (3, n) product.
 
         :param command: (3,) or (N, 3)
-        :param saturate: see :meth:`allocate`
+        :param saturate: see :meth:`allocate` (the only extra work: the peak per row)
         :return: (n,) or (N, n)
         """
-        return self.allocate(command, saturate).values
+        c = np.asarray(command, dtype=float)
+        if c.ndim == 1:
+            return self.single(c, saturate)[0]
+        h = c @ self._pinv_t
+        return self._scale_to_limits(h) if saturate else h
 
 
 class BlendAllocator(LinfAllocator):
@@ -362,6 +404,21 @@ class BlendAllocator(LinfAllocator):
         super().__init__(array, kind)
         self.k = float(k)
 
+    def single(self, command: np.ndarray, saturate: bool = False) -> Single:
+        """
+        Distribute one command: the fast path :meth:`values` and the allocation step use.
+
+        :param command: (3,) [N m s] or [N m], finite
+        :param saturate: scale back along the command until no wheel exceeds its limit
+        :return: (wheel values (n,), utilization of the L-inf part, its facet pair (i, j))
+        """
+        c = np.asarray(command, dtype=float)
+        h, t, f2 = self._one(c)
+        h = (1.0 - self.k) * h + self.k * self.pinv.dot(c)
+        if saturate:
+            h = self._scale_to_limits(h)
+        return h, t, self._pair2[f2]
+
     def allocate(self, command, saturate: bool = False) -> Allocation:
         """
         Distribute a vector with the blend law.
@@ -371,9 +428,15 @@ class BlendAllocator(LinfAllocator):
         :return: the allocation
         """
         c = self._prepare(command)
-        x, facet, ts = self._linf(self._reachable(c))
-        values = (1.0 - self.k) * x * self.limits + self.k * (c @ self._pinv.T)
-        return self._finish(c, values, saturate, np.abs(ts), facet, np.sign(ts))
+        if c.ndim == 1:
+            h, t, f2 = self._one(c)
+            n_f = self.level.w.shape[0]
+            h = (1.0 - self.k) * h + self.k * self.pinv.dot(c)
+            side = 0 if t == 0.0 else (1 if f2 < n_f else -1)
+            return self._finish(c, h, saturate, t, f2 % n_f, side)
+        h, facet, ts = self._many(c)
+        h = (1.0 - self.k) * h + self.k * (c @ self._pinv_t)
+        return self._finish(c, h, saturate, np.abs(ts), facet, np.sign(ts))
 
     def values(self, command, saturate: bool = False) -> np.ndarray:
         """
@@ -383,7 +446,129 @@ class BlendAllocator(LinfAllocator):
         :param saturate: see :meth:`allocate`
         :return: (n,) or (N, n)
         """
-        return self.allocate(command, saturate).values
+        c = np.asarray(command, dtype=float)
+        if c.ndim == 1:
+            return self.single(c, saturate)[0]
+        h = (1.0 - self.k) * self._many(c, signed=False)[0] + self.k * (c @ self._pinv_t)
+        return self._scale_to_limits(h) if saturate else h
+
+
+def _peak(values: np.ndarray, limits: np.ndarray):
+    """
+    Largest wheel fraction ``max_k |values_k| / L_k`` of one row or of each row of a batch.
+
+    :param values: (n,) or (N, n)
+    :param limits: (n,)
+    :return: float or (N,); for a batch, one pass per wheel over the column of a chunk that
+        stays in cache (a numpy reduction along rows of n elements costs several times more)
+    """
+    if values.ndim == 1:
+        return (np.abs(values) / limits).max()
+    peak = np.empty(values.shape[0])
+    for lo in range(0, values.shape[0], CHUNK):
+        v = values[lo:lo + CHUNK]
+        p = peak[lo:lo + CHUNK]
+        np.divide(np.abs(v[:, 0]), limits[0], out=p)
+        for k in range(1, v.shape[1]):
+            np.maximum(p, np.abs(v[:, k]) / limits[k], out=p)
+    return peak
+
+
+def _frozen(arr: np.ndarray) -> np.ndarray:
+    """Mark a configure-time product read-only (allocators are shared by :func:`allocator`)."""
+    arr.setflags(write=False)
+    return arr
+
+
+#: Rows per chunk of the grouped batch product (a few :data:`BLOCK` s of facet selection).
+CHUNK = 2 * BLOCK
+
+_RANK = _frozen(np.arange(CHUNK))
+
+#: Work arrays of the batch path, per thread, reused from call to call: a fresh array of a
+#: few hundred kB costs page faults on every call (about as much as the work itself).
+_SCRATCH = threading.local()
+
+
+def _work(name: str, shape: Tuple[int, ...], dtype=np.float64) -> np.ndarray:
+    """
+    Return this thread's work array of a name, shape and dtype (contents undefined).
+
+    :param name: what it is for
+    :param shape: its shape
+    :param dtype: its dtype
+    :return: the array, the same object on every call with the same arguments
+    """
+    pool = getattr(_SCRATCH, 'pool', None)
+    if pool is None:
+        pool = _SCRATCH.pool = {}
+    k = (name, shape, np.dtype(dtype).str)
+    arr = pool.get(k)
+    if arr is None:
+        arr = pool[k] = np.empty(shape, dtype=dtype)
+    return arr
+
+
+def _direct_batch(level: MinimaxLevel, w_star_t: np.ndarray, c: np.ndarray, saturate: bool,
+                  signed: bool):
+    """
+    Batch minimax of a rank-3 array whose facets are all parallelograms.
+
+    Per chunk: the facet of every row (:meth:`MinimaxLevel.select`, block by block), the rows
+    grouped by facet with a stable counting sort, one (rows, 3) x (3, n) product per facet
+    (W*_f^T, limits folded in) and the rows put back in order. Grouping turns the per-row
+    gather-and-contract of a 3 x n matrix (an einsum over tiny axes) into a few BLAS products.
+
+    :param level: the top minimax level (every facet a leaf)
+    :param w_star_t: W*_f^T per facet pair, (F, 3, n)
+    :param c: commands (N, 3)
+    :param saturate: scale rows outside the envelope back to its boundary
+    :param signed: also return the facets and ``w_f . c``
+    :return: (values (N, n), facet (N,) or None, signed w_f . c (N,) or None)
+    """
+    rows = c.shape[0]
+    n_f, _, n = w_star_t.shape
+    # 8/16-bit facet keys: numpy sorts them stably by radix sort, in linear time
+    key = _work('key', (CHUNK,), np.uint8 if n_f <= 256 else (
+        np.uint16 if n_f <= 65536 else np.intp))
+    back = _work('back', (CHUNK,), np.intp)
+    ys_all = _work('ys', (CHUNK, 3))
+    xs_all = _work('xs', (CHUNK, n))
+    t_all = _work('t', (CHUNK,))
+    proj = _work('proj', (n_f, BLOCK))
+    out = np.empty((rows, n))
+    facet = np.empty(rows, dtype=np.intp) if signed else None
+    ts = np.empty(rows) if signed else None
+    need_t = saturate or signed
+    for lo in range(0, rows, CHUNK):
+        yc = c[lo:lo + CHUNK]
+        m = yc.shape[0]
+        f = key[:m]
+        for s in range(0, m, BLOCK):
+            yb = yc[s:s + BLOCK]
+            f[s:s + BLOCK] = level.select(yb, proj if yb.shape[0] == proj.shape[1] else None)
+        order = np.argsort(f, kind='stable')
+        ys = np.take(yc, order, axis=0, out=ys_all[:m])
+        xs = xs_all[:m]
+        t = t_all[:m]
+        start = 0
+        for g, end in enumerate(np.bincount(f, minlength=n_f).cumsum().tolist()):
+            if end > start:
+                np.dot(ys[start:end], w_star_t[g], out=xs[start:end])
+                if need_t:
+                    np.dot(ys[start:end], level.w[g], out=t[start:end])
+            start = end
+        if saturate:
+            ta = np.abs(t)
+            over = ta > 1.0
+            xs[over] /= ta[over, None]
+        inv = back[:m]
+        inv[order] = _RANK[:m]
+        np.take(xs, inv, axis=0, out=out[lo:lo + m])
+        if signed:
+            facet[lo:lo + m] = f
+            np.take(t, inv, out=ts[lo:lo + m])
+    return out, facet, ts
 
 
 def allocator(array: WheelArray, law: str = 'linf', kind: str = 'momentum',
@@ -417,6 +602,11 @@ def _allocator(array: WheelArray, law: str, kind: str, k: float) -> _Law:
     if law == 'l2':
         return L2Allocator(array, kind)
     return BlendAllocator(array, k, kind)
+
+
+def clear_allocators() -> None:
+    """Forget every allocator kept by :func:`allocator` (to time configure work, or free it)."""
+    _allocator.cache_clear()
 
 
 def allocate_linf(array: WheelArray, command, kind: str = 'momentum',

@@ -66,8 +66,8 @@ class MinimaxLevel:
         """
         g_all = np.asarray(generators, dtype=float)
         self.n_total = g_all.shape[0]
-        self.members = np.asarray(members, dtype=int)
-        self.basis = np.asarray(basis, dtype=float)
+        self.members = np.array(members, dtype=int)
+        self.basis = np.array(basis, dtype=float)
         self.dim = self.basis.shape[0]
         g = g_all[self.members]
         g_hat = g / np.linalg.norm(g, axis=1)[:, None]
@@ -102,14 +102,16 @@ class MinimaxLevel:
                 sub = orthonormal_basis(g_all[free])
                 self.children[f] = MinimaxLevel(g_all, np.array(free), sub)
         self.all_leaves = bool(np.all(self.leaf))
-        self._bits = max(1, int(np.ceil(np.log2(max(n_f, 2)))))
-        self._low = np.int64((1 << self._bits) - 1)
+        bits = max(1, int(np.ceil(np.log2(max(n_f, 2)))))
+        self._low = np.int64((1 << bits) - 1)
+        # clears the sign bit (|w_f . y|) and the low bits that will hold the facet index
+        self._keep = np.int64(0x7FFFFFFFFFFFFFFF & ~((1 << bits) - 1))
         self._tag = np.arange(n_f, dtype=np.int64)[:, None]
-        # both facets of each parallel pair, so that one argmax without abs selects the facet
-        # of a single command: row f is facet f on the +normal side, row f + F the -normal one
-        self._w2 = np.vstack([self.w, -self.w])
-        for arr in (self.normals, self.distances, self.w, self.v, self.signs,
-                    self.residual, self.matrices, self._w2):
+        #: both facets of each parallel pair, so that one argmax without abs selects the facet
+        #: of a single command: row f is facet f on the +normal side, row f + F the -normal one
+        self.w2 = np.vstack([self.w, -self.w])
+        for arr in (self.members, self.basis, self.normals, self.distances, self.w, self.v,
+                    self.signs, self.residual, self.matrices, self.w2):
             arr.setflags(write=False)
 
     # ------------------------------------------------------------------ construction
@@ -156,7 +158,7 @@ class MinimaxLevel:
         :param y: shape (3,), in span(basis)
         :return: (x shape (n_total,) with |x_k| <= t, active facet index, signed w_f . y)
         """
-        proj = self._w2.dot(y)
+        proj = self.w2.dot(y)
         f2 = int(proj.argmax())
         n_f = self.w.shape[0]
         if f2 < n_f:
@@ -193,7 +195,7 @@ class MinimaxLevel:
                 self._recurse(yb, f, ts[lo:hi], x[lo:hi])
         return x, facet, ts
 
-    def select(self, y: np.ndarray) -> np.ndarray:
+    def select(self, y: np.ndarray, scratch: Optional[np.ndarray] = None) -> np.ndarray:
         """
         Active facet pair of a batch: ``argmax_f |w_f . y|``.
 
@@ -204,12 +206,16 @@ class MinimaxLevel:
         to that precision, which give the same minimax distribution.
 
         :param y: shape (B, 3)
+        :param scratch: float64 (F, B) C-contiguous work array for the projections, reused by
+            a caller that selects block after block (default: a new one)
         :return: (B,) facet index in 0 .. F - 1
         """
-        proj = self.w.dot(y.T)                                 # (F, B)
-        np.abs(proj, out=proj)
+        if scratch is None:
+            proj = self.w.dot(y.T)                             # (F, B)
+        else:
+            proj = np.dot(self.w, y.T, out=scratch)
         tagged = proj.view(np.int64)
-        tagged &= ~self._low
+        tagged &= self._keep                                   # abs, low bits cleared
         tagged |= self._tag
         return tagged.max(axis=0) & self._low
 
@@ -223,15 +229,19 @@ class MinimaxLevel:
             x[rows] = xc + ts[rows, None] * self.signs[fi][None, :]
 
 
-def top_level(generators: np.ndarray) -> Optional[MinimaxLevel]:
+def top_level(generators: np.ndarray,
+              basis: Optional[np.ndarray] = None) -> Optional[MinimaxLevel]:
     """
     Build the top minimax level of an array (any rank from 1 to 3).
 
     :param generators: ``L_k w_k``, shape (n, 3)
-    :return: the level, spanning the column space of W
+    :param basis: orthonormal basis of their span, shape (r, 3), if the caller has it
+        (default: computed here)
+    :return: the level, spanning the column space of W (None if the generators span nothing)
     """
     g = np.asarray(generators, dtype=float)
-    basis = orthonormal_basis(g)
+    if basis is None:
+        basis = orthonormal_basis(g)
     if basis.shape[0] == 0:
         return None
     if basis.shape[0] == 3:

@@ -34,6 +34,7 @@ import sys
 import time
 from typing import Dict, List, Optional
 
+from rw_allocator.bag.base import STORAGES
 from rw_allocator.runtime import topics
 from rw_allocator.sim import topics as sim_topics
 from rw_allocator.sim.result import load_result, RESULT_FILE
@@ -191,7 +192,7 @@ def add_demo_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument('--scenario', default='slew90_wheel6_fails', help='scenario name')
     p.add_argument('--config', default=None, help='allocator parameter file')
     p.add_argument('--no-record', action='store_true', help='do not record a bag')
-    p.add_argument('--storage', choices=('mcap', 'sqlite3'), default='mcap',
+    p.add_argument('--storage', choices=STORAGES, default='mcap',
                    help='bag storage (default mcap)')
     p.add_argument('--duration', type=float, default=0.0,
                    help="simulated time [s] (default: the scenario's)")

@@ -25,7 +25,7 @@ defective arrays (coplanar axes, parallel and antiparallel pairs) and a near-cop
 import itertools
 import math
 
-from array_cases import in_plane
+from array_cases import in_plane, limited, random_array
 import numpy as np
 import pytest
 from rw_allocator import WheelArray
@@ -36,6 +36,9 @@ ETA_OPT = math.degrees(math.asin(1.0 / math.sqrt(3.0)))
 
 #: Points, planes and offsets agree to this fraction of the envelope's size.
 TOL = 1e-9
+
+#: Momentum limits of the random arrays [N m s].
+H_RANGE = (0.4, 2.5)
 
 
 class Hull:
@@ -75,26 +78,12 @@ class Hull:
         return float(np.min(self.offsets[face] / dots[face]))
 
 
-def random_array(n, seed):
-    """Seeded random array with unequal momentum and torque limits."""
-    rng = np.random.default_rng(seed)
-    return WheelArray(rng.normal(size=(n, 3)), h_max=rng.uniform(0.4, 2.5, n),
-                      tau_max=rng.uniform(0.05, 0.3, n))
-
-
-def limited(axes, seed):
-    """Return an array of the given axes with seeded unequal limits."""
-    rng = np.random.default_rng(seed)
-    n = len(axes)
-    return WheelArray(axes, h_max=rng.uniform(0.5, 2.0, n), tau_max=rng.uniform(0.05, 0.3, n))
-
-
 def build(case):
     """Build a case of CASES."""
     kind, arg = case
     x, y, z = np.eye(3)
     if kind == 'random':
-        return random_array(arg, 1000 + arg)
+        return random_array(arg, 1000 + arg, H_RANGE)
     if kind == 'paper':
         if arg == 5:
             return WheelArray.symmetric(6, ETA_OPT).without(5)
@@ -230,7 +219,7 @@ def test_capacity_and_utilization(pair):
 ])
 def test_vertex_count_of_non_defective_arrays(n):
     # Sec. II: each of the n(n-1)/2 pairs gives two parallelogram facets (8 vertex sightings)
-    array = random_array(n, 77 + n)
+    array = random_array(n, 77 + n, H_RANGE)
     env = Envelope(array)
     assert not array.is_defective()
     assert len(env.normals) == n * (n - 1) // 2

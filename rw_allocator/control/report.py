@@ -1,0 +1,209 @@
+# Copyright 2026 rw_allocator maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+What one tick of the allocation step did and could not do: :class:`StepReport`, built here.
+
+The saturation codes, the report record and :class:`ReportBuilder`, which holds the
+configure-time constants a report needs (limits with their margins, enabled wheels, the
+momentum envelope) so that building one per tick is a few array operations.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+import math
+from typing import FrozenSet, Optional, Sequence, Tuple
+
+import numpy as np
+
+#: Saturation codes of :attr:`StepReport.saturation`.
+SAT_NONE, SAT_TORQUE, SAT_MOMENTUM, SAT_DISABLED = 0, 1, 2, 3
+SATURATION_NAMES = ('none', 'torque_limit', 'momentum_limit', 'disabled')
+
+
+@dataclass(slots=True)
+class StepReport:
+    """
+    Everything one tick did and could not do (all per-wheel arrays in configured order).
+
+    Treat as read-only (a plain slotted dataclass: it is built on every tick).
+    """
+
+    wheel_torques: np.ndarray             #: motor torque commands u [N m], (n,)
+    momentum_commands: Optional[np.ndarray]   #: wheel momentum commands [N m s] (momentum mode)
+    speed_commands: Optional[np.ndarray]      #: wheel speed commands h / J [rad/s]
+    torque_B: np.ndarray                  #: commanded body torque [N m]
+    achieved_torque_B: np.ndarray         #: -W u [N m]
+    unallocated_torque_B: np.ndarray      #: torque_B - achieved_torque_B [N m]
+    torque_utilization: float             #: torque-envelope fraction of the command
+    momentum_utilization: float           #: momentum-envelope fraction of the wheels' momentum
+    active_facet: Tuple[int, int]         #: torque facet pair (0-based), (-1, -1) if none
+    saturation: np.ndarray                #: per wheel SAT_* code
+    null_space_torque: np.ndarray         #: feedback torque, in null(W) [N m], (n,)
+    null_space_scale: float               #: factor applied to the feedback for torque limits
+    min_speed_separation: float           #: smallest |speed_i - speed_j|, enabled [rad/s]
+    wheels_in_zero_band: Tuple[int, ...]  #: enabled wheels with |speed| < zero_speed_band
+    separation_ok: bool                   #: the momentum target met separation and band
+    blend_k_used: float                   #: blend factor the target needed (0: pure L-inf)
+    time_to_saturation: float             #: shortest time for a wheel to reach h_max [s]
+    tach_fresh: bool                      #: wheel speeds were used
+    lost_axes: np.ndarray                 #: body axes the enabled wheels cannot act on
+    mode: str                             #: 'torque', 'momentum' or 'idle'
+    notes: Tuple[str, ...] = field(default=())   #: human-readable warnings
+
+    @property
+    def torque_margin(self) -> float:
+        """Distance to the torque-envelope edge along the command, 1 - utilization."""
+        return 1.0 - self.torque_utilization
+
+    @property
+    def momentum_margin(self) -> float:
+        """Distance to the momentum-envelope edge, 1 - utilization."""
+        return 1.0 - self.momentum_utilization
+
+
+class ReportBuilder:
+    """The report of a tick for one wheel configuration (configure once, build per tick)."""
+
+    def __init__(self, h_max: np.ndarray, inertia: np.ndarray, enabled: np.ndarray,
+                 tau_sat: np.ndarray, h_sat: np.ndarray, zero_speed_band: float,
+                 momentum_law=None, momentum_idx: Sequence[int] = ()):
+        """
+        Keep what every report needs.
+
+        :param h_max: momentum limits [N m s], (n,)
+        :param inertia: wheel spin inertia J [kg m^2], (n,)
+        :param enabled: per-wheel availability, (n,) bool
+        :param tau_sat: |u| at or above which a wheel counts as at its torque limit [N m]
+        :param h_sat: |h| at or above which a wheel counts as at its momentum limit [N m s]
+        :param zero_speed_band: the zero-speed band of the settings [rad/s]
+        :param momentum_law: L-inf momentum allocator of the enabled wheels (None if none)
+        :param momentum_idx: the enabled wheels' indices, in that allocator's order
+        """
+        self.h_max = h_max
+        self.inertia = inertia
+        self.enabled = enabled
+        self.enabled_idx = np.nonzero(enabled)[0]
+        self.tau_sat = tau_sat
+        self.h_sat = h_sat
+        self.zero_speed_band = zero_speed_band
+        self.momentum_law = momentum_law
+        self.momentum_idx = np.asarray(momentum_idx, dtype=int)
+
+    def saturation(self, u: np.ndarray, h_meas: Optional[np.ndarray],
+                   blocked: FrozenSet[int]) -> np.ndarray:
+        """
+        Per-wheel saturation codes.
+
+        :param u: wheel torques [N m], (n,)
+        :param h_meas: measured wheel momenta [N m s], (n,) or None
+        :param blocked: wheels held at their momentum limit this tick
+        :return: (n,) SAT_* codes (disabled beats momentum beats torque)
+        """
+        sat = np.where(np.abs(u) >= self.tau_sat, SAT_TORQUE, SAT_NONE)
+        if h_meas is not None:
+            sat[np.abs(h_meas) >= self.h_sat] = SAT_MOMENTUM
+        if blocked:
+            sat[list(blocked)] = SAT_MOMENTUM
+        sat[~self.enabled] = SAT_DISABLED
+        return sat
+
+    def speed_figures(self, speeds: Optional[np.ndarray]) -> Tuple[float, Tuple[int, ...]]:
+        """
+        Smallest speed separation and the wheels in the zero band, over the enabled wheels.
+
+        :param speeds: measured speeds [rad/s], (n,) or None
+        :return: (separation [rad/s] (inf for fewer than two), wheel indices in the band)
+        """
+        en = self.enabled_idx
+        sep = math.inf
+        zero: Tuple[int, ...] = ()
+        if speeds is not None and en.size:
+            w = np.sort(speeds if en.size == speeds.shape[0] else speeds[en])
+            if w.size > 1:
+                sep = float((w[1:] - w[:-1]).min())
+            band = self.zero_speed_band
+            if band > 0.0:
+                zero = tuple(int(k) for k in en[np.abs(speeds[en]) < band])
+        return sep, zero
+
+    def momentum_utilization(self, h_meas: Optional[np.ndarray]) -> float:
+        """
+        Momentum-envelope fraction of the enabled wheels' measured momentum.
+
+        :param h_meas: measured wheel momenta [N m s], (n,) or None
+        :return: max_f |w_f . H| (NaN without a measurement or without enabled wheels)
+        """
+        if h_meas is None or self.momentum_law is None:
+            return math.nan
+        law = self.momentum_law
+        return float(law.utilization(law.array.W.dot(h_meas[self.momentum_idx])))
+
+    def time_to_saturation(self, u: np.ndarray, h_meas: Optional[np.ndarray]) -> float:
+        """
+        Shortest time for an enabled wheel driven outward to reach h_max at torque u.
+
+        :param u: wheel torques [N m], (n,)
+        :param h_meas: measured wheel momenta [N m s], (n,) or None
+        :return: [s] (inf if no wheel is driven outward)
+        """
+        if h_meas is None:
+            return math.inf
+        outward = (u * h_meas > 0.0) & self.enabled
+        if not outward.any():
+            return math.inf
+        room = np.maximum(self.h_max - np.abs(h_meas), 0.0)
+        return float((room[outward] / np.abs(u[outward])).min())
+
+    def build(self, *, u, torque_B, achieved, ff, sat, u_ns, ns_scale, speeds, h_meas,
+              fresh, sep_ok, k_used, mode, notes, lost_axes, h_cmd,
+              momentum_utilization: Optional[float] = None) -> StepReport:
+        """
+        Assemble the report of one tick.
+
+        :param u: wheel torques [N m], (n,)
+        :param torque_B: commanded body torque [N m], (3,)
+        :param achieved: body torque the wheels deliver, -W u [N m], (3,)
+        :param ff: (torque utilization, active facet pair) of the feed-forward, or None
+        :param sat: per-wheel SAT_* codes
+        :param u_ns: null-space feedback torque [N m], (n,)
+        :param ns_scale: factor applied to the feedback
+        :param speeds: measured speeds [rad/s], (n,) or None
+        :param h_meas: measured momenta [N m s], (n,) or None
+        :param fresh: the wheel speeds were used
+        :param sep_ok: the momentum target met separation and zero band
+        :param k_used: blend factor the target needed
+        :param mode: 'torque', 'momentum' or 'idle'
+        :param notes: warnings of this tick
+        :param lost_axes: body axes the usable wheels cannot act on, (3 - rank, 3)
+        :param h_cmd: wheel momentum commands [N m s] (momentum mode) or None
+        :param momentum_utilization: override of the measured momentum's utilization
+            (momentum mode reports the command's)
+        :return: the report
+        """
+        sep, zero = self.speed_figures(speeds)
+        if momentum_utilization is None:
+            momentum_utilization = self.momentum_utilization(h_meas)
+        util_t, facet = (0.0, (-1, -1)) if ff is None else ff
+        return StepReport(
+            wheel_torques=u, momentum_commands=h_cmd,
+            speed_commands=None if h_cmd is None else h_cmd / self.inertia,
+            torque_B=torque_B, achieved_torque_B=achieved,
+            unallocated_torque_B=torque_B - achieved, torque_utilization=util_t,
+            momentum_utilization=float(momentum_utilization), active_facet=facet,
+            saturation=sat, null_space_torque=u_ns, null_space_scale=float(ns_scale),
+            min_speed_separation=sep, wheels_in_zero_band=zero, separation_ok=bool(sep_ok),
+            blend_k_used=float(k_used), time_to_saturation=self.time_to_saturation(u, h_meas),
+            tach_fresh=bool(fresh), lost_axes=lost_axes, mode=mode, notes=tuple(notes))

@@ -1,0 +1,211 @@
+# Copyright 2026 rw_allocator maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+The one public single-command path per law, the batch paths, and what the step takes from them.
+
+Truth: the full :meth:`allocate` result (itself checked against an LP in test_linf_vs_lp),
+``numpy.linalg.pinv`` for L2, scipy's HiGHS LP for the minimax fraction of a batch, and the
+defining equation ``W @ values == command``.
+"""
+
+from array_cases import commands, defective_array, random_array
+import numpy as np
+import pytest
+from rw_allocator import (
+    AllocationStep, BlendAllocator, Envelope, L2Allocator, LinfAllocator, WheelArray)
+from rw_allocator.allocation.laws import allocator, BLOCK, clear_allocators
+import rw_allocator.control.step as step_module
+from rw_allocator.control.step import StepInputs, StepSettings
+from scipy.optimize import linprog
+
+KINDS = ('momentum', 'torque')
+
+ARRAYS = [
+    ('paper', 6),                             # the paper's six wheels: every facet a pair
+    ('random', 7),                            # a random seven-wheel array, unequal limits
+    ('random', 12),                           # F = 66 facet pairs
+    ('defective', 'xy_plane_four'),           # zonogon facets: the recursive path
+    ('defective', 'three_redundant_pairs'),   # every facet a rectangle of pairs
+    ('rank2', 4),                             # four axes in one plane: projector path
+]
+
+
+def make(case):
+    """Build a case of ARRAYS."""
+    family, arg = case
+    if family == 'paper':
+        return WheelArray.symmetric(arg, 35.26438968)
+    if family == 'random':
+        return random_array(arg, 300 + arg)
+    if family == 'rank2':
+        phis = np.linspace(0.2, 2.9, arg)
+        axes = np.column_stack([np.cos(phis), np.sin(phis), np.zeros(arg)])
+        return WheelArray(axes, h_max=np.linspace(0.5, 1.5, arg), allow_rank_deficient=True)
+    return defective_array(arg, 3)
+
+
+def laws(array, kind):
+    """One allocator of each law."""
+    return [LinfAllocator(array, kind), L2Allocator(array, kind),
+            BlendAllocator(array, 0.3, kind)]
+
+
+# ---------------------------------------------------------------------- single == allocate
+@pytest.mark.parametrize('kind', KINDS)
+@pytest.mark.parametrize('case', ARRAYS, ids=lambda c: f'{c[0]}-{c[1]}')
+def test_single_equals_full_allocate(case, kind):
+    array = make(case)
+    hs = commands(array, kind, 30, 8) * 1.5           # some outside the envelope
+    for law in laws(array, kind):
+        for saturate in (False, True):
+            for h in hs:
+                vals, util, pair = law.single(h, saturate)
+                full = law.allocate(h, saturate)
+                np.testing.assert_allclose(vals, full.values, rtol=0, atol=1e-13)
+                assert util == pytest.approx(full.utilization, rel=1e-13)
+                assert pair == tuple(int(k) for k in full.facet_pair)
+                assert isinstance(util, float) and all(isinstance(k, int) for k in pair)
+                np.testing.assert_array_equal(law.values(h, saturate), vals)
+
+
+@pytest.mark.parametrize('kind', KINDS)
+@pytest.mark.parametrize('case', ARRAYS, ids=lambda c: f'{c[0]}-{c[1]}')
+def test_single_equals_batch_row(case, kind):
+    array = make(case)
+    hs = commands(array, kind, 50, 9) * 1.5
+    for law in laws(array, kind):
+        for saturate in (False, True):
+            batch = law.values(hs, saturate)
+            full = law.allocate(hs, saturate)
+            np.testing.assert_allclose(batch, full.values, rtol=0, atol=1e-13)
+            for r, h in enumerate(hs):
+                np.testing.assert_allclose(law.single(h, saturate)[0], batch[r], rtol=0,
+                                           atol=1e-13)
+
+
+# ---------------------------------------------------------------------- batch paths
+def lp_fraction(W, limits, h):
+    """Minimax fraction min t s.t. W x = h, |x_k| <= t L_k (HiGHS)."""
+    n = W.shape[1]
+    cost = np.zeros(n + 1)
+    cost[-1] = 1.0
+    eye = np.eye(n)
+    a_ub = np.block([[eye, -limits[:, None]], [-eye, -limits[:, None]]])
+    res = linprog(cost, A_ub=a_ub, b_ub=np.zeros(2 * n), A_eq=np.hstack([W, np.zeros((3, 1))]),
+                  b_eq=h, bounds=[(None, None)] * n + [(0.0, None)], method='highs')
+    assert res.status == 0, res.message
+    return float(res.x[-1])
+
+
+@pytest.mark.parametrize('n, rows', [
+    (6, 2 * BLOCK + 123),    # several blocks and a partial one (grouped by facet per block)
+    (12, BLOCK - 1),         # one partial block, 66 facet pairs
+    (24, 700),               # 276 facet pairs: 16-bit sort keys
+])
+def test_linf_batch_is_exact(n, rows):
+    array = random_array(n, 500 + n)
+    alloc = LinfAllocator(array)
+    hs = commands(array, 'momentum', rows, n) * 1.3
+    x = alloc.values(hs)
+    np.testing.assert_allclose(x @ array.W.T, hs, rtol=0, atol=1e-12 * np.abs(hs).max())
+    frac = np.max(np.abs(x) / array.h_max, axis=1)
+    np.testing.assert_allclose(frac, alloc.allocate(hs).utilization, rtol=1e-12)
+    for r in np.random.default_rng(n).choice(rows, 25, replace=False):
+        assert frac[r] == pytest.approx(lp_fraction(array.W, array.h_max, hs[r]), rel=1e-9)
+    sat = alloc.values(hs, saturate=True)
+    util = frac
+    inside = util <= 1.0
+    np.testing.assert_allclose(sat[inside], x[inside], rtol=0, atol=1e-15)
+    np.testing.assert_allclose(sat[~inside], x[~inside] / util[~inside, None], rtol=1e-13)
+
+
+@pytest.mark.parametrize('kind', KINDS)
+@pytest.mark.parametrize('case', ARRAYS, ids=lambda c: f'{c[0]}-{c[1]}')
+def test_l2_batch_is_the_pseudo_inverse(case, kind):
+    array = make(case)
+    law = L2Allocator(array, kind)
+    hs = commands(array, kind, 200, 10) * 1.5
+    pinv = np.linalg.pinv(array.W)
+    expect = hs @ pinv.T
+    np.testing.assert_allclose(law.values(hs), expect, rtol=0, atol=1e-13)
+    # saturate: each row scaled back along itself until the largest wheel fraction is 1
+    peak = np.max(np.abs(expect) / array.limits(kind), axis=1)
+    scaled = law.values(hs, saturate=True)
+    np.testing.assert_allclose(scaled, expect / np.maximum(peak, 1.0)[:, None], rtol=0,
+                               atol=1e-13)
+    assert np.max(np.abs(scaled) / array.limits(kind)) <= 1.0 + 1e-15
+
+
+# ---------------------------------------------------------------------- what the step takes
+@pytest.mark.parametrize('law', ['linf', 'l2', 'blend'])
+def test_step_feedforward_is_the_law_single_path(law):
+    arr = WheelArray.symmetric(6, 35.26438968, h_max=4.0, tau_max=0.2)
+    step = AllocationStep(arr, 0.02, None, StepSettings(law=law, blend_k=0.4))
+    torque_law = allocator(arr, law, 'torque', 0.4)
+    rng = np.random.default_rng(21)
+    for _ in range(40):
+        torque_B = rng.normal(size=3) * rng.uniform(0.05, 0.8)     # inside and outside
+        u, _, rep = step.step(StepInputs(torque_B=torque_B))
+        vals, util, pair = torque_law.single(-torque_B, saturate=True)
+        np.testing.assert_array_equal(u, vals)
+        assert rep.torque_utilization == util and rep.active_facet == pair
+
+
+def test_step_names_importable_from_step_module():
+    for name in ('AllocationStep', 'StepInputs', 'StepSettings', 'StepState', 'StepReport',
+                 'StepInputError', 'SAT_NONE', 'SAT_TORQUE', 'SAT_MOMENTUM', 'SAT_DISABLED',
+                 'SATURATION_NAMES', 'HUGE'):
+        assert hasattr(step_module, name), name
+    assert step_module.SATURATION_NAMES[step_module.SAT_MOMENTUM] == 'momentum_limit'
+
+
+def test_step_settings_hold_no_ranges_the_laws_refuse_a_bad_law():
+    # ranges and choices live in the parameter table only; the laws still refuse what they
+    # cannot run when the step is built
+    arr = WheelArray.symmetric(6, 35.26438968)
+    assert StepSettings(null_gain=-1.0).null_gain == -1.0
+    with pytest.raises(ValueError, match="law must be one of 'linf', 'l2', 'blend'"):
+        AllocationStep(arr, 0.02, None, StepSettings(law='l1'))
+    with pytest.raises(ValueError, match=r'blend k must be a number in \[0, 1\]'):
+        AllocationStep(arr, 0.02, None, StepSettings(law='blend', blend_k=1.5))
+
+
+def test_momentum_command_of_wrong_shape_is_an_input_error():
+    arr = WheelArray.symmetric(6, 35.26438968)
+    step = AllocationStep(arr, 0.02)
+    with pytest.raises(step_module.StepInputError, match='momentum_B must be 3 finite'):
+        step.step(StepInputs(momentum_B=np.array([0.1, np.nan, 0.0])))
+
+
+# ---------------------------------------------------------------------- shared products
+def test_envelope_shares_the_allocator_facet_table_and_products_are_read_only():
+    arr = WheelArray.symmetric(5, 30.0)
+    linf = allocator(arr, 'linf', 'torque')
+    env = Envelope(WheelArray.symmetric(5, 30.0), 'torque')      # an equal array: one table
+    assert env.level is linf.level and env.pinv is linf.pinv
+    rank2 = make(('rank2', 4))
+    law = allocator(rank2, 'l2', 'momentum')
+    for arr_ in (linf.lost_axes, linf.pinv, law.projector, law.lost_axes,
+                 linf.level.w2, env.w):
+        assert not arr_.flags.writeable
+
+
+def test_allocators_are_kept_per_value_until_cleared():
+    first = allocator(WheelArray.symmetric(4, 30.0), 'blend', 'torque', 0.25)
+    assert allocator(WheelArray.symmetric(4, 30.0), 'blend', 'torque', 0.25) is first
+    assert allocator(WheelArray.symmetric(4, 30.0), 'blend', 'torque', 0.5) is not first
+    clear_allocators()
+    again = allocator(WheelArray.symmetric(4, 30.0), 'blend', 'torque', 0.25)
+    assert again is not first and again.k == 0.25
