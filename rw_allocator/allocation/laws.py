@@ -267,8 +267,9 @@ class LinfAllocator(_Law):
     def _one(self, c: np.ndarray) -> Tuple[np.ndarray, float, int]:
         """Minimax of one command: (values, utilization t >= 0, active row f2 of level.w2)."""
         if self._direct is not None:
-            f2 = int(self.level.w2.dot(c).argmax())
-            return self._direct[f2].dot(c), float(self.level.w2[f2].dot(c)), f2
+            proj = self.level.w2.dot(c)
+            f2 = proj.argmax()
+            return self._direct[f2].dot(c), proj[f2], f2
         x, f, ts = self.level.solve1(c if self.projector is None else self.projector @ c)
         return x * self.limits, abs(ts), (f if ts >= 0.0 else f + self.level.w.shape[0])
 
@@ -329,7 +330,8 @@ class LinfAllocator(_Law):
         """
         c = np.asarray(command, dtype=float)
         if c.ndim == 1:
-            return self.single(c, saturate)[0]
+            h, t, _ = self._one(c)
+            return h / t if saturate and t > 1.0 else h
         return self._many(c, saturate, signed=False)[0]
 
 

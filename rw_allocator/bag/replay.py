@@ -40,6 +40,7 @@ no bag that looks complete.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+import heapq
 import os
 from pathlib import Path
 import struct
@@ -54,6 +55,7 @@ from rw_allocator.bag.messages import (default_qos, deserialize, diagnostic_arra
                                        float64_array, known_type, MessageError)
 from rw_allocator.bag.storage import BagWriter, iter_messages, open_bag, why
 from rw_allocator.config.config import AllocatorConfig, config_from_parameters
+from rw_allocator.runtime import topics
 from rw_allocator.runtime.allocator_runtime import (AllocatorRuntime, ArrayOutput,
                                                     DiagnosticOutput, NODE_NAME, Output,
                                                     ParameterRequest, Rejection)
@@ -62,18 +64,34 @@ from rw_allocator.runtime.topics import (COMPARED_TOPICS, FLOAT64_ARRAY, INPUT_T
                                          OUTPUT_TOPICS, PARAMETER_EVENT)
 
 
-NODE_ORDER = {'parameter_events': 9, 'wheel_speeds': 0, 'wheel_speeds_array': 1,
-              'torque_feedforward': 2, 'torque_command': 3, 'momentum_command': 4,
-              'wheel_enabled': 5}
+#: Role of the allocator's own ``/parameter_events`` among its inputs.
+PARAMETER_EVENTS_ROLE = 'parameter_events'
+
+#: The node creates its subscriptions in this order, and its executor serves ready ones in
+#: creation order: inputs stamped at the same time are handled in this order.
+NODE_ORDER = {topics.WHEEL_SPEEDS: 0, topics.WHEEL_SPEEDS_ARRAY: 1,
+              topics.TORQUE_FEEDFORWARD: 2, topics.TORQUE_COMMAND: 3,
+              topics.MOMENTUM_COMMAND: 4, topics.WHEEL_ENABLED: 5, PARAMETER_EVENTS_ROLE: 9}
 
 #: Inputs whose header stamp orders them (a recorder's log time says when the recorder got
 #: a message, which across topics need not be the order the sender meant).
-STAMPED_ROLES = ('wheel_speeds', 'torque_feedforward', 'torque_command', 'momentum_command',
-                 'parameter_events')
+STAMPED_ROLES = (topics.WHEEL_SPEEDS, topics.TORQUE_FEEDFORWARD, topics.TORQUE_COMMAND,
+                 topics.MOMENTUM_COMMAND, PARAMETER_EVENTS_ROLE)
 
 #: How far a message's log time may lag its stamp and still be reordered [ns] (a recorder
 #: that falls behind a simulation running faster than real time logs late).
 REORDER_WINDOW_NS = 10_000_000_000
+
+#: The runtime's handler of each allocator input, by role.
+_HANDLERS: Dict[str, Callable[[AllocatorRuntime, int, Any], List[Output]]] = {
+    topics.TORQUE_COMMAND: AllocatorRuntime.handle_torque,
+    topics.MOMENTUM_COMMAND: AllocatorRuntime.handle_momentum,
+    topics.TORQUE_FEEDFORWARD: AllocatorRuntime.handle_feedforward,
+    topics.WHEEL_SPEEDS: AllocatorRuntime.handle_joint_state,
+    topics.WHEEL_SPEEDS_ARRAY: AllocatorRuntime.handle_speed_array,
+    topics.WHEEL_ENABLED: AllocatorRuntime.handle_wheel_enabled,
+    PARAMETER_EVENTS_ROLE: AllocatorRuntime.handle_parameter_event,
+}
 
 
 def _cdr_stamp(raw: bytes) -> int:
@@ -99,7 +117,6 @@ def _node_order(messages: Iterator[Tuple[Any, int, bytes]], roles: Dict[int, str
     it). Yields (connection, log time, raw, handling time) through a reorder window of
     :data:`REORDER_WINDOW_NS`.
     """
-    import heapq
     heap: List[Tuple[int, int, int, Tuple[Any, int, bytes]]] = []
     seq = 0
     for item in messages:
@@ -121,7 +138,6 @@ def _node_order(messages: Iterator[Tuple[Any, int, bytes]], roles: Dict[int, str
 
 
 # ---------------------------------------------------------------------- replay
-
 @dataclass
 class ReplayResult:
     """What :func:`replay` did."""
@@ -146,19 +162,17 @@ class ReplayResult:
     @property
     def wheel_torques(self) -> np.ndarray:
         """Return the replayed wheel torque commands [N m], (k, n)."""
-        return self.outputs['wheel_torque_commands'][1]
+        return self.outputs[topics.WHEEL_TORQUE_COMMANDS][1]
 
 
-#: The runtime's handler of each allocator input, by role.
-_HANDLERS: Dict[str, Callable[[AllocatorRuntime, int, Any], List[Output]]] = {
-    'torque_command': AllocatorRuntime.handle_torque,
-    'momentum_command': AllocatorRuntime.handle_momentum,
-    'torque_feedforward': AllocatorRuntime.handle_feedforward,
-    'wheel_speeds': AllocatorRuntime.handle_joint_state,
-    'wheel_speeds_array': AllocatorRuntime.handle_speed_array,
-    'wheel_enabled': AllocatorRuntime.handle_wheel_enabled,
-    'parameter_events': AllocatorRuntime.handle_parameter_event,
-}
+@dataclass
+class _Plan:
+    """What each connection of the input bag is to the replay."""
+
+    roles: Dict[int, str] = field(default_factory=dict)          #: allocator inputs by role
+    recorded: Dict[int, str] = field(default_factory=dict)       #: recorded allocator outputs
+    copied: List[Tuple[Any, str]] = field(default_factory=list)  #: (connection, output topic)
+    topics_seen: List[str] = field(default_factory=list)
 
 
 def load_replay_config(params_file: Optional[os.PathLike] = None, law: Optional[str] = None,
@@ -217,10 +231,7 @@ def replay(input_path: os.PathLike, output_path: Optional[os.PathLike],
     """
     src = Path(input_path)
     dst = None if output_path is None else Path(output_path)
-    if dst is not None and (dst.exists() or dst.is_symlink()):
-        raise BagError(f'{dst} exists already, not overwriting it')
-    if dst is not None and src.exists() and dst.resolve() == src.resolve():
-        raise BagError('the output bag must differ from the input bag')
+    _check_paths(src, dst)
     ns = normalize_namespace(namespace)
     warnings: List[str] = []
 
@@ -233,46 +244,15 @@ def replay(input_path: os.PathLike, output_path: Optional[os.PathLike],
 
     reader = open_bag(src)
     try:
-        conns = list(reader.connections)
+        plan = _plan(reader.connections, ns, keep_recorded)
+        _check_inputs(plan, src, ns, warning)
         storage = storage or _storage_of(reader, src)
-        roles: Dict[int, str] = {}
-        recorded_conns: Dict[int, str] = {}
-        copied = []
-        topics_seen = sorted({normalize_topic(c.topic) for c in conns})
-        for c in conns:
-            topic = normalize_topic(c.topic)
-            rel = _relative(topic, ns)
-            if topic == '/parameter_events' and c.msgtype == PARAMETER_EVENT:
-                roles[c.id] = 'parameter_events'      # the allocator's own changes
-            if rel in INPUT_TOPICS:
-                if c.msgtype != INPUT_TOPICS[rel]:
-                    raise BagError(f'{topic} has type {c.msgtype}, the allocator expects '
-                                   f'{INPUT_TOPICS[rel]}')
-                roles[c.id] = rel
-            if rel in OUTPUT_TOPICS or topic == '/diagnostics':
-                key = '/diagnostics' if topic == '/diagnostics' else rel
-                recorded_conns[c.id] = key
-                if keep_recorded:
-                    copied.append((c, '/recorded' + topic))
-                continue
-            copied.append((c, topic))
-        present = set(roles.values())
-        if not present & {'torque_command', 'momentum_command'}:
-            raise BagError(
-                f'nothing to replay: {src} has no {ns}/torque_command or {ns}/momentum_command '
-                f'(topics: {", ".join(topics_seen) or "none"})'
-                + ('; give the node namespace with --namespace' if topics_seen else ''))
-        if not present & {'wheel_speeds', 'wheel_speeds_array'}:
-            warning(f'no wheel speeds in {src} (neither {ns}/wheel_speeds nor '
-                    f'{ns}/wheel_speeds_array): every command is allocated without null-space '
-                    f'feedback, as the node does without tachometer data')
         start = reader.start_time if reader.message_count else 0
         result = ReplayResult(src, dst, config.config_id, config.law, storage, ns or '/',
                               start, warnings=warnings)
         writer = BagWriter(dst, storage) if dst is not None else None
         try:
-            _replay_into(reader, writer, config, ns, roles, recorded_conns, copied, result,
-                         warning, compare)
+            _replay_into(reader, writer, config, ns, plan, result, warning, compare)
             if writer is not None:
                 writer.set_custom_data('rw_allocator.replay_of', str(src))
                 writer.set_custom_data('rw_allocator.config_id', config.config_id)
@@ -286,6 +266,52 @@ def replay(input_path: os.PathLike, output_path: Optional[os.PathLike],
     finally:
         reader.close()
     return result
+
+
+def _check_paths(src: Path, dst: Optional[Path]) -> None:
+    """Refuse to overwrite a bag or to write into the input."""
+    if dst is not None and (dst.exists() or dst.is_symlink()):
+        raise BagError(f'{dst} exists already, not overwriting it')
+    if dst is not None and src.exists() and dst.resolve() == src.resolve():
+        raise BagError('the output bag must differ from the input bag')
+
+
+def _plan(conns: Iterable[Any], ns: str, keep_recorded: bool) -> _Plan:
+    """Sort the connections of a bag into allocator inputs, recorded outputs and the rest."""
+    conns = list(conns)
+    plan = _Plan(topics_seen=sorted({normalize_topic(c.topic) for c in conns}))
+    for c in conns:
+        topic = normalize_topic(c.topic)
+        rel = _relative(topic, ns)
+        if topic == topics.PARAMETER_EVENTS and c.msgtype == PARAMETER_EVENT:
+            plan.roles[c.id] = PARAMETER_EVENTS_ROLE        # the allocator's own changes
+        if rel in INPUT_TOPICS:
+            if c.msgtype != INPUT_TOPICS[rel]:
+                raise BagError(f'{topic} has type {c.msgtype}, the allocator expects '
+                               f'{INPUT_TOPICS[rel]}')
+            plan.roles[c.id] = rel
+        if rel in OUTPUT_TOPICS:
+            plan.recorded[c.id] = rel
+            if keep_recorded:
+                plan.copied.append((c, '/recorded' + topic))
+            continue
+        plan.copied.append((c, topic))
+    return plan
+
+
+def _check_inputs(plan: _Plan, src: Path, ns: str, warning: Callable[..., None]) -> None:
+    """Refuse a bag without commands; warn about one without wheel speeds."""
+    present = set(plan.roles.values())
+    if not present & {topics.TORQUE_COMMAND, topics.MOMENTUM_COMMAND}:
+        seen = plan.topics_seen
+        raise BagError(
+            f'nothing to replay: {src} has no {ns}/{topics.TORQUE_COMMAND} or '
+            f'{ns}/{topics.MOMENTUM_COMMAND} (topics: {", ".join(seen) or "none"})'
+            + ('; give the node namespace with --namespace' if seen else ''))
+    if not present & {topics.WHEEL_SPEEDS, topics.WHEEL_SPEEDS_ARRAY}:
+        warning(f'no wheel speeds in {src} (neither {ns}/{topics.WHEEL_SPEEDS} nor '
+                f'{ns}/{topics.WHEEL_SPEEDS_ARRAY}): every command is allocated without '
+                f'null-space feedback, as the node does without tachometer data')
 
 
 def _storage_of(reader: Reader, path: Path) -> str:
@@ -304,82 +330,126 @@ def _storage_of(reader: Reader, path: Path) -> str:
 
 
 def _relative(topic: str, ns: str) -> str:
-    if topic == '/diagnostics':
-        return '/diagnostics'
+    if topic == topics.DIAGNOSTICS:
+        return topics.DIAGNOSTICS
     prefix = ns + '/'
     return topic[len(prefix):] if topic.startswith(prefix) else ''
 
 
-def _replay_into(reader: Reader, writer: Optional[BagWriter], config: AllocatorConfig,
-                 ns: str, roles: Dict[int, str], recorded_conns: Dict[int, str],
-                 copied: List[Tuple[Any, str]], result: ReplayResult,
-                 warning: Callable[..., None], compare: bool) -> None:
-    out_name = {c.id: name for c, name in copied}
-    kept: Dict[int, Any] = {}
-    if writer is not None:
-        for c, name in copied:
-            msgdef = c.msgdef.data if c.msgdef.format != MessageDefinitionFormat.NONE else None
-            if not msgdef and not known_type(c.msgtype):
-                warning(f'{c.topic} ({c.msgtype}) left out of the output: its type is not in '
-                        f'the Kilted type store and the bag has no definition of it')
-                continue
-            if not known_type(c.msgtype):
-                warning(f'{c.topic} has type {c.msgtype}, unknown here: copied unchanged')
-            try:
-                conn = writer.add_topic(name, c.msgtype, msgdef=msgdef, digest=c.digest or None,
-                                        qos=c.ext.offered_qos_profiles)
-            except BagError as exc:
-                warning(f'{c.topic} left out of the output: {exc}')
-                continue
-            except Exception as exc:            # rosbags WriterError (e.g. a bad definition)
-                warning(f'{c.topic} left out of the output: {why(exc)}')
-                continue
-            kept[c.id] = conn
-        qos = [default_qos(config.qos_depth, config.qos_reliability == 'reliable')]
-        for topic, msgtype in OUTPUT_TOPICS.items():
-            if topic != 'wheel_speed_commands':
-                writer.add_topic(_absolute(topic, ns), msgtype,
-                                 qos=[default_qos(10)] if topic == '/diagnostics' else qos)
-    runtime = AllocatorRuntime(config, result.start_ns, f'{ns}/{NODE_NAME}')
-    recorded: Dict[str, List[Tuple[int, np.ndarray]]] = {t: [] for t in COMPARED_TOPICS}
-    labels: Dict[str, List[str]] = {}
-    replayed: Dict[str, List[Tuple[int, np.ndarray]]] = {t: [] for t in COMPARED_TOPICS}
-    undecodable: Dict[str, int] = {}
-    first_bad: Dict[str, str] = {}
-    rejections: List[Rejection] = []
+def _absolute(topic: str, ns: str) -> str:
+    return topic if topic.startswith('/') else f'{ns}/{topic}'
 
-    def emit(outputs: Iterable[Output]) -> None:
-        """Write what the runtime returns, as the node publishes it."""
+
+def _add_topics(writer: BagWriter, plan: _Plan, config: AllocatorConfig, ns: str,
+                warning: Callable[..., None]) -> Dict[int, Any]:
+    """Declare the copied input topics and the allocator's outputs; return the kept ones."""
+    kept: Dict[int, Any] = {}
+    for c, name in plan.copied:
+        msgdef = c.msgdef.data if c.msgdef.format != MessageDefinitionFormat.NONE else None
+        if not msgdef and not known_type(c.msgtype):
+            warning(f'{c.topic} ({c.msgtype}) left out of the output: its type is not in '
+                    f'the Kilted type store and the bag has no definition of it')
+            continue
+        if not known_type(c.msgtype):
+            warning(f'{c.topic} has type {c.msgtype}, unknown here: copied unchanged')
+        try:
+            conn = writer.add_topic(name, c.msgtype, msgdef=msgdef, digest=c.digest or None,
+                                    qos=c.ext.offered_qos_profiles)
+        except BagError as exc:
+            warning(f'{c.topic} left out of the output: {exc}')
+            continue
+        except Exception as exc:            # rosbags WriterError (e.g. a bad definition)
+            warning(f'{c.topic} left out of the output: {why(exc)}')
+            continue
+        kept[c.id] = conn
+    qos = [default_qos(config.qos_depth, config.qos_reliability == 'reliable')]
+    for topic, msgtype in OUTPUT_TOPICS.items():
+        if topic != topics.WHEEL_SPEED_COMMANDS:
+            writer.add_topic(_absolute(topic, ns), msgtype,
+                             qos=[default_qos(10)] if topic == topics.DIAGNOSTICS else qos)
+    return kept
+
+
+class _Outputs:
+    """Write what the runtime returns, as the node publishes it, and keep the series."""
+
+    def __init__(self, runtime: AllocatorRuntime, writer: Optional[BagWriter], ns: str):
+        self.runtime = runtime
+        self.writer = writer
+        self.ns = ns
+        self.replayed: Dict[str, List[Tuple[int, np.ndarray]]] = {
+            t: [] for t in COMPARED_TOPICS}
+        self.rejections: List[Rejection] = []
+
+    def emit(self, outputs: Iterable[Output]) -> None:
+        """
+        Handle the records of one runtime call.
+
+        :param outputs: what the runtime returned
+        """
         for o in outputs:
             if isinstance(o, ParameterRequest):         # the node's parameter server
-                emit(runtime.change_parameters(o.t_ns, o.changes, o.fault))
+                self.emit(self.runtime.change_parameters(o.t_ns, o.changes, o.fault))
                 continue
             if isinstance(o, Rejection):
-                rejections.append(o)
+                self.rejections.append(o)
                 continue
             if isinstance(o, ArrayOutput):
-                replayed[o.topic].append((o.t_ns, np.array(o.values, dtype=float)))
+                self.replayed[o.topic].append((o.t_ns, np.array(o.values, dtype=float)))
                 msg = float64_array(o.values, o.labels or None)
             elif isinstance(o, DiagnosticOutput):
                 msg = diagnostic_array(o.level, DIAGNOSTIC_NAME, o.message, o.hardware_id,
                                        o.key_values, o.t_ns)
-            if writer is not None:
-                writer.write_msg(_absolute(o.topic, ns), OUTPUT_TOPICS[o.topic], o.t_ns, msg)
+            if self.writer is not None:
+                self.writer.write_msg(_absolute(o.topic, self.ns), OUTPUT_TOPICS[o.topic],
+                                      o.t_ns, msg)
 
+
+class _Recorded:
+    """The allocator outputs recorded in the input bag (for ``--compare``)."""
+
+    def __init__(self):
+        self.series: Dict[str, List[Tuple[int, np.ndarray]]] = {t: [] for t in COMPARED_TOPICS}
+        self.labels: Dict[str, List[str]] = {}
+
+    def add(self, topic: str, t: int, msg: Any) -> None:
+        """
+        Keep one recorded Float64MultiArray output.
+
+        :param topic: relative topic
+        :param t: handling time [ns]
+        :param msg: the decoded message
+        """
+        self.series[topic].append((t, np.asarray(msg.data, dtype=float)))
+        if topic not in self.labels and msg.layout.dim and msg.layout.dim[0].label:
+            self.labels[topic] = msg.layout.dim[0].label.split(',')
+
+
+def _replay_into(reader: Reader, writer: Optional[BagWriter], config: AllocatorConfig,
+                 ns: str, plan: _Plan, result: ReplayResult,
+                 warning: Callable[..., None], compare: bool) -> None:
+    """Run every input of the bag through the runtime; write and collect its outputs."""
+    out_name = {c.id: name for c, name in plan.copied}
+    kept = _add_topics(writer, plan, config, ns, warning) if writer is not None else {}
+    runtime = AllocatorRuntime(config, result.start_ns, f'{ns}/{NODE_NAME}')
+    out = _Outputs(runtime, writer, ns)
+    recorded = _Recorded()
+    undecodable: Dict[str, int] = {}
+    first_bad: Dict[str, str] = {}
     last_t = result.start_ns
     tolerance = int(config.stamp_tolerance * 1e9)
-    for c, t_log, raw, t in _node_order(iter_messages(reader), roles, tolerance):
+    for c, t_log, raw, t in _node_order(iter_messages(reader), plan.roles, tolerance):
         t = max(t, last_t)                      # reordered: the node's clock never goes back
         last_t = t
-        emit(runtime.advance(t))
+        out.emit(runtime.advance(t))
         if writer is not None and c.id in out_name and c.id in kept:
             writer.write(out_name[c.id], c.msgtype, t_log, raw)
-        role = roles.get(c.id)
-        rec = recorded_conns.get(c.id)
+        role = plan.roles.get(c.id)
+        rec = plan.recorded.get(c.id)
         if role is None and not (compare and rec in COMPARED_TOPICS):
             continue
-        msgtype = (PARAMETER_EVENT if role == 'parameter_events' else INPUT_TOPICS[role]) if role \
-            else OUTPUT_TOPICS[rec]
+        msgtype = ((PARAMETER_EVENT if role == PARAMETER_EVENTS_ROLE else INPUT_TOPICS[role])
+                   if role else OUTPUT_TOPICS[rec])
         try:
             msg = deserialize(raw, msgtype)
         except MessageError as exc:
@@ -388,38 +458,38 @@ def _replay_into(reader: Reader, writer: Optional[BagWriter], config: AllocatorC
             first_bad.setdefault(topic, f'first at {(t - result.start_ns) * 1e-9:.3f} s: {exc}')
             continue
         if role is not None:
-            emit(_HANDLERS[role](runtime, t, msg))
+            out.emit(_HANDLERS[role](runtime, t, msg))
         elif c.msgtype == FLOAT64_ARRAY:
-            recorded[rec].append((t, np.asarray(msg.data, dtype=float)))
-            if rec not in labels and msg.layout.dim and msg.layout.dim[0].label:
-                labels[rec] = msg.layout.dim[0].label.split(',')
-    emit(runtime.advance(last_t))
+            recorded.add(rec, t, msg)
+    out.emit(runtime.advance(last_t))
     for topic, count in undecodable.items():
         warning(f'skipped {count} undecodable message(s) on {topic} (the node would never '
                 f'have received them; copied unchanged into the output): {first_bad[topic]}')
     result.undecodable = undecodable
+    _finish(result, runtime, out, recorded if compare else None, ns, warning)
+
+
+def _finish(result: ReplayResult, runtime: AllocatorRuntime, out: _Outputs,
+            recorded: Optional[_Recorded], ns: str, warning: Callable[..., None]) -> None:
+    """Fill the result: counters, rejections, the replayed series and the comparison."""
     result.torque_steps, result.momentum_steps = runtime.steps
     result.rejected = {k: v for k, v in runtime.faults.items() if v and k != 'out_of_envelope'}
     if result.rejected:
         text = ', '.join(f'{k} {v}' for k, v in result.rejected.items())
-        first = rejections[0]
+        first = out.rejections[0]
         warning(f'the allocator rejected inputs, as the node would: {text} (first at '
                 f'{(first.t_ns - result.start_ns) * 1e-9:.3f} s: {first.text})',
                 bag_problem=False)
-    result.outputs = {t: stack_series(rows) for t, rows in replayed.items()}
-    for t in ('wheel_torque_commands', 'wheel_speed_commands', 'allocation_status'):
+    names = runtime.config.wheel_names
+    result.outputs = {t: stack_series(rows) for t, rows in out.replayed.items()}
+    for t in COMPARED_TOPICS:
         times, vals = result.outputs[t]
         if vals.size == 0:
-            names = runtime.config.wheel_names
-            width = len(status_fields(names)) if t == 'allocation_status' else len(names)
+            width = len(status_fields(names)) if t == topics.ALLOCATION_STATUS else len(names)
             result.outputs[t] = (times, np.zeros((0, width)))
-    if compare:
-        result.compare = compare_outputs(recorded, result.outputs, runtime.config.wheel_names, ns,
-                                         result.start_ns, labels)
-
-
-def _absolute(topic: str, ns: str) -> str:
-    return topic if topic.startswith('/') else f'{ns}/{topic}'
+    if recorded is not None:
+        result.compare = compare_outputs(recorded.series, result.outputs, names, ns,
+                                         result.start_ns, recorded.labels)
 
 
 def format_summary(result: ReplayResult) -> str:

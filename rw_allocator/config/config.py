@@ -45,7 +45,7 @@ import numpy as np
 
 from rw_allocator.config.table import PARAMETERS, PARAMETERS_BY_NAME
 from rw_allocator.control.step import StepSettings
-from rw_allocator.geometry.linalg import lost_axes as _lost_axes, rank as _rank
+from rw_allocator.geometry.linalg import lost_axes as _lost_axes, per_wheel, rank as _rank
 from rw_allocator.geometry.wheel_array import WheelArray
 
 
@@ -359,10 +359,10 @@ def _per_wheel(v: Dict[str, Any], name: str, n: Optional[int],
         if len(vals) == 0:
             reasons.append(f'{name} must have 1 or n values (one per wheel), got 0')
         return None
-    if len(vals) not in (1, n):
-        reasons.append(f'{name} must have 1 or {n} values (one per wheel), got {len(vals)}')
-        return None
-    return np.array(vals * n if len(vals) == 1 else vals, dtype=float)
+    found = []
+    arr = per_wheel(np.array(vals, dtype=float), n, name, PARAMETERS_BY_NAME[name].unit, found)
+    reasons.extend(found)
+    return None if found else arr
 
 
 def _enabled(v: Dict[str, Any], n: Optional[int], reasons: List[str]) -> np.ndarray:

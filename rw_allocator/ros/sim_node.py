@@ -56,7 +56,6 @@ from rw_allocator.control.step import StepState
 from rw_allocator.ros import spin
 from rw_allocator.runtime import topics
 from rw_allocator.runtime.status import report_from_status
-from rw_allocator.sim import topics as sim_topics
 from rw_allocator.sim.dynamics import attitude_error
 from rw_allocator.sim.loop import simulate
 from rw_allocator.sim.result import SimResult, summary_table, write_run
@@ -125,12 +124,12 @@ class SimNode(Node):
         self.scenario = get_scenario(name, **overrides)
         self.names = list(self.scenario.array.names)
         qos = QoSProfile(depth=10, reliability=QoSReliabilityPolicy.RELIABLE)
-        self.pub_clock = self.create_publisher(Clock, sim_topics.CLOCK_TOPIC, 10)
+        self.pub_clock = self.create_publisher(Clock, topics.CLOCK_TOPIC, 10)
         self.pub_speeds = self.create_publisher(JointState, topics.WHEEL_SPEEDS, qos)
         self.pub_torque = self.create_publisher(Vector3Stamped, topics.TORQUE_COMMAND, qos)
-        self.pub_att = self.create_publisher(QuaternionStamped, sim_topics.ATTITUDE, qos)
-        self.pub_rate = self.create_publisher(Vector3Stamped, sim_topics.BODY_RATE, qos)
-        self.pub_err = self.create_publisher(Vector3Stamped, sim_topics.ATTITUDE_ERROR, qos)
+        self.pub_att = self.create_publisher(QuaternionStamped, topics.ATTITUDE, qos)
+        self.pub_rate = self.create_publisher(Vector3Stamped, topics.BODY_RATE, qos)
+        self.pub_err = self.create_publisher(Vector3Stamped, topics.ATTITUDE_ERROR, qos)
         self._answer: Optional[List[float]] = None
         self._status: Optional[List[float]] = None
         self.create_subscription(Float64MultiArray, topics.WHEEL_TORQUE_COMMANDS,

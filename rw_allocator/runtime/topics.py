@@ -13,11 +13,12 @@
 # limitations under the License.
 
 """
-The allocator's topics, one table: name (relative to the node's namespace), message type, role.
+Every topic of the package, one table: name (relative to the node's namespace), type, role.
 
 The node creates its publishers and subscriptions from these names, the offline replay reads
-and writes bags with them, the simulator node and the demo talk to the node with them. Types
-are written as rosbag2 type names (``package/msg/Type``), so this module needs no ROS.
+and writes bags with them, the simulator node publishes its own (``SIM_TOPICS``) and talks to
+the node with them, and the demo records them. Types are written as rosbag2 type names
+(``package/msg/Type``), so this module needs no ROS.
 """
 
 from __future__ import annotations
@@ -65,3 +66,18 @@ OUTPUT_TOPICS = {
 
 #: Output topics that a replay compares with a recording, in print order.
 COMPARED_TOPICS = (WHEEL_TORQUE_COMMANDS, WHEEL_SPEED_COMMANDS, ALLOCATION_STATUS)
+
+# the simulator (``sim_node``) publishes these besides the allocator's inputs
+QUATERNION_STAMPED = 'geometry_msgs/msg/QuaternionStamped'
+CLOCK_TOPIC = '/clock'               #: simulation time (the allocator runs on use_sim_time)
+ATTITUDE = 'attitude'                #: body-to-inertial attitude, frame_id 'inertial'
+BODY_RATE = 'body_rate'              #: omega_B [rad/s], frame_id 'body'
+ATTITUDE_ERROR = 'attitude_error'    #: rotation vector of the attitude error [rad], 'body'
+
+#: Topics the simulator publishes besides the allocator's inputs, and their types.
+SIM_TOPICS = {
+    CLOCK_TOPIC: CLOCK,
+    ATTITUDE: QUATERNION_STAMPED,
+    BODY_RATE: VECTOR3_STAMPED,
+    ATTITUDE_ERROR: VECTOR3_STAMPED,
+}

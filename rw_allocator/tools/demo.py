@@ -36,7 +36,6 @@ from typing import Dict, List, Optional
 
 from rw_allocator.bag.base import STORAGES
 from rw_allocator.runtime import topics
-from rw_allocator.sim import topics as sim_topics
 from rw_allocator.sim.result import load_result, RESULT_FILE
 
 
@@ -46,9 +45,9 @@ def _absolute(name: str) -> str:
 
 #: Topics the demo records (everything the three processes exchange).
 DEMO_TOPICS = tuple(_absolute(name) for name in (
-    sim_topics.CLOCK_TOPIC, topics.TORQUE_COMMAND, topics.WHEEL_SPEEDS,
+    topics.CLOCK_TOPIC, topics.TORQUE_COMMAND, topics.WHEEL_SPEEDS,
     topics.WHEEL_TORQUE_COMMANDS, topics.ALLOCATION_STATUS, topics.DIAGNOSTICS,
-    sim_topics.ATTITUDE, sim_topics.BODY_RATE, sim_topics.ATTITUDE_ERROR,
+    topics.ATTITUDE, topics.BODY_RATE, topics.ATTITUDE_ERROR,
     topics.PARAMETER_EVENTS))
 
 
