@@ -616,7 +616,7 @@ def slew_axis(array: WheelArray, avail: Sequence[bool], grid: int,
 def slew(plant: Plant, avail: Sequence[bool], allocate, controller: SlewController,
          t_end: float) -> dict:
     """
-    Run the rest-to-rest slew with one allocation, on the project's plant (core/sim.py).
+    Run the rest-to-rest slew with one allocation, on the project's plant (sim/dynamics.py).
 
     The tick is the one of :func:`rw_allocator.sim.loop.simulate` (slew law, allocation,
     zero-order hold, ``Plant.applied_torque`` per RK4 substep: clip at tau_max, speed limit),

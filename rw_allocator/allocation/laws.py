@@ -376,9 +376,7 @@ class L2Allocator(_Law):
         :return: (n,) or (N, n)
         """
         c = np.asarray(command, dtype=float)
-        if c.ndim == 1:
-            return self.single(c, saturate)[0]
-        h = c @ self._pinv_t
+        h = self.pinv.dot(c) if c.ndim == 1 else c @ self._pinv_t
         return self._scale_to_limits(h) if saturate else h
 
 

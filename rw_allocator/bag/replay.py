@@ -13,28 +13,19 @@
 # limitations under the License.
 
 """
-rosbag2 bags without ROS: reading, writing and offline replay through the allocation step.
+Offline replay of a bag through the node's runtime core: no DDS, no rclpy.
 
-Bags are real rosbag2 directories (``metadata.yaml`` plus one ``.mcap`` or ``.db3`` file,
-format version 9) read and written with `rosbags`_, so ``ros2 bag info``, Foxglove and
-PlotJuggler open them. This module imports neither rclpy nor any ``*_msgs`` package:
-:func:`replay` needs no DDS. Messages are the Kilted type store's (``Stores.ROS2_KILTED``).
-
-Offline replay (:func:`replay`) feeds every allocator input of a bag, in log-time order, to
-the node's own runtime core (:class:`rw_allocator.runtime.allocator_runtime.AllocatorRuntime`)
-with the log time as the receive time (the node's clock): header stamps checked against
+:func:`replay` feeds every allocator input of a bag, in log-time order, to the node's own
+runtime core (:class:`rw_allocator.runtime.allocator_runtime.AllocatorRuntime`) with the log
+time as the receive time (the node's clock): header stamps checked against
 ``stamp_tolerance`` (zero stamp = receive time), tach age = command time - tach time (the
 ``wheel_speeds`` header stamp when non-zero, else its log time), feed-forward timeout,
 ``wheel_enabled`` as a parameter change, the momentum-mode control timer and the diagnostics
 timer on log time (:meth:`AllocatorRuntime.advance`). Each command then goes through the same
 :meth:`AllocationStep.step` the node calls, and the records the runtime returns are written as
-the messages the node publishes, at the log time of what produced them.
-
-The output bag is written into a hidden temporary directory beside the destination and
-renamed into place only when complete: a failed or interrupted replay (or ``record``) leaves
-no bag that looks complete.
-
-.. _rosbags: https://gitlab.com/ternaris/rosbags
+the messages the node publishes, at the log time of what produced them. Reading and writing
+bags is :mod:`rw_allocator.bag.storage` (atomic: a failed or interrupted replay leaves no bag
+that looks complete); comparing with the recording is :mod:`rw_allocator.bag.compare`.
 """
 
 from __future__ import annotations

@@ -38,7 +38,7 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 import numpy as np
 
 from rw_allocator.allocation.laws import LAWS
-from rw_allocator.control.step import StepSettings
+from rw_allocator.control.step import MOMENTUM_TORQUES, StepSettings, ZERO_BAND_MODES
 from rw_allocator.geometry.wheel_array import SYMMETRY_AXES
 
 #: The allocation step's defaults: the table takes its step parameters' defaults from here.
@@ -321,7 +321,7 @@ PARAMETERS: Tuple[ParamSpec, ...] = (
     ParamSpec('null_space.zero_band_mode', 'string', _STEP.zero_band_mode, '',
               'How null-space motion treats null_space.zero_speed_band: avoid (shift the '
               'momentum targets out of the band) or cross (drive a wheel through it quickly).',
-              choices=('avoid', 'cross')),
+              choices=ZERO_BAND_MODES),
     ParamSpec('momentum_limit_margin', 'double', _STEP.momentum_limit_margin, '',
               'A wheel within this fraction of its momentum limit counts as at the limit: it is '
               'not driven further out, and the torque that would need it is reported '
@@ -329,7 +329,7 @@ PARAMETERS: Tuple[ParamSpec, ...] = (
     ParamSpec('momentum_torque', 'string', _STEP.momentum_torque, '',
               'Wheel torques in momentum mode (a commanded total wheel momentum): derivative '
               '(the rate of the L-inf momentum commands, paper Sec. VI) or none (momentum and '
-              'speed commands only).', choices=('derivative', 'none')),
+              'speed commands only).', choices=MOMENTUM_TORQUES),
     ParamSpec('tach_timeout', 'double', _STEP.tach_timeout, 's',
               'A wheel whose tachometer has not reported for this long is treated as '
               'unmeasured (null-space feedback off for it).', min=0.0, exclusive_min=True),

@@ -45,6 +45,7 @@ from rw_allocator.control.nullspace import headroom_scale, NullSpace
 from rw_allocator.control.report import (
     ReportBuilder, SAT_DISABLED, SAT_MOMENTUM, SAT_NONE, SAT_TORQUE, SATURATION_NAMES,
     StepReport)
+from rw_allocator.geometry.linalg import per_wheel
 from rw_allocator.geometry.wheel_array import WheelArray
 
 __all__ = [
@@ -56,6 +57,13 @@ __all__ = [
 #: Above this magnitude [N m] a torque command is distributed by its direction alone.
 HUGE = 1e100
 
+#: What ``StepSettings.zero_band_mode`` may be: shift the targets out of the band, or drive a
+#: wheel through it (the parameter table takes its choices from here).
+ZERO_BAND_MODES = ('avoid', 'cross')
+
+#: What ``StepSettings.momentum_torque`` may be: the rate of the momentum commands, or none.
+MOMENTUM_TORQUES = ('derivative', 'none')
+
 
 class StepInputError(ValueError):
     """An input of the step has the wrong shape or a non-finite value."""
@@ -66,9 +74,10 @@ class StepSettings:
     """
     Constants of the allocation step, one per parameter of the node.
 
-    Not validated here: the parameter table (``rw_allocator.config.table``) is the one place
-    with their ranges and choices; an unknown law or a blend factor outside [0, 1] is still
-    refused by the laws when the step is built.
+    The parameter table (``rw_allocator.config.table``) is the one place with their ranges
+    and units; the choices are the step's own vocabulary (``LAWS``, :data:`ZERO_BAND_MODES`,
+    :data:`MOMENTUM_TORQUES`, which the table uses), and :class:`AllocationStep` refuses a
+    value outside them, as the laws refuse a blend factor outside [0, 1].
     """
 
     law: str = 'linf'                      #: 'linf', 'l2' or 'blend' (feed-forward law)
@@ -156,14 +165,18 @@ class AllocationStep:
         :param settings: step constants
         """
         n = array.n
-        j = np.asarray(inertia, dtype=float).reshape(-1)
-        if j.size == 1:
-            j = np.full(n, float(j[0]))
-        if j.size != n or not np.all(np.isfinite(j)) or np.any(j <= 0):
-            raise ValueError(f'inertia must be 1 or {n} finite values > 0 [kg m^2], got {j}')
+        reasons: List[str] = []
+        j = per_wheel(inertia, n, 'inertia', 'kg m^2', reasons)
         en = np.ones(n, dtype=bool) if enabled is None else np.asarray(enabled, dtype=bool)
         if en.shape != (n,):
-            raise ValueError(f'enabled must have {n} values, got {en.size}')
+            reasons.append(f'enabled must have {n} values, got {en.size}')
+        for name, allowed in (('zero_band_mode', ZERO_BAND_MODES),
+                              ('momentum_torque', MOMENTUM_TORQUES)):
+            if getattr(settings, name) not in allowed:
+                reasons.append(f'{name} must be one of {", ".join(map(repr, allowed))}, '
+                               f'got {getattr(settings, name)!r}')
+        if reasons:
+            raise ValueError('invalid allocation step: ' + '; '.join(reasons))
         self.array = array
         self.inertia = j
         self.enabled = en

@@ -121,7 +121,9 @@ class WheelArray:
         self._tau_max = t_arr
         self._names = names
         self._rank = rank
-        self._hash = hash((names, unit.tobytes(), h_arr.tobytes(), t_arr.tobytes()))
+        # + 0.0 turns -0.0 into 0.0, which == (array_equal) does not tell apart either
+        self._hash = hash((names, (unit + 0.0).tobytes(), (h_arr + 0.0).tobytes(),
+                           (t_arr + 0.0).tobytes()))
 
     # ------------------------------------------------------------------ constructors
     @classmethod

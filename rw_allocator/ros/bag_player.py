@@ -40,6 +40,7 @@ from rw_allocator.bag.storage import iter_messages, open_bag
 from rw_allocator.ros.bag_bridge import (
     message_class, MessageTypeError, publisher_qos, start_node, subscription_qos)
 from rw_allocator.ros.spin import finish, Shutdown
+from rw_allocator.runtime import topics
 
 #: Depth of the lockstep reply subscription.
 REPLY_DEPTH = 1000
@@ -121,7 +122,7 @@ def play(input_bag: os.PathLike, options: PlayOptions, info: Callable[[str], Non
             conns = _select(reader, options.topics)
             classes = _classes(conns, options, warn, input_bag)
             conns = [c for c in conns if normalize_topic(c.topic) in classes]
-            has_clock = '/clock' in classes
+            has_clock = topics.CLOCK_TOPIC in classes
             if has_clock and options.clock:
                 info('the bag has /clock: playing it as recorded')
             context, node = start_node('rw_allocator_play')
@@ -134,7 +135,8 @@ def play(input_bag: os.PathLike, options: PlayOptions, info: Callable[[str], Non
                         publisher_qos(c.ext.offered_qos_profiles, options.qos_depth))
             clock_pub = None
             if options.clock and not has_clock:
-                clock_pub = node.create_publisher(Clock, '/clock', publisher_qos([], 10))
+                clock_pub = node.create_publisher(Clock, topics.CLOCK_TOPIC,
+                                                  publisher_qos([], 10))
             player = _Player(node, context, pubs, clock_pub, options, shutdown, info, warn)
             return player.run(reader, conns, input_bag)
     finally:

@@ -13,7 +13,9 @@
 # limitations under the License.
 
 """
-``sim_node``: the core closed-loop simulator as a ROS 2 node, with the allocation over DDS.
+``sim_node``: the closed-loop simulator of :mod:`rw_allocator.sim` as a ROS 2 node.
+
+The allocation goes over DDS to ``allocator_node``.
 
 It runs a scenario of :mod:`rw_allocator.sim.scenarios` through the same loop as
 ``rw-allocator simulate`` (:func:`rw_allocator.sim.loop.simulate`), but every allocation step

@@ -38,7 +38,8 @@ from rclpy.signals import SignalHandlerOptions
 SPIN_PERIOD_S = 0.25
 
 #: The error rclpy raises for a bad command line (e.g. a missing params file) or a context
-#: that was shut down while an executor was building its wait set.
+#: that was shut down while an executor was building its wait set. rclpy exports no public
+#: name for it, so this is the one place that reaches into rclpy.impl for it.
 RCLError = _rclpy.RCLError
 
 

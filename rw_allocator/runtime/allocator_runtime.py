@@ -27,8 +27,9 @@ turn the records into messages.
 State that belongs together lives in one immutable :class:`Snapshot` (configuration, its
 allocation step, the status layout, the timer periods, the last report, the wheel speeds of
 these wheels, the step state and the counters), replaced whole on every change. Applying a
-configuration (:meth:`AllocatorRuntime.apply`) builds a new snapshot that starts without a
-report, so a report of the old wheels can never be read against the new configuration.
+configuration (:meth:`AllocatorRuntime.apply`) builds a new snapshot that keeps the last
+report only while the wheels stay the same, so a report of other wheels can never be read
+against the new configuration.
 
 Message objects are read by field name only (``header.stamp``, ``vector``, ``name``,
 ``velocity``, ``data``, ``node``, ``new_parameters``), which rclpy's and rosbags' messages
@@ -324,10 +325,12 @@ class AllocatorRuntime:
 
     def apply(self, candidate: Candidate) -> None:
         """
-        Swap a prepared configuration in, between two inputs: a new snapshot, no report.
+        Swap a prepared configuration in, between two inputs: one new snapshot.
 
-        The counters carry over; the wheel speeds too while the wheel names stay, the step
-        state while the wheel configuration (``config_id``) stays.
+        The counters carry over. The last report and the wheel speeds carry over only while
+        the wheels (their names, hence their number and order) stay, so a report or a reading
+        of other wheels is never paired with the new configuration; the step state carries
+        over while the wheel configuration (``config_id``) stays.
 
         :param candidate: from :meth:`prepare`
         """
@@ -336,6 +339,7 @@ class AllocatorRuntime:
         same_id = candidate.config.config_id == old.config.config_id
         self._snap = Snapshot.of(
             candidate, faults=old.faults, steps=old.steps,
+            report=old.report if same_wheels else None,
             step_state=old.step_state if same_id else StepState(),
             speeds=old.speeds if same_wheels else None,
             speeds_t_ns=old.speeds_t_ns if same_wheels else 0)

@@ -15,7 +15,8 @@
 """
 What the node and the bag replay report about a step: status fields and diagnostic level.
 
-Kept in the core (no ROS) so that the live node and the offline replay say the same thing.
+Part of the runtime core (no ROS), so that the live node and the offline replay say the same
+thing.
 """
 
 from __future__ import annotations

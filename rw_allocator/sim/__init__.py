@@ -17,6 +17,6 @@ Closed-loop simulator: rigid body with reaction wheels, slew controller, scenari
 
 ``dynamics`` (quaternions, :class:`Plant`, the default spacecraft) <- ``controller`` (slew
 law) <- ``result`` (:class:`SimResult`, summary, its table, save/load) <- ``loop``
-(:class:`Scenario`, :func:`simulate`) <- ``scenarios`` (the named library, ``apply_config``);
-``topics`` names what ``sim_node`` publishes besides the allocator's topics.
+(:class:`Scenario`, :func:`simulate`) <- ``scenarios`` (the named library, ``apply_config``).
+What ``sim_node`` publishes is named in :mod:`rw_allocator.runtime.topics` (``SIM_TOPICS``).
 """

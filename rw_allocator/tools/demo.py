@@ -34,17 +34,13 @@ import sys
 import time
 from typing import Dict, List, Optional
 
-from rw_allocator.bag.base import STORAGES
+from rw_allocator.bag.base import normalize_topic, STORAGES
 from rw_allocator.runtime import topics
 from rw_allocator.sim.result import load_result, RESULT_FILE
 
 
-def _absolute(name: str) -> str:
-    return name if name.startswith('/') else '/' + name
-
-
 #: Topics the demo records (everything the three processes exchange).
-DEMO_TOPICS = tuple(_absolute(name) for name in (
+DEMO_TOPICS = tuple(normalize_topic(name) for name in (
     topics.CLOCK_TOPIC, topics.TORQUE_COMMAND, topics.WHEEL_SPEEDS,
     topics.WHEEL_TORQUE_COMMANDS, topics.ALLOCATION_STATUS, topics.DIAGNOSTICS,
     topics.ATTITUDE, topics.BODY_RATE, topics.ATTITUDE_ERROR,

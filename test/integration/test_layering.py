@@ -23,6 +23,7 @@ by finding nothing.
 """
 
 import ast
+import inspect
 from pathlib import Path
 import subprocess
 import sys
@@ -43,10 +44,10 @@ TOP_LEVEL = {'__init__': {'geometry', 'allocation', 'control'}, '__main__': {'to
 
 
 def is_ros_module(name: str) -> bool:
-    """Tell whether an imported module is rclpy, rcl*, rosidl* or a message/service package."""
+    """Tell whether a module is rclpy, rcl*, rmw*, rosidl*, launch*, ament* or an interface."""
     top = name.partition('.')[0]
-    return (top.startswith(('rclpy', 'rcl', 'rosidl', 'rmw')) or top.endswith(('_msgs', '_srvs'))
-            or top in ('builtin_interfaces', 'rosgraph_msgs', 'lifecycle_msgs'))
+    return (top.startswith(('rclpy', 'rcl', 'rosidl', 'rmw', 'launch', 'ament_index'))
+            or top.endswith(('_msgs', '_srvs', '_interfaces', '_actions')))
 
 
 def module_name(root: Path, path: Path) -> str:
@@ -249,11 +250,7 @@ CHECK = textwrap.dedent("""
         imported.append(info.name)
     print('imported:', ' '.join(imported))
 
-    def is_ros(name):
-        top = name.partition('.')[0]
-        return top.startswith(('rclpy', 'rcl', 'rosidl')) or top.endswith('_msgs')
-
-    leaked = sorted(name for name in sys.modules if is_ros(name))
+    leaked = sorted(name for name in sys.modules if is_ros_module(name))
     if leaked:
         packages = sorted({name.partition('.')[0] for name in leaked})
         print('ROS packages loaded below ros/:', ' '.join(packages))
@@ -262,8 +259,10 @@ CHECK = textwrap.dedent("""
 
 
 def test_the_layers_below_ros_import_no_ros_module_at_run_time():
+    # the same predicate as the static check, so both say the same about what is ROS
+    script = textwrap.dedent(inspect.getsource(is_ros_module)) + CHECK
     proc = subprocess.run(
-        [sys.executable, '-c', CHECK], cwd=ROOT, capture_output=True, text=True, timeout=120)
+        [sys.executable, '-c', script], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, (
         'importing the layers below ros/ in a fresh interpreter failed or loaded ROS modules '
         f'(rc={proc.returncode}):\n{proc.stdout}{proc.stderr}')

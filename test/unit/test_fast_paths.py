@@ -180,6 +180,15 @@ def test_step_settings_hold_no_ranges_the_laws_refuse_a_bad_law():
         AllocationStep(arr, 0.02, None, StepSettings(law='l1'))
     with pytest.raises(ValueError, match=r'blend k must be a number in \[0, 1\]'):
         AllocationStep(arr, 0.02, None, StepSettings(law='blend', blend_k=1.5))
+    # the step's own vocabulary: a typo is refused, never a silently different mode
+    with pytest.raises(ValueError, match=r'^invalid allocation step: zero_band_mode must be '
+                                         r"one of 'avoid', 'cross', got 'crosss'; "
+                                         r"momentum_torque must be one of 'derivative', 'none', "
+                                         r"got 'derivativ'$"):
+        AllocationStep(arr, 0.02, None, StepSettings(zero_band_mode='crosss',
+                                                     momentum_torque='derivativ'))
+    with pytest.raises(ValueError, match=r'inertia must have 1 or 6 values \(one per wheel\)'):
+        AllocationStep(arr, [0.02, 0.02], None, StepSettings())
 
 
 def test_momentum_command_of_wrong_shape_is_an_input_error():

@@ -52,3 +52,12 @@ def test_the_readme_call_works():
     h = allocate_linf(array, batch)
     assert h.shape == (1000, 6)
     np.testing.assert_allclose(h @ array.W.T, batch, rtol=0, atol=1e-12)
+
+
+def test_equal_arrays_hash_equal_and_share_their_allocator():
+    # -0.0 == 0.0: equal arrays (array_equal) must hash equal, or the allocator cache splits
+    from rw_allocator import allocator, WheelArray
+    a = WheelArray([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+    b = WheelArray([[1.0, -0.0, 0.0], [0.0, 1.0, -0.0], [-0.0, 0.0, 1.0]])
+    assert a == b and hash(a) == hash(b)
+    assert allocator(a, 'linf', 'torque') is allocator(b, 'linf', 'torque')

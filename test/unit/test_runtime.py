@@ -454,6 +454,20 @@ def test_the_wheel_count_changes_after_commands_both_directions(change, n):
     assert answer(rt.handle_torque(T0 + 3 * NS, vector3(TORQUE_B))).shape == (6,)
 
 
+def test_a_change_that_keeps_the_wheels_keeps_the_report():
+    # the last report describes these same wheels: diagnostics keep reporting it (WARN: no
+    # tach), as before the runtime core; only a change of the wheels drops it
+    rt = runtime()
+    rt.handle_torque(T0 + MS, vector3(TORQUE_B))
+    report = rt.snapshot.report
+    assert report is not None
+    rt.apply(rt.prepare({'margin_warn': 0.2}))
+    assert rt.snapshot.report is report and rt.config.margin_warn == 0.2
+    (diag,) = of(rt.handle_diagnostics_tick(T0 + 2 * MS), DiagnosticOutput)
+    assert diag.level == 'WARN' and 'no fresh wheel speeds' in diag.message
+    assert diag.key_values['mode'] == 'torque'
+
+
 def test_prepare_validates_the_whole_candidate_and_applies_nothing():
     rt = runtime()
     before = rt.snapshot

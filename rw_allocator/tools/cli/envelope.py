@@ -33,7 +33,6 @@ from typing import Any, Dict, List
 import numpy as np
 from rw_allocator.allocation.envelope import Envelope
 from rw_allocator.config.config import AllocatorConfig
-from rw_allocator.geometry.linalg import pseudo_inverse
 from rw_allocator.geometry.wheel_array import KINDS
 from rw_allocator.tools.cli.common import as_list, fmt_vec, load, UNITS, UsageError
 
@@ -110,7 +109,7 @@ def _l2_report(env: Envelope, unit: float) -> Dict[str, Any]:
     unit ball of the minimax gauge and the L2 gauge is convex, so the ratio is smallest at an
     envelope vertex. A dense direction sample confirms it.
     """
-    pinv = pseudo_inverse(env.array.W)
+    pinv = env.pinv
     vert_l2 = np.max(np.abs(env.vertices @ pinv.T) / env.limits, axis=1)
     kv = int(np.argmax(vert_l2))
     worst_ratio_dir = env.vertices[kv] / np.linalg.norm(env.vertices[kv])

@@ -28,9 +28,6 @@ from typing import Optional, Union
 import numpy as np
 from rw_allocator.allocation.envelope import Envelope
 
-#: Relative distance below which a vertex counts as lying on a facet plane.
-ON_PLANE_TOL = 1e-7
-
 #: View of every figure: elevation and azimuth of the eye [deg] (matplotlib's view_init).
 ELEV_DEG = 20.0
 AZIM_DEG = -60.0
