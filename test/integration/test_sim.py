@@ -26,6 +26,7 @@ import functools
 import json
 import math
 
+from lp_truth import lp_capacity
 import numpy as np
 import pytest
 from rw_allocator.allocation.envelope import Envelope
@@ -40,7 +41,6 @@ from rw_allocator.sim.scenarios import (
     apply_config, default_array, get_scenario, INERTIA_B, list_scenarios, STANDARD_SLEWS)
 from rw_allocator.tools.cli.main import main as rw_allocator_main
 from rw_allocator.tools.cli.simulate import add_simulate_parser, build_runs, run_simulate
-from scipy.optimize import linprog
 from scipy.spatial.transform import Rotation
 
 J = 0.02
@@ -59,17 +59,6 @@ def inertial_momentum(res):
     R = Rotation.from_quat(res.q).as_matrix()            # scalar-last, body to inertial
     L_B = res.omega_B @ res.plant.inertia_B.T + res.h @ res.plant.W.T
     return np.einsum('kij,kj->ki', R, L_B)
-
-
-def lp_capacity(W, limits, direction):
-    """Largest s with W x = s d and |x_k| <= limits_k (HiGHS)."""
-    n = W.shape[1]
-    d = np.asarray(direction, float) / np.linalg.norm(direction)
-    c = np.zeros(n + 1)
-    c[-1] = -1.0
-    res = linprog(c, A_eq=np.hstack([W, -d[:, None]]), b_eq=np.zeros(3),
-                  bounds=[(-x, x) for x in limits] + [(0.0, None)], method='highs')
-    return -res.fun
 
 
 # ---------------------------------------------------------------------- momentum, energy

@@ -21,6 +21,7 @@ defining equation ``W @ values == command``.
 """
 
 from array_cases import commands, defective_array, random_array
+from lp_truth import lp_minimax
 import numpy as np
 import pytest
 from rw_allocator import (
@@ -28,7 +29,6 @@ from rw_allocator import (
 from rw_allocator.allocation.laws import allocator, BLOCK, clear_allocators
 import rw_allocator.control.step as step_module
 from rw_allocator.control.step import StepInputs, StepSettings
-from scipy.optimize import linprog
 
 KINDS = ('momentum', 'torque')
 
@@ -96,17 +96,6 @@ def test_single_equals_batch_row(case, kind):
 
 
 # ---------------------------------------------------------------------- batch paths
-def lp_fraction(W, limits, h):
-    """Minimax fraction min t s.t. W x = h, |x_k| <= t L_k (HiGHS)."""
-    n = W.shape[1]
-    cost = np.zeros(n + 1)
-    cost[-1] = 1.0
-    eye = np.eye(n)
-    a_ub = np.block([[eye, -limits[:, None]], [-eye, -limits[:, None]]])
-    res = linprog(cost, A_ub=a_ub, b_ub=np.zeros(2 * n), A_eq=np.hstack([W, np.zeros((3, 1))]),
-                  b_eq=h, bounds=[(None, None)] * n + [(0.0, None)], method='highs')
-    assert res.status == 0, res.message
-    return float(res.x[-1])
 
 
 @pytest.mark.parametrize('n, rows', [
@@ -123,7 +112,7 @@ def test_linf_batch_is_exact(n, rows):
     frac = np.max(np.abs(x) / array.h_max, axis=1)
     np.testing.assert_allclose(frac, alloc.allocate(hs).utilization, rtol=1e-12)
     for r in np.random.default_rng(n).choice(rows, 25, replace=False):
-        assert frac[r] == pytest.approx(lp_fraction(array.W, array.h_max, hs[r]), rel=1e-9)
+        assert frac[r] == pytest.approx(lp_minimax(array.W, array.h_max, hs[r])[0], rel=1e-9)
     sat = alloc.values(hs, saturate=True)
     util = frac
     inside = util <= 1.0

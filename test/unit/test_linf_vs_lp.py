@@ -23,6 +23,7 @@ combinations. An LP costs a millisecond or two, so each test solves a few dozen.
 """
 
 from array_cases import commands, defective_array, random_array
+from lp_truth import lp_capacity, lp_minimax
 import numpy as np
 import pytest
 from rw_allocator import (
@@ -40,37 +41,6 @@ KINDS = ('momentum', 'torque')
 
 
 # ---------------------------------------------------------------- independent truth
-def lp_minimax(wmat, limits, h, cap=None, wheels=None):
-    """
-    Solve min t s.t. W x = H, |x_k| <= t L_k (k in ``wheels``, default all) by HiGHS.
-
-    :param cap: optional extra bound |x_k| <= cap_k on every wheel
-    :return: (t, x)
-    """
-    n = wmat.shape[1]
-    rows = np.arange(n) if wheels is None else np.asarray(wheels)
-    cost = np.zeros(n + 1)
-    cost[-1] = 1.0
-    eye = np.eye(n)[rows]
-    lim = limits[rows, None]
-    a_ub = np.block([[eye, -lim], [-eye, -lim]])
-    bounds = [(None, None) if cap is None else (-cap[k], cap[k]) for k in range(n)]
-    res = linprog(cost, A_ub=a_ub, b_ub=np.zeros(2 * len(rows)),
-                  A_eq=np.hstack([wmat, np.zeros((3, 1))]), b_eq=h,
-                  bounds=bounds + [(0.0, None)], method='highs')
-    assert res.status == 0, res.message
-    return float(res.x[-1]), res.x[:n]
-
-
-def lp_capacity(wmat, limits, u):
-    """Solve max alpha s.t. W x = alpha u, |x_k| <= L_k by HiGHS (u of unit length)."""
-    n = wmat.shape[1]
-    cost = np.zeros(n + 1)
-    cost[-1] = -1.0
-    res = linprog(cost, A_eq=np.hstack([wmat, -u[:, None]]), b_eq=np.zeros(3),
-                  bounds=[(-lim, lim) for lim in limits] + [(0.0, None)], method='highs')
-    assert res.status == 0, res.message
-    return float(res.x[-1])
 
 
 def lp_extreme(wmat, cap, h, k, sense):

@@ -43,11 +43,11 @@ the tests below check the mathematics, and each place is recorded here:
 import itertools
 import math
 
+from lp_truth import lp_minimax
 import numpy as np
 import pytest
 from rw_allocator import L2Allocator, LinfAllocator, WheelArray
 from rw_allocator.allocation.envelope import Envelope
-from scipy.optimize import linprog
 from scipy.spatial import ConvexHull
 
 #: The paper's elevation angle, asin(1/sqrt(3)) = 35.26 deg [deg].
@@ -96,20 +96,6 @@ def paper_pair(w, i, j):
     ws[j] = np.cross(v, w[i]) / (v @ cross)                              # Eq. 12b
     ws[others] = sig[:, None] * wij[None, :]                             # Eqs. 12c, 14
     return {'n': nrm, 'v': v, 'd': d, 'w': wij, 'g': float(g), 'wstar': ws, 'cross': cross}
-
-
-def lp_minimax(wmat, h):
-    """Return min t s.t. W x = H, |x_k| <= t (unit limits), by scipy HiGHS."""
-    n = wmat.shape[1]
-    cost = np.zeros(n + 1)
-    cost[-1] = 1.0
-    eye = np.eye(n)
-    a_ub = np.block([[eye, -np.ones((n, 1))], [-eye, -np.ones((n, 1))]])
-    res = linprog(cost, A_ub=a_ub, b_ub=np.zeros(2 * n),
-                  A_eq=np.hstack([wmat, np.zeros((3, 1))]), b_eq=h,
-                  bounds=[(None, None)] * n + [(0.0, None)], method='highs')
-    assert res.status == 0, res.message
-    return float(res.x[-1])
 
 
 def hull_structure(axes):
@@ -646,7 +632,7 @@ def test_max_w_dot_h_is_the_minimax_facet(array):
     table = {(i, j): paper_pair(ax, i, j) for i, j in itertools.permutations(range(array.n), 2)}
     for _ in range(8):
         h = rng.normal(size=3) * rng.uniform(0.2, 3.0)
-        best = lp_minimax(array.W, h)
+        best, _ = lp_minimax(array.W, np.ones(array.n), h)
         dots = {p: q['w'] @ h for p, q in table.items()}
         top = max(dots, key=dots.get)
         x = table[top]['wstar'] @ h

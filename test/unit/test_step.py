@@ -23,6 +23,7 @@ equations of the laws (``W u = -torque_B``); never the step itself.
 
 import math
 
+from lp_truth import lp_capacity
 import numpy as np
 import pytest
 from rw_allocator.allocation.laws import allocate_linf, allocator
@@ -30,7 +31,6 @@ from rw_allocator.control.step import (
     AllocationStep, SAT_DISABLED, SAT_MOMENTUM, StepInputs, StepSettings, StepState)
 from rw_allocator.geometry.linalg import null_space
 from rw_allocator.geometry.wheel_array import WheelArray
-from scipy.optimize import linprog
 
 ETA = 35.26438968
 TAU_MAX = 0.2      # [N m]
@@ -42,19 +42,6 @@ def six(enabled=None, **kw):
     """Build the paper's six-wheel array and its step (project default limits)."""
     arr = WheelArray.symmetric(6, ETA, h_max=H_MAX, tau_max=TAU_MAX)
     return arr, AllocationStep(arr, J, enabled, StepSettings(**kw))
-
-
-def lp_capacity(W, limits, direction, bounds=None):
-    """Largest s with W x = s d, |x_k| <= limits_k (or the given bounds): HiGHS LP."""
-    n = W.shape[1]
-    d = np.asarray(direction, float) / np.linalg.norm(direction)
-    c = np.zeros(n + 1)
-    c[-1] = -1.0
-    b = bounds if bounds is not None else [(-lim, lim) for lim in limits]
-    res = linprog(c, A_eq=np.hstack([W, -d[:, None]]), b_eq=np.zeros(3),
-                  bounds=list(b) + [(0.0, None)], method='highs')
-    assert res.status == 0
-    return -res.fun
 
 
 def random_dirs(rng, count):

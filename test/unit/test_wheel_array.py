@@ -22,27 +22,13 @@ arrays (allowed explicitly) are checked against an LP (scipy HiGHS) on the proje
 
 import math
 
+from lp_truth import lp_minimax
 import numpy as np
 import pytest
 from rw_allocator import BlendAllocator, L2Allocator, LinfAllocator, WheelArray
 from rw_allocator.allocation.envelope import Envelope
-from scipy.optimize import linprog
 
 TETRA = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 1.0, 1.0]]
-
-
-def lp_minimax(wmat, limits, h):
-    """Solve min t s.t. W x = H, |x_k| <= t L_k by HiGHS; H must be reachable."""
-    n = wmat.shape[1]
-    cost = np.zeros(n + 1)
-    cost[-1] = 1.0
-    eye = np.eye(n)
-    a_ub = np.block([[eye, -limits[:, None]], [-eye, -limits[:, None]]])
-    res = linprog(cost, A_ub=a_ub, b_ub=np.zeros(2 * n),
-                  A_eq=np.hstack([wmat, np.zeros((3, 1))]), b_eq=h,
-                  bounds=[(None, None)] * n + [(0.0, None)], method='highs')
-    assert res.status == 0, res.message
-    return float(res.x[-1])
 
 
 # ---------------------------------------------------------------- bad input
@@ -297,7 +283,7 @@ def test_rank_deficient_allowed_and_exact_on_span(axes, limits, rank):
     for h in rng.normal(size=(10, 3)) * np.sum(limits) / 3:
         reach = proj @ h
         got = alloc.allocate(h)
-        t = lp_minimax(array.W, limits, reach)
+        t, _ = lp_minimax(array.W, limits, reach)
         assert got.utilization == pytest.approx(t, rel=1e-9)
         assert got.peak_fraction == pytest.approx(t, rel=1e-9)
         np.testing.assert_allclose(array.W @ got.values, reach, atol=1e-12 * np.linalg.norm(h))
