@@ -55,6 +55,8 @@ from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import QoSProfile
 from rclpy.signals import SignalHandlerOptions
 from rclpy.time import Time
+from rw_allocator.control.step import StepInputs, StepState
+from rw_allocator.runtime.allocator_runtime import build_step
 from rw_allocator.runtime.status import STATUS_FIELDS
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, UInt8MultiArray
@@ -148,6 +150,24 @@ def write_params(path: Path, params: Dict[str, Any]) -> Path:
     path.write_text(yaml.safe_dump({NODE_NAME: {'ros__parameters': params}},
                                    default_flow_style=None), encoding='utf-8')
     return path
+
+
+def core(cfg: Any, torque_B: Sequence[float], speeds: Optional[Sequence[float]] = None,
+         fresh: bool = True) -> Tuple[np.ndarray, Any]:
+    """
+    Step the truth model once, in process: what the node must answer.
+
+    :param cfg: the node's configuration (``AllocatorConfig``)
+    :param torque_B: the torque command [N m]
+    :param speeds: the wheel speeds it was sent [rad/s], None for none
+    :param fresh: the speeds are fresh (tach age 0), else stale (age inf)
+    :return: (wheel torques [N m], the step report)
+    """
+    inputs = StepInputs(torque_B=np.asarray(torque_B, dtype=float),
+                        wheel_speeds=None if speeds is None else np.asarray(speeds, float),
+                        tach_age=0.0 if fresh else float('inf'))
+    u, _, report = build_step(cfg).step(inputs, StepState())
+    return u, report
 
 
 class NodeProcess:

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
-from ros_harness import (allocate_domain_id, assert_clean_exit, FIELD, run_node_to_exit,
+from ros_harness import (allocate_domain_id, assert_clean_exit, core, FIELD, run_node_to_exit,
                          write_params)
 from rw_allocator.config.config import config_from_parameters
 from rw_allocator.config.params_file import load_config, load_params_file
@@ -65,15 +65,6 @@ def config_with(rig, **changes):
     values = load_params_file(rig.params_file)
     values.update(changes)
     return config_from_parameters(values)
-
-
-def core(cfg, torque_B, speeds=None, fresh=True):
-    """Step the truth model once: (wheel torques, report)."""
-    inputs = StepInputs(torque_B=np.asarray(torque_B, dtype=float),
-                        wheel_speeds=None if speeds is None else np.asarray(speeds, float),
-                        tach_age=0.0 if fresh else math.inf)
-    u, _, report = build_step(cfg).step(inputs, StepState())
-    return u, report
 
 
 def assert_matches_core(reply, cfg, torque_B, speeds=None):

@@ -31,9 +31,8 @@ import numpy as np
 import pytest
 from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.qos import QoSProfile
-from ros_harness import FIELD
+from ros_harness import core, FIELD
 from rw_allocator.config.params_file import load_config
-from rw_allocator.control.step import StepInputs, StepState
 from rw_allocator.runtime.allocator_runtime import build_step
 from rw_allocator.runtime.status import INPUT_FAULTS
 from sensor_msgs.msg import JointState
@@ -59,14 +58,6 @@ def rig(launch):
     rig = launch(PARAMS)
     rig.cfg = load_config(rig.params_file)
     return rig
-
-
-def core(cfg, torque_B, speeds=None, fresh=True):
-    """Step the truth model once: wheel torques."""
-    inputs = StepInputs(torque_B=np.asarray(torque_B, dtype=float),
-                        wheel_speeds=None if speeds is None else np.asarray(speeds, float),
-                        tach_age=0.0 if fresh else INF)
-    return build_step(cfg).step(inputs, StepState())[0]
 
 
 def counters(client):
@@ -108,7 +99,7 @@ def good_speeds(rig, seed):
 def assert_still_uses(rig, speeds, torque_B=(0.04, -0.03, 0.02)):
     """Check that the next command equals the core step with these wheel speeds."""
     reply = rig.client.command(torque_B)
-    np.testing.assert_allclose(reply.u, core(rig.cfg, torque_B, speeds), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(reply.u, core(rig.cfg, torque_B, speeds)[0], rtol=0, atol=1e-12)
     assert reply['tach_fresh'] == 1.0
     return reply
 
@@ -259,9 +250,9 @@ def test_tach_older_than_the_timeout_by_stamp_turns_feedback_off_with_warn(rig):
     reply = client.command(torque_B)
     assert reply['tach_fresh'] == 0.0 and reply['tach_age'] >= 2.0
     assert reply['null_space_torque_norm'] == 0.0 and reply['null_space_scale'] == 0.0
-    np.testing.assert_allclose(reply.u, core(rig.cfg, torque_B, speeds, fresh=False),
+    np.testing.assert_allclose(reply.u, core(rig.cfg, torque_B, speeds, fresh=False)[0],
                                rtol=0, atol=1e-12)
-    assert np.abs(reply.u - core(rig.cfg, torque_B, speeds)).max() > 1e-6   # feedback off
+    assert np.abs(reply.u - core(rig.cfg, torque_B, speeds)[0]).max() > 1e-6   # feedback off
     d = client.wait_diag(lambda d: d.level == WARN, since=n0)
     assert 'no fresh wheel speeds: null-space feedback off' in d.message
     assert counters(client) == before
@@ -282,7 +273,7 @@ def test_tach_that_stops_goes_stale_after_the_timeout(rig):
     torque_B = [0.05, 0.1, -0.05]
     reply = client.command(torque_B)
     assert reply['tach_fresh'] == 0.0 and reply['tach_age'] > 0.5
-    np.testing.assert_allclose(reply.u, core(rig.cfg, torque_B, speeds, fresh=False),
+    np.testing.assert_allclose(reply.u, core(rig.cfg, torque_B, speeds, fresh=False)[0],
                                rtol=0, atol=1e-12)
     assert client.wait_diag(lambda d: True).level == WARN
 
@@ -344,7 +335,7 @@ def test_tach_deadline_watchdog_turns_feedback_off(launch_fresh):
     n0 = len(client.diags)
     reply = client.command(torque_B)
     assert reply['tach_fresh'] == 0.0 and reply['null_space_torque_norm'] == 0.0
-    np.testing.assert_allclose(reply.u, core(cfg, torque_B, speeds, fresh=False), rtol=0,
+    np.testing.assert_allclose(reply.u, core(cfg, torque_B, speeds, fresh=False)[0], rtol=0,
                                atol=1e-12)
     # (a deadline event or timer tick between n0 and the step publishes a status of the
     # previous report, a zero-torque probe, first: wait for the status of this step)
@@ -355,7 +346,8 @@ def test_tach_deadline_watchdog_turns_feedback_off(launch_fresh):
     client.send_speeds(speeds + 1.0, NAMES)
     reply = client.command(torque_B)
     assert reply['tach_fresh'] == 1.0
-    np.testing.assert_allclose(reply.u, core(cfg, torque_B, speeds + 1.0), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(reply.u, core(cfg, torque_B, speeds + 1.0)[0], rtol=0,
+                               atol=1e-12)
     client.node.destroy_publisher(plain)
 
 
