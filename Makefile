@@ -14,15 +14,18 @@ PIP := $(BIN)/python -m pip --quiet --disable-pip-version-check
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export ROS_DOMAIN_ID ?= 42
 
-BENCHES := $(sort $(wildcard bench/*.py))
+# bench/soak.py runs for 10 minutes: `make soak`, not part of `make bench`.
+BENCHES := $(filter-out bench/soak.py,$(sort $(wildcard bench/*.py)))
 
 .DEFAULT_GOAL := help
-.PHONY: help venv run test lint bench clean
+.PHONY: help venv run test fuzz soak lint bench clean
 
 help:
 	@echo 'make venv   create/refresh .venv (runtime + dev requirements, editable install)'
 	@echo 'make run    closed-loop ROS 2 demo (sim_node + allocator_node), then the envelope report'
 	@echo 'make test   all tests, linters included'
+	@echo 'make fuzz   property and stateful suites at fuzz size (>= 1e6 commands, >= 1000 runs)'
+	@echo 'make soak   10-minute real-DDS soak of the node at 200 Hz (bench/soak.py)'
 	@echo 'make lint   linter tests only (pytest -m linter)'
 	@echo 'make bench  run every bench/*.py'
 	@echo 'make clean  remove .venv, build/install/log and caches'
@@ -47,6 +50,13 @@ run: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest
+
+# The property (test/property) and stateful suites with the `fuzz` hypothesis profile.
+fuzz: $(STAMP)
+	HYPOTHESIS_PROFILE=fuzz $(BIN)/python -m pytest -m fuzzable -p no:cacheprovider -q -s
+
+soak: $(STAMP)
+	$(BIN)/python bench/soak.py
 
 lint: $(STAMP)
 	$(BIN)/python -m pytest -m linter

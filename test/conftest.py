@@ -31,10 +31,26 @@ import os
 from pathlib import Path
 from typing import Any, Callable, Dict, List
 
+from hypothesis import HealthCheck, settings
 import pytest
 
 # Before anything can start DDS in this process: loopback only.
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+
+# Hypothesis profiles. `ci` (the default, `make test`): a fixed-seed sample, the same on
+# every run, small enough for well under a minute per suite. `fuzz` (`make fuzz`): many
+# more examples from a fresh seed; each suite scales its own sizes with FUZZ (see
+# test/property/). HYPOTHESIS_PROFILE selects one.
+settings.register_profile(
+    'ci', derandomize=True, deadline=None, print_blob=True, database=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+settings.register_profile(
+    'fuzz', derandomize=False, deadline=None, print_blob=True, database=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+PROFILE = os.environ.get('HYPOTHESIS_PROFILE', 'ci')
+settings.load_profile(PROFILE)
+#: True under `make fuzz`: suites read it to scale their example counts.
+FUZZ = PROFILE == 'fuzz'
 
 
 @dataclass
