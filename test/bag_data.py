@@ -29,7 +29,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Optional, Sequence
+import struct
+from typing import Dict, Optional, Sequence
+import zlib
 
 import numpy as np
 from rw_allocator.bag.messages import deserialize
@@ -78,6 +80,54 @@ class Run:
             path, self.names, speeds_t_ns=self.speeds_t_ns, wheel_speeds_rad_s=self.wheel_speeds,
             torque_t_ns=self.torque_t_ns, torque_B=self.torque_B, storage=storage,
             stamped=stamped)
+
+
+@dataclass
+class McapCrcs:
+    """The CRCs of an mcap file and its messages per topic, as the independent reader sees them."""
+
+    chunks: Sequence[int]          #: uncompressed CRC of each chunk (validated when non-zero)
+    data: int                      #: data-section CRC (validated when non-zero)
+    summary: int                   #: summary CRC stored in the footer
+    summary_valid: bool            #: it equals the CRC-32 the mcap spec defines
+    counts: Dict[str, int]         #: messages per topic, read with CRC validation
+
+
+def mcap_crcs(path: Path) -> McapCrcs:
+    """
+    Read an mcap file with the ``mcap`` library (not rosbags), validating every CRC it can.
+
+    ``mcap`` validates chunk and data-section CRCs itself (``CRCValidationError``); the
+    summary CRC it does not, so it is recomputed here from the spec: CRC-32 of the bytes from
+    the summary start through the footer's ``summary_offset_start`` field.
+
+    :param path: the ``.mcap`` file
+    :return: what it found
+    """
+    from mcap.reader import make_reader
+    from mcap.records import Chunk, DataEnd, Footer
+    from mcap.stream_reader import breakup_chunk, StreamReader
+    chunks, data_crc, footer = [], None, None
+    with open(path, 'rb') as f:
+        for rec in StreamReader(f, validate_crcs=True, emit_chunks=True).records:
+            if isinstance(rec, Chunk):
+                breakup_chunk(rec, validate_crc=True)
+                chunks.append(rec.uncompressed_crc)
+            elif isinstance(rec, DataEnd):
+                data_crc = rec.data_section_crc
+            elif isinstance(rec, Footer):
+                footer = rec
+    raw = Path(path).read_bytes()
+    footer_at = len(raw) - 8 - 29
+    assert struct.unpack_from('<QQI', raw, footer_at + 9) == (
+        footer.summary_start, footer.summary_offset_start, footer.summary_crc)
+    valid = zlib.crc32(raw[footer.summary_start or footer_at:footer_at + 25]) == \
+        footer.summary_crc
+    counts: Dict[str, int] = {}
+    with open(path, 'rb') as f:
+        for _, channel, _ in make_reader(f, validate_crcs=True).iter_messages():
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+    return McapCrcs(chunks, data_crc, footer.summary_crc, valid, counts)
 
 
 def closed_loop(duration_s: float = 3.0, params_file: Path = SIX) -> Run:

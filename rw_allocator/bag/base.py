@@ -21,12 +21,40 @@ the subcommands that read no bag never import rosbags.
 
 from __future__ import annotations
 
+from typing import Dict, Sequence
+
 #: Storage plugins a bag can be written with.
 STORAGES = ('mcap', 'sqlite3')
 
 
 class BagError(Exception):
     """A bag cannot be read, written, replayed or played; the message says why, on one line."""
+
+
+class DamagedBagError(BagError):
+    """
+    A bag is not whole: what was read differs from what the bag says it holds.
+
+    Fewer (or other) messages per topic than its metadata says, a CRC mismatch, a storage
+    error part way through, or message checksums that differ. ``problems`` has one line per
+    finding, ``read`` the messages read per topic; the message joins the problems on one line.
+    """
+
+    def __init__(self, path: object, problems: Sequence[str], read: Dict[str, int],
+                 hint: str = ''):
+        """
+        Describe the damage.
+
+        :param path: the bag
+        :param problems: what does not match, one line each
+        :param read: messages read per topic
+        :param hint: what the user can do (appended in parentheses)
+        """
+        self.path = path
+        self.problems = list(problems)
+        self.read = dict(read)
+        super().__init__(f'{path} is damaged: {"; ".join(self.problems)}'
+                         + (f' ({hint})' if hint else ''))
 
 
 def normalize_topic(topic: str) -> str:

@@ -33,6 +33,7 @@ import numpy as np
 from rosbags.interfaces import Qos
 from rosbags.interfaces import QosDurability, QosHistory, QosLiveliness, QosReliability
 from rosbags.interfaces import QosTime
+from rosbags.serde import SerdeError
 from rosbags.typesys import get_typestore, Stores
 from rw_allocator.runtime.topics import (
     CLOCK, DIAGNOSTIC_ARRAY, FLOAT64_ARRAY, JOINT_STATE, UINT8_ARRAY, VECTOR3_STAMPED)
@@ -100,7 +101,7 @@ def deserialize(raw: bytes, msgtype: str) -> Any:
     try:
         msg, pos = func(data[4:], 0, msgdef.cls, TYPESTORE)
     except (struct.error, UnicodeDecodeError, ValueError, IndexError, TypeError,
-            OverflowError, MemoryError) as exc:
+            OverflowError, MemoryError, SerdeError) as exc:
         raise MessageError(f'not a valid {msgtype} ({len(data)} bytes): '
                            f'{type(exc).__name__}: {exc}') from None
     extra = len(data) - 4 - pos

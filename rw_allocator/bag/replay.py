@@ -25,7 +25,16 @@ timer on log time (:meth:`AllocatorRuntime.advance`). Each command then goes thr
 :meth:`AllocationStep.step` the node calls, and the records the runtime returns are written as
 the messages the node publishes, at the log time of what produced them. Reading and writing
 bags is :mod:`rw_allocator.bag.storage` (atomic: a failed or interrupted replay leaves no bag
-that looks complete); comparing with the recording is :mod:`rw_allocator.bag.compare`.
+that looks complete; the output is read back and verified before it is renamed into place);
+comparing with the recording is :mod:`rw_allocator.bag.compare`.
+
+A damaged input is never replayed silently in part: every message read is counted per topic
+and, at the end, compared with the bag's own account (:func:`rw_allocator.bag.integrity.audit`:
+``metadata.yaml`` counts, the mcap CRCs and Statistics, the message checksums this package
+stores). A storage error part way through ends the reading and is a finding too. Any finding
+raises :class:`~rw_allocator.bag.base.DamagedBagError` (and no output is written) unless
+``allow_partial``: then the replay of what could be read is kept, and
+:attr:`ReplayResult.damage` lists the findings.
 """
 
 from __future__ import annotations
@@ -40,8 +49,10 @@ from typing import Any, Callable, Dict, Iterable, Iterator, List, Optional, Tupl
 import numpy as np
 from rosbags.interfaces import MessageDefinitionFormat
 from rosbags.rosbag2 import Reader
-from rw_allocator.bag.base import BagError, normalize_namespace, normalize_topic, STORAGES
+from rw_allocator.bag.base import (BagError, DamagedBagError, normalize_namespace,
+                                   normalize_topic, STORAGES)
 from rw_allocator.bag.compare import compare_outputs, CompareRow, stack_series
+from rw_allocator.bag.integrity import audit, read_facts, Tally
 from rw_allocator.bag.messages import (default_qos, deserialize, diagnostic_array,
                                        float64_array, known_type, MessageError)
 from rw_allocator.bag.storage import BagWriter, iter_messages, open_bag, why
@@ -147,6 +158,12 @@ class ReplayResult:
     rejected: Dict[str, int] = field(default_factory=dict)  #: rejected inputs by kind
     undecodable: Dict[str, int] = field(default_factory=dict)   #: skipped messages per topic
     compare: List[CompareRow] = field(default_factory=list)
+    read: Dict[str, int] = field(default_factory=dict)      #: input messages read per topic
+    #: input messages per topic by its metadata.yaml (None: the input has none)
+    expected: Optional[Dict[str, int]] = None
+    #: what is wrong with the input (``allow_partial`` only; else it raised): one line each
+    damage: List[str] = field(default_factory=list)
+    verified: str = ''                             #: what the output's read-back checked
     #: the replayed outputs: {relative topic: (log times [ns] (k,), values (k, m))}
     outputs: Dict[str, Tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
 
@@ -194,6 +211,7 @@ def load_replay_config(params_file: Optional[os.PathLike] = None, law: Optional[
 def replay(input_path: os.PathLike, output_path: Optional[os.PathLike],
            config: AllocatorConfig, *, namespace: str = '', storage: Optional[str] = None,
            compare: bool = False, strict: bool = False, keep_recorded: bool = False,
+           allow_partial: bool = False,
            warn: Optional[Callable[[str], None]] = None) -> ReplayResult:
     """
     Re-allocate every command of a bag offline and write the inputs and new outputs.
@@ -215,10 +233,16 @@ def replay(input_path: os.PathLike, output_path: Optional[os.PathLike],
     :param strict: treat warnings about the bag (undecodable messages, dropped topics) as
         errors
     :param keep_recorded: keep the input's recorded outputs, renamed ``/recorded<topic>``
+    :param allow_partial: replay a damaged input as far as it reads (the findings are in
+        :attr:`ReplayResult.damage` and warned about) instead of failing
     :param warn: called with each warning as it arises (they are also in the result)
     :return: what was done
+    :raises DamagedBagError: the input is damaged (not ``allow_partial``): what was read
+        differs from its metadata (per topic: read vs expected), a CRC mismatch, a storage
+        error part way through; no output bag is left
     :raises BagError: unreadable bag, no command topic, an allocator topic of the wrong
-        type, an existing output, or (``strict``) any warning; no output bag is left
+        type, an existing output, the output does not read back as written, or
+        (``strict``) any warning; no output bag is left
     """
     src = Path(input_path)
     dst = None if output_path is None else Path(output_path)
@@ -243,13 +267,15 @@ def replay(input_path: os.PathLike, output_path: Optional[os.PathLike],
                               start, warnings=warnings)
         writer = BagWriter(dst, storage) if dst is not None else None
         try:
-            _replay_into(reader, writer, config, ns, plan, result, warning, compare)
+            tally = _replay_into(reader, writer, config, ns, plan, result, warning, compare)
+            _check_input(src, result, tally, allow_partial, warning)
             if writer is not None:
                 writer.set_custom_data('rw_allocator.replay_of', str(src))
                 writer.set_custom_data('rw_allocator.config_id', config.config_id)
                 writer.set_custom_data('rw_allocator.allocation_law', config.law)
                 result.counts = dict(writer.counts)
                 writer.commit()
+                result.verified = writer.verified
         except BaseException:
             if writer is not None:
                 writer.abort()
@@ -257,6 +283,36 @@ def replay(input_path: os.PathLike, output_path: Optional[os.PathLike],
     finally:
         reader.close()
     return result
+
+
+def _check_input(src: Path, result: ReplayResult, tally: Tally, allow_partial: bool,
+                 warning: Callable[..., None]) -> None:
+    """Compare what was read with what the input says it holds; fail or note the damage."""
+    facts = read_facts(src)
+    result.read = dict(tally.counts)
+    result.expected = facts.counts
+    problems = audit(facts, tally)
+    if not problems:
+        return
+    if not allow_partial:
+        raise DamagedBagError(src, problems, result.read,
+                              'nothing written; --allow-partial replays what was read')
+    result.damage = problems
+    warning(f'{src} is damaged: {"; ".join(problems)}; replayed what was read '
+            f'(--allow-partial): {partial_counts(result)}', bag_problem=False)
+
+
+def partial_counts(result: ReplayResult) -> str:
+    """
+    Say how much of each input topic was read, ``'/torque_command 107 of 201, ...'``.
+
+    :param result: from :func:`replay`
+    :return: the text
+    """
+    expected = result.expected or {}
+    return ', '.join(f'{t} {result.read.get(t, 0)}'
+                     + (f' of {expected[t]}' if t in expected else '')
+                     for t in sorted(set(result.read) | set(expected)))
 
 
 def _check_paths(src: Path, dst: Optional[Path]) -> None:
@@ -418,7 +474,7 @@ class _Recorded:
 
 def _replay_into(reader: Reader, writer: Optional[BagWriter], config: AllocatorConfig,
                  ns: str, plan: _Plan, result: ReplayResult,
-                 warning: Callable[..., None], compare: bool) -> None:
+                 warning: Callable[..., None], compare: bool) -> Tally:
     """Run every input of the bag through the runtime; write and collect its outputs."""
     out_name = {c.id: name for c, name in plan.copied}
     kept = _add_topics(writer, plan, config, ns, warning) if writer is not None else {}
@@ -429,7 +485,9 @@ def _replay_into(reader: Reader, writer: Optional[BagWriter], config: AllocatorC
     first_bad: Dict[str, str] = {}
     last_t = result.start_ns
     tolerance = int(config.stamp_tolerance * 1e9)
-    for c, t_log, raw, t in _node_order(iter_messages(reader), plan.roles, tolerance):
+    tally = Tally()                             # what was read, for _check_input
+    for c, t_log, raw, t in _node_order(iter_messages(reader, tally=tally), plan.roles,
+                                        tolerance):
         t = max(t, last_t)                      # reordered: the node's clock never goes back
         last_t = t
         out.emit(runtime.advance(t))
@@ -458,6 +516,7 @@ def _replay_into(reader: Reader, writer: Optional[BagWriter], config: AllocatorC
                 f'have received them; copied unchanged into the output): {first_bad[topic]}')
     result.undecodable = undecodable
     _finish(result, runtime, out, recorded if compare else None, ns, warning)
+    return tally
 
 
 def _finish(result: ReplayResult, runtime: AllocatorRuntime, out: _Outputs,
@@ -497,6 +556,10 @@ def format_summary(result: ReplayResult) -> str:
              else '(no output bag)')
     lines = [f'replayed {result.input_path}: allocated {steps} with law {result.law}, wheel '
              f'config {result.config_id}, namespace {result.namespace}, {where}']
+    if result.damage:
+        lines.append(f'  PARTIAL input (--allow-partial), read {partial_counts(result)}')
     if result.counts:
         lines.append('  wrote ' + ', '.join(f'{t} {n}' for t, n in sorted(result.counts.items())))
+    if result.verified:
+        lines.append(f'  verified the output: {result.verified}')
     return '\n'.join(lines)

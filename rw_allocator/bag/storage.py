@@ -21,8 +21,12 @@ Reading and writing rosbag2 bags (mcap or sqlite3, metadata version 9) without R
 commands), e.g. from a simulation.
 
 The output bag is written into a hidden temporary directory beside the destination and
-renamed into place only when complete: a failed or interrupted replay (or ``record``) leaves
-no bag that looks complete.
+renamed into place only when complete and verified: a failed or interrupted replay (or
+``record``) leaves no bag that looks complete. Before the rename, :meth:`BagWriter.commit`
+seals mcap files with their CRC-32s (:func:`~rw_allocator.bag.integrity.seal_mcap`), stores
+per-topic message checksums in ``custom_data``, fsyncs, and reads the whole bag back
+(:func:`verify_bag`): every topic must hold what was written, with valid CRCs. sqlite3 has no
+CRCs; there the counts and the checksums are the protection.
 """
 
 from __future__ import annotations
@@ -36,7 +40,9 @@ from typing import Any, Dict, Iterator, Optional, Sequence, Tuple
 import numpy as np
 from rosbags.interfaces import Qos
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
-from rw_allocator.bag.base import BagError, normalize_namespace, STORAGES
+from rw_allocator.bag.base import BagError, DamagedBagError, normalize_namespace, STORAGES
+from rw_allocator.bag.integrity import (
+    audit, DIGEST_KEY, read_facts, seal_mcap, Tally)
 from rw_allocator.bag.messages import (
     default_qos, joint_state, known_type, serialize, TYPESTORE, vector3_stamped)
 from rw_allocator.runtime.topics import (
@@ -55,6 +61,8 @@ def open_bag(path: os.PathLike) -> Reader:
 
     :param path: the bag directory (or a single ``.mcap`` / ``.db3`` file)
     :return: the open reader (close it when done)
+    :raises DamagedBagError: it cannot be opened and its mcap file is damaged (truncated,
+        CRC mismatch)
     :raises BagError: missing, not a bag, unreadable metadata or storage
     """
     p = Path(path)
@@ -67,6 +75,9 @@ def open_bag(path: os.PathLike) -> Reader:
         reader = Reader(p)
         reader.open()
     except Exception as exc:                    # ReaderError, OSError, storage errors
+        damage = [q for c in read_facts(p).mcap for q in c.problems]
+        if damage:                              # e.g. truncated: say so, and what rosbags saw
+            raise DamagedBagError(p, damage + [f'cannot open it: {why(exc)}'], {}) from None
         raise BagError(f'cannot read bag {p}: {why(exc)}') from None
     return reader
 
@@ -78,19 +89,24 @@ def why(exc: BaseException) -> str:
     :param exc: the exception
     :return: its text, prefixed with its type unless it is a rosbags reader/writer error
     """
-    text = str(exc).strip().rstrip('.')
+    text = ' '.join(str(exc).split()).rstrip('.')       # one line, whatever the library said
     return f'{type(exc).__name__}: {text}' if not text or type(exc).__name__ not in (
         'ReaderError', 'WriterError', 'BagError') else text
 
 
-def iter_messages(reader: Reader, connections=()) -> Iterator[Tuple[Any, int, bytes]]:
+def iter_messages(reader: Reader, connections=(),
+                  tally: Optional[Tally] = None) -> Iterator[Tuple[Any, int, bytes]]:
     """
     Iterate a bag's messages in log-time order.
 
     :param reader: an open reader
     :param connections: only these connections (default: all)
+    :param tally: count every message read into it; a storage error then ends the iteration
+        with the reason in ``tally.error`` (for :func:`~rw_allocator.bag.integrity.audit`)
+        instead of raising
     :return: iterator of (connection, log time [ns], raw bytes)
-    :raises BagError: the storage is corrupted, or its messages are out of log-time order
+    :raises BagError: the storage is corrupted (without ``tally``), or its messages are out
+        of log-time order
     """
     last = -1
     it = reader.messages(connections=list(connections))
@@ -100,12 +116,56 @@ def iter_messages(reader: Reader, connections=()) -> Iterator[Tuple[Any, int, by
         except StopIteration:
             return
         except Exception as exc:                # a corrupted storage file
-            raise BagError(f'cannot read the messages of {reader.path}: {why(exc)}') from None
+            problem = why(exc)
+        else:                                   # sqlite3 types a damaged cell as it likes
+            whole = isinstance(t, int) and isinstance(raw, (bytes, bytearray, memoryview))
+            problem = None if whole else (
+                f'a {conn.topic} message has a log time of type {type(t).__name__} and data '
+                f'of type {type(raw).__name__} (damaged storage)')
+        if problem is not None:
+            if tally is not None:
+                tally.error = problem
+                return
+            raise BagError(f'cannot read the messages of {reader.path}: {problem}')
         if t < last:
             raise BagError(f'{reader.path}: messages are not in log-time order ({conn.topic} '
                            f'at {t} ns after {last} ns); convert the bag into one file first')
         last = t
-        yield conn, t, bytes(raw)
+        raw = bytes(raw)
+        if tally is not None:
+            tally.add(conn.topic, raw)
+        yield conn, t, raw
+
+
+def verify_bag(path: os.PathLike, written: Optional[Tally] = None) -> str:
+    """
+    Read a whole bag back and check it against what it says about itself.
+
+    Checks the mcap CRCs, the message count of every topic (``metadata.yaml``, the mcap
+    Statistics and, from a writer, what it wrote) and the per-topic message checksums
+    (:data:`~rw_allocator.bag.integrity.DIGEST_KEY`, when the bag has them).
+
+    :param path: the bag
+    :param written: what a writer wrote into it (None: check it against itself only)
+    :return: one line saying what was verified
+    :raises DamagedBagError: anything differs (every finding, on one line)
+    :raises BagError: the bag cannot be opened
+    """
+    reader = open_bag(path)
+    tally = Tally()
+    try:
+        for _ in iter_messages(reader, tally=tally):
+            pass
+    finally:
+        reader.close()
+    facts = read_facts(path)
+    problems = audit(facts, tally, written)
+    if problems:
+        raise DamagedBagError(path, problems, tally.counts)
+    n = sum(tally.counts.values())
+    topics = set(tally.counts) | set(facts.counts or ())
+    return (f'{n} message(s) on {len(topics)} topic(s) read back, counts match; '
+            f'{facts.describe()}')
 
 
 # ---------------------------------------------------------------------- writing
@@ -136,7 +196,9 @@ class BagWriter:
         if not parent.is_dir():
             raise BagError(f'directory {parent} does not exist (for {self.path})')
         self.storage = storage
-        self.counts: Dict[str, int] = {}
+        self._tally = Tally()
+        #: after :meth:`commit`: what the read-back verification checked, on one line
+        self.verified = ''
         self._connections: Dict[Tuple[str, str], Any] = {}
         self._custom: Dict[str, str] = {}
         try:
@@ -179,8 +241,13 @@ class BagWriter:
         conn = self._writer.add_connection(topic, msgtype, typestore=TYPESTORE, msgdef=msgdef,
                                            rihs01=digest, offered_qos_profiles=list(qos))
         self._connections[key] = conn
-        self.counts.setdefault(topic, 0)
+        self._tally.counts.setdefault(topic, 0)
         return conn
+
+    @property
+    def counts(self) -> Dict[str, int]:
+        """Return the messages written per topic (every added topic, 0 if none)."""
+        return self._tally.counts
 
     def write(self, topic: str, msgtype: str, t_ns: int, data: bytes) -> None:
         """
@@ -193,7 +260,7 @@ class BagWriter:
         """
         conn = self._connections.get((topic, msgtype)) or self.add_topic(topic, msgtype)
         self._writer.write(conn, int(t_ns), data)
-        self.counts[topic] += 1
+        self._tally.add(topic, data)
 
     def write_msg(self, topic: str, msgtype: str, t_ns: int, msg: Any) -> None:
         """
@@ -217,29 +284,61 @@ class BagWriter:
 
     def commit(self) -> Path:
         """
-        Finish the bag: close the storage, write ``metadata.yaml``, rename it into place.
+        Finish the bag: close, seal, fsync and verify it, then rename it into place.
+
+        Closing writes ``metadata.yaml`` (with the per-topic message checksums in
+        ``custom_data``); an mcap file then gets its chunk, data and summary CRCs. The bag is
+        read back whole (:func:`verify_bag`) before the rename; the line saying what was
+        checked is left in :attr:`verified`.
 
         :return: the bag's path
-        :raises BagError: the bag cannot be finished (it is removed)
+        :raises BagError: the bag cannot be finished (it is removed), or it does not read
+            back as written (:class:`DamagedBagError`; kept as ``<path>.unverified``)
         """
         writer, self._writer = self._writer, None
         if writer is None:
             return self.path
+        staged = self._tmp / self.path.name
         try:
             for k, v in self._custom.items():
                 writer.set_custom_data(k, v)
+            writer.set_custom_data(DIGEST_KEY, self._tally.digest_text())
             writer.close()
-            if self.path.exists():
-                raise BagError(f'{self.path} appeared while writing, not overwriting it')
-            os.rename(self._tmp / self.path.name, self.path)
-        except BagError:
-            shutil.rmtree(self._tmp, ignore_errors=True)
-            raise
-        except Exception as exc:
+            for f in staged.iterdir():
+                if f.suffix == '.mcap':
+                    seal_mcap(f)
+                _fsync(f)
+        except Exception as exc:                # WriterError, OSError, McapFormatError
             shutil.rmtree(self._tmp, ignore_errors=True)
             raise BagError(f'cannot finish bag {self.path}: {why(exc)}') from None
-        shutil.rmtree(self._tmp, ignore_errors=True)
+        try:
+            self.verified = verify_bag(staged, self._tally)
+        except BagError as exc:
+            kept = self._keep_unverified(staged)
+            raise DamagedBagError(self.path, getattr(exc, 'problems', [str(exc)]),
+                                  self._tally.counts,
+                                  f'failed verification after writing; {kept}') from None
+        try:
+            if self.path.exists():
+                raise BagError(f'{self.path} appeared while writing, not overwriting it')
+            os.rename(staged, self.path)
+            _fsync(self.path.parent)
+        finally:
+            shutil.rmtree(self._tmp, ignore_errors=True)
         return self.path
+
+    def _keep_unverified(self, staged: Path) -> str:
+        """Move a bag that failed verification to ``<path>.unverified``; say where it is."""
+        bad = self.path.with_name(self.path.name + '.unverified')
+        try:
+            if bad.exists():
+                return f'not kept ({bad} exists)'
+            os.rename(staged, bad)
+            return f'kept as {bad} for inspection'
+        except OSError as exc:
+            return f'not kept ({exc})'
+        finally:
+            shutil.rmtree(self._tmp, ignore_errors=True)
 
     def abort(self) -> None:
         """Discard everything written; nothing is left at ``path``."""
@@ -262,6 +361,15 @@ class BagWriter:
         else:
             self.abort()
         return False
+
+
+def _fsync(path: Path) -> None:
+    """Flush a file (or a directory entry) to the disk."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 def write_inputs_bag(path: os.PathLike, wheel_names: Sequence[str], *,

@@ -36,7 +36,7 @@ from rclpy.node import Node
 from rosbags.rosbag2 import Reader
 from rosgraph_msgs.msg import Clock
 from rw_allocator.bag.base import normalize_topic
-from rw_allocator.bag.storage import iter_messages, open_bag
+from rw_allocator.bag.storage import iter_messages, open_bag, verify_bag
 from rw_allocator.ros.bag_bridge import (
     message_class, MessageTypeError, publisher_qos, start_node, subscription_qos)
 from rw_allocator.ros.spin import finish, Shutdown
@@ -104,17 +104,22 @@ def play(input_bag: os.PathLike, options: PlayOptions, info: Callable[[str], Non
     """
     Play a bag over DDS.
 
-    The bag, its topics and their message classes are checked before rclpy starts.
+    The bag, its topics and their message classes are checked before rclpy starts; the
+    whole bag is read once first (:func:`~rw_allocator.bag.storage.verify_bag`: per-topic
+    counts as its metadata says, mcap CRCs valid), so a damaged bag never drives a live node
+    part way.
 
     :param input_bag: the rosbag2 bag directory
     :param options: how to play it
     :param info: prints a progress line
     :param warn: prints a warning
     :return: the number of messages published (also when stopped by a signal)
-    :raises rw_allocator.bag.base.BagError: the bag cannot be read
+    :raises rw_allocator.bag.base.BagError: the bag cannot be read, or it is damaged
+        (:class:`~rw_allocator.bag.base.DamagedBagError`)
     :raises PlayError: a wanted topic is missing, nothing can be played, or nobody publishes
         the lockstep reply topic
     """
+    verify_bag(input_bag)
     reader = open_bag(input_bag)
     context = node = None
     try:

@@ -103,6 +103,34 @@ def _plot_run(out: Path) -> bool:
     return True
 
 
+def _check_bag(bag: Path, storage: str, out: Path) -> bool:
+    """
+    Read the recorded bag back whole and check it (counts per topic, CRCs); say so.
+
+    ``rw-allocator record`` has verified it before renaming it into place; this is the
+    demo's own check of what is on the disk now.
+
+    :param bag: the bag directory
+    :param storage: its storage plugin
+    :param out: the demo's output directory
+    :return: False when the bag is missing or damaged
+    """
+    from rw_allocator.bag.base import BagError
+    from rw_allocator.bag.storage import verify_bag
+    if not (bag / 'metadata.yaml').is_file():
+        print(f'demo: no bag recorded at {bag} (see {out}/recorder.log)', file=sys.stderr)
+        return False
+    try:
+        verified = verify_bag(bag)
+    except BagError as exc:
+        print(f'demo: {exc}', file=sys.stderr)
+        return False
+    size = sum(p.stat().st_size for p in bag.iterdir())
+    print(f'recorded {bag} ({storage}, {size / 1e6:.1f} MB), verified: {verified}')
+    print(f'replay it: rw-allocator replay {bag} {out / "replayed"} --compare')
+    return True
+
+
 def run_demo(out_dir: str, scenario: str = 'slew90_wheel6_fails',
              config: Optional[str] = None, record: bool = True,
              storage: str = 'mcap', duration: float = 0.0) -> int:
@@ -161,10 +189,8 @@ def run_demo(out_dir: str, scenario: str = 'slew90_wheel6_fails',
     if sim.returncode == 0:
         ok = _plot_run(out) and ok
     wall = time.monotonic() - t0
-    if record and (bag / 'metadata.yaml').is_file():
-        size = sum(p.stat().st_size for p in bag.iterdir())
-        print(f'recorded {bag} ({storage}, {size / 1e6:.1f} MB): '
-              f'rw-allocator replay {bag} {out / "replayed"} --compare')
+    if record:
+        ok = _check_bag(bag, storage, out) and ok
     for name, code in codes.items():
         if code != 0:
             print(f'demo: {name} exited with {code} (see {out}/{name}.log)', file=sys.stderr)

@@ -17,20 +17,27 @@
 import json
 import math
 from pathlib import Path
+import re
+import shutil
+import sqlite3
 import subprocess
 import sys
 
-from bag_data import allocate, closed_loop, read_topic, Run, SIX, T0_NS
+from bag_data import allocate, closed_loop, mcap_crcs, read_topic, Run, SIX, T0_NS
+from conftest import FUZZ
 import numpy as np
 import pytest
 from rosbags.rosbag2 import Reader
 from rosbags.serde import SerdeError
+from rw_allocator.bag import storage as bag_storage
+from rw_allocator.bag.base import BagError, DamagedBagError
+from rw_allocator.bag.integrity import DIGEST_KEY
 from rw_allocator.bag.messages import (
     deserialize, joint_state, MessageError, normalize_cdr, serialize, TYPESTORE, uint8_array,
     vector3_stamped)
 from rw_allocator.bag.replay import load_replay_config, replay
 from rw_allocator.bag.storage import (
-    BAG_VERSION, BagWriter, iter_messages, open_bag, write_inputs_bag)
+    BAG_VERSION, BagWriter, iter_messages, open_bag, verify_bag, write_inputs_bag)
 from rw_allocator.config.config import config_from_parameters
 from rw_allocator.config.params_file import load_config
 from rw_allocator.control.step import StepInputs, StepState
@@ -372,6 +379,8 @@ def test_no_wheel_speeds_is_a_warning(run, tmp_path, capsys):
     b'\x00\x01\x00\x00\x01\x02',                       # truncated Vector3Stamped
     b'\x07\x07\x00\x00' + bytes(40),                   # not a CDR encapsulation
     b'',                                               # empty
+    b'\x00\x01\x00\x00' + bytes(8) + (1000).to_bytes(4, 'little') + bytes(8),  # frame_id
+    # longer than the message: rosbags raises SerdeError (was an internal error, exit 1)
 ])
 def test_corrupted_message_is_a_warning(run, tmp_path, capsys, storage, garbage):
     """Undecodable bytes: warned about and skipped (the node never sees them); --strict fails."""
@@ -390,15 +399,252 @@ def test_corrupted_message_is_a_warning(run, tmp_path, capsys, storage, garbage)
     assert not (tmp_path / 'strict').exists() and leftovers(tmp_path) == []
 
 
-def test_corrupted_storage_file_is_an_error(run, tmp_path, capsys):
-    """A damaged storage file: exit 2 with the reason, no output bag."""
+@pytest.mark.parametrize('keep', [
+    0.5,                    # half the file
+    0.999,                  # only the end of the summary, the footer and the end magic gone
+    -1,                     # one byte short of the end magic
+])
+def test_truncated_mcap_bag_is_an_error(run, tmp_path, capsys, keep):
+    """A truncated storage file: exit 2 with one line saying so, no output bag."""
     p = run.write(tmp_path / 'damaged', 'mcap')
     f = p / 'damaged.mcap'
-    data = bytearray(f.read_bytes())
-    f.write_bytes(bytes(data[:len(data) // 2]))
-    rc, out, err = cli(capsys, 'replay', p, tmp_path / 'out', '--params-file', SIX)
-    assert rc == 2 and err.startswith('rw-allocator: error: cannot read')
+    data = f.read_bytes()
+    f.write_bytes(data[:keep] if keep < 0 else data[:int(len(data) * keep)])
+    rc, out, err = cli(capsys, 'replay', p, tmp_path / 'out', '--params-file', SIX,
+                       '--allow-partial')
+    assert rc == 2 and err.count('\n') == 1
+    assert err.startswith(f'rw-allocator: error: {p} is damaged: damaged.mcap: the file is '
+                          f'truncated: no mcap magic at its end; cannot open it')
     assert not (tmp_path / 'out').exists() and leftovers(tmp_path) == []
+    with pytest.raises(DamagedBagError, match='truncated'):
+        replay(p, None, load_config(SIX))
+
+
+# ---------------------------------------------------------------------- damaged bags
+def flipped(bag: Path, name: str, offset: int, bit: int, where: Path) -> Path:
+    """Copy a bag to ``where`` with one bit of its storage file ``name`` flipped."""
+    shutil.copytree(bag, where)
+    f = where / name
+    data = bytearray(f.read_bytes())
+    data[offset] ^= 1 << bit
+    f.write_bytes(bytes(data))
+    return where
+
+
+def big_bag(run: Run, path: Path) -> Path:
+    """Write the run's inputs and a 20 kB /camera frame per tick: 3 mcap chunks of ~1 MB."""
+    rng = np.random.default_rng(5)
+    msgs = run_messages(run) + [
+        ('/camera', UINT8_ARRAY, int(t) + 1, uint8_array(rng.integers(0, 256, 20_000)))
+        for t in run.speeds_t_ns]
+    msgs.sort(key=lambda m: m[2])
+    return custom_bag(path, msgs)
+
+
+def test_written_mcap_carries_crcs_the_mcap_reader_validates(run, tmp_path):
+    """
+    Chunk, data and summary CRCs are non-zero and valid by the independent ``mcap`` reader.
+
+    rosbags 0.11.9 writes them all as 0; the package seals them after rosbags closes the
+    file. ``mcap_ros2`` decodes the commands back to the run's values.
+    """
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    bag = run.write(tmp_path / 'in', 'mcap')
+    crcs = mcap_crcs(bag / 'in.mcap')
+    assert crcs.chunks and all(crcs.chunks) and crcs.data and crcs.summary
+    assert crcs.summary_valid
+    assert crcs.counts == {'/wheel_speeds': 151, '/torque_command': 151}
+    with open(bag / 'in.mcap', 'rb') as f:
+        reader = make_reader(f, validate_crcs=True, decoder_factories=[DecoderFactory()])
+        got = [[m.vector.x, m.vector.y, m.vector.z] for _, _, _, m in
+               reader.iter_decoded_messages(topics=['/torque_command'])]
+    assert np.array_equal(np.array(got), run.torque_B)
+    res = replay(bag, tmp_path / 'out', load_config(SIX))     # the replay's output bag too
+    out = mcap_crcs(tmp_path / 'out' / 'out.mcap')
+    assert all(out.chunks) and out.data and out.summary_valid
+    assert out.counts == {t: n for t, n in res.counts.items() if n}
+    assert res.verified == (f'{sum(res.counts.values())} message(s) on 5 topic(s) read back, '
+                            f'counts match; CRCs valid: 1/1 chunks, data, summary')
+    big = big_bag(run, tmp_path / 'big')
+    assert len(mcap_crcs(big / 'big.mcap').chunks) == 3 and verify_bag(big).endswith(
+        'CRCs valid: 3/3 chunks, data, summary')
+
+
+@pytest.mark.fuzzable
+def test_one_flipped_bit_anywhere_in_an_mcap_bag_fails_the_replay(run, tmp_path, capsys):
+    """
+    One bit flipped at a seeded random offset (and at the ends): exit 2, one line, no output.
+
+    Before the CRCs and the count check, most flips replayed with exit 0 and lost commands
+    (or crashed the replay).
+    """
+    bag = run.write(tmp_path / 'in', 'mcap')
+    data = (bag / 'in.mcap').read_bytes()
+    size = len(data)
+    rng = np.random.default_rng(14)
+    n = 2000 if FUZZ else 24
+    flips = [(0, 0), (8, 0), (size // 2, 0), (size - 30, 0), (size - 1, 7),
+             # ' ' -> '0' in the summary's QoS YAML: rosbags' error has several lines
+             (data.rfind(b'liveliness: automatic') - 1, 4)]
+    flips += [(int(o), int(b)) for o, b in zip(rng.integers(0, size, n), rng.integers(0, 8, n))]
+    for offset, bit in flips:
+        damaged = flipped(bag, 'in.mcap', offset, bit, tmp_path / 'bad')
+        rc, out, err = cli(capsys, 'replay', damaged, tmp_path / 'out', '--params-file', SIX)
+        assert rc == 2 and err.count('\n') == 1, (offset, err)
+        assert err.startswith(f'rw-allocator: error: {damaged} is damaged: '), (offset, err)
+        assert not (tmp_path / 'out').exists() and leftovers(tmp_path) == []
+        shutil.rmtree(damaged)
+    print(f'mcap bit flips: {len(flips)} tried, {len(flips)} detected (exit 2)')
+
+
+def test_damaged_chunk_fails_unless_allow_partial(run, tmp_path, capsys):
+    """
+    A flipped bit in the last of 3 chunks: exit 2 naming the counts; --allow-partial replays.
+
+    The replay of what was read is the intact replay's beginning, bit for bit; the mcap
+    reader finds the same damage; ``play`` refuses the bag before it starts DDS.
+    """
+    from mcap.stream_reader import CRCValidationError
+    bag = big_bag(run, tmp_path / 'big')
+    size = (bag / 'big.mcap').stat().st_size
+    damaged = flipped(bag, 'big.mcap', int(size * 0.8), 3, tmp_path / 'bad')
+    with pytest.raises(CRCValidationError):
+        mcap_crcs(damaged / 'big.mcap')
+    rc, out, err = cli(capsys, 'replay', damaged, tmp_path / 'out', '--params-file', SIX,
+                       '--strict')
+    assert rc == 2 and err.count('\n') == 1
+    m = re.search(r'message counts differ from metadata.yaml and mcap statistics: '
+                  r'/camera read (\d+) of 151, /torque_command read (\d+) of 151, '
+                  r'/wheel_speeds read (\d+) of 151 \(nothing written; --allow-partial', err)
+    assert m and 'CRC mismatch in chunk 3' in err and 'the reader stopped: ' in err, err
+    k = int(m.group(2))
+    assert 0 < k < 151 and not (tmp_path / 'out').exists()
+    rc, out, err = cli(capsys, 'replay', damaged, tmp_path / 'out', '--params-file', SIX,
+                       '--allow-partial', '--strict')
+    assert rc == 0
+    assert f'PARTIAL input (--allow-partial), read /camera {m.group(1)} of 151, ' \
+           f'/torque_command {k} of 151, /wheel_speeds {m.group(3)} of 151' in out
+    assert 'warning: ' in err and 'is damaged: ' in err
+    _, u = read_topic(tmp_path / 'out', '/wheel_torque_commands')
+    assert np.array_equal(u, run.u_loop[:k])
+    rc, out, err = cli(capsys, 'replay', damaged, tmp_path / 'json', '--params-file', SIX,
+                       '--allow-partial', '--json')
+    doc = json.loads(out)
+    assert rc == 0 and doc['read']['/torque_command'] == k and doc['damage']
+    assert doc['expected']['/torque_command'] == 151
+    rc, out, err = cli(capsys, 'play', damaged)
+    assert rc == 2 and f'{damaged} is damaged' in err
+
+
+@pytest.mark.parametrize('damage, message', [
+    ('delete_row', 'message counts differ from metadata.yaml: /torque_command read 150 of '
+                   '151'),
+    ('change_blob', f'message checksums differ ({DIGEST_KEY}): /torque_command'),
+    ('truncate', 'database disk image is malformed'),
+    ('timestamp_blob', 'a /torque_command message has a log time of type bytes'),  # crashed
+    ('data_integer', 'and data of type int (damaged storage)'),    # was read as 5 zero bytes
+])
+def test_damaged_sqlite3_bag_fails_the_replay(run, tmp_path, capsys, damage, message):
+    """sqlite3 has no CRCs: the per-topic counts and message checksums catch the damage."""
+    bag = run.write(tmp_path / 'in', 'sqlite3')
+    db = bag / 'in.db3'
+    con = sqlite3.connect(db)
+    row, blob = con.execute('SELECT m.id, m.data FROM messages m JOIN topics t ON '
+                            "m.topic_id = t.id WHERE t.name = '/torque_command' "
+                            'ORDER BY m.id LIMIT 1 OFFSET 100').fetchone()
+    if damage == 'delete_row':
+        con.execute('DELETE FROM messages WHERE id = ?', (row,))
+    elif damage == 'change_blob':               # one bit of the command's z component
+        blob = bytearray(blob)
+        blob[-2] ^= 0x10
+        con.execute('UPDATE messages SET data = ? WHERE id = ?', (bytes(blob), row))
+    elif damage == 'timestamp_blob':            # sqlite3 keeps whatever type a cell has
+        con.execute("UPDATE messages SET timestamp = X'00' WHERE id = ?", (row,))
+    elif damage == 'data_integer':
+        con.execute('UPDATE messages SET data = 5 WHERE id = ?', (row,))
+    con.commit()
+    con.close()
+    if damage == 'truncate':
+        db.write_bytes(db.read_bytes()[:db.stat().st_size // 2])
+    rc, out, err = cli(capsys, 'replay', bag, tmp_path / 'out', '--params-file', SIX)
+    assert rc == 2 and err.count('\n') == 1 and message in err, err
+    assert not (tmp_path / 'out').exists() and leftovers(tmp_path) == []
+
+
+@pytest.mark.fuzzable
+def test_flipped_bits_in_a_sqlite3_bag_never_change_a_replay_silently(run, tmp_path):
+    """
+    One bit flipped at a seeded random offset of a db3: a BagError, or the very same replay.
+
+    A flip in unused space (free pages, the db3's copy of the metadata) changes nothing that
+    is read; every other is caught (counts, checksums, sqlite's own checks, CDR decoding).
+    """
+    bag = run.write(tmp_path / 'in', 'sqlite3')
+    cfg = load_config(SIX)
+    intact = replay(bag, None, cfg)
+    size = (bag / 'in.db3').stat().st_size
+    rng = np.random.default_rng(33)
+    n = 1000 if FUZZ else 16
+    failed = 0
+    for k in range(n):
+        damaged = flipped(bag, 'in.db3', int(rng.integers(size)), int(rng.integers(8)),
+                          tmp_path / 'bad')
+        try:
+            res = replay(damaged, None, cfg, strict=True)
+        except BagError:
+            failed += 1
+        else:
+            assert res.read == intact.read and res.warnings == []
+            for topic, (t, values) in intact.outputs.items():
+                assert np.array_equal(res.outputs[topic][0], t)
+                assert np.array_equal(res.outputs[topic][1], values)
+        shutil.rmtree(damaged)
+    print(f'sqlite3 bit flips: {n} tried, {failed} detected (BagError), {n - failed} in bytes '
+          f'no replay reads (identical replay)')
+
+
+@pytest.mark.parametrize('fault', ['lost_message', 'flipped_on_disk'])
+def test_output_that_does_not_read_back_is_refused(input_bag, tmp_path, capsys, monkeypatch,
+                                                   fault):
+    """
+    A storage that loses a message, or a disk that flips a bit: the read-back fails.
+
+    replay exits 2 with one line; the bag is not at OUTPUT_BAG but kept as .unverified.
+    """
+    if fault == 'lost_message':
+        original = bag_storage.Writer.write
+        calls = {'n': 0}
+
+        def lossy(self, conn, t, data):
+            calls['n'] += 1
+            if calls['n'] != 50:                # the 50th message never reaches the disk
+                original(self, conn, t, data)
+
+        monkeypatch.setattr(bag_storage.Writer, 'write', lossy)
+        expected = r'message counts differ from written: /\S+ read (\d+) of (\d+)'
+    else:
+        seal = bag_storage.seal_mcap
+
+        def seal_then_flip(path):
+            n = seal(path)
+            data = bytearray(Path(path).read_bytes())
+            data[len(data) // 3] ^= 4
+            Path(path).write_bytes(bytes(data))
+            return n
+
+        monkeypatch.setattr(bag_storage, 'seal_mcap', seal_then_flip)
+        expected = 'CRC mismatch in chunk 1'
+    rc, out, err = cli(capsys, 'replay', input_bag, tmp_path / 'out', '--params-file', SIX,
+                       '--storage', 'mcap')
+    assert rc == 2 and err.count('\n') == 1
+    assert 'out is damaged: ' in err and 'failed verification after writing; kept as ' in err
+    m = re.search(expected, err)
+    assert m, err
+    if fault == 'lost_message':
+        assert int(m.group(1)) == int(m.group(2)) - 1
+    assert not (tmp_path / 'out').exists() and leftovers(tmp_path) == []
+    assert (tmp_path / 'out.unverified' / 'metadata.yaml').is_file()
 
 
 def test_allocator_topic_of_another_type_is_an_error(tmp_path, capsys):

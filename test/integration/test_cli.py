@@ -392,6 +392,18 @@ def test_help_exits_0(capsys):
     assert rc == 0 and 'W-space' in out and 'total wheel momentum' in out
 
 
+def test_replay_and_record_help_say_how_bags_are_checked(capsys):
+    """--allow-partial is documented; so is record's read-back of what it wrote."""
+    rc, out, err = run(capsys, 'replay', '--help')
+    text = ' '.join(out.split())
+    assert rc == 0 and '--allow-partial' in text
+    assert 'metadata.yaml counts per topic, mcap CRCs and statistics' in text
+    assert 'read N of M per topic' in text
+    rc, out, err = run(capsys, 'record', '--help')
+    text = ' '.join(out.split())
+    assert rc == 0 and 'read back whole (per-topic counts as written, mcap CRCs valid' in text
+
+
 # ---------------------------------------------------------------------- python -m
 def _python_m(*argv):
     env = dict(os.environ)

@@ -31,7 +31,7 @@ import sys
 import threading
 import time
 
-from bag_data import closed_loop, read_topic, SIX
+from bag_data import closed_loop, mcap_crcs, read_topic, SIX
 import numpy as np
 import pytest
 from ros_harness import allocate_domain_id, assert_clean_exit, NodeProcess, ros_env
@@ -194,6 +194,15 @@ def test_live_replay_equals_offline_replay(domain, tmp_path):
         with Reader(live) as reader:                    # a complete rosbag2 bag
             assert {c.topic: c.msgcount for c in reader.connections} == {
                 '/wheel_torque_commands': n_cmd, '/allocation_status': n_cmd}
+        crcs = 'CRCs valid: 1/1 chunks, data, summary' if storage == 'mcap' else (
+            'no CRCs in the sqlite3 format: counts and message checksums')
+        assert (f'record: verified {live}: {2 * n_cmd} message(s) on 2 topic(s) read back, '
+                f'counts match; {crcs}') in text, text
+        if storage == 'mcap':                           # and by the independent reader
+            independent = mcap_crcs(live / 'live_mcap.mcap')
+            assert all(independent.chunks) and independent.data and independent.summary_valid
+            assert independent.counts == {'/wheel_torque_commands': n_cmd,
+                                          '/allocation_status': n_cmd}
         t_live, u_live = read_topic(live, '/wheel_torque_commands')
         _, s_live = read_topic(live, '/allocation_status')
         assert u_live.shape == u_off.shape == (n_cmd, 6)

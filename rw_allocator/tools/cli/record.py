@@ -20,7 +20,8 @@
     rw-allocator record OUT_BAG --topics T ... [--duration S] [--use-sim-time]
 
 The bag is written atomically (:class:`rw_allocator.bag.storage.BagWriter`): it appears at
-OUTPUT_BAG, with its metadata.yaml, only when finished. The DDS side is
+OUTPUT_BAG, with its metadata.yaml, only when finished and read back whole (every topic's
+count as written, mcap CRCs valid). The DDS side is
 :mod:`rw_allocator.ros.bag_recorder`, imported only when the subcommand runs.
 """
 
@@ -45,7 +46,8 @@ def add_record_parser(subparsers: Any) -> argparse.ArgumentParser:
         description='Subscribe to topics (each as soon as a publisher appears, with QoS '
                     'matching it) and record them into a rosbag2 bag, like ros2 bag record. '
                     'Stops on Ctrl-C, SIGTERM or after --duration; the bag appears at '
-                    'OUTPUT_BAG, with its metadata.yaml, only when finished.')
+                    'OUTPUT_BAG, with its metadata.yaml, only when finished and read back '
+                    'whole (per-topic counts as written, mcap CRCs valid; else exit 2).')
     p.add_argument('output', metavar='OUTPUT_BAG', help='bag directory to create')
     p.add_argument('--topics', nargs='+', required=True, metavar='TOPIC',
                    help='topics to record')
@@ -78,7 +80,9 @@ def run_record(args: argparse.Namespace) -> int:
 
     :param args: the parsed arguments
     :return: exit status 0 when stopped by a signal or --duration
-    :raises UsageError: the bag cannot be created, or recording failed (no bag is written)
+    :raises UsageError: the bag cannot be created, or recording failed (no bag is written),
+        or the bag does not read back as written (counts per topic, CRCs: kept as
+        ``OUTPUT_BAG.unverified``)
     """
     from rw_allocator.bag.storage import BagWriter
     from rw_allocator.ros.bag_recorder import record
@@ -95,6 +99,7 @@ def run_record(args: argparse.Namespace) -> int:
                          f'{exc}') from None
     counts = ', '.join(f'{t} {n}' for t, n in writer.counts.items()) or 'nothing'
     info('record', f'wrote {args.output} ({args.storage}): {counts}')
+    info('record', f'verified {args.output}: {writer.verified}')
     for t in topics:
         if t not in writer.counts:
             warn(f'{t} was never published: not in the bag')

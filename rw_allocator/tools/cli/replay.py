@@ -18,6 +18,7 @@
 ::
 
     rw-allocator replay IN_BAG OUT_BAG [--params-file FILE] [--law l2] [--compare]
+                        [--strict] [--allow-partial]
 
 No DDS and no rclpy (:mod:`rw_allocator.bag.replay`); rosbags is imported only when the
 subcommand runs.
@@ -79,6 +80,13 @@ def add_replay_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument('--strict', action='store_true',
                    help='fail on any warning about the bag (undecodable messages, topics '
                         'that cannot be copied, no wheel speeds)')
+    p.add_argument('--allow-partial', action='store_true',
+                   help='replay a damaged input bag as far as it reads: by default, '
+                        'messages read that differ from what the bag says it holds '
+                        '(metadata.yaml counts per topic, mcap CRCs and statistics, '
+                        'message checksums) or a storage error part way through fail with '
+                        'exit 2 and no output; with this flag they are a warning, and the '
+                        'summary gives the partial counts (read N of M per topic)')
     p.add_argument('--json', action='store_true', help='print one JSON document instead')
     p.set_defaults(func=run_replay)
     return p
@@ -107,6 +115,10 @@ def replay_json(result: Any) -> Dict[str, Any]:
         'warnings': result.warnings,
         'rejected': result.rejected,
         'undecodable': result.undecodable,
+        'read': result.read,
+        'expected': result.expected,
+        'damage': result.damage,
+        'verified': result.verified,
         'compare': [{'topic': r.topic, 'recorded': r.recorded, 'replayed': r.replayed,
                      'matched': r.matched, 'max_abs_diff': num(r.max_abs_diff),
                      'at_s': num(r.at_s), 'where': r.where, 'method': r.method,
@@ -121,7 +133,8 @@ def run_replay(args: argparse.Namespace) -> int:
 
     :param args: the parsed arguments
     :return: exit status (0, 130 when interrupted: no output bag written)
-    :raises UsageError: for a bad parameter file, ``--k`` without the blend law, a bad bag
+    :raises UsageError: for a bad parameter file, ``--k`` without the blend law, a bad bag,
+        a damaged input (without ``--allow-partial``), an output that does not verify
     """
     from rw_allocator.bag import compare, replay
     try:
@@ -134,6 +147,7 @@ def run_replay(args: argparse.Namespace) -> int:
         result = replay.replay(args.input, args.output, cfg, namespace=args.namespace,
                                storage=args.storage, compare=args.compare, strict=args.strict,
                                keep_recorded=args.keep_recorded,
+                               allow_partial=args.allow_partial,
                                warn=None if args.json else warn)
     except BagError as exc:
         raise UsageError(str(exc)) from None
