@@ -20,14 +20,17 @@ stated as LPs over the wheel values and solved by a general-purpose solver.
 """
 
 from typing import Optional, Sequence, Tuple
+import warnings
 
 import numpy as np
-from scipy.optimize import linprog
+from scipy.optimize import linprog, OptimizeWarning
 
 
 def lp_minimax(wmat: np.ndarray, limits: np.ndarray, h: np.ndarray,
                cap: Optional[np.ndarray] = None,
-               wheels: Optional[Sequence[int]] = None) -> Tuple[float, np.ndarray]:
+               wheels: Optional[Sequence[int]] = None,
+               small_matrix_value: Optional[float] = None,
+               tolerance: Optional[float] = None) -> Tuple[float, np.ndarray]:
     """
     Solve min t s.t. W x = H, |x_k| <= t L_k (k in ``wheels``, default all).
 
@@ -36,6 +39,9 @@ def lp_minimax(wmat: np.ndarray, limits: np.ndarray, h: np.ndarray,
     :param h: H, (3,), reachable
     :param cap: optional extra bound |x_k| <= cap_k on every wheel
     :param wheels: the wheels the minimax is taken over (default all)
+    :param small_matrix_value: HiGHS drops matrix entries below this (its default 1e-9 loses
+        the small components of nearly defective axes; HiGHS accepts down to 1e-12)
+    :param tolerance: HiGHS primal and dual feasibility tolerance (default: HiGHS's 1e-7)
     :return: (t, x)
     """
     n = wmat.shape[1]
@@ -46,9 +52,18 @@ def lp_minimax(wmat: np.ndarray, limits: np.ndarray, h: np.ndarray,
     lim = np.asarray(limits, dtype=float)[rows, None]
     a_ub = np.block([[eye, -lim], [-eye, -lim]])
     bounds = [(None, None) if cap is None else (-cap[k], cap[k]) for k in range(n)]
-    res = linprog(cost, A_ub=a_ub, b_ub=np.zeros(2 * len(rows)),
-                  A_eq=np.hstack([wmat, np.zeros((3, 1))]), b_eq=h,
-                  bounds=bounds + [(0.0, None)], method='highs')
+    options = {}
+    if small_matrix_value is not None:
+        options['small_matrix_value'] = small_matrix_value
+    if tolerance is not None:
+        options['primal_feasibility_tolerance'] = tolerance
+        options['dual_feasibility_tolerance'] = tolerance
+    with warnings.catch_warnings():
+        # scipy passes the HiGHS option small_matrix_value through verbatim, with a warning
+        warnings.filterwarnings('ignore', 'Unrecognized options', OptimizeWarning)
+        res = linprog(cost, A_ub=a_ub, b_ub=np.zeros(2 * len(rows)),
+                      A_eq=np.hstack([wmat, np.zeros((3, 1))]), b_eq=h,
+                      bounds=bounds + [(0.0, None)], method='highs', options=options)
     assert res.status == 0, res.message
     return float(res.x[-1]), res.x[:n]
 

@@ -25,17 +25,32 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import functools
+import math
+import sys
 import threading
 from typing import Tuple
 
 import numpy as np
 
 from rw_allocator.allocation.minimax import BLOCK, MinimaxLevel, top_level
-from rw_allocator.geometry.linalg import complement, orthonormal_basis, pseudo_inverse
+from rw_allocator.geometry.linalg import (
+    complement, orthonormal_basis, pseudo_inverse, SPAN_TOL)
 from rw_allocator.geometry.wheel_array import check_kind, WheelArray
 
 #: A wheel whose |value| is within this fraction of its limit counts as saturated.
 SATURATION_TOL = 1e-9
+
+#: Above this magnitude a command is first scaled by a power of two (exactly), so that no
+#: product of the allocation overflows for any finite command (limits in
+#: [LIMIT_MIN, LIMIT_MAX] of ``rw_allocator.geometry.linalg``).
+HUGE = 1e100
+
+#: Above this utilization a saturated distribution is clipped to the limits (rounding only).
+NEAR_BOUNDARY = 1.0 - 1e-6
+
+#: Largest utilization reported: a command so far outside the envelope that its fraction
+#: exceeds the float range reads as this (finite) value.
+UTILIZATION_MAX = sys.float_info.max
 
 LAWS = ('linf', 'l2', 'blend')
 
@@ -54,7 +69,10 @@ class Allocation:
     kind: str                    #: 'momentum' or 'torque'
     values: np.ndarray           #: (n,) wheel momenta [N m s] or torques [N m]
     command: np.ndarray          #: (3,) the vector asked for, W-space [N m s] or [N m]
-    utilization: np.ndarray      #: envelope fraction of the command, max_f |w_f . command|
+    #: the law's own fraction of the command: the largest wheel fraction max_k |x_k| / L_k of
+    #: its unscaled distribution (for L-inf the envelope gauge max_f |w_f . command|); above 1
+    #: the law cannot deliver the command
+    utilization: np.ndarray
     peak_fraction: np.ndarray    #: max_k |values_k| / L_k after any scaling (H0 / L)
     scale: np.ndarray            #: factor applied to the command (1, or < 1 when saturated)
     facet: np.ndarray            #: active facet pair of the envelope (index), -1 for L2
@@ -63,6 +81,19 @@ class Allocation:
     W: np.ndarray                #: (3, n) distribution matrix
     pair_table: np.ndarray       #: (F + 1, 2) ordered pair per facet (last row: none)
     projector: object = None     #: projector onto the reachable subspace, None at rank 3
+    gauge: object = None         #: the allocator whose L-inf gauge envelope_utilization reads
+
+    @property
+    def envelope_utilization(self) -> np.ndarray:
+        """
+        Return the L-inf envelope gauge ``max_f |w_f . command|`` (computed on access).
+
+        The same as :attr:`utilization` for the L-inf law; for L2 and blend it tells how far
+        the command is from what any law could deliver.
+        """
+        if self.gauge is None or self.law == 'linf':
+            return self.utilization
+        return self.gauge.utilization(self.command)
 
     @property
     def achieved(self) -> np.ndarray:
@@ -111,14 +142,19 @@ class Allocation:
         """
         Tell whether the wheels can deliver the whole command.
 
-        True when the utilization is at most 1 and no part of the command lies along a lost
-        axis of a rank-deficient array.
+        True when the law's utilization is at most 1 (its own distribution fits the limits)
+        and, for a rank-deficient array, no part of the command lies along a lost axis and the
+        wheels deliver the rest to 1e-9 relative.
         """
         inside = self.utilization <= 1.0 + SATURATION_TOL
         if self.projector is None:
             return inside
+        # rank-deficient: nothing along a lost axis, and no leakage out of the reachable
+        # subspace (wheels off it by less than RANK_TOL still act a little along it)
+        size = 1e-9 * np.linalg.norm(self.command, axis=-1)
         lost = np.linalg.norm(self.lost, axis=-1)
-        return inside & (lost <= 1e-9 * np.maximum(1.0, np.linalg.norm(self.command, axis=-1)))
+        leak = np.linalg.norm(self.achieved - self.command @ self.projector, axis=-1)
+        return inside & (lost <= size) & (leak <= size)
 
 
 #: A single-command result: (wheel values (n,), utilization, active facet pair (i, j)).
@@ -126,7 +162,14 @@ Single = Tuple[np.ndarray, float, Tuple[int, int]]
 
 
 class _Law:
-    """Shared configure-time data and result assembly of the distribution laws."""
+    """
+    Shared configure-time data and result assembly of the distribution laws.
+
+    A law provides ``_raw1(c) -> (values, utilization, row f2 of level.w2 or None)`` for one
+    command and ``_raw(c) -> (values, utilization, facet, side)`` for one or many, both on
+    commands of magnitude at most :data:`HUGE`; this class scales larger commands by a power of
+    two, saturates and clips.
+    """
 
     law = ''
 
@@ -136,8 +179,8 @@ class _Law:
         self.kind = kind
         self.limits = array.limits(kind)
         self.generators = _frozen(array.generators(kind))
-        basis = orthonormal_basis(array.axes)
-        self.level: MinimaxLevel = top_level(self.generators, basis)
+        basis = orthonormal_basis(array.axes, SPAN_TOL)
+        self.level: MinimaxLevel = top_level(array.axes, self.limits, basis)
         #: projector onto the reachable subspace (None for a rank-3 array: the identity)
         self.projector = _frozen(basis.T @ basis) if basis.shape[0] < 3 else None
         #: unit vectors the array cannot act along (shape (3 - rank, 3))
@@ -150,38 +193,113 @@ class _Law:
         n_f = self._pairs.shape[0] - 1
         # facet pair per row f2 of level.w2 (the -normal side names the pair reversed)
         self._pair2 = ([(int(i), int(j)) for i, j in self._pairs[:n_f]]
-                       + [(int(j), int(i)) for i, j in self._pairs[:n_f]])
+                       + [(int(j), int(i)) for i, j in self._pairs[:n_f]] + [(-1, -1)])
 
     def _prepare(self, command) -> np.ndarray:
-        c = np.asarray(command, dtype=float)
+        try:
+            c = np.asarray(command, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f'command must be numbers, shape (3,) or (N, 3), '
+                             f'got {command!r}') from None
         if c.shape[-1:] != (3,) or c.ndim > 2:
             raise ValueError(f'command must have shape (3,) or (N, 3), got shape {c.shape}')
-        if not np.isfinite(c).all():
-            raise ValueError('command must be finite (no NaN or Inf)')
+        finite = np.isfinite(c)
+        if not finite.all():
+            if c.ndim == 1:
+                raise ValueError('command must be finite (no NaN or Inf)')
+            rows = np.nonzero(~finite.all(axis=1))[0]
+            raise ValueError(f'command must be finite (no NaN or Inf): row(s) '
+                             f'{rows[:10].tolist()} of {c.shape[0]}')
         return c
 
     def _reachable(self, c: np.ndarray) -> np.ndarray:
         return c if self.projector is None else c @ self.projector
 
-    def _finish(self, c, values, saturate, util, facet, side) -> Allocation:
-        peak = _peak(values, self.limits)
+    def single(self, command: np.ndarray, saturate: bool = False) -> Single:
+        """
+        Distribute one command: the fast path :meth:`values` and the allocation step use.
+
+        :param command: (3,) total wheel momentum [N m s] or W-space torque [N m], finite
+            (not checked here: see :meth:`allocate`); any magnitude
+        :param saturate: scale a command the law cannot deliver back along its own direction
+            until its largest wheel is at its limit; the fractions are then clipped to the
+            limits, so that no wheel exceeds its limit by rounding
+        :return: (wheel values (n,) [N m s] or [N m], the law's utilization (its largest
+            unscaled wheel fraction; for L-inf ``max_f |w_f . command|``, the envelope gauge),
+            active facet pair (i, j) of this array's wheels or (-1, -1) for L2 and for a
+            zonogon facet)
+        :raises ValueError: when ``saturate`` is off and a value exceeds :data:`VALUE_MAX`
+        """
+        c = np.asarray(command, dtype=float)
+        big = max(map(abs, c.tolist()))             # a third of np.abs(c).max() per tick
+        if big > HUGE:
+            e = math.frexp(big)[1]
+            h, u, f2 = self._raw1(np.ldexp(c, -e))
+            util = _ldexp_capped(u, e)
+            if saturate and util > 1.0:
+                h = np.clip(h / u, -self.limits, self.limits)
+            else:
+                with np.errstate(over='ignore'):
+                    h = _unscaled(np.ldexp(h, e))
+            return h, util, self._pair2[f2]
+        h, u, f2 = self._raw1(c)
+        if saturate and u > NEAR_BOUNDARY:
+            # clipped from just below the boundary too: a largest fraction may exceed the
+            # gauge by rounding (facets tied to a few ulps)
+            h = np.clip(h / max(u, 1.0), -self.limits, self.limits)
+        return h, float(u), self._pair2[f2]
+
+    def allocate(self, command, saturate: bool = False) -> Allocation:
+        """
+        Distribute a vector over the wheels with this law.
+
+        :param command: total wheel momentum [N m s] or W-space torque [N m], (3,) or (N, 3),
+            finite, any magnitude
+        :param saturate: scale a command the law cannot deliver back along its own direction
+            (never per-wheel clipping, which would turn it) until its largest wheel is at its
+            limit, then clip the fractions to the limits (rounding only); the rest is reported
+            as ``unallocated``
+        :return: the allocation and what it could not do
+        :raises ValueError: for a wrong shape, a non-finite value (naming the rows of a
+            batch), or, without ``saturate``, a value above :data:`VALUE_MAX`
+        """
+        c = self._prepare(command)
+        cs, e = _normalized(c)
+        values, util_s, facet, side = self._raw(cs)
+        util = util_s if e is None else _ldexp_capped(util_s, e)
         if c.ndim == 1:
-            util, peak, facet, side = float(util), float(peak), int(facet), int(side)
+            util, facet, side = float(util), int(facet), int(side)
             scale = 1.0
-            if saturate and peak > 1.0:
-                scale = 1.0 / peak
-                values = values * scale
-                peak = 1.0
+            if saturate and util > NEAR_BOUNDARY:
+                values = np.clip(values / max(util_s, 1.0) if e is None else values / util_s,
+                                 -self.limits, self.limits)
+                scale = 1.0 / max(util, 1.0)
+            elif e is not None:
+                with np.errstate(over='ignore'):
+                    values = _unscaled(np.ldexp(values, e))
         else:
+            over = util > 1.0 if saturate else np.zeros(c.shape[0], dtype=bool)
             scale = np.ones(c.shape[0])
+            if over.any():
+                values[over] = np.clip(values[over] / util_s[over, None], -self.limits,
+                                       self.limits)
+                scale[over] = 1.0 / util[over]
             if saturate:
-                over = peak > 1.0
-                scale[over] = 1.0 / peak[over]
-                values = values * scale[:, None]
-                peak = np.minimum(peak, 1.0)
-            side = side.astype(np.int8)
+                near = ~over & (util > NEAR_BOUNDARY)
+                values[near] = np.clip(values[near], -self.limits, self.limits)
+            if e is not None:
+                keep = ~over & (e != 0)
+                with np.errstate(over='ignore'):
+                    values[keep] = np.ldexp(values[keep], e[keep, None])
+                _unscaled(values)
+            side = np.asarray(side).astype(np.int8)
+        if e is None:
+            peak = _peak(values, self.limits)
+        else:
+            with np.errstate(over='ignore'):
+                peak = _ldexp_capped(_peak(values, self.limits), 0)
         return Allocation(self.law, self.kind, values, c, util, peak, scale, facet, side,
-                          self.limits, self._W, self._pairs, self.projector)
+                          self.limits, self._W, self._pairs, self.projector, self)
 
     def _pair_lookup(self) -> np.ndarray:
         """
@@ -203,25 +321,32 @@ class _Law:
         return out
 
     def _scale_to_limits(self, values: np.ndarray) -> np.ndarray:
-        """Scale each row back along itself until no wheel exceeds its limit (saturate)."""
+        """Scale each row back along itself until no wheel exceeds its limit, then clip."""
         peak = _peak(values, self.limits)
         if values.ndim == 1:
-            return values * (1.0 / peak) if peak > 1.0 else values
+            if peak > 1.0:
+                return np.clip(values * (1.0 / peak), -self.limits, self.limits)
+            return values
         over = peak > 1.0
-        values[over] *= (1.0 / peak[over])[:, None]
+        if over.any():
+            values[over] = np.clip(values[over] * (1.0 / peak[over])[:, None],
+                                   -self.limits, self.limits)
         return values
 
     def utilization(self, c: np.ndarray) -> np.ndarray:
         """
-        Envelope fraction of commands (see :meth:`Envelope.utilization`).
+        L-inf envelope fraction of commands (see :meth:`Envelope.utilization`).
 
-        :param c: shape (3,) or (N, 3)
+        :param c: shape (3,) or (N, 3), finite, any magnitude (at most :data:`UTILIZATION_MAX`)
         :return: float or (N,)
         """
         c = np.asarray(c, dtype=float)
+        cs, e = _normalized(c)
         if c.ndim == 1:
-            return float(abs(self.level.w.dot(self._reachable(c))).max())
-        return np.max(np.abs(self._reachable(c) @ self.level.w.T), axis=-1)
+            t = float(abs(self.level.w.dot(self._reachable(cs))).max())
+        else:
+            t = np.max(np.abs(self._reachable(cs) @ self.level.w.T), axis=-1)
+        return t if e is None else _ldexp_capped(t, e)
 
 
 class LinfAllocator(_Law):
@@ -273,52 +398,31 @@ class LinfAllocator(_Law):
         x, f, ts = self.level.solve1(c if self.projector is None else self.projector @ c)
         return x * self.limits, abs(ts), (f if ts >= 0.0 else f + self.level.w.shape[0])
 
+    _raw1 = _one
+
+    def _raw(self, c: np.ndarray):
+        if c.ndim == 1:
+            h, t, f2 = self._one(c)
+            n_f = self.level.w.shape[0]
+            side = 0 if t == 0.0 else (1 if f2 < n_f else -1)
+            return h, t, f2 % n_f, side
+        h, facet, ts = self._many(c)
+        return h, np.abs(ts), facet, np.sign(ts)
+
     def _many(self, c: np.ndarray, saturate: bool = False, signed: bool = True):
         """Minimax of a batch: (values (N, n), facet (N,), signed w_f . c (N,)) (see signed)."""
         if self._direct is not None:
-            return _direct_batch(self.level, self._direct_t, c, saturate, signed)
+            return _direct_batch(self.level, self._direct_t, c, saturate, signed, self.limits)
         x, facet, ts = self.level.solve(self._reachable(c), signed=signed or saturate)
         if saturate:
             t = np.abs(ts)
             over = t > 1.0
             x[over] /= t[over, None]
         x *= self.limits
+        if saturate:
+            near = t > NEAR_BOUNDARY
+            x[near] = np.clip(x[near], -self.limits, self.limits)
         return x, facet, ts
-
-    def single(self, command: np.ndarray, saturate: bool = False) -> Single:
-        """
-        Distribute one command: the fast path :meth:`values` and the allocation step use.
-
-        :param command: (3,) total wheel momentum [N m s] or W-space torque [N m], finite
-            (not checked here: see :meth:`allocate`)
-        :param saturate: scale a command outside the envelope back to the boundary along
-            its own direction
-        :return: (wheel values (n,) [N m s] or [N m], utilization ``max_f |w_f . command|``,
-            active facet pair (i, j) of this array's wheels or (-1, -1) for a zonogon facet)
-        """
-        h, t, f2 = self._one(np.asarray(command, dtype=float))
-        if saturate and t > 1.0:
-            h = h / t
-        return h, t, self._pair2[f2]
-
-    def allocate(self, command, saturate: bool = False) -> Allocation:
-        """
-        Distribute a vector over the wheels with the minimax (L-inf) law.
-
-        :param command: total wheel momentum [N m s] or W-space torque [N m], (3,) or (N, 3)
-        :param saturate: scale a command outside the envelope back to the boundary along its
-            own direction (never per-wheel clipping, which would turn it); the rest is reported
-            as ``unallocated``
-        :return: the allocation and what it could not do
-        """
-        c = self._prepare(command)
-        if c.ndim == 1:
-            h, t, f2 = self._one(c)
-            n_f = self.level.w.shape[0]
-            side = 0 if t == 0.0 else (1 if f2 < n_f else -1)
-            return self._finish(c, h, saturate, t, f2 % n_f, side)
-        h, facet, ts = self._many(c)
-        return self._finish(c, h, saturate, np.abs(ts), facet, np.sign(ts))
 
     def values(self, command, saturate: bool = False) -> np.ndarray:
         """
@@ -330,8 +434,9 @@ class LinfAllocator(_Law):
         """
         c = np.asarray(command, dtype=float)
         if c.ndim == 1:
-            h, t, _ = self._one(c)
-            return h / t if saturate and t > 1.0 else h
+            return self.single(c, saturate)[0]
+        if c.size and (c.max() > HUGE or c.min() < -HUGE):
+            return self.allocate(c, saturate).values
         return self._many(c, saturate, signed=False)[0]
 
 
@@ -340,32 +445,14 @@ class L2Allocator(_Law):
 
     law = 'l2'
 
-    def single(self, command: np.ndarray, saturate: bool = False) -> Single:
-        """
-        Distribute one command: the fast path :meth:`values` and the allocation step use.
-
-        :param command: (3,) [N m s] or [N m], finite
-        :param saturate: scale back along the command until no wheel exceeds its limit
-        :return: (wheel values (n,), the command's L-inf envelope utilization, (-1, -1))
-        """
-        c = np.asarray(command, dtype=float)
+    def _raw1(self, c: np.ndarray):
         h = self.pinv.dot(c)
-        if saturate:
-            h = self._scale_to_limits(h)
-        return h, self.utilization(c), (-1, -1)
+        return h, _peak(h, self.limits), -1
 
-    def allocate(self, command, saturate: bool = False) -> Allocation:
-        """
-        Distribute a vector with the minimum-norm (L2) law.
-
-        :param command: (3,) or (N, 3) [N m s] or [N m]
-        :param saturate: scale back along the command until no wheel exceeds its limit
-        :return: the allocation
-        """
-        c = self._prepare(command)
+    def _raw(self, c: np.ndarray):
+        h = c @ self._pinv_t
         none = np.full(c.shape[:-1], -1, dtype=np.intp)
-        return self._finish(c, c @ self._pinv_t, saturate, self.utilization(c), none,
-                            np.zeros(c.shape[:-1]))
+        return h, _peak(h, self.limits), none, np.zeros(c.shape[:-1])
 
     def values(self, command, saturate: bool = False) -> np.ndarray:
         """
@@ -376,7 +463,11 @@ class L2Allocator(_Law):
         :return: (n,) or (N, n)
         """
         c = np.asarray(command, dtype=float)
-        h = self.pinv.dot(c) if c.ndim == 1 else c @ self._pinv_t
+        if c.ndim == 1:
+            return self.single(c, saturate)[0]
+        if c.size and (c.max() > HUGE or c.min() < -HUGE):
+            return self.allocate(c, saturate).values
+        h = c @ self._pinv_t
         return self._scale_to_limits(h) if saturate else h
 
 
@@ -385,7 +476,8 @@ class BlendAllocator(LinfAllocator):
     The L-inf/L2 blend ``(1 - k) W*_ij H + k W+ H`` (paper Eq. 46), 0 <= k <= 1.
 
     Every column of ``W*_ij - W+`` lies in null(W), so the blend is a null-space offset of the
-    L-inf distribution that separates wheel speeds at the cost of some capacity.
+    L-inf distribution that separates wheel speeds at the cost of some capacity. Its
+    utilization is its own largest wheel fraction (above the L-inf gauge in general).
     """
 
     law = 'blend'
@@ -404,39 +496,22 @@ class BlendAllocator(LinfAllocator):
         super().__init__(array, kind)
         self.k = float(k)
 
-    def single(self, command: np.ndarray, saturate: bool = False) -> Single:
-        """
-        Distribute one command: the fast path :meth:`values` and the allocation step use.
-
-        :param command: (3,) [N m s] or [N m], finite
-        :param saturate: scale back along the command until no wheel exceeds its limit
-        :return: (wheel values (n,), utilization of the L-inf part, its facet pair (i, j))
-        """
-        c = np.asarray(command, dtype=float)
-        h, t, f2 = self._one(c)
+    def _raw1(self, c: np.ndarray):
+        h, _, f2 = self._one(c)
         h = (1.0 - self.k) * h + self.k * self.pinv.dot(c)
-        if saturate:
-            h = self._scale_to_limits(h)
-        return h, t, self._pair2[f2]
+        return h, _peak(h, self.limits), f2
 
-    def allocate(self, command, saturate: bool = False) -> Allocation:
-        """
-        Distribute a vector with the blend law.
-
-        :param command: (3,) or (N, 3) [N m s] or [N m]
-        :param saturate: scale back along the command until no wheel exceeds its limit
-        :return: the allocation
-        """
-        c = self._prepare(command)
+    def _raw(self, c: np.ndarray):
         if c.ndim == 1:
             h, t, f2 = self._one(c)
             n_f = self.level.w.shape[0]
-            h = (1.0 - self.k) * h + self.k * self.pinv.dot(c)
             side = 0 if t == 0.0 else (1 if f2 < n_f else -1)
-            return self._finish(c, h, saturate, t, f2 % n_f, side)
-        h, facet, ts = self._many(c)
+            facet = f2 % n_f
+        else:
+            h, facet, ts = self._many(c)
+            side = np.sign(ts)
         h = (1.0 - self.k) * h + self.k * (c @ self._pinv_t)
-        return self._finish(c, h, saturate, np.abs(ts), facet, np.sign(ts))
+        return h, _peak(h, self.limits), facet, side
 
     def values(self, command, saturate: bool = False) -> np.ndarray:
         """
@@ -449,8 +524,46 @@ class BlendAllocator(LinfAllocator):
         c = np.asarray(command, dtype=float)
         if c.ndim == 1:
             return self.single(c, saturate)[0]
+        if c.size and (c.max() > HUGE or c.min() < -HUGE):
+            return self.allocate(c, saturate).values
         h = (1.0 - self.k) * self._many(c, signed=False)[0] + self.k * (c @ self._pinv_t)
         return self._scale_to_limits(h) if saturate else h
+
+
+def _normalized(c: np.ndarray):
+    """
+    Scale commands above :data:`HUGE` by a power of two (exact), row by row.
+
+    :param c: (3,) or (N, 3), finite
+    :return: (scaled commands, exponents (int or (N,) ints) or None when nothing was scaled)
+    """
+    if c.size == 0 or not (c.max() > HUGE or c.min() < -HUGE):
+        return c, None
+    if c.ndim == 1:
+        e = math.frexp(float(np.abs(c).max()))[1]
+        return np.ldexp(c, -e), e
+    big = np.abs(c).max(axis=1)
+    e = np.where(big > HUGE, np.frexp(big)[1], 0)
+    return np.ldexp(c, -e[:, None]), e
+
+
+def _ldexp_capped(t, e):
+    """Return t 2^e, capped at :data:`UTILIZATION_MAX` (a float or an array)."""
+    with np.errstate(over='ignore'):
+        out = np.minimum(np.ldexp(t, e), UTILIZATION_MAX)
+    return float(out) if np.ndim(out) == 0 else out
+
+
+#: Largest |wheel value| an unsaturated allocation returns (so that W @ values stays finite).
+VALUE_MAX = 1e300
+
+
+def _unscaled(values: np.ndarray) -> np.ndarray:
+    """Check that values scaled back to the command's magnitude stay below VALUE_MAX."""
+    if not (np.abs(values) <= VALUE_MAX).all():
+        raise ValueError('command too large for an unsaturated allocation: the wheel values '
+                         f'exceed {VALUE_MAX:g} (use saturate=True)')
+    return values
 
 
 def _peak(values: np.ndarray, limits: np.ndarray):
@@ -510,7 +623,7 @@ def _work(name: str, shape: Tuple[int, ...], dtype=np.float64) -> np.ndarray:
 
 
 def _direct_batch(level: MinimaxLevel, w_star_t: np.ndarray, c: np.ndarray, saturate: bool,
-                  signed: bool):
+                  signed: bool, limits: np.ndarray):
     """
     Batch minimax of a rank-3 array whose facets are all parallelograms.
 
@@ -524,6 +637,7 @@ def _direct_batch(level: MinimaxLevel, w_star_t: np.ndarray, c: np.ndarray, satu
     :param c: commands (N, 3)
     :param saturate: scale rows outside the envelope back to its boundary
     :param signed: also return the facets and ``w_f . c``
+    :param limits: the limits (n,), to clip saturated rows to
     :return: (values (N, n), facet (N,) or None, signed w_f . c (N,) or None)
     """
     rows = c.shape[0]
@@ -562,6 +676,8 @@ def _direct_batch(level: MinimaxLevel, w_star_t: np.ndarray, c: np.ndarray, satu
             ta = np.abs(t)
             over = ta > 1.0
             xs[over] /= ta[over, None]
+            near = ta > NEAR_BOUNDARY             # rounding at the boundary: clip
+            xs[near] = np.clip(xs[near], -limits, limits)
         inv = back[:m]
         inv[order] = _RANK[:m]
         np.take(xs, inv, axis=0, out=out[lo:lo + m])

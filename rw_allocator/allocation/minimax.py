@@ -39,10 +39,9 @@ from typing import Dict, Optional, Tuple
 
 import numpy as np
 
-from rw_allocator.geometry.linalg import orthonormal_basis
+from rw_allocator.geometry.linalg import orthonormal_basis, PLANE_TOL, SPAN_TOL
 
-#: Tolerance on |g_hat . m| below which a wheel lies in a facet plane.
-PLANE_TOL = 1e-9
+__all__ = ['BLOCK', 'MinimaxLevel', 'PLANE_TOL', 'top_level']
 
 #: Rows per block in batch evaluation (keeps the gathered matrices in cache).
 BLOCK = 4096
@@ -56,26 +55,35 @@ class MinimaxLevel:
     apply it (per tick).
     """
 
-    def __init__(self, generators: np.ndarray, members: np.ndarray, basis: np.ndarray):
+    def __init__(self, axes: np.ndarray, limits: np.ndarray, members: np.ndarray,
+                 basis: np.ndarray):
         """
-        Build the facet table of the zonotope of ``generators[members]`` in ``span(basis)``.
+        Build the facet table of the zonotope of the wheels ``members`` in ``span(basis)``.
 
-        :param generators: ``g_k = L_k w_k`` for all n wheels of the array, shape (n, 3)
+        Geometry and scale are kept apart: facet normals and in-plane tests use the unit axes
+        only (scale-free, :data:`PLANE_TOL` on a sine), the limits only scale distances and
+        fractions. A validated :class:`WheelArray` has no sine in the refused band around
+        :data:`PLANE_TOL`, so every classification here is unambiguous.
+
+        :param axes: unit spin axes of all n wheels of the array, shape (n, 3)
+        :param limits: limits L_k of all n wheels, shape (n,) (the generators are L_k w_k)
         :param members: indices of the wheels of this subproblem
         :param basis: orthonormal basis (r, 3) of the subspace they span, 1 <= r <= 3
         """
-        g_all = np.asarray(generators, dtype=float)
+        axes = np.asarray(axes, dtype=float)
+        limits = np.asarray(limits, dtype=float)
+        g_all = axes * limits[:, None]
         self.n_total = g_all.shape[0]
         self.members = np.array(members, dtype=int)
         self.basis = np.array(basis, dtype=float)
         self.dim = self.basis.shape[0]
         g = g_all[self.members]
-        g_hat = g / np.linalg.norm(g, axis=1)[:, None]
-        normals = self._unique_normals(self._candidate_normals(g_hat))
-        a = normals @ g.T                                      # (F, s)
-        in_plane = np.abs(normals @ g_hat.T) < PLANE_TOL
-        sign_m = np.where(in_plane, 0.0, np.sign(a))
-        d = np.sum(np.abs(a) * ~in_plane, axis=1)
+        g_hat = axes[self.members]
+        lim = limits[self.members]
+        normals, in_plane = self._facets(g_hat)
+        a_hat = normals @ g_hat.T                              # (F, s) sines, scale-free
+        sign_m = np.where(in_plane, 0.0, np.sign(a_hat))
+        d = np.sum(np.abs(a_hat) * lim * ~in_plane, axis=1)
         n_f = normals.shape[0]
         self.normals = normals                                 # (F, 3) unit
         self.distances = d                                     # (F,) physical
@@ -92,15 +100,16 @@ class MinimaxLevel:
         leaves = [f for f in range(n_f) if self.leaf[f] and self.free[f]]
         if leaves:
             # all leaves of one level have dim - 1 free wheels: one stacked pseudo-inverse
+            # (unit axes, then divided by the limits: the same at any scale)
             free = np.array([self.free[f] for f in leaves])           # (K, p)
-            gp = np.transpose(g_all[free], (0, 2, 1))                 # (K, 3, p)
+            gp = np.transpose(axes[free], (0, 2, 1))                  # (K, 3, p)
             sol = np.linalg.pinv(gp) @ self.residual[leaves]          # (K, p, 3)
-            self.matrices[np.array(leaves)[:, None], free] = sol
+            self.matrices[np.array(leaves)[:, None], free] = sol / limits[free][:, :, None]
         for f in range(n_f):
             if not self.leaf[f]:
                 free = list(self.free[f])
-                sub = orthonormal_basis(g_all[free])
-                self.children[f] = MinimaxLevel(g_all, np.array(free), sub)
+                sub = orthonormal_basis(axes[free])
+                self.children[f] = MinimaxLevel(axes, limits, np.array(free), sub)
         self.all_leaves = bool(np.all(self.leaf))
         bits = max(1, int(np.ceil(np.log2(max(n_f, 2)))))
         self._low = np.int64((1 << bits) - 1)
@@ -115,40 +124,42 @@ class MinimaxLevel:
             arr.setflags(write=False)
 
     # ------------------------------------------------------------------ construction
-    def _candidate_normals(self, g_hat: np.ndarray) -> np.ndarray:
-        """Facet normals in the subspace: perpendicular to dim - 1 independent generators."""
-        if self.dim == 1:
-            return self.basis[:1].copy()
-        if self.dim == 2:
-            plane_normal = np.cross(self.basis[0], self.basis[1])
-            c = np.cross(plane_normal[None, :], g_hat)
-        else:
-            s = g_hat.shape[0]
-            i, j = np.triu_indices(s, 1)
-            c = np.cross(g_hat[i], g_hat[j])
-        norm = np.linalg.norm(c, axis=1)
-        keep = norm > PLANE_TOL
-        return c[keep] / norm[keep, None]
+    def _facets(self, g_hat: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+        """
+        Facet normals in the subspace and the wheels in each facet plane.
 
-    @staticmethod
-    def _unique_normals(c: np.ndarray) -> np.ndarray:
-        """Merge candidate normals equal up to sign; give each a canonical sign."""
-        # same plane iff the sine of the angle between the normals is below the in-plane
-        # tolerance, so that merging and the in-plane test of a wheel agree
-        # (the sine from the cross product: 1 - cos^2 cancels below ~1e-8)
-        sine = np.linalg.norm(np.cross(c[:, None, :], c[None, :, :]), axis=2)
-        close = sine < PLANE_TOL
-        taken = np.zeros(c.shape[0], dtype=bool)
-        keep = []
-        for i in range(c.shape[0]):
-            if not taken[i]:
-                keep.append(i)
-                taken |= close[i]
-        m = c[keep]
+        A candidate normal is perpendicular to dim - 1 non-parallel unit axes; two candidates
+        are the same facet iff the same wheels lie in their planes (a combinatorial merge, free
+        of a second angle tolerance). Each facet keeps the candidate of its best-conditioned
+        pair (the largest cross product), whose direction is the most accurate.
+
+        :param g_hat: unit axes of the members, (s, 3)
+        :return: (unit normals (F, 3) with a canonical sign, in-plane mask (F, s))
+        """
+        if self.dim == 1:
+            c = self.basis[:1].copy()
+            norm = np.ones(1)
+        else:
+            if self.dim == 2:
+                plane_normal = np.cross(self.basis[0], self.basis[1])
+                c = np.cross(plane_normal[None, :], g_hat)
+            else:
+                s = g_hat.shape[0]
+                i, j = np.triu_indices(s, 1)
+                c = np.cross(g_hat[i], g_hat[j])
+            norm = np.linalg.norm(c, axis=1)
+            keep = norm > PLANE_TOL
+            c, norm = c[keep] / norm[keep, None], norm[keep]
+        in_plane = np.abs(c @ g_hat.T) < PLANE_TOL
+        # group by in-plane set; within a group the best-conditioned candidate first
+        order = np.argsort(-norm, kind='stable')
+        _, first = np.unique(in_plane[order], axis=0, return_index=True)
+        pick = np.sort(order[first])
+        m = c[pick]
         # canonical sign: first clearly non-zero component positive
         lead = np.argmax(np.abs(m) > 1e-6, axis=1)
         flip = np.sign(m[np.arange(m.shape[0]), lead])
-        return m * flip[:, None]
+        return m * flip[:, None], in_plane[pick]
 
     # ------------------------------------------------------------------ application
     def solve1(self, y: np.ndarray) -> Tuple[np.ndarray, int, float]:
@@ -229,21 +240,22 @@ class MinimaxLevel:
             x[rows] = xc + ts[rows, None] * self.signs[fi][None, :]
 
 
-def top_level(generators: np.ndarray,
+def top_level(axes: np.ndarray, limits: np.ndarray,
               basis: Optional[np.ndarray] = None) -> Optional[MinimaxLevel]:
     """
     Build the top minimax level of an array (any rank from 1 to 3).
 
-    :param generators: ``L_k w_k``, shape (n, 3)
-    :param basis: orthonormal basis of their span, shape (r, 3), if the caller has it
-        (default: computed here)
-    :return: the level, spanning the column space of W (None if the generators span nothing)
+    :param axes: unit spin axes, shape (n, 3)
+    :param limits: limits L_k, shape (n,)
+    :param basis: orthonormal basis of the span of the axes, shape (r, 3), if the caller has
+        it (default: computed here, from the unit axes at SPAN_TOL)
+    :return: the level, spanning the column space of W (None if the axes span nothing)
     """
-    g = np.asarray(generators, dtype=float)
+    axes = np.asarray(axes, dtype=float)
     if basis is None:
-        basis = orthonormal_basis(g)
+        basis = orthonormal_basis(axes, SPAN_TOL)
     if basis.shape[0] == 0:
         return None
     if basis.shape[0] == 3:
         basis = np.eye(3)
-    return MinimaxLevel(g, np.arange(g.shape[0]), basis)
+    return MinimaxLevel(axes, limits, np.arange(axes.shape[0]), basis)

@@ -47,7 +47,10 @@ class StepReport:
     torque_B: np.ndarray                  #: commanded body torque [N m]
     achieved_torque_B: np.ndarray         #: -W u [N m]
     unallocated_torque_B: np.ndarray      #: torque_B - achieved_torque_B [N m]
-    torque_utilization: float             #: torque-envelope fraction of the command
+    #: the torque law's own fraction of the command: its largest unscaled wheel fraction
+    #: max_k |u_k| / tau_max_k (for L-inf the torque-envelope gauge); above 1 the command was
+    #: scaled back along its direction and the rest is unallocated
+    torque_utilization: float
     momentum_utilization: float           #: momentum-envelope fraction of the wheels' momentum
     active_facet: Tuple[int, int]         #: torque facet pair (0-based), (-1, -1) if none
     saturation: np.ndarray                #: per wheel SAT_* code
@@ -62,11 +65,19 @@ class StepReport:
     lost_axes: np.ndarray                 #: body axes the enabled wheels cannot act on
     mode: str                             #: 'torque', 'momentum' or 'idle'
     notes: Tuple[str, ...] = field(default=())   #: human-readable warnings
+    #: L-inf torque-envelope gauge of the command, max_f |w_f . (-torque_B)|, whatever the law
+    #: (equal to torque_utilization for L-inf; NaN when not computed)
+    envelope_utilization: float = math.nan
 
     @property
     def torque_margin(self) -> float:
         """Distance to the torque-envelope edge along the command, 1 - utilization."""
         return 1.0 - self.torque_utilization
+
+    @property
+    def envelope_margin(self) -> float:
+        """Distance to the L-inf torque-envelope edge, 1 - envelope_utilization."""
+        return 1.0 - self.envelope_utilization
 
     @property
     def momentum_margin(self) -> float:
@@ -165,7 +176,8 @@ class ReportBuilder:
         if not outward.any():
             return math.inf
         room = np.maximum(self.h_max - np.abs(h_meas), 0.0)
-        return float((room[outward] / np.abs(u[outward])).min())
+        with np.errstate(over='ignore'):          # a subnormal torque: inf, never reached
+            return float((room[outward] / np.abs(u[outward])).min())
 
     def build(self, *, u, torque_B, achieved, ff, sat, u_ns, ns_scale, speeds, h_meas,
               fresh, sep_ok, k_used, mode, notes, lost_axes, h_cmd,
@@ -176,7 +188,8 @@ class ReportBuilder:
         :param u: wheel torques [N m], (n,)
         :param torque_B: commanded body torque [N m], (3,)
         :param achieved: body torque the wheels deliver, -W u [N m], (3,)
-        :param ff: (torque utilization, active facet pair) of the feed-forward, or None
+        :param ff: (torque utilization of the law, active facet pair, L-inf envelope gauge)
+            of the feed-forward, or None
         :param sat: per-wheel SAT_* codes
         :param u_ns: null-space feedback torque [N m], (n,)
         :param ns_scale: factor applied to the feedback
@@ -196,7 +209,7 @@ class ReportBuilder:
         sep, zero = self.speed_figures(speeds)
         if momentum_utilization is None:
             momentum_utilization = self.momentum_utilization(h_meas)
-        util_t, facet = (0.0, (-1, -1)) if ff is None else ff
+        util_t, facet, env = (0.0, (-1, -1), 0.0) if ff is None else ff
         return StepReport(
             wheel_torques=u, momentum_commands=h_cmd,
             speed_commands=None if h_cmd is None else h_cmd / self.inertia,
@@ -206,4 +219,5 @@ class ReportBuilder:
             saturation=sat, null_space_torque=u_ns, null_space_scale=float(ns_scale),
             min_speed_separation=sep, wheels_in_zero_band=zero, separation_ok=bool(sep_ok),
             blend_k_used=float(k_used), time_to_saturation=self.time_to_saturation(u, h_meas),
-            tach_fresh=bool(fresh), lost_axes=lost_axes, mode=mode, notes=tuple(notes))
+            tach_fresh=bool(fresh), lost_axes=lost_axes, mode=mode, notes=tuple(notes),
+            envelope_utilization=float(env))

@@ -40,12 +40,12 @@ from typing import Dict, FrozenSet, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from rw_allocator.allocation.laws import allocator, SATURATION_TOL
+from rw_allocator.allocation.laws import allocator, HUGE, SATURATION_TOL
 from rw_allocator.control.nullspace import headroom_scale, NullSpace
 from rw_allocator.control.report import (
     ReportBuilder, SAT_DISABLED, SAT_MOMENTUM, SAT_NONE, SAT_TORQUE, SATURATION_NAMES,
     StepReport)
-from rw_allocator.geometry.linalg import per_wheel
+from rw_allocator.geometry.linalg import LIMIT_MAX, limit_range, per_wheel
 from rw_allocator.geometry.wheel_array import WheelArray
 
 __all__ = [
@@ -54,8 +54,6 @@ __all__ = [
     'StepState',
 ]
 
-#: Above this magnitude [N m] a torque command is distributed by its direction alone.
-HUGE = 1e100
 
 #: What ``StepSettings.zero_band_mode`` may be: shift the targets out of the band, or drive a
 #: wheel through it (the parameter table takes its choices from here).
@@ -131,24 +129,19 @@ class _Subset:
         self.momentum = allocator(self.sub, 'linf', 'momentum')
         self.lost_axes = self.torque.lost_axes
 
-    def feedforward(self, c: np.ndarray) -> Tuple[np.ndarray, float, Tuple[int, int]]:
+    def feedforward(self, c: np.ndarray) -> Tuple[np.ndarray, float, Tuple[int, int], float]:
         """
         Distribute ``c = W u`` over the usable wheels, scaled back along c outside the envelope.
 
-        :param c: W-space torque [N m], (3,)
-        :return: (usable wheels' torques, utilization of c, active facet pair as global
-            wheel indices or (-1, -1))
+        :param c: W-space torque [N m], (3,), finite, any magnitude
+        :return: (usable wheels' torques, the law's utilization of c (its largest unscaled
+            wheel fraction), active facet pair as global wheel indices or (-1, -1), the L-inf
+            envelope gauge of c)
         """
-        big = float(np.abs(c).max())
-        if big > HUGE:
-            # far outside any envelope: distribute the direction (no overflow), report the size
-            vals, t, pair = self.feedforward(c / big)     # scaled back to the envelope
-            if t <= 1.0:
-                vals = vals / t if t > 0.0 else vals       # the boundary along c
-            return vals, t * big, pair
         vals, t, (i, j) = self.torque.single(c, saturate=True)
         pair = (int(self.idx[i]), int(self.idx[j])) if i >= 0 else (-1, -1)
-        return vals, t, pair
+        env = t if self.torque.law == 'linf' else self.torque.utilization(c)
+        return vals, t, pair, env
 
 
 class AllocationStep:
@@ -167,6 +160,8 @@ class AllocationStep:
         n = array.n
         reasons: List[str] = []
         j = per_wheel(inertia, n, 'inertia', 'kg m^2', reasons)
+        if np.all(np.isfinite(j)) and np.all(j > 0.0):
+            limit_range(j, 'inertia', 'kg m^2', reasons)
         en = np.ones(n, dtype=bool) if enabled is None else np.asarray(enabled, dtype=bool)
         if en.shape != (n,):
             reasons.append(f'enabled must have {n} values, got {en.size}')
@@ -273,6 +268,11 @@ class AllocationStep:
         if speeds.shape != (self.n,) or not np.isfinite(speeds).all():
             raise StepInputError(f'wheel_speeds must be {self.n} finite values [rad/s], '
                                  f'got {speeds.tolist()}')
+        with np.errstate(over='ignore'):
+            h = np.abs(self.inertia * speeds)
+        if not (h <= LIMIT_MAX).all():
+            raise StepInputError(f'wheel_speeds imply wheel momenta above {LIMIT_MAX:g} N m s '
+                                 f'(not a wheel), got {speeds.tolist()} [rad/s]')
         fresh = inputs.tach_age <= s.tach_timeout
         if not fresh:
             notes.append(f'tach data stale ({inputs.tach_age:.3g} s > {s.tach_timeout} s): '
@@ -285,7 +285,7 @@ class AllocationStep:
         u = np.zeros(n)
         if sub.sub is None:
             return u, None, np.zeros(n), 0.0, (True, 0.0)
-        vals, util, pair = sub.feedforward(-torque_B)
+        vals, util, pair, env = sub.feedforward(-torque_B)
         u[sub.idx] = vals
         u_ns = np.zeros(n)
         scale = 0.0
@@ -303,7 +303,7 @@ class AllocationStep:
                 scale = headroom_scale(u, u_ns, self.array.tau_max)
                 u = u + scale * u_ns
                 u_ns = scale * u_ns
-        return u, (util, pair), u_ns, scale, target_info
+        return u, (util, pair, env), u_ns, scale, target_info
 
     def _outward_at_limit(self, u, h_meas, sub: _Subset) -> FrozenSet[int]:
         """Usable wheels at h_max that the torque would drive further out."""
@@ -336,12 +336,17 @@ class AllocationStep:
             prev = state.momentum_command
             if prev is None:
                 prev = h_meas if (fresh and h_meas is not None) else h_cmd
-            u = (h_cmd - prev) / inputs.dt
-            u[~sub.usable] = 0.0
-            peak = np.max(np.abs(u) / self.array.tau_max)
-            if peak > 1.0:
-                u = u / peak        # rate-limited along the same wheel-space direction
+            diff = h_cmd - prev
+            diff[~sub.usable] = 0.0
+            # rate-limited along the same wheel-space direction; the peak fraction is taken on
+            # diff / tau_max before dividing by dt, so that nothing overflows for a tiny dt
+            frac = diff / self.array.tau_max
+            peak = float(np.max(np.abs(frac)))
+            if peak > inputs.dt:
+                u = self.array.tau_max * np.clip(frac / peak, -1.0, 1.0)
                 notes.append('momentum rate above the torque limits: torque scaled back')
+            else:
+                u = diff / inputs.dt
         achieved = -(self.array.W @ u)
         report = self._reports.build(
             u=u, torque_B=achieved, achieved=achieved, ff=None,

@@ -27,30 +27,69 @@ from typing import List
 
 import numpy as np
 
-#: Relative tolerance below which a singular value counts as zero (rank tests).
-RANK_TOL = 1e-9
+# ---------------------------------------------------------------- numerical limits
+# One place for every bound of the package (see docs/algorithm.md, "Numerical limits").
+# Geometry and scale are separate: every geometric test (parallel axes, a wheel in a facet
+# plane, the rank) uses the unit axes only, as a sine or a singular value relative to the
+# largest one; the limits only scale.
+
+#: Below this, unit axes are parallel (the sine of their angle), a wheel lies in the plane of
+#: two others (the triple product w_k . (w_i x w_j), whose rounding error does not grow as
+#: the pair closes) or an array is rank deficient (relative singular value): equal up to the
+#: rounding of their input, handled as an exact defect. It is this small because treating
+#: a near-defect as exact moves the optimum by about this much times the limit ratio.
+DEFECT_SINE = 1e-14
+
+#: Smallest sine the package resolves (about 0.2 arcsec, far below any mount accuracy): an
+#: angle between two axes, a wheel out of the plane of two others (the sine of its angle to
+#: that plane) or a relative singular value between the defect and this is ambiguous and
+#: refused by :class:`WheelArray`.
+RESOLUTION_SINE = 1e-6
+
+#: Where the algorithm splits "in a plane" / "parallel" from "not" on a sine: inside the
+#: refused band, above the in-plane sine of an exact defect (DEFECT_SINE over the smallest
+#: resolved pair sine, 1e-8), so that every test classifies a validated array the same way.
+PLANE_TOL = 1e-7
+
+#: Relative singular value below which a direction is not spanned, for the spans of facet
+#: planes and lines inside the minimax recursion (exact defects are far below it).
+RANK_TOL = 1e-8
+
+#: Smallest relative singular value of the unit axes that counts toward the span of an array
+#: (its rank, reachable subspace and lost axes): a body direction along which the array has
+#: less than this fraction of its best conditioning is lost (measured: W h = H to 1e-9
+#: needs about 2e-5; a rank-3 array below it is refused, see :func:`rank_band`).
+SPAN_TOL = 1e-4
+
+#: Smallest and largest limit (h_max [N m s], tau_max [N m]) a wheel array accepts.
+LIMIT_MIN = 1e-100
+LIMIT_MAX = 1e100
+
+#: Largest ratio of the largest to the smallest limit of one kind within an array.
+LIMIT_RATIO_MAX = 1e6
 
 
 def rank(vectors: np.ndarray, tol: float = RANK_TOL) -> int:
     """
-    Return the rank of some vectors (rows), with the package's tolerance.
+    Return the rank of some vectors (rows), with the package's relative tolerance.
 
     :param vectors: shape (k, 3)
-    :param tol: singular values below tol * max(1, largest) count as zero
+    :param tol: singular values below tol * (largest singular value) count as zero
     :return: 0 .. 3
     """
     v = np.asarray(vectors, dtype=float)
     if v.shape[0] == 0:
         return 0
     sv = np.linalg.svd(v, compute_uv=False)
-    return int(np.sum(sv > tol * max(1.0, sv[0])))
+    return int(np.sum(sv > tol * sv[0])) if sv[0] > 0.0 else 0
 
 
 def orthonormal_basis(vectors: np.ndarray, tol: float = RANK_TOL) -> np.ndarray:
     """
     Return an orthonormal basis of the span of some vectors.
 
-    :param vectors: shape (k, 3)
+    :param vectors: shape (k, 3); pass unit axes (not limit-scaled generators) so that the
+        rank depends on the geometry only
     :param tol: relative singular-value threshold (as :func:`rank`)
     :return: shape (r, 3), r = rank
     """
@@ -58,8 +97,86 @@ def orthonormal_basis(vectors: np.ndarray, tol: float = RANK_TOL) -> np.ndarray:
     if v.shape[0] == 0:
         return np.zeros((0, 3))
     _, s, vt = np.linalg.svd(v)
-    r = int(np.sum(s > tol * max(1.0, s[0])))
+    r = int(np.sum(s > tol * s[0])) if s[0] > 0.0 else 0
     return vt[:r].copy()
+
+
+def unresolved_geometry(axes: np.ndarray) -> List[str]:
+    """
+    Find the pairs and planes of unit axes the package cannot resolve (the refused band).
+
+    Two axes whose sine is below :data:`DEFECT_SINE` are parallel (a defect the allocation
+    handles exactly); one in [DEFECT_SINE, RESOLUTION_SINE) is ambiguous. A wheel k lies in
+    the plane of a resolved pair (i, j) when ``|w_k . (w_i x w_j)| < DEFECT_SINE`` and is
+    clearly out of it when its sine ``|w_k . (w_i x w_j)| / |w_i x w_j|`` is at least
+    RESOLUTION_SINE; in between it is ambiguous.
+
+    :param axes: unit spin axes, shape (n, 3)
+    :return: one reason per kind of ambiguity (empty when the geometry is resolved)
+    """
+    a = np.asarray(axes, dtype=float)
+    n = a.shape[0]
+    if n < 2:
+        return []
+    i, j = np.triu_indices(n, 1)
+    c = np.cross(a[i], a[j])
+    s = np.linalg.norm(c, axis=1)
+    reasons = []
+    band = (s >= DEFECT_SINE) & (s < RESOLUTION_SINE)
+    if band.any():
+        bad = [(int(p), int(q), float(x)) for p, q, x in zip(i[band], j[band], s[band])][:5]
+        reasons.append(
+            f'axes must be parallel (sine < {DEFECT_SINE:g}) or at least {RESOLUTION_SINE:g} '
+            f'rad apart: wheel pair(s) (0-based) with their sine {bad}')
+    ok = s >= RESOLUTION_SINE
+    if ok.any() and n > 2:
+        det = np.abs(c[ok] @ a.T)                               # (pairs, n) triple products
+        det[np.arange(det.shape[0]), i[ok]] = 0.0
+        det[np.arange(det.shape[0]), j[ok]] = 0.0
+        t = det / s[ok, None]                                   # sine out of the pair's plane
+        hit = np.argwhere((det >= DEFECT_SINE) & (t < RESOLUTION_SINE))
+        if hit.size:
+            bad = [(int(i[ok][p]), int(j[ok][p]), int(k), float(t[p, k]))
+                   for p, k in hit[:5]]
+            reasons.append(
+                f'a wheel must lie in the plane of two others (triple product < '
+                f'{DEFECT_SINE:g}) or at least {RESOLUTION_SINE:g} rad out of it: (pair, wheel, '
+                f'sine) {bad}')
+    return reasons
+
+
+def rank_band(axes: np.ndarray) -> float:
+    """
+    Return the smallest relative singular value of unit axes if it lies in the refused band.
+
+    :param axes: unit spin axes, shape (n, 3), n >= 3
+    :return: sigma_3 / sigma_1 when in [DEFECT_SINE, SPAN_TOL), else 0.0
+    """
+    sv = np.linalg.svd(np.asarray(axes, dtype=float), compute_uv=False)
+    if sv.size < 3 or not sv[0] > 0.0:
+        return 0.0
+    r = float(sv[2] / sv[0])
+    return r if DEFECT_SINE <= r < SPAN_TOL else 0.0
+
+
+def limit_range(arr: np.ndarray, field: str, unit: str, reasons: List[str]) -> None:
+    """
+    Check positive finite limits against the representable range and ratio.
+
+    :param arr: per-wheel limits, shape (n,), already checked finite and > 0
+    :param field: name for messages
+    :param unit: unit for messages
+    :param reasons: list the reasons are appended to
+    """
+    out = [k for k in range(arr.size) if not LIMIT_MIN <= arr[k] <= LIMIT_MAX]
+    if out:
+        reasons.append(f'{field} must be in [{LIMIT_MIN:g}, {LIMIT_MAX:g}] [{unit}], wheel(s) '
+                       f'{out} have {[float(arr[k]) for k in out]}')
+    elif arr.size and arr.max() > LIMIT_RATIO_MAX * arr.min():
+        reasons.append(f'{field} must not differ by more than a factor {LIMIT_RATIO_MAX:g} '
+                       f'between wheels, got {float(arr.min()):g} (wheel '
+                       f'{int(arr.argmin())}) to {float(arr.max()):g} (wheel '
+                       f'{int(arr.argmax())}) [{unit}]')
 
 
 def complement(basis: np.ndarray) -> np.ndarray:
@@ -81,10 +198,11 @@ def lost_axes(axes: np.ndarray) -> np.ndarray:
     """
     Return the unit body directions some spin axes cannot act along.
 
-    :param axes: shape (k, 3)
-    :return: orthonormal rows, shape (3 - rank, 3) (empty when the axes span 3-D)
+    :param axes: unit axes, shape (k, 3)
+    :return: orthonormal rows, shape (3 - rank, 3) (empty when the axes span 3-D), the
+        rank taken at :data:`SPAN_TOL`
     """
-    return complement(orthonormal_basis(axes))
+    return complement(orthonormal_basis(axes, SPAN_TOL))
 
 
 def null_space(W: np.ndarray) -> np.ndarray:  # noqa: N803  (the paper's name)

@@ -21,7 +21,9 @@ from typing import Iterable, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
-from rw_allocator.geometry.linalg import per_wheel, rank as axes_rank
+from rw_allocator.geometry.linalg import (
+    limit_range, per_wheel, PLANE_TOL, rank as axes_rank, rank_band, SPAN_TOL,
+    unresolved_geometry)
 
 #: Symmetry-axis names accepted by :meth:`WheelArray.symmetric`.
 SYMMETRY_AXES = ('x', 'y', 'z')
@@ -68,7 +70,12 @@ class WheelArray:
         :param allow_rank_deficient: accept axes that do not span 3-D (fewer than three
             independent axes, e.g. after wheel failures); the allocator then reaches only the
             spanned subspace and reports the lost axes
-        :raises ValueError: naming every field that is wrong and what it got
+        :raises ValueError: naming every field that is wrong and what it got, including what
+            the package cannot resolve (``rw_allocator.geometry.linalg``): a limit outside
+            [LIMIT_MIN, LIMIT_MAX] or limits of one kind more than LIMIT_RATIO_MAX apart; two
+            axes, or a wheel and the plane of two others, whose sine lies in [DEFECT_SINE,
+            RESOLUTION_SINE); a rank-3 array whose smallest relative singular value lies in
+            [DEFECT_SINE, SPAN_TOL)
         """
         reasons = []
         try:
@@ -87,12 +94,18 @@ class WheelArray:
         nonfinite = [k for k in range(n) if not np.all(np.isfinite(raw[k]))]
         if nonfinite:
             reasons.append(f'axes must be finite, wheel(s) {nonfinite} contain NaN or Inf')
-        norms = np.linalg.norm(raw, axis=1)
-        zero = [k for k in range(n) if k not in nonfinite and not norms[k] > 1e-12]
+        # scale each row by its largest component first: no overflow or underflow in the norm
+        big = np.zeros(n)
+        finite = [k for k in range(n) if k not in nonfinite]
+        big[finite] = np.max(np.abs(raw[finite]), axis=1) if finite else 0.0
+        zero = [k for k in finite if not big[k] > 0.0]
         if zero:
             reasons.append(f'axes must have non-zero length, wheel(s) {zero} have length 0')
         h_arr = per_wheel(h_max, n, 'h_max', 'N m s', reasons)
         t_arr = per_wheel(tau_max, n, 'tau_max', 'N m', reasons)
+        for arr, field, unit in ((h_arr, 'h_max', 'N m s'), (t_arr, 'tau_max', 'N m')):
+            if np.all(np.isfinite(arr)) and np.all(arr > 0.0):
+                limit_range(arr, field, unit, reasons)
         if names is None:
             names = [f'rw{k + 1}' for k in range(n)]
         names = tuple(str(s) for s in names)
@@ -103,14 +116,14 @@ class WheelArray:
             reasons.append(f'names must be unique, repeated: {dup}')
         unit = np.zeros_like(raw)
         good = [k for k in range(n) if k not in nonfinite and k not in zero]
-        unit[good] = raw[good] / norms[good, None]
+        # rows of moderate size as they are (unit input stays bit-identical), others scaled
+        # by their largest component first
+        pre = np.where((big[good] > 1e-150) & (big[good] < 1e150), 1.0, big[good])
+        scaled = raw[good] / pre[:, None]
+        unit[good] = scaled / np.linalg.norm(scaled, axis=1)[:, None]
         rank = 0
         if n and not nonfinite and not zero:
-            rank = axes_rank(unit)
-            if rank < 3 and not allow_rank_deficient and n >= 3:
-                reasons.append(
-                    f'axes must span 3-D (rank 3), got rank {rank}: the array cannot produce '
-                    f'torque about every body axis')
+            rank = self._check_geometry(unit, allow_rank_deficient, reasons)
         if reasons:
             raise ValueError('invalid wheel array: ' + '; '.join(reasons))
         unit.setflags(write=False)
@@ -124,6 +137,25 @@ class WheelArray:
         # + 0.0 turns -0.0 into 0.0, which == (array_equal) does not tell apart either
         self._hash = hash((names, (unit + 0.0).tobytes(), (h_arr + 0.0).tobytes(),
                            (t_arr + 0.0).tobytes()))
+
+    @staticmethod
+    def _check_geometry(unit: np.ndarray, allow_rank_deficient: bool, reasons) -> int:
+        """Return the rank of unit axes; append what cannot be resolved (the refused band)."""
+        reasons.extend(unresolved_geometry(unit))
+        rank = axes_rank(unit, SPAN_TOL)
+        n = unit.shape[0]
+        if not allow_rank_deficient and n >= 3:
+            near = rank_band(unit)
+            if near:
+                reasons.append(
+                    f'axes must span 3-D with a smallest relative singular value of at least '
+                    f'{SPAN_TOL:g}, got {near:.3g}: the array is nearly coplanar (it can barely '
+                    f'act along one body axis)')
+            elif rank < 3:
+                reasons.append(
+                    f'axes must span 3-D (rank 3), got rank {rank}: the array cannot produce '
+                    f'torque about every body axis')
+        return rank
 
     # ------------------------------------------------------------------ constructors
     @classmethod
@@ -247,7 +279,7 @@ class WheelArray:
 
     @property
     def rank(self) -> int:
-        """Return the rank of W: 3 for an array that controls every body axis."""
+        """Return the rank of W at SPAN_TOL: 3 for an array that controls every body axis."""
         return self._rank
 
     def limits(self, kind: str) -> np.ndarray:
@@ -259,7 +291,7 @@ class WheelArray:
         """
         return self._h_max if check_kind(kind) == 'momentum' else self._tau_max
 
-    def is_defective(self, tol: float = 1e-9) -> bool:
+    def is_defective(self, tol: float = PLANE_TOL) -> bool:
         """
         Tell whether the paper's non-defect assumption fails.
 

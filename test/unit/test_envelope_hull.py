@@ -102,9 +102,9 @@ def build(case):
     if arg == 'box':
         return limited(np.array([x, x, y, -y, z, z]), 4)
     if arg == 'near_coplanar':
-        return WheelArray([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 1.0, 1e-7], [0.3, -0.5, 0.8]])
+        return WheelArray([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 1.0, 1e-5], [0.3, -0.5, 0.8]])
     if arg == 'near_parallel':
-        return WheelArray([x, [1.0, 1e-7, 2e-7], y, z, [0.5, 0.5, 0.7]])
+        return WheelArray([x, [1.0, 1e-5, 2e-5], y, z, [0.5, 0.5, 0.7]])
     raise KeyError(case)
 
 
@@ -126,8 +126,8 @@ CASES = [
     ('defective', 'parallel'),    # pyramid plus a parallel and an antiparallel wheel
     ('defective', 'mixed'),       # two coplanar sets sharing x, a redundant z pair
     ('defective', 'box'),         # three redundant pairs: a box
-    ('defective', 'near_coplanar'),  # a wheel 1e-7 rad off the plane of two others
-    ('defective', 'near_parallel'),  # a redundant pair 1e-7 rad apart
+    ('defective', 'near_coplanar'),  # a wheel 7e-6 rad off the plane of two others (resolved)
+    ('defective', 'near_parallel'),  # a redundant pair 2e-5 rad apart (resolved)
 ]
 
 IDS = [f'{k}-{a}' for k, a in CASES]

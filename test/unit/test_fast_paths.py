@@ -207,3 +207,28 @@ def test_allocators_are_kept_per_value_until_cleared():
     clear_allocators()
     again = allocator(WheelArray.symmetric(4, 30.0), 'blend', 'torque', 0.25)
     assert again is not first and again.k == 0.25
+
+
+@pytest.mark.parametrize('law_name, k', [('l2', 0.0), ('blend', 0.5)])
+def test_l2_and_blend_utilization_is_the_laws_own(law_name, k):
+    # issue 9 #6: utilization, within_envelope and margin follow the law actually used; the
+    # L-inf gauge stays readable as envelope_utilization
+    array = WheelArray.symmetric(4, 35.0, tau_max=1.0)
+    rng = np.random.default_rng(9)
+    c = rng.normal(size=(200, 3)) * 1.5
+    law = allocator(array, law_name, 'torque', k)
+    res = law.allocate(c)
+    pinv = np.linalg.pinv(array.W)
+    own = c @ pinv.T
+    if law_name == 'blend':
+        own = (1 - k) * allocator(array, 'linf', 'torque').values(c) + k * own
+    peak = np.max(np.abs(own) / array.tau_max, axis=1)
+    np.testing.assert_allclose(res.utilization, peak, rtol=1e-12)
+    np.testing.assert_array_equal(res.within_envelope, peak <= 1.0 + 1e-9)
+    np.testing.assert_allclose(res.envelope_utilization,
+                               allocator(array, 'linf', 'torque').allocate(c).utilization,
+                               rtol=1e-12)
+    assert np.any(res.envelope_utilization < 1.0) and np.any(
+        (res.envelope_utilization < 1.0) & ~res.within_envelope)
+    sat = law.allocate(c, saturate=True)
+    assert np.all(np.abs(sat.values) <= array.tau_max * (1 + 1e-12))

@@ -129,20 +129,29 @@ def nearly_defective_axes(flaw, eps):
 
 @pytest.mark.parametrize('flaw, eps', [
     ('coplanar', 1e-3),   # 1 mrad off the plane of two others: clearly non-defective
-    ('coplanar', 1e-5),   # 10 urad
-    ('coplanar', 1e-6),   # 1 urad (inside the facet-merge tolerance of core/minimax.py)
-    ('coplanar', 1e-7),   # 0.1 urad: is_defective() is False, so all facets must be there
-    ('coplanar', 1e-8),   # 10 nrad, still above PLANE_TOL = 1e-9
-    ('parallel', 1e-5),   # a redundant pair 10 urad apart
-    ('parallel', 1e-7),   # a redundant pair 0.1 urad apart
+    ('coplanar', 1e-5),   # 7 urad (sine 1e-5 / sqrt 2), above RESOLUTION_SINE
+    ('coplanar', 2e-6),   # 1.4 urad, just above RESOLUTION_SINE
+    ('parallel', 1e-5),   # a redundant pair 22 urad apart
+    ('parallel', 1e-4),   # a redundant pair 0.2 mrad apart
 ])
 def test_nearly_defective_axes_match_lp(flaw, eps):
-    # not defective at the core's own tolerance (is_defective() is False), so the allocation
-    # must be the exact minimax
+    # resolved (every sine >= RESOLUTION_SINE), not defective at the core's own tolerance,
+    # so the allocation must be the exact minimax
     array = WheelArray(nearly_defective_axes(flaw, eps))
     assert not array.is_defective()
     hs = np.vstack([[-0.4, -1.2, 1.7], [2.4, -3.0, -0.8], commands(array, 'momentum', 15, 99)])
     check_against_lp(array, 'momentum', hs)
+
+
+@pytest.mark.parametrize('flaw, eps', [
+    ('coplanar', 1e-6),   # sine 7e-7: in the refused band [DEFECT_SINE, RESOLUTION_SINE)
+    ('coplanar', 1e-8),   # 7 nrad (was accepted: W h != H up to 53 % near coplanar)
+    ('parallel', 1e-7),   # a pair 0.2 urad apart
+    ('parallel', 1e-9),   # 2 nrad (was: a zero command crashed, ValueError in minimax.py)
+])
+def test_unresolved_axes_are_refused(flaw, eps):
+    with pytest.raises(ValueError, match=r'at least 1e-06 rad'):
+        WheelArray(nearly_defective_axes(flaw, eps))
 
 
 # ---------------------------------------------------------------- batch and fast paths

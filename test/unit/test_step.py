@@ -398,3 +398,59 @@ def test_cross_mode_settles_when_target_in_band():
         u, _, _ = step.step(StepInputs(torque_B=np.zeros(3), wheel_speeds=h / J, tach_age=0.0))
         h = h + 0.1 * u
     assert np.max(np.abs(u)) < 0.1 * TAU_MAX
+
+
+# ---------------------------------------------------------------- honesty of L2 / blend (issue 9)
+def _l2_worst(array):
+    """Return the L2-worst direction from numpy's pinv (independent of the package)."""
+    p = np.linalg.pinv(array.W)
+    k = int(np.argmax(np.linalg.norm(p, axis=1) / array.tau_max))
+    return p[k] / np.linalg.norm(p[k])
+
+
+@pytest.mark.parametrize('law, k', [('l2', 0.0), ('blend', 0.5)])
+@pytest.mark.parametrize('magnitude', [1e101, 1e200, 1.7e308])
+def test_huge_l2_commands_never_exceed_a_limit(law, k, magnitude):
+    # issue 9 #5: the huge-command path divided L2/blend values by the L-inf utilization and
+    # published 1.3333 N m (blend 1.1667) on a 1 N m wheel
+    array = WheelArray.symmetric(4, 35.0, tau_max=1.0)
+    step = AllocationStep(array, J, settings=StepSettings(law=law, blend_k=k))
+    u, _, report = step.step(StepInputs(torque_B=-magnitude * _l2_worst(array)))
+    assert np.all(np.isfinite(u)) and np.max(np.abs(u)) == pytest.approx(1.0, rel=1e-12)
+    assert np.max(np.abs(u)) <= 1.0 * (1.0 + 1e-12)
+    assert math.isfinite(report.torque_utilization) and report.torque_utilization > 1e90
+
+
+@pytest.mark.parametrize('law, k', [('l2', 0.0), ('blend', 0.5)])
+def test_utilization_describes_the_law_actually_used(law, k):
+    # issue 9 #6: at 0.85 of the L-inf envelope along the L2-worst direction the law delivers
+    # less than asked, yet torque_utilization read 0.85
+    array = WheelArray.symmetric(4, 35.0, tau_max=1.0)
+    d = _l2_worst(array)
+    cap = lp_capacity(array.W, array.tau_max, d)         # L-inf capacity, from the LP
+    step = AllocationStep(array, J, settings=StepSettings(law=law, blend_k=k))
+    torque_B = 0.85 * cap * d
+    u, _, report = step.step(StepInputs(torque_B=torque_B))
+    w = np.linalg.pinv(array.W) @ (-torque_B)            # the law's own distribution
+    h = w if law == 'l2' else (1 - k) * allocate_linf(array, -torque_B, 'torque') + k * w
+    peak = float(np.max(np.abs(h) / array.tau_max))
+    assert peak > 1.0
+    assert report.torque_utilization == pytest.approx(peak, rel=1e-12)
+    assert report.envelope_utilization == pytest.approx(0.85, rel=1e-9)
+    assert report.torque_margin < 0.0
+    # scaled back along the command: what is delivered is the command over the peak
+    achieved = -array.W @ u
+    assert np.linalg.norm(achieved - torque_B / peak) <= 1e-12 * np.linalg.norm(torque_B)
+    assert np.linalg.norm(report.unallocated_torque_B) == pytest.approx(
+        np.linalg.norm(torque_B) * (1 - 1 / peak), rel=1e-9)
+
+
+def test_momentum_mode_with_tiny_dt_and_huge_speeds_stays_finite():
+    # issue 9 #3: with large limits the momentum path overflowed (diff / dt, J * speeds)
+    array = WheelArray.symmetric(4, 35.0, h_max=1e90, tau_max=0.2)
+    step = AllocationStep(array, J)
+    u, _, report = step.step(StepInputs(momentum_B=[1e90, -1e90, 5e89],
+                                        wheel_speeds=np.full(4, 1e80), tach_age=0.0, dt=1e-300))
+    assert np.all(np.isfinite(u)) and np.max(np.abs(u)) == pytest.approx(0.2, rel=1e-12)
+    with pytest.raises(ValueError, match='wheel_speeds imply wheel momenta above 1e\\+100'):
+        step.step(StepInputs(torque_B=np.ones(3), wheel_speeds=np.full(4, 1e300), tach_age=0.0))

@@ -22,6 +22,7 @@ arrays (allowed explicitly) are checked against an LP (scipy HiGHS) on the proje
 
 import math
 
+from array_cases import defective_axes
 from lp_truth import lp_minimax
 import numpy as np
 import pytest
@@ -326,3 +327,71 @@ def test_without_may_leave_a_rank_deficient_array():
 ])
 def test_is_defective(axes, defective):
     assert WheelArray(axes).is_defective() == defective
+
+
+# ---------------------------------------------------------------- numerical limits (issue 9)
+@pytest.mark.parametrize('tau', [
+    1e-10,   # issue 9 #2: an absolute 1e-9 floor dropped every facet plane (AttributeError)
+    1e-90,   # far below it, still inside [LIMIT_MIN, LIMIT_MAX]
+    1e90,    # huge, still inside
+])
+@pytest.mark.parametrize('axes', [
+    WheelArray.symmetric(6, 35.26438968).axes,      # the default array
+    defective_axes('xy_plane_four'),                # a zonogon facet: recursion into a plane
+    defective_axes('parallel_pair_in_plane'),       # three levels (plane, then line)
+])
+def test_tiny_and_huge_limits_allocate_exactly(tau, axes):
+    array = WheelArray(axes, h_max=tau, tau_max=tau)
+    for law in (LinfAllocator(array, 'torque'), L2Allocator(array, 'momentum')):
+        assert law.level is not None and law.level.dim == 3
+        c = np.array([0.09, -0.06, 0.03]) * tau
+        res = law.allocate(c)
+        np.testing.assert_allclose(res.achieved, c, rtol=1e-12, atol=0)
+        assert 0.0 < res.utilization < 1.0
+
+
+def test_symmetric_tiny_limits_keep_every_axis():
+    # issue 9 #7: h_max=3e-9 dropped axes (rank from limit-scaled generators) yet lost = 0
+    array = WheelArray.symmetric(6, 80.0, h_max=3e-9)
+    law = LinfAllocator(array, 'momentum')
+    assert array.rank == 3 and law.lost_axes.shape == (0, 3)
+    assert law.level.dim == 3 and law.level.normals.shape[0] == \
+        LinfAllocator(WheelArray.symmetric(6, 80.0), 'momentum').level.normals.shape[0]
+
+
+@pytest.mark.parametrize('kwargs, match', [
+    ({'tau_max': 1e200}, r'tau_max must be in \[1e-100, 1e\+100\]'),   # issue 9 #3
+    ({'h_max': 1e200}, r'h_max must be in \[1e-100, 1e\+100\]'),       # issue 9 #3
+    ({'h_max': 1e-101}, r'h_max must be in'),
+    ({'tau_max': [1.0, 1.0, 1.0, 1e-7]}, r'tau_max must not differ by more than a factor 1e\+06'),
+])
+def test_limits_outside_the_representable_range_are_refused(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        WheelArray(WheelArray.symmetric(4, 35.0).axes, **kwargs)
+
+
+@pytest.mark.parametrize('axes, match', [
+    # issue 9 #4: a pair 7.7e-9 rad apart crashed a zero command (ValueError in minimax.py)
+    ([1, 2, 3, 1.00000003, 2, 3, 1, 0, 0, 0, 1, 0, 0, 0, 1],
+     r'wheel pair\(s\) \(0-based\) with their sine \[\(0, 1, '),
+    # issue 9 #7: nearly coplanar (smallest relative singular value 1e-9) accepted as rank 3
+    ([1, 0, 0, 0, 1, 0, 1, 1, 0, 1, -1, 1e-9], r'at least 1e-06 rad out of it'),
+])
+def test_unresolvable_geometry_is_refused_with_the_bound(axes, match):
+    with pytest.raises(ValueError, match=match):
+        WheelArray(np.reshape(axes, (-1, 3)))
+
+
+def test_exact_defects_up_to_rounding_are_accepted():
+    # parallel up to rounding (a scaled copy) and a plane of three: handled as defects
+    axes = [[1, 2, 3], [2, 4, 6], [1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 0]]
+    array = WheelArray(axes)
+    assert array.is_defective()
+    res = LinfAllocator(array, 'momentum').allocate(np.zeros(3))
+    assert np.all(res.values == 0.0)
+
+
+def test_axes_of_any_finite_length_are_normalized():
+    # no absolute floor: rows of length 1e-200 or 1e300 are directions like any other
+    array = WheelArray([[1e-200, 0, 0], [0, 1e300, 0], [0, 0, 3.0]])
+    np.testing.assert_array_equal(array.axes, np.eye(3))

@@ -1,0 +1,313 @@
+# Copyright 2026 rw_allocator maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Property tests of the allocation core (hypothesis): any array, any command, never a crash.
+
+Arrays: random, near-parallel, (near-)coplanar, duplicated, rank-deficient, 1 to 12 wheels,
+limits from 1e-120 to 1e120 with per-wheel ratios up to 1e8 (outside the documented range
+they must be refused with a clear ValueError). Commands: ordinary, huge (up to the float
+maximum), tiny, denormal, zero, int dtypes, wrong shapes, non-finite, a batch with one bad row.
+
+Properties: a clear ValueError or finite output; W h = H within 1e-9 relative whenever
+within_envelope; L-inf optimum <= LP optimum (HiGHS, lp_truth) x (1 + 1e-9); saturate=True
+never above a limit by more than 1e-12 relative; scale invariance (limits x s, commands x s);
+single == batch; for L2 and blend the reported utilization is the law's own peak fraction.
+
+``make test`` (profile ci) runs a fixed sample; ``make fuzz`` (FUZZ) runs 12,000 arrays (about
+10^4 accepted) with 120 commands each, every command through the three laws (the LP on a
+subsample of 2 commands per array), and prints the counts tried at the end of the module.
+"""
+
+from collections import Counter
+
+from conftest import FUZZ
+from hypothesis import given, settings, strategies as st
+from lp_truth import lp_minimax
+import numpy as np
+import pytest
+from rw_allocator.allocation.laws import allocator, HUGE
+from rw_allocator.control.step import AllocationStep, StepInputError, StepInputs, StepSettings
+from rw_allocator.geometry.linalg import LIMIT_MAX, LIMIT_MIN, LIMIT_RATIO_MAX
+from rw_allocator.geometry.wheel_array import WheelArray
+
+pytestmark = pytest.mark.fuzzable
+
+ARRAYS = 12_000 if FUZZ else 60          # examples per array-level test (~85 % accepted)
+COMMANDS = 120 if FUZZ else 24           # commands per array
+LP_PER_ARRAY = 2 if FUZZ else 3          # LP subsample per array (HiGHS, ~2 ms each)
+REL = 1e-9                               # W h = H and LP optimum
+SAT_REL = 1e-12                          # saturate: never above a limit by more than this
+SCALE_REL = 1e-9                         # scale invariance and single == batch
+#: Below this magnitude values are subnormal: finite, but without 1e-9 relative precision
+TINY = 1e-290
+
+COUNTS = Counter()
+FAMILIES = ('random', 'near_parallel', 'coplanar', 'duplicated', 'rank_deficient', 'symmetric')
+
+
+@pytest.fixture(scope='module', autouse=True)
+def report_counts():
+    """Print what the module tried (make fuzz runs with -s so the lead can quote it)."""
+    yield
+    print('\n[allocation properties] ' + ', '.join(f'{k}={v}' for k, v in sorted(COUNTS.items())))
+
+
+# ---------------------------------------------------------------- strategies
+@st.composite
+def array_specs(draw):
+    """Draw a wheel-array specification: (family, n, seed, defect exponent, scale, ratio)."""
+    family = draw(st.sampled_from(FAMILIES))
+    n = draw(st.integers(1 if family == 'rank_deficient' else 3, 12))
+    seed = draw(st.integers(0, 2 ** 32 - 1))
+    defect = draw(st.sampled_from([None, -16.0]) | st.floats(-12.0, -2.0))
+    scale = draw(st.floats(-120.0, 120.0) | st.floats(-12.0, 12.0) | st.just(0.0))
+    ratio = draw(st.floats(0.0, 8.0) | st.floats(0.0, 3.0))
+    return family, n, seed, defect, scale, ratio
+
+
+def build_axes(family, n, rng, defect):
+    """Return axes of a family; ``defect`` = log10 of the defect angle (None: exact)."""
+    eps = 0.0 if defect is None else 10.0 ** defect
+    a = rng.normal(size=(n, 3))
+    if family == 'near_parallel' and n >= 4:
+        a[1] = a[0] / np.linalg.norm(a[0]) + eps * rng.normal(size=3)
+    elif family == 'coplanar' and n >= 4:
+        m = rng.normal(size=3)
+        m /= np.linalg.norm(m)
+        k = int(rng.integers(3, n)) if n > 3 else 3
+        a[:k] -= np.outer(a[:k] @ m, m)
+        a[k - 1] += eps * m
+    elif family == 'duplicated' and n >= 4:
+        src = rng.integers(0, n, size=n // 3 + 1)
+        dst = rng.integers(0, n, size=src.size)
+        a[dst] = a[src] * rng.choice([-1.0, 1.0], size=(src.size, 1))
+    elif family == 'rank_deficient':
+        r = int(rng.integers(1, 3))
+        basis = np.linalg.qr(rng.normal(size=(3, 3)))[0][:, :r]
+        a = (a @ basis) @ basis.T + eps * rng.normal(size=(n, 3)) * (defect is not None)
+    elif family == 'symmetric':
+        a = WheelArray.symmetric(max(n, 3), float(rng.uniform(5.0, 85.0))).axes[:n].copy()
+    return a
+
+
+def make_array(spec):
+    """Build the array of a spec, or return the ValueError it must raise."""
+    family, n, seed, defect, scale, ratio = spec
+    rng = np.random.default_rng(seed)
+    axes = build_axes(family, n, rng, defect)
+    base = 10.0 ** scale
+    h = base * 10.0 ** rng.uniform(0.0, ratio, n)
+    t = base * 10.0 ** rng.uniform(0.0, ratio, n)
+    try:
+        with np.errstate(over='ignore'):
+            return WheelArray(axes, h_max=h, tau_max=t,
+                              allow_rank_deficient=family == 'rank_deficient'), (h, t)
+    except ValueError as exc:
+        msg = str(exc)
+        assert msg.startswith('invalid wheel array: '), msg
+        return None, msg
+
+
+def commands(rng, array, kind, count):
+    """Seeded commands of every sort for one array: (N, 3), finite."""
+    lim = float(np.mean(array.limits(kind)))
+    d = rng.normal(size=(count, 3))
+    mags = lim * 10.0 ** rng.uniform(-3.0, 1.3, count)
+    c = d * mags[:, None]
+    specials = [np.zeros(3), d[0] * 5e-324, d[0] * 1e-310, d[0] * 1e300,
+                d[0] / np.abs(d[0]).max() * 1.7e308, array.W[:, 0] * array.limits(kind)[0]]
+    c[:len(specials)] = np.array(specials)[:count]
+    return c
+
+
+def reachable(law, c):
+    """Return the part of commands the array can act along."""
+    return c if law.projector is None else c @ law.projector
+
+
+def rel_norm(x):
+    """Return the row norms."""
+    return np.linalg.norm(x, axis=-1)
+
+
+# ---------------------------------------------------------------- properties
+def check_allocation(law, c, rng):
+    """Check every per-command property of one law over a batch of commands."""
+    lim = law.limits
+    res = law.allocate(c)
+    assert np.isfinite(res.values).all()
+    assert np.isfinite(res.utilization).all() and np.isfinite(res.peak_fraction).all()
+    inside = res.within_envelope & (np.abs(c).max(axis=1) >= TINY)
+    target = reachable(law, c)
+    err = rel_norm(res.achieved - target)
+    bad = inside & (err > REL * rel_norm(c))
+    assert not bad.any(), (law.law, c[bad][:3], err[bad][:3])
+    COUNTS['allocations'] += c.shape[0]
+    COUNTS['within_envelope'] += int(inside.sum())
+    if law.law != 'linf':
+        # the law's own fraction, and the flags it implies
+        np.testing.assert_allclose(res.utilization, res.peak_fraction, rtol=1e-12)
+    sat = law.allocate(c, saturate=True)
+    over = np.abs(sat.values) > lim * (1.0 + SAT_REL)
+    assert not over.any(), (law.law, np.max(np.abs(sat.values) / lim))
+    # single == batch (saturated and not)
+    for r in rng.choice(c.shape[0], size=min(6, c.shape[0]), replace=False):
+        for saturate, batch in ((False, res), (True, sat)):
+            vals, util, _ = law.single(c[r], saturate)
+            gap = np.linalg.norm(vals - batch.values[r])
+            assert gap <= SCALE_REL * np.linalg.norm(batch.values[r]), (
+                law.law, saturate, c[r], vals, batch.values[r])
+            assert util == pytest.approx(float(batch.utilization[r]), rel=SCALE_REL)
+        COUNTS['single_vs_batch'] += 2
+
+
+def check_lp(law, c, rng):
+    """Check the L-inf largest fraction against the LP optimum (HiGHS, normalized)."""
+    lim = law.limits
+    g = law.array.W * (lim / lim.max())
+    for r in rng.choice(c.shape[0], size=min(LP_PER_ARRAY, c.shape[0]), replace=False):
+        y = reachable(law, c[r])
+        big = float(np.abs(y).max())
+        if not TINY <= big <= HUGE:
+            continue
+        try:
+            t_lp, _ = lp_minimax(g, np.ones(lim.size), y / big, small_matrix_value=1e-12,
+                                 tolerance=1e-10)
+        except AssertionError:          # HiGHS gave up at the tight tolerance: its default
+            COUNTS['lp_retried'] += 1
+            t_lp, _ = lp_minimax(g, np.ones(lim.size), y / big, small_matrix_value=1e-12)
+        t_lp *= big / lim.max()
+        peak = float(np.max(np.abs(law.values(c[r])) / lim))
+        assert peak <= t_lp * (1.0 + REL), (c[r], peak, t_lp)
+        COUNTS['lp_checked'] += 1
+
+
+def check_huge(law, c):
+    """Check commands up to the float maximum: a clear ValueError or finite values."""
+    sat = law.allocate(c, saturate=True)
+    assert np.isfinite(sat.values).all() and np.isfinite(sat.utilization).all()
+    assert np.all(np.abs(sat.values) <= law.limits * (1.0 + SAT_REL))
+    try:
+        res = law.allocate(c)
+    except ValueError as exc:
+        assert 'too large for an unsaturated allocation' in str(exc)
+        COUNTS['huge_refused_unsaturated'] += c.shape[0]
+        return
+    assert np.isfinite(res.values).all()
+    COUNTS['allocations'] += c.shape[0]
+
+
+@settings(max_examples=ARRAYS)
+@given(array_specs(), st.sampled_from(['torque', 'momentum']), st.floats(0.0, 1.0))
+def test_allocation_properties(spec, kind, k):
+    array, info = make_array(spec)
+    COUNTS['arrays_tried'] += 1
+    if array is None:
+        COUNTS['arrays_refused'] += 1
+        return
+    COUNTS['arrays_accepted'] += 1
+    rng = np.random.default_rng(spec[2])
+    c = commands(rng, array, kind, COMMANDS)
+    COUNTS['command_vectors'] += c.shape[0]
+    huge = np.abs(c).max(axis=1) > HUGE
+    for law_name in ('linf', 'l2', 'blend'):
+        law = allocator(array, law_name, kind, k)
+        check_allocation(law, c[~huge], rng)
+        check_huge(law, c[huge])
+        if law_name == 'linf':
+            check_lp(law, c[~huge], rng)
+
+
+@settings(max_examples=ARRAYS // 2)
+@given(array_specs(), st.floats(-12.0, 12.0))
+def test_scale_invariance(spec, log_s):
+    array, _ = make_array(spec)
+    if array is None:
+        return
+    s = 10.0 ** log_s
+    if not (LIMIT_MIN <= array.tau_max.min() * s and array.tau_max.max() * s <= LIMIT_MAX):
+        return
+    scaled = WheelArray(array.axes, array.h_max, array.tau_max * s,
+                        allow_rank_deficient=array.rank < 3)
+    rng = np.random.default_rng(spec[2] + 1)
+    c = commands(rng, array, 'torque', COMMANDS)[6:]    # ordinary commands only
+    for law_name in ('linf', 'l2', 'blend'):
+        a = allocator(array, law_name, 'torque', 0.5).allocate(c)
+        b = allocator(scaled, law_name, 'torque', 0.5).allocate(c * s)
+        tol = SCALE_REL * rel_norm(a.values)[:, None] * s
+        assert np.all(np.abs(b.values - s * a.values) <= tol), law_name
+        np.testing.assert_allclose(b.utilization, a.utilization, rtol=SCALE_REL)
+        clear = np.abs(a.utilization - 1.0) > 1e-6
+        assert np.array_equal(a.within_envelope[clear], b.within_envelope[clear])
+        COUNTS['scale_checked'] += c.shape[0]
+
+
+def test_limits_outside_the_range_are_refused():
+    axes = WheelArray.symmetric(4, 35.0).axes
+    for bad in (LIMIT_MIN / 10.0, LIMIT_MAX * 10.0, 1e200, 1e-200):
+        with pytest.raises(ValueError, match=r'tau_max must be in \[1e-100, 1e\+100\]'):
+            WheelArray(axes, tau_max=bad)
+    with pytest.raises(ValueError, match=r'must not differ by more than a factor 1e\+06'):
+        WheelArray(axes, h_max=[1.0, 1.0, 1.0, 2e6 * (1.0 / LIMIT_RATIO_MAX) * 1e6])
+
+
+@settings(max_examples=ARRAYS // 10 if FUZZ else 20)
+@given(array_specs(), st.sampled_from(['linf', 'l2', 'blend']))
+def test_bad_commands_raise_clear_errors(spec, law_name):
+    array, _ = make_array(spec)
+    if array is None:
+        return
+    law = allocator(array, law_name, 'torque', 0.3)
+    c = commands(np.random.default_rng(spec[2]), array, 'torque', 8)
+    bad = c.copy()
+    bad[5, 1] = np.nan
+    with pytest.raises(ValueError, match=r'finite .*row\(s\) \[5\] of 8'):
+        law.allocate(bad)
+    for shape_bad in (np.zeros(2), np.zeros((2, 4)), np.zeros((1, 2, 3))):
+        with pytest.raises(ValueError, match='shape'):
+            law.allocate(shape_bad)
+    with pytest.raises(ValueError, match='finite'):
+        law.allocate([np.inf, 0.0, 0.0])
+    ints = law.allocate(np.array([[1, -2, 3], [0, 0, 0]], dtype=np.int64), saturate=True)
+    assert np.isfinite(ints.values).all()
+    COUNTS['bad_command_checks'] += 1
+
+
+@settings(max_examples=ARRAYS // 10 if FUZZ else 30)
+@given(array_specs(), st.sampled_from(['linf', 'l2', 'blend']),
+       st.floats(-320.0, 308.0), st.floats(-3.0, 3.0))
+def test_step_never_crashes_and_respects_limits(spec, law_name, log_t, log_speed):
+    array, _ = make_array(spec)
+    if array is None or array.rank < 3:
+        return
+    rng = np.random.default_rng(spec[2])
+    inertia = 10.0 ** rng.uniform(-3, 0, array.n)
+    step = AllocationStep(array, inertia, settings=StepSettings(
+        law=law_name, blend_k=0.4, min_speed_separation=1.0, zero_speed_band=0.5))
+    d = rng.normal(size=3)
+    torque = d / np.abs(d).max() * min(10.0 ** log_t, 1.7e308)
+    speeds = rng.normal(size=array.n) * 10.0 ** log_speed
+    for inputs in (StepInputs(torque_B=torque), StepInputs(torque_B=torque, wheel_speeds=speeds,
+                                                           tach_age=0.0),
+                   StepInputs(momentum_B=torque, wheel_speeds=speeds, tach_age=0.0, dt=1e-9)):
+        try:
+            u, _, report = step.step(inputs)
+        except StepInputError as exc:
+            assert 'wheel_speeds imply' in str(exc)
+            continue
+        assert np.isfinite(u).all()
+        assert np.all(np.abs(u) <= array.tau_max * (1.0 + SAT_REL))
+        assert np.isfinite(report.torque_utilization)
+        COUNTS['step_ticks'] += 1
