@@ -55,6 +55,7 @@ from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import QoSProfile
 from rclpy.signals import SignalHandlerOptions
 from rclpy.time import Time
+from rosgraph_msgs.msg import Clock
 from rw_allocator.control.step import StepInputs, StepState
 from rw_allocator.runtime.allocator_runtime import build_step
 from rw_allocator.runtime.status import STATUS_FIELDS
@@ -160,12 +161,14 @@ def core(cfg: Any, torque_B: Sequence[float], speeds: Optional[Sequence[float]] 
     :param cfg: the node's configuration (``AllocatorConfig``)
     :param torque_B: the torque command [N m]
     :param speeds: the wheel speeds it was sent [rad/s], None for none
-    :param fresh: the speeds are fresh (tach age 0), else stale (age inf)
+    :param fresh: the speeds are fresh (tach age 0), else stale: older than tach_timeout,
+        which the node does not give to the step at all (issue 9)
     :return: (wheel torques [N m], the step report)
     """
+    used = speeds is not None and fresh
     inputs = StepInputs(torque_B=np.asarray(torque_B, dtype=float),
-                        wheel_speeds=None if speeds is None else np.asarray(speeds, float),
-                        tach_age=0.0 if fresh else float('inf'))
+                        wheel_speeds=np.asarray(speeds, float) if used else None,
+                        tach_age=0.0 if used else float('inf'))
     u, _, report = build_step(cfg).step(inputs, StepState())
     return u, report
 
@@ -330,6 +333,8 @@ class AllocatorClient:
         self.pub_speed_array = node.create_publisher(Float64MultiArray, 'wheel_speeds_array',
                                                      tach_qos)
         self.pub_enabled = node.create_publisher(UInt8MultiArray, 'wheel_enabled', qos)
+        #: simulation time for a node with use_sim_time (made on first use)
+        self.pub_clock = None
         self.torques: List[np.ndarray] = []
         self.speed_cmds: List[np.ndarray] = []
         self.statuses: List[np.ndarray] = []
@@ -490,6 +495,12 @@ class AllocatorClient:
     def publish_enabled(self, flags: Sequence[int]) -> None:
         """Publish wheel_enabled, one byte per wheel."""
         self.pub_enabled.publish(UInt8MultiArray(data=[int(f) for f in flags]))
+
+    def publish_clock(self, t_ns: int) -> None:
+        """Publish ``/clock`` (simulation time of a node started with ``use_sim_time``) [ns]."""
+        if self.pub_clock is None:
+            self.pub_clock = self.node.create_publisher(Clock, '/clock', QoSProfile(depth=10))
+        self.pub_clock.publish(Clock(clock=Time(nanoseconds=int(t_ns)).to_msg()))
 
     # ------------------------------------------------------------------ round trips
     def command(self, torque_B: Sequence[float], stamp=None,

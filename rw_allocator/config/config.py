@@ -43,9 +43,10 @@ from typing import Any, Dict, List, Mapping, Optional, Tuple
 
 import numpy as np
 
-from rw_allocator.config.table import PARAMETERS, PARAMETERS_BY_NAME
+from rw_allocator.config.table import MAX_WHEELS, PARAMETERS, PARAMETERS_BY_NAME
 from rw_allocator.control.step import StepSettings
-from rw_allocator.geometry.linalg import lost_axes as _lost_axes, per_wheel, rank as _rank
+from rw_allocator.geometry.linalg import (limit_range, lost_axes as _lost_axes, per_wheel,
+                                          rank as _rank, SPAN_TOL)
 from rw_allocator.geometry.wheel_array import WheelArray
 
 
@@ -93,6 +94,7 @@ class AllocatorConfig:
     qos_tach_deadline: bool             #: QoS deadline of tach_timeout on the tach topics
     qos_reliability: str                #: 'reliable' or 'best_effort'
     qos_depth: int                      #: history depth, >= 1
+    state_file: str                     #: file of the runtime changes, '' when off
     #: symmetry axis of the symmetric array ('x', 'y', 'z'), None when wheel_axes was given
     symmetric_axis: Optional[str]
     #: (3 - rank, 3) unit vectors the enabled wheels cannot act along (empty when rank 3)
@@ -229,12 +231,13 @@ def config_from_parameters(values: Mapping[str, Any]) -> AllocatorConfig:
     range and what came, e.g. ``'invalid configuration: wheel_axes must have 3*n values
     (n >= 3), got 8; max_torque must have 1 or 6 values (one per wheel), got 2'``.
 
-    Cross-field rules: ``wheel_axes`` (when non-empty) has 3 values per wheel, at least 3
-    wheels, no zero-length row, and the wheels span 3-D; otherwise ``symmetric.*`` builds the
-    axes. ``wheel_names`` is empty or has n unique non-empty names; ``max_torque``,
-    ``max_momentum`` and ``wheel_inertia`` have 1 or n values; ``enabled`` is empty or has n
-    values. A rank-deficient *enabled* subset (even an empty one) is accepted and reported in
-    ``lost_axes`` and ``warnings`` (see the module docstring).
+    Cross-field rules: ``wheel_axes`` (when non-empty) has 3 values per wheel, 3 to
+    :data:`~rw_allocator.config.table.MAX_WHEELS` wheels, no zero-length row, and the wheels
+    span 3-D; otherwise ``symmetric.*`` builds the axes. ``wheel_names`` is empty or has n
+    unique non-empty names; ``max_torque``, ``max_momentum`` and ``wheel_inertia`` have 1 or
+    n values; ``enabled`` is empty or has n values. A rank-deficient *enabled* subset (even
+    an empty one) is accepted and reported in ``lost_axes`` and ``warnings`` (see the module
+    docstring).
 
     :param values: {parameter name: value}; a name not in the table
         (:data:`rw_allocator.config.table.PARAMETERS`) is an error
@@ -258,11 +261,13 @@ def config_from_parameters(values: Mapping[str, Any]) -> AllocatorConfig:
               for name in ('max_torque', 'max_momentum', 'wheel_inertia')}
     enabled = _enabled(v, n, reasons)
     if axes is not None:
-        rank = _rank(axes)
+        rank = _rank(axes, SPAN_TOL)
         if rank < 3:
             src = 'wheel_axes' if v['wheel_axes'] else 'the symmetric.* axes'
             reasons.append(f'{src} must span 3-D (rank 3), got rank {rank}: the wheels cannot '
-                           f'act about every body axis')
+                           f'act about every body axis (a direction along which the axes '
+                           f'have less than {SPAN_TOL:g} of their best conditioning counts '
+                           f'as lost)')
     if reasons:
         raise ValueError('invalid configuration: ' + '; '.join(reasons))
 
@@ -292,7 +297,7 @@ def config_from_parameters(values: Mapping[str, Any]) -> AllocatorConfig:
             feedforward_timeout=v['feedforward_timeout'], stamp_tolerance=v['stamp_tolerance'],
             diagnostics_rate_hz=v['diagnostics_rate_hz'],
             qos_tach_deadline=v['qos.tach_deadline'], qos_reliability=v['qos.reliability'],
-            qos_depth=v['qos.depth'],
+            qos_depth=v['qos.depth'], state_file=v['state_file'],
             symmetric_axis=None if v['wheel_axes'] else v['symmetric.axis'],
             lost_axes=_readonly(lost), warnings=warnings, _parameters=v)
     except ValueError as exc:                   # the checks above should make this unreachable
@@ -308,13 +313,24 @@ def _axes(v: Dict[str, Any], reasons: List[str]) -> Tuple[Optional[np.ndarray], 
         if len(flat) % 3 or len(flat) < 9:
             reasons.append(f'wheel_axes must have 3*n values (n >= 3), got {len(flat)}')
             return None, None
+        if len(flat) > 3 * MAX_WHEELS:
+            reasons.append(f'wheel_axes must have at most {MAX_WHEELS} wheels '
+                           f'({3 * MAX_WHEELS} values), got {len(flat) // 3}')
+            return None, None
         axes = np.array(flat, dtype=float).reshape(-1, 3)
-        zero = [k + 1 for k in range(axes.shape[0]) if not np.linalg.norm(axes[k]) > 1e-12]
+        zero = [k + 1 for k in range(axes.shape[0]) if not np.any(axes[k] != 0.0)]
         if zero:
             reasons.append(f'wheel_axes rows must have non-zero length, row(s) {zero} '
                            f'(1-based) are zero')
             return None, axes.shape[0]
-        return axes / np.linalg.norm(axes, axis=1)[:, None], axes.shape[0]
+        # WheelArray normalizes rows of any finite length and refuses unresolvable geometry
+        # (near-parallel pairs, near-coplanar triples); the rank is checked below
+        try:
+            unit = WheelArray(axes, allow_rank_deficient=True).axes
+        except ValueError as exc:
+            reasons.append(f'wheel_axes: {exc}')
+            return None, axes.shape[0]
+        return np.array(unit), axes.shape[0]
     count, elev, axis = (v['symmetric.count'], v['symmetric.elevation_deg'],
                          v['symmetric.axis'])
     if count is None or elev is None or axis is None:
@@ -351,7 +367,7 @@ def _names(v: Dict[str, Any], n: Optional[int], reasons: List[str]) -> Tuple[str
 
 def _per_wheel(v: Dict[str, Any], name: str, n: Optional[int],
                reasons: List[str]) -> Optional[np.ndarray]:
-    """Broadcast a 1-or-n limit list to (n,); ranges were checked by the table."""
+    """Broadcast a 1-or-n limit list to (n,) and check its representable range and ratio."""
     vals = v[name]
     if vals is None:
         return None
@@ -360,7 +376,10 @@ def _per_wheel(v: Dict[str, Any], name: str, n: Optional[int],
             reasons.append(f'{name} must have 1 or n values (one per wheel), got 0')
         return None
     found = []
-    arr = per_wheel(np.array(vals, dtype=float), n, name, PARAMETERS_BY_NAME[name].unit, found)
+    unit = PARAMETERS_BY_NAME[name].unit
+    arr = per_wheel(np.array(vals, dtype=float), n, name, unit, found)
+    if not found:                               # positive and finite: checked by the table
+        limit_range(arr, name, unit, found)
     reasons.extend(found)
     return None if found else arr
 

@@ -39,6 +39,7 @@ import numpy as np
 
 from rw_allocator.allocation.laws import LAWS
 from rw_allocator.control.step import MOMENTUM_TORQUES, StepSettings, ZERO_BAND_MODES
+from rw_allocator.geometry.linalg import LIMIT_MAX, LIMIT_MIN, LIMIT_RATIO_MAX
 from rw_allocator.geometry.wheel_array import SYMMETRY_AXES
 
 #: The allocation step's defaults: the table takes its step parameters' defaults from here.
@@ -57,6 +58,29 @@ _ROS_TYPE_NAMES = {
 #: Elevation of the spin axes that maximizes the worst-direction capacity of the paper's
 #: symmetric 3-, 4- and 6-wheel arrays: asin(1 / sqrt(3)) [deg] (paper Eq. 27).
 MAGIC_ELEVATION_DEG = 35.26438968
+
+#: Most wheels a configuration may have: every facet table is built when a configuration is
+#: applied (a parameter change blocks the node for about 0.15 s at 32 wheels, 2 s at 64).
+MAX_WHEELS = 32
+
+#: Highest loop rate [Hz]: the allocation step costs tens of microseconds, the executor's
+#: per-message overhead a few hundred, so 1 kHz is what one core can serve with margin.
+MAX_CONTROL_RATE_HZ = 1000.0
+
+#: Highest diagnostics rate [Hz]: a status is a few kB of formatted text (100 Hz: ~8 % of a core).
+MAX_DIAGNOSTICS_RATE_HZ = 100.0
+
+#: Highest null-space feedback gain [1/s]: a time constant below 1 ms, faster than any loop.
+MAX_NULL_SPACE_GAIN = 1000.0
+
+#: Lowest rate [Hz] of either timer: a period of at most 100 s.
+MIN_RATE_HZ = 0.01
+
+#: Longest timeout or tolerance [s]: beyond a minute, data are not "recent" for attitude control.
+MAX_TIMEOUT_S = 60.0
+
+#: Deepest history of a subscription (messages kept per topic).
+MAX_QOS_DEPTH = 1000
 
 
 def _fmt(x: Any) -> str:
@@ -271,17 +295,17 @@ class ParamSpec:
 
 
 #: The parameter table. Geometry and limits may change at run time (the node validates and
-#: swaps the whole configuration); only the QoS settings are read-only.
+#: swaps the whole configuration); only the QoS settings and the state file are read-only.
 PARAMETERS: Tuple[ParamSpec, ...] = (
     ParamSpec('wheel_names', 'string[]', (), '',
               'Wheel names, one per wheel, unique and non-empty; empty list: rw1 .. rwn.'),
     ParamSpec('wheel_axes', 'double[]', (), '',
               'Spin axes in the body frame B, 3 values per wheel, row after row '
-              '(x1, y1, z1, x2, ...), normalized on input; empty list: build the symmetric '
-              'array of symmetric.*.'),
+              '(x1, y1, z1, x2, ...), normalized on input, 3 to 32 wheels; empty list: build '
+              'the symmetric array of symmetric.*.'),
     ParamSpec('symmetric.count', 'integer', 6, '',
               'Number of wheels of the symmetric array (used when wheel_axes is empty).',
-              min=3),
+              min=3, max=MAX_WHEELS),
     ParamSpec('symmetric.elevation_deg', 'double', MAGIC_ELEVATION_DEG, 'deg',
               'Elevation of every spin axis above the plane normal to the symmetry axis '
               '(used when wheel_axes is empty); 35.26438968 = asin(1/sqrt 3) maximizes the '
@@ -291,14 +315,17 @@ PARAMETERS: Tuple[ParamSpec, ...] = (
               'Symmetry axis of the symmetric array, body frame (used when wheel_axes is '
               'empty).', choices=SYMMETRY_AXES),
     ParamSpec('max_torque', 'double[]', (0.2,), 'N m',
-              'Torque limit of each wheel: one value for all wheels or one per wheel.',
-              min=0.0, exclusive_min=True),
+              'Torque limit of each wheel: one value for all wheels or one per wheel; the '
+              f'limits may differ by at most a factor {LIMIT_RATIO_MAX:g} between wheels.',
+              min=LIMIT_MIN, max=LIMIT_MAX),
     ParamSpec('max_momentum', 'double[]', (4.0,), 'N m s',
               'Angular momentum limit of each wheel: one value for all wheels or one per '
-              'wheel.', min=0.0, exclusive_min=True),
+              f'wheel; the limits may differ by at most a factor {LIMIT_RATIO_MAX:g} between '
+              'wheels.', min=LIMIT_MIN, max=LIMIT_MAX),
     ParamSpec('wheel_inertia', 'double[]', (0.02,), 'kg m^2',
               'Spin-axis inertia of each wheel (converts wheel speed to momentum): one value '
-              'for all wheels or one per wheel.', min=0.0, exclusive_min=True),
+              'for all wheels or one per wheel; the inertias may differ by at most a factor '
+              f'{LIMIT_RATIO_MAX:g} between wheels.', min=LIMIT_MIN, max=LIMIT_MAX),
     ParamSpec('enabled', 'bool[]', (), '',
               'Which wheels may be commanded, one per wheel; a disabled (failed) wheel gets no '
               'command and the allocation uses the others; empty list: all enabled.'),
@@ -310,7 +337,8 @@ PARAMETERS: Tuple[ParamSpec, ...] = (
               min=0.0, max=1.0),
     ParamSpec('null_space.gain', 'double', _STEP.null_gain, '1/s',
               'Rate at which null-space wheel torques drive the measured wheel momenta to '
-              'the desired distribution without torquing the body; 0 disables.', min=0.0),
+              'the desired distribution without torquing the body; 0 disables.', min=0.0,
+              max=MAX_NULL_SPACE_GAIN),
     ParamSpec('null_space.min_speed_separation', 'double', _STEP.min_speed_separation,
               'rad/s',
               'Smallest speed difference the null-space motion keeps between any two wheels; '
@@ -332,22 +360,24 @@ PARAMETERS: Tuple[ParamSpec, ...] = (
               'speed commands only).', choices=MOMENTUM_TORQUES),
     ParamSpec('tach_timeout', 'double', _STEP.tach_timeout, 's',
               'A wheel whose tachometer has not reported for this long is treated as '
-              'unmeasured (null-space feedback off for it).', min=0.0, exclusive_min=True),
+              'unmeasured: its speeds no longer drive null-space feedback or momentum limiting.',
+              min=0.0, max=MAX_TIMEOUT_S, exclusive_min=True),
     ParamSpec('margin_warn', 'double', 0.1, '',
               'Diagnostics warn when the envelope margin 1 - utilization of the command falls '
               'below this fraction.', min=0.0, max=1.0),
     ParamSpec('control_rate_hz', 'double', 50.0, 'Hz',
-              'Rate of the allocation and null-space loop.', min=0.0, exclusive_min=True),
+              'Rate of the allocation and null-space loop in momentum mode.',
+              min=MIN_RATE_HZ, max=MAX_CONTROL_RATE_HZ),
     ParamSpec('feedforward_timeout', 'double', 0.5, 's',
               'A torque_feedforward message older than this is no longer added to the torque '
-              'command.', min=0.0, exclusive_min=True),
+              'command.', min=0.0, max=MAX_TIMEOUT_S, exclusive_min=True),
     ParamSpec('stamp_tolerance', 'double', 0.1, 's',
               'An input whose header stamp lies further than this in the future, or before the '
               'previous stamp on its topic, is rejected (a zero stamp means "now").',
-              min=0.0),
+              min=0.0, max=MAX_TIMEOUT_S),
     ParamSpec('diagnostics_rate_hz', 'double', 5.0, 'Hz',
-              'Rate of the /diagnostics status (a change of level is published at once).',
-              min=0.0, exclusive_min=True),
+              'Rate of the /diagnostics status (a change of level is also published at once, '
+              'at most once per change).', min=MIN_RATE_HZ, max=MAX_DIAGNOSTICS_RATE_HZ),
     ParamSpec('qos.tach_deadline', 'bool', False, '',
               'Request a QoS deadline of tach_timeout on wheel_speeds and wheel_speeds_array, '
               'so that the middleware reports a silent tachometer (publishers must then offer '
@@ -358,7 +388,11 @@ PARAMETERS: Tuple[ParamSpec, ...] = (
               choices=('reliable', 'best_effort'), read_only=True),
     ParamSpec('qos.depth', 'integer', 10, '',
               'History depth (keep last) of the command and wheel topics.', min=1,
-              read_only=True),
+              max=MAX_QOS_DEPTH, read_only=True),
+    ParamSpec('state_file', 'string', '', '',
+              'File that keeps every accepted runtime change (parameters, wheel_enabled) '
+              'across a restart or crash: written atomically after each change, re-applied at '
+              'startup; a torn or invalid file refuses startup. Empty: off.', read_only=True),
 )
 
 #: The table by name.

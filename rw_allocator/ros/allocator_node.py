@@ -32,17 +32,23 @@ Topics (all relative, so they remap):
 - in ``wheel_enabled`` (std_msgs/UInt8MultiArray, one per wheel, 0 = failed): sets ``enabled``.
 - out ``wheel_torque_commands``, ``wheel_speed_commands`` (std_msgs/Float64MultiArray),
   ``allocation_status`` (std_msgs/Float64MultiArray, labelled layout), ``/diagnostics``.
+
+With ``state_file`` set, every accepted runtime change is kept in that file
+(:mod:`rw_allocator.runtime.state_file`) and re-applied at the next start. A jump of the
+node's clock (``use_sim_time`` and a restarted simulator, or a stepped system clock) is handed
+to the runtime from the clock's jump callback.
 """
 
 from __future__ import annotations
 
 import sys
-from typing import Callable, Dict, Iterable, List, Optional
+from typing import Callable, Dict, Iterable, List, Optional, Tuple
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Vector3Stamped
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 ParameterType, SetParametersResult)
+from rclpy.clock import JumpHandle, JumpThreshold, TimeJump
 from rclpy.duration import Duration
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
@@ -52,13 +58,14 @@ from rclpy.parameter import Parameter
 from rclpy.qos import (QoSDurabilityPolicy, QoSHistoryPolicy, QoSProfile,
                        QoSReliabilityPolicy)
 from rclpy.time import Time
-from rw_allocator.config.config import config_from_parameters
+from rw_allocator.config.config import AllocatorConfig, config_from_parameters
 from rw_allocator.config.table import PARAMETERS, PARAMETERS_BY_NAME, ParamSpec
 from rw_allocator.ros import spin
 from rw_allocator.runtime import topics
 from rw_allocator.runtime.allocator_runtime import (
     AllocatorRuntime, ArrayOutput, Candidate, DEADLINE_NOTE, DiagnosticOutput, NODE_NAME,
     Output, ParameterRequest, Rejection)
+from rw_allocator.runtime.state_file import StateFileError, StateStore
 from rw_allocator.runtime.status import DIAGNOSTIC_NAME
 from sensor_msgs.msg import JointState
 from std_msgs.msg import (Float64MultiArray, MultiArrayDimension, MultiArrayLayout,
@@ -113,6 +120,12 @@ def _as_double(param: Parameter, spec: Optional[ParamSpec]) -> Parameter:
     return param
 
 
+def _typed(spec: ParamSpec, value) -> Parameter:
+    """Build a parameter of the table's type from a plain value (lists for arrays)."""
+    ptype = Parameter.Type(getattr(ParameterType, spec.ros_type))
+    return Parameter(spec.name, ptype, list(value) if spec.is_array else value)
+
+
 def _layout(labels: Iterable[str]) -> MultiArrayLayout:
     """Return the labelled one-dimension layout of ``allocation_status``."""
     labels = tuple(labels)
@@ -122,6 +135,9 @@ def _layout(labels: Iterable[str]) -> MultiArrayLayout:
 
 class AllocatorNode(Node):
     """Reaction-wheel allocator: commanded torque or momentum in, wheel commands out."""
+
+    #: the clock's jump callback (None until registered: a node that failed to start has none)
+    _jump_handle: Optional[JumpHandle] = None
 
     def __init__(self, **kwargs):
         """
@@ -138,17 +154,13 @@ class AllocatorNode(Node):
             except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
                 refused.append(f'{spec.name}: {exc}')
                 self._declare(spec, ignore_override=True)
+        cfg, self._state = self._startup_config(refused)
+        self._set_startup_values()
         try:
-            cfg = config_from_parameters(
-                {p.name: self.get_parameter(p.name).value for p in PARAMETERS})
-        except ValueError as exc:
-            reasons = str(exc).replace('invalid configuration: ', '', 1)
-            raise ConfigurationError('invalid configuration: '
-                                     + '; '.join(refused + [reasons])) from None
-        if refused:
-            raise ConfigurationError('invalid configuration: ' + '; '.join(refused))
-        #: the node's rules (the same core the offline replay runs); it holds the configuration
-        self.runtime = AllocatorRuntime(cfg, self._now(), self.get_fully_qualified_name())
+            #: the node's rules (the same core the offline replay runs); holds the configuration
+            self.runtime = AllocatorRuntime(cfg, self._now(), self.get_fully_qualified_name())
+        except ValueError as exc:                  # the step refused what the checks passed
+            raise ConfigurationError(str(exc)) from None
         self._pending: Optional[Candidate] = None
         self.add_pre_set_parameters_callback(self._pre_set)
         self.add_on_set_parameters_callback(self._on_set)
@@ -161,18 +173,64 @@ class AllocatorNode(Node):
         self._diag_timer = self.create_timer(
             1.0 / cfg.diagnostics_rate_hz,
             lambda: self._publish(self.runtime.handle_diagnostics_tick(self._now())))
-        # store file integers as doubles; the hooks need everything above (post-set: timers)
-        current = [self.get_parameter(p.name) for p in PARAMETERS]
-        ints = [d for d, p, spec in zip([_as_double(p, s) for p, s in zip(current, PARAMETERS)],
-                                        current, PARAMETERS)
-                if spec.element_type == 'double' and d.type_ != p.type_]
-        if ints:
-            self.set_parameters(ints)
+        # any step back of the clock, and ROS time switched on or off
+        self._jump_handle = self.get_clock().create_jump_callback(
+            JumpThreshold(min_forward=None, min_backward=Duration(nanoseconds=-1),
+                          on_clock_change=True),
+            post_callback=self._on_clock_jump)
         self.get_logger().info(
             f'{cfg.n} wheels ({len(cfg.active_indices)} enabled, rank {cfg.active_rank}), '
             f'law {cfg.law}, config {cfg.config_id}')
         for w in cfg.warnings:
             self.get_logger().warn(w)
+
+    def _startup_config(self, refused: List[str]
+                        ) -> Tuple[AllocatorConfig, Optional[StateStore]]:
+        """
+        Validate the declared parameters and the state file's changes over them, as a whole.
+
+        :param refused: reasons rclpy's descriptors refused file values
+        :return: the configuration to start with, and the state store (None when off)
+        :raises ConfigurationError: the parameters, or the state file, are not valid
+        """
+        values = {p.name: self.get_parameter(p.name).value for p in PARAMETERS}
+        try:
+            cfg = config_from_parameters(values)
+        except ValueError as exc:
+            reasons = str(exc).replace('invalid configuration: ', '', 1)
+            raise ConfigurationError('invalid configuration: '
+                                     + '; '.join(refused + [reasons])) from None
+        if refused:
+            raise ConfigurationError('invalid configuration: ' + '; '.join(refused))
+        if not cfg.state_file:
+            return cfg, None
+        try:
+            state = StateStore(cfg.state_file)
+            cfg = state.restore(values)
+        except StateFileError as exc:
+            raise ConfigurationError(f'invalid state_file: {exc} (remove the file to start '
+                                     f'from the parameters alone)') from None
+        if state.existed:
+            self.get_logger().warn(f'state_file {state.path}: re-applied the runtime changes '
+                                   f'saved before the restart: {state.summary() or "none"}')
+        else:
+            self.get_logger().info(f'state_file {state.path}: nothing saved yet; runtime '
+                                   f'changes will be kept there')
+        return cfg, state
+
+    def _set_startup_values(self) -> None:
+        """Store file integers as doubles and the state file's values (before the hooks)."""
+        saved = self._state.changes if self._state is not None else {}
+        updates = []
+        for spec in PARAMETERS:
+            current = self.get_parameter(spec.name)
+            if spec.name in saved:
+                updates.append(_typed(spec, saved[spec.name]))
+            elif _as_double(current, spec).type_ != current.type_:
+                updates.append(_as_double(current, spec))
+        failed = [r.reason for r in self.set_parameters(updates) if not r.successful]
+        if failed:                                 # validated above: not expected
+            raise ConfigurationError('invalid configuration: ' + '; '.join(failed))
 
     def _create_topics(self) -> None:
         """Create the publishers and subscriptions (QoS of the configuration, read-only)."""
@@ -275,6 +333,7 @@ class AllocatorNode(Node):
         changed = candidate.config.config_id != self.runtime.config.config_id
         self.runtime.apply(candidate)
         cfg = candidate.config
+        self._keep(cfg, params)
         if abs(self._control_timer.timer_period_ns * 1e-9 - 1.0 / cfg.control_rate_hz) > 1e-12:
             self._control_timer.timer_period_ns = int(1e9 / cfg.control_rate_hz)
             if self.runtime.momentum_mode:
@@ -288,6 +347,30 @@ class AllocatorNode(Node):
                 f'enabled, rank {cfg.active_rank}')
             for w in cfg.warnings:
                 self.get_logger().warn(w)
+
+    def _keep(self, cfg: AllocatorConfig, params: List[Parameter]) -> None:
+        """Write an applied change to the state file (before the service answers)."""
+        if self._state is None:
+            return
+        values = cfg.parameters()
+        try:
+            self._state.record({p.name: values[p.name] for p in params if p.name in values})
+        except OSError as exc:
+            self.get_logger().error(f'state_file {self._state.path}: cannot write ({exc}): '
+                                    f'the change is in force but a restart would lose it')
+
+    # ------------------------------------------------------------------ time
+    def _on_clock_jump(self, jump: TimeJump) -> None:
+        """Hand a jump of the node's clock to the runtime (counted there once)."""
+        self.get_logger().warn(f'clock jumped by {jump.delta.nanoseconds * 1e-9:.3f} s '
+                               f'({jump.clock_change.name}): stamps and wheel speeds reset')
+        self._publish(self.runtime.handle_clock_jump(self._now()))
+
+    def destroy_node(self) -> None:
+        """Unregister the clock's jump callback, then destroy the node."""
+        if self._jump_handle is not None:
+            self._jump_handle.unregister()
+        super().destroy_node()
 
     # ------------------------------------------------------------------ outputs
     def _now(self) -> int:

@@ -24,6 +24,14 @@ changes it must route through its parameter server (:class:`ParameterRequest`). 
 hooks and no subclasses: ``allocator_node`` and the offline replay both call these methods and
 turn the records into messages.
 
+Input rules added by issue 9: a JointState that repeats a name is rejected; wheel speeds older
+than ``tach_timeout`` are not given to the step at all (stale data neither feed the null space
+back nor hold a wheel at its momentum limit), and diagnostics say the tachometer is stale;
+``/diagnostics`` go out at their rate plus one at once per change of level (never one per
+rejected input); a ``now`` before the latest one is a clock jump (:meth:`handle_clock_jump`):
+stamp history, wheel speeds, feed-forward and timers restart on the new time line, and the
+jump is counted (``clock_jumps``) and reported.
+
 State that belongs together lives in one immutable :class:`Snapshot` (configuration, its
 allocation step, the status layout, the timer periods, the last report, the wheel speeds of
 these wheels, the step state and the counters), replaced whole on every change. Applying a
@@ -114,9 +122,14 @@ def build_step(config: AllocatorConfig) -> AllocationStep:
     :param config: the configuration
     :return: the step over every configured wheel, with the configuration's enabled flags,
         inertias and :meth:`~AllocatorConfig.step_settings`
+    :raises ValueError: ``'invalid configuration: ...'``, when the step refuses what the
+        configuration's own checks let through (a configuration error like any other)
     """
-    return AllocationStep(config.array(), config.inertia, config.enabled,
-                          config.step_settings())
+    try:
+        return AllocationStep(config.array(), config.inertia, config.enabled,
+                              config.step_settings())
+    except ValueError as exc:
+        raise ValueError(f'invalid configuration: {exc}') from None
 
 
 # ---------------------------------------------------------------------- output records
@@ -143,6 +156,7 @@ class DiagnosticOutput:
     tach_age: float                         #: age of the wheel speeds [s], inf when none
     deadline_missed: bool                   #: the tach QoS deadline was missed
     faults: Mapping[str, int]               #: rejected inputs by kind, at this time
+    clock_jumps: int = 0                    #: clock jumps handled so far
     topic: str = topics.DIAGNOSTICS         #: where it goes
 
     @property
@@ -154,7 +168,7 @@ class DiagnosticOutput:
     def key_values(self) -> Dict[str, str]:
         """Return the status's key-value pairs (formatted on first use, after the answer)."""
         return diagnostic_values(self.config, self.report, self.tach_age,
-                                 self.deadline_missed, self.faults)
+                                 self.deadline_missed, self.faults, self.clock_jumps)
 
 
 @dataclass(frozen=True)
@@ -211,7 +225,8 @@ class Snapshot:
     Everything that must stay consistent with one configuration, replaced whole.
 
     The report, the step state and the wheel speeds are those of this configuration's wheels;
-    the counters carry over from one configuration to the next.
+    the counters (``faults``, ``steps``, ``clock_jumps``) carry over from one configuration to
+    the next.
     """
 
     config: AllocatorConfig                 #: the configuration in force
@@ -223,6 +238,7 @@ class Snapshot:
     faults: Mapping[str, int] = field(
         default_factory=lambda: MappingProxyType(dict.fromkeys(INPUT_FAULTS, 0)))
     steps: Tuple[int, int] = (0, 0)         #: steps run: (torque commands, momentum ticks)
+    clock_jumps: int = 0                    #: clock jumps handled (:meth:`handle_clock_jump`)
     report: Optional[StepReport] = None     #: last report of this configuration
     status_key: Optional[tuple] = None      #: :func:`status_key` of that report
     step_state: StepState = StepState()     #: what the step carries to its next tick
@@ -255,6 +271,13 @@ class AllocatorRuntime:
     (the replay, the unit tests) calls :meth:`advance` before each input, which runs both
     timers on the same schedule (diagnostics every period from the start, the control tick
     one period after the first momentum command, then every period).
+
+    Diagnostics go out at their rate, plus one at once whenever the level changes (never one
+    per rejected input: a flood of bad messages gives one ERROR at once, then the timer's).
+
+    Time: every handler takes ``now`` [ns]. A ``now`` earlier than the latest one seen is a
+    backward clock jump (a simulator restart, a bag loop): handled as by
+    :meth:`handle_clock_jump`, which the node also calls from its clock's jump callback.
     """
 
     def __init__(self, config: AllocatorConfig, start_ns: int = 0,
@@ -273,10 +296,13 @@ class AllocatorRuntime:
         self._feedforward_t: Optional[int] = None
         self._momentum_cmd: Optional[np.ndarray] = None
         self._last_fault: Optional[str] = None
+        self._clock_note: Optional[str] = None
         self._level_published: Optional[str] = None
         self._deadline_missed = False
         self._control_next: Optional[int] = None
         self._diag_next = int(start_ns) + self._snap.diagnostics_period_ns
+        self._last_now = int(start_ns)
+        self._jumped_at: Optional[int] = None
 
     # ------------------------------------------------------------------ read-only views
     @property
@@ -298,6 +324,11 @@ class AllocatorRuntime:
     def steps(self) -> Tuple[int, int]:
         """Return the number of steps run: (torque commands, momentum-mode ticks)."""
         return self._snap.steps
+
+    @property
+    def clock_jumps(self) -> int:
+        """Return the number of clock jumps handled (each counted once)."""
+        return self._snap.clock_jumps
 
     @property
     def momentum_mode(self) -> bool:
@@ -338,7 +369,7 @@ class AllocatorRuntime:
         same_wheels = candidate.config.wheel_names == old.config.wheel_names
         same_id = candidate.config.config_id == old.config.config_id
         self._snap = Snapshot.of(
-            candidate, faults=old.faults, steps=old.steps,
+            candidate, faults=old.faults, steps=old.steps, clock_jumps=old.clock_jumps,
             report=old.report if same_wheels else None,
             step_state=old.step_state if same_id else StepState(),
             speeds=old.speeds if same_wheels else None,
@@ -352,7 +383,7 @@ class AllocatorRuntime:
         :param now_ns: time [ns]
         :param changes: {parameter name: value}
         :param fault: rejection kind when the change is invalid
-        :return: what to publish (the rejection and its diagnostics, or nothing)
+        :return: what to publish (the rejection and, on a level change, diagnostics)
         """
         try:
             candidate = self.prepare(changes)
@@ -365,14 +396,54 @@ class AllocatorRuntime:
         """
         Count a rejected input and report it (also for a refused :class:`ParameterRequest`).
 
+        The rejection is in the next diagnostics (ERROR); they go out at once only when the
+        level changes, so a flood of bad inputs does not flood ``/diagnostics``.
+
         :param now_ns: time [ns]
         :param kind: one of :data:`INPUT_FAULTS`
         :param text: what was wrong
-        :return: the :class:`Rejection` and the diagnostics published at once
+        :return: the :class:`Rejection`, and the diagnostics when the level changed
         """
         self._snap = replace(self._snap, faults=_counted(self._snap.faults, kind))
         self._last_fault = f'{kind}: {text}'
-        return [Rejection(now_ns, kind, text), self._diagnostics(now_ns)]
+        return [Rejection(now_ns, kind, text)] + self._on_level_change(now_ns)
+
+    # ------------------------------------------------------------------ time
+    def handle_clock_jump(self, now_ns: int) -> List[Output]:
+        """
+        Handle a jump of the clock (the node's jump callback; or seen as ``now`` going back).
+
+        The stamp history, the wheel speeds (their age is unknown on the new time line), the
+        feed-forward and the step state are dropped, both timers restart from ``now_ns``, the
+        jump is counted (:attr:`clock_jumps`) and the next diagnostics say so (WARN). A jump
+        the runtime already saw at this same time is not counted again.
+
+        :param now_ns: the time after the jump [ns]
+        :return: the diagnostics, when the level changed
+        """
+        if self._jumped_at == now_ns == self._last_now:
+            return []
+        delta_s = (now_ns - self._last_now) * 1e-9
+        snap = self._snap
+        self._snap = replace(snap, clock_jumps=snap.clock_jumps + 1, speeds=None,
+                             speeds_t_ns=0, step_state=StepState())
+        self._last_stamp.clear()
+        self._feedforward_t = None
+        self._deadline_missed = False
+        self._diag_next = now_ns + snap.diagnostics_period_ns
+        if self._momentum_cmd is not None:
+            self._control_next = now_ns + snap.control_period_ns
+        self._last_now = self._jumped_at = now_ns
+        self._clock_note = (f'clock jumped {"back" if delta_s < 0 else "forward"} '
+                            f'{abs(delta_s):.3f} s: stamps, wheel speeds and feed-forward reset')
+        return self._on_level_change(now_ns)
+
+    def _observe(self, now: int) -> List[Output]:
+        """Note the time of a call; a time before the latest one is a backward clock jump."""
+        if now < self._last_now:
+            return self.handle_clock_jump(now)
+        self._last_now = now
+        return []
 
     # ------------------------------------------------------------------ timers
     def advance(self, now_ns: int) -> List[Output]:
@@ -382,7 +453,7 @@ class AllocatorRuntime:
         :param now_ns: the time [ns]
         :return: what they published
         """
-        out: List[Output] = []
+        out = self._observe(now_ns)
         while True:
             ctl = self._control_next if self._momentum_cmd is not None else None
             due = [t for t in (ctl, self._diag_next) if t is not None and t <= now_ns]
@@ -391,10 +462,10 @@ class AllocatorRuntime:
             t = min(due)
             if ctl is not None and ctl == t:    # the control timer was created first
                 self._control_next = ctl + self._snap.control_period_ns
-                out += self.handle_control_tick(t)
+                out += self._control_tick(t)
             else:
                 self._diag_next += self._snap.diagnostics_period_ns
-                out += self.handle_diagnostics_tick(t)
+                out.append(self._diagnostics(t))
 
     def handle_control_tick(self, now_ns: int) -> List[Output]:
         """
@@ -403,20 +474,28 @@ class AllocatorRuntime:
         :param now_ns: time [ns]
         :return: what to publish
         """
+        jump = self._observe(now_ns)
+        return self._control_tick(now_ns) + jump
+
+    def _control_tick(self, now: int) -> List[Output]:
         if self._momentum_cmd is None:
             return []
-        inputs = StepInputs(momentum_B=self._momentum_cmd, **self._tach_inputs(now_ns),
+        tach, age = self._tach_inputs(now)
+        inputs = StepInputs(momentum_B=self._momentum_cmd, **tach,
                             dt=1.0 / self._snap.config.control_rate_hz)
-        return self._run(now_ns, inputs)
+        return self._run(now, inputs, age)
 
     def handle_diagnostics_tick(self, now_ns: int) -> List[Output]:
         """
         Report the status of the latest step (the diagnostics timer).
 
         :param now_ns: time [ns]
-        :return: the :class:`DiagnosticOutput`
+        :return: the :class:`DiagnosticOutput` (after a clock jump's, if any)
         """
-        return [self._diagnostics(now_ns)]
+        out = self._observe(now_ns)
+        if not any(isinstance(o, DiagnosticOutput) for o in out):
+            out.append(self._diagnostics(now_ns))
+        return out
 
     def handle_tach_deadline(self, now_ns: int) -> List[Output]:
         """
@@ -425,10 +504,11 @@ class AllocatorRuntime:
         Until the next wheel speeds, the tach data count as stale (age inf).
 
         :param now_ns: time [ns]
-        :return: the diagnostics, published at once
+        :return: the diagnostics, when the level changed
         """
+        out = self._observe(now_ns)
         self._deadline_missed = True
-        return [self._diagnostics(now_ns)]
+        return out + self._on_level_change(now_ns)
 
     # ------------------------------------------------------------------ commands
     def handle_torque(self, now_ns: int, msg: Any) -> List[Output]:
@@ -441,15 +521,17 @@ class AllocatorRuntime:
         :param msg: the message
         :return: what to publish: ``wheel_torque_commands`` first, then the status
         """
+        jump = self._observe(now_ns)
         out: List[Output] = []
         torque_B = self._vector(now_ns, topics.TORQUE_COMMAND, msg, out)
         if torque_B is None:
-            return out
+            return out + jump
         self._momentum_cmd = None
         if self._feedforward_t is not None and (
                 (now_ns - self._feedforward_t) * 1e-9 <= self._snap.config.feedforward_timeout):
             torque_B = torque_B + self._feedforward
-        return self._run(now_ns, StepInputs(torque_B=torque_B, **self._tach_inputs(now_ns)))
+        tach, age = self._tach_inputs(now_ns)
+        return self._run(now_ns, StepInputs(torque_B=torque_B, **tach), age) + jump
 
     def handle_momentum(self, now_ns: int, msg: Any) -> List[Output]:
         """
@@ -461,7 +543,7 @@ class AllocatorRuntime:
         :param msg: the message
         :return: what to publish (a rejection only)
         """
-        out: List[Output] = []
+        out = self._observe(now_ns)
         momentum_B = self._vector(now_ns, topics.MOMENTUM_COMMAND, msg, out)
         if momentum_B is not None:
             if self._momentum_cmd is None:
@@ -477,7 +559,7 @@ class AllocatorRuntime:
         :param msg: the message
         :return: what to publish (a rejection only)
         """
-        out: List[Output] = []
+        out = self._observe(now_ns)
         torque_B = self._vector(now_ns, topics.TORQUE_FEEDFORWARD, msg, out)
         if torque_B is not None:
             self._feedforward = torque_B
@@ -489,24 +571,33 @@ class AllocatorRuntime:
         """
         Handle ``wheel_speeds`` (JointState, velocity [rad/s], names in any order).
 
-        Every configured name must be there (others are ignored) with one velocity per name.
+        Every configured name must be there exactly once (others are ignored; no name may
+        repeat, since which of two readings is the wheel's cannot be told) with one velocity
+        per name.
 
         :param now_ns: receive time [ns]
         :param msg: the message
         :return: what to publish (a rejection only)
         """
+        out = self._observe(now_ns)
         names = self._snap.config.wheel_names
-        index = {name: k for k, name in enumerate(msg.name)}
+        given = list(msg.name)
+        index = {name: k for k, name in enumerate(given)}
+        if len(index) != len(given):
+            repeated = sorted({name for name in given if given.count(name) > 1})
+            return out + self.reject(now_ns, 'joint_names',
+                                     f'wheel_speeds repeats the name(s) {repeated}')
         missing = [name for name in names if name not in index]
         if missing:
-            return self.reject(now_ns, 'joint_names',
-                               f'wheel_speeds lacks {missing} (got {list(msg.name)})')
-        if len(msg.velocity) != len(msg.name):
-            return self.reject(now_ns, 'wrong_length', f'wheel_speeds has {len(msg.velocity)} '
-                                                       f'velocities for {len(msg.name)} names')
+            return out + self.reject(now_ns, 'joint_names',
+                                     f'wheel_speeds lacks {missing} (got {given})')
+        if len(msg.velocity) != len(given):
+            return out + self.reject(now_ns, 'wrong_length',
+                                     f'wheel_speeds has {len(msg.velocity)} velocities for '
+                                     f'{len(given)} names')
         speeds = np.asarray(msg.velocity, dtype=float)[[index[name] for name in names]]
-        return self._accept_speeds(now_ns, topics.WHEEL_SPEEDS, speeds,
-                                   stamp_ns(msg.header.stamp))
+        return out + self._accept_speeds(now_ns, topics.WHEEL_SPEEDS, speeds,
+                                         stamp_ns(msg.header.stamp))
 
     def handle_speed_array(self, now_ns: int, msg: Any) -> List[Output]:
         """
@@ -516,12 +607,13 @@ class AllocatorRuntime:
         :param msg: the message
         :return: what to publish (a rejection only)
         """
+        out = self._observe(now_ns)
         speeds = np.asarray(msg.data, dtype=float)
         n = self._snap.config.n
         if speeds.shape != (n,):
-            return self.reject(now_ns, 'wrong_length',
-                               f'wheel_speeds_array has {speeds.size} values, expected {n}')
-        return self._accept_speeds(now_ns, topics.WHEEL_SPEEDS_ARRAY, speeds, None)
+            return out + self.reject(now_ns, 'wrong_length', f'wheel_speeds_array has '
+                                     f'{speeds.size} values, expected {n}')
+        return out + self._accept_speeds(now_ns, topics.WHEEL_SPEEDS_ARRAY, speeds, None)
 
     def handle_wheel_enabled(self, now_ns: int, msg: Any) -> List[Output]:
         """
@@ -532,13 +624,14 @@ class AllocatorRuntime:
         :return: a :class:`ParameterRequest` for ``enabled`` (fault ``invalid_enable``), or
             the rejection of a wrong length
         """
+        out = self._observe(now_ns)
         flags = [int(f) for f in msg.data]
         n = self._snap.config.n
         if len(flags) != n:
-            return self.reject(now_ns, 'wrong_length',
-                               f'wheel_enabled has {len(flags)} values, expected {n}')
-        return [ParameterRequest(now_ns, MappingProxyType({'enabled': [bool(f) for f in flags]}),
-                                 'invalid_enable')]
+            return out + self.reject(now_ns, 'wrong_length',
+                                     f'wheel_enabled has {len(flags)} values, expected {n}')
+        return out + [ParameterRequest(
+            now_ns, MappingProxyType({'enabled': [bool(f) for f in flags]}), 'invalid_enable')]
 
     def handle_parameter_event(self, now_ns: int, msg: Any) -> List[Output]:
         """
@@ -553,13 +646,15 @@ class AllocatorRuntime:
         :param msg: rcl_interfaces/msg/ParameterEvent
         :return: what to publish
         """
+        out = self._observe(now_ns)
         if msg.node != self.node_name:
-            return []
+            return out
         known = self._snap.config.parameters()
         changes = {p.name: parameter_value(p.value)
                    for p in list(msg.new_parameters) + list(msg.changed_parameters)
                    if p.name in known}
-        return self.change_parameters(now_ns, changes, 'invalid_input') if changes else []
+        return out + (self.change_parameters(now_ns, changes, 'invalid_input')
+                      if changes else [])
 
     # ------------------------------------------------------------------ rules
     def _stamp_ok(self, now: int, topic: str, ns: int, out: List[Output]) -> bool:
@@ -604,14 +699,26 @@ class AllocatorRuntime:
         self._deadline_missed = False
         return out
 
-    def _tach_inputs(self, now: int) -> Dict[str, Any]:
+    def _tach_age(self, now: int) -> float:
+        """Age of the wheel speeds [s]: inf when there are none or their deadline was missed."""
         snap = self._snap
-        if snap.speeds is None:
-            return {}
-        age = math.inf if self._deadline_missed else (now - snap.speeds_t_ns) * 1e-9
-        return {'wheel_speeds': snap.speeds, 'tach_age': max(age, 0.0)}
+        if snap.speeds is None or self._deadline_missed:
+            return math.inf
+        return max((now - snap.speeds_t_ns) * 1e-9, 0.0)
 
-    def _run(self, now: int, inputs: StepInputs) -> List[Output]:
+    def _tach_inputs(self, now: int) -> Tuple[Dict[str, Any], float]:
+        """
+        Return the step's wheel-speed inputs and the speeds' age [s].
+
+        Speeds older than ``tach_timeout`` are not given to the step at all: stale data
+        drive neither the null-space feedback nor the momentum limiting.
+        """
+        age = self._tach_age(now)
+        if age > self._snap.config.tach_timeout:
+            return {}, age
+        return {'wheel_speeds': self._snap.speeds, 'tach_age': age}, age
+
+    def _run(self, now: int, inputs: StepInputs, tach_age: float) -> List[Output]:
         """Run one step; the answer first, then the status and (on a level change) diagnostics."""
         snap = self._snap
         try:
@@ -624,8 +731,7 @@ class AllocatorRuntime:
         if report.speed_commands is not None:
             out.append(ArrayOutput(topics.WHEEL_SPEED_COMMANDS, now, report.speed_commands))
         out.append(ArrayOutput(topics.ALLOCATION_STATUS, now,
-                               np.array(status_values(report, inputs.tach_age)),
-                               snap.status_labels))
+                               np.array(status_values(report, tach_age)), snap.status_labels))
         torque_steps, momentum_steps = snap.steps
         faults = snap.faults
         if report.mode == 'momentum':
@@ -639,22 +745,39 @@ class AllocatorRuntime:
         self._snap = replace(snap, report=report, status_key=key, step_state=state,
                              steps=(torque_steps, momentum_steps), faults=faults)
         if key != snap.status_key:
-            level, _ = status_level(report, snap.config, self._last_fault is not None)
-            if level != self._level_published or snap.report is None:
-                out.append(self._diagnostics(now))
+            out += self._on_level_change(now)
         return out
 
-    def _diagnostics(self, now: int) -> DiagnosticOutput:
-        """Build the status of the latest step; the pending rejection is reported with it."""
+    def _status(self, now: int) -> Tuple[str, str, float]:
+        """Return the diagnostic level, its message and the tach age [s] at ``now``."""
         snap = self._snap
-        level, message = status_level(snap.report, snap.config, self._last_fault is not None)
+        age = self._tach_age(now)
+        notes = []
+        if snap.speeds is not None and not self._deadline_missed and (
+                age > snap.config.tach_timeout):
+            notes.append(f'tachometer stale ({age:.3g} s > tach_timeout '
+                         f'{snap.config.tach_timeout:g} s): its speeds are not used')
         if self._deadline_missed:                  # the watchdog speaks before the next step
-            level, message = (('WARN', DEADLINE_NOTE) if level == 'OK'
-                              else (level, f'{message}; {DEADLINE_NOTE}'))
+            notes.append(DEADLINE_NOTE)
+        if self._clock_note is not None:
+            notes.append(self._clock_note)
+        level, message = status_level(snap.report, snap.config, self._last_fault is not None,
+                                      notes)
         if self._last_fault is not None:
             message = f'rejected input ({self._last_fault}); ' + message
-        tach_age = self._tach_inputs(now).get('tach_age', math.inf)
+        return level, message, age
+
+    def _on_level_change(self, now: int) -> List[Output]:
+        """Return the diagnostics to publish at once: only when the level changed."""
+        if self._status(now)[0] == self._level_published:
+            return []
+        return [self._diagnostics(now)]
+
+    def _diagnostics(self, now: int) -> DiagnosticOutput:
+        """Build the status of the latest step; pending notes are reported with it, once."""
+        snap = self._snap
+        level, message, tach_age = self._status(now)
         self._level_published = level
-        self._last_fault = None
+        self._last_fault = self._clock_note = None
         return DiagnosticOutput(now, level, message, snap.config, snap.report, tach_age,
-                                self._deadline_missed, snap.faults)
+                                self._deadline_missed, snap.faults, snap.clock_jumps)

@@ -151,18 +151,21 @@ def status_key(report: StepReport, config) -> tuple:
             report.tach_fresh, report.separation_ok)
 
 
-def status_level(report: Optional[StepReport], config, rejected: bool) -> Tuple[str, str]:
+def status_level(report: Optional[StepReport], config, rejected: bool,
+                 notes: Sequence[str] = ()) -> Tuple[str, str]:
     """
     Diagnostic level and message for the latest step.
 
     ERROR: an input was rejected since the last status, or the enabled wheels have lost a
     body axis. WARN: a wheel is disabled, the command was outside the envelope (scaled back),
     a margin is below ``margin_warn``, a wheel is at its momentum limit, the tach data are
-    stale, or the speed separation could not be had. OK otherwise.
+    stale, the speed separation could not be had, or the caller has a note (a stale
+    tachometer, a missed deadline, a clock jump). OK otherwise.
 
     :param report: the latest step report, or None before the first command
     :param config: the :class:`AllocatorConfig` in force
     :param rejected: an input was rejected since the last status
+    :param notes: warnings of the caller, appended in order
     :return: ('OK' | 'WARN' | 'ERROR', message)
     """
     errors, warns = [], []
@@ -189,6 +192,7 @@ def status_level(report: Optional[StepReport], config, rejected: bool) -> Tuple[
             warns.append('no fresh wheel speeds: null-space feedback off')
         if not report.separation_ok:
             warns.append('speed separation not achievable')
+    warns.extend(notes)
     if errors:
         return 'ERROR', '; '.join(errors + warns)
     if warns:
@@ -196,9 +200,22 @@ def status_level(report: Optional[StepReport], config, rejected: bool) -> Tuple[
     return 'OK', 'allocating' if report is not None else 'waiting for commands'
 
 
+def tach_state(tach_age: float, tach_timeout: float) -> str:
+    """
+    Name the state of the wheel speeds for diagnostics.
+
+    :param tach_age: age of the wheel speeds [s] (inf when none, or their deadline was missed)
+    :param tach_timeout: the configured timeout [s]
+    :return: 'fresh' (used), 'stale' (older than the timeout: not used) or 'none'
+    """
+    if math.isinf(tach_age):
+        return 'none'
+    return 'fresh' if tach_age <= tach_timeout else 'stale'
+
+
 def diagnostic_values(cfg, report: Optional[StepReport],
                       tach_age: float, deadline_missed: bool,
-                      faults: Mapping[str, int]) -> Dict[str, str]:
+                      faults: Mapping[str, int], clock_jumps: int = 0) -> Dict[str, str]:
     """
     Key-value pairs of the ``/diagnostics`` status, as the node writes them.
 
@@ -207,6 +224,7 @@ def diagnostic_values(cfg, report: Optional[StepReport],
     :param tach_age: age of the wheel speeds [s] (inf when none)
     :param deadline_missed: the tach QoS deadline was missed
     :param faults: rejected input counts by kind
+    :param clock_jumps: clock jumps handled so far
     :return: {key: value text}
     """
     kv = {
@@ -218,7 +236,9 @@ def diagnostic_values(cfg, report: Optional[StepReport],
         'rank': str(cfg.active_rank),
         'lost_axes': str([[round(float(x), 6) for x in r] for r in cfg.lost_axes]),
         'tach_age_s': f'{tach_age:.4g}',
+        'tach_state': 'stale' if deadline_missed else tach_state(tach_age, cfg.tach_timeout),
         'tach_deadline_missed': str(deadline_missed),
+        'clock_jumps': str(clock_jumps),
     }
     if report is not None:
         sat = [cfg.wheel_names[k] for k in range(cfg.n) if report.saturation[k] in (1, 2)]
@@ -226,6 +246,8 @@ def diagnostic_values(cfg, report: Optional[StepReport],
             'mode': report.mode,
             'torque_utilization': f'{report.torque_utilization:.6g}',
             'torque_margin': f'{report.torque_margin:.6g}',
+            # the L-inf envelope gauge whatever the law: how far the wheels could go
+            'envelope_utilization': f'{report.envelope_utilization:.6g}',
             'momentum_utilization': f'{report.momentum_utilization:.6g}',
             'momentum_margin': f'{report.momentum_margin:.6g}',
             'active_facet': ' '.join(cfg.wheel_names[k] for k in report.active_facet

@@ -325,7 +325,8 @@ def test_no_enabled_wheel(capsys, tmp_path):
     # missing file
     (['envelope', 'no_such_file.yaml'], 'parameter file not found: no_such_file.yaml'),
     # the deliberately invalid configuration: every reason on the one line
-    (['envelope', INVALID], 'invalid configuration: max_torque elements must be > 0'),
+    (['envelope', INVALID],
+     'invalid configuration: max_torque elements must be in [1e-100, 1e+100]'),
     (['allocate', INVALID, '1', '2', '3'], 'wheel_axes must have 3*n values (n >= 3), got 8'),
     # a vector component that is not a number
     (['allocate', SIX, '1', 'two', '3'], "argument Y: not a number: 'two'"),

@@ -34,6 +34,7 @@ from rw_allocator.config.config import config_from_parameters
 from rw_allocator.config.params_file import load_config, load_params_file
 from rw_allocator.control.step import StepInputs, StepState
 from rw_allocator.runtime.allocator_runtime import build_step
+from rw_allocator.runtime.state_file import encode_state
 from rw_allocator.runtime.status import INPUT_FAULTS, status_fields, status_values
 import yaml
 
@@ -400,6 +401,8 @@ def spare_domain():
      ['wheel_axes']),
     ('NaN in an array', {'max_momentum': [4.0, math.nan]}, ['max_momentum']),
     ('negative limit', {'max_torque': [-0.2]}, ['max_torque']),
+    # issue 9 (S-1): the step refused it after the checks passed: a traceback and exit 1
+    ('inertia ratio', {'wheel_inertia': [1.0] * 5 + [1e-10]}, ['wheel_inertia']),
     ('lengths', {'wheel_names': ['a', 'b']}, ['wheel_names']),
     ('YAML syntax', 'allocator_node:\n  ros__parameters:\n    max_torque: [0.2\n',
      ['params file']),
@@ -428,3 +431,24 @@ def test_invalid_params_file_exits_nonzero_with_one_error_line(
     assert others == [], out
     for param in names:
         assert param in ours[0], (param, ours[0])
+
+
+@pytest.mark.parametrize('state, word', [
+    (b'', 'empty file'),                                               # torn at byte 0
+    (encode_state({'enabled': [True] * 5 + [False]})[:40], 'not valid JSON'),  # torn
+    (encode_state({'enabled': [True] * 5 + [False]}).replace(b'false', b'true '),
+     'checksum mismatch'),                                             # edited by hand
+    (encode_state({'enabled': [True] * 4}), 'enabled must have 0 or 6 values'),  # other array
+], ids=['empty', 'torn', 'edited', 'other wheels'])
+def test_an_invalid_state_file_refuses_startup_with_one_error_line(
+        tmp_path, spare_domain, state, word):
+    # issue 9, failure 13: a file that cannot be trusted must not configure the wheels
+    path = tmp_path / 'state.json'
+    path.write_bytes(state)
+    run = run_node_to_exit(write_params(tmp_path / 'params.yaml',
+                                        {**SIX, 'state_file': str(path)}), spare_domain)
+    out = run.stdout + run.stderr
+    assert run.returncode == 2 and 'Traceback' not in out, out
+    (line,) = [x for x in out.splitlines() if x.startswith('allocator_node: error: ')]
+    assert line.startswith(f'allocator_node: error: invalid state_file: {path}: '), line
+    assert word in line and 'remove the file to start from the parameters alone' in line

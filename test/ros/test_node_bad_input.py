@@ -26,12 +26,14 @@ later stamps behind on their topics (a zero stamp, used everywhere else, means "
 from collections import Counter
 import math
 from pathlib import Path
+import time
 
 import numpy as np
 import pytest
 from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.qos import QoSProfile
-from ros_harness import core, FIELD
+from rclpy.time import Time
+from ros_harness import core, FIELD, REPLY_TIMEOUT
 from rw_allocator.config.params_file import load_config
 from rw_allocator.runtime.allocator_runtime import build_step
 from rw_allocator.runtime.status import INPUT_FAULTS
@@ -44,7 +46,9 @@ ROOT = Path(__file__).resolve().parents[2]
 SIX = yaml.safe_load((ROOT / 'config' / 'six_wheel.yaml').read_text(encoding='utf-8'))[
     'allocator_node']['ros__parameters']
 NAMES = ['rw_a', 'rw_b', 'rw_c', 'rw_d', 'rw_e', 'rw_f']
-PARAMS = {**SIX, 'wheel_names': NAMES}          # tach_timeout 0.5 s, stamp_tolerance 0.1 s
+# tach_timeout 2 s (not the file's 0.5 s): a rejection's ERROR status now comes with the
+# diagnostics timer (5 Hz), and a test sends a few before it checks the good speeds are used
+PARAMS = {**SIX, 'wheel_names': NAMES, 'tach_timeout': 2.0}     # stamp_tolerance 0.1 s
 OK, WARN, ERROR = 0, 1, 2
 NAN, INF = math.nan, math.inf
 
@@ -136,13 +140,20 @@ def test_nonfinite_feedforward_is_dropped(rig):
 def test_nonfinite_wheel_speeds_keep_the_last_good_ones(rig):
     client = rig.client
     speeds = good_speeds(rig, 2)
+    before = counters(client)['nonfinite']
     bad = speeds.copy()
     bad[3] = NAN
-    rejected(client, 'nonfinite', lambda: client.publish_joint_state(NAMES, bad))
+    client.publish_joint_state(NAMES, bad)
     bad[3] = INF
-    rejected(client, 'nonfinite', lambda: client.publish_joint_state(NAMES, bad))
-    rejected(client, 'nonfinite', lambda: client.publish_speed_array(bad))
+    client.publish_joint_state(NAMES, bad)
+    client.publish_speed_array(bad)
+    client.flush()
+    # at once, while the good speeds are younger than tach_timeout (the ERROR status of the
+    # rejections comes with the diagnostics timer, not one per message)
     assert_still_uses(rig, speeds)
+    d = client.wait_diag(lambda d: d.rejected('nonfinite') == before + 3)
+    assert d.level == ERROR and 'rejected input (nonfinite: ' in d.message, d.message
+    SENT['nonfinite'] += 3
 
 
 def test_nonfinite_position_and_effort_are_not_used(rig):
@@ -228,9 +239,12 @@ def test_torque_near_float_max_is_scaled_like_any_other(rig):
     direction = np.array([1.0, -1.0, 1.0]) / math.sqrt(3.0)
     n_u = len(client.torques)
     client.publish_torque(1e308 * direction)
-    reply = client.command([0.0, 0.0, 0.0])
+    reply = client.command([0.0, 0.0, 0.0])           # returns at the first of the two replies
     count_flag(client, before)
-    assert len(client.torques) == n_u + 2             # answered
+    # both answered (the flag's diagnostic may come before the second reply)
+    assert client.spin_until(lambda: len(client.torques) >= n_u + 2)
+    client.flush()
+    assert len(client.torques) == n_u + 2
     u = client.torques[n_u]
     achieved = -(W @ u)
     assert np.linalg.norm(achieved) > 0.1
@@ -243,12 +257,18 @@ def test_tach_older_than_the_timeout_by_stamp_turns_feedback_off_with_warn(rig):
     client = rig.client
     before = counters(client)
     speeds = np.random.default_rng(6).uniform(-150.0, 150.0, 6)
-    # accepted (neither in the future nor before an earlier stamp), but 2 s old
-    client.send_speeds(speeds, NAMES, stamp=client.stamp(-2.0))
+    # accepted (neither in the future nor before an earlier stamp), but 5 s old: the step
+    # never sees them, so the status's tach_age (their age) tells they arrived
+    client.publish_joint_state(NAMES, speeds, client.stamp(-5.0))
+    n_s = len(client.statuses)
+    assert client.spin_until(
+        lambda: any(s[FIELD['tach_age']] >= 5.0 for s in client.statuses[n_s:]),
+        poll=lambda: client.publish_torque([0.0, 0.0, 0.0]), every=0.05)
+    client.flush()
     torque_B = [0.05, 0.1, -0.05]
     n0 = len(client.diags)
     reply = client.command(torque_B)
-    assert reply['tach_fresh'] == 0.0 and reply['tach_age'] >= 2.0
+    assert reply['tach_fresh'] == 0.0 and reply['tach_age'] >= 5.0
     assert reply['null_space_torque_norm'] == 0.0 and reply['null_space_scale'] == 0.0
     np.testing.assert_allclose(reply.u, core(rig.cfg, torque_B, speeds, fresh=False)[0],
                                rtol=0, atol=1e-12)
@@ -266,13 +286,13 @@ def test_tach_that_stops_goes_stale_after_the_timeout(rig):
     speeds = good_speeds(rig, 8)
     assert_still_uses(rig, speeds)
     n0 = len(client.statuses)
-    assert client.spin_until(                         # tach_timeout is 0.5 s
+    assert client.spin_until(                         # tach_timeout is 2 s
         lambda: any(s[FIELD['tach_fresh']] == 0.0 for s in client.statuses[n0:]),
-        timeout=5.0, poll=lambda: client.publish_torque([0.0, 0.0, 0.0]), every=0.05)
+        timeout=8.0, poll=lambda: client.publish_torque([0.0, 0.0, 0.0]), every=0.05)
     client.flush()
     torque_B = [0.05, 0.1, -0.05]
     reply = client.command(torque_B)
-    assert reply['tach_fresh'] == 0.0 and reply['tach_age'] > 0.5
+    assert reply['tach_fresh'] == 0.0 and reply['tach_age'] > 2.0
     np.testing.assert_allclose(reply.u, core(rig.cfg, torque_B, speeds, fresh=False)[0],
                                rtol=0, atol=1e-12)
     assert client.wait_diag(lambda d: True).level == WARN
@@ -349,6 +369,100 @@ def test_tach_deadline_watchdog_turns_feedback_off(launch_fresh):
     np.testing.assert_allclose(reply.u, core(cfg, torque_B, speeds + 1.0)[0], rtol=0,
                                atol=1e-12)
     client.node.destroy_publisher(plain)
+
+
+# ---------------------------------------------------------------------- issue 9
+def test_a_joint_state_with_a_repeated_wheel_name_is_rejected(rig):
+    # failure 9: the repeated name's last value used to win
+    client = rig.client
+    speeds = good_speeds(rig, 13)
+    before = counters(client)['joint_names']
+    n0 = len(client.diags)
+    client.publish_joint_state(NAMES + ['rw_c'], list(speeds) + [99.0])
+    client.flush()
+    assert_still_uses(rig, speeds)                    # not rw_c = 99 rad/s
+    d = client.wait_diag(lambda d: d.rejected('joint_names') == before + 1, since=n0)
+    assert "wheel_speeds repeats the name(s) ['rw_c']" in d.message and d.level == ERROR
+    SENT['joint_names'] += 1
+
+
+def test_stale_speeds_at_the_momentum_limit_stop_holding_the_wheels(rig):
+    # failure 10: speeds older than tach_timeout held the wheels at the limit indefinitely
+    client, cfg = rig.client, rig.cfg
+    torque_B = [0.05, 0.1, -0.05]
+    free = core(cfg, torque_B)[0]
+    # every wheel beyond its momentum limit, driven further out (distinct: a fingerprint)
+    at_limit = np.sign(free) * cfg.h_max / cfg.inertia * (1.0 + 0.01 * np.arange(1, 7))
+    client.send_speeds(at_limit, NAMES)
+    held = client.command(torque_B)
+    assert held['tach_fresh'] == 1.0 and held['saturated_wheels'] == 6.0
+    assert np.abs(held.u).max() < np.abs(free).max() * 1e-9
+    n0 = len(client.statuses)
+    assert client.spin_until(                         # tach_timeout is 2 s
+        lambda: any(s[FIELD['tach_fresh']] == 0.0 for s in client.statuses[n0:]),
+        timeout=8.0, poll=lambda: client.publish_torque([0.0, 0.0, 0.0]), every=0.05)
+    client.flush()
+    stale = client.command(torque_B)
+    assert stale['tach_fresh'] == 0.0 and stale['saturated_wheels'] == 0.0
+    np.testing.assert_array_equal(stale.u, free)      # as if no speeds had come
+    d = client.wait_diag(lambda d: d.values.get('tach_state') == 'stale')
+    assert 'tachometer stale' in d.message and d.level == WARN
+
+
+def test_a_nan_flood_gives_diagnostics_at_their_rate_not_one_per_message(launch_fresh):
+    # failure 11: an ERROR /diagnostics went out on every bad message (~470/s in a NaN flood)
+    client = launch_fresh(PARAMS).client          # diagnostics_rate_hz 5
+    client.flush(quiet=0.3)
+    n0, sent, start = len(client.diags), 0, time.monotonic()
+    while time.monotonic() - start < 2.0:
+        for _ in range(5):
+            client.publish_torque([NAN, 0.0, 0.0])
+        sent += 5
+        client.executor.spin_once(timeout_sec=0.01)
+    during = client.diags[n0:]
+    print(f'NaN flood: {sent} commands in 2 s, {len(during)} /diagnostics')
+    assert sent >= 500
+    # the timer's 10 in 2 s, one at once when the level changed, one of slack for timing
+    assert 8 <= len(during) <= 12, len(during)
+    assert all(d.level == ERROR for d in during[1:])
+    last = client.wait_diag(lambda d: d.level != ERROR)    # the flood is over: it clears
+    assert last.rejected('nonfinite') >= sent * 0.5
+
+
+def _sim_command(client, t_s, torque_B=(0.01, 0.0, 0.0), timeout=REPLY_TIMEOUT):
+    """Set /clock to ``t_s`` and command with that stamp until the node answers."""
+    stamp = Time(nanoseconds=int(t_s * 1e9)).to_msg()
+    n_u, n_s = len(client.torques), len(client.statuses)
+
+    def send():
+        client.publish_clock(int(t_s * 1e9))
+        client.publish_torque(torque_B, stamp)
+
+    assert client.spin_until(lambda: len(client.torques) > n_u and len(client.statuses) > n_s,
+                             timeout, poll=send, every=0.1), f'no answer at sim time {t_s} s'
+    return client.statuses[-1]
+
+
+def test_a_backward_sim_clock_jump_resets_stamps_and_tach(launch_fresh):
+    # failure 12: after /clock went back (simulator restart), every stamped input was
+    # rejected as stamp_backwards until the old high-water mark, and silent tach read fresh
+    client = launch_fresh({**PARAMS, 'use_sim_time': True}).client
+    _sim_command(client, 100.0)
+    client.publish_speed_array([10.0, 20.0, 30.0, 40.0, 50.0, 60.0])
+    assert _sim_command(client, 100.1)[FIELD['tach_fresh']] == 1.0
+    status = _sim_command(client, 10.0)                # the simulator restarts at 10 s
+    assert status[FIELD['tach_fresh']] == 0.0         # the old speeds are not "fresh"
+    t = [10.0]
+
+    def tick():                                       # sim time runs: the timer ticks
+        t[0] += 0.05
+        client.publish_clock(int(t[0] * 1e9))
+
+    assert client.spin_until(lambda: any(d.values.get('clock_jumps') == '1'
+                                         for d in client.diags), 5.0, poll=tick, every=0.05)
+    said = [d for d in client.diags if 'clock jumped back' in d.message]
+    assert said and said[0].values['clock_jumps'] == '1'       # counted once
+    assert said[0].rejected('stamp_backwards') == 0
 
 
 # ---------------------------------------------------------------------- afterwards

@@ -28,13 +28,14 @@ import numpy as np
 import pytest
 from rcl_interfaces.msg import ParameterType
 from rclpy.parameter import Parameter
-from ros_harness import FIELD
+from ros_harness import assert_clean_exit, FIELD
 from rw_allocator.config.config import config_from_parameters
 from rw_allocator.config.params_file import load_config, load_params_file
-from rw_allocator.config.table import MAGIC_ELEVATION_DEG
+from rw_allocator.config.table import MAGIC_ELEVATION_DEG, PARAMETERS_BY_NAME
 from rw_allocator.control.step import StepInputs, StepState
 from rw_allocator.geometry.wheel_array import WheelArray
 from rw_allocator.runtime.allocator_runtime import build_step
+from rw_allocator.runtime.state_file import read_state
 
 pytestmark = pytest.mark.ros
 
@@ -64,6 +65,9 @@ FOUR = {                                   # a four-wheel pyramid: a different w
 
 def param(name, value):
     """Build a parameter with the type its value has (arrays typed explicitly)."""
+    if isinstance(value, (list, tuple)) and not value:      # an empty list: the table's type
+        ptype = getattr(ParameterType, PARAMETERS_BY_NAME[name].ros_type)
+        return Parameter(name, Parameter.Type(ptype), [])
     if isinstance(value, (list, tuple)):
         kinds = {bool: Parameter.Type.BOOL_ARRAY, int: Parameter.Type.INTEGER_ARRAY,
                  float: Parameter.Type.DOUBLE_ARRAY, str: Parameter.Type.STRING_ARRAY}
@@ -80,7 +84,7 @@ def file_values():
 
 #: What the tests change, as the file has it: put back after every test.
 RESET = ('wheel_names', 'wheel_axes', 'max_torque', 'max_momentum', 'wheel_inertia', 'enabled',
-         'blend_k', 'allocation_law', 'control_rate_hz')
+         'blend_k', 'allocation_law', 'control_rate_hz', 'symmetric.count')
 
 
 @pytest.fixture(scope='module')
@@ -251,24 +255,38 @@ EIGHT = {                                  # eight wheels: more than the file's 
 }
 
 
-@pytest.mark.parametrize('change', [EIGHT, FOUR], ids=['6 to 8 wheels', '6 to 4 wheels'])
+FIVE = {                                   # five wheels: one less, explicit axes
+    'wheel_names': ['f1', 'f2', 'f3', 'f4', 'f5'],
+    'wheel_axes': [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 1.0, 1.0, 1.0, -1.0, 1.0, 1.0],
+    'max_torque': [0.2],
+    'enabled': [True] * 5,
+}
+SYMMETRIC_EIGHT = {                        # symmetric.count 8 with the default names
+    'wheel_names': [], 'wheel_axes': [], 'symmetric.count': 8, 'max_torque': [0.2],
+    'enabled': [],
+}
+
+
+@pytest.mark.parametrize('change', [EIGHT, FOUR, FIVE, SYMMETRIC_EIGHT],
+                         ids=['6 to 8 wheels', '6 to 4 wheels', '6 to 5 wheels',
+                              'symmetric.count 8'])
 def test_a_wheel_count_change_after_commands_keeps_the_node_alive(rig, change):
-    # issue 8: after a command, the diagnostics timer read the old report against the new
-    # wheels (IndexError in status.py) and the node died
+    # issues 8 and 9: after a command, the diagnostics timer read the old report against the
+    # new wheels (IndexError in status.py) and the node died
     client = rig.client
     speeds = fresh_speeds(rig, 9)
     check_command(rig, rig.cfg, speeds)
     check_command(rig, rig.cfg, speeds, (0.3, 0.3, 0.3))     # a saturated facet too
     res = client.set_parameters_atomically([param(k, v) for k, v in change.items()])
     assert res.successful, res.reason
-    cfg = config_with(**{k: tuple(v) for k, v in change.items()})
+    cfg = config_with(**{k: tuple(v) if isinstance(v, list) else v for k, v in change.items()})
     # two diagnostics periods (5 Hz) against the new wheels, before any command of theirs
     start = len(client.diags)
     client.wait_diag(lambda d: d.hardware_id == cfg.config_id, since=start)
     second = client.wait_diag(lambda d: d.hardware_id == cfg.config_id,
                               since=len(client.diags))
     assert 'mode' not in second.values                  # no report of the old wheels
-    assert second.values['enabled_wheels'] == ' '.join(change['wheel_names'])
+    assert second.values['enabled_wheels'] == ' '.join(cfg.wheel_names)
     assert rig.proc.alive, rig.proc.output()
     reply = check_command(rig, cfg, None)                # answered with the new length
     assert reply.u.size == cfg.n and reply.status.size == len(FIELD) + 2 * cfg.n
@@ -296,6 +314,12 @@ INVALID = [
     ([('allocation_law', 3)], 'Wrong parameter type'),
     ([('qos.depth', 5)], 'qos.depth'),                                 # read-only
     ([('tach_timeout', 0.0)], 'tach_timeout'),                         # must be > 0
+    # issue 9: every rate and timeout has an upper bound, in rclpy's range and the core's
+    ([('diagnostics_rate_hz', 1e6)], 'diagnostics_rate_hz'),           # took 99 % of a core
+    ([('control_rate_hz', 1e4)], 'control_rate_hz'),
+    ([('tach_timeout', 1e6)], 'tach_timeout'),
+    ([('feedforward_timeout', 1e3)], 'feedforward_timeout'),
+    ([('state_file', '/tmp/elsewhere.json')], 'state_file'),           # read-only
 ]
 
 
@@ -337,29 +361,60 @@ def test_atomic_is_all_or_nothing_and_plain_is_one_by_one(rig):
 
 
 # ---------------------------------------------------------------------- near-singular
-@pytest.mark.parametrize('eps, rank', [
-    (1e-3, 3), (1e-8, 3),           # three nearly coplanar wheels: ill-conditioned, rank 3
-    (1e-10, 2), (0.0, 2),           # below the rank tolerance: one axis lost
+@pytest.mark.parametrize('eps', [
+    1e-3, 1e-8,                     # three nearly coplanar wheels: ill-conditioned
+    1e-10, 0.0,                     # at and below the rank tolerance: one axis lost
 ])
-def test_nearly_coplanar_wheels_never_blow_up(rig, eps, rank):
+def test_nearly_coplanar_wheels_never_blow_up(rig, eps):
+    # whatever the core decides for such an array (issue 9: what it cannot represent it
+    # refuses at validation), the node decides the same, and then never blows up
     client = rig.client
+    speeds = fresh_speeds(rig, 22)
     change = {'wheel_names': ['a', 'b', 'c', 'd'],
               'wheel_axes': [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 1.0, 1.0, eps, 0.0, 0.0, 1.0],
               'max_torque': [0.2], 'enabled': [True, True, True, False]}
     res = client.set_parameters_atomically([param(k, v) for k, v in change.items()])
+    try:
+        cfg = config_with(**{k: tuple(v) for k, v in change.items()})
+    except ValueError as exc:                  # refused: with the core's reason, nothing kept
+        assert not res.successful and res.reason == str(exc)
+        check_command(rig, rig.cfg, speeds)
+        return
     assert res.successful, res.reason
-    cfg = config_with(**{k: tuple(v) for k, v in change.items()})
-    assert cfg.active_rank == rank
     rng = np.random.default_rng(21)
     for torque_B in rng.normal(size=(6, 3)) * rng.choice([0.01, 0.1, 1.0, 10.0], (6, 1)):
         reply = check_command(rig, cfg, None, torque_B)
         assert np.all(np.isfinite(reply.u)) and np.all(np.isfinite(reply.status))
         assert np.abs(reply.u).max() <= 0.2 * (1 + 1e-12) and reply.u[3] == 0.0
     d = client.wait_diag(lambda d: d.hardware_id == cfg.config_id)
-    assert d.values['rank'] == str(rank)
-    assert (d.level == 2) == (rank < 3)
+    assert d.values['rank'] == str(cfg.active_rank)
+    assert (d.level == 2) == (cfg.active_rank < 3)
 
 
 def test_file_values_match_the_loader(rig):
     assert load_params_file(rig.params_file)['max_momentum'] == [4]
     assert rig.cfg == config_with()
+
+
+# ---------------------------------------------------------------------- state_file
+def test_runtime_changes_survive_a_restart_through_the_state_file(launch_fresh, tmp_path):
+    # issue 9, failure 13: a wheel disabled at run time came back enabled after a restart
+    state = tmp_path / 'state.json'
+    params = {**PARAMS, 'state_file': str(state)}
+    rig = launch_fresh(params)
+    assert 'nothing saved yet' in rig.proc.output()
+    flags = [True, True, False, True, True, True]
+    rig.client.publish_enabled([1, 1, 0, 1, 1, 1])              # the topic
+    rig.client.wait_parameter('enabled', flags)
+    res = rig.client.set_parameters([param('max_torque', [0.15])])  # the service
+    assert res[0].successful, res[0].reason
+    assert read_state(state) == {'enabled': flags, 'max_torque': [0.15]}
+    assert_clean_exit(rig.proc)
+    again = launch_fresh(params)                                # same parameter file
+    log = again.proc.output()
+    assert ('re-applied the runtime changes saved before the restart: enabled=[True, True, '
+            'False, True, True, True], max_torque=[0.15]') in log, log
+    got = again.client.get_parameters(['enabled', 'max_torque', 'control_rate_hz'])
+    assert got == {'enabled': flags, 'max_torque': [0.15], 'control_rate_hz': 50.0}
+    reply = check_command(again, config_with(enabled=tuple(flags), max_torque=(0.15,)), None)
+    assert reply.u[2] == 0.0                                   # still failed

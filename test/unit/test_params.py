@@ -83,33 +83,37 @@ def test_table_has_the_specified_names_types_and_defaults():
         'qos.tach_deadline': ('bool', False),
         'qos.reliability': ('string', 'reliable'),
         'qos.depth': ('integer', 10),
+        'state_file': ('string', ''),
     }
     for name, (typ, default) in expected.items():
         spec = PARAMETERS_BY_NAME[name]
         assert (spec.type, spec.default) == (typ, default), name
     assert len({p.name for p in PARAMETERS}) == len(PARAMETERS)
     assert all(p.type in TYPES for p in PARAMETERS)
-    # only the QoS settings are fixed once the node runs
+    # only the QoS settings and the state file are fixed once the node runs
     assert {p.name for p in PARAMETERS if p.read_only} == {
-        'qos.reliability', 'qos.depth', 'qos.tach_deadline'}
+        'qos.reliability', 'qos.depth', 'qos.tach_deadline', 'state_file'}
     assert math.isclose(PARAMETERS_BY_NAME['symmetric.elevation_deg'].default,
                         math.degrees(ETA), abs_tol=1e-8)
 
 
 @pytest.mark.parametrize('name, unit, text', [
-    ('max_torque', 'N m', '> 0'),                           # strict bound, per element
-    ('max_momentum', 'N m s', '> 0'),
-    ('wheel_inertia', 'kg m^2', '> 0'),
+    ('max_torque', 'N m', '[1e-100, 1e+100]'),              # representable range, per element
+    ('max_momentum', 'N m s', '[1e-100, 1e+100]'),
+    ('wheel_inertia', 'kg m^2', '[1e-100, 1e+100]'),
     ('symmetric.elevation_deg', 'deg', '(-90, 90)'),        # open interval
     ('blend_k', '', '[0, 1]'),                              # closed interval
-    ('null_space.gain', '1/s', '>= 0'),
+    ('null_space.gain', '1/s', '[0, 1000]'),
     ('null_space.min_speed_separation', 'rad/s', '>= 0'),
     ('null_space.zero_speed_band', 'rad/s', '>= 0'),
-    ('tach_timeout', 's', '> 0'),
+    ('tach_timeout', 's', '(0, 60]'),                      # issue 9: every timeout bounded
+    ('feedforward_timeout', 's', '(0, 60]'),
+    ('stamp_tolerance', 's', '[0, 60]'),
     ('margin_warn', '', '[0, 1]'),
-    ('control_rate_hz', 'Hz', '> 0'),
-    ('qos.depth', '', '>= 1'),
-    ('symmetric.count', '', '>= 3'),
+    ('control_rate_hz', 'Hz', '[0.01, 1000]'),              # issue 9: every rate bounded
+    ('diagnostics_rate_hz', 'Hz', '[0.01, 100]'),
+    ('qos.depth', '', '[1, 1000]'),
+    ('symmetric.count', '', '[3, 32]'),
     ('allocation_law', '', "'linf' | 'l2' | 'blend'"),      # choices
     ('symmetric.axis', '', "'x' | 'y' | 'z'"),
     ('qos.reliability', '', "'reliable' | 'best_effort'"),
@@ -352,7 +356,12 @@ def test_typed_fields_carry_every_value_the_code_reads():
     # wheel_axes: a bool is not a number
     ({'wheel_axes': [True, 0, 0, 0, 1, 0, 0, 0, 1]}, r'wheel_axes must contain only finite'),
     # symmetric.count too small
-    ({'symmetric.count': 2}, r'symmetric.count must be >= 3, got 2'),
+    ({'symmetric.count': 2}, r'symmetric.count must be in \[3, 32\], got 2'),
+    # symmetric.count: more wheels than a configuration may have
+    ({'symmetric.count': 33}, r'symmetric.count must be in \[3, 32\], got 33'),
+    # wheel_axes: more wheels than a configuration may have
+    ({'wheel_axes': [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0] * 11},
+     r'wheel_axes must have at most 32 wheels \(96 values\), got 33'),
     # symmetric.count must be an integer, not 6.0
     ({'symmetric.count': 6.0}, r'symmetric.count must be an integer, got 6.0'),
     # elevation at the pole
@@ -379,10 +388,12 @@ def test_typed_fields_carry_every_value_the_code_reads():
     # max_torque: empty
     ({'max_torque': []}, r'max_torque must have 1 or 6 values \(one per wheel\), got 0'),
     # max_torque: zero
-    ({'max_torque': [0.0]}, r'max_torque elements must be > 0 \[N m\], element\(s\) \[0\]'),
+    ({'max_torque': [0.0]},
+     r'max_torque elements must be in \[1e-100, 1e\+100\] \[N m\], element\(s\) \[0\]'),
     # max_momentum: negative for one wheel
-    ({'max_momentum': [4, 4, -4, 4, 4, 4]}, r'max_momentum elements must be > 0 \[N m s\], '
-                                            r'element\(s\) \[2\] have \[-4\]'),
+    ({'max_momentum': [4, 4, -4, 4, 4, 4]},
+     r'max_momentum elements must be in \[1e-100, 1e\+100\] \[N m s\], element\(s\) \[2\] '
+     r'have \[-4\]'),
     # max_momentum: NaN
     ({'max_momentum': [math.nan]}, r'max_momentum must contain only finite numbers'),
     # max_momentum: a scalar instead of a list
@@ -405,25 +416,40 @@ def test_typed_fields_carry_every_value_the_code_reads():
     # blend_k: Inf
     ({'blend_k': math.inf}, r'blend_k must be a finite number, got inf'),
     # null-space gain negative
-    ({'null_space.gain': -0.1}, r'null_space.gain must be >= 0 \[1/s\], got -0.1'),
+    ({'null_space.gain': -0.1}, r'null_space.gain must be in \[0, 1000\] \[1/s\], got -0.1'),
     # separation negative
     ({'null_space.min_speed_separation': -1.0},
      r'null_space.min_speed_separation must be >= 0 \[rad/s\]'),
     # zero-speed band NaN
     ({'null_space.zero_speed_band': math.nan}, r'null_space.zero_speed_band must be a finite'),
     # tach_timeout zero: strict bound
-    ({'tach_timeout': 0.0}, r'tach_timeout must be > 0 \[s\], got 0.0'),
+    ({'tach_timeout': 0.0}, r'tach_timeout must be in \(0, 60\] \[s\], got 0.0'),
+    # issue 9: timeouts have an upper bound
+    ({'tach_timeout': 1e6}, r'tach_timeout must be in \(0, 60\] \[s\], got 1000000.0'),
+    ({'feedforward_timeout': 61.0}, r'feedforward_timeout must be in \(0, 60\] \[s\]'),
+    ({'stamp_tolerance': 1e300}, r'stamp_tolerance must be in \[0, 60\] \[s\]'),
     # margin_warn above 1
     ({'margin_warn': 1.1}, r'margin_warn must be in \[0, 1\], got 1.1'),
     # control rate zero
-    ({'control_rate_hz': 0}, r'control_rate_hz must be > 0 \[Hz\], got 0'),
+    ({'control_rate_hz': 0}, r'control_rate_hz must be in \[0.01, 1000\] \[Hz\], got 0'),
+    # issue 9: diagnostics_rate_hz=1e6 took 99 % of a core; every rate has an upper bound
+    ({'diagnostics_rate_hz': 1e6},
+     r'diagnostics_rate_hz must be in \[0.01, 100\] \[Hz\], got 1000000.0'),
+    ({'control_rate_hz': 1e4}, r'control_rate_hz must be in \[0.01, 1000\] \[Hz\]'),
+    # a rate so low its period overflows a timer
+    ({'diagnostics_rate_hz': 1e-300}, r'diagnostics_rate_hz must be in \[0.01, 100\]'),
     # control rate as a string
     ({'control_rate_hz': '50'}, r"control_rate_hz must be a finite number, got '50'"),
     # qos.reliability unknown
     ({'qos.reliability': 'best-effort'}, r"qos.reliability must be one of 'reliable', "
                                          r"'best_effort'"),
     # qos.depth zero
-    ({'qos.depth': 0}, r'qos.depth must be >= 1, got 0'),
+    ({'qos.depth': 0}, r'qos.depth must be in \[1, 1000\], got 0'),
+    # issue 9: a limit ratio the step cannot represent is a configuration error (it used to
+    # pass here and make building the step raise, a traceback at the node's startup)
+    ({'wheel_inertia': [1.0] * 5 + [1e-10]},
+     r'wheel_inertia must not differ by more than a factor 1e\+06 between wheels'),
+    ({'qos.depth': 2 ** 40}, r'qos.depth must be in \[1, 1000\], got 1099511627776'),
     # qos.depth bool
     ({'qos.depth': True}, r'qos.depth must be an integer, got True'),
     # zero-band mode unknown
@@ -468,7 +494,8 @@ def test_bad_axes_still_report_the_other_fields():
                                 'max_torque': [-1.0], 'blend_k': -1.0})
     text = str(exc.value)
     assert 'wheel_axes must have 3*n values (n >= 3), got 8' in text
-    assert 'max_torque elements must be > 0' in text and 'blend_k must be in [0, 1]' in text
+    assert 'max_torque elements must be in [1e-100, 1e+100]' in text
+    assert 'blend_k must be in [0, 1]' in text
 
 
 # ---------------------------------------------------------------------- parameter files
@@ -549,12 +576,13 @@ def test_invalid_example_file_is_rejected_with_every_reason():
         load_config(INVALID)
     text = str(exc.value)
     for reason in ('wheel_axes must have 3*n values (n >= 3), got 8',
-                   'max_torque elements must be > 0 [N m], element(s) [1] have [-0.1]',
+                   'max_torque elements must be in [1e-100, 1e+100] [N m], element(s) [1] have '
+                   '[-0.1]',
                    'max_momentum must contain only finite numbers',
                    "allocation_law must be one of 'linf', 'l2', 'blend', got 'minimax'",
                    'blend_k must be in [0, 1], got 1.5',
-                   'tach_timeout must be > 0 [s], got 0.0',
-                   'qos.depth must be >= 1, got 0'):
+                   'tach_timeout must be in (0, 60] [s], got 0.0',
+                   'qos.depth must be in [1, 1000], got 0'):
         assert reason in text, (reason, text)
 
 
@@ -628,3 +656,10 @@ def test_five_wheel_is_six_wheel_without_wheel_6():
 def test_load_config_returns_allocator_config():
     assert isinstance(load_config(CONFIG / 'six_wheel.yaml'), AllocatorConfig)
     assert load_config(CONFIG / 'six_wheel.yaml') == config_from_parameters({})
+
+
+def test_the_readme_parameter_table_is_the_generated_one():
+    # the README documents every bound (issue 9: rates and timeouts have upper bounds)
+    readme = (Path(__file__).resolve().parents[2] / 'README.md').read_text(encoding='utf-8')
+    start = readme.index('| name | type | unit | default | range | read-only | description |')
+    assert readme[start:readme.index('\n\n', start) + 1] == parameter_table_markdown()

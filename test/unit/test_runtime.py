@@ -109,13 +109,20 @@ def expected(rt: AllocatorRuntime, torque_B, speeds=None, tach_age=math.inf) -> 
 
 
 def rejected(outputs, kind: str) -> Rejection:
-    """Return the one rejection of a handler's outputs, of this kind, with its diagnostics."""
+    """
+    Return the one rejection of a handler's outputs, of this kind.
+
+    Diagnostics come with it only when the level changes to ERROR (the first rejection since
+    the last status); then they name it.
+    """
     rej = of(outputs, Rejection)
     assert [r.kind for r in rej] == [kind], outputs
     diag = of(outputs, DiagnosticOutput)
-    assert len(diag) == 1 and diag[0].level == 'ERROR', outputs
-    assert diag[0].message.startswith(f'rejected input ({kind}: ')
-    assert diag[0].key_values[f'rejected.{kind}'] != '0'
+    assert len(diag) <= 1, outputs
+    for d in diag:
+        assert d.level == 'ERROR', outputs
+        assert d.message.startswith(f'rejected input ({kind}: ')
+        assert d.key_values[f'rejected.{kind}'] != '0'
     return rej[0]
 
 
@@ -366,8 +373,9 @@ def test_diagnostics_run_at_their_rate_and_at_once_on_a_level_change():
                                                            for k in range(1, 9)]
     assert of(out, DiagnosticOutput)[0].message == 'waiting for commands'
     rt.handle_speed_array(T0 + 2 * NS, array(np.zeros(6)))
+    # the first step is OK like 'waiting for commands': the level did not change
     first = rt.handle_torque(T0 + 2 * NS + MS, vector3((0.001, 0.0, 0.0)))
-    assert len(of(first, DiagnosticOutput)) == 1                 # the first step: at once
+    assert of(first, DiagnosticOutput) == []
     # the same flags again: no status outside the timer
     assert of(rt.handle_torque(T0 + 2 * NS + 2 * MS, vector3((0.001, 0.0, 0.0))),
               DiagnosticOutput) == []
@@ -385,7 +393,7 @@ def test_a_missed_tach_deadline_warns_until_the_next_speeds():
     (diag,) = rt.handle_tach_deadline(T0 + MS)
     assert diag.level == 'WARN' and diag.message == DEADLINE_NOTE
     assert diag.key_values['tach_deadline_missed'] == 'True'
-    assert diag.key_values['tach_age_s'] == 'inf'
+    assert diag.key_values['tach_age_s'] == 'inf' and diag.key_values['tach_state'] == 'stale'
     out = rt.handle_torque(T0 + 2 * MS, vector3(TORQUE_B))
     assert status(out)[FIELD['tach_fresh']] == 0.0
     rt.handle_speed_array(T0 + 3 * MS, array(SPEEDS))
@@ -471,6 +479,10 @@ def test_a_change_that_keeps_the_wheels_keeps_the_report():
 def test_prepare_validates_the_whole_candidate_and_applies_nothing():
     rt = runtime()
     before = rt.snapshot
+    # issue 9 (S-1): what the step refuses is refused as a configuration, nothing raised later
+    with pytest.raises(ValueError, match=r'^invalid configuration: wheel_inertia must not '
+                                         r'differ by more than a factor'):
+        rt.prepare({'wheel_inertia': [1.0] * 5 + [1e-10]})
     with pytest.raises(ValueError, match=r'^invalid configuration: wheel_names must have 0 or '
                                          r'4 values \(one per wheel\), got 6'):
         rt.prepare({'symmetric.count': 4, 'wheel_names': list(NAMES)})
@@ -518,3 +530,187 @@ def test_random_interleavings_keep_outputs_consistent_with_the_configuration():
             elif isinstance(o, DiagnosticOutput):
                 assert o.key_values['config_id'] == rt.config.config_id
     assert sum(rt.steps) > 100
+
+
+# ---------------------------------------------------------------------- issue 9
+def test_a_joint_state_with_a_repeated_wheel_name_is_rejected_and_counted():
+    # issue 9, failure 9: the last of the two readings used to win
+    rt = runtime()
+    names = list(NAMES) + ['rw3']
+    out = rt.handle_joint_state(T0, joint_state(names, list(SPEEDS) + [999.0]))
+    assert "wheel_speeds repeats the name(s) ['rw3']" in rejected(out, 'joint_names').text
+    assert rt.snapshot.speeds is None and rt.faults['joint_names'] == 1
+    # a repeated name that is not a wheel's is as ambiguous: the message is malformed
+    out = rt.handle_joint_state(T0 + MS, joint_state(list(NAMES) + ['x', 'x'],
+                                                     list(SPEEDS) + [1.0, 2.0]))
+    rejected(out, 'joint_names')
+    assert rt.snapshot.speeds is None and rt.faults['joint_names'] == 2
+
+
+def test_stale_speeds_neither_hold_wheels_at_the_momentum_limit_nor_feed_back():
+    # issue 9, failure 10: speeds older than tach_timeout held the wheels indefinitely
+    rt = runtime(tach_timeout=0.1)
+    free = expected(rt, TORQUE_B)
+    at_limit = np.sign(free) * rt.config.h_max / rt.config.inertia   # every wheel at h_max,
+    rt.handle_speed_array(T0, array(at_limit))                       # driven further out
+    fresh = rt.handle_torque(T0 + 50 * MS, vector3(TORQUE_B))
+    assert np.all(status(fresh)[-6:] == 2.0)                  # SAT_MOMENTUM: held while fresh
+    assert np.all(answer(fresh) == 0.0)
+    stale = rt.handle_torque(T0 + 150 * MS, vector3(TORQUE_B))
+    np.testing.assert_array_equal(answer(stale), free)        # as if no speeds had come
+    assert np.all(status(stale)[-6:] == 0.0)
+    assert status(stale)[FIELD['tach_fresh']] == 0.0
+    assert status(stale)[FIELD['tach_age']] == pytest.approx(0.150, rel=1e-12)
+    (diag,) = rt.handle_diagnostics_tick(T0 + 160 * MS)
+    assert diag.key_values['tach_state'] == 'stale'
+    assert 'tachometer stale (0.16 s > tach_timeout 0.1 s): its speeds are not used' in (
+        diag.message)
+    rt.handle_speed_array(T0 + 170 * MS, array(at_limit))     # fresh again: held again
+    assert np.all(answer(rt.handle_torque(T0 + 171 * MS, vector3(TORQUE_B))) == 0.0)
+    (diag,) = rt.handle_diagnostics_tick(T0 + 172 * MS)
+    assert diag.key_values['tach_state'] == 'fresh' and 'stale' not in diag.message
+
+
+@pytest.mark.parametrize('send', [
+    lambda rt, t: rt.handle_torque(t, vector3((math.nan, 0.0, 0.0))),       # NaN command
+    lambda rt, t: rt.handle_speed_array(t, array([1.0, 2.0])),              # wrong length
+    lambda rt, t: rt.handle_joint_state(t, joint_state(['a'], [1.0])),      # wrong names
+], ids=['nan torque', 'short speeds', 'wrong names'])
+def test_a_flood_of_bad_inputs_gives_diagnostics_at_their_rate_plus_one(send):
+    # issue 9, failure 11: one ERROR /diagnostics per bad message (a NaN flood: ~470/s)
+    rt = runtime(diagnostics_rate_hz=5.0)
+    rate = 470
+    diags = []
+    for k in range(2 * rate):                                # 2 s of bad inputs at 470 Hz
+        t = T0 + k * NS // rate
+        diags += of(rt.advance(t) + send(rt, t), DiagnosticOutput)
+    assert sum(rt.faults.values()) == 2 * rate               # every one counted
+    # one at once (OK -> ERROR), then the timer's 9 (0.2 s .. 1.8 s), all ERROR
+    assert len(diags) == 10 and all(d.level == 'ERROR' for d in diags)
+    assert diags[0].t_ns == T0 and [d.t_ns for d in diags[1:]] == [
+        T0 + k * 200 * MS for k in range(1, 10)]
+    # the flood stops: ERROR once more for the last rejections, then the level drops
+    tail = of(rt.advance(T0 + 2600 * MS), DiagnosticOutput)
+    assert [d.level for d in tail] == ['ERROR', 'OK', 'OK', 'OK']
+
+
+def test_a_level_change_is_published_at_once_once():
+    rt = runtime(diagnostics_rate_hz=0.1)
+    rt.handle_speed_array(T0, array(np.zeros(6)))
+    assert of(rt.handle_torque(T0 + MS, vector3(TORQUE_B)), DiagnosticOutput) != []
+    (warn,) = of(rt.handle_torque(T0 + 2 * MS, vector3((5.0, 0.0, 0.0))), DiagnosticOutput)
+    assert warn.level == 'WARN'
+    for k in range(3, 50):                                   # still outside: no new status
+        assert of(rt.handle_torque(T0 + k * MS, vector3((5.0, 0.0, 0.0))),
+                  DiagnosticOutput) == []
+    (ok,) = of(rt.handle_torque(T0 + 50 * MS, vector3(TORQUE_B)), DiagnosticOutput)
+    assert ok.level == 'OK'
+
+
+def test_a_backward_clock_jump_resets_stamps_tach_and_timers_and_is_counted_once():
+    # issue 9, failure 12: after /clock went back, every stamped input was refused as
+    # stamp_backwards until the old high-water mark, and silent tach read as fresh
+    rt = runtime(tach_timeout=0.5, diagnostics_rate_hz=5.0)
+    late = T0 + 100 * NS
+    rt.advance(late)
+    rt.handle_joint_state(late, joint_state(NAMES, SPEEDS, late))
+    rt.handle_feedforward(late, vector3((0.01, 0.0, 0.0), late))
+    assert of(rt.handle_torque(late + MS, vector3(TORQUE_B, late + MS)), Rejection) == []
+    restart = T0 + NS                                        # the simulator restarts
+    out = rt.handle_torque(restart, vector3(TORQUE_B, restart))
+    assert of(out, Rejection) == [] and rt.clock_jumps == 1
+    assert out[0].topic == WHEEL_TORQUE_COMMANDS              # the answer first
+    np.testing.assert_array_equal(answer(out), expected(rt, TORQUE_B))  # no tach, no ff
+    assert status(out)[FIELD['tach_fresh']] == 0.0 and rt.snapshot.speeds is None
+    # the node's jump callback for the same jump: not counted twice
+    assert rt.handle_clock_jump(restart) == [] and rt.clock_jumps == 1
+    ticks = of(rt.advance(restart + 450 * MS), DiagnosticOutput)
+    assert [d.t_ns for d in ticks] == [restart + 200 * MS, restart + 400 * MS]  # timer runs
+    (said, *later) = of(out, DiagnosticOutput) + ticks       # at once (OK -> WARN) or next
+    assert 'clock jumped back 99.001 s: stamps, wheel speeds and feed-forward reset' in (
+        said.message) and said.level == 'WARN'
+    assert said.key_values['clock_jumps'] == '1'
+    assert all('clock jumped' not in d.message for d in later)   # said once
+    assert rt.faults['stamp_backwards'] == 0
+    # an explicit jump (the node's callback, before any input on the new time line)
+    rt.handle_clock_jump(restart + 500 * MS)
+    assert rt.clock_jumps == 2
+    answer(rt.handle_torque(restart + 501 * MS, vector3(TORQUE_B)))
+    (tick,) = rt.advance(restart + 700 * MS)
+    assert 'clock jumped forward 0.050 s' in tick.message and rt.clock_jumps == 2
+
+
+def test_a_clock_jump_in_momentum_mode_restarts_the_control_timer():
+    rt = runtime(control_rate_hz=20.0)
+    rt.handle_momentum(T0 + 10 * NS, vector3((0.1, 0.0, 0.0)))
+    rt.advance(T0 + 11 * NS)
+    ticks = of(rt.advance(T0 + 100 * MS) + rt.advance(T0 + 200 * MS), ArrayOutput,
+               WHEEL_TORQUE_COMMANDS)
+    # one period after the jump, then every period (not 10 s of silence until the old mark)
+    assert [o.t_ns for o in ticks] == [T0 + 150 * MS, T0 + 200 * MS]
+    assert rt.clock_jumps == 1
+
+
+@pytest.mark.parametrize('seed', [9, 10])
+def test_any_reconfiguration_between_any_two_calls_is_safe(seed):
+    # issue 9, failure 1: wheel count, law, limits and rates change between any two inputs,
+    # with clock jumps; every output fits the configuration in force and its limits
+    rng = np.random.default_rng(seed)
+    rt = runtime()
+    t = T0
+    changes = [lambda: {'symmetric.count': int(rng.choice((3, 4, 5, 6, 8))), 'enabled': []},
+               lambda: {'allocation_law': str(rng.choice(('linf', 'l2', 'blend'))),
+                        'blend_k': float(rng.uniform())},
+               lambda: {'max_torque': [float(rng.uniform(0.01, 1.0))],
+                        'max_momentum': [float(rng.uniform(0.1, 10.0))]},
+               lambda: {'control_rate_hz': float(rng.uniform(1.0, 200.0)),
+                        'diagnostics_rate_hz': float(rng.uniform(0.5, 20.0))},
+               lambda: {'enabled': [bool(b) for b in rng.integers(0, 2, rt.config.n)]}]
+    for _ in range(400):
+        t += int(rng.integers(-30, 80)) * MS                 # now and then back in time
+        action = rng.integers(0, 10)
+        if action < 3:
+            out = rt.change_parameters(t, changes[int(rng.integers(0, 5))](), 'invalid_input')
+        elif action == 3:
+            out = rt.handle_momentum(t, vector3(rng.normal(size=3)))
+        elif action == 4:
+            out = rt.handle_speed_array(t, array(rng.normal(size=rt.config.n) * 100))
+        else:
+            out = rt.handle_torque(t, vector3(rng.normal(size=3) * 0.3, t))
+        out += rt.advance(t)
+        cfg = rt.config
+        for o in out:
+            if isinstance(o, ArrayOutput) and o.topic == WHEEL_TORQUE_COMMANDS:
+                assert o.values.shape == (cfg.n,) and np.all(np.isfinite(o.values))
+                assert np.all(np.abs(o.values) <= cfg.tau_max * (1 + 1e-12))
+                assert np.all(o.values[~cfg.enabled] == 0.0)
+            elif isinstance(o, DiagnosticOutput):
+                assert o.key_values['config_id'] == cfg.config_id
+    assert rt.clock_jumps > 10 and sum(rt.steps) > 100
+
+
+@pytest.mark.parametrize('law, params', [('l2', {}), ('blend', {'blend_k': 0.5})])
+def test_l2_and_blend_report_their_own_utilization_beside_the_envelope_gauge(law, params):
+    # issue 9 failure 6: at 0.85 of the envelope along the L2-worst direction the L2/blend
+    # command does not fit its own distribution; the status must say so, not read 0.85
+    from rw_allocator.allocation.laws import allocator
+    rt = runtime(allocation_law=law, **params)
+    wheels = rt.config.array()
+    linf, l2 = allocator(wheels, 'linf', 'torque'), allocator(wheels, 'l2', 'torque')
+    d = np.random.default_rng(6).normal(size=(20000, 3))
+    d /= np.linalg.norm(d, axis=1)[:, None]
+    peak = np.max(np.abs(l2.values(d)) / wheels.tau_max, axis=1)
+    worst = d[int(np.argmax(peak / np.asarray(linf.allocate(d).utilization)))]
+    gauge = float(np.asarray(linf.allocate(worst[None]).utilization)[0])
+    c = 0.85 * worst / gauge                    # W u = c: 0.85 of the envelope's edge
+    law_values = allocator(wheels, law, 'torque', params.get('blend_k', 0.0)).values(c)
+    own = float(np.max(np.abs(law_values) / wheels.tau_max))
+    out = rt.handle_torque(T0 + MS, vector3(-c))
+    diag = of(out, DiagnosticOutput)
+    assert len(diag) == 1                       # OK -> WARN: published at once
+    kv = diag[0].key_values
+    assert float(kv['envelope_utilization']) == pytest.approx(0.85, rel=1e-5)
+    assert float(kv['torque_utilization']) == pytest.approx(own, rel=1e-5)
+    assert diag[0].level == 'WARN'
+    assert rt.faults['out_of_envelope'] == (1 if own > 1.0 else 0)
+    assert np.max(np.abs(answer(out)) / wheels.tau_max) <= 1.0 + 1e-12

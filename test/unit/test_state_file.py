@@ -1,0 +1,152 @@
+# Copyright 2026 rw_allocator maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+The ``state_file`` (issue 9, failure 13): runtime changes kept atomically, torn files refused.
+
+A wheel disabled at run time came back enabled after a crash. These tests drive the pure file
+logic (no ROS): a round trip, every byte offset of a torn write, a crash between the temp file
+and the rename, and the whole validation with the parameter file at startup.
+"""
+
+import json
+import os
+
+import pytest
+from rw_allocator.config.config import config_from_parameters
+from rw_allocator.runtime.state_file import (encode_state, read_state, StateFileError,
+                                             StateStore, write_state)
+
+DISABLED = {'enabled': [True, True, False, True, True, True]}   #: rw3 failed
+LIMITS = {'max_torque': [0.15], 'allocation_law': 'blend', 'blend_k': 0.25}
+
+
+def test_a_recorded_change_survives_a_restart(tmp_path):
+    path = tmp_path / 'state.json'
+    store = StateStore(path)
+    assert not store.existed and store.changes == {} and not path.exists()
+    store.record(DISABLED)
+    store.record(LIMITS)                       # merged: both kept
+    again = StateStore(path)
+    assert again.existed and dict(again.changes) == {**DISABLED, **LIMITS}
+    cfg = again.restore({})                    # over the parameter file's values (defaults)
+    assert cfg.enabled.tolist() == DISABLED['enabled'] and cfg.law == 'blend'
+    assert cfg == config_from_parameters({**DISABLED, **LIMITS})
+    assert 'enabled=[True, True, False, True, True, True]' in again.summary()
+    assert not (tmp_path / 'state.json.tmp').exists()
+
+
+def test_values_keep_their_types_through_the_file(tmp_path):
+    path = tmp_path / 'state.json'
+    cfg = config_from_parameters({'control_rate_hz': 50, 'symmetric.count': 4})
+    changes = {k: cfg.parameters()[k] for k in ('control_rate_hz', 'symmetric.count',
+                                                'wheel_names', 'max_torque', 'enabled')}
+    write_state(path, changes)
+    back = read_state(path)
+    assert back == {k: list(v) if isinstance(v, tuple) else v for k, v in changes.items()}
+    assert type(back['control_rate_hz']) is float and type(back['symmetric.count']) is int
+
+
+def test_every_torn_write_is_refused_or_the_last_good_state_never_a_crash(tmp_path):
+    # truncate the file at every byte offset: refused with one line, or (only when just the
+    # final newline is cut) exactly the state that was written
+    path = tmp_path / 'state.json'
+    write_state(path, {**DISABLED, **LIMITS})
+    good = path.read_bytes()
+    expected = read_state(path)
+    loaded = refused = 0
+    for cut in range(len(good)):
+        path.write_bytes(good[:cut])
+        try:
+            state = read_state(path)
+        except StateFileError as exc:
+            assert str(exc).startswith(f'{path}: ') and '\n' not in str(exc)
+            refused += 1
+            continue
+        assert state == expected, cut
+        loaded += 1
+    assert refused == len(good) - 1 and loaded == 1     # only the cut newline loads
+
+
+def test_a_crash_before_the_rename_leaves_the_previous_state(tmp_path):
+    # kill -9 between writing the temp file and os.replace: the reader sees the old file,
+    # the stray temp is ignored, and the next write replaces it
+    path = tmp_path / 'state.json'
+    write_state(path, DISABLED)
+    (tmp_path / 'state.json.tmp').write_bytes(encode_state(LIMITS)[:17])   # half written
+    assert read_state(path) == DISABLED
+    store = StateStore(path)
+    store.record(LIMITS)
+    assert read_state(path) == {**DISABLED, **LIMITS}
+    assert not (tmp_path / 'state.json.tmp').exists()
+
+
+@pytest.mark.parametrize('data, match', [
+    (b'', r'empty file \(a torn write\?\)'),                              # zero bytes
+    (b'\xff\xfe', r'not valid JSON'),                                     # not UTF-8
+    (b'[1, 2]', r'not a state file: expected the fields'),                # not a mapping
+    (b'{"parameters": {}}', r'not a state file'),                         # fields missing
+    (json.dumps({'format': 'rw_allocator/state_file', 'version': 2, 'parameters': {},
+                 'sha256': ''}).encode(), r'version 2, this allocator reads'),   # a newer one
+    (json.dumps({'format': 'rw_allocator/state_file', 'version': True, 'parameters': {},
+                 'sha256': ''}).encode(), r'version True'),               # bool is not 1
+    (encode_state(DISABLED).replace(b'false', b'true '), r'checksum mismatch'),  # edited
+    (encode_state(DISABLED).replace(b'true', b'NaN ', 1), r'not valid JSON'),    # NaN
+])
+def test_an_invalid_file_is_refused_with_one_line(tmp_path, data, match):
+    path = tmp_path / 'state.json'
+    path.write_bytes(data)
+    with pytest.raises(StateFileError, match=match):
+        read_state(path)
+    with pytest.raises(StateFileError, match=match):
+        StateStore(path)
+
+
+@pytest.mark.parametrize('params, match', [
+    ({'qos.depth': 5}, r"\['qos.depth'\] are not parameters that change at run time"),
+    ({'state_file': '/x'}, r"\['state_file'\] are not parameters"),       # read-only
+    ({'no_such': 1}, r"\['no_such'\] are not parameters"),                # unknown
+])
+def test_only_run_time_parameters_may_be_kept(tmp_path, params, match):
+    path = tmp_path / 'state.json'
+    path.write_bytes(encode_state(params))
+    with pytest.raises(StateFileError, match=match):
+        read_state(path)
+
+
+def test_saved_values_are_validated_whole_with_the_parameter_file(tmp_path):
+    # the file now has four wheels; the state kept an enabled list of six: refused, not mixed
+    path = tmp_path / 'state.json'
+    write_state(path, DISABLED)
+    store = StateStore(path)
+    with pytest.raises(StateFileError, match=r'the saved changes do not validate with the '
+                                             r'parameters: invalid configuration: enabled '
+                                             r'must have 0 or 4 values'):
+        store.restore({'symmetric.count': 4})
+    write_state(path, {'max_torque': [-1.0]})                # a value that never validates
+    with pytest.raises(StateFileError,
+                       match=r'max_torque elements must be in \[1e-100, 1e\+100\]'):
+        StateStore(path).restore({})
+
+
+def test_a_missing_directory_is_refused_at_open(tmp_path):
+    with pytest.raises(StateFileError, match=r'directory .*no_dir does not exist'):
+        StateStore(tmp_path / 'no_dir' / 'state.json')
+
+
+def test_an_unreadable_file_is_refused(tmp_path):
+    path = tmp_path / 'state.json'
+    os.mkdir(path)                                           # a directory where the file is
+    with pytest.raises(StateFileError, match=r'cannot read'):
+        read_state(path)
