@@ -35,6 +35,7 @@ import sys
 import threading
 import time
 
+from benchlib import ros_env
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -44,13 +45,6 @@ from rw_allocator import WheelArray  # noqa: E402
 
 #: x component of command k: X0 + DX k [N m] (inside the envelope for any k used here)
 X0, DX = -0.1, 1e-5
-
-
-def _env(domain: int) -> dict:
-    env = dict(os.environ)
-    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    env['ROS_DOMAIN_ID'] = str(domain)
-    return env
 
 
 def _cpu_seconds(pid: int) -> float:
@@ -66,7 +60,7 @@ def _start(kind: str, domain: int) -> subprocess.Popen:
         exe = shutil.which('allocator_node', path=str(Path(sys.executable).parent))
         cmd = [exe or 'allocator_node', '--ros-args', '--params-file',
                str(ROOT / 'config' / 'six_wheel.yaml')]
-    return subprocess.Popen(cmd, env=_env(domain), stdout=subprocess.DEVNULL,
+    return subprocess.Popen(cmd, env=ros_env(domain), stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, text=True)
 
 

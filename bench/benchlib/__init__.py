@@ -402,3 +402,16 @@ def unit_vectors(count: int, rng: np.random.Generator) -> np.ndarray:
     """
     v = rng.standard_normal((count, 3))
     return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
+def ros_env(domain: int) -> Dict[str, str]:
+    """
+    Return this process's environment for a child that starts DDS: loopback only, own domain.
+
+    :param domain: ROS_DOMAIN_ID of the child
+    :return: a copy of ``os.environ`` with ROS_AUTOMATIC_DISCOVERY_RANGE and ROS_DOMAIN_ID set
+    """
+    env = dict(os.environ)
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env['ROS_DOMAIN_ID'] = str(domain)
+    return env
