@@ -56,7 +56,9 @@ from rclpy.qos import QoSProfile
 from rclpy.signals import SignalHandlerOptions
 from rclpy.time import Time
 from rosgraph_msgs.msg import Clock
+from rw_allocator.config.table import PARAMETERS_BY_NAME
 from rw_allocator.control.step import StepInputs, StepState
+from rw_allocator.ros.allocator_node import typed_parameter
 from rw_allocator.runtime.allocator_runtime import build_step
 from rw_allocator.runtime.status import STATUS_FIELDS
 from sensor_msgs.msg import JointState
@@ -138,6 +140,22 @@ def node_executable() -> str:
     exe = exe or shutil.which('allocator_node')
     assert exe, 'allocator_node is not installed (pip install -e . in the venv)'
     return exe
+
+
+def param(name: str, value: Any) -> Parameter:
+    """
+    Build a parameter for a request, typed by its value (an empty list by the table's type).
+
+    A value of the wrong type stays wrong (the node must refuse it), so only an empty list,
+    which has no type of its own, takes the table's.
+
+    :param name: the parameter name
+    :param value: the value (lists or tuples for arrays)
+    :return: the parameter
+    """
+    if isinstance(value, (list, tuple)) and not value and name in PARAMETERS_BY_NAME:
+        return typed_parameter(PARAMETERS_BY_NAME[name], [])
+    return Parameter(name, value=list(value) if isinstance(value, tuple) else value)
 
 
 def write_params(path: Path, params: Dict[str, Any]) -> Path:
@@ -286,6 +304,7 @@ class Diag:
     message: str
     values: Dict[str, str]        #: key-values
     hardware_id: str
+    t_ns: int = 0                 #: the message's header stamp [ns] (the node's clock)
 
     def rejected(self, kind: str) -> int:
         """Return the ``rejected.<kind>`` counter."""
@@ -377,7 +396,8 @@ class AllocatorClient:
                                        if isinstance(st.level, bytes) else int(st.level),
                                        message=st.message,
                                        values={kv.key: kv.value for kv in st.values},
-                                       hardware_id=st.hardware_id))
+                                       hardware_id=st.hardware_id,
+                                       t_ns=Time.from_msg(msg.header.stamp).nanoseconds))
 
     def spin_until(self, predicate: Callable[[], Any], timeout: float = REPLY_TIMEOUT,
                    poll: Optional[Callable[[], None]] = None, every: float = 0.2) -> Any:

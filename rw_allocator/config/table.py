@@ -79,6 +79,10 @@ MIN_RATE_HZ = 0.01
 #: Longest timeout or tolerance [s]: beyond a minute, data are not "recent" for attitude control.
 MAX_TIMEOUT_S = 60.0
 
+#: Largest wheel-speed band or separation [rad/s] (about 95,000 rpm): above the top speed of
+#: any reaction wheel, so a larger value is a unit mistake, not a setting.
+MAX_SPEED_BAND_RAD_S = 1.0e4
+
 #: Deepest history of a subscription (messages kept per topic).
 MAX_QOS_DEPTH = 1000
 
@@ -342,10 +346,11 @@ PARAMETERS: Tuple[ParamSpec, ...] = (
     ParamSpec('null_space.min_speed_separation', 'double', _STEP.min_speed_separation,
               'rad/s',
               'Smallest speed difference the null-space motion keeps between any two wheels; '
-              '0 disables.', min=0.0),
+              '0 disables.', min=0.0, max=MAX_SPEED_BAND_RAD_S),
     ParamSpec('null_space.zero_speed_band', 'double', _STEP.zero_speed_band, 'rad/s',
               'Band of wheel speeds around zero that null-space motion keeps the wheels out '
-              'of or drives them through (null_space.zero_band_mode); 0 disables.', min=0.0),
+              'of or drives them through (null_space.zero_band_mode); 0 disables.', min=0.0,
+              max=MAX_SPEED_BAND_RAD_S),
     ParamSpec('null_space.zero_band_mode', 'string', _STEP.zero_band_mode, '',
               'How null-space motion treats null_space.zero_speed_band: avoid (shift the '
               'momentum targets out of the band) or cross (drive a wheel through it quickly).',
@@ -373,11 +378,14 @@ PARAMETERS: Tuple[ParamSpec, ...] = (
               'command.', min=0.0, max=MAX_TIMEOUT_S, exclusive_min=True),
     ParamSpec('stamp_tolerance', 'double', 0.1, 's',
               'An input whose header stamp lies further than this in the future, or before the '
-              'previous stamp on its topic, is rejected (a zero stamp means "now").',
+              'previous stamp on its topic, is rejected (a zero stamp means "now"); the clock '
+              'stepping back by more than this is a clock jump (stamps and wheel speeds reset, '
+              'counted as clock_jumps), a smaller step back is jitter and ignored.',
               min=0.0, max=MAX_TIMEOUT_S),
     ParamSpec('diagnostics_rate_hz', 'double', 5.0, 'Hz',
-              'Rate of the /diagnostics status (a change of level is also published at once, '
-              'at most once per change).', min=MIN_RATE_HZ, max=MAX_DIAGNOSTICS_RATE_HZ),
+              'Rate of the /diagnostics status: one status per period; a change of level is '
+              "published at once when the period's status has not gone out yet, else at the "
+              'next tick.', min=MIN_RATE_HZ, max=MAX_DIAGNOSTICS_RATE_HZ),
     ParamSpec('qos.tach_deadline', 'bool', False, '',
               'Request a QoS deadline of tach_timeout on wheel_speeds and wheel_speeds_array, '
               'so that the middleware reports a silent tachometer (publishers must then offer '

@@ -63,8 +63,8 @@ from rw_allocator.config.table import PARAMETERS, PARAMETERS_BY_NAME, ParamSpec
 from rw_allocator.ros import spin
 from rw_allocator.runtime import topics
 from rw_allocator.runtime.allocator_runtime import (
-    AllocatorRuntime, ArrayOutput, Candidate, DEADLINE_NOTE, DiagnosticOutput, NODE_NAME,
-    Output, ParameterRequest, Rejection)
+    AllocatorRuntime, ArrayOutput, Candidate, DEADLINE_NOTE, DiagnosticOutput,
+    jump_threshold_ns, NODE_NAME, Output, ParameterRequest, Rejection)
 from rw_allocator.runtime.state_file import StateFileError, StateStore
 from rw_allocator.runtime.status import DIAGNOSTIC_NAME
 from sensor_msgs.msg import JointState
@@ -120,8 +120,14 @@ def _as_double(param: Parameter, spec: Optional[ParamSpec]) -> Parameter:
     return param
 
 
-def _typed(spec: ParamSpec, value) -> Parameter:
-    """Build a parameter of the table's type from a plain value (lists for arrays)."""
+def typed_parameter(spec: ParamSpec, value) -> Parameter:
+    """
+    Build a parameter of the table's type from a plain value (an empty list keeps its type).
+
+    :param spec: the table entry
+    :param value: the value (a list or tuple for an array)
+    :return: the parameter
+    """
     ptype = Parameter.Type(getattr(ParameterType, spec.ros_type))
     return Parameter(spec.name, ptype, list(value) if spec.is_array else value)
 
@@ -138,6 +144,7 @@ class AllocatorNode(Node):
 
     #: the clock's jump callback (None until registered: a node that failed to start has none)
     _jump_handle: Optional[JumpHandle] = None
+    _jump_threshold = 0                            #: its backward threshold [ns]
 
     def __init__(self, **kwargs):
         """
@@ -173,11 +180,7 @@ class AllocatorNode(Node):
         self._diag_timer = self.create_timer(
             1.0 / cfg.diagnostics_rate_hz,
             lambda: self._publish(self.runtime.handle_diagnostics_tick(self._now())))
-        # any step back of the clock, and ROS time switched on or off
-        self._jump_handle = self.get_clock().create_jump_callback(
-            JumpThreshold(min_forward=None, min_backward=Duration(nanoseconds=-1),
-                          on_clock_change=True),
-            post_callback=self._on_clock_jump)
+        self._watch_clock_jumps(cfg)
         self.get_logger().info(
             f'{cfg.n} wheels ({len(cfg.active_indices)} enabled, rank {cfg.active_rank}), '
             f'law {cfg.law}, config {cfg.config_id}')
@@ -225,7 +228,7 @@ class AllocatorNode(Node):
         for spec in PARAMETERS:
             current = self.get_parameter(spec.name)
             if spec.name in saved:
-                updates.append(_typed(spec, saved[spec.name]))
+                updates.append(typed_parameter(spec, saved[spec.name]))
             elif _as_double(current, spec).type_ != current.type_:
                 updates.append(_as_double(current, spec))
         failed = [r.reason for r in self.set_parameters(updates) if not r.successful]
@@ -341,6 +344,7 @@ class AllocatorNode(Node):
         diag_ns = int(1e9 / cfg.diagnostics_rate_hz)
         if self._diag_timer.timer_period_ns != diag_ns:
             self._diag_timer.timer_period_ns = diag_ns
+        self._watch_clock_jumps(cfg)
         if changed:
             self.get_logger().info(
                 f'configuration {cfg.config_id}: {len(cfg.active_indices)} of {cfg.n} wheels '
@@ -353,13 +357,29 @@ class AllocatorNode(Node):
         if self._state is None:
             return
         values = cfg.parameters()
-        try:
-            self._state.record({p.name: values[p.name] for p in params if p.name in values})
-        except OSError as exc:
-            self.get_logger().error(f'state_file {self._state.path}: cannot write ({exc}): '
-                                    f'the change is in force but a restart would lose it')
+        error = self._state.record({p.name: values[p.name] for p in params
+                                    if p.name in values})
+        if error is not None:
+            self.get_logger().error(f'state_file: {error}: the change is in force but a '
+                                    f'restart would lose it')
+        self._publish(self.runtime.handle_state_write(self._now(), error))
 
     # ------------------------------------------------------------------ time
+    def _watch_clock_jumps(self, cfg: AllocatorConfig) -> None:
+        """(Re-)register the clock's jump callback with the runtime's threshold."""
+        threshold = jump_threshold_ns(cfg)
+        if self._jump_handle is not None:
+            if threshold == self._jump_threshold:
+                return
+            self._jump_handle.unregister()
+        # a step back by more than stamp_tolerance (smaller ones are jitter), and ROS time
+        # switched on or off
+        self._jump_threshold = threshold
+        self._jump_handle = self.get_clock().create_jump_callback(
+            JumpThreshold(min_forward=None, min_backward=Duration(nanoseconds=-threshold - 1),
+                          on_clock_change=True),
+            post_callback=self._on_clock_jump)
+
     def _on_clock_jump(self, jump: TimeJump) -> None:
         """Hand a jump of the node's clock to the runtime (counted there once)."""
         self.get_logger().warn(f'clock jumped by {jump.delta.nanoseconds * 1e-9:.3f} s '

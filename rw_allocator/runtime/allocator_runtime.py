@@ -27,10 +27,13 @@ turn the records into messages.
 Input rules added by issue 9: a JointState that repeats a name is rejected; wheel speeds older
 than ``tach_timeout`` are not given to the step at all (stale data neither feed the null space
 back nor hold a wheel at its momentum limit), and diagnostics say the tachometer is stale;
-``/diagnostics`` go out at their rate plus one at once per change of level (never one per
-rejected input); a ``now`` before the latest one is a clock jump (:meth:`handle_clock_jump`):
-stamp history, wheel speeds, feed-forward and timers restart on the new time line, and the
-jump is counted (``clock_jumps``) and reported.
+``/diagnostics`` go out at their rate, a change of level at once when this period's status
+has not gone out yet (never one per rejected input, whatever the inputs: at most one status
+per diagnostics period); a ``now`` more than ``stamp_tolerance`` before the latest one is a
+clock jump (:meth:`handle_clock_jump`): stamp history, wheel speeds, feed-forward and timers
+restart on the new time line, and the jump is counted (``clock_jumps``) and reported. A
+state-file write that failed (:meth:`AllocatorRuntime.handle_state_write`) is an ERROR until
+one succeeds.
 
 State that belongs together lives in one immutable :class:`Snapshot` (configuration, its
 allocation step, the status layout, the timer periods, the last report, the wheel speeds of
@@ -47,6 +50,7 @@ share; :func:`parameter_value` knows the ``rcl_interfaces/msg/ParameterValue`` t
 
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass, field, replace
 import functools
 import math
@@ -75,7 +79,12 @@ _PARAMETER_VALUE_FIELDS = {
     8: 'double_array_value', 9: 'string_array_value'}
 
 #: The note diagnostics add while the wheel speeds' QoS deadline is missed.
-DEADLINE_NOTE = 'wheel speeds missed their QoS deadline: null-space feedback off'
+DEADLINE_NOTE = ('wheel speeds missed their QoS deadline: null-space feedback and momentum '
+                 'limiting off')
+
+#: Most names a ``wheel_speeds`` JointState may carry (the configured wheels and others);
+#: a longer one is refused before its names are read (``joint_names``).
+MAX_JOINT_STATE_NAMES = 1024
 
 
 def stamp_ns(stamp: Any) -> int:
@@ -113,6 +122,19 @@ def parameter_value(v: Any) -> Any:
     if isinstance(value, np.ndarray):
         return value.tolist()
     return value if isinstance(value, (bool, int, float, str)) else list(value)
+
+
+def jump_threshold_ns(config: AllocatorConfig) -> int:
+    """
+    Return how far the clock may step back without counting as a jump: ``stamp_tolerance``.
+
+    Input stamps may lag by that much anyway, so a smaller step back (``/clock`` jitter) does
+    not reset the wheel speeds; the node's jump callback uses the same threshold.
+
+    :param config: the configuration
+    :return: the threshold [ns]; a backward step of more than this is a jump
+    """
+    return int(config.stamp_tolerance * NS)
 
 
 def build_step(config: AllocatorConfig) -> AllocationStep:
@@ -157,6 +179,7 @@ class DiagnosticOutput:
     deadline_missed: bool                   #: the tach QoS deadline was missed
     faults: Mapping[str, int]               #: rejected inputs by kind, at this time
     clock_jumps: int = 0                    #: clock jumps handled so far
+    state_file_ok: bool = True              #: the last state-file write succeeded (or none)
     topic: str = topics.DIAGNOSTICS         #: where it goes
 
     @property
@@ -168,7 +191,8 @@ class DiagnosticOutput:
     def key_values(self) -> Dict[str, str]:
         """Return the status's key-value pairs (formatted on first use, after the answer)."""
         return diagnostic_values(self.config, self.report, self.tach_age,
-                                 self.deadline_missed, self.faults, self.clock_jumps)
+                                 self.deadline_missed, self.faults, self.clock_jumps,
+                                 self.state_file_ok)
 
 
 @dataclass(frozen=True)
@@ -272,12 +296,18 @@ class AllocatorRuntime:
     timers on the same schedule (diagnostics every period from the start, the control tick
     one period after the first momentum command, then every period).
 
-    Diagnostics go out at their rate, plus one at once whenever the level changes (never one
-    per rejected input: a flood of bad messages gives one ERROR at once, then the timer's).
+    Diagnostics: one status per diagnostics period, whatever the inputs. The period's status
+    goes out at once when the level changes (OK -> ERROR on the first bad input, say); it then
+    stands for the period, and the period's timer tick publishes only a level change that
+    came after it. Otherwise the tick publishes. So in any time window ``W`` at most
+    ``W * diagnostics_rate_hz + 2`` statuses go out, a level change is published at the latest
+    one period after it happened, and every status carries the level at its time (a bad input
+    since the previous status makes it ERROR).
 
-    Time: every handler takes ``now`` [ns]. A ``now`` earlier than the latest one seen is a
-    backward clock jump (a simulator restart, a bag loop): handled as by
-    :meth:`handle_clock_jump`, which the node also calls from its clock's jump callback.
+    Time: every handler takes ``now`` [ns]. A ``now`` more than ``stamp_tolerance`` before the
+    latest one seen is a backward clock jump (a simulator restart, a bag loop): handled as by
+    :meth:`handle_clock_jump`, which the node also calls from its clock's jump callback (with
+    the same threshold); a smaller step back is jitter and ignored.
     """
 
     def __init__(self, config: AllocatorConfig, start_ns: int = 0,
@@ -298,11 +328,16 @@ class AllocatorRuntime:
         self._last_fault: Optional[str] = None
         self._clock_note: Optional[str] = None
         self._level_published: Optional[str] = None
+        self._period_spent = False      # this diagnostics period's status went out at once
+        self._state_error: Optional[str] = None
         self._deadline_missed = False
         self._control_next: Optional[int] = None
         self._diag_next = int(start_ns) + self._snap.diagnostics_period_ns
         self._last_now = int(start_ns)
         self._jumped_at: Optional[int] = None
+        # the level at the start: a change from it goes out at once, the start itself with
+        # the first tick
+        self._level_published = self._status(start_ns)[0]
 
     # ------------------------------------------------------------------ read-only views
     @property
@@ -439,10 +474,10 @@ class AllocatorRuntime:
         return self._on_level_change(now_ns)
 
     def _observe(self, now: int) -> List[Output]:
-        """Note the time of a call; a time before the latest one is a backward clock jump."""
-        if now < self._last_now:
+        """Note the time of a call; one over ``stamp_tolerance`` before the latest is a jump."""
+        if now < self._last_now - jump_threshold_ns(self._snap.config):
             return self.handle_clock_jump(now)
-        self._last_now = now
+        self._last_now = max(now, self._last_now)
         return []
 
     # ------------------------------------------------------------------ timers
@@ -465,7 +500,7 @@ class AllocatorRuntime:
                 out += self._control_tick(t)
             else:
                 self._diag_next += self._snap.diagnostics_period_ns
-                out.append(self._diagnostics(t))
+                out += self._diagnostics_tick(t)
 
     def handle_control_tick(self, now_ns: int) -> List[Output]:
         """
@@ -490,12 +525,28 @@ class AllocatorRuntime:
         Report the status of the latest step (the diagnostics timer).
 
         :param now_ns: time [ns]
-        :return: the :class:`DiagnosticOutput` (after a clock jump's, if any)
+        :return: the :class:`DiagnosticOutput`; none when this period's status went out at
+            once and the level has not changed since
         """
         out = self._observe(now_ns)
         if not any(isinstance(o, DiagnosticOutput) for o in out):
-            out.append(self._diagnostics(now_ns))
+            out += self._diagnostics_tick(now_ns)
         return out
+
+    def handle_state_write(self, now_ns: int, error: Optional[str]) -> List[Output]:
+        """
+        Note how the last write of the state file went (the node, after each runtime change).
+
+        A failed write is latched: diagnostics are ERROR (``state_file_ok`` False, the message
+        says the state is not persisted) until a write succeeds.
+
+        :param now_ns: time [ns]
+        :param error: why the write failed (one line), None when it succeeded
+        :return: the diagnostics, when the level changed
+        """
+        out = self._observe(now_ns)
+        self._state_error = error
+        return out + self._on_level_change(now_ns)
 
     def handle_tach_deadline(self, now_ns: int) -> List[Output]:
         """
@@ -573,7 +624,7 @@ class AllocatorRuntime:
 
         Every configured name must be there exactly once (others are ignored; no name may
         repeat, since which of two readings is the wheel's cannot be told) with one velocity
-        per name.
+        per name; at most :data:`MAX_JOINT_STATE_NAMES` names.
 
         :param now_ns: receive time [ns]
         :param msg: the message
@@ -581,10 +632,14 @@ class AllocatorRuntime:
         """
         out = self._observe(now_ns)
         names = self._snap.config.wheel_names
+        if len(msg.name) > MAX_JOINT_STATE_NAMES:
+            return out + self.reject(now_ns, 'joint_names', f'wheel_speeds has '
+                                     f'{len(msg.name)} names, more than '
+                                     f'{MAX_JOINT_STATE_NAMES}')
         given = list(msg.name)
         index = {name: k for k, name in enumerate(given)}
         if len(index) != len(given):
-            repeated = sorted({name for name in given if given.count(name) > 1})
+            repeated = sorted(name for name, c in Counter(given).items() if c > 1)
             return out + self.reject(now_ns, 'joint_names',
                                      f'wheel_speeds repeats the name(s) {repeated}')
         missing = [name for name in names if name not in index]
@@ -756,28 +811,52 @@ class AllocatorRuntime:
         if snap.speeds is not None and not self._deadline_missed and (
                 age > snap.config.tach_timeout):
             notes.append(f'tachometer stale ({age:.3g} s > tach_timeout '
-                         f'{snap.config.tach_timeout:g} s): its speeds are not used')
+                         f'{snap.config.tach_timeout:g} s)')
         if self._deadline_missed:                  # the watchdog speaks before the next step
             notes.append(DEADLINE_NOTE)
         if self._clock_note is not None:
             notes.append(self._clock_note)
+        errors = [] if self._state_error is None else [
+            f'state not persisted ({self._state_error}): a restart would lose the runtime '
+            f'changes']
         level, message = status_level(snap.report, snap.config, self._last_fault is not None,
-                                      notes)
+                                      notes, errors)
         if self._last_fault is not None:
             message = f'rejected input ({self._last_fault}); ' + message
         return level, message, age
 
     def _on_level_change(self, now: int) -> List[Output]:
-        """Return the diagnostics to publish at once: only when the level changed."""
-        if self._status(now)[0] == self._level_published:
-            return []
+        """Return the diagnostics to publish at once: on a level change, once per period."""
+        if self._period_spent or self._status(now)[0] == self._level_published:
+            return []                              # unchanged, or the period's tick says it
+        self._period_spent = True
         return [self._diagnostics(now)]
 
-    def _diagnostics(self, now: int) -> DiagnosticOutput:
-        """Build the status of the latest step; pending notes are reported with it, once."""
+    def _diagnostics_tick(self, now: int) -> List[Output]:
+        """Return the diagnostics timer's status (none when the period's went out at once)."""
+        if self._period_spent:
+            # the status that went out at once stood for the period that ends now; a level
+            # change since then goes out now and stands for the period that begins
+            self._period_spent = self._status(now)[0] != self._level_published
+            return [self._diagnostics(now)] if self._period_spent else []
+        return [self._diagnostics(now)]
+
+    def diagnostics_at(self, now_ns: int) -> DiagnosticOutput:
+        """
+        Return the status the next diagnostics would carry at ``now_ns`` (nothing published).
+
+        :param now_ns: time [ns]
+        :return: the status of the latest step, with the notes still pending
+        """
         snap = self._snap
-        level, message, tach_age = self._status(now)
-        self._level_published = level
+        level, message, tach_age = self._status(now_ns)
+        return DiagnosticOutput(now_ns, level, message, snap.config, snap.report, tach_age,
+                                self._deadline_missed, snap.faults, snap.clock_jumps,
+                                self._state_error is None)
+
+    def _diagnostics(self, now: int) -> DiagnosticOutput:
+        """Publish the status of the latest step; pending notes are reported with it, once."""
+        out = self.diagnostics_at(now)
+        self._level_published = out.level
         self._last_fault = self._clock_note = None
-        return DiagnosticOutput(now, level, message, snap.config, snap.report, tach_age,
-                                self._deadline_missed, snap.faults, snap.clock_jumps)
+        return out

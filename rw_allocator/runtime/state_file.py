@@ -45,6 +45,7 @@ from typing import Any, Dict, Mapping, Optional, Union
 
 from rw_allocator.config.config import AllocatorConfig, config_from_parameters
 from rw_allocator.config.table import PARAMETERS_BY_NAME
+from rw_allocator.runtime.allocator_runtime import build_step
 
 #: The ``format`` field of every state file.
 STATE_FORMAT = 'rw_allocator/state_file'
@@ -150,29 +151,43 @@ def write_state(path: Union[str, Path], changes: Mapping[str, Any]) -> None:
 
     The bytes go to ``<path>.tmp`` in the same directory (flushed and fsynced), which then
     replaces the file (``os.replace``), and the directory is fsynced so the rename survives a
-    power loss. A stray ``.tmp`` left by a kill is overwritten by the next write.
+    power loss. A stray ``.tmp`` left by a kill is overwritten by the next write; one left by a
+    failed write (a full disk, an fsync error) is removed before the error is raised.
 
     :param path: the file
     :param changes: {parameter name: value}
-    :raises OSError: the file or its directory cannot be written
+    :raises OSError: the file or its directory cannot be written (the file keeps its old
+        content)
     """
     p = Path(path)
     tmp = p.with_name(p.name + '.tmp')
     data = encode_state(changes)
     fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
     try:
-        view = memoryview(data)
-        while view:
-            view = view[os.write(fd, view):]
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-    os.replace(tmp, p)
+        try:
+            view = memoryview(data)
+            while view:
+                view = view[os.write(fd, view):]
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        os.replace(tmp, p)
+    except OSError:
+        _discard(tmp)
+        raise
     dir_fd = os.open(p.parent, os.O_RDONLY | os.O_DIRECTORY)
     try:
         os.fsync(dir_fd)
     finally:
         os.close(dir_fd)
+
+
+def _discard(tmp: Path) -> None:
+    """Remove the temp file of a failed write (it may already be gone)."""
+    try:
+        os.unlink(tmp)
+    except OSError:
+        pass
 
 
 class StateStore:
@@ -203,25 +218,32 @@ class StateStore:
         Lay the saved changes over the startup parameters and validate the result whole.
 
         :param values: {parameter name: value} as the node started (its parameter file)
-        :return: the configuration to start with
+        :return: the configuration to start with (its allocation step builds)
         :raises StateFileError: the saved changes do not make a valid configuration with them
         """
         try:
-            return config_from_parameters({**values, **self._changes})
+            config = config_from_parameters({**values, **self._changes})
+            build_step(config)                     # what the runtime builds must build
+            return config
         except ValueError as exc:
             raise StateFileError(f'{self.path}: the saved changes do not validate with the '
                                  f'parameters: {exc}') from None
 
-    def record(self, changes: Mapping[str, Any]) -> None:
+    def record(self, changes: Mapping[str, Any]) -> Optional[str]:
         """
         Merge accepted runtime changes into the state and write it atomically.
 
         :param changes: {parameter name: value}, as validated
-        :raises OSError: the file cannot be written (the changes stay merged in memory, so
-            the next successful write carries them)
+        :return: None when written; else why not, one line (the changes stay merged in
+            memory, so the next successful write carries them): for
+            :meth:`AllocatorRuntime.handle_state_write`
         """
         self._changes.update({k: _plain(v) for k, v in changes.items()})
-        write_state(self.path, self._changes)
+        try:
+            write_state(self.path, self._changes)
+        except OSError as exc:
+            return f'cannot write {self.path}: {exc.strerror or exc}'
+        return None
 
     def summary(self) -> str:
         """

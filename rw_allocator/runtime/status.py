@@ -135,6 +135,16 @@ def report_from_status(values: Sequence[float], wheel_torques: Sequence[float],
         tach_fresh=bool(f['tach_fresh']), lost_axes=np.zeros((0, 3)), mode=mode)
 
 
+def _beyond(report: StepReport, law: str) -> str:
+    """Say that a torque command was more than the law delivers, in the law's own terms."""
+    if law == 'linf':           # the law's limit is the envelope itself
+        return (f'torque command outside the envelope ({report.torque_utilization:.3f}), '
+                f'scaled along its direction')
+    return (f'torque command beyond what law {law} can deliver '
+            f'({report.torque_utilization:.3f} of its limits; envelope '
+            f'{report.envelope_utilization:.3f}), scaled along its direction')
+
+
 def status_key(report: StepReport, config) -> tuple:
     """
     Return the flags :func:`status_level` decides on for a report (cheap to compare).
@@ -152,12 +162,13 @@ def status_key(report: StepReport, config) -> tuple:
 
 
 def status_level(report: Optional[StepReport], config, rejected: bool,
-                 notes: Sequence[str] = ()) -> Tuple[str, str]:
+                 notes: Sequence[str] = (), errors: Sequence[str] = ()) -> Tuple[str, str]:
     """
     Diagnostic level and message for the latest step.
 
-    ERROR: an input was rejected since the last status, or the enabled wheels have lost a
-    body axis. WARN: a wheel is disabled, the command was outside the envelope (scaled back),
+    ERROR: an input was rejected since the last status, the enabled wheels have lost a body
+    axis, or the caller has an error (a state file that could not be written). WARN: a wheel
+    is disabled, the command was beyond what the law can deliver (scaled back),
     a margin is below ``margin_warn``, a wheel is at its momentum limit, the tach data are
     stale, the speed separation could not be had, or the caller has a note (a stale
     tachometer, a missed deadline, a clock jump). OK otherwise.
@@ -166,21 +177,22 @@ def status_level(report: Optional[StepReport], config, rejected: bool,
     :param config: the :class:`AllocatorConfig` in force
     :param rejected: an input was rejected since the last status
     :param notes: warnings of the caller, appended in order
+    :param errors: errors of the caller, after the rejection and rank errors
     :return: ('OK' | 'WARN' | 'ERROR', message)
     """
-    errors, warns = [], []
+    caller_errors, errors, warns = errors, [], []
     if rejected:
         errors.append('input rejected')
     if config.active_rank < 3:
         errors.append(f'enabled wheels span rank {config.active_rank}: '
                       f'{3 - config.active_rank} body axis(es) lost')
+    errors.extend(caller_errors)
     disabled = [config.wheel_names[k] for k in range(config.n) if not config.enabled[k]]
     if disabled:
         warns.append(f'disabled: {" ".join(disabled)}')
     if report is not None:
         if report.torque_utilization > 1.0 + 1e-9:
-            warns.append(f'torque command outside the envelope '
-                         f'({report.torque_utilization:.3f}), scaled along its direction')
+            warns.append(_beyond(report, config.law))
         elif report.mode == 'torque' and report.torque_margin < config.margin_warn:
             warns.append(f'torque margin {report.torque_margin:.3f}')
         if math.isfinite(report.momentum_margin) and (
@@ -189,7 +201,8 @@ def status_level(report: Optional[StepReport], config, rejected: bool,
         if np.any(report.saturation == SAT_MOMENTUM):
             warns.append('wheel at momentum limit')
         if not report.tach_fresh:
-            warns.append('no fresh wheel speeds: null-space feedback off')
+            warns.append('no fresh wheel speeds: null-space feedback and momentum limiting '
+                         'off')
         if not report.separation_ok:
             warns.append('speed separation not achievable')
     warns.extend(notes)
@@ -215,7 +228,8 @@ def tach_state(tach_age: float, tach_timeout: float) -> str:
 
 def diagnostic_values(cfg, report: Optional[StepReport],
                       tach_age: float, deadline_missed: bool,
-                      faults: Mapping[str, int], clock_jumps: int = 0) -> Dict[str, str]:
+                      faults: Mapping[str, int], clock_jumps: int = 0,
+                      state_file_ok: bool = True) -> Dict[str, str]:
     """
     Key-value pairs of the ``/diagnostics`` status, as the node writes them.
 
@@ -225,6 +239,7 @@ def diagnostic_values(cfg, report: Optional[StepReport],
     :param deadline_missed: the tach QoS deadline was missed
     :param faults: rejected input counts by kind
     :param clock_jumps: clock jumps handled so far
+    :param state_file_ok: the last write of the state file succeeded (True when none failed)
     :return: {key: value text}
     """
     kv = {
@@ -239,6 +254,7 @@ def diagnostic_values(cfg, report: Optional[StepReport],
         'tach_state': 'stale' if deadline_missed else tach_state(tach_age, cfg.tach_timeout),
         'tach_deadline_missed': str(deadline_missed),
         'clock_jumps': str(clock_jumps),
+        'state_file_ok': str(state_file_ok),
     }
     if report is not None:
         sat = [cfg.wheel_names[k] for k in range(cfg.n) if report.saturation[k] in (1, 2)]

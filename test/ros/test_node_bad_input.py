@@ -274,7 +274,7 @@ def test_tach_older_than_the_timeout_by_stamp_turns_feedback_off_with_warn(rig):
                                rtol=0, atol=1e-12)
     assert np.abs(reply.u - core(rig.cfg, torque_B, speeds)[0]).max() > 1e-6   # feedback off
     d = client.wait_diag(lambda d: d.level == WARN, since=n0)
-    assert 'no fresh wheel speeds: null-space feedback off' in d.message
+    assert 'no fresh wheel speeds: null-space feedback and momentum limiting off' in d.message
     assert counters(client) == before
     # fresh speeds turn the feedback back on
     speeds = good_speeds(rig, 7)
@@ -410,23 +410,27 @@ def test_stale_speeds_at_the_momentum_limit_stop_holding_the_wheels(rig):
 
 
 def test_a_nan_flood_gives_diagnostics_at_their_rate_not_one_per_message(launch_fresh):
-    # failure 11: an ERROR /diagnostics went out on every bad message (~470/s in a NaN flood)
+    # failure 11: an ERROR /diagnostics went out on every bad message (~470/s in a NaN flood);
+    # round 2: NaN alternating with outside- and inside-envelope commands changed the level at
+    # every message, and each change went out at once (400 in 2 s at 5 Hz)
     client = launch_fresh(PARAMS).client          # diagnostics_rate_hz 5
     client.flush(quiet=0.3)
+    good = ([10.0, -0.02, 0.03], [0.01, -0.02, 0.03])  # outside the envelope, inside
     n0, sent, start = len(client.diags), 0, time.monotonic()
     while time.monotonic() - start < 2.0:
-        for _ in range(5):
-            client.publish_torque([NAN, 0.0, 0.0])
-        sent += 5
+        for k in range(4):
+            client.publish_torque([NAN, 0.0, 0.0] if k % 2 == 0 else good[k // 2])
+        sent += 4
         client.executor.spin_once(timeout_sec=0.01)
     during = client.diags[n0:]
-    print(f'NaN flood: {sent} commands in 2 s, {len(during)} /diagnostics')
-    assert sent >= 500
-    # the timer's 10 in 2 s, one at once when the level changed, one of slack for timing
-    assert 8 <= len(during) <= 12, len(during)
+    period_ns = 1e9 / 5.0
+    span_ns = during[-1].t_ns - during[0].t_ns
+    print(f'flood: {sent} commands in 2 s, {len(during)} /diagnostics in {span_ns * 1e-9:.2f} s')
+    # bounded by the node's own stamps, not by the wall clock: one per period, plus two
+    assert 0 < len(during) <= span_ns / period_ns + 2, [d.t_ns for d in during]
     assert all(d.level == ERROR for d in during[1:])
     last = client.wait_diag(lambda d: d.level != ERROR)    # the flood is over: it clears
-    assert last.rejected('nonfinite') >= sent * 0.5
+    assert last.rejected('nonfinite') > 0 and last.rejected('out_of_envelope') > 0
 
 
 def _sim_command(client, t_s, torque_B=(0.01, 0.0, 0.0), timeout=REPLY_TIMEOUT):

@@ -27,11 +27,10 @@ import math
 import numpy as np
 import pytest
 from rcl_interfaces.msg import ParameterType
-from rclpy.parameter import Parameter
-from ros_harness import assert_clean_exit, FIELD
+from ros_harness import assert_clean_exit, FIELD, param
 from rw_allocator.config.config import config_from_parameters
 from rw_allocator.config.params_file import load_config, load_params_file
-from rw_allocator.config.table import MAGIC_ELEVATION_DEG, PARAMETERS_BY_NAME
+from rw_allocator.config.table import MAGIC_ELEVATION_DEG
 from rw_allocator.control.step import StepInputs, StepState
 from rw_allocator.geometry.wheel_array import WheelArray
 from rw_allocator.runtime.allocator_runtime import build_step
@@ -61,18 +60,6 @@ FOUR = {                                   # a four-wheel pyramid: a different w
     'max_torque': [0.1, 0.1, 0.1, 0.1],
     'enabled': [True] * 4,
 }
-
-
-def param(name, value):
-    """Build a parameter with the type its value has (arrays typed explicitly)."""
-    if isinstance(value, (list, tuple)) and not value:      # an empty list: the table's type
-        ptype = getattr(ParameterType, PARAMETERS_BY_NAME[name].ros_type)
-        return Parameter(name, Parameter.Type(ptype), [])
-    if isinstance(value, (list, tuple)):
-        kinds = {bool: Parameter.Type.BOOL_ARRAY, int: Parameter.Type.INTEGER_ARRAY,
-                 float: Parameter.Type.DOUBLE_ARRAY, str: Parameter.Type.STRING_ARRAY}
-        return Parameter(name, kinds[type(value[0])], list(value))
-    return Parameter(name, value=value)
 
 
 def file_values():

@@ -104,8 +104,8 @@ def test_table_has_the_specified_names_types_and_defaults():
     ('symmetric.elevation_deg', 'deg', '(-90, 90)'),        # open interval
     ('blend_k', '', '[0, 1]'),                              # closed interval
     ('null_space.gain', '1/s', '[0, 1000]'),
-    ('null_space.min_speed_separation', 'rad/s', '>= 0'),
-    ('null_space.zero_speed_band', 'rad/s', '>= 0'),
+    ('null_space.min_speed_separation', 'rad/s', '[0, 10000]'),
+    ('null_space.zero_speed_band', 'rad/s', '[0, 10000]'),
     ('tach_timeout', 's', '(0, 60]'),                      # issue 9: every timeout bounded
     ('feedforward_timeout', 's', '(0, 60]'),
     ('stamp_tolerance', 's', '[0, 60]'),
@@ -419,7 +419,12 @@ def test_typed_fields_carry_every_value_the_code_reads():
     ({'null_space.gain': -0.1}, r'null_space.gain must be in \[0, 1000\] \[1/s\], got -0.1'),
     # separation negative
     ({'null_space.min_speed_separation': -1.0},
-     r'null_space.min_speed_separation must be >= 0 \[rad/s\]'),
+     r'null_space.min_speed_separation must be in \[0, 10000\] \[rad/s\], got -1.0'),
+    # issue 9 round 2: speed bands have an upper bound (1e4 rad/s, above any wheel's speed)
+    ({'null_space.min_speed_separation': 1e300},
+     r'null_space.min_speed_separation must be in \[0, 10000\] \[rad/s\], got 1e\+300'),
+    ({'null_space.zero_speed_band': 10001.0},
+     r'null_space.zero_speed_band must be in \[0, 10000\] \[rad/s\], got 10001.0'),
     # zero-speed band NaN
     ({'null_space.zero_speed_band': math.nan}, r'null_space.zero_speed_band must be a finite'),
     # tach_timeout zero: strict bound

@@ -21,6 +21,7 @@ rule should have given it.
 """
 
 import math
+import shutil
 from types import SimpleNamespace
 
 import numpy as np
@@ -410,8 +411,7 @@ def test_counters_count_each_kind_and_survive_a_reconfiguration():
     assert rt.faults == {**dict.fromkeys(INPUT_FAULTS, 0), 'nonfinite': 1, 'wrong_length': 1}
     rt.apply(rt.prepare({'symmetric.count': 4}))
     assert rt.faults['nonfinite'] == 1 and rt.steps == (1, 0)
-    (diag,) = rt.handle_diagnostics_tick(T0 + 2 * MS)
-    assert diag.key_values['rejected.nonfinite'] == '1'
+    assert rt.diagnostics_at(T0 + 2 * MS).key_values['rejected.nonfinite'] == '1'
 
 
 def test_a_non_finite_allocation_is_never_published():
@@ -428,8 +428,8 @@ def test_a_non_finite_allocation_is_never_published():
 
 # ---------------------------------------------------------------------- reconfiguration
 def _cycle_diagnostics(rt: AllocatorRuntime, t: int) -> list:
-    """Run the diagnostics timer past two periods and format every status."""
-    out = rt.advance(t + 2 * rt.snapshot.diagnostics_period_ns + MS)
+    """Run the diagnostics timer past three periods and format every status."""
+    out = rt.advance(t + 3 * rt.snapshot.diagnostics_period_ns + MS)
     diags = of(out, DiagnosticOutput)
     assert len(diags) >= 2
     return [d.key_values for d in diags]
@@ -471,7 +471,7 @@ def test_a_change_that_keeps_the_wheels_keeps_the_report():
     assert report is not None
     rt.apply(rt.prepare({'margin_warn': 0.2}))
     assert rt.snapshot.report is report and rt.config.margin_warn == 0.2
-    (diag,) = of(rt.handle_diagnostics_tick(T0 + 2 * MS), DiagnosticOutput)
+    diag = rt.diagnostics_at(T0 + 2 * MS)
     assert diag.level == 'WARN' and 'no fresh wheel speeds' in diag.message
     assert diag.key_values['mode'] == 'torque'
 
@@ -561,13 +561,14 @@ def test_stale_speeds_neither_hold_wheels_at_the_momentum_limit_nor_feed_back():
     assert np.all(status(stale)[-6:] == 0.0)
     assert status(stale)[FIELD['tach_fresh']] == 0.0
     assert status(stale)[FIELD['tach_age']] == pytest.approx(0.150, rel=1e-12)
-    (diag,) = rt.handle_diagnostics_tick(T0 + 160 * MS)
+    diag = rt.diagnostics_at(T0 + 160 * MS)
     assert diag.key_values['tach_state'] == 'stale'
-    assert 'tachometer stale (0.16 s > tach_timeout 0.1 s): its speeds are not used' in (
-        diag.message)
+    # one sentence says what is off, the note why (issue 9 round 2: it said only the feedback)
+    assert diag.message == ('no fresh wheel speeds: null-space feedback and momentum limiting '
+                            'off; tachometer stale (0.16 s > tach_timeout 0.1 s)')
     rt.handle_speed_array(T0 + 170 * MS, array(at_limit))     # fresh again: held again
     assert np.all(answer(rt.handle_torque(T0 + 171 * MS, vector3(TORQUE_B))) == 0.0)
-    (diag,) = rt.handle_diagnostics_tick(T0 + 172 * MS)
+    diag = rt.diagnostics_at(T0 + 172 * MS)
     assert diag.key_values['tach_state'] == 'fresh' and 'stale' not in diag.message
 
 
@@ -585,26 +586,96 @@ def test_a_flood_of_bad_inputs_gives_diagnostics_at_their_rate_plus_one(send):
         t = T0 + k * NS // rate
         diags += of(rt.advance(t) + send(rt, t), DiagnosticOutput)
     assert sum(rt.faults.values()) == 2 * rate               # every one counted
-    # one at once (OK -> ERROR), then the timer's 9 (0.2 s .. 1.8 s), all ERROR
-    assert len(diags) == 10 and all(d.level == 'ERROR' for d in diags)
+    # one at once (OK -> ERROR), standing for the first period; then the timer's 8
+    # (0.4 s .. 1.8 s), all ERROR: one per period
+    assert len(diags) == 9 and all(d.level == 'ERROR' for d in diags)
     assert diags[0].t_ns == T0 and [d.t_ns for d in diags[1:]] == [
-        T0 + k * 200 * MS for k in range(1, 10)]
+        T0 + k * 200 * MS for k in range(2, 10)]
     # the flood stops: ERROR once more for the last rejections, then the level drops
     tail = of(rt.advance(T0 + 2600 * MS), DiagnosticOutput)
     assert [d.level for d in tail] == ['ERROR', 'OK', 'OK', 'OK']
 
 
-def test_a_level_change_is_published_at_once_once():
-    rt = runtime(diagnostics_rate_hz=0.1)
+def test_a_level_change_is_published_at_once_once_per_period():
+    rt = runtime(diagnostics_rate_hz=0.1, tach_timeout=60.0)  # a period of 10 s
+    far = vector3((5.0, 0.0, 0.0))                           # outside the envelope: WARN
     rt.handle_speed_array(T0, array(np.zeros(6)))
-    assert of(rt.handle_torque(T0 + MS, vector3(TORQUE_B)), DiagnosticOutput) != []
-    (warn,) = of(rt.handle_torque(T0 + 2 * MS, vector3((5.0, 0.0, 0.0))), DiagnosticOutput)
-    assert warn.level == 'WARN'
+    # OK, as at the start: no change, nothing at once
+    assert of(rt.handle_torque(T0 + MS, vector3(TORQUE_B)), DiagnosticOutput) == []
+    (warn,) = of(rt.handle_torque(T0 + 2 * MS, far), DiagnosticOutput)
+    assert warn.level == 'WARN' and warn.t_ns == T0 + 2 * MS
     for k in range(3, 50):                                   # still outside: no new status
-        assert of(rt.handle_torque(T0 + k * MS, vector3((5.0, 0.0, 0.0))),
-                  DiagnosticOutput) == []
-    (ok,) = of(rt.handle_torque(T0 + 50 * MS, vector3(TORQUE_B)), DiagnosticOutput)
-    assert ok.level == 'OK'
+        assert of(rt.handle_torque(T0 + k * MS, far), DiagnosticOutput) == []
+    # back inside within the same period: its status went out; the next tick says OK
+    assert of(rt.handle_torque(T0 + 50 * MS, vector3(TORQUE_B)), DiagnosticOutput) == []
+    (ok,) = of(rt.advance(T0 + 10 * NS), DiagnosticOutput)
+    assert ok.level == 'OK' and ok.t_ns == T0 + 10 * NS
+    # that status stands for the period it begins; the one after is quiet: no tick at 20 s,
+    # and a change after it goes out at once again
+    assert of(rt.advance(T0 + 20 * NS), DiagnosticOutput) == []
+    (warn,) = of(rt.handle_torque(T0 + 20 * NS + MS, far), DiagnosticOutput)
+    assert warn.level == 'WARN'
+
+
+def _at_most_one_per_period(diags, period_ns: int) -> None:
+    """Check every window [t_i, t_j] of statuses i..j: j - i + 1 <= (t_j - t_i) / p + 2."""
+    t = [d.t_ns for d in diags]
+    for i in range(len(t)):
+        for j in range(i, len(t)):
+            assert j - i + 1 <= (t[j] - t[i]) / period_ns + 2, (i, j, t[i], t[j])
+
+
+def test_alternating_good_and_bad_inputs_give_one_status_per_period():
+    # issue 9 round 2: NaN, outside-envelope and inside commands in turn changed the level at
+    # every message, and each change went out at once: 400 statuses in 2 s at 5 Hz
+    rt = runtime(diagnostics_rate_hz=5.0)
+    good = (vector3((10.0, -0.02, 0.03)), vector3((0.01, -0.02, 0.03)))  # outside, inside
+    diags = []
+    for k in range(400):                                     # 2 s at 200 Hz
+        t = T0 + k * 5 * MS
+        out = rt.advance(t)
+        out += rt.handle_torque(t, vector3((math.nan, 0.0, 0.0)) if k % 2 == 0
+                                else good[(k // 2) % 2])
+        diags += of(out, DiagnosticOutput)
+    period = rt.snapshot.diagnostics_period_ns
+    assert rt.faults['nonfinite'] == 200 and rt.faults['out_of_envelope'] == 100
+    assert len(diags) <= 2 * NS / period + 2                 # 12 (was 400)
+    _at_most_one_per_period(diags, period)
+    # every status says that inputs were rejected since the one before
+    assert all(d.level == 'ERROR' for d in diags)
+    # the statuses never stop: no gap of two periods
+    gaps = np.diff([T0] + [d.t_ns for d in diags] + [T0 + 400 * 5 * MS])
+    assert gaps.max() <= 2 * period
+
+
+def test_level_changes_of_every_kind_stay_within_one_per_period():
+    # a seeded mix of every input kind, wheel-enable and state-file changes at random times
+    rng = np.random.default_rng(11)
+    rt = runtime(diagnostics_rate_hz=10.0, tach_timeout=0.05)
+    t, diags = T0, []
+    for _ in range(3000):
+        t += int(rng.integers(0, 20)) * MS
+        kind = int(rng.integers(0, 7))
+        out = rt.advance(t)
+        if kind == 0:
+            out += rt.handle_torque(t, vector3((math.nan, 0, 0)))
+        elif kind == 1:
+            out += rt.handle_torque(t, vector3(rng.normal(size=3) * 0.5))
+        elif kind == 2:
+            out += rt.handle_speed_array(t, array(rng.normal(size=6) * 50))
+        elif kind == 3:
+            out += rt.handle_tach_deadline(t)
+        elif kind == 4:
+            out += rt.handle_state_write(t, None if rng.integers(0, 2) else 'disk full')
+        elif kind == 5:
+            out += rt.change_parameters(t, {'enabled': [bool(b) for b in rng.integers(
+                0, 2, 6)]}, 'invalid_enable')
+        else:
+            out += rt.handle_joint_state(t, joint_state(['x'], [1.0]))
+        diags += of(out, DiagnosticOutput)
+    period = rt.snapshot.diagnostics_period_ns
+    assert len(diags) > 0.9 * (t - T0) / period
+    _at_most_one_per_period(diags, period)
 
 
 def test_a_backward_clock_jump_resets_stamps_tach_and_timers_and_is_counted_once():
@@ -625,7 +696,8 @@ def test_a_backward_clock_jump_resets_stamps_tach_and_timers_and_is_counted_once
     # the node's jump callback for the same jump: not counted twice
     assert rt.handle_clock_jump(restart) == [] and rt.clock_jumps == 1
     ticks = of(rt.advance(restart + 450 * MS), DiagnosticOutput)
-    assert [d.t_ns for d in ticks] == [restart + 200 * MS, restart + 400 * MS]  # timer runs
+    # the timer runs from the jump; its status at once stood for the first period
+    assert [d.t_ns for d in ticks] == [restart + 400 * MS]
     (said, *later) = of(out, DiagnosticOutput) + ticks       # at once (OK -> WARN) or next
     assert 'clock jumped back 99.001 s: stamps, wheel speeds and feed-forward reset' in (
         said.message) and said.level == 'WARN'
@@ -667,7 +739,8 @@ def test_any_reconfiguration_between_any_two_calls_is_safe(seed):
                         'diagnostics_rate_hz': float(rng.uniform(0.5, 20.0))},
                lambda: {'enabled': [bool(b) for b in rng.integers(0, 2, rt.config.n)]}]
     for _ in range(400):
-        t += int(rng.integers(-30, 80)) * MS                 # now and then back in time
+        dt = int(rng.integers(-30, 80))                      # now and then back in time:
+        t += (dt * 10 if dt < -20 else dt) * MS              # jitter, or a jump (> 0.1 s)
         action = rng.integers(0, 10)
         if action < 3:
             out = rt.change_parameters(t, changes[int(rng.integers(0, 5))](), 'invalid_input')
@@ -714,3 +787,86 @@ def test_l2_and_blend_report_their_own_utilization_beside_the_envelope_gauge(law
     assert diag[0].level == 'WARN'
     assert rt.faults['out_of_envelope'] == (1 if own > 1.0 else 0)
     assert np.max(np.abs(answer(out)) / wheels.tau_max) <= 1.0 + 1e-12
+
+
+def test_a_huge_joint_state_is_refused_cheaply_and_repeats_are_found_in_linear_time():
+    # issue 9 round 2: the repeated-name check was O(n^2) (8,000 names: 1.05 s blocked)
+    import time
+    rt = runtime()
+    names = [f'j{k}' for k in range(1000)] + list(NAMES) + ['j7']
+    out = rt.handle_joint_state(T0, joint_state(names, np.zeros(len(names))))
+    assert "repeats the name(s) ['j7']" in rejected(out, 'joint_names').text
+    huge = [f'j{k}' for k in range(8000)] + list(NAMES) + ['j7']
+    start = time.process_time()
+    out = rt.handle_joint_state(T0 + MS, joint_state(huge, np.zeros(len(huge))))
+    assert time.process_time() - start < 0.05                # refused before reading names
+    assert 'wheel_speeds has 8007 names, more than 1024' in rejected(out, 'joint_names').text
+
+
+@pytest.mark.parametrize('back_ms, jump', [
+    (100, False),                   # stamp_tolerance 0.1 s: jitter, ignored
+    (101, True),                    # beyond it: a clock jump
+])
+def test_a_step_back_counts_as_a_clock_jump_only_beyond_stamp_tolerance(back_ms, jump):
+    # issue 9 round 2: a 1 ns step back of /clock dropped the wheel speeds
+    rt = runtime(stamp_tolerance=0.1)
+    t = T0 + NS
+    rt.handle_speed_array(t, array(SPEEDS))
+    out = rt.handle_torque(t - back_ms * MS, vector3(TORQUE_B))
+    assert rt.clock_jumps == int(jump)
+    assert (rt.snapshot.speeds is None) == jump
+    assert (status(out)[FIELD['tach_fresh']] == 1.0) != jump
+    # after jitter the time line goes on from the latest time: no jump either
+    rt.handle_torque(t + MS, vector3(TORQUE_B))
+    assert rt.clock_jumps == int(jump)
+
+
+def test_a_failed_state_file_write_is_an_error_until_a_write_succeeds(tmp_path):
+    # issue 9 round 2: a failed write was only logged; diagnostics said OK and a restart
+    # would silently re-enable the failed wheel
+    from rw_allocator.runtime.state_file import StateStore
+    folder = tmp_path / 'state'
+    folder.mkdir()
+    store = StateStore(folder / 'state.json')
+    rt = runtime(tach_timeout=60.0)
+    rt.handle_speed_array(T0, array(np.zeros(6)))
+    rt.handle_torque(T0 + MS, vector3(TORQUE_B))
+    assert rt.handle_state_write(T0 + 2 * MS, store.record({'margin_warn': 0.2})) == []
+    shutil.rmtree(folder)
+    folder.write_text('')                                    # the directory became a file
+    error = store.record({'enabled': [True, False, True, True, True, True]})
+    assert error is not None and 'cannot write' in error
+    (diag,) = rt.handle_state_write(T0 + 3 * MS, error)      # OK -> ERROR: at once
+    assert diag.level == 'ERROR' and diag.key_values['state_file_ok'] == 'False'
+    assert f'state not persisted ({error}): a restart would lose the runtime changes' in (
+        diag.message)
+    ticks = of(rt.advance(T0 + 600 * MS), DiagnosticOutput)  # latched: the timer says it
+    assert [d.t_ns for d in ticks] == [T0 + 400 * MS, T0 + 600 * MS]
+    assert all(d.level == 'ERROR' and 'state not persisted' in d.message for d in ticks)
+    folder.unlink()
+    folder.mkdir()
+    (ok,) = rt.handle_state_write(T0 + 700 * MS, store.record({}))   # ERROR -> OK: at once
+    assert ok.level == 'OK' and ok.key_values['state_file_ok'] == 'True'
+    assert store.changes['enabled'] == [True, False, True, True, True, True]  # kept, written
+    assert StateStore(folder / 'state.json').changes['enabled'][1] is False
+
+
+@pytest.mark.parametrize('law, expect', [
+    ('linf', 'torque command outside the envelope (1.'),
+    ('l2', 'torque command beyond what law l2 can deliver (1.'),
+])
+def test_the_message_names_what_the_law_could_not_deliver(law, expect):
+    # issue 9 round 2: an L2 command at 0.85 of the envelope read "outside the envelope"
+    rt = runtime(allocation_law=law, tach_timeout=60.0)
+    rt.handle_speed_array(T0, array(np.zeros(6)))
+    direction = np.array([1.0, 1.0, 1.0]) / math.sqrt(3.0)
+    util = [rt.handle_torque(T0 + MS, vector3(direction * 0.01))]
+    unit = status(util[0])[FIELD['torque_utilization']] / 0.01   # utilization per N m
+    out = rt.handle_torque(T0 + 2 * MS, vector3(direction * 1.2 / unit))
+    report = rt.snapshot.report
+    assert report.torque_utilization == pytest.approx(1.2, rel=1e-9)
+    msg = rt.diagnostics_at(T0 + 3 * MS).message
+    assert expect in msg, msg
+    if law == 'l2':
+        assert f'of its limits; envelope {report.envelope_utilization:.3f})' in msg
+    assert of(out, DiagnosticOutput) != []

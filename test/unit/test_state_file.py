@@ -150,3 +150,32 @@ def test_an_unreadable_file_is_refused(tmp_path):
     os.mkdir(path)                                           # a directory where the file is
     with pytest.raises(StateFileError, match=r'cannot read'):
         read_state(path)
+
+
+def test_a_failed_write_leaves_the_old_file_no_temp_and_says_why(tmp_path, monkeypatch):
+    # issue 9 round 2: an fsync error left state.json.tmp behind and only raised
+    path = tmp_path / 'state.json'
+    store = StateStore(path)
+    assert store.record(DISABLED) is None
+    real_fsync = os.fsync
+
+    def failing_fsync(fd):
+        raise OSError(28, 'No space left on device')
+    monkeypatch.setattr(os, 'fsync', failing_fsync)
+    with pytest.raises(OSError, match='No space left'):
+        write_state(path, LIMITS)
+    assert not (tmp_path / 'state.json.tmp').exists() and read_state(path) == DISABLED
+    assert store.record(LIMITS) == f'cannot write {path}: No space left on device'
+    assert not (tmp_path / 'state.json.tmp').exists() and read_state(path) == DISABLED
+    monkeypatch.setattr(os, 'fsync', real_fsync)
+    assert store.record({}) is None                          # the next write carries both
+    assert read_state(path) == {**DISABLED, **LIMITS}
+
+
+def test_a_write_into_a_directory_that_became_a_file_says_why(tmp_path):
+    folder = tmp_path / 'd'
+    folder.mkdir()
+    store = StateStore(folder / 'state.json')
+    folder.rmdir()
+    folder.write_text('')                                    # root ignores chmod: no dir
+    assert store.record(DISABLED) == f'cannot write {folder / "state.json"}: Not a directory'
