@@ -34,6 +34,7 @@ import subprocess
 import sys
 import threading
 import time
+from typing import List, Tuple
 
 from benchlib import ros_env
 import numpy as np
@@ -71,6 +72,69 @@ def _stop(proc: subprocess.Popen) -> None:
     except subprocess.TimeoutExpired:
         proc.kill()
         proc.wait()
+
+
+def _commands(rate_hz: float, seconds: float) -> Tuple[list, int]:
+    """
+    Build the commands of one cell: command k carries X0 + DX k in x, random y and z [N m].
+
+    :param rate_hz: command rate [Hz]
+    :param seconds: measuring time [s] (after one warm-up second)
+    :return: (the Vector3Stamped messages, how many of them warm up)
+    """
+    from geometry_msgs.msg import Vector3Stamped
+
+    rng = np.random.default_rng(7)
+    n_warm = int(rate_hz)
+    cmds = rng.normal(scale=0.1, size=(n_warm + int(rate_hz * seconds), 3))
+    msgs = []
+    for k, c in enumerate(cmds):
+        m = Vector3Stamped()
+        m.vector.x, m.vector.y, m.vector.z = X0 + DX * k, float(c[1]), float(c[2])
+        msgs.append(m)
+    return msgs, n_warm
+
+
+def _send(msgs: list, n_warm: int, rate_hz: float, pubs: tuple, pid: int, sent: List[int],
+          cpu: List[Tuple[float, float]]) -> None:
+    """
+    Publish the commands paced by the monotonic clock, wheel speeds with every 20th.
+
+    It runs in its own thread, so that the receiving executor never delays a send; the node's
+    CPU time is sampled after the warm-up and at the end.
+
+    :param msgs: the commands
+    :param n_warm: warm-up commands (the CPU sample starts after them)
+    :param rate_hz: command rate [Hz]
+    :param pubs: (torque_command publisher, wheel_speeds publisher, the JointState)
+    :param pid: the node's process
+    :param sent: send times [ns] (appended)
+    :param cpu: (CPU seconds, monotonic time [s]) at the start and the end (appended)
+    """
+    pub, tach, js = pubs
+    period = 1e9 / rate_hz
+    t0 = time.perf_counter_ns()
+    for k, m in enumerate(msgs):
+        if k == n_warm:
+            cpu.append((_cpu_seconds(pid), time.monotonic()))
+        if k % 20 == 0:
+            tach.publish(js)
+        left = t0 + k * period - time.perf_counter_ns()
+        if left > 0:
+            time.sleep(left * 1e-9)    # no busy wait: the receiver needs the GIL
+        sent.append(time.perf_counter_ns())
+        pub.publish(m)
+    cpu.append((_cpu_seconds(pid), time.monotonic()))
+
+
+def _wait_for_discovery(kind: str, proc: subprocess.Popen, ex, node, pub) -> None:
+    """Spin until the node and the harness see each other (30 s at most)."""
+    deadline = time.monotonic() + 30.0
+    while (pub.get_subscription_count() == 0
+           or node.count_publishers('wheel_torque_commands') == 0):
+        if time.monotonic() > deadline:
+            raise RuntimeError(f'{kind}: no discovery within 30 s: {proc.stderr.read()}')
+        ex.spin_once(timeout_sec=0.05)
 
 
 def measure(kind: str, rate_hz: float, seconds: float, domain: int) -> dict:
@@ -113,45 +177,14 @@ def measure(kind: str, rate_hz: float, seconds: float, domain: int) -> dict:
 
     node.create_subscription(Float64MultiArray, 'wheel_torque_commands', on_answer, qos)
     try:
-        deadline = time.monotonic() + 30.0
-        while (pub.get_subscription_count() == 0
-               or node.count_publishers('wheel_torque_commands') == 0):
-            if time.monotonic() > deadline:
-                raise RuntimeError(f'{kind}: no discovery within 30 s: {proc.stderr.read()}')
-            ex.spin_once(timeout_sec=0.05)
+        _wait_for_discovery(kind, proc, ex, node, pub)
         js = JointState(name=[f'rw{k}' for k in range(1, 7)],
                         velocity=[50.0, 20.0, -30.0, 40.0, -10.0, 25.0], effort=[0.0] * 6)
-        rng = np.random.default_rng(7)
-        n_warm = int(rate_hz)
-        n_total = n_warm + int(rate_hz * seconds)
-        cmds = rng.normal(scale=0.1, size=(n_total, 3))
-        msgs = []
-        for k, c in enumerate(cmds):
-            m = Vector3Stamped()
-            m.vector.x, m.vector.y, m.vector.z = X0 + DX * k, float(c[1]), float(c[2])
-            msgs.append(m)
-        sent = []
-        cpu = []
-
-        def sender():
-            # paced by the monotonic clock in its own thread, so that the receiving
-            # executor never delays a send; one warm-up second first
-            period = 1e9 / rate_hz
-            t0 = time.perf_counter_ns()
-            for k, m in enumerate(msgs):
-                if k == n_warm:
-                    cpu.append((_cpu_seconds(proc.pid), time.monotonic()))
-                if k % 20 == 0:
-                    tach.publish(js)
-                target = t0 + k * period
-                left = target - time.perf_counter_ns()
-                if left > 0:
-                    time.sleep(left * 1e-9)    # no busy wait: the receiver needs the GIL
-                sent.append(time.perf_counter_ns())
-                pub.publish(m)
-            cpu.append((_cpu_seconds(proc.pid), time.monotonic()))
-
-        th = threading.Thread(target=sender, daemon=True)
+        msgs, n_warm = _commands(rate_hz, seconds)
+        sent: List[int] = []
+        cpu: List[Tuple[float, float]] = []
+        th = threading.Thread(target=_send, daemon=True,
+                              args=(msgs, n_warm, rate_hz, (pub, tach, js), proc.pid, sent, cpu))
         th.start()
         while th.is_alive():
             ex.spin_once(timeout_sec=0.01)

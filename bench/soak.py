@@ -43,6 +43,7 @@ import sys
 import tempfile
 import threading
 import time
+from typing import List, Optional, Tuple
 
 from benchlib import ros_env
 import numpy as np
@@ -240,6 +241,91 @@ class Harness:
         self.rclpy.try_shutdown(context=self.ctx)
 
 
+def _send(h: Harness, rate: float, count: int, stop: threading.Event) -> None:
+    """
+    Publish ``count`` good commands at ``rate``, speeds at a tenth of it, bad inputs among them.
+
+    :param h: the harness
+    :param rate: good command rate [Hz]
+    :param count: good commands to send
+    :param stop: set to stop early
+    """
+    period = 1e9 / rate
+    t0 = time.perf_counter_ns()
+    for k in range(count):
+        if stop.is_set():
+            return
+        left = t0 + k * period - time.perf_counter_ns()
+        if left > 0:
+            time.sleep(left * 1e-9)             # no busy wait: the receiver needs the GIL
+        if k % 10 == 0:
+            h.speeds(k)
+        h.good(k)
+        if h.rng.random() < BAD_SHARE:
+            h.bad()
+
+
+def _drive(h: Harness, proc: subprocess.Popen, duration: float, rate: float
+           ) -> Tuple[List[Tuple[float, float]], List[int]]:
+    """
+    Send for ``duration`` while spinning for the answers, sampling RSS and changing parameters.
+
+    :param h: the harness (its node matched with the allocator)
+    :param proc: the node's process
+    :param duration: length [s]
+    :param rate: good command rate [Hz]
+    :return: (RSS samples (time since start [s], MB), exit codes of a crashed node)
+    """
+    stop = threading.Event()
+    rss: List[Tuple[float, float]] = []
+    crashed: List[int] = []
+    t_start = time.monotonic()
+    th = threading.Thread(target=_send, args=(h, rate, int(duration * rate), stop),
+                          daemon=True)
+    th.start()
+    next_rss = next_param = time.monotonic()
+    valid = True
+    try:
+        while th.is_alive():
+            h.executor.spin_once(timeout_sec=0.01)
+            now = time.monotonic()
+            if now >= next_rss:
+                if proc.poll() is not None:
+                    crashed.append(proc.returncode)
+                    break
+                rss.append((now - t_start, rss_mb(proc.pid)))
+                next_rss = now + 1.0
+            if now >= next_param:
+                h.change_parameters(valid)
+                valid = not valid
+                next_param = now + PARAM_PERIOD_S
+    finally:
+        stop.set()
+        th.join()
+    drain = time.monotonic() + 3.0
+    while len(h.recv_ns) < len(h.sent_ns) and time.monotonic() < drain:
+        h.executor.spin_once(timeout_sec=0.01)
+    h.count_parameter_answers()
+    if proc.poll() is not None and not crashed:
+        crashed.append(proc.returncode)
+    if not crashed:
+        rss.append((time.monotonic() - t_start, rss_mb(proc.pid)))
+    return rss, crashed
+
+
+def _stop_node(proc: subprocess.Popen) -> Optional[int]:
+    """Stop the node with SIGINT (kill it after 15 s); return its exit code, None if it crashed."""
+    if proc.poll() is not None:
+        return None
+    proc.send_signal(signal.SIGINT)
+    try:
+        return proc.wait(timeout=15)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+        return None
+
+
 def soak(duration: float, rate: float, domain: int, seed: int, workdir: Path) -> dict:
     """
     Run the soak.
@@ -254,69 +340,16 @@ def soak(duration: float, rate: float, domain: int, seed: int, workdir: Path) ->
     os.environ.update(ros_env(domain))
     proc = start_node(workdir, domain)
     h = Harness(domain, seed)
-    stop = threading.Event()
-    rss = []                                    # (time since start [s], RSS [MB])
-    crashed = []
+    rss: List[Tuple[float, float]] = []
+    crashed: List[int] = []
     try:
         h.wait_for_node(proc)
         for _ in range(20):                     # warm up: every path once
             h.executor.spin_once(timeout_sec=0.01)
-        t_start = time.monotonic()
-        n_total = int(duration * rate)
-
-        def sender():
-            period = 1e9 / rate
-            t0 = time.perf_counter_ns()
-            for k in range(n_total):
-                if stop.is_set():
-                    return
-                left = t0 + k * period - time.perf_counter_ns()
-                if left > 0:
-                    time.sleep(left * 1e-9)     # no busy wait: the receiver needs the GIL
-                if k % 10 == 0:
-                    h.speeds(k)
-                h.good(k)
-                if h.rng.random() < BAD_SHARE:
-                    h.bad()
-
-        th = threading.Thread(target=sender, daemon=True)
-        th.start()
-        next_rss = next_param = time.monotonic()
-        valid = True
-        while th.is_alive():
-            h.executor.spin_once(timeout_sec=0.01)
-            now = time.monotonic()
-            if now >= next_rss:
-                if proc.poll() is not None:
-                    crashed.append(proc.returncode)
-                    stop.set()
-                    break
-                rss.append((now - t_start, rss_mb(proc.pid)))
-                next_rss = now + 1.0
-            if now >= next_param:
-                h.change_parameters(valid)
-                valid = not valid
-                next_param = now + PARAM_PERIOD_S
-        th.join()
-        drain = time.monotonic() + 3.0
-        while len(h.recv_ns) < len(h.sent_ns) and time.monotonic() < drain:
-            h.executor.spin_once(timeout_sec=0.01)
-        h.count_parameter_answers()
-        if proc.poll() is not None and not crashed:
-            crashed.append(proc.returncode)
-        if not crashed:
-            rss.append((time.monotonic() - t_start, rss_mb(proc.pid)))
+        rss, crashed = _drive(h, proc, duration, rate)
     finally:
-        stop.set()
         h.close()
-        rc = None
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-            try:
-                rc = proc.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+        rc = _stop_node(proc)
     lat = np.array([h.recv_ns[k] - h.sent_ns[k] for k in h.recv_ns]) * 1e-3
     ref_t = min(60.0, duration / 2)
     ref = next((mb for t, mb in rss if t >= ref_t), rss[0][1] if rss else float('nan'))

@@ -33,7 +33,15 @@ internals; after every step the invariants compare it with the runtime:
 - the configuration in force equals the one the last accepted change produced, validated as
   a whole from the previous one (never a mix of a refused change);
 - the rejected-input counters equal the rejections the model predicted and saw, the step
-  counters the answers it got, the clock-jump counter the backward jumps it made.
+  counters the answers it got, the clock-jump counter the backward jumps it made;
+- ``out_of_envelope`` counts the torque commands beyond the law's capacity, decided apart from
+  the runtime (:func:`beyond_capacity`: the zonotope's facet gauge for L-inf, checked against
+  the HiGHS LP of ``lp_truth``; numpy's pseudo-inverse for L2; both bounding the blend), and
+  each decided command's status says the same;
+- ``/diagnostics`` stay at their rate under any input pattern: between clock jumps and changes
+  of the period, any window of the runtime's own time [a, b] holds at most
+  ``(b - a) / period + 2`` of them (a burst alternating bad, outside- and inside-envelope
+  commands is one of the rules).
 
 ``make test`` runs a fixed sample (profile ``ci``); ``make fuzz`` (profile ``fuzz``) at least
 1000 sequences. Both print how many sequences and steps ran.
@@ -47,6 +55,7 @@ from geometry_msgs.msg import Vector3Stamped
 from hypothesis import settings, strategies as st
 from hypothesis.stateful import (initialize, invariant, precondition, rule,
                                  RuleBasedStateMachine, run_state_machine_as_test)
+from lp_truth import lp_minimax
 import numpy as np
 import pytest
 from rcl_interfaces.msg import ParameterEvent
@@ -57,7 +66,7 @@ from rw_allocator.geometry.wheel_array import WheelArray
 from rw_allocator.runtime.allocator_runtime import (
     AllocatorRuntime, ArrayOutput, build_step, DiagnosticOutput, NODE_NAME, NS,
     ParameterRequest, Rejection)
-from rw_allocator.runtime.status import MODES, STATUS_FIELDS
+from rw_allocator.runtime.status import STATUS_FIELDS
 from rw_allocator.runtime.topics import (ALLOCATION_STATUS, TORQUE_COMMAND, WHEEL_SPEED_COMMANDS,
                                          WHEEL_SPEEDS, WHEEL_TORQUE_COMMANDS)
 from sensor_msgs.msg import JointState
@@ -66,12 +75,14 @@ from std_msgs.msg import Float64MultiArray, UInt8MultiArray
 T0 = 1_700_000_000 * NS                     #: start time [ns]
 MS = 1_000_000                              #: one millisecond [ns]
 REL = 1e-12                                 #: relative tolerance of a limit
-MODE = STATUS_FIELDS.index('mode')
 UTILIZATION = STATUS_FIELDS.index('torque_utilization')
 TACH_FRESH = STATUS_FIELDS.index('tach_fresh')
 
-#: Sequences and steps run by this process (printed at the end of the test).
-COUNTS = {'sequences': 0, 'steps': 0}
+#: Relative distance to the envelope edge inside which :func:`beyond_capacity` does not decide.
+EDGE = 1e-6
+#: Sequences and steps run by this process, torque commands answered, how many of those the
+#: independent truth decided, and how many facet gauges the LP checked (printed at the end).
+COUNTS = {'sequences': 0, 'steps': 0, 'commands': 0, 'decided': 0, 'lp_checks': 0}
 
 # ---------------------------------------------------------------------- configurations
 FOUR = {'wheel_names': ['p1', 'p2', 'p3', 'p4'], 'symmetric.count': 4, 'symmetric.axis': 'z'}
@@ -117,6 +128,72 @@ SETTINGS = st.one_of(
 
 def _finite(values: Any) -> bool:
     return bool(np.all(np.isfinite(np.asarray(values, dtype=float))))
+
+
+# ---------------------------------------------------------------------- independent truth
+def facet_gauge(axes: np.ndarray, limits: np.ndarray, c: np.ndarray) -> float:
+    """
+    L-inf gauge of c by brute force: the largest ``|n . c| / h(n)`` over the zonotope's normals.
+
+    The facets of the zonotope {sum_k x_k a_k : |x_k| <= L_k} (3-D) are normal to the cross
+    products of pairs of axes; its support along n is ``h(n) = sum_k L_k |n . a_k|``.
+
+    :param axes: spin axes, (m, 3), rank 3
+    :param limits: L, (m,)
+    :param c: the command, (3,)
+    :return: the smallest t with c in t times the zonotope
+    """
+    i, j = np.triu_indices(len(axes), 1)
+    normals = np.cross(axes[i], axes[j])
+    norm = np.linalg.norm(normals, axis=1)
+    normals = normals[norm > 1e-12] / norm[norm > 1e-12, None]
+    support = np.abs(normals @ axes.T) @ limits
+    return float(np.max(np.abs(normals @ c) / support))
+
+
+def beyond_capacity(cfg, c: np.ndarray) -> Optional[bool]:
+    """
+    Tell whether the enabled wheels' law cannot deliver the W-space torque c (no rw_allocator).
+
+    L-inf: the facet gauge; L2: the largest wheel fraction of numpy's pseudo-inverse; the
+    blend lies between the L-inf gauge and ``(1 - k) gauge + k (L2 fraction)``. Commands and
+    limits are scaled first (the fractions are homogeneous), so huge and tiny ones are exact.
+
+    :param cfg: the configuration in force
+    :param c: W-space torque [N m], (3,), finite
+    :return: True (beyond), False (within), None when it cannot tell: rank or conditioning
+        below 1e-6, or within :data:`EDGE` of the edge
+    """
+    axes, limits = cfg.axes[cfg.enabled], cfg.tau_max[cfg.enabled]
+    if len(axes) < 3:
+        return None
+    sv = np.linalg.svd(axes, compute_uv=False)
+    if sv[-1] < 1e-6 * sv[0]:
+        return None
+    size, top = float(np.abs(c).max()), float(limits.max())
+    if size == 0.0:
+        return False
+    c1, l1, ratio = c / size, limits / top, size / top
+    t_inf = facet_gauge(axes, l1, c1) * ratio
+    t_l2 = float(np.max(np.abs(np.linalg.pinv(axes.T) @ c1) / l1)) * ratio
+    lo, hi = {'linf': (t_inf, t_inf), 'l2': (t_l2, t_l2),
+              'blend': (t_inf, (1.0 - cfg.blend_k) * t_inf + cfg.blend_k * t_l2)}[cfg.law]
+    if lo > 1.0 + EDGE:
+        return True
+    if hi < 1.0 - EDGE:
+        return False
+    return None
+
+
+def check_gauge_with_lp(cfg, c: np.ndarray) -> None:
+    """Check :func:`facet_gauge` against the HiGHS minimax LP (well-scaled limits only)."""
+    axes, limits = cfg.axes[cfg.enabled], cfg.tau_max[cfg.enabled]
+    if len(axes) < 3 or limits.max() > 1e3 * limits.min() or not np.any(c):
+        return
+    c1, l1 = c / np.abs(c).max(), limits / limits.max()
+    t_lp = lp_minimax(axes.T, l1, c1)[0]
+    assert math.isclose(facet_gauge(axes, l1, c1), t_lp, rel_tol=1e-5), (c.tolist(), t_lp)
+    COUNTS['lp_checks'] += 1
 
 
 # ---------------------------------------------------------------------- messages
@@ -178,21 +255,29 @@ class RuntimeMachine(RuleBasedStateMachine):
         self.last_now = T0                  # the last time the runtime was given
         self.stamps: Dict[str, int] = {}    # per topic: the newest stamp accepted
         self.faults: Dict[str, int] = {}    # what the counters must say
-        self.torque_steps = 0
-        self.momentum_steps = 0
+        self.torque_steps = 0               # torque commands answered
+        self.answers = 0                    # wheel torque commands published (every step)
+        self.beyond = [0, 0]                # out_of_envelope: [decided beyond, not decided within]
         self.clock_jumps = 0
         self.config = None                  # the configuration the last change produced
         #: (configuration in force, output) of every runtime call since the last step
         self.out: List[Any] = []
         self.speeds_t: Optional[int] = None   # time of the last accepted speeds [ns]
+        self.speeds_w: Optional[np.ndarray] = None    # the last accepted speeds [rad/s]
+        self.ff: Optional[tuple] = None     # (feed-forward [N m], time accepted [ns])
         self.diag_periods = set()           # diagnostics periods since the last status [ns]
+        #: diagnostics since the last clock jump or period change: the period [ns], their
+        #: count, the smallest ``k period - t_k`` (k, t_k [ns]) and the latest stamp [ns]
+        self.window: Optional[Dict[str, Any]] = None
 
     # ------------------------------------------------------------------ plumbing
     def _observe(self) -> None:
-        """Note that the runtime gets the time now: an earlier one is one backward jump."""
-        if self.now < self.last_now:        # a replay's earlier time
+        """Note that the runtime gets the time now: over stamp_tolerance earlier is a jump."""
+        if self.now < self.last_now - int(self.config.stamp_tolerance * NS):   # a replay's
             self._jumped()
-        self.last_now = self.now
+            self.last_now = self.now
+        else:                               # jitter within the tolerance: time stands still
+            self.last_now = max(self.now, self.last_now)
 
     def call(self, handler=None, *args) -> List[Any]:
         """
@@ -207,7 +292,31 @@ class RuntimeMachine(RuleBasedStateMachine):
     def _jumped(self) -> None:
         self.clock_jumps += 1
         self.stamps.clear()
-        self.speeds_t = None                # tach ages restart: no claim on freshness
+        self.speeds_t = self.speeds_w = self.ff = None  # dropped by the jump
+        self.window = None
+
+    def _diagnostic_at(self, t_ns: int) -> None:
+        """
+        Check the rate of ``/diagnostics`` with one more at ``t_ns`` (the runtime's own time).
+
+        Over any window [t_i, t_j] of diagnostics i..j: ``j - i + 1 <= (t_j - t_i) / p + 2``,
+        i.e. ``(j p - t_j) - (i p - t_i) <= p``: the smallest earlier ``i p - t_i`` suffices.
+        A stamp behind the previous one (time stepped back within stamp_tolerance, not a jump)
+        counts at the previous one: the runtime's time line does not go back.
+        """
+        w = self.window
+        if w is None:
+            w = self.window = {'period': self.rt.snapshot.diagnostics_period_ns, 'count': 0,
+                               'low': None, 'low_k': 0, 'low_t': t_ns, 'last_t': t_ns}
+        t = w['last_t'] = max(t_ns, w['last_t'])
+        period, k = w['period'], w['count']
+        key = k * period - t
+        if w['low'] is None or key < w['low']:
+            w.update(low=key, low_k=k, low_t=t)
+        assert key - w['low'] <= period, (
+            f'{k - w["low_k"] + 1} diagnostics in {(t - w["low_t"]) * 1e-9:.4f} s at a period '
+            f'of {period * 1e-9:g} s')
+        w['count'] = k + 1
 
     def _seen(self, out: List[Any]) -> List[Any]:
         """Keep outputs with the configuration they were made under; count what happened."""
@@ -218,13 +327,9 @@ class RuntimeMachine(RuleBasedStateMachine):
                 self.faults[o.kind] = self.faults.get(o.kind, 0) + 1
             elif isinstance(o, DiagnosticOutput):
                 self.diag_periods = {self.rt.snapshot.diagnostics_period_ns}
-            elif isinstance(o, ArrayOutput) and o.topic == ALLOCATION_STATUS:
-                if o.values[MODE] == MODES['momentum']:
-                    self.momentum_steps += 1
-                else:
-                    self.torque_steps += 1
-                if o.values[UTILIZATION] > 1.0 + 1e-9:
-                    self.faults['out_of_envelope'] = self.faults.get('out_of_envelope', 0) + 1
+                self._diagnostic_at(o.t_ns)
+            elif isinstance(o, ArrayOutput) and o.topic == WHEEL_TORQUE_COMMANDS:
+                self.answers += 1
         return out
 
     def _stamp_ok(self, topic: str, t_ns: int) -> Optional[str]:
@@ -257,8 +362,8 @@ class RuntimeMachine(RuleBasedStateMachine):
         return cfg
 
     # ------------------------------------------------------------------ start
-    @initialize(params=st.sampled_from([{}, FOUR, FIVE, {'allocation_law': 'blend',
-                                                         'blend_k': 0.5}]))
+    @initialize(params=st.sampled_from([{}, FOUR, FIVE, {'allocation_law': 'l2'},
+                                        {'allocation_law': 'blend', 'blend_k': 0.5}]))
     def start(self, params):
         """Start the runtime on one of a few configurations."""
         self.config = config_from_parameters(params)
@@ -276,17 +381,89 @@ class RuntimeMachine(RuleBasedStateMachine):
         """Send a finite torque command [N m]: answered unless its stamp is refused."""
         t = {'zero': 0, 'now': self.now, 'late': self.now - 30 * MS,
              'future': self.now + 5 * NS, 'old': self.now - 100 * NS}[stamp]
-        kind = self._stamp_ok(TORQUE_COMMAND, t)
-        out = self.call(self.rt.handle_torque, vector3(torque, t))
-        if kind is None:
-            assert len(self._answers(out)) == 1, (torque, stamp, out)
-            assert self._rejections(out) == [], out
-            status = self._answers(out, ALLOCATION_STATUS)[-1].values
-            if (self.speeds_t is not None
-                    and (self.now - self.speeds_t) * 1e-9 > self.config.tach_timeout):
-                assert status[TACH_FRESH] == 0.0, 'speeds older than tach_timeout read fresh'
-        else:
+        self._command(torque, t)
+
+    @rule(d=st.lists(st.floats(-1.0, 1.0), min_size=3, max_size=3).filter(
+        lambda v: max(map(abs, v)) > 0.1), f=st.floats(0.5, 2.0))
+    def torque_near_the_edge(self, d, f):
+        """Send f times the L-inf capacity along d [N m]: around the edge of every law."""
+        axes, limits = self.config.axes[self.config.enabled], self.config.tau_max
+        top = float(limits.max())
+        if len(axes) >= 3 and np.linalg.matrix_rank(axes) == 3:
+            top /= facet_gauge(axes, limits[self.config.enabled] / top, np.asarray(d))
+        self._command([f * top * x for x in d], 0)
+
+    def _command(self, torque: List[float], t_ns: int) -> List[Any]:
+        """
+        Send one finite torque command [N m] stamped ``t_ns``; check the answer against the model.
+
+        :return: the runtime's outputs
+        """
+        kind = self._stamp_ok(TORQUE_COMMAND, t_ns)
+        beyond = None if kind is not None else self._beyond(torque)
+        out = self.call(self.rt.handle_torque, vector3(torque, t_ns))
+        if kind is not None:
             assert self._rejections(out) == [kind] and not self._answers(out), out
+            return out
+        assert len(self._answers(out)) == 1, (torque, t_ns, out)
+        assert self._rejections(out) == [], out
+        self.torque_steps += 1
+        COUNTS['commands'] += 1
+        status = self._answers(out, ALLOCATION_STATUS)[-1].values
+        if (self.speeds_t is not None
+                and (self.now - self.speeds_t) * 1e-9 > self.config.tach_timeout):
+            assert status[TACH_FRESH] == 0.0, 'speeds older than tach_timeout read fresh'
+        if beyond is not None:
+            COUNTS['decided'] += 1
+            said = status[UTILIZATION] > 1.0 + 1e-9
+            assert said == beyond, (
+                f'{torque} [N m] ({self.config.law}) is {"beyond" if beyond else "within"} the '
+                f'capacity, the status says utilization {status[UTILIZATION]}')
+        self.beyond[0] += beyond is True
+        self.beyond[1] += beyond is not False
+        return out
+
+    def _beyond(self, torque: List[float]) -> Optional[bool]:
+        """Whether the command (with a young feed-forward) is beyond the law: None if unsure."""
+        cfg = self.config
+        c = np.asarray(torque, dtype=float)
+        if self.ff is not None and (self.now - self.ff[1]) * 1e-9 <= cfg.feedforward_timeout:
+            c = c + self.ff[0]
+        if self.speeds_w is not None and max(self.now - self.speeds_t, 0) * 1e-9 <= (
+                cfg.tach_timeout):          # speeds in use: a wheel at its limit may be held
+            near = np.abs(cfg.inertia * self.speeds_w) >= cfg.h_max * (
+                1.0 - cfg.momentum_limit_margin - 1e-3)
+            if np.any(near & cfg.enabled):
+                return None
+        beyond = beyond_capacity(cfg, -c)
+        if beyond is not None and cfg.law == 'linf' and COUNTS['decided'] % 4 == 0:
+            check_gauge_with_lp(cfg, -c)
+        return beyond
+
+    @rule(n=st.integers(4, 80), hz=st.sampled_from([200, 1000]))
+    def alternating_flood(self, n, hz):
+        """
+        Alternate bad, beyond-envelope and inside commands at ``hz`` (issue 9, failure 11).
+
+        Every input changes the level; ``/diagnostics`` must still keep to their rate.
+        """
+        top = float(self.config.tau_max.max())
+        good = {1: [100.0 * top * len(self.config.tau_max), -0.2 * top, 0.3 * top],
+                3: [1e-6 * top, -2e-6 * top, 3e-6 * top]}     # beyond any sum of limits, tiny
+        self.call()
+        start, diagnostics = self.now, 0
+        for k in range(n):
+            self.now += NS // hz
+            if k % 2 == 0:
+                out = self.call(self.rt.handle_torque, vector3([math.nan, 0.0, 0.0]))
+                assert self._rejections(out) == ['nonfinite'], out
+            else:
+                out = self._command(good[k % 4], 0)
+            diagnostics += sum(isinstance(o, DiagnosticOutput) for o in out)
+        period = self.rt.snapshot.diagnostics_period_ns
+        assert diagnostics <= (self.now - start) / period + 2, (
+            f'{diagnostics} diagnostics in {(self.now - start) * 1e-9:g} s of alternating '
+            f'inputs at a period of {period * 1e-9:g} s')
 
     @rule(bad=st.sampled_from([math.nan, math.inf, -math.inf]), k=st.integers(0, 2),
           topic=st.sampled_from(['torque', 'momentum', 'feedforward']))
@@ -321,6 +498,7 @@ class RuntimeMachine(RuleBasedStateMachine):
     def feedforward(self, ff):
         """Send a torque feed-forward [N m], added to later commands while young."""
         assert self._rejections(self.call(self.rt.handle_feedforward, vector3(ff))) == []
+        self.ff = (np.asarray(ff, dtype=float), self.now)
 
     # ------------------------------------------------------------------ wheel inputs
     @rule(data=st.data(), kind=st.sampled_from(
@@ -363,6 +541,7 @@ class RuntimeMachine(RuleBasedStateMachine):
             assert rejections == [], out
             np.testing.assert_array_equal(self.rt.snapshot.speeds, w)
             self.speeds_t = t or self.now
+            self.speeds_w = np.asarray(w, dtype=float)
         elif expect == 'any':
             assert len(rejections) == 1, f'a duplicate wheel name was accepted: {out}'
         else:
@@ -386,8 +565,13 @@ class RuntimeMachine(RuleBasedStateMachine):
     def _check_change(self, expected) -> None:
         if expected is not None:
             assert self.rt.config == expected, 'the accepted change was not applied whole'
+            if expected.wheel_names != self.config.wheel_names:
+                self.speeds_t = self.speeds_w = None    # other wheels: their speeds are gone
             self.config = self.rt.config
-            self.diag_periods.add(self.rt.snapshot.diagnostics_period_ns)
+            period = self.rt.snapshot.diagnostics_period_ns
+            self.diag_periods.add(period)
+            if self.window is not None and self.window['period'] != period:
+                self.window = None          # a new rate: windows start again
         assert self.rt.config is self.config, 'a refused change altered the configuration'
 
     def _draw_change(self, data) -> Dict[str, Any]:
@@ -506,8 +690,14 @@ class RuntimeMachine(RuleBasedStateMachine):
         if jumps is None:
             jumps = self.rt.clock_jumps
         assert jumps == self.clock_jumps
+        beyond = faults.pop('out_of_envelope')
+        assert self.beyond[0] <= beyond <= self.beyond[1], (
+            f'out_of_envelope {beyond}: {self.beyond[0]} commands were beyond the law, '
+            f'{self.beyond[1] - self.beyond[0]} undecided')
         assert faults == {k: self.faults.get(k, 0) for k in faults}, (faults, self.faults)
-        assert self.rt.steps == (self.torque_steps, self.momentum_steps)
+        torque_steps, momentum_steps = self.rt.steps
+        assert torque_steps == self.torque_steps
+        assert torque_steps + momentum_steps == self.answers
 
 
 @pytest.mark.fuzzable
@@ -516,5 +706,7 @@ def test_runtime_state_machine():
     run_state_machine_as_test(RuntimeMachine, settings=settings(
         max_examples=sequences, stateful_step_count=100 if FUZZ else 50))
     print(f'\nruntime state machine: {COUNTS["sequences"]} sequences, '
-          f'{COUNTS["steps"]} runtime calls')
+          f'{COUNTS["steps"]} runtime calls; {COUNTS["commands"]} torque commands answered, '
+          f'{COUNTS["decided"]} decided by the independent truth '
+          f'({COUNTS["lp_checks"]} facet gauges checked by the LP)')
     assert COUNTS['sequences'] >= sequences

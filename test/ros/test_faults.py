@@ -18,8 +18,12 @@ Faults of the process and of its peers, over real DDS: the node as its own proce
 - ``kill -9`` with a ``state_file``: a wheel disabled at run time (``wheel_enabled``, or the
   parameter service) stays disabled after the restart (exactly 0 command), and the log says
   the saved state was re-applied; a torn state file refuses startup (one line, exit 2).
-- SIGTERM while a SetParametersAtomically is in flight: a clean exit (0, no traceback), and
-  after the restart the configuration is the whole old one or the whole new one.
+- SIGTERM around a SetParametersAtomically (sent before it, with it, 3 ms after it, when the
+  node announces the change on ``/parameter_events`` (so it has the request; its post-set
+  hook applies and saves it, the answer is not back yet), and after the answer): a clean exit
+  (0, no traceback); after the restart the configuration is the whole old one or the whole
+  new one, the new one whenever the change was announced or answered before the signal, and
+  the node's command is that configuration's.
 - Peers that go away: a commanding node and a tachometer publisher destroyed mid-stream; the
   node keeps running, diagnostics report the stale tachometer, a new publisher is served.
 
@@ -32,14 +36,16 @@ import time
 from geometry_msgs.msg import Vector3Stamped
 import numpy as np
 import pytest
+from rcl_interfaces.msg import ParameterEvent
 import rclpy
-from rclpy.parameter import Parameter
-from rclpy.qos import QoSProfile
-from ros_harness import assert_clean_exit, core, FIELD, NodeProcess, run_node_to_exit
+from rclpy.qos import qos_profile_parameter_events, QoSProfile
+from ros_harness import (assert_clean_exit, core, FIELD, NodeProcess, param,
+                         run_node_to_exit)
 from rw_allocator.config.config import config_from_parameters
 from rw_allocator.config.params_file import load_config
 from rw_allocator.config.table import MAGIC_ELEVATION_DEG
 from rw_allocator.geometry.wheel_array import WheelArray
+from rw_allocator.runtime.allocator_runtime import NODE_NAME
 from sensor_msgs.msg import JointState
 
 pytestmark = pytest.mark.ros
@@ -63,15 +69,6 @@ FOUR = {
 #: The fields FOUR changes, as the old configuration has them.
 SIX = {'wheel_names': NAMES, 'wheel_axes': [], 'max_torque': [0.2], 'max_momentum': [4.0],
        'enabled': [True] * 6, 'allocation_law': 'linf', 'blend_k': 0.0}
-
-
-def typed(name, value):
-    """Build a parameter, arrays typed explicitly (an empty list has no type of its own)."""
-    if isinstance(value, list):
-        kind = {'wheel_names': Parameter.Type.STRING_ARRAY, 'enabled': Parameter.Type.BOOL_ARRAY
-                }.get(name, Parameter.Type.DOUBLE_ARRAY)
-        return Parameter(name, kind, value)
-    return Parameter(name, value=value)
 
 
 def params_with_state(tmp_path, **extra):
@@ -112,7 +109,7 @@ def test_a_disabled_wheel_stays_disabled_after_kill_9(launch_fresh, tmp_path, vi
         client.publish_enabled([int(f) for f in DISABLED])
         client.wait_parameter('enabled', DISABLED)
     else:
-        (result,) = client.set_parameters([typed('enabled', DISABLED)])
+        (result,) = client.set_parameters([param('enabled', DISABLED)])
         assert result.successful, result.reason
     wait_for_file(client, tmp_path / 'state.json')
     assert client.command(TORQUE_B).u[4] == 0.0
@@ -144,7 +141,7 @@ def test_a_disabled_wheel_stays_disabled_after_kill_9(launch_fresh, tmp_path, vi
 ])
 def test_a_torn_state_file_refuses_startup(launch_fresh, tmp_path, cut):
     rig = launch_fresh(params_with_state(tmp_path))
-    (result,) = rig.client.set_parameters([typed('enabled', DISABLED)])
+    (result,) = rig.client.set_parameters([param('enabled', DISABLED)])
     assert result.successful, result.reason
     path = tmp_path / 'state.json'
     data = wait_for_file(rig.client, path)
@@ -161,20 +158,52 @@ def test_a_torn_state_file_refuses_startup(launch_fresh, tmp_path, cut):
 
 
 # ---------------------------------------------------------------------- SIGTERM
-@pytest.mark.parametrize('delay_s', [0.0, 0.003, 0.02, 0.2])
+def _watch_events(client) -> list:
+    """Subscribe to the allocator's ``/parameter_events``; return the list they are added to."""
+    events = []
+    sub = client.node.create_subscription(
+        ParameterEvent, '/parameter_events',
+        lambda e: events.append(e) if e.node.endswith(NODE_NAME) else None,
+        qos_profile_parameter_events)
+    assert client.spin_until(lambda: sub.get_publisher_count() >= 2, timeout=10.0), (
+        "the node's /parameter_events were not matched")
+    return events
+
+
+@pytest.mark.parametrize('when', [
+    'before',       # SIGTERM first, the request right after it
+    0.0,            # the request, then SIGTERM at once
+    0.003,          # 3 ms later
+    'on_event',     # when the node announces the change: its post-set hook (apply, state
+                    # file) runs, the service has not answered yet
+    'answered',     # after the service answered
+])
 def test_sigterm_during_an_atomic_change_gives_the_old_or_the_new_configuration(
-        launch_fresh, tmp_path, delay_s):
+        launch_fresh, tmp_path, when):
     rig = launch_fresh(params_with_state(tmp_path))
     client = rig.client
-    future = client.params.set_parameters_atomically(
-        [typed(name, value) for name, value in FOUR.items()])
-    start = time.monotonic()
-    client.spin_until(lambda: time.monotonic() - start >= delay_s, timeout=delay_s + 1.0)
-    rig.proc.proc.send_signal(signal.SIGTERM)
+    events = _watch_events(client)
+    request = [param(name, value) for name, value in FOUR.items()]
+    if when == 'before':
+        rig.proc.proc.send_signal(signal.SIGTERM)
+    future = client.params.set_parameters_atomically(request)
+    if when == 'on_event':
+        assert client.spin_until(lambda: events, timeout=10.0), 'the change was not announced'
+    elif when == 'answered':
+        assert client.spin_until(future.done, timeout=10.0), 'the change was not answered'
+    elif when != 'before':
+        start = time.monotonic()
+        client.spin_until(lambda: time.monotonic() - start >= when, timeout=when + 1.0)
+    announced, answered = bool(events), future.done()
+    if when != 'before':
+        rig.proc.proc.send_signal(signal.SIGTERM)
     rc = wait_exit(rig.proc)
     out = rig.proc.output()
     assert rc == 0 and 'Traceback' not in out, f'exit {rc}:\n{out}'
-    client.spin_until(future.done, timeout=0.5)          # answered or not: either is fine
+    if when == 'on_event':          # the request reached the node, its answer was not back
+        assert events[0].changed_parameters and not answered, (events[0], answered)
+    if answered:
+        assert future.result().result.successful, future.result()
 
     proc = restart(rig, tmp_path / 'restarted.log')
     try:
@@ -182,9 +211,16 @@ def test_sigterm_during_an_atomic_change_gives_the_old_or_the_new_configuration(
         matches = [name for name, want in (('old', SIX), ('new', FOUR))
                    if all(now[k] == want[k] for k in FOUR)]
         assert len(matches) == 1, f'a mix of the old and the new configuration: {now}'
-        n = len(now['wheel_names'])
+        # announced or answered before the signal: the change was kept
+        assert matches == ['new'] or not (announced or answered), (
+            f'the change was {"answered" if answered else "announced"} before SIGTERM, '
+            f'the restarted node has the old configuration')
+        print(f'\nSIGTERM {when}: announced {announced}, answered {answered}: {matches[0]}')
         reply = client.command(TORQUE_B)
-        assert reply.u.shape == (n,)
+        assert reply.u.shape == (len(now['wheel_names']),)
+        cfg = config_from_parameters(dict(load_config(rig.params_file).parameters(),
+                                          **(FOUR if matches == ['new'] else {})))
+        np.testing.assert_allclose(reply.u, core(cfg, TORQUE_B)[0], rtol=1e-12, atol=0.0)
         if matches == ['new']:
             assert reply.u[3] == 0.0
     finally:
