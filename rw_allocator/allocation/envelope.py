@@ -29,10 +29,8 @@ import numpy as np
 
 from rw_allocator.allocation.laws import allocator
 from rw_allocator.allocation.minimax import MinimaxLevel, PLANE_TOL
+from rw_allocator.geometry.linalg import cross_accurate
 from rw_allocator.geometry.wheel_array import check_kind, WheelArray
-
-#: Relative distance within which an envelope vertex counts as on a facet plane (plots).
-FACET_PLANE_TOL = 1e-7
 
 
 @dataclass(frozen=True)
@@ -178,12 +176,13 @@ class Envelope:
         :return: [(outward unit normal (3,), vertices (k, 3) in envelope units), ...], 2 F items
         """
         verts = self.vertices
-        scale = max(1.0, float(np.max(np.abs(verts))))
+        # on a plane to PLANE_TOL of the envelope's size: scale-free, as the facet tests
+        scale = float(np.max(np.abs(verts)))
         out = []
         for normal, dist in zip(self.normals, self.distances):
             for side in (1.0, -1.0):
                 m = side * normal
-                on = np.abs(verts @ m - dist) <= FACET_PLANE_TOL * scale
+                on = np.abs(verts @ m - dist) <= PLANE_TOL * scale
                 pts = verts[on]
                 if pts.shape[0] < 3:
                     continue
@@ -201,7 +200,7 @@ class Envelope:
         lim = self.limits
         n = a.shape[0]
         i, j = np.nonzero(~np.eye(n, dtype=bool))
-        c = np.cross(a[i], a[j])
+        c = cross_accurate(a[i], a[j])                         # the allocator's normals
         s = np.linalg.norm(c, axis=1)
         parallel = s < PLANE_TOL
         with np.errstate(invalid='ignore', divide='ignore'):

@@ -28,7 +28,7 @@ import functools
 import math
 import sys
 import threading
-from typing import Tuple
+from typing import Optional, Tuple
 
 import numpy as np
 
@@ -44,6 +44,14 @@ SATURATION_TOL = 1e-9
 #: product of the allocation overflows for any finite command (limits in
 #: [LIMIT_MIN, LIMIT_MAX] of ``rw_allocator.geometry.linalg``).
 HUGE = 1e100
+
+#: Largest error ``max_f |W W*_f - I|`` (on the reachable subspace) of an array's facet
+#: table applied as it is; about 1e-15 for a well-conditioned array. A nearly collinear one
+#: (every axis within ~1e-3 rad of a line) has W*_f with entries 1e8 times the result, which
+#: cancel when applied, and a table error up to 4e-9: its L-inf (and blend) allocators add
+#: one step of iterative refinement on the same facet, ``x += W*_f (H - W x)``, which brings
+#: ``W x = H`` back to about 1e-13 relative at twice the per-command cost (such arrays only).
+REFINE_TOL = 1e-12
 
 #: Above this utilization a saturated distribution is clipped to the limits (rounding only).
 NEAR_BOUNDARY = 1.0 - 1e-6
@@ -135,7 +143,17 @@ class Allocation:
         """Return the part of the command along axes the wheels cannot act on (rank < 3)."""
         if self.projector is None:
             return np.zeros_like(self.command)
-        return self.command - self.command @ self.projector
+        unit, lost = self._lost_scaled()
+        # a lost part beyond the float range (up to sqrt 3 x float max) reads as float max
+        with np.errstate(over='ignore'):
+            return np.clip(lost * unit, -UTILIZATION_MAX, UTILIZATION_MAX)
+
+    def _lost_scaled(self):
+        """Return (each command's largest |component| or 1, the lost part in that unit)."""
+        big = np.abs(self.command).max(axis=-1, keepdims=True)
+        unit = np.where(big > 0.0, big, 1.0)
+        c = self.command / unit
+        return unit, c - c @ self.projector
 
     @property
     def within_envelope(self) -> np.ndarray:
@@ -150,10 +168,13 @@ class Allocation:
         if self.projector is None:
             return inside
         # rank-deficient: nothing along a lost axis, and no leakage out of the reachable
-        # subspace (wheels off it by less than RANK_TOL still act a little along it)
-        size = 1e-9 * np.linalg.norm(self.command, axis=-1)
-        lost = np.linalg.norm(self.lost, axis=-1)
-        leak = np.linalg.norm(self.achieved - self.command @ self.projector, axis=-1)
+        # subspace (wheels off it by less than SPAN_TOL still act a little along it)
+        # in units of each command's largest component: no norm overflows up to float max
+        unit, lost_u = self._lost_scaled()
+        c = self.command / unit
+        size = 1e-9 * np.linalg.norm(c, axis=-1)
+        lost = np.linalg.norm(lost_u, axis=-1)
+        leak = np.linalg.norm(self.achieved / unit - c @ self.projector, axis=-1)
         return inside & (lost <= size) & (leak <= size)
 
 
@@ -270,13 +291,17 @@ class _Law:
         if c.ndim == 1:
             util, facet, side = float(util), int(facet), int(side)
             scale = 1.0
-            if saturate and util > NEAR_BOUNDARY:
-                values = np.clip(values / max(util_s, 1.0) if e is None else values / util_s,
-                                 -self.limits, self.limits)
-                scale = 1.0 / max(util, 1.0)
-            elif e is not None:
-                with np.errstate(over='ignore'):
-                    values = _unscaled(np.ldexp(values, e))
+            if saturate and util > 1.0:
+                # values / util_s is the boundary distribution, whatever the exponent e
+                values = np.clip(values / util_s, -self.limits, self.limits)
+                scale = 1.0 / util
+            else:
+                if e is not None:
+                    with np.errstate(over='ignore'):
+                        values = _unscaled(np.ldexp(values, e))
+                if saturate and util > NEAR_BOUNDARY:
+                    # inside, never scaled up: only a rounding above a limit is clipped
+                    values = np.clip(values, -self.limits, self.limits)
         else:
             over = util > 1.0 if saturate else np.zeros(c.shape[0], dtype=bool)
             scale = np.ones(c.shape[0])
@@ -377,6 +402,13 @@ class LinfAllocator(_Law):
             ws = self.w_star
             self._direct = _frozen(np.concatenate([ws, ws]))
             self._direct_t = _frozen(np.ascontiguousarray(np.transpose(ws, (0, 2, 1))))
+        #: W*_ij (physical) per facet pair when one refinement step is needed, else None
+        self._refine = None
+        if self.level.all_leaves:
+            ws = self.w_star
+            p = np.eye(3) if self.projector is None else self.projector
+            if np.abs(p @ (self._W @ ws) @ p - p).max() > REFINE_TOL:
+                self._refine = _frozen(ws)
 
     @property
     def w_star(self) -> np.ndarray:
@@ -394,9 +426,16 @@ class LinfAllocator(_Law):
         if self._direct is not None:
             proj = self.level.w2.dot(c)
             f2 = proj.argmax()
-            return self._direct[f2].dot(c), proj[f2], f2
-        x, f, ts = self.level.solve1(c if self.projector is None else self.projector @ c)
-        return x * self.limits, abs(ts), (f if ts >= 0.0 else f + self.level.w.shape[0])
+            x = self._direct[f2].dot(c)
+            if self._refine is not None:
+                x += self._direct[f2].dot(c - self._W.dot(x))
+            return x, proj[f2], f2
+        y = self._reachable(c)
+        x, f, ts = self.level.solve1(y)
+        x *= self.limits
+        if self._refine is not None:
+            x += self._refine[f].dot(self._reachable(y - self._W.dot(x)))
+        return x, abs(ts), (f if ts >= 0.0 else f + self.level.w.shape[0])
 
     _raw1 = _one
 
@@ -412,14 +451,19 @@ class LinfAllocator(_Law):
     def _many(self, c: np.ndarray, saturate: bool = False, signed: bool = True):
         """Minimax of a batch: (values (N, n), facet (N,), signed w_f . c (N,)) (see signed)."""
         if self._direct is not None:
-            return _direct_batch(self.level, self._direct_t, c, saturate, signed, self.limits)
-        x, facet, ts = self.level.solve(self._reachable(c), signed=signed or saturate)
+            return _direct_batch(self.level, self._direct_t, c, saturate, signed, self.limits,
+                                 None if self._refine is None else self._W)
+        y = self._reachable(c)
+        x, facet, ts = self.level.solve(y, signed=signed or saturate or self._refine is not None)
+        x *= self.limits
+        if self._refine is not None:
+            # an ill-conditioned facet table (see REFINE_TOL): one refinement step, same facets
+            r = self._reachable(y - x @ self._W.T)
+            x += np.einsum('nkj,nj->nk', np.take(self._refine, facet, axis=0), r)
         if saturate:
             t = np.abs(ts)
             over = t > 1.0
             x[over] /= t[over, None]
-        x *= self.limits
-        if saturate:
             near = t > NEAR_BOUNDARY
             x[near] = np.clip(x[near], -self.limits, self.limits)
         return x, facet, ts
@@ -623,7 +667,7 @@ def _work(name: str, shape: Tuple[int, ...], dtype=np.float64) -> np.ndarray:
 
 
 def _direct_batch(level: MinimaxLevel, w_star_t: np.ndarray, c: np.ndarray, saturate: bool,
-                  signed: bool, limits: np.ndarray):
+                  signed: bool, limits: np.ndarray, refine_w: Optional[np.ndarray] = None):
     """
     Batch minimax of a rank-3 array whose facets are all parallelograms.
 
@@ -638,6 +682,8 @@ def _direct_batch(level: MinimaxLevel, w_star_t: np.ndarray, c: np.ndarray, satu
     :param saturate: scale rows outside the envelope back to its boundary
     :param signed: also return the facets and ``w_f . c``
     :param limits: the limits (n,), to clip saturated rows to
+    :param refine_w: W (3, n) for one step of iterative refinement per group (an
+        ill-conditioned table, :data:`REFINE_TOL`), None for none
     :return: (values (N, n), facet (N,) or None, signed w_f . c (N,) or None)
     """
     rows = c.shape[0]
@@ -669,6 +715,8 @@ def _direct_batch(level: MinimaxLevel, w_star_t: np.ndarray, c: np.ndarray, satu
         for g, end in enumerate(np.bincount(f, minlength=n_f).cumsum().tolist()):
             if end > start:
                 np.dot(ys[start:end], w_star_t[g], out=xs[start:end])
+                if refine_w is not None:
+                    xs[start:end] += (ys[start:end] - xs[start:end] @ refine_w.T) @ w_star_t[g]
                 if need_t:
                     np.dot(ys[start:end], level.w[g], out=t[start:end])
             start = end

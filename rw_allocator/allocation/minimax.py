@@ -39,7 +39,8 @@ from typing import Dict, Optional, Tuple
 
 import numpy as np
 
-from rw_allocator.geometry.linalg import orthonormal_basis, PLANE_TOL, SPAN_TOL
+from rw_allocator.geometry.linalg import (
+    cross_accurate, orthonormal_basis, PLANE_TOL, SPAN_TOL)
 
 __all__ = ['BLOCK', 'MinimaxLevel', 'PLANE_TOL', 'top_level']
 
@@ -146,7 +147,9 @@ class MinimaxLevel:
             else:
                 s = g_hat.shape[0]
                 i, j = np.triu_indices(s, 1)
-                c = np.cross(g_hat[i], g_hat[j])
+                # accurate to eps relative even for close axes: the normal must not lean out
+                # of the pair's plane (it would leak into W x and move with an ulp of an axis)
+                c = cross_accurate(g_hat[i], g_hat[j])
             norm = np.linalg.norm(c, axis=1)
             keep = norm > PLANE_TOL
             c, norm = c[keep] / norm[keep, None], norm[keep]

@@ -23,14 +23,22 @@ in a handful of small solves.
 
 from __future__ import annotations
 
+import math
 from typing import Optional, Tuple
 
 import numpy as np
+
+#: Relative tolerance of :func:`least_distance`: a constraint holds when it is met to this
+#: fraction of the largest right-hand side plus the solution's norm (rows of unit norm).
+LDP_TOL = 1e-9
 
 
 def nnls(A: np.ndarray, b: np.ndarray, max_iter: Optional[int] = None) -> np.ndarray:
     """
     Non-negative least squares ``min |A x - b| s.t. x >= 0`` (Lawson-Hanson active set).
+
+    The tolerances are relative (to ``|A|_1 |b|`` for the dual, a variable leaves the passive
+    set when it reaches zero), so that ``nnls(s A, t b) == nnls(A, b) t / s`` up to rounding.
 
     :param A: (m, n)
     :param b: (m,)
@@ -41,7 +49,7 @@ def nnls(A: np.ndarray, b: np.ndarray, max_iter: Optional[int] = None) -> np.nda
     max_iter = 3 * n if max_iter is None else max_iter
     x = np.zeros(n)
     passive = np.zeros(n, dtype=bool)
-    tol = 10.0 * np.finfo(float).eps * max(1.0, np.linalg.norm(A, 1)) * max(m, n)
+    tol = 10.0 * np.finfo(float).eps * np.linalg.norm(A, 1) * np.linalg.norm(b) * max(m, n)
     w = A.T @ (b - A @ x)
     for _ in range(max_iter):
         cand = np.where(passive, -np.inf, w)
@@ -57,9 +65,13 @@ def nnls(A: np.ndarray, b: np.ndarray, max_iter: Optional[int] = None) -> np.nda
                 break
             neg = cols[z[cols] <= 0.0]
             gap = x[neg] - z[neg]
-            alpha = float(np.min(x[neg][gap > 0] / gap[gap > 0])) if np.any(gap > 0) else 0.0
-            x = x + alpha * (z - x)
-            passive &= ~(x <= tol)
+            step = gap > 0.0
+            if step.any():
+                # the variable that reaches zero first leaves the passive set, exactly
+                ratio = x[neg][step] / gap[step]
+                x = x + float(ratio.min()) * (z - x)
+                x[neg[step][int(np.argmin(ratio))]] = 0.0
+            passive &= x > 0.0
             x[~passive] = 0.0
         x = z
         w = A.T @ (b - A @ x)
@@ -70,20 +82,33 @@ def least_distance(G: np.ndarray, h: np.ndarray) -> Tuple[np.ndarray, bool]:
     """
     Least-distance programming: ``min |x| s.t. G x >= h``.
 
-    :param G: (q, m) constraint rows
-    :param h: (q,) right-hand sides
+    Scale-free: each row is first scaled to unit norm (its right-hand side with it) and the
+    right-hand sides by a power of two to at most 1, so that rows in different units (speeds,
+    momenta) weigh alike and ``least_distance(G, s h) == s least_distance(G, h)`` for any
+    s > 0. A solution is accepted when every constraint holds to :data:`LDP_TOL` relative to
+    the largest right-hand side and the solution, never to an absolute floor.
+
+    :param G: (q, m) constraint rows, finite
+    :param h: (q,) right-hand sides, finite
     :return: (x (m,), feasible); x = 0 when every constraint already holds at the origin
     """
     q, m = G.shape
     if q == 0 or np.all(h <= 0.0):
         return np.zeros(m), True
-    E = np.vstack([G.T, h[None, :]])                          # (m + 1, q)
+    norm = np.linalg.norm(G, axis=1)
+    if np.any(h[norm == 0.0] > 0.0):             # 0 >= h_i > 0: no x can help
+        return np.zeros(m), False
+    keep = norm > 0.0
+    Gn = G[keep] / norm[keep, None]
+    e = math.frexp(float(np.max(np.abs(h[keep] / norm[keep]))))[1]
+    hn = np.ldexp(h[keep] / norm[keep], -e)       # largest |hn| in [0.5, 1)
+    E = np.vstack([Gn.T, hn[None, :]])            # (m + 1, q)
     f = np.zeros(m + 1)
     f[m] = 1.0
     u = nnls(E, f)
     r = E @ u - f
-    if abs(r[m]) < 1e-12:
+    if abs(r[m]) <= LDP_TOL:                      # |r| = 0: the constraints are inconsistent
         return np.zeros(m), False
-    x = -r[:m] / r[m]
-    feasible = bool(np.all(G @ x >= h - 1e-9 * np.maximum(1.0, np.abs(h))))
-    return x, feasible
+    y = -r[:m] / r[m]
+    feasible = bool(np.all(Gn @ y >= hn - LDP_TOL * (1.0 + np.linalg.norm(y))))
+    return np.ldexp(y, e), feasible

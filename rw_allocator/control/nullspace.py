@@ -37,6 +37,9 @@ from rw_allocator.geometry.wheel_array import WheelArray
 #: Margin of the separation targets beyond min_speed_separation and zero_speed_band.
 TARGET_MARGIN = 0.05
 
+#: Relative tolerance (of the largest speed) of the separation and zero-band checks.
+SEPARATION_TOL = 1e-9
+
 #: Blend factors tried, smallest first, when the null-space shift cannot separate the speeds.
 BLEND_STEPS = tuple(np.round(np.linspace(0.05, 1.0, 20), 2))
 
@@ -150,14 +153,35 @@ class NullSpace:
         idx = self.idx
         J = self.inertia[idx]
         st = self.settings
-        scale = max(1.0, st.min_speed_separation, st.zero_speed_band)
-        tie = self.spread / J * 1e-6 * scale
-        keys = (ref[idx] + tie, h0[idx] / J + tie, self.spread / J * scale + 1e-9 * ref[idx])
+        if not self._reachable():
+            return h0, False
+        # the spread vector as a speed pattern of unit size: ties broken at 1e-6 of the
+        # separation asked for, in rad/s at every scale of the wheels
+        pattern = self.spread / J
+        pattern = pattern / np.abs(pattern).max()
+        speed = max(st.min_speed_separation, st.zero_speed_band)
+        tie = pattern * (1e-6 * speed)
+        keys = (ref[idx] + tie, h0[idx] / J + tie, pattern * speed + 1e-9 * ref[idx])
         for key in keys:
             h, ok = self._separate_ordered(h0, key)
-            if ok:
+            if ok and self._separated(h):
                 return h, True
         return h0, False
+
+    def _reachable(self) -> bool:
+        """
+        Tell whether the wheels' speed range can hold the separation and band at all.
+
+        Every |speed| is at most h_max / J, so p wheels spaced ``min_speed_separation`` apart
+        need ``(p - 1) sep <= 2 max(h_max / J)`` and the band ``zero_speed_band <= max(h_max /
+        J)``. Settings beyond that (up to the float maximum) are refused here, before any
+        product of them is formed.
+        """
+        st = self.settings
+        idx = self.idx
+        reach = float(np.max(self.h_max[idx] / self.inertia[idx]))
+        band = st.zero_speed_band if st.zero_band_mode == 'avoid' else 0.0
+        return band <= reach and st.min_speed_separation * 0.5 * (idx.size - 1) <= reach
 
     def _separate_ordered(self, h0: np.ndarray, key: np.ndarray) -> Tuple[np.ndarray, bool]:
         """Solve the separation problem for the order and signs of ``key`` (usable wheels)."""
@@ -188,19 +212,28 @@ class NullSpace:
         a, ok = least_distance(np.vstack(rows), np.concatenate(rhs))
         h = h0.copy()
         if ok:
-            h[idx] = h0[idx] + Nh @ a
+            # the LDP meets |h| <= h_max to LDP_TOL (relative), the check after it to 1e-12:
+            # clip the rounding, so that the decision does not depend on the scale
+            h[idx] = np.clip(h0[idx] + Nh @ a, -hmax, hmax)
         return h, ok
 
     def _separated(self, h: np.ndarray) -> bool:
-        """Check separation, zero band and momentum limits of a distribution (any order)."""
+        """
+        Check separation, zero band and momentum limits of a distribution (any order).
+
+        The momentum limits hold to 1e-12 relative; separation and band to
+        :data:`SEPARATION_TOL` of the largest speed (a band or separation below the rounding
+        of the speeds is met by any distribution, at every scale alike).
+        """
         st = self.settings
         idx = self.idx
         w = h[idx] / self.inertia[idx]
         if np.any(np.abs(h[idx]) > self.h_max[idx] * (1.0 + 1e-12)):
             return False
-        if idx.size > 1 and np.min(np.diff(np.sort(w))) < st.min_speed_separation:
+        tol = SEPARATION_TOL * float(np.abs(w).max())
+        if idx.size > 1 and np.min(np.diff(np.sort(w))) < st.min_speed_separation - tol:
             return False
-        if st.zero_band_mode == 'avoid' and np.any(np.abs(w) < st.zero_speed_band):
+        if st.zero_band_mode == 'avoid' and np.any(np.abs(w) < st.zero_speed_band - tol):
             return False
         return True
 

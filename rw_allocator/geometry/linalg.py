@@ -179,6 +179,52 @@ def limit_range(arr: np.ndarray, field: str, unit: str, reasons: List[str]) -> N
                        f'{int(arr.argmax())}) [{unit}]')
 
 
+#: Veltkamp's splitting factor 2^27 + 1: splits a double into two 26-bit halves.
+_SPLIT = 134217729.0
+
+
+def _two_product(a: np.ndarray, b: np.ndarray):
+    """
+    Return the product a b and its rounding error exactly (Dekker), elementwise.
+
+    :param a: factors of magnitude below 1e150 (no overflow in the splitting)
+    :param b: factors, same shape
+    :return: (fl(a b), e) with a b = fl(a b) + e exactly (barring underflow)
+    """
+    p = a * b
+    ta = _SPLIT * a
+    a_hi = ta - (ta - a)
+    a_lo = a - a_hi
+    tb = _SPLIT * b
+    b_hi = tb - (tb - b)
+    b_lo = b - b_hi
+    return p, ((a_hi * b_hi - p) + a_hi * b_lo + a_lo * b_hi) + a_lo * b_lo
+
+
+def cross_accurate(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """
+    Return the cross product a x b accurate to a few ulps relative to its own length.
+
+    ``np.cross`` of two unit vectors at a small angle s rounds each component to about eps
+    absolute, so its direction is off by eps / s and the normal it gives leans out of the
+    plane of a and b by that much; on a facet of two close axes that tilt moved the minimax
+    result by 1e-9 relative (W h != H, a different result after an ulp of the axes). Each
+    difference of products here is formed from the exact products (:func:`_two_product`),
+    so the tilt stays at a few eps at any angle. Configure-time cost only.
+
+    :param a: vectors, shape (..., 3), components of magnitude below 1e150 (unit axes)
+    :param b: vectors, same shape (broadcast)
+    :return: shape of the broadcast (..., 3)
+    """
+    a, b = np.broadcast_arrays(np.asarray(a, dtype=float), np.asarray(b, dtype=float))
+    out = np.empty(a.shape)
+    for k, (p, q) in enumerate(((1, 2), (2, 0), (0, 1))):
+        x, ex = _two_product(a[..., p], b[..., q])
+        y, ey = _two_product(a[..., q], b[..., p])
+        out[..., k] = (x - y) + (ex - ey)
+    return out
+
+
 def complement(basis: np.ndarray) -> np.ndarray:
     """
     Return an orthonormal basis of the orthogonal complement of span(basis) in R^3.

@@ -17,7 +17,7 @@
 from __future__ import annotations
 
 import math
-from typing import Iterable, Optional, Sequence, Tuple, Union
+from typing import Iterable, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
@@ -139,8 +139,16 @@ class WheelArray:
                            (t_arr + 0.0).tobytes()))
 
     @staticmethod
-    def _check_geometry(unit: np.ndarray, allow_rank_deficient: bool, reasons) -> int:
-        """Return the rank of unit axes; append what cannot be resolved (the refused band)."""
+    def _check_geometry(unit: np.ndarray, allow_rank_deficient: bool,
+                        reasons: List[str]) -> int:
+        """
+        Return the rank of unit axes; append what cannot be resolved (the refused band).
+
+        :param unit: unit spin axes, (n, 3)
+        :param allow_rank_deficient: accept an array of rank 1 or 2 (not one nearly coplanar)
+        :param reasons: the gathered validation errors, appended to
+        :return: the rank of the axes at :data:`SPAN_TOL`
+        """
         reasons.extend(unresolved_geometry(unit))
         rank = axes_rank(unit, SPAN_TOL)
         n = unit.shape[0]

@@ -16,6 +16,7 @@
 
 import json
 
+import numpy as np
 import pytest
 from rw_allocator.tools.cli.main import main
 
@@ -51,13 +52,33 @@ def test_envelope_of_a_refused_array_is_a_one_line_error(tmp_path, capsys, param
     assert match in err
 
 
-@pytest.mark.parametrize('params', [
-    {'max_torque': [1e-10]},       # issue 9 #2: AttributeError (absolute 1e-9 floor)
-    {'max_momentum': [1e90]},      # large but representable
-])
-def test_envelope_of_tiny_and_huge_limits(tmp_path, capsys, params):
-    rc = main(['envelope', write_params(tmp_path, **params), '--kind', 'torque', '--json'])
+def _envelope_json(tmp_path, capsys, kind, **params):
+    """Run ``rw-allocator envelope --json`` on a parameter file; return the parsed document."""
+    folder = tmp_path / ('run%d' % len(list(tmp_path.iterdir())))
+    folder.mkdir()
+    rc = main(['envelope', write_params(folder, **params), '--kind', kind, '--json'])
     out, err = capsys.readouterr()
     assert rc == 0, err
-    doc = json.loads(out)
-    assert doc
+    return json.loads(out)
+
+
+@pytest.mark.parametrize('name, kind, value, default', [
+    ('max_torque', 'torque', 1e-10, 0.2),       # issue 9 #2: AttributeError (absolute floor)
+    ('max_momentum', 'momentum', 1e90, 4.0),    # large but representable
+])
+def test_envelope_of_tiny_and_huge_limits(tmp_path, capsys, name, kind, value, default):
+    ref = _envelope_json(tmp_path, capsys, kind, **{name: [default]})
+    doc = _envelope_json(tmp_path, capsys, kind, **{name: [value]})
+    s = value / default
+    # the same envelope, its capacities and vertices x the limit; in units of the limit equal
+    assert doc['unit_limit'] == value
+    assert (doc['rank'], doc['facet_count'], doc['vertex_count'], doc['structure']) == (
+        ref['rank'], ref['facet_count'], ref['vertex_count'], ref['structure'])
+    assert doc['min_capacity'] == pytest.approx(s * ref['min_capacity'], rel=1e-12)
+    assert doc['min_capacity_limits'] == pytest.approx(ref['min_capacity_limits'], rel=1e-12)
+    assert doc['l2']['min_capacity'] == pytest.approx(s * ref['l2']['min_capacity'], rel=1e-12)
+    np.testing.assert_allclose(np.abs(doc['vertices']).max(), s * np.abs(ref['vertices']).max(),
+                               rtol=1e-12)
+    for f, g in zip(doc['facets'], ref['facets']):
+        assert f['wheels'] == g['wheels']
+        assert f['distance'] == pytest.approx(s * g['distance'], rel=1e-12)

@@ -23,11 +23,15 @@ maximum), tiny, denormal, zero, int dtypes, wrong shapes, non-finite, a batch wi
 Properties: a clear ValueError or finite output; W h = H within 1e-9 relative whenever
 within_envelope; L-inf optimum <= LP optimum (HiGHS, lp_truth) x (1 + 1e-9); saturate=True
 never above a limit by more than 1e-12 relative; scale invariance (limits x s, commands x s);
-single == batch; for L2 and blend the reported utilization is the law's own peak fraction.
+single == batch; for L2 and blend the reported utilization is the law's own peak fraction
+(computed here from numpy's pinv and the L-inf values); with saturate=True, within_envelope
+<=> achieved == command. Null space: the momentum targets are scale-invariant (the same ok set
+and targets x s for limits and inertias x s, s in 1e-12..1e12) and never above h_max.
 
-``make test`` (profile ci) runs a fixed sample; ``make fuzz`` (FUZZ) runs 12,000 arrays (about
-10^4 accepted) with 120 commands each, every command through the three laws (the LP on a
-subsample of 2 commands per array), and prints the counts tried at the end of the module.
+``make test`` (profile ci) runs a fixed sample; ``make fuzz`` (FUZZ) runs 15,000 arrays (about
+77 % accepted: 11,602 in the last run) with 120 commands each, every command through the three
+laws (the LP on a subsample of 2 commands per array), asserts at least 10^4 accepted arrays
+and 10^6 commands, and prints the counts tried at the end of the module.
 """
 
 from collections import Counter
@@ -39,13 +43,15 @@ import numpy as np
 import pytest
 from rw_allocator.allocation.laws import allocator, HUGE
 from rw_allocator.control.step import AllocationStep, StepInputError, StepInputs, StepSettings
-from rw_allocator.geometry.linalg import LIMIT_MAX, LIMIT_MIN, LIMIT_RATIO_MAX
+from rw_allocator.geometry.linalg import LIMIT_MAX, LIMIT_MIN, LIMIT_RATIO_MAX, RANK_TOL
 from rw_allocator.geometry.wheel_array import WheelArray
 
 pytestmark = pytest.mark.fuzzable
 
-ARRAYS = 12_000 if FUZZ else 60          # examples per array-level test (~85 % accepted)
+ARRAYS = 15_000 if FUZZ else 60          # examples per array-level test (~77 % accepted)
 COMMANDS = 120 if FUZZ else 24           # commands per array
+#: what make fuzz must reach (the issue's closing figures)
+MIN_ARRAYS, MIN_COMMANDS = (10_000, 10 ** 6) if FUZZ else (1, 1)
 LP_PER_ARRAY = 2 if FUZZ else 3          # LP subsample per array (HiGHS, ~2 ms each)
 REL = 1e-9                               # W h = H and LP optimum
 SAT_REL = 1e-12                          # saturate: never above a limit by more than this
@@ -72,7 +78,10 @@ def array_specs(draw):
     n = draw(st.integers(1 if family == 'rank_deficient' else 3, 12))
     seed = draw(st.integers(0, 2 ** 32 - 1))
     defect = draw(st.sampled_from([None, -16.0]) | st.floats(-12.0, -2.0))
-    scale = draw(st.floats(-120.0, 120.0) | st.floats(-12.0, 12.0) | st.just(0.0))
+    # log10 of the limits: anywhere, ordinary, 1, or near the largest accepted (commands at
+    # the boundary above HUGE)
+    scale = draw(st.floats(-120.0, 120.0) | st.floats(-12.0, 12.0) | st.just(0.0)
+                 | st.floats(99.0, 100.0))
     ratio = draw(st.floats(0.0, 8.0) | st.floats(0.0, 3.0))
     return family, n, seed, defect, scale, ratio
 
@@ -157,11 +166,18 @@ def check_allocation(law, c, rng):
     COUNTS['allocations'] += c.shape[0]
     COUNTS['within_envelope'] += int(inside.sum())
     if law.law != 'linf':
-        # the law's own fraction, and the flags it implies
-        np.testing.assert_allclose(res.utilization, res.peak_fraction, rtol=1e-12)
+        # the law's own fraction, from its raw values computed here: numpy's pseudo-inverse
+        # (the package's cutoff RANK_TOL) and, for the blend, the L-inf values (Eq. 46)
+        own = c @ np.linalg.pinv(law.array.W, rcond=RANK_TOL).T
+        if law.law == 'blend':
+            own = (1.0 - law.k) * allocator(law.array, 'linf', law.kind).values(c) + law.k * own
+        peak = np.max(np.abs(own) / lim, axis=1)
+        np.testing.assert_allclose(res.utilization, peak, rtol=1e-9)
+        COUNTS['own_utilization_checked'] += c.shape[0]
     sat = law.allocate(c, saturate=True)
     over = np.abs(sat.values) > lim * (1.0 + SAT_REL)
     assert not over.any(), (law.law, np.max(np.abs(sat.values) / lim))
+    check_saturated_flags(sat, c)
     # single == batch (saturated and not)
     for r in rng.choice(c.shape[0], size=min(6, c.shape[0]), replace=False):
         for saturate, batch in ((False, res), (True, sat)):
@@ -171,6 +187,26 @@ def check_allocation(law, c, rng):
                 law.law, saturate, c[r], vals, batch.values[r])
             assert util == pytest.approx(float(batch.utilization[r]), rel=SCALE_REL)
         COUNTS['single_vs_batch'] += 2
+
+
+def check_saturated_flags(sat, c):
+    """With saturate=True: within_envelope <=> the wheels deliver the command (1e-9 rel)."""
+    big = np.abs(c).max(axis=1)
+    normal = big >= TINY
+    unit = np.where(normal, big, 1.0)[:, None]          # no norm overflows up to float max
+    size = rel_norm(c / unit)
+    err = rel_norm((sat.achieved - c) / unit)
+    inside = sat.within_envelope & normal
+    assert np.all(err[inside] <= 2.0 * REL * size[inside]), (sat.law, c[inside][:3])
+    # clearly outside (the law's utilization beyond 1 + 1e-6): scaled back, not delivered
+    outside = normal & (sat.utilization > 1.0 + 1e-6)
+    assert not np.any(sat.within_envelope[outside])
+    assert np.all(err[outside] > REL * size[outside]), (sat.law, c[outside][:3])
+    # a part along a lost axis: not within, even where wheels just off the reachable subspace
+    # (by less than SPAN_TOL) happen to deliver it
+    lost = rel_norm(sat.lost / unit)
+    assert not np.any(sat.within_envelope[normal & (lost > 1e-6 * size)])
+    COUNTS['saturated_flags_checked'] += int(normal.sum())
 
 
 def check_lp(law, c, rng):
@@ -198,7 +234,15 @@ def check_huge(law, c):
     """Check commands up to the float maximum: a clear ValueError or finite values."""
     sat = law.allocate(c, saturate=True)
     assert np.isfinite(sat.values).all() and np.isfinite(sat.utilization).all()
+    assert np.isfinite(sat.lost).all()
     assert np.all(np.abs(sat.values) <= law.limits * (1.0 + SAT_REL))
+    check_saturated_flags(sat, c)
+    for r in range(c.shape[0]):             # the one-command paths agree with the batch
+        one = law.allocate(c[r], saturate=True)
+        vals, util, _ = law.single(c[r], saturate=True)
+        for v in (one.values, vals):
+            assert np.abs(v - sat.values[r]).max() <= SCALE_REL * np.abs(v).max(), (law.law, c[r])
+        assert one.within_envelope == sat.within_envelope[r]
     try:
         res = law.allocate(c)
     except ValueError as exc:
@@ -211,7 +255,8 @@ def check_huge(law, c):
 
 @settings(max_examples=ARRAYS)
 @given(array_specs(), st.sampled_from(['torque', 'momentum']), st.floats(0.0, 1.0))
-def test_allocation_properties(spec, kind, k):
+def allocation_examples(spec, kind, k):
+    """Check every allocation property on one drawn array (hypothesis example)."""
     array, info = make_array(spec)
     COUNTS['arrays_tried'] += 1
     if array is None:
@@ -226,8 +271,42 @@ def test_allocation_properties(spec, kind, k):
         law = allocator(array, law_name, kind, k)
         check_allocation(law, c[~huge], rng)
         check_huge(law, c[huge])
+        check_huge(law, just_inside(law, rng))
         if law_name == 'linf':
             check_lp(law, c[~huge], rng)
+
+
+def just_inside(law, rng, count=4):
+    """Commands just inside (and just outside) the law's boundary, each above HUGE if it can."""
+    d = rng.normal(size=(count, 3))
+    d = reachable(law, d)
+    d = d[np.linalg.norm(d, axis=1) > 0.0]
+    util = law.allocate(d).utilization
+    d, util = d[util > 0.0], util[util > 0.0]
+    factor = np.resize([0.9999995, 1.0 - 1e-9, 1.0 + 2e-6, 0.5], d.shape[0])
+    return d * (factor / util)[:, None]
+
+
+@settings(max_examples=ARRAYS // 10 if FUZZ else 20)
+@given(array_specs(), st.floats(-0.3, -1e-6), st.sampled_from(['linf', 'l2', 'blend']))
+def test_huge_commands_at_the_boundary_of_the_largest_limits(spec, log_f, law_name):
+    array, _ = make_array(spec)
+    if array is None:
+        return
+    # the same array with its largest limit in [5e99, 1e100): boundary commands above HUGE
+    f = 10.0 ** log_f * LIMIT_MAX / max(array.h_max.max(), array.tau_max.max())
+    big = WheelArray(array.axes, array.h_max * f, array.tau_max * f,
+                     allow_rank_deficient=array.rank < 3)
+    law = allocator(big, law_name, 'torque', 0.5)
+    edge = just_inside(law, np.random.default_rng(spec[2]), count=8)
+    check_huge(law, edge)
+    COUNTS['huge_at_boundary'] += int(np.sum(np.abs(edge).max(axis=1, initial=0.0) > HUGE))
+
+
+def test_allocation_properties():
+    allocation_examples()
+    assert COUNTS['arrays_accepted'] >= MIN_ARRAYS, COUNTS
+    assert COUNTS['command_vectors'] >= MIN_COMMANDS, COUNTS
 
 
 @settings(max_examples=ARRAYS // 2)
@@ -252,6 +331,51 @@ def test_scale_invariance(spec, log_s):
         clear = np.abs(a.utilization - 1.0) > 1e-6
         assert np.array_equal(a.within_envelope[clear], b.within_envelope[clear])
         COUNTS['scale_checked'] += c.shape[0]
+
+
+def _targets(array, inertia, settings, speeds, s):
+    """Momentum targets / s of an array with limits and inertias x s; None if not representable."""
+    lims = np.concatenate([array.h_max, array.tau_max, inertia]) * s
+    if not (LIMIT_MIN <= lims.min() and lims.max() <= LIMIT_MAX):
+        return None
+    scaled = WheelArray(array.axes, array.h_max * s, array.tau_max * s)
+    step = AllocationStep(scaled, inertia * s, settings=settings)
+    out = [step.momentum_target(inertia * s * w, w) for w in speeds]
+    return (np.array([ok for _, (ok, _) in out]), np.array([t for t, _ in out]) / s,
+            scaled.W)
+
+
+@settings(max_examples=ARRAYS // 20 if FUZZ else 20)
+@given(array_specs(), st.floats(-12.0, 12.0), st.floats(0.0, 40.0), st.floats(0.0, 15.0))
+def test_null_space_targets_are_scale_invariant_and_within_limits(spec, log_s, sep, band):
+    array, _ = make_array(spec)
+    if array is None or array.rank < 3 or array.n < 4:
+        return
+    rng = np.random.default_rng(spec[2] + 2)
+    # inertias such that every wheel can reach 100 to 300 rad/s, the speeds drawn below (at
+    # most LIMIT_RATIO_MAX apart, as the step requires: else all wheels reach 178 rad/s)
+    inertia = array.h_max / 10.0 ** rng.uniform(2.0, 2.5, array.n)
+    if inertia.max() > LIMIT_RATIO_MAX * inertia.min():
+        inertia = array.h_max / 10.0 ** 2.25
+    speeds = rng.uniform(-100.0, 100.0, (20, array.n))
+    settings_ = StepSettings(min_speed_separation=sep, zero_speed_band=band)
+    one = _targets(array, inertia, settings_, speeds, 1.0)
+    other = _targets(array, inertia, settings_, speeds, 10.0 ** log_s)
+    if one is None or other is None:
+        return
+    for ok, target, W in (one, other):
+        assert np.all(np.abs(target) <= array.h_max * (1.0 + SAT_REL))
+        held = np.abs(target @ W.T - (inertia * speeds) @ W.T)
+        assert np.all(held <= REL * np.abs(inertia * speeds).sum(axis=1, keepdims=True))
+        w = np.sort(target[ok] / inertia, axis=1)
+        tol = REL * np.abs(w).max(axis=1, keepdims=True)    # relative to the speeds
+        assert np.all(np.diff(w, axis=1) >= sep - tol)
+        assert np.all(np.abs(w) >= band - tol)
+    np.testing.assert_array_equal(other[0], one[0])
+    gap = np.abs(other[1] - one[1]).max(axis=1)
+    assert np.all(gap <= SCALE_REL * np.abs(one[1]).max(axis=1)), (log_s, gap)
+    COUNTS['null_space_targets'] += 2 * speeds.shape[0]
+    COUNTS['null_space_separated'] += int(one[0].sum())
 
 
 def test_limits_outside_the_range_are_refused():

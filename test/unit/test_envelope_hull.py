@@ -226,3 +226,21 @@ def test_vertex_count_of_non_defective_arrays(n):
     assert int(np.sum(env.vertex_facets)) == 4 * n * (n - 1)
     # inversion symmetry
     match(-env.vertices, env.vertices, 1.0)
+
+
+@pytest.mark.parametrize('scale', [1e-9, 1e-30, 1e30])
+def test_facet_polygons_scale_with_the_limits(scale):
+    # review of issue 9 #7: an absolute floor (tolerance 1e-7 x max(1, size)) put every vertex
+    # of a small envelope on every facet (22-gons at limits 1e-9 instead of parallelograms)
+    base = Envelope(WheelArray.symmetric(5, 30.0))
+    small = Envelope(WheelArray.symmetric(5, 30.0, h_max=scale, tau_max=scale))
+    polys_1 = base.facet_polygons()
+    polys_s = small.facet_polygons()
+    assert [p.shape for _, p in polys_s] == [p.shape for _, p in polys_1]
+    assert all(p.shape == (4, 3) for _, p in polys_s)
+    size = float(np.max(np.abs(base.vertices)))
+    for (n_1, p_1), (n_s, p_s) in zip(polys_1, polys_s):
+        np.testing.assert_allclose(n_s, n_1, rtol=1e-12, atol=1e-12)
+        # the same polygon, same orientation, from any starting vertex
+        gaps = [np.abs(np.roll(p_s / scale, k, axis=0) - p_1).max() for k in range(4)]
+        assert min(gaps) <= 1e-12 * size

@@ -26,7 +26,7 @@ import numpy as np
 import pytest
 from rw_allocator import (
     AllocationStep, BlendAllocator, Envelope, L2Allocator, LinfAllocator, WheelArray)
-from rw_allocator.allocation.laws import allocator, BLOCK, clear_allocators
+from rw_allocator.allocation.laws import allocator, BLOCK, clear_allocators, HUGE
 import rw_allocator.control.step as step_module
 from rw_allocator.control.step import StepInputs, StepSettings
 
@@ -232,3 +232,61 @@ def test_l2_and_blend_utilization_is_the_laws_own(law_name, k):
         (res.envelope_utilization < 1.0) & ~res.within_envelope)
     sat = law.allocate(c, saturate=True)
     assert np.all(np.abs(sat.values) <= array.tau_max * (1 + 1e-12))
+
+
+@pytest.mark.parametrize('law_name', ['linf', 'l2', 'blend'])
+def test_huge_command_just_inside_is_never_scaled_up(law_name):
+    # review of issue 9 #5: allocate(c, saturate=True) divided a huge command (> HUGE) by its
+    # utilization whenever it was within 1e-6 of the boundary, also from inside: |W h| / |c|
+    # read 1 + 5e-7 with within_envelope=True
+    array = WheelArray.symmetric(6, 35.26438968, tau_max=1e100)
+    law = allocator(array, law_name, 'torque', 0.5)
+    d = np.random.default_rng(3).normal(size=(20, 3))
+    util = law.allocate(d).utilization
+    c = d * (0.9999995 / util)[:, None]                  # just inside, every |c| > 1e100
+    assert np.all(np.abs(c).max(axis=1) > HUGE)
+    for row in c:
+        res = law.allocate(row, saturate=True)
+        assert res.within_envelope and res.scale == 1.0
+        assert np.linalg.norm(res.achieved - row) <= 1e-12 * np.linalg.norm(row)
+        np.testing.assert_allclose(law.single(row, saturate=True)[0], res.values, rtol=1e-12)
+    batch = law.allocate(c, saturate=True)
+    assert np.all(batch.within_envelope)
+    np.testing.assert_allclose(batch.achieved, c, rtol=1e-12)
+
+
+def test_within_envelope_of_a_huge_command_never_overflows():
+    # review of issue 9: the rank-deficient flags took norms of commands up to the float
+    # maximum (overflow to inf, a RuntimeWarning; inf <= inf read "nothing lost")
+    array = WheelArray(np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 1.0, 0.0]]),
+                       allow_rank_deficient=True)
+    law = allocator(array, 'linf', 'torque')
+    c = np.array([[1.7e308, 1e308, 0.0], [1.0, 1.0, 0.0], [1.0, 1.0, 1e-3], [0.0, 0.0, 0.0]])
+    with np.errstate(over='raise', invalid='raise'):      # underflow to denormals is fine
+        res = law.allocate(c, saturate=True)
+        np.testing.assert_array_equal(res.within_envelope, [False, True, False, True])
+
+
+def test_lost_part_of_a_float_max_command_is_finite_on_a_tilted_plane():
+    # fuzz of issue 9: on a plane not along the body axes, command @ projector of a command
+    # at the float maximum overflowed (RuntimeWarning; lost and within_envelope from inf)
+    q = np.linalg.qr(np.random.default_rng(3).normal(size=(3, 3)))[0]
+    array = WheelArray(np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 1.0, 0.0]]) @ q.T,
+                       allow_rank_deficient=True)
+    c = np.array([[1.7e308, 1.7e308, -1.7e308], [1.7e308, -1.7e308, 1e308],
+                  [1.0, 2.0, 3.0]])
+    for law_name in ('linf', 'l2', 'blend'):
+        law = allocator(array, law_name, 'torque', 0.5)
+        with np.errstate(over='raise', invalid='raise'):
+            res = law.allocate(c, saturate=True)
+            lost, within = res.lost, res.within_envelope
+        assert np.isfinite(lost).all() and np.isfinite(res.values).all()
+        assert not within.any()
+        # the lost part is the component along the plane normal, capped at the float max
+        normal = q[:, 2]
+        with np.errstate(over='ignore'):
+            expect = np.outer((c / 1.7e308) @ normal, normal) * 1.7e308
+        top = np.finfo(float).max
+        np.testing.assert_array_equal(np.abs(lost[:2, 1]), top)    # beyond the float range
+        expect = np.clip(expect, -top, top)
+        np.testing.assert_allclose(lost, expect, rtol=1e-12)

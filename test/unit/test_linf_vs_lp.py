@@ -29,6 +29,7 @@ import pytest
 from rw_allocator import (
     allocate_linf, BlendAllocator, L2Allocator, LinfAllocator, WheelArray)
 from rw_allocator.allocation.envelope import Envelope
+from rw_allocator.allocation.laws import allocator
 from scipy.optimize import linprog
 
 #: Relative agreement with the LP optimum.
@@ -357,3 +358,68 @@ def test_continuity_along_a_path(case):
     # the path crosses many facets, so the test sees facet changes
     facets = len(Envelope(array).normals)
     assert len(np.unique(alloc.allocate(path).facet)) >= min(4, facets)
+
+
+# ---------------------------------------------------------------- nearly collinear arrays
+#: Five unit axes within about 1e-3 rad of one line (relative singular values 1, 2.7e-4,
+#: 1.3e-4; pair sines down to 4e-5): resolved and rank 3, but the worst conditioned arrays
+#: the package accepts (found by the fuzz profile of test/property).
+COLLINEAR_AXES = [
+    [0.6348404524780096, -0.3286414599573069, -0.6992656081165767],
+    [0.63460065178566, -0.3285968006798889, -0.6995042210995992],
+    [0.6346030360633185, -0.3285541077843846, -0.6995221117857716],
+    [0.6344351849592497, -0.32921648355406086, -0.6993629265567495],
+    [-0.6347073728269503, 0.3285872745393103, 0.6994118628461621]]
+COLLINEAR_H_MAX = [33.31561693434325, 2.0446187242368583, 54.04878744070801,
+                   1.615761353069936, 25.526097914399838]
+COLLINEAR_AXES_2 = [
+    [0.5509867686164016, 0.7000578093649165, -0.4542385324439685],
+    [-0.5499703444414901, -0.7000859632129014, 0.4554253663852869],
+    [-0.5501320904749072, -0.7001726105742587, 0.4550966912990427],
+    [-0.5501277237690845, -0.7001514856240398, 0.45513446883211955],
+    [-0.5502951176961504, -0.699819458259006, 0.4554426520231184]]
+
+
+@pytest.mark.parametrize('law', ['linf', 'blend'])
+def test_a_nearly_collinear_array_delivers_the_command(law):
+    # was: W h = H off by 1.2e-9 relative inside the envelope (W*_f entries 1e8 times the
+    # result cancel when applied; the table itself was off by 4e-9): now one refinement step
+    array = WheelArray(COLLINEAR_AXES, h_max=COLLINEAR_H_MAX)
+    alloc = allocator(array, law, 'momentum', 0.3)
+    rng = np.random.default_rng(7)
+    d = rng.normal(size=(400, 3))
+    inside = 0.9 * rng.uniform(size=400) / alloc.allocate(d).utilization
+    h = np.vstack([[-0.01227177, 0.00587908, 0.02210693], d * inside[:, None]])
+    got = alloc.allocate(h)
+    assert np.all(got.within_envelope)
+    err = np.linalg.norm(got.achieved - h, axis=1) / np.linalg.norm(h, axis=1)
+    # floor: rounding the wheel values themselves (|h| up to 1e4 |H| here) costs ~5e-12
+    assert err.max() <= 1e-10
+    for r in range(0, h.shape[0], 37):
+        vals, util, _ = alloc.single(h[r])
+        assert np.linalg.norm(array.W @ vals - h[r]) <= 1e-10 * np.linalg.norm(h[r])
+        np.testing.assert_allclose(vals, got.values[r], rtol=0.0,
+                                   atol=1e-10 * np.abs(vals).max())
+    # the refined L-inf optimum is still the LP's
+    if law == 'linf':
+        for r in range(6):
+            t, _ = lp_minimax(array.W, array.h_max, h[r])
+            assert got.peak_fraction[r] == pytest.approx(t, rel=LP_RTOL)
+            assert got.utilization[r] == pytest.approx(t, rel=LP_RTOL)
+
+
+def test_a_nearly_collinear_array_is_insensitive_to_an_ulp_of_its_axes():
+    # was: one ulp of one axis moved the result by 5.5e-9 relative (np.cross of two axes
+    # 4e-5 apart tilts the facet normal out of their plane by eps / 4e-5); the exact
+    # sensitivity of this array is about 4e4 per unit of axis change
+    array = WheelArray(COLLINEAR_AXES_2)
+    axes = array.axes.copy()
+    axes[2, 0] = np.nextafter(axes[2, 0], 1.0)
+    other = WheelArray(axes)
+    rng = np.random.default_rng(162952785)
+    c = rng.normal(size=(300, 3)) * 10.0 ** rng.uniform(-3.0, 1.3, (300, 1))
+    a = allocator(array, 'linf', 'torque').allocate(c)
+    b = allocator(other, 'linf', 'torque').allocate(c)
+    np.testing.assert_array_equal(a.facet, b.facet)
+    gap = np.abs(a.values - b.values).max(axis=1) / np.abs(a.values).max(axis=1)
+    assert gap.max() <= 1e-10

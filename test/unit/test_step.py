@@ -454,3 +454,98 @@ def test_momentum_mode_with_tiny_dt_and_huge_speeds_stays_finite():
     assert np.all(np.isfinite(u)) and np.max(np.abs(u)) == pytest.approx(0.2, rel=1e-12)
     with pytest.raises(ValueError, match='wheel_speeds imply wheel momenta above 1e\\+100'):
         step.step(StepInputs(torque_B=np.ones(3), wheel_speeds=np.full(4, 1e300), tach_age=0.0))
+
+
+# ---------------------------------------------------------------- null space at every scale
+def _targets(scale, settings, draws=300):
+    """Momentum targets of the six-wheel array with limits and inertia x scale, same speeds."""
+    arr = WheelArray.symmetric(6, ETA, h_max=H_MAX * scale, tau_max=TAU_MAX * scale)
+    step = AllocationStep(arr, J * scale, settings=settings)
+    rng = np.random.default_rng(41)
+    out = []
+    for _ in range(draws):
+        speeds = rng.uniform(-100.0, 100.0, 6)
+        out.append(step.momentum_target(J * scale * speeds, speeds))
+    ok = np.array([k for _, (k, _) in out])
+    target = np.array([t for t, _ in out]) / scale
+    return ok, target, arr.h_max
+
+
+@pytest.mark.parametrize('scale', [1e-30, 1e-12, 1e-9, 1e-6, 1e6, 1e12, 1e30])
+def test_separation_targets_are_scale_invariant(scale):
+    # review of issue 9 #7: absolute floors in the least-distance program let momentum rows
+    # (N m s) pass with small limits (targets at 1.62 x h_max at 1e-12) and lost most
+    # solutions at other scales (7 of 236 ok at 1e-30 or 1e6)
+    settings = StepSettings(min_speed_separation=20.0, zero_speed_band=5.0)
+    ok_1, target_1, _ = _targets(1.0, settings)
+    ok_s, target_s, h_max = _targets(scale, settings)
+    assert ok_1.sum() > 200
+    np.testing.assert_array_equal(ok_s, ok_1)
+    np.testing.assert_allclose(target_s[ok_s], target_1[ok_1], rtol=1e-9,
+                               atol=1e-9 * H_MAX)
+    assert np.all(np.abs(target_s[ok_s]) * scale <= h_max * (1.0 + 1e-12))
+    speeds = np.sort(target_s[ok_s] / J, axis=1)
+    assert np.all(np.diff(speeds, axis=1) >= 20.0 * (1.0 - 1e-9))
+    assert np.all(np.abs(speeds) >= 5.0 * (1.0 - 1e-9))
+
+
+#: A 9-wheel array with unequal limits (found by the property suite under `make fuzz`) whose
+#: separated target puts wheel 3 on its momentum limit.
+NINE_AXES = [[0.3635365676813111, 0.8642994867575062, 0.3476025908263671],
+             [-0.7905711255738863, 0.5492416334746546, 0.2707968306072497],
+             [-0.616361617317075, 0.6670578943701971, 0.4184878997733128],
+             [0.4732900852896917, 0.04573437199029376, 0.879718626826288],
+             [-0.82269028759918, -0.1819861337355423, -0.5385737997878917],
+             [0.8969774524078379, 0.0594974703378604, -0.4380542214102498],
+             [-0.9498845440455932, -0.312444417695568, 0.0098913514836395],
+             [-0.165771813920267, 0.7783637317188347, 0.6055324985946785],
+             [-0.8193359383881047, -0.5708755755216803, -0.05281758550401722]]
+NINE_H = [12.810462697300466, 4.3914509379336231, 7580.5663420108331, 115.95095827026866,
+          2.9071165924758371, 311.85953151922689, 1278.5933972325874, 283.14780822465542,
+          4668.6446493304120]
+NINE_TAU = [1.4400298900951138, 130.12389454881117, 68.761213344309482, 1.7758174391585810,
+            367.54682588493313, 2573.5425548168228, 235.37702665084529, 10.974627565094529,
+            2288.3691490014203]
+NINE_J = [0.11607541167303329, 0.033435111959707428, 30.134529859595300, 0.59318932127181589,
+          0.026085437724572825, 1.8940679356029997, 7.3655775816535316, 2.3558289093904072,
+          20.040208860123517]
+NINE_SPEEDS = [-22.029025203956067, 41.3304822200769, -82.37343123792284, -66.20836550800055,
+               2.51949119109824, -19.081254230436898, 33.069336036343884, -33.42866244882994,
+               -60.55624633100081]
+
+
+@pytest.mark.parametrize('scale', [0.1, 10.0, 100.0])
+def test_a_target_on_a_momentum_limit_is_the_same_at_every_scale(scale):
+    # under `make fuzz`: the least-distance program meets |h| <= h_max to its own relative
+    # tolerance; the check after it asked 1e-12 and refused the target at some scales only
+    # (1.2e-12 over at 10x), which then fell back to another order 290 N m s away
+    settings = StepSettings(min_speed_separation=1.0)
+    J, speeds = np.array(NINE_J), np.array(NINE_SPEEDS)
+    targets = []
+    for s in (1.0, scale):
+        arr = WheelArray(NINE_AXES, h_max=np.array(NINE_H) * s, tau_max=np.array(NINE_TAU) * s)
+        target, (ok, k) = AllocationStep(arr, J * s, settings=settings).momentum_target(
+            J * s * speeds, speeds)
+        assert ok and k == 0.0
+        assert np.all(np.abs(target) <= arr.h_max)
+        targets.append(target / s)
+    np.testing.assert_allclose(targets[1], targets[0], rtol=1e-9, atol=1e-9 * max(NINE_H))
+
+
+@pytest.mark.parametrize('sep, band, mode', [
+    (1e308, 0.0, 'avoid'),          # separation beyond any speed the wheels reach
+    (0.0, 1e308, 'avoid'),          # band beyond any speed
+    (1.7e308, 1.7e308, 'cross'),    # both, near the float maximum
+    (1e4, 1e4, 'avoid'),            # the largest the table should accept: out of reach here
+])
+def test_huge_separation_settings_are_refused_by_the_target_not_overflowed(sep, band, mode):
+    # review of issue 9 #6 (bounds): at 1e308 the step overflowed internally (RuntimeWarning)
+    arr, step = six(min_speed_separation=sep, zero_speed_band=band, zero_band_mode=mode)
+    speeds = np.random.default_rng(3).uniform(-100.0, 100.0, 6)
+    with np.errstate(all='raise'):
+        target, (ok, k) = step.momentum_target(J * speeds, speeds)
+        u, _, report = step.step(StepInputs(torque_B=np.array([0.01, 0.0, 0.0]),
+                                            wheel_speeds=speeds, tach_age=0.0))
+    assert not ok and not report.separation_ok
+    assert np.all(np.isfinite(target)) and np.all(np.abs(target) <= H_MAX * (1 + 1e-12))
+    assert np.all(np.isfinite(u)) and np.all(np.abs(u) <= TAU_MAX * (1 + 1e-12))
