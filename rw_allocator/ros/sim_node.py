@@ -178,6 +178,10 @@ class SimNode(Node):
                      and self.pub_speeds.get_subscription_count() >= subs
                      and self.count_publishers(topics.WHEEL_TORQUE_COMMANDS) > 0
                      and self.count_publishers(topics.ALLOCATION_STATUS) > 0
+                     # this node and a recorder listen to the allocator's answers: the
+                     # first one must not go out before the recorder is there
+                     and self.count_subscribers(topics.WHEEL_TORQUE_COMMANDS) >= subs
+                     and self.count_subscribers(topics.ALLOCATION_STATUS) >= subs
                      and self._set_params.service_is_ready()),
             timeout, 'allocator_node (topics and parameter service)')
 

@@ -428,7 +428,9 @@ def test_a_nan_flood_gives_diagnostics_at_their_rate_not_one_per_message(launch_
     print(f'flood: {sent} commands in 2 s, {len(during)} /diagnostics in {span_ns * 1e-9:.2f} s')
     # bounded by the node's own stamps, not by the wall clock: one per period, plus two
     assert 0 < len(during) <= span_ns / period_ns + 2, [d.t_ns for d in during]
-    assert all(d.level == ERROR for d in during[1:])
+    # a period in which the loaded machine delivered no NaN may read WARN (the outside
+    # commands); the level says what each period saw, so only "some ERROR" is certain
+    assert any(d.level == ERROR for d in during)
     last = client.wait_diag(lambda d: d.level != ERROR)    # the flood is over: it clears
     assert last.rejected('nonfinite') > 0 and last.rejected('out_of_envelope') > 0
 
