@@ -73,6 +73,28 @@ def _exe(name: str) -> List[str]:
     return [found]
 
 
+def _wait_for_subscriptions(log: Path, proc: subprocess.Popen, names, timeout: float = 60.0
+                            ) -> None:
+    """
+    Wait (bounded) until the recorder's log says it subscribed to these topics.
+
+    :param log: the recorder's log file
+    :param proc: the recorder
+    :param names: topic names (without the leading slash)
+    :param timeout: longest wait [s]; after it the demo goes on (the bag check then says
+        what is missing)
+    """
+    wanted = [f'subscribed to {normalize_topic(t)} ' for t in names]
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and proc.poll() is None:
+        text = log.read_text(encoding='utf-8', errors='replace')
+        if all(w in text for w in wanted):
+            return
+        time.sleep(0.05)
+    print(f'demo: the recorder did not subscribe to {", ".join(names)} within {timeout:.0f} s',
+          file=sys.stderr)
+
+
 def _stop(proc: subprocess.Popen, what: str, timeout: float = 15.0) -> int:
     if proc.poll() is None:
         proc.send_signal(signal.SIGINT)
@@ -167,12 +189,17 @@ def run_demo(out_dir: str, scenario: str = 'slew90_wheel6_fails',
         wait_subs = 1
         if record:
             # the recorder subscribes to each topic as soon as a publisher appears; sim_node
-            # waits for two subscribers (allocator and recorder) before its first tick
+            # waits for two subscribers (allocator and recorder) of its own topics before its
+            # first tick, but cannot see whether the allocator's answers reach the recorder:
+            # start it only once the recorder has subscribed to them (the allocator's writers
+            # then match while sim_node starts)
             procs['recorder'] = subprocess.Popen(
                 _exe('rw-allocator') + ['record', str(bag), '--storage', storage,
                                         '--use-sim-time', '--topics', *DEMO_TOPICS],
                 env=env, stdout=logs['recorder'], stderr=subprocess.STDOUT)
             wait_subs = 2
+            _wait_for_subscriptions(out / 'recorder.log', procs['recorder'],
+                                    (topics.WHEEL_TORQUE_COMMANDS, topics.ALLOCATION_STATUS))
         sim = subprocess.run(
             _exe('sim_node') + ['--ros-args', '-p', f'scenario:={scenario}',
                                 '-p', f'output_dir:={out}', '-p', 'mode:=fast',
