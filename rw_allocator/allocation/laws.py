@@ -326,6 +326,29 @@ class _Law:
         return Allocation(self.law, self.kind, values, c, util, peak, scale, facet, side,
                           self.limits, self._W, self._pairs, self.projector, self)
 
+    def values(self, command, saturate: bool = False) -> np.ndarray:
+        """
+        Return only the wheel values of :meth:`allocate` (the fast path).
+
+        One command takes :meth:`single`; a batch with a command above :data:`HUGE` takes
+        :meth:`allocate` (its exact power-of-two scaling); any other batch the law's own
+        kernel (``_batch_values``).
+
+        :param command: (3,) or (N, 3) [N m s] or [N m]
+        :param saturate: see :meth:`allocate`
+        :return: (n,) or (N, n)
+        """
+        c = np.asarray(command, dtype=float)
+        if c.ndim == 1:
+            return self.single(c, saturate)[0]
+        if c.size and (c.max() > HUGE or c.min() < -HUGE):
+            return self.allocate(c, saturate).values
+        return self._batch_values(c, saturate)
+
+    def _batch_values(self, c: np.ndarray, saturate: bool) -> np.ndarray:
+        """Wheel values of a batch of ordinary commands (each law's kernel)."""
+        raise NotImplementedError
+
     def _pair_lookup(self) -> np.ndarray:
         """
         Ordered pair (a, b) per facet with (w_a x w_b) along the canonical normal.
@@ -468,19 +491,8 @@ class LinfAllocator(_Law):
             x[near] = np.clip(x[near], -self.limits, self.limits)
         return x, facet, ts
 
-    def values(self, command, saturate: bool = False) -> np.ndarray:
-        """
-        Return only the wheel values of :meth:`allocate` (the fast path).
-
-        :param command: (3,) or (N, 3) [N m s] or [N m]
-        :param saturate: see :meth:`allocate`
-        :return: (n,) or (N, n)
-        """
-        c = np.asarray(command, dtype=float)
-        if c.ndim == 1:
-            return self.single(c, saturate)[0]
-        if c.size and (c.max() > HUGE or c.min() < -HUGE):
-            return self.allocate(c, saturate).values
+    def _batch_values(self, c: np.ndarray, saturate: bool) -> np.ndarray:
+        """Wheel values of a batch of ordinary commands (the grouped facet kernel)."""
         return self._many(c, saturate, signed=False)[0]
 
 
@@ -498,19 +510,8 @@ class L2Allocator(_Law):
         none = np.full(c.shape[:-1], -1, dtype=np.intp)
         return h, _peak(h, self.limits), none, np.zeros(c.shape[:-1])
 
-    def values(self, command, saturate: bool = False) -> np.ndarray:
-        """
-        Return only the wheel values of :meth:`allocate`: one (N, 3) x (3, n) product.
-
-        :param command: (3,) or (N, 3)
-        :param saturate: see :meth:`allocate` (the only extra work: the peak per row)
-        :return: (n,) or (N, n)
-        """
-        c = np.asarray(command, dtype=float)
-        if c.ndim == 1:
-            return self.single(c, saturate)[0]
-        if c.size and (c.max() > HUGE or c.min() < -HUGE):
-            return self.allocate(c, saturate).values
+    def _batch_values(self, c: np.ndarray, saturate: bool) -> np.ndarray:
+        """Wheel values of a batch: one (N, 3) x (3, n) product (saturate: the peak per row)."""
         h = c @ self._pinv_t
         return self._scale_to_limits(h) if saturate else h
 
@@ -557,19 +558,8 @@ class BlendAllocator(LinfAllocator):
         h = (1.0 - self.k) * h + self.k * (c @ self._pinv_t)
         return h, _peak(h, self.limits), facet, side
 
-    def values(self, command, saturate: bool = False) -> np.ndarray:
-        """
-        Return only the wheel values of :meth:`allocate`.
-
-        :param command: (3,) or (N, 3)
-        :param saturate: see :meth:`allocate`
-        :return: (n,) or (N, n)
-        """
-        c = np.asarray(command, dtype=float)
-        if c.ndim == 1:
-            return self.single(c, saturate)[0]
-        if c.size and (c.max() > HUGE or c.min() < -HUGE):
-            return self.allocate(c, saturate).values
+    def _batch_values(self, c: np.ndarray, saturate: bool) -> np.ndarray:
+        """Wheel values of a batch: (1 - k) L-inf + k L2, scaled back as a whole."""
         h = (1.0 - self.k) * self._many(c, signed=False)[0] + self.k * (c @ self._pinv_t)
         return self._scale_to_limits(h) if saturate else h
 
