@@ -27,6 +27,7 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/config', glob('config/*.yaml')),
+        ('share/' + package_name + '/hook', glob('hook/*')),
     ],
     install_requires=['setuptools', 'numpy', 'PyYAML', 'rosbags'],
     zip_safe=True,
@@ -41,6 +42,7 @@ setup(
         'console_scripts': [
             'rw-allocator = rw_allocator.tools.cli.main:main',
             'allocator_node = rw_allocator.ros.allocator_node:main',
+            'allocator_lifecycle_node = rw_allocator.ros.allocator_node:lifecycle_main',
             'sim_node = rw_allocator.ros.sim_node:main',
         ],
     },

@@ -18,17 +18,36 @@ The baseline of bench_node_latency.py: a bare rclpy relay with the allocator's i
 It subscribes to ``torque_command`` (geometry_msgs/Vector3Stamped) and answers each message
 with one ``wheel_torque_commands`` (std_msgs/Float64MultiArray, 6 values), with the same QoS
 as ``allocator_node``'s defaults, computing in the subscription callback on rclpy's
-SingleThreadedExecutor. Not a test and not shipped: run by the benchmark as a subprocess.
+SingleThreadedExecutor (``--executor events``: ``rclpy.experimental.EventsExecutor``).
+
+``--listen``: no relay; instead a recorder's load, one subscription (the allocator's QoS) on
+every per-step output of ``allocator_node`` and on ``/diagnostics``, each message dropped.
+
+Not a test and not shipped: run by the benchmark as a subprocess.
 """
 
+import argparse
 import sys
 
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Vector3Stamped
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, QoSReliabilityPolicy
+from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
+
+#: QoS of every topic here: the allocator's defaults (reliable, depth 10)
+QOS = QoSProfile(depth=10, reliability=QoSReliabilityPolicy.RELIABLE)
+
+#: the allocator's per-step outputs and their types (issue 10), what a recorder subscribes to
+OUTPUTS = (('wheel_torque_commands', Float64MultiArray), ('wheel_speed_commands',
+           Float64MultiArray), ('allocation_status', Float64MultiArray),
+           ('wheel_commands', JointState), ('allocation_fields', JointState),
+           ('wheel_status', JointState), ('commanded_torque', Vector3Stamped),
+           ('achieved_torque', Vector3Stamped), ('unallocated_torque', Vector3Stamped),
+           ('/diagnostics', DiagnosticArray))
 
 
 class Relay(Node):
@@ -37,9 +56,8 @@ class Relay(Node):
     def __init__(self):
         """Create the subscription and the publisher."""
         super().__init__('relay_node')
-        qos = QoSProfile(depth=10, reliability=QoSReliabilityPolicy.RELIABLE)
-        self.pub = self.create_publisher(Float64MultiArray, 'wheel_torque_commands', qos)
-        self.create_subscription(Vector3Stamped, 'torque_command', self.on_torque, qos)
+        self.pub = self.create_publisher(Float64MultiArray, 'wheel_torque_commands', QOS)
+        self.create_subscription(Vector3Stamped, 'torque_command', self.on_torque, QOS)
 
     def on_torque(self, msg: Vector3Stamped) -> None:
         """Relay the three components into six values."""
@@ -47,14 +65,43 @@ class Relay(Node):
         self.pub.publish(Float64MultiArray(data=[v.x, v.y, v.z, -v.x, -v.y, -v.z]))
 
 
-def main() -> int:
-    """Spin the relay until SIGINT."""
+class Listener(Node):
+    """A recorder's load: every per-step output of the allocator subscribed, then dropped."""
+
+    def __init__(self):
+        """Create one subscription per output topic."""
+        super().__init__('output_listener')
+        self.received = 0                          #: messages taken, all topics
+        for topic, msg_type in OUTPUTS:
+            self.create_subscription(msg_type, topic, self.on_message, QOS)
+
+    def on_message(self, msg) -> None:
+        """Count the message (rclpy has already taken and converted it)."""
+        self.received += 1
+
+
+def _executor(kind: str):
+    if kind == 'events':
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor()
+    return SingleThreadedExecutor()
+
+
+def main(argv=None) -> int:
+    """Spin the relay (or the listener) until SIGINT."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[1])
+    ap.add_argument('--executor', choices=('single', 'events'), default='single',
+                    help='rclpy executor (default single: SingleThreadedExecutor)')
+    ap.add_argument('--listen', action='store_true',
+                    help="subscribe to the allocator's outputs instead of relaying")
+    args = ap.parse_args(argv)
     rclpy.init()
-    node = Relay()
-    ex = SingleThreadedExecutor()
+    node = Listener() if args.listen else Relay()
+    ex = _executor(args.executor)
     ex.add_node(node)
     try:
-        ex.spin()
+        while rclpy.ok():                          # EventsExecutor.spin() never returns
+            ex.spin_once(timeout_sec=0.25)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

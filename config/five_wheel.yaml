@@ -5,7 +5,9 @@
 # `enabled: [true, true, true, true, true, false]`.
 # Envelope: 22 vertices; the smallest capacity is d24 = 5 c s / sqrt(1 + 3 s^2) = 5/3 wheel
 # limits, 5/8 of the full six-wheel array's 8/3 (6.67 N m s here).
-allocator_node:
+# `/**` applies to the node that gets this file whatever its name and namespace
+# (-r __ns:=/sc1, -r __node:=rwa): pass it to the allocator only.
+/**:
   ros__parameters:
     wheel_names: ['rw1', 'rw2', 'rw3', 'rw4', 'rw5']
     wheel_axes: [0.5773502692, 0.0, 0.8164965809,            # rw1, azimuth 0 deg [-]

@@ -2,7 +2,9 @@
 # about the body x axis, every spin axis at eta = asin(1/sqrt(3)) = 35.26438968 deg above
 # the body yz plane. Envelope: 14 vertices (6 where four facets meet, 8 where three); the
 # smallest capacity is d12 = d13 = sqrt(8/3) = 1.633 wheel limits (6.53 N m s here).
-allocator_node:
+# `/**` applies to the node that gets this file whatever its name and namespace
+# (-r __ns:=/sc1, -r __node:=rwa): pass it to the allocator only.
+/**:
   ros__parameters:
     symmetric:
       count: 4                        # number of wheels [-]

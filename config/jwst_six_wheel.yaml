@@ -2,7 +2,9 @@
 # its symmetry axis on body z and the spin axes at eta = 30 deg. Capacities
 # d12 = 2.4962, d13 = 2.6186, d14 = 3 wheel limits: the worst direction has about 7 % less
 # than at 35.26 deg (9.98 N m s here).
-allocator_node:
+# `/**` applies to the node that gets this file whatever its name and namespace
+# (-r __ns:=/sc1, -r __node:=rwa): pass it to the allocator only.
+/**:
   ros__parameters:
     symmetric:
       count: 6                        # number of wheels [-]

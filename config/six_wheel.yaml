@@ -6,7 +6,9 @@
 #
 #   allocator_node --ros-args --params-file config/six_wheel.yaml
 #   rw-allocator envelope config/six_wheel.yaml
-allocator_node:
+# `/**` applies to the node that gets this file whatever its name and namespace
+# (-r __ns:=/sc1, -r __node:=rwa): pass it to the allocator only.
+/**:
   ros__parameters:
     symmetric:
       count: 6                        # number of wheels [-]

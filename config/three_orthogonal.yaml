@@ -4,7 +4,9 @@
 #
 # Numbers are written as doubles (1.0, not 1): ROS 2 types a YAML list of integers as an
 # integer array, which a double-array parameter rejects.
-allocator_node:
+# `/**` applies to the node that gets this file whatever its name and namespace
+# (-r __ns:=/sc1, -r __node:=rwa): pass it to the allocator only.
+/**:
   ros__parameters:
     wheel_names: ['rw_x', 'rw_y', 'rw_z']
     wheel_axes: [1.0, 0.0, 0.0,       # rw_x spin axis, body frame [-]

@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-Input bags of the bag tests, from a short closed-loop simulator run (no ROS).
+Input bags of the bag tests, from a short closed-loop simulator run (no ROS); the CLI tool.
 
 The run is the ``null_space_settle`` scenario on the six-wheel configuration with a constant
 disturbance: the wheels start off their L-inf distribution, so the null-space tachometer
@@ -23,13 +23,23 @@ Tick k (period ``dt`` = 1 / control_rate_hz = 20 ms) logs ``/wheel_speeds`` at
 time, so the tach age of every command is ``dt / 2`` (10 ms, fresh) and a live node has
 10 ms of play time between the two topics (it takes a ready ``torque_command`` before a
 ready ``wheel_speeds``, so they must not pile up).
+
+:class:`Tool` runs ``rw-allocator`` as a subprocess on a test domain (the live bag tests and
+the param / lifecycle tests), its output collected by threads, every wait bounded.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+import queue
+import re
+import shutil
 import struct
+import subprocess
+import sys
+import threading
+import time
 from typing import Dict, Optional, Sequence
 import zlib
 
@@ -190,3 +200,80 @@ def read_topic(path: Path, topic: str) -> tuple:
     if not rows:
         return np.zeros(0, dtype=np.int64), np.zeros((0, 0))
     return np.array([r[0] for r in rows]), np.vstack([r[1] for r in rows])
+
+
+def cli_executable() -> str:
+    """Find the installed ``rw-allocator`` script, next to this interpreter first."""
+    exe = shutil.which('rw-allocator', path=str(Path(sys.executable).parent))
+    exe = exe or shutil.which('rw-allocator')
+    assert exe, 'rw-allocator is not installed (pip install -e . in the venv)'
+    return exe
+
+
+class Tool:
+    """An ``rw-allocator`` subprocess whose stdout lines are collected by a thread."""
+
+    def __init__(self, args, domain_id: int):
+        """Start ``rw-allocator ARGS`` on the domain."""
+        from ros_harness import ros_env         # rclpy: only for the tests that start DDS
+        self.args = [str(a) for a in args]
+        self.proc = subprocess.Popen([cli_executable(), *self.args], env=ros_env(domain_id),
+                                     stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                                     stderr=subprocess.PIPE, text=True)
+        self.lines: 'queue.Queue[str]' = queue.Queue()
+        self.out = []
+        self.err = []
+        self._threads = [threading.Thread(target=self._pump, args=(self.proc.stdout, True),
+                                          daemon=True),
+                         threading.Thread(target=self._pump, args=(self.proc.stderr, False),
+                                          daemon=True)]
+        for t in self._threads:
+            t.start()
+
+    def _pump(self, stream, is_out: bool) -> None:
+        for line in stream:
+            (self.out if is_out else self.err).append(line)
+            if is_out:
+                self.lines.put(line)
+
+    def wait_for_line(self, pattern: str, timeout: float) -> re.Match:
+        """Wait until a stdout line matches; fail with the output after ``timeout``."""
+        deadline = time.monotonic() + timeout
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0 or (self.proc.poll() is not None and self.lines.empty()):
+                raise AssertionError(f'no line matching {pattern!r} from rw-allocator '
+                                     f'{" ".join(self.args)} within {timeout} s:\n'
+                                     f'{self.text()}')
+            try:
+                line = self.lines.get(timeout=min(remaining, 0.1))
+            except queue.Empty:
+                continue
+            m = re.search(pattern, line)
+            if m:
+                return m
+
+    def finish(self, sig=None, timeout: float = 15.0) -> int:
+        """Send ``sig`` (if given) and wait for the exit; returns the exit status."""
+        if sig is not None and self.proc.poll() is None:
+            self.proc.send_signal(sig)
+        try:
+            rc = self.proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait(timeout=5.0)
+            raise AssertionError(f'rw-allocator {" ".join(self.args)} did not exit within '
+                                 f'{timeout} s:\n{self.text()}') from None
+        for t in self._threads:
+            t.join(timeout=5.0)
+        return rc
+
+    def text(self) -> str:
+        """Return what it printed so far (stdout, then stderr)."""
+        return ''.join(self.out) + ''.join(self.err)
+
+    def kill(self) -> None:
+        """Kill it if it still runs (cleanup after a failure)."""
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(timeout=5.0)

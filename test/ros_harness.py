@@ -45,6 +45,8 @@ import zlib
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Vector3Stamped
+from lifecycle_msgs.msg import Transition
+from lifecycle_msgs.srv import ChangeState, GetState
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 import rclpy
@@ -60,7 +62,7 @@ from rw_allocator.config.table import PARAMETERS_BY_NAME
 from rw_allocator.control.step import StepInputs, StepState
 from rw_allocator.ros.allocator_node import typed_parameter
 from rw_allocator.runtime.allocator_runtime import build_step
-from rw_allocator.runtime.status import STATUS_FIELDS
+from rw_allocator.runtime.status import DIAGNOSTIC_SUFFIX, STATUS_NAMES
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, UInt8MultiArray
 import yaml
@@ -73,7 +75,7 @@ _USED_DOMAINS: Dict[int, int] = {}         # domain id -> fd of its lock file
 NODE_NAME = 'allocator_node'
 
 #: Index of each field of ``allocation_status``.
-FIELD = {name: k for k, name in enumerate(STATUS_FIELDS)}
+FIELD = {name: k for k, name in enumerate(STATUS_NAMES)}
 
 #: Longest wait for discovery of a freshly started node [s].
 DISCOVERY_TIMEOUT = 20.0
@@ -130,16 +132,29 @@ def ros_env(domain_id: int) -> Dict[str, str]:
     return env
 
 
-def node_executable() -> str:
+def node_executable(name: str = NODE_NAME) -> str:
     """
-    Find the installed ``allocator_node`` script, next to this interpreter first.
+    Find an installed executable of the package, next to this interpreter first.
 
+    :param name: ``allocator_node`` or ``allocator_lifecycle_node``
     :return: its path
     """
-    exe = shutil.which('allocator_node', path=str(Path(sys.executable).parent))
-    exe = exe or shutil.which('allocator_node')
-    assert exe, 'allocator_node is not installed (pip install -e . in the venv)'
+    exe = shutil.which(name, path=str(Path(sys.executable).parent))
+    exe = exe or shutil.which(name)
+    assert exe, f'{name} is not installed (pip install -e . in the venv)'
     return exe
+
+
+def file_params(path: Path) -> Dict[str, Any]:
+    """
+    Return the ``ros__parameters`` of a parameter file keyed ``/**:`` or ``allocator_node:``.
+
+    :param path: the file
+    :return: its parameters (nested mappings as written)
+    """
+    data = yaml.safe_load(Path(path).read_text(encoding='utf-8'))
+    key = '/**' if '/**' in data else NODE_NAME
+    return data[key]['ros__parameters']
 
 
 def param(name: str, value: Any) -> Parameter:
@@ -160,13 +175,13 @@ def param(name: str, value: Any) -> Parameter:
 
 def write_params(path: Path, params: Dict[str, Any]) -> Path:
     """
-    Write a ROS 2 parameter file for the node.
+    Write a ROS 2 parameter file for the node, keyed ``/**:`` (any namespace and name).
 
     :param path: the file to write
     :param params: {parameter name (nested mappings allowed): value}
     :return: ``path``
     """
-    path.write_text(yaml.safe_dump({NODE_NAME: {'ros__parameters': params}},
+    path.write_text(yaml.safe_dump({'/**': {'ros__parameters': params}},
                                    default_flow_style=None), encoding='utf-8')
     return path
 
@@ -194,22 +209,23 @@ def core(cfg: Any, torque_B: Sequence[float], speeds: Optional[Sequence[float]] 
 class NodeProcess:
     """``allocator_node --ros-args --params-file FILE`` as a subprocess on one domain."""
 
-    def __init__(self, params_file: Path, domain_id: int, log_path: Path,
-                 ros_args: Sequence[str] = ()):
+    def __init__(self, params_file: Optional[Path], domain_id: int, log_path: Path,
+                 ros_args: Sequence[str] = (), executable: str = NODE_NAME):
         """
         Start the node; its stdout and stderr go to ``log_path``.
 
-        :param params_file: the parameter file
+        :param params_file: the parameter file (None: none)
         :param domain_id: its ROS domain
         :param log_path: where its output goes (a file, so a chatty node never blocks)
         :param ros_args: more arguments after ``--ros-args --params-file FILE``
+        :param executable: ``allocator_node`` or ``allocator_lifecycle_node``
         """
-        self.params_file = Path(params_file)
+        self.params_file = None if params_file is None else Path(params_file)
         self.domain_id = domain_id
         self.log_path = Path(log_path)
         self._log = open(self.log_path, 'wb')
         self.proc = subprocess.Popen(
-            [node_executable(), '--ros-args', '--params-file', str(self.params_file),
+            [node_executable(executable), '--ros-args', *params_args(self.params_file),
              *ros_args],
             env=ros_env(domain_id), stdin=subprocess.DEVNULL, stdout=self._log,
             stderr=subprocess.STDOUT)
@@ -268,18 +284,29 @@ def assert_clean_exit(proc: NodeProcess) -> str:
     return out
 
 
-def run_node_to_exit(params_file: Path, domain_id: int,
-                     timeout: float = 30.0) -> subprocess.CompletedProcess:
+def params_args(params_file: Optional[Path]) -> List[str]:
+    """
+    Return the ``--params-file FILE`` arguments, none for no file.
+
+    :param params_file: the file, or None
+    :return: the arguments
+    """
+    return [] if params_file is None else ['--params-file', str(params_file)]
+
+
+def run_node_to_exit(params_file: Optional[Path], domain_id: int, timeout: float = 30.0,
+                     ros_args: Sequence[str] = ()) -> subprocess.CompletedProcess:
     """
     Run the node with a parameter file it is expected to refuse, until it exits.
 
-    :param params_file: the parameter file
+    :param params_file: the parameter file (None: none)
     :param domain_id: its ROS domain
     :param timeout: longest run [s]
+    :param ros_args: more arguments after the file
     :return: the finished process (exit status, stdout, stderr as text)
     """
     return subprocess.run(
-        [node_executable(), '--ros-args', '--params-file', str(params_file)],
+        [node_executable(), '--ros-args', *params_args(params_file), *ros_args],
         env=ros_env(domain_id), stdin=subprocess.DEVNULL, capture_output=True, text=True,
         timeout=timeout)
 
@@ -305,10 +332,15 @@ class Diag:
     values: Dict[str, str]        #: key-values
     hardware_id: str
     t_ns: int = 0                 #: the message's header stamp [ns] (the node's clock)
+    name: str = ''                #: the status name (``<node>: allocation``)
 
     def rejected(self, kind: str) -> int:
         """Return the ``rejected.<kind>`` counter."""
         return int(self.values[f'rejected.{kind}'])
+
+    def count(self, key: str) -> int:
+        """Return a counter by its key (``scaled_commands``, ``clock_jumps``)."""
+        return int(self.values[key])
 
 
 def _finite(values) -> bool:
@@ -319,7 +351,8 @@ class AllocatorClient:
     """The test process's side: an rclpy context on the module's domain and the node's topics."""
 
     def __init__(self, domain_id: int, name: str = 'rw_allocator_test',
-                 tach_deadline: Optional[float] = None):
+                 tach_deadline: Optional[float] = None, namespace: str = '/',
+                 tach_qos: Optional[QoSProfile] = None):
         """
         Initialize rclpy in a context of its own, bound to ``domain_id``, and make the topics.
 
@@ -327,6 +360,8 @@ class AllocatorClient:
         :param name: name of the test node
         :param tach_deadline: QoS deadline the wheel-speed publishers offer [s] (needed by a
             node with ``qos.tach_deadline``), default none
+        :param namespace: namespace of the test node (the node under test's topics)
+        :param tach_qos: QoS of the wheel-speed publishers (default reliable, depth 50)
         """
         assert domain_id != 0
         # rcl reads the discovery range from the environment when the context starts
@@ -337,7 +372,7 @@ class AllocatorClient:
         self.context = rclpy.Context()
         rclpy.init(context=self.context, domain_id=domain_id,
                    signal_handler_options=SignalHandlerOptions.NO)
-        self.node = rclpy.create_node(name, context=self.context)
+        self.node = rclpy.create_node(name, context=self.context, namespace=namespace)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         qos = QoSProfile(depth=50)
@@ -345,7 +380,7 @@ class AllocatorClient:
         self.pub_torque = node.create_publisher(Vector3Stamped, 'torque_command', qos)
         self.pub_momentum = node.create_publisher(Vector3Stamped, 'momentum_command', qos)
         self.pub_feedforward = node.create_publisher(Vector3Stamped, 'torque_feedforward', qos)
-        tach_qos = QoSProfile(depth=50)
+        tach_qos = tach_qos or QoSProfile(depth=50)
         if tach_deadline is not None:
             tach_qos.deadline = Duration(seconds=tach_deadline)
         self.pub_joint = node.create_publisher(JointState, 'wheel_speeds', tach_qos)
@@ -371,7 +406,13 @@ class AllocatorClient:
             Float64MultiArray, 'allocation_status', self._on_status, qos)
         self.sub_diag = node.create_subscription(
             DiagnosticArray, '/diagnostics', self._on_diag, qos)
+        #: wheel_commands: (header stamp [ns], names, effort [N m], velocity [rad/s])
+        self.wheel_commands: List[Tuple[int, List[str], np.ndarray, np.ndarray]] = []
+        self.sub_commands = node.create_subscription(
+            JointState, 'wheel_commands', self._on_wheel_commands, qos)
         self.params = AsyncParameterClient(node, NODE_NAME)
+        self.change_state = node.create_client(ChangeState, f'{NODE_NAME}/change_state')
+        self.get_state = node.create_client(GetState, f'{NODE_NAME}/get_state')
 
     # ------------------------------------------------------------------ plumbing
     def close(self) -> None:
@@ -385,18 +426,23 @@ class AllocatorClient:
             self.nonfinite.append((topic, list(msg.data)))
         store.append(np.array(msg.data, dtype=float))
 
+    def _on_wheel_commands(self, msg: JointState) -> None:
+        self.wheel_commands.append((Time.from_msg(msg.header.stamp).nanoseconds, list(msg.name),
+                                    np.array(msg.effort, dtype=float),
+                                    np.array(msg.velocity, dtype=float)))
+
     def _on_status(self, msg: Float64MultiArray) -> None:
         self._on_array('allocation_status', msg, self.statuses)
         self.status_labels.append(msg.layout.dim[0].label if msg.layout.dim else '')
 
     def _on_diag(self, msg: DiagnosticArray) -> None:
         for st in msg.status:
-            if st.name.startswith('rw_allocator'):
+            if st.name.endswith(DIAGNOSTIC_SUFFIX):
                 self.diags.append(Diag(level=int.from_bytes(st.level, 'little')
                                        if isinstance(st.level, bytes) else int(st.level),
                                        message=st.message,
                                        values={kv.key: kv.value for kv in st.values},
-                                       hardware_id=st.hardware_id,
+                                       hardware_id=st.hardware_id, name=st.name,
                                        t_ns=Time.from_msg(msg.header.stamp).nanoseconds))
 
     def spin_until(self, predicate: Callable[[], Any], timeout: float = REPLY_TIMEOUT,
@@ -451,6 +497,14 @@ class AllocatorClient:
         left = max(timeout - (time.monotonic() - start), 1.0)
         assert self.spin_until(lambda: len(self.statuses) > n0, left,
                                poll=lambda: self.publish_torque([0.0, 0.0, 0.0]), every=0.5), (
+            f'allocator_node does not answer torque commands:\n{proc.output()}')
+        # more probes may still be on their way (one every 0.5 s went out; a node restarted
+        # after kill -9 can be answered late): a last, non-zero command on the same writer
+        # is answered after all of them
+        n1 = len(self.statuses)
+        self.publish_torque([1e-6, 0.0, 0.0])
+        assert self.spin_until(lambda: any(
+            s[FIELD['torque_utilization']] > 0.0 for s in self.statuses[n1:]), left), (
             f'allocator_node does not answer torque commands:\n{proc.output()}')
         self.flush()
 
@@ -682,3 +736,45 @@ class AllocatorClient:
         def has():
             return self.get_parameters([name])[name] == value
         assert self.spin_until(has, timeout), f'{name} did not become {value}'
+
+    # ------------------------------------------------------------------ lifecycle
+    def call(self, client, request, timeout: float = 10.0):
+        """
+        Call a service of the node and wait for the response.
+
+        :param client: an rclpy client of :attr:`node`
+        :param request: the request
+        :param timeout: longest wait [s] (service discovery included)
+        :return: the response
+        """
+        assert self.spin_until(client.service_is_ready, timeout), (
+            f'{client.srv_name} is not available')
+        return self._result(client.call_async(request), timeout)
+
+    def transition(self, label: str, timeout: float = 10.0) -> bool:
+        """
+        Ask the node for a lifecycle transition over ``<node>/change_state``.
+
+        :param label: ``configure``, ``activate``, ``deactivate``, ``cleanup``, ``shutdown``
+        :param timeout: longest wait [s]
+        :return: the response's ``success``
+        """
+        ids = {'configure': Transition.TRANSITION_CONFIGURE,
+               'activate': Transition.TRANSITION_ACTIVATE,
+               'deactivate': Transition.TRANSITION_DEACTIVATE,
+               'cleanup': Transition.TRANSITION_CLEANUP}
+        req = ChangeState.Request()
+        if label in ids:
+            req.transition.id = ids[label]
+        else:
+            req.transition.label = label
+        return bool(self.call(self.change_state, req, timeout).success)
+
+    def state(self, timeout: float = 10.0) -> str:
+        """
+        Return the node's lifecycle state label over ``<node>/get_state``.
+
+        :param timeout: longest wait [s]
+        :return: e.g. ``'unconfigured'``, ``'inactive'``, ``'active'``
+        """
+        return self.call(self.get_state, GetState.Request(), timeout).current_state.label

@@ -23,6 +23,7 @@ All lengths are physical: [N m s] for ``kind='momentum'`` (limits ``h_max``), [N
 from __future__ import annotations
 
 from dataclasses import dataclass
+import functools
 from typing import Dict, List, Tuple
 
 import numpy as np
@@ -175,11 +176,60 @@ class Envelope:
 
         :return: [(outward unit normal (3,), vertices (k, 3) in envelope units), ...], 2 F items
         """
+        return [(side * self.normals[f], pts) for (f, side), pts in self._polygons.items()]
+
+    def triangles(self) -> np.ndarray:
+        """
+        Split the surface of the envelope into triangles: every facet polygon, fanned out.
+
+        Vertices are exactly :attr:`vertices` (the same numbers, no rounding), each triangle
+        counter-clockwise seen from outside, so its right-hand normal points outward (what a
+        renderer's back-face culling expects). A parallelogram facet gives two triangles.
+
+        :return: (m, 3, 3): triangle, corner, xyz [N m] or [N m s]
+        """
+        return np.concatenate([_fan(pts) for pts in self._polygons.values()])
+
+    def facet_of_pair(self, i: int, j: int) -> int:
+        """
+        Return the facet (index into :attr:`normals`) whose plane the pair (i, j) spans.
+
+        :param i: first wheel (0-based, this envelope's array)
+        :param j: second wheel (0-based), not parallel to ``i``
+        :return: facet index
+        :raises ValueError: for a pair that spans no facet (parallel axes) or is unknown
+        """
+        row = self.pairs.row(i, j)
+        if self.pairs.parallel[row]:
+            raise ValueError(f'wheels {i} and {j} are parallel: they span no facet')
+        return int(self.pairs.facet[row])
+
+    def facet_triangles(self, i: int, j: int, direction) -> np.ndarray:
+        """
+        Return the facet of the pair (i, j) on the side a direction points to, as triangles.
+
+        This is the facet a command along ``direction`` meets when the minimax law selected
+        the pair (i, j) (``StepReport.active_facet``): of the two parallel facets of the
+        pair, the one whose outward normal has a positive projection on ``direction``.
+
+        :param i: first wheel (0-based, this envelope's array)
+        :param j: second wheel (0-based)
+        :param direction: any non-zero vector along the command (3,) (a zero projection
+            takes the facet on the side of ``+n``)
+        :return: (k, 3, 3) triangles as :meth:`triangles` gives them (2 for a parallelogram)
+        """
+        f = self.facet_of_pair(i, j)
+        side = -1.0 if float(np.dot(self.normals[f], direction)) < 0.0 else 1.0
+        return _fan(self._polygons[(f, side)])
+
+    @functools.cached_property
+    def _polygons(self) -> Dict[Tuple[int, float], np.ndarray]:
+        """Facet polygons by (facet, side +-1.0): vertices counter-clockwise about the normal."""
         verts = self.vertices
         # on a plane to PLANE_TOL of the envelope's size: scale-free, as the facet tests
         scale = float(np.max(np.abs(verts)))
-        out = []
-        for normal, dist in zip(self.normals, self.distances):
+        out = {}
+        for f, (normal, dist) in enumerate(zip(self.normals, self.distances)):
             for side in (1.0, -1.0):
                 m = side * normal
                 on = np.abs(verts @ m - dist) <= PLANE_TOL * scale
@@ -191,7 +241,7 @@ class Envelope:
                 e1 /= np.linalg.norm(e1)
                 e2 = np.cross(m, e1)
                 ang = np.arctan2((pts - c) @ e2, (pts - c) @ e1)
-                out.append((m, pts[np.argsort(ang)]))
+                out[(f, side)] = pts[np.argsort(ang)]
         return out
 
     # ------------------------------------------------------------------ construction
@@ -262,6 +312,17 @@ class Envelope:
         signs = np.concatenate(rows).astype(np.int8)
         uniq, count = np.unique(signs, axis=0, return_counts=True)
         return uniq.astype(float) @ g, uniq, count
+
+
+def _fan(polygon: np.ndarray) -> np.ndarray:
+    """
+    Split a convex polygon into triangles around its first vertex (orientation kept).
+
+    :param polygon: (k, 3) vertices in order, k >= 3
+    :return: (k - 2, 3, 3)
+    """
+    k = polygon.shape[0]
+    return np.stack([np.repeat(polygon[:1], k - 2, axis=0), polygon[1:-1], polygon[2:]], axis=1)
 
 
 def _zonogon_signs(g: np.ndarray, normal: np.ndarray) -> np.ndarray:

@@ -28,15 +28,39 @@ from pathlib import Path
 from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
-from rw_allocator.runtime.status import status_fields
 from rw_allocator.runtime.topics import (
-    ALLOCATION_STATUS, COMPARED_TOPICS, WHEEL_SPEED_COMMANDS, WHEEL_TORQUE_COMMANDS)
+    ACHIEVED_TORQUE, ALLOCATION_FIELDS, ALLOCATION_STATUS, COMMANDED_TORQUE,
+    UNALLOCATED_TORQUE, WHEEL_COMMANDS, WHEEL_SPEED_COMMANDS, WHEEL_STATUS,
+    WHEEL_TORQUE_COMMANDS)
 
-#: Unit of the values of each compared topic.
-UNITS = {WHEEL_TORQUE_COMMANDS: 'N m', WHEEL_SPEED_COMMANDS: 'rad/s', ALLOCATION_STATUS: ''}
+#: Output topics a replay compares with a recording, in print order, and their units.
+UNITS = {
+    WHEEL_TORQUE_COMMANDS: 'N m',
+    WHEEL_COMMANDS: 'effort N m, velocity rad/s',
+    WHEEL_SPEED_COMMANDS: 'rad/s',
+    ALLOCATION_STATUS: '',
+    ALLOCATION_FIELDS: '',
+    WHEEL_STATUS: 'position, velocity 1, effort N m',
+    COMMANDED_TORQUE: 'N m',
+    ACHIEVED_TORQUE: 'N m',
+    UNALLOCATED_TORQUE: 'N m',
+}
+
+#: The compared topics (relative names), in print order.
+COMPARED = tuple(UNITS)
 
 #: The status field left out of comparisons: it depends on the live clock.
 CLOCK_DEPENDENT = 'tach_age'
+
+
+def clock_dependent(label: str) -> bool:
+    """
+    Tell whether a compared element depends on the live clock (left out).
+
+    :param label: an element name, e.g. ``'tach_age'`` or ``'position.tach_age'``
+    :return: True for the tach age, by itself or as a JointState field
+    """
+    return label == CLOCK_DEPENDENT or label.endswith('.' + CLOCK_DEPENDENT)
 
 
 @dataclass
@@ -88,9 +112,37 @@ def _match(rec_t: np.ndarray, new_t: np.ndarray) -> Tuple[List[Tuple[int, int]],
     return pairs, 'time'
 
 
+def _align(a: np.ndarray, b: np.ndarray, labels: List[str],
+           rec_labels: List[str]) -> Tuple[np.ndarray, np.ndarray, List[str], List[str]]:
+    """
+    Line up recorded (a) and replayed (b) values by element name; pad what is missing.
+
+    By name when the recording names as many elements as it has (elements in only one are
+    skipped and counted); else by position, a missing element being NaN (an infinite
+    difference). Clock-dependent elements are left out.
+    """
+    skipped: List[str] = []
+    if rec_labels and len(rec_labels) == a.shape[1] and rec_labels != labels:
+        common = [f for f in labels if f in rec_labels]
+        only = len(set(labels) ^ set(rec_labels))
+        if only:
+            skipped.append(f'{only} element(s) not in both')
+        a = a[:, [rec_labels.index(f) for f in common]]
+        b = b[:, [labels.index(f) for f in common]]
+        labels = common
+    width = max(a.shape[1], b.shape[1])
+    a = np.pad(a, ((0, 0), (0, width - a.shape[1])), constant_values=np.nan)
+    b = np.pad(b, ((0, 0), (0, width - b.shape[1])), constant_values=np.nan)
+    labels = labels + [f'[{e}]' for e in range(len(labels), width)]
+    keep = [e for e, name in enumerate(labels) if not clock_dependent(name)]
+    if len(keep) < width:
+        skipped.insert(0, CLOCK_DEPENDENT)
+    return a[:, keep], b[:, keep], [labels[e] for e in keep], skipped
+
+
 def compare_outputs(recorded: Dict[str, List[Tuple[int, np.ndarray]]],
                     replayed: Dict[str, Tuple[np.ndarray, np.ndarray]],
-                    names: Sequence[str], topic_prefix: str, start_ns: int,
+                    labels: Dict[str, Sequence[str]], topic_prefix: str, start_ns: int,
                     recorded_labels: Optional[Dict[str, Sequence[str]]] = None
                     ) -> List[CompareRow]:
     """
@@ -98,56 +150,43 @@ def compare_outputs(recorded: Dict[str, List[Tuple[int, np.ndarray]]],
 
     Messages pair up by order when both have as many, else each recorded message pairs with
     the latest replayed one at or before its log time (a recorder logs a command after the
-    node received its input). ``allocation_status`` values pair up by their layout label, so
-    a recording of a node version with other status fields compares on the common ones;
+    node received its input). Elements pair up by name where the recording names them (a
+    recording of a node version with other status fields compares on the common ones);
     ``tach_age`` is left out (it depends on the live clock).
 
     :param recorded: {relative topic: [(log time [ns], values)]} from the input bag
     :param replayed: {relative topic: (log times, values)} from the replay
-    :param names: wheel names (elements of the wheel topics)
+    :param labels: {relative topic: names of the replayed elements}
     :param topic_prefix: namespace prefix of the topics (for the row names)
     :param start_ns: bag start [ns] (times are reported from it)
-    :param recorded_labels: {relative topic: field names} of the recorded messages' layout
+    :param recorded_labels: {relative topic: element names of the recorded messages}
     :return: one row per compared topic
     """
     rows = []
-    for topic in COMPARED_TOPICS:
+    for topic in COMPARED:
         rec_t, rec_v = stack_series(recorded.get(topic, []))
         new_t, new_v = replayed.get(topic, (np.zeros(0, dtype=np.int64), np.zeros((0, 0))))
         pairs, method = _match(rec_t, new_t)
-        labels = list(status_fields(names) if topic == ALLOCATION_STATUS else names)
-        unit = UNITS[topic]
         skipped: List[str] = []
         best, at, where = math.nan, math.nan, ''
         if pairs:
             i_idx = np.array([p[0] for p in pairs])
             j_idx = np.array([p[1] for p in pairs])
-            a, b = rec_v[i_idx], new_v[j_idx]
-            rec_labels = list((recorded_labels or {}).get(topic) or ())
-            if topic == ALLOCATION_STATUS and len(rec_labels) == a.shape[1]:
-                common = [f for f in labels if f in rec_labels and f != CLOCK_DEPENDENT]
-                skipped = [CLOCK_DEPENDENT]
-                only = len(set(labels) ^ set(rec_labels))
-                if only:
-                    skipped.append(f'{only} field(s) not in both')
-                a = a[:, [rec_labels.index(f) for f in common]]
-                b = b[:, [labels.index(f) for f in common]]
-                labels = common
-            width = max(a.shape[1], b.shape[1])
-            a = np.pad(a, ((0, 0), (0, width - a.shape[1])), constant_values=np.nan)
-            b = np.pad(b, ((0, 0), (0, width - b.shape[1])), constant_values=np.nan)
+            a, b, names, skipped = _align(
+                rec_v[i_idx], new_v[j_idx], list(labels.get(topic, ())),
+                list((recorded_labels or {}).get(topic) or ()))
             d = np.abs(a - b)
             d[np.isnan(a) & np.isnan(b)] = 0.0
             d[np.isnan(d)] = np.inf             # a missing element is a difference
-            if topic == ALLOCATION_STATUS and CLOCK_DEPENDENT in labels:
-                d[:, labels.index(CLOCK_DEPENDENT)] = 0.0
-                skipped = [CLOCK_DEPENDENT]
-            k, e = np.unravel_index(int(np.argmax(d)), d.shape)
-            best = float(d[k, e])
-            at = (int(rec_t[i_idx[k]]) - start_ns) * 1e-9
-            where = labels[e] if e < len(labels) else f'[{e}]'
+            best = 0.0
+            if d.size:
+                k, e = np.unravel_index(int(np.argmax(d)), d.shape)
+                best = float(d[k, e])
+                at = (int(rec_t[i_idx[k]]) - start_ns) * 1e-9
+                where = names[e]
         rows.append(CompareRow(topic_prefix + '/' + topic, int(rec_t.size), int(new_t.size),
-                               len(pairs), best, at, where, method, unit, tuple(skipped)))
+                               len(pairs), best, at, where, method, UNITS[topic],
+                               tuple(skipped)))
     return rows
 
 

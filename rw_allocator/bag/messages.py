@@ -27,7 +27,7 @@ the rest of :mod:`rw_allocator.bag` imports rclpy or any ``*_msgs`` package.
 from __future__ import annotations
 
 import struct
-from typing import Any, Dict, Optional, Sequence
+from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 from rosbags.interfaces import Qos
@@ -36,7 +36,7 @@ from rosbags.interfaces import QosTime
 from rosbags.serde import SerdeError
 from rosbags.typesys import get_typestore, Stores
 from rw_allocator.runtime.topics import (
-    CLOCK, DIAGNOSTIC_ARRAY, FLOAT64_ARRAY, JOINT_STATE, UINT8_ARRAY, VECTOR3_STAMPED)
+    CLOCK, DIAGNOSTIC_ARRAY, FLOAT64_ARRAY, JOINT_STATE, STRING, UINT8_ARRAY, VECTOR3_STAMPED)
 
 
 #: The message types of ROS 2 Kilted (what the rclpy wheels of the venv are).
@@ -189,23 +189,89 @@ def joint_state(names: Sequence[str], velocity_rad_s: Sequence[float], t_ns: int
         velocity=np.asarray(velocity_rad_s, dtype=np.float64).copy(), effort=np.zeros(0))
 
 
-def float64_array(data: Sequence[float], labels: Optional[Sequence[str]] = None) -> Any:
+def float64_array(data: Sequence[float], label: Optional[str] = None) -> Any:
     """
     Build a ``std_msgs/Float64MultiArray``.
 
     :param data: the values
-    :param labels: field names; given, the layout gets one dimension labelled with them,
-        comma-separated (as the node's ``allocation_status``)
+    :param label: given, the layout gets one dimension of that label, size and stride the
+        number of values (as the node's ``allocation_status``, label ``'status'``)
     :return: the message
     """
     T = TYPESTORE.types
     values = np.asarray(data, dtype=np.float64).copy()
     dims = []
-    if labels is not None:
+    if label is not None:
         dims = [T['std_msgs/msg/MultiArrayDimension'](
-            label=','.join(labels), size=len(labels), stride=len(labels))]
+            label=label, size=values.size, stride=values.size)]
     return T[FLOAT64_ARRAY](layout=T['std_msgs/msg/MultiArrayLayout'](dim=dims, data_offset=0),
                             data=values)
+
+
+def joint_state_of(fields: Tuple[Sequence[str], Sequence[float], Sequence[float],
+                                 Sequence[float]], t_ns: int, frame_id: str = '') -> Any:
+    """
+    Build a ``sensor_msgs/JointState`` from the fields a runtime record gives.
+
+    E.g. :meth:`CommandOutput.joint_state_fields` (``wheel_commands``),
+    :meth:`StatusOutput.fields_joint_state` (``allocation_fields``) and
+    :meth:`StatusOutput.wheel_status_fields` (``wheel_status``): the record decides what goes
+    in which field, this only copies them.
+
+    :param fields: (name, position, velocity, effort)
+    :param t_ns: header stamp [ns]
+    :param frame_id: header frame
+    :return: the message
+    """
+    names, position, velocity, effort = fields
+
+    def arr(x: Sequence[float]) -> np.ndarray:
+        return np.asarray(x, dtype=np.float64).reshape(-1).copy()
+
+    return TYPESTORE.types[JOINT_STATE](
+        header=_header(t_ns, frame_id), name=[str(n) for n in names], position=arr(position),
+        velocity=arr(velocity), effort=arr(effort))
+
+
+def string(text: str) -> Any:
+    """
+    Build a ``std_msgs/String`` (e.g. the node's ``~/config``).
+
+    :param text: the text
+    :return: the message
+    """
+    return TYPESTORE.types[STRING](data=str(text))
+
+
+def values_of(msgtype: str, msg: Any) -> Tuple[np.ndarray, List[str]]:
+    """
+    Flatten an output message into numbers with a name for each, for comparisons.
+
+    ``Float64MultiArray``: ``data`` (names ``[0]``, ``[1]``, ...); ``JointState``: the
+    non-empty ones of position, velocity and effort, named ``<field>.<joint name>``;
+    ``Vector3Stamped``: x, y, z.
+
+    :param msgtype: the message type name
+    :param msg: the decoded message
+    :return: (values, their names)
+    :raises MessageError: not one of those types
+    """
+    if msgtype == FLOAT64_ARRAY:
+        data = np.asarray(msg.data, dtype=float)
+        return data, [f'[{k}]' for k in range(data.size)]
+    if msgtype == JOINT_STATE:
+        parts, names = [], []
+        for field in ('position', 'velocity', 'effort'):
+            v = np.asarray(getattr(msg, field), dtype=float)
+            if v.size:
+                parts.append(v)
+                names += [f'{field}.{n}' for n in list(msg.name)[:v.size]]
+                names += [f'{field}[{k}]' for k in range(len(msg.name), v.size)]
+        return (np.concatenate(parts) if parts else np.zeros(0)), names
+    if msgtype == VECTOR3_STAMPED:
+        v = msg.vector
+        return np.array([v.x, v.y, v.z], dtype=float), ['x', 'y', 'z']
+    raise MessageError(f'no numbers to compare in a {msgtype}')
 
 
 def uint8_array(data: Sequence[int]) -> Any:

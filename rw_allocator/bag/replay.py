@@ -44,26 +44,28 @@ import heapq
 import os
 from pathlib import Path
 import struct
-from typing import Any, Callable, Dict, Iterable, Iterator, List, Optional, Tuple
+from typing import Any, Callable, Dict, Iterable, Iterator, List, Optional, Sequence, Tuple
 
 import numpy as np
 from rosbags.interfaces import MessageDefinitionFormat
 from rosbags.rosbag2 import Reader
 from rw_allocator.bag.base import (BagError, DamagedBagError, normalize_namespace,
                                    normalize_topic, STORAGES)
-from rw_allocator.bag.compare import compare_outputs, CompareRow, stack_series
+from rw_allocator.bag.compare import compare_outputs, COMPARED, CompareRow, stack_series
 from rw_allocator.bag.integrity import audit, read_facts, Tally
 from rw_allocator.bag.messages import (default_qos, deserialize, diagnostic_array,
-                                       float64_array, known_type, MessageError)
+                                       float64_array, joint_state_of, known_type, MessageError,
+                                       string, values_of, vector3_stamped)
 from rw_allocator.bag.storage import BagWriter, iter_messages, open_bag, why
 from rw_allocator.config.config import AllocatorConfig, config_from_parameters
 from rw_allocator.runtime import topics
-from rw_allocator.runtime.allocator_runtime import (AllocatorRuntime, ArrayOutput,
-                                                    DiagnosticOutput, NODE_NAME, Output,
-                                                    ParameterRequest, Rejection)
-from rw_allocator.runtime.status import DIAGNOSTIC_NAME, status_fields
-from rw_allocator.runtime.topics import (COMPARED_TOPICS, FLOAT64_ARRAY, INPUT_TOPICS,
-                                         OUTPUT_TOPICS, PARAMETER_EVENT)
+from rw_allocator.runtime.allocator_runtime import (AllocatorRuntime, CommandOutput,
+                                                    ConfigOutput, DiagnosticOutput, NODE_NAME,
+                                                    Output, ParameterRequest, Rejection,
+                                                    StatusOutput)
+from rw_allocator.runtime.config_topic import config_from_yaml
+from rw_allocator.runtime.status import STATUS_LABEL, STATUS_NAMES
+from rw_allocator.runtime.topics import INPUT_TOPICS, OUTPUT_TOPICS, PARAMETER_EVENT, STRING
 
 
 #: Role of the allocator's own ``/parameter_events`` among its inputs.
@@ -166,11 +168,94 @@ class ReplayResult:
     verified: str = ''                             #: what the output's read-back checked
     #: the replayed outputs: {relative topic: (log times [ns] (k,), values (k, m))}
     outputs: Dict[str, Tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
+    #: the names of the values of each replayed output (``labels[topic][m]``)
+    labels: Dict[str, List[str]] = field(default_factory=dict)
+    node_name: str = ''                            #: the replayed node (fully qualified)
+    #: where the configuration came from: ``'<topic> of the bag'`` or ``'given'``
+    config_source: str = 'given'
 
     @property
     def wheel_torques(self) -> np.ndarray:
         """Return the replayed wheel torque commands [N m], (k, n)."""
         return self.outputs[topics.WHEEL_TORQUE_COMMANDS][1]
+
+
+@dataclass(frozen=True)
+class BagConfig:
+    """The configuration a node published on ``~/config``, as recorded in a bag."""
+
+    config: AllocatorConfig     #: the configuration
+    node_name: str              #: the node's fully qualified name
+    topic: str                  #: the bag topic it came from
+    t_ns: int                   #: its log time [ns]
+
+
+def config_topics(conns: Iterable[Any], ns: str) -> List[Any]:
+    """
+    Find the ``<ns>/<node>/config`` connections (std_msgs/String) of a bag.
+
+    :param conns: the bag's connections
+    :param ns: the node namespace (normalized, ``''`` for the root)
+    :return: the connections, in bag order
+    """
+    out = []
+    for c in conns:
+        rel = _relative(normalize_topic(c.topic), ns).split('/')
+        if c.msgtype == STRING and len(rel) == 2 and rel[0] and rel[1] == topics.CONFIG:
+            out.append(c)
+    return out
+
+
+def read_bag_config(input_path: os.PathLike, namespace: str = '') -> Optional[BagConfig]:
+    """
+    Read the first configuration a node of the namespace published on ``~/config`` in a bag.
+
+    :param input_path: the bag
+    :param namespace: the node namespace in the bag
+    :return: the configuration, or None when the bag has no ``<ns>/<node>/config``
+    :raises BagError: the bag cannot be read, its first config does not parse (or is not a
+        valid configuration), or several nodes of the namespace published one
+    """
+    ns = normalize_namespace(namespace)
+    reader = open_bag(input_path)
+    try:
+        conns = config_topics(reader.connections, ns)
+        names = sorted({normalize_topic(c.topic) for c in conns})
+        if not names:
+            return None
+        if len(names) > 1:
+            raise BagError(f'{input_path} has the configurations of several nodes '
+                           f'({", ".join(names)}): replay one with --params-file')
+        for c, t, raw in iter_messages(reader, conns):
+            try:
+                cfg, node = config_from_yaml(deserialize(raw, STRING).data)
+            except (MessageError, ValueError) as exc:
+                raise BagError(f'{input_path}: the first message on {names[0]} is not a '
+                               f'configuration: {exc}') from None
+            return BagConfig(cfg, node, names[0], t)
+    finally:
+        reader.close()
+    return None
+
+
+def _choose_config(src: Path, ns: str, given: Optional[AllocatorConfig],
+                   ignore_bag_config: bool) -> Tuple[AllocatorConfig, str, str]:
+    """Pick the replay's configuration: (config, node name, where it came from)."""
+    bag = read_bag_config(src, ns)
+    default_node = f'{ns}/{NODE_NAME}'
+    if given is None:
+        if bag is None:
+            raise BagError(f'{src} has no {ns}/<node>/{topics.CONFIG} (recorded without the '
+                           f"node's configuration): pass --params-file")
+        return bag.config, bag.node_name, f'{bag.topic} of the bag'
+    if bag is None or ignore_bag_config:
+        return given, bag.node_name if bag is not None else default_node, 'given'
+    if bag.config.config_id != given.config_id:
+        raise BagError(f'{src} was recorded with config_id {bag.config.config_id} '
+                       f'({bag.topic}), the given configuration has config_id '
+                       f'{given.config_id}: not replaying (leave out --params-file to use the '
+                       f"bag's, or pass --ignore-bag-config)")
+    return given, bag.node_name, 'given'
 
 
 @dataclass
@@ -183,24 +268,45 @@ class _Plan:
     topics_seen: List[str] = field(default_factory=list)
 
 
-def load_replay_config(params_file: Optional[os.PathLike] = None, law: Optional[str] = None,
-                       blend_k: Optional[float] = None) -> AllocatorConfig:
-    """
-    Build the configuration of a replay: a parameter file with optional overrides.
-
-    :param params_file: ROS 2 parameter file of the node (default: the parameter defaults,
-        as a node started without one)
-    :param law: ``allocation_law`` override
-    :param blend_k: ``blend_k`` override
-    :return: the configuration
-    :raises ValueError: as ``load_params_file`` / ``config_from_parameters``
-    """
-    from rw_allocator.config.params_file import load_params_file
-    values: Dict[str, Any] = {} if params_file is None else load_params_file(params_file)
+def _overrides(law: Optional[str], blend_k: Optional[float]) -> Dict[str, Any]:
+    """Return the parameters ``--law`` and ``--k`` set."""
+    values: Dict[str, Any] = {}
     if law is not None:
         values['allocation_law'] = law
     if blend_k is not None:
         values['blend_k'] = float(blend_k)
+    return values
+
+
+def load_replay_config(params_file: Optional[os.PathLike] = None, law: Optional[str] = None,
+                       blend_k: Optional[float] = None, node_name: Optional[str] = None,
+                       input_path: Optional[os.PathLike] = None,
+                       namespace: str = '') -> AllocatorConfig:
+    """
+    Build the configuration of a replay: a parameter file with optional overrides.
+
+    The file's sections are those of ``node_name``; without one, of the node that recorded
+    ``input_path`` (the name on its ``~/config``, so a file keyed ``/sc1/allocator_node``
+    applies to a bag of that node); without either, the file's own node
+    (:func:`~rw_allocator.config.params_file.default_node_name`).
+
+    :param params_file: ROS 2 parameter file of the node (default: the parameter defaults)
+    :param law: ``allocation_law`` override
+    :param blend_k: ``blend_k`` override
+    :param node_name: fully qualified node name whose sections apply (``--node``)
+    :param input_path: the bag to replay (its ``~/config`` names the node)
+    :param namespace: the node namespace in that bag
+    :return: the configuration
+    :raises ValueError: as ``load_params_file`` / ``config_from_parameters``
+    :raises BagError: the bag's configuration cannot be read
+    """
+    from rw_allocator.config.params_file import load_params_file
+    if params_file is not None and node_name is None and input_path is not None:
+        bag = read_bag_config(input_path, namespace)
+        node_name = None if bag is None else bag.node_name
+    values: Dict[str, Any] = ({} if params_file is None
+                              else load_params_file(params_file, node_name))
+    values.update(_overrides(law, blend_k))
     try:
         return config_from_parameters(values)
     except ValueError as exc:
@@ -208,10 +314,25 @@ def load_replay_config(params_file: Optional[os.PathLike] = None, law: Optional[
         raise ValueError(f'{where}{exc}') from None
 
 
+def with_overrides(config: AllocatorConfig, law: Optional[str] = None,
+                   blend_k: Optional[float] = None) -> AllocatorConfig:
+    """
+    Change the law or the blend factor of a configuration (e.g. the bag's).
+
+    :param config: the configuration
+    :param law: ``allocation_law`` override
+    :param blend_k: ``blend_k`` override
+    :return: the changed configuration (the same ``config_id``: the wheels stay)
+    :raises ValueError: the change is not a valid configuration
+    """
+    return config_from_parameters({**config.parameters(), **_overrides(law, blend_k)})
+
+
 def replay(input_path: os.PathLike, output_path: Optional[os.PathLike],
-           config: AllocatorConfig, *, namespace: str = '', storage: Optional[str] = None,
-           compare: bool = False, strict: bool = False, keep_recorded: bool = False,
-           allow_partial: bool = False,
+           config: Optional[AllocatorConfig] = None, *, namespace: str = '',
+           storage: Optional[str] = None, compare: bool = False, strict: bool = False,
+           keep_recorded: bool = False, allow_partial: bool = False,
+           ignore_bag_config: bool = False,
            warn: Optional[Callable[[str], None]] = None) -> ReplayResult:
     """
     Re-allocate every command of a bag offline and write the inputs and new outputs.
@@ -219,14 +340,19 @@ def replay(input_path: os.PathLike, output_path: Optional[os.PathLike],
     Every message on an allocator input topic (``<namespace>/torque_command``, ...) and the
     allocator's own ``/parameter_events`` go through the node's runtime core (the same
     rules, the same :meth:`AllocationStep.step`), in the order of :func:`_node_order`: at
-    their header stamps, tach before command. The output bag gets every input-bag topic except the
-    allocator's outputs, copied unchanged, plus the replayed ``wheel_torque_commands``,
-    ``wheel_speed_commands`` (momentum mode), ``allocation_status`` and ``/diagnostics``, at
-    the log times of the inputs (or timer ticks) that produced them.
+    their header stamps, tach before command. The configuration is the bag's (the first
+    ``<namespace>/<node>/config`` the node published, :func:`read_bag_config`) unless one is
+    given; a given one must have the bag's ``config_id`` unless ``ignore_bag_config``. The
+    output bag gets every input-bag topic except the allocator's outputs, copied unchanged,
+    plus every output the node publishes (``wheel_torque_commands``, ``wheel_commands``,
+    ``wheel_speed_commands`` in momentum mode, ``allocation_status``, ``allocation_fields``,
+    ``wheel_status``, the three body-torque vectors, ``/diagnostics`` and ``<node>/config``;
+    not the envelope markers), at the log times of the inputs (or timer ticks) that produced
+    them, stamped as the node stamps them.
 
     :param input_path: the bag to replay
     :param output_path: the bag to create (None: replay and compare only, write nothing)
-    :param config: the allocator configuration
+    :param config: the allocator configuration (None: the bag's)
     :param namespace: the node's namespace in the bag (``'/sat1'``: ``/sat1/torque_command``)
     :param storage: ``'mcap'`` or ``'sqlite3'`` (default: the input's)
     :param compare: compare the replayed outputs with those recorded in the input
@@ -235,14 +361,18 @@ def replay(input_path: os.PathLike, output_path: Optional[os.PathLike],
     :param keep_recorded: keep the input's recorded outputs, renamed ``/recorded<topic>``
     :param allow_partial: replay a damaged input as far as it reads (the findings are in
         :attr:`ReplayResult.damage` and warned about) instead of failing
+    :param ignore_bag_config: replay with ``config`` even when the bag's has another
+        ``config_id``
     :param warn: called with each warning as it arises (they are also in the result)
     :return: what was done
     :raises DamagedBagError: the input is damaged (not ``allow_partial``): what was read
         differs from its metadata (per topic: read vs expected), a CRC mismatch, a storage
         error part way through; no output bag is left
     :raises BagError: unreadable bag, no command topic, an allocator topic of the wrong
-        type, an existing output, the output does not read back as written, or
-        (``strict``) any warning; no output bag is left
+        type, no configuration (none given, none in the bag), a given configuration whose
+        ``config_id`` differs from the bag's (without ``ignore_bag_config``), an existing
+        output, the output does not read back as written, or (``strict``) any warning; no
+        output bag is left
     """
     src = Path(input_path)
     dst = None if output_path is None else Path(output_path)
@@ -261,10 +391,12 @@ def replay(input_path: os.PathLike, output_path: Optional[os.PathLike],
     try:
         plan = _plan(reader.connections, ns, keep_recorded)
         _check_inputs(plan, src, ns, warning)
+        config, node_name, source = _choose_config(src, ns, config, ignore_bag_config)
         storage = storage or _storage_of(reader, src)
         start = reader.start_time if reader.message_count else 0
         result = ReplayResult(src, dst, config.config_id, config.law, storage, ns or '/',
-                              start, warnings=warnings)
+                              start, warnings=warnings, node_name=node_name,
+                              config_source=source)
         writer = BagWriter(dst, storage) if dst is not None else None
         try:
             tally = _replay_into(reader, writer, config, ns, plan, result, warning, compare)
@@ -337,7 +469,10 @@ def _plan(conns: Iterable[Any], ns: str, keep_recorded: bool) -> _Plan:
                 raise BagError(f'{topic} has type {c.msgtype}, the allocator expects '
                                f'{INPUT_TOPICS[rel]}')
             plan.roles[c.id] = rel
-        if rel in OUTPUT_TOPICS:
+        private = rel.split('/')
+        if len(private) == 2 and private[0] and private[1] in topics.PRIVATE_OUTPUT_TOPICS:
+            rel = private[1]                                # <node>/config, the markers
+        if rel in OUTPUT_TOPICS or rel in topics.PRIVATE_OUTPUT_TOPICS:
             plan.recorded[c.id] = rel
             if keep_recorded:
                 plan.copied.append((c, '/recorded' + topic))
@@ -387,9 +522,8 @@ def _absolute(topic: str, ns: str) -> str:
     return topic if topic.startswith('/') else f'{ns}/{topic}'
 
 
-def _add_topics(writer: BagWriter, plan: _Plan, config: AllocatorConfig, ns: str,
-                warning: Callable[..., None]) -> Dict[int, Any]:
-    """Declare the copied input topics and the allocator's outputs; return the kept ones."""
+def _add_topics(writer: BagWriter, plan: _Plan, warning: Callable[..., None]) -> Dict[int, Any]:
+    """Declare the copied input topics; return the kept ones (outputs come as written)."""
     kept: Dict[int, Any] = {}
     for c, name in plan.copied:
         msgdef = c.msgdef.data if c.msgdef.format != MessageDefinitionFormat.NONE else None
@@ -409,12 +543,35 @@ def _add_topics(writer: BagWriter, plan: _Plan, config: AllocatorConfig, ns: str
             warning(f'{c.topic} left out of the output: {why(exc)}')
             continue
         kept[c.id] = conn
-    qos = [default_qos(config.qos_depth, config.qos_reliability == 'reliable')]
-    for topic, msgtype in OUTPUT_TOPICS.items():
-        if topic != topics.WHEEL_SPEED_COMMANDS:
-            writer.add_topic(_absolute(topic, ns), msgtype,
-                             qos=[default_qos(10)] if topic == topics.DIAGNOSTICS else qos)
     return kept
+
+
+#: The Float64MultiArray outputs whose elements are the wheels, in configured order.
+WHEEL_ARRAYS = (topics.WHEEL_TORQUE_COMMANDS, topics.WHEEL_SPEED_COMMANDS)
+
+
+def element_names(topic: str, msgtype: str, msg: Any,
+                  wheel_names: Sequence[str]) -> Tuple[np.ndarray, List[str]]:
+    """
+    Give the numbers of one allocator output message and a name for each (for comparisons).
+
+    Wheel arrays are named by wheel, ``allocation_status`` by its status fields (a recording
+    of an older node, whose layout label lists its fields, by those), the JointState and
+    Vector3Stamped outputs as :func:`~rw_allocator.bag.messages.values_of` names them.
+
+    :param topic: relative output topic
+    :param msgtype: its type
+    :param msg: the decoded message
+    :param wheel_names: the configured wheels
+    :return: (values, names)
+    """
+    values, names = values_of(msgtype, msg)
+    if topic in WHEEL_ARRAYS and values.size == len(wheel_names):
+        names = list(wheel_names)
+    elif topic == topics.ALLOCATION_STATUS and msg.layout.dim:
+        label = msg.layout.dim[0].label
+        names = list(STATUS_NAMES) if label == STATUS_LABEL else label.split(',')
+    return values, names
 
 
 class _Outputs:
@@ -424,9 +581,27 @@ class _Outputs:
         self.runtime = runtime
         self.writer = writer
         self.ns = ns
-        self.replayed: Dict[str, List[Tuple[int, np.ndarray]]] = {
-            t: [] for t in COMPARED_TOPICS}
+        self.replayed: Dict[str, List[Tuple[int, np.ndarray]]] = {t: [] for t in COMPARED}
+        self.labels: Dict[str, List[str]] = {}
         self.rejections: List[Rejection] = []
+        cfg = runtime.config
+        data = default_qos(cfg.qos_depth, cfg.qos_reliability == 'reliable')
+        self.qos = {topics.DIAGNOSTICS: default_qos(10),
+                    topics.CONFIG: default_qos(1, transient_local=True)}
+        self.qos.update({t: data for t in OUTPUT_TOPICS if t not in self.qos})
+
+    def _put(self, topic: str, t_ns: int, msg: Any) -> None:
+        """Write one output message (relative topic) and keep its numbers if compared."""
+        msgtype = OUTPUT_TOPICS.get(topic) or topics.PRIVATE_OUTPUT_TOPICS[topic]
+        if topic in self.replayed:
+            values, names = element_names(topic, msgtype, msg, self.runtime.config.wheel_names)
+            self.replayed[topic].append((t_ns, values))
+            self.labels.setdefault(topic, names)
+        if self.writer is not None:
+            name = (topics.private(self.runtime.node_name, topic)
+                    if topic in topics.PRIVATE_OUTPUT_TOPICS else _absolute(topic, self.ns))
+            self.writer.add_topic(name, msgtype, qos=[self.qos[topic]])
+            self.writer.write_msg(name, msgtype, t_ns, msg)
 
     def emit(self, outputs: Iterable[Output]) -> None:
         """
@@ -437,39 +612,58 @@ class _Outputs:
         for o in outputs:
             if isinstance(o, ParameterRequest):         # the node's parameter server
                 self.emit(self.runtime.change_parameters(o.t_ns, o.changes, o.fault))
-                continue
-            if isinstance(o, Rejection):
+            elif isinstance(o, Rejection):
                 self.rejections.append(o)
-                continue
-            if isinstance(o, ArrayOutput):
-                self.replayed[o.topic].append((o.t_ns, np.array(o.values, dtype=float)))
-                msg = float64_array(o.values, o.labels or None)
+            elif isinstance(o, CommandOutput):
+                self._put(topics.WHEEL_TORQUE_COMMANDS, o.t_ns, float64_array(o.torques))
+                self._put(topics.WHEEL_COMMANDS, o.t_ns,
+                          joint_state_of(o.joint_state_fields(), o.stamp_ns))
+                if o.speeds is not None:
+                    self._put(topics.WHEEL_SPEED_COMMANDS, o.t_ns, float64_array(o.speeds))
+            elif isinstance(o, StatusOutput):
+                self._status(o)
             elif isinstance(o, DiagnosticOutput):
-                msg = diagnostic_array(o.level, DIAGNOSTIC_NAME, o.message, o.hardware_id,
-                                       o.key_values, o.t_ns)
-            if self.writer is not None:
-                self.writer.write_msg(_absolute(o.topic, self.ns), OUTPUT_TOPICS[o.topic],
-                                      o.t_ns, msg)
+                self._put(topics.DIAGNOSTICS, o.t_ns, diagnostic_array(
+                    o.level, o.name, o.message, o.hardware_id, o.key_values, o.t_ns))
+            elif isinstance(o, ConfigOutput):
+                self._put(topics.CONFIG, o.t_ns, string(o.yaml))
+
+    def _status(self, o: StatusOutput) -> None:
+        """Write the status topics of one step, in the node's order."""
+        t, stamp, frame = o.t_ns, o.stamp_ns, o.config.frame_id
+        self._put(topics.ALLOCATION_STATUS, t, float64_array(o.values, STATUS_LABEL))
+        self._put(topics.ALLOCATION_FIELDS, t, joint_state_of(o.fields_joint_state(), stamp))
+        self._put(topics.WHEEL_STATUS, t, joint_state_of(o.wheel_status_fields(), stamp))
+        for topic, v in ((topics.COMMANDED_TORQUE, o.commanded_torque_B),
+                         (topics.ACHIEVED_TORQUE, o.achieved_torque_B),
+                         (topics.UNALLOCATED_TORQUE, o.unallocated_torque_B)):
+            self._put(topic, t, vector3_stamped(v, stamp, frame))
 
 
 class _Recorded:
     """The allocator outputs recorded in the input bag (for ``--compare``)."""
 
-    def __init__(self):
-        self.series: Dict[str, List[Tuple[int, np.ndarray]]] = {t: [] for t in COMPARED_TOPICS}
+    def __init__(self, wheel_names: Sequence[str]):
+        self.wheel_names = wheel_names
+        self.series: Dict[str, List[Tuple[int, np.ndarray]]] = {t: [] for t in COMPARED}
         self.labels: Dict[str, List[str]] = {}
 
-    def add(self, topic: str, t: int, msg: Any) -> None:
+    def add(self, topic: str, msgtype: str, t: int, msg: Any) -> None:
         """
-        Keep one recorded Float64MultiArray output.
+        Keep one recorded output.
 
         :param topic: relative topic
+        :param msgtype: its type
         :param t: handling time [ns]
         :param msg: the decoded message
         """
-        self.series[topic].append((t, np.asarray(msg.data, dtype=float)))
-        if topic not in self.labels and msg.layout.dim and msg.layout.dim[0].label:
-            self.labels[topic] = msg.layout.dim[0].label.split(',')
+        values, names = element_names(topic, msgtype, msg, self.wheel_names)
+        self.series[topic].append((t, values))
+        self.labels.setdefault(topic, names)
+
+
+#: The types of the compared outputs (a recorded topic of another type is not compared).
+_COMPARED_TYPES = {t: OUTPUT_TOPICS[t] for t in COMPARED}
 
 
 def _replay_into(reader: Reader, writer: Optional[BagWriter], config: AllocatorConfig,
@@ -477,10 +671,11 @@ def _replay_into(reader: Reader, writer: Optional[BagWriter], config: AllocatorC
                  warning: Callable[..., None], compare: bool) -> Tally:
     """Run every input of the bag through the runtime; write and collect its outputs."""
     out_name = {c.id: name for c, name in plan.copied}
-    kept = _add_topics(writer, plan, config, ns, warning) if writer is not None else {}
-    runtime = AllocatorRuntime(config, result.start_ns, f'{ns}/{NODE_NAME}')
+    kept = _add_topics(writer, plan, warning) if writer is not None else {}
+    runtime = AllocatorRuntime(config, result.start_ns, result.node_name)
     out = _Outputs(runtime, writer, ns)
-    recorded = _Recorded()
+    out.emit(runtime.announce(result.start_ns))         # ~/config at activation
+    recorded = _Recorded(config.wheel_names)
     undecodable: Dict[str, int] = {}
     first_bad: Dict[str, str] = {}
     last_t = result.start_ns
@@ -495,10 +690,11 @@ def _replay_into(reader: Reader, writer: Optional[BagWriter], config: AllocatorC
             writer.write(out_name[c.id], c.msgtype, t_log, raw)
         role = plan.roles.get(c.id)
         rec = plan.recorded.get(c.id)
-        if role is None and not (compare and rec in COMPARED_TOPICS):
+        compared = compare and _COMPARED_TYPES.get(rec) == c.msgtype
+        if role is None and not compared:
             continue
         msgtype = ((PARAMETER_EVENT if role == PARAMETER_EVENTS_ROLE else INPUT_TOPICS[role])
-                   if role else OUTPUT_TOPICS[rec])
+                   if role else c.msgtype)
         try:
             msg = deserialize(raw, msgtype)
         except MessageError as exc:
@@ -508,8 +704,8 @@ def _replay_into(reader: Reader, writer: Optional[BagWriter], config: AllocatorC
             continue
         if role is not None:
             out.emit(_HANDLERS[role](runtime, t, msg))
-        elif c.msgtype == FLOAT64_ARRAY:
-            recorded.add(rec, t, msg)
+        else:
+            recorded.add(rec, msgtype, t, msg)
     out.emit(runtime.advance(last_t))
     for topic, count in undecodable.items():
         warning(f'skipped {count} undecodable message(s) on {topic} (the node would never '
@@ -523,22 +719,22 @@ def _finish(result: ReplayResult, runtime: AllocatorRuntime, out: _Outputs,
             recorded: Optional[_Recorded], ns: str, warning: Callable[..., None]) -> None:
     """Fill the result: counters, rejections, the replayed series and the comparison."""
     result.torque_steps, result.momentum_steps = runtime.steps
-    result.rejected = {k: v for k, v in runtime.faults.items() if v and k != 'out_of_envelope'}
+    result.rejected = {k: v for k, v in runtime.faults.items() if v}
     if result.rejected:
         text = ', '.join(f'{k} {v}' for k, v in result.rejected.items())
         first = out.rejections[0]
         warning(f'the allocator rejected inputs, as the node would: {text} (first at '
                 f'{(first.t_ns - result.start_ns) * 1e-9:.3f} s: {first.text})',
                 bag_problem=False)
-    names = runtime.config.wheel_names
     result.outputs = {t: stack_series(rows) for t, rows in out.replayed.items()}
-    for t in COMPARED_TOPICS:
+    result.labels = dict(out.labels)
+    for t in (topics.WHEEL_TORQUE_COMMANDS, topics.ALLOCATION_STATUS):
         times, vals = result.outputs[t]
         if vals.size == 0:
-            width = len(status_fields(names)) if t == topics.ALLOCATION_STATUS else len(names)
+            width = len(STATUS_NAMES) if t == topics.ALLOCATION_STATUS else runtime.config.n
             result.outputs[t] = (times, np.zeros((0, width)))
     if recorded is not None:
-        result.compare = compare_outputs(recorded.series, result.outputs, names, ns,
+        result.compare = compare_outputs(recorded.series, result.outputs, result.labels, ns,
                                          result.start_ns, recorded.labels)
 
 
@@ -555,7 +751,8 @@ def format_summary(result: ReplayResult) -> str:
     where = (f'into {result.output_path} ({result.storage})' if result.output_path is not None
              else '(no output bag)')
     lines = [f'replayed {result.input_path}: allocated {steps} with law {result.law}, wheel '
-             f'config {result.config_id}, namespace {result.namespace}, {where}']
+             f'config {result.config_id} ({result.config_source}), node {result.node_name}, '
+             f'{where}']
     if result.damage:
         lines.append(f'  PARTIAL input (--allow-partial), read {partial_counts(result)}')
     if result.counts:

@@ -39,7 +39,7 @@ import functools
 import hashlib
 import json
 from types import MappingProxyType
-from typing import Any, Dict, List, Mapping, Optional, Tuple
+from typing import Any, Dict, Iterable, List, Mapping, Optional, Tuple
 
 import numpy as np
 
@@ -48,6 +48,28 @@ from rw_allocator.control.step import StepSettings
 from rw_allocator.geometry.linalg import (limit_range, lost_axes as _lost_axes, per_wheel,
                                           rank as _rank, SPAN_TOL)
 from rw_allocator.geometry.wheel_array import WheelArray
+
+#: The parameters that give the wheel geometry: when none of them came from a params file,
+#: the command line or the state file, the node refuses to start (:data:`NO_GEOMETRY`)
+#: rather than fly the table's default six-wheel array without a word. ``symmetric.axis`` and
+#: ``symmetric.elevation_deg`` alone do not count: they shape a symmetric array but do not say
+#: there is one (``-p symmetric.axis:=z`` with a mis-keyed file would fly the default six).
+GEOMETRY_PARAMETERS = ('wheel_axes', 'symmetric.count')
+
+#: The one-line refusal of a start without any of :data:`GEOMETRY_PARAMETERS`.
+NO_GEOMETRY = ('no wheel geometry given (wheel_axes or symmetric.count): pass a params file '
+               'keyed /**: or <node name>: (config/six_wheel.yaml)')
+
+
+def geometry_given(given: Iterable[str]) -> bool:
+    """
+    Tell whether a set of given parameter names includes the wheel geometry.
+
+    :param given: names of the parameters that were set (params file, command line, state
+        file), dotted as in the table
+    :return: True when one of :data:`GEOMETRY_PARAMETERS` is among them
+    """
+    return not set(GEOMETRY_PARAMETERS).isdisjoint(given)
 
 
 def _readonly(a: np.ndarray) -> np.ndarray:
@@ -91,9 +113,13 @@ class AllocatorConfig:
     feedforward_timeout: float          #: feed-forward older than this is dropped [s]
     stamp_tolerance: float              #: allowed stamp lead / step back [s]
     diagnostics_rate_hz: float          #: [Hz]
+    status_rate_hz: float               #: highest status-topic rate [Hz], 0: every step
     qos_tach_deadline: bool             #: QoS deadline of tach_timeout on the tach topics
     qos_reliability: str                #: 'reliable' or 'best_effort'
     qos_depth: int                      #: history depth, >= 1
+    qos_tach_reliability: str           #: 'best_effort' or 'reliable' (wheel-speed topics)
+    wheel_assembly: str                 #: hardware_id of the /diagnostics status
+    frame_id: str                       #: frame of the body-torque outputs and markers
     state_file: str                     #: file of the runtime changes, '' when off
     #: symmetry axis of the symmetric array ('x', 'y', 'z'), None when wheel_axes was given
     symmetric_axis: Optional[str]
@@ -295,9 +321,11 @@ def config_from_parameters(values: Mapping[str, Any]) -> AllocatorConfig:
             control_rate_hz=v['control_rate_hz'],
             momentum_limit_margin=v['momentum_limit_margin'],
             feedforward_timeout=v['feedforward_timeout'], stamp_tolerance=v['stamp_tolerance'],
-            diagnostics_rate_hz=v['diagnostics_rate_hz'],
+            diagnostics_rate_hz=v['diagnostics_rate_hz'], status_rate_hz=v['status_rate_hz'],
             qos_tach_deadline=v['qos.tach_deadline'], qos_reliability=v['qos.reliability'],
-            qos_depth=v['qos.depth'], state_file=v['state_file'],
+            qos_depth=v['qos.depth'], qos_tach_reliability=v['qos.tach_reliability'],
+            wheel_assembly=v['wheel_assembly'], frame_id=v['frame_id'],
+            state_file=v['state_file'],
             symmetric_axis=None if v['wheel_axes'] else v['symmetric.axis'],
             lost_axes=_readonly(lost), warnings=warnings, _parameters=v)
     except ValueError as exc:                   # the checks above should make this unreachable

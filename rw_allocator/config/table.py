@@ -70,6 +70,9 @@ MAX_CONTROL_RATE_HZ = 1000.0
 #: Highest diagnostics rate [Hz]: a status is a few kB of formatted text (100 Hz: ~8 % of a core).
 MAX_DIAGNOSTICS_RATE_HZ = 100.0
 
+#: Highest status-topic rate [Hz] (``status_rate_hz``): the loop rate itself.
+MAX_STATUS_RATE_HZ = MAX_CONTROL_RATE_HZ
+
 #: Highest null-space feedback gain [1/s]: a time constant below 1 ms, faster than any loop.
 MAX_NULL_SPACE_GAIN = 1000.0
 
@@ -206,15 +209,39 @@ class ParamSpec:
         """
         Return the description for a ROS ``ParameterDescriptor`` (unit and range included).
 
-        :return: e.g. ``'Gain ... [1/s], range >= 0'``
+        The description is a sentence of its own; the unit and the range follow as two more
+        (each once), so nothing reads ``'...)., range >= 3'``.
+
+        :return: e.g. ``'Rate of ... 0 disables. Unit: 1/s. Range: [0, 1000].'``
         """
-        text = self.description
+        text = self.description.rstrip()
+        if not text.endswith('.'):
+            text += '.'
         if self.unit:
-            text += f' [{self.unit}]'
+            text += f' Unit: {self.unit}.'
         rng = self.range_text()
         if rng:
-            text += f', range {rng}' + (' per element' if self.is_array else '')
+            text += f' Range: {rng}' + (' per element.' if self.is_array else '.')
         return text
+
+    def ros_range(self) -> Optional[Tuple[float, float]]:
+        """
+        Return the closed range to declare to rclpy, or None when none should be declared.
+
+        Only a scalar number with both bounds finite gets one (an open-ended "> 0" would make
+        rqt_reconfigure draw a [0, 1.8e308] slider); the strict and per-element bounds are
+        enforced by :func:`~rw_allocator.config.config.config_from_parameters` whatever is
+        declared.
+
+        :return: (from_value, to_value) for ``FloatingPointRange``/``IntegerRange``, or None
+        """
+        if self.is_array or self.element_type not in ('double', 'integer'):
+            return None
+        if self.min is None or self.max is None:
+            return None
+        if not (math.isfinite(self.min) and math.isfinite(self.max)):
+            return None
+        return self.min, self.max
 
     # ------------------------------------------------------------------ validation
     def check(self, value: Any) -> Tuple[Any, List[str]]:
@@ -386,17 +413,39 @@ PARAMETERS: Tuple[ParamSpec, ...] = (
               'Rate of the /diagnostics status: one status per period; a change of level is '
               "published at once when the period's status has not gone out yet, else at the "
               'next tick.', min=MIN_RATE_HZ, max=MAX_DIAGNOSTICS_RATE_HZ),
+    ParamSpec('status_rate_hz', 'double', 0.0, 'Hz',
+              'Highest rate of the status topics (allocation_status, allocation_fields, '
+              'wheel_status, commanded/achieved/unallocated_torque): a step publishes them when '
+              'at least one period has passed, on the step times, since the last step that did; '
+              '0 publishes them on every step. The answers (wheel_torque_commands, '
+              'wheel_commands, wheel_speed_commands) and the diagnostics level follow every '
+              'step whatever the rate.', min=0.0, max=MAX_STATUS_RATE_HZ),
     ParamSpec('qos.tach_deadline', 'bool', False, '',
               'Request a QoS deadline of tach_timeout on wheel_speeds and wheel_speeds_array, '
               'so that the middleware reports a silent tachometer (publishers must then offer '
               'a deadline no longer than tach_timeout, or they do not match).',
               read_only=True),
     ParamSpec('qos.reliability', 'string', 'reliable', '',
-              'Reliability QoS of the command and wheel topics.',
+              'Reliability QoS of the command subscriptions (torque_command, '
+              'momentum_command, torque_feedforward); the wheel speeds follow '
+              'qos.tach_reliability, wheel_enabled and the outputs are reliable.',
               choices=('reliable', 'best_effort'), read_only=True),
     ParamSpec('qos.depth', 'integer', 10, '',
-              'History depth (keep last) of the command and wheel topics.', min=1,
+              'History depth (keep last) of the command, wheel and output topics.', min=1,
               max=MAX_QOS_DEPTH, read_only=True),
+    ParamSpec('qos.tach_reliability', 'string', 'best_effort', '',
+              'Reliability QoS of the wheel-speed subscriptions (wheel_speeds, '
+              'wheel_speeds_array): best_effort matches reliable and best-effort (sensor-data '
+              'QoS) tachometers alike; reliable matches reliable publishers only.',
+              choices=('reliable', 'best_effort'), read_only=True),
+    ParamSpec('wheel_assembly', 'string', 'reaction_wheel_assembly', '',
+              'Name of the wheel assembly this allocator drives: the hardware_id of its '
+              '/diagnostics status (group statuses by it in diagnostic_aggregator).',
+              read_only=True),
+    ParamSpec('frame_id', 'string', 'body', '',
+              'Frame of the body-torque outputs (commanded_torque, achieved_torque, '
+              'unallocated_torque) and of the envelope markers: the body frame B of '
+              'wheel_axes.', read_only=True),
     ParamSpec('state_file', 'string', '', '',
               'File that keeps every accepted runtime change (parameters, wheel_enabled) '
               'across a restart or crash: written atomically after each change, re-applied at '

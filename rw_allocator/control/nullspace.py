@@ -25,7 +25,7 @@ the feedback to the torque left by the feed-forward.
 
 from __future__ import annotations
 
-from typing import Optional, Tuple
+from typing import Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -110,13 +110,19 @@ class NullSpace:
             return h_meas.copy(), (True, 0.0)
         st = self.settings
         idx = self.idx
-        H = self.sub.W @ h_meas[idx]
-        base = np.zeros(self.n)
-        base[idx] = self.momentum_law.single(H)[0]
         need = st.min_speed_separation > 0 or (
             st.zero_speed_band > 0 and st.zero_band_mode == 'avoid')
-        if not need:
-            return (base if self.all_usable else np.where(self.usable, base, h_meas)), (True, 0.0)
+        if self.all_usable:
+            H = self.sub.W @ h_meas
+            base = self.momentum_law.single(H)[0]
+            if not need:
+                return base, (True, 0.0)
+        else:
+            H = self.sub.W @ h_meas[idx]
+            base = np.zeros(self.n)
+            base[idx] = self.momentum_law.single(H)[0]
+            if not need:
+                return np.where(self.usable, base, h_meas), (True, 0.0)
         ref = speeds if speeds is not None else h_meas / self.inertia
         cand, ok = self._separate(base, ref)
         k_used = 0.0
@@ -265,20 +271,48 @@ class NullSpace:
         return u_ns + dn / peak if peak > 0 else u_ns
 
 
-def headroom_scale(base: np.ndarray, delta: np.ndarray, limit: np.ndarray) -> float:
+def fit_scale(base: Sequence[float], delta: Sequence[float],
+              limit: Sequence[float]) -> float:
+    """
+    Factor of ``delta`` that fits on top of ``base``: 1 if all of it does, else the headroom.
+
+    Python floats, not arrays: for the few wheels of an array, a loop over floats costs less
+    than the numpy calls it replaces (one per operation on (n,) arrays).
+
+    :param base: (n,) values already within their limits
+    :param delta: (n,) the step to add
+    :param limit: (n,) positive limits
+    :return: 1.0 when ``|base + delta| <= limit`` everywhere, else :func:`headroom_scale`
+    """
+    for b, d, t in zip(base, delta, limit):
+        if not abs(b + d) <= t:
+            return headroom_scale(base, delta, limit)
+    return 1.0
+
+
+def headroom_scale(base: Sequence[float], delta: Sequence[float],
+                   limit: Sequence[float]) -> float:
     """
     Largest s in [0, 1] with ``|base + s delta| <= limit`` wherever ``|base| <= limit``.
+
+    Closed form: the smallest room-to-limit over step ratio of the wheels that move.
 
     :param base: (n,) values already within their limits
     :param delta: (n,) the step to add
     :param limit: (n,) positive limits
     :return: s
     """
-    room = np.where(delta > 0.0, np.maximum(limit - base, 0.0),
-                    np.minimum(-limit - base, 0.0))
-    ratio = np.full(delta.shape, np.inf)
-    np.divide(room, delta, out=ratio, where=delta != 0.0)
-    return float(min(1.0, max(0.0, ratio.min())))
+    s = 1.0
+    for b, d, t in zip(base, delta, limit):
+        if d > 0.0:
+            r = max(t - b, 0.0) / d
+        elif d < 0.0:
+            r = min(-t - b, 0.0) / d
+        else:
+            continue
+        if r < s:
+            s = r
+    return max(0.0, s)                    # a ratio of -0.0 reads as 0.0
 
 
 def spread_vector(null: np.ndarray, samples: int = 4096) -> np.ndarray:

@@ -44,12 +44,15 @@ class StepReport:
     wheel_torques: np.ndarray             #: motor torque commands u [N m], (n,)
     momentum_commands: Optional[np.ndarray]   #: wheel momentum commands [N m s] (momentum mode)
     speed_commands: Optional[np.ndarray]      #: wheel speed commands h / J [rad/s]
-    torque_B: np.ndarray                  #: commanded body torque [N m]
+    #: commanded body torque [N m]; in momentum mode the rate torque ``-W dh/dt`` the momentum
+    #: law asked for, before the torque limits
+    torque_B: np.ndarray
     achieved_torque_B: np.ndarray         #: -W u [N m]
     unallocated_torque_B: np.ndarray      #: torque_B - achieved_torque_B [N m]
     #: the torque law's own fraction of the command: its largest unscaled wheel fraction
-    #: max_k |u_k| / tau_max_k (for L-inf the torque-envelope gauge); above 1 the command was
-    #: scaled back along its direction and the rest is unallocated
+    #: max_k |u_k| / tau_max_k (for L-inf the torque-envelope gauge; in momentum mode that of
+    #: the rate torque, capped at the float maximum); above 1 the command was scaled back along
+    #: its direction and the rest is unallocated
     torque_utilization: float
     momentum_utilization: float           #: momentum-envelope fraction of the wheels' momentum
     active_facet: Tuple[int, int]         #: torque facet pair (0-based), (-1, -1) if none

@@ -15,34 +15,38 @@
 """
 ``allocator_node``: the ROS 2 shell around the runtime core (:mod:`rw_allocator.runtime`).
 
-Each callback hands its message and the node's time to the runtime and publishes the records
-it returns (the answer first); the parameter hooks call the runtime's ``prepare`` (on-set) and
-``apply`` (post-set); nothing else. Run it as
-``allocator_node --ros-args --params-file config/six_wheel.yaml``.
+A managed (lifecycle) node. Each callback hands its message and the node's time to the runtime
+and publishes the records it returns: the answer (``wheel_torque_commands``, then
+``wheel_commands``) first, and only then the step's report (:meth:`AllocatorRuntime.settle`)
+and whatever follows from it. The parameter hooks call the runtime's ``prepare`` (on-set) and
+``apply`` (post-set); nothing else.
 
-Topics (all relative, so they remap):
+Two executables, one class (:class:`AllocatorNode`):
 
-- in ``torque_command`` (geometry_msgs/Vector3Stamped): body torque the wheels must exert
-  [N m]; every accepted message is answered by one ``wheel_torque_commands`` message.
-- in ``momentum_command`` (geometry_msgs/Vector3Stamped): total wheel momentum [N m s];
-  switches to momentum mode, commands go out at ``control_rate_hz``.
-- in ``wheel_speeds`` (sensor_msgs/JointState, velocity [rad/s], names matched in any order)
-  or ``wheel_speeds_array`` (std_msgs/Float64MultiArray in configured order).
-- in ``torque_feedforward`` (geometry_msgs/Vector3Stamped) [N m], added to the torque command.
-- in ``wheel_enabled`` (std_msgs/UInt8MultiArray, one per wheel, 0 = failed): sets ``enabled``.
-- out ``wheel_torque_commands``, ``wheel_speed_commands`` (std_msgs/Float64MultiArray),
-  ``allocation_status`` (std_msgs/Float64MultiArray, labelled layout), ``/diagnostics``.
+- ``allocator_node`` configures and activates itself at start-up; an invalid configuration
+  (no wheel geometry given at all included) prints one line and exits 2.
+- ``allocator_lifecycle_node`` starts unconfigured and waits for ``configure`` (a GNC stack's
+  lifecycle manager brings components up in order).
+
+Lifecycle: the parameters are declared at construction (``param set`` works while
+unconfigured, each value checked on its own); ``configure`` validates them as a whole with the
+state file, builds the runtime and creates the topics (a failure leaves the node unconfigured,
+the reason in the log); ``activate`` publishes ``~/config`` and ``~/envelope_markers`` and
+answers inputs; ``deactivate`` publishes one zero-torque command and then nothing (inputs are
+dropped) until ``activate``; ``cleanup`` drops the runtime and the topics; ``shutdown`` from
+an active node deactivates it first.
 
 With ``state_file`` set, every accepted runtime change is kept in that file
-(:mod:`rw_allocator.runtime.state_file`) and re-applied at the next start. A jump of the
-node's clock (``use_sim_time`` and a restarted simulator, or a stepped system clock) is handed
-to the runtime from the clock's jump callback.
+(:mod:`rw_allocator.runtime.state_file`) and re-applied at the next configure. A jump of the
+node's clock is handed to the runtime from the clock's jump callback.
 """
 
 from __future__ import annotations
 
+import math
 import sys
-from typing import Callable, Dict, Iterable, List, Optional, Tuple
+import time
+from typing import Any, Callable, Dict, List, Optional, Tuple
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Vector3Stamped
@@ -52,28 +56,69 @@ from rclpy.clock import JumpHandle, JumpThreshold, TimeJump
 from rclpy.duration import Duration
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.node import Node
+from rclpy.executors import ExternalShutdownException
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.parameter import Parameter
-from rclpy.qos import (QoSDurabilityPolicy, QoSHistoryPolicy, QoSProfile,
+from rclpy.qos import (QoSDurabilityPolicy, QoSHistoryPolicy, QoSPolicyKind, QoSProfile,
                        QoSReliabilityPolicy)
 from rclpy.time import Time
-from rw_allocator.config.config import AllocatorConfig, config_from_parameters
+from rw_allocator.config.config import (AllocatorConfig, config_from_parameters,
+                                        geometry_given, GEOMETRY_PARAMETERS, NO_GEOMETRY)
 from rw_allocator.config.table import PARAMETERS, PARAMETERS_BY_NAME, ParamSpec
 from rw_allocator.ros import spin
+from rw_allocator.ros.markers import EnvelopeMarkers
 from rw_allocator.runtime import topics
 from rw_allocator.runtime.allocator_runtime import (
-    AllocatorRuntime, ArrayOutput, Candidate, DEADLINE_NOTE, DiagnosticOutput,
-    jump_threshold_ns, NODE_NAME, Output, ParameterRequest, Rejection)
+    AllocatorRuntime, Candidate, CommandOutput, ConfigOutput, DEADLINE_NOTE,
+    DiagnosticOutput, jump_threshold_ns, NODE_NAME, Output, ParameterRequest, Rejection,
+    StatusOutput)
 from rw_allocator.runtime.state_file import StateFileError, StateStore
-from rw_allocator.runtime.status import DIAGNOSTIC_NAME
+from rw_allocator.runtime.status import (diagnostic_name, STATUS_FIELDS, STATUS_LABEL,
+                                         STATUS_NAMES)
 from sensor_msgs.msg import JointState
-from std_msgs.msg import (Float64MultiArray, MultiArrayDimension, MultiArrayLayout,
+from std_msgs.msg import (Float64MultiArray, MultiArrayDimension, MultiArrayLayout, String,
                           UInt8MultiArray)
+from std_srvs.srv import Trigger
+from visualization_msgs.msg import MarkerArray
 
 #: ROS status levels by name
 _LEVEL = {'OK': DiagnosticStatus.OK, 'WARN': DiagnosticStatus.WARN,
           'ERROR': DiagnosticStatus.ERROR}
+
+#: The StatusOutput fields of ``commanded_torque``, ``achieved_torque``, ``unallocated_torque``.
+_VECTORS = ('commanded_torque_B', 'achieved_torque_B', 'unallocated_torque_B')
+
+#: Name of the executable that waits for ``configure``.
+LIFECYCLE_EXECUTABLE = 'allocator_lifecycle_node'
+
+#: Shortest time between two log lines of one rejection kind [s] (each kind on its own).
+REJECTION_LOG_PERIOD_S = 1.0
+
+#: Shortest time between two incompatible-QoS lines of one topic and policy [s].
+QOS_LOG_PERIOD_S = 5.0
+
+#: Longest wait at a stop for the zero-torque command to be acknowledged [s] (both topics).
+ZERO_COMMAND_ACK_TIMEOUT_S = 0.5
+
+#: Shortest time between two ``~/envelope_markers`` of the diagnostics timer [s] (10 Hz).
+MARKERS_MIN_PERIOD_S = 0.1
+
+#: The parameter that sets each input topic's reliability (``wheel_enabled``: always reliable).
+_RELIABILITY_PARAMETER = {
+    topics.WHEEL_SPEEDS: 'qos.tach_reliability',
+    topics.WHEEL_SPEEDS_ARRAY: 'qos.tach_reliability', topics.TORQUE_COMMAND: 'qos.reliability',
+    topics.MOMENTUM_COMMAND: 'qos.reliability',
+    topics.TORQUE_FEEDFORWARD: 'qos.reliability',
+}
+
+#: What an incompatible-QoS event says, by the policy that did not match (RELIABILITY: see
+#: :func:`qos_advice`).
+_QOS_ADVICE = {
+    QoSPolicyKind.DEADLINE: 'with qos.tach_deadline the publisher must offer a deadline no '
+                            'longer than tach_timeout',
+    QoSPolicyKind.DURABILITY: 'the publisher is volatile and this subscription transient local',
+    QoSPolicyKind.LIVELINESS: 'the publisher offers a weaker liveliness than requested',
+}
 
 
 class ConfigurationError(Exception):
@@ -86,7 +131,9 @@ def descriptor(spec: ParamSpec) -> ParameterDescriptor:
 
     Double and double-array parameters are declared with dynamic typing, so that a parameter
     file may write ``[1, 0, 0]`` or ``50`` (YAML integers); the node's pre-set hook turns
-    integers into doubles and the core's validation checks the values.
+    integers into doubles and the core's validation checks the values. A range is declared
+    only where both bounds are finite (:meth:`ParamSpec.ros_range`): an open-ended "> 0"
+    would be a [0, 1.8e308] slider in rqt_reconfigure; the core checks every bound anyway.
 
     :param spec: the table entry
     :return: the descriptor (type, description with unit and range, ranges, read-only)
@@ -97,14 +144,13 @@ def descriptor(spec: ParamSpec) -> ParameterDescriptor:
         d.additional_constraints = 'one of: ' + ', '.join(spec.choices)
     if spec.element_type == 'double':
         d.dynamic_typing = True
-        if not spec.is_array and (spec.min is not None or spec.max is not None):
-            d.floating_point_range = [FloatingPointRange(
-                from_value=-sys.float_info.max if spec.min is None else float(spec.min),
-                to_value=sys.float_info.max if spec.max is None else float(spec.max))]
-    elif spec.type == 'integer' and (spec.min is not None or spec.max is not None):
-        d.integer_range = [IntegerRange(
-            from_value=-2 ** 63 if spec.min is None else int(spec.min),
-            to_value=2 ** 63 - 1 if spec.max is None else int(spec.max), step=0)]
+    bounds = spec.ros_range()
+    if bounds is not None and spec.element_type == 'double':
+        d.floating_point_range = [FloatingPointRange(from_value=float(bounds[0]),
+                                                     to_value=float(bounds[1]))]
+    elif bounds is not None and spec.type == 'integer':
+        d.integer_range = [IntegerRange(from_value=int(bounds[0]), to_value=int(bounds[1]),
+                                        step=0)]
     return d
 
 
@@ -132,70 +178,298 @@ def typed_parameter(spec: ParamSpec, value) -> Parameter:
     return Parameter(spec.name, ptype, list(value) if spec.is_array else value)
 
 
-def _layout(labels: Iterable[str]) -> MultiArrayLayout:
-    """Return the labelled one-dimension layout of ``allocation_status``."""
-    labels = tuple(labels)
-    return MultiArrayLayout(dim=[MultiArrayDimension(
-        label=','.join(labels), size=len(labels), stride=len(labels))], data_offset=0)
+def qos_advice(topic: str, policy: QoSPolicyKind) -> str:
+    """
+    Say what to do about an input publisher whose QoS does not match, for its topic.
+
+    :param topic: the subscription's topic (relative name, :mod:`rw_allocator.runtime.topics`)
+    :param policy: the policy the event names
+    :return: the advice of the log line
+    """
+    if policy != QoSPolicyKind.RELIABILITY:
+        return _QOS_ADVICE.get(policy, 'see the QoS table in the README')
+    parameter = _RELIABILITY_PARAMETER.get(topic)
+    if parameter is None:
+        return f'the publisher is best effort and {topic} is always reliable: publish reliable'
+    return (f'the publisher is best effort and this subscription reliable (set {parameter}: '
+            f'best_effort)')
 
 
-class AllocatorNode(Node):
+def _reliability(name: str) -> QoSReliabilityPolicy:
+    return (QoSReliabilityPolicy.RELIABLE if name == 'reliable'
+            else QoSReliabilityPolicy.BEST_EFFORT)
+
+
+def _set_stamp(header: Any, t_ns: int) -> None:
+    """Write a time [ns] into a message header (no Time object per message)."""
+    header.stamp.sec, header.stamp.nanosec = divmod(int(t_ns), 1_000_000_000)
+
+
+class _Outputs:
+    """
+    The node's publishers and the message objects they reuse (configure to cleanup).
+
+    The status topics and the markers go out only while something subscribes. Whether
+    something does is cached (``*_on``), not asked on every step: :meth:`refresh` runs on
+    each publisher's matched event and at every diagnostics tick, so a new subscriber is
+    served at the latest one diagnostics period after it appeared.
+    """
+
+    def __init__(self, node: 'AllocatorNode', cfg: AllocatorConfig):
+        """
+        Create every output of the node (QoS of the configuration, read-only).
+
+        :param node: the node
+        :param cfg: the configuration
+        """
+        qos = QoSProfile(history=QoSHistoryPolicy.KEEP_LAST, depth=cfg.qos_depth,
+                         reliability=QoSReliabilityPolicy.RELIABLE,
+                         durability=QoSDurabilityPolicy.VOLATILE)
+        latched = QoSProfile(history=QoSHistoryPolicy.KEEP_LAST, depth=1,
+                             reliability=QoSReliabilityPolicy.RELIABLE,
+                             durability=QoSDurabilityPolicy.TRANSIENT_LOCAL)
+        # rclpy gives every publisher default QoS-event handlers, each one more waitable for
+        # the executor: the node keeps none on its publishers
+        quiet = PublisherEventCallbacks(use_default_callbacks=False)
+        # the lazily published topics: only the matched event (a subscriber came or went)
+        watched = PublisherEventCallbacks(matched=self.refresh, use_default_callbacks=False)
+
+        def pub(msg_type, topic, profile=qos, events=quiet):
+            return node.create_publisher(msg_type, topic, profile, event_callbacks=events)
+
+        self.torques = pub(Float64MultiArray, topics.WHEEL_TORQUE_COMMANDS)
+        self.commands = pub(JointState, topics.WHEEL_COMMANDS)
+        self.speeds = pub(Float64MultiArray, topics.WHEEL_SPEED_COMMANDS)
+        self.status = pub(Float64MultiArray, topics.ALLOCATION_STATUS, events=watched)
+        self.fields = pub(JointState, topics.ALLOCATION_FIELDS, events=watched)
+        self.wheel_status = pub(JointState, topics.WHEEL_STATUS, events=watched)
+        self.vectors = tuple(pub(Vector3Stamped, t, events=watched) for t in (
+            topics.COMMANDED_TORQUE, topics.ACHIEVED_TORQUE, topics.UNALLOCATED_TORQUE))
+        self.diagnostics = pub(DiagnosticArray, topics.DIAGNOSTICS, 10)
+        self.config = pub(String, '~/' + topics.CONFIG, latched)
+        self.markers = pub(MarkerArray, '~/' + topics.ENVELOPE_MARKERS, latched, watched)
+        self.all = (self.torques, self.commands, self.speeds, self.status, self.fields,
+                    self.wheel_status, *self.vectors, self.diagnostics, self.config,
+                    self.markers)
+        # one reused message per topic
+        self.torques_msg = Float64MultiArray()
+        self.speeds_msg = Float64MultiArray()
+        self.commands_msg = JointState()
+        self.status_msg = Float64MultiArray(layout=MultiArrayLayout(dim=[MultiArrayDimension(
+            label=STATUS_LABEL, size=len(STATUS_FIELDS), stride=len(STATUS_FIELDS))]))
+        self.fields_msg = JointState(name=list(STATUS_NAMES))
+        self.wheel_status_msg = JointState()
+        self.vector_msgs = tuple(Vector3Stamped() for _ in self.vectors)
+        self.frame_id(cfg.frame_id)
+        self.refresh()
+
+    def refresh(self, info: Any = None) -> None:
+        """
+        Note which lazily published topics have a subscriber now.
+
+        :param info: the matched event's status (unused: every topic is asked again)
+        """
+        self.status_on = bool(self.status.get_subscription_count()
+                              or self.fields.get_subscription_count())
+        self.wheel_status_on = bool(self.wheel_status.get_subscription_count())
+        self.vectors_on = tuple(bool(p.get_subscription_count()) for p in self.vectors)
+        self.markers_on = bool(self.markers.get_subscription_count())
+
+    def wait_for_command_acks(self, timeout_s: float) -> None:
+        """
+        Give the last command a bounded chance to reach its subscribers (before a destroy).
+
+        :param timeout_s: longest wait for both command topics together [s]
+        """
+        deadline = time.monotonic() + timeout_s
+        for p in (self.torques, self.commands):
+            p.wait_for_all_acked(Duration(seconds=max(0.0, deadline - time.monotonic())))
+
+    def frame_id(self, frame: str) -> None:
+        """
+        Set the frame of the body-torque vectors.
+
+        :param frame: the ``frame_id`` parameter
+        """
+        for m in self.vector_msgs:
+            m.header.frame_id = frame
+
+    def destroy(self, node: 'AllocatorNode') -> None:
+        """
+        Destroy every publisher.
+
+        :param node: the node that created them
+        """
+        for p in self.all:
+            node.destroy_publisher(p)
+
+
+class AllocatorNode(LifecycleNode):
     """Reaction-wheel allocator: commanded torque or momentum in, wheel commands out."""
 
-    #: the clock's jump callback (None until registered: a node that failed to start has none)
-    _jump_handle: Optional[JumpHandle] = None
-    _jump_threshold = 0                            #: its backward threshold [ns]
-
-    def __init__(self, **kwargs):
+    def __init__(self, autostart: bool = False, **kwargs):
         """
-        Declare the parameters, build the runtime and create the topics.
+        Declare the parameters (the node starts unconfigured).
 
-        :param kwargs: passed to :class:`rclpy.node.Node`
-        :raises ConfigurationError: when the parameters do not make a valid configuration
+        :param autostart: the plain ``allocator_node``: configure and activate come from
+            :func:`main`, and a configure failure is printed there (not logged)
+        :param kwargs: passed to :class:`rclpy.lifecycle.LifecycleNode`
         """
         super().__init__(NODE_NAME, **kwargs)
-        refused = []                               # file values rclpy's descriptors refuse
+        self._autostart = autostart
+        #: file values rclpy's descriptors refused, by name (until set again)
+        self._refused: Dict[str, str] = {}
         for spec in PARAMETERS:
             try:
                 self._declare(spec)
             except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
-                refused.append(f'{spec.name}: {exc}')
+                self._refused[spec.name] = f'{spec.name}: {exc}'
                 self._declare(spec, ignore_override=True)
-        cfg, self._state = self._startup_config(refused)
-        self._set_startup_values()
-        try:
-            #: the node's rules (the same core the offline replay runs); holds the configuration
-            self.runtime = AllocatorRuntime(cfg, self._now(), self.get_fully_qualified_name())
-        except ValueError as exc:                  # the step refused what the checks passed
-            raise ConfigurationError(str(exc)) from None
+        #: the parameters given from outside (params file, command line, set while
+        #: unconfigured, state file): the geometry must be among them
+        self._given = set(self._parameter_overrides)
+        #: names of the table parameters set while unconfigured (since the last configure):
+        #: they win over the state file's saved values, and are saved with them
+        self._set_unconfigured: set = set()
+        #: why the last configure failed (one line), None when it did not
+        self.configure_error: Optional[str] = None
+        #: the node's rules (the same core the offline replay runs); configure to cleanup
+        self.runtime: Optional[AllocatorRuntime] = None
+        self._state: Optional[StateStore] = None
         self._pending: Optional[Candidate] = None
+        self._active = False
+        self._out: Optional[_Outputs] = None
+        #: subscriptions, timers and the service, each with the node method that destroys it
+        self._entities: List[Tuple[Callable[[Any], Any], Any]] = []
+        self._markers_sent = -math.inf            # time.monotonic() of the last markers [s]
+        self._markers: Optional[EnvelopeMarkers] = None
+        self._markers_key: Optional[Tuple[str, str]] = None
+        self._last_status: Optional[StatusOutput] = None
+        self._jump_handle: Optional[JumpHandle] = None
+        self._jump_threshold = 0
+        self._logged: Dict[Any, float] = {}     # time.monotonic() of a log line, by key
+        self._emit: Dict[type, Callable[[Any], None]] = {
+            CommandOutput: self._emit_command, StatusOutput: self._emit_status,
+            DiagnosticOutput: self._emit_diagnostics, ConfigOutput: self._emit_config,
+            Rejection: self._log_rejection, ParameterRequest: self._route}
         self.add_pre_set_parameters_callback(self._pre_set)
         self.add_on_set_parameters_callback(self._on_set)
         self.add_post_set_parameters_callback(self._post_set)
-        self._create_topics()
-        self._control_timer = self.create_timer(  # runs only in momentum mode
-            1.0 / cfg.control_rate_hz,
-            lambda: self._publish(self.runtime.handle_control_tick(self._now())),
-            autostart=False)
-        self._diag_timer = self.create_timer(
-            1.0 / cfg.diagnostics_rate_hz,
-            lambda: self._publish(self.runtime.handle_diagnostics_tick(self._now())))
+
+    # ------------------------------------------------------------------ lifecycle
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """
+        Validate the parameters and the state file as a whole, build the runtime and topics.
+
+        :param state: the state the transition starts from
+        :return: SUCCESS, or FAILURE (the node stays unconfigured; :attr:`configure_error`)
+        """
+        try:
+            cfg, self._state = self._startup_config()
+            self._set_startup_values()
+            if not geometry_given(self._given):
+                raise ConfigurationError(NO_GEOMETRY)
+            self.runtime = AllocatorRuntime(cfg, self._now(), self.get_fully_qualified_name())
+        except (ConfigurationError, ValueError) as exc:   # ValueError: the step refused
+            self.configure_error = str(exc)
+            if not self._autostart:
+                self.get_logger().error(f'configure failed: {exc}')
+            return TransitionCallbackReturn.FAILURE
+        self.configure_error = None
+        self._out = _Outputs(self, cfg)
+        self._create_inputs(cfg)
         self._watch_clock_jumps(cfg)
+        self._markers_for(cfg)
+        self._diag_timer.reset()                   # inactive: the "inactive" status
         self.get_logger().info(
             f'{cfg.n} wheels ({len(cfg.active_indices)} enabled, rank {cfg.active_rank}), '
             f'law {cfg.law}, config {cfg.config_id}')
         for w in cfg.warnings:
             self.get_logger().warn(w)
+        return TransitionCallbackReturn.SUCCESS
 
-    def _startup_config(self, refused: List[str]
-                        ) -> Tuple[AllocatorConfig, Optional[StateStore]]:
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """
+        Answer inputs from now on; publish ``~/config`` and the markers.
+
+        A momentum command from before a deactivation is not resumed: the control timer
+        starts with the next ``momentum_command``.
+
+        :param state: the state the transition starts from
+        :return: SUCCESS
+        """
+        self._active = True
+        self._diag_timer.reset()
+        self._publish(self.runtime.announce(self._now()))
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """
+        Publish one zero-torque command, then no command until the next activation.
+
+        The diagnostics timer keeps running: an OK "inactive" status at the diagnostics rate,
+        so that a monitor does not take a node that is inactive on purpose for a dead one.
+
+        :param state: the state the transition starts from
+        :return: SUCCESS
+        """
+        # the runtime settles a pending step, ends momentum mode and gives the zero command
+        self._publish(self.runtime.deactivate(self._now()))
+        self._active = False
+        self._control_timer.cancel()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """
+        Drop the runtime and every topic, timer and service: back to unconfigured.
+
+        :param state: the state the transition starts from
+        :return: SUCCESS
+        """
+        self._teardown()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """
+        Shut down from any state (an active node sends its zero-torque command first).
+
+        :param state: the state the transition starts from
+        :return: SUCCESS
+        """
+        if self._active:
+            self.on_deactivate(state)
+        self._teardown()
+        return TransitionCallbackReturn.SUCCESS
+
+    def _teardown(self) -> None:
+        """
+        Destroy what configure made, through the node's destroy_* (idempotent).
+
+        The last command first gets a bounded chance (:data:`ZERO_COMMAND_ACK_TIMEOUT_S`) to
+        be acknowledged: a writer destroyed at once may drop it.
+        """
+        self._active = False
+        for destroy, entity in self._entities:
+            destroy(entity)
+        self._entities = []
+        if self._out is not None:
+            self._out.wait_for_command_acks(ZERO_COMMAND_ACK_TIMEOUT_S)
+            self._out.destroy(self)
+            self._out = None
+        if self._jump_handle is not None:
+            self._jump_handle.unregister()
+            self._jump_handle = None
+        self.runtime = self._state = self._markers = self._last_status = None
+        self._markers_key = None
+
+    def _startup_config(self) -> Tuple[AllocatorConfig, Optional[StateStore]]:
         """
         Validate the declared parameters and the state file's changes over them, as a whole.
 
-        :param refused: reasons rclpy's descriptors refused file values
         :return: the configuration to start with, and the state store (None when off)
         :raises ConfigurationError: the parameters, or the state file, are not valid
         """
+        refused = list(self._refused.values())
         values = {p.name: self.get_parameter(p.name).value for p in PARAMETERS}
         try:
             cfg = config_from_parameters(values)
@@ -209,20 +483,32 @@ class AllocatorNode(Node):
             return cfg, None
         try:
             state = StateStore(cfg.state_file)
-            cfg = state.restore(values)
+            saved = state.summary()
+            state.restore(values)                  # the saved changes alone must validate
         except StateFileError as exc:
             raise ConfigurationError(f'invalid state_file: {exc} (remove the file to start '
                                      f'from the parameters alone)') from None
+        # a value set while unconfigured is newer than the saved one: it wins, and is saved
+        cfg = config_from_parameters(
+            {**values, **state.changes, **{n: values[n] for n in self._set_unconfigured}})
+        validated = cfg.parameters()
+        fresh = {n: validated[n] for n in sorted(self._set_unconfigured) if n in validated}
+        log = self.get_logger()
         if state.existed:
-            self.get_logger().warn(f'state_file {state.path}: re-applied the runtime changes '
-                                   f'saved before the restart: {state.summary() or "none"}')
+            log.warn(f'state_file {state.path}: re-applied the saved runtime changes: '
+                     f'{saved or "none"}')
         else:
-            self.get_logger().info(f'state_file {state.path}: nothing saved yet; runtime '
-                                   f'changes will be kept there')
+            log.info(f'state_file {state.path}: nothing saved yet; runtime changes will be '
+                     f'kept there')
+        if fresh:
+            error = state.record(fresh)
+            log.info(f'state_file {state.path}: the values set while unconfigured replace the '
+                     f'saved ones: {", ".join(fresh)}'
+                     + ('' if error is None else f' (not saved: {error})'))
         return cfg, state
 
     def _set_startup_values(self) -> None:
-        """Store file integers as doubles and the state file's values (before the hooks)."""
+        """Store file integers as doubles and the state file's values (runtime not built)."""
         saved = self._state.changes if self._state is not None else {}
         updates = []
         for spec in PARAMETERS:
@@ -234,72 +520,137 @@ class AllocatorNode(Node):
         failed = [r.reason for r in self.set_parameters(updates) if not r.successful]
         if failed:                                 # validated above: not expected
             raise ConfigurationError('invalid configuration: ' + '; '.join(failed))
+        self._set_unconfigured.clear()            # in the configuration (and state file) now
 
-    def _create_topics(self) -> None:
-        """Create the publishers and subscriptions (QoS of the configuration, read-only)."""
-        cfg = self.runtime.config
-        qos = QoSProfile(
-            history=QoSHistoryPolicy.KEEP_LAST, depth=cfg.qos_depth,
-            reliability=(QoSReliabilityPolicy.RELIABLE if cfg.qos_reliability == 'reliable'
-                         else QoSReliabilityPolicy.BEST_EFFORT),
-            durability=QoSDurabilityPolicy.VOLATILE)
-        tach_qos = QoSProfile(history=qos.history, depth=qos.depth,
-                              reliability=qos.reliability, durability=qos.durability)
-        # rclpy gives every publisher and subscription default QoS-event handlers, each one
-        # more waitable that the executor re-arms on every wake-up (a measurable share of the
-        # per-message cost): the node keeps only the events it acts on.
-        quiet_sub = SubscriptionEventCallbacks(use_default_callbacks=False)
-        quiet_pub = PublisherEventCallbacks(use_default_callbacks=False)
-        tach_events = SubscriptionEventCallbacks(
-            incompatible_qos=self._on_tach_incompatible, use_default_callbacks=False)
+    # ------------------------------------------------------------------ inputs
+    def _create_inputs(self, cfg: AllocatorConfig) -> None:
+        """Create the subscriptions, timers and ``~/reset_counters`` (QoS read-only)."""
+        qos = QoSProfile(history=QoSHistoryPolicy.KEEP_LAST, depth=cfg.qos_depth,
+                         reliability=_reliability(cfg.qos_reliability),
+                         durability=QoSDurabilityPolicy.VOLATILE)
+        tach_qos = QoSProfile(history=QoSHistoryPolicy.KEEP_LAST, depth=cfg.qos_depth,
+                              reliability=_reliability(cfg.qos_tach_reliability),
+                              durability=QoSDurabilityPolicy.VOLATILE)
+        enabled_qos = QoSProfile(history=QoSHistoryPolicy.KEEP_LAST, depth=cfg.qos_depth,
+                                 reliability=QoSReliabilityPolicy.RELIABLE,
+                                 durability=QoSDurabilityPolicy.VOLATILE)
+        tach_deadline = None
         if cfg.qos_tach_deadline:
             tach_qos.deadline = Duration(seconds=cfg.tach_timeout)
-            tach_events = SubscriptionEventCallbacks(
-                deadline=self._on_tach_deadline, incompatible_qos=self._on_tach_incompatible,
-                use_default_callbacks=False)
-        self._pub = {
-            topic: self.create_publisher(
-                DiagnosticArray if topic == topics.DIAGNOSTICS else Float64MultiArray, topic,
-                10 if topic == topics.DIAGNOSTICS else qos, event_callbacks=quiet_pub)
-            for topic in (topics.WHEEL_TORQUE_COMMANDS, topics.WHEEL_SPEED_COMMANDS,
-                          topics.ALLOCATION_STATUS, topics.DIAGNOSTICS)}
-        #: one reused message per array topic (allocation_status keeps its layout)
-        self._array_msg = {topic: Float64MultiArray() for topic in (
-            topics.WHEEL_TORQUE_COMMANDS, topics.WHEEL_SPEED_COMMANDS, topics.ALLOCATION_STATUS)}
-        self._status_labels = ()
+            tach_deadline = self._on_tach_deadline
         rt = self.runtime
 
-        def sub(msg_type, topic, handler, profile=qos, events=quiet_sub):
-            self.create_subscription(msg_type, topic, self._callback(handler), profile,
-                                     event_callbacks=events)
+        def sub(msg_type, topic, callback, profile=qos, deadline=None):
+            # only the events the node acts on: each handler is one more waitable
+            events = SubscriptionEventCallbacks(
+                deadline=deadline, incompatible_qos=self._incompatible_qos(topic),
+                use_default_callbacks=False)
+            self._entities.append((self.destroy_subscription, self.create_subscription(
+                msg_type, topic, callback, profile, event_callbacks=events)))
 
-        # wheel speeds first: the executor serves ready subscriptions in creation order, so a
+        # wheel speeds first: an executor serves ready subscriptions in creation order, so a
         # tach reading and a command that arrive together are taken tach first
-        sub(JointState, topics.WHEEL_SPEEDS, rt.handle_joint_state, tach_qos, tach_events)
-        sub(Float64MultiArray, topics.WHEEL_SPEEDS_ARRAY, rt.handle_speed_array, tach_qos,
-            tach_events)
-        sub(Vector3Stamped, topics.TORQUE_FEEDFORWARD, rt.handle_feedforward)
-        sub(Vector3Stamped, topics.TORQUE_COMMAND, self._mode_switch(rt.handle_torque))
-        sub(Vector3Stamped, topics.MOMENTUM_COMMAND, self._mode_switch(rt.handle_momentum))
-        sub(UInt8MultiArray, topics.WHEEL_ENABLED, rt.handle_wheel_enabled)
+        sub(JointState, topics.WHEEL_SPEEDS, self._callback(rt.handle_joint_state), tach_qos,
+            tach_deadline)
+        sub(Float64MultiArray, topics.WHEEL_SPEEDS_ARRAY, self._callback(rt.handle_speed_array),
+            tach_qos, tach_deadline)
+        sub(Vector3Stamped, topics.TORQUE_FEEDFORWARD, self._callback(rt.handle_feedforward))
+        sub(Vector3Stamped, topics.TORQUE_COMMAND, self._on_torque)
+        sub(Vector3Stamped, topics.MOMENTUM_COMMAND, self._on_momentum)
+        sub(UInt8MultiArray, topics.WHEEL_ENABLED, self._on_wheel_enabled, enabled_qos)
+        self._control_timer = self.create_timer(  # runs only in momentum mode
+            1.0 / cfg.control_rate_hz, self._on_control_tick, autostart=False)
+        self._diag_timer = self.create_timer(
+            1.0 / cfg.diagnostics_rate_hz, self._on_diagnostics_tick, autostart=False)
+        self._entities += [
+            (self.destroy_timer, self._control_timer), (self.destroy_timer, self._diag_timer),
+            (self.destroy_service, self.create_service(
+                Trigger, '~/' + topics.RESET_COUNTERS, self._on_reset_counters))]
 
-    def _callback(self, handler: Callable[[int, object], List[Output]]) -> Callable:
+    def _callback(self, handler: Callable[[int, Any], List[Output]]) -> Callable:
         """Return a subscription callback: the runtime's handler at the node's time, published."""
         def callback(msg) -> None:
-            self._publish(handler(self._now(), msg))
+            if self._active:
+                self._publish(handler(self._now(), msg))
         return callback
 
-    def _mode_switch(self, handler: Callable[[int, object], List[Output]]) -> Callable:
-        """Wrap a command handler: then run the control timer exactly in momentum mode."""
-        def switching(now: int, msg) -> List[Output]:
-            out = handler(now, msg)
-            momentum = self.runtime.momentum_mode
-            if momentum and self._control_timer.is_canceled():
-                self._control_timer.reset()
-            elif not momentum and not self._control_timer.is_canceled():
-                self._control_timer.cancel()
-            return out
-        return switching
+    def _on_torque(self, msg: Vector3Stamped) -> None:
+        """Answer a torque command first, then settle its report (ends momentum mode)."""
+        if not self._active:
+            return
+        rt = self.runtime
+        now = self._now()
+        self._publish(rt.answer_torque(now, msg))
+        # a rejected command leaves momentum mode (and its timer) as it was
+        if not rt.momentum_mode and not self._control_timer.is_canceled():
+            self._control_timer.cancel()
+        self._publish(rt.settle(now))
+
+    def _on_momentum(self, msg: Vector3Stamped) -> None:
+        """Take a momentum command; the control timer runs exactly in momentum mode."""
+        if not self._active:
+            return
+        self._publish(self.runtime.handle_momentum(self._now(), msg))
+        if self.runtime.momentum_mode and self._control_timer.is_canceled():
+            self._control_timer.reset()
+
+    def _on_wheel_enabled(self, msg: UInt8MultiArray) -> None:
+        """
+        Take the wheels' health whenever configured: it is state, not a command.
+
+        A wheel that fails while the node is inactive stays disabled at the next activation.
+        """
+        if self.runtime is not None:               # an event queued before a cleanup
+            self._publish(self.runtime.handle_wheel_enabled(self._now(), msg))
+
+    def _on_control_tick(self) -> None:
+        rt = self.runtime
+        now = self._now()
+        self._publish(rt.answer_control_tick(now))
+        self._publish(rt.settle(now))
+
+    def _on_diagnostics_tick(self) -> None:
+        """
+        Publish the period's status (inactive: an OK "inactive" one) and maybe the markers.
+
+        The markers go out here only while something subscribes and at most every
+        :data:`MARKERS_MIN_PERIOD_S` (a large array costs milliseconds to serialize); each
+        configuration change publishes them anyway (transient local: a late subscriber gets
+        the kept one).
+        """
+        out = self._out
+        if out is None:                            # a tick queued before a cleanup
+            return
+        now = self._now()
+        out.refresh()
+        if not self._active:
+            self._emit_inactive(now)
+            return
+        self._publish(self.runtime.handle_diagnostics_tick(now))
+        if out.markers_on and time.monotonic() - self._markers_sent >= MARKERS_MIN_PERIOD_S:
+            self._publish_markers(now)
+
+    def _emit_inactive(self, now_ns: int) -> None:
+        """Publish the status of an inactive node: OK, named as when active."""
+        cfg = self.runtime.config
+        st = DiagnosticStatus(
+            level=DiagnosticStatus.OK, name=diagnostic_name(self.get_fully_qualified_name()),
+            message='inactive: commands are not answered until activate',
+            hardware_id=cfg.wheel_assembly,
+            values=[KeyValue(key='config_id', value=cfg.config_id),
+                    KeyValue(key='lifecycle_state', value='inactive')])
+        arr = DiagnosticArray(status=[st])
+        _set_stamp(arr.header, now_ns)
+        self._out.diagnostics.publish(arr)
+
+    def _on_reset_counters(self, request: Trigger.Request,
+                           response: Trigger.Response) -> Trigger.Response:
+        """Zero the diagnostics counters; the response message gives the counts before."""
+        before, out = self.runtime.reset_counters(self._now())
+        self._publish(out)
+        response.success = True
+        response.message = ', '.join(f'{name}: {count}' for name, count in before.items())
+        return response
 
     # ------------------------------------------------------------------ parameters
     def _declare(self, spec: ParamSpec, ignore_override: bool = False) -> None:
@@ -320,9 +671,24 @@ class AllocatorNode(Node):
         return [_as_double(p, PARAMETERS_BY_NAME.get(p.name)) for p in params]
 
     def _on_set(self, params: List[Parameter]) -> SetParametersResult:
-        """Validate the candidate as a whole (configuration in force plus the request)."""
+        """
+        Validate a change: each value on its own while unconfigured, else as a whole.
+
+        Unconfigured, there is no configuration in force to merge into: ``configure``
+        validates the whole. Configured, the candidate (configuration in force plus the
+        request) is validated and its tables built; ``_post_set`` swaps it in.
+        """
+        if self.runtime is None:
+            reasons = [r for p in params if p.name in PARAMETERS_BY_NAME
+                       for r in PARAMETERS_BY_NAME[p.name].check(p.value)[1]]
+            return SetParametersResult(successful=not reasons, reason='; '.join(reasons))
+        # the runtime owns the table's parameters; rclpy's own (use_sim_time) pass through
+        changes = {p.name: p.value for p in params if p.name in PARAMETERS_BY_NAME}
+        if not changes:
+            self._pending = None
+            return SetParametersResult(successful=True)
         try:
-            self._pending = self.runtime.prepare({p.name: p.value for p in params})
+            self._pending = self.runtime.prepare(changes)
         except ValueError as exc:
             self._pending = None
             return SetParametersResult(successful=False, reason=str(exc))
@@ -330,21 +696,28 @@ class AllocatorNode(Node):
 
     def _post_set(self, params: List[Parameter]) -> None:
         """Swap the validated configuration in, between two inputs; follow with the timers."""
+        if self.runtime is None:                   # unconfigured: remember what was given
+            for p in params:
+                self._refused.pop(p.name, None)
+            self._given.update(p.name for p in params if p.name in GEOMETRY_PARAMETERS)
+            self._set_unconfigured.update(p.name for p in params if p.name in PARAMETERS_BY_NAME)
+            return
         candidate, self._pending = self._pending, None
         if candidate is None:
             return
         changed = candidate.config.config_id != self.runtime.config.config_id
-        self.runtime.apply(candidate)
+        outputs = self.runtime.apply(candidate, now_ns=self._now())
         cfg = candidate.config
         self._keep(cfg, params)
         if abs(self._control_timer.timer_period_ns * 1e-9 - 1.0 / cfg.control_rate_hz) > 1e-12:
             self._control_timer.timer_period_ns = int(1e9 / cfg.control_rate_hz)
-            if self.runtime.momentum_mode:
+            if self.runtime.momentum_mode and self._active:
                 self._control_timer.reset()
         diag_ns = int(1e9 / cfg.diagnostics_rate_hz)
         if self._diag_timer.timer_period_ns != diag_ns:
             self._diag_timer.timer_period_ns = diag_ns
         self._watch_clock_jumps(cfg)
+        self._publish(outputs)
         if changed:
             self.get_logger().info(
                 f'configuration {cfg.config_id}: {len(cfg.active_indices)} of {cfg.n} wheels '
@@ -382,37 +755,125 @@ class AllocatorNode(Node):
 
     def _on_clock_jump(self, jump: TimeJump) -> None:
         """Hand a jump of the node's clock to the runtime (counted there once)."""
+        if self.runtime is None:
+            return
         self.get_logger().warn(f'clock jumped by {jump.delta.nanoseconds * 1e-9:.3f} s '
                                f'({jump.clock_change.name}): stamps and wheel speeds reset')
         self._publish(self.runtime.handle_clock_jump(self._now()))
 
     def destroy_node(self) -> None:
-        """Unregister the clock's jump callback, then destroy the node."""
-        if self._jump_handle is not None:
-            self._jump_handle.unregister()
+        """
+        Stop and destroy the node: an active one goes through ``shutdown`` first.
+
+        So SIGINT or SIGTERM of an active node sends its one zero-torque command (and gives
+        it a bounded chance to be acknowledged) as the ``shutdown`` transition does.
+        """
+        if self._active and self.context.ok():
+            self.trigger_shutdown()
+        self._teardown()
         super().destroy_node()
 
-    # ------------------------------------------------------------------ outputs
     def _now(self) -> int:
         return self.get_clock().now().nanoseconds
 
+    # ------------------------------------------------------------------ outputs
     def _publish(self, outputs: List[Output]) -> None:
         """Turn the runtime's records into messages, in order (the answer comes first)."""
+        emit = self._emit
         for out in outputs:
-            if isinstance(out, ArrayOutput):
-                msg = self._array_msg[out.topic]
-                if out.labels and out.labels is not self._status_labels:
-                    self._status_labels = out.labels
-                    msg.layout = _layout(out.labels)
-                msg.data = out.values.tolist()
-                self._pub[out.topic].publish(msg)
-            elif isinstance(out, DiagnosticOutput):
-                self._pub[out.topic].publish(self._diagnostic_array(out))
-            elif isinstance(out, Rejection):
-                self.get_logger().error(f'rejected {out.kind}: {out.text}',
-                                        throttle_duration_sec=1.0)
-            elif isinstance(out, ParameterRequest):
-                self._route(out)
+            emit[type(out)](out)
+
+    def _emit_command(self, out: CommandOutput) -> None:
+        """``wheel_torque_commands`` first, then ``wheel_commands`` (+ speed commands)."""
+        o = self._out
+        names, position, velocity, effort = out.joint_state_fields()
+        msg = o.torques_msg
+        msg.data = effort
+        o.torques.publish(msg)
+        js = o.commands_msg
+        _set_stamp(js.header, out.stamp_ns)
+        js.name, js.position, js.velocity, js.effort = names, position, velocity, effort
+        o.commands.publish(js)
+        if out.speeds is not None:
+            o.speeds_msg.data = velocity
+            o.speeds.publish(o.speeds_msg)
+
+    def _emit_status(self, out: StatusOutput) -> None:
+        """
+        Publish the step's report: status array, fields and wheels by name, torque vectors.
+
+        A topic nobody subscribes to is skipped (its values are not even computed: the
+        records compute them on first read); the answer topics always go out.
+        """
+        o = self._out
+        self._last_status = out
+        stamp_ns = out.stamp_ns
+        if o.status_on:
+            values = list(out.values)
+            o.status_msg.data = values
+            o.status.publish(o.status_msg)
+            fields = o.fields_msg
+            _set_stamp(fields.header, stamp_ns)
+            fields.position = values
+            o.fields.publish(fields)
+        if o.wheel_status_on:
+            ws = o.wheel_status_msg
+            _set_stamp(ws.header, stamp_ns)
+            ws.name, ws.position, ws.velocity, ws.effort = out.wheel_status_fields()
+            o.wheel_status.publish(ws)
+        for pub, msg, name, on in zip(o.vectors, o.vector_msgs, _VECTORS, o.vectors_on):
+            if on:
+                v = getattr(out, name)
+                _set_stamp(msg.header, stamp_ns)
+                msg.vector.x, msg.vector.y, msg.vector.z = float(v[0]), float(v[1]), float(v[2])
+                pub.publish(msg)
+
+    def _emit_diagnostics(self, out: DiagnosticOutput) -> None:
+        st = DiagnosticStatus(level=_LEVEL[out.level], name=out.name, message=out.message,
+                              hardware_id=out.hardware_id)
+        st.values = [KeyValue(key=k, value=v) for k, v in out.key_values.items()]
+        arr = DiagnosticArray(status=[st])
+        _set_stamp(arr.header, out.t_ns)
+        self._out.diagnostics.publish(arr)
+
+    def _emit_config(self, out: ConfigOutput) -> None:
+        """``~/config`` and the markers of a new configuration (kept for a late subscriber)."""
+        cfg = out.config
+        self._out.frame_id(cfg.frame_id)
+        if self._last_status is not None and self._last_status.config.config_id != (
+                cfg.config_id):
+            self._last_status = None               # a report of other wheels
+        self._markers_for(cfg)
+        if self._active:
+            self._out.config.publish(String(data=out.yaml))
+            self._publish_markers(out.t_ns)
+
+    def _markers_for(self, cfg: AllocatorConfig) -> None:
+        """Build the envelope markers again when the wheels or the frame changed."""
+        key = (cfg.config_id, cfg.frame_id)
+        if key != self._markers_key:
+            self._markers = EnvelopeMarkers(cfg, cfg.frame_id)
+            self._markers_key = key
+
+    def _publish_markers(self, now_ns: int) -> None:
+        self._markers_sent = time.monotonic()
+        last = self._last_status
+        stamp = Time(nanoseconds=now_ns).to_msg()
+        self._out.markers.publish(self._markers.update(
+            stamp, None if last is None else last.report))
+
+    def _due(self, key: Any, period_s: float) -> bool:
+        """Tell whether a log line of ``key`` may go out now (one per ``period_s`` [s] each)."""
+        t = time.monotonic()
+        if t - self._logged.get(key, -math.inf) < period_s:
+            return False
+        self._logged[key] = t
+        return True
+
+    def _log_rejection(self, out: Rejection) -> None:
+        """Log a rejected input: at most one line per kind and REJECTION_LOG_PERIOD_S."""
+        if self._due(out.kind, REJECTION_LOG_PERIOD_S):
+            self.get_logger().error(f'rejected {out.kind}: {out.text}')
 
     def _route(self, request: ParameterRequest) -> None:
         """Set a requested parameter change through the parameter server (its hooks apply)."""
@@ -423,39 +884,30 @@ class AllocatorNode(Node):
                 self._publish(self.runtime.reject(request.t_ns, request.fault, r.reason))
                 return
 
-    @staticmethod
-    def _diagnostic_array(out: DiagnosticOutput) -> DiagnosticArray:
-        st = DiagnosticStatus(level=_LEVEL[out.level], name=DIAGNOSTIC_NAME,
-                              message=out.message, hardware_id=out.hardware_id)
-        st.values = [KeyValue(key=k, value=v) for k, v in out.key_values.items()]
-        arr = DiagnosticArray(status=[st])
-        arr.header.stamp = Time(nanoseconds=out.t_ns).to_msg()
-        return arr
-
     # ------------------------------------------------------------------ QoS events
-    def _on_tach_incompatible(self, info) -> None:
-        self.get_logger().error(
-            'a wheel-speed publisher has incompatible QoS (with qos.tach_deadline, it must '
-            'offer a deadline no longer than tach_timeout): its messages are not received',
-            throttle_duration_sec=5.0)
+    def _incompatible_qos(self, topic: str) -> Callable[[Any], None]:
+        """
+        Return the incompatible-QoS callback of one subscription: it names the policy.
+
+        Each topic and policy is logged on its own (at most once per QOS_LOG_PERIOD_S), so a
+        mismatch on one topic never hides one on another.
+        """
+        def callback(info) -> None:
+            policy = QoSPolicyKind(info.last_policy_kind)
+            if self._due((topic, policy), QOS_LOG_PERIOD_S):
+                self.get_logger().error(
+                    f'a {topic} publisher has incompatible QoS ({policy.name} policy: '
+                    f'{qos_advice(topic, policy)}): its messages are not received')
+        return callback
 
     def _on_tach_deadline(self, info) -> None:
         self.get_logger().warn(DEADLINE_NOTE, throttle_duration_sec=1.0)
-        self._publish(self.runtime.handle_tach_deadline(self._now()))
-
-    @property
-    def faults(self) -> Dict[str, int]:
-        """Return the rejected-input counters by kind."""
-        return self.runtime.faults
+        if self._active:
+            self._publish(self.runtime.handle_tach_deadline(self._now()))
 
 
-def main(args=None) -> int:
-    """
-    Run the allocator node until SIGINT, SIGTERM or shutdown.
-
-    :param args: command-line arguments for rclpy (``--ros-args ...``)
-    :return: exit status (2 for an invalid configuration or command line)
-    """
+def _run(args, autostart: bool) -> int:
+    """Start the node, bring it up when ``autostart`` and spin until a stop."""
     with spin.Shutdown() as stop:
         try:
             context = spin.init(args)
@@ -464,18 +916,40 @@ def main(args=None) -> int:
             return 2
         node = None
         try:
-            node = AllocatorNode()
-            executor = SingleThreadedExecutor()
+            node = AllocatorNode(autostart=autostart)
+            if autostart:
+                if node.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+                    print(f'{NODE_NAME}: error: {node.configure_error}', file=sys.stderr)
+                    return 2
+                node.trigger_activate()
+            executor = spin.make_executor(context)
             executor.add_node(node)
             spin.spin(executor, stop, context)
-        except ConfigurationError as exc:
-            print(f'{NODE_NAME}: error: {exc}', file=sys.stderr)
-            return 2
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
         finally:
             spin.finish(context, [node])
     return 0
+
+
+def main(args=None) -> int:
+    """
+    Run ``allocator_node``: configure and activate, then spin until SIGINT or SIGTERM.
+
+    :param args: command-line arguments for rclpy (``--ros-args ...``)
+    :return: exit status (2 for an invalid configuration or command line)
+    """
+    return _run(args, autostart=True)
+
+
+def lifecycle_main(args=None) -> int:
+    """
+    Run ``allocator_lifecycle_node``: unconfigured until ``configure`` comes.
+
+    :param args: command-line arguments for rclpy (``--ros-args ...``)
+    :return: exit status (2 for an invalid command line)
+    """
+    return _run(args, autostart=False)
 
 
 if __name__ == '__main__':

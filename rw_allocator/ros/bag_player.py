@@ -17,10 +17,12 @@ Publish a bag's messages over DDS with their recorded timing (``rw-allocator pla
 
 A stand-in for ``ros2 bag play`` (neither ros2cli nor rosbag2 is on PyPI): the raw CDR bytes
 of each message are published at its log time, scaled by a rate, with ``/clock`` at the bag
-times for nodes with ``use_sim_time``. In lockstep it waits, after each message on one topic,
-for a reply on another, so that a node takes every input in bag order even when it or the
-player falls behind. SIGINT and SIGTERM stop it between two messages
-(:class:`rw_allocator.ros.spin.Shutdown`).
+times for nodes with ``use_sim_time``. Topics can be renamed on the way (``--remap
+FROM:=TO``) or moved into a namespace (``--namespace /sc1``: ``/torque_command`` is published
+as ``/sc1/torque_command``; the global topics of :data:`GLOBAL_TOPICS` stay). In lockstep it
+waits, after each message on one topic, for a reply on another, so that a node takes every
+input in bag order even when it or the player falls behind. SIGINT and SIGTERM stop it
+between two messages (:class:`rw_allocator.ros.spin.Shutdown`).
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rosbags.rosbag2 import Reader
 from rosgraph_msgs.msg import Clock
-from rw_allocator.bag.base import normalize_topic
+from rw_allocator.bag.base import normalize_namespace, normalize_topic
 from rw_allocator.bag.storage import iter_messages, open_bag, verify_bag
 from rw_allocator.ros.bag_bridge import (
     message_class, MessageTypeError, publisher_qos, start_node, subscription_qos)
@@ -44,6 +46,10 @@ from rw_allocator.runtime import topics
 
 #: Depth of the lockstep reply subscription.
 REPLY_DEPTH = 1000
+
+#: Topics that belong to the whole ROS graph, not to a node: ``--namespace`` leaves them.
+GLOBAL_TOPICS = ('/clock', '/parameter_events', '/rosout', '/diagnostics', '/tf',
+                 '/tf_static')
 
 
 class PlayError(Exception):
@@ -60,18 +66,53 @@ class PlayOptions:
     clock_rate_hz: float = 100.0                #: /clock between messages [Hz] (0: none)
     delay_s: float = 0.0                        #: wait before the first message [s]
     wait_for_subscribers_s: float = 0.0         #: wait for a subscriber per publisher [s]
-    lockstep: Optional[Tuple[str, str]] = None  #: (input topic, reply topic), absolute names
+    #: (input topic, reply topic) as published; relative names are in ``namespace``
+    lockstep: Optional[Tuple[str, str]] = None
     lockstep_timeout_s: float = 5.0             #: longest wait for one reply [s]
     qos_depth: int = 1000                       #: history depth of the publishers
+    #: bag topic -> published topic (relative TO names are in ``namespace``); wins over it
+    remap: Optional[Dict[str, str]] = None
+    namespace: str = ''                         #: publish the bag's topics under it
 
 
-def _select(reader: Reader, topics: Optional[Sequence[str]]) -> List[Any]:
-    """Return the connections of the wanted topics; every wanted topic must be in the bag."""
+def resolve(name: str, namespace: str) -> str:
+    """
+    Resolve a topic name given on the command line: absolute as is, relative in a namespace.
+
+    :param name: e.g. ``'torque_command'`` or ``'/clock'``
+    :param namespace: e.g. ``'/sc1'`` (``''``: the root)
+    :return: the absolute name
+    """
+    return name if name.startswith('/') else normalize_namespace(namespace) + '/' + name
+
+
+def published_name(topic: str, options: PlayOptions) -> str:
+    """
+    Name a bag topic is published under: its ``--remap`` target, else moved into the namespace.
+
+    :param topic: the bag's (absolute) topic name
+    :param options: the remapping and the namespace
+    :return: the absolute name to publish on
+    """
+    remap = options.remap or {}
+    if topic in remap:
+        return resolve(remap[topic], options.namespace)
+    if topic in GLOBAL_TOPICS:
+        return topic
+    return normalize_namespace(options.namespace) + topic
+
+
+def _select(reader: Reader, options: PlayOptions) -> List[Any]:
+    """Return the wanted connections; every wanted or remapped topic must be in the bag."""
     conns = list(reader.connections)
-    if not topics:
-        return conns
-    wanted = {normalize_topic(t) for t in topics}
     have = {normalize_topic(c.topic) for c in conns}
+    absent = sorted(set(options.remap or ()) - have)
+    if absent:
+        raise PlayError(f'--remap: {reader.path} has no topic(s) {", ".join(absent)} '
+                        f'(topics: {", ".join(sorted(have)) or "none"})')
+    if not options.topics:
+        return conns
+    wanted = {normalize_topic(t) for t in options.topics}
     missing = sorted(wanted - have)
     if missing:
         raise PlayError(f'{reader.path} has no topic(s) {", ".join(missing)} (topics: '
@@ -93,9 +134,10 @@ def _classes(conns: Sequence[Any], options: PlayOptions, warn: Callable[[str], N
             warn(f'not playing {topic}: {exc}')
     if not classes:
         raise PlayError(f'nothing to play in {where}')
-    if options.lockstep and options.lockstep[0] not in classes:
-        raise PlayError(f'--lockstep: {options.lockstep[0]} is not among the played topics '
-                        f'({", ".join(sorted(classes))})')
+    played = sorted(published_name(t, options) for t in classes)
+    if options.lockstep and resolve(options.lockstep[0], options.namespace) not in played:
+        raise PlayError(f'--lockstep: {resolve(options.lockstep[0], options.namespace)} is '
+                        f'not among the played topics ({", ".join(played)})')
     return classes
 
 
@@ -124,7 +166,7 @@ def play(input_bag: os.PathLike, options: PlayOptions, info: Callable[[str], Non
     context = node = None
     try:
         with Shutdown() as shutdown:
-            conns = _select(reader, options.topics)
+            conns = _select(reader, options)
             classes = _classes(conns, options, warn, input_bag)
             conns = [c for c in conns if normalize_topic(c.topic) in classes]
             has_clock = topics.CLOCK_TOPIC in classes
@@ -136,8 +178,11 @@ def play(input_bag: os.PathLike, options: PlayOptions, info: Callable[[str], Non
                 topic = normalize_topic(c.topic)
                 if topic not in pubs:
                     pubs[topic] = node.create_publisher(
-                        classes[topic], topic,
+                        classes[topic], published_name(topic, options),
                         publisher_qos(c.ext.offered_qos_profiles, options.qos_depth))
+            moved = [f'{t} -> {p.topic_name}' for t, p in pubs.items() if p.topic_name != t]
+            if moved:
+                info(f'publishing {", ".join(moved)}')
             clock_pub = None
             if options.clock and not has_clock:
                 clock_pub = node.create_publisher(Clock, topics.CLOCK_TOPIC,
@@ -163,7 +208,8 @@ class _Player:
         self.stop = shutdown.event
         self.info = info
         self.warn = warn
-        self.lockstep = options.lockstep
+        self.lockstep = None if options.lockstep is None else tuple(
+            resolve(t, options.namespace) for t in options.lockstep)
         self.replies = 0
         self.missed = 0
         self.reply_sub = None
@@ -299,11 +345,11 @@ class _Player:
             if self.stop.is_set():
                 break
             self._clock(t)
-            topic = normalize_topic(c.topic)
+            pub = self.pubs[normalize_topic(c.topic)]
             before = self.replies
-            self.pubs[topic].publish(raw)
+            pub.publish(raw)
             count += 1
-            if self.lockstep and topic == self.lockstep[0]:
+            if self.lockstep and pub.topic_name == self.lockstep[0]:
                 self._await_reply(before, t, first)
         if self.executor is not None:
             self.executor.remove_node(self.node)

@@ -16,17 +16,25 @@
 Record topics from DDS into a rosbag2 bag (``rw-allocator record``).
 
 A stand-in for ``ros2 bag record``: each topic is subscribed as soon as a publisher appears,
-with a QoS that matches every publisher, and its raw CDR bytes (re-encoded the way rosbags
+with a QoS that matches every publisher (transient local when every publisher is, so a latched
+topic such as the node's ``~/config`` is recorded even when it was published before the
+recorder started), and its raw CDR bytes (re-encoded the way rosbags
 writes them) go into a :class:`rw_allocator.bag.storage.BagWriter`. The caller owns the
 writer: it commits the bag when :func:`record` returns and aborts it on an exception. Stops on
 SIGINT, SIGTERM (:class:`rw_allocator.ros.spin.Shutdown`) or after a duration.
+
+Besides named topics, :class:`TopicFilter` can take every topic of the graph (``--all``) or
+those whose name matches a regular expression (``--regex``): the graph is then searched for
+new topics for as long as the recording runs, and "ready" is announced once the named topics
+are subscribed and a discovery window has passed.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+import re
 import time
-from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
+from typing import Any, Callable, Dict, List, Optional, Pattern, Sequence, Tuple
 
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
@@ -48,6 +56,57 @@ SPIN_TIMEOUT_S = 0.02
 #: Shortest interval between two progress lines [s].
 PROGRESS_PERIOD_S = 0.2
 
+#: How long the graph is searched before an open-ended recording (--all, --regex) is
+#: announced ready [s]; topics that appear later are still recorded.
+DISCOVERY_WINDOW_S = 1.0
+
+
+@dataclass(frozen=True)
+class TopicFilter:
+    """
+    Which topics to record: named ones, optional ones, every one, those matching a regex.
+
+    The recording is "ready" once every named topic is subscribed and matched with a
+    publisher; optional topics (a node's inputs, which nobody may publish yet), ``every`` and
+    ``regex`` are recorded as they appear, after a discovery window.
+    """
+
+    names: Tuple[str, ...] = ()                 #: absolute topic names, needed for "ready"
+    optional: Tuple[str, ...] = ()              #: absolute topic names, when they appear
+    every: bool = False                         #: every topic that appears (--all)
+    regex: Optional[Pattern[str]] = None        #: topics whose name it matches (re.search)
+
+    @property
+    def open_ended(self) -> bool:
+        """Tell whether topics beyond the named ones are wanted (search the graph all along)."""
+        return self.every or self.regex is not None or bool(self.optional)
+
+    def wants(self, topic: str) -> bool:
+        """
+        Tell whether a topic is to be recorded.
+
+        :param topic: an absolute topic name
+        :return: True if named or optional, or ``every``, or ``regex`` matches it
+        """
+        return (topic in self.names or topic in self.optional or self.every
+                or (self.regex is not None and self.regex.search(topic) is not None))
+
+    @classmethod
+    def of(cls, names: Sequence[str] = (), optional: Sequence[str] = (),
+           every: bool = False, regex: Optional[str] = None) -> 'TopicFilter':
+        """
+        Build a filter from command-line values.
+
+        :param names: absolute topic names (needed for "ready")
+        :param optional: absolute topic names recorded when they appear
+        :param every: every topic
+        :param regex: a Python regular expression
+        :return: the filter
+        :raises re.error: the expression does not compile
+        """
+        return cls(tuple(names), tuple(t for t in optional if t not in names), every,
+                   re.compile(regex) if regex is not None else None)
+
 
 @dataclass
 class RecordStats:
@@ -57,14 +116,14 @@ class RecordStats:
     unclocked: int = 0      #: arrived, but no /clock ever did: not written
 
 
-def record(writer: BagWriter, topics: Sequence[str], info: Callable[[str], None],
+def record(writer: BagWriter, topics: TopicFilter, info: Callable[[str], None],
            warn: Callable[[str], None], duration_s: Optional[float] = None,
            use_sim_time: bool = False, progress: bool = False) -> RecordStats:
     """
     Record topics into a bag writer until a signal or the duration ends it.
 
     :param writer: the open bag (the caller commits or aborts it)
-    :param topics: absolute topic names
+    :param topics: the topics to record
     :param info: prints a progress line
     :param warn: prints a warning
     :param duration_s: stop after this long [s] (wall clock; None: only on a signal)
@@ -95,12 +154,12 @@ def record(writer: BagWriter, topics: Sequence[str], info: Callable[[str], None]
 class _Recorder:
     """Subscribe to topics as they appear and write what arrives."""
 
-    def __init__(self, node: Node, writer: BagWriter, topics: Sequence[str],
+    def __init__(self, node: Node, writer: BagWriter, topics: TopicFilter,
                  info: Callable[[str], None], warn: Callable[[str], None],
                  use_sim_time: bool):
         self.node = node
         self.writer = writer
-        self.topics = list(topics)
+        self.topics = topics
         self.info = info
         self.warn = warn
         self.use_sim_time = use_sim_time
@@ -155,10 +214,24 @@ class _Recorder:
         self.info(f'subscribed to {topic} [{msgtype}]')
 
     def _discover(self) -> None:
-        graph = dict(self.node.get_topic_names_and_types())
-        for topic in self.topics:
-            if topic not in self.subs and topic not in self.skipped and topic in graph:
-                self._subscribe(topic, graph[topic])
+        for topic, types in self.node.get_topic_names_and_types():
+            if (topic not in self.subs and topic not in self.skipped
+                    and self.topics.wants(topic)):
+                self._subscribe(topic, types)
+
+    def _named_done(self) -> bool:
+        """Tell whether every named topic is subscribed (or known not recordable)."""
+        return all(t in self.subs or t in self.skipped for t in self.topics.names)
+
+    def _matched(self) -> bool:
+        """Tell whether every subscription has matched the publishers the graph shows."""
+        for topic, sub in self.subs.items():
+            need = self.node.count_publishers(topic)
+            if topic in self.topics.names:
+                need = max(need, 1)
+            if sub.get_publisher_count() < need:
+                return False
+        return True
 
     def _counts(self) -> str:
         return 'recorded ' + ' '.join(f'{t}={n}' for t, n in self.writer.counts.items())
@@ -178,15 +251,15 @@ class _Recorder:
         ready = False
         last_progress = 0.0
         shown: Dict[str, int] = {}
+        window = DISCOVERY_WINDOW_S if self.topics.open_ended else 0.0
         while not shutdown.requested:
             now = time.monotonic()
             if duration_s is not None and now - start >= duration_s:
                 break
-            if now >= next_discovery and len(self.subs) + len(self.skipped) < len(self.topics):
+            if now >= next_discovery and (self.topics.open_ended or not self._named_done()):
                 next_discovery = now + DISCOVERY_PERIOD_S
                 self._discover()
-            if not ready and len(self.subs) + len(self.skipped) == len(self.topics) and all(
-                    s.get_publisher_count() > 0 for s in self.subs.values()):
+            if not ready and now - start >= window and self._named_done() and self._matched():
                 ready = True
                 self.info(f'ready: recording {len(self.subs)} topic(s) into {self.writer.path}')
             executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)

@@ -21,10 +21,13 @@ It runs a scenario of :mod:`rw_allocator.sim.scenarios` through the same loop as
 ``rw-allocator simulate`` (:func:`rw_allocator.sim.loop.simulate`), but every allocation step
 is asked of the running ``allocator_node``: at each control tick the simulator publishes
 ``/clock``, ``wheel_speeds`` (sensor_msgs/JointState: names, velocity = relative speed
-[rad/s], effort = applied motor torque [N m]), the spacecraft state (``attitude``
+[rad/s], effort = the motor torque the wheel applied over the period that just ended [N m],
+as a wheel drive reports its measured torque), the spacecraft state (``attitude``
 geometry_msgs/QuaternionStamped body to inertial, ``body_rate`` and ``attitude_error``
-geometry_msgs/Vector3Stamped [rad/s], [rad]) and the slew law's ``torque_command``, then waits
-for the node's ``wheel_torque_commands`` and ``allocation_status`` and applies the torques
+geometry_msgs/Vector3Stamped [rad/s], [rad]) and the slew law's ``torque_command`` stamped
+with the tick's time. The node's answer to that command is the ``wheel_commands`` (and
+``allocation_fields``, ``wheel_status``, ``achieved_torque``) whose header stamp is the
+command's: the simulator pairs them by stamp, never by arrival order, and applies the torques
 through the wheel model (limits, friction). A wheel failure of the scenario stops the wheel
 and disables it in the allocator through its parameter service, as an operator would.
 
@@ -39,10 +42,11 @@ SIGTERM stops it within one short wait (exit status 130).
 from __future__ import annotations
 
 from dataclasses import replace
+import functools
 import math
 import sys
 import time
-from typing import List, Optional
+from typing import Dict
 
 from geometry_msgs.msg import QuaternionStamped, Vector3Stamped
 import numpy as np
@@ -53,22 +57,24 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, QoSReliabilityPolicy
 from rosgraph_msgs.msg import Clock
-from rw_allocator.allocation.envelope import Envelope
 from rw_allocator.control.step import StepState
 from rw_allocator.ros import spin
 from rw_allocator.runtime import topics
-from rw_allocator.runtime.status import report_from_status
+from rw_allocator.runtime.allocator_runtime import stamp_ns
+from rw_allocator.runtime.status import report_from_status, STATUS_INDEX, STATUS_NAMES
 from rw_allocator.sim.dynamics import attitude_error
 from rw_allocator.sim.loop import simulate
-from rw_allocator.sim.result import SimResult, summary_table, write_run
+from rw_allocator.sim.result import SimResult, summary_notes, summary_table, write_run
 from rw_allocator.sim.scenarios import get_scenario, list_scenarios
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
 
 NODE_NAME = 'sim_node'
 
-#: Times a command is sent again when the node answered it with the previous tick's speeds.
-MAX_RESEND = 3
+#: The allocator's outputs that make up its answer to one command, all stamped with the
+#: command's stamp: the wheel torques, the status scalars by name, the per-wheel status
+#: (null-space torque) and the achieved body torque.
+ANSWER_TOPICS = (topics.WHEEL_COMMANDS, topics.ALLOCATION_FIELDS, topics.WHEEL_STATUS,
+                 topics.ACHIEVED_TORQUE)
 
 #: Longest single wait for a message [s]: how soon a stop request is seen.
 WAIT_SLICE_S = 0.01
@@ -132,32 +138,27 @@ class SimNode(Node):
         self.pub_att = self.create_publisher(QuaternionStamped, topics.ATTITUDE, qos)
         self.pub_rate = self.create_publisher(Vector3Stamped, topics.BODY_RATE, qos)
         self.pub_err = self.create_publisher(Vector3Stamped, topics.ATTITUDE_ERROR, qos)
-        self._answer: Optional[List[float]] = None
-        self._status: Optional[List[float]] = None
-        self.create_subscription(Float64MultiArray, topics.WHEEL_TORQUE_COMMANDS,
-                                 self._on_answer, qos)
-        self.create_subscription(Float64MultiArray, topics.ALLOCATION_STATUS, self._on_status,
-                                 qos)
+        #: answers by topic, then by header stamp [ns]: what the node said about each command
+        self._answers: Dict[str, Dict[int, object]] = {name: {} for name in ANSWER_TOPICS}
+        for name, msg_type in ((topics.WHEEL_COMMANDS, JointState),
+                               (topics.ALLOCATION_FIELDS, JointState),
+                               (topics.WHEEL_STATUS, JointState),
+                               (topics.ACHIEVED_TORQUE, Vector3Stamped)):
+            self.create_subscription(msg_type, name, functools.partial(self._on_answer, name),
+                                     qos)
         target = self.get_parameter('allocator_node').value
         self._set_params = self.create_client(SetParameters, f'{target}/set_parameters')
         self._t_ns = 0
-        self._u_applied = np.zeros(len(self.names))
         self._wall0 = None
-        self._enabled = np.ones(len(self.names), dtype=bool)
-        self._speeds_sent: Optional[np.ndarray] = None
-        #: commands sent again because the node had not yet taken that tick's wheel speeds
-        self.resent = 0
-        self._fingerprints = {}
-        self._inertia = np.asarray(self.scenario.plant().wheel_inertia, dtype=float)
+        self._dt = self.scenario.dt
+        #: answers the node computed from an earlier tick's wheel speeds (its tach_age)
+        self.stale_tach_answers = 0
         self._executor = SingleThreadedExecutor(context=self.context)
         self._executor.add_node(self)
 
     # ------------------------------------------------------------------ DDS plumbing
-    def _on_answer(self, msg: Float64MultiArray) -> None:
-        self._answer = list(msg.data)
-
-    def _on_status(self, msg: Float64MultiArray) -> None:
-        self._status = list(msg.data)
+    def _on_answer(self, name: str, msg) -> None:
+        self._answers[name][stamp_ns(msg.header.stamp)] = msg
 
     def _spin_until(self, done, timeout: float, what: str) -> None:
         """Take messages until ``done()``; raise on timeout or a stop request."""
@@ -176,12 +177,10 @@ class SimNode(Node):
         self._spin_until(
             lambda: (self.pub_torque.get_subscription_count() >= subs
                      and self.pub_speeds.get_subscription_count() >= subs
-                     and self.count_publishers(topics.WHEEL_TORQUE_COMMANDS) > 0
-                     and self.count_publishers(topics.ALLOCATION_STATUS) > 0
+                     and all(self.count_publishers(name) > 0 for name in ANSWER_TOPICS)
                      # this node and a recorder listen to the allocator's answers: the
                      # first one must not go out before the recorder is there
-                     and self.count_subscribers(topics.WHEEL_TORQUE_COMMANDS) >= subs
-                     and self.count_subscribers(topics.ALLOCATION_STATUS) >= subs
+                     and all(self.count_subscribers(name) >= subs for name in ANSWER_TOPICS)
                      and self._set_params.service_is_ready()),
             timeout, 'allocator_node (topics and parameter service)')
 
@@ -200,13 +199,12 @@ class SimNode(Node):
         result = future.result().results[0]
         if not result.successful:
             raise SimError(f'allocator refused enabled={list(mask)}: {result.reason}')
-        self._enabled = np.asarray(mask, dtype=bool)
         off = [self.names[k] for k in range(len(mask)) if not mask[k]]
         self.get_logger().info(f'allocator enabled set: wheels out {off or "none"}')
 
     # ------------------------------------------------------------------ the loop hooks
-    def on_tick(self, t: float, q, omega_B, wheel_speeds) -> None:
-        """Publish the clock and the spacecraft state of tick t (called by simulate())."""
+    def on_tick(self, t: float, q, omega_B, wheel_speeds, u_applied) -> None:
+        """Publish the clock, the wheel speeds and the spacecraft state of tick t (simulate())."""
         if self.mode == 'wall':
             rtf = self.get_parameter('real_time_factor').value
             if self._wall0 is None:
@@ -224,9 +222,8 @@ class SimNode(Node):
         _stamp(speeds.header, self._t_ns)
         speeds.name = self.names
         speeds.velocity = [float(v) for v in wheel_speeds]
-        speeds.effort = [float(v) for v in self._u_applied]
+        speeds.effort = [float(v) for v in u_applied]
         self.pub_speeds.publish(speeds)             # well ahead of this tick's command
-        self._speeds_sent = np.asarray(wheel_speeds, dtype=float)
         att = QuaternionStamped()
         _stamp(att.header, self._t_ns)
         att.header.frame_id = 'inertial'
@@ -249,49 +246,50 @@ class SimNode(Node):
         """
         One allocation step asked of ``allocator_node`` (the AllocationStep.step signature).
 
+        The command goes out stamped with the tick's time; the answer is what the node
+        published with that stamp (``wheel_commands``, ``allocation_fields``, ``wheel_status``,
+        ``achieved_torque``), whatever else arrives meanwhile.
+
         :param inputs: the step inputs of this tick
         :param state: carried through unchanged (the node keeps its own)
-        :return: (wheel torques [N m], state, report rebuilt from ``allocation_status``)
+        :return: (wheel torques [N m], state, report rebuilt from the node's answer)
         """
         torque_B = np.zeros(3) if inputs.torque_B is None else np.asarray(inputs.torque_B)
         cmd = Vector3Stamped()
         _stamp(cmd.header, self._t_ns)
         cmd.header.frame_id = 'body'
         cmd.vector.x, cmd.vector.y, cmd.vector.z = (float(v) for v in torque_B)
-        # The wheel speeds and the command travel on two topics, which DDS does not order: the
-        # node may take the command before this tick's speeds. The answer's momentum
-        # utilization is a fingerprint of the speeds it used; if it is not this tick's, the
-        # command goes again (the node has the speeds by then), at most MAX_RESEND times.
-        expected = self._momentum_fingerprint()
-        for attempt in range(MAX_RESEND + 1):
-            self._answer = None
-            self._status = None
-            self.pub_torque.publish(cmd)
-            self._spin_until(lambda: self._answer is not None and self._status is not None,
-                             self.get_parameter('response_timeout').value,
-                             'wheel_torque_commands / allocation_status answer')
-            report = report_from_status(self._status, self._answer, torque_B)
-            if expected is None or abs(report.momentum_utilization - expected) <= 1e-9 * max(
-                    1.0, expected):
-                break
-            if attempt < MAX_RESEND:
-                self.resent += 1
-        return np.asarray(self._answer, dtype=float), state, report
+        self.pub_torque.publish(cmd)
+        stamp = self._t_ns
+        self._spin_until(lambda: all(stamp in self._answers[name] for name in ANSWER_TOPICS),
+                         self.get_parameter('response_timeout').value,
+                         f'answer stamped {stamp * 1e-9:.3f} s ({", ".join(ANSWER_TOPICS)})')
+        answer = {name: self._answers[name].pop(stamp) for name in ANSWER_TOPICS}
+        for store in self._answers.values():           # answers to commands before this one
+            for old in [t for t in store if t < stamp]:
+                del store[old]
+        u = self._by_wheel(answer[topics.WHEEL_COMMANDS], 'effort')
+        fields = answer[topics.ALLOCATION_FIELDS]
+        if tuple(fields.name) != STATUS_NAMES:
+            raise SimError(f'{topics.ALLOCATION_FIELDS} names {list(fields.name)}, expected '
+                           f'{list(STATUS_NAMES)}')
+        values = list(fields.position)
+        if values[STATUS_INDEX['tach_age_valid']] and (
+                values[STATUS_INDEX['tach_age']] >= 0.5 * self._dt):
+            self.stale_tach_answers += 1
+        v = answer[topics.ACHIEVED_TORQUE].vector
+        report = report_from_status(values, u, torque_B, (v.x, v.y, v.z),
+                                    self._by_wheel(answer[topics.WHEEL_STATUS], 'effort'))
+        return u, state, report
 
-    def _momentum_fingerprint(self) -> Optional[float]:
-        """Momentum utilization the node reports for this tick's speeds (None: unknown)."""
-        if self._speeds_sent is None or not self._enabled.any():
-            return None
-        key = self._enabled.tobytes()
-        if key not in self._fingerprints:
-            idx = np.nonzero(self._enabled)[0]
-            array = self.scenario.array.subset(idx, allow_rank_deficient=True)
-            env = Envelope(array, 'momentum') if array.rank == 3 else None
-            self._fingerprints[key] = (idx, array.W, env)
-        idx, W, env = self._fingerprints[key]
-        if env is None:
-            return None
-        return float(env.utilization(W @ (self._inertia * self._speeds_sent)[idx]))
+    def _by_wheel(self, msg: JointState, field: str) -> np.ndarray:
+        """Return a JointState field in this scenario's wheel order (matched by name)."""
+        index = {name: k for k, name in enumerate(msg.name)}
+        values = list(getattr(msg, field))
+        if sorted(index) != sorted(self.names) or len(values) != len(index):
+            raise SimError(f'the allocator answers for wheels {list(msg.name)} with '
+                           f'{len(values)} values of {field}, the scenario has {self.names}')
+        return np.array([values[index[name]] for name in self.names], dtype=float)
 
     def step_factory(self, mask: np.ndarray) -> 'SimNode':
         """Make the allocator use the wheels of ``mask`` (simulate()'s step factory)."""
@@ -336,8 +334,12 @@ def main(args=None) -> int:
         try:
             node = SimNode(stop)
             result = node.run()
-            print(summary_table([result.summary()]))
-            print(f'commands sent again for a late wheel-speed message: {node.resent}')
+            summary = result.summary()
+            print(summary_table([summary]))
+            for note in summary_notes(summary):
+                print(f'note: {note}')
+            print(f"answers computed from an earlier tick's wheel speeds: "
+                  f'{node.stale_tach_answers}')
             out = node.get_parameter('output_dir').value
             if out:
                 for p in write_run(result, out):

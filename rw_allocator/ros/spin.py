@@ -17,24 +17,36 @@ One way to start, spin and stop rclpy, shared by every executable of the package
 
 rclpy's own signal handlers are not installed (``SignalHandlerOptions.NO``): Python's
 SIGINT handler would raise ``KeyboardInterrupt`` wherever the main thread is, even inside
-rclpy taking a message. Instead SIGINT and SIGTERM set a flag (:class:`Shutdown`), every loop
-waits at most :data:`SPIN_PERIOD_S` at a time and checks it, and :func:`finish` destroys the
-nodes and shuts the context down. A stop therefore takes at most one spin period, and nothing
-is torn down under a running callback.
+rclpy taking a message. Instead SIGINT and SIGTERM set a flag (:class:`Shutdown`) and
+:func:`finish` destroys the nodes and shuts the context down, so nothing is torn down under a
+running callback.
+
+A stop is seen at once, not after the executor's wait: Python runs a signal handler only when
+the main thread is back in the interpreter, and an executor waiting in C (rclpy's
+``EventsExecutor`` does not even return for its own ``wake()``) would hold it there for the
+whole wait. So :class:`Shutdown` also has Python's C-level handler write to a socket
+(:func:`signal.set_wakeup_fd`); a helper thread reading it hands the executor a no-op task,
+the one thing that ends a wait of either executor from another thread. The wait period
+(:data:`SPIN_PERIOD_S`) is only a backstop.
+
+:func:`make_executor` gives rclpy's ``EventsExecutor`` (a C++ event queue: no wait set rebuilt
+on every wake-up) and falls back to the ``SingleThreadedExecutor`` where it cannot be imported.
 """
 
 from __future__ import annotations
 
 import signal
+import socket
 import threading
-from typing import Any, Iterable, Optional, Sequence
+from typing import Any, Callable, Iterable, Optional, Sequence
 
 import rclpy
 from rclpy.context import Context
+from rclpy.executors import Executor, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.signals import SignalHandlerOptions
 
-#: Longest single wait of an executor [s]: how soon a stop request is seen when idle.
+#: Longest single wait of an executor [s]: a backstop (a signal ends a wait at once).
 SPIN_PERIOD_S = 0.25
 
 #: The error rclpy raises for a bad command line (e.g. a missing params file) or a context
@@ -43,23 +55,66 @@ SPIN_PERIOD_S = 0.25
 RCLError = _rclpy.RCLError
 
 
+def _nothing() -> None:
+    """Do nothing: the task that ends an executor's wait."""
+
+
+def make_executor(context: Optional[Context] = None) -> Executor:
+    """
+    Return rclpy's ``EventsExecutor``, or a ``SingleThreadedExecutor`` when it is missing.
+
+    :param context: the executor's context (default rclpy's global one)
+    :return: the executor
+    """
+    try:
+        from rclpy.experimental import EventsExecutor
+    except ImportError:                            # an rclpy without it
+        return SingleThreadedExecutor(context=context)
+    return EventsExecutor(context=context)
+
+
 class Shutdown:
-    """SIGINT and SIGTERM set a flag (the handlers are installed in the main thread)."""
+    """SIGINT and SIGTERM set a flag and end the executor's wait (install in the main thread)."""
 
     def __init__(self, signals: Sequence[int] = (signal.SIGINT, signal.SIGTERM)):
         """
-        Install the handlers; :meth:`close` restores the previous ones.
+        Install the handlers and the wake-up socket; :meth:`close` restores the previous ones.
 
         :param signals: the signals that request a stop
         """
         self.event = threading.Event()
         #: the signal that requested the stop, None while running
         self.signal: Optional[int] = None
+        #: called from the helper thread when a signal arrives (see :func:`spin`)
+        self.wake: Optional[Callable[[], None]] = None
         self._previous = {sig: signal.signal(sig, self._handler) for sig in signals}
+        self._reader, writer = socket.socketpair()
+        writer.setblocking(False)
+        self._writer = writer
+        self._previous_fd = signal.set_wakeup_fd(writer.fileno(), warn_on_full_buffer=False)
+        self._thread = threading.Thread(target=self._watch, name='rw_allocator-signals',
+                                        daemon=True)
+        self._thread.start()
 
     def _handler(self, signum, frame) -> None:
         self.signal = signum
         self.event.set()
+
+    def _watch(self) -> None:
+        """Wake the executor whenever Python's C handler wrote a signal number."""
+        while True:
+            try:
+                data = self._reader.recv(64)
+            except OSError:                        # closed
+                return
+            if not data:
+                return
+            wake = self.wake
+            if wake is not None:
+                try:
+                    wake()
+                except Exception:                  # noqa: B902 (an executor shut down)
+                    pass
 
     @property
     def requested(self) -> bool:
@@ -67,10 +122,17 @@ class Shutdown:
         return self.event.is_set()
 
     def close(self) -> None:
-        """Restore the signal handlers that were installed before."""
+        """Restore the signal handlers and wake-up descriptor that were installed before."""
         for sig, old in self._previous.items():
             signal.signal(sig, old)
         self._previous = {}
+        if self._writer is not None:
+            signal.set_wakeup_fd(self._previous_fd)
+            self._writer.close()
+            self._reader.shutdown(socket.SHUT_RDWR)
+            self._reader.close()
+            self._writer = None
+            self._thread.join(timeout=1.0)
 
     def __enter__(self) -> 'Shutdown':
         """Return this flag."""
@@ -102,17 +164,21 @@ def spin(executor: Any, shutdown: Shutdown, context: Optional[Context] = None,
     Spin an executor until a stop is requested or the context is shut down.
 
     :param executor: an rclpy executor with its nodes added
-    :param shutdown: the stop flag
+    :param shutdown: the stop flag (a signal ends the executor's wait at once)
     :param context: the executor's context (default the global one)
     :param period: longest single wait [s]
     """
-    while not shutdown.requested and rclpy.ok(context=context):
-        try:
-            executor.spin_once(timeout_sec=period)
-        except RCLError:
-            if rclpy.ok(context=context):
-                raise
-            return
+    shutdown.wake = lambda: executor.create_task(_nothing)
+    try:
+        while not shutdown.requested and rclpy.ok(context=context):
+            try:
+                executor.spin_once(timeout_sec=period)
+            except RCLError:
+                if rclpy.ok(context=context):
+                    raise
+                return
+    finally:
+        shutdown.wake = None
 
 
 def finish(context: Optional[Context], nodes: Iterable[Any] = ()) -> None:

@@ -18,11 +18,19 @@ The allocator's rules as a functional core: messages and times in, output record
 :class:`AllocatorRuntime` is the whole ``allocator_node`` minus ROS. Each ``handle_*`` method
 takes the receive time [ns] (the node's clock, or a bag's log time) and a message, applies the
 input rules (finite values, wheel names, lengths, stamps, feed-forward timeout, momentum mode)
-and returns what the node publishes as plain records (:class:`ArrayOutput`,
-:class:`DiagnosticOutput`), the rejections it logs (:class:`Rejection`) and the parameter
-changes it must route through its parameter server (:class:`ParameterRequest`). There are no
-hooks and no subclasses: ``allocator_node`` and the offline replay both call these methods and
-turn the records into messages.
+and returns what the node publishes as plain records (:class:`CommandOutput`,
+:class:`StatusOutput`, :class:`DiagnosticOutput`, :class:`ConfigOutput`), the rejections it
+logs (:class:`Rejection`) and the parameter changes it must route through its parameter server
+(:class:`ParameterRequest`). There are no hooks and no subclasses: ``allocator_node`` and the
+offline replay both call these methods and turn the records into messages; what goes in which
+message field is decided here, once (``joint_state_fields``, ``wheel_status_fields``, ...).
+
+Answer first (issue 10): a command's wheel torques go out before its report is built.
+:meth:`AllocatorRuntime.answer_torque` (and :meth:`~AllocatorRuntime.answer_control_tick`)
+returns the :class:`CommandOutput`; :meth:`~AllocatorRuntime.settle` then builds the report
+and returns the :class:`StatusOutput` and any diagnostics. Every other method settles a
+pending step first (its outputs come first in that method's list), so a report is never
+paired with another configuration; ``handle_torque`` is both in one call.
 
 Input rules added by issue 9: a JointState that repeats a name is rejected; wheel speeds older
 than ``tach_timeout`` are not given to the step at all (stale data neither feed the null space
@@ -36,11 +44,11 @@ state-file write that failed (:meth:`AllocatorRuntime.handle_state_write`) is an
 one succeeds.
 
 State that belongs together lives in one immutable :class:`Snapshot` (configuration, its
-allocation step, the status layout, the timer periods, the last report, the wheel speeds of
+allocation step, the timer periods, the last report, the wheel speeds of
 these wheels, the step state and the counters), replaced whole on every change. Applying a
 configuration (:meth:`AllocatorRuntime.apply`) builds a new snapshot that keeps the last
-report only while the wheels stay the same, so a report of other wheels can never be read
-against the new configuration.
+report only while the wheel configuration (``config_id``) stays the same, so a report made
+under other wheels, limits or enabled flags can never be read against the new configuration.
 
 Message objects are read by field name only (``header.stamp``, ``vector``, ``name``,
 ``velocity``, ``data``, ``node``, ``new_parameters``), which rclpy's and rosbags' messages
@@ -51,11 +59,11 @@ share; :func:`parameter_value` knows the ``rcl_interfaces/msg/ParameterValue`` t
 from __future__ import annotations
 
 from collections import Counter
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields
 import functools
 import math
 from types import MappingProxyType
-from typing import Any, Dict, List, Mapping, Optional, Tuple, Union
+from typing import Any, Callable, Dict, List, Mapping, Optional, Tuple, Union
 
 import numpy as np
 
@@ -63,8 +71,11 @@ from rw_allocator.config.config import AllocatorConfig, config_from_parameters
 from rw_allocator.control.step import (AllocationStep, StepInputError, StepInputs, StepReport,
                                        StepState)
 from rw_allocator.runtime import topics
-from rw_allocator.runtime.status import (diagnostic_values, INPUT_FAULTS, status_fields,
-                                         status_key, status_level, status_values)
+from rw_allocator.runtime.config_topic import config_yaml
+from rw_allocator.runtime.status import (CLOCK_JUMPS, COUNTERS, diagnostic_name,
+                                         DIAGNOSTIC_SUFFIX, diagnostic_values, INPUT_FAULTS,
+                                         SCALED_COMMANDS, SCALED_TOL, status_key,
+                                         status_level, STATUS_NAMES, status_values)
 
 #: Nanoseconds per second.
 NS = 1_000_000_000
@@ -155,15 +166,124 @@ def build_step(config: AllocatorConfig) -> AllocationStep:
 
 
 # ---------------------------------------------------------------------- output records
-@dataclass(frozen=True, eq=False)
-class ArrayOutput:
-    """A ``std_msgs/Float64MultiArray`` to publish (wheel commands or the status)."""
+#: The fields of a ``sensor_msgs/JointState`` as plain lists: (name, position, velocity, effort).
+JointStateFields = Tuple[List[str], List[float], List[float], List[float]]
 
-    topic: str                  #: :data:`topics.WHEEL_TORQUE_COMMANDS`, ... (relative name)
-    t_ns: int                   #: time of the input or timer tick that produced it [ns]
-    values: np.ndarray          #: the data: [N m], [rad/s] or the status values
-    #: the ``allocation_status`` layout (:func:`status_fields`), () for the commands
-    labels: Tuple[str, ...] = ()
+
+@dataclass(frozen=True, eq=False)
+class CommandOutput:
+    """
+    The answer of one step: ``wheel_torque_commands``, ``wheel_commands`` (+ speed commands).
+
+    Built before the step's report, so that it can be published first.
+    """
+
+    t_ns: int                           #: receive time of the command, or the tick time [ns]
+    #: header stamp of ``wheel_commands`` and of the step's :class:`StatusOutput` [ns]: the
+    #: torque command's header stamp (its receive time when that is 0), the tick time in
+    #: momentum mode
+    stamp_ns: int
+    wheel_names: Tuple[str, ...]        #: configured wheel names, in order
+    torques: np.ndarray                 #: wheel torque commands [N m], (n,)
+    speeds: Optional[np.ndarray] = None  #: speed commands [rad/s] (momentum mode), else None
+
+    def joint_state_fields(self) -> JointStateFields:
+        """
+        Return the ``wheel_commands`` JointState fields.
+
+        :return: (wheel names, position [], velocity = speed commands [rad/s] or [],
+            effort = torques [N m])
+        """
+        return (list(self.wheel_names), [],
+                [] if self.speeds is None else self.speeds.tolist(), self.torques.tolist())
+
+
+@dataclass(frozen=True, eq=False)
+class StatusOutput:
+    """
+    What one step did, for the status topics; every value is computed when first read.
+
+    ``allocation_status``, ``allocation_fields``, ``wheel_status`` and the three body-torque
+    vectors come from it, after the answer went out.
+    """
+
+    t_ns: int                           #: the step's time, as its :class:`CommandOutput` [ns]
+    stamp_ns: int                       #: header stamp, as its :class:`CommandOutput` [ns]
+    config: AllocatorConfig             #: the configuration the step ran with
+    report: StepReport                  #: the step's report
+    tach_age: float                     #: age of the wheel speeds [s], inf when none
+    #: the wheel speeds the step used [rad/s], (n,); None when no fresh speeds were used
+    wheel_speeds: Optional[np.ndarray] = None
+
+    @functools.cached_property
+    def values(self) -> Tuple[float, ...]:
+        """Return the status scalars in :data:`STATUS_FIELDS` order, all finite."""
+        return status_values(self.report, self.tach_age, self.config.momentum_torque)
+
+    @functools.cached_property
+    def torque_fraction(self) -> np.ndarray:
+        """Torque fraction of each wheel, u_k / max_torque_k [1], (n,)."""
+        return self.report.wheel_torques / self.config.tau_max
+
+    @functools.cached_property
+    def momentum_fraction(self) -> Optional[np.ndarray]:
+        """Momentum fraction h_k / max_momentum_k [1] of the speeds used, (n,); None if none."""
+        if self.wheel_speeds is None:
+            return None
+        return self.config.inertia * self.wheel_speeds / self.config.h_max
+
+    @property
+    def null_space_torque(self) -> np.ndarray:
+        """Null-space feedback torque of each wheel [N m], (n,)."""
+        return self.report.null_space_torque
+
+    @property
+    def commanded_torque_B(self) -> np.ndarray:
+        """Commanded body torque [N m], (3,) (momentum mode: the torque of the momentum rate)."""
+        return self.report.torque_B
+
+    @property
+    def achieved_torque_B(self) -> np.ndarray:
+        """Body torque the wheels deliver, -W u [N m], (3,)."""
+        return self.report.achieved_torque_B
+
+    @property
+    def unallocated_torque_B(self) -> np.ndarray:
+        """Commanded minus achieved body torque [N m], (3,)."""
+        return self.report.unallocated_torque_B
+
+    def fields_joint_state(self) -> JointStateFields:
+        """
+        Return the ``allocation_fields`` JointState fields: the status scalars by name.
+
+        :return: (:data:`STATUS_NAMES`, position = :attr:`values`, velocity [], effort [])
+        """
+        return list(STATUS_NAMES), list(self.values), [], []
+
+    def wheel_status_fields(self) -> JointStateFields:
+        """
+        Return the ``wheel_status`` JointState fields, per wheel by name.
+
+        :return: (wheel names, position = torque fraction [1], velocity = momentum fraction
+            [1] or [] when no fresh speeds were used, effort = null-space torque [N m])
+        """
+        mf = self.momentum_fraction
+        return (list(self.config.wheel_names), self.torque_fraction.tolist(),
+                [] if mf is None else mf.tolist(), self.null_space_torque.tolist())
+
+
+@dataclass(frozen=True, eq=False)
+class ConfigOutput:
+    """The configuration in force, for ``~/config`` and ``~/envelope_markers``."""
+
+    t_ns: int                           #: time [ns]
+    config: AllocatorConfig             #: the configuration
+    node_name: str = '/' + NODE_NAME    #: the node's fully qualified name
+
+    @functools.cached_property
+    def yaml(self) -> str:
+        """Return the ``~/config`` text (see :func:`config_topic.config_yaml`)."""
+        return config_yaml(self.config, self.node_name)
 
 
 @dataclass(frozen=True, eq=False)
@@ -180,19 +300,22 @@ class DiagnosticOutput:
     faults: Mapping[str, int]               #: rejected inputs by kind, at this time
     clock_jumps: int = 0                    #: clock jumps handled so far
     state_file_ok: bool = True              #: the last state-file write succeeded (or none)
+    scaled_commands: int = 0                #: commands scaled along their direction so far
+    #: the status name: ``'<fully qualified node name>: allocation'``
+    name: str = '/' + NODE_NAME + DIAGNOSTIC_SUFFIX
     topic: str = topics.DIAGNOSTICS         #: where it goes
 
     @property
     def hardware_id(self) -> str:
-        """Return the status's hardware id: the configuration's ``config_id``."""
-        return self.config.config_id
+        """Return the status's hardware id: the ``wheel_assembly`` parameter."""
+        return self.config.wheel_assembly
 
     @functools.cached_property
     def key_values(self) -> Dict[str, str]:
         """Return the status's key-value pairs (formatted on first use, after the answer)."""
         return diagnostic_values(self.config, self.report, self.tach_age,
                                  self.deadline_missed, self.faults, self.clock_jumps,
-                                 self.state_file_ok)
+                                 self.state_file_ok, self.scaled_commands)
 
 
 @dataclass(frozen=True)
@@ -220,11 +343,17 @@ class ParameterRequest:
     fault: str                  #: the rejection kind to count when the change is refused
 
 
-#: Any record a ``handle_*`` method returns.
-Output = Union[ArrayOutput, DiagnosticOutput, Rejection, ParameterRequest]
+#: Any record a runtime method returns.
+Output = Union[CommandOutput, StatusOutput, DiagnosticOutput, ConfigOutput, Rejection,
+               ParameterRequest]
 
 
 # ---------------------------------------------------------------------- the snapshot
+#: A step answered and not yet settled: (time [ns], stamp [ns], its report's ``finish``, the
+#: step state it leaves, tach age [s], the wheel speeds it used or None).
+_Pending = Tuple[int, int, Callable[[], StepReport], StepState, float, Optional[np.ndarray]]
+
+
 @dataclass(frozen=True)
 class Candidate:
     """A validated configuration with its allocation step built, ready to apply."""
@@ -235,6 +364,22 @@ class Candidate:
 
 def _period_ns(rate_hz: float) -> int:
     return int(float(1.0 / rate_hz) * NS)
+
+
+def _settled(snap: 'Snapshot', report: StepReport, state: StepState) -> 'Snapshot':
+    """Return the snapshot after a step: its report, state, step and scaled counts."""
+    torque_steps, momentum_steps = snap.steps
+    if report.mode == 'momentum':
+        momentum_steps += 1
+    else:
+        torque_steps += 1
+    # torque commands scaled along their direction (a momentum tick's rate limiting is not
+    # a command of its own: it says so in its status and diagnostics)
+    scaled = snap.scaled + (report.mode == 'torque'
+                            and report.torque_utilization > 1.0 + SCALED_TOL)
+    # the diagnostic level can only change with these flags: recompute it only then
+    return snap.but(report=report, status_key=status_key(report, snap.config),
+                    step_state=state, steps=(torque_steps, momentum_steps), scaled=scaled)
 
 
 def _counted(faults: Mapping[str, int], kind: str) -> Mapping[str, int]:
@@ -248,21 +393,22 @@ class Snapshot:
     """
     Everything that must stay consistent with one configuration, replaced whole.
 
-    The report, the step state and the wheel speeds are those of this configuration's wheels;
-    the counters (``faults``, ``steps``, ``clock_jumps``) carry over from one configuration to
-    the next.
+    The report and the step state are those of this wheel configuration (``config_id``), the
+    wheel speeds those of these wheels (names); the counters (``faults``, ``steps``,
+    ``clock_jumps``, ``scaled``) carry over from one configuration to the next.
     """
 
     config: AllocatorConfig                 #: the configuration in force
     step: AllocationStep                    #: its allocation step (facet tables)
-    status_labels: Tuple[str, ...]          #: the ``allocation_status`` layout
     control_period_ns: int                  #: momentum-mode control period [ns]
     diagnostics_period_ns: int              #: diagnostics period [ns]
+    status_period_ns: int                   #: least time between two statuses [ns], 0: none
     #: rejected inputs by kind (:data:`INPUT_FAULTS`)
     faults: Mapping[str, int] = field(
         default_factory=lambda: MappingProxyType(dict.fromkeys(INPUT_FAULTS, 0)))
     steps: Tuple[int, int] = (0, 0)         #: steps run: (torque commands, momentum ticks)
     clock_jumps: int = 0                    #: clock jumps handled (:meth:`handle_clock_jump`)
+    scaled: int = 0                         #: commands scaled along their direction
     report: Optional[StepReport] = None     #: last report of this configuration
     status_key: Optional[tuple] = None      #: :func:`status_key` of that report
     step_state: StepState = StepState()     #: what the step carries to its next tick
@@ -279,9 +425,34 @@ class Snapshot:
         :return: the snapshot
         """
         cfg = candidate.config
-        return cls(cfg, candidate.step, status_fields(cfg.wheel_names),
-                   _period_ns(cfg.control_rate_hz), _period_ns(cfg.diagnostics_rate_hz),
-                   **state)
+        return cls(cfg, candidate.step, _period_ns(cfg.control_rate_hz),
+                   _period_ns(cfg.diagnostics_rate_hz),
+                   _period_ns(cfg.status_rate_hz) if cfg.status_rate_hz > 0.0 else 0, **state)
+
+    def but(self, **changes: Any) -> 'Snapshot':
+        """
+        Return a copy with some state fields changed (``dataclasses.replace``, but cheaper).
+
+        The copy takes this snapshot's field values and then ``changes`` as they are (no
+        ``__init__`` runs: on every step, ``replace`` cost a few microseconds before the
+        answer could go out).
+
+        :param changes: {field name: new value}
+        :return: the new snapshot
+        :raises TypeError: a name that is not a field
+        """
+        unknown = changes.keys() - _SNAPSHOT_FIELDS
+        if unknown:
+            raise TypeError(f'Snapshot has no field(s) {sorted(unknown)}')
+        new = object.__new__(Snapshot)
+        state = new.__dict__
+        state.update(self.__dict__)
+        state.update(changes)
+        return new
+
+
+#: The field names of :class:`Snapshot` (what :meth:`Snapshot.but` may change).
+_SNAPSHOT_FIELDS = frozenset(f.name for f in fields(Snapshot))
 
 
 # ---------------------------------------------------------------------- the runtime
@@ -335,6 +506,8 @@ class AllocatorRuntime:
         self._diag_next = int(start_ns) + self._snap.diagnostics_period_ns
         self._last_now = int(start_ns)
         self._jumped_at: Optional[int] = None
+        self._pending: Optional[_Pending] = None    # the step answered, not yet settled
+        self._status_t: Optional[int] = None        # time of the last StatusOutput [ns]
         # the level at the start: a change from it goes out at once, the start itself with
         # the first tick
         self._level_published = self._status(start_ns)[0]
@@ -361,9 +534,19 @@ class AllocatorRuntime:
         return self._snap.steps
 
     @property
+    def scaled_commands(self) -> int:
+        """Return the number of commands beyond the law, scaled along their direction."""
+        return self._snap.scaled
+
+    @property
     def clock_jumps(self) -> int:
         """Return the number of clock jumps handled (each counted once)."""
         return self._snap.clock_jumps
+
+    @property
+    def pending(self) -> bool:
+        """Tell whether a step was answered and not yet settled (:meth:`settle`)."""
+        return self._pending is not None
 
     @property
     def momentum_mode(self) -> bool:
@@ -389,26 +572,90 @@ class AllocatorRuntime:
         config = config_from_parameters(values)
         return Candidate(config, build_step(config))
 
-    def apply(self, candidate: Candidate) -> None:
+    def apply(self, candidate: Candidate, now_ns: Optional[int] = None) -> List[Output]:
         """
         Swap a prepared configuration in, between two inputs: one new snapshot.
 
-        The counters carry over. The last report and the wheel speeds carry over only while
-        the wheels (their names, hence their number and order) stay, so a report or a reading
-        of other wheels is never paired with the new configuration; the step state carries
-        over while the wheel configuration (``config_id``) stays.
+        A step answered but not settled is settled first, with the configuration it ran
+        with. The counters carry over. The last report and the step state carry over only
+        while the wheel configuration (``config_id``: names, axes, limits, inertias, enabled
+        flags) stays, so ``/diagnostics`` never show a report made under other limits or
+        other enabled wheels (the next status says "waiting for commands" until a step runs);
+        the wheel speeds carry over while the wheels (their names, hence their number and
+        order) stay, so a reading of other wheels is never used.
 
         :param candidate: from :meth:`prepare`
+        :param now_ns: time [ns] of the change (default: the latest time seen)
+        :return: the pending step's outputs, then a :class:`ConfigOutput` when the effective
+            parameters changed (nothing more when they are the same)
         """
+        out = self._settle_pending()
         old = self._snap
         same_wheels = candidate.config.wheel_names == old.config.wheel_names
         same_id = candidate.config.config_id == old.config.config_id
         self._snap = Snapshot.of(
             candidate, faults=old.faults, steps=old.steps, clock_jumps=old.clock_jumps,
-            report=old.report if same_wheels else None,
+            scaled=old.scaled, report=old.report if same_id else None,
+            status_key=old.status_key if same_id else None,
             step_state=old.step_state if same_id else StepState(),
             speeds=old.speeds if same_wheels else None,
             speeds_t_ns=old.speeds_t_ns if same_wheels else 0)
+        if candidate.config != old.config:
+            t = self._last_now if now_ns is None else int(now_ns)
+            out.append(ConfigOutput(t, candidate.config, self.node_name))
+        return out
+
+    def announce(self, now_ns: int) -> List[Output]:
+        """
+        Return the configuration in force, for ``~/config`` and the markers (at activation).
+
+        :param now_ns: time [ns]
+        :return: a pending step's outputs, then the :class:`ConfigOutput`
+        """
+        return self._settle_pending() + [ConfigOutput(now_ns, self._snap.config,
+                                                      self.node_name)]
+
+    def deactivate(self, now_ns: int) -> List[Output]:
+        """
+        Stop commanding the wheels (lifecycle deactivate, shutdown, Ctrl-C): one zero command.
+
+        A pending step is settled first. Momentum mode ends (its command and the control
+        schedule are dropped, so a later activation waits for a new command) and the
+        feed-forward is dropped. The configuration, the wheel speeds and the counters stay.
+
+        :param now_ns: time [ns] of the deactivation (the zero command's time and stamp)
+        :return: a pending step's outputs, then the :class:`CommandOutput` of zero torques
+            [N m] for every configured wheel (no speed commands), stamped ``now_ns``
+        """
+        out = self._settle_pending()
+        self._momentum_cmd = self._control_next = None
+        self._feedforward_t = None
+        self._feedforward = np.zeros(3)
+        names = self._snap.config.wheel_names
+        now = int(now_ns)
+        return out + [CommandOutput(now, now, names, np.zeros(len(names)))]
+
+    def reset_counters(self, now_ns: int) -> Tuple[Dict[str, int], List[Output]]:
+        """
+        Zero the diagnostics counters: ``rejected.*``, ``scaled_commands``, ``clock_jumps``.
+
+        The ``~/reset_counters`` service. The step counters (:attr:`steps`) and a rejection
+        not yet reported stay (the next status is ERROR all the same: the level tells what
+        happened since the last status, the counters how often since the reset).
+
+        :param now_ns: time [ns]
+        :return: ({counter as the diagnostics name it (:data:`COUNTERS`): count before the
+            reset}, what to publish: a pending step's outputs and the diagnostics on a level
+            change)
+        """
+        out = self._observe(now_ns)
+        snap = self._snap
+        before = {f'rejected.{kind}': count for kind, count in snap.faults.items()}
+        before[SCALED_COMMANDS] = snap.scaled
+        before[CLOCK_JUMPS] = snap.clock_jumps
+        self._snap = snap.but(faults=MappingProxyType(dict.fromkeys(INPUT_FAULTS, 0)),
+                              scaled=0, clock_jumps=0)
+        return {name: before[name] for name in COUNTERS}, out + self._on_level_change(now_ns)
 
     def change_parameters(self, now_ns: int, changes: Mapping[str, Any],
                           fault: str) -> List[Output]:
@@ -418,14 +665,14 @@ class AllocatorRuntime:
         :param now_ns: time [ns]
         :param changes: {parameter name: value}
         :param fault: rejection kind when the change is invalid
-        :return: what to publish (the rejection and, on a level change, diagnostics)
+        :return: what to publish: the rejection and, on a level change, diagnostics; or what
+            :meth:`apply` returns (a :class:`ConfigOutput` when the parameters changed)
         """
         try:
             candidate = self.prepare(changes)
         except ValueError as exc:
             return self.reject(now_ns, fault, str(exc))
-        self.apply(candidate)
-        return []
+        return self.apply(candidate, now_ns)
 
     def reject(self, now_ns: int, kind: str, text: str) -> List[Output]:
         """
@@ -437,11 +684,13 @@ class AllocatorRuntime:
         :param now_ns: time [ns]
         :param kind: one of :data:`INPUT_FAULTS`
         :param text: what was wrong
-        :return: the :class:`Rejection`, and the diagnostics when the level changed
+        :return: the :class:`Rejection`, and the diagnostics when the level changed (after
+            a pending step's outputs)
         """
-        self._snap = replace(self._snap, faults=_counted(self._snap.faults, kind))
+        out = self._settle_pending()
+        self._snap = self._snap.but(faults=_counted(self._snap.faults, kind))
         self._last_fault = f'{kind}: {text}'
-        return [Rejection(now_ns, kind, text)] + self._on_level_change(now_ns)
+        return out + [Rejection(now_ns, kind, text)] + self._on_level_change(now_ns)
 
     # ------------------------------------------------------------------ time
     def handle_clock_jump(self, now_ns: int) -> List[Output]:
@@ -449,19 +698,21 @@ class AllocatorRuntime:
         Handle a jump of the clock (the node's jump callback; or seen as ``now`` going back).
 
         The stamp history, the wheel speeds (their age is unknown on the new time line), the
-        feed-forward and the step state are dropped, both timers restart from ``now_ns``, the
+        feed-forward and the step state are dropped, both timers and the status rate
+        (``status_rate_hz``: the next step's status goes out) restart from ``now_ns``, the
         jump is counted (:attr:`clock_jumps`) and the next diagnostics say so (WARN). A jump
         the runtime already saw at this same time is not counted again.
 
         :param now_ns: the time after the jump [ns]
-        :return: the diagnostics, when the level changed
+        :return: a pending step's outputs, and the diagnostics when the level changed
         """
+        out = self._settle_pending()
         if self._jumped_at == now_ns == self._last_now:
-            return []
+            return out
         delta_s = (now_ns - self._last_now) * 1e-9
         snap = self._snap
-        self._snap = replace(snap, clock_jumps=snap.clock_jumps + 1, speeds=None,
-                             speeds_t_ns=0, step_state=StepState())
+        self._snap = snap.but(clock_jumps=snap.clock_jumps + 1, speeds=None,
+                              speeds_t_ns=0, step_state=StepState())
         self._last_stamp.clear()
         self._feedforward_t = None
         self._deadline_missed = False
@@ -469,16 +720,22 @@ class AllocatorRuntime:
         if self._momentum_cmd is not None:
             self._control_next = now_ns + snap.control_period_ns
         self._last_now = self._jumped_at = now_ns
+        self._status_t = None                      # the status rate restarts on the new line
         self._clock_note = (f'clock jumped {"back" if delta_s < 0 else "forward"} '
                             f'{abs(delta_s):.3f} s: stamps, wheel speeds and feed-forward reset')
-        return self._on_level_change(now_ns)
+        return out + self._on_level_change(now_ns)
 
     def _observe(self, now: int) -> List[Output]:
-        """Note the time of a call; one over ``stamp_tolerance`` before the latest is a jump."""
+        """
+        Settle a pending step, then note the time of a call (a jump when too far back).
+
+        A ``now`` over ``stamp_tolerance`` before the latest is a clock jump.
+        """
+        out = self._settle_pending()
         if now < self._last_now - jump_threshold_ns(self._snap.config):
-            return self.handle_clock_jump(now)
+            return out + self.handle_clock_jump(now)
         self._last_now = max(now, self._last_now)
-        return []
+        return out
 
     # ------------------------------------------------------------------ timers
     def advance(self, now_ns: int) -> List[Output]:
@@ -507,18 +764,36 @@ class AllocatorRuntime:
         Run one momentum-mode control tick (the control timer; nothing outside momentum mode).
 
         :param now_ns: time [ns]
-        :return: what to publish
+        :return: what to publish: :meth:`answer_control_tick`, then :meth:`settle`
         """
-        jump = self._observe(now_ns)
-        return self._control_tick(now_ns) + jump
+        out = self.answer_control_tick(now_ns)
+        return out + self.settle(now_ns)
 
-    def _control_tick(self, now: int) -> List[Output]:
+    def answer_control_tick(self, now_ns: int) -> List[Output]:
+        """
+        Answer one momentum-mode control tick; its report waits for :meth:`settle`.
+
+        :param now_ns: time [ns] (also the stamp of its outputs)
+        :return: ``[CommandOutput]`` (after a pending step's outputs), the rejection of an
+            input the step refused, and the diagnostics of a clock jump; nothing outside
+            momentum mode
+        """
+        pre = self._settle_pending()
+        jump = self._observe(now_ns)
+        return pre + self._control_answer(now_ns) + jump
+
+    def _control_answer(self, now: int) -> List[Output]:
         if self._momentum_cmd is None:
             return []
         tach, age = self._tach_inputs(now)
         inputs = StepInputs(momentum_B=self._momentum_cmd, **tach,
                             dt=1.0 / self._snap.config.control_rate_hz)
-        return self._run(now, inputs, age)
+        return self._answer(now, now, inputs, age)
+
+    def _control_tick(self, now: int) -> List[Output]:
+        """Run the control timer of :meth:`advance`: answer and settle at once."""
+        out = self._control_answer(now)
+        return out + self.settle(now)
 
     def handle_diagnostics_tick(self, now_ns: int) -> List[Output]:
         """
@@ -566,14 +841,35 @@ class AllocatorRuntime:
         """
         Handle a ``torque_command`` (Vector3Stamped [N m]): ends momentum mode, one step.
 
-        The feed-forward is added while younger than ``feedforward_timeout``.
+        :meth:`answer_torque`, then :meth:`settle`: one call for a caller that publishes
+        everything at once (the replay, the tests).
 
         :param now_ns: receive time [ns]
         :param msg: the message
-        :return: what to publish: ``wheel_torque_commands`` first, then the status
+        :return: what to publish: the :class:`CommandOutput` first, then the
+            :class:`StatusOutput` and (on a level change) the diagnostics
         """
+        out = self.answer_torque(now_ns, msg)
+        return out + self.settle(now_ns)
+
+    def answer_torque(self, now_ns: int, msg: Any) -> List[Output]:
+        """
+        Answer a ``torque_command`` (Vector3Stamped [N m]); its report waits for :meth:`settle`.
+
+        Ends momentum mode; the feed-forward is added while younger than
+        ``feedforward_timeout``. The wheel torques are computed and returned before anything
+        that needs the step's report, so that the caller publishes them first. Until
+        :meth:`settle`, the step is pending: any other call settles it first (its outputs
+        come first in that call's list), so a report is never paired with another
+        configuration or another step.
+
+        :param now_ns: receive time [ns]
+        :param msg: the message
+        :return: ``[CommandOutput]`` (after a pending step's outputs), or the rejection; and
+            the diagnostics of a clock jump
+        """
+        out = self._settle_pending()
         jump = self._observe(now_ns)
-        out: List[Output] = []
         torque_B = self._vector(now_ns, topics.TORQUE_COMMAND, msg, out)
         if torque_B is None:
             return out + jump
@@ -582,7 +878,53 @@ class AllocatorRuntime:
                 (now_ns - self._feedforward_t) * 1e-9 <= self._snap.config.feedforward_timeout):
             torque_B = torque_B + self._feedforward
         tach, age = self._tach_inputs(now_ns)
-        return self._run(now_ns, StepInputs(torque_B=torque_B, **tach), age) + jump
+        stamp = stamp_ns(msg.header.stamp) or now_ns
+        return out + self._answer(now_ns, stamp, StepInputs(torque_B=torque_B, **tach),
+                                  age) + jump
+
+    def settle(self, now_ns: int) -> List[Output]:
+        """
+        Build the report of the step answered last and return what it did.
+
+        The :class:`StatusOutput` goes out at most at ``status_rate_hz``: when that is 0, or
+        at least one period has passed on the step times (``t_ns``) since the last step whose
+        status went out (the first step, and the first after a clock jump, always). The
+        report itself is kept whatever the rate, so the diagnostic level and the counters
+        follow every step.
+
+        :param now_ns: time [ns] of the diagnostics a level change publishes (the status
+            records carry the step's own time and stamp)
+        :return: ``[StatusOutput]`` (unless the status rate holds it back) and, on a level
+            change, the :class:`DiagnosticOutput`; ``[]`` when no step is pending
+        """
+        if self._pending is None:
+            return []
+        report = self._pending_report()
+        t, stamp, _, state, tach_age, used = self._pending
+        self._pending = None
+        snap = self._snap
+        self._snap = _settled(snap, report, state)
+        out: List[Output] = []
+        period = snap.status_period_ns
+        if period == 0 or self._status_t is None or t - self._status_t >= period:
+            self._status_t = t
+            out.append(StatusOutput(t, stamp, snap.config, report, tach_age, used))
+        if self._snap.status_key != snap.status_key:
+            out += self._on_level_change(now_ns)
+        return out
+
+    def _pending_report(self) -> Optional[StepReport]:
+        """Build the pending step's report once (a later settle uses the same one)."""
+        if self._pending is None:
+            return None
+        t, stamp, finish, state, tach_age, used = self._pending
+        report = finish()
+        self._pending = (t, stamp, lambda: report, state, tach_age, used)
+        return report
+
+    def _settle_pending(self) -> List[Output]:
+        """Settle a pending step at its own time (a caller that did not settle)."""
+        return [] if self._pending is None else self.settle(self._pending[0])
 
     def handle_momentum(self, now_ns: int, msg: Any) -> List[Output]:
         """
@@ -733,8 +1075,10 @@ class AllocatorRuntime:
                 out: List[Output]) -> Optional[np.ndarray]:
         """Return a Vector3Stamped's vector, or None (rejection in ``out``)."""
         v = vector_of(msg)
-        if not np.isfinite(v).all():
-            out += self.reject(now, 'nonfinite', f'{topic} has NaN or Inf: {v.tolist()}')
+        x, y, z = v.tolist()
+        # x - x is 0 for a finite x and NaN for NaN or Inf: one float test, no numpy call
+        if (x - x) + (y - y) + (z - z) != 0.0:
+            out += self.reject(now, 'nonfinite', f'{topic} has NaN or Inf: {[x, y, z]}')
             return None
         if not self._stamp_ok(now, topic, stamp_ns(msg.header.stamp), out):
             return None
@@ -750,7 +1094,7 @@ class AllocatorRuntime:
             if not self._stamp_ok(now, topic, stamp, out):
                 return out
             t = stamp or now
-        self._snap = replace(self._snap, speeds=speeds, speeds_t_ns=t)
+        self._snap = self._snap.but(speeds=speeds, speeds_t_ns=t)
         self._deadline_missed = False
         return out
 
@@ -773,39 +1117,27 @@ class AllocatorRuntime:
             return {}, age
         return {'wheel_speeds': self._snap.speeds, 'tach_age': age}, age
 
-    def _run(self, now: int, inputs: StepInputs, tach_age: float) -> List[Output]:
-        """Run one step; the answer first, then the status and (on a level change) diagnostics."""
+    def _answer(self, now: int, stamp: int, inputs: StepInputs,
+                tach_age: float) -> List[Output]:
+        """Compute the wheel commands of one step; the report is left pending."""
         snap = self._snap
         try:
-            u, state, report = snap.step.step(inputs, snap.step_state)
+            u, state, finish = snap.step.command(inputs, snap.step_state)
         except StepInputError as exc:
             return self.reject(now, 'invalid_input', str(exc))
-        if not np.isfinite(u).all():               # never publish a non-finite number
+        # never publish a non-finite number (the sum of finite torques cannot overflow: each
+        # is at most max_torque <= 1e100, and NaN or Inf in any makes the sum non-finite)
+        if not math.isfinite(u.sum()):
             return self.reject(now, 'nonfinite_output', f'allocation gave {u.tolist()}')
-        out: List[Output] = [ArrayOutput(topics.WHEEL_TORQUE_COMMANDS, now, u)]
-        if report.speed_commands is not None:
-            out.append(ArrayOutput(topics.WHEEL_SPEED_COMMANDS, now, report.speed_commands))
-        out.append(ArrayOutput(topics.ALLOCATION_STATUS, now,
-                               np.array(status_values(report, tach_age)), snap.status_labels))
-        torque_steps, momentum_steps = snap.steps
-        faults = snap.faults
-        if report.mode == 'momentum':
-            momentum_steps += 1
-        else:
-            torque_steps += 1
-        if report.torque_utilization > 1.0 + 1e-9:
-            faults = _counted(faults, 'out_of_envelope')
-        # the diagnostic level can only change with these flags: recompute it only then
-        key = status_key(report, snap.config)
-        self._snap = replace(snap, report=report, status_key=key, step_state=state,
-                             steps=(torque_steps, momentum_steps), faults=faults)
-        if key != snap.status_key:
-            out += self._on_level_change(now)
-        return out
+        speeds = None
+        if inputs.momentum_B is not None:          # the speed commands h / J [rad/s]
+            speeds = state.momentum_command / snap.step.inertia
+        self._pending = (now, stamp, finish, state, tach_age, inputs.wheel_speeds)
+        return [CommandOutput(now, stamp, snap.config.wheel_names, u, speeds)]
 
-    def _status(self, now: int) -> Tuple[str, str, float]:
+    def _status(self, now: int, snap: Optional[Snapshot] = None) -> Tuple[str, str, float]:
         """Return the diagnostic level, its message and the tach age [s] at ``now``."""
-        snap = self._snap
+        snap = self._snap if snap is None else snap
         age = self._tach_age(now)
         notes = []
         if snap.speeds is not None and not self._deadline_missed and (
@@ -845,14 +1177,21 @@ class AllocatorRuntime:
         """
         Return the status the next diagnostics would carry at ``now_ns`` (nothing published).
 
+        A step answered and not yet settled counts as settled: the status carries its report
+        (built now, and kept for the :meth:`settle` that still returns its outputs), never
+        the report of the step before it.
+
         :param now_ns: time [ns]
         :return: the status of the latest step, with the notes still pending
         """
         snap = self._snap
-        level, message, tach_age = self._status(now_ns)
+        if self._pending is not None:
+            snap = _settled(snap, self._pending_report(), self._pending[3])
+        level, message, tach_age = self._status(now_ns, snap)
         return DiagnosticOutput(now_ns, level, message, snap.config, snap.report, tach_age,
                                 self._deadline_missed, snap.faults, snap.clock_jumps,
-                                self._state_error is None)
+                                self._state_error is None, snap.scaled,
+                                diagnostic_name(self.node_name))
 
     def _diagnostics(self, now: int) -> DiagnosticOutput:
         """Publish the status of the latest step; pending notes are reported with it, once."""

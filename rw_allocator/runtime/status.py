@@ -22,121 +22,285 @@ thing.
 from __future__ import annotations
 
 import math
-from typing import Dict, List, Mapping, Optional, Sequence, Tuple
+import sys
+from types import MappingProxyType
+from typing import Dict, Mapping, NamedTuple, Optional, Sequence, Tuple
 
 import numpy as np
 
-from rw_allocator.control.step import SAT_MOMENTUM, SAT_TORQUE, StepReport
+from rw_allocator.control.step import SAT_DISABLED, SAT_MOMENTUM, SAT_TORQUE, StepReport
 
-#: Kinds of rejected or flagged input, counted by the node and shown in diagnostics.
+#: Kinds of rejected input, counted by the node and shown in diagnostics as ``rejected.<kind>``.
+#: (A command beyond what the law delivers is not rejected: it is scaled along its direction,
+#: answered, and counted apart as ``scaled_commands``.)
 INPUT_FAULTS = ('nonfinite', 'joint_names', 'wrong_length', 'future_stamp', 'stamp_backwards',
-                'invalid_enable', 'invalid_input', 'nonfinite_output', 'out_of_envelope')
+                'invalid_enable', 'invalid_input', 'nonfinite_output')
 
-#: Meaning of the first values of the ``allocation_status`` array, in order; then come one
-#: ``null_space_torque.<wheel>`` [N m] and one ``saturation.<wheel>`` (SAT_* code) per wheel
-#: (:func:`status_fields`). Quantities that do not apply (no tach data, nothing moving
-#: outward) are -1.
-STATUS_FIELDS = (
-    'torque_utilization', 'torque_margin', 'momentum_utilization', 'momentum_margin',
-    'facet_i', 'facet_j', 'unallocated_x', 'unallocated_y', 'unallocated_z',
-    'null_space_torque_norm', 'null_space_scale', 'min_speed_separation',
-    'wheels_in_zero_band', 'separation_ok', 'time_to_saturation', 'tach_age', 'tach_fresh',
-    'saturated_wheels', 'mode',
+#: Diagnostics key of the count of scaled commands (see :data:`INPUT_FAULTS`).
+SCALED_COMMANDS = 'scaled_commands'
+
+#: Diagnostics key of the count of clock jumps.
+CLOCK_JUMPS = 'clock_jumps'
+
+#: The counters ``~/reset_counters`` zeroes, as the diagnostics name them.
+COUNTERS = tuple(f'rejected.{kind}' for kind in INPUT_FAULTS) + (SCALED_COMMANDS, CLOCK_JUMPS)
+
+
+class StatusField(NamedTuple):
+    """One scalar of ``allocation_status`` / ``allocation_fields``: name, unit, meaning."""
+
+    name: str           #: stable name (the ``allocation_fields`` joint name)
+    unit: str           #: physical unit, '1' when dimensionless, 'flag' for 0/1, 'count'
+    meaning: str        #: one sentence, including the value when it does not apply
+
+
+#: The scalar status fields, in ``allocation_status`` order (the same whatever the wheel
+#: count). No sentinels: a value that does not apply is 0.0 and its ``*_valid`` flag is 0.
+STATUS_FIELDS: Tuple[StatusField, ...] = (
+    StatusField('torque_utilization', '1',
+                "The torque law's fraction of the command: its largest unscaled wheel "
+                'fraction max_k |u_k| / max_torque_k (for linf the torque-envelope gauge); '
+                'above 1 the command was scaled back along its direction. 0 when torque_valid '
+                'is 0.'),
+    StatusField('torque_margin', '1',
+                '1 - torque_utilization (negative when scaled); 0 when torque_valid is 0.'),
+    StatusField('torque_valid', 'flag',
+                '1 when the step computed wheel torques from a torque: torque mode, and '
+                'momentum mode with momentum_torque derivative (the rate of the momentum '
+                'commands); 0 when idle or momentum_torque is none.'),
+    StatusField('envelope_utilization', '1',
+                'L-inf torque-envelope gauge of the command whatever the law: how far the '
+                'wheels could go (equal to torque_utilization for linf); 0 when '
+                'envelope_valid is 0.'),
+    StatusField('envelope_valid', 'flag',
+                '1 when envelope_utilization applies (torque_valid, and the gauge is defined).'),
+    StatusField('momentum_utilization', '1',
+                "Momentum-envelope fraction of the wheels' measured momentum (momentum mode: "
+                'of the command); 0 when momentum_valid is 0.'),
+    StatusField('momentum_margin', '1', '1 - momentum_utilization; 0 when momentum_valid is 0.'),
+    StatusField('momentum_valid', 'flag',
+                '1 when momentum_utilization and momentum_margin apply (fresh wheel speeds, '
+                'or a momentum command, and an enabled wheel).'),
+    StatusField('facet_i', 'index',
+                'First wheel (0-based, configured order) of the active torque-envelope facet; '
+                '0 when facet_valid is 0.'),
+    StatusField('facet_j', 'index', 'Second wheel of the active facet; 0 when facet_valid is 0.'),
+    StatusField('facet_valid', 'flag',
+                '1 when the command selected a facet (torque mode, non-zero command).'),
+    StatusField('unallocated_norm', 'N m',
+                '|torque_B - achieved_torque_B|: body torque the wheels did not deliver (the '
+                'vector is on unallocated_torque); at most the largest double, 1.8e308.'),
+    StatusField('null_space_torque_norm', 'N m',
+                'Norm of the null-space feedback torques (per wheel on wheel_status effort).'),
+    StatusField('null_space_scale', '1',
+                'Factor applied to the null-space feedback to keep the torque limits (0: off or '
+                'no room, 1: in full).'),
+    StatusField('min_speed_separation', 'rad/s',
+                'Smallest |speed_i - speed_j| over the enabled wheels; 0 when '
+                'separation_valid is 0.'),
+    StatusField('separation_valid', 'flag',
+                '1 when min_speed_separation applies (fresh speeds of two or more enabled '
+                'wheels).'),
+    StatusField('wheels_in_zero_band', 'count',
+                'Enabled wheels with |speed| below null_space.zero_speed_band.'),
+    StatusField('separation_ok', 'flag',
+                '1 when the null-space momentum target met the speed separation and zero band.'),
+    StatusField('blend_k_used', '1',
+                'Blend factor the momentum target needed to meet them (0: pure L-inf).'),
+    StatusField('time_to_saturation', 's',
+                'Shortest time for an enabled wheel driven outward to reach its momentum limit '
+                'at this torque; 0 when time_to_saturation_valid is 0.'),
+    StatusField('time_to_saturation_valid', 'flag',
+                '1 when a wheel with a fresh speed is driven outward (else it never saturates).'),
+    StatusField('tach_age', 's',
+                'Age of the latest wheel speeds at this step; 0 when tach_age_valid is 0.'),
+    StatusField('tach_age_valid', 'flag',
+                '1 when wheel speeds have been received (and their QoS deadline is met).'),
+    StatusField('tach_fresh', 'flag',
+                '1 when the step used the wheel speeds (younger than tach_timeout).'),
+    StatusField('saturated_wheels', 'count',
+                'Wheels at their torque or momentum limit.'),
+    StatusField('torque_saturated_wheels', 'count', 'Wheels at their torque limit.'),
+    StatusField('momentum_held_wheels', 'count',
+                'Wheels at their momentum limit (held: not driven further out).'),
+    StatusField('disabled_wheels', 'count', 'Wheels disabled (enabled false or wheel_enabled 0).'),
+    StatusField('scaled', 'flag',
+                '1 when the command was beyond what the law delivers and was scaled along its '
+                'direction (torque commands are counted in scaled_commands); in momentum mode, '
+                'when the momentum rate was beyond the torque limits.'),
+    StatusField('mode', 'code', '0 idle, 1 torque, 2 momentum.'),
 )
 
-#: Name of the allocator's ``/diagnostics`` status.
-DIAGNOSTIC_NAME = 'rw_allocator: allocation'
+#: The field names, in order (the ``allocation_fields`` joint names).
+STATUS_NAMES: Tuple[str, ...] = tuple(f.name for f in STATUS_FIELDS)
+
+#: Position of every field in ``allocation_status`` by name.
+STATUS_INDEX: Mapping[str, int] = MappingProxyType({n: k for k, n in enumerate(STATUS_NAMES)})
+
+#: ``allocation_status`` layout dimension label.
+STATUS_LABEL = 'status'
+
+#: Name of the allocator's ``/diagnostics`` status after the node's fully qualified name.
+DIAGNOSTIC_SUFFIX = ': allocation'
 
 #: Codes of the ``mode`` status field.
 MODES = {'idle': 0.0, 'torque': 1.0, 'momentum': 2.0}
 
+#: Tolerance above 1 of a utilization that counts as scaled.
+SCALED_TOL = 1e-9
 
-def _finite(x: float) -> float:
-    return float(x) if math.isfinite(x) else -1.0
 
-
-def status_fields(wheel_names: Sequence[str]) -> Tuple[str, ...]:
+def diagnostic_name(node_name: str) -> str:
     """
-    Name every value of the ``allocation_status`` array of a configuration.
+    Name the allocator's ``/diagnostics`` status after its node.
 
-    :param wheel_names: configured wheel names, in order
-    :return: :data:`STATUS_FIELDS` and the per-wheel fields
+    :param node_name: fully qualified node name, e.g. ``/sc1/allocator_node``
+    :return: e.g. ``'/sc1/allocator_node: allocation'``
     """
-    return (STATUS_FIELDS + tuple(f'null_space_torque.{w}' for w in wheel_names)
-            + tuple(f'saturation.{w}' for w in wheel_names))
+    return node_name + DIAGNOSTIC_SUFFIX
 
 
-def status_values(report: StepReport, tach_age: float) -> List[float]:
+def status_table_markdown() -> str:
+    """
+    Render the status fields as a Markdown table for the README.
+
+    :return: position, name, unit and meaning of every :data:`STATUS_FIELDS` entry
+    """
+    lines = ['| position | name | unit | meaning |', '| --- | --- | --- | --- |']
+    lines += [f'| {k} | `{f.name}` | {f.unit} | ' + f.meaning.replace('|', '\\|') + ' |'
+              for k, f in enumerate(STATUS_FIELDS)]
+    return '\n'.join(lines) + '\n'
+
+
+def _valid(x: float, applies: bool = True) -> Tuple[float, float]:
+    """Return (x, 1.0) for a finite x that applies, else (0.0, 0.0)."""
+    return (float(x), 1.0) if applies and math.isfinite(x) else (0.0, 0.0)
+
+
+def torque_valid(report: StepReport, momentum_torque: str = 'derivative') -> bool:
+    """
+    Tell whether a step computed wheel torques from a torque (its torque figures apply).
+
+    :param report: the step's report
+    :param momentum_torque: the ``momentum_torque`` parameter the step ran with
+    :return: True in torque mode, and in momentum mode with ``momentum_torque`` derivative;
+        False when idle or in momentum mode without torques
+    """
+    return report.mode == 'torque' or (report.mode == 'momentum'
+                                       and momentum_torque == 'derivative')
+
+
+def vector_norm(v: Sequence[float]) -> float:
+    """
+    Return the Euclidean norm of a finite vector, scaled so that it cannot overflow.
+
+    :param v: the components (finite)
+    :return: ``|v|``, at most ``sys.float_info.max`` (three components near 1.7e308 have a
+        norm no double holds)
+    """
+    top = max((abs(float(x)) for x in v), default=0.0)
+    if top == 0.0 or not math.isfinite(top):
+        return 0.0 if top == 0.0 else sys.float_info.max
+    return min(top * math.hypot(*(float(x) / top for x in v)), sys.float_info.max)
+
+
+def status_values(report: StepReport, tach_age: float,
+                  momentum_torque: str = 'derivative') -> Tuple[float, ...]:
     """
     Flatten a step report into the ``allocation_status`` values (all finite).
 
     :param report: the step's report
-    :param tach_age: age of the wheel speeds used [s] (inf when none)
-    :return: one float per :func:`status_fields` entry
+    :param tach_age: age of the wheel speeds [s] (inf when none)
+    :param momentum_torque: the ``momentum_torque`` parameter the step ran with (whether a
+        momentum-mode step computed torques: :func:`torque_valid`)
+    :return: one float per :data:`STATUS_FIELDS` entry, in order
     """
     sat_codes = report.saturation.tolist()
-    sat = sat_codes.count(SAT_TORQUE) + sat_codes.count(SAT_MOMENTUM)
-    u = report.unallocated_torque_B.tolist()
-    ns = report.null_space_torque.tolist()
-    return [
-        _finite(report.torque_utilization), _finite(report.torque_margin),
-        _finite(report.momentum_utilization), _finite(report.momentum_margin),
-        float(report.active_facet[0]), float(report.active_facet[1]),
-        u[0], u[1], u[2], math.sqrt(sum(x * x for x in ns)), float(report.null_space_scale),
-        _finite(report.min_speed_separation), float(len(report.wheels_in_zero_band)),
-        1.0 if report.separation_ok else 0.0, _finite(report.time_to_saturation),
-        _finite(tach_age), 1.0 if report.tach_fresh else 0.0, float(sat),
-        MODES[report.mode],
-    ] + ns + [float(c) for c in sat_codes]
+    n_torque = sat_codes.count(SAT_TORQUE)
+    n_momentum = sat_codes.count(SAT_MOMENTUM)
+    mu, mu_ok = _valid(report.momentum_utilization)
+    sep, sep_ok = _valid(report.min_speed_separation)
+    tts, tts_ok = _valid(report.time_to_saturation)
+    age, age_ok = _valid(tach_age)
+    t_ok = torque_valid(report, momentum_torque)
+    util, util_ok = _valid(report.torque_utilization, t_ok)
+    env, env_ok = _valid(report.envelope_utilization, t_ok)
+    i, j = report.active_facet
+    facet_ok = i >= 0 and util > 0.0          # a zero command selects no facet
+    ns = report.null_space_torque
+    return (
+        util, 1.0 - util if util_ok else 0.0, util_ok, env, env_ok,
+        mu, 1.0 - mu if mu_ok else 0.0, mu_ok,
+        float(i) if facet_ok else 0.0, float(j) if facet_ok else 0.0, 1.0 if facet_ok else 0.0,
+        vector_norm(report.unallocated_torque_B.tolist()),
+        vector_norm(ns.tolist()), float(report.null_space_scale),
+        sep, sep_ok, float(len(report.wheels_in_zero_band)),
+        1.0 if report.separation_ok else 0.0, float(report.blend_k_used),
+        tts, tts_ok, age, age_ok, 1.0 if report.tach_fresh else 0.0,
+        float(n_torque + n_momentum), float(n_torque), float(n_momentum),
+        float(sat_codes.count(SAT_DISABLED)),
+        1.0 if util > 1.0 + SCALED_TOL else 0.0, MODES[report.mode],
+    )
 
 
 def report_from_status(values: Sequence[float], wheel_torques: Sequence[float],
-                       torque_B: Sequence[float]) -> StepReport:
+                       torque_B: Sequence[float], achieved_torque_B: Sequence[float],
+                       null_space_torque: Optional[Sequence[float]] = None) -> StepReport:
     """
-    Rebuild the numeric part of a step report from an ``allocation_status`` array.
+    Rebuild the numeric part of a step report from the node's status outputs.
 
     What a remote caller of the node (the ROS simulator, a bag reader) needs to treat the
-    node's answer like a local :meth:`AllocationStep.step`; the notes are not carried.
+    node's answer like a local :meth:`AllocationStep.step`: the scalars of
+    ``allocation_status`` (or ``allocation_fields``), the ``wheel_commands`` efforts, the
+    command sent and ``achieved_torque``. The notes and the per-wheel saturation codes are not
+    carried (saturation comes back all SAT_NONE); a field whose ``*_valid`` flag is 0 comes
+    back as the report's own "none" (inf, or NaN for the momentum utilization).
 
-    :param values: the status values (:func:`status_fields` order)
-    :param wheel_torques: the matching ``wheel_torque_commands`` [N m]
-    :param torque_B: the torque command that was sent [N m]
-    :return: the report (-1 fields mapped back to inf where they mean "none")
+    :param values: the status values, :data:`STATUS_FIELDS` order
+    :param wheel_torques: the matching wheel torques [N m], (n,)
+    :param torque_B: the torque command that was sent [N m], (3,)
+    :param achieved_torque_B: the ``achieved_torque`` vector [N m], (3,)
+    :param null_space_torque: the ``wheel_status`` efforts [N m], (n,); zeros when None
+    :return: the report
+    :raises ValueError: when ``values`` has not one value per status field
     """
-    v = list(values)
-    n = len(wheel_torques)
-    base = len(STATUS_FIELDS)
-    if len(v) != base + 2 * n:
-        raise ValueError(f'allocation_status has {len(v)} values, expected {base + 2 * n} '
-                         f'for {n} wheels')
-    f = dict(zip(STATUS_FIELDS, v[:base]))
+    v = [float(x) for x in values]
+    if len(v) != len(STATUS_FIELDS):
+        raise ValueError(f'allocation_status has {len(v)} values, expected '
+                         f'{len(STATUS_FIELDS)} ({", ".join(STATUS_NAMES)})')
+    f = dict(zip(STATUS_NAMES, v))
 
-    def inf_if_none(x):
-        return math.inf if x == -1.0 else x
+    def when(flag: str, x: float, none: float = math.inf) -> float:
+        return x if f[flag] else none
 
     u = np.asarray(wheel_torques, dtype=float)
+    n = u.shape[0]
     torque = np.asarray(torque_B, dtype=float)
-    unalloc = np.array([f['unallocated_x'], f['unallocated_y'], f['unallocated_z']])
+    achieved = np.asarray(achieved_torque_B, dtype=float)
+    facet = (int(f['facet_i']), int(f['facet_j'])) if f['facet_valid'] else (-1, -1)
     mode = {code: name for name, code in MODES.items()}[f['mode']]
     return StepReport(
         wheel_torques=u, momentum_commands=None, speed_commands=None, torque_B=torque,
-        achieved_torque_B=torque - unalloc, unallocated_torque_B=unalloc,
+        achieved_torque_B=achieved, unallocated_torque_B=torque - achieved,
         torque_utilization=f['torque_utilization'],
-        momentum_utilization=(math.nan if f['momentum_utilization'] == -1.0
-                              else f['momentum_utilization']),
-        active_facet=(int(f['facet_i']), int(f['facet_j'])),
-        saturation=np.asarray(v[base + n:], dtype=float).astype(int),
-        null_space_torque=np.asarray(v[base:base + n], dtype=float),
+        momentum_utilization=when('momentum_valid', f['momentum_utilization'], math.nan),
+        active_facet=facet, saturation=np.zeros(n, dtype=int),
+        null_space_torque=(np.zeros(n) if null_space_torque is None
+                           else np.asarray(null_space_torque, dtype=float)),
         null_space_scale=f['null_space_scale'],
-        min_speed_separation=inf_if_none(f['min_speed_separation']),
+        min_speed_separation=when('separation_valid', f['min_speed_separation']),
         wheels_in_zero_band=tuple(range(int(f['wheels_in_zero_band']))),
-        separation_ok=bool(f['separation_ok']), blend_k_used=0.0,
-        time_to_saturation=inf_if_none(f['time_to_saturation']),
-        tach_fresh=bool(f['tach_fresh']), lost_axes=np.zeros((0, 3)), mode=mode)
+        separation_ok=bool(f['separation_ok']), blend_k_used=f['blend_k_used'],
+        time_to_saturation=when('time_to_saturation_valid', f['time_to_saturation']),
+        tach_fresh=bool(f['tach_fresh']), lost_axes=np.zeros((0, 3)), mode=mode,
+        envelope_utilization=when('envelope_valid', f['envelope_utilization'], math.nan))
 
 
 def _beyond(report: StepReport, law: str) -> str:
     """Say that a torque command was more than the law delivers, in the law's own terms."""
+    if report.mode == 'momentum':   # the torque is the rate of the momentum commands
+        return (f'momentum command rate beyond the torque limits '
+                f'({report.torque_utilization:.3f}), torque scaled back along its direction')
     if law == 'linf':           # the law's limit is the envelope itself
         return (f'torque command outside the envelope ({report.torque_utilization:.3f}), '
                 f'scaled along its direction')
@@ -155,7 +319,7 @@ def status_key(report: StepReport, config) -> tuple:
     :return: a tuple that changes whenever the level of :func:`status_level` may change
     """
     mm = report.momentum_margin
-    return (report.torque_utilization > 1.0 + 1e-9,
+    return (report.torque_utilization > 1.0 + SCALED_TOL,
             report.mode == 'torque' and report.torque_margin < config.margin_warn,
             mm == mm and mm < config.margin_warn, SAT_MOMENTUM in report.saturation,
             report.tach_fresh, report.separation_ok)
@@ -191,7 +355,7 @@ def status_level(report: Optional[StepReport], config, rejected: bool,
     if disabled:
         warns.append(f'disabled: {" ".join(disabled)}')
     if report is not None:
-        if report.torque_utilization > 1.0 + 1e-9:
+        if report.torque_utilization > 1.0 + SCALED_TOL:
             warns.append(_beyond(report, config.law))
         elif report.mode == 'torque' and report.torque_margin < config.margin_warn:
             warns.append(f'torque margin {report.torque_margin:.3f}')
@@ -226,10 +390,15 @@ def tach_state(tach_age: float, tach_timeout: float) -> str:
     return 'fresh' if tach_age <= tach_timeout else 'stale'
 
 
+def _text(x: float, applies: bool = True, fmt: str = '.6g') -> str:
+    """Format a diagnostics number; ``'none'`` where it does not apply (or is inf/NaN)."""
+    return format(float(x), fmt) if applies and math.isfinite(x) else 'none'
+
+
 def diagnostic_values(cfg, report: Optional[StepReport],
                       tach_age: float, deadline_missed: bool,
                       faults: Mapping[str, int], clock_jumps: int = 0,
-                      state_file_ok: bool = True) -> Dict[str, str]:
+                      state_file_ok: bool = True, scaled_commands: int = 0) -> Dict[str, str]:
     """
     Key-value pairs of the ``/diagnostics`` status, as the node writes them.
 
@@ -240,6 +409,7 @@ def diagnostic_values(cfg, report: Optional[StepReport],
     :param faults: rejected input counts by kind
     :param clock_jumps: clock jumps handled so far
     :param state_file_ok: the last write of the state file succeeded (True when none failed)
+    :param scaled_commands: commands scaled along their direction (beyond the law) so far
     :return: {key: value text}
     """
     kv = {
@@ -250,33 +420,35 @@ def diagnostic_values(cfg, report: Optional[StepReport],
                                     if not cfg.enabled[k]),
         'rank': str(cfg.active_rank),
         'lost_axes': str([[round(float(x), 6) for x in r] for r in cfg.lost_axes]),
-        'tach_age_s': f'{tach_age:.4g}',
+        'tach_age_s': _text(tach_age, fmt='.4g'),
         'tach_state': 'stale' if deadline_missed else tach_state(tach_age, cfg.tach_timeout),
         'tach_deadline_missed': str(deadline_missed),
-        'clock_jumps': str(clock_jumps),
+        CLOCK_JUMPS: str(clock_jumps),
+        SCALED_COMMANDS: str(scaled_commands),
         'state_file_ok': str(state_file_ok),
     }
     if report is not None:
         sat = [cfg.wheel_names[k] for k in range(cfg.n) if report.saturation[k] in (1, 2)]
+        t_ok = torque_valid(report, cfg.momentum_torque)
         kv.update({
             'mode': report.mode,
-            'torque_utilization': f'{report.torque_utilization:.6g}',
-            'torque_margin': f'{report.torque_margin:.6g}',
+            'torque_utilization': _text(report.torque_utilization, t_ok),
+            'torque_margin': _text(report.torque_margin, t_ok),
             # the L-inf envelope gauge whatever the law: how far the wheels could go
-            'envelope_utilization': f'{report.envelope_utilization:.6g}',
-            'momentum_utilization': f'{report.momentum_utilization:.6g}',
-            'momentum_margin': f'{report.momentum_margin:.6g}',
+            'envelope_utilization': _text(report.envelope_utilization, t_ok),
+            'momentum_utilization': _text(report.momentum_utilization),
+            'momentum_margin': _text(report.momentum_margin),
             'active_facet': ' '.join(cfg.wheel_names[k] for k in report.active_facet
                                      if k >= 0) or 'none',
             'saturated_wheels': ' '.join(sat) or 'none',
             'unallocated_torque_Nm': ' '.join(f'{x:.6g}' for x in report.unallocated_torque_B),
             'null_space_torque_Nm': f'{float(np.linalg.norm(report.null_space_torque)):.6g}',
             'null_space_scale': f'{report.null_space_scale:.6g}',
-            'min_speed_separation_rad_s': f'{report.min_speed_separation:.6g}',
+            'min_speed_separation_rad_s': _text(report.min_speed_separation),
             'wheels_in_zero_band': ' '.join(cfg.wheel_names[k]
                                             for k in report.wheels_in_zero_band) or 'none',
             'separation_ok': str(report.separation_ok),
-            'time_to_saturation_s': f'{report.time_to_saturation:.6g}',
+            'time_to_saturation_s': _text(report.time_to_saturation),
             'notes': ' | '.join(report.notes),
         })
     for kind, count in faults.items():

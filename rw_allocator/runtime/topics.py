@@ -30,6 +30,9 @@ UINT8_ARRAY = 'std_msgs/msg/UInt8MultiArray'
 PARAMETER_EVENT = 'rcl_interfaces/msg/ParameterEvent'
 DIAGNOSTIC_ARRAY = 'diagnostic_msgs/msg/DiagnosticArray'
 CLOCK = 'rosgraph_msgs/msg/Clock'
+STRING = 'std_msgs/msg/String'
+MARKER_ARRAY = 'visualization_msgs/msg/MarkerArray'
+TRIGGER = 'std_srvs/srv/Trigger'
 
 # inputs (relative names)
 TORQUE_COMMAND = 'torque_command'            #: body torque the wheels must exert [N m]
@@ -41,10 +44,21 @@ WHEEL_ENABLED = 'wheel_enabled'              #: one flag per wheel, 0 = failed
 PARAMETER_EVENTS = '/parameter_events'       #: the node's own accepted parameter changes
 
 # outputs (relative names, except /diagnostics)
-WHEEL_TORQUE_COMMANDS = 'wheel_torque_commands'   #: motor torques [N m]
+WHEEL_TORQUE_COMMANDS = 'wheel_torque_commands'   #: motor torques [N m], published first
+WHEEL_COMMANDS = 'wheel_commands'                 #: stamped JointState: effort [N m], velocity
 WHEEL_SPEED_COMMANDS = 'wheel_speed_commands'     #: speed commands [rad/s] (momentum mode)
-ALLOCATION_STATUS = 'allocation_status'           #: labelled status array
+ALLOCATION_STATUS = 'allocation_status'           #: the status scalars at fixed positions
+ALLOCATION_FIELDS = 'allocation_fields'           #: the same scalars by name (JointState)
+WHEEL_STATUS = 'wheel_status'                     #: per wheel by name (JointState)
+COMMANDED_TORQUE = 'commanded_torque'             #: body torque commanded [N m]
+ACHIEVED_TORQUE = 'achieved_torque'               #: body torque the wheels deliver [N m]
+UNALLOCATED_TORQUE = 'unallocated_torque'         #: commanded - achieved [N m]
 DIAGNOSTICS = '/diagnostics'                      #: diagnostic_msgs/DiagnosticArray
+
+# private to the node (under ``~/``): relative names, see :func:`private`
+CONFIG = 'config'                        #: YAML of the effective configuration, latched
+ENVELOPE_MARKERS = 'envelope_markers'    #: torque and momentum envelopes, latched
+RESET_COUNTERS = 'reset_counters'        #: std_srvs/Trigger: zero the diagnostics counters
 
 #: Topics the node subscribes to (relative to its namespace) and their types.
 INPUT_TOPICS = {
@@ -59,13 +73,34 @@ INPUT_TOPICS = {
 #: Topics the node publishes (relative to its namespace, except ``/diagnostics``).
 OUTPUT_TOPICS = {
     WHEEL_TORQUE_COMMANDS: FLOAT64_ARRAY,
+    WHEEL_COMMANDS: JOINT_STATE,
     WHEEL_SPEED_COMMANDS: FLOAT64_ARRAY,
     ALLOCATION_STATUS: FLOAT64_ARRAY,
+    ALLOCATION_FIELDS: JOINT_STATE,
+    WHEEL_STATUS: JOINT_STATE,
+    COMMANDED_TORQUE: VECTOR3_STAMPED,
+    ACHIEVED_TORQUE: VECTOR3_STAMPED,
+    UNALLOCATED_TORQUE: VECTOR3_STAMPED,
     DIAGNOSTICS: DIAGNOSTIC_ARRAY,
 }
 
-#: Output topics that a replay compares with a recording, in print order.
-COMPARED_TOPICS = (WHEEL_TORQUE_COMMANDS, WHEEL_SPEED_COMMANDS, ALLOCATION_STATUS)
+#: Topics the node publishes under its private namespace (reliable, transient local, depth 1).
+PRIVATE_OUTPUT_TOPICS = {
+    CONFIG: STRING,
+    ENVELOPE_MARKERS: MARKER_ARRAY,
+}
+
+
+def private(node_name: str, name: str) -> str:
+    """
+    Return the absolute name of a node's private topic or service (``~/name``).
+
+    :param node_name: fully qualified node name, e.g. ``/sc1/allocator_node``
+    :param name: :data:`CONFIG`, :data:`ENVELOPE_MARKERS` or :data:`RESET_COUNTERS`
+    :return: e.g. ``'/sc1/allocator_node/config'``
+    """
+    return node_name.rstrip('/') + '/' + name
+
 
 # the simulator (``sim_node``) publishes these besides the allocator's inputs
 QUATERNION_STAMPED = 'geometry_msgs/msg/QuaternionStamped'

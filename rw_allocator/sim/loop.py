@@ -53,8 +53,10 @@ CONTROL_MODES = ('attitude', 'off')
 #: :meth:`AllocationStep.step`'s signature ``step(inputs, state) -> (u, state, report)``.
 StepFactory = Callable[[np.ndarray], Any]
 
-#: ``on_tick(t [s], q, omega_B [rad/s], wheel_speeds [rad/s])``, before the allocation step.
-TickHook = Callable[[float, np.ndarray, np.ndarray, np.ndarray], None]
+#: ``on_tick(t [s], q, omega_B [rad/s], wheel_speeds [rad/s], u_applied [N m])``, before the
+#: allocation step; ``u_applied`` is the mean motor torque the wheels applied over the period
+#: that ended at t (zeros at t = 0).
+TickHook = Callable[[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray], None]
 
 
 @dataclass(frozen=True)
@@ -196,8 +198,9 @@ def simulate(scenario: Scenario, *, step_factory: Optional[StepFactory] = None,
     :param step_factory: ``step_factory(enabled_mask)`` returns the allocation step to use,
         called at the start and at each failure detection; default: a local
         :class:`AllocationStep` on the scenario's wheels and settings
-    :param on_tick: called as ``on_tick(t, q, omega_B, wheel_speeds)`` at every tick before
-        the allocation step, with the (possibly delayed) tachometer reading
+    :param on_tick: called as ``on_tick(t, q, omega_B, wheel_speeds, u_applied)`` at every
+        tick before the allocation step, with the (possibly delayed) tachometer reading and
+        the torque the wheels applied over the period that just ended
     :return: the time series
     """
     loop = _Loop(scenario, step_factory)
@@ -313,7 +316,7 @@ class _Loop:
             torque_B, omega_ref = None, np.zeros(3)
             e = attitude_error(q, self.target_q)
         if on_tick is not None:
-            on_tick(t, q, w, tach)
+            on_tick(t, q, w, tach, self.cols['u_applied'][k - 1] if k else np.zeros(n))
         u, self.state, rep = self.step.step(
             StepInputs(torque_B=torque_B, wheel_speeds=tach,
                        tach_age=self.delay_ticks * self.sc.dt, dt=self.sc.dt), self.state)

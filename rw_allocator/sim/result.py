@@ -482,7 +482,35 @@ def summary_table(summaries: Sequence[Dict[str, Any]]) -> str:
     return '\n'.join(lines)
 
 
+def summary_notes(summary: Dict[str, Any]) -> List[str]:
+    """
+    Explain the figures of a run summary that look like faults but are the design.
+
+    The slew law (:mod:`rw_allocator.sim.controller`) commands more torque than the envelope
+    holds while the body accelerates, on purpose: the allocator scales such a command back
+    along its own direction onto the envelope, so "time command outside torque envelope",
+    a negative torque margin and the unallocated torque are the expected result, not a loss.
+
+    :param summary: a :meth:`SimResult.summary` dict
+    :return: one sentence per note (none when nothing needs explaining)
+    """
+    notes = []
+    outside = summary.get('time_torque_saturated_s') or 0.0
+    if outside > 0.0:
+        peak = 1.0 - summary['min_torque_margin']
+        notes.append(
+            f'The slew law over-commands the torque envelope on purpose (up to {peak:.2f} '
+            f'times what the envelope holds along the command, {outside:.1f} s of the run): '
+            f'its rate gain is high so that the body accelerates at the edge of the envelope. '
+            f'The allocator scales each such command back along its own direction onto the '
+            f'envelope (counted as scaled_commands in /diagnostics), so the body torque keeps '
+            f'the eigen-axis direction; the unallocated torque '
+            f'(max {summary["max_unallocated_torque"]:.3f} N m) is the part scaled away.')
+    return notes
+
+
 __all__ = [
     'RESULT_FILE', 'SATURATION_FRACTION', 'SLEW_DONE_DEG', 'STATE_COLUMNS', 'SUMMARY_FILE',
-    'SUMMARY_ROWS', 'SimResult', 'load_result', 'run_label', 'summary_table', 'write_run',
+    'SUMMARY_ROWS', 'SimResult', 'load_result', 'run_label', 'summary_notes', 'summary_table',
+    'write_run',
 ]

@@ -39,12 +39,25 @@ from rw_allocator.runtime import topics
 from rw_allocator.sim.result import load_result, RESULT_FILE
 
 
+#: The allocator node of the demo (no namespace): its private ``~/config`` is recorded, so
+#: that ``rw-allocator replay`` of the bag needs no params file.
+ALLOCATOR = '/allocator_node'
+
 #: Topics the demo records (everything the three processes exchange).
 DEMO_TOPICS = tuple(normalize_topic(name) for name in (
     topics.CLOCK_TOPIC, topics.TORQUE_COMMAND, topics.WHEEL_SPEEDS,
-    topics.WHEEL_TORQUE_COMMANDS, topics.ALLOCATION_STATUS, topics.DIAGNOSTICS,
+    topics.WHEEL_TORQUE_COMMANDS, topics.WHEEL_COMMANDS, topics.ALLOCATION_STATUS,
+    topics.ALLOCATION_FIELDS, topics.WHEEL_STATUS, topics.COMMANDED_TORQUE,
+    topics.ACHIEVED_TORQUE, topics.UNALLOCATED_TORQUE, topics.DIAGNOSTICS,
+    topics.private(ALLOCATOR, topics.CONFIG), topics.private(ALLOCATOR, topics.ENVELOPE_MARKERS),
     topics.ATTITUDE, topics.BODY_RATE, topics.ATTITUDE_ERROR,
     topics.PARAMETER_EVENTS))
+
+#: The allocator's answers (``sim_node`` pairs them with its commands by stamp): the
+#: recorder must have subscribed to them before the first command goes out.
+RECORDED_ANSWERS = (topics.WHEEL_TORQUE_COMMANDS, topics.WHEEL_COMMANDS,
+                    topics.ALLOCATION_STATUS, topics.ALLOCATION_FIELDS, topics.WHEEL_STATUS,
+                    topics.ACHIEVED_TORQUE)
 
 
 def find_config(name: str) -> Path:
@@ -198,8 +211,7 @@ def run_demo(out_dir: str, scenario: str = 'slew90_wheel6_fails',
                                         '--use-sim-time', '--topics', *DEMO_TOPICS],
                 env=env, stdout=logs['recorder'], stderr=subprocess.STDOUT)
             wait_subs = 2
-            _wait_for_subscriptions(out / 'recorder.log', procs['recorder'],
-                                    (topics.WHEEL_TORQUE_COMMANDS, topics.ALLOCATION_STATUS))
+            _wait_for_subscriptions(out / 'recorder.log', procs['recorder'], RECORDED_ANSWERS)
         sim = subprocess.run(
             _exe('sim_node') + ['--ros-args', '-p', f'scenario:={scenario}',
                                 '-p', f'output_dir:={out}', '-p', 'mode:=fast',

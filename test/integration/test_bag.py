@@ -23,7 +23,7 @@ import sqlite3
 import subprocess
 import sys
 
-from bag_data import allocate, closed_loop, mcap_crcs, read_topic, Run, SIX, T0_NS
+from bag_data import allocate, closed_loop, mcap_crcs, read_topic, ROOT, Run, SIX, T0_NS
 from conftest import FUZZ
 import numpy as np
 import pytest
@@ -33,8 +33,8 @@ from rw_allocator.bag import storage as bag_storage
 from rw_allocator.bag.base import BagError, DamagedBagError
 from rw_allocator.bag.integrity import DIGEST_KEY
 from rw_allocator.bag.messages import (
-    deserialize, joint_state, MessageError, normalize_cdr, serialize, TYPESTORE, uint8_array,
-    vector3_stamped)
+    deserialize, joint_state, MessageError, normalize_cdr, serialize, string, TYPESTORE,
+    uint8_array, vector3_stamped)
 from rw_allocator.bag.replay import load_replay_config, replay
 from rw_allocator.bag.storage import (
     BAG_VERSION, BagWriter, iter_messages, open_bag, verify_bag, write_inputs_bag)
@@ -42,9 +42,10 @@ from rw_allocator.config.config import config_from_parameters
 from rw_allocator.config.params_file import load_config
 from rw_allocator.control.step import StepInputs, StepState
 from rw_allocator.runtime.allocator_runtime import build_step, vector_of
-from rw_allocator.runtime.status import status_fields
+from rw_allocator.runtime.config_topic import config_from_yaml, config_yaml
+from rw_allocator.runtime.status import STATUS_NAMES
 from rw_allocator.runtime.topics import (
-    DIAGNOSTIC_ARRAY, JOINT_STATE, UINT8_ARRAY, VECTOR3_STAMPED)
+    DIAGNOSTIC_ARRAY, JOINT_STATE, STRING, UINT8_ARRAY, VECTOR3_STAMPED)
 from rw_allocator.tools.cli.main import main
 import yaml
 
@@ -80,7 +81,7 @@ def leftovers(directory: Path) -> list:
 def write_params(path: Path, **params) -> Path:
     """Write a ROS 2 parameter file: six_wheel.yaml with some parameters replaced."""
     doc = yaml.safe_load(SIX.read_text())
-    section = doc['allocator_node']['ros__parameters']
+    section = next(iter(doc.values()))['ros__parameters']       # keyed /**: (any node)
     for name, value in params.items():
         keys = name.split('.')
         d = section
@@ -135,7 +136,7 @@ def test_replay_reproduces_the_closed_loop(run, input_bag, tmp_path):
     assert np.array_equal(t, run.torque_t_ns)          # logged when the command came
     t_s, status = read_topic(tmp_path / 'out', '/allocation_status')
     assert np.array_equal(t_s, run.torque_t_ns)
-    fields = status_fields(run.names)
+    fields = list(STATUS_NAMES)
     assert status.shape == (n_ticks, len(fields))
     age = status[:, fields.index('tach_age')]
     assert np.allclose(age, 0.01, rtol=0, atol=1e-12)  # command time - tach stamp
@@ -173,7 +174,7 @@ def test_output_bag_is_a_complete_rosbag2_bag(run, input_bag, tmp_path):
                 if c.topic == '/diagnostics']
     values = {kv.key: kv.value for kv in diag[-1].status[0].values}
     assert values['config_id'] == res.config_id and values['mode'] == 'torque'
-    assert diag[-1].status[0].name == 'rw_allocator: allocation'
+    assert diag[-1].status[0].name == '/allocator_node: allocation'
 
 
 @pytest.mark.parametrize('storage', STORAGES)
@@ -222,7 +223,8 @@ def test_other_params_change_the_commands_as_the_core_says(run, input_bag, tmp_p
     # --compare against a bag that holds the six_wheel.yaml commands
     first = tmp_path / 'first'
     replay(input_bag, first, load_config(SIX))
-    argv = ['replay', first, tmp_path / 'cmp', '--params-file', pfile, '--compare']
+    argv = ['replay', first, tmp_path / 'cmp', '--params-file', pfile, '--compare',
+            '--ignore-bag-config']                     # other limits: another config_id
     rc, out, err = cli(capsys, *(argv + (['--law', law] if law else [])))
     assert rc == 0, err
     line = next(ln for ln in out.splitlines() if ln.strip().startswith('/wheel_torque'))
@@ -239,11 +241,94 @@ def test_compare_same_params_is_zero(input_bag, tmp_path, capsys):
     assert rc == 0, err
     doc = json.loads(out)
     rows = {r['topic']: r for r in doc['compare']}
-    for topic in ('/wheel_torque_commands', '/allocation_status'):
-        assert rows[topic]['matched'] == rows[topic]['recorded'] == 151
-        assert rows[topic]['max_abs_diff'] == 0.0
+    for topic in ('/wheel_torque_commands', '/wheel_commands', '/allocation_status',
+                  '/allocation_fields', '/wheel_status', '/commanded_torque',
+                  '/achieved_torque', '/unallocated_torque'):
+        assert rows[topic]['matched'] == rows[topic]['recorded'] == 151, topic
+        assert rows[topic]['max_abs_diff'] == 0.0, topic
     assert rows['/allocation_status']['not_compared'] == ['tach_age']
     assert rows['/wheel_speed_commands']['recorded'] == 0
+
+
+def test_compare_finds_a_changed_element_by_name(input_bag, tmp_path, capsys):
+    """A recording whose wheel_status differs in one wheel's effort: named in --compare."""
+    replay(input_bag, tmp_path / 'first', load_config(SIX))
+    bad = tmp_path / 'bad'
+    reader = open_bag(tmp_path / 'first')
+    try:
+        with BagWriter(bad) as w:
+            for c, t, raw in iter_messages(reader):
+                if c.topic == '/wheel_status':
+                    msg = deserialize(raw, c.msgtype)
+                    msg.effort = msg.effort.copy()
+                    msg.effort[2] += 1e-3           # rw3's null-space torque [N m]
+                    raw = serialize(msg, c.msgtype)
+                w.write(c.topic, c.msgtype, t, raw)
+    finally:
+        reader.close()
+    rc, out, err = cli(capsys, 'replay', bad, tmp_path / 'again', '--params-file', SIX,
+                       '--compare', '--json')
+    assert rc == 0, err
+    rows = {r['topic']: r for r in json.loads(out)['compare']}
+    assert rows['/wheel_status']['max_abs_diff'] == pytest.approx(1e-3, rel=1e-9)
+    assert rows['/wheel_status']['where'] == 'effort.rw3'
+    assert rows['/wheel_torque_commands']['max_abs_diff'] == 0.0
+
+
+def four_wheel_bag(path: Path, node: str = '/allocator_node', ns: str = '') -> tuple:
+    """Write a four-wheel run's inputs after the node's ~/config, as a node publishes it."""
+    four = ROOT / 'config' / 'four_pyramid.yaml'
+    run4 = closed_loop(duration_s=1.0, params_file=four)
+    cfg = load_config(four)
+    msgs = [(f'{node}/config', STRING, T0_NS - 1_000_000, string(config_yaml(cfg, node)))]
+    msgs += [(ns + topic, msgtype, t, msg) for topic, msgtype, t, msg in run_messages(run4)]
+    return custom_bag(path, msgs), run4, cfg
+
+
+def test_a_bag_with_its_config_replays_without_a_params_file(tmp_path, capsys):
+    """Issue 10 point 7: the bag's ~/config is the default; a mismatch is refused."""
+    bag, run4, cfg = four_wheel_bag(tmp_path / 'four')
+    res = replay(bag, tmp_path / 'out')
+    assert res.config_id == cfg.config_id and res.node_name == '/allocator_node'
+    assert res.config_source == '/allocator_node/config of the bag'
+    assert np.array_equal(res.wheel_torques, allocate(cfg, run4))
+    assert np.array_equal(res.wheel_torques, run4.u_loop)
+    reader = open_bag(tmp_path / 'out')                 # the replay publishes ~/config too
+    try:
+        conns = [c for c in reader.connections if c.topic == '/allocator_node/config']
+        texts = [deserialize(raw, STRING).data for _, _, raw in iter_messages(reader, conns)]
+    finally:
+        reader.close()
+    assert len(texts) == 1 and config_from_yaml(texts[0]) == (cfg, '/allocator_node')
+    # the CLI without --params-file: the same; with the six-wheel file: exit 2, both ids
+    rc, out, err = cli(capsys, 'replay', bag, tmp_path / 'cli')
+    assert rc == 0 and '(/allocator_node/config of the bag)' in out, err
+    six = load_config(SIX).config_id
+    rc, out, err = cli(capsys, 'replay', bag, tmp_path / 'six', '--params-file', SIX)
+    assert rc == 2 and err == (
+        f'rw-allocator: error: {bag} was recorded with config_id {cfg.config_id} '
+        f'(/allocator_node/config), the given configuration has config_id {six}: not '
+        f"replaying (leave out --params-file to use the bag's, or pass "
+        f'--ignore-bag-config)\n')
+    assert not (tmp_path / 'six').exists()
+    rc, out, err = cli(capsys, 'replay', bag, tmp_path / 'six', '--params-file', SIX,
+                       '--ignore-bag-config', '--json')
+    assert rc == 0 and json.loads(out)['config_id'] == six, err
+    # --law without a params file changes the bag's configuration, not its wheels
+    rc, out, err = cli(capsys, 'replay', bag, tmp_path / 'l2', '--law', 'l2', '--json')
+    doc = json.loads(out)
+    assert rc == 0 and doc['law'] == 'l2' and doc['config_id'] == cfg.config_id, err
+
+
+def test_the_config_of_a_namespaced_node_is_found(tmp_path):
+    """/sc1/alloc/config (a renamed node in /sc1) is the config of --namespace /sc1."""
+    bag, run4, cfg = four_wheel_bag(tmp_path / 'four', '/sc1/alloc', '/sc1')
+    res = replay(bag, None, namespace='/sc1')
+    assert res.node_name == '/sc1/alloc' and res.config_id == cfg.config_id
+    assert np.array_equal(res.wheel_torques, run4.u_loop)
+    other, _, _ = four_wheel_bag(tmp_path / 'other', '/sc2/alloc', '/sc1')
+    with pytest.raises(BagError, match=r'has no /sc1/<node>/config .*: pass --params-file'):
+        replay(other, None, namespace='/sc1')
 
 
 def test_keep_recorded(input_bag, tmp_path):
@@ -464,7 +549,8 @@ def test_written_mcap_carries_crcs_the_mcap_reader_validates(run, tmp_path):
     out = mcap_crcs(tmp_path / 'out' / 'out.mcap')
     assert all(out.chunks) and out.data and out.summary_valid
     assert out.counts == {t: n for t, n in res.counts.items() if n}
-    assert res.verified == (f'{sum(res.counts.values())} message(s) on 5 topic(s) read back, '
+    assert res.verified == (f'{sum(res.counts.values())} message(s) on {len(res.counts)} '
+                            f'topic(s) read back, '
                             f'counts match; CRCs valid: 1/1 chunks, data, summary')
     big = big_bag(run, tmp_path / 'big')
     assert len(mcap_crcs(big / 'big.mcap').chunks) == 3 and verify_bag(big).endswith(
@@ -719,8 +805,13 @@ def test_bad_params_file_is_an_error(input_bag, tmp_path, capsys):
     bad = write_params(tmp_path / 'bad.yaml', max_torque=[0.2, 0.2])
     rc, out, err = cli(capsys, 'replay', input_bag, tmp_path / 'out', '--params-file', bad)
     assert rc == 2 and 'max_torque' in err
-    rc, out, err = cli(capsys, 'replay', input_bag, tmp_path / 'out', '--k', '0.5')
+    rc, out, err = cli(capsys, 'replay', input_bag, tmp_path / 'out', '--params-file', SIX,
+                       '--k', '0.5')
     assert rc == 2 and '--k applies to --law blend only' in err
+    # a bag recorded without the node's ~/config: no silent defaults (issue 10 point 7)
+    rc, out, err = cli(capsys, 'replay', input_bag, tmp_path / 'out')
+    assert rc == 2 and err.count('\n') == 1
+    assert 'has no /<node>/config' in err and 'pass --params-file' in err
     assert not (tmp_path / 'out').exists()
 
 
@@ -797,3 +888,38 @@ def test_storages_constant_matches():
     """The CLI's storage choices are the bag module's."""
     from rw_allocator.tools.cli import replay as bag_cli
     assert bag_cli.STORAGES == STORAGES
+
+
+def test_a_params_file_of_the_bag_s_node_applies_to_its_replay(tmp_path):
+    """R-core 4: a file keyed by the bag's node (/sc1/alloc) was read as '/allocator_node'."""
+    bag, run4, cfg = four_wheel_bag(tmp_path / 'four', '/sc1/alloc', '/sc1')
+    text = (ROOT / 'config' / 'four_pyramid.yaml').read_text(encoding='utf-8')
+    both = tmp_path / 'both.yaml'                     # two named nodes: the bag's decides
+    both.write_text(text.replace('/**:', '/sc1/alloc:') + text.replace('/**:', '/sc2/alloc:')
+                    .replace("allocation_law: 'linf'", "allocation_law: 'l2'"), encoding='utf-8')
+    assert "allocation_law: 'linf'" in text
+    with pytest.raises(ValueError, match='no "ros__parameters" section for node '
+                                         "'/allocator_node'"):
+        load_replay_config(both)                      # no bag, no node: not the file's
+    given = load_replay_config(both, input_path=bag, namespace='/sc1')
+    assert given == cfg and given.law == 'linf'
+    assert load_replay_config(both, node_name='/sc2/alloc', input_path=bag).law == 'l2'
+    res = replay(bag, None, given, namespace='/sc1')
+    assert res.node_name == '/sc1/alloc' and res.config_source == 'given'
+    assert np.array_equal(res.wheel_torques, run4.u_loop)
+
+
+def test_the_replay_keeps_to_the_status_rate_as_the_node(tmp_path):
+    """status_rate_hz: the replay writes the statuses the node publishes, all the answers."""
+    four = ROOT / 'config' / 'four_pyramid.yaml'
+    run4 = closed_loop(duration_s=1.0, params_file=four)
+    cfg = config_from_parameters({**load_config(four).parameters(), 'status_rate_hz': 10.0})
+    msgs = [('/allocator_node/config', STRING, T0_NS - 1_000_000,
+             string(config_yaml(cfg, '/allocator_node')))] + list(run_messages(run4))
+    bag = custom_bag(tmp_path / 'in', msgs)
+    replay(bag, tmp_path / 'out')
+    answer_t, answers = read_topic(tmp_path / 'out', '/wheel_torque_commands')
+    assert np.array_equal(answers, run4.u_loop) and len(answer_t) > 50   # every answer
+    status_t, _ = read_topic(tmp_path / 'out', '/allocation_status')
+    assert 8 <= len(status_t) <= 11 and np.all(np.diff(status_t) >= 100_000_000)   # 10 Hz
+    assert set(status_t) <= set(answer_t)             # each with its step's time

@@ -25,6 +25,7 @@ import sys
 import numpy as np
 import pytest
 from rw_allocator.allocation.envelope import Envelope
+from rw_allocator.config.params_file import load_config
 from rw_allocator.tools.cli.main import main
 from scipy.optimize import linprog
 from scipy.spatial import ConvexHull
@@ -356,8 +357,24 @@ def test_no_enabled_wheel(capsys, tmp_path):
     # record: an unknown storage plugin
     (['record', 'out', '--topics', '/x', '--storage', 'zip'],
      "argument --storage: invalid choice: 'zip'"),
-    # record: no topic
-    (['record', 'out'], 'the following arguments are required: --topics'),
+    # record: nothing to record
+    (['record', 'out'], 'nothing to record: give --topics, --node, --all or --regex'),
+    # record: a regular expression that does not compile
+    (['record', 'out', '--regex', '(sc1'], "--regex '(sc1' is not a regular expression"),
+    # play: --remap without :=
+    (['play', 'no_such_bag', '--remap', '/a:/b'], "--remap takes FROM:=TO, got '/a:/b'"),
+    # play: one topic remapped to two names
+    (['play', 'no_such_bag', '--remap', 'a:=b', '--remap', '/a:=c'],
+     '--remap: /a remapped twice (b, c)'),
+    # allocate: a body torque is a torque, not a momentum
+    (['allocate', SIX, '--body-torque', '--kind', 'momentum', '1', '2', '3'],
+     '--body-torque is a torque command, not --kind momentum'),
+    # replay: --ignore-bag-config without the configuration to use instead
+    (['replay', 'in', 'out', '--ignore-bag-config'], '--ignore-bag-config needs --params-file'),
+    # param: a value without its name, checked before DDS
+    (['param', 'set', '/sc1/allocator_node', 'blend_k'], 'expected NAME VALUE pairs'),
+    # lifecycle: an unknown transition
+    (['lifecycle', '/sc1/allocator_node', 'launch'], "argument ACTION: invalid choice: 'launch'"),
     # replay: --k outside [0, 1], the same check as allocate's
     (['replay', 'in', 'out', '--k', '-0.5'], "argument --k: must be in [0, 1], got '-0.5'"),
 ])
@@ -377,8 +394,13 @@ def test_errors_are_one_line_exit_2(capsys, argv, message):
     # an unknown parameter lists the known ones
     ('allocator_node:\n  ros__parameters:\n    max_speed: 1.0\n',
      "unknown parameter(s) ['max_speed'] (known"),
-    # a section for another node only
-    ('other_node:\n  ros__parameters:\n    blend_k: 0.1\n', 'no "ros__parameters" section'),
+    # sections for two other nodes only: which one the tool cannot tell (--node)
+    ('/sc1/other_node:\n  ros__parameters:\n    blend_k: 0.1\n/sc2/other_node:\n'
+     '  ros__parameters:\n    blend_k: 0.1\n',
+     "no \"ros__parameters\" section for node '/allocator_node'"),
+    # a key rcl refuses, with rcl's reason
+    ('/sc1/allocator_node/:\n  ros__parameters:\n    blend_k: 0.1\n',
+     "section '/sc1/allocator_node/': node name must not be empty (rcl refuses"),
 ])
 def test_bad_files_are_one_line_exit_2(capsys, tmp_path, body, message):
     p = tmp_path / 'bad.yaml'
@@ -439,6 +461,11 @@ LAZY = [
     (['play', '--help'], ('rclpy', 'rosbags')),
     (['record', '--help'], ('rclpy', 'rosbags')),
     (['replay', '--help'], ('rclpy', 'rosbags')),
+    (['param', 'get', '--help'], ('rclpy', 'rosbags')),
+    (['lifecycle', '--help'], ('rclpy', 'rosbags')),
+    # allocate --body-torque: numpy only, like allocate
+    (['allocate', 'config/six_wheel.yaml', '--body-torque', '1', '2', '3'],
+     ('rclpy', 'rosbags', 'matplotlib')),
 ]
 
 
@@ -457,6 +484,35 @@ def test_subcommands_load_only_what_they_need(argv, unloaded):
     assert proc.stdout.strip().splitlines()[-1] == '0 []'
 
 
+def test_allocate_body_torque_is_the_torque_command_convention(capsys):
+    """--body-torque X Y Z allocates W u = -(X Y Z): the node's torque_command, no sign flip."""
+    torque_B = [0.05, -0.02, 0.03]
+    body = run_json(capsys, 'allocate', SIX, '--body-torque', *torque_B)
+    w_space = run_json(capsys, 'allocate', SIX, '--kind', 'torque', *(-x for x in torque_B))
+    assert body['kind'] == 'torque' and body['body_torque_input']
+    assert body['values'] == w_space['values']
+    assert body['body_torque'] == torque_B
+    W = load_config(SIX).array().W
+    assert np.allclose(W @ np.array(body['values']), -np.array(torque_B),
+                       rtol=1e-12, atol=1e-15)
+    assert np.allclose(body['achieved_body_torque'], torque_B, rtol=1e-12, atol=1e-15)
+    assert np.allclose(body['unallocated_body_torque'], 0.0, rtol=0, atol=1e-15)
+    rc, out, err = run(capsys, 'allocate', SIX, '--body-torque', '--', *torque_B)
+    assert rc == 0 and out.startswith('torque on the body = [0.05 -0.02 0.03] N m '
+                                      '(torque_command convention, W u = -torque)\n')
+
+
+def test_param_and_lifecycle_are_subcommands(capsys):
+    """The two service tools are listed, with their exit statuses in the help."""
+    rc, out, err = run(capsys, '--help')
+    assert rc == 0 and 'param' in out and 'lifecycle' in out
+    rc, out, err = run(capsys, 'lifecycle', '--help')
+    text = ' '.join(out.split())
+    assert rc == 0 and 'Exit status: 0 done, 1 refused by the node' in text
+    for action in ('get', 'list', 'configure', 'activate', 'deactivate', 'cleanup', 'shutdown'):
+        assert action in text
+
+
 def test_shared_argument_types_are_one_copy():
     """Every subcommand's [0, 1], > 0 and >= 0 arguments use the types of cli.common."""
     from rw_allocator.tools.cli import common
@@ -470,6 +526,7 @@ def test_shared_argument_types_are_one_copy():
     assert used[('play', 'rate')] is common.positive
     assert used[('play', 'delay')] is common.non_negative
     assert used[('record', 'duration')] is common.positive
+    assert used[('lifecycle', 'timeout')] is common.positive
     assert used[('allocate', 'x')] is common.finite
 
 
@@ -479,3 +536,54 @@ def test_python_m_error_has_no_traceback():
     assert proc.stderr.startswith('rw-allocator: error: test/data/invalid_example.yaml: '
                                   'invalid configuration: ')
     assert proc.stderr.count('\n') == 1 and 'Traceback' not in proc.stderr
+
+
+def _keyed(tmp_path, key: str, name: str = 'sc1.yaml') -> Path:
+    """Write config/four_pyramid.yaml's parameters under another section key."""
+    body = (CONFIG / 'four_pyramid.yaml').read_text(encoding='utf-8').splitlines()
+    lines = [line for line in body if line.strip() and not line.startswith('#')]
+    assert lines[0] == '/**:', lines[0]
+    path = tmp_path / name
+    path.write_text('\n'.join([f'{key}:'] + lines[1:]) + '\n', encoding='utf-8')
+    return path
+
+
+def test_a_file_keyed_by_a_namespaced_node_is_read_by_the_offline_tools(capsys, tmp_path):
+    # R-core 4: allocate, envelope and simulate read the sections of '/allocator_node' only,
+    # so a file keyed /sc1/allocator_node was refused ("no ros__parameters section")
+    four = load_config(CONFIG / 'four_pyramid.yaml')
+    sc1 = _keyed(tmp_path, '/sc1/allocator_node')
+    rep = run_json(capsys, 'allocate', sc1, '0.1', '0.2', '0.3')
+    assert [w['name'] for w in rep['wheels']] == list(four.wheel_names)
+    assert run_json(capsys, 'envelope', sc1)['wheels'] == run_json(
+        capsys, 'envelope', CONFIG / 'four_pyramid.yaml')['wheels']
+    rc, out, err = run(capsys, 'simulate', 'slew30_z', '--config', sc1, '--json')
+    assert rc == 0, err
+    # simulate --node picks one node of a file of two; another name is refused in one line
+    two = tmp_path / 'two.yaml'
+    two.write_text(sc1.read_text(encoding='utf-8') + _keyed(
+        tmp_path, '/sc2/allocator_node', 'sc2.yaml').read_text(encoding='utf-8'),
+        encoding='utf-8')
+    rc, out, err = run(capsys, 'simulate', 'slew30_z', '--config', two, '--json')
+    assert rc == 2 and "no \"ros__parameters\" section for node '/allocator_node'" in err
+    rc, out, err = run(capsys, 'simulate', 'slew30_z', '--config', two, '--node',
+                       '/sc2/allocator_node', '--json')
+    assert rc == 0, err
+    rc, out, err = run(capsys, 'simulate', 'slew30_z', '--config', sc1, '--node', '/sc3/x')
+    assert rc == 2 and err.count('\n') == 1 and "section for node '/sc3/x'" in err
+
+
+def test_allocate_and_envelope_take_node_for_a_file_of_two_nodes(capsys, tmp_path):
+    # a file with sections for /sc1 and /sc2: --node says whose; without it, refused
+    sc1 = _keyed(tmp_path, '/sc1/allocator_node')
+    six = (CONFIG / 'six_wheel.yaml').read_text(encoding='utf-8').splitlines()
+    body = [line for line in six if line.strip() and not line.startswith('#')]
+    two = tmp_path / 'two.yaml'
+    two.write_text(sc1.read_text(encoding='utf-8') + '\n'.join(
+        ['/sc2/allocator_node:'] + body[1:]) + '\n', encoding='utf-8')
+    rc, out, err = run(capsys, 'allocate', two, '0.1', '0.2', '0.3')
+    assert rc == 2 and err.count('\n') == 1
+    n1 = len(run_json(capsys, 'allocate', two, '0.1', '0.2', '0.3', '--node',
+                      '/sc1/allocator_node')['wheels'])
+    n2 = len(run_json(capsys, 'envelope', two, '--node', '/sc2/allocator_node')['wheels'])
+    assert (n1, n2) == (4, 6)

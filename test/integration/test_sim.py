@@ -36,7 +36,8 @@ from rw_allocator.geometry.wheel_array import WheelArray
 from rw_allocator.sim.controller import SlewGains
 from rw_allocator.sim.dynamics import Plant
 from rw_allocator.sim.loop import Scenario, simulate, WheelFailure
-from rw_allocator.sim.result import load_result, SLEW_DONE_DEG, STATE_COLUMNS, summary_table
+from rw_allocator.sim.result import (
+    load_result, SLEW_DONE_DEG, STATE_COLUMNS, summary_notes, summary_table)
 from rw_allocator.sim.scenarios import (
     apply_config, default_array, get_scenario, INERTIA_B, list_scenarios, STANDARD_SLEWS)
 from rw_allocator.tools.cli.main import main as rw_allocator_main
@@ -463,6 +464,62 @@ def test_plots_written(tmp_path):
         spread = np.ptp(poly @ np.linalg.svd(poly - poly.mean(0))[2][-1])
         assert spread < 1e-9
     assert len({tuple(np.round(v, 9)) for p in polys for v in p}) == len(env.vertices)
+
+
+@functools.lru_cache(maxsize=1)
+def _failure_run():
+    return get_scenario('slew90_wheel6_fails', duration=120.0).run()
+
+
+def test_wheel_torque_plot_draws_the_commanded_lines_dashed_on_top():
+    # issue 10.11: the commanded lines were hidden under the applied ones
+    pytest.importorskip('matplotlib')
+    from rw_allocator.tools.plots.sim import draw_wheel_torques
+    res = _failure_run()
+    ax = draw_wheel_torques(res).axes[0]
+    n = res.plant.n
+    data = [line for line in ax.lines if len(line.get_xdata()) == len(res.t)]
+    applied, commanded = data[0::2], data[1::2]
+    assert len(applied) == len(commanded) == n
+    for k in range(n):
+        np.testing.assert_array_equal(applied[k].get_ydata(), res.u_applied[:, k])
+        np.testing.assert_array_equal(commanded[k].get_ydata(), res.u_cmd[:, k])
+        assert commanded[k].get_linestyle() == '--' and applied[k].get_linestyle() == '-'
+        assert commanded[k].get_zorder() > applied[k].get_zorder()
+        assert commanded[k].get_linewidth() < applied[k].get_linewidth()
+        assert commanded[k].get_color() == applied[k].get_color()
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert 'applied (solid)' in labels and 'commanded (dashed, on top)' in labels
+
+
+def test_summary_explains_the_deliberate_over_command():
+    # issue 10.11: the summary showed a command outside the envelope without saying why
+    summary = _failure_run().summary()
+    (note,) = summary_notes(summary)
+    peak = 1.0 - summary['min_torque_margin']
+    assert peak > 1.0 and summary['time_torque_saturated_s'] > 0.0
+    assert note.startswith(f'The slew law over-commands the torque envelope on purpose (up to '
+                           f'{peak:.2f} times')
+    assert 'scales each such command back along its own direction' in note
+    # no attitude control, nothing outside the envelope: nothing to explain
+    assert summary_notes(get_scenario('null_space_settle', duration=10.0).run().summary()) == []
+
+
+def test_envelope_plot_legend_names_both_hulls():
+    # issue 10.11: the two hulls (before and after the failure) had no legend
+    pytest.importorskip('matplotlib')
+    from rw_allocator.tools.plots.sim import draw_momentum_envelope
+    res = _failure_run()
+    labels = [t.get_text() for t in draw_momentum_envelope(res).axes[0].get_legend().get_texts()]
+    assert labels[0] == 'envelope at the start (rw1, rw2, rw3, rw4, rw5, rw6)'
+    assert labels[1] == ('envelope after the failure (rw1, rw2, rw3, rw4, rw5), shifted by the '
+                         'failed wheel momentum')
+    # without a failure there is one hull, and one legend entry for it
+    plain = get_scenario('slew90_wheel6_fails', duration=20.0).run()
+    labels = [t.get_text() for t in
+              draw_momentum_envelope(plain).axes[0].get_legend().get_texts()]
+    assert [x for x in labels if x.startswith('envelope')] == [
+        'envelope at the start (rw1, rw2, rw3, rw4, rw5, rw6)']
 
 
 # ---------------------------------------------------------------------- --config honours all

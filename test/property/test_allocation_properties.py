@@ -42,7 +42,9 @@ from lp_truth import lp_minimax
 import numpy as np
 import pytest
 from rw_allocator.allocation.laws import allocator, HUGE
-from rw_allocator.control.step import AllocationStep, StepInputError, StepInputs, StepSettings
+from rw_allocator.control.nullspace import BLEND_STEPS
+from rw_allocator.control.step import (
+    AllocationStep, SAT_MOMENTUM, StepInputError, StepInputs, StepSettings)
 from rw_allocator.geometry.linalg import LIMIT_MAX, LIMIT_MIN, LIMIT_RATIO_MAX, RANK_TOL
 from rw_allocator.geometry.wheel_array import WheelArray
 
@@ -435,3 +437,144 @@ def test_step_never_crashes_and_respects_limits(spec, law_name, log_t, log_speed
         assert np.all(np.abs(u) <= array.tau_max * (1.0 + SAT_REL))
         assert np.isfinite(report.torque_utilization)
         COUNTS['step_ticks'] += 1
+
+
+# ---------------------------------------------------------------- the step's fast answer
+def _reference_target(ns, h_meas, speeds):
+    """Return the momentum target as NullSpace.target computed it before the fast path."""
+    if ns.sub is None:
+        return h_meas.copy(), (True, 0.0)
+    st, idx = ns.settings, ns.idx
+    base = np.zeros(ns.n)
+    base[idx] = ns.momentum_law.single(ns.sub.W @ h_meas[idx])[0]
+    if not (st.min_speed_separation > 0 or (st.zero_speed_band > 0
+                                            and st.zero_band_mode == 'avoid')):
+        return (base if ns.all_usable else np.where(ns.usable, base, h_meas)), (True, 0.0)
+    ref = speeds if speeds is not None else h_meas / ns.inertia
+    cand, ok = ns._separate(base, ref)
+    k_used = 0.0
+    if not ok:
+        h_l2 = np.zeros(ns.n)
+        h_l2[idx] = ns.momentum_l2.single(ns.sub.W @ h_meas[idx])[0]
+        cand = base
+        for k in BLEND_STEPS:
+            blend = (1.0 - k) * base + k * h_l2
+            if ns._separated(blend):
+                cand, ok, k_used = blend, True, float(k)
+                break
+    return np.where(ns.usable, cand, h_meas), (ok, k_used)
+
+
+def _reference_headroom(base, delta, limit):
+    """headroom_scale as numpy array operations (its formulation before the closed form)."""
+    room = np.where(delta > 0.0, np.maximum(limit - base, 0.0),
+                    np.minimum(-limit - base, 0.0))
+    ratio = np.full(delta.shape, np.inf)
+    np.divide(room, delta, out=ratio, where=delta != 0.0)
+    return float(min(1.0, max(0.0, ratio.min())))
+
+
+def _reference_torque(step, inputs):
+    """
+    Torque-mode wheel torques as the step computed them before the fast path (no caches).
+
+    :return: (u, null-space torque, its scale, held wheels, facet pair, utilization)
+    """
+    st, n, tau = step.settings, step.n, step.array.tau_max
+    speeds = None if inputs.wheel_speeds is None else np.asarray(
+        inputs.wheel_speeds, dtype=float).reshape(-1)
+    h_meas = None if speeds is None else step.inertia * speeds
+    fresh = speeds is not None and inputs.tach_age <= st.tach_timeout
+    torque_B = np.zeros(3) if inputs.torque_B is None else np.asarray(inputs.torque_B, float)
+    blocked = frozenset()
+    for _ in range(n + 1):
+        sub = step._subset(blocked)
+        u, u_ns, scale, ff = np.zeros(n), np.zeros(n), 0.0, (0.0, (-1, -1))
+        if sub.sub is not None:
+            vals, util, (i, j) = sub.torque.single(-torque_B, saturate=True)
+            u[sub.idx] = vals
+            ff = (util, (int(sub.idx[i]), int(sub.idx[j])) if i >= 0 else (-1, -1))
+            if fresh and sub.ns.dim and st.null_gain > 0:
+                target, _ = _reference_target(sub.ns, h_meas, speeds)
+                u_ns = st.null_gain * (sub.ns.projector @ (target - h_meas))
+                if st.zero_band_mode == 'cross' and st.zero_speed_band > 0:
+                    u_ns = sub.ns.cross_boost(u_ns, speeds, target)
+                total = u + u_ns
+                if (np.abs(total) <= tau).all():
+                    scale, u = 1.0, total
+                else:
+                    scale = _reference_headroom(u, u_ns, tau)
+                    u, u_ns = u + scale * u_ns, scale * u_ns
+        if h_meas is None:
+            break
+        out = (np.abs(h_meas) >= step._h_sat) & sub.usable & (u * h_meas > 0.0)
+        if not out.any():
+            break
+        blocked = blocked | frozenset(int(k) for k in np.nonzero(out)[0])
+    return u, u_ns, scale, blocked, ff
+
+
+def _equivalence_case(rng, spec):
+    """One array of the suite with random settings, enabled wheels and inertias (or None)."""
+    array, _ = make_array(spec)
+    if array is None or array.rank < 3 or array.n < 3:
+        return None
+    enabled = rng.random(array.n) > 0.15                  # some wheels disabled
+    law = str(rng.choice(['linf', 'l2', 'blend']))
+    zero_band = float(rng.choice([0.0, 0.0, 0.5, 2.0]))
+    settings = StepSettings(
+        law=law, blend_k=float(rng.uniform(0.0, 1.0)),
+        null_gain=float(rng.choice([0.0, 0.5, 3.0])),
+        min_speed_separation=float(rng.choice([0.0, 0.0, 1.0, 5.0])), zero_speed_band=zero_band,
+        zero_band_mode=str(rng.choice(['avoid', 'cross'])))
+    inertia = 10.0 ** rng.uniform(-3.0, 0.0, array.n)
+    return AllocationStep(array, inertia, enabled, settings), inertia
+
+
+def test_step_fast_answer_equals_the_reference_formulation():
+    # issue 10 (latency): command() caches per speed reading, works on floats and skips the
+    # report's products; its torques must be those of the formulation before, bit for bit
+    rng = np.random.default_rng(20261)
+    counts = Counter()
+    while counts['commands'] < 2400:
+        spec = ('random', int(rng.integers(3, 9)), int(rng.integers(2 ** 32)), None,
+                float(rng.uniform(-3.0, 3.0)), float(rng.uniform(0.0, 1.0)))
+        if rng.random() < 0.4:
+            spec = ('symmetric',) + spec[1:]
+        case = _equivalence_case(rng, spec)
+        if case is None:
+            continue
+        step, inertia = case
+        array = step.array
+        counts['arrays'] += 1
+        counts['disabled'] += int(not step.enabled.all())
+        counts[step.settings.law] += 1
+        counts['zero_band'] += int(step.settings.zero_speed_band > 0)
+        for k in range(16):
+            speeds = rng.normal(size=array.n) * array.h_max / inertia * rng.uniform(0.01, 1.0)
+            if k % 4 == 1:                                 # wheels at their momentum limit
+                at = rng.random(array.n) < 0.5
+                speeds[at] = np.sign(speeds[at]) * array.h_max[at] / inertia[at]
+            d = rng.normal(size=3)
+            torque_B = d * float(np.mean(array.tau_max)) * 10.0 ** rng.uniform(-2.0, 1.0)
+            reading = None if k % 8 == 7 else speeds
+            age = 1.0 if k % 8 == 3 else 0.0                # a stale reading
+            for repeat in range(2):                        # a new reading, then the same one
+                inputs = StepInputs(torque_B=None if k % 8 == 5 else torque_B,
+                                    wheel_speeds=None if reading is None else reading.copy(),
+                                    tach_age=age)
+                u, _, report = step.step(inputs)
+                u_ref, u_ns, scale, held, (util, pair) = _reference_torque(step, inputs)
+                assert u.tobytes() == u_ref.tobytes(), (spec, k, u, u_ref)
+                assert report.null_space_torque.tobytes() == u_ns.tobytes()
+                assert report.null_space_scale == scale
+                assert (report.active_facet, report.torque_utilization) == (pair, util)
+                assert (SAT_MOMENTUM in report.saturation) >= bool(held)
+                counts['commands'] += 1
+                counts['held'] += bool(held)
+                counts['scaled_feedback'] += 0.0 < scale < 1.0
+                torque_B = torque_B * 1.5                   # the same reading, a new command
+    print(f'\n[fast answer equivalence] {dict(sorted(counts.items()))}')
+    assert counts['held'] >= 50 and counts['disabled'] >= 20 and counts['zero_band'] >= 20
+    assert min(counts['linf'], counts['l2'], counts['blend']) >= 10
+    assert counts['scaled_feedback'] >= 50

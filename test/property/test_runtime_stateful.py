@@ -26,7 +26,11 @@ earlier ``now``). The messages are the real ROS message classes (no DDS is start
 The model keeps what was sent and what was accepted, independently of the runtime's
 internals; after every step the invariants compare it with the runtime:
 
-- every published array has one value per configured wheel (the status: its layout);
+- every published array has one value per configured wheel (the status: one per field);
+- answer first: every status pairs with the answer just before it (the same step: its torques,
+  time and stamp, and the configuration the answer was made under), whether the caller
+  settles at once, later, or forgets to (the next call settles it first); no answer comes
+  before the previous one is settled;
 - disabled wheels get exactly 0, no wheel torque exceeds its limit (1e-12 relative), no
   speed command asks for more momentum than the wheel's limit;
 - every published number is finite, every diagnostic formats;
@@ -34,7 +38,7 @@ internals; after every step the invariants compare it with the runtime:
   a whole from the previous one (never a mix of a refused change);
 - the rejected-input counters equal the rejections the model predicted and saw, the step
   counters the answers it got, the clock-jump counter the backward jumps it made;
-- ``out_of_envelope`` counts the torque commands beyond the law's capacity, decided apart from
+- ``scaled_commands`` counts the torque commands beyond the law's capacity, decided apart from
   the runtime (:func:`beyond_capacity`: the zonotope's facet gauge for L-inf, checked against
   the HiGHS LP of ``lp_truth``; numpy's pseudo-inverse for L2; both bounding the blend), and
   each decided command's status says the same;
@@ -64,19 +68,19 @@ from rw_allocator.config.config import config_from_parameters
 from rw_allocator.config.table import PARAMETERS_BY_NAME
 from rw_allocator.geometry.wheel_array import WheelArray
 from rw_allocator.runtime.allocator_runtime import (
-    AllocatorRuntime, ArrayOutput, build_step, DiagnosticOutput, NODE_NAME, NS,
-    ParameterRequest, Rejection)
-from rw_allocator.runtime.status import STATUS_FIELDS
-from rw_allocator.runtime.topics import (ALLOCATION_STATUS, TORQUE_COMMAND, WHEEL_SPEED_COMMANDS,
-                                         WHEEL_SPEEDS, WHEEL_TORQUE_COMMANDS)
+    AllocatorRuntime, build_step, CommandOutput, ConfigOutput, DiagnosticOutput, NODE_NAME, NS,
+    ParameterRequest, Rejection, StatusOutput)
+from rw_allocator.runtime.status import STATUS_FIELDS, STATUS_INDEX, status_values
+from rw_allocator.runtime.topics import TORQUE_COMMAND, WHEEL_SPEEDS
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, UInt8MultiArray
 
 T0 = 1_700_000_000 * NS                     #: start time [ns]
 MS = 1_000_000                              #: one millisecond [ns]
 REL = 1e-12                                 #: relative tolerance of a limit
-UTILIZATION = STATUS_FIELDS.index('torque_utilization')
-TACH_FRESH = STATUS_FIELDS.index('tach_fresh')
+UTILIZATION = STATUS_INDEX['torque_utilization']
+TACH_FRESH = STATUS_INDEX['tach_fresh']
+TACH_AGE = STATUS_INDEX['tach_age']
 
 #: Relative distance to the envelope edge inside which :func:`beyond_capacity` does not decide.
 EDGE = 1e-6
@@ -113,6 +117,7 @@ SETTINGS = st.one_of(
     st.fixed_dictionaries({'allocation_law': st.just('blend'),
                            'blend_k': st.sampled_from([0.0, 0.3, 1.0, 1.5, -0.1])}),
     st.fixed_dictionaries({'diagnostics_rate_hz': st.sampled_from([1.0, 5.0, 50.0, 1e6, 0.0])}),
+    st.fixed_dictionaries({'status_rate_hz': st.sampled_from([0.0, 20.0, 500.0, 1e4, -1.0])}),
     st.fixed_dictionaries({'control_rate_hz': st.sampled_from([10.0, 50.0, 200.0, 1e9])}),
     st.fixed_dictionaries({'tach_timeout': st.sampled_from([0.05, 0.5, 5.0, 1e12])}),
     st.fixed_dictionaries({'stamp_tolerance': st.sampled_from([0.0, 0.1, 1.0])}),
@@ -257,7 +262,11 @@ class RuntimeMachine(RuleBasedStateMachine):
         self.faults: Dict[str, int] = {}    # what the counters must say
         self.torque_steps = 0               # torque commands answered
         self.answers = 0                    # wheel torque commands published (every step)
-        self.beyond = [0, 0]                # out_of_envelope: [decided beyond, not decided within]
+        self.beyond = [0, 0]                # scaled_commands: [decided beyond, not decided within]
+        #: (configuration, answer) of the step answered and not yet settled
+        self.unsettled: Optional[tuple] = None
+        self.status_t: Optional[int] = None   # time of the last status (status_rate_hz) [ns]
+        self.status_restart = False         # a jump came while a step was pending
         self.clock_jumps = 0
         self.config = None                  # the configuration the last change produced
         #: (configuration in force, output) of every runtime call since the last step
@@ -291,6 +300,10 @@ class RuntimeMachine(RuleBasedStateMachine):
 
     def _jumped(self) -> None:
         self.clock_jumps += 1
+        if self.unsettled is None:          # the status rate restarts on the new time line
+            self.status_t = None
+        else:                               # ... after the pending step, settled first
+            self.status_restart = True
         self.stamps.clear()
         self.speeds_t = self.speeds_w = self.ff = None  # dropped by the jump
         self.window = None
@@ -321,16 +334,52 @@ class RuntimeMachine(RuleBasedStateMachine):
     def _seen(self, out: List[Any]) -> List[Any]:
         """Keep outputs with the configuration they were made under; count what happened."""
         COUNTS['steps'] += 1
-        self.out += [(self.rt.config, o) for o in out]
+        cfg = self.config                   # until a change: what the call began with
         for o in out:
+            cfg = o.config if isinstance(o, ConfigOutput) else cfg
+            self.out.append((cfg, o))
             if isinstance(o, Rejection):
                 self.faults[o.kind] = self.faults.get(o.kind, 0) + 1
             elif isinstance(o, DiagnosticOutput):
                 self.diag_periods = {self.rt.snapshot.diagnostics_period_ns}
                 self._diagnostic_at(o.t_ns)
-            elif isinstance(o, ArrayOutput) and o.topic == WHEEL_TORQUE_COMMANDS:
+            elif isinstance(o, CommandOutput):
+                if self.unsettled is not None:   # settled, its status held back by the rate
+                    self._settled(None)
+                self.unsettled = (cfg, o)
                 self.answers += 1
+            elif isinstance(o, StatusOutput):
+                self._settled(o)
+            elif isinstance(o, ConfigOutput):
+                assert o.config is self.rt.config and o.node_name == '/' + NODE_NAME
+        if self.unsettled is not None and not self.rt.pending:
+            self._settled(None)
         return out
+
+    def _settled(self, st: Optional[StatusOutput]) -> None:
+        """
+        Check how the pending answer was settled: its status (answer first), or none.
+
+        Its status must go out exactly when ``status_rate_hz`` is 0 or at least one period
+        has passed since the last status, on the step times (and after a clock jump).
+        """
+        assert self.unsettled is not None, 'a status without an answer'
+        cfg, cmd = self.unsettled
+        period = int(1.0 / cfg.status_rate_hz * NS) if cfg.status_rate_hz > 0.0 else 0
+        due = period == 0 or self.status_t is None or cmd.t_ns - self.status_t >= period
+        assert (st is not None) == due, (
+            f'status {"held back" if due else "sent"} at {cmd.t_ns - (self.status_t or 0)} '
+            f'ns after the last, status_rate_hz {cfg.status_rate_hz}')
+        if st is not None:
+            assert st.config is cfg, 'a report paired with another configuration'
+            assert st.report.wheel_torques is cmd.torques, 'a report of another step'
+            assert (st.t_ns, st.stamp_ns) == (cmd.t_ns, cmd.stamp_ns)
+            if cmd.speeds is not None:
+                np.testing.assert_array_equal(cmd.speeds, st.report.speed_commands)
+            self.status_t = cmd.t_ns
+        if self.status_restart:
+            self.status_t, self.status_restart = None, False
+        self.unsettled = None
 
     def _stamp_ok(self, topic: str, t_ns: int) -> Optional[str]:
         """Predict the stamp rule: None (accepted) or the rejection kind."""
@@ -349,8 +398,8 @@ class RuntimeMachine(RuleBasedStateMachine):
     def _rejections(self, out: List[Any]) -> List[str]:
         return [o.kind for o in out if isinstance(o, Rejection)]
 
-    def _answers(self, out: List[Any], topic: str = WHEEL_TORQUE_COMMANDS) -> List[Any]:
-        return [o for o in out if isinstance(o, ArrayOutput) and o.topic == topic]
+    def _answers(self, out: List[Any], kind: type = CommandOutput) -> List[Any]:
+        return [o for o in out if isinstance(o, kind)]
 
     def _expect(self, changes: Mapping[str, Any]):
         """Return the configuration a change must give (validated whole), None if refused."""
@@ -383,6 +432,154 @@ class RuntimeMachine(RuleBasedStateMachine):
              'future': self.now + 5 * NS, 'old': self.now - 100 * NS}[stamp]
         self._command(torque, t)
 
+    @rule(torque=st.lists(st.floats(-0.5, 0.5), min_size=3, max_size=3),
+          stamp=st.sampled_from(['zero', 'now']), settle=st.booleans())
+    def torque_answer_first(self, torque, stamp, settle):
+        """
+        Answer a command as the node does (answer, publish, settle), or forget the settle.
+
+        A forgotten settle is settled by whatever the runtime is called with next (any rule:
+        a change of configuration, a jump, another answer): :meth:`_paired` checks the pair.
+        """
+        t = 0 if stamp == 'zero' else self.now
+        kind = self._stamp_ok(TORQUE_COMMAND, t)
+        out = self.call(self.rt.answer_torque, vector3(torque, t))
+        if kind is not None:
+            assert self._rejections(out) == [kind] and not self._answers(out), out
+            return
+        (cmd,) = self._answers(out)
+        assert cmd.stamp_ns == (t or self.now)
+        assert out[-1] is cmd or isinstance(out[-1], DiagnosticOutput), out
+        assert not self._answers(out, StatusOutput)[-1:] or (
+            self._answers(out, StatusOutput)[-1].t_ns <= cmd.t_ns)
+        self.torque_steps += 1
+        self.beyond[1] += 1                 # not decided here: may or may not be scaled
+        if settle:                          # its status, unless status_rate_hz holds it back
+            statuses = self._answers(self._seen(self.rt.settle(self.now)), StatusOutput)
+            assert [s.report.wheel_torques for s in statuses] in ([], [cmd.torques])
+
+    @rule()
+    def settle(self):
+        """Settle explicitly (nothing when no step is pending)."""
+        pending = self.unsettled is not None
+        out = self._seen(self.rt.settle(self.now))
+        assert len(self._answers(out, StatusOutput)) <= pending and not self.rt.pending
+
+    @rule(data=st.data(), then=st.sampled_from(
+        ['apply', 'change_parameters', 'parameter_event', 'reset_counters', 'announce',
+         'control_tick', 'speeds', 'feedforward', 'momentum', 'wheel_enabled', 'tach_deadline',
+         'state_write', 'reject', 'deactivate', 'diagnostics_at']))
+    def pending_then(self, data, then):
+        """
+        Leave a step pending, then call the runtime directly, as the node's callbacks do.
+
+        No :meth:`AllocatorRuntime.advance` comes first (it would settle the step): every
+        other method must settle it before it changes anything, so that its status pairs with
+        the configuration and the answer it was made with (:meth:`_settled`).
+        """
+        out = self.call(self.rt.answer_torque, vector3([0.01, -0.02, 0.015]))
+        if not self._answers(out):          # refused by the step (an invalid input)
+            return
+        self.torque_steps += 1
+        self.beyond[1] += 1                 # not decided here: may or may not be scaled
+        getattr(self, f'_then_{then}')(data)
+
+    def _then_apply(self, data):
+        change = self._draw_change(data)
+        expected = self._expect(change)
+        try:
+            candidate = self.rt.prepare(change)     # validation only: nothing settled
+        except ValueError:
+            assert expected is None and self.rt.pending
+        else:
+            self._seen(self.rt.apply(candidate, now_ns=self.now))
+        self._check_change(expected)
+
+    def _then_change_parameters(self, data):
+        change = self._draw_change(data)
+        expected = self._expect(change)
+        out = self._seen(self.rt.change_parameters(self.now, change, 'invalid_input'))
+        assert (self._rejections(out) == []) == (expected is not None), (change, out)
+        self._check_change(expected)
+
+    def _then_parameter_event(self, data):
+        change = {k: v for k, v in self._draw_change(data).items() if k in PARAMETERS_BY_NAME}
+        expected = self._expect(change) if change else self.config
+        self._seen(self.rt.handle_parameter_event(self.now, parameter_event(change)))
+        self._check_change(expected)
+
+    def _then_reset_counters(self, data):
+        before, out = self.rt.reset_counters(self.now)
+        self._seen(out)
+        assert not self.rt.pending
+        assert before['clock_jumps'] == self.clock_jumps
+        assert {k: before[f'rejected.{k}'] for k in self.faults} == self.faults
+        assert self.beyond[0] <= before['scaled_commands'] <= self.beyond[1]
+        self.faults = dict.fromkeys(self.faults, 0)
+        self.clock_jumps, self.beyond = 0, [0, 0]
+
+    def _then_announce(self, data):
+        out = self._seen(self.rt.announce(self.now))
+        assert isinstance(out[-1], ConfigOutput) and out[-1].config is self.rt.config
+
+    def _then_control_tick(self, data):
+        out = self._seen(self.rt.answer_control_tick(self.now))
+        assert bool(self._answers(out)) <= self.rt.momentum_mode
+
+    def _then_speeds(self, data):
+        w = data.draw(st.lists(st.floats(-300.0, 300.0), min_size=self.config.n,
+                               max_size=self.config.n))
+        assert self._rejections(self._seen(self.rt.handle_speed_array(
+            self.now, Float64MultiArray(data=w)))) == []
+        self.speeds_t, self.speeds_w = self.now, np.asarray(w, dtype=float)
+
+    def _then_feedforward(self, data):
+        ff = [0.01, 0.0, -0.02]
+        assert self._rejections(self._seen(self.rt.handle_feedforward(
+            self.now, vector3(ff)))) == []
+        self.ff = (np.asarray(ff), self.now)
+
+    def _then_momentum(self, data):
+        self._seen(self.rt.handle_momentum(self.now, vector3([0.1, 0.2, -0.1])))
+        assert self.rt.momentum_mode
+
+    def _then_wheel_enabled(self, data):
+        flags = data.draw(st.lists(st.integers(0, 1), min_size=self.config.n,
+                                   max_size=self.config.n))
+        (request,) = [o for o in self._seen(self.rt.handle_wheel_enabled(
+            self.now, UInt8MultiArray(data=flags))) if isinstance(o, ParameterRequest)]
+        expected = self._expect(request.changes)
+        self._seen(self.rt.change_parameters(self.now, request.changes, request.fault))
+        self._check_change(expected)
+
+    def _then_tach_deadline(self, data):
+        self._seen(self.rt.handle_tach_deadline(self.now))
+        assert self.rt.deadline_missed
+
+    def _then_state_write(self, data):
+        error = data.draw(st.sampled_from([None, 'disk full']))
+        self._seen(self.rt.handle_state_write(self.now, error))
+
+    def _then_reject(self, data):
+        out = self._seen(self.rt.reject(self.now, 'invalid_enable', 'refused by the server'))
+        assert self._rejections(out) == ['invalid_enable']
+
+    def _then_deactivate(self, data):
+        out = self.rt.deactivate(self.now)
+        *settled, zero = out
+        self._seen(settled)
+        assert isinstance(zero, CommandOutput) and not np.any(zero.torques)
+        assert (zero.t_ns, zero.stamp_ns) == (self.now, self.now) and zero.speeds is None
+        self.out.append((self.rt.config, zero))
+        assert not self.rt.momentum_mode and not self.rt.pending
+        self.ff = None
+
+    def _then_diagnostics_at(self, data):
+        cfg, cmd = self.unsettled
+        diag = self.rt.diagnostics_at(self.now)
+        assert diag.report.wheel_torques is cmd.torques and diag.config is cfg
+        assert self.rt.pending and diag.key_values['config_id'] == cfg.config_id
+
     @rule(d=st.lists(st.floats(-1.0, 1.0), min_size=3, max_size=3).filter(
         lambda v: max(map(abs, v)) > 0.1), f=st.floats(0.5, 2.0))
     def torque_near_the_edge(self, d, f):
@@ -405,11 +602,20 @@ class RuntimeMachine(RuleBasedStateMachine):
         if kind is not None:
             assert self._rejections(out) == [kind] and not self._answers(out), out
             return out
-        assert len(self._answers(out)) == 1, (torque, t_ns, out)
+        (cmd,) = self._answers(out)
         assert self._rejections(out) == [], out
         self.torque_steps += 1
         COUNTS['commands'] += 1
-        status = self._answers(out, ALLOCATION_STATUS)[-1].values
+        # its status (the last one; none when status_rate_hz held it back); the decision
+        # below reads the report itself, which the runtime keeps whatever the rate
+        statuses = [s for s in self._answers(out, StatusOutput)
+                    if s.report.wheel_torques is cmd.torques]
+        report = self.rt.snapshot.report
+        assert report.wheel_torques is cmd.torques
+        status = status_values(report, math.inf, self.config.momentum_torque)
+        if statuses:
+            assert statuses[0].values[:TACH_AGE] == status[:TACH_AGE]
+            status = statuses[0].values
         if (self.speeds_t is not None
                 and (self.now - self.speeds_t) * 1e-9 > self.config.tach_timeout):
             assert status[TACH_FRESH] == 0.0, 'speeds older than tach_timeout read fresh'
@@ -616,7 +822,7 @@ class RuntimeMachine(RuleBasedStateMachine):
             assert str(exc).startswith('invalid configuration: ')
         else:
             assert expected is not None, f'{change} accepted'
-            self.rt.apply(candidate)
+            self._seen(self.rt.apply(candidate, now_ns=self.now))
         self._check_change(expected)
 
     @rule(data=st.data())
@@ -662,20 +868,22 @@ class RuntimeMachine(RuleBasedStateMachine):
     def outputs_fit_the_configuration(self):
         """Check lengths, disabled wheels, limits, finiteness of everything published."""
         for cfg, o in self.out:
-            if isinstance(o, ArrayOutput):
-                assert _finite(o.values), f'{o.topic}: {o.values.tolist()}'
-            if isinstance(o, ArrayOutput) and o.topic == WHEEL_TORQUE_COMMANDS:
-                u = o.values
-                assert u.shape == (cfg.n,), (u.shape, cfg.n)
+            if isinstance(o, CommandOutput):
+                u = o.torques
+                assert _finite(u), u.tolist()
+                assert u.shape == (cfg.n,) == (len(o.wheel_names),), (u.shape, cfg.n)
                 assert np.all(u[~cfg.enabled] == 0.0), (u.tolist(), cfg.enabled.tolist())
                 over = np.abs(u) / cfg.tau_max
                 assert np.all(over <= 1.0 + REL), f'|u| / limit = {over.tolist()}'
-            elif isinstance(o, ArrayOutput) and o.topic == WHEEL_SPEED_COMMANDS:
-                assert o.values.shape == (cfg.n,)
-                assert np.all(o.values[~cfg.enabled] == 0.0)
-                assert np.all(np.abs(o.values) * cfg.inertia <= cfg.h_max * (1.0 + REL))
-            elif isinstance(o, ArrayOutput):
-                assert len(o.values) == len(o.labels) == len(STATUS_FIELDS) + 2 * cfg.n
+                if o.speeds is not None:
+                    assert _finite(o.speeds) and o.speeds.shape == (cfg.n,)
+                    assert np.all(o.speeds[~cfg.enabled] == 0.0)
+                    assert np.all(np.abs(o.speeds) * cfg.inertia <= cfg.h_max * (1.0 + REL))
+            elif isinstance(o, StatusOutput):
+                assert len(o.values) == len(STATUS_FIELDS) and _finite(np.array(o.values))
+                for fields in (o.wheel_status_fields(), o.fields_joint_state()):
+                    assert all(_finite(np.array(v)) for v in fields[1:])
+                assert len(o.wheel_status_fields()[1]) == o.config.n
             elif isinstance(o, DiagnosticOutput):
                 assert o.key_values['config_id'] == cfg.config_id
         self.out = []
@@ -690,14 +898,17 @@ class RuntimeMachine(RuleBasedStateMachine):
         if jumps is None:
             jumps = self.rt.clock_jumps
         assert jumps == self.clock_jumps
-        beyond = faults.pop('out_of_envelope')
-        assert self.beyond[0] <= beyond <= self.beyond[1], (
-            f'out_of_envelope {beyond}: {self.beyond[0]} commands were beyond the law, '
+        assert self.rt.pending == (self.unsettled is not None)
+        pending = self.unsettled is not None
+        torque_pending = pending and self.unsettled[1].speeds is None   # not a momentum tick
+        beyond = self.rt.scaled_commands
+        assert self.beyond[0] - torque_pending <= beyond <= self.beyond[1], (
+            f'scaled_commands {beyond}: {self.beyond[0]} commands were beyond the law, '
             f'{self.beyond[1] - self.beyond[0]} undecided')
         assert faults == {k: self.faults.get(k, 0) for k in faults}, (faults, self.faults)
         torque_steps, momentum_steps = self.rt.steps
-        assert torque_steps == self.torque_steps
-        assert torque_steps + momentum_steps == self.answers
+        assert torque_steps == self.torque_steps - torque_pending     # counted when settled
+        assert torque_steps + momentum_steps == self.answers - pending
 
 
 @pytest.mark.fuzzable

@@ -20,26 +20,22 @@ as subprocesses on this module's own ROS domain, loopback only. Every wait is a 
 for a line a subprocess prints (or for its exit), never a bare sleep.
 """
 
+import json
 import os
 from pathlib import Path
-import queue
 import re
-import shutil
 import signal
-import subprocess
-import sys
-import threading
-import time
 
-from bag_data import closed_loop, mcap_crcs, read_topic, SIX
+from bag_data import closed_loop, mcap_crcs, read_topic, ROOT, SIX, Tool
 import numpy as np
 import pytest
-from ros_harness import allocate_domain_id, assert_clean_exit, NodeProcess, ros_env
+from ros_harness import allocate_domain_id, assert_clean_exit, NodeProcess
 from rosbags.rosbag2 import Reader
 from rw_allocator.bag.replay import replay
 from rw_allocator.bag.storage import write_inputs_bag
 from rw_allocator.config.params_file import load_config
-from rw_allocator.runtime.status import status_fields
+from rw_allocator.runtime.status import STATUS_NAMES
+from rw_allocator.tools.cli.main import main
 import yaml
 
 pytestmark = pytest.mark.ros
@@ -49,82 +45,6 @@ READY_TIMEOUT = 20.0
 
 #: Longest wait for the recorder to have every expected message after play ends [s].
 DRAIN_TIMEOUT = 20.0
-
-
-def cli_executable() -> str:
-    """Find the installed ``rw-allocator`` script, next to this interpreter first."""
-    exe = shutil.which('rw-allocator', path=str(Path(sys.executable).parent))
-    exe = exe or shutil.which('rw-allocator')
-    assert exe, 'rw-allocator is not installed (pip install -e . in the venv)'
-    return exe
-
-
-class Tool:
-    """An ``rw-allocator`` subprocess whose stdout lines are collected by a thread."""
-
-    def __init__(self, args, domain_id: int):
-        """Start ``rw-allocator ARGS`` on the domain."""
-        self.args = [str(a) for a in args]
-        self.proc = subprocess.Popen([cli_executable(), *self.args], env=ros_env(domain_id),
-                                     stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                                     stderr=subprocess.PIPE, text=True)
-        self.lines: 'queue.Queue[str]' = queue.Queue()
-        self.out = []
-        self.err = []
-        self._threads = [threading.Thread(target=self._pump, args=(self.proc.stdout, True),
-                                          daemon=True),
-                         threading.Thread(target=self._pump, args=(self.proc.stderr, False),
-                                          daemon=True)]
-        for t in self._threads:
-            t.start()
-
-    def _pump(self, stream, is_out: bool) -> None:
-        for line in stream:
-            (self.out if is_out else self.err).append(line)
-            if is_out:
-                self.lines.put(line)
-
-    def wait_for_line(self, pattern: str, timeout: float) -> re.Match:
-        """Wait until a stdout line matches; fail with the output after ``timeout``."""
-        deadline = time.monotonic() + timeout
-        while True:
-            remaining = deadline - time.monotonic()
-            if remaining <= 0 or (self.proc.poll() is not None and self.lines.empty()):
-                raise AssertionError(f'no line matching {pattern!r} from rw-allocator '
-                                     f'{" ".join(self.args)} within {timeout} s:\n'
-                                     f'{self.text()}')
-            try:
-                line = self.lines.get(timeout=min(remaining, 0.1))
-            except queue.Empty:
-                continue
-            m = re.search(pattern, line)
-            if m:
-                return m
-
-    def finish(self, sig=None, timeout: float = 15.0) -> int:
-        """Send ``sig`` (if given) and wait for the exit; returns the exit status."""
-        if sig is not None and self.proc.poll() is None:
-            self.proc.send_signal(sig)
-        try:
-            rc = self.proc.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait(timeout=5.0)
-            raise AssertionError(f'rw-allocator {" ".join(self.args)} did not exit within '
-                                 f'{timeout} s:\n{self.text()}') from None
-        for t in self._threads:
-            t.join(timeout=5.0)
-        return rc
-
-    def text(self) -> str:
-        """Return what it printed so far (stdout, then stderr)."""
-        return ''.join(self.out) + ''.join(self.err)
-
-    def kill(self) -> None:
-        """Kill it if it still runs (cleanup after a failure)."""
-        if self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait(timeout=5.0)
 
 
 @pytest.fixture(scope='module')
@@ -148,7 +68,7 @@ def test_live_replay_equals_offline_replay(domain, tmp_path):
     run = closed_loop(duration_s=3.0)
     params = tmp_path / 'params.yaml'             # the same file for the node and offline:
     doc = yaml.safe_load(SIX.read_text())         # deep histories, so that a process that
-    doc['allocator_node']['ros__parameters']['qos'] = {'depth': 1000}   # lags loses nothing
+    next(iter(doc.values()))['ros__parameters']['qos'] = {'depth': 1000}  # lags loses nothing
     params.write_text(yaml.safe_dump(doc), encoding='utf-8')
     in_bag = run.write(tmp_path / 'input', 'mcap')
     offline = replay(in_bag, tmp_path / 'offline', load_config(params))
@@ -182,7 +102,7 @@ def test_live_replay_equals_offline_replay(domain, tmp_path):
             p.kill()
         node.kill()
     assert 'rejected' not in out, out
-    fields = status_fields(run.names)
+    fields = list(STATUS_NAMES)
     age = fields.index('tach_age')
     t_off, u_off = offline.outputs['wheel_torque_commands']
     _, s_off = offline.outputs['allocation_status']
@@ -217,6 +137,84 @@ def test_live_replay_equals_offline_replay(domain, tmp_path):
             assert np.all(t_live >= t_off[0])
 
 
+def test_four_wheel_bag_replays_without_a_params_file(domain, tmp_path, capsys):
+    """
+    A bag of a four-wheel node in /sc1 replays with the bag's own configuration.
+
+    Issue 10 point 7: a four-wheel bag replayed against the six-wheel defaults gave
+    "max |diff| inf". The node publishes ``~/config`` (transient local) at activation;
+    ``record --node`` subscribes to it with a transient-local subscription and so records it
+    although it was published before the recorder started. ``replay`` without
+    ``--params-file`` then uses it, and every compared output (wheel_torque_commands,
+    wheel_commands, allocation_status, allocation_fields, wheel_status, the three torque
+    vectors) equals the recording; a params file with other wheels is refused with both
+    config ids unless ``--ignore-bag-config``. ``play --namespace`` moves the bag's root
+    topics into /sc1.
+    """
+    four = ROOT / 'config' / 'four_pyramid.yaml'
+    run = closed_loop(duration_s=2.0, params_file=four)
+    in_bag = run.write(tmp_path / 'input', 'mcap')
+    n_cmd = run.torque_B.shape[0]
+    params = tmp_path / 'params.yaml'
+    doc = yaml.safe_load(four.read_text())
+    next(iter(doc.values()))['ros__parameters']['qos'] = {'depth': 1000}
+    params.write_text(yaml.safe_dump(doc), encoding='utf-8')
+    procs = []
+    node = NodeProcess(params, domain, tmp_path / 'node.log',
+                       ['-p', 'use_sim_time:=true', '-r', '__ns:=/sc1'])
+    try:
+        rec = Tool(['record', tmp_path / 'live', '--node', '/sc1/allocator_node',
+                    '--use-sim-time', '--progress'], domain)
+        procs.append(rec)
+        rec.wait_for_line(r'subscribed to /sc1/allocator_node/config', READY_TIMEOUT)
+        rec.wait_for_line(r'record: ready', READY_TIMEOUT)
+        play = Tool(['play', in_bag, '--namespace', '/sc1', '--wait-for-subscribers',
+                     READY_TIMEOUT, '--delay', '0.5',
+                     '--lockstep', 'torque_command:wheel_torque_commands'], domain)
+        procs.append(play)
+        assert play.finish(timeout=READY_TIMEOUT + 60.0) == 0, play.text()
+        assert '/torque_command -> /sc1/torque_command' in play.text()
+        assert f'done: {2 * n_cmd} message(s)' in play.text(), play.text()
+        rec.wait_for_line(rf'/sc1/allocation_fields={n_cmd}\b', DRAIN_TIMEOUT)
+        assert rec.finish(signal.SIGINT) == 0, rec.text()
+        out = assert_clean_exit(node)
+    finally:
+        for p in procs:
+            p.kill()
+        node.kill()
+    assert 'rejected' not in out, out
+    live = tmp_path / 'live'
+    with Reader(live) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+    assert counts['/sc1/allocator_node/config'] == 1, counts
+    assert counts['/sc1/wheel_commands'] == counts['/sc1/wheel_status'] == n_cmd
+    rc = main(['replay', str(live), str(tmp_path / 'again'), '--namespace', '/sc1',
+               '--compare', '--json'])
+    text, err = capsys.readouterr()
+    assert rc == 0, err
+    doc = json.loads(text)
+    assert doc['config_source'] == '/sc1/allocator_node/config of the bag'
+    assert doc['config_id'] == load_config(four).config_id and doc['node'] == '/sc1/allocator_node'
+    rows = {r['topic']: r for r in doc['compare']}
+    for topic in ('wheel_torque_commands', 'wheel_commands', 'allocation_status',
+                  'allocation_fields', 'wheel_status', 'commanded_torque', 'achieved_torque',
+                  'unallocated_torque'):
+        r = rows['/sc1/' + topic]
+        assert r['recorded'] == r['replayed'] == r['matched'] == n_cmd, r
+        assert r['max_abs_diff'] <= 1e-12, r
+    assert rows['/sc1/allocation_fields']['not_compared'] == ['tach_age']
+    # another wheel configuration: refused, both ids named, nothing written
+    rc = main(['replay', str(live), str(tmp_path / 'six'), '--namespace', '/sc1',
+               '--params-file', str(SIX)])
+    _, err = capsys.readouterr()
+    six_id, four_id = load_config(SIX).config_id, load_config(four).config_id
+    assert rc == 2 and err.count('\n') == 1 and six_id in err and four_id in err, err
+    assert not (tmp_path / 'six').exists()
+    rc = main(['replay', str(live), str(tmp_path / 'six'), '--namespace', '/sc1',
+               '--params-file', str(SIX), '--ignore-bag-config'])
+    assert rc == 0, capsys.readouterr().err
+
+
 def test_record_duration_without_publishers(domain, tmp_path):
     """``record --duration``: stops by itself, finalizes an (empty) bag, names what it missed."""
     rec = Tool(['record', tmp_path / 'empty', '--topics', '/nobody_publishes_this',
@@ -237,6 +235,42 @@ def slow_bag(path: Path, n: int = 50) -> Path:
     return write_inputs_bag(path, ['rw1', 'rw2', 'rw3'], speeds_t_ns=t,
                             wheel_speeds_rad_s=np.zeros((n, 3)), torque_t_ns=t + 1,
                             torque_B=np.zeros((n, 3)))
+
+
+def test_record_all_and_regex_take_topics_as_they_appear(domain, tmp_path):
+    """
+    ``record --all`` records every topic, ``--regex`` those it matches, both as they appear.
+
+    The recorders start first (ready after their discovery window, with nothing to record);
+    ``play --remap`` then brings up /wheel_speeds and /sc7/tc (the bag's /torque_command),
+    which neither recorder had seen: each subscribes when they appear.
+    """
+    n = 10
+    bag = slow_bag(tmp_path / 'slow', n)
+    procs = []
+    try:
+        every = Tool(['record', tmp_path / 'all', '--all', '--progress'], domain)
+        some = Tool(['record', tmp_path / 'some', '--regex', r'^/sc7/', '--progress'], domain)
+        procs += [every, some]
+        for r in (every, some):
+            r.wait_for_line(r'record: ready', READY_TIMEOUT)
+        play = Tool(['play', bag, '--no-clock', '--remap', '/torque_command:=/sc7/tc',
+                     '--wait-for-subscribers', READY_TIMEOUT, '--delay', '1.0'], domain)
+        procs.append(play)
+        assert play.finish(timeout=READY_TIMEOUT + 30.0) == 0, play.text()
+        assert 'publishing /torque_command -> /sc7/tc' in play.text()
+        every.wait_for_line(rf'/sc7/tc={n}\b', DRAIN_TIMEOUT)
+        some.wait_for_line(rf'/sc7/tc={n}\b', DRAIN_TIMEOUT)
+        for r in (every, some):
+            assert r.finish(signal.SIGINT) == 0, r.text()
+    finally:
+        for p in procs:
+            p.kill()
+    with Reader(tmp_path / 'all') as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+    assert counts['/sc7/tc'] == counts['/wheel_speeds'] == n, counts
+    with Reader(tmp_path / 'some') as reader:
+        assert {c.topic: c.msgcount for c in reader.connections} == {'/sc7/tc': n}
 
 
 def test_play_stops_on_sigterm(domain, tmp_path):

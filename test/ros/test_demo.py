@@ -16,14 +16,15 @@
 The closed-loop ROS 2 demo end to end: sim_node + allocator_node + recorder on real DDS.
 
 The demo (shortened to just past the wheel failure) must finish cleanly, its summary must match
-the same scenario simulated in-process through the core (the same step, now behind DDS), the
-failed wheel must get exactly 0 after the operator's parameter change, and the offline replay
-of its bag must reproduce the recorded wheel commands.
+the same scenario simulated in-process through the core (the same step, now behind DDS), every
+answer must carry its command's stamp (one answer per command: no re-sent commands), the
+failed wheel must get exactly 0 after the operator's parameter change, the tachometer must
+report the applied torque, and the offline replay of its bag (no params file: the bag's
+``~/config``) must reproduce the recorded wheel commands.
 """
 
 import json
 from pathlib import Path
-import re
 import subprocess
 import sys
 
@@ -43,16 +44,24 @@ def _cli(*args, env, timeout=240):
                           capture_output=True, text=True, timeout=timeout)
 
 
-def _commands(path: Path):
+def _messages(path: Path, topic: str):
+    """Return (header stamp [ns], message) of every message on a topic of a bag."""
     reader = open_bag(path)
     out = []
     try:
         for conn, t, raw in iter_messages(reader):
-            if conn.topic == '/wheel_torque_commands':
-                out.append(np.asarray(deserialize(raw, conn.msgtype).data, dtype=float))
+            if conn.topic == topic:
+                msg = deserialize(raw, conn.msgtype)
+                stamp = getattr(msg, 'header', None)
+                out.append((stamp.stamp.sec * 10**9 + stamp.stamp.nanosec if stamp else None,
+                            msg))
     finally:
         reader.close()
-    return np.array(out)
+    return out
+
+
+def _commands(path: Path):
+    return np.array([m.data for _, m in _messages(path, '/wheel_torque_commands')], dtype=float)
 
 
 @pytest.mark.ros
@@ -77,18 +86,25 @@ def test_demo_runs_records_and_replays(tmp_path):
     local = get_scenario('slew90_wheel6_fails', duration=DURATION).run().summary()
     for key in ('peak_speed_fraction', 'min_momentum_margin', 'final_error_deg'):
         assert summary[key] == pytest.approx(local[key], rel=1e-6, abs=1e-9), key
-    # the recorded commands: one per tick, wheel 6 exactly 0 once the operator disabled it
+    # one command per tick, one answer per command, paired by stamp (issue 10.1)
+    ticks = int(round(DURATION / 0.1)) + 1
+    sent = [t for t, _ in _messages(out / 'bag', '/torque_command')]
+    answers = _messages(out / 'bag', '/wheel_commands')
+    assert len(sent) == len(set(sent)) == ticks
+    assert [t for t, _ in answers] == sent
+    assert "answers computed from an earlier tick's wheel speeds: 0" in res.stdout
     recorded = _commands(out / 'bag')
-    resent = int(re.search(r'sent again for a late wheel-speed message: (\d+)',
-                           res.stdout).group(1))
-    assert len(recorded) == int(round(DURATION / 0.1)) + 1 + resent
-    assert np.all(np.isfinite(recorded))
+    assert recorded.shape == (ticks, 6) and np.all(np.isfinite(recorded))
+    np.testing.assert_array_equal(np.array([m.effort for _, m in answers]), recorded)
+    np.testing.assert_array_equal(recorded, saved.u_cmd)
     assert np.all(recorded[-100:, 5] == 0.0)
     assert np.any(recorded[:900, 5] != 0.0)
-    # offline replay of the bag reproduces them (a re-sent command's first answer excepted)
+    # wheel_speeds effort is the torque applied over the period before (was all zeros)
+    efforts = np.array([m.effort for _, m in _messages(out / 'bag', '/wheel_speeds')])
+    np.testing.assert_array_equal(efforts[0], np.zeros(6))
+    np.testing.assert_array_equal(efforts[1:], saved.u_applied[:-1])
+    assert np.max(np.abs(efforts)) > 0.1
+    # offline replay of the bag, with the configuration the bag carries, reproduces them all
     rep = _cli('replay', str(out / 'bag'), str(tmp_path / 'replayed'), env=env)
     assert rep.returncode == 0, rep.stdout + rep.stderr
-    replayed = _commands(tmp_path / 'replayed')
-    assert replayed.shape == recorded.shape
-    differ = np.max(np.abs(replayed - recorded), axis=1) > 1e-12
-    assert int(differ.sum()) <= resent
+    np.testing.assert_array_equal(_commands(tmp_path / 'replayed'), recorded)

@@ -67,14 +67,15 @@ FOUR = {
     'blend_k': 0.25,
 }
 #: The fields FOUR changes, as the old configuration has them.
-SIX = {'wheel_names': NAMES, 'wheel_axes': [], 'max_torque': [0.2], 'max_momentum': [4.0],
-       'enabled': [True] * 6, 'allocation_law': 'linf', 'blend_k': 0.0}
+# the geometry is given (issue 10 #6: a file without any refuses to start)
+SIX = {'wheel_names': NAMES, 'symmetric': {'count': 6}, 'max_torque': [0.2],
+       'max_momentum': [4.0], 'enabled': [True] * 6, 'allocation_law': 'linf', 'blend_k': 0.0}
 
 
 def params_with_state(tmp_path, **extra):
-    """Return node parameters with a state file in the test's directory."""
-    return dict({'wheel_names': NAMES, 'state_file': str(tmp_path / 'state.json'),
-                 'tach_timeout': 0.5}, **extra)
+    """Return node parameters (the default geometry, given) with a state file."""
+    return dict({'wheel_names': NAMES, 'symmetric': {'count': 6},
+                 'state_file': str(tmp_path / 'state.json'), 'tach_timeout': 0.5}, **extra)
 
 
 def wait_exit(proc: NodeProcess, timeout: float = EXIT_TIMEOUT) -> int:
@@ -208,7 +209,9 @@ def test_sigterm_during_an_atomic_change_gives_the_old_or_the_new_configuration(
     proc = restart(rig, tmp_path / 'restarted.log')
     try:
         now = client.get_parameters(list(FOUR))
-        matches = [name for name, want in (('old', SIX), ('new', FOUR))
+        old = {k: list(v) if isinstance(v, tuple) else v
+               for k, v in load_config(rig.params_file).parameters().items()}
+        matches = [name for name, want in (('old', old), ('new', FOUR))
                    if all(now[k] == want[k] for k in FOUR)]
         assert len(matches) == 1, f'a mix of the old and the new configuration: {now}'
         # announced or answered before the signal: the change was kept
@@ -255,7 +258,7 @@ def _stream(client, pubs, count, speeds):
 
 
 def test_publishers_that_disappear_mid_stream(launch_fresh, tmp_path):
-    rig = launch_fresh({'wheel_names': NAMES, 'tach_timeout': 0.3})
+    rig = launch_fresh({'wheel_names': NAMES, 'symmetric': {'count': 6}, 'tach_timeout': 0.3})
     client = rig.client
     speeds = [10.0, -25.0, 40.0, -55.0, 70.0, -85.0]
     node, pubs = _publishers(client, 'doomed_commander')

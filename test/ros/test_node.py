@@ -28,14 +28,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
-from ros_harness import (allocate_domain_id, assert_clean_exit, core, FIELD, run_node_to_exit,
-                         write_params)
+from ros_harness import (allocate_domain_id, assert_clean_exit, core, FIELD, file_params,
+                         run_node_to_exit, write_params)
 from rw_allocator.config.config import config_from_parameters
 from rw_allocator.config.params_file import load_config, load_params_file
 from rw_allocator.control.step import StepInputs, StepState
 from rw_allocator.runtime.allocator_runtime import build_step
 from rw_allocator.runtime.state_file import encode_state
-from rw_allocator.runtime.status import INPUT_FAULTS, status_fields, status_values
+from rw_allocator.runtime.status import (INPUT_FAULTS, STATUS_FIELDS, STATUS_LABEL,
+                                         status_values)
+from rw_allocator.runtime.topics import ALLOCATION_STATUS
 import yaml
 
 pytestmark = pytest.mark.ros
@@ -43,7 +45,7 @@ pytestmark = pytest.mark.ros
 ROOT = Path(__file__).resolve().parents[2]
 SIX_FILE = ROOT / 'config' / 'six_wheel.yaml'
 INVALID_FILE = ROOT / 'test' / 'data' / 'invalid_example.yaml'
-SIX = yaml.safe_load(SIX_FILE.read_text(encoding='utf-8'))['allocator_node']['ros__parameters']
+SIX = file_params(SIX_FILE)
 NAMES = ['rw_a', 'rw_b', 'rw_c', 'rw_d', 'rw_e', 'rw_f']
 # The default array with named wheels, a speed separation to keep (the null-space target then
 # goes through the least-distance problem) and a tach timeout that a slow CI machine cannot hit.
@@ -78,8 +80,9 @@ def assert_matches_core(reply, cfg, torque_B, speeds=None):
     np.testing.assert_allclose(reply.status, expect, rtol=0.0, atol=1e-12)
     if speeds is not None:
         assert reply['tach_fresh'] == 1.0 and 0.0 <= age < cfg.tach_timeout
-    else:
-        assert reply['tach_fresh'] == 0.0 and age == -1.0
+        assert reply['tach_age_valid'] == 1.0
+    else:                                 # no sentinel: 0 and its validity flag 0
+        assert reply['tach_fresh'] == 0.0 and age == 0.0 and reply['tach_age_valid'] == 0.0
     return u, report
 
 
@@ -158,12 +161,13 @@ def test_joint_state_names_are_matched_in_any_order(rig):
     assert_matches_core(rig.client.command(torque_B), rig.cfg, torque_B, speeds2)
 
 
-def test_status_array_is_labelled(rig):
+def test_status_array_has_fixed_positions_and_a_short_label(rig):
+    # issue 10 #2: the names are not repeated in every message, and the positions do not
+    # depend on the wheel count (scalars only)
     rig.client.command([0.01, 0.0, 0.0])
-    fields = status_fields(NAMES)
-    assert rig.client.status_labels[-1] == ','.join(fields)
-    assert len(rig.client.statuses[-1]) == len(fields)
-    assert fields[-1] == 'saturation.rw_f'
+    assert rig.client.status_labels[-1] == STATUS_LABEL == 'status'
+    assert len(rig.client.statuses[-1]) == len(STATUS_FIELDS)
+    assert ALLOCATION_STATUS == 'allocation_status'
 
 
 def test_feedforward_is_added_until_it_times_out(rig):
@@ -229,18 +233,21 @@ def test_diagnostics_levels_and_contents(rig):
     client.command([0.05, 0.02, -0.03])                   # well inside: OK
     d = client.wait_diag(lambda d: True)
     assert d.level == OK, d.message
-    assert d.hardware_id == cfg.config_id == d.values['config_id']
+    # issue 10 #4: named after the node, hardware_id = the wheel assembly
+    assert d.name == '/allocator_node: allocation'
+    assert d.hardware_id == 'reaction_wheel_assembly' and d.values['config_id'] == cfg.config_id
     assert d.values['law'] == 'linf' and d.values['rank'] == '3'
     assert d.values['enabled_wheels'] == ' '.join(NAMES)
     assert d.values['disabled_wheels'] == '' and d.values['lost_axes'] == '[]'
     assert d.values['mode'] == 'torque' and d.values['tach_deadline_missed'] == 'False'
     for kind in INPUT_FAULTS:
         assert int(d.values[f'rejected.{kind}']) >= 0
-    before = d.rejected('out_of_envelope')
+    assert 'rejected.out_of_envelope' not in d.values      # answered, not rejected
+    before = int(d.values['scaled_commands'])
     client.command([2.0, 0.0, 0.0])                       # outside: WARN
     d = client.wait_diag(lambda d: d.level == WARN)
     assert 'outside the envelope' in d.message
-    assert d.rejected('out_of_envelope') == before + 1
+    assert int(d.values['scaled_commands']) == before + 1
     n0 = len(client.diags)
     client.command_dropped(lambda: client.publish_torque([math.nan, 0.0, 0.0]))
     d = client.wait_diag(lambda d: d.level == ERROR, since=n0)   # rejected input: ERROR
@@ -263,9 +270,9 @@ def test_torque_outside_the_envelope_is_scaled_along_its_direction(rig):
         assert np.abs(reply.u).max() <= TAU_MAX * (1 + 1e-12)
         achieved = -(W @ reply.u)
         np.testing.assert_allclose(achieved, torque_B / util, rtol=1e-9, atol=1e-12)
-        np.testing.assert_allclose(reply.status[[FIELD['unallocated_x'], FIELD['unallocated_y'],
-                                                 FIELD['unallocated_z']]],
-                                   torque_B - achieved, rtol=1e-9, atol=1e-12)
+        assert reply['unallocated_norm'] == pytest.approx(
+            np.linalg.norm(torque_B - achieved), rel=1e-9)
+        assert reply['scaled'] == 1.0
 
 
 # ---------------------------------------------------------------------- wheel failure
@@ -289,7 +296,7 @@ def test_disabled_wheel_gets_exactly_zero_and_capacity_drops_to_five_eighths(rig
         d = client.wait_diag(lambda d: d.values['disabled_wheels'] == 'rw_f')
         assert d.level == WARN and 'disabled: rw_f' in d.message
         assert d.values['enabled_wheels'] == 'rw_a rw_b rw_c rw_d rw_e'
-        assert d.hardware_id == cfg5.config_id
+        assert d.values['config_id'] == cfg5.config_id
     finally:
         set_enabled(rig, [True] * 6)
     assert client.command([0.0, 0.0, 0.1]).u[5] != 0.0
@@ -339,8 +346,9 @@ def test_lost_axes_allocate_what_is_reachable_and_report_error(rig, enabled, ran
             # nothing lands on a lost axis, and all of the command's part along it is
             # reported unallocated
             achieved = -(W @ reply.u)
-            unallocated = reply.status[[FIELD['unallocated_x'], FIELD['unallocated_y'],
-                                        FIELD['unallocated_z']]]
+            unallocated = np.asarray(torque_B) - achieved
+            assert reply['unallocated_norm'] == pytest.approx(np.linalg.norm(unallocated),
+                                                              rel=1e-9, abs=1e-12)
             for axis in cfg.lost_axes:
                 assert abs(axis @ achieved) <= 1e-12
                 assert math.isclose(axis @ unallocated, axis @ np.asarray(torque_B),
@@ -452,3 +460,187 @@ def test_an_invalid_state_file_refuses_startup_with_one_error_line(
     (line,) = [x for x in out.splitlines() if x.startswith('allocator_node: error: ')]
     assert line.startswith(f'allocator_node: error: invalid state_file: {path}: '), line
     assert word in line and 'remove the file to start from the parameters alone' in line
+
+
+# ---------------------------------------------------------------------- issue 10 outputs
+def test_wheel_commands_carry_the_command_stamp_and_names(rig):
+    client, cfg = rig.client, rig.cfg
+    client.flush()
+    for k, torque_B in enumerate(([0.05, 0.0, 0.01], [0.0, -0.1, 0.02])):
+        stamp = client.stamp(-0.001 * (2 - k))
+        n = len(client.wheel_commands)
+        reply = client.command(torque_B, stamp=stamp)
+        assert client.spin_until(lambda: len(client.wheel_commands) > n)
+        t_ns, names, effort, velocity = client.wheel_commands[n]
+        assert t_ns == stamp.sec * 10 ** 9 + stamp.nanosec       # paired by stamp
+        assert names == NAMES and velocity.size == 0
+        np.testing.assert_array_equal(effort, reply.u)
+    # a zero stamp: stamped with the receive time instead
+    n = len(client.wheel_commands)
+    before = client.node.get_clock().now().nanoseconds
+    client.command([0.01, 0.0, 0.0])
+    assert client.spin_until(lambda: len(client.wheel_commands) > n)
+    assert client.wheel_commands[n][0] >= before - int(cfg.stamp_tolerance * 1e9)
+
+
+def test_status_by_name_wheels_and_torque_vectors(rig):
+    from geometry_msgs.msg import Vector3Stamped
+    from sensor_msgs.msg import JointState
+    client, cfg = rig.client, rig.cfg
+    got = {t: [] for t in ('allocation_fields', 'wheel_status', 'commanded_torque',
+                           'achieved_torque', 'unallocated_torque')}
+    subs = [client.node.create_subscription(JointState, t, got[t].append, 10)
+            for t in ('allocation_fields', 'wheel_status')]
+    subs += [client.node.create_subscription(Vector3Stamped, t, got[t].append, 10)
+             for t in ('commanded_torque', 'achieved_torque', 'unallocated_torque')]
+    assert client.spin_until(lambda: all(s.get_publisher_count() for s in subs))
+    speeds = random_speeds(np.random.default_rng(31))
+    client.send_speeds(speeds, NAMES)
+    torque_B = np.array([2.0, -0.5, 0.3])              # outside: something is unallocated
+    stamp = client.stamp()
+    reply = client.command(torque_B, stamp=stamp)
+
+    def ours(topic):                                  # the message of this command, by stamp
+        return next((m for m in got[topic] if (m.header.stamp.sec, m.header.stamp.nanosec)
+                     == (stamp.sec, stamp.nanosec)), None)
+
+    assert client.spin_until(lambda: all(ours(t) is not None for t in got))
+    got = {t: [ours(t)] for t in got}
+    u, report = core(cfg, torque_B, speeds)
+    fields = got['allocation_fields'][0]
+    assert list(fields.name) == [f.name for f in STATUS_FIELDS]
+    np.testing.assert_array_equal(np.array(fields.position), reply.status)
+    ws = got['wheel_status'][0]
+    assert list(ws.name) == NAMES
+    np.testing.assert_allclose(ws.position, u / np.asarray(cfg.tau_max), rtol=1e-12)
+    np.testing.assert_allclose(ws.velocity, np.asarray(cfg.inertia) * speeds
+                               / np.asarray(cfg.h_max), rtol=1e-12)
+    np.testing.assert_allclose(ws.effort, report.null_space_torque, rtol=0, atol=1e-12)
+    for topic, expect in (('commanded_torque', report.torque_B),
+                          ('achieved_torque', report.achieved_torque_B),
+                          ('unallocated_torque', report.unallocated_torque_B)):
+        msg = got[topic][0]
+        assert msg.header.frame_id == 'body'
+        assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == (stamp.sec, stamp.nanosec)
+        np.testing.assert_allclose([msg.vector.x, msg.vector.y, msg.vector.z], expect,
+                                   rtol=0, atol=1e-12)
+    for s in subs:
+        client.node.destroy_subscription(s)
+
+
+def test_reset_counters_returns_the_counts_and_zeroes_them(rig):
+    from std_srvs.srv import Trigger
+    client = rig.client
+    client.command([2.0, 0.0, 0.0])                       # one more scaled command
+    client.command_dropped(lambda: client.publish_torque([math.nan, 0.0, 0.0]))
+    d = client.wait_diag(lambda d: int(d.values['scaled_commands']) > 0
+                         and d.rejected('nonfinite') > 0)
+    srv = client.node.create_client(Trigger, 'allocator_node/reset_counters')
+    resp = client.call(srv, Trigger.Request())
+    assert resp.success
+    counts = dict(item.split(': ') for item in resp.message.split(', '))
+    assert int(counts['scaled_commands']) >= int(d.values['scaled_commands'])
+    assert int(counts['rejected.nonfinite']) >= d.rejected('nonfinite')
+    client.command([0.01, 0.0, 0.0])
+    d = client.wait_diag(lambda d: int(d.values['scaled_commands']) == 0)
+    assert all(d.rejected(kind) == 0 for kind in INPUT_FAULTS)
+    client.node.destroy_client(srv)
+
+
+def test_a_namespace_with_the_shipped_config_works(launch_fresh):
+    # issue 10 #6: the shipped file applies under any namespace (keyed /**:)
+    from ros_harness import AllocatorClient, NodeProcess
+    import tempfile
+    client = AllocatorClient(allocate_domain_id('namespace sc1'), namespace='/sc1')
+    log = Path(tempfile.mkdtemp()) / 'node.log'
+    proc = NodeProcess(SIX_FILE, client.domain_id, log, ros_args=['-r', '__ns:=/sc1'])
+    try:
+        client.wait_for_node(proc)
+        cfg = load_config(SIX_FILE)
+        torque_B = [0.1, -0.05, 0.02]
+        np.testing.assert_allclose(client.command(torque_B).u, core(cfg, torque_B)[0],
+                                   rtol=0, atol=1e-12)
+        d = client.wait_diag(lambda d: True)
+        assert d.name == '/sc1/allocator_node: allocation'
+        assert_clean_exit(proc)
+    finally:
+        proc.kill()
+        client.close()
+
+
+@pytest.mark.parametrize('ros_args', [
+    [],                                   # no file at all
+    ['-r', '__ns:=/sc1'],                 # a namespace and no file
+    ['-p', 'symmetric.axis:=z', '-p', 'symmetric.elevation_deg:=30.0'],   # shape, no array
+], ids=['no file', 'namespace, no file', 'symmetric shape only'])
+def test_no_geometry_given_refuses_to_start_with_one_line(spare_domain, ros_args):
+    run = run_node_to_exit(None, spare_domain, ros_args=ros_args)
+    out = run.stdout + run.stderr
+    assert run.returncode == 2, out
+    lines = [line for line in out.splitlines() if line.strip()]
+    assert lines == ['allocator_node: error: no wheel geometry given (wheel_axes or '
+                     'symmetric.count): pass a params file keyed /**: or <node name>: '
+                     '(config/six_wheel.yaml)'], out
+
+
+def test_a_file_keyed_by_the_node_name_still_gives_the_geometry(tmp_path, launch_fresh):
+    path = tmp_path / 'named.yaml'
+    path.write_text(yaml.safe_dump({'allocator_node': {'ros__parameters': SIX}}),
+                    encoding='utf-8')
+    from ros_harness import AllocatorClient, NodeProcess
+    client = AllocatorClient(allocate_domain_id('named file'))
+    proc = NodeProcess(path, client.domain_id, tmp_path / 'node.log')
+    try:
+        client.wait_for_node(proc)
+        assert_clean_exit(proc)
+    finally:
+        proc.kill()
+        client.close()
+
+
+def test_sigint_stops_the_node_well_under_two_seconds(launch_fresh):
+    # issue 10 #11: the stop used to wait out the executor's wait (2.0 s every time)
+    import time
+    rig = launch_fresh(PARAMS)
+    t0 = time.monotonic()
+    assert_clean_exit(rig.proc)
+    assert time.monotonic() - t0 < 1.5
+
+
+def test_each_rejection_kind_has_its_own_log_throttle(launch_fresh):
+    # issue 10 #11: one shared call site hid the second kind for a second
+    rig = launch_fresh(PARAMS)
+    client = rig.client
+    client.command_dropped(lambda: client.publish_torque([math.nan, 0.0, 0.0]))
+    client.command_dropped(lambda: client.publish_torque([0.0, 0.0, 0.0],
+                                                         stamp=client.stamp(100.0)))
+    assert client.spin_until(lambda: 'rejected future_stamp' in rig.proc.output())
+    assert 'rejected nonfinite' in rig.proc.output()
+
+
+def test_a_late_status_subscriber_is_served_at_once(launch_fresh):
+    # the "has subscribers" flags are cached (not asked on every step): the publisher's
+    # matched event refreshes them, so a late subscriber does not wait for a diagnostics tick
+    # (0.5 Hz here: 2 s)
+    from geometry_msgs.msg import Vector3Stamped
+    from sensor_msgs.msg import JointState
+    from rclpy.qos import QoSProfile
+    rig = launch_fresh({**PARAMS, 'diagnostics_rate_hz': 0.5})
+    client = rig.client
+    client.command([0.01, 0.0, 0.0])
+    client.spin_until(lambda: False, timeout=2.5)     # a tick since: nobody listens yet
+    wheels, vectors = [], []
+    subs = [client.node.create_subscription(JointState, 'wheel_status', wheels.append,
+                                            QoSProfile(depth=10)),
+            client.node.create_subscription(Vector3Stamped, 'achieved_torque', vectors.append,
+                                            QoSProfile(depth=10))]
+    assert client.spin_until(lambda: all(s.get_publisher_count() >= 1 for s in subs))
+    client.spin_until(lambda: False, timeout=0.2)     # the node's side of the match
+    torque_B = [0.05, -0.02, 0.01]
+    client.command(torque_B)
+    assert client.spin_until(lambda: wheels and vectors, 1.0)
+    cfg = load_config(rig.params_file)
+    _, report = core(cfg, torque_B)
+    v = vectors[-1].vector
+    np.testing.assert_allclose([v.x, v.y, v.z], report.achieved_torque_B, rtol=0, atol=1e-12)
+    assert wheels[-1].name == NAMES

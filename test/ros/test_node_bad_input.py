@@ -33,18 +33,16 @@ import pytest
 from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.qos import QoSProfile
 from rclpy.time import Time
-from ros_harness import core, FIELD, REPLY_TIMEOUT
+from ros_harness import core, FIELD, file_params, REPLY_TIMEOUT
 from rw_allocator.config.params_file import load_config
 from rw_allocator.runtime.allocator_runtime import build_step
-from rw_allocator.runtime.status import INPUT_FAULTS
+from rw_allocator.runtime.status import INPUT_FAULTS, SCALED_COMMANDS as SCALED
 from sensor_msgs.msg import JointState
-import yaml
 
 pytestmark = pytest.mark.ros
 
 ROOT = Path(__file__).resolve().parents[2]
-SIX = yaml.safe_load((ROOT / 'config' / 'six_wheel.yaml').read_text(encoding='utf-8'))[
-    'allocator_node']['ros__parameters']
+SIX = file_params(ROOT / 'config' / 'six_wheel.yaml')
 NAMES = ['rw_a', 'rw_b', 'rw_c', 'rw_d', 'rw_e', 'rw_f']
 # tach_timeout 2 s (not the file's 0.5 s): a rejection's ERROR status now comes with the
 # diagnostics timer (5 Hz), and a test sends a few before it checks the good speeds are used
@@ -65,11 +63,12 @@ def rig(launch):
 
 
 def counters(client):
-    """Read the node's current ``rejected.*`` counters from the last status received."""
+    """Read the node's ``rejected.*`` and ``scaled_commands`` counters from the last status."""
     client.flush()
     if not client.diags:
         client.latest_diag()
-    return {k: client.diags[-1].rejected(k) for k in INPUT_FAULTS}
+    d = client.diags[-1]
+    return {**{k: d.rejected(k) for k in INPUT_FAULTS}, SCALED: d.count(SCALED)}
 
 
 def rejected(client, kind, send, command=False):
@@ -199,7 +198,7 @@ def test_torque_far_outside_the_envelope_is_scaled_along_its_direction(rig, magn
     client = rig.client
     W = build_step(rig.cfg).array.W
     direction = np.array([-0.2, 0.9, 0.4]) / np.linalg.norm([-0.2, 0.9, 0.4])
-    before = counters(client)['out_of_envelope']
+    before = counters(client)[SCALED]
     n0 = len(client.diags)
     reply = client.command(magnitude * direction)
     util = reply['torque_utilization']
@@ -208,19 +207,22 @@ def test_torque_far_outside_the_envelope_is_scaled_along_its_direction(rig, magn
     achieved = -(W @ reply.u)
     np.testing.assert_allclose(achieved / np.linalg.norm(achieved), direction, atol=1e-12)
     assert math.isclose(np.linalg.norm(achieved) * util, magnitude, rel_tol=1e-9)
-    d = client.wait_diag(lambda d: d.rejected('out_of_envelope') == before + 1, since=n0)
+    d = client.wait_diag(lambda d: d.count(SCALED) == before + 1, since=n0)
     assert d.level == WARN and 'outside the envelope' in d.message
-    SENT['out_of_envelope'] += 1
+    SENT[SCALED] += 1
 
 
-FLAGS = ('nonfinite_output', 'out_of_envelope')
+#: a command near float max is either refused (nonfinite_output) or answered scaled
+FLAGS = ('nonfinite_output', SCALED)
 
 
 def count_flag(client, before):
     """Wait until one of :data:`FLAGS` went up by one since ``before``; book it in SENT."""
-    d = client.wait_diag(lambda d: sum(d.rejected(k) - before[k] for k in FLAGS) == 1,
-                         since=0)
-    SENT.update({k: d.rejected(k) - before[k] for k in FLAGS})
+    def flag(d, k):
+        return d.count(SCALED) if k == SCALED else d.rejected(k)
+
+    d = client.wait_diag(lambda d: sum(flag(d, k) - before[k] for k in FLAGS) == 1, since=0)
+    SENT.update({k: flag(d, k) - before[k] for k in FLAGS})
 
 
 def test_torque_near_float_max_never_gives_a_nonfinite_command(rig):
@@ -349,7 +351,7 @@ def test_tach_deadline_watchdog_turns_feedback_off(launch_fresh):
     client.send_speeds(speeds, NAMES)
     # ... until it falls silent for longer than the deadline
     d = client.wait_diag(lambda d: d.values['tach_deadline_missed'] == 'True')
-    assert d.values['tach_age_s'] == 'inf'
+    assert d.values['tach_age_s'] == 'none'          # no speeds since the deadline
     assert d.level == WARN and 'missed their QoS deadline' in d.message   # before a command
     torque_B = [0.05, 0.1, -0.05]
     n0 = len(client.diags)
@@ -432,7 +434,7 @@ def test_a_nan_flood_gives_diagnostics_at_their_rate_not_one_per_message(launch_
     # commands); the level says what each period saw, so only "some ERROR" is certain
     assert any(d.level == ERROR for d in during)
     last = client.wait_diag(lambda d: d.level != ERROR)    # the flood is over: it clears
-    assert last.rejected('nonfinite') > 0 and last.rejected('out_of_envelope') > 0
+    assert last.rejected('nonfinite') > 0 and last.count(SCALED) > 0
 
 
 def _sim_command(client, t_s, torque_B=(0.01, 0.0, 0.0), timeout=REPLY_TIMEOUT):
@@ -475,9 +477,31 @@ def test_a_backward_sim_clock_jump_resets_stamps_and_tach(launch_fresh):
 def test_every_rejection_was_counted_by_kind_and_the_node_still_runs(rig):
     assert rig.proc.alive
     got = counters(rig.client)
-    assert set(got) == set(INPUT_FAULTS)
-    for kind in INPUT_FAULTS:
+    assert set(got) == set(INPUT_FAULTS) | {SCALED}
+    for kind in got:
         assert got[kind] == SENT[kind], (kind, got, dict(SENT))
     speeds = good_speeds(rig, 12)
     assert_still_uses(rig, speeds)
     assert rig.client.nonfinite == []
+
+
+@pytest.mark.parametrize('bad', ['nan', 'future stamp'])
+def test_a_rejected_torque_command_does_not_stop_momentum_mode(launch_fresh, bad):
+    # the rejected command used to cancel the control timer while the runtime stayed in
+    # momentum mode: the speed commands stopped
+    rig = launch_fresh(PARAMS)
+    client = rig.client
+    rate = rig.params['control_rate_hz']
+    n = len(client.speed_cmds)
+    client.publish_momentum([0.0, 0.0, 0.1])
+    assert client.spin_until(lambda: len(client.speed_cmds) > n + 5)
+    if bad == 'nan':
+        client.publish_torque([NAN, 0.0, 0.0])
+    else:
+        client.publish_torque([0.01, 0.0, 0.0], stamp=client.stamp(100.0))
+    kind = 'nonfinite' if bad == 'nan' else 'future_stamp'
+    assert client.spin_until(lambda: f'rejected {kind}' in rig.proc.output())
+    n = len(client.speed_cmds)
+    window = 1.0
+    client.spin_until(lambda: False, timeout=window)
+    assert len(client.speed_cmds) - n >= 0.5 * rate * window, len(client.speed_cmds) - n

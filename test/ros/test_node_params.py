@@ -169,7 +169,7 @@ def test_a_live_axes_change_is_used_next(rig):
     assert res[0].successful, res[0].reason
     cfg = config_with(wheel_axes=tuple(SYMMETRIC_AXES))
     check_command(rig, cfg, speeds)
-    d = rig.client.wait_diag(lambda d: d.hardware_id == cfg.config_id)
+    d = rig.client.wait_diag(lambda d: d.values['config_id'] == cfg.config_id)
     assert d.values['rank'] == '3'
     # integers over the service too: stored as doubles
     axes = [0, 0, 1, 0, 1, 0, 1, 0, 0, 1, 1, 0, 0, 1, 1, 1, 0, 1]
@@ -228,7 +228,7 @@ def test_changing_the_wheel_count_needs_the_atomic_service(rig):
     check_command(rig, cfg4, None)                      # no speeds of these wheels yet
     speeds4 = fresh_speeds(rig, 6, FOUR['wheel_names'])
     check_command(rig, cfg4, speeds4)
-    d = client.wait_diag(lambda d: d.hardware_id == cfg4.config_id)
+    d = client.wait_diag(lambda d: d.values['config_id'] == cfg4.config_id)
     assert d.values['enabled_wheels'] == 'p1 p2 p3 p4'
     assert client.get_parameters(['wheel_names'])['wheel_names'] == FOUR['wheel_names']
 
@@ -269,14 +269,15 @@ def test_a_wheel_count_change_after_commands_keeps_the_node_alive(rig, change):
     cfg = config_with(**{k: tuple(v) if isinstance(v, list) else v for k, v in change.items()})
     # two diagnostics periods (5 Hz) against the new wheels, before any command of theirs
     start = len(client.diags)
-    client.wait_diag(lambda d: d.hardware_id == cfg.config_id, since=start)
-    second = client.wait_diag(lambda d: d.hardware_id == cfg.config_id,
+    client.wait_diag(lambda d: d.values['config_id'] == cfg.config_id, since=start)
+    second = client.wait_diag(lambda d: d.values['config_id'] == cfg.config_id,
                               since=len(client.diags))
     assert 'mode' not in second.values                  # no report of the old wheels
     assert second.values['enabled_wheels'] == ' '.join(cfg.wheel_names)
     assert rig.proc.alive, rig.proc.output()
     reply = check_command(rig, cfg, None)                # answered with the new length
-    assert reply.u.size == cfg.n and reply.status.size == len(FIELD) + 2 * cfg.n
+    # issue 10 #2: the status keeps its positions whatever the wheel count
+    assert reply.u.size == cfg.n and reply.status.size == len(FIELD)
     assert rig.proc.alive
 
 
@@ -373,7 +374,7 @@ def test_nearly_coplanar_wheels_never_blow_up(rig, eps):
         reply = check_command(rig, cfg, None, torque_B)
         assert np.all(np.isfinite(reply.u)) and np.all(np.isfinite(reply.status))
         assert np.abs(reply.u).max() <= 0.2 * (1 + 1e-12) and reply.u[3] == 0.0
-    d = client.wait_diag(lambda d: d.hardware_id == cfg.config_id)
+    d = client.wait_diag(lambda d: d.values['config_id'] == cfg.config_id)
     assert d.values['rank'] == str(cfg.active_rank)
     assert (d.level == 2) == (cfg.active_rank < 3)
 
@@ -399,9 +400,91 @@ def test_runtime_changes_survive_a_restart_through_the_state_file(launch_fresh, 
     assert_clean_exit(rig.proc)
     again = launch_fresh(params)                                # same parameter file
     log = again.proc.output()
-    assert ('re-applied the runtime changes saved before the restart: enabled=[True, True, '
+    assert ('re-applied the saved runtime changes: enabled=[True, True, '
             'False, True, True, True], max_torque=[0.15]') in log, log
     got = again.client.get_parameters(['enabled', 'max_torque', 'control_rate_hz'])
     assert got == {'enabled': flags, 'max_torque': [0.15], 'control_rate_hz': 50.0}
     reply = check_command(again, config_with(enabled=tuple(flags), max_torque=(0.15,)), None)
     assert reply.u[2] == 0.0                                   # still failed
+
+
+# ---------------------------------------------------------------------- issue 10
+def test_config_topic_is_latched_and_follows_every_accepted_change(rig):
+    from rclpy.qos import QoSDurabilityPolicy, QoSProfile
+    from rw_allocator.runtime.config_topic import config_from_yaml
+    from std_msgs.msg import String
+    client = rig.client
+    got = []
+    sub = client.node.create_subscription(
+        String, 'allocator_node/config', got.append,
+        QoSProfile(depth=1, durability=QoSDurabilityPolicy.TRANSIENT_LOCAL))
+    # a late subscriber gets the configuration in force (the one kept message)
+    assert client.spin_until(lambda: got, 10.0)
+    cfg, node = config_from_yaml(got[-1].data)
+    assert node == '/allocator_node' and cfg.config_id == rig.cfg.config_id
+    try:
+        assert client.set_parameters([param('max_torque', [0.1])])[0].successful
+        expect = config_with(max_torque=(0.1,))
+        assert client.spin_until(lambda: config_from_yaml(got[-1].data)[0].config_id
+                                 == expect.config_id)
+        # a refused change publishes nothing
+        n = len(got)
+        assert not client.set_parameters([param('max_torque', [-1.0])])[0].successful
+        client.flush()
+        assert len(got) == n
+    finally:
+        client.node.destroy_subscription(sub)
+
+
+def test_declared_ranges_only_where_both_bounds_are_finite():
+    # issue 10 #11: "> 0" parameters were declared [0, 1.8e308] (useless rqt sliders)
+    from rw_allocator.config.table import PARAMETERS
+    from rw_allocator.ros.allocator_node import descriptor
+    for spec in PARAMETERS:
+        d = descriptor(spec)
+        ranges = list(d.floating_point_range) + list(d.integer_range)
+        finite = (not spec.is_array and spec.min is not None and spec.max is not None
+                  and math.isfinite(spec.min) and math.isfinite(spec.max))
+        assert len(ranges) == (1 if finite else 0), spec.name
+        for r in ranges:
+            assert (r.from_value, r.to_value) == (spec.min, spec.max), spec.name
+        assert ')., range' not in d.description, spec.name
+    # one-sided bounds (a "> 0" time, a ">= 3" count) declare no range at all
+    from rw_allocator.config.table import ParamSpec
+    gt0 = ParamSpec('a_time', 'double', 1.0, 's', 'A time.', min=0.0, exclusive_min=True)
+    ge3 = ParamSpec('a_count', 'integer', 6, '', 'A count.', min=3)
+    assert list(descriptor(gt0).floating_point_range) == []
+    assert list(descriptor(ge3).integer_range) == []
+    assert descriptor(ge3).description.count('3') == 1      # the range text once
+
+
+def test_use_sim_time_can_be_set_on_an_active_node(launch_fresh):
+    # rclpy's own parameters used to reach the runtime, which refused "unknown parameter(s)"
+    rig = launch_fresh(PARAMS)
+    client = rig.client
+    sim_ns = 1_000 * 1_000_000_000                    # far from the wall clock
+    res = client.set_parameters([param('use_sim_time', True)])
+    assert res[0].successful, res[0].reason
+    assert client.get_parameters(['use_sim_time'])['use_sim_time'] is True
+    client.publish_clock(sim_ns)
+    assert client.spin_until(lambda: client.pub_clock.get_subscription_count() >= 1)
+
+    def on_sim_time():
+        client.publish_clock(sim_ns)
+        n = len(client.wheel_commands)
+        client.command([0.01, 0.0, 0.0])              # stamp 0: stamped at receive time
+        client.spin_until(lambda: len(client.wheel_commands) > n)
+        return abs(client.wheel_commands[-1][0] - sim_ns) < 1_000_000_000
+    assert client.spin_until(on_sim_time, 10.0)
+    # the switch to ROS time is a clock change: handled (counted) once; the diagnostics
+    # timer runs on the simulation clock (advanced here at the wall rate)
+    t = [sim_ns]
+
+    def advance():
+        t[0] += 100_000_000
+        client.publish_clock(t[0])
+    found = client.spin_until(lambda: next((d for d in client.diags
+                                            if d.count('clock_jumps') >= 1), None),
+                              10.0, poll=advance, every=0.1)
+    assert found is not None, client.diags[-1:]
+    assert found.count('clock_jumps') == 1 and sim_ns <= found.t_ns <= t[0]

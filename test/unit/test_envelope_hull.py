@@ -244,3 +244,102 @@ def test_facet_polygons_scale_with_the_limits(scale):
         # the same polygon, same orientation, from any starting vertex
         gaps = [np.abs(np.roll(p_s / scale, k, axis=0) - p_1).max() for k in range(4)]
         assert min(gaps) <= 1e-12 * size
+
+
+# ---------------------------------------------------------------------- triangles (issue 10 #9)
+def hull_facet_area(hull, normal):
+    """Area of the brute-force hull's facet with this outward normal (its qhull simplices)."""
+    qh = ConvexHull(hull.corners)
+    on = np.all(np.isclose(qh.equations[:, :3], normal, rtol=0, atol=1e-9), axis=1)
+    tri = hull.corners[qh.simplices[on]]
+    return float(np.sum(np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]),
+                                       axis=1)) / 2)
+
+
+def areas_and_normals(tri):
+    """Area and right-hand unit normal of each triangle (m, 3, 3)."""
+    c = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    area = np.linalg.norm(c, axis=1)
+    return area / 2, c / area[:, None]
+
+
+def test_triangles_tile_the_brute_force_hull(pair):
+    env, hull = pair
+    tri = env.triangles()
+    assert tri.ndim == 3 and tri.shape[1:] == (3, 3)
+    # every corner is one of the envelope's vertices, exactly (the same floats), and of the
+    # brute-force hull's to TOL; every vertex is used
+    flat = tri.reshape(-1, 3)
+    exact = {tuple(v) for v in env.vertices}
+    assert {tuple(v) for v in flat} == exact
+    match(np.unique(flat, axis=0), hull.vertices, hull.scale)
+    # counter-clockwise seen from outside: the right-hand normal is a hull plane's outward
+    # normal and the triangle lies on that plane
+    area, normal = areas_and_normals(tri)
+    assert np.all(area > 0)
+    k = np.argmax(normal @ hull.normals.T, axis=1)
+    np.testing.assert_allclose(normal, hull.normals[k], atol=1e-9)
+    np.testing.assert_allclose(np.einsum('mck,mk->mc', tri, hull.normals[k]),
+                               np.repeat(hull.offsets[k][:, None], 3, axis=1),
+                               rtol=0, atol=TOL * hull.scale)
+    # they cover the surface once: qhull's area, and the volume by the divergence theorem
+    qh = ConvexHull(hull.corners)
+    assert float(np.sum(area)) == pytest.approx(qh.area, rel=1e-9)
+    volume = np.sum(np.einsum('mk,mk->m', tri[:, 0], np.cross(tri[:, 1], tri[:, 2]))) / 6
+    assert volume == pytest.approx(qh.volume, rel=1e-9)
+
+
+def test_facet_triangles_are_the_facet_a_direction_meets(pair):
+    env, hull = pair
+    axes = env.array.axes
+    rng = np.random.default_rng(23)
+    for u in rng.normal(size=(32, 3)):
+        u /= np.linalg.norm(u)
+        # the hull plane the ray along u meets, by brute force
+        dots = hull.normals @ u
+        face = np.flatnonzero(dots > 1e-12)
+        p = face[np.argmin(hull.offsets[face] / dots[face])]
+        n_p = hull.normals[p]
+        point = u * hull.capacity(u)
+        # the pair of wheels whose axes span that plane best
+        pairs = [(i, j) for i, j in itertools.permutations(range(len(axes)), 2)
+                 if np.linalg.norm(np.cross(axes[i], axes[j])) > 1e-12]
+        i, j = max(pairs, key=lambda ij: abs(n_p @ np.cross(axes[ij[0]], axes[ij[1]]))
+                   / np.linalg.norm(np.cross(axes[ij[0]], axes[ij[1]])))
+        tri = env.facet_triangles(i, j, u)
+        area, normal = areas_and_normals(tri)
+        np.testing.assert_allclose(normal, np.repeat(n_p[None], len(tri), axis=0), atol=1e-9)
+        assert float(np.sum(area)) == pytest.approx(hull_facet_area(hull, n_p), rel=1e-9)
+        assert any(inside(point, t, TOL * hull.scale) for t in tri)
+        assert {tuple(v) for v in tri.reshape(-1, 3)} <= {tuple(v) for v in env.vertices}
+
+
+def inside(point, tri, tol):
+    """Tell whether a point on a triangle's plane lies within it (barycentric, to tol)."""
+    a, b, c = tri
+    m = np.column_stack([b - a, c - a])
+    lam, *_ = np.linalg.lstsq(m, point - a, rcond=None)
+    w = np.array([1 - lam.sum(), *lam])
+    return bool(np.all(w >= -1e-9) and np.linalg.norm(m @ lam - (point - a)) <= tol)
+
+
+def test_the_active_facet_of_a_step_holds_the_scaled_command():
+    # the facet the step reports (pair i, j) on the command's side holds torque_B / utilization
+    from rw_allocator.control.step import AllocationStep, StepInputs
+    array = WheelArray.symmetric(6, ETA_OPT, tau_max=0.2)
+    env = Envelope(array, 'torque')
+    step = AllocationStep(array, [0.02] * 6)
+    rng = np.random.default_rng(29)
+    for torque_B in rng.normal(size=(20, 3)) * 0.5:
+        _, _, report = step.step(StepInputs(torque_B=torque_B))
+        i, j = report.active_facet
+        assert i >= 0
+        point = torque_B / report.torque_utilization
+        tri = env.facet_triangles(i, j, torque_B)
+        assert any(inside(point, t, 1e-9) for t in tri), (torque_B, (i, j))
+
+
+def test_a_parallel_pair_spans_no_facet():
+    env = Envelope(build(('defective', 'box')), 'torque')
+    with pytest.raises(ValueError, match='parallel'):
+        env.facet_of_pair(0, 1)

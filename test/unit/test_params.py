@@ -24,8 +24,10 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 from rw_allocator.allocation.envelope import Envelope
-from rw_allocator.config.config import AllocatorConfig, config_from_parameters
-from rw_allocator.config.params_file import load_config, load_params_file
+from rw_allocator.config.config import (AllocatorConfig, config_from_parameters,
+                                        geometry_given, GEOMETRY_PARAMETERS, NO_GEOMETRY)
+from rw_allocator.config.params_file import (default_node_name, load_config, load_params_file,
+                                             section_applies)
 from rw_allocator.config.table import (
     defaults, parameter_table_markdown, PARAMETERS, PARAMETERS_BY_NAME, ParamSpec, TYPES)
 from rw_allocator.control.step import StepSettings
@@ -83,6 +85,9 @@ def test_table_has_the_specified_names_types_and_defaults():
         'qos.tach_deadline': ('bool', False),
         'qos.reliability': ('string', 'reliable'),
         'qos.depth': ('integer', 10),
+        'qos.tach_reliability': ('string', 'best_effort'),     # issue 10: sensor-data tach
+        'wheel_assembly': ('string', 'reaction_wheel_assembly'),
+        'frame_id': ('string', 'body'),
         'state_file': ('string', ''),
     }
     for name, (typ, default) in expected.items():
@@ -90,9 +95,10 @@ def test_table_has_the_specified_names_types_and_defaults():
         assert (spec.type, spec.default) == (typ, default), name
     assert len({p.name for p in PARAMETERS}) == len(PARAMETERS)
     assert all(p.type in TYPES for p in PARAMETERS)
-    # only the QoS settings and the state file are fixed once the node runs
+    # only the QoS settings, the names of things and the state file are fixed once it runs
     assert {p.name for p in PARAMETERS if p.read_only} == {
-        'qos.reliability', 'qos.depth', 'qos.tach_deadline', 'state_file'}
+        'qos.reliability', 'qos.depth', 'qos.tach_deadline', 'qos.tach_reliability',
+        'wheel_assembly', 'frame_id', 'state_file'}
     assert math.isclose(PARAMETERS_BY_NAME['symmetric.elevation_deg'].default,
                         math.degrees(ETA), abs_tol=1e-8)
 
@@ -117,6 +123,7 @@ def test_table_has_the_specified_names_types_and_defaults():
     ('allocation_law', '', "'linf' | 'l2' | 'blend'"),      # choices
     ('symmetric.axis', '', "'x' | 'y' | 'z'"),
     ('qos.reliability', '', "'reliable' | 'best_effort'"),
+    ('qos.tach_reliability', '', "'reliable' | 'best_effort'"),
     ('null_space.zero_band_mode', '', "'avoid' | 'cross'"),
     ('momentum_torque', '', "'derivative' | 'none'"),
 ])
@@ -125,7 +132,59 @@ def test_units_and_ranges(name, unit, text):
     assert spec.unit == unit
     assert spec.range_text() == text
     if unit:
-        assert f'[{unit}]' in spec.ros_description()
+        assert f' Unit: {unit}.' in spec.ros_description()
+
+
+@pytest.mark.parametrize('spec', PARAMETERS, ids=lambda p: p.name)
+def test_ros_descriptions_append_unit_and_range_once_as_sentences(spec):
+    # issue 10, point 11: 'Number of wheels ... (used when wheel_axes is empty)., range >= 3'
+    text = spec.ros_description()
+    assert '.,' not in text and not text.endswith('..') and text.endswith('.')
+    assert text.startswith(spec.description)
+    rng = spec.range_text()
+    assert text.count(' Range: ') == (1 if rng else 0)
+    if rng:
+        assert text.endswith(f' Range: {rng}' + (' per element.' if spec.is_array else '.'))
+    assert text.count(' Unit: ') == (1 if spec.unit else 0)
+
+
+def test_declared_ros_ranges_only_where_both_bounds_are_finite():
+    # issue 10, point 11: "> 0" parameters got [0, 1.8e308] sliders in rqt_reconfigure
+    declared = {p.name: p.ros_range() for p in PARAMETERS if p.ros_range() is not None}
+    assert declared == {
+        'symmetric.count': (3, 32), 'symmetric.elevation_deg': (-90.0, 90.0),
+        'blend_k': (0.0, 1.0), 'null_space.gain': (0.0, 1000.0),
+        'null_space.min_speed_separation': (0.0, 1e4), 'null_space.zero_speed_band': (0.0, 1e4),
+        'momentum_limit_margin': (0.0, 0.5), 'tach_timeout': (0.0, 60.0),
+        'margin_warn': (0.0, 1.0), 'control_rate_hz': (0.01, 1000.0),
+        'feedforward_timeout': (0.0, 60.0), 'stamp_tolerance': (0.0, 60.0),
+        'diagnostics_rate_hz': (0.01, 100.0), 'status_rate_hz': (0.0, 1000.0),
+        'qos.depth': (1, 1000)}
+    open_ended = ParamSpec('x', 'double', 1.0, 's', 'An open-ended one.', min=0.0,
+                           exclusive_min=True)
+    assert open_ended.ros_range() is None and open_ended.range_text() == '> 0'
+    assert ParamSpec('y', 'double[]', (1.0,), '', 'Per element.', min=0.0,
+                     max=1.0).ros_range() is None
+
+
+def test_the_parameter_table_documents_every_parameter_once():
+    # issue 10, point 11: momentum_limit_margin was missing from the README table
+    table = parameter_table_markdown()
+    for p in PARAMETERS:
+        assert table.count(f'| `{p.name}` |') == 1, p.name
+    assert '`momentum_limit_margin`' in table and '`qos.tach_reliability`' in table
+
+
+def test_geometry_parameters_and_the_no_geometry_refusal():
+    assert set(GEOMETRY_PARAMETERS) <= set(PARAMETERS_BY_NAME)
+    assert geometry_given(['max_torque', 'symmetric.count'])
+    assert geometry_given(['wheel_axes'])
+    assert not geometry_given(['max_torque', 'wheel_names', 'enabled', 'use_sim_time'])
+    # the shape of a symmetric array does not say there is one (a mis-keyed file and
+    # -p symmetric.axis:=z would fly the default six wheels)
+    assert not geometry_given(['symmetric.axis', 'symmetric.elevation_deg', 'max_torque'])
+    assert NO_GEOMETRY.startswith('no wheel geometry given (wheel_axes or symmetric.count):')
+    assert '/**:' in NO_GEOMETRY and '\n' not in NO_GEOMETRY
 
 
 def test_ros_type_names():
@@ -518,30 +577,138 @@ allocator_node:
                                    'null_space.gain': 1.0, 'qos.depth': 5}
 
 
-@pytest.mark.parametrize('body, expected', [
+@pytest.mark.parametrize('body, node, expected', [
     # the /** wildcard applies to every node
-    ("'/**':\n  ros__parameters:\n    blend_k: 0.25\n", {'blend_k': 0.25}),
+    ("'/**':\n  ros__parameters:\n    blend_k: 0.25\n", '/allocator_node', {'blend_k': 0.25}),
+    ("'/**':\n  ros__parameters:\n    blend_k: 0.25\n", '/a/b/allocator_node',
+     {'blend_k': 0.25}),
     # fully qualified name with a namespace
-    ('/sc/allocator_node:\n  ros__parameters:\n    blend_k: 0.5\n', {'blend_k': 0.5}),
+    ('/sc/allocator_node:\n  ros__parameters:\n    blend_k: 0.5\n', '/sc/allocator_node',
+     {'blend_k': 0.5}),
     # namespace as a nested mapping
-    ('sc:\n  allocator_node:\n    ros__parameters:\n      blend_k: 0.75\n', {'blend_k': 0.75}),
+    ('sc:\n  allocator_node:\n    ros__parameters:\n      blend_k: 0.75\n',
+     '/sc/allocator_node', {'blend_k': 0.75}),
     # wildcard first, then the node's own section wins, other nodes are ignored
     ("'/**':\n  ros__parameters:\n    blend_k: 0.25\n    margin_warn: 0.2\n"
      'allocator_node:\n  ros__parameters:\n    blend_k: 0.5\n'
-     'other_node:\n  ros__parameters:\n    speed: 3\n', {'blend_k': 0.5, 'margin_warn': 0.2}),
+     'other_node:\n  ros__parameters:\n    speed: 3\n', 'allocator_node',
+     {'blend_k': 0.5, 'margin_warn': 0.2}),
+    # ... in file order, as rcl merges them: the wildcard after the node's section wins
+    ('allocator_node:\n  ros__parameters:\n    blend_k: 0.5\n'
+     "'/**':\n  ros__parameters:\n    blend_k: 0.25\n", '/allocator_node', {'blend_k': 0.25}),
     # an empty section is allowed: all defaults
-    ('allocator_node:\n  ros__parameters:\n', {}),
+    ('allocator_node:\n  ros__parameters:\n', '/allocator_node', {}),
 ])
-def test_sections_that_apply_to_the_node(tmp_path, body, expected):
-    assert load_params_file(write_params(tmp_path, body)) == expected
+def test_sections_that_apply_to_the_node(tmp_path, body, node, expected):
+    assert load_params_file(write_params(tmp_path, body), node) == expected
+
+
+# Which keys apply to which node: what rclpy (Kilted) gave for a node 'allocator_node' in the
+# namespaces /, /sc1 and /a/sc1 with one params file holding all of these keys.
+RCL_KEYS = {
+    '/**': ('/allocator_node', '/sc1/allocator_node', '/a/sc1/allocator_node'),
+    '/**/allocator_node': ('/allocator_node', '/sc1/allocator_node', '/a/sc1/allocator_node'),
+    'allocator_node': ('/allocator_node',),            # no namespace: the root one only
+    '/sc1/allocator_node': ('/sc1/allocator_node',),
+    'sc1/allocator_node': ('/sc1/allocator_node',),    # a leading / is implied
+    '/*/allocator_node': ('/sc1/allocator_node',),     # /* is exactly one token
+    '/sc1/*': ('/sc1/allocator_node',),
+    '/other/allocator_node': (),
+    '/sc1/**': ('/sc1/allocator_node',),
+    '/**/sc1/allocator_node': ('/sc1/allocator_node', '/a/sc1/allocator_node'),
+}
+
+
+@pytest.mark.parametrize('key', RCL_KEYS)
+def test_section_keys_apply_as_rcl_applies_them(key):
+    # issue 10, point 6: the rules decide whether a shipped config applies under -r __ns:=
+    for fqn in ('/allocator_node', '/sc1/allocator_node', '/a/sc1/allocator_node'):
+        assert section_applies(key, fqn) == (fqn in RCL_KEYS[key]), (key, fqn)
+
+
+def test_a_file_keyed_by_the_bare_name_does_not_apply_in_a_namespace(tmp_path):
+    # issue 10, point 6: the node ran its built-in array under /sc1 without a word
+    p = write_params(tmp_path, 'allocator_node:\n  ros__parameters:\n    blend_k: 0.5\n')
+    assert load_params_file(p) == {'blend_k': 0.5}
+    with pytest.raises(ValueError, match=r'no "ros__parameters" section for node '
+                                         r"'/sc1/allocator_node' \(expected \"/\*\*:\""):
+        load_params_file(p, '/sc1/allocator_node')
 
 
 def test_another_node_name(tmp_path):
     p = write_params(tmp_path, 'alloc2:\n  ros__parameters:\n    blend_k: 0.5\n')
     assert load_params_file(p, node_name='alloc2') == {'blend_k': 0.5}
     with pytest.raises(ValueError, match='no "ros__parameters" section for node '
-                                         r"'allocator_node'.*top-level keys: \['alloc2'\]"):
+                                         r"'/allocator_node'.*top-level keys: \['alloc2'\]"):
+        load_params_file(p, '/allocator_node')
+
+
+@pytest.mark.parametrize('body, node', [
+    # R-core 4: the offline tools passed '/allocator_node' and refused a file keyed /sc1/...
+    ('/sc1/allocator_node:\n  ros__parameters:\n    blend_k: 0.5\n', '/sc1/allocator_node'),
+    # namespaces as nested mappings name the node as well
+    ('sc2:\n  allocator_node:\n    ros__parameters:\n      blend_k: 0.5\n',
+     '/sc2/allocator_node'),
+    # a wildcard section beside one named node: the named one
+    ('/**:\n  ros__parameters:\n    blend_k: 0.5\n/sc1/allocator_node:\n  ros__parameters:\n'
+     '    margin_warn: 0.2\n', '/sc1/allocator_node'),
+    # two named nodes, one of them an allocator_node: that one
+    ('/sc1/sim_node:\n  ros__parameters:\n    blend_k: 0.5\n/sc1/allocator_node:\n'
+     '  ros__parameters:\n    blend_k: 0.5\n', '/sc1/allocator_node'),
+    # wildcards only: the default node
+    ('/**:\n  ros__parameters:\n    blend_k: 0.5\n', '/allocator_node'),
+])
+def test_without_a_node_name_the_file_s_own_node_applies(tmp_path, body, node):
+    p = write_params(tmp_path, body)
+    assert default_node_name(p) == node
+    assert load_params_file(p) == load_params_file(p, node)
+
+
+def test_a_file_of_two_allocator_nodes_needs_the_node_named(tmp_path):
+    p = write_params(tmp_path, '/sc1/allocator_node:\n  ros__parameters:\n    blend_k: 0.5\n'
+                               '/sc2/allocator_node:\n  ros__parameters:\n    blend_k: 0.2\n')
+    assert default_node_name(p) == '/allocator_node'
+    with pytest.raises(ValueError, match='no "ros__parameters" section for node '
+                                         "'/allocator_node'"):
         load_params_file(p)
+    assert load_params_file(p, '/sc2/allocator_node') == {'blend_k': 0.2}
+
+
+#: rcl's words for characters it refuses in a section key (rcl/src/parse.c)
+NODE_NAME_CHARACTERS = "node name must not contain characters other than alphanumerics or '_'"
+NAMESPACE_CHARACTERS = ("namespace must not contain characters other than alphanumerics, '_', "
+                        "or '/'")
+
+
+@pytest.mark.parametrize('key, reason', [
+    # R-core 7: keys rcl refuses (its messages, checked against rclpy Kilted) were accepted
+    # or silently ignored
+    ('/sc1/allocator_node/', 'node name must not be empty'),
+    ('/**/', 'node name must not be empty'),
+    ('/', 'node name must not be empty'),
+    ('//allocator_node', '// contains repeated forward slash'),
+    ('/sc1//allocator_node', '/sc1// contains repeated forward slash'),
+    ('/sc*/allocator_node', NAMESPACE_CHARACTERS),
+    ('/sc1/allocator_*', NODE_NAME_CHARACTERS),
+    ('/**allocator_node', NODE_NAME_CHARACTERS),
+    ('/1sc/allocator_node', 'namespace must not have a token that starts with a number'),
+])
+def test_a_key_rcl_refuses_is_refused_with_its_reason(tmp_path, key, reason):
+    p = write_params(tmp_path, f"'{key}':\n  ros__parameters:\n    blend_k: 0.5\n")
+    with pytest.raises(ValueError, match=re.escape(f"section '{key}': {reason} (rcl refuses")):
+        load_params_file(p, '/sc1/allocator_node')
+    with pytest.raises(ValueError, match=re.escape(reason)):
+        section_applies(key, '/allocator_node')
+
+
+@pytest.mark.parametrize('key, in_root', [
+    # whole-token wildcards and relative keys stay accepted; what rclpy Kilted applies to
+    # /sc1/allocator_node (all of them) and to /allocator_node (in_root)
+    ('/*/*', False), ('/*/**', True), ('*/allocator_node', False), ('**/allocator_node', True),
+    ('/**/**', True), ('sc1/allocator_node', False)])
+def test_whole_token_wildcards_and_relative_keys_match_as_rcl(key, in_root):
+    assert section_applies(key, '/sc1/allocator_node')
+    assert section_applies(key, '/allocator_node') == in_root
 
 
 @pytest.mark.parametrize('body, pattern', [
@@ -609,8 +776,13 @@ SHIPPED = [
 ]
 
 
+#: Shipped YAML files that are not allocator parameter files.
+NOT_ALLOCATOR_CONFIGS = ('diagnostic_aggregator.yaml',)
+
+
 def test_every_shipped_config_has_a_row():
-    assert sorted(p.name for p in CONFIG.glob('*.yaml')) == sorted(row[0] for row in SHIPPED)
+    shipped = sorted(p.name for p in CONFIG.glob('*.yaml') if p.name not in NOT_ALLOCATOR_CONFIGS)
+    assert shipped == sorted(row[0] for row in SHIPPED)
 
 
 @pytest.mark.parametrize('name, n, names, n_vertices, structure, d_min', SHIPPED)
@@ -642,8 +814,9 @@ def test_shipped_configs_type_numbers_as_ros_does(name):
         if spec.element_type == 'integer':
             assert all(isinstance(x, int) and not isinstance(x, bool) for x in items)
         assert spec.check(value)[1] == [], key
-    with open(CONFIG / name, encoding='utf-8') as f:
-        assert list(yaml.safe_load(f)) == ['allocator_node']
+    with open(CONFIG / name, encoding='utf-8') as f:      # issue 10: any node, any namespace
+        assert list(yaml.safe_load(f)) == ['/**']
+    assert load_params_file(CONFIG / name, '/sc1/allocator_node') == raw
 
 
 def test_five_wheel_is_six_wheel_without_wheel_6():

@@ -29,15 +29,13 @@ import pytest
 from rw_allocator.config.config import config_from_parameters
 from rw_allocator.control.step import StepInputs, StepState
 from rw_allocator.runtime.allocator_runtime import (
-    AllocatorRuntime, ArrayOutput, build_step, DEADLINE_NOTE, DiagnosticOutput, NS,
-    ParameterRequest, Rejection)
-from rw_allocator.runtime.status import INPUT_FAULTS, STATUS_FIELDS, status_fields
-from rw_allocator.runtime.topics import (ALLOCATION_STATUS, DIAGNOSTICS, WHEEL_SPEED_COMMANDS,
-                                         WHEEL_TORQUE_COMMANDS)
+    AllocatorRuntime, build_step, CommandOutput, ConfigOutput, DEADLINE_NOTE, DiagnosticOutput,
+    NS, ParameterRequest, Rejection, StatusOutput)
+from rw_allocator.runtime.status import INPUT_FAULTS, STATUS_FIELDS, STATUS_INDEX
 
 T0 = 1_700_000_000 * NS                     #: start time [ns], a plausible epoch time
 MS = 1_000_000                              #: one millisecond [ns]
-FIELD = {name: k for k, name in enumerate(STATUS_FIELDS)}
+FIELD = STATUS_INDEX
 NAMES = ('rw1', 'rw2', 'rw3', 'rw4', 'rw5', 'rw6')
 TORQUE_B = (0.03, -0.08, 0.05)              #: inside the default torque envelope [N m]
 SPEEDS = np.array([12.0, -30.0, 45.0, -5.0, 60.0, -70.0])   #: [rad/s]
@@ -89,17 +87,16 @@ def runtime(**params) -> AllocatorRuntime:
     return AllocatorRuntime(config_from_parameters(params), T0)
 
 
-def of(outputs, kind=None, topic=None) -> list:
-    """Return the records of one type and/or topic, in order."""
-    return [o for o in outputs if (kind is None or isinstance(o, kind))
-            and (topic is None or getattr(o, 'topic', None) == topic)]
+def of(outputs, kind=None) -> list:
+    """Return the records of one type, in order."""
+    return [o for o in outputs if kind is None or isinstance(o, kind)]
 
 
 def answer(outputs) -> np.ndarray:
     """Return the wheel torque command of a handler's outputs (exactly one)."""
-    cmds = of(outputs, ArrayOutput, WHEEL_TORQUE_COMMANDS)
+    cmds = of(outputs, CommandOutput)
     assert len(cmds) == 1, outputs
-    return cmds[0].values
+    return cmds[0].torques
 
 
 def expected(rt: AllocatorRuntime, torque_B, speeds=None, tach_age=math.inf) -> np.ndarray:
@@ -129,19 +126,19 @@ def rejected(outputs, kind: str) -> Rejection:
 
 def status(outputs) -> np.ndarray:
     """Return the allocation_status values of a handler's outputs."""
-    (st,) = of(outputs, ArrayOutput, ALLOCATION_STATUS)
-    return st.values
+    (st,) = of(outputs, StatusOutput)
+    return np.array(st.values)
 
 
 # ---------------------------------------------------------------------- commands
 def test_a_command_is_answered_first_and_equals_the_step():
     rt = runtime()
     out = rt.handle_torque(T0 + MS, vector3(TORQUE_B))
-    assert [type(o) for o in out] == [ArrayOutput, ArrayOutput, DiagnosticOutput]
-    assert [o.topic for o in out] == [WHEEL_TORQUE_COMMANDS, ALLOCATION_STATUS, DIAGNOSTICS]
+    assert [type(o) for o in out] == [CommandOutput, StatusOutput, DiagnosticOutput]
     assert all(o.t_ns == T0 + MS for o in out)
     np.testing.assert_array_equal(answer(out), expected(rt, TORQUE_B))
-    assert out[1].labels == status_fields(NAMES) and len(out[1].values) == len(out[1].labels)
+    assert out[0].wheel_names == NAMES and out[0].speeds is None
+    assert len(out[1].values) == len(STATUS_FIELDS) and np.isfinite(out[1].values).all()
     assert out[2].level == 'WARN'            # no wheel speeds: null-space feedback off
     assert rt.steps == (1, 0) and rt.snapshot.report is not None
 
@@ -158,10 +155,10 @@ def test_stamps_in_the_future(offset_s, kind):
     t = 0 if offset_s == 0.0 else now + int(offset_s * NS)
     out = rt.handle_torque(now, vector3(TORQUE_B, t))
     if kind is None:
-        assert of(out, Rejection) == [] and len(of(out, ArrayOutput, WHEEL_TORQUE_COMMANDS)) == 1
+        assert of(out, Rejection) == [] and len(of(out, CommandOutput)) == 1
     else:
         assert 'torque_command stamped 0.200 s ahead' in rejected(out, kind).text
-        assert of(out, ArrayOutput) == [] and rt.faults[kind] == 1
+        assert of(out, CommandOutput) == of(out, StatusOutput) == [] and rt.faults[kind] == 1
 
 
 def test_stamps_going_backwards_beyond_the_tolerance_are_rejected_per_topic():
@@ -271,7 +268,8 @@ def test_wheel_enabled_asks_for_the_enabled_parameter():
     assert isinstance(req, ParameterRequest) and req.fault == 'invalid_enable'
     assert dict(req.changes) == {'enabled': [True, True, True, True, False, True]}
     assert rt.config.enabled.all()                  # nothing applied until routed
-    assert rt.change_parameters(req.t_ns, req.changes, req.fault) == []
+    (announced,) = rt.change_parameters(req.t_ns, req.changes, req.fault)
+    assert isinstance(announced, ConfigOutput) and announced.config is rt.config
     assert rt.config.enabled.tolist() == [True] * 4 + [False, True]
     u = answer(rt.handle_torque(T0 + MS, vector3(TORQUE_B)))
     assert u[4] == 0.0
@@ -289,7 +287,7 @@ def test_wheel_enabled_may_leave_the_wheels_rank_deficient():
     rt = runtime()
     # rw1 and rw4 of the six-wheel array are coplanar with the x axis: rank 2
     (req,) = rt.handle_wheel_enabled(T0, array([1, 0, 0, 1, 0, 0]))
-    assert rt.change_parameters(req.t_ns, req.changes, req.fault) == []
+    assert of(rt.change_parameters(req.t_ns, req.changes, req.fault), ConfigOutput)
     assert rt.config.active_rank == 2
     out = rt.handle_torque(T0 + MS, vector3(TORQUE_B))
     (diag,) = of(out, DiagnosticOutput)
@@ -298,7 +296,10 @@ def test_wheel_enabled_may_leave_the_wheels_rank_deficient():
         'rw2 rw3 rw5 rw6')
     u = answer(out)
     assert np.count_nonzero(u) <= 2 and np.all(np.isfinite(u))
-    assert np.abs(status(out)[FIELD['unallocated_y']]) > 0.0     # y is lost
+    (st,) = of(out, StatusOutput)
+    assert np.abs(st.unallocated_torque_B[1]) > 0.0                # y is lost
+    assert status(out)[FIELD['unallocated_norm']] == pytest.approx(
+        np.linalg.norm(st.unallocated_torque_B), rel=1e-12)
 
 
 def test_a_refused_request_is_counted_as_its_fault():
@@ -316,9 +317,13 @@ def test_parameter_events_of_this_node_and_of_table_parameters_only():
     assert rt.handle_parameter_event(
         T0, parameter_event('/allocator_node', use_sim_time=1.0)) == []
     assert rt.config.blend_k == 0.0 and rt.faults['invalid_input'] == 0
+    (announced,) = rt.handle_parameter_event(T0, parameter_event(
+        '/allocator_node', allocation_law='blend', blend_k=0.5))
+    assert isinstance(announced, ConfigOutput) and announced.config is rt.config
+    assert (rt.config.law, rt.config.blend_k) == ('blend', 0.5)
+    # the same values again (an event repeating them): nothing changed, nothing announced
     assert rt.handle_parameter_event(T0, parameter_event(
         '/allocator_node', allocation_law='blend', blend_k=0.5)) == []
-    assert (rt.config.law, rt.config.blend_k) == ('blend', 0.5)
     # a value the configuration refuses: counted, the configuration stays
     out = rt.handle_parameter_event(T0, parameter_event('/allocator_node',
                                                         max_torque=[0.1, 0.2]))
@@ -340,15 +345,15 @@ def test_momentum_mode_ticks_at_control_rate_until_a_torque_command():
     assert rt.handle_momentum(T0 + 10 * MS, vector3((0.2, -0.1, 0.3))) == []
     assert rt.momentum_mode
     out = rt.advance(T0 + 10 * MS + NS)
-    ticks = of(out, ArrayOutput, WHEEL_TORQUE_COMMANDS)
+    ticks = of(out, CommandOutput)
     assert [o.t_ns for o in ticks] == [T0 + 10 * MS + k * 50 * MS for k in range(1, 21)]
-    assert len(of(out, ArrayOutput, WHEEL_SPEED_COMMANDS)) == 20
-    assert all(status([o])[FIELD['mode']] == 2.0 for o in of(out, ArrayOutput,
-                                                             ALLOCATION_STATUS))
+    assert [o.stamp_ns for o in ticks] == [o.t_ns for o in ticks]    # stamped at the tick
+    assert all(o.speeds is not None and o.speeds.shape == (6,) for o in ticks)
+    assert all(status([o])[FIELD['mode']] == 2.0 for o in of(out, StatusOutput))
     assert rt.steps == (0, 20)
     out = rt.handle_torque(T0 + 2 * NS, vector3(TORQUE_B))
     assert not rt.momentum_mode and status(out)[FIELD['mode']] == 1.0
-    assert of(rt.advance(T0 + 4 * NS), ArrayOutput) == []        # no more ticks
+    assert of(rt.advance(T0 + 4 * NS), CommandOutput) == []      # no more ticks
     assert rt.steps == (1, 20)
 
 
@@ -361,10 +366,10 @@ def test_the_first_momentum_tick_is_the_step_with_dt_of_the_control_rate():
     rt.handle_speed_array(T0, array(speeds))
     H = H0 + np.array([0.002, 0.001, -0.001])
     rt.handle_momentum(T0, vector3(H))
-    (tick,) = of(rt.advance(T0 + 10 * MS), ArrayOutput, WHEEL_TORQUE_COMMANDS)
+    (tick,) = of(rt.advance(T0 + 10 * MS), CommandOutput)
     u = step.step(StepInputs(momentum_B=H, wheel_speeds=speeds, tach_age=0.01, dt=0.01),
                   StepState())[0]
-    np.testing.assert_allclose(tick.values, u, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(tick.torques, u, rtol=0, atol=1e-15)
 
 
 def test_diagnostics_run_at_their_rate_and_at_once_on_a_level_change():
@@ -384,8 +389,10 @@ def test_diagnostics_run_at_their_rate_and_at_once_on_a_level_change():
     far = rt.handle_torque(T0 + 2 * NS + 3 * MS, vector3((5.0, 0.0, 0.0)))
     (diag,) = of(far, DiagnosticOutput)
     assert diag.level == 'WARN' and 'outside the envelope' in diag.message
-    assert rt.faults['out_of_envelope'] == 1
-    assert diag.key_values['rejected.out_of_envelope'] == '1'
+    assert rt.scaled_commands == 1 and rt.faults == dict.fromkeys(INPUT_FAULTS, 0)
+    assert diag.key_values['scaled_commands'] == '1'
+    assert 'rejected.out_of_envelope' not in diag.key_values
+    assert status(far)[FIELD['scaled']] == 1.0 and status(first)[FIELD['scaled']] == 0.0
 
 
 def test_a_missed_tach_deadline_warns_until_the_next_speeds():
@@ -394,7 +401,7 @@ def test_a_missed_tach_deadline_warns_until_the_next_speeds():
     (diag,) = rt.handle_tach_deadline(T0 + MS)
     assert diag.level == 'WARN' and diag.message == DEADLINE_NOTE
     assert diag.key_values['tach_deadline_missed'] == 'True'
-    assert diag.key_values['tach_age_s'] == 'inf' and diag.key_values['tach_state'] == 'stale'
+    assert diag.key_values['tach_age_s'] == 'none' and diag.key_values['tach_state'] == 'stale'
     out = rt.handle_torque(T0 + 2 * MS, vector3(TORQUE_B))
     assert status(out)[FIELD['tach_fresh']] == 0.0
     rt.handle_speed_array(T0 + 3 * MS, array(SPEEDS))
@@ -420,7 +427,7 @@ def test_a_non_finite_allocation_is_never_published():
     rt.handle_feedforward(T0, vector3((1.7e308, 0.0, 0.0)))
     with np.errstate(over='ignore', invalid='ignore'):
         out = rt.handle_torque(T0 + MS, vector3((1.7e308, 0.0, 0.0)))
-    assert of(out, ArrayOutput) == []
+    assert of(out, CommandOutput) == of(out, StatusOutput) == []
     assert rejected(out, 'nonfinite_output').text.startswith('allocation gave [nan')
     assert rt.faults['nonfinite_output'] == 1 and rt.steps == (0, 0)
     assert rt.snapshot.report is None                # nothing of it was kept
@@ -454,8 +461,9 @@ def test_the_wheel_count_changes_after_commands_both_directions(change, n):
     out = rt.handle_torque(T0 + NS, vector3(TORQUE_B))
     assert answer(out).shape == (n,)
     np.testing.assert_array_equal(answer(out), expected(rt, TORQUE_B))
-    assert len(status(out)) == len(STATUS_FIELDS) + 2 * n
-    assert of(out, ArrayOutput, ALLOCATION_STATUS)[0].labels == rt.snapshot.status_labels
+    assert len(status(out)) == len(STATUS_FIELDS)                # whatever the wheel count
+    (st,) = of(out, StatusOutput)
+    assert st.config is rt.config and st.wheel_status_fields()[0] == list(rt.config.wheel_names)
     # and back to six, from the new count: the other direction
     rt.apply(rt.prepare({'wheel_axes': [], 'symmetric.count': 6}))
     _cycle_diagnostics(rt, T0 + NS)
@@ -523,10 +531,12 @@ def test_random_interleavings_keep_outputs_consistent_with_the_configuration():
             out = rt.handle_torque(t, vector3(rng.normal(size=3) * 0.1))
         out += rt.advance(t)
         for o in out:
-            if isinstance(o, ArrayOutput) and o.topic != ALLOCATION_STATUS:
-                assert o.values.shape == (rt.config.n,)
-            elif isinstance(o, ArrayOutput):
-                assert len(o.values) == len(o.labels) == len(STATUS_FIELDS) + 2 * rt.config.n
+            if isinstance(o, CommandOutput):
+                assert o.torques.shape == (rt.config.n,) == (len(o.wheel_names),)
+            elif isinstance(o, StatusOutput):
+                assert o.config is rt.config and len(o.values) == len(STATUS_FIELDS)
+                names, position, velocity, effort = o.wheel_status_fields()
+                assert len(names) == len(position) == len(effort) == rt.config.n
             elif isinstance(o, DiagnosticOutput):
                 assert o.key_values['config_id'] == rt.config.config_id
     assert sum(rt.steps) > 100
@@ -554,11 +564,15 @@ def test_stale_speeds_neither_hold_wheels_at_the_momentum_limit_nor_feed_back():
     at_limit = np.sign(free) * rt.config.h_max / rt.config.inertia   # every wheel at h_max,
     rt.handle_speed_array(T0, array(at_limit))                       # driven further out
     fresh = rt.handle_torque(T0 + 50 * MS, vector3(TORQUE_B))
-    assert np.all(status(fresh)[-6:] == 2.0)                  # SAT_MOMENTUM: held while fresh
+    (st,) = of(fresh, StatusOutput)
+    assert np.all(st.report.saturation == 2)                  # SAT_MOMENTUM: held while fresh
+    assert status(fresh)[FIELD['momentum_held_wheels']] == 6.0
+    np.testing.assert_allclose(np.abs(st.momentum_fraction), 1.0, rtol=1e-12)
     assert np.all(answer(fresh) == 0.0)
     stale = rt.handle_torque(T0 + 150 * MS, vector3(TORQUE_B))
     np.testing.assert_array_equal(answer(stale), free)        # as if no speeds had come
-    assert np.all(status(stale)[-6:] == 0.0)
+    assert status(stale)[FIELD['saturated_wheels']] == 0.0
+    assert of(stale, StatusOutput)[0].momentum_fraction is None    # no fresh speeds used
     assert status(stale)[FIELD['tach_fresh']] == 0.0
     assert status(stale)[FIELD['tach_age']] == pytest.approx(0.150, rel=1e-12)
     diag = rt.diagnostics_at(T0 + 160 * MS)
@@ -638,7 +652,7 @@ def test_alternating_good_and_bad_inputs_give_one_status_per_period():
                                 else good[(k // 2) % 2])
         diags += of(out, DiagnosticOutput)
     period = rt.snapshot.diagnostics_period_ns
-    assert rt.faults['nonfinite'] == 200 and rt.faults['out_of_envelope'] == 100
+    assert rt.faults['nonfinite'] == 200 and rt.scaled_commands == 100
     assert len(diags) <= 2 * NS / period + 2                 # 12 (was 400)
     _at_most_one_per_period(diags, period)
     # every status says that inputs were rejected since the one before
@@ -690,7 +704,7 @@ def test_a_backward_clock_jump_resets_stamps_tach_and_timers_and_is_counted_once
     restart = T0 + NS                                        # the simulator restarts
     out = rt.handle_torque(restart, vector3(TORQUE_B, restart))
     assert of(out, Rejection) == [] and rt.clock_jumps == 1
-    assert out[0].topic == WHEEL_TORQUE_COMMANDS              # the answer first
+    assert isinstance(out[0], CommandOutput)                  # the answer first
     np.testing.assert_array_equal(answer(out), expected(rt, TORQUE_B))  # no tach, no ff
     assert status(out)[FIELD['tach_fresh']] == 0.0 and rt.snapshot.speeds is None
     # the node's jump callback for the same jump: not counted twice
@@ -716,8 +730,7 @@ def test_a_clock_jump_in_momentum_mode_restarts_the_control_timer():
     rt = runtime(control_rate_hz=20.0)
     rt.handle_momentum(T0 + 10 * NS, vector3((0.1, 0.0, 0.0)))
     rt.advance(T0 + 11 * NS)
-    ticks = of(rt.advance(T0 + 100 * MS) + rt.advance(T0 + 200 * MS), ArrayOutput,
-               WHEEL_TORQUE_COMMANDS)
+    ticks = of(rt.advance(T0 + 100 * MS) + rt.advance(T0 + 200 * MS), CommandOutput)
     # one period after the jump, then every period (not 10 s of silence until the old mark)
     assert [o.t_ns for o in ticks] == [T0 + 150 * MS, T0 + 200 * MS]
     assert rt.clock_jumps == 1
@@ -753,10 +766,10 @@ def test_any_reconfiguration_between_any_two_calls_is_safe(seed):
         out += rt.advance(t)
         cfg = rt.config
         for o in out:
-            if isinstance(o, ArrayOutput) and o.topic == WHEEL_TORQUE_COMMANDS:
-                assert o.values.shape == (cfg.n,) and np.all(np.isfinite(o.values))
-                assert np.all(np.abs(o.values) <= cfg.tau_max * (1 + 1e-12))
-                assert np.all(o.values[~cfg.enabled] == 0.0)
+            if isinstance(o, CommandOutput):
+                assert o.torques.shape == (cfg.n,) and np.all(np.isfinite(o.torques))
+                assert np.all(np.abs(o.torques) <= cfg.tau_max * (1 + 1e-12))
+                assert np.all(o.torques[~cfg.enabled] == 0.0)
             elif isinstance(o, DiagnosticOutput):
                 assert o.key_values['config_id'] == cfg.config_id
     assert rt.clock_jumps > 10 and sum(rt.steps) > 100
@@ -785,7 +798,7 @@ def test_l2_and_blend_report_their_own_utilization_beside_the_envelope_gauge(law
     assert float(kv['envelope_utilization']) == pytest.approx(0.85, rel=1e-5)
     assert float(kv['torque_utilization']) == pytest.approx(own, rel=1e-5)
     assert diag[0].level == 'WARN'
-    assert rt.faults['out_of_envelope'] == (1 if own > 1.0 else 0)
+    assert rt.scaled_commands == (1 if own > 1.0 else 0)
     assert np.max(np.abs(answer(out)) / wheels.tau_max) <= 1.0 + 1e-12
 
 
@@ -870,3 +883,237 @@ def test_the_message_names_what_the_law_could_not_deliver(law, expect):
     if law == 'l2':
         assert f'of its limits; envelope {report.envelope_utilization:.3f})' in msg
     assert of(out, DiagnosticOutput) != []
+
+
+# ---------------------------------------------------------------------- issue 10
+@pytest.mark.parametrize('stamp_offset_ms, expect', [
+    (None, 'receive'),              # stamp 0: the answer carries the receive time
+    (-3, 'stamp'),                  # a stamp 3 ms before receipt: carried as it is
+    (40, 'stamp'),                  # ahead, within stamp_tolerance: carried as it is
+])
+def test_the_answer_and_its_status_carry_the_stamp_of_the_command(stamp_offset_ms, expect):
+    # issue 10, point 1: outputs carried no stamp, so answers were paired by arrival order
+    rt = runtime()
+    now = T0 + NS
+    stamp_t = 0 if stamp_offset_ms is None else now + stamp_offset_ms * MS
+    out = rt.handle_torque(now, vector3(TORQUE_B, stamp_t))
+    (cmd,), (st,) = of(out, CommandOutput), of(out, StatusOutput)
+    want = now if expect == 'receive' else stamp_t
+    assert cmd.stamp_ns == st.stamp_ns == want and cmd.t_ns == st.t_ns == now
+    names, position, velocity, effort = cmd.joint_state_fields()
+    assert names == list(NAMES) and position == [] and velocity == []
+    assert effort == answer(out).tolist()
+
+
+def test_answer_first_then_settle_gives_what_handle_torque_gives():
+    one, two = runtime(), runtime()
+    for rt in (one, two):
+        rt.handle_speed_array(T0, array(SPEEDS))
+    whole = one.handle_torque(T0 + MS, vector3(TORQUE_B))
+    first = two.answer_torque(T0 + MS, vector3(TORQUE_B))
+    assert [type(o) for o in first] == [CommandOutput]
+    assert two.snapshot.report is None and two.steps == (0, 0)     # nothing settled yet
+    later = two.settle(T0 + MS)
+    assert two.settle(T0 + MS) == []                                # settled once
+    assert [type(o) for o in whole] == [type(o) for o in first + later]
+    np.testing.assert_array_equal(answer(whole), answer(first))
+    assert of(whole, StatusOutput)[0].values == of(later, StatusOutput)[0].values
+    assert one.steps == two.steps == (1, 0)
+
+
+def test_a_forgotten_settle_never_pairs_a_report_with_another_configuration():
+    rt = runtime()
+    (cmd,) = rt.answer_torque(T0 + MS, vector3(TORQUE_B))
+    old = rt.config
+    out = rt.apply(rt.prepare({'symmetric.count': 4}), now_ns=T0 + 2 * MS)
+    # the pending step is settled first, with the configuration it ran with
+    assert [type(o) for o in out][:2] == [StatusOutput, DiagnosticOutput]
+    (st,) = of(out, StatusOutput)
+    assert st.config is old and st.report.wheel_torques is cmd.torques and st.t_ns == T0 + MS
+    assert isinstance(out[-1], ConfigOutput) and out[-1].config.n == 4
+    assert rt.snapshot.report is None                   # no report of other wheels kept
+    # a second answer without a settle settles the first one before it
+    rt.answer_torque(T0 + 3 * MS, vector3(TORQUE_B))
+    out = rt.answer_torque(T0 + 4 * MS, vector3(TORQUE_B))
+    assert [type(o) for o in out if not isinstance(o, DiagnosticOutput)] == [
+        StatusOutput, CommandOutput]
+    assert out[0].t_ns == T0 + 3 * MS and rt.steps == (2, 0)
+
+
+def test_a_momentum_tick_answers_first_with_its_speed_commands():
+    rt = runtime(control_rate_hz=100.0)
+    rt.handle_speed_array(T0, array(SPEEDS))
+    rt.handle_momentum(T0, vector3((0.2, -0.1, 0.1)))
+    (cmd,) = rt.answer_control_tick(T0 + 10 * MS)
+    assert cmd.stamp_ns == T0 + 10 * MS and cmd.speeds is not None
+    (st,) = of(rt.settle(T0 + 10 * MS), StatusOutput)
+    np.testing.assert_array_equal(cmd.speeds, st.report.speed_commands)
+    names, _, velocity, effort = cmd.joint_state_fields()
+    assert velocity == st.report.speed_commands.tolist() and effort == cmd.torques.tolist()
+    np.testing.assert_allclose(st.momentum_fraction,
+                               rt.config.inertia * SPEEDS / rt.config.h_max, rtol=1e-15)
+
+
+def test_the_status_records_fill_the_message_fields_from_the_report():
+    rt = runtime(max_torque=[0.1])
+    rt.handle_speed_array(T0, array(SPEEDS))
+    (st,) = of(rt.handle_torque(T0 + MS, vector3(TORQUE_B)), StatusOutput)
+    rep = st.report
+    names, position, velocity, effort = st.wheel_status_fields()
+    assert names == list(NAMES)
+    np.testing.assert_allclose(position, rep.wheel_torques / 0.1, rtol=1e-15)
+    np.testing.assert_allclose(velocity, 0.02 * SPEEDS / 4.0, rtol=1e-15)
+    assert effort == rep.null_space_torque.tolist()
+    fields = st.fields_joint_state()
+    assert fields[0] == [f.name for f in STATUS_FIELDS] and fields[1] == list(st.values)
+    assert fields[2] == fields[3] == []
+    achieved = -(rt.config.array().W @ rep.wheel_torques)
+    for got, want in ((st.commanded_torque_B, TORQUE_B), (st.achieved_torque_B, achieved)):
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-15)
+    np.testing.assert_array_equal(st.unallocated_torque_B,
+                                  st.commanded_torque_B - st.achieved_torque_B)
+
+
+def test_diagnostics_are_named_after_the_node_and_carry_the_wheel_assembly():
+    # issue 10, point 4: /sc1 and /sc2 collided (a fixed name, a config hash as hardware id)
+    cfg = config_from_parameters({'wheel_assembly': 'rwa_sc1'})
+    rt = AllocatorRuntime(cfg, T0, node_name='/sc1/allocator_node')
+    (diag,) = rt.advance(T0 + rt.snapshot.diagnostics_period_ns)
+    assert diag.name == '/sc1/allocator_node: allocation'
+    assert diag.hardware_id == 'rwa_sc1' and diag.key_values['config_id'] == cfg.config_id
+    assert runtime().diagnostics_at(T0).hardware_id == 'reaction_wheel_assembly'
+
+
+def test_reset_counters_returns_the_counts_before_and_zeroes_them():
+    rt = runtime()
+    rt.handle_torque(T0, vector3((math.nan, 0.0, 0.0)))
+    rt.handle_torque(T0 + MS, vector3((5.0, 0.0, 0.0)))           # scaled, not rejected
+    rt.handle_torque(T0 + 2 * MS, vector3((5.0, 0.0, 0.0)))
+    rt.handle_clock_jump(T0 + 3 * MS)
+    before, out = rt.reset_counters(T0 + 4 * MS)
+    assert before == {**{f'rejected.{k}': 0 for k in INPUT_FAULTS}, 'rejected.nonfinite': 1,
+                      'scaled_commands': 2, 'clock_jumps': 1}
+    assert rt.faults == dict.fromkeys(INPUT_FAULTS, 0)
+    assert rt.scaled_commands == rt.clock_jumps == 0 and rt.steps == (2, 0)
+    kv = rt.diagnostics_at(T0 + 5 * MS).key_values
+    assert kv['scaled_commands'] == kv['clock_jumps'] == kv['rejected.nonfinite'] == '0'
+    assert all(isinstance(o, DiagnosticOutput) for o in out)
+    assert rt.reset_counters(T0 + 6 * MS)[0] == dict.fromkeys(before, 0)
+
+
+def test_announce_and_a_change_give_the_config_record_of_the_node():
+    rt = AllocatorRuntime(config_from_parameters({}), T0, node_name='/sc2/allocator_node')
+    (c,) = rt.announce(T0 + MS)
+    assert c.config is rt.config and c.node_name == '/sc2/allocator_node' and c.t_ns == T0 + MS
+    assert c.yaml.startswith('node: /sc2/allocator_node\n')
+    assert rt.apply(rt.prepare({})) == []                          # the same parameters
+    (c2,) = rt.apply(rt.prepare({'margin_warn': 0.3}), now_ns=T0 + 2 * MS)
+    assert c2.config.margin_warn == 0.3 and c2.t_ns == T0 + 2 * MS
+
+
+def test_a_new_wheel_configuration_drops_the_last_report():
+    # R-core 1: after `enabled` or `max_torque` changed, /diagnostics showed the report made
+    # under the old limits (a disabled wheel in the active facet, a stale utilization)
+    rt = runtime()
+    (st,) = of(rt.handle_torque(T0 + MS, vector3((0.2, -0.1, 0.15))), StatusOutput)
+    i, _ = st.report.active_facet
+    enabled = [k != i for k in range(6)]
+    rt.apply(rt.prepare({'enabled': enabled, 'max_torque': [0.05]}), now_ns=T0 + 2 * MS)
+    diag = rt.diagnostics_at(T0 + 3 * MS)
+    assert diag.report is None and diag.config is rt.config
+    assert 'active_facet' not in diag.key_values and 'torque_utilization' not in diag.key_values
+    assert diag.message == f'disabled: {NAMES[i]}'              # no report: nothing allocated
+    # a change that keeps the wheel configuration (config_id) keeps the report
+    (st,) = of(rt.handle_torque(T0 + 4 * MS, vector3(TORQUE_B)), StatusOutput)
+    rt.apply(rt.prepare({'margin_warn': 0.3}), now_ns=T0 + 5 * MS)
+    assert rt.diagnostics_at(T0 + 6 * MS).report is st.report
+    rt.apply(rt.prepare({'enabled': [True] * 6}), now_ns=T0 + 7 * MS)
+    diag = rt.diagnostics_at(T0 + 8 * MS)
+    assert diag.report is None and (diag.level, diag.message) == ('OK', 'waiting for commands')
+
+
+def test_diagnostics_at_counts_a_pending_step_and_settle_still_returns_it():
+    # R-core 8: diagnostics_at paired the step before with a step already answered
+    rt = runtime()
+    rt.handle_torque(T0 + MS, vector3(TORQUE_B))
+    (cmd,) = rt.answer_torque(T0 + 2 * MS, vector3((5.0, 0.0, 0.0)))    # beyond: scaled
+    diag = rt.diagnostics_at(T0 + 2 * MS)
+    assert diag.report.wheel_torques is cmd.torques and diag.scaled_commands == 1
+    assert diag.level == 'WARN' and 'scaled along its direction' in diag.message
+    assert rt.pending and rt.steps == (1, 0)                 # nothing settled, nothing sent
+    (st, *_) = rt.settle(T0 + 2 * MS)
+    assert isinstance(st, StatusOutput) and st.report is diag.report
+    assert rt.steps == (2, 0) and rt.scaled_commands == 1
+
+
+def _stream(rt, hz: float, n: int, t0: int = T0):
+    """Send n torque commands at hz; return (answers, statuses, diagnostics) records."""
+    answers, statuses, diagnostics = [], [], []
+    for k in range(n):
+        out = rt.handle_torque(t0 + int(k * NS / hz), vector3(TORQUE_B))
+        answers += of(out, CommandOutput)
+        statuses += of(out, StatusOutput)
+        diagnostics += of(out, DiagnosticOutput)
+    return answers, statuses, diagnostics
+
+
+def test_status_rate_holds_the_status_topics_back_but_not_the_answers():
+    # at 1 kHz a recorder of every status topic cost 0.5-0.9 ms per command
+    rt = runtime(status_rate_hz=100.0)
+    answers, statuses, _ = _stream(rt, 1000.0, 100)
+    assert len(answers) == 100 and rt.steps == (100, 0)
+    assert [s.t_ns for s in statuses] == [T0 + k * 10 * MS for k in range(10)]
+    for s in statuses:                   # each status is its own step's, with its stamp
+        (cmd,) = [a for a in answers if a.t_ns == s.t_ns]
+        assert s.report.wheel_torques is cmd.torques and s.stamp_ns == cmd.stamp_ns
+    # 0 (the default): a status for every step
+    answers, statuses, _ = _stream(runtime(), 1000.0, 20)
+    assert len(statuses) == len(answers) == 20
+
+
+def test_status_rate_is_measured_on_the_step_times_and_restarts_after_a_clock_jump():
+    rt = runtime(status_rate_hz=50.0)                      # 20 ms
+    times = [0, 5, 19, 20, 21, 39, 41, 60, 61]             # [ms]
+    emitted = [t for t in times
+               if of(rt.handle_torque(T0 + t * MS, vector3(TORQUE_B)), StatusOutput)]
+    assert emitted == [0, 20, 41, 61]                      # at least one period since the last
+    back = T0 - 10 * NS                                    # a bag loop: the clock jumps back
+    assert of(rt.handle_torque(back, vector3(TORQUE_B)), StatusOutput)
+    assert not of(rt.handle_torque(back + MS, vector3(TORQUE_B)), StatusOutput)
+    # a live change of the rate applies from the next step
+    rt.apply(rt.prepare({'status_rate_hz': 0.0}), now_ns=back + 2 * MS)
+    assert of(rt.handle_torque(back + 3 * MS, vector3(TORQUE_B)), StatusOutput)
+
+
+def test_the_diagnostic_level_follows_every_step_whatever_the_status_rate():
+    rt = runtime(status_rate_hz=10.0)
+    rt.handle_speed_array(T0, array(SPEEDS))
+    out = rt.handle_torque(T0, vector3(TORQUE_B))             # the period's status went out
+    assert of(out, StatusOutput) and not of(out, DiagnosticOutput)     # OK, as at the start
+    out = rt.handle_torque(T0 + MS, vector3((5.0, 0.0, 0.0)))  # beyond: WARN, no status
+    assert not of(out, StatusOutput)
+    (diag,) = of(out, DiagnosticOutput)
+    assert diag.level == 'WARN' and diag.report.torque_utilization > 1.0
+    assert rt.scaled_commands == 1 and rt.snapshot.report is diag.report
+
+
+def test_deactivate_sends_one_zero_command_and_ends_momentum_mode():
+    rt = runtime(control_rate_hz=100.0)
+    rt.handle_feedforward(T0, vector3((0.05, 0.0, 0.0)))
+    rt.handle_momentum(T0, vector3((0.2, -0.1, 0.1)))
+    (cmd,) = rt.answer_control_tick(T0 + 10 * MS)                  # left pending
+    out = rt.deactivate(T0 + 12 * MS)
+    assert [type(o) for o in out if not isinstance(o, DiagnosticOutput)] == [
+        StatusOutput, CommandOutput]
+    assert out[0].report.wheel_torques is cmd.torques              # the pending step first
+    zero = out[-1]
+    assert (zero.t_ns, zero.stamp_ns) == (T0 + 12 * MS, T0 + 12 * MS)
+    assert zero.wheel_names == NAMES and zero.speeds is None
+    np.testing.assert_array_equal(zero.torques, np.zeros(6))
+    assert zero.joint_state_fields() == (list(NAMES), [], [], [0.0] * 6)
+    assert not rt.momentum_mode and not rt.pending
+    assert rt.handle_control_tick(T0 + 20 * MS) == []              # the timer has no command
+    assert not of(rt.advance(T0 + 2 * NS), CommandOutput)
+    # after a new activation, a torque command gets no stale feed-forward
+    np.testing.assert_allclose(answer(rt.handle_torque(T0 + 2 * NS, vector3(TORQUE_B))),
+                               expected(rt, TORQUE_B), rtol=1e-12)

@@ -269,6 +269,61 @@ def test_momentum_mode_commands_and_derivative_torque():
     np.testing.assert_allclose(rep3.momentum_commands, h2, atol=1e-14)
 
 
+def test_momentum_mode_reports_the_rate_torque_it_scaled_back():
+    # reviewer finding (issue 10): the report said torque_B = achieved and utilization 0, so a
+    # momentum rate beyond the torque limits was invisible (scaled 0, nothing unallocated)
+    arr, step = six()
+    h0 = allocate_linf(arr, np.array([0.1, 0.0, 0.0]))
+    H1 = np.array([1.0, 0.5, -0.5])                    # 1 N m s in 10 ms: far above 0.2 N m
+    dt = 0.01
+    u, _, rep = step.step(StepInputs(momentum_B=H1, wheel_speeds=h0 / J, tach_age=0.0, dt=dt))
+    diff = allocate_linf(arr, H1) - h0
+    peak = np.max(np.abs(diff) / arr.tau_max)
+    asked = -arr.W @ (diff / dt)                        # what the momentum law asked for
+    np.testing.assert_allclose(rep.torque_B, asked, rtol=1e-12)
+    assert rep.torque_utilization == pytest.approx(peak / dt, rel=1e-12) and peak / dt > 1.0
+    np.testing.assert_allclose(rep.achieved_torque_B, -arr.W @ u, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(rep.unallocated_torque_B, asked + arr.W @ u, rtol=1e-12)
+    # scaled along the asked direction: the achieved torque is the rate torque over the peak
+    np.testing.assert_allclose(rep.achieved_torque_B, asked * dt / peak, rtol=1e-12)
+    assert 'torque scaled back' in ' '.join(rep.notes)
+    # within the limits: nothing unallocated, utilization the rate's own peak fraction
+    H2 = H1 + np.array([1e-4, 0.0, 0.0])
+    state = StepState(momentum_command=allocate_linf(arr, H1))
+    u2, _, rep2 = step.step(StepInputs(momentum_B=H2, dt=dt), state)
+    small = allocate_linf(arr, H2) - allocate_linf(arr, H1)
+    assert rep2.torque_utilization == pytest.approx(
+        np.max(np.abs(small) / arr.tau_max) / dt, rel=1e-12) and rep2.torque_utilization < 1.0
+    np.testing.assert_array_equal(rep2.torque_B, rep2.achieved_torque_B)
+    assert np.all(rep2.unallocated_torque_B == 0.0)
+    # a tiny dt: finite figures (capped), never an overflow
+    _, _, rep3 = step.step(StepInputs(momentum_B=H1, wheel_speeds=h0 / J, tach_age=0.0,
+                                      dt=1e-320))
+    assert np.isfinite(rep3.torque_utilization) and np.all(np.isfinite(rep3.torque_B))
+
+
+def test_a_speed_reading_changed_in_place_is_a_new_reading():
+    # the step keeps what it built from a speed reading and compares the values, not the
+    # object: a caller that refills one array gets the same torques as a fresh step
+    _, step = six(min_speed_separation=5.0)
+    _, fresh = six(min_speed_separation=5.0)
+    rng = np.random.default_rng(61)
+    speeds = rng.uniform(-60.0, 60.0, 6)
+    torque_B = np.array([0.05, -0.02, 0.1])
+    for _ in range(20):
+        u, _, rep = step.step(StepInputs(torque_B=torque_B, wheel_speeds=speeds, tach_age=0.0))
+        u_new, _, rep_new = AllocationStep(fresh.array, J, None, fresh.settings).step(
+            StepInputs(torque_B=torque_B, wheel_speeds=speeds.copy(), tach_age=0.0))
+        np.testing.assert_array_equal(u, u_new)
+        np.testing.assert_array_equal(rep.null_space_torque, rep_new.null_space_torque)
+        speeds[:] = rng.uniform(-60.0, 60.0, 6)            # the same object, new values
+    bad = speeds.copy()
+    step.step(StepInputs(torque_B=torque_B, wheel_speeds=bad, tach_age=0.0))
+    bad[3] = math.nan                                       # checked again once changed
+    with pytest.raises(ValueError, match='wheel_speeds must be 6 finite values'):
+        step.step(StepInputs(torque_B=torque_B, wheel_speeds=bad, tach_age=0.0))
+
+
 def test_momentum_mode_rate_limited_and_outside_envelope():
     arr, step = six()
     W = arr.W
@@ -549,3 +604,54 @@ def test_huge_separation_settings_are_refused_by_the_target_not_overflowed(sep, 
     assert not ok and not report.separation_ok
     assert np.all(np.isfinite(target)) and np.all(np.abs(target) <= H_MAX * (1 + 1e-12))
     assert np.all(np.isfinite(u)) and np.all(np.abs(u) <= TAU_MAX * (1 + 1e-12))
+
+
+# ---------------------------------------------------------------------- answer first
+def _same_report(a, b):
+    for name in a.__slots__:
+        x, y = getattr(a, name), getattr(b, name)
+        if isinstance(x, np.ndarray):
+            np.testing.assert_array_equal(x, y, err_msg=name)
+        elif isinstance(x, float) and math.isnan(x):
+            assert math.isnan(y), name
+        else:
+            assert x == y, name
+
+
+@pytest.mark.parametrize('inputs', [
+    # torque mode with fresh speeds (null-space feedback and separation on)
+    {'torque_B': np.array([0.05, -0.02, 0.1]), 'wheel_speeds': np.array(
+        [10.0, -20.0, 30.0, 0.5, 50.0, -60.0]), 'tach_age': 0.01},
+    # outside the envelope, wheels at their momentum limit: held, notes
+    {'torque_B': np.array([2.0, 1.0, -1.0]), 'wheel_speeds': np.full(6, H_MAX / J),
+     'tach_age': 0.0},
+    # momentum mode
+    {'momentum_B': np.array([0.3, 0.1, -0.2]), 'dt': 0.02},
+    # idle: no command
+    {},
+])
+def test_command_then_finish_is_the_step(inputs):
+    # issue 10: the answer goes out before the report is built; both halves equal step()
+    _, step = six(min_speed_separation=5.0, zero_speed_band=2.0)
+    u, state, report = step.step(StepInputs(**inputs), StepState())
+    u2, state2, finish = step.command(StepInputs(**inputs), StepState())
+    np.testing.assert_array_equal(u, u2)
+    assert (state.momentum_command is None) == (state2.momentum_command is None)
+    if state.momentum_command is not None:
+        np.testing.assert_array_equal(state.momentum_command, state2.momentum_command)
+    first, again = finish(), finish()
+    _same_report(report, first)
+    _same_report(first, again)                    # finishing twice adds no note twice
+    assert first.wheel_torques is u2
+
+
+def test_speeds_beyond_the_representable_momentum_or_not_finite_are_refused():
+    _, step = six()
+    big = np.full(6, 1e100 / J * 2.0)
+    with pytest.raises(ValueError, match='wheel_speeds imply wheel momenta above 1e\\+100'):
+        step.command(StepInputs(torque_B=np.zeros(3), wheel_speeds=big, tach_age=0.0))
+    for bad in (math.nan, math.inf):
+        speeds = np.zeros(6)
+        speeds[2] = bad
+        with pytest.raises(ValueError, match='wheel_speeds must be 6 finite values'):
+            step.command(StepInputs(torque_B=np.zeros(3), wheel_speeds=speeds, tach_age=0.0))

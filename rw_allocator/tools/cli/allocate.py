@@ -18,9 +18,12 @@
 ::
 
     rw-allocator allocate config/six_wheel.yaml 1 2 3 [--kind torque] [--law l2] [--json]
+    rw-allocator allocate config/six_wheel.yaml --body-torque [--json] -- 0.01 0 -1e-3
 
 Prints each wheel's value, the envelope utilization and margin, the active facet, and what
-was achieved and left unallocated.
+was achieved and left unallocated. With ``--body-torque`` the vector is what the node takes on
+``torque_command``: the torque the wheels exert on the body [N m], so ``W u = -torque_B``, and
+the wheel torques printed are the ones the node answers (no sign flip).
 """
 
 from __future__ import annotations
@@ -34,7 +37,8 @@ from rw_allocator.allocation.laws import allocator, LAWS
 from rw_allocator.config.config import AllocatorConfig
 from rw_allocator.geometry.wheel_array import KINDS
 from rw_allocator.tools.cli.common import (
-    as_list, finite, fmt_num, fmt_vec, load, unit_interval, UNITS, UsageError)
+    add_node_argument, as_list, finite, fmt_num, fmt_vec, load, unit_interval, UNITS,
+    UsageError)
 
 
 def add_allocate_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -51,18 +55,24 @@ def add_allocate_parser(subparsers: Any) -> argparse.ArgumentParser:
                     'was achieved and left unallocated. X Y Z is the vector in W-space, the '
                     'sum of the wheel values along their spin axes: the total wheel momentum '
                     'H = W h [N m s] (--kind momentum) or the wheel torque sum W u [N m] '
-                    '(--kind torque, which is minus the torque on the body). Negative values '
-                    'work as they are (-1.5); put -- before the vector for exponent forms '
-                    '(-- -1e-3 0 0).')
+                    '(--kind torque, which is minus the torque on the body). With '
+                    '--body-torque, X Y Z is the torque the wheels exert on the body [N m], '
+                    "the node's torque_command convention (W u = -torque): the wheel torques "
+                    'printed are those the node answers. Negative values work as they are '
+                    '(-1.5); put -- before the vector for exponent forms (-- -1e-3 0 0).')
     p.add_argument('config', metavar='CONFIG', help='ROS 2 parameter file (YAML)')
     p.add_argument('x', metavar='X', type=finite,
                    help='W-space vector, body frame: total wheel momentum W h [N m s] or '
                         'wheel torque sum W u [N m], x component')
     p.add_argument('y', metavar='Y', type=finite, help='y component')
     p.add_argument('z', metavar='Z', type=finite, help='z component')
-    p.add_argument('--kind', choices=KINDS, default='momentum',
+    p.add_argument('--kind', choices=KINDS, default=None,
                    help='momentum (values [N m s], limits max_momentum, default) or torque '
                         '(values [N m], limits max_torque)')
+    p.add_argument('--body-torque', action='store_true',
+                   help='X Y Z is the torque on the body [N m] as on torque_command (the '
+                        "node's convention, W u = -torque); implies --kind torque; achieved "
+                        'and unallocated are then body torques too')
     p.add_argument('--law', choices=LAWS, default=None,
                    help='distribution law (default: allocation_law of CONFIG)')
     p.add_argument('--k', type=unit_interval, default=None, metavar='K',
@@ -72,6 +82,7 @@ def add_allocate_parser(subparsers: Any) -> argparse.ArgumentParser:
                         'direction and report the rest as unallocated')
     p.add_argument('--json', action='store_true', help='print one JSON document instead')
     p.set_defaults(func=run_allocate)
+    add_node_argument(p)
     return p
 
 
@@ -94,20 +105,29 @@ def _facet_info(cfg: AllocatorConfig, names: Sequence[str], law: str,
 
 def allocation_report(cfg: AllocatorConfig, vector: Sequence[float], kind: str = 'momentum',
                       law: Optional[str] = None, k: Optional[float] = None,
-                      saturate: bool = False) -> Dict[str, Any]:
+                      saturate: bool = False, body_torque: bool = False) -> Dict[str, Any]:
     """
     Allocate one W-space vector over a configuration's enabled wheels and report it.
 
     :param cfg: the configuration
-    :param vector: total wheel momentum W h [N m s] or wheel torque sum W u [N m], (3,)
+    :param vector: total wheel momentum W h [N m s] or wheel torque sum W u [N m], (3,);
+        with ``body_torque`` the torque on the body [N m] (W u = -vector)
     :param kind: ``'momentum'`` or ``'torque'``
     :param law: ``'linf'``, ``'l2'`` or ``'blend'`` (default: the configuration's)
     :param k: blend factor (default: the configuration's ``blend_k``)
     :param saturate: scale a vector outside the envelope back to it
+    :param body_torque: ``vector`` is the body torque of ``torque_command`` (kind torque);
+        the report then has ``body_torque``, ``achieved_body_torque`` and
+        ``unallocated_body_torque`` [N m] besides the W-space vectors
     :return: a JSON-serializable report; ``values`` has one entry per configured wheel
         (disabled wheels get 0)
-    :raises UsageError: for ``k`` with a law other than blend
+    :raises UsageError: for ``k`` with a law other than blend, ``body_torque`` with kind
+        momentum
     """
+    if body_torque and kind != 'torque':
+        raise UsageError(f'--body-torque is a torque command, not --kind {kind}')
+    if body_torque:
+        vector = -np.asarray(vector, dtype=float)
     law = law or cfg.law
     if k is not None and law != 'blend':
         raise UsageError(f'--k applies to --law blend only, the law is {law!r}')
@@ -122,8 +142,9 @@ def allocation_report(cfg: AllocatorConfig, vector: Sequence[float], kind: str =
     values[list(idx)] = res.values
     saturated = np.zeros(cfg.n, dtype=bool)
     saturated[list(idx)] = res.saturated
-    return {
+    rep = {
         'kind': kind,
+        'body_torque_input': bool(body_torque),
         'unit': UNITS[kind],
         'law': law,
         'k': k if law == 'blend' else None,
@@ -146,6 +167,10 @@ def allocation_report(cfg: AllocatorConfig, vector: Sequence[float], kind: str =
         'lost_axes': [as_list(a) for a in cfg.lost_axes],
         'config_id': cfg.config_id,
     }
+    if body_torque:
+        rep.update(body_torque=as_list(-res.command), achieved_body_torque=as_list(-res.achieved),
+                   unallocated_body_torque=as_list(-res.unallocated))
+    return rep
 
 
 def _allocation_text(rep: Dict[str, Any], cfg: AllocatorConfig, path: str) -> str:
@@ -154,6 +179,9 @@ def _allocation_text(rep: Dict[str, Any], cfg: AllocatorConfig, path: str) -> st
     law = rep['law'] + (f' (k = {rep["k"]:g})' if rep['k'] is not None else '')
     lines = [f'{what} = {fmt_vec(rep["command"], ".6g")} {u} (W-space, body frame), law '
              f'{law}, config {path} (config_id {rep["config_id"]})']
+    if rep['body_torque_input']:
+        lines.insert(0, f'torque on the body = {fmt_vec(rep["body_torque"], ".6g")} N m '
+                        f'(torque_command convention, W u = -torque)')
     width = max(5, *(len(w['name']) for w in rep['wheels']))
     lines.append(f'  {"wheel":<{width}}  {"value [" + u + "]":>16}  {"fraction":>9}  saturated')
     for w in rep['wheels']:
@@ -182,6 +210,11 @@ def _allocation_text(rep: Dict[str, Any], cfg: AllocatorConfig, path: str) -> st
                      f'#{f["index"] + 1} side {f["side"]:+d}')
     lines.append(f'achieved     {fmt_vec(rep["achieved"], "+.6f")} {u}')
     lines.append(f'unallocated  {fmt_vec(rep["unallocated"], "+.6f")} {u}')
+    if rep['body_torque_input']:
+        lines.append(f'achieved torque on the body     '
+                     f'{fmt_vec(rep["achieved_body_torque"], "+.6f")} N m')
+        lines.append(f'unallocated torque on the body  '
+                     f'{fmt_vec(rep["unallocated_body_torque"], "+.6f")} N m')
     for w in cfg.warnings:
         lines.append(f'warning: {w}')
     return '\n'.join(lines)
@@ -195,9 +228,10 @@ def run_allocate(args: argparse.Namespace) -> int:
     :return: exit status 0
     :raises UsageError: for a bad file, no enabled wheel, or ``--k`` without the blend law
     """
-    cfg = load(args.config)
-    rep = allocation_report(cfg, [args.x, args.y, args.z], args.kind, args.law, args.k,
-                            args.saturate)
+    cfg = load(args.config, args.node)
+    kind = args.kind or ('torque' if args.body_torque else 'momentum')
+    rep = allocation_report(cfg, [args.x, args.y, args.z], kind, args.law, args.k,
+                            args.saturate, args.body_torque)
     if args.json:
         print(json.dumps(rep, indent=2))
     else:

@@ -25,16 +25,19 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-from typing import List, Sequence
+from typing import List, Optional, Sequence
 
 import numpy as np
 from rw_allocator.config.config import AllocatorConfig
-from rw_allocator.config.params_file import load_config
+from rw_allocator.config.params_file import DEFAULT_NODE, load_config
 
 PROG = 'rw-allocator'
 
 #: Exit status for an error in the arguments, the configuration or a bag.
 EXIT_USAGE = 2
+
+#: Exit status when the node answered but refused (a parameter change, a transition).
+EXIT_REFUSED = 1
 
 #: Exit status after Ctrl-C.
 EXIT_INTERRUPTED = 130
@@ -71,6 +74,18 @@ def error(text: str) -> int:
     return EXIT_USAGE
 
 
+def refused(node: str, reason: str) -> int:
+    """
+    Print the one line of a node's refusal, ``rw-allocator: refused by NODE: REASON``.
+
+    :param node: the node's fully qualified name
+    :param reason: its reason, verbatim
+    :return: :data:`EXIT_REFUSED`
+    """
+    print(f'{PROG}: refused by {node}: {reason}', file=sys.stderr)
+    return EXIT_REFUSED
+
+
 def warn(text: str) -> None:
     """
     Print a one-line warning on stderr, ``rw-allocator: warning: ...``.
@@ -90,16 +105,31 @@ def info(command: str, text: str) -> None:
     print(f'{PROG} {command}: {text}', flush=True)
 
 
-def load(path: str) -> AllocatorConfig:
+def add_node_argument(parser: argparse.ArgumentParser) -> None:
+    """
+    Add ``--node NAME``: whose sections of a parameter file to read (as rcl would).
+
+    :param parser: the subcommand's parser (it sets ``args.node``, None by default)
+    """
+    parser.add_argument('--node', metavar='NAME', default=None,
+                        help='fully qualified name of the node whose sections of the '
+                             'parameter file apply, by the rules rcl applies (default: the '
+                             "file's one section that names a node, e.g. /sc1/allocator_node, "
+                             f'else {DEFAULT_NODE})')
+
+
+def load(path: str, node: Optional[str] = None) -> AllocatorConfig:
     """
     Read a ROS 2 parameter file of the node.
 
     :param path: the file
+    :param node: fully qualified node name whose sections apply (``--node``); None: the
+        file's own node (:func:`~rw_allocator.config.params_file.default_node_name`)
     :return: the configuration
     :raises UsageError: the file is missing or its configuration is invalid (every reason)
     """
     try:
-        return load_config(path)
+        return load_config(path, node)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
 

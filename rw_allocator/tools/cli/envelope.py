@@ -34,7 +34,8 @@ import numpy as np
 from rw_allocator.allocation.envelope import Envelope
 from rw_allocator.config.config import AllocatorConfig
 from rw_allocator.geometry.wheel_array import KINDS
-from rw_allocator.tools.cli.common import as_list, fmt_vec, load, UNITS, UsageError
+from rw_allocator.tools.cli.common import (add_node_argument, as_list, fmt_vec, load, UNITS,
+                                           UsageError)
 
 #: Directions sampled to confirm the exact worst L2/L-inf ratio (Fibonacci sphere).
 N_SAMPLE_DIRECTIONS = 20000
@@ -63,6 +64,7 @@ def add_envelope_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument('--plot', metavar='FILE.png',
                    help='also draw the envelope as a shaded polyhedron (needs matplotlib)')
     p.set_defaults(func=run_envelope)
+    add_node_argument(p)
     return p
 
 
@@ -232,7 +234,7 @@ def run_envelope(args: argparse.Namespace) -> int:
     :return: exit status 0
     :raises UsageError: for a bad file, no 3-D envelope, or a plot that cannot be drawn
     """
-    cfg = load(args.config)
+    cfg = load(args.config, args.node)
     rep = envelope_report(cfg, args.kind, args.config)
     if args.plot:
         try:

@@ -21,15 +21,20 @@ The ``rw-allocator`` command: builds the parser and dispatches to one module per
     rw-allocator allocate config/six_wheel.yaml 1 2 3 [--kind torque] [--law l2] [--json]
     rw-allocator simulate SCENARIO [--config FILE] [--compare]
     rw-allocator replay IN_BAG OUT_BAG [--params-file FILE] [--compare]
-    rw-allocator play IN_BAG [--rate R] [--lockstep IN:REPLY]
-    rw-allocator record OUT_BAG --topics T ... [--duration S]
+    rw-allocator play IN_BAG [--rate R] [--lockstep IN:REPLY] [--remap FROM:=TO]
+                      [--namespace NS]
+    rw-allocator record OUT_BAG (--topics T ... | --node NODE | --all | --regex RE)
+                        [--duration S]
+    rw-allocator param list|get|set|set-atomic|dump NODE ...
+    rw-allocator lifecycle NODE get|list|configure|activate|deactivate|cleanup|shutdown
     rw-allocator demo [--out DIR]
 
 Each subcommand module (:mod:`~rw_allocator.tools.cli.envelope`, ``allocate``, ``simulate``,
-``replay``, ``play``, ``record``; ``demo`` from :mod:`rw_allocator.tools.demo`) registers its
-parser with a ``func`` handler. Errors in a file or the arguments print one line,
-``rw-allocator: error: ...``, and exit with 2. Building the parser loads neither rclpy nor
-rosbags nor matplotlib: a handler imports what it needs.
+``replay``, ``play``, ``record``, ``param``, ``lifecycle``; ``demo`` from
+:mod:`rw_allocator.tools.demo`) registers its parser with a ``func`` handler. Errors in a
+file or the arguments print one line, ``rw-allocator: error: ...``, and exit with 2; a change
+a node refused prints ``rw-allocator: refused by NODE: REASON`` and exits with 1. Building the
+parser loads neither rclpy nor rosbags nor matplotlib: a handler imports what it needs.
 """
 
 from __future__ import annotations
@@ -41,6 +46,8 @@ from typing import Optional, Sequence
 from rw_allocator.tools.cli.allocate import add_allocate_parser
 from rw_allocator.tools.cli.common import error, Parser, PROG, UsageError
 from rw_allocator.tools.cli.envelope import add_envelope_parser
+from rw_allocator.tools.cli.lifecycle import add_lifecycle_parser
+from rw_allocator.tools.cli.param import add_param_parser
 from rw_allocator.tools.cli.play import add_play_parser
 from rw_allocator.tools.cli.record import add_record_parser
 from rw_allocator.tools.cli.replay import add_replay_parser
@@ -53,7 +60,7 @@ def build_parser() -> argparse.ArgumentParser:
     Build the argument parser of ``rw-allocator``.
 
     :return: the parser, with the subcommands ``envelope``, ``allocate``, ``simulate``,
-        ``demo``, ``replay``, ``play`` and ``record``
+        ``demo``, ``replay``, ``play``, ``record``, ``param`` and ``lifecycle``
     """
     parser = Parser(
         prog=PROG,
@@ -62,7 +69,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest='command', metavar='COMMAND', parser_class=Parser)
     sub.required = True
     for add in (add_envelope_parser, add_allocate_parser, add_simulate_parser,
-                add_demo_parser, add_replay_parser, add_play_parser, add_record_parser):
+                add_demo_parser, add_replay_parser, add_play_parser, add_record_parser,
+                add_param_parser, add_lifecycle_parser):
         add(sub)
     return parser
 
@@ -73,7 +81,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
 
     :param argv: arguments without the program name (default: ``sys.argv[1:]``)
     :return: exit status: 0 on success, 2 for an error in the configuration or the
-        arguments (one line on stderr), 1 for an unexpected internal error (one line too)
+        arguments or a node not found (one line on stderr), 1 when a node refused a change
+        (its reason on one line) or for an unexpected internal error (one line too)
     """
     parser = build_parser()
     try:

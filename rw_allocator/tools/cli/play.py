@@ -18,6 +18,7 @@
 ::
 
     rw-allocator play IN_BAG [--rate R] [--topics T ...] [--wait-for-subscribers S]
+                      [--remap FROM:=TO ...] [--namespace NS]
 
 Stands in for ``ros2 bag play`` (neither ros2cli nor rosbag2 is on PyPI). The DDS side is
 :mod:`rw_allocator.ros.bag_player`, imported only when the subcommand runs, so that
@@ -27,7 +28,7 @@ Stands in for ``ros2 bag play`` (neither ros2cli nor rosbag2 is on PyPI). The DD
 from __future__ import annotations
 
 import argparse
-from typing import Any, Tuple
+from typing import Any, Dict, Optional, Sequence, Tuple
 
 from rw_allocator.bag.base import BagError, normalize_topic
 from rw_allocator.tools.cli.common import info, non_negative, positive, UsageError, warn
@@ -64,12 +65,20 @@ def add_play_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument('--lockstep', metavar='IN_TOPIC:REPLY_TOPIC',
                    help='after each message on IN_TOPIC, wait for one message on '
                         'REPLY_TOPIC before going on (e.g. torque_command:'
-                        'wheel_torque_commands): the node then takes every input in '
-                        'bag order even when it or this player falls behind')
+                        'wheel_torque_commands, names as published): the node then takes '
+                        'every input in bag order even when it or this player falls behind')
     p.add_argument('--lockstep-timeout', type=positive, default=5.0, metavar='S',
                    help='longest wait for one reply [s] (default 5)')
     p.add_argument('--qos-depth', type=int, default=1000, metavar='N',
                    help='history depth of the publishers (default 1000, reliable)')
+    p.add_argument('--remap', action='append', metavar='FROM:=TO',
+                   help="publish the bag's topic FROM as TO (repeatable; a relative TO is "
+                        'in --namespace; wins over --namespace for that topic)')
+    p.add_argument('--namespace', default='', metavar='NS',
+                   help="publish the bag's topics under NS (/torque_command as "
+                        '/NS/torque_command), e.g. to drive a node started with '
+                        '-r __ns:=/NS; /clock, /parameter_events, /rosout, /diagnostics, '
+                        '/tf and /tf_static stay global. Relative --lockstep names are in NS')
     p.set_defaults(func=run_play)
     return p
 
@@ -79,13 +88,34 @@ def parse_lockstep(text: str) -> Tuple[str, str]:
     Parse ``--lockstep IN_TOPIC:REPLY_TOPIC``.
 
     :param text: the argument
-    :return: the two topics, absolute
+    :return: the two topics as given (relative ones are resolved in ``--namespace``)
     :raises UsageError: not two non-empty names separated by ``:``
     """
     cmd, sep, reply = text.partition(':')
     if not sep or not cmd.strip() or not reply.strip():
         raise UsageError(f'--lockstep takes IN_TOPIC:REPLY_TOPIC, got {text!r}')
-    return normalize_topic(cmd.strip()), normalize_topic(reply.strip())
+    return cmd.strip(), reply.strip()
+
+
+def parse_remaps(items: Optional[Sequence[str]]) -> Dict[str, str]:
+    """
+    Parse ``--remap FROM:=TO`` arguments.
+
+    :param items: the arguments (None: none)
+    :return: {bag topic (absolute): published name (as given)}
+    :raises UsageError: not ``FROM:=TO`` with two names, or one FROM remapped twice
+    """
+    remap: Dict[str, str] = {}
+    for text in items or ():
+        src, sep, dst = text.partition(':=')
+        src, dst = src.strip(), dst.strip()
+        if not sep or not src or not dst or dst.endswith('/'):
+            raise UsageError(f'--remap takes FROM:=TO, got {text!r}')
+        src = normalize_topic(src)
+        if src in remap and remap[src] != dst:
+            raise UsageError(f'--remap: {src} remapped twice ({remap[src]}, {dst})')
+        remap[src] = dst
+    return remap
 
 
 def run_play(args: argparse.Namespace) -> int:
@@ -99,12 +129,14 @@ def run_play(args: argparse.Namespace) -> int:
     if args.qos_depth < 1:
         raise UsageError(f'--qos-depth must be >= 1, got {args.qos_depth}')
     lockstep = parse_lockstep(args.lockstep) if args.lockstep else None
+    remap = parse_remaps(args.remap)
     from rw_allocator.ros.bag_player import play, PlayError, PlayOptions
     options = PlayOptions(
         rate=args.rate, topics=args.topics, clock=not args.no_clock,
         clock_rate_hz=args.clock_rate, delay_s=args.delay,
         wait_for_subscribers_s=args.wait_for_subscribers, lockstep=lockstep,
-        lockstep_timeout_s=args.lockstep_timeout, qos_depth=args.qos_depth)
+        lockstep_timeout_s=args.lockstep_timeout, qos_depth=args.qos_depth, remap=remap,
+        namespace=args.namespace)
     try:
         play(args.input, options, lambda text: info('play', text), warn)
     except (BagError, PlayError) as exc:

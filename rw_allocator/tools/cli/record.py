@@ -18,6 +18,8 @@
 ::
 
     rw-allocator record OUT_BAG --topics T ... [--duration S] [--use-sim-time]
+    rw-allocator record OUT_BAG --node /sc1/allocator_node [--topics T ...]
+    rw-allocator record OUT_BAG --all | --regex RE
 
 The bag is written atomically (:class:`rw_allocator.bag.storage.BagWriter`): it appears at
 OUTPUT_BAG, with its metadata.yaml, only when finished and read back whole (every topic's
@@ -28,9 +30,11 @@ count as written, mcap CRCs valid). The DDS side is
 from __future__ import annotations
 
 import argparse
-from typing import Any, List, Sequence
+import re
+from typing import Any, List, Sequence, Tuple
 
 from rw_allocator.bag.base import BagError, normalize_topic, STORAGES
+from rw_allocator.runtime import topics as node_topics
 from rw_allocator.tools.cli.common import info, positive, UsageError, warn
 
 
@@ -47,10 +51,24 @@ def add_record_parser(subparsers: Any) -> argparse.ArgumentParser:
                     'matching it) and record them into a rosbag2 bag, like ros2 bag record. '
                     'Stops on Ctrl-C, SIGTERM or after --duration; the bag appears at '
                     'OUTPUT_BAG, with its metadata.yaml, only when finished and read back '
-                    'whole (per-topic counts as written, mcap CRCs valid; else exit 2).')
+                    'whole (per-topic counts as written, mcap CRCs valid; else exit 2). '
+                    'Latched (transient local) topics such as the ~/config of a node are '
+                    'recorded with a transient-local subscription: their last message is '
+                    'in the bag even if it was published before the recording started.')
     p.add_argument('output', metavar='OUTPUT_BAG', help='bag directory to create')
-    p.add_argument('--topics', nargs='+', required=True, metavar='TOPIC',
+    p.add_argument('--topics', nargs='+', default=[], metavar='TOPIC',
                    help='topics to record')
+    p.add_argument('--node', action='append', default=[], metavar='NODE',
+                   help='record every topic of an allocator node (repeatable): its inputs '
+                        'and outputs in its namespace, /diagnostics, /parameter_events and '
+                        'its latched NODE/config and NODE/envelope_markers (what replay '
+                        'needs to run without a params file)')
+    p.add_argument('--all', action='store_true',
+                   help='record every topic, those there within the first second and those '
+                        'that appear later')
+    p.add_argument('--regex', metavar='RE',
+                   help='record every topic whose name matches the Python regular '
+                        'expression RE (re.search), as they appear')
     p.add_argument('--storage', choices=STORAGES, default='mcap',
                    help='storage plugin (default mcap)')
     p.add_argument('--duration', type=positive, default=None, metavar='S',
@@ -74,6 +92,29 @@ def _unique_topics(topics: Sequence[str]) -> List[str]:
     return names
 
 
+def node_topics_of(node: str) -> Tuple[List[str], List[str]]:
+    """
+    List the topics of an allocator node: what it publishes, and its inputs.
+
+    :param node: the node, e.g. ``/sc1/allocator_node``
+    :return: (its outputs and latched private topics, which it publishes as soon as it is
+        active; its inputs and ``/parameter_events``, which may have no publisher yet), as
+        absolute names
+    :raises UsageError: not a node name
+    """
+    fqn = normalize_topic(node.strip().rstrip('/'))
+    if fqn == '/':
+        raise UsageError(f'--node takes a node name (e.g. /sc1/allocator_node), got {node!r}')
+    ns = fqn.rsplit('/', 1)[0]
+
+    def absolute(names: Sequence[str]) -> List[str]:
+        return [t if t.startswith('/') else f'{ns}/{t}' for t in names]
+
+    outputs = absolute(list(node_topics.OUTPUT_TOPICS))
+    outputs += [node_topics.private(fqn, t) for t in node_topics.PRIVATE_OUTPUT_TOPICS]
+    return outputs, absolute(list(node_topics.INPUT_TOPICS)) + [node_topics.PARAMETER_EVENTS]
+
+
 def run_record(args: argparse.Namespace) -> int:
     """
     Run ``rw-allocator record``.
@@ -84,12 +125,23 @@ def run_record(args: argparse.Namespace) -> int:
         or the bag does not read back as written (counts per topic, CRCs: kept as
         ``OUTPUT_BAG.unverified``)
     """
+    named = _unique_topics(args.topics)
+    of_nodes = [node_topics_of(n) for n in args.node]
+    required = _unique_topics([*named, *(t for out, _ in of_nodes for t in out)])
+    optional = _unique_topics([t for _, inputs in of_nodes for t in inputs])
+    configs = [t for t in required if t.endswith('/' + node_topics.CONFIG)]
+    if not required and not args.all and args.regex is None:
+        raise UsageError('nothing to record: give --topics, --node, --all or --regex')
+    try:
+        re.compile(args.regex or '')
+    except re.error as exc:
+        raise UsageError(f'--regex {args.regex!r} is not a regular expression: {exc}') from None
     from rw_allocator.bag.storage import BagWriter
-    from rw_allocator.ros.bag_recorder import record
-    topics = _unique_topics(args.topics)
+    from rw_allocator.ros.bag_recorder import record, TopicFilter
+    wanted = TopicFilter.of(required, optional, args.all, args.regex)
     try:
         with BagWriter(args.output, args.storage) as writer:    # aborted on an exception
-            stats = record(writer, topics, lambda text: info('record', text), warn,
+            stats = record(writer, wanted, lambda text: info('record', text), warn,
                            duration_s=args.duration, use_sim_time=args.use_sim_time,
                            progress=args.progress)
     except BagError as exc:
@@ -100,9 +152,12 @@ def run_record(args: argparse.Namespace) -> int:
     counts = ', '.join(f'{t} {n}' for t, n in writer.counts.items()) or 'nothing'
     info('record', f'wrote {args.output} ({args.storage}): {counts}')
     info('record', f'verified {args.output}: {writer.verified}')
-    for t in topics:
+    for t in named:
         if t not in writer.counts:
             warn(f'{t} was never published: not in the bag')
+    for t in configs:
+        if not writer.counts.get(t) and t not in named:
+            warn(f'{t} was never published: replay of this bag needs --params-file')
     if stats.before_clock:
         warn(f'{stats.before_clock} message(s) arrived before the first /clock: logged at '
              f'the time of the first /clock (--use-sim-time)')

@@ -17,8 +17,12 @@
 
 ::
 
-    rw-allocator replay IN_BAG OUT_BAG [--params-file FILE] [--law l2] [--compare]
-                        [--strict] [--allow-partial]
+    rw-allocator replay IN_BAG OUT_BAG [--params-file FILE [--ignore-bag-config]] [--law l2]
+                        [--compare] [--strict] [--allow-partial]
+
+Without ``--params-file`` the configuration is the one the node published on ``~/config``
+and the bag recorded; with one, its ``config_id`` must be the bag's (else exit 2, one line
+naming both) unless ``--ignore-bag-config``.
 
 No DDS and no rclpy (:mod:`rw_allocator.bag.replay`); rosbags is imported only when the
 subcommand runs.
@@ -35,7 +39,7 @@ from typing import Any, Dict
 from rw_allocator.allocation.laws import LAWS
 from rw_allocator.bag.base import BagError, STORAGES
 from rw_allocator.tools.cli.common import (
-    EXIT_INTERRUPTED, PROG, unit_interval, UsageError, warn)
+    add_node_argument, EXIT_INTERRUPTED, PROG, unit_interval, UsageError, warn)
 
 
 def add_replay_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -53,20 +57,29 @@ def add_replay_parser(subparsers: Any) -> argparse.ArgumentParser:
                     'input rules: stamp checks, tach age, feed-forward timeout, wheel_enabled '
                     "and the node's own /parameter_events, momentum-mode timer), each "
                     'stamped input at its header stamp, wheel speeds before a command stamped '
-                    'at the same time. Writes a new bag with the inputs '
-                    'plus wheel_torque_commands, wheel_speed_commands (momentum mode), '
-                    'allocation_status and /diagnostics. No DDS needed.')
+                    'at the same time. The configuration is the one the node published on '
+                    '<node>/config, recorded in the bag, unless --params-file is given. '
+                    'Writes a new bag with the inputs plus every output the node publishes '
+                    '(wheel_torque_commands, wheel_commands, wheel_speed_commands in momentum '
+                    'mode, allocation_status, allocation_fields, wheel_status, '
+                    'commanded/achieved/unallocated_torque, /diagnostics, <node>/config; not '
+                    'the envelope markers). No DDS needed.')
     p.add_argument('input', metavar='INPUT_BAG', help='rosbag2 bag directory to replay')
     p.add_argument('output', metavar='OUTPUT_BAG',
                    help='bag directory to create (must not exist); written only when '
                         'complete')
     p.add_argument('--params-file', metavar='FILE',
-                   help='ROS 2 parameter file of the node (default: the parameter '
-                        'defaults, as a node started without one)')
+                   help="ROS 2 parameter file of the node (default: the node's configuration "
+                        'recorded in the bag, <node>/config; a bag without one needs this). '
+                        'Its config_id must be that of the configuration in the bag')
+    p.add_argument('--ignore-bag-config', action='store_true',
+                   help='replay with --params-file even when its config_id differs from that '
+                        'of the configuration in the bag (e.g. to try other wheels on the same '
+                        'commands)')
     p.add_argument('--law', choices=LAWS, default=None,
-                   help='allocation law (default: allocation_law of --params-file)')
+                   help='allocation law (default: allocation_law of the configuration)')
     p.add_argument('--k', type=unit_interval, default=None, metavar='K',
-                   help='blend factor in [0, 1] (default: blend_k of --params-file)')
+                   help='blend factor in [0, 1] (default: blend_k of the configuration)')
     p.add_argument('--namespace', default='', metavar='NS',
                    help="the node's namespace in the bag (default: none, /torque_command)")
     p.add_argument('--storage', choices=STORAGES, default=None,
@@ -89,6 +102,7 @@ def add_replay_parser(subparsers: Any) -> argparse.ArgumentParser:
                         'summary gives the partial counts (read N of M per topic)')
     p.add_argument('--json', action='store_true', help='print one JSON document instead')
     p.set_defaults(func=run_replay)
+    add_node_argument(p)
     return p
 
 
@@ -106,6 +120,8 @@ def replay_json(result: Any) -> Dict[str, Any]:
         'input': str(result.input_path),
         'output': None if result.output_path is None else str(result.output_path),
         'config_id': result.config_id,
+        'config_source': result.config_source,
+        'node': result.node_name,
         'law': result.law,
         'storage': result.storage,
         'namespace': result.namespace,
@@ -127,6 +143,32 @@ def replay_json(result: Any) -> Dict[str, Any]:
     }
 
 
+def _config(args: argparse.Namespace, replay: Any) -> Any:
+    """
+    Pick the configuration to replay with: the params file's, or the bag's with --law / --k.
+
+    :param args: the parsed arguments
+    :param replay: the :mod:`rw_allocator.bag.replay` module
+    :return: the configuration, or None for the bag's unchanged
+    :raises UsageError: a bad params file or override
+    :raises BagError: --law / --k without a params file and the bag has no configuration
+    """
+    try:
+        if args.params_file:
+            return replay.load_replay_config(args.params_file, args.law, args.k,
+                                             node_name=args.node, input_path=args.input,
+                                             namespace=args.namespace)
+        if args.law is None and args.k is None:
+            return None
+        bag = replay.read_bag_config(args.input, args.namespace)
+        if bag is None:
+            raise BagError(f'{args.input} has no <node>/config (recorded without the '
+                           f"node's configuration): pass --params-file")
+        return replay.with_overrides(bag.config, args.law, args.k)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+
+
 def run_replay(args: argparse.Namespace) -> int:
     """
     Run ``rw-allocator replay``.
@@ -137,17 +179,18 @@ def run_replay(args: argparse.Namespace) -> int:
         a damaged input (without ``--allow-partial``), an output that does not verify
     """
     from rw_allocator.bag import compare, replay
+    if args.ignore_bag_config and not args.params_file:
+        raise UsageError('--ignore-bag-config needs --params-file (the configuration to use '
+                         'instead of the one in the bag)')
     try:
-        cfg = replay.load_replay_config(args.params_file, args.law, args.k)
-    except ValueError as exc:
-        raise UsageError(str(exc)) from None
-    if args.k is not None and cfg.law != 'blend':
-        raise UsageError(f'--k applies to --law blend only, the law is {cfg.law!r}')
-    try:
+        cfg = _config(args, replay)
+        if cfg is not None and args.k is not None and cfg.law != 'blend':
+            raise UsageError(f'--k applies to --law blend only, the law is {cfg.law!r}')
         result = replay.replay(args.input, args.output, cfg, namespace=args.namespace,
                                storage=args.storage, compare=args.compare, strict=args.strict,
                                keep_recorded=args.keep_recorded,
                                allow_partial=args.allow_partial,
+                               ignore_bag_config=args.ignore_bag_config,
                                warn=None if args.json else warn)
     except BagError as exc:
         raise UsageError(str(exc)) from None

@@ -38,7 +38,8 @@ from rw_allocator.allocation.laws import LAWS
 from rw_allocator.config.params_file import load_config
 from rw_allocator.sim.result import run_label, SimResult, summary_table
 from rw_allocator.sim.scenarios import apply_config, get_scenario, list_scenarios, Scenario
-from rw_allocator.tools.cli.common import error, PROG, unit_interval, UsageError
+from rw_allocator.tools.cli.common import (add_node_argument, error, PROG, unit_interval,
+                                           UsageError)
 
 #: Blend factor of ``--law blend`` and ``--compare`` when neither --k nor --config gives one.
 DEFAULT_BLEND_K = 0.3
@@ -63,6 +64,7 @@ def add_simulate_parser(subparsers) -> argparse.ArgumentParser:
                    help='ROS 2 parameter file of the node: its wheels, limits, inertias, '
                         'enabled flags, law and null-space settings replace those of the '
                         'scenario')
+    add_node_argument(p)
     p.add_argument('--law', choices=LAWS, default=None,
                    help='allocation law (default: allocation_law of --config, else linf)')
     p.add_argument('--k', type=unit_interval, default=None, metavar='K',
@@ -96,7 +98,7 @@ def build_runs(args: argparse.Namespace) -> List[Scenario]:
         raise UsageError(f'{what}; known scenarios: {", ".join(list_scenarios())}')
     sc = get_scenario(name)
     if args.config:
-        cfg = load_config(args.config)          # its ValueError names the file already
+        cfg = load_config(args.config, args.node)   # its ValueError names the file
         try:
             sc = apply_config(sc, cfg)
         except ValueError as exc:

@@ -91,32 +91,52 @@ def plot_wheel_speeds(result: SimResult, path: PathLike) -> Path:
     return _save(fig, path)
 
 
+def draw_wheel_torques(result: SimResult):
+    """
+    Draw commanded and applied wheel motor torques, the commanded on top.
+
+    The applied torque (solid, wide, translucent) follows the command closely, so the
+    commanded line (dashed, narrow, same colour) is drawn over it: where the two part (a
+    failed wheel, friction, the torque limit) both show.
+
+    :param result: the run
+    :return: the matplotlib Figure (Agg canvas)
+    """
+    from matplotlib.lines import Line2D
+    fig = _figure()
+    ax = fig.add_subplot(1, 1, 1)
+    names = result.plant.array.names
+    for k in range(result.plant.n):
+        line, = ax.plot(result.t, result.u_applied[:, k], label=names[k], linewidth=2.6,
+                        alpha=0.45, zorder=2)
+        ax.plot(result.t, result.u_cmd[:, k], linestyle='--', linewidth=1.0,
+                color=line.get_color(), zorder=3)
+    lim = float(np.max(result.plant.tau_max))
+    ax.axhline(lim, color='r', linestyle=':', linewidth=0.8, label='tau_max')
+    ax.axhline(-lim, color='r', linestyle=':', linewidth=0.8)
+    _mark_events(ax, result)
+    handles, labels = ax.get_legend_handles_labels()
+    handles += [Line2D([], [], color='0.3', linewidth=2.6, alpha=0.45),
+                Line2D([], [], color='0.3', linestyle='--', linewidth=1.0)]
+    labels += ['applied (solid)', 'commanded (dashed, on top)']
+    ax.set_xlabel('time [s]')
+    ax.set_ylabel('wheel motor torque [N m]')
+    ax.set_title(_title(result, 'wheel torques'))
+    ax.grid(True, alpha=0.3)
+    ax.legend(handles, labels, loc='best', fontsize='small', ncol=2)
+    fig.tight_layout()
+    return fig
+
+
 def plot_wheel_torques(result: SimResult, path: PathLike) -> Path:
     """
-    Plot commanded (dashed) and applied (solid) wheel motor torques.
+    Plot commanded (dashed, on top) and applied (solid) wheel motor torques.
 
     :param result: the run
     :param path: PNG file
     :return: the path written
     """
-    fig = _figure()
-    ax = fig.add_subplot(1, 1, 1)
-    names = result.plant.array.names
-    for k in range(result.plant.n):
-        line, = ax.plot(result.t, result.u_applied[:, k], label=names[k], linewidth=1.2)
-        ax.plot(result.t, result.u_cmd[:, k], linestyle='--', linewidth=0.8,
-                color=line.get_color())
-    lim = float(np.max(result.plant.tau_max))
-    ax.axhline(lim, color='r', linestyle='--', linewidth=0.8, label='tau_max')
-    ax.axhline(-lim, color='r', linestyle='--', linewidth=0.8)
-    _mark_events(ax, result)
-    ax.set_xlabel('time [s]')
-    ax.set_ylabel('wheel motor torque [N m] (solid applied, dashed commanded)')
-    ax.set_title(_title(result, 'wheel torques'))
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc='best', fontsize='small', ncol=2)
-    fig.tight_layout()
-    return _save(fig, path)
+    return _save(draw_wheel_torques(result), path)
 
 
 def plot_margins(result: SimResult, path: PathLike) -> Path:
@@ -185,18 +205,27 @@ def plot_attitude_error(result: SimResult, path: PathLike) -> Path:
     return _save(fig, path)
 
 
-def plot_momentum_envelope(result: SimResult, path: PathLike) -> Path:
+def _hull_label(result: SimResult, idx: np.ndarray, after_failure: bool) -> str:
+    names = result.plant.array.names
+    wheels = ', '.join(names[k] for k in idx)
+    if after_failure:
+        return f'envelope after the failure ({wheels}), shifted by the failed wheel momentum'
+    return f'envelope at the start ({wheels})'
+
+
+def draw_momentum_envelope(result: SimResult):
     """
     Draw the wheel momentum trajectory ``W h`` inside the momentum envelope (3-D).
 
-    The envelope is that of the wheels enabled at the start (translucent polyhedron); after a
-    wheel failure the envelope of the remaining wheels is drawn too (red, fainter), centred
-    on the failed wheels' momentum at the end of the run.
+    The envelope is that of the wheels enabled at the start (translucent blue polyhedron);
+    after a wheel failure the envelope of the remaining wheels is drawn too (red, fainter),
+    centred on the failed wheels' momentum at the end of the run. The legend names both
+    hulls and their wheels.
 
     :param result: the run
-    :param path: PNG file
-    :return: the path written
+    :return: the matplotlib Figure (Agg canvas)
     """
+    from matplotlib.patches import Patch
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
     fig = _figure((7.5, 7.0))
     ax = fig.add_subplot(1, 1, 1, projection='3d')
@@ -204,11 +233,13 @@ def plot_momentum_envelope(result: SimResult, path: PathLike) -> Path:
     first = np.nonzero(result.enabled[0])[0]
     last = np.nonzero(result.enabled[-1])[0]
     reach = 0.0
+    hulls = []
     for idx, color, alpha, offset in (
             (first, 'tab:blue', 0.10, np.zeros(3)),
             (last, 'tab:red', 0.06,
              arr.W[:, ~result.enabled[-1]] @ result.h[-1, ~result.enabled[-1]])):
-        if color == 'tab:red' and np.array_equal(first, last):
+        after = color == 'tab:red'
+        if after and np.array_equal(first, last):
             continue
         sub = arr.subset(idx, allow_rank_deficient=True)
         if sub.rank < 3:
@@ -217,6 +248,9 @@ def plot_momentum_envelope(result: SimResult, path: PathLike) -> Path:
         polys = [p + offset for _, p in env.facet_polygons()]
         ax.add_collection3d(Poly3DCollection(polys, facecolor=color, edgecolor=color,
                                              alpha=alpha, linewidths=0.4))
+        # a 3-D collection has no legend entry of its own: a patch of its colour stands in
+        hulls.append(Patch(facecolor=color, edgecolor=color, alpha=max(alpha * 3, 0.25),
+                           label=_hull_label(result, idx, after)))
         reach = max(reach, float(np.max(np.abs(env.vertices))) + float(np.max(np.abs(offset))))
     H = result.momentum_B
     ax.plot(H[:, 0], H[:, 1], H[:, 2], color='k', linewidth=1.5, label='W h')
@@ -234,9 +268,22 @@ def plot_momentum_envelope(result: SimResult, path: PathLike) -> Path:
     ax.set_ylabel('H_y [N m s]')
     ax.set_zlabel('H_z [N m s]')
     ax.set_title(_title(result, 'wheel momentum in the envelope'), fontsize='medium')
-    ax.legend(loc='upper left', fontsize='small')
+    handles, labels = ax.get_legend_handles_labels()
+    ax.legend(hulls + handles, [h.get_label() for h in hulls] + labels, loc='upper left',
+              fontsize='x-small')
     fig.tight_layout()
-    return _save(fig, path)
+    return fig
+
+
+def plot_momentum_envelope(result: SimResult, path: PathLike) -> Path:
+    """
+    Plot the wheel momentum trajectory in the momentum envelope(s), legend included.
+
+    :param result: the run
+    :param path: PNG file
+    :return: the path written
+    """
+    return _save(draw_momentum_envelope(result), path)
 
 
 def write_plots(result: SimResult, directory: PathLike) -> List[Path]:
