@@ -110,8 +110,8 @@ def subscription_qos(node: Node, topic: str, depth: int) -> Tuple[QoSProfile, Li
         the publishers' endpoint infos
     """
     infos = node.get_publishers_info_by_topic(topic)
-    best_effort = any(int(i.qos_profile.reliability) == int(QoSReliabilityPolicy.BEST_EFFORT)
-                      for i in infos)
+    best_effort = any(
+        int(i.qos_profile.reliability) == int(QoSReliabilityPolicy.BEST_EFFORT) for i in infos)
     transient = bool(infos) and all(
         int(i.qos_profile.durability) == int(QoSDurabilityPolicy.TRANSIENT_LOCAL)
         for i in infos)

@@ -99,7 +99,10 @@ def published_name(topic: str, options: PlayOptions) -> str:
         return resolve(remap[topic], options.namespace)
     if topic in GLOBAL_TOPICS:
         return topic
-    return normalize_namespace(options.namespace) + topic
+    ns = normalize_namespace(options.namespace)
+    if ns and topic.startswith(ns + '/'):      # recorded in that namespace already
+        return topic
+    return ns + topic
 
 
 def _select(reader: Reader, options: PlayOptions) -> List[Any]:
@@ -132,6 +135,13 @@ def _classes(conns: Sequence[Any], options: PlayOptions, warn: Callable[[str], N
             if options.topics:
                 raise PlayError(str(exc)) from None
             warn(f'not playing {topic}: {exc}')
+    if options.lockstep:
+        # the node answers on the reply topic: the bag's own recording of it is not played
+        # (it would answer every command itself, and mix old answers with the node's)
+        reply = resolve(options.lockstep[1], options.namespace)
+        for topic in [t for t in classes if published_name(t, options) == reply]:
+            del classes[topic]
+            warn(f'not playing {topic}: it is the --lockstep reply, the node publishes it')
     if not classes:
         raise PlayError(f'nothing to play in {where}')
     played = sorted(published_name(t, options) for t in classes)

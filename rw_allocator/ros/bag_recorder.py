@@ -36,6 +36,7 @@ import re
 import time
 from typing import Any, Callable, Dict, List, Optional, Pattern, Sequence, Tuple
 
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rw_allocator.bag import messages
@@ -165,6 +166,10 @@ class _Recorder:
         self.use_sim_time = use_sim_time
         self.subs: Dict[str, Any] = {}
         self.skipped: Dict[str, str] = {}
+        #: each subscribed topic's message class and type name (to subscribe again)
+        self.classes: Dict[str, Tuple[Any, str]] = {}
+        #: topics a publisher with incompatible QoS joined since the last spin
+        self.incompatible: set = set()
         self.early: List[Tuple[str, str, bytes]] = []    # before the first /clock
         self.before_clock = 0
 
@@ -209,9 +214,32 @@ class _Recorder:
         qos, infos = subscription_qos(self.node, topic, DEPTH)
         offered = [qos_record(i.qos_profile) for i in infos[:1]]
         self.writer.add_topic(topic, msgtype, qos=offered or [messages.default_qos()])
-        self.subs[topic] = self.node.create_subscription(
-            cls, topic, self._callback(topic, msgtype), qos, raw=True)
+        self._create(topic, cls, msgtype, qos)
         self.info(f'subscribed to {topic} [{msgtype}]')
+
+    def _create(self, topic: str, cls: Any, msgtype: str, qos: Any) -> None:
+        """Subscribe; a publisher that comes later with incompatible QoS is noted."""
+        # a topic with no publisher yet (an input the node subscribes to) is subscribed
+        # reliable; a best-effort publisher that appears later does not match it, so the
+        # subscription is made again with the QoS of the publishers then (_resubscribe)
+        events = SubscriptionEventCallbacks(
+            incompatible_qos=lambda info, t=topic: self.incompatible.add(t),
+            use_default_callbacks=False)
+        self.subs[topic] = self.node.create_subscription(
+            cls, topic, self._callback(topic, msgtype), qos, raw=True,
+            event_callbacks=events)
+        self.classes[topic] = (cls, msgtype)
+
+    def _resubscribe(self) -> None:
+        """Subscribe again, matching every publisher, to topics an incompatible one joined."""
+        for topic in sorted(self.incompatible):
+            cls, msgtype = self.classes[topic]
+            self.node.destroy_subscription(self.subs.pop(topic))
+            qos, _ = subscription_qos(self.node, topic, DEPTH)
+            self._create(topic, cls, msgtype, qos)
+            self.info(f'subscribed to {topic} again, {qos.reliability.name.lower()}: a '
+                      f'publisher with other QoS joined')
+        self.incompatible.clear()
 
     def _discover(self) -> None:
         for topic, types in self.node.get_topic_names_and_types():
@@ -263,6 +291,8 @@ class _Recorder:
                 ready = True
                 self.info(f'ready: recording {len(self.subs)} topic(s) into {self.writer.path}')
             executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
+            if self.incompatible:
+                self._resubscribe()
             if self.early and self.node.get_clock().now().nanoseconds:
                 self.flush(self.node.get_clock().now().nanoseconds)
             due = now - last_progress >= PROGRESS_PERIOD_S

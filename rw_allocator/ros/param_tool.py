@@ -325,16 +325,22 @@ class ParamTool(ServiceTool):
         """
         res = self.call(self.srv['get_parameters'], GetParameters.Request(names=list(names)))
         values = dict(zip(names, res.values))
-        unknown = [n for n, v in values.items() if v.type == ParameterType.PARAMETER_NOT_SET]
-        if len(res.values) != len(names):       # rclpy answers nothing if one is unknown
+        self._check_known(names, [v.type for v in res.values])
+        return {n: to_python(v) for n, v in values.items()}
+
+    def _check_known(self, names: Sequence[str], types: Sequence[int]) -> None:
+        """Raise UnknownParameter for names the node did not declare (NOT_SET, or no answer)."""
+        unknown = [n for n, t in zip(names, types) if t == ParameterType.PARAMETER_NOT_SET]
+        if len(types) != len(names):            # rclpy answers nothing if one is unknown
             declared = set(self.names())
             unknown = [n for n in names if n not in declared]
         if unknown:
             raise UnknownParameter(f'{self.target} has no parameter {", ".join(unknown)}')
-        return {n: to_python(v) for n, v in values.items()}
 
     def _messages(self, pairs: Sequence[Tuple[str, str]]) -> List[ParameterMsg]:
-        types = self.types([n for n, _ in pairs])
+        names = [n for n, _ in pairs]
+        types = self.types(names)
+        self._check_known(names, list(types.values()))
         return [ParameterMsg(name=n, value=parse_value(text, types[n])) for n, text in pairs]
 
     def set_each(self, pairs: Sequence[Tuple[str, str]]) -> List[Tuple[str, bool, str]]:

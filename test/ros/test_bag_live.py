@@ -299,3 +299,68 @@ def test_play_lockstep_without_a_replier_is_one_line(domain, tmp_path):
     assert rc == 2, play.text()
     assert err == ('rw-allocator: error: --lockstep: nobody publishes /no_reply_here '
                    '(waited 0.5 s)\n'), err
+
+
+def test_record_node_takes_a_best_effort_tachometer_that_comes_later(domain, tmp_path):
+    """
+    ``record --node``: an input topic with no publisher yet is recorded from any publisher.
+
+    The node's own best-effort subscription puts ``wheel_speeds`` in the graph before anyone
+    publishes it; the recorder used to subscribe reliable then, and a sensor-data (best
+    effort) tachometer that came later never matched: no wheel speeds in the bag.
+    """
+    from ros_harness import AllocatorClient
+    from rclpy.qos import qos_profile_sensor_data
+    node = NodeProcess(SIX, domain, tmp_path / 'node.log', ['-r', '__ns:=/sc1'])
+    rec = None
+    client = None
+    try:
+        rec = Tool(['record', tmp_path / 'bag', '--node', '/sc1/allocator_node',
+                    '--progress'], domain)
+        rec.wait_for_line(r'subscribed to /sc1/wheel_speeds', READY_TIMEOUT)
+        rec.wait_for_line(r'record: ready', READY_TIMEOUT)
+        client = AllocatorClient(domain, namespace='/sc1', tach_qos=qos_profile_sensor_data)
+        assert client.spin_until(lambda: client.pub_joint.get_subscription_count() >= 2,
+                                 READY_TIMEOUT)
+        names = [f'rw{k}' for k in range(1, 7)]
+        for _ in range(5):
+            client.publish_joint_state(names, [10.0, 20.0, 30.0, 40.0, 50.0, 60.0])
+            client.command([0.01, 0.02, 0.03])
+        rec.wait_for_line(r'/sc1/wheel_speeds=5\b', DRAIN_TIMEOUT)
+        assert rec.finish(signal.SIGINT) == 0, rec.text()
+    finally:
+        if client is not None:
+            client.close()
+        if rec is not None:
+            rec.kill()
+        node.kill()
+    with Reader(tmp_path / 'bag') as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+    assert (counts['/sc1/wheel_speeds'], counts['/sc1/torque_command']) == (5, 5), counts
+
+
+def test_play_lockstep_never_answers_itself_from_a_recorded_node_bag(domain, tmp_path):
+    """
+    A bag of a node in /sc1 holds its answers; ``play --lockstep`` does not play them.
+
+    Played, ``/sc1/wheel_torque_commands`` answered every command itself with no node
+    running (and would mix old answers with a live node's); and ``--namespace /sc1`` moved
+    the bag's /sc1 topics to /sc1/sc1.
+    """
+    run = closed_loop(duration_s=0.2)
+    src = write_inputs_bag(tmp_path / 'in', run.names, speeds_t_ns=run.speeds_t_ns,
+                           wheel_speeds_rad_s=run.wheel_speeds, torque_t_ns=run.torque_t_ns,
+                           torque_B=run.torque_B, namespace='/sc1')
+    bag = tmp_path / 'sc1'
+    assert main(['replay', str(src), str(bag), '--namespace', '/sc1', '--params-file',
+                 str(SIX)]) == 0
+    play = Tool(['play', bag, '--no-clock', '--namespace', '/sc1', '--lockstep',
+                 'torque_command:wheel_torque_commands', '--lockstep-timeout', '1'], domain)
+    try:
+        rc = play.finish(timeout=30.0)
+    finally:
+        play.kill()
+    assert rc == 2, play.text()
+    assert 'nobody publishes /sc1/wheel_torque_commands' in play.text(), play.text()
+    assert ('not playing /sc1/wheel_torque_commands: it is the --lockstep reply'
+            in play.text()), play.text()

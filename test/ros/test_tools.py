@@ -153,6 +153,10 @@ def test_param_list_get_set_set_atomic(domain, tmp_path):
         # usage errors: exit 2, one line
         for argv, text in ((['get', NODE, 'no_such_parameter'],
                             f'{NODE} has no parameter no_such_parameter'),
+                           (['set', NODE, 'no_such_parameter', '1'],
+                            f'{NODE} has no parameter no_such_parameter'),
+                           (['set-atomic', NODE, 'blend_k', '0.1', 'no_such_parameter', '1'],
+                            f'{NODE} has no parameter no_such_parameter'),
                            (['set', NODE, 'blend_k', 'abc'], "'abc' is not a double value"),
                            (['set', NODE, 'blend_k'], 'expected NAME VALUE pairs')):
             done = cli(domain, 'param', *argv)
