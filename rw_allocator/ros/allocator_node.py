@@ -344,7 +344,6 @@ class AllocatorNode(LifecycleNode):
         self._markers_sent = -math.inf            # time.monotonic() of the last markers [s]
         self._markers: Optional[EnvelopeMarkers] = None
         self._markers_key: Optional[Tuple[str, str]] = None
-        self._last_status: Optional[StatusOutput] = None
         self._jump_handle: Optional[JumpHandle] = None
         self._jump_threshold = 0
         self._logged: Dict[Any, float] = {}     # time.monotonic() of a log line, by key
@@ -459,7 +458,7 @@ class AllocatorNode(LifecycleNode):
         if self._jump_handle is not None:
             self._jump_handle.unregister()
             self._jump_handle = None
-        self.runtime = self._state = self._markers = self._last_status = None
+        self.runtime = self._state = self._markers = None
         self._markers_key = None
 
     def _startup_config(self) -> Tuple[AllocatorConfig, Optional[StateStore]]:
@@ -633,15 +632,10 @@ class AllocatorNode(LifecycleNode):
     def _emit_inactive(self, now_ns: int) -> None:
         """Publish the status of an inactive node: OK, named as when active."""
         cfg = self.runtime.config
-        st = DiagnosticStatus(
-            level=DiagnosticStatus.OK, name=diagnostic_name(self.get_fully_qualified_name()),
-            message='inactive: commands are not answered until activate',
-            hardware_id=cfg.wheel_assembly,
-            values=[KeyValue(key='config_id', value=cfg.config_id),
-                    KeyValue(key='lifecycle_state', value='inactive')])
-        arr = DiagnosticArray(status=[st])
-        _set_stamp(arr.header, now_ns)
-        self._out.diagnostics.publish(arr)
+        self._publish_status(now_ns, 'OK', diagnostic_name(self.get_fully_qualified_name()),
+                             'inactive: commands are not answered until activate',
+                             cfg.wheel_assembly,
+                             {'config_id': cfg.config_id, 'lifecycle_state': 'inactive'})
 
     def _on_reset_counters(self, request: Trigger.Request,
                            response: Trigger.Response) -> Trigger.Response:
@@ -806,7 +800,6 @@ class AllocatorNode(LifecycleNode):
         records compute them on first read); the answer topics always go out.
         """
         o = self._out
-        self._last_status = out
         stamp_ns = out.stamp_ns
         if o.status_on:
             values = list(out.values)
@@ -829,20 +822,23 @@ class AllocatorNode(LifecycleNode):
                 pub.publish(msg)
 
     def _emit_diagnostics(self, out: DiagnosticOutput) -> None:
-        st = DiagnosticStatus(level=_LEVEL[out.level], name=out.name, message=out.message,
-                              hardware_id=out.hardware_id)
-        st.values = [KeyValue(key=k, value=v) for k, v in out.key_values.items()]
+        self._publish_status(out.t_ns, out.level, out.name, out.message, out.hardware_id,
+                             out.key_values)
+
+    def _publish_status(self, t_ns: int, level: str, name: str, message: str,
+                        hardware_id: str, key_values: Dict[str, str]) -> None:
+        """Publish one ``/diagnostics`` status stamped ``t_ns`` [ns]."""
+        st = DiagnosticStatus(level=_LEVEL[level], name=name, message=message,
+                              hardware_id=hardware_id,
+                              values=[KeyValue(key=k, value=v) for k, v in key_values.items()])
         arr = DiagnosticArray(status=[st])
-        _set_stamp(arr.header, out.t_ns)
+        _set_stamp(arr.header, t_ns)
         self._out.diagnostics.publish(arr)
 
     def _emit_config(self, out: ConfigOutput) -> None:
         """``~/config`` and the markers of a new configuration (kept for a late subscriber)."""
         cfg = out.config
         self._out.frame_id(cfg.frame_id)
-        if self._last_status is not None and self._last_status.config.config_id != (
-                cfg.config_id):
-            self._last_status = None               # a report of other wheels
         self._markers_for(cfg)
         if self._active:
             self._out.config.publish(String(data=out.yaml))
@@ -857,10 +853,10 @@ class AllocatorNode(LifecycleNode):
 
     def _publish_markers(self, now_ns: int) -> None:
         self._markers_sent = time.monotonic()
-        last = self._last_status
+        # the runtime's last report: of this configuration only, and of every step whatever
+        # status_rate_hz lets out
         stamp = Time(nanoseconds=now_ns).to_msg()
-        self._out.markers.publish(self._markers.update(
-            stamp, None if last is None else last.report))
+        self._out.markers.publish(self._markers.update(stamp, self.runtime.snapshot.report))
 
     def _due(self, key: Any, period_s: float) -> bool:
         """Tell whether a log line of ``key`` may go out now (one per ``period_s`` [s] each)."""

@@ -43,8 +43,13 @@ def test_a_best_effort_tachometer_is_used_by_default(launch_fresh):
     assert 'incompatible QoS' not in rig.proc.output()
 
 
-def test_a_reliable_subscription_names_the_reliability_policy_not_the_deadline(tmp_path):
-    client = AllocatorClient(allocate_domain_id('qos reliable' + tmp_path.name),
+def _reliable_tach_node(tmp_path, key):
+    """
+    Start a node with ``qos.tach_reliability: reliable`` beside a best-effort tachometer.
+
+    :return: (client, node process), once the node logged the incompatible QoS
+    """
+    client = AllocatorClient(allocate_domain_id(key + tmp_path.name),
                              tach_qos=qos_profile_sensor_data)
     params = {**PARAMS, 'qos': {**SIX.get('qos', {}), 'tach_reliability': 'reliable'}}
     proc = NodeProcess(write_params(tmp_path / 'p.yaml', params), client.domain_id,
@@ -52,6 +57,16 @@ def test_a_reliable_subscription_names_the_reliability_policy_not_the_deadline(t
     try:
         assert client.spin_until(lambda: 'incompatible QoS' in proc.output(), 20.0), (
             proc.output())
+    except BaseException:
+        proc.kill()
+        client.close()
+        raise
+    return client, proc
+
+
+def test_a_reliable_subscription_names_the_reliability_policy_not_the_deadline(tmp_path):
+    client, proc = _reliable_tach_node(tmp_path, 'qos reliable')
+    try:
         line = next(x for x in proc.output().splitlines() if 'incompatible QoS' in x)
         assert 'RELIABILITY' in line and 'wheel_speeds' in line
         assert 'deadline' not in line.lower()         # qos.tach_deadline is off
@@ -69,14 +84,8 @@ def test_a_reliable_subscription_names_the_reliability_policy_not_the_deadline(t
 
 def test_each_incompatible_topic_is_reported_with_its_own_advice(tmp_path):
     # one throttled call site used to report only the first topic
-    client = AllocatorClient(allocate_domain_id('qos two' + tmp_path.name),
-                             tach_qos=qos_profile_sensor_data)
-    params = {**PARAMS, 'qos': {**SIX.get('qos', {}), 'tach_reliability': 'reliable'}}
-    proc = NodeProcess(write_params(tmp_path / 'p.yaml', params), client.domain_id,
-                       tmp_path / 'node.log')
+    client, proc = _reliable_tach_node(tmp_path, 'qos two')
     try:
-        assert client.spin_until(lambda: 'incompatible QoS' in proc.output(), 20.0), (
-            proc.output())
         client.node.create_publisher(Vector3Stamped, 'torque_command', qos_profile_sensor_data)
 
         def lines():
