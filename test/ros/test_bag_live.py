@@ -254,8 +254,10 @@ def test_record_all_and_regex_take_topics_as_they_appear(domain, tmp_path):
         procs += [every, some]
         for r in (every, some):
             r.wait_for_line(r'record: ready', READY_TIMEOUT)
+        # --wait-for-subscribers is met by the first recorder that subscribes; the delay
+        # gives the other one its discovery too (on a loaded CI machine 1 s was not enough)
         play = Tool(['play', bag, '--no-clock', '--remap', '/torque_command:=/sc7/tc',
-                     '--wait-for-subscribers', READY_TIMEOUT, '--delay', '1.0'], domain)
+                     '--wait-for-subscribers', READY_TIMEOUT, '--delay', '3.0'], domain)
         procs.append(play)
         assert play.finish(timeout=READY_TIMEOUT + 30.0) == 0, play.text()
         assert 'publishing /torque_command -> /sc7/tc' in play.text()
