@@ -47,6 +47,16 @@ Tables:
     eigen-axis rate-limited PD SlewController, whose command saturates the wheels), allocated
     by our L-inf step or by rwMotorTorque (clipped per wheel, as Basilisk's
     reactionWheelStateEffector does, or scaled back along its direction); two gain sets.
+(d) A power- and speed-limited rest-to-rest slew on Basilisk's own spacecraft hub and
+    ``ReactionWheelStateEffector`` (``rwFactory.create('custom', ..., u_max, Omega_max,
+    P_max)``, balanced wheels, one SimulationBaseClass task per command), the wheels started
+    near ``Omega_max`` and ``P_max`` active, allocated by Basilisk's rwMotorTorque, by our
+    bounds-aware L-inf (``AllocationStep(..., limits=WheelLimits)``) and by our L-inf without
+    the limits: the angle between the commanded body torque and the delivered one (read back
+    as ``u_current`` of each wheel's RWConfigLogMsg), split by whether the command was inside
+    the current envelope, the delivered scale, the slew time and the off-axis rate; then the
+    same closed loops on the project's plant (``rw_allocator.sim.dynamics.Plant``), compared
+    with Basilisk's trajectory (body rate, wheel speeds, attitude).
 
 A first table checks what the Basilisk modules do (minimum-norm inverse, no saturation,
 availability handling, the null-space projector), measured on their outputs.
@@ -62,11 +72,15 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 from benchlib import machine_report, parse_args, print_report, Table, unit_vectors
 import numpy as np
 from rw_allocator import allocator, WheelArray
+from rw_allocator.allocation.bounded import BoundedAllocator
 from rw_allocator.allocation.envelope import Envelope
+from rw_allocator.control.friction import FrictionModel
 from rw_allocator.control.step import AllocationStep, StepInputs, StepSettings
+from rw_allocator.control.wheel_limits import torque_bounds, WheelLimits
 from rw_allocator.sim import scenarios
 from rw_allocator.sim.controller import SlewController, SlewGains
-from rw_allocator.sim.dynamics import Plant, quat_from_rotation_vector
+from rw_allocator.sim.dynamics import (Plant, quat_conjugate, quat_from_rotation_vector,
+                                       quat_multiply)
 from rw_allocator.sim.result import SLEW_DONE_DEG
 
 #: Spin-axis elevation of the paper's symmetric array [deg].
@@ -93,6 +107,17 @@ STIFF_GAINS = SlewGains(k_p=1.0, k_d=4.0, torque_margin=0.9)
 SLEW_DT = 0.1
 SLEW_SUBSTEPS = 2
 
+#: (d) Power- and speed-limited slew on Basilisk's wheel model: Omega_max [rad/s] (below
+#: h_max / Js = 400 rad/s, so the speed limit binds before the momentum limit), P_max [W],
+#: initial wheel speeds [rad/s] (a null-space pattern of the symmetric array times a bias:
+#: no body momentum), command period = Basilisk task period [s], simulated time [s].
+D_MAX_SPEED = 380.0
+D_POWER_LIMIT = 15.0
+D_SPEED_PATTERN = np.array([1.0, -2.0 / 3.0, 0.0, 1.0 / 3.0, 0.0, -2.0 / 3.0])
+D_SPEED_BIAS = 360.0
+D_DT = 0.1
+D_T_END = 200.0
+
 #: Run sizes; --quick also leaves out the (long, momentum-limited) project-spacecraft slews.
 FULL = {'commands': 2000, 'directions': 20000, 'leak_cases': 500, 'grid': 4000,
         'project_slews': True}
@@ -110,7 +135,8 @@ def import_basilisk():
     try:
         from Basilisk.architecture import messaging
         from Basilisk.fswAlgorithms import rwMotorTorque, rwNullSpace
-        from Basilisk.utilities import macros, SimulationBaseClass
+        from Basilisk.simulation import reactionWheelStateEffector, spacecraft
+        from Basilisk.utilities import macros, simIncludeRW, SimulationBaseClass
     except ImportError as exc:
         print(f'bench_basilisk: Basilisk is not importable ({exc}); skipped.\n'
               'Install it in a separate venv (see the top of bench/bench_basilisk.py):\n'
@@ -131,7 +157,8 @@ def import_basilisk():
     except Exception:  # noqa: B902
         revision = '?'
     return BasiliskModules(bsk_version, revision, messaging, rwMotorTorque, rwNullSpace,
-                           SimulationBaseClass, macros)
+                           SimulationBaseClass, macros, spacecraft, reactionWheelStateEffector,
+                           simIncludeRW)
 
 
 @dataclass(frozen=True)
@@ -145,6 +172,9 @@ class BasiliskModules:
     rwNullSpace: Any            # noqa: N815
     SimulationBaseClass: Any    # noqa: N815
     macros: Any
+    spacecraft: Any
+    reactionWheelStateEffector: Any  # noqa: N815
+    simIncludeRW: Any           # noqa: N815
 
 
 class BasiliskRwMotorTorque:
@@ -280,7 +310,8 @@ class Ours:
     """Our allocation step in torque mode (the node's per-tick call)."""
 
     def __init__(self, array: WheelArray, available: Sequence[bool], null_gain: float = 0.0,
-                 wheel_inertia: float = WHEEL_JS):
+                 wheel_inertia: float = WHEEL_JS, limits: Optional[WheelLimits] = None,
+                 dt: float = SLEW_DT):
         """
         Build the step.
 
@@ -288,9 +319,13 @@ class Ours:
         :param available: per-wheel ``enabled``
         :param null_gain: null-space feedback gain [1/s] (used only when speeds are given)
         :param wheel_inertia: wheel spin inertia [kg m^2]
+        :param limits: the wheels' speed-, power- and momentum-dependent limits (default: the
+            array's tau_max and h_max only)
+        :param dt: command period [s], the horizon of the speed and momentum headroom
         """
         self.step = AllocationStep(array, wheel_inertia, enabled=list(available),
-                                   settings=StepSettings(null_gain=null_gain))
+                                   settings=StepSettings(null_gain=null_gain), limits=limits)
+        self.dt = dt
 
     def __call__(self, torque_B: np.ndarray, speeds: Optional[np.ndarray] = None):
         """
@@ -301,7 +336,7 @@ class Ours:
         :return: (u (n,) [N m], report)
         """
         u, _, report = self.step.step(StepInputs(torque_B=torque_B, wheel_speeds=speeds,
-                                                 tach_age=0.0, dt=SLEW_DT))
+                                                 tach_age=0.0, dt=self.dt))
         return u, report
 
 
@@ -613,13 +648,31 @@ def slew_axis(array: WheelArray, avail: Sequence[bool], grid: int,
     return e / np.linalg.norm(e), d, float(cap[k]), float(cap2[k])
 
 
+def bench_plant(array: WheelArray, wheel_inertia, inertia_B: np.ndarray,
+                friction: Optional[FrictionModel] = None) -> Plant:
+    """
+    Build the plant of (c): Basilisk's limiting with u_max = tau_max, Omega_max = h_max / Js.
+
+    :param array: the wheels
+    :param wheel_inertia: Js [kg m^2], scalar or (n,)
+    :param inertia_B: spacecraft inertia without the wheels' spin inertia [kg m^2]
+    :param friction: the wheels' friction (default none)
+    :return: the plant
+    """
+    limits = WheelLimits.of(array.n, max_torque=array.tau_max, max_momentum=array.h_max,
+                            inertia=wheel_inertia,
+                            max_speed=array.h_max / np.asarray(wheel_inertia, dtype=float))
+    return Plant(array, wheel_inertia, inertia_B, limits=limits, friction=friction)
+
+
 def slew(plant: Plant, avail: Sequence[bool], allocate, controller: SlewController,
          t_end: float) -> dict:
     """
     Run the rest-to-rest slew with one allocation, on the project's plant (sim/dynamics.py).
 
     The tick is the one of :func:`rw_allocator.sim.loop.simulate` (slew law, allocation,
-    zero-order hold, ``Plant.applied_torque`` per RK4 substep: clip at tau_max, speed limit),
+    zero-order hold, ``Plant.applied_torque`` per RK4 substep: Basilisk's limiting, here clip at
+    u_max = tau_max and no outward torque at Omega_max = h_max / Js, see :func:`bench_plant`),
     with the allocation passed in so that Basilisk's module can take its place.
 
     :param plant: spacecraft and wheels
@@ -630,7 +683,7 @@ def slew(plant: Plant, avail: Sequence[bool], allocate, controller: SlewControll
     :return: slew time to SLEW_DONE_DEG [s] (inf if not settled), time to 1 deg, peaks
     """
     n = plant.n
-    failed = ~np.asarray(avail)
+    effectiveness = np.where(avail, 1.0, 0.0)
     x = plant.pack(np.array([0.0, 0.0, 0.0, 1.0]), np.zeros(3), np.zeros(n))
     steps = int(round(t_end / SLEW_DT))
     sub_dt = SLEW_DT / SLEW_SUBSTEPS
@@ -652,8 +705,8 @@ def slew(plant: Plant, avail: Sequence[bool], allocate, controller: SlewControll
         u = np.asarray(allocate(torque_B), dtype=float)
         peak_u = max(peak_u, peak(u, plant.array))
         for _ in range(SLEW_SUBSTEPS):
-            ua = plant.applied_torque(u, plant.relative_speeds(x[4:7], x[7:7 + n]), failed,
-                                      sub_dt)
+            ua = plant.applied_torque(u, plant.relative_speeds(x[4:7], x[7:7 + n]),
+                                      effectiveness)
             x = plant.rk4(x, sub_dt, ua, no_torque)
     t = np.arange(steps + 1) * SLEW_DT
     above = np.nonzero(err >= SLEW_DONE_DEG)[0]
@@ -674,11 +727,12 @@ def part_c(bsk, array: WheelArray, cfg: dict, markdown: bool) -> None:
     gains = '; '.join(f'{name}: k_p = {g.k_p:g}, k_d = {g.k_d:g} 1/s, torque_margin = '
                       f'{g.torque_margin:g}, momentum_margin = {g.momentum_margin:g}'
                       for name, g in (('default', DEFAULT_GAINS), ('stiff', STIFF_GAINS)))
-    cases = [('small, default', Plant(array, WHEEL_JS, SC_INERTIA), SC_INERTIA, DEFAULT_GAINS,
-              200.0),
-             ('small, stiff', Plant(array, WHEEL_JS, SC_INERTIA), SC_INERTIA, STIFF_GAINS,
-              200.0),
-             ('project, default', proj_sc.plant(), proj_inertia, DEFAULT_GAINS, 600.0)]
+    small_plant = bench_plant(array, WHEEL_JS, SC_INERTIA)
+    cases = [('small, default', small_plant, SC_INERTIA, DEFAULT_GAINS, 200.0),
+             ('small, stiff', small_plant, SC_INERTIA, STIFF_GAINS, 200.0),
+             ('project, default', bench_plant(proj_sc.array, proj_sc.wheel_inertia, proj_inertia,
+                                              proj_sc.friction()), proj_inertia, DEFAULT_GAINS,
+              600.0)]
     if not cfg['project_slews']:
         cases = cases[:2]
     table = Table(
@@ -700,8 +754,9 @@ def part_c(bsk, array: WheelArray, cfg: dict, markdown: bool) -> None:
                f'rw_allocator.sim.scenarios (I_B diag({proj}) kg m^2, Js = '
                f'{proj_sc.wheel_inertia:g} kg m^2, its wheel friction; momentum-limited). '
                f'{1 / SLEW_DT:.0f} Hz zero-order hold, RK4 ({SLEW_SUBSTEPS} substeps);',
-               'the plant clips every motor at tau_max and holds it at the speed limit '
-               '(Plant.applied_torque). per-wheel clip: rwMotorTorque output as is, each',
+               "the plant limits every motor as Basilisk's wheel model does (Plant."
+               'applied_torque: u_max = tau_max, Omega_max = h_max / Js). per-wheel clip: '
+               'rwMotorTorque output as is, each',
                'wheel then limited at u_max (what the Basilisk reactionWheelStateEffector '
                'applies); scaled along dir.: rwMotorTorque output times 1 / max(1, '
                'max|u|/tau_max)',
@@ -748,6 +803,347 @@ def part_c(bsk, array: WheelArray, cfg: dict, markdown: bool) -> None:
     table.show(markdown)
 
 
+# ---------------------------------------------------------------------- (d)
+class BasiliskWheelPlant:
+    """
+    Basilisk's spacecraft hub with its ReactionWheelStateEffector, in one SimulationBaseClass task.
+
+    One task of period ``dt`` holds the wheel effector (priority 2: its UpdateState reads the
+    motor command and limits it, ConfigureRWRequests, with the wheel speeds of the last
+    integration step) and the spacecraft (priority 1: RK4 over the period with that
+    ``u_current`` held), as Basilisk's scenarioAttitudeFeedbackRW orders them. Balanced wheels,
+    no friction, no external torque. The hub inertia is the spacecraft's plus the wheels' spin
+    inertia ``Js g g^T`` (Basilisk's balanced-wheel hub carries it; our Plant's ``inertia_B``
+    does not).
+    """
+
+    def __init__(self, bsk, array: WheelArray, limits: WheelLimits, inertia_B: np.ndarray,
+                 speeds: np.ndarray, dt: float):
+        """
+        Build the simulation, wheels created with ``rwFactory.create('custom', ...)``.
+
+        :param bsk: the modules from :func:`import_basilisk`
+        :param array: the wheels (spin axes, u_max = tau_max)
+        :param limits: :class:`WheelLimits` (max_speed -> Omega_max, power_limit -> P_max, inertia
+            -> Js; min_torque -> u_min)
+        :param inertia_B: spacecraft inertia without the wheels' spin inertia [kg m^2]
+        :param speeds: initial wheel speeds relative to the body [rad/s], (n,)
+        :param dt: task period = command period = integration step [s]
+        """
+        self.n = array.n
+        self.dt = dt
+        self.wheel_inertia = limits.inertia
+        self._ns = bsk.macros.sec2nano(dt)
+        self.sim = bsk.SimulationBaseClass.SimBaseClass()
+        proc = self.sim.CreateNewProcess('dynProcess')
+        proc.addTask(self.sim.CreateNewTask('dynTask', self._ns))
+        self.sc = bsk.spacecraft.Spacecraft()
+        self.sc.ModelTag = 'bench-sat'
+        hub = np.asarray(inertia_B, dtype=float) + (
+            array.axes.T * limits.inertia) @ array.axes
+        self.sc.hub.IHubPntBc_B = hub.tolist()
+        self.sc.hub.mHub = 100.0
+        self.sc.hub.sigma_BNInit = [[0.0], [0.0], [0.0]]
+        self.sc.hub.omega_BN_BInit = [[0.0], [0.0], [0.0]]
+        factory = bsk.simIncludeRW.rwFactory()
+        rpm = bsk.macros.RPM
+        for k in range(self.n):
+            opts = {'Js': float(limits.inertia[k]), 'u_max': float(limits.max_torque[k]),
+                    'Omega': float(speeds[k]) / rpm, 'RWModel': bsk.messaging.BalancedWheels}
+            if limits.max_speed[k] > 0:
+                opts['Omega_max'] = float(limits.max_speed[k]) / rpm
+            if limits.power_limit[k] > 0:
+                opts['P_max'] = float(limits.power_limit[k])
+            if limits.min_torque[k] > 0:
+                opts.update(useMinTorque=True, u_min=float(limits.min_torque[k]))
+            factory.create('custom', [float(x) for x in array.axes[k]], **opts)
+        self.rw = bsk.reactionWheelStateEffector.ReactionWheelStateEffector()
+        self.rw.ModelTag = 'bench-rw'
+        factory.addToSpacecraft(self.sc.ModelTag, self.rw, self.sc)
+        self.sim.AddModelToTask('dynTask', self.rw, 2)
+        self.sim.AddModelToTask('dynTask', self.sc, 1)
+        self._cmd = bsk.messaging.ArrayMotorTorqueMsgPayload()
+        self._cmd.motorTorque = [0.0] * self.n
+        self._cmd_msg = bsk.messaging.ArrayMotorTorqueMsg().write(self._cmd)
+        self.rw.rwMotorCmdInMsg.subscribeTo(self._cmd_msg)
+        self.sim.InitializeSimulation()
+        self._tick = 0
+        self._advance()
+
+    def _advance(self) -> None:
+        self.sim.ConfigureStopTime(self._tick * self._ns)
+        self.sim.ExecuteSimulation()
+
+    def read(self) -> Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """
+        Read the state the last update wrote.
+
+        :return: (q [x, y, z, w] from sigma_BN, omega_BN_B [rad/s], wheel speeds Omega [rad/s]
+            from rwSpeedOutMsg, u_current [N m] of RWConfigLogMsg: the torque the wheels got
+            over the last period)
+        """
+        st = self.sc.scStateOutMsg.read()
+        sigma = np.array(st.sigma_BN, dtype=float)
+        s2 = float(sigma @ sigma)
+        q = np.concatenate([2.0 * sigma, [1.0 - s2]]) / (1.0 + s2)
+        speeds = np.array(self.rw.rwSpeedOutMsg.read().wheelSpeeds[:self.n])
+        u_cur = np.array([self.rw.rwOutMsgs[k].read().u_current for k in range(self.n)])
+        return q, np.array(st.omega_BN_B, dtype=float), speeds, u_cur
+
+    def apply(self, u_cmd: np.ndarray) -> None:
+        """
+        Write the motor torque command (ArrayMotorTorqueMsg) and run one task period.
+
+        :param u_cmd: motor torques [N m], (n,)
+        """
+        self._cmd.motorTorque = [float(x) for x in u_cmd]
+        self._cmd_msg.write(self._cmd, self._tick * self._ns)
+        self._tick += 1
+        self._advance()
+
+
+class OurWheelPlant:
+    """The project's plant (rw_allocator.sim Plant) behind the interface of BasiliskWheelPlant."""
+
+    def __init__(self, array: WheelArray, limits: WheelLimits, inertia_B: np.ndarray,
+                 speeds: np.ndarray, dt: float, substeps: int = 1):
+        """
+        Build the plant at rest with the given wheel speeds.
+
+        :param array: the wheels
+        :param limits: :class:`WheelLimits` the plant applies (``Plant.applied_torque``:
+            Basilisk's limiting)
+        :param inertia_B: spacecraft inertia without the wheels' spin inertia [kg m^2]
+        :param speeds: initial wheel speeds relative to the body [rad/s], (n,)
+        :param dt: command period [s]
+        :param substeps: RK4 steps per period (the command and its limiting are held)
+        """
+        self.plant = Plant(array, limits.inertia, inertia_B, limits=limits)
+        self.wheel_inertia = limits.inertia
+        self.dt = dt
+        self.substeps = substeps
+        self.x = self.plant.pack(np.array([0.0, 0.0, 0.0, 1.0]), np.zeros(3),
+                                 self.plant.absolute_momenta(np.zeros(3), speeds))
+        self._u = np.zeros(array.n)
+
+    def read(self) -> Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Return (q, omega_B, wheel speeds, applied torque of the last period), as Basilisk."""
+        n = self.plant.n
+        w, h = self.x[4:7], self.x[7:7 + n]
+        return self.x[0:4].copy(), w.copy(), self.plant.relative_speeds(w, h), self._u.copy()
+
+    def apply(self, u_cmd: np.ndarray) -> None:
+        """
+        Limit the command as Basilisk does at the update and integrate one period.
+
+        :param u_cmd: motor torques [N m], (n,)
+        """
+        n = self.plant.n
+        speeds = self.plant.relative_speeds(self.x[4:7], self.x[7:7 + n])
+        self._u = self.plant.applied_torque(np.asarray(u_cmd, dtype=float), speeds)
+        h = self.dt / self.substeps
+        for _ in range(self.substeps):
+            self.x = self.plant.rk4(self.x, h, self._u, np.zeros(3))
+
+
+def angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """
+    Angle between vectors row by row, accurate near 0.
+
+    :param a: (N, 3)
+    :param b: (N, 3)
+    :return: (N,) [deg]
+    """
+    return np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b), axis=1),
+                                 np.einsum('ij,ij->i', a, b)))
+
+
+def closed_loop(plant, allocate, controller: SlewController, array: WheelArray,
+                steps: int) -> Dict[str, np.ndarray]:
+    """
+    Run the slew law, an allocation and a plant for ``steps`` command periods.
+
+    :param plant: :class:`BasiliskWheelPlant` or :class:`OurWheelPlant`
+    :param allocate: callable (torque_B, wheel speeds) -> motor torque command u (n,)
+    :param controller: the slew law
+    :param array: the wheels (W)
+    :param steps: number of periods
+    :return: per tick: attitude error [deg], torque_B, u_cmd, u_applied (over the tick),
+        speeds and omega_B at the tick start (one more row: the end state), q
+    """
+    n = array.n
+    rec = {'err': np.zeros(steps + 1), 'torque': np.zeros((steps, 3)),
+           'u_cmd': np.zeros((steps, n)), 'u_app': np.zeros((steps, n)),
+           'speeds': np.zeros((steps + 1, n)), 'omega': np.zeros((steps + 1, 3)),
+           'q': np.zeros((steps + 1, 4))}
+    for k in range(steps + 1):
+        q, w, speeds, u_prev = plant.read()
+        if k:
+            rec['u_app'][k - 1] = u_prev
+        rec['speeds'][k], rec['omega'][k], rec['q'][k] = speeds, w, q
+        h = plant.wheel_inertia * (speeds + array.axes @ w)
+        torque_B, e, _ = controller.command(q, w, array.W @ h)
+        rec['err'][k] = math.degrees(float(np.linalg.norm(e)))
+        if k == steps:
+            break
+        u = np.asarray(allocate(torque_B, speeds), dtype=float)
+        rec['torque'][k], rec['u_cmd'][k] = torque_B, u
+        plant.apply(u)
+    return rec
+
+
+def direction_stats(rec: Dict[str, np.ndarray], array: WheelArray, limits: WheelLimits,
+                    dt: float, bounded: BoundedAllocator, axis: np.ndarray) -> Dict[str, float]:
+    """
+    Compare commanded and delivered body torque tick by tick, against the current envelope.
+
+    The current envelope of a tick is the zonotope of ``torque_bounds(limits, speeds, dt)`` at
+    the tick's measured speeds; ``lambda`` (its gauge of the command) is computed the same way
+    for every allocation, independently of it.
+
+    :param rec: a :func:`closed_loop` record
+    :param array: the wheels
+    :param limits: the wheel limits
+    :param dt: command period [s]
+    :param bounded: the bounds-aware allocator of all wheels (for its gauge)
+    :param axis: the slew axis (unit), body frame
+    :return: tick counts, angles [deg], scale error, slew times [s], peak speed fraction,
+        largest off-axis body rate [deg/s]
+    """
+    cmd = rec['torque']
+    delivered = -rec['u_app'] @ array.W.T
+    lam = np.array([bounded.gauge(-c, b.lo, b.hi) for c, b in zip(
+        cmd, (torque_bounds(limits, s, dt) for s in rec['speeds'][:-1]))])
+    live = np.linalg.norm(cmd, axis=1) > 1e-9
+    inside = live & (lam <= 1.0)
+    outside = live & (lam > 1.0)
+    ang = angle_deg(cmd, delivered)
+    with np.errstate(divide='ignore', invalid='ignore'):
+        s_del = np.einsum('ij,ij->i', cmd, delivered) / np.einsum('ij,ij->i', cmd, cmd)
+        s_exp = np.minimum(1.0, 1.0 / lam)
+    changed = np.any(np.abs(rec['u_app'] - rec['u_cmd']) > 1e-12 * array.tau_max, axis=1)
+    t = np.arange(len(rec['err'])) * dt
+    above = np.nonzero(rec['err'] >= SLEW_DONE_DEG)[0]
+    below_1 = np.nonzero(rec['err'] < 1.0)[0]
+    return {
+        'inside': int(inside.sum()), 'outside': int(outside.sum()),
+        'ang_in': float(np.max(ang[inside], initial=0.0)),
+        'ang_out': float(np.max(ang[outside], initial=0.0)),
+        'ang_out_med': float(np.median(ang[outside])) if outside.any() else 0.0,
+        'scale_err': float(np.max(np.abs(s_del - s_exp)[live], initial=0.0)),
+        'changed': int(changed.sum()),
+        't': math.inf if above.size and above[-1] == len(t) - 1 else (
+            float(t[above[-1] + 1]) if above.size else 0.0),
+        't_1deg': float(t[below_1[0]]) if below_1.size else math.inf,
+        'peak_speed': float(np.max(np.abs(rec['speeds']) / limits.max_speed)),
+        'off_axis': math.degrees(float(np.max(np.linalg.norm(
+            rec['omega'] - np.outer(rec['omega'] @ axis, axis), axis=1)))),
+    }
+
+
+def plant_gap(a: Dict[str, np.ndarray], b: Dict[str, np.ndarray]) -> Dict[str, float]:
+    """
+    Largest differences between two closed-loop records (body rate, wheel speeds, attitude).
+
+    :return: max |omega diff| [rad/s] and relative to max |omega|, the same for the wheel
+        speeds [rad/s], and the largest attitude difference [deg]
+    """
+    dw = float(np.max(np.abs(a['omega'] - b['omega'])))
+    ds = float(np.max(np.abs(a['speeds'] - b['speeds'])))
+    rel = [quat_multiply(quat_conjugate(qa), qb) for qa, qb in zip(a['q'], b['q'])]
+    dq = max(math.degrees(2.0 * math.atan2(float(np.linalg.norm(r[:3])), abs(float(r[3]))))
+             for r in rel)
+    return {'omega': dw, 'omega_rel': dw / float(np.max(np.abs(a['omega']))),
+            'speeds': ds, 'speeds_rel': ds / float(np.max(np.abs(a['speeds']))), 'att': dq}
+
+
+def power_limited_limits(array: WheelArray) -> WheelLimits:
+    """Return the wheel limits of (d): u_max = tau_max, Omega_max, P_max, Js."""
+    return WheelLimits.of(array.n, max_torque=array.tau_max, max_momentum=array.h_max,
+                          inertia=WHEEL_JS, power_limit=D_POWER_LIMIT, max_speed=D_MAX_SPEED)
+
+
+def part_d(bsk, array: WheelArray, markdown: bool) -> None:
+    """Power- and speed-limited slew on Basilisk's wheel model: rwMotorTorque vs ours."""
+    limits = power_limited_limits(array)
+    speeds0 = D_SPEED_BIAS * D_SPEED_PATTERN
+    axis = -np.linalg.solve(SC_INERTIA, array.axes[0])
+    axis /= np.linalg.norm(axis)
+    target_q = quat_from_rotation_vector(SLEW_ANGLE * axis)
+    steps = int(round(D_T_END / D_DT))
+    controller = SlewController(SC_INERTIA, target_q, array, 'linf', gains=DEFAULT_GAINS)
+    bounded = BoundedAllocator(array)
+    avail = [True] * array.n
+    rwm = BasiliskRwMotorTorque(bsk, array, avail)
+    ours = Ours(array, avail, limits=limits, dt=D_DT)
+    static = Ours(array, avail, dt=D_DT)
+    runs = [('Basilisk rwMotorTorque (L2)', lambda lr, s: rwm(lr)),
+            ('ours L-inf, current bounds', lambda lr, s: ours(lr, s)[0]),
+            ('ours L-inf, static bounds', lambda lr, s: static(lr, s)[0])]
+    table = Table(
+        f"(d) Power- and speed-limited {math.degrees(SLEW_ANGLE):.0f} deg slew on Basilisk's "
+        'ReactionWheelStateEffector: commanded vs delivered body torque',
+        ['allocation', 'plant', 'ticks in / out', 'max angle in [deg]', 'max angle out [deg]',
+         'median angle out [deg]', 'max |s - min(1, 1/lambda)|', 'ticks limited by wheels',
+         f'{SLEW_DONE_DEG} deg [s]', '1 deg [s]', 'max |Omega|/Omega_max',
+         'off-axis rate [deg/s]'],
+        notes=[f'Six wheels as in (a)-(c), u_max = {TAU_MAX} N m, Js = {WHEEL_JS} kg m^2, '
+               f'Omega_max = {D_MAX_SPEED:g} rad/s, P_max = {D_POWER_LIMIT:g} W, no friction; '
+               'start at rest with the null-space wheel speeds',
+               '[' + ', '.join(f'{x:.0f}' for x in speeds0) + '] rad/s (wheel 1 near '
+               'Omega_max, wheels 2, 4, 6 power-limited); spacecraft I_B diag(' + ', '.join(
+                   f'{x:g}' for x in np.diag(SC_INERTIA)) + ') kg m^2 (+ Js g g^T in '
+               "Basilisk's hub); slew axis -I_B^-1 g_1 (wheel 1 driven",
+               f'towards Omega_max); the slew law of (c) (default gains, tuned to the static '
+               f'L-inf envelope); {1 / D_DT:.0f} Hz: one Basilisk task (wheel effector, '
+               'spacecraft RK4) per command, the command held over the period.',
+               'Delivered = -Gs u_current (RWConfigLogMsg of each wheel after the period); '
+               'lambda = gauge of the command in the current envelope (zonotope of '
+               'torque_bounds at the',
+               'measured speeds, BoundedAllocator.gauge), "in": lambda <= 1; s = delivered '
+               'along the command / |command|. ticks limited by wheels: the wheel model '
+               'changed a command',
+               '(u_current != u_cmd); max |Omega|/Omega_max slightly above 1: the bounds hold '
+               "the wheel within Omega_max, the body's acceleration (g . domega/dt) adds the "
+               'rest,',
+               'after which both wheel models refuse outward torque. "ours L-inf, static '
+               'bounds": the step with limits=None (tau_max and h_max only). '
+               'Plant "ours": rw_allocator.sim Plant (RK4, one step per period, '
+               "Plant.applied_torque: Basilisk's limiting, with the same WheelLimits)."])
+    gaps = Table(
+        "(d) The same closed loops on our plant: largest difference to Basilisk's trajectory",
+        ['allocation', 'max |d omega| [rad/s]', 'relative', 'max |d Omega| [rad/s]',
+         'relative', 'max attitude diff [deg]', 'RK4 dt vs dt/2: |d omega|', '|d Omega|',
+         'attitude [deg]'],
+        notes=['Both integrate the same equations (hub + balanced wheels, u_current held) '
+               'with RK4 at the same step, Basilisk in MRPs and (omega, Omega), ours in a '
+               'quaternion and (omega, J (Omega + g . omega)).',
+               'Last three columns: our plant at dt against two RK4 steps of dt/2 per period, '
+               "the integrator's own error on this run, for scale. Relative: to max |omega| "
+               'resp. max |Omega|',
+               'of the Basilisk run.'])
+    for label, fn in runs:
+        bsk_plant = BasiliskWheelPlant(bsk, array, limits, SC_INERTIA, speeds0, D_DT)
+        rec_b = closed_loop(bsk_plant, fn, controller, array, steps)
+        rec_o = closed_loop(OurWheelPlant(array, limits, SC_INERTIA, speeds0, D_DT), fn,
+                            controller, array, steps)
+        rec_h = closed_loop(OurWheelPlant(array, limits, SC_INERTIA, speeds0, D_DT, 2), fn,
+                            controller, array, steps)
+        for plant, rec in (('Basilisk', rec_b), ('ours', rec_o)):
+            st = direction_stats(rec, array, limits, D_DT, bounded, axis)
+            table.add(label, plant, f"{st['inside']} / {st['outside']}", f"{st['ang_in']:.1e}",
+                      f"{st['ang_out']:.1e}", f"{st['ang_out_med']:.1e}",
+                      f"{st['scale_err']:.1e}", st['changed'], f"{st['t']:.1f}",
+                      f"{st['t_1deg']:.1f}", f"{st['peak_speed']:.4f}",
+                      f"{st['off_axis']:.3f}")
+        g, gh = plant_gap(rec_b, rec_o), plant_gap(rec_o, rec_h)
+        gaps.add(label, f"{g['omega']:.1e}", f"{g['omega_rel']:.1e}", f"{g['speeds']:.1e}",
+                 f"{g['speeds_rel']:.1e}", f"{g['att']:.1e}", f"{gh['omega']:.1e}",
+                 f"{gh['speeds']:.1e}", f"{gh['att']:.1e}")
+    table.show(markdown)
+    gaps.show(markdown)
+
+
 # ---------------------------------------------------------------------- main
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """
@@ -771,6 +1167,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     part_a(bsk, array, cfg, rng, args.markdown)
     part_b(bsk, array, cfg, rng, args.markdown)
     part_c(bsk, array, cfg, args.markdown)
+    part_d(bsk, array, args.markdown)
     return 0
 
 

@@ -24,6 +24,12 @@ speeds given), torque mode. Two cases: one wheel-speed reading for every command
 tachometer slower than the commands: the step reuses what it built from the reading) and a
 new reading before every command (nothing to reuse).
 
+Two more rows time this tree's step with real wheels' limits active (issue 11): the same
+commands with a 6 W power limit and a 195 rad/s speed limit on wheels spinning at 150 to 190
+rad/s, so that every tick's bounds are tighter than ``max_torque`` (P / |Omega| <= 0.04 N m)
+and the exact bounded allocation runs; their ratio is to the old tree's step on the
+paper's static limits (the cost the issue bounds at 2x).
+
 With ``--old DIR`` (a copy of an earlier tree holding ``rw_allocator/``) the same calls run
 on that code too, in the same process: that tree is imported first and renamed
 ``rw_old.*`` in ``sys.modules`` (its modules keep their own references), then this tree is
@@ -140,12 +146,42 @@ class Case:
         return total / len(self.msgs)
 
 
+class BoundCase:
+    """This tree's step with power and speed limits active on every tick."""
+
+    def __init__(self, mods: Dict[str, ModuleType], torques, speeds, new_speeds: bool):
+        """
+        Build the step of config/six_wheel.yaml with a power and a speed limit.
+
+        :param mods: this tree's modules
+        :param torques: (N, 3) torque commands [N m]
+        :param speeds: (N, n) wheel-speed readings [rad/s], near the limits
+        :param new_speeds: a new reading before every command
+        """
+        from rw_allocator.control.wheel_limits import WheelLimits
+        step_mod = mods['rw_allocator.control.step']
+        cfg = mods['rw_allocator.config.params_file'].load_config(CONFIG)
+        arr = cfg.array()
+        limits = WheelLimits.of(arr.n, max_torque=arr.tau_max, max_momentum=arr.h_max,
+                                inertia=cfg.inertia, power_limit=6.0, max_speed=195.0)
+        self.step = step_mod.AllocationStep(arr, cfg.inertia, cfg.enabled, cfg.step_settings(),
+                                            limits=limits)
+        self.inputs_of = step_mod.StepInputs
+        self.torques = [t.copy() for t in torques]
+        rows = speeds if new_speeds else speeds[:1].repeat(len(torques), axis=0)
+        self.speeds = [s.copy() for s in rows]
+        self.u_step: List = []
+
+    time_command = Case.time_command
+
+
 def run(impls: Dict[str, Dict[str, ModuleType]], counts: Dict[str, int], seed: int
         ) -> Tuple[Dict[Tuple[str, str, str], float], int]:
     """
     Time every (case, what, implementation) interleaved.
 
-    :return: (median ns per cell, commands compared between the implementations)
+    :return: (median ns per cell, (commands compared between the implementations, of them
+        equal only after clipping the old tree's one-ulp excess over tau_max))
     """
     import numpy as np
     rng = np.random.default_rng(seed)
@@ -159,19 +195,27 @@ def run(impls: Dict[str, Dict[str, ModuleType]], counts: Dict[str, int], seed: i
     for (case, name), c in cases.items():
         rows.append(((case, 'command()', name), c.time_command))
         rows.append(((case, 'answer_torque', name), c.time_answer))
+    near = rng.uniform(150.0, 190.0, size=(count, n)) * rng.choice([-1.0, 1.0], (count, n))
+    for case in ('one reading', 'new reading per command'):
+        bc = BoundCase(impls['new'], torques, near, case == 'new reading per command')
+        rows.append(((case, 'command(), bounds active', 'new'), bc.time_command))
     samples: Dict[Tuple[str, str, str], List[float]] = {key: [] for key, _ in rows}
-    compared = 0
+    compared = clipped = 0
     for _ in range(counts['repeats']):
         for key, fn in rows:
             samples[key].append(fn())
         if 'old' in impls:
             for case in ('one reading', 'new reading per command'):
                 new, old = cases[(case, 'new')], cases[(case, 'old')]
+                tau = new.step.array.tau_max
                 for a, b in zip(new.u_step + new.u_answer, old.u_step + old.u_answer):
-                    if a.tobytes() != b.tobytes():
+                    # equal bit for bit, but where the old tree's feedback scaling rounded a
+                    # wheel one ulp beyond tau_max: this tree clips that rounding
+                    if a.tobytes() != np.clip(b, -tau, tau).tobytes():
                         raise SystemExit(f'{case}: torques differ: {a.tolist()} vs {b.tolist()}')
                     compared += 1
-    return {key: float(np.median(v)) for key, v in samples.items()}, compared
+                    clipped += a.tobytes() != b.tobytes()
+    return {key: float(np.median(v)) for key, v in samples.items()}, (compared, clipped)
 
 
 def main(argv: Optional[List[str]] = None) -> int:
@@ -189,7 +233,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         impls['old'] = load_old(args.old)
     impls['new'] = load_new()
     counts = QUICK if args.quick else FULL
-    result, compared = run(impls, counts, args.seed)
+    result, (compared, clipped) = run(impls, counts, args.seed)
     sep = ' | ' if args.markdown else '  '
     head = ['case', 'what'] + [f'{name} [us]' for name in impls] + (
         ['new / old'] if 'old' in impls else [])
@@ -201,6 +245,12 @@ def main(argv: Optional[List[str]] = None) -> int:
             if 'old' in impls:
                 row.append(f'{cells[1] / cells[0]:.2f}')
             lines.append(row)
+        bounded = result[(case, 'command(), bounds active', 'new')] / 1e3
+        row = [case, 'command(), bounds active'] + (['-'] if 'old' in impls else []) + [
+            f'{bounded:.1f}']
+        if 'old' in impls:
+            row.append(f'{bounded / (result[(case, "command()", "old")] / 1e3):.2f}')
+        lines.append(row)
     widths = [max(len(r[k]) for r in lines) for k in range(len(head))]
     print(f'six-wheel config, torque mode, gain 0.5; {counts["commands"]} commands x '
           f'{counts["repeats"]} interleaved repeats, median of the per-repeat means')
@@ -210,7 +260,8 @@ def main(argv: Optional[List[str]] = None) -> int:
         if args.markdown and k == 0:
             print('|' + '|'.join('-' * (w + 2) for w in widths) + '|')
     if compared:
-        print(f'torques compared old vs new, bit for bit: {compared} (all equal)')
+        print(f'torques compared old vs new, bit for bit: {compared} (all equal; {clipped} of '
+              f'them after clipping the old one-ulp excess over tau_max)')
     return 0
 
 

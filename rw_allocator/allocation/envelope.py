@@ -225,6 +225,18 @@ class Envelope:
     @functools.cached_property
     def _polygons(self) -> Dict[Tuple[int, float], np.ndarray]:
         """Facet polygons by (facet, side +-1.0): vertices counter-clockwise about the normal."""
+        return {key: self.vertices[idx] for key, idx in self.polygon_indices.items()}
+
+    @functools.cached_property
+    def polygon_indices(self) -> Dict[Tuple[int, float], np.ndarray]:
+        """
+        Facet polygons as indices into :attr:`vertices` (and :attr:`vertex_signs`).
+
+        Keyed by (facet, side +-1.0), counter-clockwise about the outward normal
+        ``side * normals[facet]``; :class:`BoxEnvelope` reuses them for any box of wheel values.
+
+        :return: {(facet, side): (k,) vertex indices}
+        """
         verts = self.vertices
         # on a plane to PLANE_TOL of the envelope's size: scale-free, as the facet tests
         scale = float(np.max(np.abs(verts)))
@@ -232,16 +244,16 @@ class Envelope:
         for f, (normal, dist) in enumerate(zip(self.normals, self.distances)):
             for side in (1.0, -1.0):
                 m = side * normal
-                on = np.abs(verts @ m - dist) <= PLANE_TOL * scale
-                pts = verts[on]
-                if pts.shape[0] < 3:
+                idx = np.nonzero(np.abs(verts @ m - dist) <= PLANE_TOL * scale)[0]
+                if idx.size < 3:
                     continue
+                pts = verts[idx]
                 c = pts.mean(axis=0)
                 e1 = pts[0] - c
                 e1 /= np.linalg.norm(e1)
                 e2 = np.cross(m, e1)
                 ang = np.arctan2((pts - c) @ e2, (pts - c) @ e1)
-                out[(f, side)] = pts[np.argsort(ang)]
+                out[(f, side)] = idx[np.argsort(ang)]
         return out
 
     # ------------------------------------------------------------------ construction
@@ -312,6 +324,87 @@ class Envelope:
         signs = np.concatenate(rows).astype(np.int8)
         uniq, count = np.unique(signs, axis=0, return_counts=True)
         return uniq.astype(float) @ g, uniq, count
+
+
+class BoxEnvelope:
+    """
+    The envelope of per-wheel boxes ``lo_k <= u_k <= hi_k`` (``lo <= 0 <= hi``): ``{W u}``.
+
+    At the current wheel state (``torque_bounds`` of the measured speeds) this is the torque
+    envelope the wheels can give now: a zonotope shifted and stretched from the static one,
+    whose facet normals are the static envelope's (a zero-width wheel only removes facets), so
+    its vertices are the static vertices' sign vectors applied to the box and its facets the
+    static facets. The body torque ``-W u`` of a box is the envelope of the box
+    ``[-hi, -lo]``. Lengths in the unit of the box ([N m] for torque bounds).
+    """
+
+    def __init__(self, envelope: Envelope, lo: np.ndarray, hi: np.ndarray):
+        """
+        Build the envelope of a box over the wheels of a static envelope.
+
+        :param envelope: the static envelope of the same wheels (its structure is reused)
+        :param lo: lower bounds (n,), <= 0 [N m] (or the envelope's unit)
+        :param hi: upper bounds (n,), >= 0
+        :raises ValueError: for a wrong shape, a non-finite value, ``lo > 0`` or ``hi < 0``
+        """
+        n = envelope.array.n
+        lo = np.array(lo, dtype=float).reshape(-1)
+        hi = np.array(hi, dtype=float).reshape(-1)
+        reasons = []
+        for name, v, bad in (('lo', lo, lo > 0.0), ('hi', hi, hi < 0.0)):
+            if v.shape != (n,):
+                reasons.append(f'{name} must have {n} values, got {v.size}')
+            elif not np.all(np.isfinite(v)) or np.any(bad):
+                reasons.append(f'{name} must be finite and {"<= 0" if name == "lo" else ">= 0"}'
+                               f', got {v.tolist()}')
+        if reasons:
+            raise ValueError('invalid box: ' + '; '.join(reasons))
+        for v in (lo, hi):
+            v.setflags(write=False)
+        self.envelope = envelope
+        self.array = envelope.array
+        self.lo = lo
+        self.hi = hi
+        s = envelope.vertex_signs
+        picked = np.where(s > 0, hi, np.where(s < 0, lo, 0.5 * (lo + hi)))
+        #: (m, 3) the static vertices' images (coincident where a wheel has zero width)
+        self.vertices = picked @ envelope.array.axes
+        #: (2F, 3) outward unit normals of every facet: the static normals, both sides
+        self.normals = np.concatenate([envelope.normals, -envelope.normals])
+        #: (2F,) support of the envelope along each normal (the facet plane's offset)
+        self.offsets = self.support(self.normals)
+        f = int(np.argmin(self.offsets))
+        #: the distance from the origin to the boundary: the smallest capacity over all
+        #: directions (the box contains 0, so >= 0), reached along :attr:`worst_direction`
+        self.min_capacity = max(float(self.offsets[f]), 0.0)
+        self.worst_direction = self.normals[f].copy()
+
+    def support(self, normals: np.ndarray) -> np.ndarray:
+        """
+        Support function ``max_u m . W u`` over the box, for each row m.
+
+        :param normals: directions (k, 3) or (3,)
+        :return: (k,) or scalar
+        """
+        t = np.asarray(normals, dtype=float) @ self.array.axes.T
+        return np.sum(np.maximum(t * self.hi, t * self.lo), axis=-1)
+
+    def facet_polygons(self) -> List[Tuple[np.ndarray, np.ndarray]]:
+        """
+        Build every facet as a polygon, as :meth:`Envelope.facet_polygons` does.
+
+        A facet whose in-plane wheels all have zero width collapses to a segment or a point
+        (it is kept: it still bounds the set); repeated corners are dropped.
+
+        :return: [(outward unit normal (3,), vertices (k, 3)), ...]
+        """
+        out = []
+        for (f, side), idx in self.envelope.polygon_indices.items():
+            pts = self.vertices[idx]
+            keep = np.ones(len(pts), dtype=bool)
+            keep[1:] = np.any(np.abs(np.diff(pts, axis=0)) > 0.0, axis=1)
+            out.append((side * self.envelope.normals[f], pts[keep]))
+        return out
 
 
 def _fan(polygon: np.ndarray) -> np.ndarray:

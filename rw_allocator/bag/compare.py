@@ -30,8 +30,8 @@ from typing import Dict, List, Optional, Sequence, Tuple
 import numpy as np
 from rw_allocator.runtime.topics import (
     ACHIEVED_TORQUE, ALLOCATION_FIELDS, ALLOCATION_STATUS, COMMANDED_TORQUE,
-    UNALLOCATED_TORQUE, WHEEL_COMMANDS, WHEEL_SPEED_COMMANDS, WHEEL_STATUS,
-    WHEEL_TORQUE_COMMANDS)
+    UNALLOCATED_TORQUE, WHEEL_BOUNDS, WHEEL_COMMANDS, WHEEL_HEALTH, WHEEL_SPEED_COMMANDS,
+    WHEEL_STATUS, WHEEL_TORQUE_COMMANDS)
 
 #: Output topics a replay compares with a recording, in print order, and their units.
 UNITS = {
@@ -44,6 +44,8 @@ UNITS = {
     COMMANDED_TORQUE: 'N m',
     ACHIEVED_TORQUE: 'N m',
     UNALLOCATED_TORQUE: 'N m',
+    WHEEL_BOUNDS: 'position, velocity, effort N m',
+    WHEEL_HEALTH: 'position code, velocity 1, effort N m',
 }
 
 #: The compared topics (relative names), in print order.

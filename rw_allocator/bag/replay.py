@@ -74,13 +74,14 @@ PARAMETER_EVENTS_ROLE = 'parameter_events'
 #: The node creates its subscriptions in this order, and its executor serves ready ones in
 #: creation order: inputs stamped at the same time are handled in this order.
 NODE_ORDER = {topics.WHEEL_SPEEDS: 0, topics.WHEEL_SPEEDS_ARRAY: 1,
-              topics.TORQUE_FEEDFORWARD: 2, topics.TORQUE_COMMAND: 3,
-              topics.MOMENTUM_COMMAND: 4, topics.WHEEL_ENABLED: 5, PARAMETER_EVENTS_ROLE: 9}
+              topics.WHEEL_SPEED_TARGETS: 2, topics.TORQUE_FEEDFORWARD: 3,
+              topics.TORQUE_COMMAND: 4, topics.MOMENTUM_COMMAND: 5, topics.WHEEL_ENABLED: 6,
+              PARAMETER_EVENTS_ROLE: 9}
 
 #: Inputs whose header stamp orders them (a recorder's log time says when the recorder got
 #: a message, which across topics need not be the order the sender meant).
-STAMPED_ROLES = (topics.WHEEL_SPEEDS, topics.TORQUE_FEEDFORWARD, topics.TORQUE_COMMAND,
-                 topics.MOMENTUM_COMMAND, PARAMETER_EVENTS_ROLE)
+STAMPED_ROLES = (topics.WHEEL_SPEEDS, topics.WHEEL_SPEED_TARGETS, topics.TORQUE_FEEDFORWARD,
+                 topics.TORQUE_COMMAND, topics.MOMENTUM_COMMAND, PARAMETER_EVENTS_ROLE)
 
 #: How far a message's log time may lag its stamp and still be reordered [ns] (a recorder
 #: that falls behind a simulation running faster than real time logs late).
@@ -93,6 +94,7 @@ _HANDLERS: Dict[str, Callable[[AllocatorRuntime, int, Any], List[Output]]] = {
     topics.TORQUE_FEEDFORWARD: AllocatorRuntime.handle_feedforward,
     topics.WHEEL_SPEEDS: AllocatorRuntime.handle_joint_state,
     topics.WHEEL_SPEEDS_ARRAY: AllocatorRuntime.handle_speed_array,
+    topics.WHEEL_SPEED_TARGETS: AllocatorRuntime.handle_speed_targets,
     topics.WHEEL_ENABLED: AllocatorRuntime.handle_wheel_enabled,
     PARAMETER_EVENTS_ROLE: AllocatorRuntime.handle_parameter_event,
 }
@@ -346,8 +348,9 @@ def replay(input_path: os.PathLike, output_path: Optional[os.PathLike],
     output bag gets every input-bag topic except the allocator's outputs, copied unchanged,
     plus every output the node publishes (``wheel_torque_commands``, ``wheel_commands``,
     ``wheel_speed_commands`` in momentum mode, ``allocation_status``, ``allocation_fields``,
-    ``wheel_status``, the three body-torque vectors, ``/diagnostics`` and ``<node>/config``;
-    not the envelope markers), at the log times of the inputs (or timer ticks) that produced
+    ``wheel_status``, the three body-torque vectors, ``/diagnostics``, ``<node>/config``,
+    ``<node>/wheel_bounds`` and, with ``health.mode`` on, ``<node>/wheel_health``; not the
+    envelope markers), at the log times of the inputs (or timer ticks) that produced
     them, stamped as the node stamps them.
 
     :param input_path: the bag to replay
@@ -589,6 +592,8 @@ class _Outputs:
         self.qos = {topics.DIAGNOSTICS: default_qos(10),
                     topics.CONFIG: default_qos(1, transient_local=True)}
         self.qos.update({t: data for t in OUTPUT_TOPICS if t not in self.qos})
+        self.qos.update({t: data for t in topics.PRIVATE_OUTPUT_TOPICS
+                         if t not in topics.LATCHED_TOPICS})
 
     def _put(self, topic: str, t_ns: int, msg: Any) -> None:
         """Write one output message (relative topic) and keep its numbers if compared."""
@@ -638,6 +643,10 @@ class _Outputs:
                          (topics.ACHIEVED_TORQUE, o.achieved_torque_B),
                          (topics.UNALLOCATED_TORQUE, o.unallocated_torque_B)):
             self._put(topic, t, vector3_stamped(v, stamp, frame))
+        self._put(topics.WHEEL_BOUNDS, t, joint_state_of(o.wheel_bounds_fields(), stamp))
+        health = o.wheel_health_fields()
+        if health is not None:
+            self._put(topics.WHEEL_HEALTH, t, joint_state_of(health, stamp))
 
 
 class _Recorded:
@@ -663,7 +672,8 @@ class _Recorded:
 
 
 #: The types of the compared outputs (a recorded topic of another type is not compared).
-_COMPARED_TYPES = {t: OUTPUT_TOPICS[t] for t in COMPARED}
+_COMPARED_TYPES = {t: OUTPUT_TOPICS.get(t) or topics.PRIVATE_OUTPUT_TOPICS[t]
+                   for t in COMPARED}
 
 
 def _replay_into(reader: Reader, writer: Optional[BagWriter], config: AllocatorConfig,

@@ -44,7 +44,10 @@ from typing import Any, Dict, Iterable, List, Mapping, Optional, Tuple
 import numpy as np
 
 from rw_allocator.config.table import MAX_WHEELS, PARAMETERS, PARAMETERS_BY_NAME
+from rw_allocator.control.friction import FrictionModel
+from rw_allocator.control.health import HealthSettings
 from rw_allocator.control.step import StepSettings
+from rw_allocator.control.wheel_limits import WheelLimits
 from rw_allocator.geometry.linalg import (limit_range, lost_axes as _lost_axes, per_wheel,
                                           rank as _rank, SPAN_TOL)
 from rw_allocator.geometry.wheel_array import WheelArray
@@ -118,6 +121,23 @@ class AllocatorConfig:
     qos_reliability: str                #: 'reliable' or 'best_effort'
     qos_depth: int                      #: history depth, >= 1
     qos_tach_reliability: str           #: 'best_effort' or 'reliable' (wheel-speed topics)
+    min_torque: np.ndarray              #: (n,) deadband [N m], 0: none
+    power_limit: np.ndarray             #: (n,) motor power limit [W], 0: none
+    max_speed: np.ndarray               #: (n,) speed limit [rad/s], 0: none
+    friction_coulomb: np.ndarray        #: (n,) Coulomb friction [N m]
+    friction_static: np.ndarray         #: (n,) static friction [N m], 0: no Stribeck peak
+    friction_stribeck_speed: np.ndarray  #: (n,) Stribeck speed [rad/s], 0: no Stribeck term
+    friction_viscous: np.ndarray        #: (n,) viscous coefficient [N m s/rad]
+    friction_feedforward: bool          #: add the modelled friction's opposite
+    #: (n,) fixed null-space speed targets [rad/s]; None: the paper's law distribution
+    wheel_speed_targets: Optional[np.ndarray]
+    #: (m, 3) unit rows in B, m in 1..3, linearly independent; None: the three body axes
+    control_axes: Optional[np.ndarray]
+    health_mode: str                    #: 'off', 'report' or 'disable'
+    health_loss_threshold: float        #: flag below an effectiveness of 1 - this
+    health_persistence: float           #: [s] beyond the threshold this long: failed
+    health_filter_time: float           #: [s] residual filter time constant
+    health_min_excitation: float        #: fraction of max_torque below which a tick is mute
     wheel_assembly: str                 #: hardware_id of the /diagnostics status
     frame_id: str                       #: frame of the body-torque outputs and markers
     state_file: str                     #: file of the runtime changes, '' when off
@@ -181,7 +201,35 @@ class AllocatorConfig:
             zero_speed_band=self.null_space_zero_speed_band,
             zero_band_mode=self.null_space_zero_band_mode,
             momentum_limit_margin=self.momentum_limit_margin,
-            tach_timeout=self.tach_timeout, momentum_torque=self.momentum_torque)
+            tach_timeout=self.tach_timeout, momentum_torque=self.momentum_torque,
+            friction_feedforward=self.friction_feedforward)
+
+    @functools.cached_property
+    def wheel_limits(self) -> WheelLimits:
+        """Return the per-wheel limits of the torque bounds (built once with the snapshot)."""
+        return WheelLimits.of(self.n, max_torque=self.tau_max, max_momentum=self.h_max,
+                              inertia=self.inertia, min_torque=self.min_torque,
+                              power_limit=self.power_limit, max_speed=self.max_speed)
+
+    @functools.cached_property
+    def friction(self) -> FrictionModel:
+        """Return the modelled wheel friction in Basilisk's conventions, built once."""
+        return FrictionModel.of(self.n, coulomb=self.friction_coulomb,
+                                static=self.friction_static,
+                                stribeck_speed=self.friction_stribeck_speed,
+                                viscous=self.friction_viscous)
+
+    def health_settings(self) -> HealthSettings:
+        """
+        Return the health monitor's settings: the one mapping config -> HealthSettings.
+
+        :return: :class:`rw_allocator.control.health.HealthSettings` of the ``health.*``
+            parameters
+        """
+        return HealthSettings(mode=self.health_mode, loss_threshold=self.health_loss_threshold,
+                              persistence=self.health_persistence,
+                              filter_time=self.health_filter_time,
+                              min_excitation=self.health_min_excitation)
 
     def parameters(self) -> Mapping[str, Any]:
         """
@@ -217,15 +265,23 @@ class AllocatorConfig:
         """
         Short stable hash of the wheel configuration, for diagnostics.
 
-        It covers the names, axes, limits, inertias and enabled flags (not the law or the
-        loop settings), with numbers rounded to 12 significant digits, so equal
-        configurations give equal ids on every platform.
+        It covers the names, axes, limits, inertias and enabled flags, and what else shapes
+        a report (deadband, power and speed limits, friction, control axes; each only when
+        set, so a configuration without them keeps the id it had before they existed), not
+        the law or the loop settings, with numbers rounded to 12 significant digits, so
+        equal configurations give equal ids on every platform.
         """
         def nums(a):
             return [f'{float(x):.12g}' for x in np.ravel(a)]
         doc = {'names': list(self.wheel_names), 'axes': nums(self.axes),
                'h_max': nums(self.h_max), 'tau_max': nums(self.tau_max),
                'inertia': nums(self.inertia), 'enabled': [bool(x) for x in self.enabled]}
+        for key in ('min_torque', 'power_limit', 'max_speed', 'friction_coulomb',
+                    'friction_static', 'friction_stribeck_speed', 'friction_viscous'):
+            if np.any(getattr(self, key)):
+                doc[key] = nums(getattr(self, key))
+        if self.control_axes is not None:
+            doc['control_axes'] = nums(self.control_axes)
         text = json.dumps(doc, sort_keys=True, separators=(',', ':'))
         return hashlib.sha256(text.encode('utf-8')).hexdigest()[:12]
 
@@ -286,6 +342,10 @@ def config_from_parameters(values: Mapping[str, Any]) -> AllocatorConfig:
     limits = {name: _per_wheel(v, name, n, reasons)
               for name in ('max_torque', 'max_momentum', 'wheel_inertia')}
     enabled = _enabled(v, n, reasons)
+    wheel = {name: _per_wheel_zero(v, name, n, reasons) for name in _ZERO_ALLOWED}
+    _wheel_rules(wheel, limits['max_torque'], reasons)
+    targets = _targets(v, n, wheel['max_speed'], limits, reasons)
+    control_axes = _control_axes(v['control_axes'], reasons)
     if axes is not None:
         rank = _rank(axes, SPAN_TOL)
         if rank < 3:
@@ -324,6 +384,19 @@ def config_from_parameters(values: Mapping[str, Any]) -> AllocatorConfig:
             diagnostics_rate_hz=v['diagnostics_rate_hz'], status_rate_hz=v['status_rate_hz'],
             qos_tach_deadline=v['qos.tach_deadline'], qos_reliability=v['qos.reliability'],
             qos_depth=v['qos.depth'], qos_tach_reliability=v['qos.tach_reliability'],
+            min_torque=_readonly(wheel['min_torque']),
+            power_limit=_readonly(wheel['power_limit']), max_speed=_readonly(wheel['max_speed']),
+            friction_coulomb=_readonly(wheel['friction.coulomb']),
+            friction_static=_readonly(wheel['friction.static']),
+            friction_stribeck_speed=_readonly(wheel['friction.stribeck_speed']),
+            friction_viscous=_readonly(wheel['friction.viscous']),
+            friction_feedforward=v['friction.feedforward'],
+            wheel_speed_targets=None if targets is None else _readonly(targets),
+            control_axes=None if control_axes is None else _readonly(control_axes),
+            health_mode=v['health.mode'], health_loss_threshold=v['health.loss_threshold'],
+            health_persistence=v['health.persistence'],
+            health_filter_time=v['health.filter_time'],
+            health_min_excitation=v['health.min_excitation'],
             wheel_assembly=v['wheel_assembly'], frame_id=v['frame_id'],
             state_file=v['state_file'],
             symmetric_axis=None if v['wheel_axes'] else v['symmetric.axis'],
@@ -422,3 +495,123 @@ def _enabled(v: Dict[str, Any], n: Optional[int], reasons: List[str]) -> np.ndar
         reasons.append(f'enabled must have 0 or {n} values (one per wheel), got {len(flags)}')
         return np.ones(n, dtype=bool)
     return np.array(flags, dtype=bool)
+
+
+#: The per-wheel lists where 0 means "none" (1 or n values, each >= 0).
+_ZERO_ALLOWED = ('min_torque', 'power_limit', 'max_speed', 'friction.coulomb',
+                 'friction.static', 'friction.stribeck_speed', 'friction.viscous')
+
+
+def _per_wheel_zero(v: Dict[str, Any], name: str, n: Optional[int],
+                    reasons: List[str]) -> Optional[np.ndarray]:
+    """Broadcast a 1-or-n list whose 0 means none to (n,) (range checked by the table)."""
+    vals = v[name]
+    if vals is None:
+        return None
+    if n is None or len(vals) == 0:
+        if len(vals) == 0:
+            reasons.append(f'{name} must have 1 or n values (one per wheel), got 0')
+        return None
+    found: List[str] = []
+    arr = per_wheel(np.array(vals, dtype=float), n, name, PARAMETERS_BY_NAME[name].unit, found,
+                    allow_zero=True)
+    reasons.extend(found)
+    return None if found else arr
+
+
+def _wheel_rules(wheel: Dict[str, Optional[np.ndarray]], tau_max: Optional[np.ndarray],
+                 reasons: List[str]) -> None:
+    """Deadband and friction below the torque limit, static friction at least Coulomb."""
+    def bad(mask: np.ndarray) -> List[int]:
+        return [int(k) for k in np.nonzero(mask)[0]]
+
+    coulomb, static = wheel['friction.coulomb'], wheel['friction.static']
+    if coulomb is not None and static is not None:
+        low = bad((static > 0.0) & (static < coulomb))
+        if low:
+            reasons.append(f'friction.static must be 0 or at least friction.coulomb [N m], '
+                           f'wheel(s) {low} have {static[low].tolist()} < '
+                           f'{coulomb[low].tolist()}')
+    if tau_max is None:
+        return
+    for name, why in (('min_torque', 'the wheel could never be commanded'),
+                      ('friction.coulomb', 'the motor could not overcome it'),
+                      ('friction.static', 'the motor could not overcome it')):
+        arr = wheel[name]
+        if arr is None:
+            continue
+        over = bad(arr >= tau_max)
+        if over:
+            reasons.append(f'{name} must be below max_torque [N m] ({why}), wheel(s) {over} '
+                           f'have {arr[over].tolist()} >= {tau_max[over].tolist()}')
+
+
+def speed_target_reasons(targets: np.ndarray, max_speed: np.ndarray, inertia: np.ndarray,
+                         h_max: np.ndarray, source: str = 'wheel_speed_targets') -> List[str]:
+    """
+    Tell why wheel-speed targets cannot be flown: beyond a wheel's speed or momentum limit.
+
+    The parameter and the ``wheel_speed_targets`` topic use the same rule.
+
+    :param targets: (n,) speed targets [rad/s], finite
+    :param max_speed: (n,) speed limits [rad/s], 0: none
+    :param inertia: (n,) wheel inertias [kg m^2]
+    :param h_max: (n,) momentum limits [N m s]
+    :param source: the name for messages
+    :return: the reasons, empty when the targets are within every limit
+    """
+    reasons = []
+    fast = [int(k) for k in np.nonzero((max_speed > 0.0) & (np.abs(targets) > max_speed))[0]]
+    if fast:
+        reasons.append(f'{source} must be within max_speed [rad/s], wheel(s) {fast} have '
+                       f'{targets[fast].tolist()} beyond {max_speed[fast].tolist()}')
+    big = [int(k) for k in np.nonzero(inertia * np.abs(targets) >= h_max)[0]]
+    if big:
+        reasons.append(f'{source} must keep inertia * |target| below max_momentum [N m s], '
+                       f'wheel(s) {big} have {targets[big].tolist()} rad/s, i.e. '
+                       f'{(inertia * targets)[big].tolist()} N m s against '
+                       f'{h_max[big].tolist()}')
+    return reasons
+
+
+def _targets(v: Dict[str, Any], n: Optional[int], max_speed: Optional[np.ndarray],
+             limits: Dict[str, Optional[np.ndarray]],
+             reasons: List[str]) -> Optional[np.ndarray]:
+    """Return the fixed speed targets (n,), or None for the law's distribution."""
+    vals = v['wheel_speed_targets']
+    if not vals or n is None:
+        return None
+    if len(vals) != n:
+        reasons.append(f'wheel_speed_targets must have 0 or {n} values (one per wheel), got '
+                       f'{len(vals)}')
+        return None
+    targets = np.array(vals, dtype=float)
+    if max_speed is not None and limits['wheel_inertia'] is not None and (
+            limits['max_momentum'] is not None):
+        reasons.extend(speed_target_reasons(targets, max_speed, limits['wheel_inertia'],
+                                            limits['max_momentum']))
+    return targets
+
+
+def _control_axes(flat: Optional[Tuple[float, ...]], reasons: List[str]) -> Optional[np.ndarray]:
+    """Return the unit rows (m, 3) of control_axes (m in 1..3), or None: all of B."""
+    if not flat:
+        return None
+    if len(flat) % 3 or len(flat) > 9:
+        reasons.append(f'control_axes must have 3, 6 or 9 values (1 to 3 rows of x, y, z), '
+                       f'got {len(flat)}')
+        return None
+    rows = np.array(flat, dtype=float).reshape(-1, 3)
+    norms = np.linalg.norm(rows, axis=1)
+    zero = [k + 1 for k in range(rows.shape[0]) if not norms[k] > 0.0]
+    if zero:
+        reasons.append(f'control_axes rows must have non-zero length, row(s) {zero} (1-based) '
+                       f'are zero')
+        return None
+    unit = rows / norms[:, None]
+    rank = _rank(unit, SPAN_TOL)
+    if rank < unit.shape[0]:
+        reasons.append(f'control_axes rows must be linearly independent, got {unit.shape[0]} '
+                       f'rows of rank {rank}')
+        return None
+    return unit

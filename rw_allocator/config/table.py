@@ -38,12 +38,16 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 import numpy as np
 
 from rw_allocator.allocation.laws import LAWS
+from rw_allocator.control.health import HEALTH_MODES, HealthSettings
 from rw_allocator.control.step import MOMENTUM_TORQUES, StepSettings, ZERO_BAND_MODES
 from rw_allocator.geometry.linalg import LIMIT_MAX, LIMIT_MIN, LIMIT_RATIO_MAX
 from rw_allocator.geometry.wheel_array import SYMMETRY_AXES
 
 #: The allocation step's defaults: the table takes its step parameters' defaults from here.
 _STEP = StepSettings()
+
+#: The health monitor's defaults (``health.*``), likewise.
+_HEALTH = HealthSettings()
 
 #: Parameter types, named as in ROS 2 (``rcl_interfaces/msg/ParameterType`` without prefix).
 TYPES = ('bool', 'integer', 'double', 'string', 'bool[]', 'integer[]', 'double[]', 'string[]')
@@ -357,6 +361,63 @@ PARAMETERS: Tuple[ParamSpec, ...] = (
               'Spin-axis inertia of each wheel (converts wheel speed to momentum): one value '
               'for all wheels or one per wheel; the inertias may differ by at most a factor '
               f'{LIMIT_RATIO_MAX:g} between wheels.', min=LIMIT_MIN, max=LIMIT_MAX),
+    ParamSpec('min_torque', 'double[]', (0.0,), 'N m',
+              'Deadband of each wheel (Basilisk u_min): a motor torque of smaller magnitude '
+              'is not delivered, so no wheel is commanded inside it; one value for all wheels '
+              'or one per wheel, below max_torque; 0: none.', min=0.0, max=LIMIT_MAX),
+    ParamSpec('power_limit', 'double[]', (0.0,), 'W',
+              'Motor power limit of each wheel (Basilisk P_max): at speed Omega the torque is '
+              'bounded by power_limit / |Omega|; one value for all wheels or one per wheel; '
+              '0: none.', min=0.0, max=LIMIT_MAX),
+    ParamSpec('max_speed', 'double[]', (0.0,), 'rad/s',
+              'Speed limit of each wheel (Basilisk Omega_max): no torque drives a wheel '
+              'beyond it within one control period (1 / control_rate_hz); one value for all '
+              'wheels or one per wheel; 0: none.', min=0.0, max=MAX_SPEED_BAND_RAD_S),
+    ParamSpec('friction.coulomb', 'double[]', (0.0,), 'N m',
+              'Modelled Coulomb friction of each wheel (Basilisk fCoulomb); one value for all '
+              'wheels or one per wheel.', min=0.0, max=LIMIT_MAX),
+    ParamSpec('friction.static', 'double[]', (0.0,), 'N m',
+              'Modelled static (breakaway) friction of each wheel (Basilisk fStatic), at '
+              'least friction.coulomb where non-zero; 0: no Stribeck peak.', min=0.0,
+              max=LIMIT_MAX),
+    ParamSpec('friction.stribeck_speed', 'double[]', (0.0,), 'rad/s',
+              'Stribeck speed of each wheel (Basilisk betaStatic): the static friction decays '
+              'over this speed; 0: no Stribeck term.', min=0.0, max=MAX_SPEED_BAND_RAD_S),
+    ParamSpec('friction.viscous', 'double[]', (0.0,), 'N m s/rad',
+              'Modelled viscous friction coefficient of each wheel (Basilisk cViscous).',
+              min=0.0, max=LIMIT_MAX),
+    ParamSpec('friction.feedforward', 'bool', _STEP.friction_feedforward, '',
+              'Add the torque that cancels the modelled friction at the measured wheel speeds '
+              '(inside the torque bounds); off without fresh wheel speeds.'),
+    ParamSpec('wheel_speed_targets', 'double[]', (), 'rad/s',
+              'Fixed wheel-speed targets of the null-space feedback (Basilisk '
+              'rwDesiredSpeedsInMsg), one per wheel, within max_speed and max_momentum; the '
+              'wheel_speed_targets topic overrides them; the part the null space cannot reach '
+              "is projected away and reported; empty list: the paper's law distribution.",
+              min=-MAX_SPEED_BAND_RAD_S, max=MAX_SPEED_BAND_RAD_S),
+    ParamSpec('control_axes', 'double[]', (), '',
+              'Body axes whose torque components are allocated (Basilisk controlAxes_B): 1 to '
+              '3 rows of 3 values in the body frame B, normalized on input, linearly '
+              'independent; the other components are free (not allocated, not reported as '
+              'unallocated); empty list: the three body axes.'),
+    ParamSpec('health.mode', 'string', _HEALTH.mode, '',
+              'Wheel fault detection from the tachometer: off; report (diagnostics WARN for a '
+              'suspect wheel, ERROR for a failed one, by name); disable (a failed wheel is '
+              'disabled, as a change of enabled, and kept in the state file).',
+              choices=HEALTH_MODES),
+    ParamSpec('health.loss_threshold', 'double', _HEALTH.loss_threshold, '',
+              'A wheel whose estimated torque effectiveness falls below 1 - this is suspect '
+              '(failed once it stays there for health.persistence).', min=0.0, max=1.0,
+              exclusive_min=True, exclusive_max=True),
+    ParamSpec('health.persistence', 'double', _HEALTH.persistence, 's',
+              'How long a wheel must stay beyond health.loss_threshold to count as failed.',
+              min=0.0, max=MAX_TIMEOUT_S, exclusive_min=True),
+    ParamSpec('health.filter_time', 'double', _HEALTH.filter_time, 's',
+              'Time constant of the filter of the torque residual J dOmega/dt - (u + '
+              'friction).', min=0.0, max=MAX_TIMEOUT_S, exclusive_min=True),
+    ParamSpec('health.min_excitation', 'double', _HEALTH.min_excitation, '',
+              'Fraction of max_torque below which a command says nothing about the wheel '
+              '(its effectiveness is not estimated).', min=0.0, max=1.0, exclusive_min=True),
     ParamSpec('enabled', 'bool[]', (), '',
               'Which wheels may be commanded, one per wheel; a disabled (failed) wheel gets no '
               'command and the allocation uses the others; empty list: all enabled.'),
@@ -395,10 +456,14 @@ PARAMETERS: Tuple[ParamSpec, ...] = (
               'unmeasured: its speeds no longer drive null-space feedback or momentum limiting.',
               min=0.0, max=MAX_TIMEOUT_S, exclusive_min=True),
     ParamSpec('margin_warn', 'double', 0.1, '',
-              'Diagnostics warn when the envelope margin 1 - utilization of the command falls '
-              'below this fraction.', min=0.0, max=1.0),
+              'Diagnostics warn when the margin 1 - utilization of the command in the torque '
+              'envelope at the current wheel state (the bounds of this tick) falls below this '
+              "fraction (the law's static envelope where the state envelope is not computed).",
+              min=0.0, max=1.0),
     ParamSpec('control_rate_hz', 'double', 50.0, 'Hz',
-              'Rate of the allocation and null-space loop in momentum mode.',
+              'Rate of the allocation and null-space loop in momentum mode; in torque mode, '
+              '1 / control_rate_hz is the horizon of the speed and momentum headroom (the '
+              'time until the next command).',
               min=MIN_RATE_HZ, max=MAX_CONTROL_RATE_HZ),
     ParamSpec('feedforward_timeout', 'double', 0.5, 's',
               'A torque_feedforward message older than this is no longer added to the torque '
@@ -427,8 +492,8 @@ PARAMETERS: Tuple[ParamSpec, ...] = (
               read_only=True),
     ParamSpec('qos.reliability', 'string', 'reliable', '',
               'Reliability QoS of the command subscriptions (torque_command, '
-              'momentum_command, torque_feedforward); the wheel speeds follow '
-              'qos.tach_reliability, wheel_enabled and the outputs are reliable.',
+              'momentum_command, torque_feedforward, wheel_speed_targets); the wheel speeds '
+              'follow qos.tach_reliability, wheel_enabled and the outputs are reliable.',
               choices=('reliable', 'best_effort'), read_only=True),
     ParamSpec('qos.depth', 'integer', 10, '',
               'History depth (keep last) of the command, wheel and output topics.', min=1,
@@ -473,7 +538,8 @@ def _default_text(spec: ParamSpec) -> str:
         text = f'[{inner}]'
         if not d:
             text += {'wheel_names': ' (rw1 .. rwn)', 'wheel_axes': ' (use symmetric.*)',
-                     'enabled': ' (all)'}.get(spec.name, '')
+                     'enabled': ' (all)', 'wheel_speed_targets': " (the paper's law)",
+                     'control_axes': ' (x, y, z of B)'}.get(spec.name, '')
         return text
     return _literal(d)
 

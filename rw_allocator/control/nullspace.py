@@ -19,8 +19,8 @@ The null-space feedback of the allocation step (paper Sec. V): targets, separati
 the null-space basis of their distribution matrix, its projector, a spread vector for ties,
 and the momentum laws whose distribution is the feedback target. Per tick it gives the target
 wheel momenta (shifted in null(W) by a least-distance program to keep the speeds apart and
-out of the zero-speed band) and the zero-band crossing boost. :func:`headroom_scale` scales
-the feedback to the torque left by the feed-forward.
+out of the zero-speed band) and the zero-band crossing boost. :func:`box_headroom_scale`
+scales the feedback into the torque bounds left by the feed-forward.
 """
 
 from __future__ import annotations
@@ -271,43 +271,43 @@ class NullSpace:
         return u_ns + dn / peak if peak > 0 else u_ns
 
 
-def fit_scale(base: Sequence[float], delta: Sequence[float],
-              limit: Sequence[float]) -> float:
+def box_fit_scale(base: Sequence[float], delta: Sequence[float], lower: Sequence[float],
+                  upper: Sequence[float]) -> float:
     """
-    Factor of ``delta`` that fits on top of ``base``: 1 if all of it does, else the headroom.
+    Factor of ``delta`` that fits on top of ``base`` in a box: 1 if all of it does.
 
-    Python floats, not arrays: for the few wheels of an array, a loop over floats costs less
-    than the numpy calls it replaces (one per operation on (n,) arrays).
-
-    :param base: (n,) values already within their limits
+    :param base: (n,) values already within ``[lower, upper]``
     :param delta: (n,) the step to add
-    :param limit: (n,) positive limits
-    :return: 1.0 when ``|base + delta| <= limit`` everywhere, else :func:`headroom_scale`
+    :param lower: (n,) lower bounds (<= 0)
+    :param upper: (n,) upper bounds (>= 0)
+    :return: 1.0 when ``lower <= base + delta <= upper`` everywhere, else
+        :func:`box_headroom_scale`
     """
-    for b, d, t in zip(base, delta, limit):
-        if not abs(b + d) <= t:
-            return headroom_scale(base, delta, limit)
+    for b, d, lo, hi in zip(base, delta, lower, upper):
+        if not lo <= b + d <= hi:
+            return box_headroom_scale(base, delta, lower, upper)
     return 1.0
 
 
-def headroom_scale(base: Sequence[float], delta: Sequence[float],
-                   limit: Sequence[float]) -> float:
+def box_headroom_scale(base: Sequence[float], delta: Sequence[float],
+                       lower: Sequence[float], upper: Sequence[float]) -> float:
     """
-    Largest s in [0, 1] with ``|base + s delta| <= limit`` wherever ``|base| <= limit``.
+    Largest s in [0, 1] with ``lower <= base + s delta <= upper`` where base is inside.
 
-    Closed form: the smallest room-to-limit over step ratio of the wheels that move.
+    Closed form: the smallest room-to-bound over step ratio of the wheels that move.
 
-    :param base: (n,) values already within their limits
+    :param base: (n,) values already within their bounds
     :param delta: (n,) the step to add
-    :param limit: (n,) positive limits
+    :param lower: (n,) lower bounds
+    :param upper: (n,) upper bounds
     :return: s
     """
     s = 1.0
-    for b, d, t in zip(base, delta, limit):
+    for b, d, lo, hi in zip(base, delta, lower, upper):
         if d > 0.0:
-            r = max(t - b, 0.0) / d
+            r = max(hi - b, 0.0) / d
         elif d < 0.0:
-            r = min(-t - b, 0.0) / d
+            r = min(lo - b, 0.0) / d
         else:
             continue
         if r < s:

@@ -71,6 +71,26 @@ class StepReport:
     #: L-inf torque-envelope gauge of the command, max_f |w_f . (-torque_B)|, whatever the law
     #: (equal to torque_utilization for L-inf; NaN when not computed)
     envelope_utilization: float = math.nan
+    #: per-tick torque bounds of each wheel from its speed, power, speed and momentum limits
+    #: (``+-max_torque`` without fresh speeds) [N m], (n,)
+    lower_bounds: Optional[np.ndarray] = None
+    upper_bounds: Optional[np.ndarray] = None
+    #: which limit sets each side (``rw_allocator.control.wheel_limits.BOUND_*``), (n,)
+    lower_bound_by: Optional[np.ndarray] = None
+    upper_bound_by: Optional[np.ndarray] = None
+    bounds_measured: bool = False         #: the bounds come from fresh wheel speeds
+    #: gauge of the command in the current (shifted) torque envelope of the bounds: inside iff
+    #: <= 1 (NaN when not computed)
+    state_envelope_utilization: float = math.nan
+    #: wheels whose bounds stop the command on the current envelope (when it is scaled back)
+    limiting_wheels: Tuple[int, ...] = ()
+    #: wheels whose torque sits at a power, speed or momentum bound tighter than max_torque
+    bounded_wheels: Tuple[int, ...] = ()
+    #: friction feed-forward included in wheel_torques [N m], (n,) (None: off)
+    friction_torque: Optional[np.ndarray] = None
+    #: norm of the part of the speed targets the null space cannot reach [rad/s] (NaN: the
+    #: law's targets)
+    target_projection_error: float = math.nan
 
     @property
     def torque_margin(self) -> float:
@@ -81,6 +101,11 @@ class StepReport:
     def envelope_margin(self) -> float:
         """Distance to the L-inf torque-envelope edge, 1 - envelope_utilization."""
         return 1.0 - self.envelope_utilization
+
+    @property
+    def state_envelope_margin(self) -> float:
+        """Distance to the edge of the current torque envelope, 1 - its gauge."""
+        return 1.0 - self.state_envelope_utilization
 
     @property
     def momentum_margin(self) -> float:
@@ -184,7 +209,8 @@ class ReportBuilder:
 
     def build(self, *, u, torque_B, achieved, ff, sat, u_ns, ns_scale, speeds, h_meas,
               fresh, sep_ok, k_used, mode, notes, lost_axes, h_cmd,
-              momentum_utilization: Optional[float] = None) -> StepReport:
+              momentum_utilization: Optional[float] = None,
+              unallocated: Optional[np.ndarray] = None, **bounds) -> StepReport:
         """
         Assemble the report of one tick.
 
@@ -207,6 +233,9 @@ class ReportBuilder:
         :param h_cmd: wheel momentum commands [N m s] (momentum mode) or None
         :param momentum_utilization: override of the measured momentum's utilization
             (momentum mode reports the command's)
+        :param unallocated: the torque not delivered [N m] (default torque_B - achieved; on
+            control axes only their components)
+        :param bounds: the bounds fields of :class:`StepReport` (lower_bounds, ...)
         :return: the report
         """
         sep, zero = self.speed_figures(speeds)
@@ -217,10 +246,11 @@ class ReportBuilder:
             wheel_torques=u, momentum_commands=h_cmd,
             speed_commands=None if h_cmd is None else h_cmd / self.inertia,
             torque_B=torque_B, achieved_torque_B=achieved,
-            unallocated_torque_B=torque_B - achieved, torque_utilization=util_t,
+            unallocated_torque_B=torque_B - achieved if unallocated is None else unallocated,
+            torque_utilization=util_t,
             momentum_utilization=float(momentum_utilization), active_facet=facet,
             saturation=sat, null_space_torque=u_ns, null_space_scale=float(ns_scale),
             min_speed_separation=sep, wheels_in_zero_band=zero, separation_ok=bool(sep_ok),
             blend_k_used=float(k_used), time_to_saturation=self.time_to_saturation(u, h_meas),
             tach_fresh=bool(fresh), lost_axes=lost_axes, mode=mode, notes=tuple(notes),
-            envelope_utilization=float(env))
+            envelope_utilization=float(env), **bounds)

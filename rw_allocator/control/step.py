@@ -29,25 +29,44 @@ satisfy ``W u = -torque_B``. ``momentum_B`` is the wheels' own total momentum,
 Torque law (Fig. 6): the L-inf distribution of ``-torque_B`` over the torque envelope is the
 feed-forward (Eq. 47); a tachometer feedback term drives the measured wheel momenta toward the
 L-inf distribution of their own total momentum (Eq. 15), shifted in the null space to keep the
-wheel speeds apart and out of the zero-speed band (Sec. V). The feedback lies in null(W) of the
-available wheels only, so it never changes the body torque, and it is scaled back so that no
-wheel exceeds its torque limit on top of the feed-forward.
+wheel speeds apart and out of the zero-speed band (Sec. V), or toward given wheel-speed targets
+(projected onto what the null space reaches). The feedback lies in null(W) of the available
+wheels only, so it never changes the body torque, and it is scaled back so that no wheel
+exceeds its bounds on top of the feed-forward.
+
+Real wheels (issue 11): every fresh speed reading gives per-wheel bounds ``lo <= u <= hi``
+(:func:`rw_allocator.control.wheel_limits.torque_bounds`: max_torque, power limit, speed limit
+and momentum headroom over ``dt``; stale speeds give the static ``+-max_torque``). While the
+bounds are ``+-max_torque`` on every usable wheel (and no control axes, deadband or friction
+compensation are configured) the tick is the paper's, bit for bit. Otherwise the modelled
+friction is compensated first (within the bounds), the command is distributed by the exact
+bounded allocation (:class:`rw_allocator.allocation.bounded.BoundedAllocator`: the largest
+scale along c within the bounds, then the minimax among those; the L2 and blend laws keep their
+own distribution when it fits), the feedback is scaled into the bounds, and a wheel that would
+end in the deadband ``0 < |u| < min_torque`` is held at zero and the tick distributed again.
+A wheel at its momentum limit is closed on its outward side only: it can still slow down.
+With control axes only the torque components along them are allocated (Basilisk's
+``controlAxes_B``); the others are free.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 import math
-from typing import Callable, Dict, FrozenSet, List, Optional, Sequence, Tuple
+from typing import Callable, Dict, List, NamedTuple, Optional, Sequence, Tuple
 
 import numpy as np
 
+from rw_allocator.allocation.bounded import BoundedAllocation, BoundedAllocator
 from rw_allocator.allocation.laws import (
     allocator, HUGE, SATURATION_TOL, UTILIZATION_MAX)
-from rw_allocator.control.nullspace import fit_scale, NullSpace
+from rw_allocator.control.friction import FrictionModel
+from rw_allocator.control.nullspace import box_fit_scale, box_headroom_scale, NullSpace
 from rw_allocator.control.report import (
     ReportBuilder, SAT_DISABLED, SAT_MOMENTUM, SAT_NONE, SAT_TORQUE, SATURATION_NAMES,
     StepReport)
+from rw_allocator.control.wheel_limits import (
+    BOUND_TORQUE, torque_bounds, TorqueBounds, WheelLimits)
 from rw_allocator.geometry.linalg import LIMIT_MAX, limit_range, per_wheel
 from rw_allocator.geometry.wheel_array import WheelArray
 
@@ -91,6 +110,9 @@ class StepSettings:
     momentum_limit_margin: float = 1e-3
     tach_timeout: float = 0.5              #: tachometer data older than this is stale [s]
     momentum_torque: str = 'derivative'    #: momentum mode torque: 'derivative' or 'none'
+    #: add ``-friction(Omega)`` of the modelled friction from the measured speeds (within the
+    #: bounds) to the motor torques
+    friction_feedforward: bool = False
 
 
 @dataclass(frozen=True)
@@ -101,7 +123,10 @@ class StepInputs:
     momentum_B: Optional[np.ndarray] = None     #: commanded total wheel momentum [N m s], (3,)
     wheel_speeds: Optional[np.ndarray] = None   #: measured wheel speeds [rad/s], (n,)
     tach_age: float = math.inf                  #: age of wheel_speeds [s]
-    dt: float = 0.02                            #: step [s]
+    #: step [s]: in torque mode the horizon of the speed and momentum headroom of the bounds
+    dt: float = 0.02
+    #: null-space speed targets [rad/s], (n,); None: the step's fixed targets or the law's
+    wheel_speed_targets: Optional[np.ndarray] = None
 
 
 @dataclass(frozen=True)
@@ -109,6 +134,10 @@ class StepState:
     """What the step carries from one tick to the next."""
 
     momentum_command: Optional[np.ndarray] = None   #: last wheel momentum command [N m s]
+    #: Basilisk's per-wheel Stribeck-branch flags of the friction feed-forward, (n,) bool
+    stribeck: Optional[np.ndarray] = None
+    #: the wheel speeds of the previous friction feed-forward [rad/s] (Basilisk's omegaBefore)
+    speeds_before: Optional[np.ndarray] = None
 
 
 #: The state a torque-mode tick leaves (nothing to carry).
@@ -119,7 +148,7 @@ class _Subset:
     """Configure-time products for one set of usable wheels: feed-forward and null space."""
 
     def __init__(self, array: WheelArray, usable: np.ndarray, inertia: np.ndarray,
-                 settings: StepSettings):
+                 settings: StepSettings, control_axes: Optional[np.ndarray] = None):
         self.usable = usable
         self.idx = np.nonzero(usable)[0]
         #: every configured wheel is usable: the law's values are the wheel torques as they are
@@ -127,12 +156,16 @@ class _Subset:
         self.sub = array.subset(self.idx, allow_rank_deficient=True) if self.idx.size else None
         self.lost_axes = np.eye(3)
         self.lost_axes.setflags(write=False)
+        self.tau_list = array.tau_max[self.idx].tolist()
         self.ns = NullSpace(array, self.idx, self.sub, inertia, settings)
         if self.sub is None:
             return
         self.torque = allocator(self.sub, settings.law, 'torque', settings.blend_k)
         self.momentum = allocator(self.sub, 'linf', 'momentum')
         self.lost_axes = self.torque.lost_axes
+        #: the exact L-inf allocation under per-tick bounds, on the control axes
+        self.bounded = BoundedAllocator(self.sub, control_axes)
+        self.tau = self.sub.tau_max
 
     def feedforward(self, c: np.ndarray) -> Tuple[np.ndarray, float, Tuple[int, int]]:
         """
@@ -175,23 +208,82 @@ class _Tach:
     wheels only, not on the torque command: it is kept per set of usable wheels.
     """
 
-    __slots__ = ('key', 'h_meas', 'at_limit', 'feedback')
+    __slots__ = ('key', 'h_meas', 'feedback', 'bounds', 'static', 'friction', 'values')
 
-    def __init__(self, key: bytes, h_meas: np.ndarray, at_limit: Tuple[int, ...]):
+    def __init__(self, key: bytes, h_meas: np.ndarray, values: List[float]):
         self.key = key                    #: the speeds [rad/s] as bytes
+        self.values = values              #: the speeds [rad/s] as floats
         self.h_meas = h_meas              #: measured wheel momenta J speeds [N m s], (n,)
-        #: wheels with |h| at h_max (within the margin): candidates of the momentum-limit hold
-        self.at_limit = at_limit
-        #: per set of held wheels: (feedback [N m] (n,), the same as floats, target info)
-        self.feedback: Dict[FrozenSet[int], Tuple[np.ndarray, List[float],
-                                                  Tuple[bool, float]]] = {}
+        #: per speed-target key (b'' for the law's targets): (feedback [N m] (n,), the same as
+        #: floats, target info, target projection error [rad/s])
+        self.feedback: Dict[bytes, Tuple[np.ndarray, List[float], Tuple[bool, float],
+                                         float]] = {}
+        #: (dt [s], torque bounds of this reading over dt), built on first use
+        self.bounds: Optional[Tuple[float, '_Box']] = None
+        #: the bounds are +-max_torque on every usable wheel (the paper's case)
+        self.static = True
+        #: modelled friction torque on each wheel [N m], (n,), built on first use
+        self.friction: Optional[np.ndarray] = None
+
+
+def _limits_mismatch(limits: WheelLimits, array: WheelArray, inertia: np.ndarray) -> List[str]:
+    """Reasons why ``limits`` do not belong to ``array`` (empty if they do)."""
+    n = array.n
+    if np.asarray(limits.max_torque).shape != (n,):
+        return [f'limits must have {n} wheels']
+    out = []
+    for name, ours in (('max_torque', array.tau_max), ('max_momentum', array.h_max),
+                       ('inertia', inertia)):
+        if not np.allclose(getattr(limits, name), ours, rtol=1e-12, atol=0.0):
+            out.append(f"limits.{name} must be the array's {name}")
+    return out
+
+
+def _embed(vals: np.ndarray, idx: np.ndarray, n: int) -> np.ndarray:
+    """Values of the usable wheels ``idx`` as all n wheels (zero elsewhere)."""
+    out = np.zeros(n)
+    out[idx] = vals
+    return out
+
+
+class _Box:
+    """A tick's bounds as the allocation uses them: zero for unusable wheels, as lists too."""
+
+    __slots__ = ('bounds', 'lo', 'hi', 'lo_list', 'hi_list', 'lo_u', 'hi_u', 'static')
+
+    def __init__(self, bounds: TorqueBounds, sub: _Subset):
+        self.bounds = bounds
+        if sub.full:
+            self.lo, self.hi = self.lo_u, self.hi_u = bounds.lo, bounds.hi
+        else:
+            self.lo = np.where(sub.usable, bounds.lo, 0.0)
+            self.hi = np.where(sub.usable, bounds.hi, 0.0)
+            self.lo_u, self.hi_u = self.lo[sub.idx], self.hi[sub.idx]
+        self.lo_list, self.hi_list = self.lo.tolist(), self.hi.tolist()
+        #: +-max_torque on every usable wheel: the paper's case
+        tau = sub.tau_list
+        self.static = all(lo <= -t and hi >= t for lo, hi, t in zip(
+            self.lo_u.tolist(), self.hi_u.tolist(), tau))
+
+
+class _BoundedTick(NamedTuple):
+    """What a tick under the bounds did, for its report."""
+
+    res: Optional[BoundedAllocation]     #: the exact bounded allocation, None if the law's
+    law: str                             #: the law whose values were used
+    u_ff: np.ndarray                     #: friction feed-forward added [N m], (n,)
+    fixed: Tuple[int, ...]               #: wheels held at 0 by the deadband
 
 
 class AllocationStep:
     """The allocation step for one wheel configuration (configure once, step per tick)."""
 
     def __init__(self, array: WheelArray, inertia, enabled: Optional[Sequence[bool]] = None,
-                 settings: StepSettings = StepSettings()):
+                 settings: StepSettings = StepSettings(), *,
+                 limits: Optional[WheelLimits] = None,
+                 friction: Optional[FrictionModel] = None,
+                 control_axes: Optional[np.ndarray] = None,
+                 speed_targets: Optional[Sequence[float]] = None):
         """
         Build the products of a wheel configuration.
 
@@ -199,6 +291,15 @@ class AllocationStep:
         :param inertia: wheel spin inertia J [kg m^2], scalar or (n,)
         :param enabled: per-wheel availability, default all
         :param settings: step constants
+        :param limits: the wheels' torque, deadband, power, speed and momentum limits (default:
+            the array's ``tau_max`` and ``h_max`` only); its max_torque and max_momentum must
+            be the array's
+        :param friction: the wheels' modelled friction (default none); it is compensated when
+            ``settings.friction_feedforward`` is set
+        :param control_axes: (m, 3) body axes whose torque components are allocated, m in
+            1 .. 3 (default: all three); the other components are left free
+        :param speed_targets: fixed null-space wheel-speed targets [rad/s], (n,) (default: the
+            law's distribution of the wheels' own momentum)
         """
         n = array.n
         reasons: List[str] = []
@@ -213,25 +314,74 @@ class AllocationStep:
             if getattr(settings, name) not in allowed:
                 reasons.append(f'{name} must be one of {", ".join(map(repr, allowed))}, '
                                f'got {getattr(settings, name)!r}')
+        if limits is None and not reasons:
+            limits = WheelLimits.of(n, max_torque=array.tau_max, max_momentum=array.h_max,
+                                    inertia=j)
+        elif limits is not None:
+            reasons += _limits_mismatch(limits, array, j)
+        if friction is not None and np.asarray(friction.coulomb).shape != (n,):
+            reasons.append(f'friction must have {n} wheels')
+        targets = None
+        if speed_targets is not None:
+            targets = np.asarray(speed_targets, dtype=float).reshape(-1)
+            if targets.shape != (n,) or not np.isfinite(targets).all():
+                reasons.append(f'speed_targets must be {n} finite values [rad/s], got '
+                               f'{targets.tolist()}')
+            targets.setflags(write=False)
         if reasons:
             raise ValueError('invalid allocation step: ' + '; '.join(reasons))
+        self.limits = limits
+        self.friction = friction if friction is not None and friction.active else None
+        self.speed_targets = targets
+        self.control_axes = None if control_axes is None else np.array(control_axes, float)
         self.array = array
         self.inertia = j
         self.enabled = en
         self.settings = settings
         self._h_sat = array.h_max * (1.0 - max(settings.momentum_limit_margin, SATURATION_TOL))
+        #: the bounds count the momentum headroom to h_max less the margin (the wheels at
+        #: the limit are not driven further out)
+        self._limits_sat = WheelLimits.of(
+            n, max_torque=limits.max_torque, max_momentum=self._h_sat, inertia=j,
+            min_torque=limits.min_torque, power_limit=limits.power_limit,
+            max_speed=limits.max_speed)
+        self._min_torque = limits.min_torque
+        self._deadband = bool(np.any(limits.min_torque > 0.0))
+        self._dynamic = bool(np.any(limits.power_limit > 0.0) or np.any(limits.max_speed > 0.0))
+        self._ff_on = settings.friction_feedforward and self.friction is not None
+        self._stribeck = self.friction is not None and bool(
+            np.any(self.friction.stribeck_speed > 0.0))
+        #: the paper's case: no control axes, deadband or friction compensation (then static
+        #: bounds take today's path, bit for bit)
+        self._plain = self.control_axes is None and not self._deadband and not self._ff_on
+        if self.control_axes is not None:
+            q, _ = np.linalg.qr(self.control_axes.T)
+            self._controlled = q @ q.T                    # projector onto the control axes
+        else:
+            self._controlled = None
         # |speed| above this implies a momentum above LIMIT_MAX (not a wheel): one comparison
         # per tick checks that and finiteness (NaN and Inf compare False), with no overflow
         self._speed_max = LIMIT_MAX / j
-        self._subsets: Dict[FrozenSet[int], _Subset] = {}
         self._n = n
         self._tau_list = array.tau_max.tolist()
+        self._neg_tau = -array.tau_max
+        self._neg_tau_list = self._neg_tau.tolist()
         self._speed_max_list = self._speed_max.tolist()
-        self._h_sat_list = self._h_sat.tolist()
+        #: the bounds without a fresh speed reading: +-max_torque
+        self._static_box = None                  # built with the base subset below
+        #: the friction feed-forward of a tick without it [N m], read-only
+        self._zeros = np.zeros(n)
+        self._zeros.setflags(write=False)
         self._feedback_on = settings.null_gain > 0
         #: the last wheel-speed reading and its products (see :meth:`_speeds`)
         self._tach: Optional[_Tach] = None
-        self.base = self._subset(frozenset())
+        self.base = _Subset(array, en.copy(), j, settings, self.control_axes)
+        self._static_box = _Box(torque_bounds(self._limits_sat, None, 1.0), self.base)
+        b = self._static_box.bounds
+        #: the bounds of a fresh reading far from every speed, power and momentum limit
+        self._measured_box = _Box(TorqueBounds(b.lo, b.hi, b.lo_by, b.hi_by, True, True),
+                                  self.base)
+        self._static_speed_of: Optional[Tuple[float, List[float]]] = None
         self.lost_axes = self.base.lost_axes
         self._reports = ReportBuilder(
             array.h_max, j, en, array.tau_max * (1.0 - SATURATION_TOL), self._h_sat,
@@ -262,13 +412,6 @@ class AllocationStep:
         :return: (target (n,) [N m s], (separation achieved, blend k used))
         """
         return self.base.ns.target(h_meas, speeds)
-
-    def _subset(self, blocked: FrozenSet[int]) -> _Subset:
-        if blocked not in self._subsets:
-            usable = self.enabled.copy()
-            usable[list(blocked)] = False
-            self._subsets[blocked] = _Subset(self.array, usable, self.inertia, self.settings)
-        return self._subsets[blocked]
 
     # ------------------------------------------------------------------ the step
     def step(self, inputs: StepInputs, state: StepState = StepState()
@@ -301,37 +444,72 @@ class AllocationStep:
         speeds, tach, fresh = self._speeds(inputs, notes)
         h_meas = None if tach is None else tach.h_meas
         if inputs.momentum_B is not None:
-            return self._momentum_step(inputs, state, h_meas, fresh, notes)
+            return self._momentum_step(
+                inputs, state, h_meas, fresh, notes,
+                self._bounds(tach, speeds, inputs.dt).bounds if fresh else None)
         torque_B = np.zeros(3) if inputs.torque_B is None else np.asarray(
             inputs.torque_B, dtype=float)
         c = -torque_B
         feedback = (tach, speeds) if fresh and self._feedback_on else None
-        # the momentum-limit loop: a wheel at h_max that the torque would drive further out
-        # is held, and the torque is distributed again over the others
-        blocked: FrozenSet[int] = frozenset()
-        for _ in range(self._n + 1):
-            sub = self._subset(blocked) if blocked else self.base
-            u, ff, u_ns, scale, target_info = self._torque_once(sub, c, feedback, blocked)
-            newly = self._outward_at_limit(u, tach, sub)
-            if not newly:
-                break
-            blocked = blocked | newly
+        targets = (self.speed_targets if inputs.wheel_speed_targets is None
+                   else self._targets(inputs))
+        if not fresh:
+            box = self._static_box
+        else:                                  # the reading's bounds, built once per dt
+            kept = tach.bounds
+            box = kept[1] if kept is not None and kept[0] == inputs.dt else self._bounds(
+                tach, speeds, inputs.dt)
+        sub = self.base
+        flags = self._stribeck_flags(state, speeds) if fresh and self._stribeck else None
+        if self._plain and (not fresh or tach.static):
+            u, ff, u_ns, scale, target_info, proj_err = self._torque_once(
+                sub, c, feedback, targets)
+            lim = None
+        else:
+            u, ff, u_ns, scale, target_info, proj_err, lim = self._torque_bounded(
+                sub, c, feedback, targets, box, (tach, speeds) if fresh else None, flags)
+        if not fresh and self._dynamic and inputs.wheel_speeds is not None:
+            notes.append('no fresh wheel speeds: static torque limits (+-max_torque)')
+        new_state = _NO_STATE if flags is None else StepState(stribeck=flags,
+                                                              speeds_before=speeds)
 
         def finish() -> StepReport:
-            sep_ok, k_used = target_info
-            held = [f'wheel(s) {sorted(blocked)} at momentum limit: held, torque that needs '
-                    f'them is unallocated'] if blocked else []
-            apart = [] if sep_ok else [
-                'speed separation / zero band not achievable in the null space']
-            return self._reports.build(
-                u=u, torque_B=torque_B, achieved=-(self.array.W @ u),
-                ff=None if ff is None else sub.feedforward_report(c, *ff),
-                sat=self._reports.saturation(u, h_meas, blocked),
-                u_ns=np.zeros(self._n) if u_ns is None else scale * u_ns,
-                ns_scale=scale, speeds=speeds, h_meas=h_meas, fresh=fresh, sep_ok=sep_ok,
-                k_used=k_used, mode='idle' if inputs.torque_B is None else 'torque',
-                notes=notes + held + apart, lost_axes=sub.lost_axes, h_cmd=None)
-        return u, _NO_STATE, finish
+            return self._torque_report(
+                inputs, u, torque_B, c, sub, ff, u_ns, scale, target_info, proj_err, lim,
+                box.bounds, speeds, h_meas, fresh, notes, tach if fresh else None, flags)
+        return u, new_state, finish
+
+    def _torque_report(self, inputs, u, torque_B, c, sub, ff, u_ns, scale, target_info,
+                       proj_err, lim, bounds, speeds, h_meas, fresh, notes, tach, flags
+                       ) -> StepReport:
+        """Build the report of a torque-mode tick (after the answer)."""
+        sep_ok, k_used = target_info
+        apart = [] if sep_ok else [
+            'speed separation / zero band not achievable in the null space']
+        f_model = None
+        if tach is not None and self.friction is not None:
+            f_model = (self._friction_of(tach, speeds) if flags is None
+                       else self.friction.torque(speeds, flags))
+        achieved = -(self.array.W @ (u if f_model is None else u + f_model))
+        unallocated = None
+        if self._controlled is not None:
+            unallocated = self._controlled @ (torque_B - achieved)
+        extra = self._bounds_report(u, c, sub, ff, lim, bounds)
+        if lim is not None:
+            ff = extra.pop('ff')
+        else:
+            ff = None if ff is None else sub.feedforward_report(c, *ff)
+            extra.pop('ff')
+            extra['state_envelope_utilization'] = math.nan if ff is None else ff[2]
+        notes = notes + apart + extra.pop('notes')
+        return self._reports.build(
+            u=u, torque_B=torque_B, achieved=achieved, ff=ff,
+            sat=self._reports.saturation(u, h_meas, frozenset()),
+            u_ns=np.zeros(self._n) if u_ns is None else scale * u_ns,
+            ns_scale=scale, speeds=speeds, h_meas=h_meas, fresh=fresh, sep_ok=sep_ok,
+            k_used=k_used, mode='idle' if inputs.torque_B is None else 'torque',
+            notes=notes, lost_axes=sub.lost_axes, h_cmd=None, unallocated=unallocated,
+            target_projection_error=proj_err, **extra)
 
     def _speeds(self, inputs: StepInputs, notes: List[str]
                 ) -> Tuple[Optional[np.ndarray], Optional[_Tach], bool]:
@@ -368,65 +546,322 @@ class AllocationStep:
                                  f'N m s (not a wheel), got {values} [rad/s]')
         h_meas = self.inertia * speeds
         h_meas.setflags(write=False)              # shared by every report of this reading
-        h_sat = self._h_sat_list
-        at_limit = tuple(k for k, h in enumerate(h_meas.tolist()) if abs(h) >= h_sat[k])
-        return _Tach(key, h_meas, at_limit)
+        return _Tach(key, h_meas, values)
+
+    def _targets(self, inputs: StepInputs) -> Optional[np.ndarray]:
+        """Return the speed targets of this tick [rad/s]: the input's, the fixed ones or None."""
+        t = inputs.wheel_speed_targets
+        if t is None:
+            return self.speed_targets
+        t = np.asarray(t, dtype=float).reshape(-1)
+        if t.shape != (self._n,) or not np.isfinite(t).all():
+            raise StepInputError(f'wheel_speed_targets must be {self._n} finite values '
+                                 f'[rad/s], got {t.tolist()}')
+        return t
+
+    def _bounds(self, tach: _Tach, speeds: np.ndarray, dt: float) -> '_Box':
+        """Return the torque bounds of a speed reading over ``dt`` (built once per dt)."""
+        kept = tach.bounds
+        if kept is not None and kept[0] == dt:
+            return kept[1]
+        if all(map(float.__le__, map(abs, tach.values), self._static_speeds(dt))):
+            box = self._measured_box               # every bound is max_torque: one test
+        else:
+            box = _Box(torque_bounds(self._limits_sat, speeds, dt), self.base)
+        tach.static = box.static
+        tach.bounds = (dt, box)
+        return box
+
+    def _stribeck_flags(self, state: StepState, speeds: np.ndarray) -> np.ndarray:
+        """
+        Basilisk's Stribeck-branch flags of this tick (``frictionStribeck``), (n,) bool.
+
+        The branch of the friction model depends on the wheel's history: Basilisk uses the
+        Stribeck term only while a wheel speeds up away from rest. The flags are carried in the
+        state and updated from the previous tick's speeds (Basilisk's ``omegaBefore``).
+        """
+        before = speeds if state.speeds_before is None else state.speeds_before
+        flags = np.zeros(self._n, dtype=bool) if state.stribeck is None else state.stribeck
+        flags = self.friction.next_stribeck(flags, speeds, before)
+        flags.setflags(write=False)
+        return flags
+
+    def _static_speeds(self, dt: float) -> List[float]:
+        """
+        Return the speeds [rad/s] below which every bound of a wheel is ``max_torque``, (n,).
+
+        From :func:`~rw_allocator.control.wheel_limits.torque_bounds`: the power bound of the
+        side that speeds the wheel up is at least tau while ``tau (|Omega| + tau dt / J) <=
+        P``, the braking side's while ``tau |Omega| <= P``, the speed and momentum headroom
+        while ``J (max_speed - |Omega|) >= tau dt`` and ``max_momentum - J |Omega| >= tau dt``
+        (each with a relative margin, so that a speed this test passes is never one whose
+        bounds would round below tau). Kept per dt.
+        """
+        kept = self._static_speed_of
+        if kept is not None and kept[0] == dt:
+            return kept[1]
+        lim = self._limits_sat
+        tau, j = lim.max_torque, lim.inertia
+        inf = np.full(self._n, np.inf)
+        power = np.where(lim.power_limit > 0.0, lim.power_limit / tau - tau * dt / j, inf)
+        speed = np.where(lim.max_speed > 0.0, lim.max_speed - tau * dt / j, inf)
+        momentum = (lim.max_momentum - tau * dt) / j
+        out = (np.minimum(np.minimum(power, speed), momentum) * (1.0 - 1e-12)).tolist()
+        self._static_speed_of = (dt, out)
+        return out
+
+    def _friction_of(self, tach: _Tach, speeds: np.ndarray) -> np.ndarray:
+        """Return the modelled friction torque on each wheel of a reading [N m] (once)."""
+        if tach.friction is None:
+            tach.friction = self.friction.torque(speeds)
+            tach.friction.setflags(write=False)
+        return tach.friction
 
     def _torque_once(self, sub: _Subset, c: np.ndarray,
-                     feedback: Optional[Tuple[_Tach, np.ndarray]], blocked: FrozenSet[int]):
+                     feedback: Optional[Tuple[_Tach, np.ndarray]],
+                     targets: Optional[np.ndarray]):
         """
-        Feed-forward over the usable wheels plus the null-space feedback that fits.
+        Feed-forward over the usable wheels plus the null-space feedback that fits (static bounds).
 
         :param sub: the usable wheels
         :param c: W-space torque ``-torque_B`` [N m], (3,)
         :param feedback: the fresh speed reading and its speeds [rad/s], None for none
-        :param blocked: the wheels held (the key of ``sub``)
+        :param targets: speed targets [rad/s] (n,), None for the law's
         :return: (u [N m] (n,), (utilization, facet pair) of the feed-forward or None,
-            unscaled feedback [N m] (n,) or None, its scale, (separation achieved, blend k))
+            unscaled feedback [N m] (n,) or None, its scale, (separation achieved, blend k),
+            target projection error [rad/s])
         """
         if sub.sub is None:
-            return np.zeros(self._n), None, None, 0.0, (True, 0.0)
+            return np.zeros(self._n), None, None, 0.0, (True, 0.0), math.nan
         u, util, pair = sub.feedforward(c)
         if feedback is None or not sub.ns.dim:
-            return u, (util, pair), None, 0.0, (True, 0.0)
+            return u, (util, pair), None, 0.0, (True, 0.0), math.nan
         tach, speeds = feedback
-        u_ns, u_ns_list, target_info = tach.feedback.get(blocked) or self._feedback(
-            sub, tach, speeds, blocked)
-        scale = fit_scale(u.tolist(), u_ns_list, self._tau_list)
-        u = u + u_ns if scale == 1.0 else u + scale * u_ns
-        return u, (util, pair), u_ns, scale, target_info
+        u_ns, u_ns_list, target_info, proj_err = self._feedback(sub, tach, speeds, targets)
+        scale = box_fit_scale(u.tolist(), u_ns_list, self._neg_tau_list, self._tau_list)
+        if scale == 1.0:
+            u = u + u_ns
+        else:                      # the rounding of b + r d (r the room ratio) stays inside
+            u = np.minimum(np.maximum(u + scale * u_ns, self._neg_tau), self.array.tau_max)
+        return u, (util, pair), u_ns, scale, target_info, proj_err
+
+    def _torque_bounded(self, sub: _Subset, c: np.ndarray,
+                        feedback: Optional[Tuple[_Tach, np.ndarray]],
+                        targets: Optional[np.ndarray], box: '_Box',
+                        reading: Optional[Tuple[_Tach, np.ndarray]],
+                        flags: Optional[np.ndarray]):
+        """
+        Run the tick under the current bounds: friction, exact allocation, feedback.
+
+        The modelled friction is compensated first (clipped into the bounds); the command is
+        distributed within what is left (:meth:`_distribute`); the null-space feedback is
+        scaled into the bounds on top. A wheel that would end inside the deadband
+        ``0 < |u| < min_torque`` is fixed at zero and the tick is distributed again without
+        feedback (at most n times).
+
+        :return: as :meth:`_torque_once`, plus the tick's record for the report
+        """
+        n = self._n
+        if sub.sub is None:
+            return (np.zeros(n), None, None, 0.0, (True, 0.0), math.nan,
+                    _BoundedTick(None, 'none', np.zeros(n), ()))
+        idx = sub.idx
+        fb = None
+        if feedback is not None and sub.ns.dim:
+            fb = self._feedback(sub, feedback[0], feedback[1], targets)
+        lo, hi = box.lo, box.hi
+        if not self._ff_on and not self._deadband:
+            vals, res, law = self._distribute(sub, c, box.lo_u, box.hi_u)
+            u = vals if sub.full else _embed(vals, idx, n)
+            scale = 0.0
+            if fb is not None:
+                scale = box_fit_scale(u.tolist(), fb[1], box.lo_list, box.hi_list)
+                if scale == 1.0:               # b + d within the bounds, as box_fit_scale saw
+                    u = u + fb[0]
+                elif scale > 0.0:              # the rounding of b + r d stays inside
+                    u = np.minimum(np.maximum(u + scale * fb[0], lo), hi)
+            u_ns, info, proj = (None, (True, 0.0), math.nan) if fb is None else fb[:1] + fb[2:]
+            return u, None, u_ns, scale, info, proj, _BoundedTick(res, law, self._zeros, ())
+        u_ff = np.zeros(n)
+        if self._ff_on and reading is not None:
+            tach, speeds = reading
+            f = self._friction_of(tach, speeds) if flags is None else self.friction.torque(
+                speeds, flags)
+            u_ff = np.clip(-f, lo, hi)
+            u_ff[~sub.usable] = 0.0
+        lo_a, hi_a = lo - u_ff, hi - u_ff
+        fixed: Tuple[int, ...] = ()
+        for _ in range(n + 1):
+            vals, res, law = self._distribute(sub, c, lo_a[idx], hi_a[idx])
+            u = u_ff + _embed(vals, idx, n)
+            scale = 0.0
+            if fb is not None and not fixed:
+                scale = box_fit_scale(u.tolist(), fb[1], box.lo_list, box.hi_list)
+                u = u + scale * fb[0]
+            # the rounding of u_ff + (bound - u_ff) and of b + r d stays inside the bounds
+            u = np.minimum(np.maximum(u, lo), hi)
+            if not self._deadband:
+                break
+            a = np.abs(u)
+            dead = np.nonzero((a > 0.0) & (a < self._min_torque))[0]
+            if dead.size == 0:
+                break
+            fixed = tuple(sorted(set(fixed) | set(dead.tolist())))
+            u_ff[dead] = 0.0
+            lo_a[dead] = hi_a[dead] = 0.0
+        if fb is None:
+            u_ns, info, proj = None, (True, 0.0), math.nan
+        else:
+            u_ns, info, proj = (fb[0] if not fixed else None), fb[2], fb[3]
+        return u, None, u_ns, scale, info, proj, _BoundedTick(res, law, u_ff, fixed)
+
+    def _distribute(self, sub: _Subset, c: np.ndarray, lo: np.ndarray, hi: np.ndarray
+                    ) -> Tuple[np.ndarray, Optional[BoundedAllocation], str]:
+        """
+        Distribute c within ``lo <= u <= hi`` over the usable wheels.
+
+        The law's own distribution when it fits the bounds unscaled (for L-inf that is then the
+        bounded optimum too, since the box only removes solutions: the bounded solve tries it
+        after its first stage), else the exact bounded L-inf allocation (largest scale along
+        c, then the minimax; for L2 and blend it reaches further along c than their own law
+        would).
+
+        :param sub: the usable wheels
+        :param c: W-space torque [N m], (3,)
+        :param lo: lower bounds of the usable wheels [N m], (p,)
+        :param hi: upper bounds of the usable wheels [N m], (p,)
+        :return: (torques of the usable wheels [N m] (p,), the bounded allocation or None,
+            the law used)
+        """
+        law = self.settings.law
+        if law != 'linf':                    # (for L-inf the bounded solve tries it itself)
+            vals = self._law_values(sub, c)
+            if vals is not None and np.all(vals >= lo) and np.all(vals <= hi):
+                return vals, None, law
+        res = sub.bounded.solve_valid(c, lo, hi)
+        return res.u, res, 'linf'
+
+    def _law_values(self, sub: _Subset, c: np.ndarray) -> Optional[np.ndarray]:
+        """Return the law's unscaled values (on the control axes), None beyond tau_max."""
+        if self._controlled is None:
+            vals, t, _ = sub.torque.single(c, saturate=True)
+            return vals if t <= 1.0 else None
+        l2 = sub.bounded.l2(c)
+        if self.settings.law == 'blend':
+            k = self.settings.blend_k
+            tau = sub.tau
+            l2 = (1.0 - k) * sub.bounded.solve(c, -tau, tau).u + k * l2
+        return l2 if np.all(np.abs(l2) <= sub.tau) else None
 
     def _feedback(self, sub: _Subset, tach: _Tach, speeds: np.ndarray,
-                  blocked: FrozenSet[int]):
+                  targets: Optional[np.ndarray]):
         """
-        Build the null-space feedback of a speed reading over a set of usable wheels (kept).
+        Return the null-space feedback of a reading toward its targets (built once, kept).
+
+        Law targets: the law's distribution of the wheels' own momentum, separated
+        (:meth:`NullSpace.target`). Speed targets: ``J targets`` on the usable wheels; the
+        feedback drives toward its projection ``h + P (J targets - h)`` onto what the null
+        space reaches, and the part it cannot reach is reported (as speeds).
 
         :param sub: the usable wheels
         :param tach: the reading's products
         :param speeds: the reading [rad/s], (n,) (its bytes are ``tach.key``)
-        :param blocked: the wheels held (the key of ``sub``)
-        :return: (feedback [N m] (n,) read-only, the same as floats, target info)
+        :param targets: speed targets [rad/s] (n,), None for the law's
+        :return: (feedback [N m] (n,) read-only, the same as floats, target info, target
+            projection error [rad/s] (NaN for the law's targets))
         """
+        key = b'' if targets is None else targets.tobytes()
+        kept = tach.feedback.get(key)
+        if kept is not None:
+            return kept
         st = self.settings
-        target, target_info = sub.ns.target(tach.h_meas, speeds)
-        u_ns = st.null_gain * (sub.ns.projector @ (target - tach.h_meas))
-        if st.zero_band_mode == 'cross' and st.zero_speed_band > 0:
+        h = tach.h_meas
+        proj_err = math.nan
+        if targets is None:
+            target, target_info = sub.ns.target(h, speeds)
+        else:
+            target = np.where(sub.usable, self.inertia * targets, h)
+            target_info = (True, 0.0)
+            diff = target - h
+            rest = (diff - sub.ns.projector @ diff)[sub.idx] / self.inertia[sub.idx]
+            proj_err = float(np.linalg.norm(rest))
+        u_ns = st.null_gain * (sub.ns.projector @ (target - h))
+        if targets is None and st.zero_band_mode == 'cross' and st.zero_speed_band > 0:
             u_ns = sub.ns.cross_boost(u_ns, speeds, target)
         u_ns.setflags(write=False)
-        out = tach.feedback[blocked] = (u_ns, u_ns.tolist(), target_info)
+        out = tach.feedback[key] = (u_ns, u_ns.tolist(), target_info, proj_err)
         return out
 
-    def _outward_at_limit(self, u: np.ndarray, tach: Optional[_Tach],
-                          sub: _Subset) -> FrozenSet[int]:
-        """Usable wheels at h_max that the torque would drive further out."""
-        if tach is None or not tach.at_limit:
-            return frozenset()
-        usable, h = sub.usable, tach.h_meas
-        return frozenset(k for k in tach.at_limit if usable[k] and u[k] * h[k] > 0.0)
+    def _bounds_report(self, u: np.ndarray, c: np.ndarray, sub: _Subset, ff,
+                       lim: Optional['_BoundedTick'], bounds: TorqueBounds) -> dict:
+        """Return what the report says of the bounds, friction and the current envelope."""
+        notes: List[str] = []
+        out = {'lower_bounds': bounds.lo, 'upper_bounds': bounds.hi,
+               'lower_bound_by': bounds.lo_by, 'upper_bound_by': bounds.hi_by,
+               'bounds_measured': bounds.measured, 'friction_torque': np.zeros(self._n),
+               'limiting_wheels': (), 'bounded_wheels': self._bounded_wheels(u, bounds),
+               'notes': notes, 'ff': None}
+        if lim is None:
+            if ff is not None and ff[0] > 1.0:      # scaled back: the wheels at +-tau_max
+                sat = np.abs(u) >= self._reports.tau_sat
+                out['limiting_wheels'] = tuple(int(k) for k in np.nonzero(sat)[0])
+            return out
+        idx = sub.idx
+        res = lim.res
+        out['friction_torque'] = lim.u_ff
+        if sub.sub is None:
+            out['ff'] = (0.0, (-1, -1), 0.0)
+            out['state_envelope_utilization'] = math.nan
+            return out
+        tau = sub.tau
+        if self._controlled is None:
+            env = float(sub.torque.utilization(c))
+            util = env if sub.torque.law == 'linf' else float(sub.torque.single(c)[1])
+        else:
+            env = sub.bounded.gauge(c, -tau, tau)
+            util = env if self.settings.law == 'linf' else float(
+                np.max(np.abs(sub.bounded.l2(c)) / tau))
+        lo_a = np.where(sub.usable, bounds.lo, 0.0) - lim.u_ff
+        hi_a = np.where(sub.usable, bounds.hi, 0.0) - lim.u_ff
+        if lim.fixed:
+            lo_a[list(lim.fixed)] = hi_a[list(lim.fixed)] = 0.0
+        state = res.utilization if res is not None else sub.bounded.gauge(
+            c, lo_a[idx], hi_a[idx])
+        pair = (-1, -1)
+        facet = res.facet if res is not None else (-1, -1)
+        if facet[0] >= 0:
+            pair = (int(idx[facet[0]]), int(idx[facet[1]]))
+        out['ff'] = (util, pair, env)
+        out['state_envelope_utilization'] = float(state)
+        if res is not None:
+            out['limiting_wheels'] = tuple(int(idx[k]) for k in res.limiting)
+            if res.scale < 1.0:
+                notes.append(f'command outside the current torque envelope ({state:.4g}): '
+                             f'scaled back along its direction')
+        if lim.law != self.settings.law and lim.law == 'linf':
+            notes.append(f'{self.settings.law} distribution beyond the bounds: exact L-inf '
+                         f'used')
+        if lim.fixed:
+            notes.append(f'wheel(s) {list(lim.fixed)} in the deadband: held at 0, '
+                         f'null-space feedback off')
+        return out
+
+    def _bounded_wheels(self, u: np.ndarray, bounds: TorqueBounds) -> Tuple[int, ...]:
+        """Wheels whose torque sits at a speed, power or momentum bound."""
+        tol = self.array.tau_max * SATURATION_TOL
+        at_hi = (u >= bounds.hi - tol) & (bounds.hi_by > BOUND_TORQUE)
+        at_lo = (u <= bounds.lo + tol) & (bounds.lo_by > BOUND_TORQUE)
+        return tuple(int(k) for k in np.nonzero((at_hi | at_lo) & self.enabled)[0])
 
     # ------------------------------------------------------------------ momentum mode
-    def _momentum_step(self, inputs: StepInputs, state: StepState, h_meas, fresh, notes):
-        """Momentum law: L-inf of the commanded momentum (Eq. 15), torque as its rate."""
+    def _momentum_step(self, inputs: StepInputs, state: StepState, h_meas, fresh, notes,
+                       bounds: Optional[TorqueBounds]):
+        """
+        Momentum law: L-inf of the commanded momentum (Eq. 15), torque as its rate.
+
+        The rate torque is scaled back along itself (in wheel space) into the torque limits,
+        and into the current bounds when a speed, power or momentum bound is tighter.
+        """
         n = self.n
         sub = self.base
         H_cmd = np.asarray(inputs.momentum_B, dtype=float)
@@ -462,6 +897,15 @@ class AllocationStep:
                 rate_B = diff
             else:
                 u = diff / inputs.dt
+            if bounds is not None and not self._tach.static:
+                k = box_headroom_scale([0.0] * n, u.tolist(), bounds.lo.tolist(),
+                                       bounds.hi.tolist())
+                if k < 1.0:
+                    u = k * u
+                    rate_B = diff
+                    notes.append('momentum rate beyond the current bounds: torque scaled back')
+        if bounds is None:
+            bounds = self._static_box.bounds
 
         def finish() -> StepReport:
             achieved = -(self.array.W @ u)
@@ -471,7 +915,10 @@ class AllocationStep:
                 sat=self._reports.saturation(u, h_meas, frozenset()), u_ns=np.zeros(n),
                 ns_scale=0.0, speeds=None if h_meas is None else h_meas / self.inertia,
                 h_meas=h_meas, fresh=fresh, sep_ok=True, k_used=0.0, mode='momentum',
-                notes=notes, lost_axes=sub.lost_axes, h_cmd=h_cmd, momentum_utilization=util_m)
+                notes=notes, lost_axes=sub.lost_axes, h_cmd=h_cmd, momentum_utilization=util_m,
+                lower_bounds=bounds.lo, upper_bounds=bounds.hi, lower_bound_by=bounds.lo_by,
+                upper_bound_by=bounds.hi_by, bounds_measured=bounds.measured,
+                bounded_wheels=self._bounded_wheels(u, bounds))
         return u, StepState(momentum_command=h_cmd), finish
 
     def _rate_torque(self, diff: np.ndarray, dt: float) -> np.ndarray:

@@ -38,7 +38,10 @@ an active node deactivates it first.
 
 With ``state_file`` set, every accepted runtime change is kept in that file
 (:mod:`rw_allocator.runtime.state_file`) and re-applied at the next configure. A jump of the
-node's clock is handed to the runtime from the clock's jump callback.
+node's clock is handed to the runtime from the clock's jump callback. A wheel the health
+monitor disables (``health.mode`` disable) is a :class:`ParameterRequest` like
+``wheel_enabled``: set through the parameter server (so validated, applied and kept in the
+state file as any change), its reason logged once.
 """
 
 from __future__ import annotations
@@ -108,7 +111,7 @@ _RELIABILITY_PARAMETER = {
     topics.WHEEL_SPEEDS: 'qos.tach_reliability',
     topics.WHEEL_SPEEDS_ARRAY: 'qos.tach_reliability', topics.TORQUE_COMMAND: 'qos.reliability',
     topics.MOMENTUM_COMMAND: 'qos.reliability',
-    topics.TORQUE_FEEDFORWARD: 'qos.reliability',
+    topics.TORQUE_FEEDFORWARD: 'qos.reliability', topics.WHEEL_SPEED_TARGETS: 'qos.reliability',
 }
 
 #: What an incompatible-QoS event says, by the policy that did not match (RELIABILITY: see
@@ -243,14 +246,16 @@ class _Outputs:
         self.status = pub(Float64MultiArray, topics.ALLOCATION_STATUS, events=watched)
         self.fields = pub(JointState, topics.ALLOCATION_FIELDS, events=watched)
         self.wheel_status = pub(JointState, topics.WHEEL_STATUS, events=watched)
+        self.wheel_bounds = pub(JointState, '~/' + topics.WHEEL_BOUNDS, events=watched)
+        self.wheel_health = pub(JointState, '~/' + topics.WHEEL_HEALTH, events=watched)
         self.vectors = tuple(pub(Vector3Stamped, t, events=watched) for t in (
             topics.COMMANDED_TORQUE, topics.ACHIEVED_TORQUE, topics.UNALLOCATED_TORQUE))
         self.diagnostics = pub(DiagnosticArray, topics.DIAGNOSTICS, 10)
         self.config = pub(String, '~/' + topics.CONFIG, latched)
         self.markers = pub(MarkerArray, '~/' + topics.ENVELOPE_MARKERS, latched, watched)
         self.all = (self.torques, self.commands, self.speeds, self.status, self.fields,
-                    self.wheel_status, *self.vectors, self.diagnostics, self.config,
-                    self.markers)
+                    self.wheel_status, self.wheel_bounds, self.wheel_health, *self.vectors,
+                    self.diagnostics, self.config, self.markers)
         # one reused message per topic
         self.torques_msg = Float64MultiArray()
         self.speeds_msg = Float64MultiArray()
@@ -259,6 +264,8 @@ class _Outputs:
             label=STATUS_LABEL, size=len(STATUS_FIELDS), stride=len(STATUS_FIELDS))]))
         self.fields_msg = JointState(name=list(STATUS_NAMES))
         self.wheel_status_msg = JointState()
+        self.wheel_bounds_msg = JointState()
+        self.wheel_health_msg = JointState()
         self.vector_msgs = tuple(Vector3Stamped() for _ in self.vectors)
         self.frame_id(cfg.frame_id)
         self.refresh()
@@ -272,6 +279,8 @@ class _Outputs:
         self.status_on = bool(self.status.get_subscription_count()
                               or self.fields.get_subscription_count())
         self.wheel_status_on = bool(self.wheel_status.get_subscription_count())
+        self.wheel_bounds_on = bool(self.wheel_bounds.get_subscription_count())
+        self.wheel_health_on = bool(self.wheel_health.get_subscription_count())
         self.vectors_on = tuple(bool(p.get_subscription_count()) for p in self.vectors)
         self.markers_on = bool(self.markers.get_subscription_count())
 
@@ -553,6 +562,7 @@ class AllocatorNode(LifecycleNode):
             tach_deadline)
         sub(Float64MultiArray, topics.WHEEL_SPEEDS_ARRAY, self._callback(rt.handle_speed_array),
             tach_qos, tach_deadline)
+        sub(JointState, topics.WHEEL_SPEED_TARGETS, self._callback(rt.handle_speed_targets))
         sub(Vector3Stamped, topics.TORQUE_FEEDFORWARD, self._callback(rt.handle_feedforward))
         sub(Vector3Stamped, topics.TORQUE_COMMAND, self._on_torque)
         sub(Vector3Stamped, topics.MOMENTUM_COMMAND, self._on_momentum)
@@ -809,11 +819,16 @@ class AllocatorNode(LifecycleNode):
             _set_stamp(fields.header, stamp_ns)
             fields.position = values
             o.fields.publish(fields)
-        if o.wheel_status_on:
-            ws = o.wheel_status_msg
-            _set_stamp(ws.header, stamp_ns)
-            ws.name, ws.position, ws.velocity, ws.effort = out.wheel_status_fields()
-            o.wheel_status.publish(ws)
+        for on, pub, msg, fields in (
+                (o.wheel_status_on, o.wheel_status, o.wheel_status_msg, out.wheel_status_fields),
+                (o.wheel_bounds_on, o.wheel_bounds, o.wheel_bounds_msg, out.wheel_bounds_fields),
+                (o.wheel_health_on, o.wheel_health, o.wheel_health_msg,
+                 out.wheel_health_fields)):
+            values = fields() if on else None
+            if values is not None:
+                _set_stamp(msg.header, stamp_ns)
+                msg.name, msg.position, msg.velocity, msg.effort = values
+                pub.publish(msg)
         for pub, msg, name, on in zip(o.vectors, o.vector_msgs, _VECTORS, o.vectors_on):
             if on:
                 v = getattr(out, name)
@@ -872,7 +887,14 @@ class AllocatorNode(LifecycleNode):
             self.get_logger().error(f'rejected {out.kind}: {out.text}')
 
     def _route(self, request: ParameterRequest) -> None:
-        """Set a requested parameter change through the parameter server (its hooks apply)."""
+        """
+        Set a requested parameter change through the parameter server (its hooks apply).
+
+        A change the runtime asks for on its own (the health monitor disabling a wheel) is
+        logged once, with its reason, before it is set.
+        """
+        if request.reason:
+            self.get_logger().warn(request.reason)
         results = self.set_parameters(
             [Parameter(name, value=value) for name, value in request.changes.items()])
         for r in results:

@@ -50,6 +50,20 @@ configuration (:meth:`AllocatorRuntime.apply`) builds a new snapshot that keeps 
 report only while the wheel configuration (``config_id``) stays the same, so a report made
 under other wheels, limits or enabled flags can never be read against the new configuration.
 
+Issue 11: the step gets the configuration's wheel limits, friction, control axes and fixed
+speed targets (:func:`build_step`) and, in torque mode too, ``dt = 1 / control_rate_hz`` as
+the horizon of the speed and momentum headroom of its torque bounds. ``wheel_speed_targets``
+(JointState velocity, names and stamps as ``wheel_speeds``, values within ``max_speed`` and
+``max_momentum``) override the fixed targets until the wheels change or the clock jumps. With
+``health.mode`` report or disable, every accepted speed reading goes through the
+:class:`~rw_allocator.control.health.HealthMonitor` with the modelled applied torque
+(:func:`~rw_allocator.control.wheel_limits.applied_torque`) of the last command; its state is
+in the snapshot and restarts with any configuration change or clock jump. A suspect wheel is a
+WARN, a failed one an ERROR, by name; in disable mode a newly failed wheel is disabled through
+the same :class:`ParameterRequest` as ``wheel_enabled`` (so it is kept in the state file).
+The status records carry the per-wheel bounds (``~/wheel_bounds``) and health
+(``~/wheel_health``).
+
 Message objects are read by field name only (``header.stamp``, ``vector``, ``name``,
 ``velocity``, ``data``, ``node``, ``new_parameters``), which rclpy's and rosbags' messages
 share; :func:`parameter_value` knows the ``rcl_interfaces/msg/ParameterValue`` type codes
@@ -67,14 +81,17 @@ from typing import Any, Callable, Dict, List, Mapping, Optional, Tuple, Union
 
 import numpy as np
 
-from rw_allocator.config.config import AllocatorConfig, config_from_parameters
+from rw_allocator.config.config import (AllocatorConfig, config_from_parameters,
+                                        speed_target_reasons)
+from rw_allocator.control.health import HealthMonitor, HealthState, HealthVerdict
 from rw_allocator.control.step import (AllocationStep, StepInputError, StepInputs, StepReport,
                                        StepState)
+from rw_allocator.control.wheel_limits import applied_torque
 from rw_allocator.runtime import topics
 from rw_allocator.runtime.config_topic import config_yaml
 from rw_allocator.runtime.status import (CLOCK_JUMPS, COUNTERS, diagnostic_name,
-                                         DIAGNOSTIC_SUFFIX, diagnostic_values, INPUT_FAULTS,
-                                         SCALED_COMMANDS, SCALED_TOL, status_key,
+                                         DIAGNOSTIC_SUFFIX, diagnostic_values, health_texts,
+                                         INPUT_FAULTS, scaled, SCALED_COMMANDS, status_key,
                                          status_level, STATUS_NAMES, status_values)
 
 #: Nanoseconds per second.
@@ -154,13 +171,16 @@ def build_step(config: AllocatorConfig) -> AllocationStep:
 
     :param config: the configuration
     :return: the step over every configured wheel, with the configuration's enabled flags,
-        inertias and :meth:`~AllocatorConfig.step_settings`
+        inertias, :meth:`~AllocatorConfig.step_settings`, wheel limits, friction, control
+        axes and fixed speed targets
     :raises ValueError: ``'invalid configuration: ...'``, when the step refuses what the
         configuration's own checks let through (a configuration error like any other)
     """
     try:
         return AllocationStep(config.array(), config.inertia, config.enabled,
-                              config.step_settings())
+                              config.step_settings(), limits=config.wheel_limits,
+                              friction=config.friction, control_axes=config.control_axes,
+                              speed_targets=config.wheel_speed_targets)
     except ValueError as exc:
         raise ValueError(f'invalid configuration: {exc}') from None
 
@@ -214,11 +234,15 @@ class StatusOutput:
     tach_age: float                     #: age of the wheel speeds [s], inf when none
     #: the wheel speeds the step used [rad/s], (n,); None when no fresh speeds were used
     wheel_speeds: Optional[np.ndarray] = None
+    #: the health monitor's latest verdict, None when ``health.mode`` is off or no reading
+    #: has been judged yet
+    health: Optional[HealthVerdict] = None
 
     @functools.cached_property
     def values(self) -> Tuple[float, ...]:
         """Return the status scalars in :data:`STATUS_FIELDS` order, all finite."""
-        return status_values(self.report, self.tach_age, self.config.momentum_torque)
+        return status_values(self.report, self.tach_age, self.config.momentum_torque,
+                             self.health)
 
     @functools.cached_property
     def torque_fraction(self) -> np.ndarray:
@@ -271,6 +295,41 @@ class StatusOutput:
         return (list(self.config.wheel_names), self.torque_fraction.tolist(),
                 [] if mf is None else mf.tolist(), self.null_space_torque.tolist())
 
+    def wheel_bounds_fields(self) -> JointStateFields:
+        """
+        Return the ``~/wheel_bounds`` JointState fields: this tick's torque box by wheel name.
+
+        Which limit binds each side is in the diagnostics (``bounds.<wheel>``).
+
+        :return: (wheel names, position = lower bound [N m] (<= 0), velocity = upper bound
+            [N m] (>= 0), effort = friction feed-forward added [N m]); a step without bounds
+            of its own (momentum mode, idle) has the static ``+-max_torque`` and no
+            feed-forward
+        """
+        r = self.report
+        tau = self.config.tau_max
+        lo = -tau if r.lower_bounds is None else r.lower_bounds
+        hi = tau if r.upper_bounds is None else r.upper_bounds
+        friction = [0.0] * self.config.n if r.friction_torque is None else (
+            r.friction_torque.tolist())
+        return list(self.config.wheel_names), lo.tolist(), hi.tolist(), friction
+
+    def wheel_health_fields(self) -> Optional[JointStateFields]:
+        """
+        Return the ``~/wheel_health`` JointState fields, None without a health verdict.
+
+        :return: (wheel names, position = health code (0 ok, 1 suspect, 2 failed), velocity
+            = estimated torque effectiveness delivered / commanded [1] (0 where the command
+            did not excite the wheel enough to tell), effort = filtered torque residual
+            J dOmega/dt - (u + friction) [N m])
+        """
+        h = self.health
+        if h is None:
+            return None
+        eff = np.where(np.isfinite(h.effectiveness), h.effectiveness, 0.0)
+        return (list(self.config.wheel_names), h.status.astype(float).tolist(), eff.tolist(),
+                h.residual.tolist())
+
 
 @dataclass(frozen=True, eq=False)
 class ConfigOutput:
@@ -301,6 +360,9 @@ class DiagnosticOutput:
     clock_jumps: int = 0                    #: clock jumps handled so far
     state_file_ok: bool = True              #: the last state-file write succeeded (or none)
     scaled_commands: int = 0                #: commands scaled along their direction so far
+    health: Optional[HealthVerdict] = None  #: the health monitor's latest verdict, or None
+    #: wheels the health monitor disabled (``health.mode`` disable) since the start
+    health_disabled: Tuple[str, ...] = ()
     #: the status name: ``'<fully qualified node name>: allocation'``
     name: str = '/' + NODE_NAME + DIAGNOSTIC_SUFFIX
     topic: str = topics.DIAGNOSTICS         #: where it goes
@@ -315,7 +377,8 @@ class DiagnosticOutput:
         """Return the status's key-value pairs (formatted on first use, after the answer)."""
         return diagnostic_values(self.config, self.report, self.tach_age,
                                  self.deadline_missed, self.faults, self.clock_jumps,
-                                 self.state_file_ok, self.scaled_commands)
+                                 self.state_file_ok, self.scaled_commands, self.health,
+                                 self.health_disabled)
 
 
 @dataclass(frozen=True)
@@ -341,6 +404,9 @@ class ParameterRequest:
     t_ns: int                   #: receive time [ns]
     changes: Mapping[str, Any]  #: {parameter name: value}
     fault: str                  #: the rejection kind to count when the change is refused
+    #: why the runtime asks on its own (the health monitor disabling a wheel: the node logs
+    #: it once), '' for a change an input asked for
+    reason: str = ''
 
 
 #: Any record a runtime method returns.
@@ -356,10 +422,31 @@ _Pending = Tuple[int, int, Callable[[], StepReport], StepState, float, Optional[
 
 @dataclass(frozen=True)
 class Candidate:
-    """A validated configuration with its allocation step built, ready to apply."""
+    """A validated configuration with its allocation step and health monitor built."""
 
     config: AllocatorConfig
     step: AllocationStep
+    health: Optional[HealthMonitor] = None  #: None when ``health.mode`` is off
+
+    @classmethod
+    def of(cls, config: AllocatorConfig) -> 'Candidate':
+        """
+        Build what a configuration needs before it can be applied (nothing is applied).
+
+        :param config: the validated configuration
+        :return: the candidate
+        :raises ValueError: ``'invalid configuration: ...'`` when the step or the health
+            monitor refuse what the configuration's own checks let through
+        """
+        step = build_step(config)
+        if config.health_mode == 'off':
+            return cls(config, step)
+        try:
+            monitor = HealthMonitor(config.health_settings(), config.wheel_limits,
+                                    config.friction)
+        except ValueError as exc:
+            raise ValueError(f'invalid configuration: {exc}') from None
+        return cls(config, step, monitor)
 
 
 def _period_ns(rate_hz: float) -> int:
@@ -375,11 +462,22 @@ def _settled(snap: 'Snapshot', report: StepReport, state: StepState) -> 'Snapsho
         torque_steps += 1
     # torque commands scaled along their direction (a momentum tick's rate limiting is not
     # a command of its own: it says so in its status and diagnostics)
-    scaled = snap.scaled + (report.mode == 'torque'
-                            and report.torque_utilization > 1.0 + SCALED_TOL)
+    scaled_ = snap.scaled + (report.mode == 'torque' and scaled(report))
     # the diagnostic level can only change with these flags: recompute it only then
+    # the step's torques are what the wheels apply until the next (the health monitor's
+    # model; every handler settles the pending step before it reads them)
     return snap.but(report=report, status_key=status_key(report, snap.config),
-                    step_state=state, steps=(torque_steps, momentum_steps), scaled=scaled)
+                    step_state=state, steps=(torque_steps, momentum_steps), scaled=scaled_,
+                    last_torques=report.wheel_torques)
+
+
+def _health_model(config: AllocatorConfig) -> tuple:
+    """Return what the health monitor's model depends on (equal: its state carries over)."""
+    arrays = (config.tau_max, config.h_max, config.inertia, config.min_torque,
+              config.power_limit, config.max_speed, config.friction_coulomb,
+              config.friction_static, config.friction_stribeck_speed, config.friction_viscous)
+    return (config.wheel_names, tuple(np.asarray(a, dtype=float).tobytes() for a in arrays),
+            config.health_settings())
 
 
 def _counted(faults: Mapping[str, int], kind: str) -> Mapping[str, int]:
@@ -394,8 +492,9 @@ class Snapshot:
     Everything that must stay consistent with one configuration, replaced whole.
 
     The report and the step state are those of this wheel configuration (``config_id``), the
-    wheel speeds those of these wheels (names); the counters (``faults``, ``steps``,
-    ``clock_jumps``, ``scaled``) carry over from one configuration to the next.
+    wheel speeds and speed targets those of these wheels (names), the health monitor's
+    state that of this configuration (restarted on any change); the counters (``faults``,
+    ``steps``, ``clock_jumps``, ``scaled``) carry over from one configuration to the next.
     """
 
     config: AllocatorConfig                 #: the configuration in force
@@ -414,6 +513,17 @@ class Snapshot:
     step_state: StepState = StepState()     #: what the step carries to its next tick
     speeds: Optional[np.ndarray] = None     #: last accepted wheel speeds [rad/s], (n,)
     speeds_t_ns: int = 0                    #: their time (stamp, or receive time) [ns]
+    #: last accepted ``wheel_speed_targets`` [rad/s], (n,); None: the configured ones
+    speed_targets: Optional[np.ndarray] = None
+    #: the wheel torques [N m] (n,) of the last step (what the wheels were told to apply
+    #: until the next), None before the first
+    last_torques: Optional[np.ndarray] = None
+    #: the wheel health monitor of this configuration, None when ``health.mode`` is off
+    health_monitor: Optional[HealthMonitor] = None
+    health_state: Optional[HealthState] = None     #: its state
+    health: Optional[HealthVerdict] = None         #: its latest verdict, None before one
+    #: wheels the health monitor disabled since the start (``health.mode`` disable)
+    health_disabled: Tuple[str, ...] = ()
 
     @classmethod
     def of(cls, candidate: Candidate, **state: Any) -> 'Snapshot':
@@ -425,6 +535,9 @@ class Snapshot:
         :return: the snapshot
         """
         cfg = candidate.config
+        monitor = candidate.health
+        if monitor is not None and 'health_monitor' not in state:
+            state.update(health_monitor=monitor, health_state=monitor.initial(), health=None)
         return cls(cfg, candidate.step, _period_ns(cfg.control_rate_hz),
                    _period_ns(cfg.diagnostics_rate_hz),
                    _period_ns(cfg.status_rate_hz) if cfg.status_rate_hz > 0.0 else 0, **state)
@@ -490,7 +603,7 @@ class AllocatorRuntime:
         :param start_ns: the time the node starts [ns]
         :param node_name: fully qualified node name whose ``/parameter_events`` apply
         """
-        self._snap = Snapshot.of(Candidate(config, build_step(config)))
+        self._snap = Snapshot.of(Candidate.of(config))
         self.node_name = node_name
         self._last_stamp: Dict[str, int] = {}
         self._feedforward = np.zeros(3)
@@ -569,8 +682,7 @@ class AllocatorRuntime:
         """
         values = dict(self._snap.config.parameters())
         values.update(changes)
-        config = config_from_parameters(values)
-        return Candidate(config, build_step(config))
+        return Candidate.of(config_from_parameters(values))
 
     def apply(self, candidate: Candidate, now_ns: Optional[int] = None) -> List[Output]:
         """
@@ -593,14 +705,29 @@ class AllocatorRuntime:
         old = self._snap
         same_wheels = candidate.config.wheel_names == old.config.wheel_names
         same_id = candidate.config.config_id == old.config.config_id
+        same = candidate.config == old.config
+        # the health monitor restarts when its model changes (wheels, limits, friction, its
+        # settings); a change elsewhere (enabled, the law, gains: the monitor's own disable
+        # among them) keeps its state, so a latched failure stays failed
+        health = {}
+        if same:
+            health = {'health_monitor': old.health_monitor, 'health_state': old.health_state,
+                      'health': old.health}
+        elif (candidate.health is not None and old.health_monitor is not None
+              and _health_model(candidate.config) == _health_model(old.config)):
+            health = {'health_monitor': candidate.health, 'health_state': old.health_state,
+                      'health': old.health}
         self._snap = Snapshot.of(
             candidate, faults=old.faults, steps=old.steps, clock_jumps=old.clock_jumps,
             scaled=old.scaled, report=old.report if same_id else None,
             status_key=old.status_key if same_id else None,
             step_state=old.step_state if same_id else StepState(),
             speeds=old.speeds if same_wheels else None,
-            speeds_t_ns=old.speeds_t_ns if same_wheels else 0)
-        if candidate.config != old.config:
+            speeds_t_ns=old.speeds_t_ns if same_wheels else 0,
+            speed_targets=old.speed_targets if same_wheels else None,
+            last_torques=old.last_torques if same_wheels else None,
+            health_disabled=old.health_disabled, **health)
+        if not same:
             t = self._last_now if now_ns is None else int(now_ns)
             out.append(ConfigOutput(t, candidate.config, self.node_name))
         return out
@@ -633,6 +760,7 @@ class AllocatorRuntime:
         self._feedforward = np.zeros(3)
         names = self._snap.config.wheel_names
         now = int(now_ns)
+        self._snap = self._snap.but(last_torques=np.zeros(len(names)))
         return out + [CommandOutput(now, now, names, np.zeros(len(names)))]
 
     def reset_counters(self, now_ns: int) -> Tuple[Dict[str, int], List[Output]]:
@@ -698,7 +826,9 @@ class AllocatorRuntime:
         Handle a jump of the clock (the node's jump callback; or seen as ``now`` going back).
 
         The stamp history, the wheel speeds (their age is unknown on the new time line), the
-        feed-forward and the step state are dropped, both timers and the status rate
+        speed targets of the topic, the feed-forward and the step state are dropped, the
+        health monitor restarts (its filters run on the old time line), both timers and the
+        status rate
         (``status_rate_hz``: the next step's status goes out) restart from ``now_ns``, the
         jump is counted (:attr:`clock_jumps`) and the next diagnostics say so (WARN). A jump
         the runtime already saw at this same time is not counted again.
@@ -711,8 +841,11 @@ class AllocatorRuntime:
             return out
         delta_s = (now_ns - self._last_now) * 1e-9
         snap = self._snap
+        monitor = snap.health_monitor
         self._snap = snap.but(clock_jumps=snap.clock_jumps + 1, speeds=None,
-                              speeds_t_ns=0, step_state=StepState())
+                              speeds_t_ns=0, step_state=StepState(), speed_targets=None,
+                              health_state=None if monitor is None else monitor.initial(),
+                              health=None)
         self._last_stamp.clear()
         self._feedforward_t = None
         self._deadline_missed = False
@@ -722,7 +855,8 @@ class AllocatorRuntime:
         self._last_now = self._jumped_at = now_ns
         self._status_t = None                      # the status rate restarts on the new line
         self._clock_note = (f'clock jumped {"back" if delta_s < 0 else "forward"} '
-                            f'{abs(delta_s):.3f} s: stamps, wheel speeds and feed-forward reset')
+                            f'{abs(delta_s):.3f} s: stamps, wheel speeds, speed targets, '
+                            f'feed-forward and wheel health reset')
         return out + self._on_level_change(now_ns)
 
     def _observe(self, now: int) -> List[Output]:
@@ -787,6 +921,7 @@ class AllocatorRuntime:
             return []
         tach, age = self._tach_inputs(now)
         inputs = StepInputs(momentum_B=self._momentum_cmd, **tach,
+                            wheel_speed_targets=self._snap.speed_targets,
                             dt=1.0 / self._snap.config.control_rate_hz)
         return self._answer(now, now, inputs, age)
 
@@ -879,8 +1014,10 @@ class AllocatorRuntime:
             torque_B = torque_B + self._feedforward
         tach, age = self._tach_inputs(now_ns)
         stamp = stamp_ns(msg.header.stamp) or now_ns
-        return out + self._answer(now_ns, stamp, StepInputs(torque_B=torque_B, **tach),
-                                  age) + jump
+        # dt: the horizon of the speed and momentum headroom, the loop period
+        inputs = StepInputs(torque_B=torque_B, dt=1.0 / self._snap.config.control_rate_hz,
+                            wheel_speed_targets=self._snap.speed_targets, **tach)
+        return out + self._answer(now_ns, stamp, inputs, age) + jump
 
     def settle(self, now_ns: int) -> List[Output]:
         """
@@ -908,7 +1045,8 @@ class AllocatorRuntime:
         period = snap.status_period_ns
         if period == 0 or self._status_t is None or t - self._status_t >= period:
             self._status_t = t
-            out.append(StatusOutput(t, stamp, snap.config, report, tach_age, used))
+            out.append(StatusOutput(t, stamp, snap.config, report, tach_age, used,
+                                    self._snap.health))
         if self._snap.status_key != snap.status_key:
             out += self._on_level_change(now_ns)
         return out
@@ -973,28 +1111,70 @@ class AllocatorRuntime:
         :return: what to publish (a rejection only)
         """
         out = self._observe(now_ns)
+        speeds = self._velocities(now_ns, topics.WHEEL_SPEEDS, msg, out)
+        if speeds is None:
+            return out
+        return out + self._accept_speeds(now_ns, topics.WHEEL_SPEEDS, speeds,
+                                         stamp_ns(msg.header.stamp))
+
+    def handle_speed_targets(self, now_ns: int, msg: Any) -> List[Output]:
+        """
+        Handle ``wheel_speed_targets`` (JointState, velocity [rad/s], names as wheel_speeds).
+
+        The names follow the rules of :meth:`handle_joint_state`, the header stamp those of
+        every stamped input; the values must be finite and within each wheel's
+        ``max_speed`` and ``max_momentum``. Accepted targets replace the
+        ``wheel_speed_targets`` parameter's for every later step, until the wheels change or
+        the clock jumps.
+
+        :param now_ns: receive time [ns]
+        :param msg: the message
+        :return: what to publish (a rejection only)
+        """
+        out = self._observe(now_ns)
+        topic = topics.WHEEL_SPEED_TARGETS
+        targets = self._velocities(now_ns, topic, msg, out)
+        if targets is None:
+            return out
+        if not np.isfinite(targets).all():
+            return out + self.reject(now_ns, 'nonfinite', f'{topic} has NaN or Inf')
+        cfg = self._snap.config
+        why = speed_target_reasons(targets, cfg.max_speed, cfg.inertia, cfg.h_max, topic)
+        if why:
+            return out + self.reject(now_ns, 'invalid_input', '; '.join(why))
+        if self._stamp_ok(now_ns, topic, stamp_ns(msg.header.stamp), out):
+            targets.setflags(write=False)
+            self._snap = self._snap.but(speed_targets=targets)
+        return out
+
+    def _velocities(self, now: int, topic: str, msg: Any,
+                    out: List[Output]) -> Optional[np.ndarray]:
+        """
+        Return a JointState's velocities in configured wheel order, or None (rejected).
+
+        Every configured name must be there exactly once (others are ignored; no name may
+        repeat), with one velocity per name, at most :data:`MAX_JOINT_STATE_NAMES` names.
+        """
         names = self._snap.config.wheel_names
         if len(msg.name) > MAX_JOINT_STATE_NAMES:
-            return out + self.reject(now_ns, 'joint_names', f'wheel_speeds has '
-                                     f'{len(msg.name)} names, more than '
-                                     f'{MAX_JOINT_STATE_NAMES}')
+            out += self.reject(now, 'joint_names', f'{topic} has {len(msg.name)} names, more '
+                               f'than {MAX_JOINT_STATE_NAMES}')
+            return None
         given = list(msg.name)
         index = {name: k for k, name in enumerate(given)}
         if len(index) != len(given):
             repeated = sorted(name for name, c in Counter(given).items() if c > 1)
-            return out + self.reject(now_ns, 'joint_names',
-                                     f'wheel_speeds repeats the name(s) {repeated}')
+            out += self.reject(now, 'joint_names', f'{topic} repeats the name(s) {repeated}')
+            return None
         missing = [name for name in names if name not in index]
         if missing:
-            return out + self.reject(now_ns, 'joint_names',
-                                     f'wheel_speeds lacks {missing} (got {given})')
+            out += self.reject(now, 'joint_names', f'{topic} lacks {missing} (got {given})')
+            return None
         if len(msg.velocity) != len(given):
-            return out + self.reject(now_ns, 'wrong_length',
-                                     f'wheel_speeds has {len(msg.velocity)} velocities for '
-                                     f'{len(given)} names')
-        speeds = np.asarray(msg.velocity, dtype=float)[[index[name] for name in names]]
-        return out + self._accept_speeds(now_ns, topics.WHEEL_SPEEDS, speeds,
-                                         stamp_ns(msg.header.stamp))
+            out += self.reject(now, 'wrong_length', f'{topic} has {len(msg.velocity)} '
+                               f'velocities for {len(given)} names')
+            return None
+        return np.asarray(msg.velocity, dtype=float)[[index[name] for name in names]]
 
     def handle_speed_array(self, now_ns: int, msg: Any) -> List[Output]:
         """
@@ -1094,8 +1274,47 @@ class AllocatorRuntime:
             if not self._stamp_ok(now, topic, stamp, out):
                 return out
             t = stamp or now
+        prev = self._snap.speeds
         self._snap = self._snap.but(speeds=speeds, speeds_t_ns=t)
         self._deadline_missed = False
+        if self._snap.health_monitor is not None:
+            out += self._judge_health(now, t, prev, speeds)
+        return out
+
+    def _judge_health(self, now: int, t: int, prev: Optional[np.ndarray],
+                      speeds: np.ndarray) -> List[Output]:
+        """
+        Run the health monitor on an accepted speed reading taken at ``t`` [ns].
+
+        The applied torque is the model's (:func:`applied_torque`: Basilisk's limiting) of
+        the last command at the speeds it was applied at (the previous reading; this one for
+        the first). In ``disable`` mode a wheel newly failed is disabled through the same
+        change as ``wheel_enabled`` (a :class:`ParameterRequest` with its ``reason``).
+
+        :return: the disable request, and the diagnostics when the level changed
+        """
+        snap = self._snap
+        cfg = snap.config
+        u = snap.last_torques if snap.last_torques is not None else np.zeros(cfg.n)
+        u_applied = applied_torque(u, speeds if prev is None else prev, cfg.wheel_limits)
+        state, verdict = snap.health_monitor.update(snap.health_state, t * 1e-9, speeds,
+                                                    u_applied, cfg.enabled)
+        old = snap.health
+        self._snap = snap.but(health_state=state, health=verdict)
+        out: List[Output] = []
+        failed = [k for k in verdict.newly_failed if cfg.enabled[k]]
+        if cfg.health_mode == 'disable' and failed:
+            names = tuple(cfg.wheel_names[k] for k in failed)
+            enabled = [bool(x) for x in cfg.enabled]
+            for k in failed:
+                enabled[k] = False
+            self._snap = self._snap.but(health_disabled=snap.health_disabled + names)
+            out.append(ParameterRequest(
+                now, MappingProxyType({'enabled': enabled}), 'invalid_enable',
+                f'health monitor: wheel(s) {" ".join(names)} failed (torque not delivered): '
+                f'disabled'))
+        if old is None or not np.array_equal(old.status, verdict.status):
+            out += self._on_level_change(now)
         return out
 
     def _tach_age(self, now: int) -> float:
@@ -1151,6 +1370,10 @@ class AllocatorRuntime:
         errors = [] if self._state_error is None else [
             f'state not persisted ({self._state_error}): a restart would lose the runtime '
             f'changes']
+        health_errors, health_notes = health_texts(snap.config, snap.health,
+                                                   snap.health_disabled)
+        errors += health_errors
+        notes += health_notes
         level, message = status_level(snap.report, snap.config, self._last_fault is not None,
                                       notes, errors)
         if self._last_fault is not None:
@@ -1190,8 +1413,8 @@ class AllocatorRuntime:
         level, message, tach_age = self._status(now_ns, snap)
         return DiagnosticOutput(now_ns, level, message, snap.config, snap.report, tach_age,
                                 self._deadline_missed, snap.faults, snap.clock_jumps,
-                                self._state_error is None, snap.scaled,
-                                diagnostic_name(self.node_name))
+                                self._state_error is None, snap.scaled, snap.health,
+                                snap.health_disabled, diagnostic_name(self.node_name))
 
     def _diagnostics(self, now: int) -> DiagnosticOutput:
         """Publish the status of the latest step; pending notes are reported with it, once."""

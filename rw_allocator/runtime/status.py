@@ -24,11 +24,14 @@ from __future__ import annotations
 import math
 import sys
 from types import MappingProxyType
-from typing import Dict, Mapping, NamedTuple, Optional, Sequence, Tuple
+from typing import Dict, List, Mapping, NamedTuple, Optional, Sequence, Tuple
 
 import numpy as np
 
+from rw_allocator.control.health import (HEALTH_FAILED, HEALTH_NAMES, HEALTH_SUSPECT,
+                                         HealthVerdict)
 from rw_allocator.control.step import SAT_DISABLED, SAT_MOMENTUM, SAT_TORQUE, StepReport
+from rw_allocator.control.wheel_limits import BOUND_NAMES
 
 #: Kinds of rejected input, counted by the node and shown in diagnostics as ``rejected.<kind>``.
 #: (A command beyond what the law delivers is not rejected: it is scaled along its direction,
@@ -129,6 +132,37 @@ STATUS_FIELDS: Tuple[StatusField, ...] = (
                 'direction (torque commands are counted in scaled_commands); in momentum mode, '
                 'when the momentum rate was beyond the torque limits.'),
     StatusField('mode', 'code', '0 idle, 1 torque, 2 momentum.'),
+    StatusField('state_envelope_utilization', '1',
+                'Gauge of the command in the torque envelope at the current wheel state (the '
+                "box of this tick's bounds, a shifted zonotope): inside iff <= 1, above 1 the "
+                'command was scaled along its direction; 0 when state_envelope_valid is 0.'),
+    StatusField('state_envelope_margin', '1',
+                '1 - state_envelope_utilization: the margin margin_warn applies to; 0 when '
+                'state_envelope_valid is 0.'),
+    StatusField('state_envelope_valid', 'flag',
+                '1 when the step computed the state envelope gauge (torque mode).'),
+    StatusField('bounds_measured', 'flag',
+                '1 when the torque bounds came from fresh wheel speeds; 0: the static limits '
+                '+-max_torque (no fresh speeds).'),
+    StatusField('bounded_wheels', 'count',
+                'Wheels whose torque sits at a power, speed or momentum bound tighter than '
+                'max_torque (by name on ~/wheel_bounds and in the diagnostics).'),
+    StatusField('limiting_wheels', 'count',
+                'Wheels whose bounds stop the command on the state envelope (when it is '
+                'scaled back).'),
+    StatusField('friction_torque_norm', 'N m',
+                'Norm of the friction feed-forward added to the wheel torques (0 when off).'),
+    StatusField('target_projection_error', 'rad/s',
+                'Norm of the part of the wheel-speed targets the null space cannot reach (it '
+                'is projected away); 0 when target_projection_valid is 0.'),
+    StatusField('target_projection_valid', 'flag',
+                '1 when wheel-speed targets (parameter or topic) were in force.'),
+    StatusField('suspect_wheels', 'count',
+                'Enabled wheels the health monitor finds suspect (torque effectiveness below '
+                '1 - health.loss_threshold, not yet for health.persistence).'),
+    StatusField('failed_wheels', 'count',
+                'Enabled wheels the health monitor finds failed (health.mode report; disable '
+                'disables them).'),
 )
 
 #: The field names, in order (the ``allocation_fields`` joint names).
@@ -177,6 +211,71 @@ def _valid(x: float, applies: bool = True) -> Tuple[float, float]:
     return (float(x), 1.0) if applies and math.isfinite(x) else (0.0, 0.0)
 
 
+def scaled(report: StepReport) -> bool:
+    """
+    Tell whether a step scaled its command along its direction.
+
+    :param report: the step's report
+    :return: True when the command was beyond what the law delivers in its static envelope
+        or beyond the envelope at the current wheel state (NaN when not computed: no)
+    """
+    return (report.torque_utilization > 1.0 + SCALED_TOL
+            or report.state_envelope_utilization > 1.0 + SCALED_TOL)
+
+
+def warn_margin(report: StepReport) -> float:
+    """
+    Return the torque margin diagnostics warn on: the state envelope's where computed.
+
+    :param report: the step's report
+    :return: ``state_envelope_margin``, or ``torque_margin`` when the state envelope gauge
+        is NaN
+    """
+    m = report.state_envelope_margin
+    return m if m == m else report.torque_margin
+
+
+def health_counts(health: Optional[HealthVerdict], enabled: np.ndarray) -> Tuple[int, int]:
+    """
+    Count the enabled wheels the health monitor finds suspect and failed.
+
+    :param health: the latest verdict, or None
+    :param enabled: (n,) the enabled flags of the configuration
+    :return: (suspect, failed)
+    """
+    if health is None:
+        return 0, 0
+    st = health.status[np.asarray(enabled, dtype=bool)]
+    return int(np.count_nonzero(st == HEALTH_SUSPECT)), int(np.count_nonzero(st == HEALTH_FAILED))
+
+
+def health_texts(cfg, health: Optional[HealthVerdict],
+                 disabled_by_health: Sequence[str] = ()) -> Tuple[List[str], List[str]]:
+    """
+    Say what the health monitor found, for the diagnostic message.
+
+    :param cfg: the configuration in force
+    :param health: the latest verdict, or None
+    :param disabled_by_health: wheels the monitor disabled (``health.mode`` disable)
+    :return: (errors: the failed enabled wheels, notes: the suspect ones and those disabled)
+    """
+    errors, notes = [], []
+    if health is not None:
+        def named(code: int) -> List[str]:
+            return [cfg.wheel_names[k] for k in range(cfg.n)
+                    if cfg.enabled[k] and health.status[k] == code]
+        failed, suspect = named(HEALTH_FAILED), named(HEALTH_SUSPECT)
+        if failed:
+            errors.append(f'wheel(s) failed (torque not delivered): {" ".join(failed)}')
+        if suspect:
+            notes.append(f'wheel(s) suspect (torque effectiveness low): {" ".join(suspect)}')
+    gone = [name for name in disabled_by_health
+            if name in cfg.wheel_names and not cfg.enabled[cfg.wheel_names.index(name)]]
+    if gone:
+        notes.append(f'disabled by the health monitor: {" ".join(gone)}')
+    return errors, notes
+
+
 def torque_valid(report: StepReport, momentum_torque: str = 'derivative') -> bool:
     """
     Tell whether a step computed wheel torques from a torque (its torque figures apply).
@@ -205,7 +304,8 @@ def vector_norm(v: Sequence[float]) -> float:
 
 
 def status_values(report: StepReport, tach_age: float,
-                  momentum_torque: str = 'derivative') -> Tuple[float, ...]:
+                  momentum_torque: str = 'derivative',
+                  health: Optional[HealthVerdict] = None) -> Tuple[float, ...]:
     """
     Flatten a step report into the ``allocation_status`` values (all finite).
 
@@ -213,6 +313,7 @@ def status_values(report: StepReport, tach_age: float,
     :param tach_age: age of the wheel speeds [s] (inf when none)
     :param momentum_torque: the ``momentum_torque`` parameter the step ran with (whether a
         momentum-mode step computed torques: :func:`torque_valid`)
+    :param health: the health monitor's latest verdict (None: no wheel suspect or failed)
     :return: one float per :data:`STATUS_FIELDS` entry, in order
     """
     sat_codes = report.saturation.tolist()
@@ -239,8 +340,22 @@ def status_values(report: StepReport, tach_age: float,
         tts, tts_ok, age, age_ok, 1.0 if report.tach_fresh else 0.0,
         float(n_torque + n_momentum), float(n_torque), float(n_momentum),
         float(sat_codes.count(SAT_DISABLED)),
-        1.0 if util > 1.0 + SCALED_TOL else 0.0, MODES[report.mode],
-    )
+        1.0 if scaled(report) else 0.0, MODES[report.mode],
+    ) + _state_values(report, health)
+
+
+def _state_values(report: StepReport, health: Optional[HealthVerdict]) -> Tuple[float, ...]:
+    """Return the status values of the bounds, targets and health (issue 11), in order."""
+    state, state_ok = _valid(report.state_envelope_utilization, report.mode == 'torque')
+    target, target_ok = _valid(report.target_projection_error)
+    friction = report.friction_torque
+    enabled = report.saturation != SAT_DISABLED
+    suspect, failed = health_counts(health, enabled)
+    return (state, 1.0 - state if state_ok else 0.0, state_ok,
+            1.0 if report.bounds_measured else 0.0, float(len(report.bounded_wheels)),
+            float(len(report.limiting_wheels)),
+            0.0 if friction is None else vector_norm(friction.tolist()),
+            target, target_ok, float(suspect), float(failed))
 
 
 def report_from_status(values: Sequence[float], wheel_torques: Sequence[float],
@@ -253,8 +368,11 @@ def report_from_status(values: Sequence[float], wheel_torques: Sequence[float],
     node's answer like a local :meth:`AllocationStep.step`: the scalars of
     ``allocation_status`` (or ``allocation_fields``), the ``wheel_commands`` efforts, the
     command sent and ``achieved_torque``. The notes and the per-wheel saturation codes are not
-    carried (saturation comes back all SAT_NONE); a field whose ``*_valid`` flag is 0 comes
-    back as the report's own "none" (inf, or NaN for the momentum utilization).
+    carried (saturation comes back all SAT_NONE), nor the per-wheel bounds (on
+    ``~/wheel_bounds``: None here) nor which wheels bound (``bounded_wheels`` and
+    ``limiting_wheels`` come back as that many leading indices); a field whose ``*_valid``
+    flag is 0 comes back as the report's own "none" (inf, or NaN for the momentum, state
+    envelope and target figures).
 
     :param values: the status values, :data:`STATUS_FIELDS` order
     :param wheel_torques: the matching wheel torques [N m], (n,)
@@ -293,7 +411,14 @@ def report_from_status(values: Sequence[float], wheel_torques: Sequence[float],
         separation_ok=bool(f['separation_ok']), blend_k_used=f['blend_k_used'],
         time_to_saturation=when('time_to_saturation_valid', f['time_to_saturation']),
         tach_fresh=bool(f['tach_fresh']), lost_axes=np.zeros((0, 3)), mode=mode,
-        envelope_utilization=when('envelope_valid', f['envelope_utilization'], math.nan))
+        envelope_utilization=when('envelope_valid', f['envelope_utilization'], math.nan),
+        bounds_measured=bool(f['bounds_measured']),
+        state_envelope_utilization=when('state_envelope_valid',
+                                        f['state_envelope_utilization'], math.nan),
+        bounded_wheels=tuple(range(int(f['bounded_wheels']))),
+        limiting_wheels=tuple(range(int(f['limiting_wheels']))),
+        target_projection_error=when('target_projection_valid', f['target_projection_error'],
+                                     math.nan))
 
 
 def _beyond(report: StepReport, law: str) -> str:
@@ -309,6 +434,17 @@ def _beyond(report: StepReport, law: str) -> str:
             f'{report.envelope_utilization:.3f}), scaled along its direction')
 
 
+def _names(cfg, wheels: Sequence[int]) -> str:
+    return ' '.join(cfg.wheel_names[k] for k in wheels) or 'none'
+
+
+def _beyond_state(report: StepReport, cfg) -> str:
+    """Say that a command was outside the envelope of this tick's bounds, and who bounds it."""
+    return (f'torque command outside the envelope at the current wheel state '
+            f'({report.state_envelope_utilization:.4g}, bounded by '
+            f'{_names(cfg, report.limiting_wheels)}), scaled along its direction')
+
+
 def status_key(report: StepReport, config) -> tuple:
     """
     Return the flags :func:`status_level` decides on for a report (cheap to compare).
@@ -319,8 +455,8 @@ def status_key(report: StepReport, config) -> tuple:
     :return: a tuple that changes whenever the level of :func:`status_level` may change
     """
     mm = report.momentum_margin
-    return (report.torque_utilization > 1.0 + SCALED_TOL,
-            report.mode == 'torque' and report.torque_margin < config.margin_warn,
+    return (scaled(report),
+            report.mode == 'torque' and warn_margin(report) < config.margin_warn,
             mm == mm and mm < config.margin_warn, SAT_MOMENTUM in report.saturation,
             report.tach_fresh, report.separation_ok)
 
@@ -331,9 +467,11 @@ def status_level(report: Optional[StepReport], config, rejected: bool,
     Diagnostic level and message for the latest step.
 
     ERROR: an input was rejected since the last status, the enabled wheels have lost a body
-    axis, or the caller has an error (a state file that could not be written). WARN: a wheel
-    is disabled, the command was beyond what the law can deliver (scaled back),
-    a margin is below ``margin_warn``, a wheel is at its momentum limit, the tach data are
+    axis, or the caller has an error (a state file that could not be written, a failed
+    wheel). WARN: a wheel is disabled, the command was beyond what the law can deliver or
+    beyond the envelope at the current wheel state (scaled back), a margin (the state
+    envelope's where computed) is below ``margin_warn``, a wheel is at its momentum limit, the
+    tach data are
     stale, the speed separation could not be had, or the caller has a note (a stale
     tachometer, a missed deadline, a clock jump). OK otherwise.
 
@@ -357,8 +495,11 @@ def status_level(report: Optional[StepReport], config, rejected: bool,
     if report is not None:
         if report.torque_utilization > 1.0 + SCALED_TOL:
             warns.append(_beyond(report, config.law))
-        elif report.mode == 'torque' and report.torque_margin < config.margin_warn:
-            warns.append(f'torque margin {report.torque_margin:.3f}')
+        elif scaled(report):
+            warns.append(_beyond_state(report, config))
+        elif report.mode == 'torque' and warn_margin(report) < config.margin_warn:
+            warns.append(f'torque margin {warn_margin(report):.3f}'
+                         + (' at the current wheel state' if report.bounds_measured else ''))
         if math.isfinite(report.momentum_margin) and (
                 report.momentum_margin < config.margin_warn):
             warns.append(f'momentum margin {report.momentum_margin:.3f}')
@@ -398,9 +539,15 @@ def _text(x: float, applies: bool = True, fmt: str = '.6g') -> str:
 def diagnostic_values(cfg, report: Optional[StepReport],
                       tach_age: float, deadline_missed: bool,
                       faults: Mapping[str, int], clock_jumps: int = 0,
-                      state_file_ok: bool = True, scaled_commands: int = 0) -> Dict[str, str]:
+                      state_file_ok: bool = True, scaled_commands: int = 0,
+                      health: Optional[HealthVerdict] = None,
+                      health_disabled: Sequence[str] = ()) -> Dict[str, str]:
     """
     Key-value pairs of the ``/diagnostics`` status, as the node writes them.
+
+    Per wheel, by name: ``bounds.<wheel>`` (this tick's torque box and the limit that sets
+    each side) and, with ``health.mode`` on, ``health.<wheel>`` (ok / suspect / failed, the
+    estimated torque effectiveness and the filtered residual).
 
     :param cfg: the configuration in force
     :param report: the latest step report, or None
@@ -410,6 +557,8 @@ def diagnostic_values(cfg, report: Optional[StepReport],
     :param clock_jumps: clock jumps handled so far
     :param state_file_ok: the last write of the state file succeeded (True when none failed)
     :param scaled_commands: commands scaled along their direction (beyond the law) so far
+    :param health: the health monitor's latest verdict, None when off or before a reading
+    :param health_disabled: wheels the health monitor disabled so far
     :return: {key: value text}
     """
     kv = {
@@ -426,6 +575,8 @@ def diagnostic_values(cfg, report: Optional[StepReport],
         CLOCK_JUMPS: str(clock_jumps),
         SCALED_COMMANDS: str(scaled_commands),
         'state_file_ok': str(state_file_ok),
+        'health_mode': cfg.health_mode,
+        'health_disabled_wheels': ' '.join(health_disabled) or 'none',
     }
     if report is not None:
         sat = [cfg.wheel_names[k] for k in range(cfg.n) if report.saturation[k] in (1, 2)]
@@ -451,6 +602,44 @@ def diagnostic_values(cfg, report: Optional[StepReport],
             'time_to_saturation_s': _text(report.time_to_saturation),
             'notes': ' | '.join(report.notes),
         })
+        kv.update(_bounds_values(cfg, report))
+    if health is not None:
+        kv.update(_health_values(cfg, health))
     for kind, count in faults.items():
         kv[f'rejected.{kind}'] = str(count)
+    return kv
+
+
+def _bounds_values(cfg, report: StepReport) -> Dict[str, str]:
+    """Diagnostics of the state envelope and of each wheel's torque bounds, by wheel name."""
+    in_torque = report.mode == 'torque'
+    kv = {
+        'state_envelope_utilization': _text(report.state_envelope_utilization, in_torque),
+        'state_envelope_margin': _text(report.state_envelope_margin, in_torque),
+        'bounds_measured': str(report.bounds_measured),
+        'bounded_wheels': _names(cfg, report.bounded_wheels),
+        'limiting_wheels': _names(cfg, report.limiting_wheels),
+        'target_projection_error_rad_s': _text(report.target_projection_error),
+        'friction_torque_Nm': ('0' if report.friction_torque is None
+                               else f'{vector_norm(report.friction_torque.tolist()):.6g}'),
+    }
+    lo, hi = report.lower_bounds, report.upper_bounds
+    if lo is None or hi is None:
+        return kv
+    lo_by, hi_by = report.lower_bound_by, report.upper_bound_by
+    for k, name in enumerate(cfg.wheel_names):
+        kv[f'bounds.{name}'] = (f'{float(lo[k]):.6g} {float(hi[k]):.6g} N m (lower: '
+                                f'{BOUND_NAMES[int(lo_by[k])]}, upper: '
+                                f'{BOUND_NAMES[int(hi_by[k])]})')
+    return kv
+
+
+def _health_values(cfg, health: HealthVerdict) -> Dict[str, str]:
+    """Diagnostics of each wheel's health, by wheel name."""
+    kv = {}
+    for k, name in enumerate(cfg.wheel_names):
+        eff = float(health.effectiveness[k])
+        kv[f'health.{name}'] = (f'{HEALTH_NAMES[int(health.status[k])]} (effectiveness '
+                                f'{_text(eff, fmt=".3g")}, residual '
+                                f'{float(health.residual[k]):.3g} N m)')
     return kv

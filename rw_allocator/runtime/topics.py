@@ -41,6 +41,7 @@ TORQUE_FEEDFORWARD = 'torque_feedforward'    #: added to the torque command [N m
 WHEEL_SPEEDS = 'wheel_speeds'                #: JointState velocity [rad/s], names matched
 WHEEL_SPEEDS_ARRAY = 'wheel_speeds_array'    #: speeds in configured order [rad/s]
 WHEEL_ENABLED = 'wheel_enabled'              #: one flag per wheel, 0 = failed
+WHEEL_SPEED_TARGETS = 'wheel_speed_targets'  #: JointState velocity [rad/s], names matched
 PARAMETER_EVENTS = '/parameter_events'       #: the node's own accepted parameter changes
 
 # outputs (relative names, except /diagnostics)
@@ -58,6 +59,8 @@ DIAGNOSTICS = '/diagnostics'                      #: diagnostic_msgs/DiagnosticA
 # private to the node (under ``~/``): relative names, see :func:`private`
 CONFIG = 'config'                        #: YAML of the effective configuration, latched
 ENVELOPE_MARKERS = 'envelope_markers'    #: torque and momentum envelopes, latched
+WHEEL_BOUNDS = 'wheel_bounds'            #: JointState by wheel: torque box [N m] of the step
+WHEEL_HEALTH = 'wheel_health'            #: JointState by wheel: health code, effectiveness
 RESET_COUNTERS = 'reset_counters'        #: std_srvs/Trigger: zero the diagnostics counters
 
 #: Topics the node subscribes to (relative to its namespace) and their types.
@@ -67,6 +70,7 @@ INPUT_TOPICS = {
     TORQUE_FEEDFORWARD: VECTOR3_STAMPED,
     WHEEL_SPEEDS: JOINT_STATE,
     WHEEL_SPEEDS_ARRAY: FLOAT64_ARRAY,
+    WHEEL_SPEED_TARGETS: JOINT_STATE,
     WHEEL_ENABLED: UINT8_ARRAY,
 }
 
@@ -84,11 +88,19 @@ OUTPUT_TOPICS = {
     DIAGNOSTICS: DIAGNOSTIC_ARRAY,
 }
 
-#: Topics the node publishes under its private namespace (reliable, transient local, depth 1).
+#: Topics the node publishes under its private namespace (``~/``): the latched ones
+#: (:data:`LATCHED_TOPICS`) and the per-wheel status streams (reliable, volatile, like the
+#: status topics: with every step whose status goes out).
 PRIVATE_OUTPUT_TOPICS = {
     CONFIG: STRING,
     ENVELOPE_MARKERS: MARKER_ARRAY,
+    WHEEL_BOUNDS: JOINT_STATE,
+    WHEEL_HEALTH: JOINT_STATE,
 }
+
+#: The private topics that are reliable, transient local, depth 1 (a late subscriber gets
+#: the last one).
+LATCHED_TOPICS = (CONFIG, ENVELOPE_MARKERS)
 
 
 def private(node_name: str, name: str) -> str:
@@ -96,7 +108,7 @@ def private(node_name: str, name: str) -> str:
     Return the absolute name of a node's private topic or service (``~/name``).
 
     :param node_name: fully qualified node name, e.g. ``/sc1/allocator_node``
-    :param name: :data:`CONFIG`, :data:`ENVELOPE_MARKERS` or :data:`RESET_COUNTERS`
+    :param name: one of :data:`PRIVATE_OUTPUT_TOPICS` or :data:`RESET_COUNTERS`
     :return: e.g. ``'/sc1/allocator_node/config'``
     """
     return node_name.rstrip('/') + '/' + name

@@ -43,7 +43,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import math
-from typing import Dict, Tuple
+from typing import Dict, Optional, Tuple
 
 import numpy as np
 
@@ -54,7 +54,7 @@ from rw_allocator.sim.dynamics import attitude_error, cross
 
 
 def law_capacity(array: WheelArray, law: str, kind: str, direction: np.ndarray,
-                 blend_k: float = 0.0) -> float:
+                 blend_k: float = 0.0, envelope: Optional[Envelope] = None) -> float:
     """
     Largest magnitude an allocation law reaches along a direction.
 
@@ -67,12 +67,13 @@ def law_capacity(array: WheelArray, law: str, kind: str, direction: np.ndarray,
     :param kind: ``'momentum'`` [N m s] or ``'torque'`` [N m]
     :param direction: any non-zero (3,)
     :param blend_k: blend factor for ``law='blend'``
+    :param envelope: ``Envelope(array, kind)`` if the caller keeps one (built here if not)
     :return: capacity [N m s] or [N m]
     """
     d = np.asarray(direction, dtype=float)
     d = d / np.linalg.norm(d)
     if array.rank == 3 and law in ('linf', 'l2'):
-        env = Envelope(array, kind)
+        env = envelope if envelope is not None else Envelope(array, kind)
         return float(env.capacity(d) if law == 'linf' else env.l2_capacity(d))
     res = allocator(array, law, kind, blend_k).allocate(d)
     if np.linalg.norm(res.unallocated) > 1e-9 or res.peak_fraction <= 0:
@@ -127,6 +128,11 @@ class SlewController:
         self.blend_k = blend_k
         self.gains = gains
         self._cache: Dict[Tuple[float, ...], Tuple[float, float]] = {}
+        #: the envelopes of the capacities (direction-free), built once: with tachometer
+        #: noise the error axis, hence the cache key, changes every tick
+        self._envelopes: Dict[str, Optional[Envelope]] = {
+            kind: Envelope(array, kind) if array.rank == 3 and law in ('linf', 'l2') else None
+            for kind in ('momentum', 'torque')}
 
     def limits(self, axis_B: np.ndarray) -> Tuple[float, float]:
         """
@@ -144,8 +150,10 @@ class SlewController:
             d = self.inertia_B @ e_hat
             dn = float(np.linalg.norm(d))
             g = self.gains
-            h_cap = law_capacity(self.array, self.law, 'momentum', d, self.blend_k)
-            t_cap = law_capacity(self.array, self.law, 'torque', d, self.blend_k)
+            h_cap = law_capacity(self.array, self.law, 'momentum', d, self.blend_k,
+                                 self._envelopes['momentum'])
+            t_cap = law_capacity(self.array, self.law, 'torque', d, self.blend_k,
+                                 self._envelopes['torque'])
             self._cache[key] = (g.momentum_margin * h_cap / dn, g.torque_margin * t_cap / dn)
         return self._cache[key]
 

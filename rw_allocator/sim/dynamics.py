@@ -34,12 +34,17 @@ Conventions (all vectors in the body frame B unless the name says ``_I``, inerti
       I_B domega_B/dt = tau_ext_B - omega_B x (I_B omega_B + W h) - W dh/dt
       dh/dt           = u_applied + tau_friction(Omega)
 
-  ``u_applied`` is the motor command clipped to ``+-tau_max``, zero for a failed wheel, and
-  limited so that a wheel never passes its speed limit ``h_max / J`` (relative speed, what the
-  motor drive limits): the outward torque is at most ``J (h_max / J - |Omega|) / dt_int``, so
-  a wheel at its limit gets 0. Friction ``-c Omega - f tanh(Omega / eps)`` (viscous c
-  [N m s/rad], Coulomb f [N m] smoothed over ``eps`` [rad/s]) acts between wheel and body, so
-  it never changes ``L``.
+  ``u_applied`` is Basilisk's motor-torque limiting of the command
+  (:func:`rw_allocator.control.wheel_limits.applied_torque`: clip to ``max_torque``,
+  deadband ``min_torque``, power limit ``power_limit``, speed limit ``max_speed``) evaluated
+  with the speeds at the start of each integration step and held over it, then times the
+  wheel's effectiveness (1 nominal, 0 a wheel that gives no torque, ``factor`` a degraded
+  one). ``tau_friction`` is Basilisk's Coulomb, Stribeck and viscous friction
+  (:class:`rw_allocator.control.friction.FrictionModel`), its Stribeck-branch flags updated
+  once per integration step (Basilisk: at every stage); it acts between wheel and body, so
+  it never changes ``L``. A *stuck* (seized) wheel keeps its relative speed: its spin
+  inertia moves with the body (``I_B + J w w^T`` in the body equation) and ``dh/dt = J w .
+  domega_B/dt`` is the bearing's constraint torque, so ``L`` is still conserved.
 * Sign convention of the allocator: ``torque_B`` is the torque the wheels exert on the body,
   ``W u = -torque_B``; the wheel momenta the allocator sees are ``J Omega`` (tachometer).
 
@@ -62,10 +67,12 @@ The project's default spacecraft (the scenarios' starting point): the paper's si
 from __future__ import annotations
 
 import math
-from typing import List
+from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
+from rw_allocator.control.friction import FrictionModel
+from rw_allocator.control.wheel_limits import applied_torque, WheelLimits
 from rw_allocator.geometry.linalg import per_wheel
 from rw_allocator.geometry.wheel_array import WheelArray
 
@@ -192,23 +199,22 @@ def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------- plant
-def _wheel_values(value, n: int, name: str, unit: str, allow_zero: bool = False) -> np.ndarray:
-    """Broadcast with :func:`per_wheel` and raise at once, naming the field, count and unit."""
-    reasons: List[str] = []
-    arr = per_wheel(value, n, name, unit, reasons, allow_zero)
-    if reasons:
-        bound = '>= 0' if allow_zero else '> 0'
-        raise ValueError(f'{name} must be 1 or {n} finite values {bound} [{unit}]: '
-                         + '; '.join(reasons))
-    arr.setflags(write=False)
-    return arr
+def _mismatch(limits: WheelLimits, ours: Dict[str, np.ndarray], n: int) -> List[str]:
+    """Reasons why ``limits`` do not belong to the plant's array and inertias (empty if so)."""
+    if limits.n != n:
+        return [f'limits must have {n} wheels, got {limits.n}']
+    return [f"limits.{name} must be the plant's {name} {value.tolist()}, got "
+            f'{getattr(limits, name).tolist()}'
+            for name, value in ours.items()
+            if not np.allclose(getattr(limits, name), value, rtol=1e-12, atol=0.0)]
 
 
 class Plant:
     """A rigid spacecraft with n reaction wheels: parameters and equations of motion."""
 
-    def __init__(self, array: WheelArray, wheel_inertia, inertia_B, viscous_friction=0.0,
-                 coulomb_friction=0.0, coulomb_smoothing: float = 0.05):
+    def __init__(self, array: WheelArray, wheel_inertia, inertia_B, *,
+                 limits: Optional[WheelLimits] = None,
+                 friction: Optional[FrictionModel] = None):
         """
         Build the plant.
 
@@ -216,44 +222,53 @@ class Plant:
         :param wheel_inertia: spin inertia J [kg m^2], scalar or (n,)
         :param inertia_B: spacecraft inertia without the wheels' spin inertia [kg m^2], (3, 3)
             symmetric positive definite
-        :param viscous_friction: c [N m s/rad], scalar or (n,), default 0
-        :param coulomb_friction: f [N m], scalar or (n,), default 0
-        :param coulomb_smoothing: speed scale eps of the smoothed Coulomb term [rad/s]
+        :param limits: the motor and wheel limits (default: the array's tau_max and h_max,
+            no deadband, power or speed limit); their max_torque, max_momentum and inertia
+            must be the array's and ``wheel_inertia``
+        :param friction: the wheels' friction (default none)
+        :raises ValueError: naming every parameter that is wrong
         """
         n = array.n
         self.array = array
         self.n = n
-        self.wheel_inertia = _wheel_values(wheel_inertia, n, 'wheel_inertia', 'kg m^2')
+        reasons: List[str] = []
+        j = per_wheel(wheel_inertia, n, 'wheel_inertia', 'kg m^2', reasons)
         inertia = np.array(inertia_B, dtype=float)
         if inertia.shape != (3, 3) or not np.all(np.isfinite(inertia)) \
                 or not np.allclose(inertia, inertia.T) \
                 or np.min(np.linalg.eigvalsh(inertia)) <= 0:
-            raise ValueError(f'inertia_B must be a symmetric positive definite 3 x 3 matrix '
-                             f'[kg m^2], got {inertia.tolist()}')
+            reasons.append(f'inertia_B must be a symmetric positive definite 3 x 3 matrix '
+                           f'[kg m^2], got {inertia.tolist()}')
+        if not reasons:
+            if limits is None:
+                limits = WheelLimits.of(n, max_torque=array.tau_max, max_momentum=array.h_max,
+                                        inertia=j)
+            reasons += _mismatch(limits, {'max_torque': array.tau_max,
+                                          'max_momentum': array.h_max, 'inertia': j}, n)
+        if friction is not None and friction.n != n:
+            reasons.append(f'friction must have {n} wheels, got {friction.n}')
+        if reasons:
+            raise ValueError('invalid plant: ' + '; '.join(reasons))
+        j.setflags(write=False)
+        self.wheel_inertia = j
         inertia.setflags(write=False)
         self.inertia_B = inertia
         self.inertia_B_inv = np.linalg.inv(inertia)
-        self.viscous_friction = _wheel_values(viscous_friction, n, 'viscous_friction',
-                                              'N m s/rad', allow_zero=True)
-        self.coulomb_friction = _wheel_values(coulomb_friction, n, 'coulomb_friction', 'N m',
-                                              allow_zero=True)
-        if not (math.isfinite(coulomb_smoothing) and coulomb_smoothing > 0):
-            raise ValueError(f'coulomb_smoothing must be > 0 [rad/s], got {coulomb_smoothing}')
-        self.coulomb_smoothing = float(coulomb_smoothing)
-        self._inv_J = 1.0 / self.wheel_inertia
-        self._inv_eps = 1.0 / self.coulomb_smoothing
+        self.limits = limits
+        self.friction = friction if friction is not None else FrictionModel.of(n)
+        self._friction_on = self.friction.active
         self.W = np.ascontiguousarray(array.W)
         #: [omega_B, h] -> relative speeds, and -> L_B; I_B^-1 W
-        self._speed_map = np.hstack([-array.axes, np.diag(self._inv_J)])
+        self._speed_map = np.hstack([-array.axes, np.diag(1.0 / j)])
         self._momentum_map = np.hstack([inertia, self.W])
         self._iw = self.inertia_B_inv @ self.W
+        #: per mask of stuck wheels: (I_B + sum J w w^T)^-1 and that times W
+        self._stuck_inv: Dict[bytes, Tuple[np.ndarray, np.ndarray]] = {}
         self.axes = array.axes
         self.tau_max = array.tau_max
         self.h_max = array.h_max
-        #: relative wheel speed limit h_max / J [rad/s]
-        self.speed_limit = array.h_max / self.wheel_inertia
-        self._friction_on = bool(np.any(self.viscous_friction > 0)
-                                 or np.any(self.coulomb_friction > 0))
+        #: relative wheel speed at the momentum limit, h_max / J [rad/s]
+        self.speed_limit = array.h_max / j
 
     # ------------------------------------------------------------------ state helpers
     def pack(self, q: np.ndarray, omega_B: np.ndarray, h: np.ndarray) -> np.ndarray:
@@ -295,59 +310,70 @@ class Plant:
         """
         return self.wheel_inertia * (speeds + self.axes @ omega_B)
 
-    def friction(self, speeds: np.ndarray) -> np.ndarray:
+    def friction_torque(self, speeds: np.ndarray,
+                        stribeck: Optional[np.ndarray] = None) -> np.ndarray:
         """
         Return the friction torque on each wheel (the body gets minus its W-sum).
 
         :param speeds: relative wheel speeds [rad/s]
+        :param stribeck: Basilisk's Stribeck-branch flags (None: the stateless model)
         :return: [N m], (n,)
         """
-        return (-self.viscous_friction * speeds
-                - self.coulomb_friction * np.tanh(speeds * self._inv_eps))
+        return self.friction.torque(speeds, stribeck)
 
-    def applied_torque(self, u_cmd: np.ndarray, speeds: np.ndarray, failed: np.ndarray,
-                       dt: float) -> np.ndarray:
+    def applied_torque(self, u_cmd: np.ndarray, speeds: np.ndarray,
+                       effectiveness: Optional[np.ndarray] = None) -> np.ndarray:
         """
-        Motor torques the wheels actually get for a command.
+        Motor torques the wheels actually get for a command (Basilisk's limiting).
 
         :param u_cmd: motor torque commands [N m], (n,)
-        :param speeds: relative wheel speeds [rad/s], (n,)
-        :param failed: per-wheel failure flags (a failed wheel gets 0)
-        :param dt: integration step over which the torque is held [s]
+        :param speeds: relative wheel speeds at the command update [rad/s], (n,)
+        :param effectiveness: per-wheel factor on the limited torque (1 nominal, 0 no
+            torque, in between degraded); default all 1
         :return: u_applied [N m], (n,)
         """
-        u = np.clip(u_cmd, -self.tau_max, self.tau_max)
-        u[failed] = 0.0
-        outward = u * speeds > 0.0
-        if np.any(outward):
-            room = np.maximum(self.speed_limit - np.abs(speeds), 0.0) * self.wheel_inertia
-            cap = room / dt
-            u = np.where(outward, np.sign(u) * np.minimum(np.abs(u), cap), u)
-        return u
+        u = applied_torque(u_cmd, speeds, self.limits)
+        return u if effectiveness is None else u * effectiveness
 
-    def derivatives(self, x: np.ndarray, u_applied: np.ndarray,
-                    tau_ext_B: np.ndarray) -> np.ndarray:
+    def _stuck_products(self, stuck: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+        """(I_B + sum_stuck J w w^T)^-1 and that times W (cached per mask)."""
+        key = stuck.tobytes()
+        if key not in self._stuck_inv:
+            ax = self.axes[stuck]
+            inv = np.linalg.inv(self.inertia_B + (ax.T * self.wheel_inertia[stuck]) @ ax)
+            self._stuck_inv[key] = (inv, inv @ self.W)
+        return self._stuck_inv[key]
+
+    def derivatives(self, x: np.ndarray, u_applied: np.ndarray, tau_ext_B: np.ndarray,
+                    stribeck: Optional[np.ndarray] = None,
+                    stuck: Optional[np.ndarray] = None) -> np.ndarray:
         """
         Time derivative of the state for held wheel torques.
 
         :param x: state ``[q, omega_B, h, L_I]``
         :param u_applied: motor torques [N m], (n,)
         :param tau_ext_B: external torque on the body [N m], (3,)
+        :param stribeck: Basilisk's Stribeck-branch flags of the friction (None: stateless)
+        :param stuck: per-wheel seized flags (None: none)
         :return: dx/dt
         """
         n = self.n
         wh = x[4:7 + n]
         if self._friction_on:
-            speeds = self._speed_map @ wh
-            h_dot = u_applied - self.viscous_friction * speeds - self.coulomb_friction * np.tanh(
-                speeds * self._inv_eps)
+            h_dot = u_applied + self.friction.torque(self._speed_map @ wh, stribeck)
         else:
             h_dot = u_applied
         wx, wy, wz = x[4:7].tolist()
         lx, ly, lz = (self._momentum_map @ wh).tolist()
         torque = tau_ext_B - np.array([wy * lz - wz * ly, wz * lx - wx * lz, wx * ly - wy * lx])
         out = np.empty_like(x)
-        out[4:7] = self.inertia_B_inv @ torque - self._iw @ h_dot
+        if stuck is not None and stuck.any():
+            inv, inv_w = self._stuck_products(stuck)
+            w_dot = inv @ torque - inv_w @ np.where(stuck, 0.0, h_dot)
+            h_dot = np.where(stuck, self.wheel_inertia * (self.axes @ w_dot), h_dot)
+            out[4:7] = w_dot
+        else:
+            out[4:7] = self.inertia_B_inv @ torque - self._iw @ h_dot
         out[7:7 + n] = h_dot
         qx, qy, qz, qw = x[0:4].tolist()
         out[0:4] = (0.5 * (qw * wx + qy * wz - qz * wy), 0.5 * (qw * wy - qx * wz + qz * wx),
@@ -358,8 +384,9 @@ class Plant:
             out[7 + n:] = 0.0
         return out
 
-    def rk4(self, x: np.ndarray, dt: float, u_applied: np.ndarray,
-            tau_ext_B: np.ndarray) -> np.ndarray:
+    def rk4(self, x: np.ndarray, dt: float, u_applied: np.ndarray, tau_ext_B: np.ndarray,
+            stribeck: Optional[np.ndarray] = None,
+            stuck: Optional[np.ndarray] = None) -> np.ndarray:
         """
         Advance the state by one RK4 step with held torques; the quaternion is renormalized.
 
@@ -367,13 +394,14 @@ class Plant:
         :param dt: step [s]
         :param u_applied: motor torques [N m], (n,)
         :param tau_ext_B: external torque [N m], (3,)
+        :param stribeck: Stribeck-branch flags of the friction, held over the step
+        :param stuck: per-wheel seized flags, held over the step
         :return: the new state
         """
-        f = self.derivatives
-        k1 = f(x, u_applied, tau_ext_B)
-        k2 = f(x + 0.5 * dt * k1, u_applied, tau_ext_B)
-        k3 = f(x + 0.5 * dt * k2, u_applied, tau_ext_B)
-        k4 = f(x + dt * k3, u_applied, tau_ext_B)
+        k1 = self.derivatives(x, u_applied, tau_ext_B, stribeck, stuck)
+        k2 = self.derivatives(x + 0.5 * dt * k1, u_applied, tau_ext_B, stribeck, stuck)
+        k3 = self.derivatives(x + 0.5 * dt * k2, u_applied, tau_ext_B, stribeck, stuck)
+        k4 = self.derivatives(x + dt * k3, u_applied, tau_ext_B, stribeck, stuck)
         out = x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
         out[0:4] /= np.linalg.norm(out[0:4])
         return out

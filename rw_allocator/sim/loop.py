@@ -38,7 +38,9 @@ from typing import Any, Callable, Dict, List, Optional, Tuple
 
 import numpy as np
 
+from rw_allocator.control.friction import FrictionModel
 from rw_allocator.control.step import AllocationStep, StepInputs, StepSettings, StepState
+from rw_allocator.control.wheel_limits import WheelLimits
 from rw_allocator.geometry.wheel_array import WheelArray
 from rw_allocator.sim.controller import SlewController, SlewGains
 from rw_allocator.sim.dynamics import (
@@ -59,21 +61,48 @@ StepFactory = Callable[[np.ndarray], Any]
 TickHook = Callable[[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray], None]
 
 
+#: What a :class:`WheelFailure` does to the wheel.
+FAILURE_KINDS = ('no_torque', 'stuck', 'degraded')
+
+
 @dataclass(frozen=True)
 class WheelFailure:
-    """A wheel that stops producing torque at ``time`` (it coasts with friction)."""
+    """
+    A wheel fault from ``time`` on.
+
+    ``kind``: ``'no_torque'`` (the motor gives nothing, the wheel coasts with friction),
+    ``'stuck'`` (the bearing seizes: the relative speed stays at its value at ``time``) or
+    ``'degraded'`` (the wheel delivers ``factor`` times the torque the limits let through).
+    The allocator is told at ``time + detection_delay`` (``math.inf``: never, e.g. to measure
+    a fault detector).
+    """
 
     time: float                   #: failure time [s]
     wheel: int                    #: 0-based wheel index
     detection_delay: float = 0.0  #: time until the allocator is rebuilt without it [s]
+    kind: str = 'no_torque'       #: one of :data:`FAILURE_KINDS`
+    factor: float = 0.5           #: delivered / applied torque of a 'degraded' wheel, [0, 1)
 
     def __post_init__(self):
-        """Validate the event."""
+        """Validate the event; report every reason at once."""
+        reasons = []
         if not (math.isfinite(self.time) and self.time >= 0):
-            raise ValueError(f'failure time must be finite and >= 0 [s], got {self.time!r}')
-        if not (math.isfinite(self.detection_delay) and self.detection_delay >= 0):
-            raise ValueError(f'detection_delay must be finite and >= 0 [s], got '
-                             f'{self.detection_delay!r}')
+            reasons.append(f'failure time must be finite and >= 0 [s], got {self.time!r}')
+        if not (self.detection_delay >= 0):
+            reasons.append(f'detection_delay must be >= 0 [s] (inf: never), got '
+                           f'{self.detection_delay!r}')
+        if self.kind not in FAILURE_KINDS:
+            reasons.append(f'failure kind must be one of {", ".join(map(repr, FAILURE_KINDS))}, '
+                           f'got {self.kind!r}')
+        if not (math.isfinite(self.factor) and 0.0 <= self.factor < 1.0):
+            reasons.append(f'failure factor must be in [0, 1), got {self.factor!r}')
+        if reasons:
+            raise ValueError('invalid wheel failure: ' + '; '.join(reasons))
+
+    @property
+    def effectiveness(self) -> float:
+        """Return the factor on the wheel's limited motor torque once failed."""
+        return self.factor if self.kind == 'degraded' else 0.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -84,10 +113,19 @@ class Scenario:
     The manoeuvre is a rest-to-rest rotation by ``slew_angle_deg`` about ``slew_axis_B`` from
     the identity attitude (0 deg: attitude hold), or no attitude control at all
     (``control='off'``: no torque command, the allocation step runs idle, null-space feedback
-    only). A failure stops the wheel's torque at ``time``; the allocator and the slew law are
-    rebuilt without it at ``time + detection_delay`` (the first tick at or after it), as the
-    ROS node does when ``enabled`` changes. A wheel disabled in ``enabled`` gets no command but
-    still works physically.
+    only). A failure (:class:`WheelFailure`) changes the wheel at ``time``; the allocator and the
+    slew law are rebuilt without it at ``time + detection_delay`` (the first tick at or after
+    it), as the ROS node does when ``enabled`` changes. A wheel disabled in ``enabled`` gets no
+    command but still works physically.
+
+    The wheels follow Basilisk's ReactionWheelStateEffector (:mod:`rw_allocator.sim.dynamics`):
+    the limits ``min_torque``, ``power_limit``, ``max_speed`` (None: ``h_max / J``, the drive's
+    limit at the momentum limit; 0: none) and the friction ``coulomb_friction``,
+    ``static_friction``, ``stribeck_speed``, ``viscous_friction``, ``limit_cycle_speed`` (its
+    linear ramp through zero speed; Basilisk's default 1e-4 rad/s is too stiff for RK4 at
+    these steps). The default allocation step gets the same :meth:`limits` and
+    :meth:`friction`. The tachometers the step and the slew law read add seeded Gaussian
+    noise ``tach_noise`` [rad/s] (1 sigma) and round to ``tach_quantization`` [rad/s].
     """
 
     name: str
@@ -104,9 +142,17 @@ class Scenario:
     disturbance_B: Tuple[float, float, float] = (0.0, 0.0, 0.0)   #: external torque [N m]
     settings: StepSettings = StepSettings()                    #: allocation step settings
     gains: SlewGains = SlewGains()                             #: slew-law gains, margins
-    viscous_friction: Any = 5e-6                               #: c [N m s/rad]
-    coulomb_friction: Any = 1e-3                               #: f [N m]
-    coulomb_smoothing: float = 0.05                            #: [rad/s]
+    viscous_friction: Any = 5e-6                               #: cViscous [N m s/rad]
+    coulomb_friction: Any = 1e-3                               #: fCoulomb [N m]
+    static_friction: Any = 0.0                                 #: fStatic [N m]
+    stribeck_speed: Any = 0.0                                  #: betaStatic [rad/s], 0: off
+    limit_cycle_speed: Any = 0.05                              #: omegaLimitCycle [rad/s]
+    min_torque: Any = 0.0                                      #: deadband u_min [N m]
+    power_limit: Any = 0.0                                     #: P_max [W], 0: none
+    max_speed: Any = None                                      #: Omega_max [rad/s]
+    tach_noise: float = 0.0                                    #: 1 sigma [rad/s]
+    tach_quantization: float = 0.0                             #: resolution [rad/s], 0: none
+    seed: int = 0                                              #: seed of the tach noise
     initial_wheel_speeds: Optional[Tuple[float, ...]] = None   #: Omega(0) [rad/s], default 0
     initial_omega_B: Tuple[float, float, float] = (0.0, 0.0, 0.0)   #: [rad/s]
     enabled: Optional[Tuple[bool, ...]] = None                 #: enabled at start, default all
@@ -120,12 +166,14 @@ class Scenario:
             reasons.append(f"control must be 'attitude' or 'off', got {self.control!r}")
         if not math.isfinite(self.slew_angle_deg):
             reasons.append(f'slew_angle_deg must be finite, got {self.slew_angle_deg!r}')
-        for name, low in (('dt', 'positive'), ('duration', 'non_negative'),
-                          ('tach_delay', 'non_negative')):
+        for name, low, unit in (('dt', 'positive', 's'), ('duration', 'non_negative', 's'),
+                                ('tach_delay', 'non_negative', 's'),
+                                ('tach_noise', 'non_negative', 'rad/s'),
+                                ('tach_quantization', 'non_negative', 'rad/s')):
             v = getattr(self, name)
             if not (math.isfinite(v) and (v > 0 if low == 'positive' else v >= 0)):
                 bound = '> 0' if low == 'positive' else '>= 0'
-                reasons.append(f'{name} must be finite and {bound} [s], got {v!r}')
+                reasons.append(f'{name} must be finite and {bound} [{unit}], got {v!r}')
         if int(self.substeps) != self.substeps or self.substeps < 1:
             reasons.append(f'substeps must be an integer >= 1, got {self.substeps!r}')
         n = self.array.n
@@ -136,8 +184,42 @@ class Scenario:
             v = getattr(self, name)
             if v is not None and len(v) != n:
                 reasons.append(f'{name} must have {n} values (one per wheel), got {len(v)}')
+        if not reasons:
+            for build in (self.limits, self.friction):
+                try:
+                    build()
+                except ValueError as exc:
+                    reasons.append(str(exc))
         if reasons:
             raise ValueError(f'invalid scenario {self.name!r}: ' + '; '.join(reasons))
+
+    def limits(self) -> WheelLimits:
+        """
+        Build the wheel limits of the scenario (plant and default allocation step).
+
+        :return: the array's tau_max and h_max, the wheel inertia and the scenario's
+            min_torque, power_limit and max_speed
+        :raises ValueError: naming the wrong fields
+        """
+        j = np.broadcast_to(np.asarray(self.wheel_inertia, dtype=float), (self.array.n,))
+        speed = self.array.h_max / j if self.max_speed is None else self.max_speed
+        return WheelLimits.of(self.array.n, max_torque=self.array.tau_max,
+                              max_momentum=self.array.h_max, inertia=self.wheel_inertia,
+                              min_torque=self.min_torque, power_limit=self.power_limit,
+                              max_speed=speed)
+
+    def friction(self) -> FrictionModel:
+        """
+        Build the wheel friction of the scenario (plant and default allocation step).
+
+        :return: Basilisk's friction model with the scenario's coefficients
+        :raises ValueError: naming the wrong fields
+        """
+        return FrictionModel.of(self.array.n, coulomb=self.coulomb_friction,
+                                static=self.static_friction,
+                                stribeck_speed=self.stribeck_speed,
+                                viscous=self.viscous_friction,
+                                limit_cycle_speed=self.limit_cycle_speed)
 
     @property
     def tau_max(self) -> np.ndarray:
@@ -166,8 +248,8 @@ class Scenario:
 
         :return: the plant
         """
-        return Plant(self.array, self.wheel_inertia, self.inertia_B, self.viscous_friction,
-                     self.coulomb_friction, self.coulomb_smoothing)
+        return Plant(self.array, self.wheel_inertia, self.inertia_B, limits=self.limits(),
+                     friction=self.friction())
 
     def with_law(self, law: str, blend_k: Optional[float] = None) -> 'Scenario':
         """
@@ -212,12 +294,38 @@ def simulate(scenario: Scenario, *, step_factory: Optional[StepFactory] = None,
 def _columns(n: int, rows: int) -> Dict[str, np.ndarray]:
     """Allocate the zeroed plant-state columns of a run (``result.STATE_COLUMNS``)."""
     shapes = {'t': (), 'q': (4,), 'error_deg': (), 'omega_B': (3,), 'omega_ref_B': (3,),
-              'wheel_speeds': (n,), 'h': (n,), 'u_applied': (n,), 'torque_B_achieved': (3,),
+              'wheel_speeds': (n,), 'wheel_speeds_measured': (n,), 'h': (n,),
+              'u_applied': (n,), 'torque_B_achieved': (3,), 'torque_B_delivered': (3,),
               'momentum_I': (3,), 'momentum_I_ref': (3,), 'energy': ()}
     cols = {k: np.zeros((rows,) + s) for k, s in shapes.items()}
     cols['enabled'] = np.zeros((rows, n), dtype=bool)
     cols['failed'] = np.zeros((rows, n), dtype=bool)
     return cols
+
+
+class _Tachometers:
+    """Seeded noise, quantization and delay of the wheel-speed readings."""
+
+    def __init__(self, sc: Scenario, delay_ticks: int):
+        self.noise = float(sc.tach_noise)
+        self.step = float(sc.tach_quantization)
+        self.rng = np.random.default_rng(sc.seed)
+        self.queue: deque = deque(maxlen=delay_ticks + 1)
+
+    def read(self, speeds: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+        """
+        Measure the true speeds now; return (this reading, the one the step gets).
+
+        :param speeds: true relative wheel speeds [rad/s], (n,)
+        :return: (the measurement of now, the measurement delay_ticks old or the first)
+        """
+        meas = speeds
+        if self.noise > 0.0:
+            meas = meas + self.noise * self.rng.standard_normal(speeds.shape[0])
+        if self.step > 0.0:
+            meas = self.step * np.round(meas / self.step)
+        self.queue.append(meas)
+        return meas, self.queue[0]
 
 
 class _Loop:
@@ -229,11 +337,14 @@ class _Loop:
         n = plant.n
         if step_factory is None:
             def step_factory(mask):
-                return AllocationStep(sc.array, plant.wheel_inertia, mask, sc.settings)
+                return AllocationStep(sc.array, plant.wheel_inertia, mask, sc.settings,
+                                      limits=plant.limits, friction=plant.friction)
         self.step_factory = step_factory
         self.enabled = (np.ones(n, dtype=bool) if sc.enabled is None
                         else np.array(sc.enabled, dtype=bool))
         self.failed = np.zeros(n, dtype=bool)
+        self.stuck = np.zeros(n, dtype=bool)
+        self.effect = np.ones(n)               #: per-wheel factor on the limited torque
         self.target_q = sc.target_q
         self.steps = int(round(sc.duration / sc.dt))
         self.sub_dt = sc.dt / int(sc.substeps)
@@ -244,7 +355,11 @@ class _Loop:
         speeds0 = (np.zeros(n) if sc.initial_wheel_speeds is None
                    else np.asarray(sc.initial_wheel_speeds, dtype=float))
         self.x = plant.pack(IDENTITY_Q, omega0, plant.absolute_momenta(omega0, speeds0))
-        self.tach = deque(maxlen=self.delay_ticks + 1)
+        self.tach = _Tachometers(sc, self.delay_ticks)
+        #: Basilisk's Stribeck-branch flags and the speeds of the last command update
+        self.stribeck = (np.zeros(n, dtype=bool) if np.any(plant.friction.stribeck_speed > 0)
+                         else None)
+        self.speeds_before = speeds0
         self.detected = [False] * len(sc.failures)
         self.state = StepState()
         self.events: List[Tuple[float, str]] = []
@@ -276,29 +391,54 @@ class _Loop:
                                        f'({names[f.wheel]})'))
 
     def _fail_wheels(self, t: float, log: bool) -> None:
-        """Stop the torque of every wheel whose failure time has come."""
+        """Apply every failure whose time has come."""
         for f in self.sc.failures:
             if not self.failed[f.wheel] and t >= f.time - self.eps_t:
                 self.failed[f.wheel] = True
+                self.effect[f.wheel] = f.effectiveness
+                self.stuck[f.wheel] = f.kind == 'stuck'
                 if log:
+                    what = {'no_torque': 'failed (no torque)', 'stuck': 'failed (stuck)',
+                            'degraded': f'failed (degraded to {f.factor:g} of its torque)'}
                     self.events.append((t, f'wheel {f.wheel} ({self.sc.array.names[f.wheel]}) '
-                                           f'failed'))
+                                           f'{what[f.kind]}'))
 
-    def _advance(self, k: int, t: float, u: np.ndarray, speeds: np.ndarray) -> np.ndarray:
-        """Integrate one control period with ``u`` held; return the mean applied torque."""
+    def _stuck(self) -> Optional[np.ndarray]:
+        """Return the seized-wheel mask, None when no wheel is stuck (the cheap path)."""
+        return self.stuck if self.stuck.any() else None
+
+    def _command_update(self, u: np.ndarray, speeds: np.ndarray) -> np.ndarray:
+        """Basilisk's command update: the Stribeck flags, then the limited torque."""
+        if self.stribeck is not None:
+            self.stribeck = self.plant.friction.next_stribeck(self.stribeck, speeds,
+                                                              self.speeds_before)
+        self.speeds_before = speeds
+        return self.plant.applied_torque(u, speeds, self.effect)
+
+    def _advance(self, k: int, t: float, u: np.ndarray,
+                 speeds: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+        """
+        Integrate one control period with ``u`` held.
+
+        :return: (the mean applied motor torque [N m], the mean torque the wheels exerted on
+            the body -W dh/dt [N m]); at the last tick what the plant would apply now
+        """
         plant, n, sub_dt = self.plant, self.plant.n, self.sub_dt
         if k == self.steps:                    # the last tick: what the plant would apply
             self._fail_wheels(t, log=False)
-            return plant.applied_torque(u, speeds, self.failed, sub_dt)
+            ua = plant.applied_torque(u, speeds, self.effect)
+            h_dot = plant.derivatives(self.x, ua, self.tau_ext, self.stribeck,
+                                      self._stuck())[7:7 + n]
+            return ua, -(plant.W @ h_dot)
         u_sum = np.zeros(n)
+        h0 = self.x[7:7 + n]
         for s in range(int(self.sc.substeps)):
             self._fail_wheels(t + s * sub_dt, log=True)
             x = self.x
-            ua = plant.applied_torque(u, plant.relative_speeds(x[4:7], x[7:7 + n]),
-                                      self.failed, sub_dt)
+            ua = self._command_update(u, plant.relative_speeds(x[4:7], x[7:7 + n]))
             u_sum += ua
-            self.x = plant.rk4(x, sub_dt, ua, self.tau_ext)
-        return u_sum / int(self.sc.substeps)
+            self.x = plant.rk4(x, sub_dt, ua, self.tau_ext, self.stribeck, self._stuck())
+        return u_sum / int(self.sc.substeps), -(plant.W @ (self.x[7:7 + n] - h0)) / self.sc.dt
 
     def tick(self, k: int, on_tick: Optional[TickHook]) -> None:
         """Run tick k: measure, command, allocate, integrate, record."""
@@ -307,8 +447,7 @@ class _Loop:
         plant, n, x = self.plant, self.plant.n, self.x
         q, w, h = x[0:4], x[4:7], x[7:7 + n]
         speeds = plant.relative_speeds(w, h)
-        self.tach.append(speeds)
-        tach = self.tach[0]                    # the reading delay_ticks old (or the first)
+        measured, tach = self.tach.read(speeds)
         if self.ctrl is not None:
             h_est = plant.absolute_momenta(w, tach)
             torque_B, e, omega_ref = self.ctrl.command(q, w, plant.W @ h_est)
@@ -320,11 +459,12 @@ class _Loop:
         u, self.state, rep = self.step.step(
             StepInputs(torque_B=torque_B, wheel_speeds=tach,
                        tach_age=self.delay_ticks * self.sc.dt, dt=self.sc.dt), self.state)
-        u_app = self._advance(k, t, u, speeds)
+        u_app, delivered = self._advance(k, t, u, speeds)
         self.reports.append(rep)
         row = {'t': t, 'q': q, 'error_deg': math.degrees(float(np.linalg.norm(e))),
-               'omega_B': w, 'omega_ref_B': omega_ref, 'wheel_speeds': speeds, 'h': h,
-               'u_applied': u_app, 'torque_B_achieved': -(plant.W @ u_app),
+               'omega_B': w, 'omega_ref_B': omega_ref, 'wheel_speeds': speeds,
+               'wheel_speeds_measured': measured, 'h': h, 'u_applied': u_app,
+               'torque_B_achieved': -(plant.W @ u_app), 'torque_B_delivered': delivered,
                'enabled': self.enabled, 'failed': self.failed,
                'momentum_I': quat_to_matrix(q) @ (plant.inertia_B @ w + plant.W @ h),
                'momentum_I_ref': x[7 + n:10 + n], 'energy': plant.kinetic_energy(w, h)}
@@ -338,4 +478,5 @@ class _Loop:
                          **self.cols)
 
 
-__all__ = ['CONTROL_MODES', 'Scenario', 'StepFactory', 'TickHook', 'WheelFailure', 'simulate']
+__all__ = ['CONTROL_MODES', 'FAILURE_KINDS', 'Scenario', 'StepFactory', 'TickHook',
+           'WheelFailure', 'simulate']

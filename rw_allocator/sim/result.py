@@ -34,20 +34,25 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
+from rw_allocator.control.friction import FrictionModel
 from rw_allocator.control.step import StepReport, StepSettings
+from rw_allocator.control.wheel_limits import WheelLimits
 from rw_allocator.geometry.wheel_array import WheelArray
 from rw_allocator.sim.dynamics import Plant
 
 #: Attitude error below which a slew counts as complete [deg].
 SLEW_DONE_DEG = 0.01
 
-#: A wheel counts as momentum-saturated above this fraction of h_max (time to saturation).
+#: A wheel counts as momentum-saturated above this fraction of the allocator's momentum limit
+#: ``(1 - momentum_limit_margin) h_max`` (time to saturation): the torque bounds hold a wheel
+#: below that limit, and friction a hair further below.
 SATURATION_FRACTION = 0.999
 
 #: Plant-state columns of a run, one row per tick (what :meth:`SimResult.save` writes).
-STATE_COLUMNS = ('t', 'q', 'error_deg', 'omega_B', 'omega_ref_B', 'wheel_speeds', 'h',
-                 'u_applied', 'torque_B_achieved', 'enabled', 'failed', 'momentum_I',
-                 'momentum_I_ref', 'energy')
+STATE_COLUMNS = ('t', 'q', 'error_deg', 'omega_B', 'omega_ref_B', 'wheel_speeds',
+                 'wheel_speeds_measured', 'h', 'u_applied', 'torque_B_achieved',
+                 'torque_B_delivered', 'enabled', 'failed', 'momentum_I', 'momentum_I_ref',
+                 'energy')
 
 #: StepReport fields of one shape on every tick (stacked columns) and their dtypes.
 _REPORT_ARRAYS = {
@@ -56,12 +61,35 @@ _REPORT_ARRAYS = {
     'active_facet': int, 'saturation': int, 'null_space_torque': float,
     'null_space_scale': float, 'min_speed_separation': float, 'separation_ok': bool,
     'blend_k_used': float, 'time_to_saturation': float, 'tach_fresh': bool,
+    'bounds_measured': bool, 'state_envelope_utilization': float,
+    'target_projection_error': float,
 }
 
 #: The scalar fields among them.
 _REPORT_SCALARS = ('torque_utilization', 'momentum_utilization', 'null_space_scale',
                    'min_speed_separation', 'separation_ok', 'blend_k_used',
-                   'time_to_saturation', 'tach_fresh')
+                   'time_to_saturation', 'tach_fresh', 'bounds_measured',
+                   'state_envelope_utilization', 'target_projection_error')
+
+#: Per-wheel StepReport fields that may be None (a step without them): stacked as floats,
+#: NaN rows where None, and their dtypes when given.
+_REPORT_OPTIONAL = {'lower_bounds': float, 'upper_bounds': float, 'lower_bound_by': int,
+                    'upper_bound_by': int, 'friction_torque': float}
+
+#: Tuple-valued StepReport fields, saved as lists.
+_REPORT_TUPLES = ('wheels_in_zero_band', 'limiting_wheels', 'bounded_wheels')
+
+#: A commanded body torque below this [N m] has no direction (no direction error).
+NO_COMMAND_TORQUE = 1e-12
+
+#: Delivered below this fraction of the command is nothing (a command the current envelope
+#: cannot act along, scaled to zero): its rounding residue has no direction either.
+NOTHING_DELIVERED = 1e-9
+
+#: The summary's torque direction errors count the ticks whose command is at least this
+#: fraction of the static torque envelope along it (torque_utilization): below, the bearing
+#: friction of an uncompensated wheel turns the small torque of a hold at will.
+DIRECTION_MIN_UTILIZATION = 0.05
 
 #: (summary key, label, unit, format) of :func:`summary_table`, in order.
 SUMMARY_ROWS = (
@@ -80,9 +108,21 @@ SUMMARY_ROWS = (
     ('time_to_saturation_s', 'time to momentum saturation', 's', '.1f'),
     ('final_momentum_headroom', 'final momentum headroom', '', '.3f'),
     ('max_momentum_error', 'max momentum conservation error', 'rel', '.1e'),
+    ('max_direction_error_inside_deg', 'max torque direction error, inside envelope', 'deg',
+     '.1e'),
+    ('max_direction_error_deg', 'max torque direction error, command >= 5 %', 'deg', '.1e'),
+    ('time_speed_bounded_s', 'time a speed/power/momentum bound is active', 's', '.1f'),
 )
 
 PathLike = Union[str, Path]
+
+#: WheelLimits.of / FrictionModel.of keywords a saved run keeps.
+_LIMITS = ('max_torque', 'min_torque', 'power_limit', 'max_speed', 'max_momentum', 'inertia')
+_FRICTION = ('coulomb', 'static', 'stribeck_speed', 'viscous', 'limit_cycle_speed')
+
+
+def _nanmax_or_none(x: np.ndarray) -> Optional[float]:
+    return float(np.nanmax(x)) if np.any(np.isfinite(x)) else None
 
 
 def _finite_or_none(x) -> Optional[float]:
@@ -113,9 +153,14 @@ class SimResult:
     omega_B: np.ndarray                #: (N+1, 3) body rate [rad/s]
     omega_ref_B: np.ndarray            #: (N+1, 3) rate reference of the slew law [rad/s]
     wheel_speeds: np.ndarray           #: (N+1, n) relative speeds Omega [rad/s]
+    #: (N+1, n) the tachometer reading of the tick (noise, quantization) [rad/s]
+    wheel_speeds_measured: np.ndarray
     h: np.ndarray                      #: (N+1, n) absolute wheel momenta [N m s]
     u_applied: np.ndarray              #: (N+1, n) applied motor torques [N m]
     torque_B_achieved: np.ndarray      #: (N+1, 3) -W u_applied [N m]
+    #: (N+1, 3) mean torque the wheels exerted on the body over the period, -W dh/dt
+    #: (motor torque and friction) [N m]
+    torque_B_delivered: np.ndarray
     enabled: np.ndarray                #: (N+1, n) allocator's enabled wheels
     failed: np.ndarray                 #: (N+1, n) physically failed wheels
     momentum_I: np.ndarray             #: (N+1, 3) R(q) (I_B omega + W h) [N m s]
@@ -126,10 +171,16 @@ class SimResult:
     _columns: Dict[str, np.ndarray] = field(default_factory=dict, repr=False)
 
     def _column(self, name: str) -> np.ndarray:
-        """Stack one report field over the ticks (once), read-only."""
+        """Stack one report field over the ticks (once), read-only (NaN rows for None)."""
         col = self._columns.get(name)
         if col is None:
-            col = np.array([getattr(r, name) for r in self.reports], dtype=_REPORT_ARRAYS[name])
+            if name in _REPORT_OPTIONAL:
+                nan = np.full(self.plant.n, np.nan)
+                col = np.array([nan if getattr(r, name, None) is None else getattr(r, name)
+                                for r in self.reports], dtype=float)
+            else:
+                col = np.array([getattr(r, name) for r in self.reports],
+                               dtype=_REPORT_ARRAYS[name])
             col.setflags(write=False)
             self._columns[name] = col
         return col
@@ -231,6 +282,55 @@ class SimResult:
         return self._column('saturation')
 
     @property
+    def lower_bounds(self) -> np.ndarray:
+        """Return the per-tick lower torque bound of each wheel [N m], (N+1, n), NaN: none."""
+        return self._column('lower_bounds')
+
+    @property
+    def upper_bounds(self) -> np.ndarray:
+        """Return the per-tick upper torque bound of each wheel [N m], (N+1, n), NaN: none."""
+        return self._column('upper_bounds')
+
+    @property
+    def lower_bound_by(self) -> np.ndarray:
+        """Return the BOUND_* code setting each lower bound, (N+1, n) float (NaN: none)."""
+        return self._column('lower_bound_by')
+
+    @property
+    def upper_bound_by(self) -> np.ndarray:
+        """Return the BOUND_* code setting each upper bound, (N+1, n) float (NaN: none)."""
+        return self._column('upper_bound_by')
+
+    @property
+    def state_envelope_utilization(self) -> np.ndarray:
+        """Return the gauge of the command in the current (bounded) envelope, (N+1,)."""
+        return self._column('state_envelope_utilization')
+
+    @property
+    def friction_feedforward(self) -> np.ndarray:
+        """Return the friction feed-forward in the commands [N m], (N+1, n), NaN: off."""
+        return self._column('friction_torque')
+
+    @property
+    def torque_direction_error_deg(self) -> np.ndarray:
+        """
+        Return the angle between commanded and delivered body torque per tick [deg].
+
+        Commanded: the controller's ``torque_B``; delivered: ``torque_B_delivered`` (-W dh/dt
+        over the period that follows, from the plant). NaN where nothing is commanded or
+        nothing delivered (:data:`NO_COMMAND_TORQUE`, :data:`NOTHING_DELIVERED`).
+
+        :return: (N+1,)
+        """
+        cmd, got = self.torque_B_cmd, self.torque_B_delivered
+        cross = np.linalg.norm(np.cross(cmd, got), axis=1)
+        ang = np.degrees(np.arctan2(cross, np.einsum('ki,ki->k', cmd, got)))
+        size = np.linalg.norm(cmd, axis=1)
+        some = (size > NO_COMMAND_TORQUE) & (
+            np.linalg.norm(got, axis=1) > NOTHING_DELIVERED * size)
+        return np.where(some, ang, np.nan)
+
+    @property
     def notes(self) -> Dict[str, float]:
         """Return each note of the step with the first time it appeared [s]."""
         notes: Dict[str, float] = {}
@@ -296,11 +396,13 @@ class SimResult:
 
     def saturation_time(self) -> Optional[float]:
         """
-        First time an enabled wheel's momentum ``J |Omega|`` reaches its limit.
+        First time an enabled wheel's momentum ``J |Omega|`` reaches the allocator's limit.
 
-        :return: [s] (within :data:`SATURATION_FRACTION` of h_max), None if never
+        :return: [s] (:data:`SATURATION_FRACTION` of ``(1 - momentum_limit_margin) h_max``),
+            None if never
         """
-        frac = self.plant.wheel_inertia * np.abs(self.wheel_speeds) / self.plant.h_max
+        limit = self.plant.h_max * (1.0 - self.settings.momentum_limit_margin)
+        frac = self.plant.wheel_inertia * np.abs(self.wheel_speeds) / limit
         hit = np.any((frac >= SATURATION_FRACTION) & self.enabled, axis=1)
         idx = np.nonzero(hit)[0]
         return float(self.t[idx[0]]) if idx.size else None
@@ -321,6 +423,11 @@ class SimResult:
         in_band = self.wheels_in_zero_band > 0
         sep = self.min_speed_separation
         failed = sorted({int(k) for k in np.nonzero(np.any(self.failed, axis=0))[0]})
+        ang = np.where(self.torque_utilization >= DIRECTION_MIN_UTILIZATION,
+                       self.torque_direction_error_deg, np.nan)
+        inside = self.state_envelope_utilization <= 1.0
+        by = np.concatenate([self.lower_bound_by, self.upper_bound_by], axis=1)
+        speed_bounded = np.any(by > 1, axis=1)     # a side set by power, speed or momentum
         return {
             'scenario': self.name,
             'law': self.law,
@@ -342,6 +449,9 @@ class SimResult:
             'final_time_to_saturation_s': _finite_or_none(self.time_to_saturation[-1]),
             'final_momentum_headroom': _finite_or_none(self.momentum_margin[-1]),
             'max_momentum_error': float(np.max(self.momentum_error())),
+            'max_direction_error_deg': _nanmax_or_none(ang),
+            'max_direction_error_inside_deg': _nanmax_or_none(ang[inside]),
+            'time_speed_bounded_s': float(np.sum(speed_bounded) * dt),
             'failed_wheels': failed,
             'enabled_wheels_final': [int(k) for k in np.nonzero(en[-1])[0]],
         }
@@ -361,19 +471,21 @@ class SimResult:
                       'tau_max': p.tau_max.tolist(), 'names': list(p.array.names),
                       'wheel_inertia': p.wheel_inertia.tolist(),
                       'inertia_B': p.inertia_B.tolist(),
-                      'viscous_friction': p.viscous_friction.tolist(),
-                      'coulomb_friction': p.coulomb_friction.tolist(),
-                      'coulomb_smoothing': p.coulomb_smoothing},
+                      'limits': {name: getattr(p.limits, name).tolist() for name in _LIMITS},
+                      'friction': {name: getattr(p.friction, name).tolist()
+                                   for name in _FRICTION}},
             'reports': {
                 'momentum_commands': [_list_or_none(r.momentum_commands) for r in self.reports],
                 'speed_commands': [_list_or_none(r.speed_commands) for r in self.reports],
-                'wheels_in_zero_band': [list(r.wheels_in_zero_band) for r in self.reports],
                 'lost_axes': [np.asarray(r.lost_axes).tolist() for r in self.reports],
                 'mode': [r.mode for r in self.reports],
-                'notes': [list(r.notes) for r in self.reports]},
+                'notes': [list(r.notes) for r in self.reports],
+                **{name: [list(getattr(r, name)) for r in self.reports]
+                   for name in _REPORT_TUPLES}},
         }
         arrays = {name: getattr(self, name) for name in STATE_COLUMNS}
-        arrays.update({f'report.{name}': self._column(name) for name in _REPORT_ARRAYS})
+        arrays.update({f'report.{name}': self._column(name)
+                       for name in (*_REPORT_ARRAYS, *_REPORT_OPTIONAL)})
         path = Path(path)
         np.savez_compressed(path, meta=np.array(json.dumps(meta)), **arrays)
         return path if path.suffix == '.npz' else path.with_name(path.name + '.npz')
@@ -398,22 +510,27 @@ def load_result(path: PathLike) -> SimResult:
         arrays = {name: data[name] for name in data.files if name != 'meta'}
     pm = meta['plant']
     array = WheelArray(np.array(pm['axes']), pm['h_max'], pm['tau_max'], names=pm['names'])
-    plant = Plant(array, pm['wheel_inertia'], pm['inertia_B'], pm['viscous_friction'],
-                  pm['coulomb_friction'], pm['coulomb_smoothing'])
+    n = array.n
+    plant = Plant(array, pm['wheel_inertia'], pm['inertia_B'],
+                  limits=WheelLimits.of(n, **pm['limits']),
+                  friction=FrictionModel.of(n, **pm['friction']))
     lists = meta['reports']
     reports = []
     for k in range(arrays['t'].shape[0]):
         row = {name: arrays[f'report.{name}'][k] for name in _REPORT_ARRAYS}
         for name in _REPORT_SCALARS:
             row[name] = row[name].item()
+        for name, dtype in _REPORT_OPTIONAL.items():
+            v = arrays[f'report.{name}'][k]
+            row[name] = None if np.all(np.isnan(v)) else v.astype(dtype)
         row['active_facet'] = tuple(int(i) for i in row['active_facet'])
         momentum, speed = lists['momentum_commands'][k], lists['speed_commands'][k]
         reports.append(StepReport(
             **row, momentum_commands=None if momentum is None else np.array(momentum),
             speed_commands=None if speed is None else np.array(speed),
-            wheels_in_zero_band=tuple(lists['wheels_in_zero_band'][k]),
             lost_axes=np.array(lists['lost_axes'][k], dtype=float).reshape(-1, 3),
-            mode=lists['mode'][k], notes=tuple(lists['notes'][k])))
+            mode=lists['mode'][k], notes=tuple(lists['notes'][k]),
+            **{name: tuple(lists[name][k]) for name in _REPORT_TUPLES}))
     return SimResult(name=meta['name'], plant=plant, settings=StepSettings(**meta['settings']),
                      dt=float(meta['dt']), events=[(float(t), str(e)) for t, e in meta['events']],
                      reports=tuple(reports), **{c: arrays[c] for c in STATE_COLUMNS})
@@ -510,7 +627,7 @@ def summary_notes(summary: Dict[str, Any]) -> List[str]:
 
 
 __all__ = [
-    'RESULT_FILE', 'SATURATION_FRACTION', 'SLEW_DONE_DEG', 'STATE_COLUMNS', 'SUMMARY_FILE',
-    'SUMMARY_ROWS', 'SimResult', 'load_result', 'run_label', 'summary_notes', 'summary_table',
-    'write_run',
+    'DIRECTION_MIN_UTILIZATION', 'NO_COMMAND_TORQUE', 'NOTHING_DELIVERED', 'RESULT_FILE',
+    'SATURATION_FRACTION', 'SLEW_DONE_DEG', 'STATE_COLUMNS', 'SUMMARY_FILE', 'SUMMARY_ROWS',
+    'SimResult', 'load_result', 'run_label', 'summary_notes', 'summary_table', 'write_run',
 ]

@@ -17,11 +17,18 @@ Named closed-loop scenarios for :func:`rw_allocator.sim.loop.simulate`.
 
 Every scenario starts from the project's default spacecraft
 (:mod:`rw_allocator.sim.dynamics`: the paper's six-wheel array, ``tau_max = 0.2 N m``,
-``h_max = 4 N m s``, ``J = 0.02 kg m^2``, ``I_B = diag(1200, 1000, 800) kg m^2``) with small
-wheel friction (viscous 5e-6 N m s/rad, Coulomb 1 mN m), a 10 Hz control loop with two RK4
-steps per period, and the default :class:`StepSettings` (L-inf, null-space gain 0.5 1/s). With
-these numbers the body rate limit is about 0.01 rad/s, so a 90 deg slew takes about three
-minutes of simulated time and a few seconds of wall time.
+``h_max = 4 N m s``, ``J = 0.02 kg m^2``, ``I_B = diag(1200, 1000, 800) kg m^2``) on
+Basilisk's wheel model with small friction (viscous 5e-6 N m s/rad, Coulomb 1 mN m, no
+Stribeck term) and the drive's speed limit at ``h_max / J`` (200 rad/s), a 10 Hz control loop
+with two RK4 steps per period, and the default :class:`StepSettings` (L-inf, null-space gain
+0.5 1/s); the allocation step gets the same wheel limits and friction model. With these
+numbers the body rate limit is about 0.01 rad/s, so a 90 deg slew takes about three minutes of
+simulated time and a few seconds of wall time.
+
+The wheel-limit scenarios: ``power_limited`` (12 W motor power limit), ``near_max_speed``
+(max_speed 150 rad/s, wheels started at up to 145 rad/s in the null space), both without
+friction so that only the limits act, and ``friction`` (Coulomb, Stribeck and viscous
+friction with the feed-forward on).
 
 :func:`get_scenario` returns a scenario with the law and any field replaced; fields of
 :class:`StepSettings` (``null_gain``, ``min_speed_separation``, ...) and of
@@ -38,6 +45,7 @@ import numpy as np
 
 from rw_allocator.allocation.envelope import Envelope
 from rw_allocator.control.step import StepSettings
+from rw_allocator.geometry.linalg import null_space
 from rw_allocator.sim.controller import SlewGains
 from rw_allocator.sim.dynamics import (
     default_array, ELEVATION_DEG, H_MAX, INERTIA_B, TAU_MAX, WHEEL_INERTIA)
@@ -90,6 +98,49 @@ def _separation() -> Scenario:
         settings=StepSettings(min_speed_separation=10.0, zero_speed_band=15.0))
 
 
+#: The limit scenarios run without friction (Basilisk's default), so that what turns the body
+#: torque is the limits alone; the ``friction`` scenario has friction.
+_NO_FRICTION = {'coulomb_friction': 0.0, 'viscous_friction': 0.0}
+
+
+def _power_limited() -> Scenario:
+    return Scenario(
+        name='power_limited',
+        description='90 deg slew about [1, 1, 1] with a 12 W motor power limit: above 60 '
+                    'rad/s a wheel gives less than tau_max (P / |Omega|), so the braking is '
+                    'power-limited; the allocator keeps the torque on the eigen-axis within '
+                    'the bounds',
+        slew_axis_B=_unit((1.0, 1.0, 1.0)), slew_angle_deg=90.0, duration=420.0,
+        power_limit=12.0, **_NO_FRICTION)
+
+
+def _near_max_speed_start() -> Tuple[float, ...]:
+    """Wheel speeds in null(W) of the default array, the fastest at 145 rad/s."""
+    v = null_space(default_array().W)[:, 0]
+    return tuple(float(x) for x in 145.0 * v / np.max(np.abs(v)))
+
+
+def _near_max_speed() -> Scenario:
+    return Scenario(
+        name='near_max_speed',
+        description='30 deg slew about body z with max_speed 150 rad/s, the wheels started '
+                    'in the null space with the fastest at 145 rad/s: the wheels near the '
+                    'limit may only slow down, the others take the torque',
+        slew_axis_B=(0.0, 0.0, 1.0), slew_angle_deg=30.0, duration=200.0, max_speed=150.0,
+        initial_wheel_speeds=_near_max_speed_start(), **_NO_FRICTION)
+
+
+def _friction() -> Scenario:
+    return Scenario(
+        name='friction',
+        description='90 deg slew about [1, 1, 1] from wheels at rest with strong bearing '
+                    'friction (Coulomb 2 mN m, static 4 mN m at the Stribeck speed 2 rad/s, '
+                    'viscous 2e-5 N m s/rad) and the friction feed-forward on',
+        slew_axis_B=_unit((1.0, 1.0, 1.0)), slew_angle_deg=90.0, duration=330.0,
+        coulomb_friction=2e-3, static_friction=4e-3, stribeck_speed=2.0,
+        viscous_friction=2e-5, settings=StepSettings(friction_feedforward=True))
+
+
 def _null_space_settle() -> Scenario:
     return Scenario(
         name='null_space_settle',
@@ -114,6 +165,9 @@ _FACTORIES: Dict[str, Callable[[], Scenario]] = {
     'momentum_buildup': _momentum_buildup,
     'slew90_separation': _separation,
     'null_space_settle': _null_space_settle,
+    'power_limited': _power_limited,
+    'near_max_speed': _near_max_speed,
+    'friction': _friction,
 }
 
 #: The rest-to-rest slews every law must complete.
@@ -172,10 +226,12 @@ def apply_config(scenario: Scenario, config) -> Scenario:
     """
     Run a scenario on the wheels and allocator settings of a node configuration.
 
-    Takes the array, wheel inertias, enabled flags and control rate of an ``AllocatorConfig``
+    Takes the array, wheel inertias, enabled flags, control rate, wheel limits (min_torque,
+    power_limit, max_speed; 0 = none) and friction coefficients of an ``AllocatorConfig``
     (from ``rw_allocator.config.params_file.load_config``) and its step settings, all of them,
-    through the one mapping ``AllocatorConfig.step_settings()``; the spacecraft, manoeuvre and
-    events stay.
+    through the one mapping ``AllocatorConfig.step_settings()``; the spacecraft, manoeuvre,
+    events, tachometer model and the friction's limit-cycle speed (a numerical choice of the
+    simulator) stay.
 
     :param scenario: the scenario
     :param config: an ``AllocatorConfig``
@@ -191,10 +247,19 @@ def apply_config(scenario: Scenario, config) -> Scenario:
     speeds = scenario.initial_wheel_speeds
     if speeds is not None and len(speeds) != n:
         speeds = None
-    return replace(scenario, array=array, wheel_inertia=tuple(float(x) for x in config.inertia),
+    lim, fr = config.wheel_limits, config.friction
+    return replace(scenario, array=array, wheel_inertia=_values(config.inertia),
                    enabled=tuple(bool(x) for x in config.enabled),
                    settings=config.step_settings(), dt=1.0 / float(config.control_rate_hz),
-                   initial_wheel_speeds=speeds)
+                   initial_wheel_speeds=speeds, min_torque=_values(lim.min_torque),
+                   power_limit=_values(lim.power_limit), max_speed=_values(lim.max_speed),
+                   coulomb_friction=_values(fr.coulomb), static_friction=_values(fr.static),
+                   stribeck_speed=_values(fr.stribeck_speed),
+                   viscous_friction=_values(fr.viscous))
+
+
+def _values(a) -> Tuple[float, ...]:
+    return tuple(float(x) for x in a)
 
 
 __all__ = [

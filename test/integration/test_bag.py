@@ -41,7 +41,9 @@ from rw_allocator.bag.storage import (
 from rw_allocator.config.config import config_from_parameters
 from rw_allocator.config.params_file import load_config
 from rw_allocator.control.step import StepInputs, StepState
-from rw_allocator.runtime.allocator_runtime import build_step, vector_of
+from rw_allocator.control.wheel_limits import applied_torque
+from rw_allocator.runtime.allocator_runtime import (AllocatorRuntime, build_step, CommandOutput,
+                                                    StatusOutput, vector_of)
 from rw_allocator.runtime.config_topic import config_from_yaml, config_yaml
 from rw_allocator.runtime.status import STATUS_NAMES
 from rw_allocator.runtime.topics import (
@@ -923,3 +925,69 @@ def test_the_replay_keeps_to_the_status_rate_as_the_node(tmp_path):
     status_t, _ = read_topic(tmp_path / 'out', '/allocation_status')
     assert 8 <= len(status_t) <= 11 and np.all(np.diff(status_t) >= 100_000_000)   # 10 Hz
     assert set(status_t) <= set(answer_t)             # each with its step's time
+
+
+# ---------------------------------------------------------------------- issue 11
+def _flown_inputs(cfg, seconds: float = 3.0, stuck: int = 2):
+    """
+    Fly a wheel plant against the runtime core: the bag's inputs and the core's statuses.
+
+    Speeds (the plant, integrating the applied torque of each answer; one wheel stuck), a
+    wheel_speed_targets JointState every 0.5 s (names reversed) and a torque command each
+    20 ms tick, as custom_bag tuples; the core's StatusOutputs are what a node gives.
+    """
+    names = list(cfg.wheel_names)
+    rt = AllocatorRuntime(cfg, T0_NS)
+    omega = np.array([12.0, -30.0, 45.0, -5.0, 60.0, -70.0])
+    rng = np.random.default_rng(11)
+    msgs, statuses = [], []
+    t = T0_NS
+    for k in range(int(seconds * 50)):
+        t += DT_NS
+        speeds = joint_state(names, omega, t)
+        msgs.append(('/wheel_speeds', JOINT_STATE, t, speeds))
+        rt.handle_joint_state(t, speeds)
+        if k % 25 == 0:
+            targets = joint_state(names[::-1], rng.uniform(-50.0, 50.0, 6), t + 100_000)
+            msgs.append(('/wheel_speed_targets', JOINT_STATE, t + 100_000, targets))
+            assert not rt.handle_speed_targets(t + 100_000, targets)
+        phase = 2.0 * math.pi * k / 50.0
+        cmd = vector3_stamped(0.12 * np.array([math.sin(phase), math.cos(0.7 * phase),
+                                               math.sin(1.3 * phase)]), t + 200_000)
+        msgs.append(('/torque_command', VECTOR3_STAMPED, t + 200_000, cmd))
+        out = rt.handle_torque(t + 200_000, cmd)
+        (u,) = [o.torques for o in out if isinstance(o, CommandOutput)]
+        statuses += [o for o in out if isinstance(o, StatusOutput)]
+        omega = omega + applied_torque(u, omega, cfg.wheel_limits) / cfg.inertia * 0.02
+        omega[stuck] = 45.0
+    return msgs, statuses
+
+
+def test_replay_of_bounds_targets_and_health_equals_the_live_core(tmp_path):
+    values = dict(load_config(SIX).parameters())
+    values.update({'power_limit': [3.0], 'max_speed': [150.0], 'health.mode': 'report',
+                   'health.persistence': 0.5})
+    cfg = config_from_parameters(values)
+    msgs, live = _flown_inputs(cfg)
+    res = replay(custom_bag(tmp_path / 'in', msgs), tmp_path / 'out', cfg)
+    assert res.rejected == {}
+    t_b, bounds = res.outputs['wheel_bounds']
+    _, health = res.outputs['wheel_health']
+    _, status_rows = res.outputs['allocation_status']
+    assert bounds.shape == (len(live), 18) and health.shape == (len(live), 18)
+    for k, st in enumerate(live):
+        np.testing.assert_array_equal(bounds[k], np.concatenate(st.wheel_bounds_fields()[1:]))
+        np.testing.assert_array_equal(health[k], np.concatenate(st.wheel_health_fields()[1:]))
+        np.testing.assert_array_equal(status_rows[k], st.values)
+    assert res.labels['wheel_bounds'][:2] == ['position.rw1', 'position.rw2']
+    # the stuck wheel is found, the power limit binds, the targets were in force
+    fields = dict(zip(STATUS_NAMES, status_rows[-1]))
+    assert fields['failed_wheels'] == 1.0 and health[-1, 2] == 2.0
+    assert fields['target_projection_valid'] == 1.0 and fields['bounds_measured'] == 1.0
+    assert np.any(bounds[:, 6:12] < 0.2)
+    # and a second replay of the written bag compares equal on every new output
+    again = replay(tmp_path / 'out', None, cfg, compare=True)
+    rows = {r.topic: r for r in again.compare}
+    for topic in ('wheel_bounds', 'wheel_health', 'wheel_torque_commands', 'allocation_status'):
+        row = rows['/' + topic]
+        assert row.recorded == row.matched == len(live) and row.max_abs_diff == 0.0, row

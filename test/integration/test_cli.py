@@ -195,6 +195,261 @@ def test_facet_polygons_close_the_envelope():
     assert area == pytest.approx(ConvexHull(env.vertices).volume, rel=1e-9)   # a closed hull
 
 
+# ---------------------------------------------------------------------- envelope --speeds
+#: A six-wheel file with Basilisk-style limits: P_max 15 W, Omega_max 380 rad/s, Js 0.01
+#: kg m^2 (h_max / Js = 400 rad/s), 10 Hz (default --dt 0.1 s).
+LIMITED = ('/**:\n  ros__parameters:\n    max_torque: [0.2]\n    max_momentum: [4.0]\n'
+           '    wheel_inertia: [0.01]\n    power_limit: [15.0]\n    max_speed: [380.0]\n'
+           '    control_rate_hz: 10.0\n')
+#: wheel 1 near Omega_max, wheels 2, 4, 6 power-limited, 3 and 5 at rest (a null-space pattern)
+NEAR = '360,-240,0,120,0,-240'
+
+
+@pytest.fixture
+def limited(tmp_path) -> str:
+    """Write the power- and speed-limited six-wheel parameter file."""
+    path = tmp_path / 'limited.yaml'
+    path.write_text(LIMITED, encoding='utf-8')
+    return str(path)
+
+
+def box_capacity_lp(W: np.ndarray, lo: np.ndarray, hi: np.ndarray, d: np.ndarray) -> float:
+    """Largest s with body torque s d = -W u, lo <= u <= hi (scipy HiGHS LP, independent)."""
+    n = W.shape[1]
+    res = linprog(np.r_[np.zeros(n), -1.0], A_eq=np.c_[W, d], b_eq=np.zeros(3),
+                  bounds=list(zip(lo, hi)) + [(0.0, None)], method='highs')
+    assert res.status == 0, res.message
+    return float(res.x[-1])
+
+
+def box_hull(W: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> ConvexHull:
+    """Hull of the body torques -W u at all 2^n corners of the box (independent truth)."""
+    corners = np.array(list(itertools.product(*zip(lo, hi))))
+    return ConvexHull(-corners @ W.T)
+
+
+def power_outward(a: float, dt: float, p: float = 15.0, j: float = 0.01) -> float:
+    """Largest u speeding a wheel at |Omega| = a up with u (a + u dt / j) <= p: the root."""
+    return (math.sqrt(a * a + 4.0 * p * dt / j) - a) * j / (2.0 * dt)
+
+
+def state_bounds(rep: dict) -> tuple:
+    wheels = rep['state']['wheels']
+    return (np.array([w['lo'] for w in wheels]), np.array([w['hi'] for w in wheels]),
+            [w['lo_by'] for w in wheels], [w['hi_by'] for w in wheels])
+
+
+def test_envelope_speeds_bounds_are_basilisks_limits(capsys, limited):
+    rep = run_json(capsys, 'envelope', limited, '--speeds', NEAR)
+    assert rep['kind'] == 'torque'                  # --speeds implies the torque envelope
+    st = rep['state']
+    assert st['dt'] == pytest.approx(0.1) and st['speeds'] == [360, -240, 0, 120, 0, -240]
+    lo, hi, lo_by, hi_by = state_bounds(rep)
+    # slowing a wheel down: P_max / |Omega| where it is below u_max; speeding it up: the power
+    # at the speed reached by the end of dt; the wheels at rest keep u_max on both sides
+    # (sqrt(P J / dt) = 1.2 N m and the speed headroom J (380 - 0) / dt = 38 N m are above it)
+    inward = np.array([15 / 360, 15 / 240, 0.2, 15 / 120, 0.2, 15 / 240])
+    outward = np.array([power_outward(360, 0.1), power_outward(240, 0.1), 0.2,
+                        power_outward(120, 0.1), 0.2, power_outward(240, 0.1)])
+    speeds = np.array([360, -240, 0, 120, 0, -240])
+    np.testing.assert_allclose(hi, np.where(speeds >= 0, outward, inward), rtol=1e-12)
+    np.testing.assert_allclose(lo, -np.where(speeds <= 0, outward, inward), rtol=1e-12)
+    assert hi_by == lo_by == ['power_limit', 'power_limit', 'max_torque', 'power_limit',
+                              'max_torque', 'power_limit']
+    assert st['static_bounds'] is False
+
+
+@pytest.mark.parametrize('dt, hi_1, by', [
+    # J (Omega_max - |Omega|) / dt = 0.01 * 0.1 / 0.1: the speed headroom binds
+    ('0.1', 0.01, 'max_speed'),
+    # ten times the rate: the headroom is 0.1 N m, the power limit binds (at the speed the
+    # torque reaches by the end of dt)
+    ('0.01', power_outward(379.9, 0.01), 'power_limit'),
+])
+def test_envelope_speeds_dt_is_the_headroom_horizon(capsys, limited, dt, hi_1, by):
+    rep = run_json(capsys, 'envelope', limited, '--speeds', '379.9,-240,0,120,0,-240',
+                   '--dt', dt)
+    lo, hi, lo_by, hi_by = state_bounds(rep)
+    assert hi[0] == pytest.approx(hi_1, rel=1e-9) and hi_by[0] == by
+    # the inward side (slowing the wheel down) has no speed headroom to respect
+    assert lo[0] == pytest.approx(-15 / 379.9, rel=1e-12) and lo_by[0] == 'power_limit'
+
+
+def test_envelope_speeds_capacities_match_lp_and_hull(capsys, limited):
+    rep = run_json(capsys, 'envelope', limited, '--speeds', NEAR)
+    st = rep['state']
+    lo, hi, _, _ = state_bounds(rep)
+    W = six_wheel_w()
+    for a in st['axes']:
+        d = np.array(a['direction'])
+        assert a['capacity'] == pytest.approx(box_capacity_lp(W, lo, hi, d), rel=1e-9)
+        assert a['static_capacity'] == pytest.approx(hull_capacity(
+            W, np.full(6, 0.2), d[None])[0], rel=1e-9)
+        assert a['ratio'] == pytest.approx(a['capacity'] / a['static_capacity'], rel=1e-12)
+        assert 0.0 < a['ratio'] < 1.0
+    # the worst direction: the distance from 0 to the hull of the 64 box corners
+    hull = box_hull(W, lo, hi)
+    assert st['min_capacity'] == pytest.approx(float(np.min(-hull.equations[:, 3])), rel=1e-9)
+    assert st['min_capacity'] == pytest.approx(box_capacity_lp(
+        W, lo, hi, np.array(st['worst_direction'])), rel=1e-9)
+    assert st['static_min_capacity'] == pytest.approx(8.0 / 3.0 * 0.2, rel=1e-12)
+    # every wheel that bounds the worst direction sits at the bound it is named for
+    assert {w['bound'] for w in st['worst_limiting']} <= {'power_limit', 'max_torque'}
+    assert st['worst_limiting']
+
+
+def test_envelope_speeds_one_sided_wheel_at_max_speed(capsys, limited):
+    # wheel 1 at Omega_max: no torque may speed it up (hi = 0), it can still slow down
+    rep = run_json(capsys, 'envelope', limited, '--speeds', '380,-240,0,120,0,-240')
+    lo, hi, lo_by, hi_by = state_bounds(rep)
+    assert hi[0] == 0.0 and hi_by[0] == 'max_speed'          # J (380 - 380) / dt
+    assert lo[0] == pytest.approx(-15 / 380, rel=1e-12) and lo_by[0] == 'power_limit'
+    axes = {a['axis']: a for a in rep['state']['axes']}
+    W = six_wheel_w()
+    for key in ('+x', '-x'):
+        d = np.array(axes[key]['direction'])
+        assert axes[key]['capacity'] == pytest.approx(box_capacity_lp(W, lo, hi, d), rel=1e-9)
+    # every wheel has +x in its spin axis: -x body torque needs u > 0, which wheel 1 refuses
+    assert axes['-x']['capacity'] < axes['+x']['capacity']
+    assert {'wheel': 'rw1', 'bound': 'max_speed'} in axes['-x']['limiting']
+    hull = box_hull(W, lo, hi)
+    assert rep['state']['min_capacity'] == pytest.approx(
+        float(np.min(-hull.equations[:, 3])), rel=1e-9)
+
+
+def test_envelope_speeds_at_rest_is_the_static_envelope(capsys, limited):
+    rep = run_json(capsys, 'envelope', limited, '--speeds', '0,0,0,0,0,0')
+    st = rep['state']
+    assert st['static_bounds'] is True
+    for a in st['axes']:
+        assert a['ratio'] == pytest.approx(1.0, rel=1e-12)
+        assert {w['bound'] for w in a['limiting']} == {'max_torque'}
+    assert st['min_capacity'] == pytest.approx(st['static_min_capacity'], rel=1e-12)
+
+
+def test_envelope_speeds_disabled_wheel(capsys, tmp_path):
+    path = tmp_path / 'five.yaml'
+    path.write_text(LIMITED + '    enabled: [true, true, true, true, true, false]\n',
+                    encoding='utf-8')
+    rep = run_json(capsys, 'envelope', path, '--speeds', NEAR)
+    wheels = rep['state']['wheels']
+    assert wheels[5] == {'name': 'rw6', 'speed': -240.0, 'enabled': False}
+    lo = np.array([w['lo'] for w in wheels[:5]])
+    hi = np.array([w['hi'] for w in wheels[:5]])
+    W5 = six_wheel_w()[:, :5]
+    for a in rep['state']['axes']:
+        assert a['capacity'] == pytest.approx(box_capacity_lp(
+            W5, lo, hi, np.array(a['direction'])), rel=1e-9)
+        assert all(w['wheel'] != 'rw6' for w in a['limiting'])
+
+
+R2 = math.sqrt(0.5)
+
+
+@pytest.mark.parametrize('axes', [
+    # three orthogonal wheels: the envelope is the box itself
+    [1, 0, 0, 0, 1, 0, 0, 0, 1],
+    # a four-wheel pyramid (general position)
+    [S, C, 0, S, 0, C, S, -C, 0, S, 0, -C],
+    # defective: wheel 4 lies in the plane of wheels 1 and 2 (a zonogon facet)
+    [1, 0, 0, 0, 1, 0, 0, 0, 1, R2, R2, 0],
+    # defective: wheels 1 and 5 parallel
+    [1, 0, 0, 0, 1, 0, 0, 0, 1, S, S, S, 1, 0, 0],
+])
+def test_envelope_speeds_other_arrays_match_lp_and_hull(capsys, tmp_path, axes):
+    n = len(axes) // 3
+    path = tmp_path / 'array.yaml'
+    path.write_text(f'/**:\n  ros__parameters:\n    wheel_axes: {[float(a) for a in axes]}\n'
+                    '    max_torque: [0.2]\n    max_momentum: [4.0]\n    wheel_inertia: [0.01]\n'
+                    '    power_limit: [15.0]\n    max_speed: [380.0]\n    control_rate_hz: 10.0\n',
+                    encoding='utf-8')
+    rng = np.random.default_rng(20261 + n)
+    speeds = rng.uniform(-380.0, 380.0, n)
+    speeds[0] = 380.0                                  # one wheel one-sided at Omega_max
+    rep = run_json(capsys, 'envelope', path, '--speeds', ','.join(f'{x:.6f}' for x in speeds))
+    lo, hi, _, _ = state_bounds(rep)
+    assert hi[0] == 0.0
+    W = np.array(axes, dtype=float).reshape(n, 3)
+    W = (W / np.linalg.norm(W, axis=1, keepdims=True)).T
+    for a in rep['state']['axes']:
+        assert a['capacity'] == pytest.approx(box_capacity_lp(
+            W, lo, hi, np.array(a['direction'])), rel=1e-9, abs=1e-15)
+    hull = box_hull(W, lo, hi)
+    assert rep['state']['min_capacity'] == pytest.approx(
+        float(np.min(-hull.equations[:, 3])), rel=1e-9)
+
+
+def test_envelope_speeds_text_and_plot(capsys, limited, tmp_path):
+    png = tmp_path / 'state.png'
+    rc, out, err = run(capsys, 'envelope', limited, '--speeds', NEAR, '--plot', png)
+    assert rc == 0 and err == '', err
+    assert 'current state (--speeds), speed and momentum headroom over dt = 0.1 s' in out
+    rows = [line.split() for line in out.splitlines() if line.startswith('  rw1 ')]
+    assert rows[-1][:3] == ['rw1', '360', '-0.041667'] and rows[-1][3] == 'power_limit'
+    assert 'min capacity at this state: ' in out and f'plot written to {png}' in out
+    data = png.read_bytes()
+    assert data[:8] == b'\x89PNG\r\n\x1a\n' and len(data) > 10000
+
+
+def test_envelope_without_speeds_is_unchanged(capsys):
+    rep = run_json(capsys, 'envelope', SIX)
+    assert rep['kind'] == 'momentum' and 'state' not in rep
+
+
+@pytest.mark.parametrize('args, message', [
+    # one speed per configured wheel
+    (['--speeds', '1,2,3'], '--speeds must have 6 values, one per configured wheel (rw1, rw2'),
+    # a list item that is not a number
+    (['--speeds', '1,2,x,4,5,6'], 'argument --speeds: not a comma-separated list of numbers'),
+    # NaN is refused
+    (['--speeds', '1,2,nan,4,5,6'], 'argument --speeds: speeds must be finite'),
+    # the state envelope is a torque envelope
+    (['--speeds', NEAR, '--kind', 'momentum'], 'it does not apply to --kind momentum'),
+    # --dt alone means nothing
+    (['--dt', '0.1'], '--dt is the headroom horizon of the --speeds bounds: give --speeds'),
+    # a horizon must be > 0
+    (['--speeds', NEAR, '--dt', '0'], "argument --dt: must be a finite number > 0, got '0'"),
+])
+def test_envelope_speeds_errors_are_one_line_exit_2(capsys, limited, args, message):
+    rc, out, err = run(capsys, 'envelope', limited, *args)
+    assert rc == 2 and out == ''
+    assert err.count('\n') == 1 and err.startswith('rw-allocator: error: '), err
+    assert message in err, err
+
+
+@pytest.mark.parametrize('axes', [
+    # the paper's six-wheel array
+    six_wheel_w().T,
+    # defective: wheel 4 in the plane of wheels 1 and 2, wheel 6 parallel to wheel 1
+    np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1], [R2, R2, 0], [S, S, S], [1, 0, 0]]),
+])
+def test_box_envelope_is_the_hull_of_the_box_corners(axes):
+    from rw_allocator.allocation.envelope import BoxEnvelope
+    from rw_allocator.geometry.wheel_array import WheelArray
+    env = Envelope(WheelArray(axes, h_max=4.0, tau_max=0.2), 'torque')
+    lo = -np.array([0.04, 0.0, 0.2, 0.125, 0.2, 0.0625])    # wheel 2: one-sided
+    hi = np.array([0.04, 0.07, 0.2, 0.125, 0.0, 0.0625])    # wheel 5: one-sided
+    box = BoxEnvelope(env, lo, hi)
+    W = env.array.W
+    hull = box_hull(W, -hi, -lo)                 # body torque of [-hi, -lo] is W u of [lo, hi]
+    np.testing.assert_allclose(np.sort(np.unique(np.round(box.vertices, 12), axis=0), axis=0),
+                               np.sort(hull.points[hull.vertices], axis=0), atol=1e-12)
+    assert box.min_capacity == pytest.approx(float(np.min(-hull.equations[:, 3])), rel=1e-9)
+    # the facet polygons close the hull: their area-weighted volume is the hull's
+    volume = 0.0
+    for normal, pts in box.facet_polygons():
+        if len(pts) < 3:
+            continue
+        vec_area = 0.5 * np.sum(np.cross(pts, np.roll(pts, -1, axis=0)), axis=0)
+        assert vec_area @ normal >= -1e-15
+        volume += np.linalg.norm(vec_area) * (pts[0] @ normal) / 3.0
+    assert volume == pytest.approx(hull.volume, rel=1e-9)
+    with pytest.raises(ValueError, match=r'invalid box: lo must be finite and <= 0'):
+        BoxEnvelope(env, -lo, hi)
+    with pytest.raises(ValueError, match=r'hi must have 6 values, got 5'):
+        BoxEnvelope(env, lo, hi[:5])
+
+
 # ---------------------------------------------------------------------- allocate
 @pytest.mark.parametrize('vector', [
     (1.0, 2.0, 3.0),          # a general direction, well inside
@@ -392,8 +647,8 @@ def test_errors_are_one_line_exit_2(capsys, argv, message):
     ('allocator_node:\n  ros__parameters:\n    blend_k: 0.1\n   margin_warn: 0.2\n',
      'YAML syntax error at line 4'),
     # an unknown parameter lists the known ones
-    ('allocator_node:\n  ros__parameters:\n    max_speed: 1.0\n',
-     "unknown parameter(s) ['max_speed'] (known"),
+    ('allocator_node:\n  ros__parameters:\n    max_rpm: 1.0\n',
+     "unknown parameter(s) ['max_rpm'] (known"),
     # sections for two other nodes only: which one the tool cannot tell (--node)
     ('/sc1/other_node:\n  ros__parameters:\n    blend_k: 0.1\n/sc2/other_node:\n'
      '  ros__parameters:\n    blend_k: 0.1\n',

@@ -33,7 +33,20 @@ ALLOCATOR_CONFIGS = sorted(p.name for p in CONFIG.glob('*.yaml') if p != AGGREGA
 
 def test_the_allocator_configs_are_all_there():
     assert ALLOCATOR_CONFIGS == ['five_wheel.yaml', 'four_pyramid.yaml', 'jwst_six_wheel.yaml',
-                                 'six_wheel.yaml', 'three_orthogonal.yaml']
+                                 'six_wheel.yaml', 'six_wheel_real_wheels.yaml',
+                                 'three_orthogonal.yaml']
+
+
+def test_the_real_wheels_config_sets_the_limits_friction_and_health_it_documents():
+    from rw_allocator.config.params_file import load_config
+    cfg = load_config(CONFIG / 'six_wheel_real_wheels.yaml')
+    assert cfg.wheel_limits.power_limit.tolist() == [15.0] * 6
+    assert cfg.wheel_limits.max_speed.tolist() == [190.0] * 6
+    assert cfg.friction.coulomb.tolist() == [0.001] * 6 and cfg.friction_feedforward
+    assert cfg.health_settings().mode == 'report'
+    # its static array is the default one: only the limits at a wheel state differ
+    default = load_config(CONFIG / 'six_wheel.yaml')
+    assert cfg.array() == default.array()
 
 
 @pytest.mark.parametrize('name', ALLOCATOR_CONFIGS + [AGGREGATOR.name])

@@ -32,6 +32,7 @@ import pytest
 from rw_allocator.allocation.envelope import Envelope
 from rw_allocator.allocation.laws import allocate_linf
 from rw_allocator.control.step import StepSettings
+from rw_allocator.control.wheel_limits import BOUND_POWER, BOUND_SPEED, WheelLimits
 from rw_allocator.geometry.wheel_array import WheelArray
 from rw_allocator.sim.controller import SlewGains
 from rw_allocator.sim.dynamics import Plant
@@ -63,17 +64,22 @@ def inertial_momentum(res):
 
 
 # ---------------------------------------------------------------------- momentum, energy
-@pytest.mark.parametrize('viscous, coulomb, failure', [
-    (0.0, 0.0, False),     # frictionless
-    (1e-4, 5e-3, False),   # strong friction (internal: must not change L)
-    (1e-4, 5e-3, True),    # friction and a wheel failure mid-run
+@pytest.mark.parametrize('viscous, coulomb, static, failure', [
+    (0.0, 0.0, 0.0, None),           # frictionless
+    (1e-4, 5e-3, 0.0, None),         # strong friction (internal: must not change L)
+    (1e-4, 5e-3, 8e-3, None),        # and a Stribeck peak
+    (1e-4, 5e-3, 0.0, 'no_torque'),  # friction and a wheel failure mid-run
+    (1e-4, 5e-3, 0.0, 'stuck'),      # a wheel seizes: its inertia moves with the body
+    (1e-4, 5e-3, 0.0, 'degraded'),   # a wheel gives 30 % of its torque
 ])
-def test_momentum_conserved_without_external_torque(viscous, coulomb, failure):
+def test_momentum_conserved_without_external_torque(viscous, coulomb, static, failure):
     rng = np.random.default_rng(1)
-    fails = (WheelFailure(time=20.0, wheel=2),) if failure else ()
+    fails = (WheelFailure(time=20.0, wheel=2, kind=failure, factor=0.3,
+                          detection_delay=math.inf),) if failure else ()
     res = simulate(Scenario(
         name='momentum', array=default_array(), wheel_inertia=J, inertia_B=INERTIA_B,
-        viscous_friction=viscous, coulomb_friction=coulomb, settings=StepSettings(),
+        viscous_friction=viscous, coulomb_friction=coulomb, static_friction=static,
+        stribeck_speed=2.0 if static else 0.0, settings=StepSettings(),
         duration=60.0, dt=0.1, substeps=2, initial_omega_B=(0.02, -0.01, 0.015),
         initial_wheel_speeds=tuple(rng.uniform(-120, 120, 6)), slew_axis_B=(0.6, -0.8, 0.0),
         slew_angle_deg=40.0, failures=fails))
@@ -85,6 +91,20 @@ def test_momentum_conserved_without_external_torque(viscous, coulomb, failure):
     # the wheels did work: torques applied, wheel momenta changed by far more than 1e-9
     assert np.max(np.abs(res.u_applied)) > 0.1
     assert np.max(np.abs(res.h - res.h[0])) > 0.5
+    after = res.t >= 20.0
+    if failure == 'stuck':
+        # the relative speed stays where it was when the wheel seized (RK4 keeps it exactly
+        # up to rounding), while the wheel's absolute momentum follows the body
+        w2 = res.wheel_speeds[after, 2]
+        np.testing.assert_allclose(w2, w2[0], rtol=1e-12)
+        assert np.ptp(res.h[after, 2]) > 1e-6
+        assert np.all(res.u_applied[after, 2] == 0.0)
+    if failure == 'degraded':
+        # 30 % of what Basilisk's limiting lets through of a command never told of the fault
+        limited = res.plant.applied_torque(res.u_cmd[after], res.wheel_speeds[after])
+        assert np.max(np.abs(res.u_cmd[after, 2])) > 0.05
+        k = np.abs(res.u_cmd[after, 2]) > 0.01
+        np.testing.assert_allclose(res.u_applied[after, 2][k] / limited[k, 2], 0.3, rtol=1e-12)
 
 
 def test_free_wheel_viscous_decay_matches_closed_form():
@@ -120,10 +140,11 @@ def test_coulomb_friction_decelerates_at_constant_rate():
     arr = WheelArray(np.eye(3), h_max=100.0, tau_max=1.0)
     res = simulate(Scenario(
         name='coulomb', array=arr, wheel_inertia=J, inertia_B=np.diag([I_x, 7.0, 9.0]),
-        viscous_friction=0.0, coulomb_friction=f, coulomb_smoothing=1e-3,
+        viscous_friction=0.0, coulomb_friction=f, limit_cycle_speed=1e-3,
         settings=StepSettings(null_gain=0.0), duration=20.0, dt=0.1,
         initial_wheel_speeds=(50.0, 0.0, 0.0), control='off'))
-    # far from zero speed, tanh(Omega / eps) = 1: dOmega/dt = -f (1/J + 1/I_x)
+    # beyond the limit-cycle ramp Basilisk's Coulomb term is f sign(Omega):
+    # dOmega/dt = -f (1/J + 1/I_x)
     expect = 50.0 - f * (1.0 / J + 1.0 / I_x) * res.t
     np.testing.assert_allclose(res.wheel_speeds[:, 0], expect, rtol=1e-9)
 
@@ -148,9 +169,10 @@ def test_standard_slew_completes(name):
     assert s['peak_torque_fraction'] <= 1.0 + 1e-12
     assert s['min_momentum_margin'] > 0.05
     assert s['max_momentum_error'] <= 1e-9
-    # the acceleration command left the torque envelope (it is scaled back along itself)
+    # the acceleration command left the torque envelope (it is scaled back along itself:
+    # -W u of the wheel commands; the report's achieved torque adds the modelled friction)
     assert s['min_torque_margin'] < 0.0
-    cmd, ach = res.torque_B_cmd, res.torque_B_alloc
+    cmd, ach = res.torque_B_cmd, -(res.u_cmd @ res.plant.W.T)
     sat = res.torque_utilization > 1.0
     cos = np.einsum('ki,ki->k', cmd[sat], ach[sat]) / (
         np.linalg.norm(cmd[sat], axis=1) * np.linalg.norm(ach[sat], axis=1))
@@ -367,10 +389,22 @@ def test_tach_delay_and_staleness(delay, fresh):
     # inertia not positive definite
     (lambda: Plant(default_array(), J, np.diag([1.0, -1.0, 1.0])), 'inertia_B must be'),
     # wheel inertia of the wrong length
-    (lambda: Plant(default_array(), [J, J], INERTIA_B), 'wheel_inertia must be 1 or 6'),
-    # negative friction
-    (lambda: Plant(default_array(), J, INERTIA_B, viscous_friction=-1.0),
-     'viscous_friction must be'),
+    (lambda: Plant(default_array(), [J, J], INERTIA_B),
+     r'invalid plant: wheel_inertia must have 1 or 6 values \(one per wheel\), got 2'),
+    # negative friction, a deadband above the torque limit: both reasons at once
+    (lambda: Scenario(name='bad', viscous_friction=-1.0, min_torque=0.5),
+     r"invalid scenario 'bad': invalid wheel limits: min_torque must be below max_torque .*"
+     r'invalid friction model: viscous must be finite and >= 0'),
+    # limits that are not the plant's array
+    (lambda: Plant(default_array(), J, INERTIA_B,
+                   limits=WheelLimits.of(6, max_torque=0.3, max_momentum=H_MAX, inertia=J)),
+     r"invalid plant: limits.max_torque must be the plant's max_torque"),
+    # an unknown failure kind and a factor out of range
+    (lambda: WheelFailure(10.0, 1, kind='melted', factor=1.5),
+     r"invalid wheel failure: failure kind must be one of 'no_torque', 'stuck', 'degraded', "
+     r"got 'melted'; failure factor must be in \[0, 1\)"),
+    # negative tachometer noise
+    (lambda: Scenario(name='bad', tach_noise=-0.1), r'tach_noise must be finite and >= 0'),
     # a failure of a wheel the array does not have
     (lambda: Scenario(name='bad', duration=1.0, failures=(WheelFailure(1.0, 6),)),
      r'failure wheel index must be in 0\.\.5'),
@@ -607,4 +641,122 @@ def test_summary_table_rows():
     assert lines[0].split() == ['blend', 'k=0.3', 'linf']
     assert lines[1].split()[-2:] == ['204.9', '204.9']
     assert lines[2].split()[-2:] == ['-', '-']             # None prints as '-'
-    assert lines[-1].split()[-1] == '[5]' and len(lines) == 17
+    assert lines[-1].split()[-1] == '[5]' and len(lines) == 20
+
+
+# ---------------------------------------------------------------------- wheel limits, friction
+def direction_error_deg(res):
+    """
+    Angle between commanded and delivered (-W dh/dt, from the plant's h) body torque.
+
+    atan2 of |a x b| and a . b (arccos loses 1e-6 deg near 0); NaN where nothing was
+    delivered (a command the current envelope cannot act along, scaled to zero).
+    """
+    delivered = -np.diff(res.h, axis=0) @ res.plant.W.T / res.dt     # over each period
+    cmd = res.torque_B_cmd[:-1]
+    ang = np.degrees(np.arctan2(np.linalg.norm(np.cross(cmd, delivered), axis=1),
+                                np.einsum('ki,ki->k', cmd, delivered)))
+    some = np.linalg.norm(delivered, axis=1) > 1e-9 * np.linalg.norm(cmd, axis=1)
+    return np.where(some, ang, np.nan)
+
+
+@pytest.mark.slow
+def test_power_limited_slew_keeps_the_torque_direction():
+    res = run('power_limited')
+    s = res.summary()
+    P = get_scenario('power_limited').power_limit
+    assert s['slew_time_s'] is not None and s['final_error_deg'] < SLEW_DONE_DEG
+    # the power limit bound a wheel for a good part of the slew (braking at speed)
+    power = np.any((res.upper_bound_by == BOUND_POWER) | (res.lower_bound_by == BOUND_POWER),
+                   axis=1)
+    assert np.sum(power) * res.dt > 60.0 and s['time_speed_bounded_s'] > 60.0
+    # the plant delivered what was commanded: motor power never beyond P, and the body torque
+    # kept the command's direction, inside the current envelope and scaled back outside it
+    assert np.max(np.abs(res.u_applied * res.wheel_speeds)) <= P * (1 + 1e-9)
+    big = res.torque_utilization[:-1] >= 0.05
+    ang = direction_error_deg(res)
+    assert np.all(np.isfinite(ang[big])) and np.max(ang[big]) <= 1e-6
+    assert s['max_direction_error_deg'] <= 1e-6
+    inside = res.state_envelope_utilization[:-1] <= 1.0
+    assert np.any(big & ~inside)               # the command left the current envelope, too
+    np.testing.assert_allclose(res.u_applied[:-1], res.u_cmd[:-1], rtol=1e-12, atol=1e-15)
+    # the power limit costs time against the same slew without it
+    free = run('slew90_skew').summary()
+    assert s['slew_time_s'] > free['slew_time_s'] * 1.05
+
+
+@pytest.mark.slow
+def test_near_max_speed_slew_never_passes_the_speed_limit():
+    res = run('near_max_speed')
+    s = res.summary()
+    sc = get_scenario('near_max_speed')
+    assert np.max(np.abs(res.wheel_speeds[0])) == pytest.approx(145.0, rel=1e-12)
+    np.testing.assert_allclose(res.h[0] @ sc.array.W.T, 0.0, atol=1e-12)   # in null(W)
+    assert s['slew_time_s'] is not None and s['final_error_deg'] < SLEW_DONE_DEG
+    speed = (res.upper_bound_by == BOUND_SPEED) | (res.lower_bound_by == BOUND_SPEED)
+    assert np.sum(np.any(speed, axis=1)) * res.dt > 10.0
+    # within max_speed but for the body-rate part of the relative speed over one period
+    # (the bounds take J dOmega = u dt), far below one tick of tau_max (1 rad/s)
+    assert np.max(np.abs(res.wheel_speeds)) <= 150.0 + 0.02
+    ang = direction_error_deg(res)[res.torque_utilization[:-1] >= 0.05]
+    assert np.nanmax(ang) <= 1e-6
+    # where nothing could be delivered the command lay outside what the bounds allow at all
+    nothing = ~np.isfinite(ang)
+    assert np.all(res.state_envelope_utilization[:-1][res.torque_utilization[:-1] >= 0.05]
+                  [nothing] > 1e6)
+    np.testing.assert_allclose(res.u_applied[:-1], res.u_cmd[:-1], rtol=1e-12, atol=1e-15)
+
+
+@pytest.mark.slow
+def test_friction_feedforward_turns_less_of_the_body_torque():
+    on = run('friction').summary()
+    off = run('friction', friction_feedforward=False).summary()
+    for s in (on, off):
+        assert s['slew_time_s'] is not None and s['final_error_deg'] < SLEW_DONE_DEG
+    assert on['max_direction_error_deg'] < 0.7 * off['max_direction_error_deg']
+    res = run('friction')
+    ff = res.friction_feedforward
+    assert np.nanmax(np.abs(ff)) > 3e-3              # it compensated the Stribeck peak
+    # without the Stribeck term (Coulomb and viscous only) the compensation is near exact;
+    # what is left is the speed change within one period (and zero crossings)
+    plain = run('friction', static_friction=0.0, stribeck_speed=0.0).summary()
+    plain_off = run('friction', static_friction=0.0, stribeck_speed=0.0,
+                    friction_feedforward=False).summary()
+    assert plain['max_direction_error_deg'] < 0.1 * plain_off['max_direction_error_deg']
+
+
+def test_tachometer_noise_and_quantization_are_seeded():
+    kw = {'duration': 5.0, 'coulomb_friction': 0.0, 'viscous_friction': 0.0,
+          'tach_noise': 0.05, 'tach_quantization': 0.01}
+    a = run('null_space_settle', **kw)
+    b = run('null_space_settle', seed=1, **kw)
+    again = get_scenario('null_space_settle', **kw).run()
+    np.testing.assert_array_equal(a.wheel_speeds_measured, again.wheel_speeds_measured)
+    assert not np.array_equal(a.wheel_speeds_measured, b.wheel_speeds_measured)
+    q = a.wheel_speeds_measured / 0.01
+    np.testing.assert_allclose(q, np.round(q), rtol=0, atol=1e-9)         # on the 0.01 grid
+    err = a.wheel_speeds_measured - a.wheel_speeds
+    assert np.std(err) == pytest.approx(math.sqrt(0.05 ** 2 + 0.01 ** 2 / 12), rel=0.1)
+    assert abs(np.mean(err)) < 0.01
+    clean = run('null_space_settle', duration=5.0, coulomb_friction=0.0, viscous_friction=0.0)
+    np.testing.assert_array_equal(clean.wheel_speeds_measured, clean.wheel_speeds)
+
+
+def test_bounds_and_direction_plots():
+    pytest.importorskip('matplotlib')
+    from rw_allocator.tools.plots.sim import draw_bounds, draw_torque_direction
+    res = run('near_max_speed', duration=30.0)
+    axes = draw_bounds(res).axes
+    n = res.plant.n
+    assert len(axes) == n                           # one panel per wheel
+    for k, ax in enumerate(axes):
+        lo, hi, cmd = [line.get_ydata() for line in ax.lines
+                       if len(line.get_xdata()) == len(res.t)]
+        np.testing.assert_array_equal(lo, res.lower_bounds[:, k])
+        np.testing.assert_array_equal(hi, res.upper_bounds[:, k])
+        np.testing.assert_array_equal(cmd, res.u_cmd[:, k])
+    assert np.any(res.upper_bounds < 0.2) and np.any(res.lower_bounds > -0.2)   # bounds bit
+    fig = draw_torque_direction(res)
+    data = [line for line in fig.axes[0].lines if len(line.get_xdata()) == len(res.t)]
+    np.testing.assert_array_equal(data[0].get_ydata(),
+                                  np.maximum(res.torque_direction_error_deg, 1e-12))

@@ -41,10 +41,12 @@ from hypothesis import given, settings, strategies as st
 from lp_truth import lp_minimax
 import numpy as np
 import pytest
+from rw_allocator.allocation.bounded import BoundedAllocator
 from rw_allocator.allocation.laws import allocator, HUGE
 from rw_allocator.control.nullspace import BLEND_STEPS
 from rw_allocator.control.step import (
-    AllocationStep, SAT_MOMENTUM, StepInputError, StepInputs, StepSettings)
+    AllocationStep, StepInputError, StepInputs, StepSettings)
+from rw_allocator.control.wheel_limits import torque_bounds, WheelLimits
 from rw_allocator.geometry.linalg import LIMIT_MAX, LIMIT_MIN, LIMIT_RATIO_MAX, RANK_TOL
 from rw_allocator.geometry.wheel_array import WheelArray
 
@@ -465,53 +467,74 @@ def _reference_target(ns, h_meas, speeds):
     return np.where(ns.usable, cand, h_meas), (ok, k_used)
 
 
-def _reference_headroom(base, delta, limit):
-    """headroom_scale as numpy array operations (its formulation before the closed form)."""
-    room = np.where(delta > 0.0, np.maximum(limit - base, 0.0),
-                    np.minimum(-limit - base, 0.0))
+def _reference_headroom(base, delta, lower, upper):
+    """box_headroom_scale as numpy array operations (its formulation before the closed form)."""
+    room = np.where(delta > 0.0, np.maximum(upper - base, 0.0),
+                    np.minimum(lower - base, 0.0))
     ratio = np.full(delta.shape, np.inf)
     np.divide(room, delta, out=ratio, where=delta != 0.0)
     return float(min(1.0, max(0.0, ratio.min())))
 
 
+def _reference_values(step, sub, c, lo, hi):
+    """Return the feed-forward of the usable wheels: the law's if it fits, else bounded L-inf."""
+    tau = sub.sub.tau_max
+    static = np.all(lo <= -tau) and np.all(hi >= tau)
+    vals, util, (i, j) = sub.torque.single(c, saturate=True)
+    if static:
+        return vals, util, (i, j)
+    env = float(sub.torque.utilization(c))
+    if util <= 1.0 and np.all(vals >= lo) and np.all(vals <= hi):     # the law's fits
+        linf = step.settings.law == 'linf' and np.any(c)          # a zero command: no facet
+        return vals, util, ((i, j) if linf else (-1, -1))
+    res = BoundedAllocator(sub.sub).solve(c, lo, hi)
+    return res.u, (env if step.settings.law == 'linf' else util), res.facet
+
+
 def _reference_torque(step, inputs):
     """
-    Torque-mode wheel torques as the step computed them before the fast path (no caches).
+    Torque-mode wheel torques of the step's formulation, without its caches or fast path.
 
-    :return: (u, null-space torque, its scale, held wheels, facet pair, utilization)
+    The bounds of the reading (speed, power and the momentum headroom to h_max less the
+    margin) decide: within +-tau_max everywhere the law's distribution, else the exact bounded
+    L-inf one; the null-space feedback is scaled into the bounds on top.
+
+    :return: (u, null-space torque, its scale, whether bounds were tighter than tau_max,
+        (utilization, facet pair), the bounds (lo, hi))
     """
-    st, n, tau = step.settings, step.n, step.array.tau_max
+    st, n = step.settings, step.n
     speeds = None if inputs.wheel_speeds is None else np.asarray(
         inputs.wheel_speeds, dtype=float).reshape(-1)
     h_meas = None if speeds is None else step.inertia * speeds
     fresh = speeds is not None and inputs.tach_age <= st.tach_timeout
     torque_B = np.zeros(3) if inputs.torque_B is None else np.asarray(inputs.torque_B, float)
-    blocked = frozenset()
-    for _ in range(n + 1):
-        sub = step._subset(blocked)
-        u, u_ns, scale, ff = np.zeros(n), np.zeros(n), 0.0, (0.0, (-1, -1))
-        if sub.sub is not None:
-            vals, util, (i, j) = sub.torque.single(-torque_B, saturate=True)
-            u[sub.idx] = vals
-            ff = (util, (int(sub.idx[i]), int(sub.idx[j])) if i >= 0 else (-1, -1))
-            if fresh and sub.ns.dim and st.null_gain > 0:
-                target, _ = _reference_target(sub.ns, h_meas, speeds)
-                u_ns = st.null_gain * (sub.ns.projector @ (target - h_meas))
-                if st.zero_band_mode == 'cross' and st.zero_speed_band > 0:
-                    u_ns = sub.ns.cross_boost(u_ns, speeds, target)
-                total = u + u_ns
-                if (np.abs(total) <= tau).all():
-                    scale, u = 1.0, total
-                else:
-                    scale = _reference_headroom(u, u_ns, tau)
-                    u, u_ns = u + scale * u_ns, scale * u_ns
-        if h_meas is None:
-            break
-        out = (np.abs(h_meas) >= step._h_sat) & sub.usable & (u * h_meas > 0.0)
-        if not out.any():
-            break
-        blocked = blocked | frozenset(int(k) for k in np.nonzero(out)[0])
-    return u, u_ns, scale, blocked, ff
+    limits = WheelLimits.of(n, max_torque=step.array.tau_max, inertia=step.inertia,
+                            max_momentum=step._h_sat)
+    bounds = torque_bounds(limits, speeds if fresh else None, inputs.dt)
+    sub = step.base
+    lo = np.where(sub.usable, bounds.lo, 0.0)
+    hi = np.where(sub.usable, bounds.hi, 0.0)
+    tau = step.array.tau_max
+    tight = bool(np.any(lo[sub.idx] > -tau[sub.idx]) or np.any(hi[sub.idx] < tau[sub.idx]))
+    u, u_ns, scale, ff = np.zeros(n), np.zeros(n), 0.0, (0.0, (-1, -1))
+    if sub.sub is not None:
+        vals, util, (i, j) = _reference_values(step, sub, -torque_B, lo[sub.idx], hi[sub.idx])
+        u[sub.idx] = vals
+        ff = (util, (int(sub.idx[i]), int(sub.idx[j])) if i >= 0 else (-1, -1))
+        if fresh and sub.ns.dim and st.null_gain > 0:
+            target, _ = _reference_target(sub.ns, h_meas, speeds)
+            u_ns = st.null_gain * (sub.ns.projector @ (target - h_meas))
+            if st.zero_band_mode == 'cross' and st.zero_speed_band > 0:
+                u_ns = sub.ns.cross_boost(u_ns, speeds, target)
+            total = u + u_ns
+            if (total >= lo).all() and (total <= hi).all():
+                scale, u = 1.0, total
+            else:
+                scale = _reference_headroom(u, u_ns, lo, hi)
+                u, u_ns = u + scale * u_ns, scale * u_ns
+    if tight or 0.0 <= scale < 1.0 and np.any(u_ns):
+        u = np.clip(u, lo, hi)
+    return u, u_ns, scale, tight, ff, (lo, hi)
 
 
 def _equivalence_case(rng, spec):
@@ -564,17 +587,20 @@ def test_step_fast_answer_equals_the_reference_formulation():
                                     wheel_speeds=None if reading is None else reading.copy(),
                                     tach_age=age)
                 u, _, report = step.step(inputs)
-                u_ref, u_ns, scale, held, (util, pair) = _reference_torque(step, inputs)
+                u_ref, u_ns, scale, tight, (util, pair), (lo, hi) = _reference_torque(
+                    step, inputs)
                 assert u.tobytes() == u_ref.tobytes(), (spec, k, u, u_ref)
                 assert report.null_space_torque.tobytes() == u_ns.tobytes()
                 assert report.null_space_scale == scale
                 assert (report.active_facet, report.torque_utilization) == (pair, util)
-                assert (SAT_MOMENTUM in report.saturation) >= bool(held)
+                if tight:                                   # within the bounds exactly
+                    assert np.all(u >= lo) and np.all(u <= hi)
+                assert np.array_equal(report.lower_bounds[step.enabled], lo[step.enabled])
                 counts['commands'] += 1
-                counts['held'] += bool(held)
+                counts['bounded'] += tight
                 counts['scaled_feedback'] += 0.0 < scale < 1.0
                 torque_B = torque_B * 1.5                   # the same reading, a new command
     print(f'\n[fast answer equivalence] {dict(sorted(counts.items()))}')
-    assert counts['held'] >= 50 and counts['disabled'] >= 20 and counts['zero_band'] >= 20
+    assert counts['bounded'] >= 50 and counts['disabled'] >= 20 and counts['zero_band'] >= 20
     assert min(counts['linf'], counts['l2'], counts['blend']) >= 10
     assert counts['scaled_feedback'] >= 50

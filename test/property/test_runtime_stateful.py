@@ -86,7 +86,8 @@ TACH_AGE = STATUS_INDEX['tach_age']
 EDGE = 1e-6
 #: Sequences and steps run by this process, torque commands answered, how many of those the
 #: independent truth decided, and how many facet gauges the LP checked (printed at the end).
-COUNTS = {'sequences': 0, 'steps': 0, 'commands': 0, 'decided': 0, 'lp_checks': 0}
+COUNTS = {'sequences': 0, 'steps': 0, 'commands': 0, 'decided': 0, 'lp_checks': 0,
+          'health_disabled': 0}
 
 # ---------------------------------------------------------------------- configurations
 FOUR = {'wheel_names': ['p1', 'p2', 'p3', 'p4'], 'symmetric.count': 4, 'symmetric.axis': 'z'}
@@ -128,6 +129,17 @@ SETTINGS = st.one_of(
     st.fixed_dictionaries({'max_torque': st.sampled_from([[-1.0], [math.nan], [0.1, 0.2],
                                                           [math.inf]])}),
     st.fixed_dictionaries({'unknown_parameter': st.just(1.0)}),
+    # issue 11: wheel limits, friction, control axes, speed targets, health (valid and not)
+    st.fixed_dictionaries({'power_limit': st.sampled_from([[0.0], [0.5], [20.0], [-1.0]])}),
+    st.fixed_dictionaries({'max_speed': st.sampled_from([[0.0], [150.0], [400.0], [2e4]])}),
+    st.fixed_dictionaries({'min_torque': st.sampled_from([[0.0], [0.001], [10.0]])}),
+    st.fixed_dictionaries({'friction.coulomb': st.sampled_from([[0.0], [0.002], [-0.1]]),
+                           'friction.feedforward': st.booleans()}),
+    st.fixed_dictionaries({'control_axes': st.sampled_from(
+        [[], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0, 0.0, 1.0, 0.0], [1.0, 0.0, 0.0, 2.0, 0.0, 0.0],
+         [1.0, 0.0]])}),
+    st.fixed_dictionaries({'wheel_speed_targets': st.sampled_from([[], [1.0, 2.0]])}),
+    st.fixed_dictionaries({'health.mode': st.sampled_from(['off', 'report', 'disable', 'on'])}),
 )
 
 
@@ -296,7 +308,17 @@ class RuntimeMachine(RuleBasedStateMachine):
         """
         self._observe()
         out = self._seen(self.rt.advance(self.now))
-        return out if handler is None else self._seen(handler(self.now, *args))
+        if handler is None:
+            return out
+        out = self._seen(handler(self.now, *args))
+        for req in [o for o in out if isinstance(o, ParameterRequest) and o.reason]:
+            # the health monitor disables a wheel: routed as the node's parameter server does
+            assert self.config.health_mode == 'disable' and req.fault == 'invalid_enable'
+            assert self._rejections(self._seen(self.rt.change_parameters(
+                req.t_ns, req.changes, req.fault))) == []
+            self.config = self.rt.config
+            COUNTS['health_disabled'] += 1
+        return out
 
     def _jumped(self) -> None:
         self.clock_jumps += 1
@@ -641,6 +663,9 @@ class RuntimeMachine(RuleBasedStateMachine):
                 1.0 - cfg.momentum_limit_margin - 1e-3)
             if np.any(near & cfg.enabled):
                 return None
+        if cfg.control_axes is not None or np.any(cfg.min_torque) or (
+                cfg.friction_feedforward and np.any(cfg.friction_coulomb)):
+            return None                 # not the static capacity of all three body axes
         beyond = beyond_capacity(cfg, -c)
         if beyond is not None and cfg.law == 'linf' and COUNTS['decided'] % 4 == 0:
             check_gauge_with_lp(cfg, -c)
@@ -752,6 +777,34 @@ class RuntimeMachine(RuleBasedStateMachine):
             assert len(rejections) == 1, f'a duplicate wheel name was accepted: {out}'
         else:
             assert rejections == [expect], (kind, out)
+
+    @rule(data=st.data(), kind=st.sampled_from(['good', 'nan', 'missing', 'too_fast']))
+    def speed_targets(self, data, kind):
+        """Send ``wheel_speed_targets`` [rad/s], good and bad; good ones reach the snapshot."""
+        cfg = self.config
+        names = list(cfg.wheel_names)
+        n = len(names)
+        top = 0.9 * cfg.h_max / cfg.inertia
+        if np.any(cfg.max_speed):
+            top = np.minimum(top, np.where(cfg.max_speed > 0, cfg.max_speed, top))
+        frac = np.asarray(data.draw(st.lists(st.floats(-1.0, 1.0), min_size=n, max_size=n)))
+        vel = (frac * top).tolist()
+        expect = None
+        if kind == 'nan':
+            vel[0] = math.nan
+            expect = 'nonfinite'
+        elif kind == 'missing':
+            names, vel = names[1:], vel[1:]
+            expect = 'joint_names'
+        elif kind == 'too_fast':
+            vel[-1] = 2.0 * float(cfg.h_max[-1] / cfg.inertia[-1])
+            expect = 'invalid_input'
+        out = self.call(self.rt.handle_speed_targets, joint_state(names, vel, 0))
+        if expect is None:
+            assert self._rejections(out) == [], out
+            np.testing.assert_array_equal(self.rt.snapshot.speed_targets, vel)
+        else:
+            assert self._rejections(out) == [expect], (kind, out)
 
     @rule(data=st.data(), wrong=st.booleans())
     def wheel_enabled(self, data, wrong):
@@ -919,5 +972,6 @@ def test_runtime_state_machine():
     print(f'\nruntime state machine: {COUNTS["sequences"]} sequences, '
           f'{COUNTS["steps"]} runtime calls; {COUNTS["commands"]} torque commands answered, '
           f'{COUNTS["decided"]} decided by the independent truth '
-          f'({COUNTS["lp_checks"]} facet gauges checked by the LP)')
+          f'({COUNTS["lp_checks"]} facet gauges checked by the LP); '
+          f'{COUNTS["health_disabled"]} wheel(s) disabled by the health monitor')
     assert COUNTS['sequences'] >= sequences

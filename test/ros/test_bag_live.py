@@ -31,10 +31,12 @@ import numpy as np
 import pytest
 from ros_harness import allocate_domain_id, assert_clean_exit, NodeProcess
 from rosbags.rosbag2 import Reader
+from rw_allocator.bag.messages import deserialize, joint_state, values_of, vector3_stamped
 from rw_allocator.bag.replay import replay
-from rw_allocator.bag.storage import write_inputs_bag
+from rw_allocator.bag.storage import BagWriter, iter_messages, open_bag, write_inputs_bag
 from rw_allocator.config.params_file import load_config
 from rw_allocator.runtime.status import STATUS_NAMES
+from rw_allocator.runtime.topics import JOINT_STATE, VECTOR3_STAMPED
 from rw_allocator.tools.cli.main import main
 import yaml
 
@@ -366,3 +368,89 @@ def test_play_lockstep_never_answers_itself_from_a_recorded_node_bag(domain, tmp
     assert 'nobody publishes /sc1/wheel_torque_commands' in play.text(), play.text()
     assert ('not playing /sc1/wheel_torque_commands: it is the --lockstep reply'
             in play.text()), play.text()
+
+
+def _joint_rows(path: Path, topic: str) -> np.ndarray:
+    """Read a JointState topic of a bag as rows of position, velocity, effort."""
+    reader = open_bag(path)
+    try:
+        conns = [c for c in reader.connections if c.topic == topic]
+        rows = [values_of(c.msgtype, deserialize(raw, c.msgtype))[0]
+                for c, _, raw in iter_messages(reader, conns)]
+    finally:
+        reader.close()
+    return np.vstack(rows) if rows else np.zeros((0, 0))
+
+
+def test_live_bounds_targets_and_health_equal_the_offline_replay(domain, tmp_path):
+    """
+    Issue 11 through the running node: ~/wheel_bounds, ~/wheel_health and the answers.
+
+    The closed loop's speeds and commands, plus a wheel_speed_targets JointState every
+    0.5 s, go through the node with power and speed limits and the health monitor on
+    (``play --lockstep``); what ``record`` took must be the offline replay's, message for
+    message, to 1e-12.
+    """
+    run = closed_loop(duration_s=2.0)
+    params = tmp_path / 'params.yaml'
+    doc = yaml.safe_load(SIX.read_text())
+    section = next(iter(doc.values()))['ros__parameters']
+    section.update({'qos': {'depth': 1000}, 'power_limit': [3.0], 'max_speed': [150.0],
+                    'health': {'mode': 'report', 'persistence': 0.5}})
+    params.write_text(yaml.safe_dump(doc), encoding='utf-8')
+    cfg = load_config(params)
+    names = list(cfg.wheel_names)
+    rng = np.random.default_rng(3)
+    in_bag = tmp_path / 'input'
+    with BagWriter(in_bag, 'mcap') as w:
+        for topic, msgtype in (('/wheel_speeds', JOINT_STATE),
+                               ('/wheel_speed_targets', JOINT_STATE),
+                               ('/torque_command', VECTOR3_STAMPED)):
+            w.add_topic(topic, msgtype)
+        for k, (ts, tc) in enumerate(zip(run.speeds_t_ns.tolist(), run.torque_t_ns.tolist())):
+            speeds = joint_state(names, run.wheel_speeds[k], ts)
+            w.write_msg('/wheel_speeds', JOINT_STATE, ts, speeds)
+            if k % 25 == 0:
+                w.write_msg('/wheel_speed_targets', JOINT_STATE, ts + 1, joint_state(
+                    names[::-1], rng.uniform(-50.0, 50.0, len(names)), ts + 1))
+            w.write_msg('/torque_command', VECTOR3_STAMPED, tc,
+                        vector3_stamped(run.torque_B[k], tc))
+    offline = replay(in_bag, tmp_path / 'offline', cfg)
+    assert offline.rejected == {}
+    n_cmd = offline.torque_steps
+    recorded = ['wheel_torque_commands', '/allocator_node/wheel_bounds',
+                '/allocator_node/wheel_health']
+    procs = []
+    node = NodeProcess(params, domain, tmp_path / 'node.log', ['-p', 'use_sim_time:=true'])
+    try:
+        rec = Tool(['record', tmp_path / 'live', '--topics', *recorded, '--progress',
+                    '--use-sim-time'], domain)
+        procs.append(rec)
+        rec.wait_for_line(r'record: ready', READY_TIMEOUT)
+        play = Tool(['play', in_bag, '--topics', 'torque_command', 'wheel_speeds',
+                     'wheel_speed_targets', '--wait-for-subscribers', READY_TIMEOUT,
+                     '--delay', '0.5', '--lockstep', 'torque_command:wheel_torque_commands'],
+                    domain)
+        procs.append(play)
+        assert play.finish(timeout=READY_TIMEOUT + 60.0) == 0, play.text()
+        rec.wait_for_line(rf'wheel_bounds={n_cmd} .*wheel_health={n_cmd} '
+                          rf'.*wheel_torque_commands={n_cmd}\b', DRAIN_TIMEOUT)
+        assert rec.finish(signal.SIGINT) == 0
+        out = assert_clean_exit(node)
+    finally:
+        for p in procs:
+            p.kill()
+        node.kill()
+    assert 'rejected' not in out, out
+    live = tmp_path / 'live'
+    _, u_live = read_topic(live, '/wheel_torque_commands')
+    assert np.abs(u_live - offline.outputs['wheel_torque_commands'][1]).max() <= 1e-12
+    for topic in ('wheel_bounds', 'wheel_health'):
+        rows = _joint_rows(live, f'/allocator_node/{topic}')
+        assert rows.shape == offline.outputs[topic][1].shape == (n_cmd, 18), topic
+        diff = np.abs(rows - offline.outputs[topic][1])
+        assert diff.max() <= 1e-12, (topic, np.unravel_index(np.argmax(diff), diff.shape))
+    # the bounds bind somewhere, the targets were in force
+    assert np.any(offline.outputs['wheel_bounds'][1][:, 6:12] < 0.2)
+    _, status = offline.outputs['allocation_status']
+    assert status[-1, STATUS_NAMES.index('target_projection_valid')] == 1.0

@@ -399,6 +399,10 @@ def test_stale_speeds_at_the_momentum_limit_stop_holding_the_wheels(rig):
     held = client.command(torque_B)
     assert held['tach_fresh'] == 1.0 and held['saturated_wheels'] == 6.0
     assert np.abs(held.u).max() < np.abs(free).max() * 1e-9
+    # issue 11: no wheel has outward headroom, so the envelope at this state does not hold
+    # the command: scaled along its direction (to zero), and counted as scaled
+    assert held['scaled'] == 1.0 and held['state_envelope_valid'] == 1.0
+    SENT[SCALED] += 1
     n0 = len(client.statuses)
     assert client.spin_until(                         # tach_timeout is 2 s
         lambda: any(s[FIELD['tach_fresh']] == 0.0 for s in client.statuses[n0:]),

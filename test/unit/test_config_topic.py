@@ -29,6 +29,12 @@ import yaml
     {'wheel_axes': [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.1, 0.2, 0.3],
      'max_momentum': [1.0, 2.0, 3.0, 4.000000000000001], 'wheel_assembly': 'rwa: "b"',
      'frame_id': 'sc1/body', 'state_file': '/tmp/x y.yaml'},   # quoting, float last bits
+    # issue 11: limits, friction, control axes, speed targets and health travel too
+    {'power_limit': [1.0 / 3.0], 'max_speed': [600.0], 'min_torque': [0.001],
+     'friction.coulomb': [0.002], 'friction.static': [0.003], 'friction.stribeck_speed': [0.5],
+     'friction.viscous': [1e-5], 'friction.feedforward': True, 'control_axes': [0.0, 0.6, 0.8],
+     'wheel_speed_targets': [10.0, -20.0, 30.0, -40.0, 50.0, -60.0],
+     'health.mode': 'disable', 'health.persistence': 2.5},
 ])
 def test_the_yaml_reads_back_to_the_same_configuration(params):
     cfg = config_from_parameters(params)

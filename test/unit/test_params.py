@@ -159,7 +159,9 @@ def test_declared_ros_ranges_only_where_both_bounds_are_finite():
         'margin_warn': (0.0, 1.0), 'control_rate_hz': (0.01, 1000.0),
         'feedforward_timeout': (0.0, 60.0), 'stamp_tolerance': (0.0, 60.0),
         'diagnostics_rate_hz': (0.01, 100.0), 'status_rate_hz': (0.0, 1000.0),
-        'qos.depth': (1, 1000)}
+        'qos.depth': (1, 1000), 'health.loss_threshold': (0.0, 1.0),
+        'health.persistence': (0.0, 60.0), 'health.filter_time': (0.0, 60.0),
+        'health.min_excitation': (0.0, 1.0)}
     open_ended = ParamSpec('x', 'double', 1.0, 's', 'An open-ended one.', min=0.0,
                            exclusive_min=True)
     assert open_ended.ros_range() is None and open_ended.range_text() == '> 0'
@@ -357,6 +359,7 @@ NON_DEFAULT_STEP = {
     'null_space.zero_band_mode': ('zero_band_mode', 'cross'),
     'momentum_limit_margin': ('momentum_limit_margin', 0.05),
     'tach_timeout': ('tach_timeout', 0.2), 'momentum_torque': ('momentum_torque', 'none'),
+    'friction.feedforward': ('friction_feedforward', True),
 }
 
 
@@ -522,8 +525,8 @@ def test_typed_fields_carry_every_value_the_code_reads():
     # momentum torque mode unknown
     ({'momentum_torque': 'rate'}, r"momentum_torque must be one of 'derivative', 'none'"),
     # unknown names list the known ones
-    ({'max_speed': 600.0},
-     r"unknown parameter\(s\) \['max_speed'\] \(known parameters: wheel_names, wheel_axes, "),
+    ({'max_wheel_rate': 600.0},
+     r"unknown parameter\(s\) \['max_wheel_rate'\] \(known parameters: wheel_names, wheel_axes, "),
 ])
 def test_invalid_value_names_the_parameter(values, pattern):
     with pytest.raises(ValueError, match=r'^invalid configuration: ') as exc:
@@ -726,8 +729,8 @@ def test_whole_token_wildcards_and_relative_keys_match_as_rcl(key, in_root):
     # ros__parameters is a list
     ('allocator_node:\n  ros__parameters: [1, 2]\n', r'must be a mapping of parameter names'),
     # unknown names: the error lists the known ones
-    ('allocator_node:\n  ros__parameters:\n    max_speed: 600.0\n    symmetric: {n: 6}\n',
-     r"unknown parameter\(s\) \['max_speed', 'symmetric.n'\] \(known parameters: "
+    ('allocator_node:\n  ros__parameters:\n    max_wheel_rate: 600.0\n    symmetric: {n: 6}\n',
+     r"unknown parameter\(s\) \['max_wheel_rate', 'symmetric.n'\] \(known parameters: "
      r'wheel_names, wheel_axes, symmetric.count'),
 ])
 def test_bad_parameter_files(tmp_path, body, pattern):
@@ -767,6 +770,9 @@ SHIPPED = [
     ('four_pyramid.yaml', 4, None, 14, {3: 8, 4: 6}, 4 * C * S / math.sqrt(1 + S * S)),
     # six wheels at 35.26 deg: 32 vertices, d13 = 8 c s / sqrt(1 + 3 s^2) = 8/3 (Eq. 38)
     ('six_wheel.yaml', 6, None, 32, {3: 12, 4: 18, 6: 2}, 8 * C * S / math.sqrt(1 + 3 * S * S)),
+    # the same array with real wheels' limits: the static envelope is the six-wheel one
+    ('six_wheel_real_wheels.yaml', 6, None, 32, {3: 12, 4: 18, 6: 2},
+     8 * C * S / math.sqrt(1 + 3 * S * S)),
     # JWST: six wheels at 30 deg, d12 = 6 sqrt(3) c s / sqrt(3 + s^2) = 2.4962 (Eq. 36)
     ('jwst_six_wheel.yaml', 6, None, 32, {3: 12, 4: 18, 6: 2},
      6 * math.sqrt(3) * C30 * S30 / math.sqrt(3 + S30 * S30)),
@@ -841,3 +847,125 @@ def test_the_readme_parameter_table_is_the_generated_one():
     readme = (Path(__file__).resolve().parents[2] / 'README.md').read_text(encoding='utf-8')
     start = readme.index('| name | type | unit | default | range | read-only | description |')
     assert readme[start:readme.index('\n\n', start) + 1] == parameter_table_markdown()
+
+
+# ---------------------------------------------------------------------- issue 11 parameters
+@pytest.mark.parametrize('name, ptype, unit, default', [
+    # the per-wheel limits of Basilisk's wheel model: one or n values, 0 = none
+    ('min_torque', 'double[]', 'N m', (0.0,)),
+    ('power_limit', 'double[]', 'W', (0.0,)),
+    ('max_speed', 'double[]', 'rad/s', (0.0,)),
+    # Basilisk's friction model and the feed-forward
+    ('friction.coulomb', 'double[]', 'N m', (0.0,)),
+    ('friction.static', 'double[]', 'N m', (0.0,)),
+    ('friction.stribeck_speed', 'double[]', 'rad/s', (0.0,)),
+    ('friction.viscous', 'double[]', 'N m s/rad', (0.0,)),
+    ('friction.feedforward', 'bool', '', False),
+    # null-space speed targets and the control axes: empty = today's behaviour
+    ('wheel_speed_targets', 'double[]', 'rad/s', ()),
+    ('control_axes', 'double[]', '', ()),
+    # the health monitor, defaults of HealthSettings
+    ('health.mode', 'string', '', 'off'),
+    ('health.loss_threshold', 'double', '', 0.3),
+    ('health.persistence', 'double', 's', 1.0),
+    ('health.filter_time', 'double', 's', 0.5),
+    ('health.min_excitation', 'double', '', 0.05),
+])
+def test_the_issue_11_parameters_are_in_the_table(name, ptype, unit, default):
+    spec = PARAMETERS_BY_NAME[name]
+    assert (spec.type, spec.unit, spec.default, spec.read_only) == (ptype, unit, default, False)
+    assert spec.description.rstrip().endswith('.')
+
+
+def test_the_new_parameters_broadcast_and_build_the_step_models():
+    cfg = config_from_parameters({'min_torque': [0.001], 'power_limit': [5.0],
+                                  'max_speed': [600.0], 'friction.coulomb': [0.002],
+                                  'friction.viscous': [1e-5], 'friction.feedforward': True,
+                                  'health.mode': 'report', 'health.persistence': 2.0})
+    n = cfg.n
+    lim = cfg.wheel_limits
+    np.testing.assert_array_equal(lim.power_limit, np.full(n, 5.0))
+    np.testing.assert_array_equal(lim.max_speed, np.full(n, 600.0))
+    np.testing.assert_array_equal(lim.min_torque, np.full(n, 0.001))
+    np.testing.assert_array_equal(lim.max_torque, cfg.tau_max)
+    np.testing.assert_array_equal(lim.inertia, cfg.inertia)
+    np.testing.assert_array_equal(cfg.friction.coulomb, np.full(n, 0.002))
+    np.testing.assert_array_equal(cfg.friction.viscous, np.full(n, 1e-5))
+    assert cfg.step_settings().friction_feedforward is True
+    hs = cfg.health_settings()
+    assert (hs.mode, hs.persistence, hs.loss_threshold) == ('report', 2.0, 0.3)
+    assert cfg.wheel_speed_targets is None and cfg.control_axes is None
+
+
+def test_control_axes_rows_are_normalized():
+    cfg = config_from_parameters({'control_axes': [2, 0, 0, 0, 3, 4]})
+    np.testing.assert_allclose(cfg.control_axes, [[1, 0, 0], [0, 0.6, 0.8]], rtol=1e-15)
+    assert not cfg.control_axes.flags.writeable
+
+
+def test_speed_targets_are_kept_per_wheel():
+    targets = [10.0, -20.0, 30.0, -40.0, 50.0, -60.0]
+    cfg = config_from_parameters({'wheel_speed_targets': targets})
+    np.testing.assert_array_equal(cfg.wheel_speed_targets, targets)
+
+
+def test_a_wrong_issue_11_configuration_is_rejected_with_every_reason():
+    # one wrong value of each new kind at once: every reason in one message
+    bad = {'min_torque': [0.3], 'power_limit': [1.0, 2.0],
+           'friction.coulomb': [0.01], 'friction.static': [0.005],
+           'control_axes': [1, 0, 0, 2, 0, 0], 'wheel_speed_targets': [1.0, 2.0],
+           'health.loss_threshold': 1.0, 'health.mode': 'shutdown'}
+    with pytest.raises(ValueError, match=r'^invalid configuration: ') as exc:
+        config_from_parameters(bad)
+    text = str(exc.value)
+    for part in (r'health.loss_threshold must be in \(0, 1\), got 1.0',
+                 r"health.mode must be one of 'off', 'report', 'disable', got 'shutdown'",
+                 r'power_limit must have 1 or 6 values \(one per wheel\), got 2',
+                 r'friction.static must be 0 or at least friction.coulomb',
+                 r'min_torque must be below max_torque \[N m\] \(the wheel could never be '
+                 r'commanded\), wheel\(s\) \[0, 1, 2, 3, 4, 5\]',
+                 r'wheel_speed_targets must have 0 or 6 values \(one per wheel\), got 2',
+                 r'control_axes rows must be linearly independent, got 2 rows of rank 1'):
+        assert re.search(part, text), (part, text)
+
+
+@pytest.mark.parametrize('values, pattern', [
+    # control axes: rows of 3, at most 3 rows, no zero row
+    ({'control_axes': [1, 0]}, r'control_axes must have 3, 6 or 9 values .* got 2'),
+    ({'control_axes': [1, 0, 0] * 4}, r'control_axes must have 3, 6 or 9 values .* got 12'),
+    ({'control_axes': [1, 0, 0, 0, 0, 0]},
+     r'control_axes rows must have non-zero length, row\(s\) \[2\]'),
+    # three rows in a plane are not independent
+    ({'control_axes': [1, 0, 0, 0, 1, 0, 1, 1, 0]},
+     r'control_axes rows must be linearly independent, got 3 rows of rank 2'),
+    # speed targets beyond the speed or momentum limit cannot be flown
+    ({'wheel_speed_targets': [700.0, 0, 0, 0, 0, 0], 'max_speed': [600.0]},
+     r'wheel_speed_targets must be within max_speed \[rad/s\], wheel\(s\) \[0\] have '
+     r'\[700.0\] beyond \[600.0\]'),
+    ({'wheel_speed_targets': [0, 0, 0, 0, 0, -250.0]},
+     r'wheel_speed_targets must keep inertia \* \|target\| below max_momentum \[N m s\], '
+     r'wheel\(s\) \[5\]'),
+    # per-element ranges of the table
+    ({'power_limit': [-1.0]}, r'power_limit elements must be in \[0, 1e\+100\] \[W\]'),
+    ({'max_speed': [2e4]}, r'max_speed elements must be in \[0, 10000\] \[rad/s\]'),
+    ({'health.persistence': 0.0}, r'health.persistence must be in \(0, 60\] \[s\], got 0.0'),
+    # no excitation threshold would judge a wheel on noise (the monitor refuses it too)
+    ({'health.min_excitation': 0.0}, r'health.min_excitation must be in \(0, 1\], got 0.0'),
+    # friction the motor cannot overcome
+    ({'friction.coulomb': [0.2]},
+     r'friction.coulomb must be below max_torque \[N m\] \(the motor could not overcome it\)'),
+])
+def test_each_issue_11_rule_names_the_parameter(values, pattern):
+    with pytest.raises(ValueError, match=r'^invalid configuration: .*' + pattern):
+        config_from_parameters(values)
+
+
+def test_the_config_id_covers_the_new_limits_only_when_set():
+    base = config_from_parameters({})
+    # the ids of configurations without the new limits stay what they were
+    assert config_from_parameters({'power_limit': [0.0], 'health.mode': 'report'}
+                                  ).config_id == base.config_id
+    ids = {config_from_parameters(v).config_id for v in (
+        {'power_limit': [5.0]}, {'max_speed': [600.0]}, {'min_torque': [0.001]},
+        {'friction.viscous': [1e-5]}, {'control_axes': [1, 0, 0]})}
+    assert len(ids) == 5 and base.config_id not in ids

@@ -34,6 +34,13 @@ PUBLIC = [
     ('allocator', 'rw_allocator.allocation.laws'),
     ('LAWS', 'rw_allocator.allocation.laws'),
     ('AllocationStep', 'rw_allocator.control.step'),
+    ('BoundedAllocator', 'rw_allocator.allocation.bounded'),
+    ('BoundedAllocation', 'rw_allocator.allocation.bounded'),
+    ('BoxEnvelope', 'rw_allocator.allocation.envelope'),
+    ('WheelLimits', 'rw_allocator.control.wheel_limits'),
+    ('torque_bounds', 'rw_allocator.control.wheel_limits'),
+    ('applied_torque', 'rw_allocator.control.wheel_limits'),
+    ('FrictionModel', 'rw_allocator.control.friction'),
 ]
 
 

@@ -23,15 +23,17 @@ rule should have given it.
 import math
 import shutil
 from types import SimpleNamespace
+from typing import Optional
 
 import numpy as np
 import pytest
 from rw_allocator.config.config import config_from_parameters
 from rw_allocator.control.step import StepInputs, StepState
+from rw_allocator.control.wheel_limits import applied_torque, torque_bounds
 from rw_allocator.runtime.allocator_runtime import (
     AllocatorRuntime, build_step, CommandOutput, ConfigOutput, DEADLINE_NOTE, DiagnosticOutput,
     NS, ParameterRequest, Rejection, StatusOutput)
-from rw_allocator.runtime.status import INPUT_FAULTS, STATUS_FIELDS, STATUS_INDEX
+from rw_allocator.runtime.status import INPUT_FAULTS, STATUS_FIELDS, STATUS_INDEX, STATUS_NAMES
 
 T0 = 1_700_000_000 * NS                     #: start time [ns], a plausible epoch time
 MS = 1_000_000                              #: one millisecond [ns]
@@ -713,8 +715,8 @@ def test_a_backward_clock_jump_resets_stamps_tach_and_timers_and_is_counted_once
     # the timer runs from the jump; its status at once stood for the first period
     assert [d.t_ns for d in ticks] == [restart + 400 * MS]
     (said, *later) = of(out, DiagnosticOutput) + ticks       # at once (OK -> WARN) or next
-    assert 'clock jumped back 99.001 s: stamps, wheel speeds and feed-forward reset' in (
-        said.message) and said.level == 'WARN'
+    assert ('clock jumped back 99.001 s: stamps, wheel speeds, speed targets, feed-forward '
+            'and wheel health reset') in said.message and said.level == 'WARN'
     assert said.key_values['clock_jumps'] == '1'
     assert all('clock jumped' not in d.message for d in later)   # said once
     assert rt.faults['stamp_backwards'] == 0
@@ -1117,3 +1119,196 @@ def test_deactivate_sends_one_zero_command_and_ends_momentum_mode():
     # after a new activation, a torque command gets no stale feed-forward
     np.testing.assert_allclose(answer(rt.handle_torque(T0 + 2 * NS, vector3(TORQUE_B))),
                                expected(rt, TORQUE_B), rtol=1e-12)
+
+
+# ---------------------------------------------------------------------- issue 11
+def test_torque_mode_gives_the_step_the_control_period_as_headroom_horizon():
+    # wheel rw1 near max_speed: its outward bound is J (max_speed - |Omega|) / dt
+    speeds = SPEEDS.copy()
+    speeds[0] = 99.5
+    for rate in (50.0, 10.0):
+        rt = runtime(max_speed=[100.0], control_rate_hz=rate)
+        rt.handle_joint_state(T0, joint_state(NAMES, speeds, T0))
+        (st,) = of(rt.handle_torque(T0 + MS, vector3(TORQUE_B)), StatusOutput)
+        want = torque_bounds(rt.config.wheel_limits, speeds, 1.0 / rate)
+        np.testing.assert_allclose(st.report.upper_bounds, want.hi, rtol=1e-15)
+        np.testing.assert_allclose(st.report.lower_bounds, want.lo, rtol=1e-15)
+        # 0.02 kg m^2 * 0.5 rad/s / dt, tighter than max_torque 0.2 N m only at 10 Hz
+        assert st.report.upper_bounds[0] == pytest.approx(min(0.2, 0.01 * rate), rel=1e-12)
+        names, lo, hi, effort = st.wheel_bounds_fields()
+        assert names == list(NAMES) and lo == want.lo.tolist() and hi == want.hi.tolist()
+        assert effort == [0.0] * 6                        # friction feed-forward off
+
+
+def test_a_live_power_limit_change_alters_the_bounds_in_the_status():
+    rt = runtime()
+    rt.handle_joint_state(T0, joint_state(NAMES, SPEEDS, T0))
+    before = status(rt.handle_torque(T0 + MS, vector3(TORQUE_B)))
+    assert before[FIELD['bounds_measured']] == 1.0 and before[FIELD['bounded_wheels']] == 0.0
+    rt.change_parameters(T0 + 2 * MS, {'power_limit': [2.0]}, 'invalid_input')
+    rt.handle_joint_state(T0 + 3 * MS, joint_state(NAMES, SPEEDS, T0 + 3 * MS))
+    out = rt.handle_torque(T0 + 4 * MS, vector3(TORQUE_B))
+    (st,) = of(out, StatusOutput)
+    # 2 W is below max_torque 0.2 N m above 10 rad/s: every wheel but rw4 on both sides
+    want = torque_bounds(rt.config.wheel_limits, SPEEDS, 0.02)
+    np.testing.assert_array_equal(st.report.upper_bounds, want.hi)
+    np.testing.assert_array_equal(st.report.lower_bounds, want.lo)
+    assert np.all((want.hi < 0.2) == (np.abs(SPEEDS) > 10.0))
+    diag = rt.diagnostics_at(T0 + 5 * MS).key_values
+    assert diag['bounds.rw6'] == (f'{want.lo[5]:.6g} {want.hi[5]:.6g} N m (lower: '
+                                  f'power_limit, upper: power_limit)')
+    assert diag['bounds.rw4'] == '-0.2 0.2 N m (lower: max_torque, upper: max_torque)'
+    np.testing.assert_array_equal(answer(out), expected_with(rt, TORQUE_B, SPEEDS, 0.001))
+
+
+def expected_with(rt, torque_B, speeds, tach_age, targets=None) -> np.ndarray:
+    """Return the step's torques with fresh speeds, the control period and speed targets."""
+    inputs = StepInputs(torque_B=np.asarray(torque_B, float), wheel_speeds=np.asarray(speeds),
+                        tach_age=tach_age, dt=1.0 / rt.config.control_rate_hz,
+                        wheel_speed_targets=None if targets is None else np.asarray(targets))
+    return build_step(rt.config).step(inputs, StepState())[0]
+
+
+TARGETS = np.array([20.0, -25.0, 40.0, -10.0, 55.0, -65.0])   #: [rad/s]
+
+
+def test_wheel_speed_targets_reach_the_step_names_matched():
+    rt = runtime(**{'null_space.gain': 2.0})
+    rt.handle_joint_state(T0, joint_state(NAMES, SPEEDS, T0))
+    order = [3, 0, 5, 1, 4, 2]                        # any order, extra names ignored
+    msg = joint_state([NAMES[k] for k in order] + ['spare'],
+                      [TARGETS[k] for k in order] + [1e6], T0 + MS)
+    assert of(rt.handle_speed_targets(T0 + MS, msg)) == []
+    out = rt.handle_torque(T0 + 2 * MS, vector3(TORQUE_B))
+    u = answer(out)
+    np.testing.assert_array_equal(u, expected_with(rt, TORQUE_B, SPEEDS, 0.002, TARGETS))
+    assert not np.allclose(u, expected_with(rt, TORQUE_B, SPEEDS, 0.002))  # they count
+    st = status(out)
+    assert st[FIELD['target_projection_valid']] == 1.0
+    # a clock jump drops them: the law's distribution again
+    rt.handle_clock_jump(T0)
+    rt.handle_joint_state(T0 + MS, joint_state(NAMES, SPEEDS, T0 + MS))
+    u = answer(rt.handle_torque(T0 + 2 * MS, vector3(TORQUE_B)))
+    np.testing.assert_array_equal(u, expected_with(rt, TORQUE_B, SPEEDS, 0.001))
+
+
+@pytest.mark.parametrize('names, velocity, offset_ms, kind', [
+    # a wheel missing, a name repeated, one velocity short
+    (NAMES[:5], TARGETS[:5], 0, 'joint_names'),
+    (NAMES + ('rw1',), list(TARGETS) + [0.0], 0, 'joint_names'),
+    (NAMES, TARGETS[:5], 0, 'wrong_length'),
+    # not finite; beyond the momentum limit (0.02 kg m^2 * 250 rad/s = max_momentum 4 N m s)
+    (NAMES, [math.nan] + list(TARGETS[1:]), 0, 'nonfinite'),
+    (NAMES, [250.0] + list(TARGETS[1:]), 0, 'invalid_input'),
+    # stamped ahead of now by more than stamp_tolerance
+    (NAMES, TARGETS, 500, 'future_stamp'),
+])
+def test_wheel_speed_targets_follow_the_input_rules(names, velocity, offset_ms, kind):
+    rt = runtime()
+    t = T0 + 10 * MS
+    rej = rejected(rt.handle_speed_targets(t, joint_state(names, velocity, t + offset_ms * MS)),
+                   kind)
+    assert 'wheel_speed_targets' in rej.text and rt.snapshot.speed_targets is None
+
+
+def test_speed_targets_beyond_max_speed_are_refused_by_name():
+    rt = runtime(max_speed=[50.0])
+    rej = rejected(rt.handle_speed_targets(T0, joint_state(NAMES, TARGETS)), 'invalid_input')
+    assert rej.text == ('wheel_speed_targets must be within max_speed [rad/s], wheel(s) [4, 5] '
+                        'have [55.0, -65.0] beyond [50.0, 50.0]')
+
+
+def fly(rt: AllocatorRuntime, seconds: float, stuck: int, t0: int = T0, hz: float = 50.0,
+        speeds=SPEEDS, plant: Optional[dict] = None):
+    """
+    Close the loop with a wheel plant that integrates the applied torque; one wheel is stuck.
+
+    Each tick: the tachometer (the plant's speeds), then a torque command whose answer the
+    plant applies (Basilisk's limiting) until the next tick. The stuck wheel keeps its speed.
+    ``plant`` (a dict) carries the wheel speeds on from an earlier flight (key ``omega``).
+
+    :return: (every output, the time after the last tick [ns])
+    """
+    plant = {} if plant is None else plant
+    omega = np.array(plant.get('omega', speeds), dtype=float)
+    step_ns = int(round(NS / hz))
+    t = t0
+    out = []
+    for k in range(int(seconds * hz)):
+        t += step_ns
+        out += rt.handle_joint_state(t, joint_state(NAMES, omega, t))
+        phase = 2.0 * math.pi * k / hz
+        torque = 0.12 * np.array([math.sin(phase), math.cos(0.7 * phase), math.sin(1.3 * phase)])
+        res = rt.handle_torque(t, vector3(torque, t))
+        out += res
+        cfg = rt.config
+        u = answer(res)
+        omega = omega + applied_torque(u, omega, cfg.wheel_limits) / cfg.inertia / hz
+        omega[stuck] = speeds[stuck]
+    plant['omega'] = omega
+    return out, t
+
+
+def test_health_report_names_a_stuck_wheel_as_error_and_counts_it():
+    rt = runtime(**{'health.mode': 'report'})
+    out, t = fly(rt, 4.0, stuck=2)
+    diags = of(out, DiagnosticOutput)
+    assert any('wheel(s) suspect (torque effectiveness low): rw3' in d.message for d in diags)
+    last = rt.diagnostics_at(t)
+    assert last.level == 'ERROR'
+    assert 'wheel(s) failed (torque not delivered): rw3' in last.message
+    assert last.key_values['health.rw3'].startswith('failed (effectiveness ')
+    assert all(last.key_values[f'health.{n}'].startswith('ok') for n in NAMES if n != 'rw3')
+    st = of(out, StatusOutput)[-1]
+    v = dict(zip(STATUS_NAMES, st.values))
+    assert (v['failed_wheels'], v['suspect_wheels']) == (1.0, 0.0)
+    names, code, eff, residual = st.wheel_health_fields()
+    assert names == list(NAMES) and code == [0.0, 0.0, 2.0, 0.0, 0.0, 0.0]
+    assert eff[2] < 0.7 and min(eff[k] for k in (0, 1, 3, 4, 5)) > 0.9
+    assert rt.config.enabled.all()                     # report only: nothing disabled
+    assert not of(out, ParameterRequest)
+
+
+def test_health_disable_is_the_enabled_reconfiguration_asked_once():
+    rt = runtime(**{'health.mode': 'disable'})
+    plant = {}
+    out, t = fly(rt, 4.0, stuck=2, plant=plant)
+    (req,) = of(out, ParameterRequest)
+    assert dict(req.changes) == {'enabled': [True, True, False, True, True, True]}
+    assert req.fault == 'invalid_enable'
+    assert req.reason == ('health monitor: wheel(s) rw3 failed (torque not delivered): '
+                          'disabled')
+    # the node's parameter server applies it: the same change as wheel_enabled
+    applied = rt.change_parameters(req.t_ns, req.changes, req.fault)
+    assert of(applied, ConfigOutput) and list(rt.config.enabled) == [True, True, False, True,
+                                                                     True, True]
+    # the monitor's model is unchanged by an enabled change: its state, the latch, carries over
+    assert rt.snapshot.health.status.tolist() == [0, 0, 2, 0, 0, 0]
+    more, t = fly(rt, 2.0, stuck=2, t0=t, plant=plant)
+    assert not of(more, ParameterRequest)
+    diag = rt.diagnostics_at(t)
+    assert diag.level == 'WARN' and 'disabled by the health monitor: rw3' in diag.message
+    assert diag.key_values['health_disabled_wheels'] == 'rw3'
+    assert all(u[2] == 0.0 for u in (o.torques for o in of(more, CommandOutput)))
+
+
+def test_healthy_wheels_are_never_flagged_and_off_means_no_monitor():
+    rt = runtime(**{'health.mode': 'report'})
+    out, t = fly(rt, 4.0, stuck=[])
+    assert all(d.level != 'ERROR' for d in of(out, DiagnosticOutput))
+    assert rt.snapshot.health is not None and not rt.snapshot.health.status.any()
+    off = runtime()
+    out, t = fly(off, 1.0, stuck=[])
+    assert off.snapshot.health_monitor is None
+    assert of(out, StatusOutput)[-1].wheel_health_fields() is None
+    assert 'health.rw1' not in off.diagnostics_at(t).key_values
+
+
+def test_a_configuration_change_restarts_the_health_monitor():
+    rt = runtime(**{'health.mode': 'report'})
+    fly(rt, 4.0, stuck=2)
+    assert rt.snapshot.health.status[2] == 2
+    rt.change_parameters(T0 + 5 * NS, {'health.mode': 'report'}, 'invalid_input')
+    assert rt.snapshot.health is not None                 # the same configuration: kept
+    rt.change_parameters(T0 + 5 * NS, {'health.persistence': 2.0}, 'invalid_input')
+    assert rt.snapshot.health is None and rt.snapshot.health_state is not None

@@ -29,8 +29,8 @@ from rw_allocator.config.config import config_from_parameters
 from rw_allocator.control.step import StepInputs, StepState
 from rw_allocator.runtime.allocator_runtime import build_step
 from rw_allocator.runtime.status import (diagnostic_values, report_from_status, STATUS_FIELDS,
-                                         STATUS_INDEX, STATUS_NAMES, status_table_markdown,
-                                         status_values, vector_norm)
+                                         STATUS_INDEX, status_level, STATUS_NAMES,
+                                         status_table_markdown, status_values, vector_norm)
 
 SPEEDS = np.array([12.0, -30.0, 45.0, -5.0, 60.0, -70.0])   #: [rad/s]
 TORQUE_B = np.array([0.03, -0.08, 0.05])                    #: inside the envelope [N m]
@@ -218,3 +218,55 @@ def test_the_readme_status_table_is_the_generated_one():
     readme = (Path(__file__).resolve().parents[2] / 'README.md').read_text(encoding='utf-8')
     start = readme.index('| position | name | unit | meaning |')
     assert readme[start:readme.index('\n\n', start) + 1] == status_table_markdown()
+
+
+# ---------------------------------------------------------------------- issue 11
+NEAR_LIMIT = np.array([95.0, -30.0, 45.0, -5.0, 60.0, -70.0])   #: rw1 near 100 rad/s
+
+
+def test_the_state_envelope_figures_flatten_the_report():
+    _, report = _report({'torque_B': TORQUE_B, 'wheel_speeds': NEAR_LIMIT, 'tach_age': 0.0,
+                         'wheel_speed_targets': SPEEDS, 'dt': 0.02},
+                        max_speed=[100.0], power_limit=[3.0])
+    f = _fields(report, 0.0)
+    assert f['state_envelope_utilization'] == report.state_envelope_utilization > 0.0
+    assert f['state_envelope_margin'] == 1.0 - report.state_envelope_utilization
+    assert (f['state_envelope_valid'], f['bounds_measured']) == (1.0, 1.0)
+    assert f['bounded_wheels'] == len(report.bounded_wheels)
+    assert f['limiting_wheels'] == len(report.limiting_wheels)
+    assert f['target_projection_error'] == report.target_projection_error
+    assert f['target_projection_valid'] == 1.0
+    assert f['friction_torque_norm'] == 0.0
+    assert (f['suspect_wheels'], f['failed_wheels']) == (0.0, 0.0)
+    back = report_from_status(status_values(report, 0.0), report.wheel_torques,
+                              report.torque_B, report.achieved_torque_B)
+    for name in ('state_envelope_utilization', 'bounds_measured', 'target_projection_error'):
+        assert getattr(back, name) == getattr(report, name), name
+    assert len(back.bounded_wheels) == len(report.bounded_wheels)
+    # without speeds: static bounds, said so; without targets: no projection error
+    _, static = _report({'torque_B': TORQUE_B})
+    f = _fields(static, math.inf)
+    assert (f['bounds_measured'], f['target_projection_valid'],
+            f['target_projection_error']) == (0.0, 0.0, 0.0)
+    back = report_from_status(status_values(static, math.inf), static.wheel_torques,
+                              static.torque_B, static.achieved_torque_B)
+    assert math.isnan(back.target_projection_error) and not back.bounds_measured
+
+
+def test_a_command_beyond_the_state_envelope_is_scaled_warned_and_named():
+    # rw1 at 99.9 of 100 rad/s can take almost no outward torque: a command that needs it
+    cfg, report = _report({'torque_B': np.array([-0.15, 0.0, 0.0]),
+                           'wheel_speeds': np.array([99.9, -30.0, 45.0, -5.0, 60.0, -70.0]),
+                           'tach_age': 0.0, 'dt': 0.02},
+                          max_speed=[100.0], power_limit=[1.0])
+    assert report.torque_utilization <= 1.0 < report.state_envelope_utilization
+    assert _fields(report, 0.0)['scaled'] == 1.0
+    level, message = status_level(report, cfg, False)
+    assert level == 'WARN'
+    assert 'torque command outside the envelope at the current wheel state' in message
+    names = ' '.join(cfg.wheel_names[k] for k in report.limiting_wheels) or 'none'
+    assert f'bounded by {names}), scaled along its direction' in message
+    kv = diagnostic_values(cfg, report, 0.0, False, {})
+    assert kv['limiting_wheels'] == names and kv['bounds_measured'] == 'True'
+    assert float(kv['state_envelope_utilization']) == pytest.approx(
+        report.state_envelope_utilization, rel=1e-5)

@@ -54,16 +54,18 @@ def add_replay_parser(subparsers: Any) -> argparse.ArgumentParser:
         description='Re-allocate every recorded torque_command / momentum_command of a '
                     'rosbag2 bag with the recorded wheel speeds, offline and '
                     'deterministically, through the same allocation step the node runs (its '
-                    'input rules: stamp checks, tach age, feed-forward timeout, wheel_enabled '
-                    "and the node's own /parameter_events, momentum-mode timer), each "
+                    'input rules: stamp checks, tach age, feed-forward timeout, wheel speed '
+                    "targets, wheel_enabled and the node's own /parameter_events, "
+                    'momentum-mode timer, wheel health monitor), each '
                     'stamped input at its header stamp, wheel speeds before a command stamped '
                     'at the same time. The configuration is the one the node published on '
                     '<node>/config, recorded in the bag, unless --params-file is given. '
                     'Writes a new bag with the inputs plus every output the node publishes '
                     '(wheel_torque_commands, wheel_commands, wheel_speed_commands in momentum '
                     'mode, allocation_status, allocation_fields, wheel_status, '
-                    'commanded/achieved/unallocated_torque, /diagnostics, <node>/config; not '
-                    'the envelope markers). No DDS needed.')
+                    'commanded/achieved/unallocated_torque, /diagnostics, <node>/config, '
+                    '<node>/wheel_bounds, <node>/wheel_health with health.mode on; not the '
+                    'envelope markers). No DDS needed.')
     p.add_argument('input', metavar='INPUT_BAG', help='rosbag2 bag directory to replay')
     p.add_argument('output', metavar='OUTPUT_BAG',
                    help='bag directory to create (must not exist); written only when '

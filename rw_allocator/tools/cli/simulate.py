@@ -56,8 +56,11 @@ def add_simulate_parser(subparsers) -> argparse.ArgumentParser:
         'simulate', help='run a closed-loop slew scenario and summarize it',
         description='Simulate a rigid spacecraft with its reaction wheels in closed loop: an '
                     'eigen-axis slew law, the allocation step (L-inf torque feed-forward and '
-                    'null-space tachometer feedback, paper Fig. 6) and the dynamics, then '
-                    'print the summary. Scenarios: ' + ', '.join(list_scenarios()) + '.')
+                    'null-space tachometer feedback, paper Fig. 6, within the per-tick torque '
+                    "bounds of the wheel speeds) and the dynamics with Basilisk's wheel "
+                    'model (torque, deadband, power and speed limits, Coulomb, Stribeck and '
+                    'viscous friction), then print the summary. Scenarios: '
+                    + ', '.join(list_scenarios()) + '.')
     p.add_argument('scenario', metavar='SCENARIO', nargs='?',
                    help='scenario name (--list prints them with a description)')
     p.add_argument('--config', metavar='PARAMS.yaml',
@@ -71,8 +74,9 @@ def add_simulate_parser(subparsers) -> argparse.ArgumentParser:
                    help=f'blend factor in [0, 1] for --law blend and --compare (default: the '
                         f'blend_k of --config, else {DEFAULT_BLEND_K})')
     p.add_argument('--plot', metavar='DIR',
-                   help='write wheel speed, torque, margin, attitude error and momentum '
-                        'envelope PNGs into DIR (one sub-directory per law with --compare)')
+                   help='write wheel speed, torque, margin, attitude error, momentum '
+                        'envelope, torque bounds and torque direction error PNGs into DIR '
+                        '(one sub-directory per law with --compare)')
     p.add_argument('--json', action='store_true', help='print JSON instead of a table')
     p.add_argument('--compare', action='store_true',
                    help='run linf, l2 and blend side by side and print one table')

@@ -28,11 +28,14 @@ from typing import List, Union
 import numpy as np
 
 from rw_allocator.allocation.envelope import Envelope
-from rw_allocator.sim.result import SimResult, SLEW_DONE_DEG
+from rw_allocator.sim.result import DIRECTION_MIN_UTILIZATION, SimResult, SLEW_DONE_DEG
 
 #: File names written by :func:`write_plots`, in order.
 PLOT_FILES = ('wheel_speeds.png', 'wheel_torques.png', 'margins.png', 'attitude_error.png',
-              'momentum_envelope.png')
+              'momentum_envelope.png', 'torque_bounds.png', 'torque_direction.png')
+
+#: Direction errors below this [deg] are drawn at it (log scale; exact runs reach 1e-14).
+DIRECTION_FLOOR_DEG = 1e-12
 
 PathLike = Union[str, Path]
 
@@ -286,6 +289,111 @@ def plot_momentum_envelope(result: SimResult, path: PathLike) -> Path:
     return _save(draw_momentum_envelope(result), path)
 
 
+def draw_bounds(result: SimResult):
+    """
+    Draw each wheel's torque bounds over time with its command, one panel per wheel.
+
+    Per panel, in order: the lower bound, the upper bound (thin, the band between them
+    shaded) and the commanded motor torque (solid). Where a step reported no bounds the lines
+    are empty (NaN).
+
+    :param result: the run
+    :return: the matplotlib Figure (Agg canvas)
+    """
+    n = result.plant.n
+    rows = (n + 1) // 2
+    fig = _figure((10.0, 2.0 + 1.6 * rows))
+    names = result.plant.array.names
+    lo, hi, t = result.lower_bounds, result.upper_bounds, result.t
+    lim = float(np.max(result.plant.tau_max))
+    first = None
+    for k in range(n):
+        ax = fig.add_subplot(rows, 2, k + 1, sharex=first)
+        first = first or ax
+        ax.plot(t, lo[:, k], color='tab:red', linewidth=0.9, label='lower bound')
+        ax.plot(t, hi[:, k], color='tab:blue', linewidth=0.9, label='upper bound')
+        ax.plot(t, result.u_cmd[:, k], color='k', linewidth=1.2, label='commanded')
+        ax.fill_between(t, lo[:, k], hi[:, k], color='0.85', zorder=0)
+        ax.set_ylim(-1.1 * lim, 1.1 * lim)
+        ax.set_ylabel(f'{names[k]} [N m]')
+        ax.grid(True, alpha=0.3)
+        _mark_events(ax, result)
+        if k == 0:
+            ax.legend(loc='best', fontsize='x-small', ncol=3)
+        if k >= n - 2:
+            ax.set_xlabel('time [s]')
+    fig.suptitle(_title(result, 'wheel torque bounds (power, speed, momentum) and commands'))
+    fig.tight_layout()
+    return fig
+
+
+def plot_bounds(result: SimResult, path: PathLike) -> Path:
+    """
+    Plot each wheel's torque bounds over time with its command.
+
+    :param result: the run
+    :param path: PNG file
+    :return: the path written
+    """
+    return _save(draw_bounds(result), path)
+
+
+def draw_torque_direction(result: SimResult):
+    """
+    Draw the angle between commanded and delivered body torque, and the envelope gauges.
+
+    Top: the angle [deg] on a log scale (floored at :data:`DIRECTION_FLOOR_DEG`), delivered =
+    ``-W dh/dt`` of the plant over each period, every tick faint and the ticks the summary
+    counts (command at least ``DIRECTION_MIN_UTILIZATION`` of the envelope) solid; bottom:
+    the command's gauge in the current (bounded) envelope and in the static one (above 1:
+    scaled back along itself).
+
+    :param result: the run
+    :return: the matplotlib Figure (Agg canvas)
+    """
+    fig = _figure((9.0, 6.5))
+    ax1 = fig.add_subplot(2, 1, 1)
+    err = np.maximum(result.torque_direction_error_deg, DIRECTION_FLOOR_DEG)
+    ax1.semilogy(result.t, err, color='tab:blue', alpha=0.3, linewidth=0.8,
+                 label='every tick (a tiny command is rounding and friction)')
+    counted = result.torque_utilization >= DIRECTION_MIN_UTILIZATION
+    ax1.semilogy(result.t, np.where(counted, err, np.nan), color='tab:blue',
+                 label=f'command >= {DIRECTION_MIN_UTILIZATION:.0%} of the envelope '
+                       f'(the summary)')
+    ax1.set_ylabel('torque direction error [deg]')
+    ax1.set_title(_title(result, 'torque direction error'))
+    ax1.grid(True, which='both', alpha=0.3)
+    ax1.legend(loc='best', fontsize='small')
+    _mark_events(ax1, result)
+    ax2 = fig.add_subplot(2, 1, 2, sharex=ax1)
+    # a direction the bounds cannot act along has a gauge of ~1e308: drawn at the top
+    top = max(1.2, min(3.0, float(np.nanmax(np.r_[result.torque_utilization, 1.0]))))
+    ax2.plot(result.t, np.minimum(result.state_envelope_utilization, 2.0 * top),
+             label='current envelope (bounds)')
+    ax2.plot(result.t, np.minimum(result.torque_utilization, 2.0 * top), linestyle='--',
+             label='static envelope')
+    ax2.axhline(1.0, color='k', linewidth=0.8)
+    ax2.set_ylim(0.0, top)
+    ax2.set_xlabel('time [s]')
+    ax2.set_ylabel('command utilization')
+    ax2.grid(True, alpha=0.3)
+    ax2.legend(loc='best', fontsize='small')
+    _mark_events(ax2, result)
+    fig.tight_layout()
+    return fig
+
+
+def plot_torque_direction(result: SimResult, path: PathLike) -> Path:
+    """
+    Plot the torque direction error and the envelope utilizations of the command.
+
+    :param result: the run
+    :param path: PNG file
+    :return: the path written
+    """
+    return _save(draw_torque_direction(result), path)
+
+
 def write_plots(result: SimResult, directory: PathLike) -> List[Path]:
     """
     Write every plot of a run into a directory (created if needed).
@@ -297,5 +405,5 @@ def write_plots(result: SimResult, directory: PathLike) -> List[Path]:
     out = Path(directory)
     out.mkdir(parents=True, exist_ok=True)
     funcs = (plot_wheel_speeds, plot_wheel_torques, plot_margins, plot_attitude_error,
-             plot_momentum_envelope)
+             plot_momentum_envelope, plot_bounds, plot_torque_direction)
     return [f(result, out / name) for f, name in zip(funcs, PLOT_FILES)]

@@ -1,0 +1,312 @@
+# Copyright 2026 rw_allocator maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+The allocation step under real wheels' limits (issue 11), against independent truth.
+
+Truth: an LP (scipy HiGHS) for the largest scale along a command within the bounds and for the
+minimax on control axes, ``numpy.linalg.pinv`` for L2 on control axes, the null space of W
+(``scipy.linalg.null_space``) for speed targets, and Basilisk's wheel-torque limiting
+(``applied_torque``, itself checked against Basilisk's equations in test_wheel_model.py):
+an allocation that respects the bounds is delivered unchanged.
+"""
+
+import math
+
+import numpy as np
+import pytest
+from rw_allocator.control.friction import FrictionModel
+from rw_allocator.control.step import AllocationStep, StepInputError, StepInputs, StepSettings
+from rw_allocator.control.wheel_limits import (
+    applied_torque, BOUND_MOMENTUM, BOUND_POWER, BOUND_SPEED, torque_bounds, WheelLimits)
+from rw_allocator.geometry.wheel_array import WheelArray
+from scipy.linalg import null_space
+from scipy.optimize import linprog
+
+ETA = 35.26438968
+TAU = 0.2          # [N m]
+H_MAX = 4.0        # [N m s]
+J = 0.02           # [kg m^2]; h_max at 200 rad/s
+DT = 0.02          # [s]
+
+
+def six(settings=StepSettings(), **limits):
+    """Build the paper's six-wheel array, its limits and step."""
+    arr = WheelArray.symmetric(6, ETA, h_max=H_MAX, tau_max=TAU)
+    lim = WheelLimits.of(6, max_torque=TAU, max_momentum=H_MAX, inertia=J, **limits)
+    return arr, lim, AllocationStep(arr, J, None, settings, limits=lim)
+
+
+def lp_scale(A, c, lo, hi):
+    """Largest s in [0, 1] with A u = s c, lo <= u <= hi (HiGHS)."""
+    n = A.shape[1]
+    res = linprog(np.r_[np.zeros(n), -1.0], A_eq=np.c_[A, -c[:, None]],
+                  b_eq=np.zeros(A.shape[0]), bounds=list(zip(lo, hi)) + [(0.0, 1.0)],
+                  method='highs')
+    assert res.status == 0
+    return float(res.x[-1])
+
+
+def lp_minimax(A, y, tau):
+    """Return min t s.t. A u = y, |u_k| <= t tau_k (HiGHS)."""
+    n = A.shape[1]
+    a_ub = np.block([[np.eye(n), -tau[:, None]], [-np.eye(n), -tau[:, None]]])
+    res = linprog(np.r_[np.zeros(n), 1.0], A_ub=a_ub, b_ub=np.zeros(2 * n),
+                  A_eq=np.c_[A, np.zeros(A.shape[0])], b_eq=y,
+                  bounds=[(None, None)] * n + [(0.0, None)], method='highs')
+    assert res.status == 0
+    return float(res.x[-1])
+
+
+def angle(a, b):
+    """Angle between two vectors [rad], accurate near 0 (0 when one of them is zero)."""
+    if not np.any(a) or not np.any(b):
+        return 0.0
+    return math.atan2(float(np.linalg.norm(np.cross(a, b))), float(a @ b))
+
+
+# ---------------------------------------------------------------------- speed-dependent bounds
+@pytest.mark.parametrize('case, limits, speed_scale', [
+    ('power', {'power_limit': 12.0}, 150.0),             # P/|Omega| below tau_max
+    ('near max_speed', {'max_speed': 160.0}, 159.9),     # outward side nearly closed
+    ('momentum limit', {}, 199.99),                  # J |Omega| at h_max: one-sided
+    ('all', {'power_limit': 20.0, 'max_speed': 170.0}, 165.0),
+])
+def test_bounded_step_is_delivered_exactly_along_the_command(case, limits, speed_scale):
+    arr, lim, step = six(StepSettings(null_gain=0.0), **limits)
+    rng = np.random.default_rng(11)
+    seen = {'inside': 0, 'scaled': 0, 'bounded': 0}
+    for _ in range(60):
+        speeds = speed_scale * np.sign(rng.normal(size=6)) * rng.uniform(0.9995, 1.0, 6)
+        speeds = np.clip(speeds, -(H_MAX / J) * (1 - 1e-9), H_MAX / J * (1 - 1e-9))
+        d = rng.normal(size=3)
+        torque_B = d / np.linalg.norm(d) * rng.uniform(0.01, 0.6)
+        u, _, rep = step.step(StepInputs(torque_B=torque_B, wheel_speeds=speeds,
+                                         tach_age=0.0, dt=DT))
+        lo, hi = rep.lower_bounds, rep.upper_bounds
+        assert rep.bounds_measured
+        assert np.all(u >= lo) and np.all(u <= hi)
+        # Basilisk's wheel model delivers it unchanged (to the rounding of its own P / |Omega|
+        # at a power bound: |u Omega| >= P_max returns that value again)
+        np.testing.assert_allclose(applied_torque(u, speeds, lim), u, rtol=1e-15, atol=0)
+        s = lp_scale(arr.W, -torque_B, lo, hi)
+        achieved = -(arr.W @ u)
+        np.testing.assert_allclose(achieved, s * torque_B, rtol=0,
+                                   atol=1e-12 * np.linalg.norm(torque_B) + 1e-9 * abs(s))
+        assert abs(angle(achieved, torque_B)) <= 1e-9 or s == 0.0
+        if 0.0 < s < 1.0:
+            assert rep.state_envelope_utilization == pytest.approx(1.0 / s, rel=1e-9)
+        if s == 1.0:
+            seen['inside'] += 1
+            assert rep.state_envelope_utilization <= 1.0 + 1e-9
+            assert np.linalg.norm(rep.unallocated_torque_B) <= 1e-12 * np.linalg.norm(torque_B)
+        else:
+            seen['scaled'] += 1
+            assert rep.limiting_wheels
+            assert rep.state_envelope_utilization > 1.0
+        seen['bounded'] += bool(rep.bounded_wheels)
+    assert seen['inside'] >= 5 and seen['scaled'] >= 5 and seen['bounded'] >= 10, seen
+
+
+def test_bound_codes_name_the_limit_that_binds():
+    arr, lim, step = six(StepSettings(null_gain=0.0), power_limit=12.0, max_speed=150.0)
+    speeds = np.array([100.0, -149.99, 199.999, 10.0, -50.0, 0.0])
+    _, _, rep = step.step(StepInputs(torque_B=np.zeros(3), wheel_speeds=speeds, tach_age=0.0,
+                                     dt=DT))
+    assert rep.upper_bound_by[0] == BOUND_POWER          # 12 W / 100 rad/s = 0.12 N m
+    # the power at the end of the tick, u (|Omega| + u dt / J) <= P
+    grow = 2 * 12.0 / (100.0 + math.sqrt(100.0 ** 2 + 4 * 12.0 * DT / J))
+    assert rep.upper_bounds[0] == pytest.approx(grow, rel=1e-15)
+    assert rep.lower_bounds[0] == pytest.approx(-0.12, rel=1e-15)   # slowing down: P / |Omega|
+    assert rep.lower_bound_by[1] == BOUND_SPEED           # J (150 - 149.99) / dt
+    assert rep.lower_bounds[1] == pytest.approx(-J * 0.01 / DT, rel=1e-9)
+    assert rep.upper_bounds[2] == 0.0                     # beyond max_speed: outward closed
+    assert rep.upper_bound_by[2] in (BOUND_SPEED, BOUND_MOMENTUM)
+    assert rep.lower_bounds[2] == pytest.approx(-12.0 / 199.999, rel=1e-15)
+
+
+def test_wheel_at_the_momentum_limit_still_gives_torque_inward():
+    # before issue 11 a wheel at h_max was held (no torque either way); now only outward is shut
+    arr, lim, step = six(StepSettings(null_gain=0.0))
+    speeds = np.array([H_MAX / J, 10.0, -20.0, 30.0, -40.0, 50.0])
+    torque_B = 0.1 * arr.W[:, 0]             # W u = -torque_B needs wheel 0 to slow down
+    u, _, rep = step.step(StepInputs(torque_B=torque_B, wheel_speeds=speeds, tach_age=0.0))
+    assert rep.upper_bounds[0] == 0.0 and rep.upper_bound_by[0] == BOUND_MOMENTUM
+    assert u[0] < -1e-3
+    np.testing.assert_allclose(-(arr.W @ u), torque_B, rtol=0, atol=1e-13)
+    u, _, rep = step.step(StepInputs(torque_B=-torque_B, wheel_speeds=speeds, tach_age=0.0))
+    assert u[0] <= 0.0 and 0 in rep.bounded_wheels
+    np.testing.assert_allclose(-(arr.W @ u), -torque_B, rtol=0, atol=1e-13)
+
+
+def test_stale_speeds_fall_back_to_static_limits_and_say_so():
+    arr, lim, step = six(power_limit=5.0)
+    speeds = np.full(6, 150.0)
+    torque_B = np.array([0.3, 0.0, 0.0])
+    u, _, rep = step.step(StepInputs(torque_B=torque_B, wheel_speeds=speeds, tach_age=1.0))
+    assert not rep.bounds_measured
+    np.testing.assert_array_equal(rep.upper_bounds, lim.max_torque)
+    assert any('static torque limits' in note for note in rep.notes)
+    u_fresh, _, rep = step.step(StepInputs(torque_B=torque_B, wheel_speeds=speeds, tach_age=0.0))
+    assert rep.bounds_measured and np.max(np.abs(u_fresh)) <= 5.0 / 150.0 * (1 + 1e-15)
+    assert np.max(np.abs(u)) > 5.0 / 150.0
+
+
+# ---------------------------------------------------------------------- deadband
+def test_deadband_leaves_no_wheel_between_zero_and_min_torque():
+    arr, lim, step = six(StepSettings(null_gain=0.5), min_torque=0.03)
+    rng = np.random.default_rng(5)
+    dead_seen = 0
+    for _ in range(80):
+        speeds = rng.uniform(-150, 150, 6)
+        torque_B = rng.normal(size=3) * rng.uniform(0.005, 0.1)
+        u, _, rep = step.step(StepInputs(torque_B=torque_B, wheel_speeds=speeds, tach_age=0.0))
+        a = np.abs(u)
+        assert not np.any((a > 0.0) & (a < 0.03)), u
+        np.testing.assert_allclose(applied_torque(u, speeds, lim), u, rtol=1e-15, atol=0)
+        achieved = -(arr.W @ u)
+        assert abs(angle(achieved, torque_B)) <= 1e-9
+        dead_seen += any('deadband' in note for note in rep.notes)
+    assert dead_seen >= 10
+
+
+# ---------------------------------------------------------------------- friction feed-forward
+def test_friction_feedforward_cancels_the_modelled_friction():
+    arr = WheelArray.symmetric(6, ETA, h_max=H_MAX, tau_max=TAU)
+    fr = FrictionModel.of(6, coulomb=0.004, static=0.006, stribeck_speed=2.0, viscous=2e-5)
+    speeds = np.array([120.0, -80.0, 3.0, -1.0, 60.0, -150.0])
+    torque_B = np.array([0.05, -0.02, 0.03])
+    # Basilisk's Stribeck branch is used only by a wheel speeding up from rest: none here yet
+    f = fr.torque(speeds, np.zeros(6, dtype=bool))
+    on = AllocationStep(arr, J, None, StepSettings(null_gain=0.0, friction_feedforward=True),
+                        friction=fr)
+    u, _, rep = on.step(StepInputs(torque_B=torque_B, wheel_speeds=speeds, tach_age=0.0))
+    np.testing.assert_allclose(rep.friction_torque, -f, rtol=1e-15)
+    # the wheels' net torque u + friction delivers the command
+    np.testing.assert_allclose(-(arr.W @ (u + f)), torque_B, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(rep.achieved_torque_B, torque_B, rtol=0, atol=1e-14)
+    # (the state carries Basilisk's Stribeck flags from tick to tick)
+    on_state = on.command(StepInputs(torque_B=torque_B, wheel_speeds=speeds, tach_age=0.0))[1]
+    assert on_state.stribeck is not None and not on_state.stribeck.any()
+    off = AllocationStep(arr, J, None, StepSettings(null_gain=0.0), friction=fr)
+    u_off, _, rep_off = off.step(StepInputs(torque_B=torque_B, wheel_speeds=speeds,
+                                            tach_age=0.0))
+    # without it the report says honestly what friction leaves of the command
+    np.testing.assert_allclose(rep_off.achieved_torque_B, -(arr.W @ (u_off + f)), atol=1e-15)
+    # W u = -torque_B, so what is not delivered is the friction's own body torque W f
+    np.testing.assert_allclose(rep_off.unallocated_torque_B, arr.W @ f, rtol=0, atol=1e-15)
+    assert np.linalg.norm(rep_off.unallocated_torque_B) > 1e-4
+
+
+def test_friction_feedforward_stays_inside_the_bounds():
+    arr = WheelArray.symmetric(6, ETA, h_max=H_MAX, tau_max=TAU)
+    lim = WheelLimits.of(6, max_torque=TAU, max_momentum=H_MAX, inertia=J, power_limit=0.3)
+    fr = FrictionModel.of(6, coulomb=0.01, viscous=1e-4)
+    step = AllocationStep(arr, J, None, StepSettings(null_gain=0.0, friction_feedforward=True),
+                          limits=lim, friction=fr)
+    speeds = np.array([190.0, -185.0, 180.0, -175.0, 170.0, -165.0])   # friction ~ P/|Omega|
+    u, _, rep = step.step(StepInputs(torque_B=np.array([0.2, 0.1, 0.0]), wheel_speeds=speeds,
+                                     tach_age=0.0, dt=DT))
+    assert np.all(u >= rep.lower_bounds) and np.all(u <= rep.upper_bounds)
+    np.testing.assert_allclose(applied_torque(u, speeds, lim), u, rtol=1e-15, atol=0)
+
+
+# ---------------------------------------------------------------------- speed targets
+def test_speed_targets_reachable_ones_are_met_unreachable_ones_projected():
+    arr = WheelArray.symmetric(6, ETA, h_max=H_MAX, tau_max=TAU)
+    N = null_space(arr.W)
+    rng = np.random.default_rng(3)
+    speeds = rng.uniform(-50, 50, 6)
+    gain = 0.5
+    reachable = speeds + (N @ rng.normal(size=3)) * 10.0
+    step = AllocationStep(arr, J, None, StepSettings(null_gain=gain), speed_targets=reachable)
+    u, _, rep = step.step(StepInputs(wheel_speeds=speeds, tach_age=0.0))
+    np.testing.assert_allclose(u, gain * J * (reachable - speeds), rtol=0, atol=1e-15)
+    assert rep.target_projection_error <= 1e-12 * np.linalg.norm(reachable)
+    # a target moving the total momentum is out of reach by exactly its range part
+    v = rng.normal(size=3)
+    off = reachable + (arr.W.T @ v) / J
+    u, _, rep = step.step(StepInputs(wheel_speeds=speeds, tach_age=0.0,
+                                     wheel_speed_targets=off))
+    assert rep.target_projection_error == pytest.approx(np.linalg.norm(arr.W.T @ v) / J,
+                                                        rel=1e-12)
+    np.testing.assert_allclose(arr.W @ u, 0.0, atol=1e-15)          # never torques the body
+    np.testing.assert_allclose(u, gain * J * (reachable - speeds), rtol=0, atol=1e-14)
+    with pytest.raises(StepInputError, match='wheel_speed_targets must be 6 finite'):
+        step.step(StepInputs(wheel_speeds=speeds, tach_age=0.0,
+                             wheel_speed_targets=np.full(5, 1.0)))
+
+
+def test_speed_targets_are_reached_in_closed_loop_on_the_wheels():
+    # wheel dynamics J dOmega/dt = u with the body torque zero: the null-space loop converges
+    arr = WheelArray.symmetric(6, ETA, h_max=H_MAX, tau_max=TAU)
+    N = null_space(arr.W)
+    speeds = np.array([20.0, -10.0, 5.0, 40.0, -30.0, 0.0])
+    target = speeds + N @ np.array([30.0, -20.0, 10.0])
+    step = AllocationStep(arr, J, None, StepSettings(null_gain=1.0), speed_targets=target)
+    for _ in range(2000):
+        u, _, _ = step.step(StepInputs(wheel_speeds=speeds, tach_age=0.0, dt=DT))
+        speeds = speeds + u / J * DT
+    np.testing.assert_allclose(speeds, target, rtol=0, atol=1e-6 * np.abs(target).max())
+
+
+# ---------------------------------------------------------------------- control axes
+@pytest.mark.parametrize('rows', [
+    [[1.0, 0.0, 0.0]],
+    [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]],
+    [[0.0, 0.6, 0.8], [1.0, 0.0, 0.0]],
+])
+def test_control_axes_allocate_only_their_components(rows):
+    C = np.array(rows)
+    arr = WheelArray.symmetric(6, ETA, h_max=H_MAX, tau_max=TAU)
+    rng = np.random.default_rng(9)
+    linf = AllocationStep(arr, J, None, StepSettings(null_gain=0.0), control_axes=C)
+    l2 = AllocationStep(arr, J, None, StepSettings(law='l2', null_gain=0.0), control_axes=C)
+    A = C @ arr.W
+    for _ in range(20):
+        torque_B = rng.normal(size=3) * 0.1
+        u, _, rep = linf.step(StepInputs(torque_B=torque_B))
+        np.testing.assert_allclose(A @ u, -C @ torque_B, rtol=0, atol=1e-13)
+        assert np.max(np.abs(u) / TAU) == pytest.approx(lp_minimax(A, -C @ torque_B,
+                                                                   arr.tau_max), rel=1e-9)
+        assert np.linalg.norm(rep.unallocated_torque_B) <= 1e-13
+        u2, _, _ = l2.step(StepInputs(torque_B=torque_B))
+        np.testing.assert_allclose(u2, np.linalg.pinv(A) @ (-C @ torque_B), rtol=0,
+                                   atol=1e-14)
+
+
+def test_the_bounds_of_every_reading_are_torque_bounds_of_it():
+    # the step skips torque_bounds for a reading far from every limit (one vector test):
+    # whatever path, the report's bounds are those of torque_bounds at the momentum margin
+    arr = WheelArray.symmetric(6, ETA, h_max=H_MAX, tau_max=TAU)
+    margin = StepSettings().momentum_limit_margin
+    rng = np.random.default_rng(21)
+    for limits in ({'power_limit': 12.0, 'max_speed': 150.0}, {'power_limit': 30.0}, {}):
+        lim = WheelLimits.of(6, max_torque=TAU, max_momentum=H_MAX, inertia=J, **limits)
+        ref = WheelLimits.of(6, max_torque=TAU, max_momentum=H_MAX * (1 - margin), inertia=J,
+                             **limits)
+        step = AllocationStep(arr, J, None, StepSettings(), limits=lim)
+        paths = set()
+        for _ in range(300):
+            speeds = rng.uniform(-1.0, 1.0, 6) * rng.choice([40.0, 60.0, 150.0, 200.0])
+            if rng.random() < 0.3:                            # one wheel at h_max
+                speeds[rng.integers(6)] = rng.choice([-1.0, 1.0]) * 199.9
+            _, _, rep = step.step(StepInputs(torque_B=np.zeros(3), wheel_speeds=speeds,
+                                             tach_age=0.0, dt=DT))
+            b = torque_bounds(ref, speeds, DT)
+            for got, want in ((rep.lower_bounds, b.lo), (rep.upper_bounds, b.hi),
+                              (rep.lower_bound_by, b.lo_by), (rep.upper_bound_by, b.hi_by)):
+                np.testing.assert_array_equal(got, want)
+            paths.add(b.static)
+        assert paths == {True, False}
