@@ -508,7 +508,7 @@ class BoundedAllocator:
             return BoundedAllocation(np.zeros(self.n), 0.0, UTILIZATION_MAX, (-1, -1), y,
                                      self.tau, q, self)
         if e:
-            lam_n, lam = lam, min(math.ldexp(lam, e), UTILIZATION_MAX)
+            lam_n, lam = lam, _scaled_up(lam, e)
         else:
             lam_n = lam
         if lam > 1.0:
@@ -578,7 +578,7 @@ class BoundedAllocator:
                           min(ab[:-1].tolist()) > 0.0)[0]
         if lam == math.inf:
             return UTILIZATION_MAX
-        return min(math.ldexp(lam, e), UTILIZATION_MAX) if e else lam
+        return _scaled_up(lam, e) if e else lam
 
     def l2(self, c: np.ndarray) -> np.ndarray:
         """
@@ -603,6 +603,13 @@ class BoundedAllocator:
         if len(hit) == 1:
             return self._out_of_plane[hit[0]]
         return tuple(sorted(set().union(*(self._out_of_plane[r] for r in hit))))
+
+
+def _scaled_up(lam: float, e: int) -> float:
+    """Return ``lam * 2^e`` capped at UTILIZATION_MAX (``math.ldexp`` raises on overflow)."""
+    if math.frexp(lam)[1] + e > 1024:
+        return UTILIZATION_MAX
+    return min(math.ldexp(lam, e), UTILIZATION_MAX)
 
 
 def _control_rows(control_axes) -> Optional[np.ndarray]:

@@ -363,8 +363,9 @@ PARAMETERS: Tuple[ParamSpec, ...] = (
               f'{LIMIT_RATIO_MAX:g} between wheels.', min=LIMIT_MIN, max=LIMIT_MAX),
     ParamSpec('min_torque', 'double[]', (0.0,), 'N m',
               'Deadband of each wheel (Basilisk u_min): a motor torque of smaller magnitude '
-              'is not delivered, so no wheel is commanded inside it; one value for all wheels '
-              'or one per wheel, below max_torque; 0: none.', min=0.0, max=LIMIT_MAX),
+              'is not delivered, so in torque mode no wheel is commanded inside it (momentum '
+              'mode keeps the box bounds only); one value for all wheels or one per wheel, '
+              'below max_torque; 0: none.', min=0.0, max=LIMIT_MAX),
     ParamSpec('power_limit', 'double[]', (0.0,), 'W',
               'Motor power limit of each wheel (Basilisk P_max): at speed Omega the torque is '
               'bounded by power_limit / |Omega|; one value for all wheels or one per wheel; '

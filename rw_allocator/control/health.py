@@ -59,9 +59,9 @@ mode.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 import math
-from typing import Tuple
+from typing import Optional, Tuple
 
 import numpy as np
 
@@ -187,6 +187,24 @@ class HealthMonitor:
         zeros = [_frozen(np.zeros(n)) for _ in range(8)]
         return HealthState(_frozen(np.full(n, math.nan)), *zeros,
                            _frozen(np.full(n, HEALTH_OK, dtype=int)))
+
+    def restart(self, state: HealthState, clear: Optional[np.ndarray] = None) -> HealthState:
+        """
+        Forget the evidence of a state (readings, window, residual, time beyond the threshold).
+
+        For a gap in the readings or torques the monitor did not see (an inactive node,
+        speed-only momentum mode): the next reading only starts a new window. A latched
+        failure stays, except on the wheels in ``clear`` (a wheel enabled again is judged
+        afresh).
+
+        :param state: the state so far
+        :param clear: (n,) bool, wheels whose failure is forgotten too (default none)
+        :return: the state with every wheel's evidence reset
+        """
+        status = np.where(state.status == HEALTH_FAILED, HEALTH_FAILED, HEALTH_OK)
+        if clear is not None:
+            status[np.asarray(clear, dtype=bool)] = HEALTH_OK
+        return replace(self.initial(), status=_frozen(status))
 
     def verdict(self, state: HealthState) -> HealthVerdict:
         """

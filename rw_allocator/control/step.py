@@ -66,7 +66,7 @@ from rw_allocator.control.report import (
     ReportBuilder, SAT_DISABLED, SAT_MOMENTUM, SAT_NONE, SAT_TORQUE, SATURATION_NAMES,
     StepReport)
 from rw_allocator.control.wheel_limits import (
-    BOUND_TORQUE, torque_bounds, TorqueBounds, WheelLimits)
+    BOUND_NONE, BOUND_TORQUE, torque_bounds, TorqueBounds, WheelLimits)
 from rw_allocator.geometry.linalg import LIMIT_MAX, limit_range, per_wheel
 from rw_allocator.geometry.wheel_array import WheelArray
 
@@ -249,15 +249,19 @@ def _embed(vals: np.ndarray, idx: np.ndarray, n: int) -> np.ndarray:
 class _Box:
     """A tick's bounds as the allocation uses them: zero for unusable wheels, as lists too."""
 
-    __slots__ = ('bounds', 'lo', 'hi', 'lo_list', 'hi_list', 'lo_u', 'hi_u', 'static')
+    __slots__ = ('bounds', 'lo', 'hi', 'lo_by', 'hi_by', 'lo_list', 'hi_list', 'lo_u', 'hi_u',
+                 'static')
 
     def __init__(self, bounds: TorqueBounds, sub: _Subset):
         self.bounds = bounds
         if sub.full:
             self.lo, self.hi = self.lo_u, self.hi_u = bounds.lo, bounds.hi
-        else:
+            self.lo_by, self.hi_by = bounds.lo_by, bounds.hi_by
+        else:                                  # a disabled wheel gets 0: [0, 0], no limit
             self.lo = np.where(sub.usable, bounds.lo, 0.0)
             self.hi = np.where(sub.usable, bounds.hi, 0.0)
+            self.lo_by = np.where(sub.usable, bounds.lo_by, BOUND_NONE)
+            self.hi_by = np.where(sub.usable, bounds.hi_by, BOUND_NONE)
             self.lo_u, self.hi_u = self.lo[sub.idx], self.hi[sub.idx]
         self.lo_list, self.hi_list = self.lo.tolist(), self.hi.tolist()
         #: +-max_torque on every usable wheel: the paper's case
@@ -443,10 +447,21 @@ class AllocationStep:
         notes: List[str] = []
         speeds, tach, fresh = self._speeds(inputs, notes)
         h_meas = None if tach is None else tach.h_meas
+        if fresh and not (math.isfinite(inputs.dt) and inputs.dt > 0.0):
+            raise StepInputError(f'dt must be finite and > 0 [s] (the horizon of the speed '
+                                 f'and momentum headroom), got {inputs.dt!r}')
+        # Basilisk's Stribeck-branch flags follow the wheels whatever the mode; a tick
+        # without fresh speeds keeps them
+        flags = state.stribeck
+        if fresh and self._stribeck:
+            flags = self._stribeck_flags(state, speeds)
+        carried = (_NO_STATE if flags is None else StepState(
+            stribeck=flags, speeds_before=speeds if fresh else state.speeds_before))
         if inputs.momentum_B is not None:
             return self._momentum_step(
                 inputs, state, h_meas, fresh, notes,
-                self._bounds(tach, speeds, inputs.dt).bounds if fresh else None)
+                self._bounds(tach, speeds, inputs.dt) if fresh else None, carried,
+                flags if fresh else None, speeds)
         torque_B = np.zeros(3) if inputs.torque_B is None else np.asarray(
             inputs.torque_B, dtype=float)
         c = -torque_B
@@ -460,7 +475,8 @@ class AllocationStep:
             box = kept[1] if kept is not None and kept[0] == inputs.dt else self._bounds(
                 tach, speeds, inputs.dt)
         sub = self.base
-        flags = self._stribeck_flags(state, speeds) if fresh and self._stribeck else None
+        if not fresh:
+            flags = None                      # the friction model is not evaluated
         if self._plain and (not fresh or tach.static):
             u, ff, u_ns, scale, target_info, proj_err = self._torque_once(
                 sub, c, feedback, targets)
@@ -470,17 +486,16 @@ class AllocationStep:
                 sub, c, feedback, targets, box, (tach, speeds) if fresh else None, flags)
         if not fresh and self._dynamic and inputs.wheel_speeds is not None:
             notes.append('no fresh wheel speeds: static torque limits (+-max_torque)')
-        new_state = _NO_STATE if flags is None else StepState(stribeck=flags,
-                                                              speeds_before=speeds)
+        new_state = carried
 
         def finish() -> StepReport:
             return self._torque_report(
                 inputs, u, torque_B, c, sub, ff, u_ns, scale, target_info, proj_err, lim,
-                box.bounds, speeds, h_meas, fresh, notes, tach if fresh else None, flags)
+                box, speeds, h_meas, fresh, notes, tach if fresh else None, flags)
         return u, new_state, finish
 
     def _torque_report(self, inputs, u, torque_B, c, sub, ff, u_ns, scale, target_info,
-                       proj_err, lim, bounds, speeds, h_meas, fresh, notes, tach, flags
+                       proj_err, lim, box, speeds, h_meas, fresh, notes, tach, flags
                        ) -> StepReport:
         """Build the report of a torque-mode tick (after the answer)."""
         sep_ok, k_used = target_info
@@ -494,7 +509,7 @@ class AllocationStep:
         unallocated = None
         if self._controlled is not None:
             unallocated = self._controlled @ (torque_B - achieved)
-        extra = self._bounds_report(u, c, sub, ff, lim, bounds)
+        extra = self._bounds_report(u, c, sub, ff, lim, box)
         if lim is not None:
             ff = extra.pop('ff')
         else:
@@ -683,6 +698,7 @@ class AllocationStep:
             u_ns, info, proj = (None, (True, 0.0), math.nan) if fb is None else fb[:1] + fb[2:]
             return u, None, u_ns, scale, info, proj, _BoundedTick(res, law, self._zeros, ())
         u_ff = np.zeros(n)
+        f = None
         if self._ff_on and reading is not None:
             tach, speeds = reading
             f = self._friction_of(tach, speeds) if flags is None else self.friction.torque(
@@ -692,7 +708,15 @@ class AllocationStep:
         lo_a, hi_a = lo - u_ff, hi - u_ff
         fixed: Tuple[int, ...] = ()
         for _ in range(n + 1):
-            vals, res, law = self._distribute(sub, c, lo_a[idx], hi_a[idx])
+            # friction the feed-forward cannot cancel (a wheel whose bounds leave no room for
+            # it, one held in the deadband, a disabled wheel still spinning) torques the body:
+            # the other wheels take it, so that W (u + friction) = c inside the envelope
+            c_eff = c
+            if f is not None:
+                rest = u_ff + f
+                if rest.any():
+                    c_eff = c - self.array.W @ rest
+            vals, res, law = self._distribute(sub, c_eff, lo_a[idx], hi_a[idx])
             u = u_ff + _embed(vals, idx, n)
             scale = 0.0
             if fb is not None and not fixed:
@@ -793,11 +817,12 @@ class AllocationStep:
         return out
 
     def _bounds_report(self, u: np.ndarray, c: np.ndarray, sub: _Subset, ff,
-                       lim: Optional['_BoundedTick'], bounds: TorqueBounds) -> dict:
+                       lim: Optional['_BoundedTick'], box: '_Box') -> dict:
         """Return what the report says of the bounds, friction and the current envelope."""
         notes: List[str] = []
-        out = {'lower_bounds': bounds.lo, 'upper_bounds': bounds.hi,
-               'lower_bound_by': bounds.lo_by, 'upper_bound_by': bounds.hi_by,
+        bounds = box.bounds
+        out = {'lower_bounds': box.lo, 'upper_bounds': box.hi,
+               'lower_bound_by': box.lo_by, 'upper_bound_by': box.hi_by,
                'bounds_measured': bounds.measured, 'friction_torque': np.zeros(self._n),
                'limiting_wheels': (), 'bounded_wheels': self._bounded_wheels(u, bounds),
                'notes': notes, 'ff': None}
@@ -821,8 +846,8 @@ class AllocationStep:
             env = sub.bounded.gauge(c, -tau, tau)
             util = env if self.settings.law == 'linf' else float(
                 np.max(np.abs(sub.bounded.l2(c)) / tau))
-        lo_a = np.where(sub.usable, bounds.lo, 0.0) - lim.u_ff
-        hi_a = np.where(sub.usable, bounds.hi, 0.0) - lim.u_ff
+        lo_a = box.lo - lim.u_ff
+        hi_a = box.hi - lim.u_ff
         if lim.fixed:
             lo_a[list(lim.fixed)] = hi_a[list(lim.fixed)] = 0.0
         state = res.utilization if res is not None else sub.bounded.gauge(
@@ -855,12 +880,15 @@ class AllocationStep:
 
     # ------------------------------------------------------------------ momentum mode
     def _momentum_step(self, inputs: StepInputs, state: StepState, h_meas, fresh, notes,
-                       bounds: Optional[TorqueBounds]):
+                       box: Optional['_Box'], carried: StepState,
+                       flags: Optional[np.ndarray], speeds: Optional[np.ndarray]):
         """
         Momentum law: L-inf of the commanded momentum (Eq. 15), torque as its rate.
 
         The rate torque is scaled back along itself (in wheel space) into the torque limits,
-        and into the current bounds when a speed, power or momentum bound is tighter.
+        and into the current bounds when a speed, power or momentum bound is tighter (the box
+        only: the deadband, the friction feed-forward and control axes are torque-mode
+        features).
         """
         n = self.n
         sub = self.base
@@ -897,29 +925,34 @@ class AllocationStep:
                 rate_B = diff
             else:
                 u = diff / inputs.dt
-            if bounds is not None and not self._tach.static:
-                k = box_headroom_scale([0.0] * n, u.tolist(), bounds.lo.tolist(),
-                                       bounds.hi.tolist())
+            if box is not None and not box.static:
+                k = box_headroom_scale([0.0] * n, u.tolist(), box.lo_list, box.hi_list)
                 if k < 1.0:
                     u = k * u
                     rate_B = diff
                     notes.append('momentum rate beyond the current bounds: torque scaled back')
-        if bounds is None:
-            bounds = self._static_box.bounds
+        if box is None:
+            box = self._static_box
 
         def finish() -> StepReport:
-            achieved = -(self.array.W @ u)
-            asked = achieved if rate_B is None else self._rate_torque(rate_B, inputs.dt)
+            f_model = None
+            if fresh and self.friction is not None:
+                f_model = (self._friction_of(self._tach, speeds) if flags is None
+                           else self.friction.torque(speeds, flags))
+            achieved = -(self.array.W @ (u if f_model is None else u + f_model))
+            asked = -(self.array.W @ u) if rate_B is None else self._rate_torque(
+                rate_B, inputs.dt)
             return self._reports.build(
                 u=u, torque_B=asked, achieved=achieved, ff=(util_t, (-1, -1), 0.0),
                 sat=self._reports.saturation(u, h_meas, frozenset()), u_ns=np.zeros(n),
                 ns_scale=0.0, speeds=None if h_meas is None else h_meas / self.inertia,
                 h_meas=h_meas, fresh=fresh, sep_ok=True, k_used=0.0, mode='momentum',
                 notes=notes, lost_axes=sub.lost_axes, h_cmd=h_cmd, momentum_utilization=util_m,
-                lower_bounds=bounds.lo, upper_bounds=bounds.hi, lower_bound_by=bounds.lo_by,
-                upper_bound_by=bounds.hi_by, bounds_measured=bounds.measured,
-                bounded_wheels=self._bounded_wheels(u, bounds))
-        return u, StepState(momentum_command=h_cmd), finish
+                lower_bounds=box.lo, upper_bounds=box.hi, lower_bound_by=box.lo_by,
+                upper_bound_by=box.hi_by, bounds_measured=box.bounds.measured,
+                bounded_wheels=self._bounded_wheels(u, box.bounds))
+        return u, StepState(momentum_command=h_cmd, stribeck=carried.stribeck,
+                            speeds_before=carried.speeds_before), finish
 
     def _rate_torque(self, diff: np.ndarray, dt: float) -> np.ndarray:
         """

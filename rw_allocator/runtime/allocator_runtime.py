@@ -57,10 +57,12 @@ the horizon of the speed and momentum headroom of its torque bounds. ``wheel_spe
 ``max_momentum``) override the fixed targets until the wheels change or the clock jumps. With
 ``health.mode`` report or disable, every accepted speed reading goes through the
 :class:`~rw_allocator.control.health.HealthMonitor` with the modelled applied torque
-(:func:`~rw_allocator.control.wheel_limits.applied_torque`) of the last command; its state is
-in the snapshot and restarts with any configuration change or clock jump. A suspect wheel is a
-WARN, a failed one an ERROR, by name; in disable mode a newly failed wheel is disabled through
-the same :class:`ParameterRequest` as ``wheel_enabled`` (so it is kept in the state file).
+(:func:`~rw_allocator.control.wheel_limits.applied_torque`) of the commands held since the
+previous reading, time-weighted; its state is in the snapshot, carried over a change that
+leaves its model alone and restarted by one that does or by a clock jump. A suspect wheel is a
+WARN, a failed one an ERROR, by name; in disable mode a failed wheel is disabled through the
+same :class:`ParameterRequest` as ``wheel_enabled`` (so it is kept in the state file), unless
+the others would lose a body axis without it.
 The status records carry the per-wheel bounds (``~/wheel_bounds``) and health
 (``~/wheel_health``).
 
@@ -73,20 +75,21 @@ share; :func:`parameter_value` knows the ``rcl_interfaces/msg/ParameterValue`` t
 from __future__ import annotations
 
 from collections import Counter
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 import functools
 import math
 from types import MappingProxyType
-from typing import Any, Callable, Dict, List, Mapping, Optional, Tuple, Union
+from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
 from rw_allocator.config.config import (AllocatorConfig, config_from_parameters,
                                         speed_target_reasons)
-from rw_allocator.control.health import HealthMonitor, HealthState, HealthVerdict
+from rw_allocator.control.health import HEALTH_FAILED, HealthMonitor, HealthState, HealthVerdict
 from rw_allocator.control.step import (AllocationStep, StepInputError, StepInputs, StepReport,
                                        StepState)
 from rw_allocator.control.wheel_limits import applied_torque
+from rw_allocator.geometry.linalg import lost_axes
 from rw_allocator.runtime import topics
 from rw_allocator.runtime.config_topic import config_yaml
 from rw_allocator.runtime.status import (CLOCK_JUMPS, COUNTERS, diagnostic_name,
@@ -471,13 +474,48 @@ def _settled(snap: 'Snapshot', report: StepReport, state: StepState) -> 'Snapsho
                     last_torques=report.wheel_torques)
 
 
+def _held_until(snap: 'Snapshot', t_ns: int) -> Dict[str, Any]:
+    """
+    Add the torque held since ``health_since_ns`` up to ``t_ns`` to the health impulse.
+
+    :param snap: the snapshot before the torque changes (its ``last_torques`` held)
+    :param t_ns: time the hold ends [ns] (a new command, or a speed reading)
+    :return: the snapshot fields to change (``health_impulse``, ``health_held_s``,
+        ``health_since_ns``)
+    """
+    since = snap.health_since_ns
+    impulse, held = snap.health_impulse, snap.health_held_s
+    if since is not None and t_ns > since and snap.speeds is not None:
+        dt = (t_ns - since) * 1e-9
+        u = snap.last_torques if snap.last_torques is not None else np.zeros(snap.config.n)
+        applied = applied_torque(u, snap.speeds, snap.config.wheel_limits) * dt
+        impulse = applied if impulse is None else impulse + applied
+        held += dt
+    return {'health_impulse': impulse, 'health_held_s': held,
+            'health_since_ns': t_ns if since is None else max(since, t_ns)}
+
+
+def _keeps_axes(config: AllocatorConfig, wheels: Sequence[int]) -> bool:
+    """
+    Tell whether disabling some wheels leaves the others every body axis they have now.
+
+    :param config: the configuration in force
+    :param wheels: wheels to disable (indices)
+    :return: True when the enabled wheels less these span as many axes as now
+    """
+    left = np.array(config.enabled, dtype=bool)
+    left[list(wheels)] = False
+    return lost_axes(config.axes[left]).shape[0] == config.lost_axes.shape[0]
+
+
 def _health_model(config: AllocatorConfig) -> tuple:
     """Return what the health monitor's model depends on (equal: its state carries over)."""
     arrays = (config.tau_max, config.h_max, config.inertia, config.min_torque,
               config.power_limit, config.max_speed, config.friction_coulomb,
               config.friction_static, config.friction_stribeck_speed, config.friction_viscous)
+    # the mode is not the model: switching report to disable keeps what was found
     return (config.wheel_names, tuple(np.asarray(a, dtype=float).tobytes() for a in arrays),
-            config.health_settings())
+            replace(config.health_settings(), mode='report'))
 
 
 def _counted(faults: Mapping[str, int], kind: str) -> Mapping[str, int]:
@@ -493,7 +531,8 @@ class Snapshot:
 
     The report and the step state are those of this wheel configuration (``config_id``), the
     wheel speeds and speed targets those of these wheels (names), the health monitor's
-    state that of this configuration (restarted on any change); the counters (``faults``,
+    state that of this configuration's monitor model (restarted when it changes); the
+    counters (``faults``,
     ``steps``, ``clock_jumps``, ``scaled``) carry over from one configuration to the next.
     """
 
@@ -524,6 +563,12 @@ class Snapshot:
     health: Optional[HealthVerdict] = None         #: its latest verdict, None before one
     #: wheels the health monitor disabled since the start (``health.mode`` disable)
     health_disabled: Tuple[str, ...] = ()
+    #: the modelled applied impulse [N m s] (n,) of the torques held since the last speed
+    #: reading, their total time [s] and the time the last of them started [ns]: the health
+    #: monitor takes their time-weighted mean, not the last command alone
+    health_impulse: Optional[np.ndarray] = None
+    health_held_s: float = 0.0
+    health_since_ns: Optional[int] = None
 
     @classmethod
     def of(cls, candidate: Candidate, **state: Any) -> 'Snapshot':
@@ -615,6 +660,9 @@ class AllocatorRuntime:
         self._period_spent = False      # this diagnostics period's status went out at once
         self._state_error: Optional[str] = None
         self._deadline_missed = False
+        #: False between a deactivation and the next activation or command: the wheels are
+        #: then not ours, and the health monitor does not judge them
+        self._commanding = True
         self._control_next: Optional[int] = None
         self._diag_next = int(start_ns) + self._snap.diagnostics_period_ns
         self._last_now = int(start_ns)
@@ -715,8 +763,24 @@ class AllocatorRuntime:
                       'health': old.health}
         elif (candidate.health is not None and old.health_monitor is not None
               and _health_model(candidate.config) == _health_model(old.config)):
-            health = {'health_monitor': candidate.health, 'health_state': old.health_state,
-                      'health': old.health}
+            # a wheel enabled again is judged afresh (its latched failure forgotten)
+            back = np.asarray(candidate.config.enabled) & ~np.asarray(old.config.enabled)
+            state = (candidate.health.restart(old.health_state, clear=back) if back.any()
+                     else old.health_state)
+            health = {'health_monitor': candidate.health, 'health_state': state,
+                      'health': candidate.health.verdict(state),
+                      'health_impulse': old.health_impulse, 'health_held_s': old.health_held_s,
+                      'health_since_ns': old.health_since_ns}
+        # a wheel enabled again (by the operator) leaves the monitor's list of disabled ones
+        disabled = tuple(name for name in old.health_disabled if not (
+            name in candidate.config.wheel_names and candidate.config.enabled[
+                candidate.config.wheel_names.index(name)]))
+        # topic speed targets stay while they are within the new limits
+        targets = old.speed_targets if same_wheels else None
+        if targets is not None and speed_target_reasons(
+                targets, candidate.config.max_speed, candidate.config.inertia,
+                candidate.config.h_max):
+            targets = None
         self._snap = Snapshot.of(
             candidate, faults=old.faults, steps=old.steps, clock_jumps=old.clock_jumps,
             scaled=old.scaled, report=old.report if same_id else None,
@@ -724,9 +788,9 @@ class AllocatorRuntime:
             step_state=old.step_state if same_id else StepState(),
             speeds=old.speeds if same_wheels else None,
             speeds_t_ns=old.speeds_t_ns if same_wheels else 0,
-            speed_targets=old.speed_targets if same_wheels else None,
+            speed_targets=targets,
             last_torques=old.last_torques if same_wheels else None,
-            health_disabled=old.health_disabled, **health)
+            health_disabled=disabled, **health)
         if not same:
             t = self._last_now if now_ns is None else int(now_ns)
             out.append(ConfigOutput(t, candidate.config, self.node_name))
@@ -739,6 +803,7 @@ class AllocatorRuntime:
         :param now_ns: time [ns]
         :return: a pending step's outputs, then the :class:`ConfigOutput`
         """
+        self._commanding = True
         return self._settle_pending() + [ConfigOutput(now_ns, self._snap.config,
                                                       self.node_name)]
 
@@ -760,7 +825,15 @@ class AllocatorRuntime:
         self._feedforward = np.zeros(3)
         names = self._snap.config.wheel_names
         now = int(now_ns)
-        self._snap = self._snap.but(last_torques=np.zeros(len(names)))
+        snap = self._snap
+        self._commanding = False
+        health = {}
+        if snap.health_monitor is not None:
+            # what the wheels do while inactive is not ours to judge: the next reading after
+            # the activation starts anew (a latched failure stays)
+            health = {'health_state': snap.health_monitor.restart(snap.health_state),
+                      'health_impulse': None, 'health_held_s': 0.0, 'health_since_ns': None}
+        self._snap = snap.but(last_torques=np.zeros(len(names)), **health)
         return out + [CommandOutput(now, now, names, np.zeros(len(names)))]
 
     def reset_counters(self, now_ns: int) -> Tuple[Dict[str, int], List[Output]]:
@@ -1041,6 +1114,8 @@ class AllocatorRuntime:
         self._pending = None
         snap = self._snap
         self._snap = _settled(snap, report, state)
+        if snap.health_monitor is not None:
+            self._snap = self._snap.but(**_held_until(snap, t))
         out: List[Output] = []
         period = snap.status_period_ns
         if period == 0 or self._status_t is None or t - self._status_t >= period:
@@ -1274,35 +1349,57 @@ class AllocatorRuntime:
             if not self._stamp_ok(now, topic, stamp, out):
                 return out
             t = stamp or now
-        prev = self._snap.speeds
+        prev, prev_t = self._snap.speeds, self._snap.speeds_t_ns
         self._snap = self._snap.but(speeds=speeds, speeds_t_ns=t)
         self._deadline_missed = False
         if self._snap.health_monitor is not None:
-            out += self._judge_health(now, t, prev, speeds)
+            out += self._judge_health(now, t, prev, prev_t, speeds)
         return out
 
-    def _judge_health(self, now: int, t: int, prev: Optional[np.ndarray],
+    def _judge_health(self, now: int, t: int, prev: Optional[np.ndarray], prev_t: int,
                       speeds: np.ndarray) -> List[Output]:
         """
         Run the health monitor on an accepted speed reading taken at ``t`` [ns].
 
-        The applied torque is the model's (:func:`applied_torque`: Basilisk's limiting) of
-        the last command at the speeds it was applied at (the previous reading; this one for
-        the first). In ``disable`` mode a wheel newly failed is disabled through the same
-        change as ``wheel_enabled`` (a :class:`ParameterRequest` with its ``reason``).
+        The applied torque is the time-weighted mean, over the interval since the previous
+        reading, of the model's torques (:func:`applied_torque`: Basilisk's limiting at the
+        previous reading's speeds) of the commands held in it. An interval without that
+        evidence (the first reading, one after a gap longer than ``tach_timeout`` or after an
+        inactive spell, speed-only momentum mode) only starts a new window; latched failures
+        stay. In ``disable`` mode a wheel newly failed is disabled through the same change as
+        ``wheel_enabled`` (a :class:`ParameterRequest` with its ``reason``), unless the others
+        would lose a body axis without it (then it stays failed, ERROR, and enabled).
 
         :return: the disable request, and the diagnostics when the level changed
         """
         snap = self._snap
         cfg = snap.config
-        u = snap.last_torques if snap.last_torques is not None else np.zeros(cfg.n)
-        u_applied = applied_torque(u, speeds if prev is None else prev, cfg.wheel_limits)
-        state, verdict = snap.health_monitor.update(snap.health_state, t * 1e-9, speeds,
-                                                    u_applied, cfg.enabled)
+        monitor = snap.health_monitor
+        # the torque held since the previous reading, time-weighted (commands faster than
+        # the tachometer), as Basilisk's limiting applies it at the previous reading's speeds
+        held = _held_until(snap.but(speeds=prev), t) if prev is not None else {}
+        impulse, held_s = held.get('health_impulse'), held.get('health_held_s', 0.0)
+        state = snap.health_state
+        gap = prev is not None and t - prev_t > cfg.tach_timeout * 1e9
+        unknown = (self.momentum_mode and cfg.momentum_torque == 'none') or not self._commanding
+        if gap or unknown or impulse is None or held_s <= 0.0:
+            # no evidence of the torque over this interval (a gap in the readings, speed
+            # commands whose torque is the wheel drive's own, the first reading): start anew
+            state = monitor.restart(state)
+            u_applied = np.zeros(cfg.n)
+        else:
+            u_applied = impulse / held_s
+        state, verdict = monitor.update(state, t * 1e-9, speeds, u_applied, cfg.enabled)
         old = snap.health
-        self._snap = snap.but(health_state=state, health=verdict)
+        self._snap = snap.but(health_state=state, health=verdict, health_impulse=None,
+                              health_held_s=0.0, health_since_ns=t)
         out: List[Output] = []
-        failed = [k for k in verdict.newly_failed if cfg.enabled[k]]
+        # every failed wheel still enabled that the monitor has not disabled yet: a new
+        # failure, or one latched in report mode before a switch to disable
+        failed = [k for k in range(cfg.n) if verdict.status[k] == HEALTH_FAILED
+                  and cfg.enabled[k] and cfg.wheel_names[k] not in snap.health_disabled]
+        if failed and cfg.health_mode == 'disable' and not _keeps_axes(cfg, failed):
+            failed = []           # reported failed (ERROR), but the others need it
         if cfg.health_mode == 'disable' and failed:
             names = tuple(cfg.wheel_names[k] for k in failed)
             enabled = [bool(x) for x in cfg.enabled]
@@ -1339,6 +1436,7 @@ class AllocatorRuntime:
     def _answer(self, now: int, stamp: int, inputs: StepInputs,
                 tach_age: float) -> List[Output]:
         """Compute the wheel commands of one step; the report is left pending."""
+        self._commanding = True
         snap = self._snap
         try:
             u, state, finish = snap.step.command(inputs, snap.step_state)

@@ -1312,3 +1312,148 @@ def test_a_configuration_change_restarts_the_health_monitor():
     assert rt.snapshot.health is not None                 # the same configuration: kept
     rt.change_parameters(T0 + 5 * NS, {'health.persistence': 2.0}, 'invalid_input')
     assert rt.snapshot.health is None and rt.snapshot.health_state is not None
+
+
+def fly_rates(rt: AllocatorRuntime, seconds: float, stuck, t0: int, command_hz: float = 50.0,
+              tach_every: int = 5, amplitude: float = 0.15, plant: Optional[dict] = None):
+    """
+    Close the loop with commands faster than the tachometer (``tach_every`` commands a reading).
+
+    The plant applies each answer (Basilisk's limiting) for one command period; the stuck
+    wheels keep their speed.
+
+    :return: (every output, the time after the last command [ns])
+    """
+    plant = {} if plant is None else plant
+    omega = np.array(plant.get('omega', SPEEDS), dtype=float)
+    step_ns = int(round(NS / command_hz))
+    t, out = t0, []
+    for k in range(int(seconds * command_hz)):
+        t += step_ns
+        if k % tach_every == 0:
+            out += rt.handle_joint_state(t, joint_state(NAMES, omega, t))
+        phase = 2.0 * math.pi * 0.5 * k / command_hz
+        torque = amplitude * np.array([math.sin(phase), math.cos(0.7 * phase),
+                                       math.sin(1.3 * phase)])
+        u = answer(rt.handle_torque(t, vector3(torque, t)))
+        out += rt.settle(t)
+        cfg = rt.config
+        omega = omega + applied_torque(u, omega, cfg.wheel_limits) / cfg.inertia / command_hz
+        omega[list(np.atleast_1d(stuck))] = SPEEDS[list(np.atleast_1d(stuck))]
+    plant['omega'] = omega
+    return out, t
+
+
+def test_health_judges_the_time_weighted_torque_of_commands_faster_than_the_tach():
+    # review (issue 11): the monitor took the last command as held over the whole interval;
+    # with a 5 Hz tachometer read at the end of a period and 50 Hz commands of a 2 Hz sine,
+    # healthy wheels were disabled (the first at 10.6 s)
+    rt = runtime(**{'health.mode': 'disable'})
+    omega = np.array([50.0, -40.0, 30.0, -20.0, 60.0, -10.0])
+    out, low = [], 1.0
+    for k in range(1, 1500):
+        t = T0 + k * 20 * MS
+        torque = 0.15 * math.sin(2 * math.pi * k * 0.02 / 0.5) * np.array([1.0, 0.5, -0.3])
+        u = answer(rt.handle_torque(t, vector3(torque, t)))
+        omega = omega + u * 0.02 / rt.config.inertia       # held 20 ms, then read
+        if k % 10 == 0:
+            out += rt.handle_joint_state(t + 19 * MS, joint_state(NAMES, omega, t + 19 * MS))
+            eff = rt.snapshot.health.effectiveness
+            low = min(low, float(np.nanmin(eff))) if np.isfinite(eff).any() else low
+    assert not of(out, ParameterRequest)
+    assert not rt.snapshot.health.status.any() and low > 0.99
+    rt = runtime(**{'health.mode': 'disable'})
+    out, t = fly_rates(rt, 15.0, stuck=[], t0=T0)
+    assert not of(out, ParameterRequest)
+    rt = runtime(**{'health.mode': 'disable'})
+    out, t = fly_rates(rt, 15.0, stuck=2, t0=T0)
+    (req,) = of(out, ParameterRequest)
+    assert dict(req.changes) == {'enabled': [True, True, False, True, True, True]}
+
+
+def test_health_says_nothing_of_speed_only_momentum_mode():
+    # momentum_torque none: the wheels follow speed commands with their own drive torque,
+    # which the allocator does not know; the monitor failed every wheel
+    rt = runtime(**{'health.mode': 'disable', 'momentum_torque': 'none'})
+    omega = SPEEDS.copy()
+    out = rt.handle_momentum(T0, vector3((0.5, -0.3, 0.2), T0))
+    t = T0
+    for _ in range(200):
+        t += 20 * MS
+        out += rt.handle_joint_state(t, joint_state(NAMES, omega, t))
+        out += rt.handle_control_tick(t)
+        target = rt.snapshot.report.speed_commands if rt.snapshot.report else omega
+        omega = omega + 0.3 * (target - omega)          # the drives' own speed loops
+    assert not of(out, ParameterRequest)
+    assert not rt.snapshot.health.status.any()
+
+
+def test_an_inactive_spell_is_not_judged_and_a_latched_failure_stays():
+    rt = runtime(**{'health.mode': 'disable'})
+    plant = {}
+    out, t = fly(rt, 2.0, stuck=[], plant=plant)
+    rt.deactivate(t)
+    omega = plant['omega']
+    for _ in range(500):                   # another controller dumps momentum on rw1, rw2
+        t += 20 * MS
+        omega = omega + np.array([0.2, -0.2, 0, 0, 0, 0]) / 0.02 * 0.02
+        out += rt.handle_joint_state(t, joint_state(NAMES, omega, t))
+    plant['omega'] = omega
+    more, t = fly(rt, 4.0, stuck=[], t0=t, plant=plant)
+    assert not of(out + more, ParameterRequest)
+    assert not rt.snapshot.health.status.any()
+
+
+def test_a_wheel_enabled_again_is_judged_afresh():
+    rt = runtime(**{'health.mode': 'disable'})
+    plant = {}
+    out, t = fly(rt, 4.0, stuck=2, plant=plant)
+    (req,) = of(out, ParameterRequest)
+    rt.change_parameters(req.t_ns, req.changes, req.fault)
+    assert rt.snapshot.health.status[2] == 2                      # latched while disabled
+    rt.change_parameters(t, {'enabled': [True] * 6}, 'invalid_enable')   # the operator
+    assert rt.snapshot.health.status[2] == 0                      # judged afresh
+    assert rt.snapshot.health_disabled == ()
+    more, t = fly(rt, 4.0, stuck=2, t0=t, plant=plant)            # still stuck: again
+    (req,) = of(more, ParameterRequest)
+    assert dict(req.changes) == {'enabled': [True, True, False, True, True, True]}
+
+
+def test_switching_report_to_disable_keeps_and_disables_a_latched_failure():
+    rt = runtime(**{'health.mode': 'report'})
+    plant = {}
+    out, t = fly(rt, 4.0, stuck=2, plant=plant)
+    assert rt.snapshot.health.status.tolist() == [0, 0, 2, 0, 0, 0]
+    rt.change_parameters(t, {'health.mode': 'disable'}, 'invalid_input')
+    assert rt.snapshot.health.status.tolist() == [0, 0, 2, 0, 0, 0]   # the mode is no model
+    more, t = fly(rt, 0.1, stuck=2, t0=t, plant=plant)
+    (req,) = of(more, ParameterRequest)
+    assert dict(req.changes) == {'enabled': [True, True, False, True, True, True]}
+
+
+def test_disable_never_takes_a_body_axis():
+    rt = AllocatorRuntime(config_from_parameters({
+        'wheel_axes': [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        'wheel_names': ['rx', 'ry', 'rz'], 'health.mode': 'disable'}), T0)
+    omega = np.array([10.0, -20.0, 30.0])
+    out, t = [], T0
+    for k in range(250):
+        t += 20 * MS
+        out += rt.handle_joint_state(t, joint_state(('rx', 'ry', 'rz'), omega, t))
+        torque = 0.1 * np.array([math.sin(0.1 * k), math.cos(0.07 * k), math.sin(0.13 * k)])
+        u = answer(rt.handle_torque(t, vector3(torque, t)))
+        omega = omega + u / 0.02 * 0.02
+        omega[1] = -20.0                                           # ry stuck
+    assert rt.snapshot.health.status.tolist() == [0, 2, 0]
+    assert not of(out, ParameterRequest)                           # reported, kept enabled
+    assert rt.diagnostics_at(t).level == 'ERROR'
+
+
+def test_topic_speed_targets_are_dropped_by_a_change_that_puts_them_beyond_the_limits():
+    rt = runtime()
+    targets = [150.0, -150.0, 100.0, -100.0, 50.0, -50.0]
+    assert of(rt.handle_speed_targets(T0 + MS, joint_state(NAMES, targets, T0 + MS))) == []
+    rt.change_parameters(T0 + 2 * MS, {'max_speed': [180.0]}, 'invalid_input')
+    assert rt.snapshot.speed_targets.tolist() == targets          # still within
+    rt.change_parameters(T0 + 3 * MS, {'max_speed': [100.0]}, 'invalid_input')
+    assert rt.snapshot.speed_targets is None                      # 150 > 100: dropped

@@ -310,3 +310,73 @@ def test_the_bounds_of_every_reading_are_torque_bounds_of_it():
                 np.testing.assert_array_equal(got, want)
             paths.add(b.static)
         assert paths == {True, False}
+
+
+# ---------------------------------------------------------------------- review findings
+def test_friction_a_wheel_cannot_cancel_is_taken_by_the_others():
+    # review: wheel 0 at max_speed may not speed up, so its friction cannot be cancelled; its
+    # body torque turned the delivered torque by 8.75 deg (0.02 N m command, 4 % of the
+    # envelope); a disabled wheel still spinning has friction too
+    arr = WheelArray.symmetric(6, 30.0, h_max=1.0, tau_max=0.2)
+    lim = WheelLimits.of(6, max_torque=0.2, max_momentum=1.0, inertia=0.01, power_limit=12.0,
+                         max_speed=95.0)
+    fr = FrictionModel.of(6, coulomb=2e-3, viscous=2e-5)
+    speeds = np.array([95.0, -30.0, 20.0, 40.0, -50.0, 10.0])
+    torque_B = np.array([0.02, 0.0, 0.0])
+    for enabled in (None, [True] * 5 + [False]):
+        step = AllocationStep(arr, 0.01, enabled,
+                              StepSettings(null_gain=0.0, friction_feedforward=True),
+                              limits=lim, friction=fr)
+        u, _, rep = step.step(StepInputs(torque_B=torque_B, wheel_speeds=speeds, tach_age=0.0,
+                                         dt=0.1))
+        assert rep.upper_bounds[0] == 0.0 and u[0] <= 0.0
+        delivered = -(arr.W @ (applied_torque(u, speeds, lim) + fr.torque(speeds)))
+        assert abs(angle(delivered, torque_B)) <= 1e-12
+        np.testing.assert_allclose(delivered, torque_B, rtol=0, atol=1e-15)
+
+
+def test_stribeck_flags_survive_a_stale_tick_and_a_momentum_tick():
+    arr = WheelArray.symmetric(6, ETA, h_max=H_MAX, tau_max=TAU)
+    fr = FrictionModel.of(6, coulomb=0.002, static=0.004, stribeck_speed=2.0)
+    step = AllocationStep(arr, J, None, StepSettings(null_gain=0.0, friction_feedforward=True),
+                          friction=fr)
+    state = step.command(StepInputs(wheel_speeds=np.zeros(6), tach_age=0.0))[1]
+    state = step.command(StepInputs(wheel_speeds=np.full(6, 0.5), tach_age=0.0), state)[1]
+    assert state.stribeck.all()                           # speeding up from rest
+    for stale in (StepInputs(wheel_speeds=np.full(6, 0.5), tach_age=9.0),
+                  StepInputs(momentum_B=np.zeros(3), dt=0.02)):
+        kept = step.command(stale, state)[1]
+        np.testing.assert_array_equal(kept.stribeck, state.stribeck)
+        np.testing.assert_array_equal(kept.speeds_before, state.speeds_before)
+    state = step.command(StepInputs(wheel_speeds=np.full(6, 1.0), tach_age=0.0), kept)[1]
+    assert state.stribeck.all()                           # still the Stribeck branch
+
+
+def test_a_huge_command_under_active_bounds_is_scaled_not_an_overflow():
+    arr, lim, step = six(StepSettings(null_gain=0.0), power_limit=6.0)
+    speeds = np.array([150.0, -160.0, 170.0, -180.0, 190.0, -150.0])
+    torque_B = np.array([1e308, 1e308, 0.0])
+    u, _, rep = step.step(StepInputs(torque_B=torque_B, wheel_speeds=speeds, tach_age=0.0))
+    assert np.all(np.isfinite(u)) and rep.state_envelope_utilization > 1e300
+    assert abs(angle(-(arr.W @ u), torque_B / 1e308)) <= 1e-9     # (scaled: no overflow)
+
+
+@pytest.mark.parametrize('dt', [0.0, -0.1, math.nan, math.inf])
+def test_a_bad_dt_is_an_input_error(dt):
+    arr, lim, step = six(power_limit=10.0)
+    with pytest.raises(StepInputError, match=r'dt must be finite and > 0 \[s\]'):
+        step.step(StepInputs(torque_B=np.zeros(3), wheel_speeds=np.full(6, 89.0),
+                             tach_age=0.0, dt=dt))
+
+
+def test_a_disabled_wheel_reports_no_bounds():
+    arr = WheelArray.symmetric(6, ETA, h_max=H_MAX, tau_max=TAU)
+    lim = WheelLimits.of(6, max_torque=TAU, max_momentum=H_MAX, inertia=J, power_limit=12.0)
+    step = AllocationStep(arr, J, [True] * 5 + [False], StepSettings(), limits=lim)
+    for inputs in (StepInputs(torque_B=np.array([0.1, 0.0, 0.0]),
+                              wheel_speeds=np.full(6, 150.0), tach_age=0.0),
+                   StepInputs(momentum_B=np.array([1.0, 0.0, 0.0]),
+                              wheel_speeds=np.full(6, 150.0), tach_age=0.0)):
+        _, _, rep = step.step(inputs)
+        assert (rep.lower_bounds[5], rep.upper_bounds[5]) == (0.0, 0.0)
+        assert rep.upper_bound_by[5] == 0 and rep.upper_bounds[0] < TAU
