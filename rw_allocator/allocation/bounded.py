@@ -60,7 +60,7 @@ from rw_allocator.geometry.linalg import (
     unresolved_geometry)
 from rw_allocator.geometry.wheel_array import WheelArray
 
-__all__ = ['BoundedAllocation', 'BoundedAllocator']
+__all__ = ['BoundedAllocation', 'BoundedAllocator', 'Box']
 
 #: A facet whose support is zero (every wheel out of its plane has zero width on that side)
 #: stops a command only if ``a_f . y`` exceeds this fraction of max |y_i| (rounding below).
@@ -320,6 +320,43 @@ class _BoxLevel:
         return u
 
 
+class Box:
+    """
+    The per-box products of a :class:`BoundedAllocator` (one tick's bounds, many commands).
+
+    Built by :meth:`BoundedAllocator.box`: the box as ``[hi, -lo, 0]``, its facet supports
+    ``G_f`` (stage 1), whether every wheel has room on both sides, and, on first need, the
+    supports at every breakpoint (stage 2).
+    """
+
+    __slots__ = ('hl', 'top', 'room', 'lo_list', 'hi_list', '_level', '_tau3', '_curve')
+
+    def __init__(self, owner: 'BoundedAllocator', lo: np.ndarray, hi: np.ndarray):
+        """
+        Build the products of one box.
+
+        :param owner: the allocator whose facet table the supports use
+        :param lo: (n,) lower bounds [N m], <= 0
+        :param hi: (n,) upper bounds [N m], >= 0
+        """
+        self.lo_list, self.hi_list = lo.tolist(), hi.tolist()
+        self._level, self._tau3 = owner._level_box, owner._tau3
+        self.hl = owner._box(lo, hi)
+        if self._level is None:
+            self.top, self.room = _ZERO, False
+        else:
+            ab = self.hl / self._tau3
+            self.room = min(ab[:-1].tolist()) > 0.0
+            self.top = ab.dot(self._level.support)
+        self._curve: Optional[Tuple[np.ndarray, np.ndarray]] = None
+
+    def curve(self) -> Tuple[np.ndarray, np.ndarray]:
+        """Return every facet's support at every breakpoint (:meth:`_BoxLevel.curve`), once."""
+        if self._curve is None:
+            self._curve = self._level.curve(self.hl, self._tau3)
+        return self._curve
+
+
 class BoundedAllocator:
     """
     Exact allocation of a torque under per-tick box bounds, keeping its direction.
@@ -492,6 +529,26 @@ class BoundedAllocator:
         :param hi: (n,) float upper bounds [N m], finite, >= 0
         :return: as :meth:`solve` (the general stages, also for the box [-tau, tau])
         """
+        return self.solve_in(c, self.box(lo, hi))
+
+    def box(self, lo: np.ndarray, hi: np.ndarray) -> 'Box':
+        """
+        Return the per-box products of :meth:`solve_in` (built once for many commands).
+
+        :param lo: (n,) float lower bounds [N m], finite, <= 0 (checked by the caller)
+        :param hi: (n,) float upper bounds [N m], finite, >= 0
+        :return: the box with its facet supports
+        """
+        return Box(self, lo, hi)
+
+    def solve_in(self, c: np.ndarray, box: 'Box') -> BoundedAllocation:
+        """
+        Run :meth:`solve` within a box whose products are built (:meth:`box`).
+
+        :param c: (3,) float torque [N m], finite
+        :param box: from :meth:`box` of this allocator
+        :return: as :meth:`solve`
+        """
         y = self._command(c)
         lvl = self._level_box
         big = max(map(abs, y.tolist()))
@@ -500,10 +557,8 @@ class BoundedAllocator:
         # stage 1 on y itself, or on y / 2^e for a command beyond HUGE (no overflow)
         e = math.frexp(big)[1] if big > HUGE else 0
         yn = np.ldexp(y, -e) if e else y
-        hl = self._box(lo, hi)
-        ab = hl / self._tau3
-        room = min(ab[:-1].tolist()) > 0.0
-        lam, q, b, row = self._gauge(yn, ab.dot(lvl.support), room)
+        hl = box.hl
+        lam, q, b, row = self._gauge(yn, box.top, box.room)
         if lam == math.inf:                      # no extent along y: scale 0
             return BoundedAllocation(np.zeros(self.n), 0.0, UTILIZATION_MAX, (-1, -1), y,
                                      self.tau, q, self)
@@ -523,12 +578,12 @@ class BoundedAllocator:
             # inside: the static law's distribution, if it fits the box, is the optimum (the
             # box only removes solutions), at a third of the cost of stages 2 and 3
             u, t, pair = self._linf.single(c, saturate=True)
-            if t <= 1.0 and all(x <= h for x, h in zip(u.tolist(), hi.tolist())) and all(
-                    x >= v for x, v in zip(u.tolist(), lo.tolist())):
+            if t <= 1.0 and all(x <= h for x, h in zip(u.tolist(), box.hi_list)) and all(
+                    x >= v for x, v in zip(u.tolist(), box.lo_list)):
                 return BoundedAllocation(u, 1.0, lam, pair, y, self.tau)
         bs = lvl.n2.dot(y) if e else b
-        t, g = lvl.curve(hl, self._tau3)
-        tstar, row = lvl.minimax(bs, t, g, clamp=not room)
+        t, g = box.curve()
+        tstar, row = lvl.minimax(bs, t, g, clamp=not box.room)
         scale, ys = 1.0, y
         if row < 0:
             return BoundedAllocation(np.zeros(self.n), scale, lam, (-1, -1), y, self.tau)
@@ -573,9 +628,8 @@ class BoundedAllocator:
         if static:
             return self._linf.single(c, saturate=True)[1]      # the same as solve's
         e = math.frexp(big)[1] if big > HUGE else 0
-        ab = self._box(lo, hi) / self._tau3
-        lam = self._gauge(np.ldexp(y, -e) if e else y, ab.dot(self._level_box.support),
-                          min(ab[:-1].tolist()) > 0.0)[0]
+        box = Box(self, lo, hi)
+        lam = self._gauge(np.ldexp(y, -e) if e else y, box.top, box.room)[0]
         if lam == math.inf:
             return UTILIZATION_MAX
         return _scaled_up(lam, e) if e else lam

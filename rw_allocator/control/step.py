@@ -57,7 +57,7 @@ from typing import Callable, Dict, List, NamedTuple, Optional, Sequence, Tuple
 
 import numpy as np
 
-from rw_allocator.allocation.bounded import BoundedAllocation, BoundedAllocator
+from rw_allocator.allocation.bounded import BoundedAllocation, BoundedAllocator, Box
 from rw_allocator.allocation.laws import (
     allocator, HUGE, SATURATION_TOL, UTILIZATION_MAX)
 from rw_allocator.control.friction import FrictionModel
@@ -250,7 +250,7 @@ class _Box:
     """A tick's bounds as the allocation uses them: zero for unusable wheels, as lists too."""
 
     __slots__ = ('bounds', 'lo', 'hi', 'lo_by', 'hi_by', 'lo_list', 'hi_list', 'lo_u', 'hi_u',
-                 'static')
+                 'static', '_solver')
 
     def __init__(self, bounds: TorqueBounds, sub: _Subset):
         self.bounds = bounds
@@ -268,6 +268,13 @@ class _Box:
         tau = sub.tau_list
         self.static = all(lo <= -t and hi >= t for lo, hi, t in zip(
             self.lo_u.tolist(), self.hi_u.tolist(), tau))
+        self._solver: Optional[Box] = None
+
+    def solver(self, bounded: BoundedAllocator) -> Box:
+        """Return the bounded allocator's products of this box (built once, for every tick)."""
+        if self._solver is None:
+            self._solver = bounded.box(self.lo_u, self.hi_u)
+        return self._solver
 
 
 class _BoundedTick(NamedTuple):
@@ -686,7 +693,7 @@ class AllocationStep:
             fb = self._feedback(sub, feedback[0], feedback[1], targets)
         lo, hi = box.lo, box.hi
         if not self._ff_on and not self._deadband:
-            vals, res, law = self._distribute(sub, c, box.lo_u, box.hi_u)
+            vals, res, law = self._distribute(sub, c, box.lo_u, box.hi_u, box)
             u = vals if sub.full else _embed(vals, idx, n)
             scale = 0.0
             if fb is not None:
@@ -739,7 +746,8 @@ class AllocationStep:
             u_ns, info, proj = (fb[0] if not fixed else None), fb[2], fb[3]
         return u, None, u_ns, scale, info, proj, _BoundedTick(res, law, u_ff, fixed)
 
-    def _distribute(self, sub: _Subset, c: np.ndarray, lo: np.ndarray, hi: np.ndarray
+    def _distribute(self, sub: _Subset, c: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                    box: Optional['_Box'] = None
                     ) -> Tuple[np.ndarray, Optional[BoundedAllocation], str]:
         """
         Distribute c within ``lo <= u <= hi`` over the usable wheels.
@@ -754,6 +762,7 @@ class AllocationStep:
         :param c: W-space torque [N m], (3,)
         :param lo: lower bounds of the usable wheels [N m], (p,)
         :param hi: upper bounds of the usable wheels [N m], (p,)
+        :param box: the tick's bounds when lo and hi are theirs (its products are kept)
         :return: (torques of the usable wheels [N m] (p,), the bounded allocation or None,
             the law used)
         """
@@ -762,7 +771,8 @@ class AllocationStep:
             vals = self._law_values(sub, c)
             if vals is not None and np.all(vals >= lo) and np.all(vals <= hi):
                 return vals, None, law
-        res = sub.bounded.solve_valid(c, lo, hi)
+        res = (sub.bounded.solve_valid(c, lo, hi) if box is None
+               else sub.bounded.solve_in(c, box.solver(sub.bounded)))
         return res.u, res, 'linf'
 
     def _law_values(self, sub: _Subset, c: np.ndarray) -> Optional[np.ndarray]:
