@@ -66,7 +66,7 @@ from rw_allocator.control.report import (
     ReportBuilder, SAT_DISABLED, SAT_MOMENTUM, SAT_NONE, SAT_TORQUE, SATURATION_NAMES,
     StepReport)
 from rw_allocator.control.wheel_limits import (
-    BOUND_NONE, BOUND_TORQUE, torque_bounds, TorqueBounds, WheelLimits)
+    BOUND_NONE, BOUND_TORQUE, static_speeds, torque_bounds, TorqueBounds, WheelLimits)
 from rw_allocator.geometry.linalg import LIMIT_MAX, limit_range, per_wheel
 from rw_allocator.geometry.wheel_array import WheelArray
 
@@ -166,6 +166,9 @@ class _Subset:
         #: the exact L-inf allocation under per-tick bounds, on the control axes
         self.bounded = BoundedAllocator(self.sub, control_axes)
         self.tau = self.sub.tau_max
+        #: the static box +-tau_max of the bounded solve, for the blend's L-inf part on
+        #: control axes (built here, not per command)
+        self.static_box = self.bounded.box(-self.tau, self.tau)
 
     def feedforward(self, c: np.ndarray) -> Tuple[np.ndarray, float, Tuple[int, int]]:
         """
@@ -208,7 +211,7 @@ class _Tach:
     wheels only, not on the torque command: it is kept per set of usable wheels.
     """
 
-    __slots__ = ('key', 'h_meas', 'feedback', 'bounds', 'static', 'friction', 'values')
+    __slots__ = ('key', 'h_meas', 'feedback', 'bounds', 'friction', 'values')
 
     def __init__(self, key: bytes, h_meas: np.ndarray, values: List[float]):
         self.key = key                    #: the speeds [rad/s] as bytes
@@ -220,8 +223,6 @@ class _Tach:
                                          float]] = {}
         #: (dt [s], torque bounds of this reading over dt), built on first use
         self.bounds: Optional[Tuple[float, '_Box']] = None
-        #: the bounds are +-max_torque on every usable wheel (the paper's case)
-        self.static = True
         #: modelled friction torque on each wheel [N m], (n,), built on first use
         self.friction: Optional[np.ndarray] = None
 
@@ -284,6 +285,8 @@ class _BoundedTick(NamedTuple):
     law: str                             #: the law whose values were used
     u_ff: np.ndarray                     #: friction feed-forward added [N m], (n,)
     fixed: Tuple[int, ...]               #: wheels held at 0 by the deadband
+    #: the bounds the command was distributed in [N m]: (lo, hi) of the usable wheels
+    within: Optional[Tuple[np.ndarray, np.ndarray]] = None
 
 
 class AllocationStep:
@@ -484,7 +487,7 @@ class AllocationStep:
         sub = self.base
         if not fresh:
             flags = None                      # the friction model is not evaluated
-        if self._plain and (not fresh or tach.static):
+        if self._plain and box.static:
             u, ff, u_ns, scale, target_info, proj_err = self._torque_once(
                 sub, c, feedback, targets)
             lim = None
@@ -510,8 +513,7 @@ class AllocationStep:
             'speed separation / zero band not achievable in the null space']
         f_model = None
         if tach is not None and self.friction is not None:
-            f_model = (self._friction_of(tach, speeds) if flags is None
-                       else self.friction.torque(speeds, flags))
+            f_model = self._friction_torque(tach, speeds, flags)
         achieved = -(self.array.W @ (u if f_model is None else u + f_model))
         unallocated = None
         if self._controlled is not None:
@@ -590,7 +592,6 @@ class AllocationStep:
             box = self._measured_box               # every bound is max_torque: one test
         else:
             box = _Box(torque_bounds(self._limits_sat, speeds, dt), self.base)
-        tach.static = box.static
         tach.bounds = (dt, box)
         return box
 
@@ -609,28 +610,24 @@ class AllocationStep:
         return flags
 
     def _static_speeds(self, dt: float) -> List[float]:
-        """
-        Return the speeds [rad/s] below which every bound of a wheel is ``max_torque``, (n,).
-
-        From :func:`~rw_allocator.control.wheel_limits.torque_bounds`: the power bound of the
-        side that speeds the wheel up is at least tau while ``tau (|Omega| + tau dt / J) <=
-        P``, the braking side's while ``tau |Omega| <= P``, the speed and momentum headroom
-        while ``J (max_speed - |Omega|) >= tau dt`` and ``max_momentum - J |Omega| >= tau dt``
-        (each with a relative margin, so that a speed this test passes is never one whose
-        bounds would round below tau). Kept per dt.
-        """
+        """Return :func:`static_speeds` of the limits over ``dt`` as floats (kept per dt)."""
         kept = self._static_speed_of
-        if kept is not None and kept[0] == dt:
-            return kept[1]
-        lim = self._limits_sat
-        tau, j = lim.max_torque, lim.inertia
-        inf = np.full(self._n, np.inf)
-        power = np.where(lim.power_limit > 0.0, lim.power_limit / tau - tau * dt / j, inf)
-        speed = np.where(lim.max_speed > 0.0, lim.max_speed - tau * dt / j, inf)
-        momentum = (lim.max_momentum - tau * dt) / j
-        out = (np.minimum(np.minimum(power, speed), momentum) * (1.0 - 1e-12)).tolist()
-        self._static_speed_of = (dt, out)
-        return out
+        if kept is None or kept[0] != dt:
+            kept = self._static_speed_of = (dt, static_speeds(self._limits_sat, dt).tolist())
+        return kept[1]
+
+    def _friction_torque(self, tach: _Tach, speeds: np.ndarray,
+                         flags: Optional[np.ndarray]) -> np.ndarray:
+        """
+        Return the modelled friction torque on each wheel [N m], (n,).
+
+        :param tach: the reading's products (the flag-free value is kept there)
+        :param speeds: the reading [rad/s]
+        :param flags: Basilisk's Stribeck-branch flags of this tick, None without a Stribeck
+            term
+        """
+        return self._friction_of(tach, speeds) if flags is None else self.friction.torque(
+            speeds, flags)
 
     def _friction_of(self, tach: _Tach, speeds: np.ndarray) -> np.ndarray:
         """Return the modelled friction torque on each wheel of a reading [N m] (once)."""
@@ -703,13 +700,13 @@ class AllocationStep:
                 elif scale > 0.0:              # the rounding of b + r d stays inside
                     u = np.minimum(np.maximum(u + scale * fb[0], lo), hi)
             u_ns, info, proj = (None, (True, 0.0), math.nan) if fb is None else fb[:1] + fb[2:]
-            return u, None, u_ns, scale, info, proj, _BoundedTick(res, law, self._zeros, ())
+            tick = _BoundedTick(res, law, self._zeros, (), (box.lo_u, box.hi_u))
+            return u, None, u_ns, scale, info, proj, tick
         u_ff = np.zeros(n)
         f = None
         if self._ff_on and reading is not None:
             tach, speeds = reading
-            f = self._friction_of(tach, speeds) if flags is None else self.friction.torque(
-                speeds, flags)
+            f = self._friction_torque(tach, speeds, flags)
             u_ff = np.clip(-f, lo, hi)
             u_ff[~sub.usable] = 0.0
         lo_a, hi_a = lo - u_ff, hi - u_ff
@@ -744,7 +741,8 @@ class AllocationStep:
             u_ns, info, proj = None, (True, 0.0), math.nan
         else:
             u_ns, info, proj = (fb[0] if not fixed else None), fb[2], fb[3]
-        return u, None, u_ns, scale, info, proj, _BoundedTick(res, law, u_ff, fixed)
+        return u, None, u_ns, scale, info, proj, _BoundedTick(res, law, u_ff, fixed,
+                                                              (lo_a[idx], hi_a[idx]))
 
     def _distribute(self, sub: _Subset, c: np.ndarray, lo: np.ndarray, hi: np.ndarray,
                     box: Optional['_Box'] = None
@@ -783,8 +781,7 @@ class AllocationStep:
         l2 = sub.bounded.l2(c)
         if self.settings.law == 'blend':
             k = self.settings.blend_k
-            tau = sub.tau
-            l2 = (1.0 - k) * sub.bounded.solve(c, -tau, tau).u + k * l2
+            l2 = (1.0 - k) * sub.bounded.solve_in(c, sub.static_box).u + k * l2
         return l2 if np.all(np.abs(l2) <= sub.tau) else None
 
     def _feedback(self, sub: _Subset, tach: _Tach, speeds: np.ndarray,
@@ -856,12 +853,7 @@ class AllocationStep:
             env = sub.bounded.gauge(c, -tau, tau)
             util = env if self.settings.law == 'linf' else float(
                 np.max(np.abs(sub.bounded.l2(c)) / tau))
-        lo_a = box.lo - lim.u_ff
-        hi_a = box.hi - lim.u_ff
-        if lim.fixed:
-            lo_a[list(lim.fixed)] = hi_a[list(lim.fixed)] = 0.0
-        state = res.utilization if res is not None else sub.bounded.gauge(
-            c, lo_a[idx], hi_a[idx])
+        state = res.utilization if res is not None else sub.bounded.gauge(c, *lim.within)
         pair = (-1, -1)
         facet = res.facet if res is not None else (-1, -1)
         if facet[0] >= 0:
@@ -947,8 +939,7 @@ class AllocationStep:
         def finish() -> StepReport:
             f_model = None
             if fresh and self.friction is not None:
-                f_model = (self._friction_of(self._tach, speeds) if flags is None
-                           else self.friction.torque(speeds, flags))
+                f_model = self._friction_torque(self._tach, speeds, flags)
             achieved = -(self.array.W @ (u if f_model is None else u + f_model))
             asked = -(self.array.W @ u) if rate_B is None else self._rate_torque(
                 rate_B, inputs.dt)

@@ -227,6 +227,30 @@ def torque_bounds(limits: WheelLimits, speeds: Optional[np.ndarray],
                         _frozen(np.array(hi_by)), True, static)
 
 
+def static_speeds(limits: WheelLimits, dt: float) -> np.ndarray:
+    """
+    Return the speeds below which every bound of :func:`torque_bounds` is ``max_torque``.
+
+    The same limits as there, solved for the speed: the power bound of the side that speeds
+    the wheel up is at least tau while ``tau (|Omega| + tau dt / J) <= P`` (the braking
+    side's, ``tau |Omega| <= P``, follows), the speed and momentum headroom while
+    ``J (max_speed - |Omega|) >= tau dt`` and ``max_momentum - J |Omega| >= tau dt``; with a
+    relative margin of 1e-12, so that a speed below it never has bounds that round below tau.
+    A caller tests ``|Omega_k| <= static_speeds(...)[k]`` on every wheel to skip
+    :func:`torque_bounds` for a reading far from every limit.
+
+    :param limits: the wheel limits
+    :param dt: horizon of the speed and momentum headroom [s], > 0
+    :return: (n,) speeds [rad/s] (inf: no limit applies)
+    """
+    tau, j = limits.max_torque, limits.inertia
+    inf = np.full(limits.n, np.inf)
+    power = np.where(limits.power_limit > 0.0, limits.power_limit / tau - tau * dt / j, inf)
+    speed = np.where(limits.max_speed > 0.0, limits.max_speed - tau * dt / j, inf)
+    momentum = (limits.max_momentum - tau * dt) / j
+    return np.minimum(np.minimum(power, speed), momentum) * (1.0 - 1e-12)
+
+
 def applied_torque(u_cmd: np.ndarray, speeds: np.ndarray, limits: WheelLimits) -> np.ndarray:
     """
     Return the motor torque Basilisk's wheel model applies for a command.
@@ -256,5 +280,5 @@ def applied_torque(u_cmd: np.ndarray, speeds: np.ndarray, limits: WheelLimits) -
 __all__ = [
     'BOUND_MOMENTUM', 'BOUND_NAMES', 'BOUND_NONE', 'BOUND_POWER', 'BOUND_SPEED',
     'BOUND_TORQUE', 'TorqueBounds', 'WheelLimits', 'applied_torque', 'static_bounds',
-    'torque_bounds',
+    'static_speeds', 'torque_bounds',
 ]
