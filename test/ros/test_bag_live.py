@@ -418,14 +418,16 @@ def test_live_bounds_targets_and_health_equal_the_offline_replay(domain, tmp_pat
     offline = replay(in_bag, tmp_path / 'offline', cfg)
     assert offline.rejected == {}
     n_cmd = offline.torque_steps
-    recorded = ['wheel_torque_commands', '/allocator_node/wheel_bounds',
-                '/allocator_node/wheel_health']
     procs = []
     node = NodeProcess(params, domain, tmp_path / 'node.log', ['-p', 'use_sim_time:=true'])
     try:
-        rec = Tool(['record', tmp_path / 'live', '--topics', *recorded, '--progress',
+        # --node subscribes to what the node publishes once the graph shows it (named
+        # --topics subscribed at once, and on a loaded machine the node's publishers were
+        # not matched yet when the 2 s of play were over: 0 recorded)
+        rec = Tool(['record', tmp_path / 'live', '--node', '/allocator_node', '--progress',
                     '--use-sim-time'], domain)
         procs.append(rec)
+        rec.wait_for_line(r'subscribed to /allocator_node/config', READY_TIMEOUT)
         rec.wait_for_line(r'record: ready', READY_TIMEOUT)
         play = Tool(['play', in_bag, '--topics', 'torque_command', 'wheel_speeds',
                      'wheel_speed_targets', '--wait-for-subscribers', READY_TIMEOUT,
