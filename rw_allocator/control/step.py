@@ -34,7 +34,7 @@ wheel speeds apart and out of the zero-speed band (Sec. V), or toward given whee
 wheels only, so it never changes the body torque, and it is scaled back so that no wheel
 exceeds its bounds on top of the feed-forward.
 
-Real wheels (issue 11): every fresh speed reading gives per-wheel bounds ``lo <= u <= hi``
+Real wheels: every fresh speed reading gives per-wheel bounds ``lo <= u <= hi``
 (:func:`rw_allocator.control.wheel_limits.torque_bounds`: max_torque, power limit, speed limit
 and momentum headroom over ``dt``; stale speeds give the static ``+-max_torque``). While the
 bounds are ``+-max_torque`` on every usable wheel (and no control axes, deadband or friction
@@ -217,10 +217,8 @@ class _Tach:
         self.key = key                    #: the speeds [rad/s] as bytes
         self.values = values              #: the speeds [rad/s] as floats
         self.h_meas = h_meas              #: measured wheel momenta J speeds [N m s], (n,)
-        #: per speed-target key (b'' for the law's targets): (feedback [N m] (n,), the same as
-        #: floats, target info, target projection error [rad/s])
-        self.feedback: Dict[bytes, Tuple[np.ndarray, List[float], Tuple[bool, float],
-                                         float]] = {}
+        #: the feedback per speed-target key (b'' for the law's targets)
+        self.feedback: Dict[bytes, '_Feedback'] = {}
         #: (dt [s], torque bounds of this reading over dt), built on first use
         self.bounds: Optional[Tuple[float, '_Box']] = None
         #: modelled friction torque on each wheel [N m], (n,), built on first use
@@ -278,6 +276,16 @@ class _Box:
         return self._solver
 
 
+class _Feedback(NamedTuple):
+    """The null-space feedback of one speed reading toward its targets (kept per reading)."""
+
+    torque: np.ndarray                   #: feedback [N m] (n,), read-only
+    values: List[float]                  #: the same as floats
+    target_info: Tuple[bool, float]      #: (separation achieved, blend k used)
+    #: the part of the speed targets the null space cannot reach [rad/s] (NaN: law targets)
+    projection_error: float
+
+
 class _BoundedTick(NamedTuple):
     """What a tick under the bounds did, for its report."""
 
@@ -287,6 +295,49 @@ class _BoundedTick(NamedTuple):
     fixed: Tuple[int, ...]               #: wheels held at 0 by the deadband
     #: the bounds the command was distributed in [N m]: (lo, hi) of the usable wheels
     within: Optional[Tuple[np.ndarray, np.ndarray]] = None
+
+
+class _Torque(NamedTuple):
+    """What a torque-mode tick commands, and what its report needs of it."""
+
+    u: np.ndarray                                  #: wheel torques [N m], (n,)
+    #: (utilization, facet pair of the usable wheels) of the feed-forward, None if none
+    ff: Optional[Tuple[float, Tuple[int, int]]]
+    feedback: Optional[np.ndarray]                 #: unscaled feedback [N m] (n,), or None
+    scale: float                                   #: the factor of the feedback applied
+    target_info: Tuple[bool, float]                #: (separation achieved, blend k used)
+    projection_error: float                        #: see :attr:`_Feedback.projection_error`
+    tick: Optional[_BoundedTick] = None            #: the tick under the bounds, None if static
+
+
+#: No feedback: nothing to separate, no targets to project.
+_NO_TARGET_INFO = (True, 0.0)
+
+
+def _with_feedback(u: np.ndarray, fb: _Feedback, lo: np.ndarray, hi: np.ndarray,
+                   lo_list: List[float], hi_list: List[float]) -> Tuple[np.ndarray, float]:
+    """
+    Add the largest part of a feedback that fits in a box on top of torques within it.
+
+    :param u: torques within ``[lo, hi]`` [N m], (n,)
+    :param fb: the feedback
+    :param lo: lower bounds [N m], (n,) (``lo_list`` the same as floats)
+    :param hi: upper bounds [N m], (n,) (``hi_list`` the same as floats)
+    :return: (``u + s d`` within the box, the factor s in [0, 1]: 1 when all of it fits)
+    """
+    scale = box_fit_scale(u.tolist(), fb.values, lo_list, hi_list)
+    if scale == 1.0:                   # u + d within the box, as box_fit_scale saw it
+        return u + fb.torque, scale
+    # the rounding of u + s d (s the room ratio) stays inside
+    return np.minimum(np.maximum(u + scale * fb.torque, lo), hi), scale
+
+
+def _within(values: List[float], limits: List[float]) -> bool:
+    """Tell whether ``|values| <= limits`` everywhere (False for NaN)."""
+    for v, m in zip(values, limits):
+        if not abs(v) <= m:
+            return False
+    return True
 
 
 class AllocationStep:
@@ -488,27 +539,26 @@ class AllocationStep:
         if not fresh:
             flags = None                      # the friction model is not evaluated
         if self._plain and box.static:
-            u, ff, u_ns, scale, target_info, proj_err = self._torque_once(
-                sub, c, feedback, targets)
-            lim = None
+            t = self._torque_once(sub, c, feedback, targets)
         else:
-            u, ff, u_ns, scale, target_info, proj_err, lim = self._torque_bounded(
-                sub, c, feedback, targets, box, (tach, speeds) if fresh else None, flags)
+            t = self._torque_bounded(sub, c, feedback, targets, box,
+                                     (tach, speeds) if fresh else None, flags)
         if not fresh and self._dynamic and inputs.wheel_speeds is not None:
             notes.append('no fresh wheel speeds: static torque limits (+-max_torque)')
-        new_state = carried
 
         def finish() -> StepReport:
-            return self._torque_report(
-                inputs, u, torque_B, c, sub, ff, u_ns, scale, target_info, proj_err, lim,
-                box, speeds, h_meas, fresh, notes, tach if fresh else None, flags)
-        return u, new_state, finish
+            return self._torque_report(inputs, t, torque_B, c, sub, box, speeds, h_meas, fresh,
+                                       notes, tach if fresh else None, flags)
+        return t.u, carried, finish
 
-    def _torque_report(self, inputs, u, torque_B, c, sub, ff, u_ns, scale, target_info,
-                       proj_err, lim, box, speeds, h_meas, fresh, notes, tach, flags
-                       ) -> StepReport:
+    def _torque_report(self, inputs: StepInputs, t: _Torque, torque_B: np.ndarray,
+                       c: np.ndarray, sub: _Subset, box: '_Box',
+                       speeds: Optional[np.ndarray], h_meas: Optional[np.ndarray],
+                       fresh: bool, notes: List[str], tach: Optional[_Tach],
+                       flags: Optional[np.ndarray]) -> StepReport:
         """Build the report of a torque-mode tick (after the answer)."""
-        sep_ok, k_used = target_info
+        u, ff, lim = t.u, t.ff, t.tick
+        sep_ok, k_used = t.target_info
         apart = [] if sep_ok else [
             'speed separation / zero band not achievable in the null space']
         f_model = None
@@ -529,11 +579,11 @@ class AllocationStep:
         return self._reports.build(
             u=u, torque_B=torque_B, achieved=achieved, ff=ff,
             sat=self._reports.saturation(u, h_meas, frozenset()),
-            u_ns=np.zeros(self._n) if u_ns is None else scale * u_ns,
-            ns_scale=scale, speeds=speeds, h_meas=h_meas, fresh=fresh, sep_ok=sep_ok,
+            u_ns=np.zeros(self._n) if t.feedback is None else t.scale * t.feedback,
+            ns_scale=t.scale, speeds=speeds, h_meas=h_meas, fresh=fresh, sep_ok=sep_ok,
             k_used=k_used, mode='idle' if inputs.torque_B is None else 'torque',
             notes=notes, lost_axes=sub.lost_axes, h_cmd=None, unallocated=unallocated,
-            target_projection_error=proj_err, **extra)
+            target_projection_error=t.projection_error, **extra)
 
     def _speeds(self, inputs: StepInputs, notes: List[str]
                 ) -> Tuple[Optional[np.ndarray], Optional[_Tach], bool]:
@@ -561,8 +611,7 @@ class AllocationStep:
         """Check a new speed reading (raise :class:`StepInputError`) and build its products."""
         values = speeds.tolist()
         # |speed| above _speed_max (or NaN, which compares False) is refused
-        if len(values) != self._n or not all(map(float.__le__, map(abs, values),
-                                                 self._speed_max_list)):
+        if len(values) != self._n or not _within(values, self._speed_max_list):
             if len(values) != self._n or not all(map(math.isfinite, values)):
                 raise StepInputError(f'wheel_speeds must be {self._n} finite values '
                                      f'[rad/s], got {values}')
@@ -588,7 +637,7 @@ class AllocationStep:
         kept = tach.bounds
         if kept is not None and kept[0] == dt:
             return kept[1]
-        if all(map(float.__le__, map(abs, tach.values), self._static_speeds(dt))):
+        if _within(tach.values, self._static_speeds(dt)):
             box = self._measured_box               # every bound is max_torque: one test
         else:
             box = _Box(torque_bounds(self._limits_sat, speeds, dt), self.base)
@@ -638,7 +687,7 @@ class AllocationStep:
 
     def _torque_once(self, sub: _Subset, c: np.ndarray,
                      feedback: Optional[Tuple[_Tach, np.ndarray]],
-                     targets: Optional[np.ndarray]):
+                     targets: Optional[np.ndarray]) -> _Torque:
         """
         Feed-forward over the usable wheels plus the null-space feedback that fits (static bounds).
 
@@ -646,29 +695,23 @@ class AllocationStep:
         :param c: W-space torque ``-torque_B`` [N m], (3,)
         :param feedback: the fresh speed reading and its speeds [rad/s], None for none
         :param targets: speed targets [rad/s] (n,), None for the law's
-        :return: (u [N m] (n,), (utilization, facet pair) of the feed-forward or None,
-            unscaled feedback [N m] (n,) or None, its scale, (separation achieved, blend k),
-            target projection error [rad/s])
+        :return: the tick's torques and what its report needs (``tick`` None)
         """
         if sub.sub is None:
-            return np.zeros(self._n), None, None, 0.0, (True, 0.0), math.nan
+            return _Torque(np.zeros(self._n), None, None, 0.0, _NO_TARGET_INFO, math.nan)
         u, util, pair = sub.feedforward(c)
         if feedback is None or not sub.ns.dim:
-            return u, (util, pair), None, 0.0, (True, 0.0), math.nan
-        tach, speeds = feedback
-        u_ns, u_ns_list, target_info, proj_err = self._feedback(sub, tach, speeds, targets)
-        scale = box_fit_scale(u.tolist(), u_ns_list, self._neg_tau_list, self._tau_list)
-        if scale == 1.0:
-            u = u + u_ns
-        else:                      # the rounding of b + r d (r the room ratio) stays inside
-            u = np.minimum(np.maximum(u + scale * u_ns, self._neg_tau), self.array.tau_max)
-        return u, (util, pair), u_ns, scale, target_info, proj_err
+            return _Torque(u, (util, pair), None, 0.0, _NO_TARGET_INFO, math.nan)
+        fb = self._feedback(sub, feedback[0], feedback[1], targets)
+        u, scale = _with_feedback(u, fb, self._neg_tau, self.array.tau_max,
+                                  self._neg_tau_list, self._tau_list)
+        return _Torque(u, (util, pair), fb.torque, scale, fb.target_info, fb.projection_error)
 
     def _torque_bounded(self, sub: _Subset, c: np.ndarray,
                         feedback: Optional[Tuple[_Tach, np.ndarray]],
                         targets: Optional[np.ndarray], box: '_Box',
                         reading: Optional[Tuple[_Tach, np.ndarray]],
-                        flags: Optional[np.ndarray]):
+                        flags: Optional[np.ndarray]) -> _Torque:
         """
         Run the tick under the current bounds: friction, exact allocation, feedback.
 
@@ -678,12 +721,12 @@ class AllocationStep:
         ``0 < |u| < min_torque`` is fixed at zero and the tick is distributed again without
         feedback (at most n times).
 
-        :return: as :meth:`_torque_once`, plus the tick's record for the report
+        :return: as :meth:`_torque_once`, with the tick's record for the report
         """
         n = self._n
         if sub.sub is None:
-            return (np.zeros(n), None, None, 0.0, (True, 0.0), math.nan,
-                    _BoundedTick(None, 'none', np.zeros(n), ()))
+            return _Torque(np.zeros(n), None, None, 0.0, _NO_TARGET_INFO, math.nan,
+                           _BoundedTick(None, 'none', np.zeros(n), ()))
         idx = sub.idx
         fb = None
         if feedback is not None and sub.ns.dim:
@@ -692,16 +735,12 @@ class AllocationStep:
         if not self._ff_on and not self._deadband:
             vals, res, law = self._distribute(sub, c, box.lo_u, box.hi_u, box)
             u = vals if sub.full else _embed(vals, idx, n)
-            scale = 0.0
-            if fb is not None:
-                scale = box_fit_scale(u.tolist(), fb[1], box.lo_list, box.hi_list)
-                if scale == 1.0:               # b + d within the bounds, as box_fit_scale saw
-                    u = u + fb[0]
-                elif scale > 0.0:              # the rounding of b + r d stays inside
-                    u = np.minimum(np.maximum(u + scale * fb[0], lo), hi)
-            u_ns, info, proj = (None, (True, 0.0), math.nan) if fb is None else fb[:1] + fb[2:]
             tick = _BoundedTick(res, law, self._zeros, (), (box.lo_u, box.hi_u))
-            return u, None, u_ns, scale, info, proj, tick
+            if fb is None:
+                return _Torque(u, None, None, 0.0, _NO_TARGET_INFO, math.nan, tick)
+            u, scale = _with_feedback(u, fb, lo, hi, box.lo_list, box.hi_list)
+            return _Torque(u, None, fb.torque, scale, fb.target_info, fb.projection_error,
+                           tick)
         u_ff = np.zeros(n)
         f = None
         if self._ff_on and reading is not None:
@@ -711,6 +750,7 @@ class AllocationStep:
             u_ff[~sub.usable] = 0.0
         lo_a, hi_a = lo - u_ff, hi - u_ff
         fixed: Tuple[int, ...] = ()
+        scale = 0.0
         for _ in range(n + 1):
             # friction the feed-forward cannot cancel (a wheel whose bounds leave no room for
             # it, one held in the deadband, a disabled wheel still spinning) torques the body:
@@ -724,9 +764,8 @@ class AllocationStep:
             u = u_ff + _embed(vals, idx, n)
             scale = 0.0
             if fb is not None and not fixed:
-                scale = box_fit_scale(u.tolist(), fb[1], box.lo_list, box.hi_list)
-                u = u + scale * fb[0]
-            # the rounding of u_ff + (bound - u_ff) and of b + r d stays inside the bounds
+                u, scale = _with_feedback(u, fb, lo, hi, box.lo_list, box.hi_list)
+            # the rounding of u_ff + (bound - u_ff) stays inside the bounds
             u = np.minimum(np.maximum(u, lo), hi)
             if not self._deadband:
                 break
@@ -737,12 +776,11 @@ class AllocationStep:
             fixed = tuple(sorted(set(fixed) | set(dead.tolist())))
             u_ff[dead] = 0.0
             lo_a[dead] = hi_a[dead] = 0.0
+        tick = _BoundedTick(res, law, u_ff, fixed, (lo_a[idx], hi_a[idx]))
         if fb is None:
-            u_ns, info, proj = None, (True, 0.0), math.nan
-        else:
-            u_ns, info, proj = (fb[0] if not fixed else None), fb[2], fb[3]
-        return u, None, u_ns, scale, info, proj, _BoundedTick(res, law, u_ff, fixed,
-                                                              (lo_a[idx], hi_a[idx]))
+            return _Torque(u, None, None, scale, _NO_TARGET_INFO, math.nan, tick)
+        return _Torque(u, None, None if fixed else fb.torque, scale, fb.target_info,
+                       fb.projection_error, tick)
 
     def _distribute(self, sub: _Subset, c: np.ndarray, lo: np.ndarray, hi: np.ndarray,
                     box: Optional['_Box'] = None
@@ -785,7 +823,7 @@ class AllocationStep:
         return l2 if np.all(np.abs(l2) <= sub.tau) else None
 
     def _feedback(self, sub: _Subset, tach: _Tach, speeds: np.ndarray,
-                  targets: Optional[np.ndarray]):
+                  targets: Optional[np.ndarray]) -> _Feedback:
         """
         Return the null-space feedback of a reading toward its targets (built once, kept).
 
@@ -798,8 +836,7 @@ class AllocationStep:
         :param tach: the reading's products
         :param speeds: the reading [rad/s], (n,) (its bytes are ``tach.key``)
         :param targets: speed targets [rad/s] (n,), None for the law's
-        :return: (feedback [N m] (n,) read-only, the same as floats, target info, target
-            projection error [rad/s] (NaN for the law's targets))
+        :return: the feedback, the same object for every tick of the reading and targets
         """
         key = b'' if targets is None else targets.tobytes()
         kept = tach.feedback.get(key)
@@ -812,7 +849,7 @@ class AllocationStep:
             target, target_info = sub.ns.target(h, speeds)
         else:
             target = np.where(sub.usable, self.inertia * targets, h)
-            target_info = (True, 0.0)
+            target_info = _NO_TARGET_INFO
             diff = target - h
             rest = (diff - sub.ns.projector @ diff)[sub.idx] / self.inertia[sub.idx]
             proj_err = float(np.linalg.norm(rest))
@@ -820,7 +857,7 @@ class AllocationStep:
         if targets is None and st.zero_band_mode == 'cross' and st.zero_speed_band > 0:
             u_ns = sub.ns.cross_boost(u_ns, speeds, target)
         u_ns.setflags(write=False)
-        out = tach.feedback[key] = (u_ns, u_ns.tolist(), target_info, proj_err)
+        out = tach.feedback[key] = _Feedback(u_ns, u_ns.tolist(), target_info, proj_err)
         return out
 
     def _bounds_report(self, u: np.ndarray, c: np.ndarray, sub: _Subset, ff,
