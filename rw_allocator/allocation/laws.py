@@ -23,22 +23,29 @@ sign convention of a body-torque command (``W u = -torque_B``) belongs to the ca
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 import functools
 import math
-import sys
-import threading
-from typing import Optional, Tuple
+from typing import Tuple
 
 import numpy as np
 
+# The result record and the batch kernel live in their own modules; their public names are
+# re-exported here, where callers import them from.
+from rw_allocator.allocation.batch import (
+    direct_batch as _direct_batch, frozen as _frozen, peak_fraction as _peak)
 from rw_allocator.allocation.minimax import BLOCK, MinimaxLevel, top_level
+from rw_allocator.allocation.result import (
+    Allocation, NEAR_BOUNDARY, SATURATION_TOL, Single, UTILIZATION_MAX)
 from rw_allocator.geometry.linalg import (
     complement, orthonormal_basis, pseudo_inverse, SPAN_TOL)
 from rw_allocator.geometry.wheel_array import check_kind, WheelArray
 
-#: A wheel whose |value| is within this fraction of its limit counts as saturated.
-SATURATION_TOL = 1e-9
+__all__ = [
+    'allocate_blend', 'allocate_l2', 'allocate_linf', 'Allocation', 'ALLOCATOR_CACHE_SIZE',
+    'allocator', 'BLOCK', 'BlendAllocator', 'clear_allocators', 'HUGE', 'L2Allocator', 'LAWS',
+    'LinfAllocator', 'NEAR_BOUNDARY', 'REFINE_TOL', 'SATURATION_TOL', 'Single',
+    'UTILIZATION_MAX', 'VALUE_MAX',
+]
 
 #: Above this magnitude a command is first scaled by a power of two (exactly), so that no
 #: product of the allocation overflows for any finite command (limits in
@@ -53,133 +60,7 @@ HUGE = 1e100
 #: ``W x = H`` back to about 1e-13 relative at twice the per-command cost (such arrays only).
 REFINE_TOL = 1e-12
 
-#: Above this utilization a saturated distribution is clipped to the limits (rounding only).
-NEAR_BOUNDARY = 1.0 - 1e-6
-
-#: Largest utilization reported: a command so far outside the envelope that its fraction
-#: exceeds the float range reads as this (finite) value.
-UTILIZATION_MAX = sys.float_info.max
-
 LAWS = ('linf', 'l2', 'blend')
-
-
-@dataclass(slots=True)
-class Allocation:
-    """
-    What an allocation achieved and what it could not (treat as read-only).
-
-    Array fields have a leading batch axis N when the command was a batch (N, 3). The
-    derived quantities (achieved, unallocated, saturation, facet pair) are computed on access,
-    so the per-command cost is only what the caller reads.
-    """
-
-    law: str                     #: 'linf', 'l2' or 'blend'
-    kind: str                    #: 'momentum' or 'torque'
-    values: np.ndarray           #: (n,) wheel momenta [N m s] or torques [N m]
-    command: np.ndarray          #: (3,) the vector asked for, W-space [N m s] or [N m]
-    #: the law's own fraction of the command: the largest wheel fraction max_k |x_k| / L_k of
-    #: its unscaled distribution (for L-inf the envelope gauge max_f |w_f . command|); above 1
-    #: the law cannot deliver the command
-    utilization: np.ndarray
-    peak_fraction: np.ndarray    #: max_k |values_k| / L_k after any scaling (H0 / L)
-    scale: np.ndarray            #: factor applied to the command (1, or < 1 when saturated)
-    facet: np.ndarray            #: active facet pair of the envelope (index), -1 for L2
-    facet_side: np.ndarray       #: +1 or -1: which of the two parallel facets, 0 for L2
-    limits: np.ndarray           #: (n,) the limits used [N m s] or [N m]
-    W: np.ndarray                #: (3, n) distribution matrix
-    pair_table: np.ndarray       #: (F + 1, 2) ordered pair per facet (last row: none)
-    projector: object = None     #: projector onto the reachable subspace, None at rank 3
-    gauge: object = None         #: the allocator whose L-inf gauge envelope_utilization reads
-
-    @property
-    def envelope_utilization(self) -> np.ndarray:
-        """
-        Return the L-inf envelope gauge ``max_f |w_f . command|`` (computed on access).
-
-        The same as :attr:`utilization` for the L-inf law; for L2 and blend it tells how far
-        the command is from what any law could deliver.
-        """
-        if self.gauge is None or self.law == 'linf':
-            return self.utilization
-        return self.gauge.utilization(self.command)
-
-    @property
-    def achieved(self) -> np.ndarray:
-        """Return W @ values, the vector the wheels deliver."""
-        return self.values @ self.W.T
-
-    @property
-    def unallocated(self) -> np.ndarray:
-        """Return command - achieved: what the wheels could not deliver."""
-        return self.command - self.achieved
-
-    @property
-    def saturated(self) -> np.ndarray:
-        """Return per wheel whether it sits at its limit (bool, (n,))."""
-        return np.abs(self.values) >= self.limits * (1.0 - SATURATION_TOL)
-
-    @property
-    def facet_pair(self) -> np.ndarray:
-        """
-        Return the paper's ordered facet pair (i, j), 0-based, of the active facet.
-
-        ``(-1, -1)`` for the L2 law and for zonogon facets of three or more coplanar wheels.
-        """
-        pairs = self.pair_table[self.facet]
-        side = np.asarray(self.facet_side)
-        if side.ndim == 0:
-            return pairs[::-1].copy() if side < 0 else pairs.copy()
-        pairs = pairs.copy()
-        pairs[side < 0] = pairs[side < 0][:, ::-1]
-        return pairs
-
-    @property
-    def margin(self) -> np.ndarray:
-        """Return the distance to the envelope edge along the command, 1 - utilization."""
-        return 1.0 - self.utilization
-
-    @property
-    def lost(self) -> np.ndarray:
-        """Return the part of the command along axes the wheels cannot act on (rank < 3)."""
-        if self.projector is None:
-            return np.zeros_like(self.command)
-        unit, lost = self._lost_scaled()
-        # a lost part beyond the float range (up to sqrt 3 x float max) reads as float max
-        with np.errstate(over='ignore'):
-            return np.clip(lost * unit, -UTILIZATION_MAX, UTILIZATION_MAX)
-
-    def _lost_scaled(self):
-        """Return (each command's largest |component| or 1, the lost part in that unit)."""
-        big = np.abs(self.command).max(axis=-1, keepdims=True)
-        unit = np.where(big > 0.0, big, 1.0)
-        c = self.command / unit
-        return unit, c - c @ self.projector
-
-    @property
-    def within_envelope(self) -> np.ndarray:
-        """
-        Tell whether the wheels can deliver the whole command.
-
-        True when the law's utilization is at most 1 (its own distribution fits the limits)
-        and, for a rank-deficient array, no part of the command lies along a lost axis and the
-        wheels deliver the rest to 1e-9 relative.
-        """
-        inside = self.utilization <= 1.0 + SATURATION_TOL
-        if self.projector is None:
-            return inside
-        # rank-deficient: nothing along a lost axis, and no leakage out of the reachable
-        # subspace (wheels off it by less than SPAN_TOL still act a little along it)
-        # in units of each command's largest component: no norm overflows up to float max
-        unit, lost_u = self._lost_scaled()
-        c = self.command / unit
-        size = 1e-9 * np.linalg.norm(c, axis=-1)
-        lost = np.linalg.norm(lost_u, axis=-1)
-        leak = np.linalg.norm(self.achieved / unit - c @ self.projector, axis=-1)
-        return inside & (lost <= size) & (leak <= size)
-
-
-#: A single-command result: (wheel values (n,), utilization, active facet pair (i, j)).
-Single = Tuple[np.ndarray, float, Tuple[int, int]]
 
 
 class _Law:
@@ -598,131 +479,6 @@ def _unscaled(values: np.ndarray) -> np.ndarray:
         raise ValueError('command too large for an unsaturated allocation: the wheel values '
                          f'exceed {VALUE_MAX:g} (use saturate=True)')
     return values
-
-
-def _peak(values: np.ndarray, limits: np.ndarray):
-    """
-    Largest wheel fraction ``max_k |values_k| / L_k`` of one row or of each row of a batch.
-
-    :param values: (n,) or (N, n)
-    :param limits: (n,)
-    :return: float or (N,); for a batch, one pass per wheel over the column of a chunk that
-        stays in cache (a numpy reduction along rows of n elements costs several times more)
-    """
-    if values.ndim == 1:
-        return (np.abs(values) / limits).max()
-    peak = np.empty(values.shape[0])
-    for lo in range(0, values.shape[0], CHUNK):
-        v = values[lo:lo + CHUNK]
-        p = peak[lo:lo + CHUNK]
-        np.divide(np.abs(v[:, 0]), limits[0], out=p)
-        for k in range(1, v.shape[1]):
-            np.maximum(p, np.abs(v[:, k]) / limits[k], out=p)
-    return peak
-
-
-def _frozen(arr: np.ndarray) -> np.ndarray:
-    """Mark a configure-time product read-only (allocators are shared by :func:`allocator`)."""
-    arr.setflags(write=False)
-    return arr
-
-
-#: Rows per chunk of the grouped batch product (a few :data:`BLOCK` s of facet selection).
-CHUNK = 2 * BLOCK
-
-_RANK = _frozen(np.arange(CHUNK))
-
-#: Work arrays of the batch path, per thread, reused from call to call: a fresh array of a
-#: few hundred kB costs page faults on every call (about as much as the work itself).
-_SCRATCH = threading.local()
-
-
-def _work(name: str, shape: Tuple[int, ...], dtype=np.float64) -> np.ndarray:
-    """
-    Return this thread's work array of a name, shape and dtype (contents undefined).
-
-    :param name: what it is for
-    :param shape: its shape
-    :param dtype: its dtype
-    :return: the array, the same object on every call with the same arguments
-    """
-    pool = getattr(_SCRATCH, 'pool', None)
-    if pool is None:
-        pool = _SCRATCH.pool = {}
-    k = (name, shape, np.dtype(dtype).str)
-    arr = pool.get(k)
-    if arr is None:
-        arr = pool[k] = np.empty(shape, dtype=dtype)
-    return arr
-
-
-def _direct_batch(level: MinimaxLevel, w_star_t: np.ndarray, c: np.ndarray, saturate: bool,
-                  signed: bool, limits: np.ndarray, refine_w: Optional[np.ndarray] = None):
-    """
-    Batch minimax of a rank-3 array whose facets are all parallelograms.
-
-    Per chunk: the facet of every row (:meth:`MinimaxLevel.select`, block by block), the rows
-    grouped by facet with a stable counting sort, one (rows, 3) x (3, n) product per facet
-    (W*_f^T, limits folded in) and the rows put back in order. Grouping turns the per-row
-    gather-and-contract of a 3 x n matrix (an einsum over tiny axes) into a few BLAS products.
-
-    :param level: the top minimax level (every facet a leaf)
-    :param w_star_t: W*_f^T per facet pair, (F, 3, n)
-    :param c: commands (N, 3)
-    :param saturate: scale rows outside the envelope back to its boundary
-    :param signed: also return the facets and ``w_f . c``
-    :param limits: the limits (n,), to clip saturated rows to
-    :param refine_w: W (3, n) for one step of iterative refinement per group (an
-        ill-conditioned table, :data:`REFINE_TOL`), None for none
-    :return: (values (N, n), facet (N,) or None, signed w_f . c (N,) or None)
-    """
-    rows = c.shape[0]
-    n_f, _, n = w_star_t.shape
-    # 8/16-bit facet keys: numpy sorts them stably by radix sort, in linear time
-    key = _work('key', (CHUNK,), np.uint8 if n_f <= 256 else (
-        np.uint16 if n_f <= 65536 else np.intp))
-    back = _work('back', (CHUNK,), np.intp)
-    ys_all = _work('ys', (CHUNK, 3))
-    xs_all = _work('xs', (CHUNK, n))
-    t_all = _work('t', (CHUNK,))
-    proj = _work('proj', (n_f, BLOCK))
-    out = np.empty((rows, n))
-    facet = np.empty(rows, dtype=np.intp) if signed else None
-    ts = np.empty(rows) if signed else None
-    need_t = saturate or signed
-    for lo in range(0, rows, CHUNK):
-        yc = c[lo:lo + CHUNK]
-        m = yc.shape[0]
-        f = key[:m]
-        for s in range(0, m, BLOCK):
-            yb = yc[s:s + BLOCK]
-            f[s:s + BLOCK] = level.select(yb, proj if yb.shape[0] == proj.shape[1] else None)
-        order = np.argsort(f, kind='stable')
-        ys = np.take(yc, order, axis=0, out=ys_all[:m])
-        xs = xs_all[:m]
-        t = t_all[:m]
-        start = 0
-        for g, end in enumerate(np.bincount(f, minlength=n_f).cumsum().tolist()):
-            if end > start:
-                np.dot(ys[start:end], w_star_t[g], out=xs[start:end])
-                if refine_w is not None:
-                    xs[start:end] += (ys[start:end] - xs[start:end] @ refine_w.T) @ w_star_t[g]
-                if need_t:
-                    np.dot(ys[start:end], level.w[g], out=t[start:end])
-            start = end
-        if saturate:
-            ta = np.abs(t)
-            over = ta > 1.0
-            xs[over] /= ta[over, None]
-            near = ta > NEAR_BOUNDARY             # rounding at the boundary: clip
-            xs[near] = np.clip(xs[near], -limits, limits)
-        inv = back[:m]
-        inv[order] = _RANK[:m]
-        np.take(xs, inv, axis=0, out=out[lo:lo + m])
-        if signed:
-            facet[lo:lo + m] = f
-            np.take(t, inv, out=ts[lo:lo + m])
-    return out, facet, ts
 
 
 def allocator(array: WheelArray, law: str = 'linf', kind: str = 'momentum',
