@@ -24,11 +24,15 @@
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <!-- rosbags is not packaged for apt: its rosdep key installs it with pip -->
+  <exec_depend>python3-rosbags-pip</exec_depend>
+  <!-- the plots (setup.py extra 'plot': plot, demo) -->
   <exec_depend>python3-matplotlib</exec_depend>
 
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-hypothesis</test_depend>
   <test_depend>python3-scipy</test_depend>
 
   <export>

@@ -36,7 +36,9 @@ setup(
     description='Reaction-wheel torque allocation: ROS 2 node around a ROS-free numpy core.',
     license='Apache-2.0',
     extras_require={
-        'test': ['pytest', 'scipy'],
+        # --plot, `rw-allocator demo` and `make run`; a plot without it is refused on one line
+        'plot': ['matplotlib'],
+        'test': ['pytest', 'scipy', 'hypothesis', 'mcap', 'mcap-ros2-support'],
     },
     entry_points={
         'console_scripts': [

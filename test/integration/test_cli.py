@@ -179,6 +179,19 @@ def test_envelope_plot_writes_png(capsys, tmp_path):
     assert data[:8] == b'\x89PNG\r\n\x1a\n' and len(data) > 10000
 
 
+@pytest.mark.parametrize('argv', [
+    ['envelope', SIX, '--plot', 'six.png'],                 # the envelope figure
+    ['simulate', 'slew30_z', '--plot', 'plots'],            # the run's figures
+])
+def test_a_plot_without_matplotlib_is_refused_on_one_line(capsys, monkeypatch, tmp_path, argv):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setitem(sys.modules, 'matplotlib', None)   # as if not installed
+    rc, out, err = run(capsys, *argv)
+    assert rc == 2
+    assert err.count('\n') == 1 and "pip install 'rw_allocator[plot]'" in err, err
+    assert not (tmp_path / argv[-1]).exists()
+
+
 def test_facet_polygons_close_the_envelope():
     from rw_allocator.config.params_file import load_config
     env = Envelope(load_config(SIX).active_array())

@@ -12,4 +12,21 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""Plots (matplotlib, imported only when a plot is asked for)."""
+"""Plots (matplotlib, the ``plot`` extra, imported only when a plot is asked for)."""
+
+import importlib.util
+
+#: What a plot says when matplotlib is not installed.
+MISSING_MATPLOTLIB = ('plots need matplotlib, which is not installed: '
+                      "pip install 'rw_allocator[plot]' (or apt install python3-matplotlib)")
+
+
+def require_matplotlib() -> None:
+    """
+    Refuse a plot on one line when matplotlib is not installed.
+
+    :raises UsageError: (``rw_allocator.tools.cli.common``) naming the missing package
+    """
+    if importlib.util.find_spec('matplotlib') is None:
+        from rw_allocator.tools.cli.common import UsageError
+        raise UsageError(MISSING_MATPLOTLIB)

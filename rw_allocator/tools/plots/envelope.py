@@ -30,6 +30,7 @@ from typing import Any, Dict, Optional, Sequence, Tuple, Union
 
 import numpy as np
 from rw_allocator.allocation.envelope import BoxEnvelope, Envelope
+from rw_allocator.tools.plots import require_matplotlib
 
 #: View of every figure: elevation and azimuth of the eye [deg] (matplotlib's view_init).
 ELEV_DEG = 20.0
@@ -139,6 +140,7 @@ def plot_envelope(envelope: Envelope, path: Union[str, Path], title: Optional[st
     :return: the path written
     :raises ImportError: when matplotlib is not installed
     """
+    require_matplotlib()
     unit = float(np.max(envelope.limits)) if unit is None else float(unit)
     vertical_axis = vertical_axis or _vertical_axis(envelope)
     polys = envelope.facet_polygons()
@@ -171,6 +173,7 @@ def plot_state_envelope(static: Envelope, state: BoxEnvelope, path: Union[str, P
     :return: the path written
     :raises ImportError: when matplotlib is not installed
     """
+    require_matplotlib()
     unit = float(np.max(static.limits)) if unit is None else float(unit)
     vertical_axis = vertical_axis or _vertical_axis(static)
     outer = [pts / unit for _, pts in static.facet_polygons()]

@@ -29,6 +29,7 @@ import numpy as np
 
 from rw_allocator.allocation.envelope import Envelope
 from rw_allocator.sim.result import DIRECTION_MIN_UTILIZATION, SimResult, SLEW_DONE_DEG
+from rw_allocator.tools.plots import require_matplotlib
 
 #: File names written by :func:`write_plots`, in order.
 PLOT_FILES = ('wheel_speeds.png', 'wheel_torques.png', 'margins.png', 'attitude_error.png',
@@ -402,6 +403,7 @@ def write_plots(result: SimResult, directory: PathLike) -> List[Path]:
     :param directory: output directory
     :return: the files written, in :data:`PLOT_FILES` order
     """
+    require_matplotlib()
     out = Path(directory)
     out.mkdir(parents=True, exist_ok=True)
     funcs = (plot_wheel_speeds, plot_wheel_torques, plot_margins, plot_attitude_error,
