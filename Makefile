@@ -17,13 +17,40 @@ export ROS_DOMAIN_ID ?= 42
 # bench/soak.py runs for 10 minutes: `make soak`, not part of `make bench`.
 BENCHES := $(filter-out bench/soak.py,$(sort $(wildcard bench/*.py)))
 
+# The test tiers, fastest first: each runs as its own pytest, and `make test` prints the wall
+# time and outcome of each (then fails if any tier failed). `make check` is the quick tier.
+TIERS := unit property integration ros lint
+CHECK_TIERS := unit lint
+PYTEST := $(BIN)/python -m pytest
+# extra pytest arguments for every tier, e.g. `make check PYTEST_ARGS='-x -q'`
+PYTEST_ARGS ?=
+
+# Run the tiers named in $(1) one after another: each pytest's own summary line, then a table
+# of tier, exit status and wall time [s]; the exit status is the first failing tier's.
+define run_tiers
+	@status=0; table=''; total_start=$$(date +%s.%N); \
+	for t in $(1); do \
+	    echo "== tier $$t: pytest test/$$t"; \
+	    start=$$(date +%s.%N); \
+	    $(PYTEST) test/$$t $(PYTEST_ARGS); rc=$$?; \
+	    secs=$$(echo "$$(date +%s.%N) $$start" | awk '{printf "%.1f", $$1 - $$2}'); \
+	    table="$$table$$(printf '%-12s %-9s %8s s' $$t $$([ $$rc -eq 0 ] && echo passed || echo "failed:$$rc") $$secs)\n"; \
+	    [ $$rc -eq 0 ] || [ $$status -ne 0 ] || status=$$rc; \
+	done; \
+	secs=$$(echo "$$(date +%s.%N) $$total_start" | awk '{printf "%.1f", $$1 - $$2}'); \
+	printf '\n== tiers (wall time)\n%b%-12s %-9s %8s s\n' "$$table" total \
+	    $$([ $$status -eq 0 ] && echo passed || echo failed) $$secs; \
+	exit $$status
+endef
+
 .DEFAULT_GOAL := help
-.PHONY: help venv run test fuzz soak lint bench clean
+.PHONY: help venv run check test fuzz soak lint bench clean
 
 help:
 	@echo 'make venv   create/refresh .venv (runtime + dev requirements, editable install)'
 	@echo 'make run    closed-loop ROS 2 demo (sim_node + allocator_node), then the envelope report'
-	@echo 'make test   all tests, linters included'
+	@echo 'make check  the quick tier: unit tests and linters (about a minute)'
+	@echo 'make test   every tier (unit, property, integration, ros, lint), timed per tier'
 	@echo 'make fuzz   property and stateful suites at fuzz size (>= 1e6 commands, >= 1000 runs)'
 	@echo 'make soak   10-minute real-DDS soak of the node at 200 Hz (bench/soak.py)'
 	@echo 'make lint   linter tests only (pytest -m linter)'
@@ -48,8 +75,11 @@ run: $(STAMP)
 	$(BIN)/rw-allocator demo --out out/demo
 	$(BIN)/rw-allocator envelope config/six_wheel.yaml
 
+check: $(STAMP)
+	$(call run_tiers,$(CHECK_TIERS))
+
 test: $(STAMP)
-	$(BIN)/python -m pytest
+	$(call run_tiers,$(TIERS))
 
 # The property (test/property) and stateful suites with the `fuzz` hypothesis profile.
 fuzz: $(STAMP)

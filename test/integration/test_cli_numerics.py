@@ -36,10 +36,10 @@ def write_params(tmp_path, **params):
 
 
 @pytest.mark.parametrize('params, match', [
-    # issue 9 #4: a pair 7.7e-9 rad apart: envelope() raised IndexError ("internal error")
+    # a pair 7.7e-9 rad apart: a clear error, not an IndexError ("internal error")
     ({'wheel_axes': [1, 2, 3, 1.00000003, 2, 3, 1, 0, 0, 0, 1, 0, 0, 0, 1]},
      'at least 1e-06 rad apart'),
-    # issue 9 #3: limits beyond the representable range
+    # limits beyond the representable range
     ({'max_torque': [1e200]}, 'must be in [1e-100, 1e+100] [N m]'),
     ({'max_momentum': [1e-120]}, 'must be in [1e-100, 1e+100] [N m s]'),
 ])
@@ -63,7 +63,7 @@ def _envelope_json(tmp_path, capsys, kind, **params):
 
 
 @pytest.mark.parametrize('name, kind, value, default', [
-    ('max_torque', 'torque', 1e-10, 0.2),       # issue 9 #2: AttributeError (absolute floor)
+    ('max_torque', 'torque', 1e-10, 0.2),       # no absolute floor (an AttributeError)
     ('max_momentum', 'momentum', 1e90, 4.0),    # large but representable
 ])
 def test_envelope_of_tiny_and_huge_limits(tmp_path, capsys, name, kind, value, default):

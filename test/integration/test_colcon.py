@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-``colcon build`` of a copy of this tree, with the colcon of the project's venv (issue 10.10).
+``colcon build`` of a copy of this tree, with the colcon of the project's venv.
 
 colcon runs ament_python's ``setup.py install`` with the Python it runs on, so the installed
 scripts get the venv's interpreter (numpy, rclpy) as their shebang. After

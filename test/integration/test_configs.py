@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-The shipped configs (issue 10.4, 10.6) apply under any namespace and name.
+The shipped configs apply under any namespace and name.
 
 Every file is keyed ``/**:``; the aggregator example groups two spacecraft by the status
 names their allocators give.

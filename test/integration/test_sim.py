@@ -506,7 +506,7 @@ def _failure_run():
 
 
 def test_wheel_torque_plot_draws_the_commanded_lines_dashed_on_top():
-    # issue 10.11: the commanded lines were hidden under the applied ones
+    # the commanded lines are drawn over the applied ones, not hidden under them
     pytest.importorskip('matplotlib')
     from rw_allocator.tools.plots.sim import draw_wheel_torques
     res = _failure_run()
@@ -527,7 +527,7 @@ def test_wheel_torque_plot_draws_the_commanded_lines_dashed_on_top():
 
 
 def test_summary_explains_the_deliberate_over_command():
-    # issue 10.11: the summary showed a command outside the envelope without saying why
+    # the summary says why it shows a command outside the envelope
     summary = _failure_run().summary()
     (note,) = summary_notes(summary)
     peak = 1.0 - summary['min_torque_margin']
@@ -540,7 +540,7 @@ def test_summary_explains_the_deliberate_over_command():
 
 
 def test_envelope_plot_legend_names_both_hulls():
-    # issue 10.11: the two hulls (before and after the failure) had no legend
+    # the two hulls (before and after the failure) have a legend
     pytest.importorskip('matplotlib')
     from rw_allocator.tools.plots.sim import draw_momentum_envelope
     res = _failure_run()

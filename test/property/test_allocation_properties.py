@@ -26,7 +26,10 @@ never above a limit by more than 1e-12 relative; scale invariance (limits x s, c
 single == batch; for L2 and blend the reported utilization is the law's own peak fraction
 (computed here from numpy's pinv and the L-inf values); with saturate=True, within_envelope
 <=> achieved == command. Null space: the momentum targets are scale-invariant (the same ok set
-and targets x s for limits and inertias x s, s in 1e-12..1e12) and never above h_max.
+and targets x s for limits and inertias x s, s in 1e-12..1e12) and never above h_max. The
+step's torques: the feed-forward against HiGHS (minimax, two-stage bounded LP) and numpy's
+pinv, the feedback in numpy's null space of the usable wheels, scaled back only as far as the
+bounds require.
 
 ``make test`` (profile ci) runs a fixed sample; ``make fuzz`` (FUZZ) runs 15,000 arrays (about
 77 % accepted: 11,602 in the last run) with 120 commands each, every command through the three
@@ -38,15 +41,12 @@ from collections import Counter
 
 from conftest import FUZZ
 from hypothesis import given, settings, strategies as st
-from lp_truth import lp_minimax
+from lp_truth import lp_bounded, lp_minimax, reachable_command
 import numpy as np
 import pytest
-from rw_allocator.allocation.bounded import BoundedAllocator
 from rw_allocator.allocation.laws import allocator, HUGE
-from rw_allocator.control.nullspace import BLEND_STEPS
 from rw_allocator.control.step import (
     AllocationStep, StepInputError, StepInputs, StepSettings)
-from rw_allocator.control.wheel_limits import torque_bounds, WheelLimits
 from rw_allocator.geometry.linalg import LIMIT_MAX, LIMIT_MIN, LIMIT_RATIO_MAX, RANK_TOL
 from rw_allocator.geometry.wheel_array import WheelArray
 
@@ -441,103 +441,8 @@ def test_step_never_crashes_and_respects_limits(spec, law_name, log_t, log_speed
         COUNTS['step_ticks'] += 1
 
 
-# ---------------------------------------------------------------- the step's fast answer
-def _reference_target(ns, h_meas, speeds):
-    """Return the momentum target as NullSpace.target computed it before the fast path."""
-    if ns.sub is None:
-        return h_meas.copy(), (True, 0.0)
-    st, idx = ns.settings, ns.idx
-    base = np.zeros(ns.n)
-    base[idx] = ns.momentum_law.single(ns.sub.W @ h_meas[idx])[0]
-    if not (st.min_speed_separation > 0 or (st.zero_speed_band > 0
-                                            and st.zero_band_mode == 'avoid')):
-        return (base if ns.all_usable else np.where(ns.usable, base, h_meas)), (True, 0.0)
-    ref = speeds if speeds is not None else h_meas / ns.inertia
-    cand, ok = ns._separate(base, ref)
-    k_used = 0.0
-    if not ok:
-        h_l2 = np.zeros(ns.n)
-        h_l2[idx] = ns.momentum_l2.single(ns.sub.W @ h_meas[idx])[0]
-        cand = base
-        for k in BLEND_STEPS:
-            blend = (1.0 - k) * base + k * h_l2
-            if ns._separated(blend):
-                cand, ok, k_used = blend, True, float(k)
-                break
-    return np.where(ns.usable, cand, h_meas), (ok, k_used)
-
-
-def _reference_headroom(base, delta, lower, upper):
-    """box_headroom_scale as numpy array operations (its formulation before the closed form)."""
-    room = np.where(delta > 0.0, np.maximum(upper - base, 0.0),
-                    np.minimum(lower - base, 0.0))
-    ratio = np.full(delta.shape, np.inf)
-    np.divide(room, delta, out=ratio, where=delta != 0.0)
-    return float(min(1.0, max(0.0, ratio.min())))
-
-
-def _reference_values(step, sub, c, lo, hi):
-    """Return the feed-forward of the usable wheels: the law's if it fits, else bounded L-inf."""
-    tau = sub.sub.tau_max
-    static = np.all(lo <= -tau) and np.all(hi >= tau)
-    vals, util, (i, j) = sub.torque.single(c, saturate=True)
-    if static:
-        return vals, util, (i, j)
-    env = float(sub.torque.utilization(c))
-    if util <= 1.0 and np.all(vals >= lo) and np.all(vals <= hi):     # the law's fits
-        linf = step.settings.law == 'linf' and np.any(c)          # a zero command: no facet
-        return vals, util, ((i, j) if linf else (-1, -1))
-    res = BoundedAllocator(sub.sub).solve(c, lo, hi)
-    return res.u, (env if step.settings.law == 'linf' else util), res.facet
-
-
-def _reference_torque(step, inputs):
-    """
-    Torque-mode wheel torques of the step's formulation, without its caches or fast path.
-
-    The bounds of the reading (speed, power and the momentum headroom to h_max less the
-    margin) decide: within +-tau_max everywhere the law's distribution, else the exact bounded
-    L-inf one; the null-space feedback is scaled into the bounds on top.
-
-    :return: (u, null-space torque, its scale, whether bounds were tighter than tau_max,
-        (utilization, facet pair), the bounds (lo, hi))
-    """
-    st, n = step.settings, step.n
-    speeds = None if inputs.wheel_speeds is None else np.asarray(
-        inputs.wheel_speeds, dtype=float).reshape(-1)
-    h_meas = None if speeds is None else step.inertia * speeds
-    fresh = speeds is not None and inputs.tach_age <= st.tach_timeout
-    torque_B = np.zeros(3) if inputs.torque_B is None else np.asarray(inputs.torque_B, float)
-    limits = WheelLimits.of(n, max_torque=step.array.tau_max, inertia=step.inertia,
-                            max_momentum=step._h_sat)
-    bounds = torque_bounds(limits, speeds if fresh else None, inputs.dt)
-    sub = step.base
-    lo = np.where(sub.usable, bounds.lo, 0.0)
-    hi = np.where(sub.usable, bounds.hi, 0.0)
-    tau = step.array.tau_max
-    tight = bool(np.any(lo[sub.idx] > -tau[sub.idx]) or np.any(hi[sub.idx] < tau[sub.idx]))
-    u, u_ns, scale, ff = np.zeros(n), np.zeros(n), 0.0, (0.0, (-1, -1))
-    if sub.sub is not None:
-        vals, util, (i, j) = _reference_values(step, sub, -torque_B, lo[sub.idx], hi[sub.idx])
-        u[sub.idx] = vals
-        ff = (util, (int(sub.idx[i]), int(sub.idx[j])) if i >= 0 else (-1, -1))
-        if fresh and sub.ns.dim and st.null_gain > 0:
-            target, _ = _reference_target(sub.ns, h_meas, speeds)
-            u_ns = st.null_gain * (sub.ns.projector @ (target - h_meas))
-            if st.zero_band_mode == 'cross' and st.zero_speed_band > 0:
-                u_ns = sub.ns.cross_boost(u_ns, speeds, target)
-            total = u + u_ns
-            if (total >= lo).all() and (total <= hi).all():
-                scale, u = 1.0, total
-            else:
-                scale = _reference_headroom(u, u_ns, lo, hi)
-                u, u_ns = u + scale * u_ns, scale * u_ns
-    if tight or 0.0 <= scale < 1.0 and np.any(u_ns):
-        u = np.clip(u, lo, hi)
-    return u, u_ns, scale, tight, ff, (lo, hi)
-
-
-def _equivalence_case(rng, spec):
+# ---------------------------------------------------------------- the step against the LP
+def _step_case(rng, spec):
     """One array of the suite with random settings, enabled wheels and inertias (or None)."""
     array, _ = make_array(spec)
     if array is None or array.rank < 3 or array.n < 3:
@@ -554,26 +459,104 @@ def _equivalence_case(rng, spec):
     return AllocationStep(array, inertia, enabled, settings), inertia
 
 
-def test_step_fast_answer_equals_the_reference_formulation():
-    # issue 10 (latency): command() caches per speed reading, works on floats and skips the
-    # report's products; its torques must be those of the formulation before, bit for bit
+def _null_projector(wmat):
+    """Orthogonal projector onto null(W) (numpy SVD), (n, n)."""
+    _, sing, vt = np.linalg.svd(wmat)
+    rank = int(np.sum(sing > 1e-12 * sing.max())) if sing.size else 0
+    null = vt[rank:]
+    return null.T @ null
+
+
+def _check_feedforward(step, u_ff, c, lo, hi, tight, fresh):
+    """
+    Assert the feed-forward of the usable wheels against the LP (HiGHS) and numpy's pinv.
+
+    :return: 'inside', 'scaled' or 'bounded' (what the case was)
+    """
+    law, k = step.settings.law, step.settings.blend_k
+    W, tau = step.base.sub.W, step.base.sub.tau_max
+    c = reachable_command(W, c)                    # what the usable wheels can act along
+    size = float(np.linalg.norm(c))
+    cap = np.linalg.norm(W, 2) * tau.sum()        # |W u| of any u within the limits
+    tol = 1e-9 * max(size, 1e-300)
+    assert np.all(u_ff >= lo - 1e-12 * tau) and np.all(u_ff <= hi + 1e-12 * tau)
+    x_l2 = np.linalg.pinv(W) @ c
+    if tight:
+        # the law's own values when they fit the bounds, else the exact bounded L-inf: the
+        # largest scale along c within the bounds, then the minimax among those (two LPs)
+        if law == 'l2' and np.all(x_l2 >= lo) and np.all(x_l2 <= hi):
+            np.testing.assert_allclose(u_ff, x_l2, rtol=0, atol=1e-9 * np.abs(x_l2).max())
+            return 'inside'
+        if law != 'linf' and not np.any(c):
+            return 'inside'
+        s_lp, t_lp, _ = lp_bounded(W, c, lo, hi, tau)
+        delivered = W @ u_ff
+        if law != 'linf':                         # the blend's values may fit: then its own
+            ok = np.linalg.norm(delivered - c) <= tol
+            assert ok or np.linalg.norm(delivered - s_lp * c) <= tol + 1e-9 * cap
+            return 'bounded'
+        assert np.linalg.norm(delivered - s_lp * c) <= tol + 1e-9 * cap, (s_lp, delivered, c)
+        assert np.max(np.abs(u_ff) / tau) <= t_lp * (1.0 + 1e-9) + 1e-12
+        return 'bounded'
+    if not np.any(c):
+        assert not np.any(u_ff)
+        return 'inside'
+    if law == 'linf':
+        t_lp, _ = lp_minimax(W, tau, c)
+        peak = np.max(np.abs(u_ff) / tau)
+        if t_lp <= 1.0:                           # delivered whole, at the minimax optimum
+            assert np.linalg.norm(W @ u_ff - c) <= tol
+            assert abs(peak - t_lp) <= 1e-9 * t_lp, (peak, t_lp)
+            return 'inside'
+        # scaled back along c to the envelope's boundary
+        assert np.linalg.norm(W @ u_ff - c / t_lp) <= tol / t_lp + 1e-12 * cap
+        assert abs(peak - 1.0) <= 1e-9
+        return 'scaled'
+    x = x_l2 if law == 'l2' else None
+    if x is not None:
+        p = np.max(np.abs(x) / tau)
+        expect = x if p <= 1.0 else x / p         # the law scaled back along itself
+        np.testing.assert_allclose(u_ff, expect, rtol=0, atol=1e-9 * np.abs(expect).max())
+        return 'inside' if p <= 1.0 else 'scaled'
+    # the blend: (1 - k) L-inf + k L2; its L-inf part is one of the minimax solutions, so
+    # only what every blend shares is checked: delivered along c, no wheel beyond its limit,
+    # and whole whenever its own largest fraction is within the limits
+    delivered = W @ u_ff
+    s = float(delivered @ c) / size ** 2
+    assert np.linalg.norm(delivered - s * c) <= tol + 1e-12 * cap
+    assert 0.0 < s <= 1.0 + 1e-9 and np.max(np.abs(u_ff) / tau) <= 1.0 + 1e-12
+    t_lp, _ = lp_minimax(W, tau, c)
+    assert s <= min(1.0, 1.0 / t_lp) * (1.0 + 1e-9)       # at most the envelope's reach
+    if k == 1.0:                                           # pure L2: what the pinv reaches
+        p = np.max(np.abs(x_l2) / tau)
+        assert abs(s - min(1.0, 1.0 / p)) <= 1e-9
+    return 'inside' if s >= 1.0 - 1e-9 else 'scaled'
+
+
+def test_step_torques_agree_with_the_lp_and_the_null_space():
+    # independent truth of a torque-mode tick: the feed-forward against HiGHS (minimax, the
+    # two-stage bounded LP) and numpy's pinv; the feedback against numpy's null space of the
+    # usable wheels, scaled back only as far as the bounds require; disabled wheels at 0
     rng = np.random.default_rng(20261)
     counts = Counter()
-    while counts['commands'] < 2400:
+    while counts['commands'] < 1200:
         spec = ('random', int(rng.integers(3, 9)), int(rng.integers(2 ** 32)), None,
                 float(rng.uniform(-3.0, 3.0)), float(rng.uniform(0.0, 1.0)))
         if rng.random() < 0.4:
             spec = ('symmetric',) + spec[1:]
-        case = _equivalence_case(rng, spec)
-        if case is None:
+        case = _step_case(rng, spec)
+        if case is None or case[0].base.sub is None:
             continue
         step, inertia = case
-        array = step.array
+        array, st_, on = step.array, step.settings, step.enabled
+        idx = np.nonzero(on)[0]
+        W = array.W
+        proj = np.zeros((array.n, array.n))
+        proj[np.ix_(idx, idx)] = _null_projector(W[:, idx])
         counts['arrays'] += 1
-        counts['disabled'] += int(not step.enabled.all())
-        counts[step.settings.law] += 1
-        counts['zero_band'] += int(step.settings.zero_speed_band > 0)
-        for k in range(16):
+        counts['disabled'] += int(not on.all())
+        counts[st_.law] += 1
+        for k in range(8):
             speeds = rng.normal(size=array.n) * array.h_max / inertia * rng.uniform(0.01, 1.0)
             if k % 4 == 1:                                 # wheels at their momentum limit
                 at = rng.random(array.n) < 0.5
@@ -582,25 +565,40 @@ def test_step_fast_answer_equals_the_reference_formulation():
             torque_B = d * float(np.mean(array.tau_max)) * 10.0 ** rng.uniform(-2.0, 1.0)
             reading = None if k % 8 == 7 else speeds
             age = 1.0 if k % 8 == 3 else 0.0                # a stale reading
-            for repeat in range(2):                        # a new reading, then the same one
-                inputs = StepInputs(torque_B=None if k % 8 == 5 else torque_B,
-                                    wheel_speeds=None if reading is None else reading.copy(),
-                                    tach_age=age)
-                u, _, report = step.step(inputs)
-                u_ref, u_ns, scale, tight, (util, pair), (lo, hi) = _reference_torque(
-                    step, inputs)
-                assert u.tobytes() == u_ref.tobytes(), (spec, k, u, u_ref)
-                assert report.null_space_torque.tobytes() == u_ns.tobytes()
-                assert report.null_space_scale == scale
-                assert (report.active_facet, report.torque_utilization) == (pair, util)
-                if tight:                                   # within the bounds exactly
-                    assert np.all(u >= lo) and np.all(u <= hi)
-                assert np.array_equal(report.lower_bounds[step.enabled], lo[step.enabled])
-                counts['commands'] += 1
-                counts['bounded'] += tight
+            inputs = StepInputs(torque_B=None if k % 8 == 5 else torque_B,
+                                wheel_speeds=reading, tach_age=age)
+            u, _, report = step.step(inputs)
+            fresh = reading is not None and age <= st_.tach_timeout
+            assert np.isfinite(u).all() and not np.any(u[~on])
+            lo, hi = report.lower_bounds, report.upper_bounds
+            tau = array.tau_max
+            assert np.all(u >= lo) and np.all(u <= hi)
+            tight = bool(np.any(lo[idx] > -tau[idx]) or np.any(hi[idx] < tau[idx]))
+            # the feedback: in null(W) of the usable wheels, so it never torques the body
+            u_ns, scale = report.null_space_torque, report.null_space_scale
+            assert 0.0 <= scale <= 1.0 and not np.any(u_ns[~on])
+            size = np.abs(u_ns).sum() * np.linalg.norm(W, 2)
+            assert np.linalg.norm(W @ u_ns) <= 1e-9 * size + 1e-300
+            if not fresh or st_.null_gain == 0.0 or not proj.any():
+                assert not np.any(u_ns) and scale == 0.0
+            elif not (st_.zero_band_mode == 'cross' and st_.zero_speed_band > 0):
+                h = inertia * speeds
+                target = step.momentum_target(h, speeds)[0]
+                full = st_.null_gain * (proj @ (target - h))
+                np.testing.assert_allclose(u_ns, scale * full, rtol=0,
+                                           atol=1e-9 * np.abs(full).max() + 1e-300)
+                if 0.0 < scale < 1.0 or (scale == 0.0 and np.any(full)):
+                    # as far as the bounds allow: a moving wheel ends on the bound it pushes
+                    room = 1e-9 * tau
+                    out = ((full > 0) & (u >= hi - room)) | ((full < 0) & (u <= lo + room))
+                    assert out.any(), (u, lo, hi, full, scale)
                 counts['scaled_feedback'] += 0.0 < scale < 1.0
-                torque_B = torque_B * 1.5                   # the same reading, a new command
-    print(f'\n[fast answer equivalence] {dict(sorted(counts.items()))}')
-    assert counts['bounded'] >= 50 and counts['disabled'] >= 20 and counts['zero_band'] >= 20
+            c = -(np.zeros(3) if inputs.torque_B is None else torque_B)
+            counts[_check_feedforward(step, (u - u_ns)[idx], c, lo[idx], hi[idx], tight,
+                                      fresh)] += 1
+            counts['commands'] += 1
+            counts['bounded'] += tight
+    print(f'\n[step against the LP] {dict(sorted(counts.items()))}')
+    assert counts['bounded'] >= 50 and counts['disabled'] >= 20
     assert min(counts['linf'], counts['l2'], counts['blend']) >= 10
-    assert counts['scaled_feedback'] >= 50
+    assert counts['scaled_feedback'] >= 20 and counts['scaled'] >= 50

@@ -268,7 +268,7 @@ def test_step_keeps_the_wheels_inside_their_bounds(family, n, seed, deadband, po
 
 
 @pytest.mark.parametrize('family, n, seed, deadband, power, dt, law, gain', [
-    # l2 feed-forward plus null-space torque: u[1] was 1.4e-17 above its upper bound
+    # l2 feed-forward plus null-space torque: u[1] within its upper bound to the last ulp
     ('random', 6, 2347, False, False, 0.01, 'l2', 0.5),
 ])
 def test_step_bounds_hold_to_the_last_ulp(family, n, seed, deadband, power, dt, law, gain):

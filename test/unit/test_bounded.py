@@ -314,8 +314,8 @@ def test_a_rank_two_array_allocates_the_reachable_part():
 
 
 def test_a_nearly_collinear_array_refines_its_facets():
-    # was: W u = y off by 1e-9 relative inside the envelope (facet maps 1e4 times the result
-    # cancel); one refinement step on the facet brings it to the rounding of u
+    # facet maps 1e4 times the result cancel, which leaves W u = y off by 1e-9 relative inside
+    # the envelope; one refinement step on the facet brings it to the rounding of u
     axes = [[0.6348404524780096, -0.3286414599573069, -0.6992656081165767],
             [0.63460065178566, -0.3285968006798889, -0.6995042210995992],
             [0.6346030360633185, -0.3285541077843846, -0.6995221117857716],
@@ -350,8 +350,8 @@ def test_zero_and_huge_commands():
     assert huge.utilization == pytest.approx(unit.utilization * 1e200, rel=1e-12)
     np.testing.assert_allclose(huge.u, bounded.solve(d * 10.0 / unit.utilization, -tau,
                                                      tau).u, rtol=1e-12)
-    # was: a command beyond HUGE under an active box raised (no limiting rows: the gauge was
-    # taken on the scaled-down command, inside, then scaled back above 1)
+    # a command beyond HUGE under an active box: the gauge is taken on the command itself, not
+    # on the scaled-down one (inside, no limiting rows) scaled back above 1
     lo, hi = -0.5 * tau, 0.8 * tau
     unit = bounded.solve(d, lo, hi)
     huge = bounded.solve(d * 1e200, lo, hi)

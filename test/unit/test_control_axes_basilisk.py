@@ -314,11 +314,11 @@ def rotation(axis, angle: float) -> np.ndarray:
 
 @pytest.mark.parametrize('m, eps', [
     (1, 1e-2),   # a wheel 10 mrad from perpendicular to the one control axis
-    (1, 1e-3),   # 1 mrad (was refused: projected axes 'unresolved', sine 3e-14 of rounding)
-    (1, 1e-5),   # 10 urad, still above RESOLUTION_SINE (was refused)
+    (1, 1e-3),   # 1 mrad (projected axes resolved: a sine of 3e-14 is rounding)
+    (1, 1e-5),   # 10 urad, still above RESOLUTION_SINE
     (2, 1e-2),   # a wheel 10 mrad from the normal of the control plane
-    (2, 3e-4),   # 0.3 mrad (was refused: 'a wheel must lie in the plane of two others')
-    (2, 1e-5),   # 10 urad (was refused)
+    (2, 3e-4),   # 0.3 mrad (not 'a wheel must lie in the plane of two others')
+    (2, 1e-5),   # 10 urad
 ])
 def test_a_wheel_nearly_perpendicular_to_the_control_axes(m, eps):
     # rotated control axes and a pyramid: every projected axis lies exactly on the control

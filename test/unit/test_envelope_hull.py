@@ -230,8 +230,8 @@ def test_vertex_count_of_non_defective_arrays(n):
 
 @pytest.mark.parametrize('scale', [1e-9, 1e-30, 1e30])
 def test_facet_polygons_scale_with_the_limits(scale):
-    # review of issue 9 #7: an absolute floor (tolerance 1e-7 x max(1, size)) put every vertex
-    # of a small envelope on every facet (22-gons at limits 1e-9 instead of parallelograms)
+    # no absolute floor: a tolerance of 1e-7 x max(1, size) would put every vertex of a small
+    # envelope on every facet (22-gons at limits 1e-9 instead of parallelograms)
     base = Envelope(WheelArray.symmetric(5, 30.0))
     small = Envelope(WheelArray.symmetric(5, 30.0, h_max=scale, tau_max=scale))
     polys_1 = base.facet_polygons()
@@ -246,7 +246,7 @@ def test_facet_polygons_scale_with_the_limits(scale):
         assert min(gaps) <= 1e-12 * size
 
 
-# ---------------------------------------------------------------------- triangles (issue 10 #9)
+# ---------------------------------------------------------------------- triangles
 def hull_facet_area(hull, normal):
     """Area of the brute-force hull's facet with this outward normal (its qhull simplices)."""
     qh = ConvexHull(hull.corners)

@@ -211,7 +211,7 @@ def test_allocators_are_kept_per_value_until_cleared():
 
 @pytest.mark.parametrize('law_name, k', [('l2', 0.0), ('blend', 0.5)])
 def test_l2_and_blend_utilization_is_the_laws_own(law_name, k):
-    # issue 9 #6: utilization, within_envelope and margin follow the law actually used; the
+    # utilization, within_envelope and margin follow the law actually used; the
     # L-inf gauge stays readable as envelope_utilization
     array = WheelArray.symmetric(4, 35.0, tau_max=1.0)
     rng = np.random.default_rng(9)
@@ -236,9 +236,9 @@ def test_l2_and_blend_utilization_is_the_laws_own(law_name, k):
 
 @pytest.mark.parametrize('law_name', ['linf', 'l2', 'blend'])
 def test_huge_command_just_inside_is_never_scaled_up(law_name):
-    # review of issue 9 #5: allocate(c, saturate=True) divided a huge command (> HUGE) by its
-    # utilization whenever it was within 1e-6 of the boundary, also from inside: |W h| / |c|
-    # read 1 + 5e-7 with within_envelope=True
+    # allocate(c, saturate=True) of a huge command (> HUGE) within 1e-6 of the boundary, from
+    # inside, is not divided by its utilization: |W h| / |c| stays 1 (not 1 + 5e-7) with
+    # within_envelope=True
     array = WheelArray.symmetric(6, 35.26438968, tau_max=1e100)
     law = allocator(array, law_name, 'torque', 0.5)
     d = np.random.default_rng(3).normal(size=(20, 3))
@@ -256,8 +256,8 @@ def test_huge_command_just_inside_is_never_scaled_up(law_name):
 
 
 def test_within_envelope_of_a_huge_command_never_overflows():
-    # review of issue 9: the rank-deficient flags took norms of commands up to the float
-    # maximum (overflow to inf, a RuntimeWarning; inf <= inf read "nothing lost")
+    # the rank-deficient flags of commands up to the float maximum take no norm that
+    # overflows (inf, a RuntimeWarning; inf <= inf would read "nothing lost")
     array = WheelArray(np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 1.0, 0.0]]),
                        allow_rank_deficient=True)
     law = allocator(array, 'linf', 'torque')
@@ -268,8 +268,8 @@ def test_within_envelope_of_a_huge_command_never_overflows():
 
 
 def test_lost_part_of_a_float_max_command_is_finite_on_a_tilted_plane():
-    # fuzz of issue 9: on a plane not along the body axes, command @ projector of a command
-    # at the float maximum overflowed (RuntimeWarning; lost and within_envelope from inf)
+    # found by the fuzz suite: on a plane not along the body axes, command @ projector of a
+    # command at the float maximum must not overflow (lost and within_envelope from inf)
     q = np.linalg.qr(np.random.default_rng(3).normal(size=(3, 3)))[0]
     array = WheelArray(np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 1.0, 0.0]]) @ q.T,
                        allow_rank_deficient=True)

@@ -91,10 +91,42 @@ def run(mon, factor, stuck=(), duration=60.0, amplitude=0.1, noise=NOISE, quantu
         gain = np.asarray(factor, float) if failed else np.ones(n)
         extra = delivered_extra if failed else 0.0
         frozen[list(stuck)] = failed
-        for _ in range(100):
-            friction = -(np.sign(omega) * F_C + C_V * omega)
-            omega = np.where(frozen, omega, omega + (gain * u + extra + friction) / J * DT / 100)
+        omega = np.where(frozen, omega, euler(omega, gain * u + extra))
     return np.arange(steps + 1) * DT, status, eff, res, events
+
+
+#: Euler substeps per tachometer period of :func:`euler`.
+SUBSTEPS = 100
+
+
+def euler(omega, drive):
+    """
+    Advance free wheels over one period DT by SUBSTEPS explicit Euler steps.
+
+    ``J dOmega/dt = drive - F_C sign(Omega) - C_V Omega``. While the sign of a wheel's speed
+    stays the same, the Euler steps are the affine recurrence ``w <- r w + b`` (r = 1 - C_V h
+    / J), whose m-th term has a closed form; its terms move monotonically from w_0 to w_m, so
+    the sign holds throughout when w_0 and w_m share it. A wheel that reaches or crosses zero
+    within the period takes the steps one by one.
+
+    :param omega: speeds [rad/s], (n,)
+    :param drive: torque on each wheel besides friction [N m], (n,)
+    :return: the speeds after DT [rad/s], (n,)
+    """
+    h = DT / SUBSTEPS
+    r = 1.0 - C_V * h / J
+    rm = r ** SUBSTEPS
+    b = (drive - np.sign(omega) * F_C) * h / J
+    out = rm * omega + b * (1.0 - rm) / (1.0 - r)
+    cross = np.sign(out) != np.sign(omega)
+    if cross.any() or not np.all(omega):
+        slow = cross | (omega == 0.0)
+        w = omega[slow]
+        d = np.broadcast_to(drive, omega.shape)[slow]
+        for _ in range(SUBSTEPS):
+            w = w + (d - (np.sign(w) * F_C + C_V * w)) / J * h
+        out[slow] = w
+    return out
 
 
 def test_nominal_wheels_stay_ok_with_noise_and_quantization():
@@ -152,9 +184,7 @@ def power_limited_run(model: bool):
         u = np.array([TAU_MAX * math.cos(0.3 * k * DT)])
         given = applied_torque(u, tach, limits) if model else u
         delivered = np.where(np.abs(u * omega) >= power, np.sign(u) * power / np.abs(omega), u)
-        for _ in range(100):
-            friction = -(np.sign(omega) * F_C + C_V * omega)
-            omega = omega + (delivered + friction) / J * DT / 100
+        omega = euler(omega, delivered)
     return events, verdict.effectiveness[0]
 
 

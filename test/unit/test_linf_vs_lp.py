@@ -146,9 +146,9 @@ def test_nearly_defective_axes_match_lp(flaw, eps):
 
 @pytest.mark.parametrize('flaw, eps', [
     ('coplanar', 1e-6),   # sine 7e-7: in the refused band [DEFECT_SINE, RESOLUTION_SINE)
-    ('coplanar', 1e-8),   # 7 nrad (was accepted: W h != H up to 53 % near coplanar)
+    ('coplanar', 1e-8),   # 7 nrad (accepted, W h would miss H by up to 53 %)
     ('parallel', 1e-7),   # a pair 0.2 urad apart
-    ('parallel', 1e-9),   # 2 nrad (was: a zero command crashed, ValueError in minimax.py)
+    ('parallel', 1e-9),   # 2 nrad (a zero command would fail in minimax.py)
 ])
 def test_unresolved_axes_are_refused(flaw, eps):
     with pytest.raises(ValueError, match=r'at least 1e-06 rad'):
@@ -382,8 +382,8 @@ COLLINEAR_AXES_2 = [
 
 @pytest.mark.parametrize('law', ['linf', 'blend'])
 def test_a_nearly_collinear_array_delivers_the_command(law):
-    # was: W h = H off by 1.2e-9 relative inside the envelope (W*_f entries 1e8 times the
-    # result cancel when applied; the table itself was off by 4e-9): now one refinement step
+    # W*_f entries 1e8 times the result cancel when applied (the table itself is off by 4e-9,
+    # W h = H by 1.2e-9 relative inside the envelope): one refinement step delivers it
     array = WheelArray(COLLINEAR_AXES, h_max=COLLINEAR_H_MAX)
     alloc = allocator(array, law, 'momentum', 0.3)
     rng = np.random.default_rng(7)
@@ -409,7 +409,7 @@ def test_a_nearly_collinear_array_delivers_the_command(law):
 
 
 def test_a_nearly_collinear_array_is_insensitive_to_an_ulp_of_its_axes():
-    # was: one ulp of one axis moved the result by 5.5e-9 relative (np.cross of two axes
+    # one ulp of one axis may not move the result by 5.5e-9 relative (np.cross of two axes
     # 4e-5 apart tilts the facet normal out of their plane by eps / 4e-5); the exact
     # sensitivity of this array is about 4e4 per unit of axis change
     array = WheelArray(COLLINEAR_AXES_2)

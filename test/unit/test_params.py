@@ -85,7 +85,7 @@ def test_table_has_the_specified_names_types_and_defaults():
         'qos.tach_deadline': ('bool', False),
         'qos.reliability': ('string', 'reliable'),
         'qos.depth': ('integer', 10),
-        'qos.tach_reliability': ('string', 'best_effort'),     # issue 10: sensor-data tach
+        'qos.tach_reliability': ('string', 'best_effort'),     # sensor-data tach
         'wheel_assembly': ('string', 'reaction_wheel_assembly'),
         'frame_id': ('string', 'body'),
         'state_file': ('string', ''),
@@ -112,11 +112,11 @@ def test_table_has_the_specified_names_types_and_defaults():
     ('null_space.gain', '1/s', '[0, 1000]'),
     ('null_space.min_speed_separation', 'rad/s', '[0, 10000]'),
     ('null_space.zero_speed_band', 'rad/s', '[0, 10000]'),
-    ('tach_timeout', 's', '(0, 60]'),                      # issue 9: every timeout bounded
+    ('tach_timeout', 's', '(0, 60]'),                      # every timeout bounded
     ('feedforward_timeout', 's', '(0, 60]'),
     ('stamp_tolerance', 's', '[0, 60]'),
     ('margin_warn', '', '[0, 1]'),
-    ('control_rate_hz', 'Hz', '[0.01, 1000]'),              # issue 9: every rate bounded
+    ('control_rate_hz', 'Hz', '[0.01, 1000]'),              # every rate bounded
     ('diagnostics_rate_hz', 'Hz', '[0.01, 100]'),
     ('qos.depth', '', '[1, 1000]'),
     ('symmetric.count', '', '[3, 32]'),
@@ -137,7 +137,7 @@ def test_units_and_ranges(name, unit, text):
 
 @pytest.mark.parametrize('spec', PARAMETERS, ids=lambda p: p.name)
 def test_ros_descriptions_append_unit_and_range_once_as_sentences(spec):
-    # issue 10, point 11: 'Number of wheels ... (used when wheel_axes is empty)., range >= 3'
+    # never 'Number of wheels ... (used when wheel_axes is empty)., range >= 3'
     text = spec.ros_description()
     assert '.,' not in text and not text.endswith('..') and text.endswith('.')
     assert text.startswith(spec.description)
@@ -149,7 +149,7 @@ def test_ros_descriptions_append_unit_and_range_once_as_sentences(spec):
 
 
 def test_declared_ros_ranges_only_where_both_bounds_are_finite():
-    # issue 10, point 11: "> 0" parameters got [0, 1.8e308] sliders in rqt_reconfigure
+    # "> 0" parameters get no [0, 1.8e308] sliders in rqt_reconfigure
     declared = {p.name: p.ros_range() for p in PARAMETERS if p.ros_range() is not None}
     assert declared == {
         'symmetric.count': (3, 32), 'symmetric.elevation_deg': (-90.0, 90.0),
@@ -170,7 +170,7 @@ def test_declared_ros_ranges_only_where_both_bounds_are_finite():
 
 
 def test_the_parameter_table_documents_every_parameter_once():
-    # issue 10, point 11: momentum_limit_margin was missing from the README table
+    # every parameter (momentum_limit_margin too) is in the table exactly once
     table = parameter_table_markdown()
     for p in PARAMETERS:
         assert table.count(f'| `{p.name}` |') == 1, p.name
@@ -482,7 +482,7 @@ def test_typed_fields_carry_every_value_the_code_reads():
     # separation negative
     ({'null_space.min_speed_separation': -1.0},
      r'null_space.min_speed_separation must be in \[0, 10000\] \[rad/s\], got -1.0'),
-    # issue 9 round 2: speed bands have an upper bound (1e4 rad/s, above any wheel's speed)
+    # speed bands have an upper bound (1e4 rad/s, above any wheel's speed)
     ({'null_space.min_speed_separation': 1e300},
      r'null_space.min_speed_separation must be in \[0, 10000\] \[rad/s\], got 1e\+300'),
     ({'null_space.zero_speed_band': 10001.0},
@@ -491,7 +491,7 @@ def test_typed_fields_carry_every_value_the_code_reads():
     ({'null_space.zero_speed_band': math.nan}, r'null_space.zero_speed_band must be a finite'),
     # tach_timeout zero: strict bound
     ({'tach_timeout': 0.0}, r'tach_timeout must be in \(0, 60\] \[s\], got 0.0'),
-    # issue 9: timeouts have an upper bound
+    # timeouts have an upper bound
     ({'tach_timeout': 1e6}, r'tach_timeout must be in \(0, 60\] \[s\], got 1000000.0'),
     ({'feedforward_timeout': 61.0}, r'feedforward_timeout must be in \(0, 60\] \[s\]'),
     ({'stamp_tolerance': 1e300}, r'stamp_tolerance must be in \[0, 60\] \[s\]'),
@@ -499,7 +499,7 @@ def test_typed_fields_carry_every_value_the_code_reads():
     ({'margin_warn': 1.1}, r'margin_warn must be in \[0, 1\], got 1.1'),
     # control rate zero
     ({'control_rate_hz': 0}, r'control_rate_hz must be in \[0.01, 1000\] \[Hz\], got 0'),
-    # issue 9: diagnostics_rate_hz=1e6 took 99 % of a core; every rate has an upper bound
+    # diagnostics_rate_hz=1e6 would take 99 % of a core; every rate has an upper bound
     ({'diagnostics_rate_hz': 1e6},
      r'diagnostics_rate_hz must be in \[0.01, 100\] \[Hz\], got 1000000.0'),
     ({'control_rate_hz': 1e4}, r'control_rate_hz must be in \[0.01, 1000\] \[Hz\]'),
@@ -512,8 +512,8 @@ def test_typed_fields_carry_every_value_the_code_reads():
                                          r"'best_effort'"),
     # qos.depth zero
     ({'qos.depth': 0}, r'qos.depth must be in \[1, 1000\], got 0'),
-    # issue 9: a limit ratio the step cannot represent is a configuration error (it used to
-    # pass here and make building the step raise, a traceback at the node's startup)
+    # a limit ratio the step cannot represent is a configuration error here, not an error in
+    # building the step (a traceback at the node's startup)
     ({'wheel_inertia': [1.0] * 5 + [1e-10]},
      r'wheel_inertia must not differ by more than a factor 1e\+06 between wheels'),
     ({'qos.depth': 2 ** 40}, r'qos.depth must be in \[1, 1000\], got 1099511627776'),
@@ -624,13 +624,13 @@ RCL_KEYS = {
 
 @pytest.mark.parametrize('key', RCL_KEYS)
 def test_section_keys_apply_as_rcl_applies_them(key):
-    # issue 10, point 6: the rules decide whether a shipped config applies under -r __ns:=
+    # the rules decide whether a shipped config applies under -r __ns:=
     for fqn in ('/allocator_node', '/sc1/allocator_node', '/a/sc1/allocator_node'):
         assert section_applies(key, fqn) == (fqn in RCL_KEYS[key]), (key, fqn)
 
 
 def test_a_file_keyed_by_the_bare_name_does_not_apply_in_a_namespace(tmp_path):
-    # issue 10, point 6: the node ran its built-in array under /sc1 without a word
+    # a file with no section for the node is refused, not run on the built-in array
     p = write_params(tmp_path, 'allocator_node:\n  ros__parameters:\n    blend_k: 0.5\n')
     assert load_params_file(p) == {'blend_k': 0.5}
     with pytest.raises(ValueError, match=r'no "ros__parameters" section for node '
@@ -820,7 +820,7 @@ def test_shipped_configs_type_numbers_as_ros_does(name):
         if spec.element_type == 'integer':
             assert all(isinstance(x, int) and not isinstance(x, bool) for x in items)
         assert spec.check(value)[1] == [], key
-    with open(CONFIG / name, encoding='utf-8') as f:      # issue 10: any node, any namespace
+    with open(CONFIG / name, encoding='utf-8') as f:      # any node, any namespace
         assert list(yaml.safe_load(f)) == ['/**']
     assert load_params_file(CONFIG / name, '/sc1/allocator_node') == raw
 
@@ -849,7 +849,7 @@ def test_the_readme_parameter_table_is_the_generated_one():
     assert readme[start:readme.index('\n\n', start) + 1] == parameter_table_markdown()
 
 
-# ---------------------------------------------------------------------- issue 11 parameters
+# ---------------------------------------------------------------------- real-wheel parameters
 @pytest.mark.parametrize('name, ptype, unit, default', [
     # the per-wheel limits of Basilisk's wheel model: one or n values, 0 = none
     ('min_torque', 'double[]', 'N m', (0.0,)),

@@ -270,8 +270,8 @@ def test_momentum_mode_commands_and_derivative_torque():
 
 
 def test_momentum_mode_reports_the_rate_torque_it_scaled_back():
-    # reviewer finding (issue 10): the report said torque_B = achieved and utilization 0, so a
-    # momentum rate beyond the torque limits was invisible (scaled 0, nothing unallocated)
+    # the report says what was asked and what was delivered, so a momentum rate beyond the
+    # torque limits is visible (not torque_B = achieved, utilization 0, nothing unallocated)
     arr, step = six()
     h0 = allocate_linf(arr, np.array([0.1, 0.0, 0.0]))
     H1 = np.array([1.0, 0.5, -0.5])                    # 1 N m s in 10 ms: far above 0.2 N m
@@ -455,7 +455,7 @@ def test_cross_mode_settles_when_target_in_band():
     assert np.max(np.abs(u)) < 0.1 * TAU_MAX
 
 
-# ---------------------------------------------------------------- honesty of L2 / blend (issue 9)
+# ---------------------------------------------------------------- honesty of L2 / blend
 def _l2_worst(array):
     """Return the L2-worst direction from numpy's pinv (independent of the package)."""
     p = np.linalg.pinv(array.W)
@@ -466,8 +466,8 @@ def _l2_worst(array):
 @pytest.mark.parametrize('law, k', [('l2', 0.0), ('blend', 0.5)])
 @pytest.mark.parametrize('magnitude', [1e101, 1e200, 1.7e308])
 def test_huge_l2_commands_never_exceed_a_limit(law, k, magnitude):
-    # issue 9 #5: the huge-command path divided L2/blend values by the L-inf utilization and
-    # published 1.3333 N m (blend 1.1667) on a 1 N m wheel
+    # the huge-command path scales L2/blend values by their own peak, not the L-inf
+    # utilization (which would publish 1.3333 N m, blend 1.1667, on a 1 N m wheel)
     array = WheelArray.symmetric(4, 35.0, tau_max=1.0)
     step = AllocationStep(array, J, settings=StepSettings(law=law, blend_k=k))
     u, _, report = step.step(StepInputs(torque_B=-magnitude * _l2_worst(array)))
@@ -478,8 +478,8 @@ def test_huge_l2_commands_never_exceed_a_limit(law, k, magnitude):
 
 @pytest.mark.parametrize('law, k', [('l2', 0.0), ('blend', 0.5)])
 def test_utilization_describes_the_law_actually_used(law, k):
-    # issue 9 #6: at 0.85 of the L-inf envelope along the L2-worst direction the law delivers
-    # less than asked, yet torque_utilization read 0.85
+    # at 0.85 of the L-inf envelope along the L2-worst direction the law delivers less than
+    # asked: torque_utilization is the law's own (not 0.85)
     array = WheelArray.symmetric(4, 35.0, tau_max=1.0)
     d = _l2_worst(array)
     cap = lp_capacity(array.W, array.tau_max, d)         # L-inf capacity, from the LP
@@ -501,7 +501,7 @@ def test_utilization_describes_the_law_actually_used(law, k):
 
 
 def test_momentum_mode_with_tiny_dt_and_huge_speeds_stays_finite():
-    # issue 9 #3: with large limits the momentum path overflowed (diff / dt, J * speeds)
+    # with large limits the momentum path does not overflow (diff / dt, J * speeds)
     array = WheelArray.symmetric(4, 35.0, h_max=1e90, tau_max=0.2)
     step = AllocationStep(array, J)
     u, _, report = step.step(StepInputs(momentum_B=[1e90, -1e90, 5e89],
@@ -526,14 +526,22 @@ def _targets(scale, settings, draws=300):
     return ok, target, arr.h_max
 
 
+#: Separation settings of the scale-invariance cases.
+SEPARATION = StepSettings(min_speed_separation=20.0, zero_speed_band=5.0)
+
+
+@pytest.fixture(scope='session')
+def unit_scale_targets():
+    """Return the targets of the six-wheel array at scale 1: the reference of every scale."""
+    return _targets(1.0, SEPARATION)
+
+
 @pytest.mark.parametrize('scale', [1e-30, 1e-12, 1e-9, 1e-6, 1e6, 1e12, 1e30])
-def test_separation_targets_are_scale_invariant(scale):
-    # review of issue 9 #7: absolute floors in the least-distance program let momentum rows
-    # (N m s) pass with small limits (targets at 1.62 x h_max at 1e-12) and lost most
-    # solutions at other scales (7 of 236 ok at 1e-30 or 1e6)
-    settings = StepSettings(min_speed_separation=20.0, zero_speed_band=5.0)
-    ok_1, target_1, _ = _targets(1.0, settings)
-    ok_s, target_s, h_max = _targets(scale, settings)
+def test_separation_targets_are_scale_invariant(scale, unit_scale_targets):
+    # the least-distance program has no absolute floor: momentum rows (N m s) at small limits
+    # must not pass beyond h_max, and no scale may lose solutions
+    ok_1, target_1, _ = unit_scale_targets
+    ok_s, target_s, h_max = _targets(scale, SEPARATION)
     assert ok_1.sum() > 200
     np.testing.assert_array_equal(ok_s, ok_1)
     np.testing.assert_allclose(target_s[ok_s], target_1[ok_1], rtol=1e-9,
@@ -594,7 +602,7 @@ def test_a_target_on_a_momentum_limit_is_the_same_at_every_scale(scale):
     (1e4, 1e4, 'avoid'),            # the largest the table should accept: out of reach here
 ])
 def test_huge_separation_settings_are_refused_by_the_target_not_overflowed(sep, band, mode):
-    # review of issue 9 #6 (bounds): at 1e308 the step overflowed internally (RuntimeWarning)
+    # at 1e308 nothing overflows inside the step (no RuntimeWarning)
     arr, step = six(min_speed_separation=sep, zero_speed_band=band, zero_band_mode=mode)
     speeds = np.random.default_rng(3).uniform(-100.0, 100.0, 6)
     with np.errstate(all='raise'):
@@ -631,7 +639,7 @@ def _same_report(a, b):
     {},
 ])
 def test_command_then_finish_is_the_step(inputs):
-    # issue 10: the answer goes out before the report is built; both halves equal step()
+    # the answer goes out before the report is built; both halves equal step()
     _, step = six(min_speed_separation=5.0, zero_speed_band=2.0)
     u, state, report = step.step(StepInputs(**inputs), StepState())
     u2, state2, finish = step.command(StepInputs(**inputs), StepState())

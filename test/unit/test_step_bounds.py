@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-The allocation step under real wheels' limits (issue 11), against independent truth.
+The allocation step under real wheels' limits, against independent truth.
 
 Truth: an LP (scipy HiGHS) for the largest scale along a command within the bounds and for the
 minimax on control axes, ``numpy.linalg.pinv`` for L2 on control axes, the null space of W
@@ -137,7 +137,7 @@ def test_bound_codes_name_the_limit_that_binds():
 
 
 def test_wheel_at_the_momentum_limit_still_gives_torque_inward():
-    # before issue 11 a wheel at h_max was held (no torque either way); now only outward is shut
+    # a wheel at h_max is shut on its outward side only: it can still slow down
     arr, lim, step = six(StepSettings(null_gain=0.0))
     speeds = np.array([H_MAX / J, 10.0, -20.0, 30.0, -40.0, 50.0])
     torque_B = 0.1 * arr.W[:, 0]             # W u = -torque_B needs wheel 0 to slow down

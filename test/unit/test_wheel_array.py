@@ -329,9 +329,9 @@ def test_is_defective(axes, defective):
     assert WheelArray(axes).is_defective() == defective
 
 
-# ---------------------------------------------------------------- numerical limits (issue 9)
+# ---------------------------------------------------------------- numerical limits
 @pytest.mark.parametrize('tau', [
-    1e-10,   # issue 9 #2: an absolute 1e-9 floor dropped every facet plane (AttributeError)
+    1e-10,   # below an absolute 1e-9 floor: every facet plane must stay
     1e-90,   # far below it, still inside [LIMIT_MIN, LIMIT_MAX]
     1e90,    # huge, still inside
 ])
@@ -351,7 +351,7 @@ def test_tiny_and_huge_limits_allocate_exactly(tau, axes):
 
 
 def test_symmetric_tiny_limits_keep_every_axis():
-    # issue 9 #7: h_max=3e-9 dropped axes (rank from limit-scaled generators) yet lost = 0
+    # h_max=3e-9 keeps every axis (the rank is not taken from limit-scaled generators)
     array = WheelArray.symmetric(6, 80.0, h_max=3e-9)
     law = LinfAllocator(array, 'momentum')
     assert array.rank == 3 and law.lost_axes.shape == (0, 3)
@@ -360,8 +360,8 @@ def test_symmetric_tiny_limits_keep_every_axis():
 
 
 @pytest.mark.parametrize('kwargs, match', [
-    ({'tau_max': 1e200}, r'tau_max must be in \[1e-100, 1e\+100\]'),   # issue 9 #3
-    ({'h_max': 1e200}, r'h_max must be in \[1e-100, 1e\+100\]'),       # issue 9 #3
+    ({'tau_max': 1e200}, r'tau_max must be in \[1e-100, 1e\+100\]'),
+    ({'h_max': 1e200}, r'h_max must be in \[1e-100, 1e\+100\]'),
     ({'h_max': 1e-101}, r'h_max must be in'),
     ({'tau_max': [1.0, 1.0, 1.0, 1e-7]}, r'tau_max must not differ by more than a factor 1e\+06'),
 ])
@@ -371,10 +371,10 @@ def test_limits_outside_the_representable_range_are_refused(kwargs, match):
 
 
 @pytest.mark.parametrize('axes, match', [
-    # issue 9 #4: a pair 7.7e-9 rad apart crashed a zero command (ValueError in minimax.py)
+    # a pair 7.7e-9 rad apart is refused (a zero command would fail in minimax.py)
     ([1, 2, 3, 1.00000003, 2, 3, 1, 0, 0, 0, 1, 0, 0, 0, 1],
      r'wheel pair\(s\) \(0-based\) with their sine \[\(0, 1, '),
-    # issue 9 #7: nearly coplanar (smallest relative singular value 1e-9) accepted as rank 3
+    # nearly coplanar (smallest relative singular value 1e-9) is not rank 3
     ([1, 0, 0, 0, 1, 0, 1, 1, 0, 1, -1, 1e-9], r'at least 1e-06 rad out of it'),
 ])
 def test_unresolvable_geometry_is_refused_with_the_bound(axes, match):

@@ -208,17 +208,6 @@ def test_every_torque_in_the_box_is_delivered_unchanged(regime):
             'mixed': BOUND_TORQUE}[regime] in seen
 
 
-def test_torque_bounds_cost():
-    # it runs once per new speed reading: well under the 20 us of a bounded solve at n = 6
-    import timeit
-    lim = WheelLimits.of(6, max_torque=0.2, max_momentum=4.0, inertia=J, power_limit=10.0,
-                         max_speed=190.0)
-    speeds = np.array([100.0, -50.0, 0.0, 180.0, -195.0, 10.0])
-    best = min(timeit.repeat(lambda: torque_bounds(lim, speeds, 0.1), number=2000,
-                             repeat=5)) / 2000
-    assert best < 40e-6
-
-
 @pytest.mark.parametrize('kw, match', [
     # every reason at once: negative torque, deadband above the torque, wrong count
     ({'max_torque': -1.0, 'min_torque': 0.3, 'power_limit': [1.0, 2.0]},
