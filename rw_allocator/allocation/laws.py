@@ -80,6 +80,7 @@ class _Law:
         self.array = array
         self.kind = kind
         self.limits = array.limits(kind)
+        self._neg_limits = _frozen(-self.limits)
         self.generators = _frozen(array.generators(kind))
         basis = orthonormal_basis(array.axes, SPAN_TOL)
         self.level: MinimaxLevel = top_level(array.axes, self.limits, basis)
@@ -147,8 +148,9 @@ class _Law:
         h, u, f2 = self._raw1(c)
         if saturate and u > NEAR_BOUNDARY:
             # clipped from just below the boundary too: a largest fraction may exceed the
-            # gauge by rounding (facets tied to a few ulps)
-            h = np.clip(h / max(u, 1.0), -self.limits, self.limits)
+            # gauge by rounding (facets tied to a few ulps); np.clip's values (limits > 0) at
+            # half its cost
+            h = np.minimum(np.maximum(h / max(u, 1.0), self._neg_limits), self.limits)
         return h, float(u), self._pair2[f2]
 
     def allocate(self, command, saturate: bool = False) -> Allocation:
@@ -305,6 +307,8 @@ class LinfAllocator(_Law):
         if self.level.all_leaves and self.projector is None:
             ws = self.w_star
             self._direct = _frozen(np.concatenate([ws, ws]))
+            #: the same matrices as a list (a list item costs less than a view per command)
+            self._direct_rows = list(self._direct)
             self._direct_t = _frozen(np.ascontiguousarray(np.transpose(ws, (0, 2, 1))))
         #: W*_ij (physical) per facet pair when one refinement step is needed, else None
         self._refine = None
@@ -330,9 +334,10 @@ class LinfAllocator(_Law):
         if self._direct is not None:
             proj = self.level.w2.dot(c)
             f2 = proj.argmax()
-            x = self._direct[f2].dot(c)
+            w_star = self._direct_rows[f2]
+            x = w_star.dot(c)
             if self._refine is not None:
-                x += self._direct[f2].dot(c - self._W.dot(x))
+                x += w_star.dot(c - self._W.dot(x))
             return x, proj[f2], f2
         y = self._reachable(c)
         x, f, ts = self.level.solve1(y)

@@ -158,6 +158,8 @@ class _Subset:
         self.lost_axes.setflags(write=False)
         self.tau_list = array.tau_max[self.idx].tolist()
         self.ns = NullSpace(array, self.idx, self.sub, inertia, settings)
+        #: the usable wheels have a null space (some feedback can act)
+        self.redundant = self.ns.dim > 0
         if self.sub is None:
             return
         self.torque = allocator(self.sub, settings.law, 'torque', settings.blend_k)
@@ -179,12 +181,13 @@ class _Subset:
             law's utilization of c (its largest unscaled wheel fraction), active facet pair of
             the usable wheels' array or (-1, -1))
         """
-        vals, t, pair = self.torque.single(c, saturate=True)
-        if not self.full:
-            u = np.zeros(self.usable.shape[0])
-            u[self.idx] = vals
-            vals = u
-        return vals, t, pair
+        single = self.torque.single(c, saturate=True)
+        if self.full:
+            return single
+        vals, t, pair = single
+        u = np.zeros(self.usable.shape[0])
+        u[self.idx] = vals
+        return u, t, pair
 
     def feedforward_report(self, c: np.ndarray, t: float, pair: Tuple[int, int]
                            ) -> Tuple[float, Tuple[int, int], float]:
@@ -595,7 +598,9 @@ class AllocationStep:
         """
         if inputs.wheel_speeds is None:
             return None, None, False
-        speeds = np.asarray(inputs.wheel_speeds, dtype=float).reshape(-1)
+        speeds = inputs.wheel_speeds
+        if type(speeds) is not np.ndarray or speeds.ndim != 1 or speeds.dtype != np.float64:
+            speeds = np.asarray(speeds, dtype=float).reshape(-1)
         key = speeds.tobytes()
         tach = self._tach
         if tach is None or key != tach.key:
@@ -700,7 +705,7 @@ class AllocationStep:
         if sub.sub is None:
             return _Torque(np.zeros(self._n), None, None, 0.0, _NO_TARGET_INFO, math.nan)
         u, util, pair = sub.feedforward(c)
-        if feedback is None or not sub.ns.dim:
+        if feedback is None or not sub.redundant:
             return _Torque(u, (util, pair), None, 0.0, _NO_TARGET_INFO, math.nan)
         fb = self._feedback(sub, feedback[0], feedback[1], targets)
         u, scale = _with_feedback(u, fb, self._neg_tau, self.array.tau_max,
@@ -729,7 +734,7 @@ class AllocationStep:
                            _BoundedTick(None, 'none', np.zeros(n), ()))
         idx = sub.idx
         fb = None
-        if feedback is not None and sub.ns.dim:
+        if feedback is not None and sub.redundant:
             fb = self._feedback(sub, feedback[0], feedback[1], targets)
         lo, hi = box.lo, box.hi
         if not self._ff_on and not self._deadband:
