@@ -25,8 +25,10 @@ recorded bag.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 from pathlib import Path
+import re
 import shutil
 import signal
 import subprocess
@@ -36,28 +38,28 @@ from typing import Dict, List, Optional
 
 from rw_allocator.bag.base import normalize_topic, STORAGES
 from rw_allocator.runtime import topics
-from rw_allocator.sim.result import load_result, RESULT_FILE
+from rw_allocator.sim.result import load_result, RESULT_FILE, SUMMARY_FILE
 
 
 #: The allocator node of the demo (no namespace): its private ``~/config`` is recorded, so
 #: that ``rw-allocator replay`` of the bag needs no params file.
 ALLOCATOR = '/allocator_node'
 
-#: Topics the demo records (everything the three processes exchange).
+#: Topics the demo records: every topic the three processes publish (the simulator's, the
+#: allocator's inputs, its outputs, its private outputs and ``/parameter_events``). A topic
+#: nobody publishes in a run (``wheel_speed_commands`` outside momentum mode, ``~/wheel_health``
+#: with ``health.mode`` off) is not in the bag.
 DEMO_TOPICS = tuple(normalize_topic(name) for name in (
-    topics.CLOCK_TOPIC, topics.TORQUE_COMMAND, topics.WHEEL_SPEEDS,
-    topics.WHEEL_TORQUE_COMMANDS, topics.WHEEL_COMMANDS, topics.ALLOCATION_STATUS,
-    topics.ALLOCATION_FIELDS, topics.WHEEL_STATUS, topics.COMMANDED_TORQUE,
-    topics.ACHIEVED_TORQUE, topics.UNALLOCATED_TORQUE, topics.DIAGNOSTICS,
-    topics.private(ALLOCATOR, topics.CONFIG), topics.private(ALLOCATOR, topics.ENVELOPE_MARKERS),
-    topics.ATTITUDE, topics.BODY_RATE, topics.ATTITUDE_ERROR,
+    *topics.SIM_TOPICS, *topics.INPUT_TOPICS, *topics.OUTPUT_TOPICS,
+    *(topics.private(ALLOCATOR, name) for name in topics.PRIVATE_OUTPUT_TOPICS),
     topics.PARAMETER_EVENTS))
 
-#: The allocator's answers (``sim_node`` pairs them with its commands by stamp): the
-#: recorder must have subscribed to them before the first command goes out.
+#: The allocator's answers and per-step outputs (``sim_node`` pairs the answers with its
+#: commands by stamp): the recorder must have subscribed to them before the first command
+#: goes out, so that the bag has one of each per command.
 RECORDED_ANSWERS = (topics.WHEEL_TORQUE_COMMANDS, topics.WHEEL_COMMANDS,
                     topics.ALLOCATION_STATUS, topics.ALLOCATION_FIELDS, topics.WHEEL_STATUS,
-                    topics.ACHIEVED_TORQUE)
+                    topics.ACHIEVED_TORQUE, topics.private(ALLOCATOR, topics.WHEEL_BOUNDS))
 
 
 def find_config(name: str) -> Path:
@@ -105,6 +107,34 @@ def _wait_for_subscriptions(log: Path, proc: subprocess.Popen, names, timeout: f
             return
         time.sleep(0.05)
     print(f'demo: the recorder did not subscribe to {", ".join(names)} within {timeout:.0f} s',
+          file=sys.stderr)
+
+
+def _wait_for_recorded(log: Path, proc: subprocess.Popen, out: Path,
+                       timeout: float = 30.0) -> None:
+    """
+    Wait (bounded) until the recorder has written one answer per tick of the run.
+
+    A recorder on a loaded machine may lag behind ``sim_node``; stopping it at once would
+    cut the tail of the bag.
+
+    :param log: the recorder's log file (``--progress`` lines: ``recorded /topic=count ...``)
+    :param proc: the recorder
+    :param out: the demo's output directory (``sim_node``'s ``result.npz``: the tick count)
+    :param timeout: longest wait [s]; after it the demo goes on (the bag check then says
+        what was recorded)
+    """
+    if not (out / RESULT_FILE).is_file():
+        return
+    ticks = len(load_result(out / RESULT_FILE).t)
+    pattern = re.compile(rf'{re.escape(normalize_topic(topics.WHEEL_COMMANDS))}=(\d+)\b')
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and proc.poll() is None:
+        counts = pattern.findall(log.read_text(encoding='utf-8', errors='replace'))
+        if counts and int(counts[-1]) >= ticks:
+            return
+        time.sleep(0.1)
+    print(f'demo: the recorder did not have all {ticks} answers within {timeout:.0f} s',
           file=sys.stderr)
 
 
@@ -166,6 +196,38 @@ def _check_bag(bag: Path, storage: str, out: Path) -> bool:
     return True
 
 
+def friction_note(scenario: str, config: Path, summary: Dict[str, object]) -> Optional[str]:
+    """
+    Explain a torque direction error that the plant's uncompensated friction causes.
+
+    The simulated wheels have bearing friction (the scenario's plant); an allocator whose
+    parameter file does not model it, or does not feed it forward, commands the motor torques
+    of the exact allocation, and the wheels deliver those plus the friction: the delivered body
+    torque turns away from the command, inside the envelope too.
+
+    :param scenario: the scenario ``sim_node`` ran
+    :param config: the allocator's parameter file
+    :param summary: the run's summary (``summary.json``)
+    :return: the note, or None when there is nothing to explain
+    """
+    from rw_allocator.config.params_file import load_config
+    from rw_allocator.sim.scenarios import get_scenario
+    plant = get_scenario(scenario).friction()
+    cfg = load_config(config)
+    err = summary.get('max_direction_error_inside_deg')
+    if not plant.active or err is None or (cfg.friction_feedforward and cfg.friction.active):
+        return None
+    modelled = ('models it with friction.feedforward off' if cfg.friction.active
+                else 'does not model it (friction.* are 0)')
+    return (f'max torque direction error, inside envelope {err:.1f} deg: the simulated wheels '
+            f'have bearing friction (Coulomb {float(max(plant.coulomb)):g} N m, viscous '
+            f'{float(max(plant.viscous)):g} N m s/rad) and {config.name} {modelled}, so the '
+            f'allocator does not compensate it: the wheels deliver the commanded torques plus '
+            f'their friction, and the body torque turns by that much. Without friction in the '
+            f'plant the error is at rounding level; friction.* with friction.feedforward: '
+            f'true compensate most of it (docs/real_wheels.md).')
+
+
 def run_demo(out_dir: str, scenario: str = 'slew90_wheel6_fails',
              config: Optional[str] = None, record: bool = True,
              storage: str = 'mcap', duration: float = 0.0) -> int:
@@ -208,7 +270,7 @@ def run_demo(out_dir: str, scenario: str = 'slew90_wheel6_fails',
             # then match while sim_node starts)
             procs['recorder'] = subprocess.Popen(
                 _exe('rw-allocator') + ['record', str(bag), '--storage', storage,
-                                        '--use-sim-time', '--topics', *DEMO_TOPICS],
+                                        '--use-sim-time', '--progress', '--topics', *DEMO_TOPICS],
                 env=env, stdout=logs['recorder'], stderr=subprocess.STDOUT)
             wait_subs = 2
             _wait_for_subscriptions(out / 'recorder.log', procs['recorder'], RECORDED_ANSWERS)
@@ -220,12 +282,19 @@ def run_demo(out_dir: str, scenario: str = 'slew90_wheel6_fails',
             env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
             timeout=600)
         print(sim.stdout, end='')
+        if record and sim.returncode == 0:
+            _wait_for_recorded(out / 'recorder.log', procs['recorder'], out)
     finally:
         codes = {name: _stop(p, name) for name, p in reversed(list(procs.items()))}
         for f in logs.values():
             f.close()
     ok = sim.returncode == 0 and all(c == 0 for c in codes.values())
     if sim.returncode == 0:
+        saved = out / SUMMARY_FILE
+        note = saved.is_file() and friction_note(
+            scenario, cfg, json.loads(saved.read_text(encoding='utf-8')))
+        if note:
+            print(f'note: {note}')
         ok = _plot_run(out) and ok
     wall = time.monotonic() - t0
     if record:

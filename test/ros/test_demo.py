@@ -19,8 +19,10 @@ The demo (shortened to just past the wheel failure) must finish cleanly, its sum
 the same scenario simulated in-process through the core (the same step, now behind DDS), every
 answer must carry its command's stamp (one answer per command: no re-sent commands), the
 failed wheel must get exactly 0 after the operator's parameter change, the tachometer must
-report the applied torque, and the offline replay of its bag (no params file: the bag's
-``~/config``) must reproduce the recorded wheel commands.
+report the applied torque, the bag must hold every topic the processes publish
+(``~/wheel_bounds`` included, one per command), the output must explain the torque direction
+error that the plant's uncompensated friction causes, and the offline replay of its bag (no
+params file: the bag's ``~/config``) must reproduce the recorded wheel commands.
 """
 
 import json
@@ -60,6 +62,15 @@ def _messages(path: Path, topic: str):
     return out
 
 
+def _topics(path: Path) -> set:
+    """Return the topics of a bag that hold at least one message."""
+    reader = open_bag(path)
+    try:
+        return {conn.topic for conn, _, _ in iter_messages(reader)}
+    finally:
+        reader.close()
+
+
 def _commands(path: Path):
     return np.array([m.data for _, m in _messages(path, '/wheel_torque_commands')], dtype=float)
 
@@ -86,20 +97,38 @@ def test_demo_runs_records_and_replays(tmp_path):
     local = get_scenario('slew90_wheel6_fails', duration=DURATION).run().summary()
     for key in ('peak_speed_fraction', 'min_momentum_margin', 'final_error_deg'):
         assert summary[key] == pytest.approx(local[key], rel=1e-6, abs=1e-9), key
-    # one command per tick, one answer per command, paired by stamp (issue 10.1)
+    # one command per tick, one answer per command, paired by stamp
     ticks = int(round(DURATION / 0.1)) + 1
     sent = [t for t, _ in _messages(out / 'bag', '/torque_command')]
     answers = _messages(out / 'bag', '/wheel_commands')
     assert len(sent) == len(set(sent)) == ticks
     assert [t for t, _ in answers] == sent
     assert "answers computed from an earlier tick's wheel speeds: 0" in res.stdout
+    # every topic: the private per-step outputs too, one per command, stamped as its answer
+    bounds = _messages(out / 'bag', '/allocator_node/wheel_bounds')
+    assert [t for t, _ in bounds] == sent
+    assert all(list(m.name) == ['rw1', 'rw2', 'rw3', 'rw4', 'rw5', 'rw6']
+               and max(m.position) <= 0.0 <= min(m.velocity) for _, m in bounds)
+    assert list(bounds[0][1].position) == [-0.2] * 6        # max_torque of six_wheel.yaml
+    assert _topics(out / 'bag') >= {
+        '/clock', '/torque_command', '/wheel_speeds', '/attitude', '/body_rate',
+        '/attitude_error', '/wheel_torque_commands', '/wheel_commands', '/allocation_status',
+        '/allocation_fields', '/wheel_status', '/commanded_torque', '/achieved_torque',
+        '/unallocated_torque', '/diagnostics', '/parameter_events', '/allocator_node/config',
+        '/allocator_node/envelope_markers', '/allocator_node/wheel_bounds'}
+    # the direction error inside the envelope is the plant's friction, and the output says so
+    inside = summary['max_direction_error_inside_deg']
+    assert inside > 0.1
+    assert (f'note: max torque direction error, inside envelope {inside:.1f} deg: the simulated '
+            f'wheels have bearing friction') in res.stdout
+    assert 'six_wheel.yaml does not model it' in res.stdout
     recorded = _commands(out / 'bag')
     assert recorded.shape == (ticks, 6) and np.all(np.isfinite(recorded))
     np.testing.assert_array_equal(np.array([m.effort for _, m in answers]), recorded)
     np.testing.assert_array_equal(recorded, saved.u_cmd)
     assert np.all(recorded[-100:, 5] == 0.0)
     assert np.any(recorded[:900, 5] != 0.0)
-    # wheel_speeds effort is the torque applied over the period before (was all zeros)
+    # wheel_speeds effort is the torque applied over the period before
     efforts = np.array([m.effort for _, m in _messages(out / 'bag', '/wheel_speeds')])
     np.testing.assert_array_equal(efforts[0], np.zeros(6))
     np.testing.assert_array_equal(efforts[1:], saved.u_applied[:-1])
