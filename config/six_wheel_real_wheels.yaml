@@ -1,4 +1,4 @@
-# The default six-wheel array with real wheels' limits (issue 11): a motor power limit, a speed
+# The default six-wheel array with real wheels' limits: a motor power limit, a speed
 # limit, Basilisk's friction model compensated by feed-forward, and the wheel health monitor.
 # Every value below is a per-wheel list (one value for all wheels, or one per wheel) unless
 # it says otherwise; 0 means "no such limit".

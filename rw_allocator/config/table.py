@@ -17,7 +17,7 @@ The one parameter table of the allocator: names, types, defaults, units, ranges,
 
 :data:`PARAMETERS` is the single source of truth (the generate_parameter_library idea): the
 ROS node turns each :class:`ParamSpec` into an rclpy ``ParameterDescriptor`` (type, range,
-read-only, description with unit), the README's parameter table is
+read-only, description with unit), the parameter table of docs/parameters.md is
 :func:`parameter_table_markdown`, and :func:`rw_allocator.config.config.config_from_parameters`
 checks each value with :meth:`ParamSpec.check` before its cross-field rules. No other module
 spells a range or a list of choices.
@@ -454,7 +454,7 @@ PARAMETERS: Tuple[ParamSpec, ...] = (
               'speed commands only).', choices=MOMENTUM_TORQUES),
     ParamSpec('tach_timeout', 'double', _STEP.tach_timeout, 's',
               'A wheel whose tachometer has not reported for this long is treated as '
-              'unmeasured: its speeds no longer drive null-space feedback or momentum limiting.',
+              'unmeasured: its speeds drive neither null-space feedback nor momentum limiting.',
               min=0.0, max=MAX_TIMEOUT_S, exclusive_min=True),
     ParamSpec('margin_warn', 'double', 0.1, '',
               'Diagnostics warn when the margin 1 - utilization of the command in the torque '
@@ -467,7 +467,7 @@ PARAMETERS: Tuple[ParamSpec, ...] = (
               'time until the next command).',
               min=MIN_RATE_HZ, max=MAX_CONTROL_RATE_HZ),
     ParamSpec('feedforward_timeout', 'double', 0.5, 's',
-              'A torque_feedforward message older than this is no longer added to the torque '
+              'A torque_feedforward message older than this is not added to the torque '
               'command.', min=0.0, max=MAX_TIMEOUT_S, exclusive_min=True),
     ParamSpec('stamp_tolerance', 'double', 0.1, 's',
               'An input whose header stamp lies further than this in the future, or before the '
@@ -489,7 +489,7 @@ PARAMETERS: Tuple[ParamSpec, ...] = (
     ParamSpec('qos.tach_deadline', 'bool', False, '',
               'Request a QoS deadline of tach_timeout on wheel_speeds and wheel_speeds_array, '
               'so that the middleware reports a silent tachometer (publishers must then offer '
-              'a deadline no longer than tach_timeout, or they do not match).',
+              'a deadline of at most tach_timeout, or they do not match).',
               read_only=True),
     ParamSpec('qos.reliability', 'string', 'reliable', '',
               'Reliability QoS of the command subscriptions (torque_command, '
@@ -555,7 +555,7 @@ def _literal(x: Any) -> str:
 
 def parameter_table_markdown(params: Sequence[ParamSpec] = PARAMETERS) -> str:
     """
-    Render the parameter table as Markdown, for the README.
+    Render the parameter table as Markdown, for docs/parameters.md.
 
     :param params: the table (default :data:`PARAMETERS`)
     :return: a Markdown table: name, type, unit, default, range, read-only, description
