@@ -15,16 +15,17 @@
 """
 Every documented output field, by its name, from a recorded bag read by an independent reader.
 
-Issue 10 point 2: a GNC engineer plots the node's outputs by name (PlotJuggler shows
+A GNC engineer plots the node's outputs by name (PlotJuggler shows
 ``/allocation_fields/<name>/position``). A live ``allocator_node`` in ``/sc1`` is recorded
 with ``rw-allocator record --node``; the bag is then decoded with ``mcap-ros2-support`` (not
-rosbags, not this package) and every status field of the README table (generated from
-``STATUS_FIELDS`` by ``status_table_markdown``) is extracted from ``allocation_fields`` by its
+rosbags, not this package) and every status field of the table in ``docs/status.md``
+(generated from ``STATUS_FIELDS`` by ``status_table_markdown``) is extracted from ``allocation_fields`` by its
 name and from ``allocation_status`` at its documented position; ``wheel_commands`` and
 ``wheel_status`` by wheel name; the three body-torque vectors; all paired by header stamp.
 """
 
 import os
+from pathlib import Path
 import re
 import signal
 
@@ -36,6 +37,7 @@ import pytest
 from ros_harness import allocate_domain_id, AllocatorClient, assert_clean_exit, NodeProcess
 from rw_allocator.config.params_file import load_config
 from rw_allocator.runtime.status import STATUS_NAMES, status_table_markdown
+from rw_allocator.tools.doc_tables import generated_table
 
 pytestmark = pytest.mark.ros
 
@@ -56,8 +58,11 @@ def domain() -> int:
 
 
 def documented_fields() -> list:
-    """Return the field names of the README's status table, in order (backticked, column 2)."""
-    rows = [ln for ln in status_table_markdown().splitlines()[2:] if ln.startswith('|')]
+    """Return the field names of the status table of docs/status.md, in order (column 2)."""
+    page = (Path(__file__).resolve().parents[2] / 'docs' / 'status.md').read_text(
+        encoding='utf-8')
+    assert generated_table(page) == status_table_markdown()
+    rows = [ln for ln in generated_table(page).splitlines()[2:] if ln.startswith('|')]
     return [re.match(r'\|\s*(\d+)\s*\|\s*`([a-z_0-9]+)`', ln).group(2) for ln in rows]
 
 
@@ -127,7 +132,7 @@ def test_every_documented_field_by_name_from_a_recorded_bag(domain, tmp_path):
         f = fields[k]
         value = dict(zip(f.name, f.position))
         assert list(f.name) == names and f.velocity == [] and f.effort == []
-        for pos, name in enumerate(names):                  # position = README table row
+        for pos, name in enumerate(names):                  # position = the table's row
             assert value[name] == status[k].data[pos], name
         assert all(np.isfinite(list(value.values())))
         t = stamp_ns(f.header)

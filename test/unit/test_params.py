@@ -842,11 +842,14 @@ def test_load_config_returns_allocator_config():
     assert load_config(CONFIG / 'six_wheel.yaml') == config_from_parameters({})
 
 
-def test_the_readme_parameter_table_is_the_generated_one():
-    # the README documents every bound (issue 9: rates and timeouts have upper bounds)
-    readme = (Path(__file__).resolve().parents[2] / 'README.md').read_text(encoding='utf-8')
-    start = readme.index('| name | type | unit | default | range | read-only | description |')
-    assert readme[start:readme.index('\n\n', start) + 1] == parameter_table_markdown()
+def test_the_docs_parameter_table_is_the_generated_one():
+    # docs/parameters.md documents every parameter with its bounds, as the code declares them
+    # (rewrite it with `python -m rw_allocator.tools.doc_tables`)
+    from rw_allocator.tools.doc_tables import generated_table
+    page = (ROOT / 'docs' / 'parameters.md').read_text(encoding='utf-8')
+    assert generated_table(page) == parameter_table_markdown()
+    assert page.count('| name | type | unit | default | range | read-only | description |') == 1
+    assert '| `max_torque` | `double[]` | N m |' in page
 
 
 # ---------------------------------------------------------------------- issue 11 parameters

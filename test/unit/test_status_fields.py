@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-The status fields: one table (name, unit, meaning), fixed positions, no sentinels (issue 10).
+The status fields: one table (name, unit, meaning), fixed positions, no sentinels.
 
 The reference for each value is the step report it flattens, read field by field.
 """
@@ -31,6 +31,7 @@ from rw_allocator.runtime.allocator_runtime import build_step
 from rw_allocator.runtime.status import (diagnostic_values, report_from_status, STATUS_FIELDS,
                                          STATUS_INDEX, status_level, STATUS_NAMES,
                                          status_table_markdown, status_values, vector_norm)
+from rw_allocator.tools.doc_tables import generated_table
 
 SPEEDS = np.array([12.0, -30.0, 45.0, -5.0, 60.0, -70.0])   #: [rad/s]
 TORQUE_B = np.array([0.03, -0.08, 0.05])                    #: inside the envelope [N m]
@@ -49,7 +50,7 @@ def test_the_table_has_unique_names_units_and_meanings():
     assert len(set(STATUS_NAMES)) == len(STATUS_FIELDS) == len(STATUS_INDEX)
     assert all(f.unit and f.meaning.endswith('.') for f in STATUS_FIELDS)
     assert [STATUS_INDEX[f.name] for f in STATUS_FIELDS] == list(range(len(STATUS_FIELDS)))
-    # every quantity that used to have a sentinel has a validity flag
+    # every quantity that may not apply has a validity flag (no sentinel values)
     flags = {'momentum_utilization': 'momentum_valid', 'min_speed_separation':
              'separation_valid', 'time_to_saturation': 'time_to_saturation_valid',
              'tach_age': 'tach_age_valid', 'facet_i': 'facet_valid'}
@@ -73,8 +74,8 @@ def test_the_readme_table_lists_every_field_at_its_position():
     {},                                                     # idle
 ])
 def test_what_does_not_apply_is_zero_with_its_flag_zero(inputs):
-    # issue 10, point 2: -1 "not applicable" collided with a margin of -1 at utilization 2,
-    # and "never saturates" was 1.8e17 s
+    # a sentinel such as -1 for "not applicable" would collide with a margin of -1 at
+    # utilization 2, and a huge time for "never saturates" would read as a figure
     _, report = _report(inputs)
     v = _fields(report, math.inf)
     assert all(math.isfinite(x) for x in v.values())
@@ -149,7 +150,7 @@ def test_report_from_status_round_trips_the_numbers():
 
 
 @pytest.mark.parametrize('inputs, params, valid', [
-    # R-core 6: torque_margin read 1.0 in momentum mode and idle, without a flag
+    # torque_margin applies exactly where wheel torques were computed from a torque
     ({'torque_B': TORQUE_B}, {}, True),                                       # torque mode
     ({'momentum_B': np.array([0.2, 0.1, -0.1]), 'dt': 0.02}, {}, True),       # derivative
     ({'momentum_B': np.array([0.2, 0.1, -0.1]), 'dt': 0.02},
@@ -174,7 +175,7 @@ def test_the_torque_figures_carry_their_validity(inputs, params, valid):
 
 
 def test_an_undefined_envelope_gauge_is_flagged_not_passed_on():
-    # R-core 5: `env == env` let an inf envelope utilization through
+    # an infinite or NaN envelope gauge is flagged invalid, never passed on
     _, report = _report({'torque_B': TORQUE_B})
     for env in (math.inf, math.nan):
         v = _fields(dataclasses.replace(report, envelope_utilization=env), math.inf)
@@ -183,7 +184,7 @@ def test_an_undefined_envelope_gauge_is_flagged_not_passed_on():
 
 
 def test_the_largest_commands_give_a_finite_unallocated_norm():
-    # R-core 5: math.hypot of three components near 1.7e308 overflowed to inf
+    # three components near 1.7e308 must not overflow the norm to inf
     for big in (1.7e308, 1e300):
         _, report = _report({'torque_B': np.array([big, -big, big])})
         v = _fields(report, math.inf)
@@ -199,7 +200,7 @@ def test_vector_norm_scales_before_it_squares():
 
 
 def test_diagnostics_print_none_where_a_value_does_not_apply():
-    # R-core 8: /diagnostics printed inf and nan for values that do not apply
+    # /diagnostics prints none, never inf or nan, for values that do not apply
     cfg, report = _report({})                                    # idle, no speeds
     kv = diagnostic_values(cfg, report, math.inf, False, {})
     for key in ('time_to_saturation_s', 'min_speed_separation_rad_s', 'momentum_utilization',
@@ -213,14 +214,17 @@ def test_diagnostics_print_none_where_a_value_does_not_apply():
         report.min_speed_separation, rel=1e-5)
 
 
-def test_the_readme_status_table_is_the_generated_one():
-    # the README documents every field by name, unit and meaning from the one table
-    readme = (Path(__file__).resolve().parents[2] / 'README.md').read_text(encoding='utf-8')
-    start = readme.index('| position | name | unit | meaning |')
-    assert readme[start:readme.index('\n\n', start) + 1] == status_table_markdown()
+def test_the_docs_status_table_is_the_generated_one():
+    # docs/status.md documents every field by position, name, unit and meaning from the one
+    # table (rewrite it with `python -m rw_allocator.tools.doc_tables`)
+    page = (Path(__file__).resolve().parents[2] / 'docs' / 'status.md').read_text(
+        encoding='utf-8')
+    assert generated_table(page) == status_table_markdown()
+    assert page.count('| position | name | unit | meaning |') == 1
+    assert '| 0 | `torque_utilization` | 1 |' in page
 
 
-# ---------------------------------------------------------------------- issue 11
+# ---------------------------------------------------------------------- the wheels' current limits
 NEAR_LIMIT = np.array([95.0, -30.0, 45.0, -5.0, 60.0, -70.0])   #: rw1 near 100 rad/s
 
 
