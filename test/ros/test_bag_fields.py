@@ -19,9 +19,10 @@ A GNC engineer plots the node's outputs by name (PlotJuggler shows
 ``/allocation_fields/<name>/position``). A live ``allocator_node`` in ``/sc1`` is recorded
 with ``rw-allocator record --node``; the bag is then decoded with ``mcap-ros2-support`` (not
 rosbags, not this package) and every status field of the table in ``docs/status.md``
-(generated from ``STATUS_FIELDS`` by ``status_table_markdown``) is extracted from ``allocation_fields`` by its
-name and from ``allocation_status`` at its documented position; ``wheel_commands`` and
-``wheel_status`` by wheel name; the three body-torque vectors; all paired by header stamp.
+(generated from ``STATUS_FIELDS`` by ``status_table_markdown``) is extracted from
+``allocation_fields`` by its name and from ``allocation_status`` at its documented position;
+``wheel_commands`` and ``wheel_status`` by wheel name; the three body-torque vectors; all
+paired by header stamp.
 """
 
 import os
