@@ -16,7 +16,7 @@
 The closed-loop ROS 2 demo end to end: sim_node + allocator_node + recorder on real DDS.
 
 The demo (shortened to just past the wheel failure) must finish cleanly, its summary must match
-the same scenario simulated in-process through the core (the same step, now behind DDS), every
+the same scenario simulated in-process through the core (the same step, behind DDS), every
 answer must carry its command's stamp (one answer per command: no re-sent commands), the
 failed wheel must get exactly 0 after the operator's parameter change, the tachometer must
 report the applied torque, the bag must hold every topic the processes publish
