@@ -35,10 +35,40 @@ import pytest
 from ros_harness import allocate_domain_id, ros_env
 from rw_allocator.bag.messages import deserialize
 from rw_allocator.bag.storage import iter_messages, open_bag
+from rw_allocator.runtime import topics
 from rw_allocator.sim.result import load_result
 from rw_allocator.sim.scenarios import get_scenario
+from rw_allocator.tools.demo import DEMO_TOPICS, friction_note
 
 DURATION = 110.0            # s of simulated time: the failure is at 95 s
+
+CONFIG = Path(__file__).resolve().parents[2] / 'config'
+
+
+@pytest.mark.parametrize('scenario, config, explained', [
+    # the plant has friction, six_wheel.yaml models none: the note explains the error
+    ('slew90_wheel6_fails', 'six_wheel.yaml', True),
+    # the allocator models the friction and feeds it forward: nothing to explain
+    ('slew90_wheel6_fails', 'six_wheel_real_wheels.yaml', False),
+    # a plant without friction: nothing to explain
+    ('power_limited', 'six_wheel.yaml', False),
+])
+def test_the_direction_error_of_uncompensated_friction_is_explained(
+        scenario, config, explained):
+    note = friction_note(scenario, CONFIG / config, {'max_direction_error_inside_deg': 2.08})
+    assert (note is not None) == explained
+    if explained:
+        assert note.startswith('max torque direction error, inside envelope 2.1 deg: the '
+                               'simulated wheels have bearing friction (Coulomb 0.001 N m, '
+                               'viscous 5e-06 N m s/rad) and six_wheel.yaml does not model it')
+
+
+def test_the_demo_records_every_topic_of_the_topic_table():
+    for name in (*topics.SIM_TOPICS, *topics.INPUT_TOPICS, *topics.OUTPUT_TOPICS):
+        assert '/' + name.lstrip('/') in DEMO_TOPICS, name
+    for name in topics.PRIVATE_OUTPUT_TOPICS:
+        assert topics.private('/allocator_node', name) in DEMO_TOPICS, name
+    assert topics.PARAMETER_EVENTS in DEMO_TOPICS and len(set(DEMO_TOPICS)) == len(DEMO_TOPICS)
 
 
 def _cli(*args, env, timeout=240):

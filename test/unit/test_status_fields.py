@@ -31,6 +31,7 @@ from rw_allocator.runtime.allocator_runtime import build_step
 from rw_allocator.runtime.status import (diagnostic_values, report_from_status, STATUS_FIELDS,
                                          STATUS_INDEX, status_level, STATUS_NAMES,
                                          status_table_markdown, status_values, vector_norm)
+from rw_allocator.tools import doc_tables
 from rw_allocator.tools.doc_tables import generated_table
 
 SPEEDS = np.array([12.0, -30.0, 45.0, -5.0, 60.0, -70.0])   #: [rad/s]
@@ -222,6 +223,24 @@ def test_the_docs_status_table_is_the_generated_one():
     assert generated_table(page) == status_table_markdown()
     assert page.count('| position | name | unit | meaning |') == 1
     assert '| 0 | `torque_utilization` | 1 |' in page
+
+
+def test_the_docs_tables_are_rewritten_from_the_code(tmp_path, capsys):
+    # a stale table is replaced between the markers, the text around it kept
+    for name in doc_tables.TABLES:
+        text = (doc_tables.DOCS / name).read_text(encoding='utf-8')
+        stale = doc_tables.with_table(text, '| old |\n')
+        assert generated_table(stale) == '| old |\n'
+        (tmp_path / name).write_text(stale, encoding='utf-8')
+    assert doc_tables.main(['--check', '--docs', str(tmp_path)]) == 1
+    assert doc_tables.main(['--docs', str(tmp_path)]) == 0
+    assert doc_tables.main(['--check', '--docs', str(tmp_path)]) == 0
+    for name in doc_tables.TABLES:
+        assert ((tmp_path / name).read_text(encoding='utf-8')
+                == (doc_tables.DOCS / name).read_text(encoding='utf-8'))
+    assert 'not current' in capsys.readouterr().out
+    with pytest.raises(ValueError, match='once each'):
+        generated_table('no markers here')
 
 
 # ---------------------------------------------------------------------- the wheels' current limits
