@@ -170,7 +170,7 @@ def test_declared_ros_ranges_only_where_both_bounds_are_finite():
 
 
 def test_the_parameter_table_documents_every_parameter_once():
-    # issue 10, point 11: momentum_limit_margin was missing from the README table
+    # every declared parameter has one row in the documented table (docs/parameters.md)
     table = parameter_table_markdown()
     for p in PARAMETERS:
         assert table.count(f'| `{p.name}` |') == 1, p.name
