@@ -39,8 +39,6 @@ from rw_allocator.bag.messages import deserialize
 from rw_allocator.bag.storage import iter_messages, open_bag
 from rw_allocator.config.params_file import load_config
 
-pytestmark = [pytest.mark.ros, pytest.mark.slow]
-
 ROOT = Path(__file__).resolve().parents[2]
 README = ROOT / 'README.md'
 SECTION = '## Quick start in a GNC stack'
@@ -96,6 +94,8 @@ def test_the_quick_start_promises_what_a_gnc_stack_needs():
                                 r'python)\b', ln), ln
 
 
+@pytest.mark.ros
+@pytest.mark.slow
 def test_the_quick_start_runs_when_pasted(tmp_path):
     blocks = shell_blocks(quick_start())
     work = tmp_path / 'work'
