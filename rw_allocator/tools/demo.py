@@ -45,14 +45,32 @@ from rw_allocator.sim.result import load_result, RESULT_FILE, SUMMARY_FILE
 #: that ``rw-allocator replay`` of the bag needs no params file.
 ALLOCATOR = '/allocator_node'
 
-#: Topics the demo records: every topic the three processes publish (the simulator's, the
-#: allocator's inputs, its outputs, its private outputs and ``/parameter_events``). A topic
-#: nobody publishes in a run (``wheel_speed_commands`` outside momentum mode, ``~/wheel_health``
-#: with ``health.mode`` off) is not in the bag.
-DEMO_TOPICS = tuple(normalize_topic(name) for name in (
-    *topics.SIM_TOPICS, *topics.INPUT_TOPICS, *topics.OUTPUT_TOPICS,
-    *(topics.private(ALLOCATOR, name) for name in topics.PRIVATE_OUTPUT_TOPICS),
-    topics.PARAMETER_EVENTS))
+#: What ``sim_node`` publishes: the allocator's two inputs it drives and its own topics.
+SIM_PUBLISHES = (topics.TORQUE_COMMAND, topics.WHEEL_SPEEDS, *topics.SIM_TOPICS)
+
+
+def demo_topics(health: bool) -> tuple:
+    """
+    Return the topics the demo records: every topic the three processes publish.
+
+    That is what ``sim_node`` publishes, the allocator's outputs and private outputs and
+    ``/parameter_events`` (the wheel failure goes through the parameter service), all but
+    ``/rosout``. Topics nobody publishes in the run are left out, since every subscription
+    costs the recorder time on each message: ``wheel_speed_commands`` (momentum mode only; the
+    demo's commands are torques), ``~/wheel_health`` without the health monitor and the
+    allocator's other inputs.
+
+    :param health: whether the allocator runs the health monitor (``health.mode`` not off)
+    :return: absolute topic names
+    """
+    private = [name for name in topics.PRIVATE_OUTPUT_TOPICS
+               if health or name != topics.WHEEL_HEALTH]
+    return tuple(normalize_topic(name) for name in (
+        *SIM_PUBLISHES,
+        *(name for name in topics.OUTPUT_TOPICS if name != topics.WHEEL_SPEED_COMMANDS),
+        *(topics.private(ALLOCATOR, name) for name in private),
+        topics.PARAMETER_EVENTS))
+
 
 #: The allocator's answers and per-step outputs (``sim_node`` pairs the answers with its
 #: commands by stamp): the recorder must have subscribed to them before the first command
@@ -136,6 +154,12 @@ def _wait_for_recorded(log: Path, proc: subprocess.Popen, out: Path,
         time.sleep(0.1)
     print(f'demo: the recorder did not have all {ticks} answers within {timeout:.0f} s',
           file=sys.stderr)
+
+
+def _health_on(config: Path) -> bool:
+    """Return whether the allocator's parameter file turns the health monitor on."""
+    from rw_allocator.config.params_file import load_config
+    return load_config(config).health_mode != 'off'
 
 
 def _stop(proc: subprocess.Popen, what: str, timeout: float = 15.0) -> int:
@@ -270,7 +294,8 @@ def run_demo(out_dir: str, scenario: str = 'slew90_wheel6_fails',
             # then match while sim_node starts)
             procs['recorder'] = subprocess.Popen(
                 _exe('rw-allocator') + ['record', str(bag), '--storage', storage,
-                                        '--use-sim-time', '--progress', '--topics', *DEMO_TOPICS],
+                                        '--use-sim-time', '--progress', '--topics',
+                                        *demo_topics(_health_on(cfg))],
                 env=env, stdout=logs['recorder'], stderr=subprocess.STDOUT)
             wait_subs = 2
             _wait_for_subscriptions(out / 'recorder.log', procs['recorder'], RECORDED_ANSWERS)

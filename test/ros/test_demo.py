@@ -38,7 +38,7 @@ from rw_allocator.bag.storage import iter_messages, open_bag
 from rw_allocator.runtime import topics
 from rw_allocator.sim.result import load_result
 from rw_allocator.sim.scenarios import get_scenario
-from rw_allocator.tools.demo import DEMO_TOPICS, friction_note
+from rw_allocator.tools.demo import demo_topics, friction_note
 
 DURATION = 110.0            # s of simulated time: the failure is at 95 s
 
@@ -63,12 +63,16 @@ def test_the_direction_error_of_uncompensated_friction_is_explained(
                                'viscous 5e-06 N m s/rad) and six_wheel.yaml does not model it')
 
 
-def test_the_demo_records_every_topic_of_the_topic_table():
-    for name in (*topics.SIM_TOPICS, *topics.INPUT_TOPICS, *topics.OUTPUT_TOPICS):
-        assert '/' + name.lstrip('/') in DEMO_TOPICS, name
-    for name in topics.PRIVATE_OUTPUT_TOPICS:
-        assert topics.private('/allocator_node', name) in DEMO_TOPICS, name
-    assert topics.PARAMETER_EVENTS in DEMO_TOPICS and len(set(DEMO_TOPICS)) == len(DEMO_TOPICS)
+def test_the_demo_records_every_topic_the_processes_publish():
+    published = {'/clock', '/torque_command', '/wheel_speeds', '/attitude', '/body_rate',
+                 '/attitude_error', '/parameter_events', '/diagnostics'}
+    published |= {'/' + name for name in topics.OUTPUT_TOPICS if not name.startswith('/')}
+    published -= {'/wheel_speed_commands'}                   # momentum mode only
+    private = {topics.private('/allocator_node', name) for name in topics.PRIVATE_OUTPUT_TOPICS}
+    health = '/allocator_node/wheel_health'
+    assert set(demo_topics(health=True)) == published | private
+    assert set(demo_topics(health=False)) == published | private - {health}
+    assert len(demo_topics(health=True)) == len(published | private)
 
 
 def _cli(*args, env, timeout=240):
