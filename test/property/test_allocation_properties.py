@@ -54,7 +54,7 @@ pytestmark = pytest.mark.fuzzable
 
 ARRAYS = 15_000 if FUZZ else 60          # examples per array-level test (~77 % accepted)
 COMMANDS = 120 if FUZZ else 24           # commands per array
-#: what make fuzz must reach (the issue's closing figures)
+#: what make fuzz must reach (at least 10,000 arrays and 10^6 commands)
 MIN_ARRAYS, MIN_COMMANDS = (10_000, 10 ** 6) if FUZZ else (1, 1)
 LP_PER_ARRAY = 2 if FUZZ else 3          # LP subsample per array (HiGHS, ~2 ms each)
 REL = 1e-9                               # W h = H and LP optimum

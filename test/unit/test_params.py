@@ -874,7 +874,7 @@ def test_the_docs_parameter_table_is_the_generated_one():
     ('health.filter_time', 'double', 's', 0.5),
     ('health.min_excitation', 'double', '', 0.05),
 ])
-def test_the_issue_11_parameters_are_in_the_table(name, ptype, unit, default):
+def test_the_real_wheel_parameters_are_in_the_table(name, ptype, unit, default):
     spec = PARAMETERS_BY_NAME[name]
     assert (spec.type, spec.unit, spec.default, spec.read_only) == (ptype, unit, default, False)
     assert spec.description.rstrip().endswith('.')
@@ -912,7 +912,7 @@ def test_speed_targets_are_kept_per_wheel():
     np.testing.assert_array_equal(cfg.wheel_speed_targets, targets)
 
 
-def test_a_wrong_issue_11_configuration_is_rejected_with_every_reason():
+def test_a_wrong_real_wheel_configuration_is_rejected_with_every_reason():
     # one wrong value of each new kind at once: every reason in one message
     bad = {'min_torque': [0.3], 'power_limit': [1.0, 2.0],
            'friction.coulomb': [0.01], 'friction.static': [0.005],
@@ -958,7 +958,7 @@ def test_a_wrong_issue_11_configuration_is_rejected_with_every_reason():
     ({'friction.coulomb': [0.2]},
      r'friction.coulomb must be below max_torque \[N m\] \(the motor could not overcome it\)'),
 ])
-def test_each_issue_11_rule_names_the_parameter(values, pattern):
+def test_each_real_wheel_rule_names_the_parameter(values, pattern):
     with pytest.raises(ValueError, match=r'^invalid configuration: .*' + pattern):
         config_from_parameters(values)
 
