@@ -26,20 +26,28 @@ PYTEST := $(BIN)/python -m pytest
 PYTEST_ARGS ?=
 
 # Run the tiers named in $(1) one after another: each pytest's own summary line, then a table
-# of tier, exit status and wall time [s]; the exit status is the first failing tier's.
+# of tier, exit status, tests passed and failed and wall time [s], and one closing line of the
+# counts over every tier; the exit status is the first failing tier's.
 define run_tiers
-	@status=0; table=''; total_start=$$(date +%s.%N); \
+	@status=0; table=''; passed=0; failed=0; log=$$(mktemp); total_start=$$(date +%s.%N); \
 	for t in $(1); do \
 	    echo "== tier $$t: pytest test/$$t"; \
 	    start=$$(date +%s.%N); \
-	    $(PYTEST) test/$$t $(PYTEST_ARGS); rc=$$?; \
+	    { $(PYTEST) test/$$t $(PYTEST_ARGS); echo $$? > $$log.rc; } | tee $$log; rc=$$(cat $$log.rc); \
 	    secs=$$(echo "$$(date +%s.%N) $$start" | awk '{printf "%.1f", $$1 - $$2}'); \
-	    table="$$table$$(printf '%-12s %-9s %8s s' $$t $$([ $$rc -eq 0 ] && echo passed || echo "failed:$$rc") $$secs)\n"; \
+	    p=$$(tail -n 1 $$log | grep -oE '[0-9]+ passed' | grep -oE '[0-9]+' || echo 0); \
+	    f=$$(tail -n 1 $$log | grep -oE '[0-9]+ (failed|error|errors)' | grep -oE '[0-9]+' \
+	         | awk '{s += $$1} END {print s + 0}'); \
+	    passed=$$((passed + p)); failed=$$((failed + f)); \
+	    table="$$table$$(printf '%-12s %-9s %6s %6s %8s s' $$t $$([ $$rc -eq 0 ] && echo passed || echo "failed:$$rc") $$p $$f $$secs)\n"; \
 	    [ $$rc -eq 0 ] || [ $$status -ne 0 ] || status=$$rc; \
 	done; \
+	rm -f $$log $$log.rc; \
 	secs=$$(echo "$$(date +%s.%N) $$total_start" | awk '{printf "%.1f", $$1 - $$2}'); \
-	printf '\n== tiers (wall time)\n%b%-12s %-9s %8s s\n' "$$table" total \
-	    $$([ $$status -eq 0 ] && echo passed || echo failed) $$secs; \
+	printf '\n== tiers (wall time)\n%-12s %-9s %6s %6s %8s\n%b%-12s %-9s %6s %6s %8s s\n' \
+	    tier outcome passed failed time "$$table" total \
+	    $$([ $$status -eq 0 ] && echo passed || echo failed) $$passed $$failed $$secs; \
+	echo "tests: $$passed passed, $$failed failed"; \
 	exit $$status
 endef
 
