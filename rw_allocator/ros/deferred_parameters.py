@@ -1,0 +1,158 @@
+# Copyright 2026 rw_allocator maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Parameter changes prepared off the command path and answered once they are in force.
+
+rclpy answers ``set_parameters`` and ``set_parameters_atomically`` in the executor's thread,
+the thread that answers commands: a change whose validation and tables take tens of
+milliseconds would hold every command for that long. :class:`DeferredParameters` replaces the
+two services' callbacks by coroutines. Each request, in the order the requests came:
+
+1. is prepared on a worker thread (``prepare(params)``: the candidate configuration in force
+   plus the request, validated, its tables built), while the executor goes on answering
+   commands with the configuration in force;
+2. then, back in the executor's thread and between two inputs, goes through rclpy's own
+   ``set_parameters_atomically`` (descriptors, read-only, the node's hooks: the on-set hook
+   takes what was prepared instead of building it, the post-set hook swaps it in);
+3. then its follow-up work (``finish()``: the state file) runs on the worker, and only then is
+   the request answered.
+
+So a command is never held by a change, and a command sent after a successful reply is
+answered with the new configuration. The worker holds the GIL while it computes Python code:
+the switch interval :data:`SWITCH_INTERVAL_S` bounds how long a command waits for it.
+"""
+
+from __future__ import annotations
+
+from concurrent.futures import ThreadPoolExecutor
+import sys
+from typing import Any, Callable, List, Optional
+
+from rcl_interfaces.msg import SetParametersResult
+from rcl_interfaces.srv import SetParameters, SetParametersAtomically
+from rclpy.exceptions import ParameterNotDeclaredException
+from rclpy.parameter import Parameter
+from rclpy.task import Future
+
+#: The interpreter's switch interval while a node runs [s]: the longest a callback waits for
+#: the worker thread to hand over the GIL (Python's default is 5 ms).
+SWITCH_INTERVAL_S = 0.0005
+
+
+class DeferredParameters:
+    """The node's set-parameter services, each request prepared on a worker thread."""
+
+    def __init__(self, node: Any, prepare: Callable[[List[Parameter]], Any],
+                 finish: Callable[[], Callable[[], None]]):
+        """
+        Take over the node's ``set_parameters`` and ``set_parameters_atomically`` services.
+
+        Call before the node is added to an executor.
+
+        :param node: the rclpy node (its parameter services started)
+        :param prepare: runs on the worker thread: what the on-set hook needs for a change
+            (the node keeps it in :attr:`prepared` while rclpy sets the parameters)
+        :param finish: runs in the executor's thread after a change went through rclpy; it
+            returns the follow-up work that runs on the worker before the reply (and that
+            may return a callable to run back in the executor's thread), or None
+        """
+        self._node = node
+        self._prepare = prepare
+        self._finish = finish
+        self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix='rw_params')
+        self._tail: Optional[Future] = None
+        #: what ``prepare`` returned for the change rclpy is setting now (None otherwise)
+        self.prepared: Any = None
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
+        callbacks = {SetParameters: self._set_parameters,
+                     SetParametersAtomically: self._set_parameters_atomically}
+        taken = [srv for srv in node.services if srv.srv_type in callbacks]
+        if len(taken) != 2:
+            raise RuntimeError('the node has no parameter services to take over')
+        for srv in taken:
+            srv.callback = callbacks[srv.srv_type]
+
+    def close(self) -> None:
+        """Stop the worker (a change being prepared is finished first)."""
+        self._worker.shutdown(wait=True, cancel_futures=True)
+
+    def submit(self, params: List[Parameter]) -> None:
+        """
+        Set parameters as a request would, from the node itself (answered to nobody).
+
+        :param params: the parameters, set all or none
+        """
+        executor = self._node.executor
+        if executor is None:
+            self._node.set_parameters_atomically(params)
+        else:
+            executor.create_task(self._set, params)
+
+    # ------------------------------------------------------------------ the services
+    async def _set_parameters(self, request: Any, response: Any) -> Any:
+        for p in request.parameters:         # one by one, as rclpy's own service does
+            response.results.append(await self._set([Parameter.from_parameter_msg(p)]))
+        return response
+
+    async def _set_parameters_atomically(self, request: Any, response: Any) -> Any:
+        response.result = await self._set(
+            [Parameter.from_parameter_msg(p) for p in request.parameters])
+        return response
+
+    async def _set(self, params: List[Parameter]) -> SetParametersResult:
+        """Prepare, set and finish one change, after every change asked before it."""
+        before, mine = self._tail, Future()
+        self._tail = mine
+        try:
+            if before is not None and not before.done():
+                await before
+            self.prepared = await self._off_thread(lambda: self._prepare(params))
+            try:
+                result = self._node.set_parameters_atomically(params)
+            except ParameterNotDeclaredException as exc:
+                result = SetParametersResult(successful=False, reason=str(exc))
+            finally:
+                self.prepared = None
+            follow_up = self._finish() if result.successful else None
+            if follow_up is not None:
+                then = await self._off_thread(follow_up)
+                if then is not None:
+                    then()
+            return result
+        finally:
+            mine.set_result(None)
+            if self._tail is mine:
+                self._tail = None
+
+    def _off_thread(self, fn: Callable[[], Any]) -> Future:
+        """Run ``fn`` on the worker; the future completes in the executor's thread."""
+        future = Future()
+        executor = self._node.executor
+
+        def done(result: Any, error: Optional[BaseException]) -> None:
+            if error is None:
+                future.set_result(result)
+            else:
+                future.set_exception(error)
+
+        def run() -> None:
+            try:
+                result, error = fn(), None
+            except Exception as exc:       # handed to the awaiting coroutine
+                result, error = None, exc
+            executor.create_task(done, result, error)
+
+        self._worker.submit(run)
+        return future
