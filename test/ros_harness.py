@@ -17,7 +17,10 @@ Harness of the node tests: the installed ``allocator_node`` as a subprocess, rea
 
 DDS never leaves loopback: every process this module starts, and the test process itself,
 runs with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and a ``ROS_DOMAIN_ID`` of its own
-(:func:`allocate_domain_id`, never 0). Waiting is always a bounded poll that spins the test
+(:func:`allocate_domain_id`, never 0), taken from 60-200 or from the range the environment
+variable ``RW_ALLOCATOR_TEST_DOMAINS`` gives (``FIRST-LAST``, e.g.
+``RW_ALLOCATOR_TEST_DOMAINS=201-210``), so that a CI host that gives each job a range of
+domains can confine the tests to it. Waiting is always a bounded poll that spins the test
 node in between (:meth:`AllocatorClient.spin_until`), never a bare sleep.
 
 Ordering: DDS keeps the order of one writer's samples, not across topics, and the node's
@@ -54,21 +57,52 @@ from rclpy.duration import Duration
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter, parameter_value_to_python
 from rclpy.parameter_client import AsyncParameterClient
-from rclpy.qos import QoSProfile
+from rclpy.qos import QoSDurabilityPolicy, QoSProfile
 from rclpy.signals import SignalHandlerOptions
 from rclpy.time import Time
 from rosgraph_msgs.msg import Clock
+from rw_allocator.config.config import config_from_parameters
 from rw_allocator.config.table import PARAMETERS_BY_NAME
 from rw_allocator.control.step import StepInputs, StepState
 from rw_allocator.ros.allocator_node import typed_parameter
 from rw_allocator.runtime.allocator_runtime import build_step
+from rw_allocator.runtime.config_topic import config_yaml
 from rw_allocator.runtime.status import DIAGNOSTIC_SUFFIX, STATUS_NAMES
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray, UInt8MultiArray
+from std_msgs.msg import Float64MultiArray, String, UInt8MultiArray
 import yaml
 
-#: Domain ids the tests use: away from 0 (the default) and from the Makefile's 42.
-DOMAIN_MIN, DOMAIN_MAX = 60, 200
+#: The environment variable that confines the tests' domain ids: ``FIRST-LAST`` (inclusive,
+#: e.g. ``RW_ALLOCATOR_TEST_DOMAINS=60-200``), for a CI host that gives each job a range.
+DOMAINS_ENV = 'RW_ALLOCATOR_TEST_DOMAINS'
+
+#: Domain ids the tests use without it: away from 0 (the default) and from the Makefile's 42.
+DEFAULT_DOMAINS = (60, 200)
+
+
+def domain_range(text: Optional[str] = None) -> Tuple[int, int]:
+    """
+    Return the domain ids the tests may use, from :data:`DOMAINS_ENV` or the default.
+
+    :param text: ``'FIRST-LAST'`` (default: the environment variable, else
+        :data:`DEFAULT_DOMAINS`)
+    :return: (first, last), inclusive, 1 <= first <= last <= 232 (the ids Fast DDS maps to
+        ports of their own)
+    :raises ValueError: a value that is not such a range
+    """
+    text = os.environ.get(DOMAINS_ENV) if text is None else text
+    if not text:
+        return DEFAULT_DOMAINS
+    try:
+        first, last = (int(x) for x in text.split('-'))
+    except ValueError:
+        raise ValueError(f'{DOMAINS_ENV} must be FIRST-LAST, e.g. 60-200, got {text!r}') from None
+    if not 1 <= first <= last <= 232:
+        raise ValueError(f'{DOMAINS_ENV} must be within 1-232 with FIRST <= LAST, got {text!r}')
+    return first, last
+
+
+DOMAIN_MIN, DOMAIN_MAX = domain_range()
 _USED_DOMAINS: Dict[int, int] = {}         # domain id -> fd of its lock file
 
 #: Name of the node under test (parameter services live under it).
@@ -89,9 +123,10 @@ def allocate_domain_id(key: str) -> int:
     Give a test module (or an extra node) a ROS domain id of its own.
 
     The search starts at a hash of ``key`` plus this process's pid, folded into
-    [:data:`DOMAIN_MIN`, :data:`DOMAIN_MAX`]. An id is taken only if this process can hold
-    its lock file (``<tmp>/rw_allocator_ros_domains/<id>.lock``, released when the process
-    exits), so concurrent test runs on one machine never share a domain either.
+    [:data:`DOMAIN_MIN`, :data:`DOMAIN_MAX`] (:data:`DOMAINS_ENV` sets them). An id is
+    taken only if this process can hold its lock file
+    (``<tmp>/rw_allocator_ros_domains/<id>.lock``, released when the process exits), so
+    concurrent test runs on one machine never share a domain either.
 
     :param key: e.g. the test module's name
     :return: a domain id, never 0
@@ -410,6 +445,14 @@ class AllocatorClient:
         self.wheel_commands: List[Tuple[int, List[str], np.ndarray, np.ndarray]] = []
         self.sub_commands = node.create_subscription(
             JointState, 'wheel_commands', self._on_wheel_commands, qos)
+        #: the latest ``~/config`` text (transient local: the one in force), None before one
+        self.config_text: Optional[str] = None
+        #: True after an activation, False after a transition that leaves the node not
+        #: active (no ``~/config`` then), None before any transition of this client
+        self.node_active: Optional[bool] = None
+        self.sub_config = node.create_subscription(
+            String, f'{NODE_NAME}/config', self._on_config,
+            QoSProfile(depth=1, durability=QoSDurabilityPolicy.TRANSIENT_LOCAL))
         self.params = AsyncParameterClient(node, NODE_NAME)
         self.change_state = node.create_client(ChangeState, f'{NODE_NAME}/change_state')
         self.get_state = node.create_client(GetState, f'{NODE_NAME}/get_state')
@@ -430,6 +473,9 @@ class AllocatorClient:
         self.wheel_commands.append((Time.from_msg(msg.header.stamp).nanoseconds, list(msg.name),
                                     np.array(msg.effort, dtype=float),
                                     np.array(msg.velocity, dtype=float)))
+
+    def _on_config(self, msg: String) -> None:
+        self.config_text = msg.data
 
     def _on_status(self, msg: Float64MultiArray) -> None:
         self._on_array('allocation_status', msg, self.statuses)
@@ -697,7 +743,10 @@ class AllocatorClient:
         :param timeout: longest wait [s]
         :return: one result per parameter
         """
-        return list(self._result(self.params.set_parameters(list(params)), timeout).results)
+        results = list(self._result(self.params.set_parameters(list(params)), timeout).results)
+        if any(r.successful for r in results):
+            self.wait_swapped()
+        return results
 
     def set_parameters_atomically(self, params: Sequence[Parameter], timeout: float = 10.0
                                   ) -> SetParametersResult:
@@ -708,8 +757,11 @@ class AllocatorClient:
         :param timeout: longest wait [s]
         :return: the one result
         """
-        return self._result(self.params.set_parameters_atomically(list(params)),
-                            timeout).result
+        result = self._result(self.params.set_parameters_atomically(list(params)),
+                              timeout).result
+        if result.successful:
+            self.wait_swapped()
+        return result
 
     def get_parameters(self, names: Sequence[str], timeout: float = 10.0) -> Dict[str, Any]:
         """
@@ -736,6 +788,35 @@ class AllocatorClient:
         def has():
             return self.get_parameters([name])[name] == value
         assert self.spin_until(has, timeout), f'{name} did not become {value}'
+        self.wait_swapped()
+
+    def wait_swapped(self, timeout: float = REPLY_TIMEOUT) -> None:
+        """
+        Wait until the node's configuration in force is the one its parameters give.
+
+        The node accepts a change at once and swaps it in when its tables are built (the
+        commands in between are answered with the configuration in force): a test that must
+        see the change waits for ``~/config`` to carry it. Skipped while the node is not
+        active (no ``~/config`` then; activation swaps in what was accepted) and before its
+        first ``~/config``.
+
+        :param timeout: longest wait [s]
+        """
+        if self.node_active is False:
+            return
+        if self.node_active is None and not self.spin_until(lambda: self.config_text, 0.05):
+            return                          # not known to be active, and no ~/config yet
+        values = self.get_parameters(list(PARAMETERS_BY_NAME))
+        try:
+            expected = config_from_parameters(values)
+        except ValueError:                  # unconfigured: each value checked on its own
+            return
+
+        def swapped():
+            text = self.config_text
+            return text == config_yaml(expected, yaml.safe_load(text)['node'])
+        assert self.spin_until(swapped, timeout), (
+            f'~/config did not become the configuration of the parameters: {self.config_text}')
 
     # ------------------------------------------------------------------ lifecycle
     def call(self, client, request, timeout: float = 10.0):
@@ -768,7 +849,10 @@ class AllocatorClient:
             req.transition.id = ids[label]
         else:
             req.transition.label = label
-        return bool(self.call(self.change_state, req, timeout).success)
+        ok = bool(self.call(self.change_state, req, timeout).success)
+        if ok:
+            self.node_active = label == 'activate'
+        return ok
 
     def state(self, timeout: float = 10.0) -> str:
         """

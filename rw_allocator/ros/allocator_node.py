@@ -57,7 +57,8 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
                                 ParameterType, SetParametersResult)
 from rclpy.clock import JumpHandle, JumpThreshold, TimeJump
 from rclpy.duration import Duration
-from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+from rclpy.event_handler import (PublisherEventCallbacks, SubscriptionEventCallbacks,
+                                 UnsupportedEventTypeError)
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
@@ -75,6 +76,7 @@ from rw_allocator.runtime.allocator_runtime import (
     AllocatorRuntime, Candidate, CommandOutput, ConfigOutput, DEADLINE_NOTE,
     DiagnosticOutput, jump_threshold_ns, NODE_NAME, Output, ParameterRequest, Rejection,
     StatusOutput)
+from rw_allocator.runtime.preparer import Prepared, Preparer, share_the_interpreter
 from rw_allocator.runtime.state_file import StateFileError, StateStore
 from rw_allocator.runtime.status import (diagnostic_name, STATUS_FIELDS, STATUS_LABEL,
                                          STATUS_NAMES)
@@ -345,7 +347,16 @@ class AllocatorNode(LifecycleNode):
         #: the node's rules (the same core the offline replay runs); configure to cleanup
         self.runtime: Optional[AllocatorRuntime] = None
         self._state: Optional[StateStore] = None
-        self._pending: Optional[Candidate] = None
+        #: the configuration the on-set hook validated, for the post-set hook
+        self._validated: Optional[AllocatorConfig] = None
+        #: the latest accepted configuration while it (or one before it) is being prepared:
+        #: the next change is merged into it; None when the one in force is the latest
+        self._accepted: Optional[AllocatorConfig] = None
+        #: builds accepted configurations off the command path (configure to cleanup)
+        self._preparer: Optional[Preparer] = None
+        self._worker_markers_key: Optional[Tuple[str, str]] = None
+        #: whether the RMW reports the subscriptions' message_lost events
+        self.message_lost_reported = True
         self._active = False
         self._out: Optional[_Outputs] = None
         #: subscriptions, timers and the service, each with the node method that destroys it
@@ -386,6 +397,7 @@ class AllocatorNode(LifecycleNode):
         self.configure_error = None
         self._out = _Outputs(self, cfg)
         self._create_inputs(cfg)
+        self._start_preparer(cfg)
         self._watch_clock_jumps(cfg)
         self._markers_for(cfg)
         self._diag_timer.reset()                   # inactive: the "inactive" status
@@ -406,6 +418,7 @@ class AllocatorNode(LifecycleNode):
         :param state: the state the transition starts from
         :return: SUCCESS
         """
+        self._finish_preparing()
         self._active = True
         self._diag_timer.reset()
         self._publish(self.runtime.announce(self._now()))
@@ -457,6 +470,10 @@ class AllocatorNode(LifecycleNode):
         be acknowledged: a writer destroyed at once may drop it.
         """
         self._active = False
+        if self._preparer is not None:             # first: it hands the executor tasks
+            self._preparer.close()
+            self._preparer = None
+        self._validated = self._accepted = None
         for destroy, entity in self._entities:
             destroy(entity)
         self._entities = []
@@ -550,11 +567,19 @@ class AllocatorNode(LifecycleNode):
 
         def sub(msg_type, topic, callback, profile=qos, deadline=None):
             # only the events the node acts on: each handler is one more waitable
+            lost = self._on_message_lost(topic) if self.message_lost_reported else None
             events = SubscriptionEventCallbacks(
                 deadline=deadline, incompatible_qos=self._incompatible_qos(topic),
-                use_default_callbacks=False)
-            self._entities.append((self.destroy_subscription, self.create_subscription(
-                msg_type, topic, callback, profile, event_callbacks=events)))
+                message_lost=lost, use_default_callbacks=False)
+            try:
+                created = self.create_subscription(msg_type, topic, callback, profile,
+                                                   event_callbacks=events)
+            except UnsupportedEventTypeError:     # an RMW without message_lost events
+                self.message_lost_reported = False
+                events.message_lost = None
+                created = self.create_subscription(msg_type, topic, callback, profile,
+                                                   event_callbacks=events)
+            self._entities.append((self.destroy_subscription, created))
 
         # wheel speeds first: an executor serves ready subscriptions in creation order, so a
         # tach reading and a command that arrive together are taken tach first
@@ -583,9 +608,15 @@ class AllocatorNode(LifecycleNode):
                 self._publish(handler(self._now(), msg))
         return callback
 
+    def _drop(self) -> None:
+        """Count a command received while inactive (not answered)."""
+        if self.runtime is not None:
+            self.runtime.handle_dropped(self._now())
+
     def _on_torque(self, msg: Vector3Stamped) -> None:
         """Answer a torque command first, then settle its report (ends momentum mode)."""
         if not self._active:
+            self._drop()
             return
         rt = self.runtime
         now = self._now()
@@ -598,6 +629,7 @@ class AllocatorNode(LifecycleNode):
     def _on_momentum(self, msg: Vector3Stamped) -> None:
         """Take a momentum command; the control timer runs exactly in momentum mode."""
         if not self._active:
+            self._drop()
             return
         self._publish(self.runtime.handle_momentum(self._now(), msg))
         if self.runtime.momentum_mode and self._control_timer.is_canceled():
@@ -688,13 +720,12 @@ class AllocatorNode(LifecycleNode):
             return SetParametersResult(successful=not reasons, reason='; '.join(reasons))
         # the runtime owns the table's parameters; rclpy's own (use_sim_time) pass through
         changes = {p.name: p.value for p in params if p.name in PARAMETERS_BY_NAME}
+        self._validated = None
         if not changes:
-            self._pending = None
             return SetParametersResult(successful=True)
         try:
-            self._pending = self.runtime.prepare(changes)
+            self._validated = self.runtime.validate(changes, self._accepted)
         except ValueError as exc:
-            self._pending = None
             return SetParametersResult(successful=False, reason=str(exc))
         return SetParametersResult(successful=True)
 
@@ -706,13 +737,73 @@ class AllocatorNode(LifecycleNode):
             self._given.update(p.name for p in params if p.name in GEOMETRY_PARAMETERS)
             self._set_unconfigured.update(p.name for p in params if p.name in PARAMETERS_BY_NAME)
             return
-        candidate, self._pending = self._pending, None
-        if candidate is None:
+        cfg, self._validated = self._validated, None
+        if cfg is None:
             return
-        changed = candidate.config.config_id != self.runtime.config.config_id
-        outputs = self.runtime.apply(candidate, now_ns=self._now())
-        cfg = candidate.config
+        self._accepted = cfg
         self._keep(cfg, params)
+        self._preparer.submit(cfg)
+
+    # ------------------------------------------------------------------ the swap
+    def _start_preparer(self, cfg: AllocatorConfig) -> None:
+        """Start the worker that builds accepted changes (the executor swaps them in)."""
+        share_the_interpreter()
+        self._worker_markers_key = (cfg.config_id, cfg.frame_id)
+        name = self.get_fully_qualified_name()
+
+        def ready() -> None:
+            # the worker thread: a task is what wakes either executor from another thread
+            # (the EventsExecutor has no guard conditions)
+            executor = self.executor
+            if executor is not None:
+                executor.create_task(self._on_prepared)
+
+        def build(config: AllocatorConfig):
+            # the worker thread: the tables, the ~/config text and (for other wheels or
+            # another frame) the envelope markers
+            candidate = Candidate.of(config, name)
+            key = (config.config_id, config.frame_id)
+            markers = None
+            if key != self._worker_markers_key:
+                markers = EnvelopeMarkers(config, config.frame_id)
+                self._worker_markers_key = key
+            return candidate, markers, key
+        self._preparer = Preparer(build, ready)
+
+    def _finish_preparing(self, timeout_s: float = 30.0) -> None:
+        """Swap in what is being prepared now, waiting for it (activation: no command yet)."""
+        if self._preparer is not None and self._preparer.wait(timeout_s):
+            self._on_prepared()
+
+    def _on_prepared(self) -> None:
+        """Swap in every change the worker finished, in order (between two inputs)."""
+        if self._preparer is None or self.runtime is None:
+            return
+        for prepared in self._preparer.take():
+            self._swap(prepared)
+        if not self._preparer.busy:
+            self._accepted = None
+
+    def _swap(self, prepared: Prepared) -> None:
+        """Apply one prepared change; one the step refused is undone through the server."""
+        rt = self.runtime
+        if prepared.error is not None:
+            reason = str(prepared.error)
+            self.get_logger().error(f'parameter change refused while it was prepared: {reason}')
+            self._publish(rt.reject(self._now(), 'invalid_input', reason))
+            self._accepted = None
+            old, new = rt.config.parameters(), prepared.key.parameters()
+            back = [typed_parameter(PARAMETERS_BY_NAME[name], old[name]) for name in old
+                    if name in PARAMETERS_BY_NAME and old[name] != new.get(name)]
+            if back:
+                self.set_parameters(back)
+            return
+        candidate, markers, key = prepared.result
+        changed = candidate.config.config_id != rt.config.config_id
+        if markers is not None:
+            self._markers, self._markers_key = markers, key
+        outputs = rt.apply(candidate, now_ns=self._now())
+        cfg = candidate.config
         if abs(self._control_timer.timer_period_ns * 1e-9 - 1.0 / cfg.control_rate_hz) > 1e-12:
             self._control_timer.timer_period_ns = int(1e9 / cfg.control_rate_hz)
             if self.runtime.momentum_mode and self._active:
@@ -916,6 +1007,18 @@ class AllocatorNode(LifecycleNode):
                 self.get_logger().error(
                     f'a {topic} publisher has incompatible QoS ({policy.name} policy: '
                     f'{qos_advice(topic, policy)}): its messages are not received')
+        return callback
+
+    def _on_message_lost(self, topic: str) -> Callable[[Any], None]:
+        """Return the message_lost callback of one subscription: counted, logged (throttled)."""
+        def callback(info) -> None:
+            count = int(info.total_count_change)
+            if self.runtime is None or count <= 0:
+                return
+            if self._due(('lost', topic), REJECTION_LOG_PERIOD_S):
+                self.get_logger().error(f'{topic}: {count} message(s) lost before the node took '
+                                        f'them ({info.total_count} in all): raise qos.depth')
+            self._publish(self.runtime.handle_lost(self._now(), count))
         return callback
 
     def _on_tach_deadline(self, info) -> None:

@@ -92,9 +92,10 @@ from rw_allocator.control.wheel_limits import applied_torque
 from rw_allocator.geometry.linalg import lost_axes
 from rw_allocator.runtime import topics
 from rw_allocator.runtime.config_topic import config_yaml
-from rw_allocator.runtime.status import (CLOCK_JUMPS, COUNTERS, diagnostic_name,
-                                         DIAGNOSTIC_SUFFIX, diagnostic_values, health_texts,
-                                         INPUT_FAULTS, scaled, SCALED_COMMANDS, status_key,
+from rw_allocator.runtime.status import (CLOCK_JUMPS, COMMANDS_DROPPED, COUNTERS,
+                                         diagnostic_name, DIAGNOSTIC_SUFFIX,
+                                         diagnostic_values, health_texts, INPUT_FAULTS,
+                                         INPUTS_LOST, scaled, SCALED_COMMANDS, status_key,
                                          status_level, STATUS_NAMES, status_values)
 
 #: Nanoseconds per second.
@@ -240,12 +241,14 @@ class StatusOutput:
     #: the health monitor's latest verdict, None when ``health.mode`` is off or no reading
     #: has been judged yet
     health: Optional[HealthVerdict] = None
+    inputs_lost: int = 0                #: inputs the middleware lost so far
+    commands_dropped: int = 0           #: commands received and not answered so far
 
     @functools.cached_property
     def values(self) -> Tuple[float, ...]:
         """Return the status scalars in :data:`STATUS_FIELDS` order, all finite."""
         return status_values(self.report, self.tach_age, self.config.momentum_torque,
-                             self.health)
+                             self.health, self.inputs_lost, self.commands_dropped)
 
     @functools.cached_property
     def torque_fraction(self) -> np.ndarray:
@@ -341,11 +344,13 @@ class ConfigOutput:
     t_ns: int                           #: time [ns]
     config: AllocatorConfig             #: the configuration
     node_name: str = '/' + NODE_NAME    #: the node's fully qualified name
+    #: the ``~/config`` text when it was written beforehand (off the command path), else None
+    text: Optional[str] = None
 
     @functools.cached_property
     def yaml(self) -> str:
         """Return the ``~/config`` text (see :func:`config_topic.config_yaml`)."""
-        return config_yaml(self.config, self.node_name)
+        return self.text if self.text is not None else config_yaml(self.config, self.node_name)
 
 
 @dataclass(frozen=True, eq=False)
@@ -369,6 +374,8 @@ class DiagnosticOutput:
     #: the status name: ``'<fully qualified node name>: allocation'``
     name: str = '/' + NODE_NAME + DIAGNOSTIC_SUFFIX
     topic: str = topics.DIAGNOSTICS         #: where it goes
+    inputs_lost: int = 0                    #: inputs the middleware lost so far
+    commands_dropped: int = 0               #: commands received and not answered so far
 
     @property
     def hardware_id(self) -> str:
@@ -381,7 +388,8 @@ class DiagnosticOutput:
         return diagnostic_values(self.config, self.report, self.tach_age,
                                  self.deadline_missed, self.faults, self.clock_jumps,
                                  self.state_file_ok, self.scaled_commands, self.health,
-                                 self.health_disabled)
+                                 self.health_disabled, self.inputs_lost,
+                                 self.commands_dropped)
 
 
 @dataclass(frozen=True)
@@ -430,26 +438,31 @@ class Candidate:
     config: AllocatorConfig
     step: AllocationStep
     health: Optional[HealthMonitor] = None  #: None when ``health.mode`` is off
+    #: the ``~/config`` text of the configuration, when built with a node name
+    yaml: Optional[str] = None
 
     @classmethod
-    def of(cls, config: AllocatorConfig) -> 'Candidate':
+    def of(cls, config: AllocatorConfig, node_name: Optional[str] = None) -> 'Candidate':
         """
         Build what a configuration needs before it can be applied (nothing is applied).
 
         :param config: the validated configuration
+        :param node_name: the node's fully qualified name: the ``~/config`` text is written
+            too (so that the swap does not write it), None for none
         :return: the candidate
         :raises ValueError: ``'invalid configuration: ...'`` when the step or the health
             monitor refuse what the configuration's own checks let through
         """
         step = build_step(config)
+        text = None if node_name is None else config_yaml(config, node_name)
         if config.health_mode == 'off':
-            return cls(config, step)
+            return cls(config, step, None, text)
         try:
             monitor = HealthMonitor(config.health_settings(), config.wheel_limits,
                                     config.friction)
         except ValueError as exc:
             raise ValueError(f'invalid configuration: {exc}') from None
-        return cls(config, step, monitor)
+        return cls(config, step, monitor, text)
 
 
 def _period_ns(rate_hz: float) -> int:
@@ -547,6 +560,8 @@ class Snapshot:
     steps: Tuple[int, int] = (0, 0)         #: steps run: (torque commands, momentum ticks)
     clock_jumps: int = 0                    #: clock jumps handled (:meth:`handle_clock_jump`)
     scaled: int = 0                         #: commands scaled along their direction
+    inputs_lost: int = 0                    #: inputs the middleware lost (message_lost)
+    commands_dropped: int = 0               #: commands received and not answered
     report: Optional[StepReport] = None     #: last report of this configuration
     status_key: Optional[tuple] = None      #: :func:`status_key` of that report
     step_state: StepState = StepState()     #: what the step carries to its next tick
@@ -720,6 +735,21 @@ class AllocatorRuntime:
         return self._deadline_missed
 
     # ------------------------------------------------------------------ configuration
+    def validate(self, changes: Mapping[str, Any],
+                 base: Optional[AllocatorConfig] = None) -> AllocatorConfig:
+        """
+        Validate a parameter change as a whole (no tables built, nothing applied).
+
+        :param changes: {parameter name: value}
+        :param base: the configuration they are merged into (default: the one in force; the
+            node passes the latest it accepted while that is still being prepared)
+        :return: the validated configuration, for :meth:`Candidate.of`
+        :raises ValueError: ``'invalid configuration: ...'`` with every reason
+        """
+        values = dict((self._snap.config if base is None else base).parameters())
+        values.update(changes)
+        return config_from_parameters(values)
+
     def prepare(self, changes: Mapping[str, Any]) -> Candidate:
         """
         Validate a parameter change as a whole and build its tables (nothing is applied).
@@ -728,9 +758,7 @@ class AllocatorRuntime:
         :return: the candidate, for :meth:`apply`
         :raises ValueError: ``'invalid configuration: ...'`` with every reason
         """
-        values = dict(self._snap.config.parameters())
-        values.update(changes)
-        return Candidate.of(config_from_parameters(values))
+        return Candidate.of(self.validate(changes))
 
     def apply(self, candidate: Candidate, now_ns: Optional[int] = None) -> List[Output]:
         """
@@ -783,7 +811,8 @@ class AllocatorRuntime:
             targets = None
         self._snap = Snapshot.of(
             candidate, faults=old.faults, steps=old.steps, clock_jumps=old.clock_jumps,
-            scaled=old.scaled, report=old.report if same_id else None,
+            scaled=old.scaled, inputs_lost=old.inputs_lost,
+            commands_dropped=old.commands_dropped, report=old.report if same_id else None,
             status_key=old.status_key if same_id else None,
             step_state=old.step_state if same_id else StepState(),
             speeds=old.speeds if same_wheels else None,
@@ -793,7 +822,7 @@ class AllocatorRuntime:
             health_disabled=disabled, **health)
         if not same:
             t = self._last_now if now_ns is None else int(now_ns)
-            out.append(ConfigOutput(t, candidate.config, self.node_name))
+            out.append(ConfigOutput(t, candidate.config, self.node_name, candidate.yaml))
         return out
 
     def announce(self, now_ns: int) -> List[Output]:
@@ -854,8 +883,10 @@ class AllocatorRuntime:
         before = {f'rejected.{kind}': count for kind, count in snap.faults.items()}
         before[SCALED_COMMANDS] = snap.scaled
         before[CLOCK_JUMPS] = snap.clock_jumps
+        before[INPUTS_LOST] = snap.inputs_lost
+        before[COMMANDS_DROPPED] = snap.commands_dropped
         self._snap = snap.but(faults=MappingProxyType(dict.fromkeys(INPUT_FAULTS, 0)),
-                              scaled=0, clock_jumps=0)
+                              scaled=0, clock_jumps=0, inputs_lost=0, commands_dropped=0)
         return {name: before[name] for name in COUNTERS}, out + self._on_level_change(now_ns)
 
     def change_parameters(self, now_ns: int, changes: Mapping[str, Any],
@@ -1031,6 +1062,30 @@ class AllocatorRuntime:
         self._state_error = error
         return out + self._on_level_change(now_ns)
 
+    def handle_lost(self, now_ns: int, count: int) -> List[Output]:
+        """
+        Count inputs the middleware lost before the node took them (``message_lost``).
+
+        :param now_ns: time [ns]
+        :param count: how many were lost since the previous report of the loss
+        :return: what to publish (nothing of its own: the count is in the next status)
+        """
+        out = self._observe(now_ns)
+        self._snap = self._snap.but(inputs_lost=self._snap.inputs_lost + int(count))
+        return out
+
+    def handle_dropped(self, now_ns: int, count: int = 1) -> List[Output]:
+        """
+        Count commands received and not answered (the node inactive).
+
+        :param now_ns: time [ns]
+        :param count: how many
+        :return: what to publish (nothing of its own: the count is in the next status)
+        """
+        out = self._observe(now_ns)
+        self._snap = self._snap.but(commands_dropped=self._snap.commands_dropped + int(count))
+        return out
+
     def handle_tach_deadline(self, now_ns: int) -> List[Output]:
         """
         Note that the wheel speeds missed their QoS deadline (the node's watchdog).
@@ -1121,7 +1176,8 @@ class AllocatorRuntime:
         if period == 0 or self._status_t is None or t - self._status_t >= period:
             self._status_t = t
             out.append(StatusOutput(t, stamp, snap.config, report, tach_age, used,
-                                    self._snap.health))
+                                    self._snap.health, snap.inputs_lost,
+                                    snap.commands_dropped))
         if self._snap.status_key != snap.status_key:
             out += self._on_level_change(now_ns)
         return out
@@ -1512,7 +1568,9 @@ class AllocatorRuntime:
         return DiagnosticOutput(now_ns, level, message, snap.config, snap.report, tach_age,
                                 self._deadline_missed, snap.faults, snap.clock_jumps,
                                 self._state_error is None, snap.scaled, snap.health,
-                                snap.health_disabled, diagnostic_name(self.node_name))
+                                snap.health_disabled, diagnostic_name(self.node_name),
+                                inputs_lost=snap.inputs_lost,
+                                commands_dropped=snap.commands_dropped)
 
     def _diagnostics(self, now: int) -> DiagnosticOutput:
         """Publish the status of the latest step; pending notes are reported with it, once."""

@@ -45,8 +45,16 @@ SCALED_COMMANDS = 'scaled_commands'
 #: Diagnostics key of the count of clock jumps.
 CLOCK_JUMPS = 'clock_jumps'
 
+#: Diagnostics key of the count of inputs the middleware lost before the node took them
+#: (the subscriptions' ``message_lost`` events, where the RMW reports them).
+INPUTS_LOST = 'inputs_lost'
+
+#: Diagnostics key of the count of commands received and not answered (the node inactive).
+COMMANDS_DROPPED = 'commands_dropped'
+
 #: The counters ``~/reset_counters`` zeroes, as the diagnostics name them.
-COUNTERS = tuple(f'rejected.{kind}' for kind in INPUT_FAULTS) + (SCALED_COMMANDS, CLOCK_JUMPS)
+COUNTERS = tuple(f'rejected.{kind}' for kind in INPUT_FAULTS) + (
+    SCALED_COMMANDS, CLOCK_JUMPS, INPUTS_LOST, COMMANDS_DROPPED)
 
 
 class StatusField(NamedTuple):
@@ -163,6 +171,13 @@ STATUS_FIELDS: Tuple[StatusField, ...] = (
     StatusField('failed_wheels', 'count',
                 'Enabled wheels the health monitor finds failed (health.mode report; disable '
                 'disables them).'),
+    StatusField('inputs_lost', 'count',
+                'Inputs the middleware lost before the node took them, since the start or '
+                'the last reset_counters (message_lost events; 0 where the RMW does not '
+                'report them).'),
+    StatusField('commands_dropped', 'count',
+                'Commands received and not answered (the node inactive), since the start or '
+                'the last reset_counters.'),
 )
 
 #: The field names, in order (the ``allocation_fields`` joint names).
@@ -305,7 +320,8 @@ def vector_norm(v: Sequence[float]) -> float:
 
 def status_values(report: StepReport, tach_age: float,
                   momentum_torque: str = 'derivative',
-                  health: Optional[HealthVerdict] = None) -> Tuple[float, ...]:
+                  health: Optional[HealthVerdict] = None, inputs_lost: int = 0,
+                  commands_dropped: int = 0) -> Tuple[float, ...]:
     """
     Flatten a step report into the ``allocation_status`` values (all finite).
 
@@ -314,6 +330,8 @@ def status_values(report: StepReport, tach_age: float,
     :param momentum_torque: the ``momentum_torque`` parameter the step ran with (whether a
         momentum-mode step computed torques: :func:`torque_valid`)
     :param health: the health monitor's latest verdict (None: no wheel suspect or failed)
+    :param inputs_lost: inputs lost so far (:data:`INPUTS_LOST`)
+    :param commands_dropped: commands dropped so far (:data:`COMMANDS_DROPPED`)
     :return: one float per :data:`STATUS_FIELDS` entry, in order
     """
     sat_codes = report.saturation.tolist()
@@ -341,7 +359,7 @@ def status_values(report: StepReport, tach_age: float,
         float(n_torque + n_momentum), float(n_torque), float(n_momentum),
         float(sat_codes.count(SAT_DISABLED)),
         1.0 if scaled(report) else 0.0, MODES[report.mode],
-    ) + _state_values(report, health)
+    ) + _state_values(report, health) + (float(inputs_lost), float(commands_dropped))
 
 
 def _state_values(report: StepReport, health: Optional[HealthVerdict]) -> Tuple[float, ...]:
@@ -541,7 +559,8 @@ def diagnostic_values(cfg, report: Optional[StepReport],
                       faults: Mapping[str, int], clock_jumps: int = 0,
                       state_file_ok: bool = True, scaled_commands: int = 0,
                       health: Optional[HealthVerdict] = None,
-                      health_disabled: Sequence[str] = ()) -> Dict[str, str]:
+                      health_disabled: Sequence[str] = (), inputs_lost: int = 0,
+                      commands_dropped: int = 0) -> Dict[str, str]:
     """
     Key-value pairs of the ``/diagnostics`` status, as the node writes them.
 
@@ -559,6 +578,8 @@ def diagnostic_values(cfg, report: Optional[StepReport],
     :param scaled_commands: commands scaled along their direction (beyond the law) so far
     :param health: the health monitor's latest verdict, None when off or before a reading
     :param health_disabled: wheels the health monitor disabled so far
+    :param inputs_lost: inputs the middleware lost so far
+    :param commands_dropped: commands received and not answered so far
     :return: {key: value text}
     """
     kv = {
@@ -574,6 +595,8 @@ def diagnostic_values(cfg, report: Optional[StepReport],
         'tach_deadline_missed': str(deadline_missed),
         CLOCK_JUMPS: str(clock_jumps),
         SCALED_COMMANDS: str(scaled_commands),
+        INPUTS_LOST: str(inputs_lost),
+        COMMANDS_DROPPED: str(commands_dropped),
         'state_file_ok': str(state_file_ok),
         'health_mode': cfg.health_mode,
         'health_disabled_wheels': ' '.join(health_disabled) or 'none',

@@ -31,8 +31,9 @@ from rw_allocator.config.config import config_from_parameters
 from rw_allocator.control.step import StepInputs, StepState
 from rw_allocator.control.wheel_limits import applied_torque, torque_bounds
 from rw_allocator.runtime.allocator_runtime import (
-    AllocatorRuntime, build_step, CommandOutput, ConfigOutput, DEADLINE_NOTE, DiagnosticOutput,
-    NS, ParameterRequest, Rejection, StatusOutput)
+    AllocatorRuntime, build_step, Candidate, CommandOutput, ConfigOutput, DEADLINE_NOTE,
+    DiagnosticOutput, NS, ParameterRequest, Rejection, StatusOutput)
+from rw_allocator.runtime.config_topic import config_yaml
 from rw_allocator.runtime.status import INPUT_FAULTS, STATUS_FIELDS, STATUS_INDEX, STATUS_NAMES
 
 T0 = 1_700_000_000 * NS                     #: start time [ns], a plausible epoch time
@@ -804,17 +805,25 @@ def test_l2_and_blend_report_their_own_utilization_beside_the_envelope_gauge(law
     assert np.max(np.abs(answer(out)) / wheels.tau_max) <= 1.0 + 1e-12
 
 
-def test_a_huge_joint_state_is_refused_cheaply_and_repeats_are_found_in_linear_time():
-    # issue 9 round 2: the repeated-name check was O(n^2) (8,000 names: 1.05 s blocked)
-    import time
+class _Unread(list):
+    """Names that may be counted but not read (a read fails the test)."""
+
+    def __iter__(self):
+        raise AssertionError('the names were read')
+
+    def __getitem__(self, k):
+        raise AssertionError('the names were read')
+
+
+def test_a_huge_joint_state_is_refused_unread_and_repeats_are_found():
     rt = runtime()
     names = [f'j{k}' for k in range(1000)] + list(NAMES) + ['j7']
     out = rt.handle_joint_state(T0, joint_state(names, np.zeros(len(names))))
     assert "repeats the name(s) ['j7']" in rejected(out, 'joint_names').text
-    huge = [f'j{k}' for k in range(8000)] + list(NAMES) + ['j7']
-    start = time.process_time()
-    out = rt.handle_joint_state(T0 + MS, joint_state(huge, np.zeros(len(huge))))
-    assert time.process_time() - start < 0.05                # refused before reading names
+    huge = _Unread([f'j{k}' for k in range(8000)] + list(NAMES) + ['j7'])
+    msg = joint_state(list(NAMES), np.zeros(len(NAMES)))
+    msg.name = huge                                          # refused before reading names
+    out = rt.handle_joint_state(T0 + MS, msg)
     assert 'wheel_speeds has 8007 names, more than 1024' in rejected(out, 'joint_names').text
 
 
@@ -992,15 +1001,42 @@ def test_reset_counters_returns_the_counts_before_and_zeroes_them():
     rt.handle_torque(T0 + MS, vector3((5.0, 0.0, 0.0)))           # scaled, not rejected
     rt.handle_torque(T0 + 2 * MS, vector3((5.0, 0.0, 0.0)))
     rt.handle_clock_jump(T0 + 3 * MS)
+    rt.handle_lost(T0 + 3 * MS, 3)
+    rt.handle_dropped(T0 + 3 * MS)
     before, out = rt.reset_counters(T0 + 4 * MS)
     assert before == {**{f'rejected.{k}': 0 for k in INPUT_FAULTS}, 'rejected.nonfinite': 1,
-                      'scaled_commands': 2, 'clock_jumps': 1}
+                      'scaled_commands': 2, 'clock_jumps': 1, 'inputs_lost': 3,
+                      'commands_dropped': 1}
     assert rt.faults == dict.fromkeys(INPUT_FAULTS, 0)
     assert rt.scaled_commands == rt.clock_jumps == 0 and rt.steps == (2, 0)
     kv = rt.diagnostics_at(T0 + 5 * MS).key_values
     assert kv['scaled_commands'] == kv['clock_jumps'] == kv['rejected.nonfinite'] == '0'
+    assert kv['inputs_lost'] == kv['commands_dropped'] == '0'
     assert all(isinstance(o, DiagnosticOutput) for o in out)
     assert rt.reset_counters(T0 + 6 * MS)[0] == dict.fromkeys(before, 0)
+
+
+def test_lost_and_dropped_inputs_are_counted_in_diagnostics_and_status_over_a_change():
+    rt = runtime()
+    assert rt.handle_lost(T0, 4) == [] and rt.handle_dropped(T0 + MS) == []
+    rt.handle_dropped(T0 + MS, 2)
+    rt.apply(rt.prepare({'allocation_law': 'l2'}), now_ns=T0 + 2 * MS)    # counters carry over
+    kv = rt.diagnostics_at(T0 + 3 * MS).key_values
+    assert (kv['inputs_lost'], kv['commands_dropped']) == ('4', '3')
+    (st,) = of(rt.handle_torque(T0 + 4 * MS, vector3(TORQUE_B)), StatusOutput)
+    assert st.values[STATUS_INDEX['inputs_lost']] == 4.0
+    assert st.values[STATUS_INDEX['commands_dropped']] == 3.0
+    assert STATUS_NAMES[-2:] == ('inputs_lost', 'commands_dropped')
+
+
+def test_a_candidate_built_with_the_node_name_carries_the_config_text():
+    rt = AllocatorRuntime(config_from_parameters({}), T0, node_name='/sc2/allocator_node')
+    cfg = rt.validate({'blend_k': 0.3})
+    assert rt.config.blend_k != cfg.blend_k == 0.3                   # nothing applied
+    assert rt.validate({'allocation_law': 'l2'}, base=cfg).blend_k == 0.3
+    candidate = Candidate.of(cfg, '/sc2/allocator_node')
+    (c,) = rt.apply(candidate, now_ns=T0 + MS)
+    assert c.yaml is candidate.yaml == config_yaml(cfg, '/sc2/allocator_node')
 
 
 def test_announce_and_a_change_give_the_config_record_of_the_node():
