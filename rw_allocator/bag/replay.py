@@ -64,6 +64,7 @@ from rw_allocator.runtime.allocator_runtime import (AllocatorRuntime, CommandOut
                                                     Output, ParameterRequest, Rejection,
                                                     StatusOutput)
 from rw_allocator.runtime.config_topic import config_from_yaml
+from rw_allocator.runtime.inputs import jump_threshold_ns, NS
 from rw_allocator.runtime.status import STATUS_LABEL, STATUS_NAMES
 from rw_allocator.runtime.topics import INPUT_TOPICS, OUTPUT_TOPICS, PARAMETER_EVENT, STRING
 
@@ -71,12 +72,11 @@ from rw_allocator.runtime.topics import INPUT_TOPICS, OUTPUT_TOPICS, PARAMETER_E
 #: Role of the allocator's own ``/parameter_events`` among its inputs.
 PARAMETER_EVENTS_ROLE = 'parameter_events'
 
-#: The node creates its subscriptions in this order, and its executor serves ready ones in
-#: creation order: inputs stamped at the same time are handled in this order.
-NODE_ORDER = {topics.WHEEL_SPEEDS: 0, topics.WHEEL_SPEEDS_ARRAY: 1,
-              topics.WHEEL_SPEED_TARGETS: 2, topics.TORQUE_FEEDFORWARD: 3,
-              topics.TORQUE_COMMAND: 4, topics.MOMENTUM_COMMAND: 5, topics.WHEEL_ENABLED: 6,
-              PARAMETER_EVENTS_ROLE: 9}
+#: Inputs stamped at the same time are handled in the order the node creates its
+#: subscriptions (:data:`~rw_allocator.runtime.topics.SUBSCRIPTION_ORDER`), its own
+#: ``/parameter_events`` after them.
+NODE_ORDER = {**{topic: k for k, topic in enumerate(topics.SUBSCRIPTION_ORDER)},
+              PARAMETER_EVENTS_ROLE: len(topics.SUBSCRIPTION_ORDER) + 2}
 
 #: Inputs whose header stamp orders them (a recorder's log time says when the recorder got
 #: a message, which across topics need not be the order the sender meant).
@@ -106,7 +106,7 @@ def _cdr_stamp(raw: bytes) -> int:
         sec, nsec = struct.unpack_from('<iI' if raw[1] else '>iI', raw, 4)
     except (struct.error, IndexError):
         return 0
-    return sec * 1_000_000_000 + nsec
+    return sec * NS + nsec
 
 
 def _node_order(messages: Iterator[Tuple[Any, int, bytes]], roles: Dict[int, str],
@@ -689,7 +689,7 @@ def _replay_into(reader: Reader, writer: Optional[BagWriter], config: AllocatorC
     undecodable: Dict[str, int] = {}
     first_bad: Dict[str, str] = {}
     last_t = result.start_ns
-    tolerance = int(config.stamp_tolerance * 1e9)
+    tolerance = jump_threshold_ns(config)
     tally = Tally()                             # what was read, for _check_input
     for c, t_log, raw, t in _node_order(iter_messages(reader, tally=tally), plan.roles,
                                         tolerance):

@@ -76,6 +76,7 @@ from rw_allocator.runtime.allocator_runtime import (
     AllocatorRuntime, Candidate, CommandOutput, ConfigOutput, DEADLINE_NOTE,
     DiagnosticOutput, jump_threshold_ns, NODE_NAME, Output, ParameterRequest, Rejection,
     StatusOutput)
+from rw_allocator.runtime.inputs import sec_nanosec
 from rw_allocator.runtime.preparer import Prepared, Preparer, share_the_interpreter
 from rw_allocator.runtime.state_file import StateFileError, StateStore
 from rw_allocator.runtime.status import (diagnostic_name, STATUS_FIELDS, STATUS_LABEL,
@@ -207,7 +208,7 @@ def _reliability(name: str) -> QoSReliabilityPolicy:
 
 def _set_stamp(header: Any, t_ns: int) -> None:
     """Write a time [ns] into a message header (no Time object per message)."""
-    header.stamp.sec, header.stamp.nanosec = divmod(int(t_ns), 1_000_000_000)
+    header.stamp.sec, header.stamp.nanosec = sec_nanosec(t_ns)
 
 
 class _Outputs:
@@ -581,17 +582,22 @@ class AllocatorNode(LifecycleNode):
                                                    event_callbacks=events)
             self._entities.append((self.destroy_subscription, created))
 
-        # wheel speeds first: an executor serves ready subscriptions in creation order, so a
-        # tach reading and a command that arrive together are taken tach first
-        sub(JointState, topics.WHEEL_SPEEDS, self._callback(rt.handle_joint_state), tach_qos,
-            tach_deadline)
-        sub(Float64MultiArray, topics.WHEEL_SPEEDS_ARRAY, self._callback(rt.handle_speed_array),
-            tach_qos, tach_deadline)
-        sub(JointState, topics.WHEEL_SPEED_TARGETS, self._callback(rt.handle_speed_targets))
-        sub(Vector3Stamped, topics.TORQUE_FEEDFORWARD, self._callback(rt.handle_feedforward))
-        sub(Vector3Stamped, topics.TORQUE_COMMAND, self._on_torque)
-        sub(Vector3Stamped, topics.MOMENTUM_COMMAND, self._on_momentum)
-        sub(UInt8MultiArray, topics.WHEEL_ENABLED, self._on_wheel_enabled, enabled_qos)
+        # created in topics.SUBSCRIPTION_ORDER (the replay's order of simultaneous inputs)
+        inputs = {
+            topics.WHEEL_SPEEDS: (JointState, self._callback(rt.handle_joint_state), tach_qos,
+                                  tach_deadline),
+            topics.WHEEL_SPEEDS_ARRAY: (Float64MultiArray, self._callback(rt.handle_speed_array),
+                                        tach_qos, tach_deadline),
+            topics.WHEEL_SPEED_TARGETS: (JointState, self._callback(rt.handle_speed_targets),
+                                         qos, None),
+            topics.TORQUE_FEEDFORWARD: (Vector3Stamped, self._callback(rt.handle_feedforward),
+                                        qos, None),
+            topics.TORQUE_COMMAND: (Vector3Stamped, self._on_torque, qos, None),
+            topics.MOMENTUM_COMMAND: (Vector3Stamped, self._on_momentum, qos, None),
+            topics.WHEEL_ENABLED: (UInt8MultiArray, self._on_wheel_enabled, enabled_qos, None)}
+        for topic in topics.SUBSCRIPTION_ORDER:
+            msg_type, callback, profile, deadline = inputs[topic]
+            sub(msg_type, topic, callback, profile, deadline)
         self._control_timer = self.create_timer(  # runs only in momentum mode
             1.0 / cfg.control_rate_hz, self._on_control_tick, autostart=False)
         self._diag_timer = self.create_timer(
@@ -621,10 +627,10 @@ class AllocatorNode(LifecycleNode):
         rt = self.runtime
         now = self._now()
         self._publish(rt.answer_torque(now, msg))
+        self._publish(rt.settle(now))
         # a rejected command leaves momentum mode (and its timer) as it was
         if not rt.momentum_mode and not self._control_timer.is_canceled():
             self._control_timer.cancel()
-        self._publish(rt.settle(now))
 
     def _on_momentum(self, msg: Vector3Stamped) -> None:
         """Take a momentum command; the control timer runs exactly in momentum mode."""

@@ -12,623 +12,127 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
+
 """
 The allocator's rules as a functional core: messages and times in, output records out.
 
 :class:`AllocatorRuntime` is the whole ``allocator_node`` minus ROS. Each ``handle_*`` method
 takes the receive time [ns] (the node's clock, or a bag's log time) and a message, applies the
 input rules (finite values, wheel names, lengths, stamps, feed-forward timeout, momentum mode)
-and returns what the node publishes as plain records (:class:`CommandOutput`,
-:class:`StatusOutput`, :class:`DiagnosticOutput`, :class:`ConfigOutput`), the rejections it
-logs (:class:`Rejection`) and the parameter changes it must route through its parameter server
-(:class:`ParameterRequest`). There are no hooks and no subclasses: ``allocator_node`` and the
-offline replay both call these methods and turn the records into messages; what goes in which
-message field is decided here, once (``joint_state_fields``, ``wheel_status_fields``, ...).
+and returns what the node publishes as plain records (:mod:`rw_allocator.runtime.outputs`).
+``allocator_node`` and the offline replay both call these methods and turn the records into
+messages. The parts it is made of:
 
-Answer first (issue 10): a command's wheel torques go out before its report is built.
+- :mod:`~rw_allocator.runtime.outputs`: the output records;
+- :mod:`~rw_allocator.runtime.snapshot`: the configuration in force and its swap
+  (:class:`Candidate`, :class:`Snapshot`, :func:`~rw_allocator.runtime.snapshot.swapped`);
+- :mod:`~rw_allocator.runtime.inputs`: the input checks' pieces (stamps, vectors,
+  parameter values);
+- :mod:`~rw_allocator.runtime.health_wiring`: what the health monitor is given and may
+  disable;
+- :mod:`~rw_allocator.runtime.status`: the status values, diagnostics and their levels;
+- :mod:`~rw_allocator.runtime.preparer`: configure-time work off the command path.
+
+Answer first: a command's wheel torques go out before its report is built.
 :meth:`AllocatorRuntime.answer_torque` (and :meth:`~AllocatorRuntime.answer_control_tick`)
 returns the :class:`CommandOutput`; :meth:`~AllocatorRuntime.settle` then builds the report
 and returns the :class:`StatusOutput` and any diagnostics. Every other method settles a
 pending step first (its outputs come first in that method's list), so a report is never
 paired with another configuration; ``handle_torque`` is both in one call.
 
-Input rules added by issue 9: a JointState that repeats a name is rejected; wheel speeds older
-than ``tach_timeout`` are not given to the step at all (stale data neither feed the null space
+Input rules: a JointState that repeats a name is rejected; wheel speeds older than
+``tach_timeout`` are not given to the step at all (stale data neither feed the null space
 back nor hold a wheel at its momentum limit), and diagnostics say the tachometer is stale;
 ``/diagnostics`` go out at their rate, a change of level at once when this period's status
-has not gone out yet (never one per rejected input, whatever the inputs: at most one status
-per diagnostics period); a ``now`` more than ``stamp_tolerance`` before the latest one is a
-clock jump (:meth:`handle_clock_jump`): stamp history, wheel speeds, feed-forward and timers
-restart on the new time line, and the jump is counted (``clock_jumps``) and reported. A
-state-file write that failed (:meth:`AllocatorRuntime.handle_state_write`) is an ERROR until
-one succeeds.
+has not gone out yet (at most one status per diagnostics period, whatever the inputs); a
+``now`` more than ``stamp_tolerance`` before the latest one is a clock jump
+(:meth:`~AllocatorRuntime.handle_clock_jump`): stamp history, wheel speeds, feed-forward and
+timers restart on the new time line, and the jump is counted (``clock_jumps``) and reported.
+A state-file write that failed (:meth:`~AllocatorRuntime.handle_state_write`) is an ERROR
+until one succeeds; inputs the middleware lost (``inputs_lost``) and commands received while
+inactive (``commands_dropped``) are counted.
 
-State that belongs together lives in one immutable :class:`Snapshot` (configuration, its
-allocation step, the timer periods, the last report, the wheel speeds of
-these wheels, the step state and the counters), replaced whole on every change. Applying a
-configuration (:meth:`AllocatorRuntime.apply`) builds a new snapshot that keeps the last
-report only while the wheel configuration (``config_id``) stays the same, so a report made
-under other wheels, limits or enabled flags can never be read against the new configuration.
-
-Issue 11: the step gets the configuration's wheel limits, friction, control axes and fixed
-speed targets (:func:`build_step`) and, in torque mode too, ``dt = 1 / control_rate_hz`` as
-the horizon of the speed and momentum headroom of its torque bounds. ``wheel_speed_targets``
-(JointState velocity, names and stamps as ``wheel_speeds``, values within ``max_speed`` and
-``max_momentum``) override the fixed targets until the wheels change or the clock jumps. With
-``health.mode`` report or disable, every accepted speed reading goes through the
-:class:`~rw_allocator.control.health.HealthMonitor` with the modelled applied torque
-(:func:`~rw_allocator.control.wheel_limits.applied_torque`) of the commands held since the
-previous reading, time-weighted; its state is in the snapshot, carried over a change that
-leaves its model alone and restarted by one that does or by a clock jump. A suspect wheel is a
-WARN, a failed one an ERROR, by name; in disable mode a failed wheel is disabled through the
-same :class:`ParameterRequest` as ``wheel_enabled`` (so it is kept in the state file), unless
-the others would lose a body axis without it.
-The status records carry the per-wheel bounds (``~/wheel_bounds``) and health
-(``~/wheel_health``).
-
-Message objects are read by field name only (``header.stamp``, ``vector``, ``name``,
-``velocity``, ``data``, ``node``, ``new_parameters``), which rclpy's and rosbags' messages
-share; :func:`parameter_value` knows the ``rcl_interfaces/msg/ParameterValue`` type codes
-(duck-typed, so no ROS import is needed here).
+The step gets the configuration's wheel limits, friction, control axes and fixed speed
+targets (:func:`build_step`) and, in torque mode too, ``dt = 1 / control_rate_hz`` (computed
+once per configuration: :attr:`Snapshot.dt`) as the horizon of the speed and momentum
+headroom of its torque bounds. ``wheel_speed_targets`` (JointState velocity, names and
+stamps as ``wheel_speeds``, values within ``max_speed`` and ``max_momentum``) override the
+fixed targets until the wheels change or the clock jumps. With ``health.mode`` report or
+disable, every accepted speed reading goes through the
+:class:`~rw_allocator.control.health.HealthMonitor` with the modelled applied torque of the
+commands held since the previous reading, time-weighted; a suspect wheel is a WARN, a failed
+one an ERROR, by name; in disable mode a failed wheel is disabled through the same
+:class:`ParameterRequest` as ``wheel_enabled`` (so it is kept in the state file), unless the
+others would lose a body axis without it.
 """
 
 from __future__ import annotations
 
 from collections import Counter
-from dataclasses import dataclass, field, fields, replace
-import functools
 import math
 from types import MappingProxyType
-from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple, Union
+from typing import Any, Callable, Dict, List, Mapping, Optional, Tuple
 
 import numpy as np
 
 from rw_allocator.config.config import (AllocatorConfig, config_from_parameters,
                                         speed_target_reasons)
-from rw_allocator.control.health import HEALTH_FAILED, HealthMonitor, HealthState, HealthVerdict
-from rw_allocator.control.step import (AllocationStep, StepInputError, StepInputs, StepReport,
-                                       StepState)
-from rw_allocator.control.wheel_limits import applied_torque
-from rw_allocator.geometry.linalg import lost_axes
+from rw_allocator.control.health import HEALTH_FAILED
+from rw_allocator.control.step import StepInputError, StepInputs, StepReport, StepState
 from rw_allocator.runtime import topics
-from rw_allocator.runtime.config_topic import config_yaml
+from rw_allocator.runtime.health_wiring import held_until, keeps_axes
+from rw_allocator.runtime.inputs import (jump_threshold_ns, MAX_JOINT_STATE_NAMES, NS,
+                                         parameter_value, sec_nanosec, stamp_ns, vector_of)
+from rw_allocator.runtime.outputs import (CommandOutput, ConfigOutput, DiagnosticOutput,
+                                          JointStateFields, NODE_NAME, Output,
+                                          ParameterRequest, Rejection, StatusOutput)
+from rw_allocator.runtime.snapshot import (build_step, Candidate, counted, settled, Snapshot,
+                                           swapped)
 from rw_allocator.runtime.status import (CLOCK_JUMPS, COMMANDS_DROPPED, COUNTERS,
-                                         diagnostic_name, DIAGNOSTIC_SUFFIX,
-                                         diagnostic_values, health_texts, INPUT_FAULTS,
-                                         INPUTS_LOST, scaled, SCALED_COMMANDS, status_key,
-                                         status_level, STATUS_NAMES, status_values)
+                                         diagnostic_name, health_texts, INPUT_FAULTS,
+                                         INPUTS_LOST, SCALED_COMMANDS, status_level)
 
-#: Nanoseconds per second.
-NS = 1_000_000_000
-
-#: The node's name as ``/parameter_events`` gives it, without a namespace.
-NODE_NAME = 'allocator_node'
-
-#: ``rcl_interfaces/msg/ParameterValue.type`` codes and the field that holds each value.
-_PARAMETER_VALUE_FIELDS = {
-    1: 'bool_value', 2: 'integer_value', 3: 'double_value', 4: 'string_value',
-    5: 'byte_array_value', 6: 'bool_array_value', 7: 'integer_array_value',
-    8: 'double_array_value', 9: 'string_array_value'}
+__all__ = [
+    'AllocatorRuntime', 'build_step', 'Candidate', 'CommandOutput', 'ConfigOutput',
+    'DEADLINE_NOTE', 'DiagnosticOutput', 'JointStateFields', 'jump_threshold_ns',
+    'MAX_JOINT_STATE_NAMES', 'NODE_NAME', 'NS', 'Output', 'ParameterRequest',
+    'parameter_value', 'Rejection', 'sec_nanosec', 'Snapshot', 'stamp_ns', 'StatusOutput',
+    'vector_of']
 
 #: The note diagnostics add while the wheel speeds' QoS deadline is missed.
 DEADLINE_NOTE = ('wheel speeds missed their QoS deadline: null-space feedback and momentum '
                  'limiting off')
 
-#: Most names a ``wheel_speeds`` JointState may carry (the configured wheels and others);
-#: a longer one is refused before its names are read (``joint_names``).
-MAX_JOINT_STATE_NAMES = 1024
 
+class _Answered:
+    """A step answered and not yet settled; its report is built once, when first asked."""
 
-def stamp_ns(stamp: Any) -> int:
-    """
-    Return a ``builtin_interfaces/Time`` as integer nanoseconds.
+    __slots__ = ('t_ns', 'stamp_ns', 'state', 'tach_age', 'wheel_speeds', '_finish', '_report')
 
-    :param stamp: the Time
-    :return: ``sec * 1e9 + nanosec``
-    """
-    return int(stamp.sec) * NS + int(stamp.nanosec)
-
-
-def vector_of(msg: Any) -> np.ndarray:
-    """
-    Return the vector of a Vector3Stamped (or Vector3) as an array.
-
-    :param msg: the message
-    :return: (3,)
-    """
-    v = getattr(msg, 'vector', msg)
-    return np.array([v.x, v.y, v.z], dtype=float)
-
-
-def parameter_value(v: Any) -> Any:
-    """
-    Return the Python value of an ``rcl_interfaces/msg/ParameterValue``.
-
-    :param v: the message
-    :return: the value (lists for the array types), None for NOT_SET
-    """
-    name = _PARAMETER_VALUE_FIELDS.get(int(v.type))
-    if name is None:
-        return None
-    value = getattr(v, name)
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    return value if isinstance(value, (bool, int, float, str)) else list(value)
-
-
-def jump_threshold_ns(config: AllocatorConfig) -> int:
-    """
-    Return how far the clock may step back without counting as a jump: ``stamp_tolerance``.
-
-    Input stamps may lag by that much anyway, so a smaller step back (``/clock`` jitter) does
-    not reset the wheel speeds; the node's jump callback uses the same threshold.
-
-    :param config: the configuration
-    :return: the threshold [ns]; a backward step of more than this is a jump
-    """
-    return int(config.stamp_tolerance * NS)
-
-
-def build_step(config: AllocatorConfig) -> AllocationStep:
-    """
-    Build the allocation step of a configuration (every facet table, once).
-
-    :param config: the configuration
-    :return: the step over every configured wheel, with the configuration's enabled flags,
-        inertias, :meth:`~AllocatorConfig.step_settings`, wheel limits, friction, control
-        axes and fixed speed targets
-    :raises ValueError: ``'invalid configuration: ...'``, when the step refuses what the
-        configuration's own checks let through (a configuration error like any other)
-    """
-    try:
-        return AllocationStep(config.array(), config.inertia, config.enabled,
-                              config.step_settings(), limits=config.wheel_limits,
-                              friction=config.friction, control_axes=config.control_axes,
-                              speed_targets=config.wheel_speed_targets)
-    except ValueError as exc:
-        raise ValueError(f'invalid configuration: {exc}') from None
-
-
-# ---------------------------------------------------------------------- output records
-#: The fields of a ``sensor_msgs/JointState`` as plain lists: (name, position, velocity, effort).
-JointStateFields = Tuple[List[str], List[float], List[float], List[float]]
-
-
-@dataclass(frozen=True, eq=False)
-class CommandOutput:
-    """
-    The answer of one step: ``wheel_torque_commands``, ``wheel_commands`` (+ speed commands).
-
-    Built before the step's report, so that it can be published first.
-    """
-
-    t_ns: int                           #: receive time of the command, or the tick time [ns]
-    #: header stamp of ``wheel_commands`` and of the step's :class:`StatusOutput` [ns]: the
-    #: torque command's header stamp (its receive time when that is 0), the tick time in
-    #: momentum mode
-    stamp_ns: int
-    wheel_names: Tuple[str, ...]        #: configured wheel names, in order
-    torques: np.ndarray                 #: wheel torque commands [N m], (n,)
-    speeds: Optional[np.ndarray] = None  #: speed commands [rad/s] (momentum mode), else None
-
-    def joint_state_fields(self) -> JointStateFields:
+    def __init__(self, t_ns: int, stamp_ns: int, finish: Callable[[], StepReport],
+                 state: StepState, tach_age: float, wheel_speeds: Optional[np.ndarray]):
         """
-        Return the ``wheel_commands`` JointState fields.
+        Keep what the step's report needs.
 
-        :return: (wheel names, position [], velocity = speed commands [rad/s] or [],
-            effort = torques [N m])
+        :param t_ns: the step's time [ns]
+        :param stamp_ns: its header stamp [ns]
+        :param finish: builds the step's report (the step's ``command`` returned it)
+        :param state: the step state it leaves
+        :param tach_age: age of the wheel speeds it used [s]
+        :param wheel_speeds: the wheel speeds it used [rad/s], None when none
         """
-        return (list(self.wheel_names), [],
-                [] if self.speeds is None else self.speeds.tolist(), self.torques.tolist())
+        self.t_ns, self.stamp_ns, self.state = t_ns, stamp_ns, state
+        self.tach_age, self.wheel_speeds = tach_age, wheel_speeds
+        self._finish: Optional[Callable[[], StepReport]] = finish
+        self._report: Optional[StepReport] = None
 
+    def report(self) -> StepReport:
+        """Return the step's report, built on the first call."""
+        if self._finish is not None:
+            self._report, self._finish = self._finish(), None
+        return self._report
 
-@dataclass(frozen=True, eq=False)
-class StatusOutput:
-    """
-    What one step did, for the status topics; every value is computed when first read.
 
-    ``allocation_status``, ``allocation_fields``, ``wheel_status`` and the three body-torque
-    vectors come from it, after the answer went out.
-    """
-
-    t_ns: int                           #: the step's time, as its :class:`CommandOutput` [ns]
-    stamp_ns: int                       #: header stamp, as its :class:`CommandOutput` [ns]
-    config: AllocatorConfig             #: the configuration the step ran with
-    report: StepReport                  #: the step's report
-    tach_age: float                     #: age of the wheel speeds [s], inf when none
-    #: the wheel speeds the step used [rad/s], (n,); None when no fresh speeds were used
-    wheel_speeds: Optional[np.ndarray] = None
-    #: the health monitor's latest verdict, None when ``health.mode`` is off or no reading
-    #: has been judged yet
-    health: Optional[HealthVerdict] = None
-    inputs_lost: int = 0                #: inputs the middleware lost so far
-    commands_dropped: int = 0           #: commands received and not answered so far
-
-    @functools.cached_property
-    def values(self) -> Tuple[float, ...]:
-        """Return the status scalars in :data:`STATUS_FIELDS` order, all finite."""
-        return status_values(self.report, self.tach_age, self.config.momentum_torque,
-                             self.health, self.inputs_lost, self.commands_dropped)
-
-    @functools.cached_property
-    def torque_fraction(self) -> np.ndarray:
-        """Torque fraction of each wheel, u_k / max_torque_k [1], (n,)."""
-        return self.report.wheel_torques / self.config.tau_max
-
-    @functools.cached_property
-    def momentum_fraction(self) -> Optional[np.ndarray]:
-        """Momentum fraction h_k / max_momentum_k [1] of the speeds used, (n,); None if none."""
-        if self.wheel_speeds is None:
-            return None
-        return self.config.inertia * self.wheel_speeds / self.config.h_max
-
-    @property
-    def null_space_torque(self) -> np.ndarray:
-        """Null-space feedback torque of each wheel [N m], (n,)."""
-        return self.report.null_space_torque
-
-    @property
-    def commanded_torque_B(self) -> np.ndarray:
-        """Commanded body torque [N m], (3,) (momentum mode: the torque of the momentum rate)."""
-        return self.report.torque_B
-
-    @property
-    def achieved_torque_B(self) -> np.ndarray:
-        """Body torque the wheels deliver, -W u [N m], (3,)."""
-        return self.report.achieved_torque_B
-
-    @property
-    def unallocated_torque_B(self) -> np.ndarray:
-        """Commanded minus achieved body torque [N m], (3,)."""
-        return self.report.unallocated_torque_B
-
-    def fields_joint_state(self) -> JointStateFields:
-        """
-        Return the ``allocation_fields`` JointState fields: the status scalars by name.
-
-        :return: (:data:`STATUS_NAMES`, position = :attr:`values`, velocity [], effort [])
-        """
-        return list(STATUS_NAMES), list(self.values), [], []
-
-    def wheel_status_fields(self) -> JointStateFields:
-        """
-        Return the ``wheel_status`` JointState fields, per wheel by name.
-
-        :return: (wheel names, position = torque fraction [1], velocity = momentum fraction
-            [1] or [] when no fresh speeds were used, effort = null-space torque [N m])
-        """
-        mf = self.momentum_fraction
-        return (list(self.config.wheel_names), self.torque_fraction.tolist(),
-                [] if mf is None else mf.tolist(), self.null_space_torque.tolist())
-
-    def wheel_bounds_fields(self) -> JointStateFields:
-        """
-        Return the ``~/wheel_bounds`` JointState fields: this tick's torque box by wheel name.
-
-        Which limit binds each side is in the diagnostics (``bounds.<wheel>``).
-
-        :return: (wheel names, position = lower bound [N m] (<= 0), velocity = upper bound
-            [N m] (>= 0), effort = friction feed-forward added [N m]); a step without bounds
-            of its own (momentum mode, idle) has the static ``+-max_torque`` and no
-            feed-forward
-        """
-        r = self.report
-        tau = self.config.tau_max
-        lo = -tau if r.lower_bounds is None else r.lower_bounds
-        hi = tau if r.upper_bounds is None else r.upper_bounds
-        friction = [0.0] * self.config.n if r.friction_torque is None else (
-            r.friction_torque.tolist())
-        return list(self.config.wheel_names), lo.tolist(), hi.tolist(), friction
-
-    def wheel_health_fields(self) -> Optional[JointStateFields]:
-        """
-        Return the ``~/wheel_health`` JointState fields, None without a health verdict.
-
-        :return: (wheel names, position = health code (0 ok, 1 suspect, 2 failed), velocity
-            = estimated torque effectiveness delivered / commanded [1] (0 where the command
-            did not excite the wheel enough to tell), effort = filtered torque residual
-            J dOmega/dt - (u + friction) [N m])
-        """
-        h = self.health
-        if h is None:
-            return None
-        eff = np.where(np.isfinite(h.effectiveness), h.effectiveness, 0.0)
-        return (list(self.config.wheel_names), h.status.astype(float).tolist(), eff.tolist(),
-                h.residual.tolist())
-
-
-@dataclass(frozen=True, eq=False)
-class ConfigOutput:
-    """The configuration in force, for ``~/config`` and ``~/envelope_markers``."""
-
-    t_ns: int                           #: time [ns]
-    config: AllocatorConfig             #: the configuration
-    node_name: str = '/' + NODE_NAME    #: the node's fully qualified name
-    #: the ``~/config`` text when it was written beforehand (off the command path), else None
-    text: Optional[str] = None
-
-    @functools.cached_property
-    def yaml(self) -> str:
-        """Return the ``~/config`` text (see :func:`config_topic.config_yaml`)."""
-        return self.text if self.text is not None else config_yaml(self.config, self.node_name)
-
-
-@dataclass(frozen=True, eq=False)
-class DiagnosticOutput:
-    """The ``/diagnostics`` status to publish; its key-values are formatted when first read."""
-
-    t_ns: int                               #: time [ns] (the header stamp)
-    level: str                              #: 'OK', 'WARN' or 'ERROR'
-    message: str                            #: one line
-    config: AllocatorConfig                 #: the configuration in force
-    report: Optional[StepReport]            #: the last report of that configuration
-    tach_age: float                         #: age of the wheel speeds [s], inf when none
-    deadline_missed: bool                   #: the tach QoS deadline was missed
-    faults: Mapping[str, int]               #: rejected inputs by kind, at this time
-    clock_jumps: int = 0                    #: clock jumps handled so far
-    state_file_ok: bool = True              #: the last state-file write succeeded (or none)
-    scaled_commands: int = 0                #: commands scaled along their direction so far
-    health: Optional[HealthVerdict] = None  #: the health monitor's latest verdict, or None
-    #: wheels the health monitor disabled (``health.mode`` disable) since the start
-    health_disabled: Tuple[str, ...] = ()
-    #: the status name: ``'<fully qualified node name>: allocation'``
-    name: str = '/' + NODE_NAME + DIAGNOSTIC_SUFFIX
-    topic: str = topics.DIAGNOSTICS         #: where it goes
-    inputs_lost: int = 0                    #: inputs the middleware lost so far
-    commands_dropped: int = 0               #: commands received and not answered so far
-
-    @property
-    def hardware_id(self) -> str:
-        """Return the status's hardware id: the ``wheel_assembly`` parameter."""
-        return self.config.wheel_assembly
-
-    @functools.cached_property
-    def key_values(self) -> Dict[str, str]:
-        """Return the status's key-value pairs (formatted on first use, after the answer)."""
-        return diagnostic_values(self.config, self.report, self.tach_age,
-                                 self.deadline_missed, self.faults, self.clock_jumps,
-                                 self.state_file_ok, self.scaled_commands, self.health,
-                                 self.health_disabled, self.inputs_lost,
-                                 self.commands_dropped)
-
-
-@dataclass(frozen=True)
-class Rejection:
-    """An input the rules rejected (counted in the diagnostics; the node logs it)."""
-
-    t_ns: int                   #: receive time [ns]
-    kind: str                   #: one of :data:`INPUT_FAULTS`
-    text: str                   #: what was wrong
-
-
-@dataclass(frozen=True)
-class ParameterRequest:
-    """
-    A parameter change the shell must route (``wheel_enabled`` sets ``enabled``).
-
-    The node sets it through its parameter server (whose hooks call
-    :meth:`AllocatorRuntime.prepare` and :meth:`AllocatorRuntime.apply`) and hands a refusal
-    to :meth:`AllocatorRuntime.reject` as ``fault``; an offline caller passes it to
-    :meth:`AllocatorRuntime.change_parameters`.
-    """
-
-    t_ns: int                   #: receive time [ns]
-    changes: Mapping[str, Any]  #: {parameter name: value}
-    fault: str                  #: the rejection kind to count when the change is refused
-    #: why the runtime asks on its own (the health monitor disabling a wheel: the node logs
-    #: it once), '' for a change an input asked for
-    reason: str = ''
-
-
-#: Any record a runtime method returns.
-Output = Union[CommandOutput, StatusOutput, DiagnosticOutput, ConfigOutput, Rejection,
-               ParameterRequest]
-
-
-# ---------------------------------------------------------------------- the snapshot
-#: A step answered and not yet settled: (time [ns], stamp [ns], its report's ``finish``, the
-#: step state it leaves, tach age [s], the wheel speeds it used or None).
-_Pending = Tuple[int, int, Callable[[], StepReport], StepState, float, Optional[np.ndarray]]
-
-
-@dataclass(frozen=True)
-class Candidate:
-    """A validated configuration with its allocation step and health monitor built."""
-
-    config: AllocatorConfig
-    step: AllocationStep
-    health: Optional[HealthMonitor] = None  #: None when ``health.mode`` is off
-    #: the ``~/config`` text of the configuration, when built with a node name
-    yaml: Optional[str] = None
-
-    @classmethod
-    def of(cls, config: AllocatorConfig, node_name: Optional[str] = None) -> 'Candidate':
-        """
-        Build what a configuration needs before it can be applied (nothing is applied).
-
-        :param config: the validated configuration
-        :param node_name: the node's fully qualified name: the ``~/config`` text is written
-            too (so that the swap does not write it), None for none
-        :return: the candidate
-        :raises ValueError: ``'invalid configuration: ...'`` when the step or the health
-            monitor refuse what the configuration's own checks let through
-        """
-        step = build_step(config)
-        text = None if node_name is None else config_yaml(config, node_name)
-        if config.health_mode == 'off':
-            return cls(config, step, None, text)
-        try:
-            monitor = HealthMonitor(config.health_settings(), config.wheel_limits,
-                                    config.friction)
-        except ValueError as exc:
-            raise ValueError(f'invalid configuration: {exc}') from None
-        return cls(config, step, monitor, text)
-
-
-def _period_ns(rate_hz: float) -> int:
-    return int(float(1.0 / rate_hz) * NS)
-
-
-def _settled(snap: 'Snapshot', report: StepReport, state: StepState) -> 'Snapshot':
-    """Return the snapshot after a step: its report, state, step and scaled counts."""
-    torque_steps, momentum_steps = snap.steps
-    if report.mode == 'momentum':
-        momentum_steps += 1
-    else:
-        torque_steps += 1
-    # torque commands scaled along their direction (a momentum tick's rate limiting is not
-    # a command of its own: it says so in its status and diagnostics)
-    scaled_ = snap.scaled + (report.mode == 'torque' and scaled(report))
-    # the diagnostic level can only change with these flags: recompute it only then
-    # the step's torques are what the wheels apply until the next (the health monitor's
-    # model; every handler settles the pending step before it reads them)
-    return snap.but(report=report, status_key=status_key(report, snap.config),
-                    step_state=state, steps=(torque_steps, momentum_steps), scaled=scaled_,
-                    last_torques=report.wheel_torques)
-
-
-def _held_until(snap: 'Snapshot', t_ns: int) -> Dict[str, Any]:
-    """
-    Add the torque held since ``health_since_ns`` up to ``t_ns`` to the health impulse.
-
-    :param snap: the snapshot before the torque changes (its ``last_torques`` held)
-    :param t_ns: time the hold ends [ns] (a new command, or a speed reading)
-    :return: the snapshot fields to change (``health_impulse``, ``health_held_s``,
-        ``health_since_ns``)
-    """
-    since = snap.health_since_ns
-    impulse, held = snap.health_impulse, snap.health_held_s
-    if since is not None and t_ns > since and snap.speeds is not None:
-        dt = (t_ns - since) * 1e-9
-        u = snap.last_torques if snap.last_torques is not None else np.zeros(snap.config.n)
-        applied = applied_torque(u, snap.speeds, snap.config.wheel_limits) * dt
-        impulse = applied if impulse is None else impulse + applied
-        held += dt
-    return {'health_impulse': impulse, 'health_held_s': held,
-            'health_since_ns': t_ns if since is None else max(since, t_ns)}
-
-
-def _keeps_axes(config: AllocatorConfig, wheels: Sequence[int]) -> bool:
-    """
-    Tell whether disabling some wheels leaves the others every body axis they have now.
-
-    :param config: the configuration in force
-    :param wheels: wheels to disable (indices)
-    :return: True when the enabled wheels less these span as many axes as now
-    """
-    left = np.array(config.enabled, dtype=bool)
-    left[list(wheels)] = False
-    return lost_axes(config.axes[left]).shape[0] == config.lost_axes.shape[0]
-
-
-def _health_model(config: AllocatorConfig) -> tuple:
-    """Return what the health monitor's model depends on (equal: its state carries over)."""
-    arrays = (config.tau_max, config.h_max, config.inertia, config.min_torque,
-              config.power_limit, config.max_speed, config.friction_coulomb,
-              config.friction_static, config.friction_stribeck_speed, config.friction_viscous)
-    # the mode is not the model: switching report to disable keeps what was found
-    return (config.wheel_names, tuple(np.asarray(a, dtype=float).tobytes() for a in arrays),
-            replace(config.health_settings(), mode='report'))
-
-
-def _counted(faults: Mapping[str, int], kind: str) -> Mapping[str, int]:
-    counts = dict(faults)
-    counts[kind] += 1
-    return MappingProxyType(counts)
-
-
-@dataclass(frozen=True, eq=False)
-class Snapshot:
-    """
-    Everything that must stay consistent with one configuration, replaced whole.
-
-    The report and the step state are those of this wheel configuration (``config_id``), the
-    wheel speeds and speed targets those of these wheels (names), the health monitor's
-    state that of this configuration's monitor model (restarted when it changes); the
-    counters (``faults``,
-    ``steps``, ``clock_jumps``, ``scaled``) carry over from one configuration to the next.
-    """
-
-    config: AllocatorConfig                 #: the configuration in force
-    step: AllocationStep                    #: its allocation step (facet tables)
-    control_period_ns: int                  #: momentum-mode control period [ns]
-    diagnostics_period_ns: int              #: diagnostics period [ns]
-    status_period_ns: int                   #: least time between two statuses [ns], 0: none
-    #: rejected inputs by kind (:data:`INPUT_FAULTS`)
-    faults: Mapping[str, int] = field(
-        default_factory=lambda: MappingProxyType(dict.fromkeys(INPUT_FAULTS, 0)))
-    steps: Tuple[int, int] = (0, 0)         #: steps run: (torque commands, momentum ticks)
-    clock_jumps: int = 0                    #: clock jumps handled (:meth:`handle_clock_jump`)
-    scaled: int = 0                         #: commands scaled along their direction
-    inputs_lost: int = 0                    #: inputs the middleware lost (message_lost)
-    commands_dropped: int = 0               #: commands received and not answered
-    report: Optional[StepReport] = None     #: last report of this configuration
-    status_key: Optional[tuple] = None      #: :func:`status_key` of that report
-    step_state: StepState = StepState()     #: what the step carries to its next tick
-    speeds: Optional[np.ndarray] = None     #: last accepted wheel speeds [rad/s], (n,)
-    speeds_t_ns: int = 0                    #: their time (stamp, or receive time) [ns]
-    #: last accepted ``wheel_speed_targets`` [rad/s], (n,); None: the configured ones
-    speed_targets: Optional[np.ndarray] = None
-    #: the wheel torques [N m] (n,) of the last step (what the wheels were told to apply
-    #: until the next), None before the first
-    last_torques: Optional[np.ndarray] = None
-    #: the wheel health monitor of this configuration, None when ``health.mode`` is off
-    health_monitor: Optional[HealthMonitor] = None
-    health_state: Optional[HealthState] = None     #: its state
-    health: Optional[HealthVerdict] = None         #: its latest verdict, None before one
-    #: wheels the health monitor disabled since the start (``health.mode`` disable)
-    health_disabled: Tuple[str, ...] = ()
-    #: the modelled applied impulse [N m s] (n,) of the torques held since the last speed
-    #: reading, their total time [s] and the time the last of them started [ns]: the health
-    #: monitor takes their time-weighted mean, not the last command alone
-    health_impulse: Optional[np.ndarray] = None
-    health_held_s: float = 0.0
-    health_since_ns: Optional[int] = None
-
-    @classmethod
-    def of(cls, candidate: Candidate, **state: Any) -> 'Snapshot':
-        """
-        Build the snapshot of a configuration.
-
-        :param candidate: the configuration and its step
-        :param state: the state fields to carry over (``faults``, ``steps``, ...)
-        :return: the snapshot
-        """
-        cfg = candidate.config
-        monitor = candidate.health
-        if monitor is not None and 'health_monitor' not in state:
-            state.update(health_monitor=monitor, health_state=monitor.initial(), health=None)
-        return cls(cfg, candidate.step, _period_ns(cfg.control_rate_hz),
-                   _period_ns(cfg.diagnostics_rate_hz),
-                   _period_ns(cfg.status_rate_hz) if cfg.status_rate_hz > 0.0 else 0, **state)
-
-    def but(self, **changes: Any) -> 'Snapshot':
-        """
-        Return a copy with some state fields changed (``dataclasses.replace``, but cheaper).
-
-        The copy takes this snapshot's field values and then ``changes`` as they are (no
-        ``__init__`` runs: on every step, ``replace`` cost a few microseconds before the
-        answer could go out).
-
-        :param changes: {field name: new value}
-        :return: the new snapshot
-        :raises TypeError: a name that is not a field
-        """
-        unknown = changes.keys() - _SNAPSHOT_FIELDS
-        if unknown:
-            raise TypeError(f'Snapshot has no field(s) {sorted(unknown)}')
-        new = object.__new__(Snapshot)
-        state = new.__dict__
-        state.update(self.__dict__)
-        state.update(changes)
-        return new
-
-
-#: The field names of :class:`Snapshot` (what :meth:`Snapshot.but` may change).
-_SNAPSHOT_FIELDS = frozenset(f.name for f in fields(Snapshot))
-
-
-# ---------------------------------------------------------------------- the runtime
 class AllocatorRuntime:
     """
     The node's rules with the time injected: one copy, run by the node and the replay.
@@ -682,7 +186,7 @@ class AllocatorRuntime:
         self._diag_next = int(start_ns) + self._snap.diagnostics_period_ns
         self._last_now = int(start_ns)
         self._jumped_at: Optional[int] = None
-        self._pending: Optional[_Pending] = None    # the step answered, not yet settled
+        self._pending: Optional[_Answered] = None   # the step answered, not yet settled
         self._status_t: Optional[int] = None        # time of the last StatusOutput [ns]
         # the level at the start: a change from it goes out at once, the start itself with
         # the first tick
@@ -778,48 +282,8 @@ class AllocatorRuntime:
             parameters changed (nothing more when they are the same)
         """
         out = self._settle_pending()
-        old = self._snap
-        same_wheels = candidate.config.wheel_names == old.config.wheel_names
-        same_id = candidate.config.config_id == old.config.config_id
-        same = candidate.config == old.config
-        # the health monitor restarts when its model changes (wheels, limits, friction, its
-        # settings); a change elsewhere (enabled, the law, gains: the monitor's own disable
-        # among them) keeps its state, so a latched failure stays failed
-        health = {}
-        if same:
-            health = {'health_monitor': old.health_monitor, 'health_state': old.health_state,
-                      'health': old.health}
-        elif (candidate.health is not None and old.health_monitor is not None
-              and _health_model(candidate.config) == _health_model(old.config)):
-            # a wheel enabled again is judged afresh (its latched failure forgotten)
-            back = np.asarray(candidate.config.enabled) & ~np.asarray(old.config.enabled)
-            state = (candidate.health.restart(old.health_state, clear=back) if back.any()
-                     else old.health_state)
-            health = {'health_monitor': candidate.health, 'health_state': state,
-                      'health': candidate.health.verdict(state),
-                      'health_impulse': old.health_impulse, 'health_held_s': old.health_held_s,
-                      'health_since_ns': old.health_since_ns}
-        # a wheel enabled again (by the operator) leaves the monitor's list of disabled ones
-        disabled = tuple(name for name in old.health_disabled if not (
-            name in candidate.config.wheel_names and candidate.config.enabled[
-                candidate.config.wheel_names.index(name)]))
-        # topic speed targets stay while they are within the new limits
-        targets = old.speed_targets if same_wheels else None
-        if targets is not None and speed_target_reasons(
-                targets, candidate.config.max_speed, candidate.config.inertia,
-                candidate.config.h_max):
-            targets = None
-        self._snap = Snapshot.of(
-            candidate, faults=old.faults, steps=old.steps, clock_jumps=old.clock_jumps,
-            scaled=old.scaled, inputs_lost=old.inputs_lost,
-            commands_dropped=old.commands_dropped, report=old.report if same_id else None,
-            status_key=old.status_key if same_id else None,
-            step_state=old.step_state if same_id else StepState(),
-            speeds=old.speeds if same_wheels else None,
-            speeds_t_ns=old.speeds_t_ns if same_wheels else 0,
-            speed_targets=targets,
-            last_torques=old.last_torques if same_wheels else None,
-            health_disabled=disabled, **health)
+        same = candidate.config == self._snap.config
+        self._snap = swapped(self._snap, candidate)
         if not same:
             t = self._last_now if now_ns is None else int(now_ns)
             out.append(ConfigOutput(t, candidate.config, self.node_name, candidate.yaml))
@@ -920,7 +384,7 @@ class AllocatorRuntime:
             a pending step's outputs)
         """
         out = self._settle_pending()
-        self._snap = self._snap.but(faults=_counted(self._snap.faults, kind))
+        self._snap = self._snap.but(faults=counted(self._snap.faults, kind))
         self._last_fault = f'{kind}: {text}'
         return out + [Rejection(now_ns, kind, text)] + self._on_level_change(now_ns)
 
@@ -1026,7 +490,7 @@ class AllocatorRuntime:
         tach, age = self._tach_inputs(now)
         inputs = StepInputs(momentum_B=self._momentum_cmd, **tach,
                             wheel_speed_targets=self._snap.speed_targets,
-                            dt=1.0 / self._snap.config.control_rate_hz)
+                            dt=self._snap.dt)
         return self._answer(now, now, inputs, age)
 
     def _control_tick(self, now: int) -> List[Output]:
@@ -1143,7 +607,7 @@ class AllocatorRuntime:
         tach, age = self._tach_inputs(now_ns)
         stamp = stamp_ns(msg.header.stamp) or now_ns
         # dt: the horizon of the speed and momentum headroom, the loop period
-        inputs = StepInputs(torque_B=torque_B, dt=1.0 / self._snap.config.control_rate_hz,
+        inputs = StepInputs(torque_B=torque_B, dt=self._snap.dt,
                             wheel_speed_targets=self._snap.speed_targets, **tach)
         return out + self._answer(now_ns, stamp, inputs, age) + jump
 
@@ -1164,13 +628,14 @@ class AllocatorRuntime:
         """
         if self._pending is None:
             return []
-        report = self._pending_report()
-        t, stamp, _, state, tach_age, used = self._pending
-        self._pending = None
+        answered, self._pending = self._pending, None
+        report = answered.report()
+        t, stamp, state = answered.t_ns, answered.stamp_ns, answered.state
+        tach_age, used = answered.tach_age, answered.wheel_speeds
         snap = self._snap
-        self._snap = _settled(snap, report, state)
+        self._snap = settled(snap, report, state)
         if snap.health_monitor is not None:
-            self._snap = self._snap.but(**_held_until(snap, t))
+            self._snap = self._snap.but(**held_until(snap, t))
         out: List[Output] = []
         period = snap.status_period_ns
         if period == 0 or self._status_t is None or t - self._status_t >= period:
@@ -1182,18 +647,9 @@ class AllocatorRuntime:
             out += self._on_level_change(now_ns)
         return out
 
-    def _pending_report(self) -> Optional[StepReport]:
-        """Build the pending step's report once (a later settle uses the same one)."""
-        if self._pending is None:
-            return None
-        t, stamp, finish, state, tach_age, used = self._pending
-        report = finish()
-        self._pending = (t, stamp, lambda: report, state, tach_age, used)
-        return report
-
     def _settle_pending(self) -> List[Output]:
         """Settle a pending step at its own time (a caller that did not settle)."""
-        return [] if self._pending is None else self.settle(self._pending[0])
+        return [] if self._pending is None else self.settle(self._pending.t_ns)
 
     def handle_momentum(self, now_ns: int, msg: Any) -> List[Output]:
         """
@@ -1369,7 +825,7 @@ class AllocatorRuntime:
         """Check a header stamp: not ahead of now, not behind the previous one (tolerance)."""
         if ns == 0:
             return True
-        tol = int(self._snap.config.stamp_tolerance * 1e9)
+        tol = jump_threshold_ns(self._snap.config)
         if ns > now + tol:
             out += self.reject(now, 'future_stamp',
                                f'{topic} stamped {(ns - now) * 1e-9:.3f} s ahead')
@@ -1433,7 +889,7 @@ class AllocatorRuntime:
         monitor = snap.health_monitor
         # the torque held since the previous reading, time-weighted (commands faster than
         # the tachometer), as Basilisk's limiting applies it at the previous reading's speeds
-        held = _held_until(snap.but(speeds=prev), t) if prev is not None else {}
+        held = held_until(snap.but(speeds=prev), t) if prev is not None else {}
         impulse, held_s = held.get('health_impulse'), held.get('health_held_s', 0.0)
         state = snap.health_state
         gap = prev is not None and t - prev_t > cfg.tach_timeout * 1e9
@@ -1454,7 +910,7 @@ class AllocatorRuntime:
         # failure, or one latched in report mode before a switch to disable
         failed = [k for k in range(cfg.n) if verdict.status[k] == HEALTH_FAILED
                   and cfg.enabled[k] and cfg.wheel_names[k] not in snap.health_disabled]
-        if failed and cfg.health_mode == 'disable' and not _keeps_axes(cfg, failed):
+        if failed and cfg.health_mode == 'disable' and not keeps_axes(cfg, failed):
             failed = []           # reported failed (ERROR), but the others need it
         if cfg.health_mode == 'disable' and failed:
             names = tuple(cfg.wheel_names[k] for k in failed)
@@ -1505,7 +961,7 @@ class AllocatorRuntime:
         speeds = None
         if inputs.momentum_B is not None:          # the speed commands h / J [rad/s]
             speeds = state.momentum_command / snap.step.inertia
-        self._pending = (now, stamp, finish, state, tach_age, inputs.wheel_speeds)
+        self._pending = _Answered(now, stamp, finish, state, tach_age, inputs.wheel_speeds)
         return [CommandOutput(now, stamp, snap.config.wheel_names, u, speeds)]
 
     def _status(self, now: int, snap: Optional[Snapshot] = None) -> Tuple[str, str, float]:
@@ -1563,7 +1019,7 @@ class AllocatorRuntime:
         """
         snap = self._snap
         if self._pending is not None:
-            snap = _settled(snap, self._pending_report(), self._pending[3])
+            snap = settled(snap, self._pending.report(), self._pending.state)
         level, message, tach_age = self._status(now_ns, snap)
         return DiagnosticOutput(now_ns, level, message, snap.config, snap.report, tach_age,
                                 self._deadline_missed, snap.faults, snap.clock_jumps,

@@ -75,6 +75,13 @@ INPUT_TOPICS = {
 }
 
 #: Topics the node publishes (relative to its namespace, except ``/diagnostics``).
+#: The order the node creates its input subscriptions in; its executor serves ready ones in
+#: creation order, so inputs that arrive together are handled in this order (wheel speeds
+#: first: a tach reading and a command that arrive together are taken tach first). The
+#: replay orders inputs stamped at the same time the same way.
+SUBSCRIPTION_ORDER = (WHEEL_SPEEDS, WHEEL_SPEEDS_ARRAY, WHEEL_SPEED_TARGETS, TORQUE_FEEDFORWARD,
+                      TORQUE_COMMAND, MOMENTUM_COMMAND, WHEEL_ENABLED)
+
 OUTPUT_TOPICS = {
     WHEEL_TORQUE_COMMANDS: FLOAT64_ARRAY,
     WHEEL_COMMANDS: JOINT_STATE,
