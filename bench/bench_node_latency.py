@@ -31,12 +31,15 @@ same relay on ``rclpy.experimental.EventsExecutor``), ``allocator`` (the node fr
 ``python -m rw_allocator.ros.allocator_node`` with ``config/six_wheel.yaml``) and, with
 ``--listener``, ``allocator+listener``: the allocator with a second process subscribed to
 every per-step output (a recorder's load; it spins an EventsExecutor, as the package's
-executables do). The harness itself receives on an EventsExecutor too, so that taking two
-answers per command never limits what is measured. With ``--repeat N`` the rows run interleaved N
-times and each figure is the median over the runs (lost: the sum). The allocator is fed wheel
-speeds with every 20th command, so its null-space feedback runs on every command.
+executables do); with ``--old DIR``, ``allocator-old``: the allocator of another tree (an
+untouched copy of an earlier version) run the same way, interleaved with this one, for a
+before/after in one run. The harness itself receives on an EventsExecutor too, so that taking
+two answers per command never limits what is measured. With ``--repeat N`` the rows run
+interleaved N times and each figure is the median over the runs (lost: the sum). The
+allocator is fed wheel speeds with every 20th command, so its null-space feedback runs on
+every command.
 
-    .venv/bin/python bench/bench_node_latency.py [--quick] [--markdown] [--repeat N]
+    .venv/bin/python bench/bench_node_latency.py [--quick] [--markdown] [--repeat N] [--old DIR]
 """
 
 import argparse
@@ -58,8 +61,12 @@ ROOT = Path(__file__).resolve().parents[1]
 #: x component of command k: X0 + DX k [N m] (inside the envelope for any k used here)
 X0, DX = -0.1, 1e-5
 
-#: the rows, in the order they run (allocator+listener only with --listener)
-KINDS = ('relay', 'relay-events', 'allocator', 'allocator+listener')
+#: the rows, in the order they run (allocator+listener only with --listener, allocator-old
+#: only with --old)
+KINDS = ('relay', 'relay-events', 'allocator-old', 'allocator', 'allocator+listener')
+
+#: the tree whose allocator the ``allocator-old`` row runs (``--old``), None for none
+OLD_TREE: Optional[Path] = None
 
 #: how long the answers may trail the last command [s]
 DRAIN_S = 2.0
@@ -81,7 +88,10 @@ def _start(kind: str, domain: int, node_env: Dict[str, str]) -> List[subprocess.
     :return: the processes, the measured node first
     """
     env = ros_env(domain)
-    env['PYTHONPATH'] = os.pathsep.join([str(ROOT)] + ([env['PYTHONPATH']]
+    tree = OLD_TREE if kind == 'allocator-old' else ROOT
+    if tree is None:
+        raise SystemExit('the allocator-old row needs --old DIR')
+    env['PYTHONPATH'] = os.pathsep.join([str(tree)] + ([env['PYTHONPATH']]
                                                        if env.get('PYTHONPATH') else []))
     relay = [sys.executable, str(ROOT / 'bench' / 'relay_node.py')]
     if kind.startswith('relay'):
@@ -89,7 +99,7 @@ def _start(kind: str, domain: int, node_env: Dict[str, str]) -> List[subprocess.
     else:
         env.update(node_env)
         cmds = [[sys.executable, '-m', 'rw_allocator.ros.allocator_node', '--ros-args',
-                 '--params-file', str(ROOT / 'config' / 'six_wheel.yaml')]]
+                 '--params-file', str(tree / 'config' / 'six_wheel.yaml')]]
         if kind == 'allocator+listener':
             cmds.append(relay + ['--listen', '--executor', 'events'])
     return [subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
@@ -372,6 +382,9 @@ def _parse(argv: Optional[Sequence[str]]) -> argparse.Namespace:
     ap.add_argument('--env', action='append', default=[], metavar='NAME=VALUE',
                     help='extra environment of the allocator process (repeatable)')
     ap.add_argument('--json', action='store_true', help='print the combined rows as JSON')
+    ap.add_argument('--old', type=Path, default=None, metavar='DIR',
+                    help='add the allocator-old row: the allocator of another tree (a copy '
+                         'holding rw_allocator/ and config/), interleaved with this one')
     return ap.parse_args(argv)
 
 
@@ -381,7 +394,10 @@ def main(argv=None) -> int:
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     os.environ['ROS_DOMAIN_ID'] = str(args.domain)
     seconds = 2.0 if args.quick else 10.0
-    kinds = args.kinds or [k for k in KINDS if args.listener or k != 'allocator+listener']
+    global OLD_TREE
+    OLD_TREE = None if args.old is None else args.old.resolve()
+    kinds = args.kinds or [k for k in KINDS if (args.listener or k != 'allocator+listener')
+                           and (OLD_TREE is not None or k != 'allocator-old')]
     node_env = dict(e.split('=', 1) for e in args.env)
     rows = []
     for rate in args.rates:

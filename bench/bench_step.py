@@ -129,6 +129,22 @@ class Case:
             out.append(command(i)[0])
         return (time.perf_counter_ns() - t0) / len(inputs)
 
+    def time_answer_report(self) -> float:
+        """Mean ns of ``answer_torque`` and ``settle``: the answer plus the report (node path)."""
+        rt = self.runtime
+        total = 0
+        self.u_answer = []
+        for k, msg in enumerate(self.msgs):
+            self.now += 1000
+            if self.new_speeds:
+                rt.handle_speed_array(self.now, self.speed_msgs[k])
+            t0 = time.perf_counter_ns()
+            out = rt.answer_torque(self.now, msg)
+            rt.settle(self.now)
+            total += time.perf_counter_ns() - t0
+            self.u_answer.append(out[0].torques)
+        return total / len(self.msgs)
+
     def time_answer(self) -> float:
         """Mean ns of ``answer_torque`` (settled, and speeds handled, outside the clock)."""
         rt = self.runtime
@@ -195,6 +211,7 @@ def run(impls: Dict[str, Dict[str, ModuleType]], counts: Dict[str, int], seed: i
     for (case, name), c in cases.items():
         rows.append(((case, 'command()', name), c.time_command))
         rows.append(((case, 'answer_torque', name), c.time_answer))
+        rows.append(((case, 'answer + report', name), c.time_answer_report))
     near = rng.uniform(150.0, 190.0, size=(count, n)) * rng.choice([-1.0, 1.0], (count, n))
     for case in ('one reading', 'new reading per command'):
         bc = BoundCase(impls['new'], torques, near, case == 'new reading per command')
@@ -239,7 +256,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         ['new / old'] if 'old' in impls else [])
     lines = [head]
     for case in ('one reading', 'new reading per command'):
-        for what in ('command()', 'answer_torque'):
+        for what in ('command()', 'answer_torque', 'answer + report'):
             cells = [result[(case, what, name)] / 1e3 for name in impls]
             row = [case, what] + [f'{x:.1f}' for x in cells]
             if 'old' in impls:

@@ -36,6 +36,25 @@ from rw_allocator.runtime.allocator_runtime import (
 from rw_allocator.runtime.config_topic import config_yaml
 from rw_allocator.runtime.status import INPUT_FAULTS, STATUS_FIELDS, STATUS_INDEX, STATUS_NAMES
 
+#: The allocation steps built so far, by the parameters of their configuration: a step is
+#: a pure function of its configuration, and the tests apply the same few hundreds of times.
+_STEPS: dict = {}
+
+
+@pytest.fixture(autouse=True)
+def _shared_steps(monkeypatch):
+    """Build each configuration's allocation step once for the module (steps keep no state)."""
+    from rw_allocator.runtime import snapshot
+
+    def shared(config):
+        key = repr(sorted(config.parameters().items()))
+        step = _STEPS.get(key)
+        if step is None:
+            step = _STEPS[key] = build_step(config)
+        return step
+    monkeypatch.setattr(snapshot, 'build_step', shared)
+
+
 T0 = 1_700_000_000 * NS                     #: start time [ns], a plausible epoch time
 MS = 1_000_000                              #: one millisecond [ns]
 FIELD = STATUS_INDEX
