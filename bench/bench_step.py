@@ -129,8 +129,13 @@ class Case:
             out.append(command(i)[0])
         return (time.perf_counter_ns() - t0) / len(inputs)
 
-    def time_answer_report(self) -> float:
-        """Mean ns of ``answer_torque`` and ``settle``: the answer plus the report (node path)."""
+    def time_answer(self, report: bool = False) -> float:
+        """
+        Mean ns of ``answer_torque``, with ``settle`` inside the clock when ``report``.
+
+        The wheel speeds are handled outside the clock, and so is ``settle`` without
+        ``report`` (the answer alone); with it, the answer plus the report (the node's path).
+        """
         rt = self.runtime
         total = 0
         self.u_answer = []
@@ -140,26 +145,16 @@ class Case:
                 rt.handle_speed_array(self.now, self.speed_msgs[k])
             t0 = time.perf_counter_ns()
             out = rt.answer_torque(self.now, msg)
-            rt.settle(self.now)
+            if report:
+                rt.settle(self.now)
             total += time.perf_counter_ns() - t0
+            rt.settle(self.now)
             self.u_answer.append(out[0].torques)
         return total / len(self.msgs)
 
-    def time_answer(self) -> float:
-        """Mean ns of ``answer_torque`` (settled, and speeds handled, outside the clock)."""
-        rt = self.runtime
-        total = 0
-        self.u_answer = []
-        for k, msg in enumerate(self.msgs):
-            self.now += 1000
-            if self.new_speeds:
-                rt.handle_speed_array(self.now, self.speed_msgs[k])
-            t0 = time.perf_counter_ns()
-            out = rt.answer_torque(self.now, msg)
-            total += time.perf_counter_ns() - t0
-            rt.settle(self.now)
-            self.u_answer.append(out[0].torques)
-        return total / len(self.msgs)
+    def time_answer_report(self) -> float:
+        """Mean ns of ``answer_torque`` and ``settle``: the answer plus the report."""
+        return self.time_answer(report=True)
 
 
 class BoundCase:

@@ -18,8 +18,7 @@
 A managed (lifecycle) node. Each callback hands its message and the node's time to the runtime
 and publishes the records it returns: the answer (``wheel_torque_commands``, then
 ``wheel_commands``) first, and only then the step's report (:meth:`AllocatorRuntime.settle`)
-and whatever follows from it. The parameter hooks call the runtime's ``prepare`` (on-set) and
-``apply`` (post-set); nothing else.
+and whatever follows from it.
 
 Two executables, one class (:class:`AllocatorNode`):
 
@@ -36,6 +35,14 @@ answers inputs; ``deactivate`` publishes one zero-torque command and then nothin
 dropped) until ``activate``; ``cleanup`` drops the runtime and the topics; ``shutdown`` from
 an active node deactivates it first.
 
+The node is made of :mod:`~rw_allocator.ros.parameters` (the parameter bridge: descriptors,
+normalization, typed values, QoS advice), :mod:`~rw_allocator.ros.publishers` (every output
+and the records turned into messages) and this module (lifecycle, subscriptions, timers, the
+parameter hooks and the state file). A parameter change is validated in the on-set hook (a
+refusal answers the request) and built on a worker thread
+(:mod:`~rw_allocator.runtime.preparer`); the executor swaps it in between two inputs, so
+commands that arrive meanwhile are answered with the configuration in force and never wait.
+
 With ``state_file`` set, every accepted runtime change is kept in that file
 (:mod:`rw_allocator.runtime.state_file`) and re-applied at the next configure. A jump of the
 node's clock is handed to the runtime from the clock's jump callback. A wheel the health
@@ -51,48 +58,40 @@ import sys
 import time
 from typing import Any, Callable, Dict, List, Optional, Tuple
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Vector3Stamped
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
-                                ParameterType, SetParametersResult)
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import JumpHandle, JumpThreshold, TimeJump
 from rclpy.duration import Duration
-from rclpy.event_handler import (PublisherEventCallbacks, SubscriptionEventCallbacks,
-                                 UnsupportedEventTypeError)
+from rclpy.event_handler import SubscriptionEventCallbacks, UnsupportedEventTypeError
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.parameter import Parameter
-from rclpy.qos import (QoSDurabilityPolicy, QoSHistoryPolicy, QoSPolicyKind, QoSProfile,
-                       QoSReliabilityPolicy)
+from rclpy.qos import QoSDurabilityPolicy, QoSHistoryPolicy, QoSPolicyKind, QoSProfile, \
+    QoSReliabilityPolicy
 from rclpy.time import Time
 from rw_allocator.config.config import (AllocatorConfig, config_from_parameters,
                                         geometry_given, GEOMETRY_PARAMETERS, NO_GEOMETRY)
 from rw_allocator.config.table import PARAMETERS, PARAMETERS_BY_NAME, ParamSpec
 from rw_allocator.ros import spin
 from rw_allocator.ros.markers import EnvelopeMarkers
+from rw_allocator.ros.parameters import (as_double, ConfigurationError, descriptor,
+                                         qos_advice, reliability, typed_parameter)
+from rw_allocator.ros.publishers import Publishers
 from rw_allocator.runtime import topics
 from rw_allocator.runtime.allocator_runtime import (
     AllocatorRuntime, Candidate, CommandOutput, ConfigOutput, DEADLINE_NOTE,
     DiagnosticOutput, jump_threshold_ns, NODE_NAME, Output, ParameterRequest, Rejection,
     StatusOutput)
-from rw_allocator.runtime.inputs import sec_nanosec
 from rw_allocator.runtime.preparer import Prepared, Preparer, share_the_interpreter
 from rw_allocator.runtime.state_file import StateFileError, StateStore
-from rw_allocator.runtime.status import (diagnostic_name, STATUS_FIELDS, STATUS_LABEL,
-                                         STATUS_NAMES)
+from rw_allocator.runtime.status import diagnostic_name
 from sensor_msgs.msg import JointState
-from std_msgs.msg import (Float64MultiArray, MultiArrayDimension, MultiArrayLayout, String,
-                          UInt8MultiArray)
+from std_msgs.msg import Float64MultiArray, String, UInt8MultiArray
 from std_srvs.srv import Trigger
-from visualization_msgs.msg import MarkerArray
 
-#: ROS status levels by name
-_LEVEL = {'OK': DiagnosticStatus.OK, 'WARN': DiagnosticStatus.WARN,
-          'ERROR': DiagnosticStatus.ERROR}
-
-#: The StatusOutput fields of ``commanded_torque``, ``achieved_torque``, ``unallocated_torque``.
-_VECTORS = ('commanded_torque_B', 'achieved_torque_B', 'unallocated_torque_B')
+__all__ = ['AllocatorNode', 'ConfigurationError', 'descriptor', 'LIFECYCLE_EXECUTABLE',
+           'lifecycle_main', 'main', 'qos_advice', 'typed_parameter']
 
 #: Name of the executable that waits for ``configure``.
 LIFECYCLE_EXECUTABLE = 'allocator_lifecycle_node'
@@ -108,212 +107,6 @@ ZERO_COMMAND_ACK_TIMEOUT_S = 0.5
 
 #: Shortest time between two ``~/envelope_markers`` of the diagnostics timer [s] (10 Hz).
 MARKERS_MIN_PERIOD_S = 0.1
-
-#: The parameter that sets each input topic's reliability (``wheel_enabled``: always reliable).
-_RELIABILITY_PARAMETER = {
-    topics.WHEEL_SPEEDS: 'qos.tach_reliability',
-    topics.WHEEL_SPEEDS_ARRAY: 'qos.tach_reliability', topics.TORQUE_COMMAND: 'qos.reliability',
-    topics.MOMENTUM_COMMAND: 'qos.reliability',
-    topics.TORQUE_FEEDFORWARD: 'qos.reliability', topics.WHEEL_SPEED_TARGETS: 'qos.reliability',
-}
-
-#: What an incompatible-QoS event says, by the policy that did not match (RELIABILITY: see
-#: :func:`qos_advice`).
-_QOS_ADVICE = {
-    QoSPolicyKind.DEADLINE: 'with qos.tach_deadline the publisher must offer a deadline no '
-                            'longer than tach_timeout',
-    QoSPolicyKind.DURABILITY: 'the publisher is volatile and this subscription transient local',
-    QoSPolicyKind.LIVELINESS: 'the publisher offers a weaker liveliness than requested',
-}
-
-
-class ConfigurationError(Exception):
-    """The parameters the node started with do not make a valid configuration."""
-
-
-def descriptor(spec: ParamSpec) -> ParameterDescriptor:
-    """
-    Build the ROS parameter descriptor of one entry of the parameter table.
-
-    Double and double-array parameters are declared with dynamic typing, so that a parameter
-    file may write ``[1, 0, 0]`` or ``50`` (YAML integers); the node's pre-set hook turns
-    integers into doubles and the core's validation checks the values. A range is declared
-    only where both bounds are finite (:meth:`ParamSpec.ros_range`): an open-ended "> 0"
-    would be a [0, 1.8e308] slider in rqt_reconfigure; the core checks every bound anyway.
-
-    :param spec: the table entry
-    :return: the descriptor (type, description with unit and range, ranges, read-only)
-    """
-    d = ParameterDescriptor(name=spec.name, type=getattr(ParameterType, spec.ros_type),
-                            description=spec.ros_description(), read_only=spec.read_only)
-    if spec.choices is not None:
-        d.additional_constraints = 'one of: ' + ', '.join(spec.choices)
-    if spec.element_type == 'double':
-        d.dynamic_typing = True
-    bounds = spec.ros_range()
-    if bounds is not None and spec.element_type == 'double':
-        d.floating_point_range = [FloatingPointRange(from_value=float(bounds[0]),
-                                                     to_value=float(bounds[1]))]
-    elif bounds is not None and spec.type == 'integer':
-        d.integer_range = [IntegerRange(from_value=int(bounds[0]), to_value=int(bounds[1]),
-                                        step=0)]
-    return d
-
-
-def _as_double(param: Parameter, spec: Optional[ParamSpec]) -> Parameter:
-    """Turn an integer (array) given for a double (array) parameter into doubles."""
-    if spec is None or spec.element_type != 'double':
-        return param
-    if param.type_ == Parameter.Type.INTEGER:
-        return Parameter(param.name, Parameter.Type.DOUBLE, float(param.value))
-    if param.type_ == Parameter.Type.INTEGER_ARRAY:
-        return Parameter(param.name, Parameter.Type.DOUBLE_ARRAY,
-                         [float(x) for x in param.value])
-    return param
-
-
-def typed_parameter(spec: ParamSpec, value) -> Parameter:
-    """
-    Build a parameter of the table's type from a plain value (an empty list keeps its type).
-
-    :param spec: the table entry
-    :param value: the value (a list or tuple for an array)
-    :return: the parameter
-    """
-    ptype = Parameter.Type(getattr(ParameterType, spec.ros_type))
-    return Parameter(spec.name, ptype, list(value) if spec.is_array else value)
-
-
-def qos_advice(topic: str, policy: QoSPolicyKind) -> str:
-    """
-    Say what to do about an input publisher whose QoS does not match, for its topic.
-
-    :param topic: the subscription's topic (relative name, :mod:`rw_allocator.runtime.topics`)
-    :param policy: the policy the event names
-    :return: the advice of the log line
-    """
-    if policy != QoSPolicyKind.RELIABILITY:
-        return _QOS_ADVICE.get(policy, 'see the QoS table in the README')
-    parameter = _RELIABILITY_PARAMETER.get(topic)
-    if parameter is None:
-        return f'the publisher is best effort and {topic} is always reliable: publish reliable'
-    return (f'the publisher is best effort and this subscription reliable (set {parameter}: '
-            f'best_effort)')
-
-
-def _reliability(name: str) -> QoSReliabilityPolicy:
-    return (QoSReliabilityPolicy.RELIABLE if name == 'reliable'
-            else QoSReliabilityPolicy.BEST_EFFORT)
-
-
-def _set_stamp(header: Any, t_ns: int) -> None:
-    """Write a time [ns] into a message header (no Time object per message)."""
-    header.stamp.sec, header.stamp.nanosec = sec_nanosec(t_ns)
-
-
-class _Outputs:
-    """
-    The node's publishers and the message objects they reuse (configure to cleanup).
-
-    The status topics and the markers go out only while something subscribes. Whether
-    something does is cached (``*_on``), not asked on every step: :meth:`refresh` runs on
-    each publisher's matched event and at every diagnostics tick, so a new subscriber is
-    served at the latest one diagnostics period after it appeared.
-    """
-
-    def __init__(self, node: 'AllocatorNode', cfg: AllocatorConfig):
-        """
-        Create every output of the node (QoS of the configuration, read-only).
-
-        :param node: the node
-        :param cfg: the configuration
-        """
-        qos = QoSProfile(history=QoSHistoryPolicy.KEEP_LAST, depth=cfg.qos_depth,
-                         reliability=QoSReliabilityPolicy.RELIABLE,
-                         durability=QoSDurabilityPolicy.VOLATILE)
-        latched = QoSProfile(history=QoSHistoryPolicy.KEEP_LAST, depth=1,
-                             reliability=QoSReliabilityPolicy.RELIABLE,
-                             durability=QoSDurabilityPolicy.TRANSIENT_LOCAL)
-        # rclpy gives every publisher default QoS-event handlers, each one more waitable for
-        # the executor: the node keeps none on its publishers
-        quiet = PublisherEventCallbacks(use_default_callbacks=False)
-        # the lazily published topics: only the matched event (a subscriber came or went)
-        watched = PublisherEventCallbacks(matched=self.refresh, use_default_callbacks=False)
-
-        def pub(msg_type, topic, profile=qos, events=quiet):
-            return node.create_publisher(msg_type, topic, profile, event_callbacks=events)
-
-        self.torques = pub(Float64MultiArray, topics.WHEEL_TORQUE_COMMANDS)
-        self.commands = pub(JointState, topics.WHEEL_COMMANDS)
-        self.speeds = pub(Float64MultiArray, topics.WHEEL_SPEED_COMMANDS)
-        self.status = pub(Float64MultiArray, topics.ALLOCATION_STATUS, events=watched)
-        self.fields = pub(JointState, topics.ALLOCATION_FIELDS, events=watched)
-        self.wheel_status = pub(JointState, topics.WHEEL_STATUS, events=watched)
-        self.wheel_bounds = pub(JointState, '~/' + topics.WHEEL_BOUNDS, events=watched)
-        self.wheel_health = pub(JointState, '~/' + topics.WHEEL_HEALTH, events=watched)
-        self.vectors = tuple(pub(Vector3Stamped, t, events=watched) for t in (
-            topics.COMMANDED_TORQUE, topics.ACHIEVED_TORQUE, topics.UNALLOCATED_TORQUE))
-        self.diagnostics = pub(DiagnosticArray, topics.DIAGNOSTICS, 10)
-        self.config = pub(String, '~/' + topics.CONFIG, latched)
-        self.markers = pub(MarkerArray, '~/' + topics.ENVELOPE_MARKERS, latched, watched)
-        self.all = (self.torques, self.commands, self.speeds, self.status, self.fields,
-                    self.wheel_status, self.wheel_bounds, self.wheel_health, *self.vectors,
-                    self.diagnostics, self.config, self.markers)
-        # one reused message per topic
-        self.torques_msg = Float64MultiArray()
-        self.speeds_msg = Float64MultiArray()
-        self.commands_msg = JointState()
-        self.status_msg = Float64MultiArray(layout=MultiArrayLayout(dim=[MultiArrayDimension(
-            label=STATUS_LABEL, size=len(STATUS_FIELDS), stride=len(STATUS_FIELDS))]))
-        self.fields_msg = JointState(name=list(STATUS_NAMES))
-        self.wheel_status_msg = JointState()
-        self.wheel_bounds_msg = JointState()
-        self.wheel_health_msg = JointState()
-        self.vector_msgs = tuple(Vector3Stamped() for _ in self.vectors)
-        self.frame_id(cfg.frame_id)
-        self.refresh()
-
-    def refresh(self, info: Any = None) -> None:
-        """
-        Note which lazily published topics have a subscriber now.
-
-        :param info: the matched event's status (unused: every topic is asked again)
-        """
-        self.status_on = bool(self.status.get_subscription_count()
-                              or self.fields.get_subscription_count())
-        self.wheel_status_on = bool(self.wheel_status.get_subscription_count())
-        self.wheel_bounds_on = bool(self.wheel_bounds.get_subscription_count())
-        self.wheel_health_on = bool(self.wheel_health.get_subscription_count())
-        self.vectors_on = tuple(bool(p.get_subscription_count()) for p in self.vectors)
-        self.markers_on = bool(self.markers.get_subscription_count())
-
-    def wait_for_command_acks(self, timeout_s: float) -> None:
-        """
-        Give the last command a bounded chance to reach its subscribers (before a destroy).
-
-        :param timeout_s: longest wait for both command topics together [s]
-        """
-        deadline = time.monotonic() + timeout_s
-        for p in (self.torques, self.commands):
-            p.wait_for_all_acked(Duration(seconds=max(0.0, deadline - time.monotonic())))
-
-    def frame_id(self, frame: str) -> None:
-        """
-        Set the frame of the body-torque vectors.
-
-        :param frame: the ``frame_id`` parameter
-        """
-        for m in self.vector_msgs:
-            m.header.frame_id = frame
-
-    def destroy(self, node: 'AllocatorNode') -> None:
-        """
-        Destroy every publisher.
-
-        :param node: the node that created them
-        """
-        for p in self.all:
-            node.destroy_publisher(p)
 
 
 class AllocatorNode(LifecycleNode):
@@ -359,7 +152,7 @@ class AllocatorNode(LifecycleNode):
         #: whether the RMW reports the subscriptions' message_lost events
         self.message_lost_reported = True
         self._active = False
-        self._out: Optional[_Outputs] = None
+        self._out: Optional[Publishers] = None
         #: subscriptions, timers and the service, each with the node method that destroys it
         self._entities: List[Tuple[Callable[[Any], Any], Any]] = []
         self._markers_sent = -math.inf            # time.monotonic() of the last markers [s]
@@ -396,7 +189,7 @@ class AllocatorNode(LifecycleNode):
                 self.get_logger().error(f'configure failed: {exc}')
             return TransitionCallbackReturn.FAILURE
         self.configure_error = None
-        self._out = _Outputs(self, cfg)
+        self._out = Publishers(self, cfg)
         self._create_inputs(cfg)
         self._start_preparer(cfg)
         self._watch_clock_jumps(cfg)
@@ -541,8 +334,8 @@ class AllocatorNode(LifecycleNode):
             current = self.get_parameter(spec.name)
             if spec.name in saved:
                 updates.append(typed_parameter(spec, saved[spec.name]))
-            elif _as_double(current, spec).type_ != current.type_:
-                updates.append(_as_double(current, spec))
+            elif as_double(current, spec).type_ != current.type_:
+                updates.append(as_double(current, spec))
         failed = [r.reason for r in self.set_parameters(updates) if not r.successful]
         if failed:                                 # validated above: not expected
             raise ConfigurationError('invalid configuration: ' + '; '.join(failed))
@@ -552,10 +345,10 @@ class AllocatorNode(LifecycleNode):
     def _create_inputs(self, cfg: AllocatorConfig) -> None:
         """Create the subscriptions, timers and ``~/reset_counters`` (QoS read-only)."""
         qos = QoSProfile(history=QoSHistoryPolicy.KEEP_LAST, depth=cfg.qos_depth,
-                         reliability=_reliability(cfg.qos_reliability),
+                         reliability=reliability(cfg.qos_reliability),
                          durability=QoSDurabilityPolicy.VOLATILE)
         tach_qos = QoSProfile(history=QoSHistoryPolicy.KEEP_LAST, depth=cfg.qos_depth,
-                              reliability=_reliability(cfg.qos_tach_reliability),
+                              reliability=reliability(cfg.qos_tach_reliability),
                               durability=QoSDurabilityPolicy.VOLATILE)
         enabled_qos = QoSProfile(history=QoSHistoryPolicy.KEEP_LAST, depth=cfg.qos_depth,
                                  reliability=QoSReliabilityPolicy.RELIABLE,
@@ -680,10 +473,10 @@ class AllocatorNode(LifecycleNode):
     def _emit_inactive(self, now_ns: int) -> None:
         """Publish the status of an inactive node: OK, named as when active."""
         cfg = self.runtime.config
-        self._publish_status(now_ns, 'OK', diagnostic_name(self.get_fully_qualified_name()),
-                             'inactive: commands are not answered until activate',
-                             cfg.wheel_assembly,
-                             {'config_id': cfg.config_id, 'lifecycle_state': 'inactive'})
+        self._out.publish_diagnostic(
+            now_ns, 'OK', diagnostic_name(self.get_fully_qualified_name()),
+            'inactive: commands are not answered until activate', cfg.wheel_assembly,
+            {'config_id': cfg.config_id, 'lifecycle_state': 'inactive'})
 
     def _on_reset_counters(self, request: Trigger.Request,
                            response: Trigger.Response) -> Trigger.Response:
@@ -710,7 +503,7 @@ class AllocatorNode(LifecycleNode):
 
     def _pre_set(self, params: List[Parameter]) -> List[Parameter]:
         """Normalize: integers given for double parameters become doubles."""
-        return [_as_double(p, PARAMETERS_BY_NAME.get(p.name)) for p in params]
+        return [as_double(p, PARAMETERS_BY_NAME.get(p.name)) for p in params]
 
     def _on_set(self, params: List[Parameter]) -> SetParametersResult:
         """
@@ -885,67 +678,14 @@ class AllocatorNode(LifecycleNode):
             emit[type(out)](out)
 
     def _emit_command(self, out: CommandOutput) -> None:
-        """``wheel_torque_commands`` first, then ``wheel_commands`` (+ speed commands)."""
-        o = self._out
-        names, position, velocity, effort = out.joint_state_fields()
-        msg = o.torques_msg
-        msg.data = effort
-        o.torques.publish(msg)
-        js = o.commands_msg
-        _set_stamp(js.header, out.stamp_ns)
-        js.name, js.position, js.velocity, js.effort = names, position, velocity, effort
-        o.commands.publish(js)
-        if out.speeds is not None:
-            o.speeds_msg.data = velocity
-            o.speeds.publish(o.speeds_msg)
+        self._out.publish_command(out)
 
     def _emit_status(self, out: StatusOutput) -> None:
-        """
-        Publish the step's report: status array, fields and wheels by name, torque vectors.
-
-        A topic nobody subscribes to is skipped (its values are not even computed: the
-        records compute them on first read); the answer topics always go out.
-        """
-        o = self._out
-        stamp_ns = out.stamp_ns
-        if o.status_on:
-            values = list(out.values)
-            o.status_msg.data = values
-            o.status.publish(o.status_msg)
-            fields = o.fields_msg
-            _set_stamp(fields.header, stamp_ns)
-            fields.position = values
-            o.fields.publish(fields)
-        for on, pub, msg, fields in (
-                (o.wheel_status_on, o.wheel_status, o.wheel_status_msg, out.wheel_status_fields),
-                (o.wheel_bounds_on, o.wheel_bounds, o.wheel_bounds_msg, out.wheel_bounds_fields),
-                (o.wheel_health_on, o.wheel_health, o.wheel_health_msg,
-                 out.wheel_health_fields)):
-            values = fields() if on else None
-            if values is not None:
-                _set_stamp(msg.header, stamp_ns)
-                msg.name, msg.position, msg.velocity, msg.effort = values
-                pub.publish(msg)
-        for pub, msg, name, on in zip(o.vectors, o.vector_msgs, _VECTORS, o.vectors_on):
-            if on:
-                v = getattr(out, name)
-                _set_stamp(msg.header, stamp_ns)
-                msg.vector.x, msg.vector.y, msg.vector.z = float(v[0]), float(v[1]), float(v[2])
-                pub.publish(msg)
+        self._out.publish_status(out)
 
     def _emit_diagnostics(self, out: DiagnosticOutput) -> None:
-        self._publish_status(out.t_ns, out.level, out.name, out.message, out.hardware_id,
-                             out.key_values)
-
-    def _publish_status(self, t_ns: int, level: str, name: str, message: str,
-                        hardware_id: str, key_values: Dict[str, str]) -> None:
-        """Publish one ``/diagnostics`` status stamped ``t_ns`` [ns]."""
-        st = DiagnosticStatus(level=_LEVEL[level], name=name, message=message,
-                              hardware_id=hardware_id,
-                              values=[KeyValue(key=k, value=v) for k, v in key_values.items()])
-        arr = DiagnosticArray(status=[st])
-        _set_stamp(arr.header, t_ns)
-        self._out.diagnostics.publish(arr)
+        self._out.publish_diagnostic(out.t_ns, out.level, out.name, out.message,
+                                     out.hardware_id, out.key_values)
 
     def _emit_config(self, out: ConfigOutput) -> None:
         """``~/config`` and the markers of a new configuration (kept for a late subscriber)."""
