@@ -24,7 +24,7 @@ speeds given), torque mode. Two cases: one wheel-speed reading for every command
 tachometer slower than the commands: the step reuses what it built from the reading) and a
 new reading before every command (nothing to reuse).
 
-Two more rows time this tree's step with real wheels' limits active (issue 11): the same
+Two more rows time this tree's step with real wheels' limits active: the same
 commands with a 6 W power limit and a 195 rad/s speed limit on wheels spinning at 150 to 190
 rad/s, so that every tick's bounds are tighter than ``max_torque`` (P / |Omega| <= 0.04 N m)
 and the exact bounded allocation runs; their ratio is to the old tree's step on the

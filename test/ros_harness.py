@@ -230,7 +230,7 @@ def core(cfg: Any, torque_B: Sequence[float], speeds: Optional[Sequence[float]] 
     :param torque_B: the torque command [N m]
     :param speeds: the wheel speeds it was sent [rad/s], None for none
     :param fresh: the speeds are fresh (tach age 0), else stale: older than tach_timeout,
-        which the node does not give to the step at all (issue 9)
+        which the node does not give to the step at all
     :return: (wheel torques [N m], the step report)
     """
     used = speeds is not None and fresh

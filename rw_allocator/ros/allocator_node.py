@@ -108,6 +108,10 @@ ZERO_COMMAND_ACK_TIMEOUT_S = 0.5
 #: Shortest time between two ``~/envelope_markers`` of the diagnostics timer [s] (10 Hz).
 MARKERS_MIN_PERIOD_S = 0.1
 
+#: How often the node looks for a built change while one is being built [s] (each input
+#: looks too, before it is handled).
+SWAP_POLL_PERIOD_S = 0.002
+
 
 class AllocatorNode(LifecycleNode):
     """Reaction-wheel allocator: commanded torque or momentum in, wheel commands out."""
@@ -404,6 +408,8 @@ class AllocatorNode(LifecycleNode):
         """Return a subscription callback: the runtime's handler at the node's time, published."""
         def callback(msg) -> None:
             if self._active:
+                if self._preparer.ready:
+                    self._on_prepared()
                 self._publish(handler(self._now(), msg))
         return callback
 
@@ -417,6 +423,8 @@ class AllocatorNode(LifecycleNode):
         if not self._active:
             self._drop()
             return
+        if self._preparer.ready:                 # swapped in between two inputs
+            self._on_prepared()
         rt = self.runtime
         now = self._now()
         self._publish(rt.answer_torque(now, msg))
@@ -430,6 +438,8 @@ class AllocatorNode(LifecycleNode):
         if not self._active:
             self._drop()
             return
+        if self._preparer.ready:
+            self._on_prepared()
         self._publish(self.runtime.handle_momentum(self._now(), msg))
         if self.runtime.momentum_mode and self._control_timer.is_canceled():
             self._control_timer.reset()
@@ -444,6 +454,10 @@ class AllocatorNode(LifecycleNode):
             self._publish(self.runtime.handle_wheel_enabled(self._now(), msg))
 
     def _on_control_tick(self) -> None:
+        if self._preparer is None:                 # a tick queued before a cleanup
+            return
+        if self._preparer.ready:
+            self._on_prepared()
         rt = self.runtime
         now = self._now()
         self._publish(rt.answer_control_tick(now))
@@ -542,6 +556,8 @@ class AllocatorNode(LifecycleNode):
         self._accepted = cfg
         self._keep(cfg, params)
         self._preparer.submit(cfg)
+        if self._swap_timer.is_canceled():
+            self._swap_timer.reset()
 
     # ------------------------------------------------------------------ the swap
     def _start_preparer(self, cfg: AllocatorConfig) -> None:
@@ -549,13 +565,11 @@ class AllocatorNode(LifecycleNode):
         share_the_interpreter()
         self._worker_markers_key = (cfg.config_id, cfg.frame_id)
         name = self.get_fully_qualified_name()
-
-        def ready() -> None:
-            # the worker thread: a task is what wakes either executor from another thread
-            # (the EventsExecutor has no guard conditions)
-            executor = self.executor
-            if executor is not None:
-                executor.create_task(self._on_prepared)
+        # while a change is being built: looks for it every SWAP_POLL_PERIOD_S (the inputs
+        # look too); the worker itself never calls into the executor
+        self._swap_timer = self.create_timer(SWAP_POLL_PERIOD_S, self._on_swap_timer,
+                                             autostart=False)
+        self._entities.append((self.destroy_timer, self._swap_timer))
 
         def build(config: AllocatorConfig):
             # the worker thread: the tables, the ~/config text and (for other wheels or
@@ -567,7 +581,7 @@ class AllocatorNode(LifecycleNode):
                 markers = EnvelopeMarkers(config, config.frame_id)
                 self._worker_markers_key = key
             return candidate, markers, key
-        self._preparer = Preparer(build, ready)
+        self._preparer = Preparer(build)
 
     def _finish_preparing(self, timeout_s: float = 30.0) -> None:
         """Swap in what is being prepared now, waiting for it (activation: no command yet)."""
@@ -582,6 +596,14 @@ class AllocatorNode(LifecycleNode):
             self._swap(prepared)
         if not self._preparer.busy:
             self._accepted = None
+
+    def _on_swap_timer(self) -> None:
+        """Swap in what is ready; stop looking once nothing is being built."""
+        if self._preparer is None:                 # a tick queued before a cleanup
+            return
+        self._on_prepared()
+        if not self._preparer.busy:
+            self._swap_timer.cancel()
 
     def _swap(self, prepared: Prepared) -> None:
         """Apply one prepared change; one the step refused is undone through the server."""

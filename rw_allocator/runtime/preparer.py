@@ -20,10 +20,10 @@ and a configuration error must be refused there), but what a validated configura
 before it can be swapped in (its allocation step's facet tables, the health monitor, the
 ``~/config`` text, the envelope markers) takes tens of milliseconds: built in the thread that
 answers commands, it would hold every command for that long. :class:`Preparer` builds them on
-a worker thread, in the order the changes were accepted, and tells the owner when one is
-ready (``ready`` is called from the worker thread: the node triggers a guard condition, so
-the swap runs in its executor, between two inputs). Until then the configuration in force
-answers every command.
+a worker thread, in the order the changes were accepted; the owner's thread takes what is
+:attr:`~Preparer.ready` at its next input (and from a short timer while a change is being
+built) and swaps it in there, between two inputs. Nothing crosses back into the owner's
+executor from the worker. Until then the configuration in force answers every command.
 
 The worker holds the GIL while it computes: the process's switch interval
 (:data:`SWITCH_INTERVAL_S`, set by :func:`share_the_interpreter`) bounds how long an input
@@ -62,18 +62,15 @@ class Prepared(NamedTuple):
 class Preparer:
     """A worker thread that builds what accepted changes need, one after the other."""
 
-    def __init__(self, build: Callable[[Any], Any], ready: Callable[[], None],
-                 name: str = 'rw_allocator-prepare'):
+    def __init__(self, build: Callable[[Any], Any], name: str = 'rw_allocator-prepare'):
         """
         Start the worker.
 
         :param build: builds what one key needs (runs on the worker thread); a ``ValueError``
             it raises is handed back in :attr:`Prepared.error`
-        :param ready: called on the worker thread after each key is built
         :param name: the thread's name
         """
         self._build = build
-        self._ready = ready
         self._todo: Deque[Any] = collections.deque()
         self._done: Deque[Prepared] = collections.deque()
         self._cond = threading.Condition()
@@ -92,6 +89,11 @@ class Preparer:
             self._todo.append(key)
             self._busy += 1
             self._cond.notify_all()
+
+    @property
+    def ready(self) -> bool:
+        """Tell whether something built waits to be taken (cheap: every input asks)."""
+        return bool(self._done)
 
     @property
     def busy(self) -> bool:
@@ -123,13 +125,18 @@ class Preparer:
             return self._cond.wait_for(lambda: not self._todo or self._closed, timeout)
 
     def close(self) -> None:
-        """Stop the worker after the key it is building (what is queued is dropped)."""
+        """
+        Stop the worker after the key it is building (what is queued is dropped).
+
+        The worker is not waited for (it may be inside a build of tens of milliseconds): it
+        ends on its own and keeps nothing it built after the close.
+        """
         with self._cond:
             self._closed = True
             self._todo.clear()
+            self._done.clear()
+            self._busy = 0
             self._cond.notify_all()
-        if self._thread is not threading.current_thread():
-            self._thread.join()
 
     def _run(self) -> None:
         while True:
@@ -148,4 +155,3 @@ class Preparer:
                 self._todo.popleft()
                 self._done.append(done)
                 self._cond.notify_all()
-            self._ready()

@@ -363,7 +363,7 @@ def status_values(report: StepReport, tach_age: float,
 
 
 def _state_values(report: StepReport, health: Optional[HealthVerdict]) -> Tuple[float, ...]:
-    """Return the status values of the bounds, targets and health (issue 11), in order."""
+    """Return the status values of the bounds, targets and health, in order."""
     state, state_ok = _valid(report.state_envelope_utilization, report.mode == 'torque')
     target, target_ok = _valid(report.target_projection_error)
     friction = report.friction_torque

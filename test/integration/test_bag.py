@@ -288,7 +288,7 @@ def four_wheel_bag(path: Path, node: str = '/allocator_node', ns: str = '') -> t
 
 
 def test_a_bag_with_its_config_replays_without_a_params_file(tmp_path, capsys):
-    """Issue 10 point 7: the bag's ~/config is the default; a mismatch is refused."""
+    """The bag's ~/config is the default; a mismatch is refused."""
     bag, run4, cfg = four_wheel_bag(tmp_path / 'four')
     res = replay(bag, tmp_path / 'out')
     assert res.config_id == cfg.config_id and res.node_name == '/allocator_node'
@@ -810,7 +810,7 @@ def test_bad_params_file_is_an_error(input_bag, tmp_path, capsys):
     rc, out, err = cli(capsys, 'replay', input_bag, tmp_path / 'out', '--params-file', SIX,
                        '--k', '0.5')
     assert rc == 2 and '--k applies to --law blend only' in err
-    # a bag recorded without the node's ~/config: no silent defaults (issue 10 point 7)
+    # a bag recorded without the node's ~/config: no silent defaults
     rc, out, err = cli(capsys, 'replay', input_bag, tmp_path / 'out')
     assert rc == 2 and err.count('\n') == 1
     assert 'has no /<node>/config' in err and 'pass --params-file' in err
@@ -927,7 +927,7 @@ def test_the_replay_keeps_to_the_status_rate_as_the_node(tmp_path):
     assert set(status_t) <= set(answer_t)             # each with its step's time
 
 
-# ---------------------------------------------------------------------- issue 11
+# ---------------------------------------------------------------------- wheel limits and health
 def _flown_inputs(cfg, seconds: float = 3.0, stuck: int = 2):
     """
     Fly a wheel plant against the runtime core: the bag's inputs and the core's statuses.

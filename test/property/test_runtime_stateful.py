@@ -103,7 +103,7 @@ GEOMETRIES = [
     {'symmetric.count': 5, 'symmetric.axis': 'y'},
     {'wheel_axes': FIVE['wheel_axes']},
     {'wheel_axes': [float(x) for x in np.ravel(WheelArray.symmetric(6, 80.0).axes)]},
-    # a near-parallel pair (issue 9, failure 4): refused with a clear reason or allocated
+    # a near-parallel pair: refused with a clear reason or allocated
     {'wheel_axes': [1.0, 2.0, 3.0, 1.00000003, 2.0, 3.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0,
                     0.0, 0.0, 1.0]},
 ]
@@ -129,7 +129,7 @@ SETTINGS = st.one_of(
     st.fixed_dictionaries({'max_torque': st.sampled_from([[-1.0], [math.nan], [0.1, 0.2],
                                                           [math.inf]])}),
     st.fixed_dictionaries({'unknown_parameter': st.just(1.0)}),
-    # issue 11: wheel limits, friction, control axes, speed targets, health (valid and not)
+    # wheel limits, friction, control axes, speed targets, health (valid and not)
     st.fixed_dictionaries({'power_limit': st.sampled_from([[0.0], [0.5], [20.0], [-1.0]])}),
     st.fixed_dictionaries({'max_speed': st.sampled_from([[0.0], [150.0], [400.0], [2e4]])}),
     st.fixed_dictionaries({'min_torque': st.sampled_from([[0.0], [0.001], [10.0]])}),
@@ -674,7 +674,7 @@ class RuntimeMachine(RuleBasedStateMachine):
     @rule(n=st.integers(4, 80), hz=st.sampled_from([200, 1000]))
     def alternating_flood(self, n, hz):
         """
-        Alternate bad, beyond-envelope and inside commands at ``hz`` (issue 9, failure 11).
+        Alternate bad, beyond-envelope and inside commands at ``hz``.
 
         Every input changes the level; ``/diagnostics`` must still keep to their rate.
         """
@@ -756,7 +756,7 @@ class RuntimeMachine(RuleBasedStateMachine):
             elif kind == 'missing':
                 names, vel = names[1:], vel[1:]
                 expect = 'joint_names'
-            elif kind == 'duplicate':      # issue 9, failure 9: never "last value wins"
+            elif kind == 'duplicate':      # never "last value wins"
                 names, vel = names + [names[0]], vel + [vel[0] + 1.0]
                 expect = 'any'
             elif kind == 'short':

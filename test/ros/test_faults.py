@@ -67,7 +67,7 @@ FOUR = {
     'blend_k': 0.25,
 }
 #: The fields FOUR changes, as the old configuration has them.
-# the geometry is given (issue 10 #6: a file without any refuses to start)
+# the geometry is given
 SIX = {'wheel_names': NAMES, 'symmetric': {'count': 6}, 'max_torque': [0.2],
        'max_momentum': [4.0], 'enabled': [True] * 6, 'allocation_law': 'linf', 'blend_k': 0.0}
 

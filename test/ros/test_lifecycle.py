@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-The managed lifecycle over DDS (issue 10 #3): ``change_state`` / ``get_state`` services.
+The managed lifecycle over DDS: ``change_state`` / ``get_state`` services.
 
 ``allocator_lifecycle_node`` starts unconfigured and answers nothing; configure validates
 (failure: stays unconfigured), activate makes outputs live, deactivate sends one zero-torque
@@ -293,7 +293,8 @@ def test_configure_cleanup_cycles_leave_no_destroyed_entities(tmp_path, executor
             ex.spin_once(timeout_sec=0.1)            # raised InvalidHandle (single)
             assert _entity_counts(node) == unconfigured
         assert counts[0] == counts[1] == counts[2], counts
-        assert counts[0][0] == 7 and counts[0][1] == 2        # subscriptions, timers
+        assert counts[0][0] == 7 and counts[0][1] == 3        # subscriptions; control,
+        # diagnostics and swap timers
     finally:
         ex.shutdown(timeout_sec=1.0)
         node.destroy_node()

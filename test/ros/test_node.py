@@ -162,7 +162,7 @@ def test_joint_state_names_are_matched_in_any_order(rig):
 
 
 def test_status_array_has_fixed_positions_and_a_short_label(rig):
-    # issue 10 #2: the names are not repeated in every message, and the positions do not
+    # the names are not repeated in every message, and the positions do not
     # depend on the wheel count (scalars only)
     rig.client.command([0.01, 0.0, 0.0])
     assert rig.client.status_labels[-1] == STATUS_LABEL == 'status'
@@ -233,7 +233,7 @@ def test_diagnostics_levels_and_contents(rig):
     client.command([0.05, 0.02, -0.03])                   # well inside: OK
     d = client.wait_diag(lambda d: True)
     assert d.level == OK, d.message
-    # issue 10 #4: named after the node, hardware_id = the wheel assembly
+    # named after the node, hardware_id = the wheel assembly
     assert d.name == '/allocator_node: allocation'
     assert d.hardware_id == 'reaction_wheel_assembly' and d.values['config_id'] == cfg.config_id
     assert d.values['law'] == 'linf' and d.values['rank'] == '3'
@@ -409,7 +409,7 @@ def spare_domain():
      ['wheel_axes']),
     ('NaN in an array', {'max_momentum': [4.0, math.nan]}, ['max_momentum']),
     ('negative limit', {'max_torque': [-0.2]}, ['max_torque']),
-    # issue 9 (S-1): the step refused it after the checks passed: a traceback and exit 1
+    # the step refused it after the checks passed: a traceback and exit 1
     ('inertia ratio', {'wheel_inertia': [1.0] * 5 + [1e-10]}, ['wheel_inertia']),
     ('lengths', {'wheel_names': ['a', 'b']}, ['wheel_names']),
     ('YAML syntax', 'allocator_node:\n  ros__parameters:\n    max_torque: [0.2\n',
@@ -450,7 +450,7 @@ def test_invalid_params_file_exits_nonzero_with_one_error_line(
 ], ids=['empty', 'torn', 'edited', 'other wheels'])
 def test_an_invalid_state_file_refuses_startup_with_one_error_line(
         tmp_path, spare_domain, state, word):
-    # issue 9, failure 13: a file that cannot be trusted must not configure the wheels
+    # a file that cannot be trusted must not configure the wheels
     path = tmp_path / 'state.json'
     path.write_bytes(state)
     run = run_node_to_exit(write_params(tmp_path / 'params.yaml',
@@ -462,7 +462,7 @@ def test_an_invalid_state_file_refuses_startup_with_one_error_line(
     assert word in line and 'remove the file to start from the parameters alone' in line
 
 
-# ---------------------------------------------------------------------- issue 10 outputs
+# ---------------------------------------------------------------------- outputs and names
 def test_wheel_commands_carry_the_command_stamp_and_names(rig):
     client, cfg = rig.client, rig.cfg
     client.flush()
@@ -548,7 +548,7 @@ def test_reset_counters_returns_the_counts_and_zeroes_them(rig):
 
 
 def test_a_namespace_with_the_shipped_config_works(launch_fresh):
-    # issue 10 #6: the shipped file applies under any namespace (keyed /**:)
+    # the shipped file applies under any namespace (keyed /**:)
     from ros_harness import AllocatorClient, NodeProcess
     import tempfile
     client = AllocatorClient(allocate_domain_id('namespace sc1'), namespace='/sc1')
@@ -605,7 +605,7 @@ def test_sigint_stops_the_node_cleanly(launch_fresh):
 
 
 def test_each_rejection_kind_has_its_own_log_throttle(launch_fresh):
-    # issue 10 #11: one shared call site hid the second kind for a second
+    # one shared call site hid the second kind for a second
     rig = launch_fresh(PARAMS)
     client = rig.client
     client.command_dropped(lambda: client.publish_torque([math.nan, 0.0, 0.0]))

@@ -470,7 +470,7 @@ def _cycle_diagnostics(rt: AllocatorRuntime, t: int) -> list:
     ({'wheel_axes': [1, 0, 0, 0, 1, 0, 0, 0, 1, 1, 1, 1, -1, 1, 1]}, 5),   # 6 -> 5, explicit
 ])
 def test_the_wheel_count_changes_after_commands_both_directions(change, n):
-    # the bug of issue 8: the diagnostics timer read the old report against the new wheels
+    # the diagnostics timer read the old report against the new wheels
     rt = runtime()
     rt.handle_speed_array(T0, array(SPEEDS))
     rt.handle_torque(T0 + MS, vector3(TORQUE_B))
@@ -509,7 +509,7 @@ def test_a_change_that_keeps_the_wheels_keeps_the_report():
 def test_prepare_validates_the_whole_candidate_and_applies_nothing():
     rt = runtime()
     before = rt.snapshot
-    # issue 9 (S-1): what the step refuses is refused as a configuration, nothing raised later
+    # what the step refuses is refused as a configuration, nothing raised later
     with pytest.raises(ValueError, match=r'^invalid configuration: wheel_inertia must not '
                                          r'differ by more than a factor'):
         rt.prepare({'wheel_inertia': [1.0] * 5 + [1e-10]})
@@ -564,9 +564,9 @@ def test_random_interleavings_keep_outputs_consistent_with_the_configuration():
     assert sum(rt.steps) > 100
 
 
-# ---------------------------------------------------------------------- issue 9
+# ---------------------------------------------------------------------- input rules
 def test_a_joint_state_with_a_repeated_wheel_name_is_rejected_and_counted():
-    # issue 9, failure 9: the last of the two readings used to win
+    # the last of the two readings used to win
     rt = runtime()
     names = list(NAMES) + ['rw3']
     out = rt.handle_joint_state(T0, joint_state(names, list(SPEEDS) + [999.0]))
@@ -580,7 +580,7 @@ def test_a_joint_state_with_a_repeated_wheel_name_is_rejected_and_counted():
 
 
 def test_stale_speeds_neither_hold_wheels_at_the_momentum_limit_nor_feed_back():
-    # issue 9, failure 10: speeds older than tach_timeout held the wheels indefinitely
+    # speeds older than tach_timeout held the wheels indefinitely
     rt = runtime(tach_timeout=0.1)
     free = expected(rt, TORQUE_B)
     at_limit = np.sign(free) * rt.config.h_max / rt.config.inertia   # every wheel at h_max,
@@ -599,7 +599,7 @@ def test_stale_speeds_neither_hold_wheels_at_the_momentum_limit_nor_feed_back():
     assert status(stale)[FIELD['tach_age']] == pytest.approx(0.150, rel=1e-12)
     diag = rt.diagnostics_at(T0 + 160 * MS)
     assert diag.key_values['tach_state'] == 'stale'
-    # one sentence says what is off, the note why (issue 9 round 2: it said only the feedback)
+    # one sentence says what is off, the note why
     assert diag.message == ('no fresh wheel speeds: null-space feedback and momentum limiting '
                             'off; tachometer stale (0.16 s > tach_timeout 0.1 s)')
     rt.handle_speed_array(T0 + 170 * MS, array(at_limit))     # fresh again: held again
@@ -614,7 +614,7 @@ def test_stale_speeds_neither_hold_wheels_at_the_momentum_limit_nor_feed_back():
     lambda rt, t: rt.handle_joint_state(t, joint_state(['a'], [1.0])),      # wrong names
 ], ids=['nan torque', 'short speeds', 'wrong names'])
 def test_a_flood_of_bad_inputs_gives_diagnostics_at_their_rate_plus_one(send):
-    # issue 9, failure 11: one ERROR /diagnostics per bad message (a NaN flood: ~470/s)
+    # one ERROR /diagnostics per bad message (a NaN flood: ~470/s)
     rt = runtime(diagnostics_rate_hz=5.0)
     rate = 470
     diags = []
@@ -662,7 +662,7 @@ def _at_most_one_per_period(diags, period_ns: int) -> None:
 
 
 def test_alternating_good_and_bad_inputs_give_one_status_per_period():
-    # issue 9 round 2: NaN, outside-envelope and inside commands in turn changed the level at
+    # NaN, outside-envelope and inside commands in turn changed the level at
     # every message, and each change went out at once: 400 statuses in 2 s at 5 Hz
     rt = runtime(diagnostics_rate_hz=5.0)
     good = (vector3((10.0, -0.02, 0.03)), vector3((0.01, -0.02, 0.03)))  # outside, inside
@@ -715,7 +715,7 @@ def test_level_changes_of_every_kind_stay_within_one_per_period():
 
 
 def test_a_backward_clock_jump_resets_stamps_tach_and_timers_and_is_counted_once():
-    # issue 9, failure 12: after /clock went back, every stamped input was refused as
+    # after /clock went back, every stamped input was refused as
     # stamp_backwards until the old high-water mark, and silent tach read as fresh
     rt = runtime(tach_timeout=0.5, diagnostics_rate_hz=5.0)
     late = T0 + 100 * NS
@@ -760,7 +760,7 @@ def test_a_clock_jump_in_momentum_mode_restarts_the_control_timer():
 
 @pytest.mark.parametrize('seed', [9, 10])
 def test_any_reconfiguration_between_any_two_calls_is_safe(seed):
-    # issue 9, failure 1: wheel count, law, limits and rates change between any two inputs,
+    # wheel count, law, limits and rates change between any two inputs,
     # with clock jumps; every output fits the configuration in force and its limits
     rng = np.random.default_rng(seed)
     rt = runtime()
@@ -799,7 +799,7 @@ def test_any_reconfiguration_between_any_two_calls_is_safe(seed):
 
 @pytest.mark.parametrize('law, params', [('l2', {}), ('blend', {'blend_k': 0.5})])
 def test_l2_and_blend_report_their_own_utilization_beside_the_envelope_gauge(law, params):
-    # issue 9 failure 6: at 0.85 of the envelope along the L2-worst direction the L2/blend
+    # at 0.85 of the envelope along the L2-worst direction the L2/blend
     # command does not fit its own distribution; the status must say so, not read 0.85
     from rw_allocator.allocation.laws import allocator
     rt = runtime(allocation_law=law, **params)
@@ -851,7 +851,7 @@ def test_a_huge_joint_state_is_refused_unread_and_repeats_are_found():
     (101, True),                    # beyond it: a clock jump
 ])
 def test_a_step_back_counts_as_a_clock_jump_only_beyond_stamp_tolerance(back_ms, jump):
-    # issue 9 round 2: a 1 ns step back of /clock dropped the wheel speeds
+    # a 1 ns step back of /clock dropped the wheel speeds
     rt = runtime(stamp_tolerance=0.1)
     t = T0 + NS
     rt.handle_speed_array(t, array(SPEEDS))
@@ -865,7 +865,7 @@ def test_a_step_back_counts_as_a_clock_jump_only_beyond_stamp_tolerance(back_ms,
 
 
 def test_a_failed_state_file_write_is_an_error_until_a_write_succeeds(tmp_path):
-    # issue 9 round 2: a failed write was only logged; diagnostics said OK and a restart
+    # a failed write was only logged; diagnostics said OK and a restart
     # would silently re-enable the failed wheel
     from rw_allocator.runtime.state_file import StateStore
     folder = tmp_path / 'state'
@@ -899,7 +899,7 @@ def test_a_failed_state_file_write_is_an_error_until_a_write_succeeds(tmp_path):
     ('l2', 'torque command beyond what law l2 can deliver (1.'),
 ])
 def test_the_message_names_what_the_law_could_not_deliver(law, expect):
-    # issue 9 round 2: an L2 command at 0.85 of the envelope read "outside the envelope"
+    # an L2 command at 0.85 of the envelope read "outside the envelope"
     rt = runtime(allocation_law=law, tach_timeout=60.0)
     rt.handle_speed_array(T0, array(np.zeros(6)))
     direction = np.array([1.0, 1.0, 1.0]) / math.sqrt(3.0)
@@ -915,14 +915,14 @@ def test_the_message_names_what_the_law_could_not_deliver(law, expect):
     assert of(out, DiagnosticOutput) != []
 
 
-# ---------------------------------------------------------------------- issue 10
+# ---------------------------------------------------------------------- outputs and names
 @pytest.mark.parametrize('stamp_offset_ms, expect', [
     (None, 'receive'),              # stamp 0: the answer carries the receive time
     (-3, 'stamp'),                  # a stamp 3 ms before receipt: carried as it is
     (40, 'stamp'),                  # ahead, within stamp_tolerance: carried as it is
 ])
 def test_the_answer_and_its_status_carry_the_stamp_of_the_command(stamp_offset_ms, expect):
-    # issue 10, point 1: outputs carried no stamp, so answers were paired by arrival order
+    # outputs carried no stamp, so answers were paired by arrival order
     rt = runtime()
     now = T0 + NS
     stamp_t = 0 if stamp_offset_ms is None else now + stamp_offset_ms * MS
@@ -1005,7 +1005,7 @@ def test_the_status_records_fill_the_message_fields_from_the_report():
 
 
 def test_diagnostics_are_named_after_the_node_and_carry_the_wheel_assembly():
-    # issue 10, point 4: /sc1 and /sc2 collided (a fixed name, a config hash as hardware id)
+    # /sc1 and /sc2 collided (a fixed name, a config hash as hardware id)
     cfg = config_from_parameters({'wheel_assembly': 'rwa_sc1'})
     rt = AllocatorRuntime(cfg, T0, node_name='/sc1/allocator_node')
     (diag,) = rt.advance(T0 + rt.snapshot.diagnostics_period_ns)
@@ -1176,7 +1176,7 @@ def test_deactivate_sends_one_zero_command_and_ends_momentum_mode():
                                expected(rt, TORQUE_B), rtol=1e-12)
 
 
-# ---------------------------------------------------------------------- issue 11
+# ---------------------------------------------------------------------- wheel limits and health
 def test_torque_mode_gives_the_step_the_control_period_as_headroom_horizon():
     # wheel rw1 near max_speed: its outward bound is J (max_speed - |Omega|) / dt
     speeds = SPEEDS.copy()
@@ -1400,7 +1400,7 @@ def fly_rates(rt: AllocatorRuntime, seconds: float, stuck, t0: int, command_hz: 
 
 
 def test_health_judges_the_time_weighted_torque_of_commands_faster_than_the_tach():
-    # review (issue 11): the monitor took the last command as held over the whole interval;
+    # the monitor took the last command as held over the whole interval;
     # with a 5 Hz tachometer read at the end of a period and 50 Hz commands of a 2 Hz sine,
     # healthy wheels were disabled (the first at 10.6 s)
     rt = runtime(**{'health.mode': 'disable'})
@@ -1512,3 +1512,45 @@ def test_topic_speed_targets_are_dropped_by_a_change_that_puts_them_beyond_the_l
     assert rt.snapshot.speed_targets.tolist() == targets          # still within
     rt.change_parameters(T0 + 3 * MS, {'max_speed': [100.0]}, 'invalid_input')
     assert rt.snapshot.speed_targets is None                      # 150 > 100: dropped
+
+
+# ---------------------------------------------------------------------- the preparer
+def test_the_preparer_builds_in_order_off_the_thread_and_hands_back_errors():
+    import threading
+    from rw_allocator.runtime.preparer import Preparer
+    threads = []
+
+    def build(key):
+        threads.append(threading.current_thread())
+        if key == 'bad':
+            raise ValueError('invalid configuration: bad')
+        return key.upper()
+    prep = Preparer(build)
+    try:
+        for key in ('a', 'bad', 'c'):
+            prep.submit(key)
+        assert prep.busy
+        assert prep.wait(timeout=30.0) and prep.ready and prep.busy     # built, not taken
+        done = prep.take()
+        assert [(d.key, d.result) for d in done] == [('a', 'A'), ('bad', None), ('c', 'C')]
+        assert str(done[1].error) == 'invalid configuration: bad' and done[0].error is None
+        assert not prep.busy and prep.take() == []
+        assert all(t is not threading.current_thread() for t in threads)
+    finally:
+        prep.close()
+
+
+def test_a_prepared_candidate_applies_as_one_prepared_at_once():
+    # the node validates at once and builds on the worker: the swap is the same apply
+    one, two = runtime(), runtime()
+    for rt in (one, two):
+        rt.handle_speed_array(T0, array(SPEEDS))
+        rt.handle_torque(T0 + MS, vector3(TORQUE_B))
+    whole = one.apply(one.prepare({'allocation_law': 'l2', 'blend_k': 0.3}), T0 + 2 * MS)
+    cfg = two.validate({'allocation_law': 'l2'})
+    cfg = two.validate({'blend_k': 0.3}, base=cfg)         # merged into the accepted one
+    split = two.apply(Candidate.of(cfg, two.node_name), T0 + 2 * MS)
+    assert [type(o) for o in whole] == [type(o) for o in split] == [ConfigOutput]
+    assert whole[0].yaml == split[0].yaml
+    np.testing.assert_array_equal(answer(one.handle_torque(T0 + 3 * MS, vector3(TORQUE_B))),
+                                  answer(two.handle_torque(T0 + 3 * MS, vector3(TORQUE_B))))
