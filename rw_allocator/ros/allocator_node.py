@@ -108,9 +108,8 @@ ZERO_COMMAND_ACK_TIMEOUT_S = 0.5
 #: Shortest time between two ``~/envelope_markers`` of the diagnostics timer [s] (10 Hz).
 MARKERS_MIN_PERIOD_S = 0.1
 
-#: How often the node looks for a built change while one is being built [s] (each input
-#: looks too, before it is handled).
-SWAP_POLL_PERIOD_S = 0.002
+#: Longest wait at a cleanup for a change being built to finish [s].
+PREPARE_JOIN_TIMEOUT_S = 10.0
 
 
 class AllocatorNode(LifecycleNode):
@@ -268,8 +267,9 @@ class AllocatorNode(LifecycleNode):
         be acknowledged: a writer destroyed at once may drop it.
         """
         self._active = False
-        if self._preparer is not None:             # first: it hands the executor tasks
+        if self._preparer is not None:             # first: no build runs past the cleanup
             self._preparer.close()
+            self._preparer.join(PREPARE_JOIN_TIMEOUT_S)
             self._preparer = None
         self._validated = self._accepted = None
         for destroy, entity in self._entities:
@@ -475,6 +475,7 @@ class AllocatorNode(LifecycleNode):
         out = self._out
         if out is None:                            # a tick queued before a cleanup
             return
+        self._on_prepared()                        # no input came since it was built
         now = self._now()
         out.refresh()
         if not self._active:
@@ -556,8 +557,6 @@ class AllocatorNode(LifecycleNode):
         self._accepted = cfg
         self._keep(cfg, params)
         self._preparer.submit(cfg)
-        if self._swap_timer.is_canceled():
-            self._swap_timer.reset()
 
     # ------------------------------------------------------------------ the swap
     def _start_preparer(self, cfg: AllocatorConfig) -> None:
@@ -565,11 +564,6 @@ class AllocatorNode(LifecycleNode):
         share_the_interpreter()
         self._worker_markers_key = (cfg.config_id, cfg.frame_id)
         name = self.get_fully_qualified_name()
-        # while a change is being built: looks for it every SWAP_POLL_PERIOD_S (the inputs
-        # look too); the worker itself never calls into the executor
-        self._swap_timer = self.create_timer(SWAP_POLL_PERIOD_S, self._on_swap_timer,
-                                             autostart=False)
-        self._entities.append((self.destroy_timer, self._swap_timer))
 
         def build(config: AllocatorConfig):
             # the worker thread: the tables, the ~/config text and (for other wheels or
@@ -596,14 +590,6 @@ class AllocatorNode(LifecycleNode):
             self._swap(prepared)
         if not self._preparer.busy:
             self._accepted = None
-
-    def _on_swap_timer(self) -> None:
-        """Swap in what is ready; stop looking once nothing is being built."""
-        if self._preparer is None:                 # a tick queued before a cleanup
-            return
-        self._on_prepared()
-        if not self._preparer.busy:
-            self._swap_timer.cancel()
 
     def _swap(self, prepared: Prepared) -> None:
         """Apply one prepared change; one the step refused is undone through the server."""

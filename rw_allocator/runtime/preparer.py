@@ -21,8 +21,8 @@ before it can be swapped in (its allocation step's facet tables, the health moni
 ``~/config`` text, the envelope markers) takes tens of milliseconds: built in the thread that
 answers commands, it would hold every command for that long. :class:`Preparer` builds them on
 a worker thread, in the order the changes were accepted; the owner's thread takes what is
-:attr:`~Preparer.ready` at its next input (and from a short timer while a change is being
-built) and swaps it in there, between two inputs. Nothing crosses back into the owner's
+:attr:`~Preparer.ready` at its next input (or its next diagnostics tick, when no input comes)
+and swaps it in there, between two inputs. Nothing crosses back into the owner's
 executor from the worker. Until then the configuration in force answers every command.
 
 The worker holds the GIL while it computes: the process's switch interval
@@ -128,8 +128,8 @@ class Preparer:
         """
         Stop the worker after the key it is building (what is queued is dropped).
 
-        The worker is not waited for (it may be inside a build of tens of milliseconds): it
-        ends on its own and keeps nothing it built after the close.
+        Returns at once (the worker may be inside a build of tens of milliseconds:
+        :meth:`join` waits for it); nothing it builds after the close is kept.
         """
         with self._cond:
             self._closed = True
@@ -137,6 +137,16 @@ class Preparer:
             self._done.clear()
             self._busy = 0
             self._cond.notify_all()
+
+    def join(self, timeout: Optional[float] = None) -> bool:
+        """
+        Wait for the worker to end after :meth:`close` (it never waits on its owner).
+
+        :param timeout: longest wait [s], None for no limit
+        :return: True when it has ended
+        """
+        self._thread.join(timeout)
+        return not self._thread.is_alive()
 
     def _run(self) -> None:
         while True:

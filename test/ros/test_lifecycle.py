@@ -293,8 +293,7 @@ def test_configure_cleanup_cycles_leave_no_destroyed_entities(tmp_path, executor
             ex.spin_once(timeout_sec=0.1)            # raised InvalidHandle (single)
             assert _entity_counts(node) == unconfigured
         assert counts[0] == counts[1] == counts[2], counts
-        assert counts[0][0] == 7 and counts[0][1] == 3        # subscriptions; control,
-        # diagnostics and swap timers
+        assert counts[0][0] == 7 and counts[0][1] == 2        # subscriptions, timers
     finally:
         ex.shutdown(timeout_sec=1.0)
         node.destroy_node()

@@ -1538,6 +1538,7 @@ def test_the_preparer_builds_in_order_off_the_thread_and_hands_back_errors():
         assert all(t is not threading.current_thread() for t in threads)
     finally:
         prep.close()
+    assert prep.join(timeout=30.0)
 
 
 def test_a_prepared_candidate_applies_as_one_prepared_at_once():
