@@ -83,7 +83,7 @@ from rw_allocator.runtime.allocator_runtime import (
     AllocatorRuntime, Candidate, CommandOutput, ConfigOutput, DEADLINE_NOTE,
     DiagnosticOutput, jump_threshold_ns, NODE_NAME, Output, ParameterRequest, Rejection,
     StatusOutput)
-from rw_allocator.runtime.preparer import Prepared, Preparer, share_the_interpreter
+from rw_allocator.runtime.preparer import Prepared, Preparer
 from rw_allocator.runtime.state_file import StateFileError, StateStore
 from rw_allocator.runtime.status import diagnostic_name
 from sensor_msgs.msg import JointState
@@ -561,7 +561,6 @@ class AllocatorNode(LifecycleNode):
     # ------------------------------------------------------------------ the swap
     def _start_preparer(self, cfg: AllocatorConfig) -> None:
         """Start the worker that builds accepted changes (the executor swaps them in)."""
-        share_the_interpreter()
         self._worker_markers_key = (cfg.config_id, cfg.frame_id)
         name = self.get_fully_qualified_name()
 

@@ -25,30 +25,16 @@ a worker thread, in the order the changes were accepted; the owner's thread take
 and swaps it in there, between two inputs. Nothing crosses back into the owner's
 executor from the worker. Until then the configuration in force answers every command.
 
-The worker holds the GIL while it computes: the process's switch interval
-(:data:`SWITCH_INTERVAL_S`, set by :func:`share_the_interpreter`) bounds how long an input
-waits for it.
+The worker holds the GIL while it computes: an input waits at most the interpreter's switch
+interval (5 ms) for it. A shorter interval was measured to cost the command path far more at
+1 kHz (GIL hand-offs with the middleware's threads) than it saves during a change.
 """
 
 from __future__ import annotations
 
 import collections
-import sys
 import threading
 from typing import Any, Callable, Deque, List, NamedTuple, Optional
-
-#: The interpreter's switch interval while a node runs [s]: the longest a callback waits for
-#: the worker thread to hand over the GIL (Python's default is 5 ms).
-SWITCH_INTERVAL_S = 0.0005
-
-
-def share_the_interpreter(interval_s: float = SWITCH_INTERVAL_S) -> None:
-    """
-    Make the worker hand the GIL to the command thread at least every ``interval_s``.
-
-    :param interval_s: switch interval [s]
-    """
-    sys.setswitchinterval(interval_s)
 
 
 class Prepared(NamedTuple):
