@@ -24,7 +24,7 @@ speeds given), torque mode. Two cases: one wheel-speed reading for every command
 tachometer slower than the commands: the step reuses what it built from the reading) and a
 new reading before every command (nothing to reuse).
 
-Two more rows time this tree's step with real wheels' limits active (issue 11): the same
+Two more rows time this tree's step with real wheels' limits active: the same
 commands with a 6 W power limit and a 195 rad/s speed limit on wheels spinning at 150 to 190
 rad/s, so that every tick's bounds are tighter than ``max_torque`` (P / |Omega| <= 0.04 N m)
 and the exact bounded allocation runs; their ratio is to the old tree's step on the
@@ -129,8 +129,13 @@ class Case:
             out.append(command(i)[0])
         return (time.perf_counter_ns() - t0) / len(inputs)
 
-    def time_answer(self) -> float:
-        """Mean ns of ``answer_torque`` (settled, and speeds handled, outside the clock)."""
+    def time_answer(self, report: bool = False) -> float:
+        """
+        Mean ns of ``answer_torque``, with ``settle`` inside the clock when ``report``.
+
+        The wheel speeds are handled outside the clock, and so is ``settle`` without
+        ``report`` (the answer alone); with it, the answer plus the report (the node's path).
+        """
         rt = self.runtime
         total = 0
         self.u_answer = []
@@ -140,10 +145,16 @@ class Case:
                 rt.handle_speed_array(self.now, self.speed_msgs[k])
             t0 = time.perf_counter_ns()
             out = rt.answer_torque(self.now, msg)
+            if report:
+                rt.settle(self.now)
             total += time.perf_counter_ns() - t0
             rt.settle(self.now)
             self.u_answer.append(out[0].torques)
         return total / len(self.msgs)
+
+    def time_answer_report(self) -> float:
+        """Mean ns of ``answer_torque`` and ``settle``: the answer plus the report."""
+        return self.time_answer(report=True)
 
 
 class BoundCase:
@@ -195,6 +206,7 @@ def run(impls: Dict[str, Dict[str, ModuleType]], counts: Dict[str, int], seed: i
     for (case, name), c in cases.items():
         rows.append(((case, 'command()', name), c.time_command))
         rows.append(((case, 'answer_torque', name), c.time_answer))
+        rows.append(((case, 'answer + report', name), c.time_answer_report))
     near = rng.uniform(150.0, 190.0, size=(count, n)) * rng.choice([-1.0, 1.0], (count, n))
     for case in ('one reading', 'new reading per command'):
         bc = BoundCase(impls['new'], torques, near, case == 'new reading per command')
@@ -239,7 +251,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         ['new / old'] if 'old' in impls else [])
     lines = [head]
     for case in ('one reading', 'new reading per command'):
-        for what in ('command()', 'answer_torque'):
+        for what in ('command()', 'answer_torque', 'answer + report'):
             cells = [result[(case, what, name)] / 1e3 for name in impls]
             row = [case, what] + [f'{x:.1f}' for x in cells]
             if 'old' in impls:

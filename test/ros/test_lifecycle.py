@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-The managed lifecycle over DDS (issue 10 #3): ``change_state`` / ``get_state`` services.
+The managed lifecycle over DDS: ``change_state`` / ``get_state`` services.
 
 ``allocator_lifecycle_node`` starts unconfigured and answers nothing; configure validates
 (failure: stays unconfigured), activate makes outputs live, deactivate sends one zero-torque
