@@ -61,12 +61,10 @@ from rclpy.qos import QoSDurabilityPolicy, QoSProfile
 from rclpy.signals import SignalHandlerOptions
 from rclpy.time import Time
 from rosgraph_msgs.msg import Clock
-from rw_allocator.config.config import config_from_parameters
 from rw_allocator.config.table import PARAMETERS_BY_NAME
 from rw_allocator.control.step import StepInputs, StepState
 from rw_allocator.ros.allocator_node import typed_parameter
 from rw_allocator.runtime.allocator_runtime import build_step
-from rw_allocator.runtime.config_topic import config_yaml
 from rw_allocator.runtime.status import DIAGNOSTIC_SUFFIX, STATUS_NAMES
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String, UInt8MultiArray
@@ -743,10 +741,7 @@ class AllocatorClient:
         :param timeout: longest wait [s]
         :return: one result per parameter
         """
-        results = list(self._result(self.params.set_parameters(list(params)), timeout).results)
-        if any(r.successful for r in results):
-            self.wait_swapped()
-        return results
+        return list(self._result(self.params.set_parameters(list(params)), timeout).results)
 
     def set_parameters_atomically(self, params: Sequence[Parameter], timeout: float = 10.0
                                   ) -> SetParametersResult:
@@ -757,11 +752,7 @@ class AllocatorClient:
         :param timeout: longest wait [s]
         :return: the one result
         """
-        result = self._result(self.params.set_parameters_atomically(list(params)),
-                              timeout).result
-        if result.successful:
-            self.wait_swapped()
-        return result
+        return self._result(self.params.set_parameters_atomically(list(params)), timeout).result
 
     def get_parameters(self, names: Sequence[str], timeout: float = 10.0) -> Dict[str, Any]:
         """
@@ -788,35 +779,6 @@ class AllocatorClient:
         def has():
             return self.get_parameters([name])[name] == value
         assert self.spin_until(has, timeout), f'{name} did not become {value}'
-        self.wait_swapped()
-
-    def wait_swapped(self, timeout: float = REPLY_TIMEOUT) -> None:
-        """
-        Wait until the node's configuration in force is the one its parameters give.
-
-        The node accepts a change at once and swaps it in when its tables are built (the
-        commands in between are answered with the configuration in force): a test that must
-        see the change waits for ``~/config`` to carry it. Skipped while the node is not
-        active (no ``~/config`` then; activation swaps in what was accepted) and before its
-        first ``~/config``.
-
-        :param timeout: longest wait [s]
-        """
-        if self.node_active is False:
-            return
-        if self.node_active is None and not self.spin_until(lambda: self.config_text, 0.05):
-            return                          # not known to be active, and no ~/config yet
-        values = self.get_parameters(list(PARAMETERS_BY_NAME))
-        try:
-            expected = config_from_parameters(values)
-        except ValueError:                  # unconfigured: each value checked on its own
-            return
-
-        def swapped():
-            text = self.config_text
-            return text == config_yaml(expected, yaml.safe_load(text)['node'])
-        assert self.spin_until(swapped, timeout), (
-            f'~/config did not become the configuration of the parameters: {self.config_text}')
 
     # ------------------------------------------------------------------ lifecycle
     def call(self, client, request, timeout: float = 10.0):

@@ -38,10 +38,11 @@ an active node deactivates it first.
 The node is made of :mod:`~rw_allocator.ros.parameters` (the parameter bridge: descriptors,
 normalization, typed values, QoS advice), :mod:`~rw_allocator.ros.publishers` (every output
 and the records turned into messages) and this module (lifecycle, subscriptions, timers, the
-parameter hooks and the state file). A parameter change is validated in the on-set hook (a
-refusal answers the request) and built on a worker thread
-(:mod:`~rw_allocator.runtime.preparer`); the executor swaps it in between two inputs, so
-commands that arrive meanwhile are answered with the configuration in force and never wait.
+parameter hooks and the state file). A parameter request is validated and its tables built on
+a worker thread (:mod:`~rw_allocator.ros.deferred_parameters`) while the executor goes on
+answering commands with the configuration in force; it is then swapped in between two inputs,
+written to the state file off the command path, and only then answered: a command sent after
+a successful reply is answered with the new configuration.
 
 With ``state_file`` set, every accepted runtime change is kept in that file
 (:mod:`rw_allocator.runtime.state_file`) and re-applied at the next configure. A jump of the
@@ -56,7 +57,7 @@ from __future__ import annotations
 import math
 import sys
 import time
-from typing import Any, Callable, Dict, List, Optional, Tuple
+from typing import Any, Callable, Dict, List, NamedTuple, Optional, Tuple
 
 from geometry_msgs.msg import Vector3Stamped
 from rcl_interfaces.msg import SetParametersResult
@@ -74,6 +75,7 @@ from rw_allocator.config.config import (AllocatorConfig, config_from_parameters,
                                         geometry_given, GEOMETRY_PARAMETERS, NO_GEOMETRY)
 from rw_allocator.config.table import PARAMETERS, PARAMETERS_BY_NAME, ParamSpec
 from rw_allocator.ros import spin
+from rw_allocator.ros.deferred_parameters import DeferredParameters
 from rw_allocator.ros.markers import EnvelopeMarkers
 from rw_allocator.ros.parameters import (as_double, ConfigurationError, descriptor,
                                          qos_advice, reliability, typed_parameter)
@@ -83,7 +85,6 @@ from rw_allocator.runtime.allocator_runtime import (
     AllocatorRuntime, Candidate, CommandOutput, ConfigOutput, DEADLINE_NOTE,
     DiagnosticOutput, jump_threshold_ns, NODE_NAME, Output, ParameterRequest, Rejection,
     StatusOutput)
-from rw_allocator.runtime.preparer import Prepared, Preparer
 from rw_allocator.runtime.state_file import StateFileError, StateStore
 from rw_allocator.runtime.status import diagnostic_name
 from sensor_msgs.msg import JointState
@@ -108,8 +109,15 @@ ZERO_COMMAND_ACK_TIMEOUT_S = 0.5
 #: Shortest time between two ``~/envelope_markers`` of the diagnostics timer [s] (10 Hz).
 MARKERS_MIN_PERIOD_S = 0.1
 
-#: Longest wait at a cleanup for a change being built to finish [s].
-PREPARE_JOIN_TIMEOUT_S = 10.0
+
+class _Change(NamedTuple):
+    """A parameter change validated and built off the command path, ready to swap in."""
+
+    base: AllocatorConfig              #: the configuration in force it was merged into
+    changes: Dict[str, Any]            #: {table parameter: value} of the request
+    candidate: Optional[Candidate]     #: its tables, None when the change is refused
+    reason: str = ''                   #: why it is refused ('' when it is not)
+    markers: Optional[EnvelopeMarkers] = None   #: new markers (other wheels or frame)
 
 
 class AllocatorNode(LifecycleNode):
@@ -144,14 +152,11 @@ class AllocatorNode(LifecycleNode):
         #: the node's rules (the same core the offline replay runs); configure to cleanup
         self.runtime: Optional[AllocatorRuntime] = None
         self._state: Optional[StateStore] = None
-        #: the configuration the on-set hook validated, for the post-set hook
-        self._validated: Optional[AllocatorConfig] = None
-        #: the latest accepted configuration while it (or one before it) is being prepared:
-        #: the next change is merged into it; None when the one in force is the latest
-        self._accepted: Optional[AllocatorConfig] = None
-        #: builds accepted configurations off the command path (configure to cleanup)
-        self._preparer: Optional[Preparer] = None
-        self._worker_markers_key: Optional[Tuple[str, str]] = None
+        #: what the on-set hook validated and built, for the post-set hook to swap in
+        self._pending: Optional[_Change] = None
+        #: the change the post-set hook swapped in, for the state file (written off the
+        #: command path before the request is answered)
+        self._unkept: Optional[Tuple[AllocatorConfig, List[Parameter]]] = None
         #: whether the RMW reports the subscriptions' message_lost events
         self.message_lost_reported = True
         self._active = False
@@ -171,6 +176,9 @@ class AllocatorNode(LifecycleNode):
         self.add_pre_set_parameters_callback(self._pre_set)
         self.add_on_set_parameters_callback(self._on_set)
         self.add_post_set_parameters_callback(self._post_set)
+        #: the set-parameter services: each change prepared on a worker thread, swapped in
+        #: between two inputs, answered once in force
+        self._params = DeferredParameters(self, self._prepare_change, self._keep_later)
 
     # ------------------------------------------------------------------ lifecycle
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -194,7 +202,6 @@ class AllocatorNode(LifecycleNode):
         self.configure_error = None
         self._out = Publishers(self, cfg)
         self._create_inputs(cfg)
-        self._start_preparer(cfg)
         self._watch_clock_jumps(cfg)
         self._markers_for(cfg)
         self._diag_timer.reset()                   # inactive: the "inactive" status
@@ -215,7 +222,6 @@ class AllocatorNode(LifecycleNode):
         :param state: the state the transition starts from
         :return: SUCCESS
         """
-        self._finish_preparing()
         self._active = True
         self._diag_timer.reset()
         self._publish(self.runtime.announce(self._now()))
@@ -267,11 +273,7 @@ class AllocatorNode(LifecycleNode):
         be acknowledged: a writer destroyed at once may drop it.
         """
         self._active = False
-        if self._preparer is not None:             # first: no build runs past the cleanup
-            self._preparer.close()
-            self._preparer.join(PREPARE_JOIN_TIMEOUT_S)
-            self._preparer = None
-        self._validated = self._accepted = None
+        self._pending = self._unkept = None
         for destroy, entity in self._entities:
             destroy(entity)
         self._entities = []
@@ -408,8 +410,6 @@ class AllocatorNode(LifecycleNode):
         """Return a subscription callback: the runtime's handler at the node's time, published."""
         def callback(msg) -> None:
             if self._active:
-                if self._preparer.ready:
-                    self._on_prepared()
                 self._publish(handler(self._now(), msg))
         return callback
 
@@ -423,8 +423,6 @@ class AllocatorNode(LifecycleNode):
         if not self._active:
             self._drop()
             return
-        if self._preparer.ready:                 # swapped in between two inputs
-            self._on_prepared()
         rt = self.runtime
         now = self._now()
         self._publish(rt.answer_torque(now, msg))
@@ -438,8 +436,6 @@ class AllocatorNode(LifecycleNode):
         if not self._active:
             self._drop()
             return
-        if self._preparer.ready:
-            self._on_prepared()
         self._publish(self.runtime.handle_momentum(self._now(), msg))
         if self.runtime.momentum_mode and self._control_timer.is_canceled():
             self._control_timer.reset()
@@ -454,11 +450,9 @@ class AllocatorNode(LifecycleNode):
             self._publish(self.runtime.handle_wheel_enabled(self._now(), msg))
 
     def _on_control_tick(self) -> None:
-        if self._preparer is None:                 # a tick queued before a cleanup
-            return
-        if self._preparer.ready:
-            self._on_prepared()
         rt = self.runtime
+        if rt is None:                             # a tick queued before a cleanup
+            return
         now = self._now()
         self._publish(rt.answer_control_tick(now))
         self._publish(rt.settle(now))
@@ -475,7 +469,6 @@ class AllocatorNode(LifecycleNode):
         out = self._out
         if out is None:                            # a tick queued before a cleanup
             return
-        self._on_prepared()                        # no input came since it was built
         now = self._now()
         out.refresh()
         if not self._active:
@@ -526,7 +519,9 @@ class AllocatorNode(LifecycleNode):
 
         Unconfigured, there is no configuration in force to merge into: ``configure``
         validates the whole. Configured, the candidate (configuration in force plus the
-        request) is validated and its tables built; ``_post_set`` swaps it in.
+        request) was validated and its tables built on the parameter worker
+        (:meth:`_prepare_change`) while commands went on; a change the node sets itself is
+        built here. ``_post_set`` swaps it in.
         """
         if self.runtime is None:
             reasons = [r for p in params if p.name in PARAMETERS_BY_NAME
@@ -534,13 +529,16 @@ class AllocatorNode(LifecycleNode):
             return SetParametersResult(successful=not reasons, reason='; '.join(reasons))
         # the runtime owns the table's parameters; rclpy's own (use_sim_time) pass through
         changes = {p.name: p.value for p in params if p.name in PARAMETERS_BY_NAME}
-        self._validated = None
+        self._pending = None
         if not changes:
             return SetParametersResult(successful=True)
-        try:
-            self._validated = self.runtime.validate(changes, self._accepted)
-        except ValueError as exc:
-            return SetParametersResult(successful=False, reason=str(exc))
+        change = self._params.prepared
+        if not (isinstance(change, _Change) and change.base is self.runtime.config
+                and change.changes == changes):
+            change = self._prepare_change(params)
+        if change.candidate is None:
+            return SetParametersResult(successful=False, reason=change.reason)
+        self._pending = change
         return SetParametersResult(successful=True)
 
     def _post_set(self, params: List[Parameter]) -> None:
@@ -551,63 +549,52 @@ class AllocatorNode(LifecycleNode):
             self._given.update(p.name for p in params if p.name in GEOMETRY_PARAMETERS)
             self._set_unconfigured.update(p.name for p in params if p.name in PARAMETERS_BY_NAME)
             return
-        cfg, self._validated = self._validated, None
-        if cfg is None:
+        change, self._pending = self._pending, None
+        if change is None:
             return
-        self._accepted = cfg
-        self._keep(cfg, params)
-        self._preparer.submit(cfg)
+        self._swap(change)
+        if self._params.prepared is None:          # set by the node itself: kept at once
+            self._keep(change.candidate.config, params)
+        else:                                      # a request: kept before it is answered
+            self._unkept = (change.candidate.config, params)
 
     # ------------------------------------------------------------------ the swap
-    def _start_preparer(self, cfg: AllocatorConfig) -> None:
-        """Start the worker that builds accepted changes (the executor swaps them in)."""
-        self._worker_markers_key = (cfg.config_id, cfg.frame_id)
-        name = self.get_fully_qualified_name()
+    def _prepare_change(self, params: List[Parameter]) -> Optional[_Change]:
+        """
+        Validate a change against the configuration in force and build what it needs.
 
-        def build(config: AllocatorConfig):
-            # the worker thread: the tables, the ~/config text and (for other wheels or
-            # another frame) the envelope markers
-            candidate = Candidate.of(config, name)
-            key = (config.config_id, config.frame_id)
-            markers = None
-            if key != self._worker_markers_key:
-                markers = EnvelopeMarkers(config, config.frame_id)
-                self._worker_markers_key = key
-            return candidate, markers, key
-        self._preparer = Preparer(build)
+        Runs on the parameter worker for a request (commands are answered meanwhile), in the
+        on-set hook for a change the node sets itself.
 
-    def _finish_preparing(self, timeout_s: float = 30.0) -> None:
-        """Swap in what is being prepared now, waiting for it (activation: no command yet)."""
-        if self._preparer is not None and self._preparer.wait(timeout_s):
-            self._on_prepared()
-
-    def _on_prepared(self) -> None:
-        """Swap in every change the worker finished, in order (between two inputs)."""
-        if self._preparer is None or self.runtime is None:
-            return
-        for prepared in self._preparer.take():
-            self._swap(prepared)
-        if not self._preparer.busy:
-            self._accepted = None
-
-    def _swap(self, prepared: Prepared) -> None:
-        """Apply one prepared change; one the step refused is undone through the server."""
+        :param params: the parameters of the request
+        :return: the change (refused or built), None while unconfigured or when no table
+            parameter is set
+        """
         rt = self.runtime
-        if prepared.error is not None:
-            reason = str(prepared.error)
-            self.get_logger().error(f'parameter change refused while it was prepared: {reason}')
-            self._publish(rt.reject(self._now(), 'invalid_input', reason))
-            self._accepted = None
-            old, new = rt.config.parameters(), prepared.key.parameters()
-            back = [typed_parameter(PARAMETERS_BY_NAME[name], old[name]) for name in old
-                    if name in PARAMETERS_BY_NAME and old[name] != new.get(name)]
-            if back:
-                self.set_parameters(back)
-            return
-        candidate, markers, key = prepared.result
+        if rt is None:
+            return None
+        params = self._pre_set(params)
+        changes = {p.name: p.value for p in params if p.name in PARAMETERS_BY_NAME}
+        if not changes:
+            return None
+        base = rt.config
+        try:
+            config = rt.validate(changes, base)
+        except ValueError as exc:
+            return _Change(base, changes, None, str(exc))
+        candidate = Candidate.of(config, self.get_fully_qualified_name())
+        key = (config.config_id, config.frame_id)
+        markers = EnvelopeMarkers(config, config.frame_id) if key != self._markers_key else None
+        return _Change(base, changes, candidate, '', markers)
+
+    def _swap(self, change: _Change) -> None:
+        """Apply one built change: a new snapshot between two inputs, then timers and logs."""
+        rt = self.runtime
+        candidate = change.candidate
         changed = candidate.config.config_id != rt.config.config_id
-        if markers is not None:
-            self._markers, self._markers_key = markers, key
+        if change.markers is not None:
+            cfg = candidate.config
+            self._markers, self._markers_key = change.markers, (cfg.config_id, cfg.frame_id)
         outputs = rt.apply(candidate, now_ns=self._now())
         cfg = candidate.config
         if abs(self._control_timer.timer_period_ns * 1e-9 - 1.0 / cfg.control_rate_hz) > 1e-12:
@@ -626,13 +613,33 @@ class AllocatorNode(LifecycleNode):
             for w in cfg.warnings:
                 self.get_logger().warn(w)
 
+    def _keep_later(self) -> Optional[Callable[[], Optional[Callable[[], None]]]]:
+        """Return the state-file write of the change just swapped in, for the worker."""
+        unkept, self._unkept = self._unkept, None
+        state = self._state
+        if unkept is None or state is None:
+            return None
+        cfg, params = unkept
+        values = cfg.parameters()
+        saved = {p.name: values[p.name] for p in params if p.name in values}
+
+        def write() -> Callable[[], None]:
+            error = state.record(saved)                  # the worker: file I/O
+            return lambda: self._kept(error)             # the executor: log and diagnostics
+        return write
+
     def _keep(self, cfg: AllocatorConfig, params: List[Parameter]) -> None:
-        """Write an applied change to the state file (before the service answers)."""
+        """Write an applied change to the state file (a change the node set itself)."""
         if self._state is None:
             return
         values = cfg.parameters()
-        error = self._state.record({p.name: values[p.name] for p in params
-                                    if p.name in values})
+        self._kept(self._state.record({p.name: values[p.name] for p in params
+                                       if p.name in values}))
+
+    def _kept(self, error: Optional[str]) -> None:
+        """Log and report the state-file write of a change (``error``: why it failed)."""
+        if self.runtime is None:
+            return
         if error is not None:
             self.get_logger().error(f'state_file: {error}: the change is in force but a '
                                     f'restart would lose it')
@@ -672,6 +679,7 @@ class AllocatorNode(LifecycleNode):
         if self._active and self.context.ok():
             self.trigger_shutdown()
         self._teardown()
+        self._params.close()
         super().destroy_node()
 
     def _now(self) -> int:

@@ -30,8 +30,7 @@ messages. The parts it is made of:
   parameter values);
 - :mod:`~rw_allocator.runtime.health_wiring`: what the health monitor is given and may
   disable;
-- :mod:`~rw_allocator.runtime.status`: the status values, diagnostics and their levels;
-- :mod:`~rw_allocator.runtime.preparer`: configure-time work off the command path.
+- :mod:`~rw_allocator.runtime.status`: the status values, diagnostics and their levels.
 
 Answer first: a command's wheel torques go out before its report is built.
 :meth:`AllocatorRuntime.answer_torque` (and :meth:`~AllocatorRuntime.answer_control_tick`)

@@ -1514,33 +1514,7 @@ def test_topic_speed_targets_are_dropped_by_a_change_that_puts_them_beyond_the_l
     assert rt.snapshot.speed_targets is None                      # 150 > 100: dropped
 
 
-# ---------------------------------------------------------------------- the preparer
-def test_the_preparer_builds_in_order_off_the_thread_and_hands_back_errors():
-    import threading
-    from rw_allocator.runtime.preparer import Preparer
-    threads = []
-
-    def build(key):
-        threads.append(threading.current_thread())
-        if key == 'bad':
-            raise ValueError('invalid configuration: bad')
-        return key.upper()
-    prep = Preparer(build)
-    try:
-        for key in ('a', 'bad', 'c'):
-            prep.submit(key)
-        assert prep.busy
-        assert prep.wait(timeout=30.0) and prep.ready and prep.busy     # built, not taken
-        done = prep.take()
-        assert [(d.key, d.result) for d in done] == [('a', 'A'), ('bad', None), ('c', 'C')]
-        assert str(done[1].error) == 'invalid configuration: bad' and done[0].error is None
-        assert not prep.busy and prep.take() == []
-        assert all(t is not threading.current_thread() for t in threads)
-    finally:
-        prep.close()
-    assert prep.join(timeout=30.0)
-
-
+# ---------------------------------------------------------------------- validate, then build
 def test_a_prepared_candidate_applies_as_one_prepared_at_once():
     # the node validates at once and builds on the worker: the swap is the same apply
     one, two = runtime(), runtime()
