@@ -24,6 +24,10 @@ CHECK_TIERS := unit lint
 PYTEST := $(BIN)/python -m pytest
 # extra pytest arguments for every tier, e.g. `make check PYTEST_ARGS='-x -q'`
 PYTEST_ARGS ?=
+# the tiers that run on every core (pytest-xdist); the ros tier stays serial (each of its
+# tests starts DDS processes and waits for discovery), lint is one process anyway
+PARALLEL_TIERS := unit property integration
+XDIST ?= -n 2
 
 # Run the tiers named in $(1) one after another: each pytest's own summary line, then a table
 # of tier, exit status, tests passed and failed and wall time [s], and one closing line of the
@@ -33,7 +37,8 @@ define run_tiers
 	for t in $(1); do \
 	    echo "== tier $$t: pytest test/$$t"; \
 	    start=$$(date +%s.%N); \
-	    { $(PYTEST) test/$$t $(PYTEST_ARGS); echo $$? > $$log.rc; } | tee $$log; rc=$$(cat $$log.rc); \
+	    par=''; case ' $(PARALLEL_TIERS) ' in *" $$t "*) par='$(XDIST)';; esac; \
+	    { $(PYTEST) test/$$t $$par $(PYTEST_ARGS); echo $$? > $$log.rc; } | tee $$log; rc=$$(cat $$log.rc); \
 	    secs=$$(echo "$$(date +%s.%N) $$start" | awk '{printf "%.1f", $$1 - $$2}'); \
 	    p=$$(tail -n 1 $$log | grep -oE '[0-9]+ passed' | grep -oE '[0-9]+' || echo 0); \
 	    f=$$(tail -n 1 $$log | grep -oE '[0-9]+ (failed|error|errors)' | grep -oE '[0-9]+' \

@@ -172,9 +172,9 @@ STATUS_FIELDS: Tuple[StatusField, ...] = (
                 'Enabled wheels the health monitor finds failed (health.mode report; disable '
                 'disables them).'),
     StatusField('inputs_lost', 'count',
-                'Inputs the middleware lost before the node took them, since the start or '
-                'the last reset_counters (message_lost events; 0 where the RMW does not '
-                'report them).'),
+                'Inputs the middleware reports lost (message_lost events), since the start '
+                'or the last reset_counters; Fast DDS reports no overwrite of a full '
+                'keep-last history (size qos.depth for the rate).'),
     StatusField('commands_dropped', 'count',
                 'Commands received and not answered (the node inactive), since the start or '
                 'the last reset_counters.'),
