@@ -36,9 +36,10 @@ the switch interval :data:`SWITCH_INTERVAL_S` bounds how long a command waits fo
 
 from __future__ import annotations
 
+import concurrent.futures
 from concurrent.futures import ThreadPoolExecutor
 import sys
-from typing import Any, Callable, List, Optional
+from typing import Any, Callable, List, Optional, Tuple
 
 from rcl_interfaces.msg import SetParametersResult
 from rcl_interfaces.srv import SetParameters, SetParametersAtomically
@@ -49,6 +50,9 @@ from rclpy.task import Future
 #: The interpreter's switch interval while a node runs [s]: the longest a callback waits for
 #: the worker thread to hand over the GIL (Python's default is 5 ms).
 SWITCH_INTERVAL_S = 0.0005
+
+#: How often the executor looks for a finished job while the worker has one [s].
+POLL_PERIOD_S = 0.002
 
 
 class DeferredParameters:
@@ -73,6 +77,11 @@ class DeferredParameters:
         self._finish = finish
         self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix='rw_params')
         self._tail: Optional[Future] = None
+        #: (worker job, future of the awaiting coroutine), in submission order
+        self._jobs: List[Tuple[concurrent.futures.Future, Future]] = []
+        # the executor looks at the worker's jobs while some are running: nothing crosses
+        # from the worker into the executor (rclpy's executors are not thread-safe)
+        self._poll = node.create_timer(POLL_PERIOD_S, self._on_poll, autostart=False)
         #: what ``prepare`` returned for the change rclpy is setting now (None otherwise)
         self.prepared: Any = None
         sys.setswitchinterval(SWITCH_INTERVAL_S)
@@ -85,20 +94,10 @@ class DeferredParameters:
             srv.callback = callbacks[srv.srv_type]
 
     def close(self) -> None:
-        """Stop the worker (a change being prepared is finished first)."""
+        """Stop the worker (a change being prepared is finished first) and the poll timer."""
         self._worker.shutdown(wait=True, cancel_futures=True)
-
-    def submit(self, params: List[Parameter]) -> None:
-        """
-        Set parameters as a request would, from the node itself (answered to nobody).
-
-        :param params: the parameters, set all or none
-        """
-        executor = self._node.executor
-        if executor is None:
-            self._node.set_parameters_atomically(params)
-        else:
-            executor.create_task(self._set, params)
+        self._poll.cancel()
+        self._node.destroy_timer(self._poll)
 
     # ------------------------------------------------------------------ the services
     async def _set_parameters(self, request: Any, response: Any) -> Any:
@@ -139,20 +138,21 @@ class DeferredParameters:
     def _off_thread(self, fn: Callable[[], Any]) -> Future:
         """Run ``fn`` on the worker; the future completes in the executor's thread."""
         future = Future()
-        executor = self._node.executor
-
-        def done(result: Any, error: Optional[BaseException]) -> None:
-            if error is None:
-                future.set_result(result)
-            else:
-                future.set_exception(error)
-
-        def run() -> None:
-            try:
-                result, error = fn(), None
-            except Exception as exc:       # handed to the awaiting coroutine
-                result, error = None, exc
-            executor.create_task(done, result, error)
-
-        self._worker.submit(run)
+        self._jobs.append((self._worker.submit(fn), future))
+        if self._poll.is_canceled():
+            self._poll.reset()
         return future
+
+    def _on_poll(self) -> None:
+        """Hand what the worker finished to the coroutines awaiting it (executor thread)."""
+        waiting = []
+        for job, future in self._jobs:
+            if not job.done():
+                waiting.append((job, future))
+            elif job.exception() is not None:
+                future.set_exception(job.exception())
+            else:
+                future.set_result(job.result())
+        self._jobs = waiting
+        if not waiting:
+            self._poll.cancel()

@@ -293,7 +293,9 @@ def test_configure_cleanup_cycles_leave_no_destroyed_entities(tmp_path, executor
             ex.spin_once(timeout_sec=0.1)            # raised InvalidHandle (single)
             assert _entity_counts(node) == unconfigured
         assert counts[0] == counts[1] == counts[2], counts
-        assert counts[0][0] == 7 and counts[0][1] == 2        # subscriptions, timers
+        # what configure creates: 7 subscriptions, 2 timers (the node's own parameter-worker
+        # poll timer exists from construction on)
+        assert counts[0][0] - unconfigured[0] == 7 and counts[0][1] - unconfigured[1] == 2
     finally:
         ex.shutdown(timeout_sec=1.0)
         node.destroy_node()
