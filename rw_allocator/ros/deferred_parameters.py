@@ -43,6 +43,7 @@ from typing import Any, Callable, List, Optional, Tuple
 
 from rcl_interfaces.msg import SetParametersResult
 from rcl_interfaces.srv import SetParameters, SetParametersAtomically
+from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterNotDeclaredException
 from rclpy.parameter import Parameter
 from rclpy.task import Future
@@ -51,8 +52,8 @@ from rclpy.task import Future
 #: the worker thread to hand over the GIL (Python's default is 5 ms).
 SWITCH_INTERVAL_S = 0.0005
 
-#: How often the executor looks for a finished job while the worker has one [s].
-POLL_PERIOD_S = 0.002
+#: How often the executor looks for a finished job of the worker [s].
+POLL_PERIOD_S = 0.005
 
 
 class DeferredParameters:
@@ -79,9 +80,11 @@ class DeferredParameters:
         self._tail: Optional[Future] = None
         #: (worker job, future of the awaiting coroutine), in submission order
         self._jobs: List[Tuple[concurrent.futures.Future, Future]] = []
-        # the executor looks at the worker's jobs while some are running: nothing crosses
-        # from the worker into the executor (rclpy's executors are not thread-safe)
-        self._poll = node.create_timer(POLL_PERIOD_S, self._on_poll, autostart=False)
+        # the executor looks at the worker's jobs: nothing crosses from the worker into the
+        # executor (rclpy's executors are not thread-safe); a look with no job costs nothing.
+        # Steady time: with use_sim_time a simulator waiting for the reply stops the clock.
+        self._poll = node.create_timer(POLL_PERIOD_S, self._on_poll,
+                                       clock=Clock(clock_type=ClockType.STEADY_TIME))
         #: what ``prepare`` returned for the change rclpy is setting now (None otherwise)
         self.prepared: Any = None
         sys.setswitchinterval(SWITCH_INTERVAL_S)
@@ -139,12 +142,12 @@ class DeferredParameters:
         """Run ``fn`` on the worker; the future completes in the executor's thread."""
         future = Future()
         self._jobs.append((self._worker.submit(fn), future))
-        if self._poll.is_canceled():
-            self._poll.reset()
         return future
 
     def _on_poll(self) -> None:
         """Hand what the worker finished to the coroutines awaiting it (executor thread)."""
+        if not self._jobs:
+            return
         waiting = []
         for job, future in self._jobs:
             if not job.done():
@@ -154,5 +157,3 @@ class DeferredParameters:
             else:
                 future.set_result(job.result())
         self._jobs = waiting
-        if not waiting:
-            self._poll.cancel()
