@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-``~/envelope_markers`` decoded from a real node (issue 10 #9): the vertices are the envelope's.
+``~/envelope_markers`` decoded from a real node: the vertices are the envelope's.
 
 The reference is the brute-force hull of the projected hypercube (qhull over all 2^n saturated
 corners, as test/unit/test_envelope_hull.py), not the code under test.

@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-Per-topic QoS (issue 10 #5) over DDS.
+Per-topic QoS over DDS.
 
 A sensor-data (best-effort) tachometer is matched by default, and an incompatible publisher is
 logged with the policy that actually mismatched.

@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-Issue 11 over real DDS: the wheel-limit, target and health parameters, topics and outputs.
+Real wheels over real DDS: the wheel-limit, target and health parameters, topics and outputs.
 
 The node runs as its own process (the installed executable with a params file); the
 reference for every answer is the allocation step of the same configuration called in this
@@ -53,7 +53,7 @@ TORQUE_B = (0.03, -0.08, 0.05)                                 #: [N m]
 
 
 class Extra:
-    """The issue 11 topics of one client: speed targets out, bounds and health in."""
+    """The real-wheel topics of one client: speed targets out, bounds and health in."""
 
     def __init__(self, client):
         node = client.node

@@ -215,7 +215,8 @@ class SteadyCommands:
         """
         deadline = time.monotonic() + timeout
         while not done():
-            assert time.monotonic() < deadline, f'{what}: not within {timeout} s'
+            if time.monotonic() >= deadline:
+                raise AssertionError(f'{what}: not within {timeout} s')
             now = time.monotonic_ns()
             if send and now >= self._next:
                 self._publish(lo, hi, in_change)

@@ -12,7 +12,7 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""The ``~/config`` YAML: every parameter and the config id, read back exactly (issue 10)."""
+"""The ``~/config`` YAML: every parameter and the config id, read back exactly."""
 
 import numpy as np
 import pytest
@@ -29,7 +29,7 @@ import yaml
     {'wheel_axes': [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.1, 0.2, 0.3],
      'max_momentum': [1.0, 2.0, 3.0, 4.000000000000001], 'wheel_assembly': 'rwa: "b"',
      'frame_id': 'sc1/body', 'state_file': '/tmp/x y.yaml'},   # quoting, float last bits
-    # issue 11: limits, friction, control axes, speed targets and health travel too
+    # limits, friction, control axes, speed targets and health travel too
     {'power_limit': [1.0 / 3.0], 'max_speed': [600.0], 'min_torque': [0.001],
      'friction.coulomb': [0.002], 'friction.static': [0.003], 'friction.stribeck_speed': [0.5],
      'friction.viscous': [1e-5], 'friction.feedforward': True, 'control_axes': [0.0, 0.6, 0.8],

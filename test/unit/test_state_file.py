@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-The ``state_file`` (issue 9, failure 13): runtime changes kept atomically, torn files refused.
+The ``state_file``: runtime changes kept atomically, torn files refused.
 
 A wheel disabled at run time came back enabled after a crash. These tests drive the pure file
 logic (no ROS): a round trip, every byte offset of a torn write, a crash between the temp file
@@ -153,7 +153,7 @@ def test_an_unreadable_file_is_refused(tmp_path):
 
 
 def test_a_failed_write_leaves_the_old_file_no_temp_and_says_why(tmp_path, monkeypatch):
-    # issue 9 round 2: an fsync error left state.json.tmp behind and only raised
+    # an fsync error must leave no state.json.tmp behind
     path = tmp_path / 'state.json'
     store = StateStore(path)
     assert store.record(DISABLED) is None
