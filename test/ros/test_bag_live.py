@@ -143,7 +143,7 @@ def test_four_wheel_bag_replays_without_a_params_file(domain, tmp_path, capsys):
     """
     A bag of a four-wheel node in /sc1 replays with the bag's own configuration.
 
-    Issue 10 point 7: a four-wheel bag replayed against the six-wheel defaults gave
+    A four-wheel bag replayed against the six-wheel defaults must not give
     "max |diff| inf". The node publishes ``~/config`` (transient local) at activation;
     ``record --node`` subscribes to it with a transient-local subscription and so records it
     although it was published before the recorder started. ``replay`` without
@@ -384,7 +384,7 @@ def _joint_rows(path: Path, topic: str) -> np.ndarray:
 
 def test_live_bounds_targets_and_health_equal_the_offline_replay(domain, tmp_path):
     """
-    Issue 11 through the running node: ~/wheel_bounds, ~/wheel_health and the answers.
+    Real wheels through the running node: ~/wheel_bounds, ~/wheel_health and the answers.
 
     The closed loop's speeds and commands, plus a wheel_speed_targets JointState every
     0.5 s, go through the node with power and speed limits and the health monitor on

@@ -373,7 +373,7 @@ def test_tach_deadline_watchdog_turns_feedback_off(launch_fresh):
     client.node.destroy_publisher(plain)
 
 
-# ---------------------------------------------------------------------- issue 9
+# ---------------------------------------------------------------------- robustness
 def test_a_joint_state_with_a_repeated_wheel_name_is_rejected(rig):
     # failure 9: the repeated name's last value used to win
     client = rig.client
@@ -399,7 +399,7 @@ def test_stale_speeds_at_the_momentum_limit_stop_holding_the_wheels(rig):
     held = client.command(torque_B)
     assert held['tach_fresh'] == 1.0 and held['saturated_wheels'] == 6.0
     assert np.abs(held.u).max() < np.abs(free).max() * 1e-9
-    # issue 11: no wheel has outward headroom, so the envelope at this state does not hold
+    # no wheel has outward headroom, so the envelope at this state does not hold
     # the command: scaled along its direction (to zero), and counted as scaled
     assert held['scaled'] == 1.0 and held['state_envelope_valid'] == 1.0
     SENT[SCALED] += 1

@@ -258,7 +258,7 @@ SYMMETRIC_EIGHT = {                        # symmetric.count 8 with the default 
                          ids=['6 to 8 wheels', '6 to 4 wheels', '6 to 5 wheels',
                               'symmetric.count 8'])
 def test_a_wheel_count_change_after_commands_keeps_the_node_alive(rig, change):
-    # issues 8 and 9: after a command, the diagnostics timer read the old report against the
+    # after a command, the diagnostics timer read the old report against the
     # new wheels (IndexError in status.py) and the node died
     client = rig.client
     speeds = fresh_speeds(rig, 9)
@@ -276,7 +276,7 @@ def test_a_wheel_count_change_after_commands_keeps_the_node_alive(rig, change):
     assert second.values['enabled_wheels'] == ' '.join(cfg.wheel_names)
     assert rig.proc.alive, rig.proc.output()
     reply = check_command(rig, cfg, None)                # answered with the new length
-    # issue 10 #2: the status keeps its positions whatever the wheel count
+    # the status keeps its positions whatever the wheel count
     assert reply.u.size == cfg.n and reply.status.size == len(FIELD)
     assert rig.proc.alive
 
@@ -302,7 +302,7 @@ INVALID = [
     ([('allocation_law', 3)], 'Wrong parameter type'),
     ([('qos.depth', 5)], 'qos.depth'),                                 # read-only
     ([('tach_timeout', 0.0)], 'tach_timeout'),                         # must be > 0
-    # issue 9: every rate and timeout has an upper bound, in rclpy's range and the core's
+    # every rate and timeout has an upper bound, in rclpy's range and the core's
     ([('diagnostics_rate_hz', 1e6)], 'diagnostics_rate_hz'),           # took 99 % of a core
     ([('control_rate_hz', 1e4)], 'control_rate_hz'),
     ([('tach_timeout', 1e6)], 'tach_timeout'),
@@ -354,7 +354,7 @@ def test_atomic_is_all_or_nothing_and_plain_is_one_by_one(rig):
     1e-10, 0.0,                     # at and below the rank tolerance: one axis lost
 ])
 def test_nearly_coplanar_wheels_never_blow_up(rig, eps):
-    # whatever the core decides for such an array (issue 9: what it cannot represent it
+    # whatever the core decides for such an array (what it cannot represent it
     # refuses at validation), the node decides the same, and then never blows up
     client = rig.client
     speeds = fresh_speeds(rig, 22)
@@ -386,7 +386,7 @@ def test_file_values_match_the_loader(rig):
 
 # ---------------------------------------------------------------------- state_file
 def test_runtime_changes_survive_a_restart_through_the_state_file(launch_fresh, tmp_path):
-    # issue 9, failure 13: a wheel disabled at run time came back enabled after a restart
+    # a wheel disabled at run time must stay disabled after a restart
     state = tmp_path / 'state.json'
     params = {**PARAMS, 'state_file': str(state)}
     rig = launch_fresh(params)
@@ -408,7 +408,7 @@ def test_runtime_changes_survive_a_restart_through_the_state_file(launch_fresh, 
     assert reply.u[2] == 0.0                                   # still failed
 
 
-# ---------------------------------------------------------------------- issue 10
+# ---------------------------------------------------------------------- GNC integration
 def test_config_topic_is_latched_and_follows_every_accepted_change(rig):
     from rclpy.qos import QoSDurabilityPolicy, QoSProfile
     from rw_allocator.runtime.config_topic import config_from_yaml
@@ -437,7 +437,7 @@ def test_config_topic_is_latched_and_follows_every_accepted_change(rig):
 
 
 def test_declared_ranges_only_where_both_bounds_are_finite():
-    # issue 10 #11: "> 0" parameters were declared [0, 1.8e308] (useless rqt sliders)
+    # "> 0" parameters must not be declared [0, 1.8e308] (useless rqt sliders)
     from rw_allocator.config.table import PARAMETERS
     from rw_allocator.ros.allocator_node import descriptor
     for spec in PARAMETERS:

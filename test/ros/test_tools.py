@@ -15,7 +15,7 @@
 """
 ``rw-allocator param``, ``lifecycle`` and ``allocate --body-torque`` against a real node.
 
-Issue 10 point 8 (PyPI has no ros2cli): the tools call the standard rcl_interfaces and
+PyPI has no ros2cli: the tools call the standard rcl_interfaces and
 lifecycle_msgs services of ``allocator_node`` / ``allocator_lifecycle_node``, started as
 subprocesses in ``/sc1`` on this module's own domain. Exit status 0 done, 1 refused by the
 node (with its reason, verbatim), 2 usage or node not found. Every wait is bounded.
