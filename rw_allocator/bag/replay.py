@@ -61,7 +61,8 @@ from rw_allocator.bag.messages import deserialize, known_type, MessageError
 from rw_allocator.bag.replay_config import (BagConfig, choose_config, load_replay_config,
                                             read_bag_config, with_overrides)
 from rw_allocator.bag.replay_order import node_order, PARAMETER_EVENTS_ROLE
-from rw_allocator.bag.replay_outputs import COMPARED_TYPES, Outputs, Recorded, relative_topic
+from rw_allocator.bag.replay_outputs import (COMPARED_TYPES, OutputWriter, Recorded,
+                                             relative_topic)
 from rw_allocator.bag.replay_summary import format_summary, partial_counts, ReplayResult
 from rw_allocator.bag.storage import BagWriter, iter_messages, open_bag, why
 from rw_allocator.config.config import AllocatorConfig
@@ -303,7 +304,7 @@ def _replay_into(reader: Reader, writer: Optional[BagWriter], config: AllocatorC
     out_name = {c.id: name for c, name in plan.copied}
     kept = _add_topics(writer, plan, warning) if writer is not None else {}
     runtime = AllocatorRuntime(config, result.start_ns, result.node_name)
-    out = Outputs(runtime, writer, ns)
+    out = OutputWriter(runtime, writer, ns)
     out.emit(runtime.announce(result.start_ns))         # ~/config at activation
     recorded = Recorded(config.wheel_names)
     undecodable: Dict[str, int] = {}
@@ -345,7 +346,7 @@ def _replay_into(reader: Reader, writer: Optional[BagWriter], config: AllocatorC
     return tally
 
 
-def _finish(result: ReplayResult, runtime: AllocatorRuntime, out: Outputs,
+def _finish(result: ReplayResult, runtime: AllocatorRuntime, out: OutputWriter,
             recorded: Optional[Recorded], ns: str, warning: Callable[..., None]) -> None:
     """Fill the result: counters, rejections, the replayed series and the comparison."""
     result.torque_steps, result.momentum_steps = runtime.steps

@@ -16,7 +16,7 @@
 """
 What a replay writes: the runtime's records as the messages the node publishes.
 
-:class:`Outputs` writes them into the output bag (at the log time of what produced them) and
+:class:`OutputWriter` writes them into the output bag (at the log time of what produced them) and
 keeps the compared series; :class:`Recorded` keeps the outputs the input bag recorded, for
 ``--compare``.
 """
@@ -34,6 +34,7 @@ from rw_allocator.runtime import topics
 from rw_allocator.runtime.allocator_runtime import (AllocatorRuntime, CommandOutput, ConfigOutput,
                                                     DiagnosticOutput, Output, ParameterRequest,
                                                     Rejection, StatusOutput)
+from rw_allocator.runtime.outputs import STATUS_TOPICS
 from rw_allocator.runtime.status import STATUS_LABEL, STATUS_NAMES
 from rw_allocator.runtime.topics import OUTPUT_TOPICS
 
@@ -77,7 +78,7 @@ def element_names(topic: str, msgtype: str, msg: Any,
     return values, names
 
 
-class Outputs:
+class OutputWriter:
     """Write what the runtime returns, as the node publishes it, and keep the series."""
 
     def __init__(self, runtime: AllocatorRuntime, writer: Optional[BagWriter], ns: str):
@@ -132,21 +133,22 @@ class Outputs:
                     o.level, o.name, o.message, o.hardware_id, o.key_values, o.t_ns))
             elif isinstance(o, ConfigOutput):
                 self._put(topics.CONFIG, o.t_ns, string(o.yaml))
+            # a TimerOutput: the replay runs the timers itself (AllocatorRuntime.advance)
 
     def _status(self, o: StatusOutput) -> None:
-        """Write the status topics of one step, in the node's order."""
+        """Write the status topics of one step (:data:`STATUS_TOPICS`, the node's order)."""
         t, stamp, frame = o.t_ns, o.stamp_ns, o.config.frame_id
-        self._put(topics.ALLOCATION_STATUS, t, float64_array(o.values, STATUS_LABEL))
-        self._put(topics.ALLOCATION_FIELDS, t, joint_state_of(o.fields_joint_state(), stamp))
-        self._put(topics.WHEEL_STATUS, t, joint_state_of(o.wheel_status_fields(), stamp))
-        for topic, v in ((topics.COMMANDED_TORQUE, o.commanded_torque_B),
-                         (topics.ACHIEVED_TORQUE, o.achieved_torque_B),
-                         (topics.UNALLOCATED_TORQUE, o.unallocated_torque_B)):
-            self._put(topic, t, vector3_stamped(v, stamp, frame))
-        self._put(topics.WHEEL_BOUNDS, t, joint_state_of(o.wheel_bounds_fields(), stamp))
-        health = o.wheel_health_fields()
-        if health is not None:
-            self._put(topics.WHEEL_HEALTH, t, joint_state_of(health, stamp))
+        for topic, kind, fields_of, label in STATUS_TOPICS:
+            values = fields_of(o)
+            if values is None:
+                continue
+            if kind == 'array':
+                msg = float64_array(values, label)
+            elif kind == 'joint_state':
+                msg = joint_state_of(values, stamp)
+            else:
+                msg = vector3_stamped(values, stamp, frame)
+            self._put(topic, t, msg)
 
 
 class Recorded:

@@ -16,9 +16,10 @@
 ``allocator_node``: the ROS 2 shell around the runtime core (:mod:`rw_allocator.runtime`).
 
 A managed (lifecycle) node. Each callback hands its message and the node's time to the runtime
-and publishes the records it returns: the answer (``wheel_torque_commands``, then
-``wheel_commands``) first, and only then the step's report (:meth:`AllocatorRuntime.settle`)
-and whatever follows from it.
+and publishes the records it returns, in order: the answer (``wheel_torque_commands``, then
+``wheel_commands``) first; the step's report is built only after it went out (the runtime's
+:class:`~rw_allocator.runtime.outputs.Outputs`). The control timer runs as the runtime's
+:class:`~rw_allocator.runtime.outputs.TimerOutput` records say.
 
 Two executables, one class (:class:`AllocatorNode`):
 
@@ -84,7 +85,7 @@ from rw_allocator.runtime import topics
 from rw_allocator.runtime.allocator_runtime import (
     AllocatorRuntime, Candidate, CommandOutput, ConfigOutput, DEADLINE_NOTE,
     DiagnosticOutput, jump_threshold_ns, NODE_NAME, Output, ParameterRequest, Rejection,
-    StatusOutput)
+    StatusOutput, TimerOutput)
 from rw_allocator.runtime.state_file import StateFileError, StateStore
 from rw_allocator.runtime.status import diagnostic_name
 from sensor_msgs.msg import JointState
@@ -172,7 +173,8 @@ class AllocatorNode(LifecycleNode):
         self._emit: Dict[type, Callable[[Any], None]] = {
             CommandOutput: self._emit_command, StatusOutput: self._emit_status,
             DiagnosticOutput: self._emit_diagnostics, ConfigOutput: self._emit_config,
-            Rejection: self._log_rejection, ParameterRequest: self._route}
+            Rejection: self._log_rejection, ParameterRequest: self._route,
+            TimerOutput: self._emit_timer}
         self.add_pre_set_parameters_callback(self._pre_set)
         self.add_on_set_parameters_callback(self._on_set)
         self.add_post_set_parameters_callback(self._post_set)
@@ -391,8 +393,10 @@ class AllocatorNode(LifecycleNode):
                                          qos, None),
             topics.TORQUE_FEEDFORWARD: (Vector3Stamped, self._callback(rt.handle_feedforward),
                                         qos, None),
-            topics.TORQUE_COMMAND: (Vector3Stamped, self._on_torque, qos, None),
-            topics.MOMENTUM_COMMAND: (Vector3Stamped, self._on_momentum, qos, None),
+            topics.TORQUE_COMMAND: (Vector3Stamped, self._on_command(rt.handle_torque), qos,
+                                    None),
+            topics.MOMENTUM_COMMAND: (Vector3Stamped, self._on_command(rt.handle_momentum),
+                                      qos, None),
             topics.WHEEL_ENABLED: (UInt8MultiArray, self._on_wheel_enabled, enabled_qos, None)}
         for topic in topics.SUBSCRIPTION_ORDER:
             msg_type, callback, profile, deadline = inputs[topic]
@@ -413,32 +417,14 @@ class AllocatorNode(LifecycleNode):
                 self._publish(handler(self._now(), msg))
         return callback
 
-    def _drop(self) -> None:
-        """Count a command received while inactive (not answered)."""
-        if self.runtime is not None:
-            self.runtime.handle_dropped(self._now())
-
-    def _on_torque(self, msg: Vector3Stamped) -> None:
-        """Answer a torque command first, then settle its report (ends momentum mode)."""
-        if not self._active:
-            self._drop()
-            return
-        rt = self.runtime
-        now = self._now()
-        self._publish(rt.answer_torque(now, msg))
-        self._publish(rt.settle(now))
-        # a rejected command leaves momentum mode (and its timer) as it was
-        if not rt.momentum_mode and not self._control_timer.is_canceled():
-            self._control_timer.cancel()
-
-    def _on_momentum(self, msg: Vector3Stamped) -> None:
-        """Take a momentum command; the control timer runs exactly in momentum mode."""
-        if not self._active:
-            self._drop()
-            return
-        self._publish(self.runtime.handle_momentum(self._now(), msg))
-        if self.runtime.momentum_mode and self._control_timer.is_canceled():
-            self._control_timer.reset()
+    def _on_command(self, handler: Callable[[int, Any], List[Output]]) -> Callable:
+        """Return a command callback: answered while active, counted as dropped otherwise."""
+        def callback(msg) -> None:
+            if self._active:
+                self._publish(handler(self._now(), msg))
+            elif self.runtime is not None:
+                self.runtime.handle_dropped(self._now())
+        return callback
 
     def _on_wheel_enabled(self, msg: UInt8MultiArray) -> None:
         """
@@ -453,9 +439,7 @@ class AllocatorNode(LifecycleNode):
         rt = self.runtime
         if rt is None:                             # a tick queued before a cleanup
             return
-        now = self._now()
-        self._publish(rt.answer_control_tick(now))
-        self._publish(rt.settle(now))
+        self._publish(rt.handle_control_tick(self._now()))
 
     def _on_diagnostics_tick(self) -> None:
         """
@@ -597,10 +581,6 @@ class AllocatorNode(LifecycleNode):
             self._markers, self._markers_key = change.markers, (cfg.config_id, cfg.frame_id)
         outputs = rt.apply(candidate, now_ns=self._now())
         cfg = candidate.config
-        if abs(self._control_timer.timer_period_ns * 1e-9 - 1.0 / cfg.control_rate_hz) > 1e-12:
-            self._control_timer.timer_period_ns = int(1e9 / cfg.control_rate_hz)
-            if self.runtime.momentum_mode and self._active:
-                self._control_timer.reset()
         diag_ns = int(1e9 / cfg.diagnostics_rate_hz)
         if self._diag_timer.timer_period_ns != diag_ns:
             self._diag_timer.timer_period_ns = diag_ns
@@ -691,6 +671,16 @@ class AllocatorNode(LifecycleNode):
         emit = self._emit
         for out in outputs:
             emit[type(out)](out)
+
+    def _emit_timer(self, out: TimerOutput) -> None:
+        """Run the control timer exactly in momentum mode, at the configured period."""
+        timer = self._control_timer
+        if timer.timer_period_ns != out.period_ns:
+            timer.timer_period_ns = out.period_ns
+        if out.running and self._active:
+            timer.reset()
+        elif not timer.is_canceled():
+            timer.cancel()
 
     def _emit_command(self, out: CommandOutput) -> None:
         self._out.publish_command(out)

@@ -37,8 +37,8 @@ from rclpy.qos import QoSDurabilityPolicy, QoSHistoryPolicy, QoSProfile, QoSReli
 from rw_allocator.config.config import AllocatorConfig
 from rw_allocator.runtime import topics
 from rw_allocator.runtime.inputs import sec_nanosec
-from rw_allocator.runtime.outputs import CommandOutput, StatusOutput
-from rw_allocator.runtime.status import STATUS_FIELDS, STATUS_LABEL, STATUS_NAMES
+from rw_allocator.runtime.outputs import CommandOutput, STATUS_TOPICS, StatusOutput
+from rw_allocator.runtime.status import STATUS_FIELDS
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, MultiArrayLayout, String
 from visualization_msgs.msg import MarkerArray
@@ -47,8 +47,8 @@ from visualization_msgs.msg import MarkerArray
 _LEVEL = {'OK': DiagnosticStatus.OK, 'WARN': DiagnosticStatus.WARN,
           'ERROR': DiagnosticStatus.ERROR}
 
-#: The StatusOutput fields of ``commanded_torque``, ``achieved_torque``, ``unallocated_torque``.
-_VECTORS = ('commanded_torque_B', 'achieved_torque_B', 'unallocated_torque_B')
+#: The message of each kind of :data:`STATUS_TOPICS`.
+_MESSAGES = {'array': Float64MultiArray, 'joint_state': JointState, 'vector': Vector3Stamped}
 
 
 def set_stamp(header: Any, t_ns: int) -> None:
@@ -91,30 +91,27 @@ class Publishers:
         self.torques = pub(Float64MultiArray, topics.WHEEL_TORQUE_COMMANDS)
         self.commands = pub(JointState, topics.WHEEL_COMMANDS)
         self.speeds = pub(Float64MultiArray, topics.WHEEL_SPEED_COMMANDS)
-        self.status = pub(Float64MultiArray, topics.ALLOCATION_STATUS, events=watched)
-        self.fields = pub(JointState, topics.ALLOCATION_FIELDS, events=watched)
-        self.wheel_status = pub(JointState, topics.WHEEL_STATUS, events=watched)
-        self.wheel_bounds = pub(JointState, '~/' + topics.WHEEL_BOUNDS, events=watched)
-        self.wheel_health = pub(JointState, '~/' + topics.WHEEL_HEALTH, events=watched)
-        self.vectors = tuple(pub(Vector3Stamped, t, events=watched) for t in (
-            topics.COMMANDED_TORQUE, topics.ACHIEVED_TORQUE, topics.UNALLOCATED_TORQUE))
+        #: the status topics in :data:`STATUS_TOPICS` order: (publisher, reused message, kind,
+        #: the record's values for it)
+        self.status_topics = []
+        for topic, kind, values, label in STATUS_TOPICS:
+            msg = _MESSAGES[kind]()
+            if label is not None:
+                size = len(STATUS_FIELDS)
+                msg.layout = MultiArrayLayout(dim=[MultiArrayDimension(
+                    label=label, size=size, stride=size)])
+            name = '~/' + topic if topic in topics.PRIVATE_OUTPUT_TOPICS else topic
+            self.status_topics.append((pub(type(msg), name, events=watched), msg, kind, values))
         self.diagnostics = pub(DiagnosticArray, topics.DIAGNOSTICS, 10)
         self.config = pub(String, '~/' + topics.CONFIG, latched)
         self.markers = pub(MarkerArray, '~/' + topics.ENVELOPE_MARKERS, latched, watched)
-        self.all = (self.torques, self.commands, self.speeds, self.status, self.fields,
-                    self.wheel_status, self.wheel_bounds, self.wheel_health, *self.vectors,
+        self.all = (self.torques, self.commands, self.speeds,
+                    *(p for p, *_ in self.status_topics),
                     self.diagnostics, self.config, self.markers)
         # one reused message per topic
         self.torques_msg = Float64MultiArray()
         self.speeds_msg = Float64MultiArray()
         self.commands_msg = JointState()
-        self.status_msg = Float64MultiArray(layout=MultiArrayLayout(dim=[MultiArrayDimension(
-            label=STATUS_LABEL, size=len(STATUS_FIELDS), stride=len(STATUS_FIELDS))]))
-        self.fields_msg = JointState(name=list(STATUS_NAMES))
-        self.wheel_status_msg = JointState()
-        self.wheel_bounds_msg = JointState()
-        self.wheel_health_msg = JointState()
-        self.vector_msgs = tuple(Vector3Stamped() for _ in self.vectors)
         self.frame_id(cfg.frame_id)
         self.refresh()
 
@@ -124,12 +121,8 @@ class Publishers:
 
         :param info: the matched event's status (unused: every topic is asked again)
         """
-        self.status_on = bool(self.status.get_subscription_count()
-                              or self.fields.get_subscription_count())
-        self.wheel_status_on = bool(self.wheel_status.get_subscription_count())
-        self.wheel_bounds_on = bool(self.wheel_bounds.get_subscription_count())
-        self.wheel_health_on = bool(self.wheel_health.get_subscription_count())
-        self.vectors_on = tuple(bool(p.get_subscription_count()) for p in self.vectors)
+        self.status_on = [entry for entry in self.status_topics
+                          if entry[0].get_subscription_count()]
         self.markers_on = bool(self.markers.get_subscription_count())
 
     def wait_for_command_acks(self, timeout_s: float) -> None:
@@ -148,8 +141,9 @@ class Publishers:
 
         :param frame: the ``frame_id`` parameter
         """
-        for m in self.vector_msgs:
-            m.header.frame_id = frame
+        for _, msg, kind, _ in self.status_topics:
+            if kind == 'vector':
+                msg.header.frame_id = frame
 
     def destroy(self, node: Node) -> None:
         """
@@ -177,37 +171,25 @@ class Publishers:
 
     def publish_status(self, out: StatusOutput) -> None:
         """
-        Publish the step's report: status array, fields and wheels by name, torque vectors.
+        Publish the step's report on the status topics (:data:`STATUS_TOPICS`).
 
         A topic nobody subscribes to is skipped (its values are not even computed: the
         records compute them on first read); the answer topics always go out.
         """
-        o = self
         stamp_ns = out.stamp_ns
-        if o.status_on:
-            values = list(out.values)
-            o.status_msg.data = values
-            o.status.publish(o.status_msg)
-            fields = o.fields_msg
-            set_stamp(fields.header, stamp_ns)
-            fields.position = values
-            o.fields.publish(fields)
-        for on, pub, msg, fields in (
-                (o.wheel_status_on, o.wheel_status, o.wheel_status_msg, out.wheel_status_fields),
-                (o.wheel_bounds_on, o.wheel_bounds, o.wheel_bounds_msg, out.wheel_bounds_fields),
-                (o.wheel_health_on, o.wheel_health, o.wheel_health_msg,
-                 out.wheel_health_fields)):
-            values = fields() if on else None
-            if values is not None:
+        for pub, msg, kind, values_of in self.status_on:
+            values = values_of(out)
+            if values is None:
+                continue
+            if kind == 'array':
+                msg.data = values
+            elif kind == 'joint_state':
                 set_stamp(msg.header, stamp_ns)
                 msg.name, msg.position, msg.velocity, msg.effort = values
-                pub.publish(msg)
-        for pub, msg, name, on in zip(o.vectors, o.vector_msgs, _VECTORS, o.vectors_on):
-            if on:
-                v = getattr(out, name)
+            else:
                 set_stamp(msg.header, stamp_ns)
-                msg.vector.x, msg.vector.y, msg.vector.z = float(v[0]), float(v[1]), float(v[2])
-                pub.publish(msg)
+                msg.vector.x, msg.vector.y, msg.vector.z = values
+            pub.publish(msg)
 
     def publish_diagnostic(self, t_ns: int, level: str, name: str, message: str,
                            hardware_id: str, key_values: Dict[str, str]) -> None:

@@ -20,19 +20,23 @@ The monitor (:mod:`rw_allocator.control.health`) judges each wheel from its spee
 and the torque it was told to apply; these helpers give it the time-weighted modelled applied
 torque of the commands held between two readings (:func:`held_until`), say whether its state
 carries over a configuration change (:func:`health_model`) and whether disabling failed
-wheels would cost the others a body axis (:func:`keeps_axes`).
+wheels would cost the others a body axis (:func:`keeps_axes`); :func:`judged` runs the
+monitor on a reading.
 """
 
 from __future__ import annotations
 
 from dataclasses import replace
-from typing import Any, Dict, Sequence
+from types import MappingProxyType
+from typing import Any, Dict, Optional, Sequence, Tuple
 
 import numpy as np
 
 from rw_allocator.config.config import AllocatorConfig
+from rw_allocator.control.health import HEALTH_FAILED
 from rw_allocator.control.wheel_limits import applied_torque
 from rw_allocator.geometry.linalg import lost_axes
+from rw_allocator.runtime.outputs import ParameterRequest
 
 
 def held_until(snap: Any, t_ns: int) -> Dict[str, Any]:
@@ -77,3 +81,58 @@ def health_model(config: AllocatorConfig) -> tuple:
     # the mode is not the model: switching report to disable keeps what was found
     return (config.wheel_names, tuple(np.asarray(a, dtype=float).tobytes() for a in arrays),
             replace(config.health_settings(), mode='report'))
+
+
+def judged(snap: Any, now: int, t: int, prev: Optional[np.ndarray], prev_t: int,
+           speeds: np.ndarray, evidence: bool) -> Tuple[Any, Optional[ParameterRequest], bool]:
+    """
+    Run the health monitor on an accepted speed reading taken at ``t`` [ns].
+
+    The applied torque is the time-weighted mean, over the interval since the previous
+    reading, of the model's torques (:func:`applied_torque`: Basilisk's limiting at the
+    previous reading's speeds) of the commands held in it. An interval without that evidence
+    (the first reading, one after a gap longer than ``tach_timeout``, ``evidence`` False:
+    after an inactive spell or in speed-only momentum mode) only starts a new window; latched
+    failures stay. In ``disable`` mode a wheel newly failed is disabled through the same change
+    as ``wheel_enabled`` (a :class:`ParameterRequest` with its ``reason``), unless the others
+    would lose a body axis without it (then it stays failed, ERROR, and enabled).
+
+    :param snap: the snapshot, with the new reading in it
+    :param now: receive time [ns]
+    :param t: the reading's time [ns]
+    :param prev: the previous reading [rad/s], (n,), or None
+    :param prev_t: its time [ns]
+    :param speeds: the reading [rad/s], (n,)
+    :param evidence: the torque commanded over the interval is the wheels' (the node active,
+        not in speed-only momentum mode)
+    :return: (the new snapshot, the disable request or None, whether the verdict changed)
+    """
+    cfg = snap.config
+    monitor = snap.health_monitor
+    held = held_until(snap.but(speeds=prev), t) if prev is not None else {}
+    impulse, held_s = held.get('health_impulse'), held.get('health_held_s', 0.0)
+    state = snap.health_state
+    gap = prev is not None and t - prev_t > cfg.tach_timeout * 1e9
+    if gap or not evidence or impulse is None or held_s <= 0.0:
+        state = monitor.restart(state)              # no evidence over this interval
+        u_applied = np.zeros(cfg.n)
+    else:
+        u_applied = impulse / held_s
+    state, verdict = monitor.update(state, t * 1e-9, speeds, u_applied, cfg.enabled)
+    old = snap.health
+    new = snap.but(health_state=state, health=verdict, health_impulse=None, health_held_s=0.0,
+                   health_since_ns=t)
+    # every failed wheel still enabled that the monitor has not disabled yet: a new failure,
+    # or one latched in report mode before a switch to disable
+    failed = [k for k in range(cfg.n) if verdict.status[k] == HEALTH_FAILED
+              and cfg.enabled[k] and cfg.wheel_names[k] not in snap.health_disabled]
+    request = None
+    if cfg.health_mode == 'disable' and failed and keeps_axes(cfg, failed):
+        names = tuple(cfg.wheel_names[k] for k in failed)
+        enabled = [bool(x) and k not in failed for k, x in enumerate(cfg.enabled)]
+        new = new.but(health_disabled=snap.health_disabled + names)
+        request = ParameterRequest(
+            now, MappingProxyType({'enabled': enabled}), 'invalid_enable',
+            f'health monitor: wheel(s) {" ".join(names)} failed (torque not delivered): '
+            f'disabled')
+    return new, request, old is None or not np.array_equal(old.status, verdict.status)

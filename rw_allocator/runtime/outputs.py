@@ -27,9 +27,10 @@ parameter server). What goes in which message field is decided here, once
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 import functools
-from typing import Any, Dict, List, Mapping, Optional, Tuple, Union
+from typing import Any, Callable, Dict, Iterator, List, Mapping, Optional, Tuple, Union
 
 import numpy as np
 
@@ -38,8 +39,8 @@ from rw_allocator.control.health import HealthVerdict
 from rw_allocator.control.step import StepReport
 from rw_allocator.runtime import topics
 from rw_allocator.runtime.config_topic import config_yaml
-from rw_allocator.runtime.status import (DIAGNOSTIC_SUFFIX, diagnostic_values, STATUS_NAMES,
-                                         status_values)
+from rw_allocator.runtime.status import (DIAGNOSTIC_SUFFIX, diagnostic_values, STATUS_LABEL,
+                                         STATUS_NAMES, status_values)
 
 #: The node's name as ``/parameter_events`` gives it, without a namespace.
 NODE_NAME = 'allocator_node'
@@ -274,6 +275,108 @@ class ParameterRequest:
     reason: str = ''
 
 
+@dataclass(frozen=True)
+class TimerOutput:
+    """
+    The momentum-mode control timer: it runs exactly while a momentum command is in force.
+
+    A shell with timers of its own (the node) sets its control timer's period and starts or
+    stops it; a caller of :meth:`AllocatorRuntime.advance` has nothing to do.
+    """
+
+    t_ns: int                   #: time [ns]
+    running: bool               #: whether the control timer runs from now on
+    period_ns: int              #: its period, ``1 / control_rate_hz`` [ns]
+
+
 #: Any record a runtime method returns.
 Output = Union[CommandOutput, StatusOutput, DiagnosticOutput, ConfigOutput, Rejection,
-               ParameterRequest]
+               ParameterRequest, TimerOutput]
+
+
+class Outputs(Sequence):
+    """
+    What one runtime call returns, in publish order; what follows an answer is built last.
+
+    A step's :class:`CommandOutput` comes first. What follows it (the step's report: its
+    :class:`StatusOutput` and the diagnostics of a level change) is built when an iteration
+    reaches it, so that a caller publishing while it iterates sends the answer before the
+    report is built. Any other use (``len``, indexing, ``==``, ``+``) builds everything first,
+    and so does the runtime's next call: the rest is always here, never in another call's
+    outputs.
+    """
+
+    __slots__ = ('_items', '_rest')
+
+    def __init__(self, items: Sequence[Output] = (),
+                 rest: Optional[Callable[[], List[Output]]] = None):
+        """
+        Hold the outputs known now, and the call that builds what follows them.
+
+        :param items: the outputs to publish first
+        :param rest: builds the outputs that follow (called once, when first needed)
+        """
+        self._items = list(items)
+        self._rest = rest
+
+    @property
+    def built(self) -> bool:
+        """Tell whether the rest is built already, or there is none."""
+        return self._rest is None
+
+    def settle(self) -> 'Outputs':
+        """Build the rest now (nothing when built already); return these outputs."""
+        self._built()
+        return self
+
+    def _built(self) -> List[Output]:
+        rest, self._rest = self._rest, None
+        if rest is not None:
+            self._items += rest()
+        return self._items
+
+    def __iter__(self) -> Iterator[Output]:
+        """Yield the outputs in order, the rest built after the first ones were taken."""
+        yield from list(self._items)
+        if self._rest is not None:
+            known = len(self._items)
+            yield from self._built()[known:]
+
+    def __len__(self) -> int:
+        return len(self._built())
+
+    def __getitem__(self, k):
+        return self._built()[k]
+
+    def __eq__(self, other: Any) -> bool:
+        return isinstance(other, (list, tuple, Outputs)) and self._built() == list(other)
+
+    def __add__(self, other: Sequence[Output]) -> List[Output]:
+        return self._built() + list(other)
+
+    def __radd__(self, other: Sequence[Output]) -> List[Output]:
+        return list(other) + self._built()
+
+    def __repr__(self) -> str:
+        return f'Outputs({self._items!r}{", ..." if self._rest is not None else ""})'
+
+
+def _vector(name: str) -> Callable[[StatusOutput], List[float]]:
+    return lambda o: getattr(o, name).tolist()
+
+
+#: Which part of a :class:`StatusOutput` goes to which topic, in publish order: (topic,
+#: message kind, the record's values for it (None: nothing goes out), layout label).
+#: Kinds: ``'array'`` (Float64MultiArray ``data``), ``'joint_state'`` (JointState name,
+#: position, velocity, effort, stamped with the step's stamp), ``'vector'`` (Vector3Stamped
+#: x, y, z in the body frame, stamped). The node and the replay both publish from this table.
+STATUS_TOPICS: Tuple[Tuple[str, str, Callable[[StatusOutput], Any], Optional[str]], ...] = (
+    (topics.ALLOCATION_STATUS, 'array', lambda o: list(o.values), STATUS_LABEL),
+    (topics.ALLOCATION_FIELDS, 'joint_state', StatusOutput.fields_joint_state, None),
+    (topics.WHEEL_STATUS, 'joint_state', StatusOutput.wheel_status_fields, None),
+    (topics.WHEEL_BOUNDS, 'joint_state', StatusOutput.wheel_bounds_fields, None),
+    (topics.WHEEL_HEALTH, 'joint_state', StatusOutput.wheel_health_fields, None),
+    (topics.COMMANDED_TORQUE, 'vector', _vector('commanded_torque_B'), None),
+    (topics.ACHIEVED_TORQUE, 'vector', _vector('achieved_torque_B'), None),
+    (topics.UNALLOCATED_TORQUE, 'vector', _vector('unallocated_torque_B'), None),
+)

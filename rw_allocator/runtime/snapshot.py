@@ -205,14 +205,26 @@ class Snapshot:
         :return: the new snapshot
         :raises TypeError: a name that is not a field
         """
-        unknown = changes.keys() - _SNAPSHOT_FIELDS
-        if unknown:
-            raise TypeError(f'Snapshot has no field(s) {sorted(unknown)}')
-        new = object.__new__(Snapshot)
-        state = new.__dict__
-        state.update(self.__dict__)
-        state.update(changes)
-        return new
+        return copied(self, _SNAPSHOT_FIELDS, changes)
+
+
+def copied(record: Any, names: frozenset, changes: Mapping[str, Any]) -> Any:
+    """
+    Return a copy of a frozen dataclass with some fields changed, without running ``__init__``.
+
+    :param record: the record
+    :param names: its field names (the ones ``changes`` may name)
+    :param changes: {field name: new value}
+    :return: the copy
+    :raises TypeError: a name that is not a field
+    """
+    unknown = changes.keys() - names
+    if unknown:
+        raise TypeError(f'{type(record).__name__} has no field(s) {sorted(unknown)}')
+    new = object.__new__(type(record))
+    new.__dict__.update(record.__dict__)
+    new.__dict__.update(changes)
+    return new
 
 
 #: The field names of :class:`Snapshot` (what :meth:`Snapshot.but` may change).

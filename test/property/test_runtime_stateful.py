@@ -29,8 +29,8 @@ internals; after every step the invariants compare it with the runtime:
 - every published array has one value per configured wheel (the status: one per field);
 - answer first: every status pairs with the answer just before it (the same step: its torques,
   time and stamp, and the configuration the answer was made under), whether the caller
-  settles at once, later, or forgets to (the next call settles it first); no answer comes
-  before the previous one is settled;
+  reads its report at once, later, or never (the next call builds it, into that step's own
+  outputs); no answer comes before the previous one's report is built;
 - disabled wheels get exactly 0, no wheel torque exceeds its limit (1e-12 relative), no
   speed command asks for more momentum than the wheel's limit;
 - every published number is finite, every diagnostic formats;
@@ -277,6 +277,8 @@ class RuntimeMachine(RuleBasedStateMachine):
         self.beyond = [0, 0]                # scaled_commands: [decided beyond, not decided within]
         #: (configuration, answer) of the step answered and not yet settled
         self.unsettled: Optional[tuple] = None
+        #: the outputs of that step when only its answer was read (the rest unread)
+        self.unread = None
         self.status_t: Optional[int] = None   # time of the last status (status_rate_hz) [ns]
         self.status_restart = False         # a jump came while a step was pending
         self.clock_jumps = 0
@@ -353,10 +355,38 @@ class RuntimeMachine(RuleBasedStateMachine):
             f'of {period * 1e-9:g} s')
         w['count'] = k + 1
 
+    def _read_unread(self, force: bool = False) -> None:
+        """Read the rest of a step whose answer alone was read, once the runtime built it."""
+        unread = self.unread
+        if unread is None or not (force or unread.built):
+            return
+        self.unread = None
+        self._note(list(unread)[1:], self.unsettled[0])
+        if self.unsettled is not None and unread[0] is self.unsettled[1]:
+            self._settled(None)             # its status held back by the rate
+
+    def _answer_only(self, outputs) -> List[Any]:
+        """Read a command's outputs up to its answer only (a caller reading the rest later)."""
+        reading = iter(outputs)
+        first = next(reading, None)
+        if not isinstance(first, CommandOutput):
+            return self._seen(outputs)     # refused: nothing is left to read
+        out = self._seen([first])
+        self.unread = outputs
+        return out
+
     def _seen(self, out: List[Any]) -> List[Any]:
         """Keep outputs with the configuration they were made under; count what happened."""
         COUNTS['steps'] += 1
-        cfg = self.config                   # until a change: what the call began with
+        self._read_unread()
+        out = list(out)
+        self._note(out, self.config)        # until a change: what the call began with
+        if self.unsettled is not None and self.unread is None and not self.rt.pending:
+            self._settled(None)
+        return out
+
+    def _note(self, out: List[Any], cfg) -> None:
+        """Keep outputs made under ``cfg`` (and the changes among them); check each kind."""
         for o in out:
             cfg = o.config if isinstance(o, ConfigOutput) else cfg
             self.out.append((cfg, o))
@@ -374,9 +404,6 @@ class RuntimeMachine(RuleBasedStateMachine):
                 self._settled(o)
             elif isinstance(o, ConfigOutput):
                 assert o.config is self.rt.config and o.node_name == '/' + NODE_NAME
-        if self.unsettled is not None and not self.rt.pending:
-            self._settled(None)
-        return out
 
     def _settled(self, st: Optional[StatusOutput]) -> None:
         """
@@ -458,14 +485,16 @@ class RuntimeMachine(RuleBasedStateMachine):
           stamp=st.sampled_from(['zero', 'now']), settle=st.booleans())
     def torque_answer_first(self, torque, stamp, settle):
         """
-        Answer a command as the node does (answer, publish, settle), or forget the settle.
+        Read a command's answer, then its report as the node does, or leave the report unread.
 
-        A forgotten settle is settled by whatever the runtime is called with next (any rule:
-        a change of configuration, a jump, another answer): :meth:`_paired` checks the pair.
+        An unread report is built by whatever the runtime is called with next (any rule: a
+        change of configuration, a jump, another answer), into the step's own outputs:
+        :meth:`_settled` checks the pair.
         """
         t = 0 if stamp == 'zero' else self.now
         kind = self._stamp_ok(TORQUE_COMMAND, t)
-        out = self.call(self.rt.answer_torque, vector3(torque, t))
+        self.call()
+        out = self._answer_only(self.rt.handle_torque(self.now, vector3(torque, t)))
         if kind is not None:
             assert self._rejections(out) == [kind] and not self._answers(out), out
             return
@@ -477,15 +506,11 @@ class RuntimeMachine(RuleBasedStateMachine):
         self.torque_steps += 1
         self.beyond[1] += 1                 # not decided here: may or may not be scaled
         if settle:                          # its status, unless status_rate_hz holds it back
-            statuses = self._answers(self._seen(self.rt.settle(self.now)), StatusOutput)
+            unread = self.unread
+            self._read_unread(force=True)
+            statuses = self._answers(list(unread), StatusOutput)
             assert [s.report.wheel_torques for s in statuses] in ([], [cmd.torques])
-
-    @rule()
-    def settle(self):
-        """Settle explicitly (nothing when no step is pending)."""
-        pending = self.unsettled is not None
-        out = self._seen(self.rt.settle(self.now))
-        assert len(self._answers(out, StatusOutput)) <= pending and not self.rt.pending
+            assert not self.rt.pending
 
     @rule(data=st.data(), then=st.sampled_from(
         ['apply', 'change_parameters', 'parameter_event', 'reset_counters', 'announce',
@@ -495,11 +520,12 @@ class RuntimeMachine(RuleBasedStateMachine):
         """
         Leave a step pending, then call the runtime directly, as the node's callbacks do.
 
-        No :meth:`AllocatorRuntime.advance` comes first (it would settle the step): every
-        other method must settle it before it changes anything, so that its status pairs with
+        No :meth:`AllocatorRuntime.advance` comes first (it would build the report): every
+        other method must build it before it changes anything, so that its status pairs with
         the configuration and the answer it was made with (:meth:`_settled`).
         """
-        out = self.call(self.rt.answer_torque, vector3([0.01, -0.02, 0.015]))
+        self.call()
+        out = self._answer_only(self.rt.handle_torque(self.now, vector3([0.01, -0.02, 0.015])))
         if not self._answers(out):          # refused by the step (an invalid input)
             return
         self.torque_steps += 1
@@ -545,7 +571,7 @@ class RuntimeMachine(RuleBasedStateMachine):
         assert isinstance(out[-1], ConfigOutput) and out[-1].config is self.rt.config
 
     def _then_control_tick(self, data):
-        out = self._seen(self.rt.answer_control_tick(self.now))
+        out = self._answer_only(self.rt.handle_control_tick(self.now))
         assert bool(self._answers(out)) <= self.rt.momentum_mode
 
     def _then_speeds(self, data):
@@ -946,6 +972,8 @@ class RuntimeMachine(RuleBasedStateMachine):
     def configuration_and_counters_match_the_model(self):
         """Check the configuration is the last accepted one and the counters what was sent."""
         assert self.rt.config is self.config
+        assert self.rt.pending == (self.unsettled is not None)
+        self._read_unread(force=True)       # the counters below read the latest step too
         faults = self.rt.faults
         jumps = faults.pop('clock_jumps', None)
         if jumps is None:

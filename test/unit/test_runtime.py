@@ -32,7 +32,7 @@ from rw_allocator.control.step import StepInputs, StepState
 from rw_allocator.control.wheel_limits import applied_torque, torque_bounds
 from rw_allocator.runtime.allocator_runtime import (
     AllocatorRuntime, build_step, Candidate, CommandOutput, ConfigOutput, DEADLINE_NOTE,
-    DiagnosticOutput, NS, ParameterRequest, Rejection, StatusOutput)
+    DiagnosticOutput, NS, ParameterRequest, Rejection, StatusOutput, TimerOutput)
 from rw_allocator.runtime.config_topic import config_yaml
 from rw_allocator.runtime.status import INPUT_FAULTS, STATUS_FIELDS, STATUS_INDEX, STATUS_NAMES
 
@@ -364,8 +364,11 @@ def test_parameter_events_of_a_namespaced_node():
 def test_momentum_mode_ticks_at_control_rate_until_a_torque_command():
     rt = runtime(control_rate_hz=20.0, diagnostics_rate_hz=0.1)
     rt.handle_speed_array(T0, array(SPEEDS))
-    assert rt.handle_momentum(T0 + 10 * MS, vector3((0.2, -0.1, 0.3))) == []
+    # the first momentum command starts the control timer
+    assert rt.handle_momentum(T0 + 10 * MS, vector3((0.2, -0.1, 0.3))) == [
+        TimerOutput(T0 + 10 * MS, True, 50 * MS)]
     assert rt.momentum_mode
+    assert rt.handle_momentum(T0 + 11 * MS, vector3((0.2, -0.1, 0.3))) == []
     out = rt.advance(T0 + 10 * MS + NS)
     ticks = of(out, CommandOutput)
     assert [o.t_ns for o in ticks] == [T0 + 10 * MS + k * 50 * MS for k in range(1, 21)]
@@ -375,6 +378,9 @@ def test_momentum_mode_ticks_at_control_rate_until_a_torque_command():
     assert rt.steps == (0, 20)
     out = rt.handle_torque(T0 + 2 * NS, vector3(TORQUE_B))
     assert not rt.momentum_mode and status(out)[FIELD['mode']] == 1.0
+    # the torque command's answer comes first, then the control timer stops
+    assert out[:2] == [out[0], TimerOutput(T0 + 2 * NS, False, 50 * MS)]
+    assert isinstance(out[0], CommandOutput)
     assert of(rt.advance(T0 + 4 * NS), CommandOutput) == []      # no more ticks
     assert rt.steps == (1, 20)
 
@@ -935,48 +941,53 @@ def test_the_answer_and_its_status_carry_the_stamp_of_the_command(stamp_offset_m
     assert effort == answer(out).tolist()
 
 
-def test_answer_first_then_settle_gives_what_handle_torque_gives():
+def test_the_answer_comes_before_its_report_is_built():
     one, two = runtime(), runtime()
     for rt in (one, two):
         rt.handle_speed_array(T0, array(SPEEDS))
-    whole = one.handle_torque(T0 + MS, vector3(TORQUE_B))
-    first = two.answer_torque(T0 + MS, vector3(TORQUE_B))
-    assert [type(o) for o in first] == [CommandOutput]
-    assert two.snapshot.report is None and two.steps == (0, 0)     # nothing settled yet
-    later = two.settle(T0 + MS)
-    assert two.settle(T0 + MS) == []                                # settled once
-    assert [type(o) for o in whole] == [type(o) for o in first + later]
-    np.testing.assert_array_equal(answer(whole), answer(first))
+    whole = list(one.handle_torque(T0 + MS, vector3(TORQUE_B)))
+    reading = iter(two.handle_torque(T0 + MS, vector3(TORQUE_B)))
+    first = next(reading)
+    assert isinstance(first, CommandOutput)
+    assert two.pending                                  # the report is not built yet
+    later = list(reading)
+    assert not two.pending and list(reading) == []      # built once
+    assert [type(o) for o in whole] == [type(o) for o in [first] + later]
+    np.testing.assert_array_equal(answer(whole), first.torques)
     assert of(whole, StatusOutput)[0].values == of(later, StatusOutput)[0].values
     assert one.steps == two.steps == (1, 0)
 
 
-def test_a_forgotten_settle_never_pairs_a_report_with_another_configuration():
+def test_an_unread_report_is_never_paired_with_another_configuration():
     rt = runtime()
-    (cmd,) = rt.answer_torque(T0 + MS, vector3(TORQUE_B))
+    unread = rt.handle_torque(T0 + MS, vector3(TORQUE_B))
+    cmd = next(iter(unread))
     old = rt.config
     out = rt.apply(rt.prepare({'symmetric.count': 4}), now_ns=T0 + 2 * MS)
-    # the pending step is settled first, with the configuration it ran with
-    assert [type(o) for o in out][:2] == [StatusOutput, DiagnosticOutput]
-    (st,) = of(out, StatusOutput)
+    assert [type(o) for o in out] == [ConfigOutput] and out[0].config.n == 4
+    # the step's report was built before the swap, with the configuration it ran with, and
+    # stays in the step's own outputs
+    assert [type(o) for o in unread][:3] == [CommandOutput, StatusOutput, DiagnosticOutput]
+    (st,) = of(unread, StatusOutput)
     assert st.config is old and st.report.wheel_torques is cmd.torques and st.t_ns == T0 + MS
-    assert isinstance(out[-1], ConfigOutput) and out[-1].config.n == 4
     assert rt.snapshot.report is None                   # no report of other wheels kept
-    # a second answer without a settle settles the first one before it
-    rt.answer_torque(T0 + 3 * MS, vector3(TORQUE_B))
-    out = rt.answer_torque(T0 + 4 * MS, vector3(TORQUE_B))
-    assert [type(o) for o in out if not isinstance(o, DiagnosticOutput)] == [
-        StatusOutput, CommandOutput]
-    assert out[0].t_ns == T0 + 3 * MS and rt.steps == (2, 0)
+    # a second command before the first one's outputs were read: each keeps its own
+    first = rt.handle_torque(T0 + 3 * MS, vector3(TORQUE_B))
+    second = rt.handle_torque(T0 + 4 * MS, vector3(TORQUE_B))
+    assert isinstance(second[0], CommandOutput) and second[0].t_ns == T0 + 4 * MS
+    assert [o.t_ns for o in of(first, StatusOutput)] == [T0 + 3 * MS]
+    assert [o.t_ns for o in of(second, StatusOutput)] == [T0 + 4 * MS]
+    assert rt.steps == (3, 0)
 
 
 def test_a_momentum_tick_answers_first_with_its_speed_commands():
     rt = runtime(control_rate_hz=100.0)
     rt.handle_speed_array(T0, array(SPEEDS))
     rt.handle_momentum(T0, vector3((0.2, -0.1, 0.1)))
-    (cmd,) = rt.answer_control_tick(T0 + 10 * MS)
-    assert cmd.stamp_ns == T0 + 10 * MS and cmd.speeds is not None
-    (st,) = of(rt.settle(T0 + 10 * MS), StatusOutput)
+    reading = iter(rt.handle_control_tick(T0 + 10 * MS))
+    cmd = next(reading)
+    assert cmd.stamp_ns == T0 + 10 * MS and cmd.speeds is not None and rt.pending
+    (st,) = of(list(reading), StatusOutput)
     np.testing.assert_array_equal(cmd.speeds, st.report.speed_commands)
     names, _, velocity, effort = cmd.joint_state_fields()
     assert velocity == st.report.speed_commands.tolist() and effort == cmd.torques.tolist()
@@ -1089,16 +1100,17 @@ def test_a_new_wheel_configuration_drops_the_last_report():
     assert diag.report is None and (diag.level, diag.message) == ('OK', 'waiting for commands')
 
 
-def test_diagnostics_at_counts_a_pending_step_and_settle_still_returns_it():
-    # R-core 8: diagnostics_at paired the step before with a step already answered
+def test_diagnostics_at_counts_an_unread_step_and_its_outputs_still_hold_its_status():
+    # diagnostics_at must not pair the step before with a step already answered
     rt = runtime()
-    rt.handle_torque(T0 + MS, vector3(TORQUE_B))
-    (cmd,) = rt.answer_torque(T0 + 2 * MS, vector3((5.0, 0.0, 0.0)))    # beyond: scaled
+    list(rt.handle_torque(T0 + MS, vector3(TORQUE_B)))
+    out = rt.handle_torque(T0 + 2 * MS, vector3((5.0, 0.0, 0.0)))    # beyond: scaled
+    cmd = next(iter(out))
     diag = rt.diagnostics_at(T0 + 2 * MS)
     assert diag.report.wheel_torques is cmd.torques and diag.scaled_commands == 1
     assert diag.level == 'WARN' and 'scaled along its direction' in diag.message
-    assert rt.pending and rt.steps == (1, 0)                 # nothing settled, nothing sent
-    (st, *_) = rt.settle(T0 + 2 * MS)
+    assert rt.pending                                        # nothing built, nothing sent
+    (_, st, *_) = out
     assert isinstance(st, StatusOutput) and st.report is diag.report
     assert rt.steps == (2, 0) and rt.scaled_commands == 1
 
@@ -1158,11 +1170,12 @@ def test_deactivate_sends_one_zero_command_and_ends_momentum_mode():
     rt = runtime(control_rate_hz=100.0)
     rt.handle_feedforward(T0, vector3((0.05, 0.0, 0.0)))
     rt.handle_momentum(T0, vector3((0.2, -0.1, 0.1)))
-    (cmd,) = rt.answer_control_tick(T0 + 10 * MS)                  # left pending
+    tick = rt.handle_control_tick(T0 + 10 * MS)                 # its report not read
+    cmd = next(iter(tick))
     out = rt.deactivate(T0 + 12 * MS)
-    assert [type(o) for o in out if not isinstance(o, DiagnosticOutput)] == [
-        StatusOutput, CommandOutput]
-    assert out[0].report.wheel_torques is cmd.torques              # the pending step first
+    assert [type(o) for o in out] == [TimerOutput, CommandOutput] and not out[0].running
+    # the tick's report was built first, into the tick's own outputs
+    assert of(tick, StatusOutput)[0].report.wheel_torques is cmd.torques
     zero = out[-1]
     assert (zero.t_ns, zero.stamp_ns) == (T0 + 12 * MS, T0 + 12 * MS)
     assert zero.wheel_names == NAMES and zero.speeds is None
@@ -1390,8 +1403,9 @@ def fly_rates(rt: AllocatorRuntime, seconds: float, stuck, t0: int, command_hz: 
         phase = 2.0 * math.pi * 0.5 * k / command_hz
         torque = amplitude * np.array([math.sin(phase), math.cos(0.7 * phase),
                                        math.sin(1.3 * phase)])
-        u = answer(rt.handle_torque(t, vector3(torque, t)))
-        out += rt.settle(t)
+        step = rt.handle_torque(t, vector3(torque, t))
+        u = answer(step)
+        out += [o for o in step if not isinstance(o, CommandOutput)]
         cfg = rt.config
         omega = omega + applied_torque(u, omega, cfg.wheel_limits) / cfg.inertia / command_hz
         omega[list(np.atleast_1d(stuck))] = SPEEDS[list(np.atleast_1d(stuck))]
