@@ -272,6 +272,10 @@ class _Law:
         :return: float or (N,)
         """
         c = np.asarray(c, dtype=float)
+        if c.ndim == 1 and c.size and max(map(abs, c.tolist())) <= HUGE:
+            # one command, nothing to scale: its facet projections as floats (a third of the
+            # numpy reductions' cost)
+            return float(max(map(abs, self.level.w.dot(self._reachable(c)).tolist())))
         cs, e = _normalized(c)
         if c.ndim == 1:
             t = float(abs(self.level.w.dot(self._reachable(cs))).max())

@@ -63,7 +63,7 @@ from rw_allocator.allocation.laws import (
 from rw_allocator.control.friction import FrictionModel
 from rw_allocator.control.nullspace import box_fit_scale, box_headroom_scale, NullSpace
 from rw_allocator.control.report import (
-    ReportBuilder, SAT_DISABLED, SAT_MOMENTUM, SAT_NONE, SAT_TORQUE, SATURATION_NAMES,
+    ReadingFigures, ReportBuilder, SAT_DISABLED, SAT_MOMENTUM, SAT_NONE, SAT_TORQUE, SATURATION_NAMES,
     StepReport)
 from rw_allocator.control.wheel_limits import (
     BOUND_NONE, BOUND_TORQUE, static_speeds, torque_bounds, TorqueBounds, WheelLimits)
@@ -115,7 +115,7 @@ class StepSettings:
     friction_feedforward: bool = False
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, init=False)
 class StepInputs:
     """Inputs of one tick; every field is optional."""
 
@@ -127,6 +127,15 @@ class StepInputs:
     dt: float = 0.02
     #: null-space speed targets [rad/s], (n,); None: the step's fixed targets or the law's
     wheel_speed_targets: Optional[np.ndarray] = None
+
+    def __init__(self, torque_B: Optional[np.ndarray] = None,
+                 momentum_B: Optional[np.ndarray] = None,
+                 wheel_speeds: Optional[np.ndarray] = None, tach_age: float = math.inf,
+                 dt: float = 0.02, wheel_speed_targets: Optional[np.ndarray] = None):
+        """Keep the inputs (one dict update: a third of a frozen dataclass's own __init__)."""
+        self.__dict__.update(torque_B=torque_B, momentum_B=momentum_B,
+                             wheel_speeds=wheel_speeds, tach_age=tach_age, dt=dt,
+                             wheel_speed_targets=wheel_speed_targets)
 
 
 @dataclass(frozen=True)
@@ -214,7 +223,7 @@ class _Tach:
     wheels only, not on the torque command: it is kept per set of usable wheels.
     """
 
-    __slots__ = ('key', 'h_meas', 'feedback', 'bounds', 'friction', 'values')
+    __slots__ = ('key', 'h_meas', 'feedback', 'bounds', 'friction', 'values', 'figures')
 
     def __init__(self, key: bytes, h_meas: np.ndarray, values: List[float]):
         self.key = key                    #: the speeds [rad/s] as bytes
@@ -226,6 +235,8 @@ class _Tach:
         self.bounds: Optional[Tuple[float, '_Box']] = None
         #: modelled friction torque on each wheel [N m], (n,), built on first use
         self.friction: Optional[np.ndarray] = None
+        #: what the torque-mode reports say of this reading, built on first use
+        self.figures: Optional[ReadingFigures] = None
 
 
 def _limits_mismatch(limits: WheelLimits, array: WheelArray, inertia: np.ndarray) -> List[str]:
@@ -252,7 +263,7 @@ class _Box:
     """A tick's bounds as the allocation uses them: zero for unusable wheels, as lists too."""
 
     __slots__ = ('bounds', 'lo', 'hi', 'lo_by', 'hi_by', 'lo_list', 'hi_list', 'lo_u', 'hi_u',
-                 'static', '_solver')
+                 'static', '_solver', 'near')
 
     def __init__(self, bounds: TorqueBounds, sub: _Subset):
         self.bounds = bounds
@@ -271,6 +282,10 @@ class _Box:
         self.static = all(lo <= -t and hi >= t for lo, hi, t in zip(
             self.lo_u.tolist(), self.hi_u.tolist(), tau))
         self._solver: Optional[Box] = None
+        #: (wheel, u at or above which it sits at its upper bound or None, at or below which
+        #: at its lower one or None) of the enabled wheels with a bound tighter than
+        #: max_torque, built on first use (:meth:`AllocationStep._bounded_wheels`)
+        self.near: Optional[List[Tuple[int, Optional[float], Optional[float]]]] = None
 
     def solver(self, bounded: BoundedAllocator) -> Box:
         """Return the bounded allocator's products of this box (built once, for every tick)."""
@@ -550,43 +565,66 @@ class AllocationStep:
             notes.append('no fresh wheel speeds: static torque limits (+-max_torque)')
 
         def finish() -> StepReport:
-            return self._torque_report(inputs, t, torque_B, c, sub, box, speeds, h_meas, fresh,
-                                       notes, tach if fresh else None, flags)
+            return self._torque_report(inputs, t, torque_B, c, sub, box, speeds, tach, fresh,
+                                       notes, flags)
         return t.u, carried, finish
 
     def _torque_report(self, inputs: StepInputs, t: _Torque, torque_B: np.ndarray,
                        c: np.ndarray, sub: _Subset, box: '_Box',
-                       speeds: Optional[np.ndarray], h_meas: Optional[np.ndarray],
-                       fresh: bool, notes: List[str], tach: Optional[_Tach],
-                       flags: Optional[np.ndarray]) -> StepReport:
+                       speeds: Optional[np.ndarray], tach: Optional[_Tach], fresh: bool,
+                       notes: List[str], flags: Optional[np.ndarray]) -> StepReport:
         """Build the report of a torque-mode tick (after the answer)."""
         u, ff, lim = t.u, t.ff, t.tick
+        ul = u.tolist()
+        fig = self._figures(tach, speeds)
         sep_ok, k_used = t.target_info
-        apart = [] if sep_ok else [
-            'speed separation / zero band not achievable in the null space']
-        f_model = None
-        if tach is not None and self.friction is not None:
-            f_model = self._friction_torque(tach, speeds, flags)
-        achieved = -(self.array.W @ (u if f_model is None else u + f_model))
+        if not sep_ok:
+            notes = notes + ['speed separation / zero band not achievable in the null space']
+        W = self.array.W
+        if fresh and self.friction is not None:
+            achieved = np.negative(W.dot(u + self._friction_torque(tach, speeds, flags)))
+        else:
+            achieved = np.negative(W.dot(u))
         unallocated = None
         if self._controlled is not None:
             unallocated = self._controlled @ (torque_B - achieved)
-        extra = self._bounds_report(u, c, sub, ff, lim, box)
-        if lim is not None:
-            ff = extra.pop('ff')
+        at_torque = fig.torque_limited(ul)
+        limiting: Tuple[int, ...] = ()
+        if lim is None:
+            friction = self._zeros
+            state = math.nan
+            if ff is not None:
+                if ff[0] > 1.0:                 # scaled back: the wheels at +-tau_max
+                    limiting = tuple(at_torque)
+                ff = sub.feedforward_report(c, *ff)
+                state = ff[2]
         else:
-            ff = None if ff is None else sub.feedforward_report(c, *ff)
-            extra.pop('ff')
-            extra['state_envelope_utilization'] = math.nan if ff is None else ff[2]
-        notes = notes + apart + extra.pop('notes')
+            friction = lim.u_ff
+            ff, state, limiting, extra = self._bounded_report(c, sub, lim)
+            if extra:
+                notes = notes + extra
+        if t.feedback is None:
+            u_ns = self._zeros
+        else:                                   # the kept feedback itself when all of it
+            u_ns = t.feedback if t.scale == 1.0 else t.scale * t.feedback
         return self._reports.build(
-            u=u, torque_B=torque_B, achieved=achieved, ff=ff,
-            sat=self._reports.saturation(u, h_meas, frozenset()),
-            u_ns=np.zeros(self._n) if t.feedback is None else t.scale * t.feedback,
-            ns_scale=t.scale, speeds=speeds, h_meas=h_meas, fresh=fresh, sep_ok=sep_ok,
-            k_used=k_used, mode='idle' if inputs.torque_B is None else 'torque',
-            notes=notes, lost_axes=sub.lost_axes, h_cmd=None, unallocated=unallocated,
-            target_projection_error=t.projection_error, **extra)
+            u=u, ul=ul, fig=fig, torque_B=torque_B, achieved=achieved, ff=ff, u_ns=u_ns,
+            ns_scale=t.scale, fresh=fresh, sep_ok=sep_ok, k_used=k_used,
+            mode='idle' if inputs.torque_B is None else 'torque', notes=notes,
+            lost_axes=sub.lost_axes, h_cmd=None, box=box,
+            bounded_wheels=self._bounded_wheels(ul, box), friction_torque=friction,
+            unallocated=unallocated, state_envelope_utilization=state,
+            limiting_wheels=limiting, target_projection_error=t.projection_error,
+            at_torque=at_torque)
+
+    def _figures(self, tach: Optional[_Tach], speeds: Optional[np.ndarray]) -> ReadingFigures:
+        """Return what the reports say of a reading (built once per reading)."""
+        if tach is None:
+            return self._reports.no_reading
+        fig = tach.figures
+        if fig is None:
+            fig = tach.figures = self._reports.figures(speeds, tach.h_meas)
+        return fig
 
     def _speeds(self, inputs: StepInputs, notes: List[str]
                 ) -> Tuple[Optional[np.ndarray], Optional[_Tach], bool]:
@@ -865,28 +903,19 @@ class AllocationStep:
         out = tach.feedback[key] = _Feedback(u_ns, u_ns.tolist(), target_info, proj_err)
         return out
 
-    def _bounds_report(self, u: np.ndarray, c: np.ndarray, sub: _Subset, ff,
-                       lim: Optional['_BoundedTick'], box: '_Box') -> dict:
-        """Return what the report says of the bounds, friction and the current envelope."""
-        notes: List[str] = []
-        bounds = box.bounds
-        out = {'lower_bounds': box.lo, 'upper_bounds': box.hi,
-               'lower_bound_by': box.lo_by, 'upper_bound_by': box.hi_by,
-               'bounds_measured': bounds.measured, 'friction_torque': np.zeros(self._n),
-               'limiting_wheels': (), 'bounded_wheels': self._bounded_wheels(u, bounds),
-               'notes': notes, 'ff': None}
-        if lim is None:
-            if ff is not None and ff[0] > 1.0:      # scaled back: the wheels at +-tau_max
-                sat = np.abs(u) >= self._reports.tau_sat
-                out['limiting_wheels'] = tuple(int(k) for k in np.nonzero(sat)[0])
-            return out
+    def _bounded_report(self, c: np.ndarray, sub: _Subset, lim: _BoundedTick
+                        ) -> Tuple[Tuple[float, Tuple[int, int], float], float,
+                                   Tuple[int, ...], List[str]]:
+        """
+        Return what the report says of a tick under the bounds.
+
+        :return: (the feed-forward's (utilization, active facet pair, L-inf envelope gauge),
+            the gauge of the current envelope, the limiting wheels, notes)
+        """
+        if sub.sub is None:
+            return (0.0, (-1, -1), 0.0), math.nan, (), []
         idx = sub.idx
         res = lim.res
-        out['friction_torque'] = lim.u_ff
-        if sub.sub is None:
-            out['ff'] = (0.0, (-1, -1), 0.0)
-            out['state_envelope_utilization'] = math.nan
-            return out
         tau = sub.tau
         if self._controlled is None:
             env = float(sub.torque.utilization(c))
@@ -900,10 +929,10 @@ class AllocationStep:
         facet = res.facet if res is not None else (-1, -1)
         if facet[0] >= 0:
             pair = (int(idx[facet[0]]), int(idx[facet[1]]))
-        out['ff'] = (util, pair, env)
-        out['state_envelope_utilization'] = float(state)
+        notes: List[str] = []
+        limiting: Tuple[int, ...] = ()
         if res is not None:
-            out['limiting_wheels'] = tuple(int(idx[k]) for k in res.limiting)
+            limiting = tuple(int(idx[k]) for k in res.limiting)
             if res.scale < 1.0:
                 notes.append(f'command outside the current torque envelope ({state:.4g}): '
                              f'scaled back along its direction')
@@ -913,14 +942,29 @@ class AllocationStep:
         if lim.fixed:
             notes.append(f'wheel(s) {list(lim.fixed)} in the deadband: held at 0, '
                          f'null-space feedback off')
-        return out
+        return (util, pair, env), float(state), limiting, notes
 
-    def _bounded_wheels(self, u: np.ndarray, bounds: TorqueBounds) -> Tuple[int, ...]:
-        """Wheels whose torque sits at a speed, power or momentum bound."""
-        tol = self.array.tau_max * SATURATION_TOL
-        at_hi = (u >= bounds.hi - tol) & (bounds.hi_by > BOUND_TORQUE)
-        at_lo = (u <= bounds.lo + tol) & (bounds.lo_by > BOUND_TORQUE)
-        return tuple(int(k) for k in np.nonzero((at_hi | at_lo) & self.enabled)[0])
+    def _bounded_wheels(self, u: List[float], box: '_Box') -> Tuple[int, ...]:
+        """
+        Return the wheels whose torque sits at a speed, power or momentum bound.
+
+        :param u: wheel torques [N m] as floats
+        :param box: the tick's bounds (the thresholds are kept on it)
+        """
+        near = box.near
+        if near is None:
+            bounds = box.bounds
+            tol = self.array.tau_max * SATURATION_TOL
+            hi = (bounds.hi - tol).tolist()
+            lo = (bounds.lo + tol).tolist()
+            hi_on = ((bounds.hi_by > BOUND_TORQUE) & self.enabled).tolist()
+            lo_on = ((bounds.lo_by > BOUND_TORQUE) & self.enabled).tolist()
+            near = box.near = [(k, hi[k] if hi_on[k] else None, lo[k] if lo_on[k] else None)
+                               for k in range(self._n) if hi_on[k] or lo_on[k]]
+        if not near:
+            return ()
+        return tuple(k for k, hi_k, lo_k in near
+                     if (hi_k is not None and u[k] >= hi_k) or (lo_k is not None and u[k] <= lo_k))
 
     # ------------------------------------------------------------------ momentum mode
     def _momentum_step(self, inputs: StepInputs, state: StepState, h_meas, fresh, notes,
@@ -985,15 +1029,15 @@ class AllocationStep:
             achieved = -(self.array.W @ (u if f_model is None else u + f_model))
             asked = -(self.array.W @ u) if rate_B is None else self._rate_torque(
                 rate_B, inputs.dt)
+            ul = u.tolist()
+            fig = self._reports.figures(None if h_meas is None else h_meas / self.inertia,
+                                        h_meas)
             return self._reports.build(
-                u=u, torque_B=asked, achieved=achieved, ff=(util_t, (-1, -1), 0.0),
-                sat=self._reports.saturation(u, h_meas, frozenset()), u_ns=np.zeros(n),
-                ns_scale=0.0, speeds=None if h_meas is None else h_meas / self.inertia,
-                h_meas=h_meas, fresh=fresh, sep_ok=True, k_used=0.0, mode='momentum',
-                notes=notes, lost_axes=sub.lost_axes, h_cmd=h_cmd, momentum_utilization=util_m,
-                lower_bounds=box.lo, upper_bounds=box.hi, lower_bound_by=box.lo_by,
-                upper_bound_by=box.hi_by, bounds_measured=box.bounds.measured,
-                bounded_wheels=self._bounded_wheels(u, box.bounds))
+                u=u, ul=ul, fig=fig, torque_B=asked, achieved=achieved,
+                ff=(util_t, (-1, -1), 0.0), u_ns=np.zeros(n), ns_scale=0.0, fresh=fresh,
+                sep_ok=True, k_used=0.0, mode='momentum', notes=notes, lost_axes=sub.lost_axes,
+                h_cmd=h_cmd, box=box, bounded_wheels=self._bounded_wheels(ul, box),
+                momentum_utilization=util_m)
         return u, StepState(momentum_command=h_cmd, stribeck=carried.stribeck,
                             speeds_before=carried.speeds_before), finish
 

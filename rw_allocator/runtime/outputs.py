@@ -48,7 +48,7 @@ NODE_NAME = 'allocator_node'
 JointStateFields = Tuple[List[str], List[float], List[float], List[float]]
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, init=False)
 class CommandOutput:
     """
     The answer of one step: ``wheel_torque_commands``, ``wheel_commands`` (+ speed commands).
@@ -65,6 +65,12 @@ class CommandOutput:
     torques: np.ndarray                 #: wheel torque commands [N m], (n,)
     speeds: Optional[np.ndarray] = None  #: speed commands [rad/s] (momentum mode), else None
 
+    def __init__(self, t_ns: int, stamp_ns: int, wheel_names: Tuple[str, ...],
+                 torques: np.ndarray, speeds: Optional[np.ndarray] = None):
+        """Keep the answer (one dict update: built on every command)."""
+        self.__dict__.update(t_ns=t_ns, stamp_ns=stamp_ns, wheel_names=wheel_names,
+                             torques=torques, speeds=speeds)
+
     def joint_state_fields(self) -> JointStateFields:
         """
         Return the ``wheel_commands`` JointState fields.
@@ -76,7 +82,7 @@ class CommandOutput:
                 [] if self.speeds is None else self.speeds.tolist(), self.torques.tolist())
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, init=False)
 class StatusOutput:
     """
     What one step did, for the status topics; every value is computed when first read.
@@ -97,6 +103,15 @@ class StatusOutput:
     health: Optional[HealthVerdict] = None
     inputs_lost: int = 0                #: inputs the middleware lost so far
     commands_dropped: int = 0           #: commands received and not answered so far
+
+    def __init__(self, t_ns: int, stamp_ns: int, config: AllocatorConfig, report: StepReport,
+                 tach_age: float, wheel_speeds: Optional[np.ndarray] = None,
+                 health: Optional[HealthVerdict] = None, inputs_lost: int = 0,
+                 commands_dropped: int = 0):
+        """Keep what the status topics need (one dict update: built on every step)."""
+        self.__dict__.update(t_ns=t_ns, stamp_ns=stamp_ns, config=config, report=report,
+                             tach_age=tach_age, wheel_speeds=wheel_speeds, health=health,
+                             inputs_lost=inputs_lost, commands_dropped=commands_dropped)
 
     @functools.cached_property
     def values(self) -> Tuple[float, ...]:

@@ -205,13 +205,13 @@ class Snapshot:
         :return: the new snapshot
         :raises TypeError: a name that is not a field
         """
-        unknown = changes.keys() - _SNAPSHOT_FIELDS
-        if unknown:
-            raise TypeError(f'Snapshot has no field(s) {sorted(unknown)}')
+        if not _SNAPSHOT_FIELDS.issuperset(changes):
+            unknown = sorted(changes.keys() - _SNAPSHOT_FIELDS)
+            raise TypeError(f'Snapshot has no field(s) {unknown}')
         new = object.__new__(Snapshot)
-        state = new.__dict__
-        state.update(self.__dict__)
+        state = self.__dict__.copy()
         state.update(changes)
+        object.__setattr__(new, '__dict__', state)
         return new
 
 

@@ -475,7 +475,7 @@ def status_key(report: StepReport, config) -> tuple:
     mm = report.momentum_margin
     return (scaled(report),
             report.mode == 'torque' and warn_margin(report) < config.margin_warn,
-            mm == mm and mm < config.margin_warn, SAT_MOMENTUM in report.saturation,
+            mm == mm and mm < config.margin_warn, SAT_MOMENTUM in report.saturation.tolist(),
             report.tach_fresh, report.separation_ok)
 
 
