@@ -63,8 +63,8 @@ from rw_allocator.allocation.laws import (
 from rw_allocator.control.friction import FrictionModel
 from rw_allocator.control.nullspace import box_fit_scale, box_headroom_scale, NullSpace
 from rw_allocator.control.report import (
-    ReadingFigures, ReportBuilder, SAT_DISABLED, SAT_MOMENTUM, SAT_NONE, SAT_TORQUE, SATURATION_NAMES,
-    StepReport)
+    ReadingFigures, ReportBuilder, SAT_DISABLED, SAT_MOMENTUM, SAT_NONE, SAT_TORQUE,
+    SATURATION_NAMES, StepReport)
 from rw_allocator.control.wheel_limits import (
     BOUND_NONE, BOUND_TORQUE, static_speeds, torque_bounds, TorqueBounds, WheelLimits)
 from rw_allocator.geometry.linalg import LIMIT_MAX, limit_range, per_wheel
@@ -343,11 +343,18 @@ def _with_feedback(u: np.ndarray, fb: _Feedback, lo: np.ndarray, hi: np.ndarray,
     :param hi: upper bounds [N m], (n,) (``hi_list`` the same as floats)
     :return: (``u + s d`` within the box, the factor s in [0, 1]: 1 when all of it fits)
     """
-    scale = box_fit_scale(u.tolist(), fb.values, lo_list, hi_list)
+    base = u.tolist()
+    scale = box_fit_scale(base, fb.values, lo_list, hi_list)
     if scale == 1.0:                   # u + d within the box, as box_fit_scale saw it
         return u + fb.torque, scale
-    # the rounding of u + s d (s the room ratio) stays inside
-    return np.minimum(np.maximum(u + scale * fb.torque, lo), hi), scale
+    # the rounding of u + s d (s the room ratio) stays inside: np.minimum(np.maximum(u + s d,
+    # lo), hi) over floats (a bound on a tie, as numpy gives it)
+    out = []
+    for x, d, low, high in zip(base, fb.values, lo_list, hi_list):
+        v = x + scale * d
+        v = v if v > low else low
+        out.append(v if v < high else high)
+    return np.array(out), scale
 
 
 def _within(values: List[float], limits: List[float]) -> bool:
