@@ -22,7 +22,9 @@ Run from the repository root::
 The default six-wheel configuration (config/six_wheel.yaml: L-inf, null-space gain 0.5, wheel
 speeds given), torque mode. Two cases: one wheel-speed reading for every command (the
 tachometer slower than the commands: the step reuses what it built from the reading) and a
-new reading before every command (nothing to reuse).
+new reading before every command (nothing to reuse). The rows: ``command()`` (the step alone),
+``answer_torque`` (the runtime's answer, the report left pending) and ``answer + report``
+(``answer_torque`` and ``settle``: the node's path for one command, its report built).
 
 Two more rows time this tree's step with real wheels' limits active: the same
 commands with a 6 W power limit and a 195 rad/s speed limit on wheels spinning at 150 to 190
