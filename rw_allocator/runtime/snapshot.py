@@ -218,12 +218,13 @@ def copied(record: Any, names: frozenset, changes: Mapping[str, Any]) -> Any:
     :return: the copy
     :raises TypeError: a name that is not a field
     """
-    unknown = changes.keys() - names
-    if unknown:
-        raise TypeError(f'{type(record).__name__} has no field(s) {sorted(unknown)}')
+    if not names.issuperset(changes):
+        unknown = sorted(changes.keys() - names)
+        raise TypeError(f'{type(record).__name__} has no field(s) {unknown}')
     new = object.__new__(type(record))
-    new.__dict__.update(record.__dict__)
-    new.__dict__.update(changes)
+    state = record.__dict__.copy()
+    state.update(changes)
+    object.__setattr__(new, '__dict__', state)
     return new
 
 
