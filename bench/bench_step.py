@@ -23,8 +23,8 @@ The default six-wheel configuration (config/six_wheel.yaml: L-inf, null-space ga
 speeds given), torque mode. Two cases: one wheel-speed reading for every command (the
 tachometer slower than the commands: the step reuses what it built from the reading) and a
 new reading before every command (nothing to reuse). The rows: ``command()`` (the step alone),
-``answer_torque`` (the runtime's answer, the report left pending) and ``answer + report``
-(``answer_torque`` and ``settle``: the node's path for one command, its report built).
+``answer`` (the runtime's answer to a torque command, its report not built yet) and
+``answer + report`` (the node's path for one command, its report built).
 
 Two more rows time this tree's step with real wheels' limits active: the same
 commands with a 6 W power limit and a 195 rad/s speed limit on wheels spinning at 150 to 190
@@ -106,7 +106,8 @@ class Case:
         step_mod = mods['rw_allocator.control.step']
         cfg = mods['rw_allocator.config.params_file'].load_config(CONFIG)
         self.runtime = mods['rw_allocator.runtime.allocator_runtime'].AllocatorRuntime(cfg, 0)
-        self.step = self.runtime._snap.step
+        self.step = self.runtime.snapshot.step
+        self.split = hasattr(self.runtime, 'answer_torque')
         self.inputs_of = step_mod.StepInputs
         self.torques = [t.copy() for t in torques]
         self.msgs = [vector_msg(t.tolist()) for t in torques]
@@ -133,10 +134,13 @@ class Case:
 
     def time_answer(self, report: bool = False) -> float:
         """
-        Mean ns of ``answer_torque``, with ``settle`` inside the clock when ``report``.
+        Mean ns of a torque command's answer, with its report inside the clock when ``report``.
 
-        The wheel speeds are handled outside the clock, and so is ``settle`` without
-        ``report`` (the answer alone); with it, the answer plus the report (the node's path).
+        This tree: ``handle_torque`` up to its first output (the answer), then the rest (the
+        report, built when reached). A tree with two calls: ``answer_torque``, then
+        ``settle``. The wheel speeds are handled outside the clock, and so is the report
+        without ``report`` (the answer alone); with it, the answer plus the report (the
+        node's path).
         """
         rt = self.runtime
         total = 0
@@ -145,17 +149,28 @@ class Case:
             self.now += 1000
             if self.new_speeds:
                 rt.handle_speed_array(self.now, self.speed_msgs[k])
-            t0 = time.perf_counter_ns()
-            out = rt.answer_torque(self.now, msg)
-            if report:
+            if self.split:              # a tree whose answer and report are two calls
+                t0 = time.perf_counter_ns()
+                answer = rt.answer_torque(self.now, msg)[0]
+                if report:
+                    rt.settle(self.now)
+                total += time.perf_counter_ns() - t0
                 rt.settle(self.now)
-            total += time.perf_counter_ns() - t0
-            rt.settle(self.now)
-            self.u_answer.append(out[0].torques)
+            else:                       # one call; its report is built when reached
+                t0 = time.perf_counter_ns()
+                reading = iter(rt.handle_torque(self.now, msg))
+                answer = next(reading)
+                if report:
+                    for _ in reading:
+                        pass
+                total += time.perf_counter_ns() - t0
+                for _ in reading:
+                    pass
+            self.u_answer.append(answer.torques)
         return total / len(self.msgs)
 
     def time_answer_report(self) -> float:
-        """Mean ns of ``answer_torque`` and ``settle``: the answer plus the report."""
+        """Mean ns of the answer plus the report (the node's path)."""
         return self.time_answer(report=True)
 
 
@@ -207,7 +222,7 @@ def run(impls: Dict[str, Dict[str, ModuleType]], counts: Dict[str, int], seed: i
     rows: List[Tuple[Tuple[str, str, str], Callable[[], float]]] = []
     for (case, name), c in cases.items():
         rows.append(((case, 'command()', name), c.time_command))
-        rows.append(((case, 'answer_torque', name), c.time_answer))
+        rows.append(((case, 'answer', name), c.time_answer))
         rows.append(((case, 'answer + report', name), c.time_answer_report))
     near = rng.uniform(150.0, 190.0, size=(count, n)) * rng.choice([-1.0, 1.0], (count, n))
     for case in ('one reading', 'new reading per command'):
@@ -253,7 +268,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         ['new / old'] if 'old' in impls else [])
     lines = [head]
     for case in ('one reading', 'new reading per command'):
-        for what in ('command()', 'answer_torque', 'answer + report'):
+        for what in ('command()', 'answer', 'answer + report'):
             cells = [result[(case, what, name)] / 1e3 for name in impls]
             row = [case, what] + [f'{x:.1f}' for x in cells]
             if 'old' in impls:

@@ -386,10 +386,10 @@ class AllocatorRuntime:
         if s.feedforward_t is not None and (
                 (now_ns - s.feedforward_t) * 1e-9 <= s.snap.config.feedforward_timeout):
             torque_B = torque_B + s.feedforward
-        tach, age = self._tach_inputs(now_ns)
+        speeds, age = self._tach_inputs(now_ns)
         # dt: the horizon of the speed and momentum headroom, the loop period
-        inputs = StepInputs(torque_B=torque_B, dt=s.snap.dt,
-                            wheel_speed_targets=s.snap.speed_targets, **tach)
+        inputs = StepInputs(torque_B=torque_B, wheel_speeds=speeds, tach_age=age, dt=s.snap.dt,
+                            wheel_speed_targets=s.snap.speed_targets)
         return self._answer(now_ns, stamp_ns(msg.header.stamp) or now_ns, inputs, age, after)
 
     def handle_momentum(self, now_ns: int, msg: Any) -> List[Output]:
@@ -587,9 +587,10 @@ class AllocatorRuntime:
     # ------------------------------------------------------------------ internals
     def _enter(self, now: int) -> List[Output]:
         """Take the rest of an answered step, then note the time (a jump when too far back)."""
-        self._take_pending()
+        if self._s.pending is not None:
+            self._take_pending()
         s = self._s
-        if now < s.last_now - jump_threshold_ns(s.snap.config):
+        if now < s.last_now - s.snap.jump_ns:
             return self._jump(now)
         if now > s.last_now:
             self._s = s.but(last_now=now)
@@ -616,8 +617,10 @@ class AllocatorRuntime:
 
     def _stamp(self, now: int, topic: str, ns: int) -> Optional[Refusal]:
         """Check and keep a header stamp; the refusal, or None."""
+        if ns == 0:                             # unstamped: nothing to check or keep
+            return None
         s = self._s
-        got = checked_stamp(s.stamps, now, topic, ns, jump_threshold_ns(s.snap.config))
+        got = checked_stamp(s.stamps, now, topic, ns, s.snap.jump_ns)
         if isinstance(got, tuple):
             return got
         if got is not s.stamps:
@@ -626,9 +629,11 @@ class AllocatorRuntime:
 
     def _vector(self, now: int, topic: str, msg: Any) -> Union[np.ndarray, Refusal]:
         """Return a Vector3Stamped's vector, or why it is refused."""
-        v = vector_of(msg)
-        why = finite_vector(topic, v) or self._stamp(now, topic, stamp_ns(msg.header.stamp))
-        return v if why is None else why
+        v = getattr(msg, 'vector', msg)
+        x, y, z = float(v.x), float(v.y), float(v.z)
+        why = finite_vector(topic, x, y, z) or self._stamp(now, topic,
+                                                          stamp_ns(msg.header.stamp))
+        return np.array([x, y, z]) if why is None else why
 
     def _accept_speeds(self, now: int, topic: str, speeds: np.ndarray,
                        stamp: Optional[int]) -> List[Output]:
@@ -655,18 +660,16 @@ class AllocatorRuntime:
         out: List[Output] = [] if request is None else [request]
         return out + (self._level_change(now) if changed else [])
 
-    def _tach_inputs(self, now: int) -> Tuple[Dict[str, Any], float]:
+    def _tach_inputs(self, now: int) -> Tuple[Optional[np.ndarray], float]:
         """
-        Return the step's wheel-speed inputs and the speeds' age [s].
+        Return the wheel speeds the step gets (None: none) and their age [s].
 
         Speeds older than ``tach_timeout`` are not given to the step at all: stale data
         drive neither the null-space feedback nor the momentum limiting.
         """
         s = self._s
         age = s.tach_age(now)
-        if age > s.snap.config.tach_timeout:
-            return {}, age
-        return {'wheel_speeds': s.snap.speeds, 'tach_age': age}, age
+        return (None if age > s.snap.config.tach_timeout else s.snap.speeds), age
 
     def _control(self, now: int, after: Optional[List[Output]] = None) -> Outputs:
         """Answer one momentum-mode tick (nothing outside momentum mode)."""
@@ -674,30 +677,32 @@ class AllocatorRuntime:
         s = self._s
         if not s.momentum_mode:
             return Outputs(after)
-        tach, age = self._tach_inputs(now)
-        inputs = StepInputs(momentum_B=s.momentum_cmd, wheel_speed_targets=s.snap.speed_targets,
-                            dt=s.snap.dt, **tach)
+        speeds, age = self._tach_inputs(now)
+        inputs = StepInputs(momentum_B=s.momentum_cmd, wheel_speeds=speeds, tach_age=age,
+                            wheel_speed_targets=s.snap.speed_targets, dt=s.snap.dt)
         return self._answer(now, now, inputs, age, after)
 
     def _answer(self, now: int, stamp: int, inputs: StepInputs, tach_age: float,
                 after: List[Output]) -> Outputs:
         """Compute one step's wheel commands, then ``after``; the report follows them."""
-        self._s = s = self._s.but(commanding=True)
+        s = self._s
         snap = s.snap
         try:
             u, state, finish = snap.step.command(inputs, snap.step_state)
         except StepInputError as exc:
+            self._s = s.but(commanding=True)
             return Outputs(self.reject(now, 'invalid_input', str(exc)) + after)
         # never publish a non-finite number (the sum of finite torques cannot overflow: each
         # is at most max_torque <= 1e100, and NaN or Inf in any makes the sum non-finite)
-        if not math.isfinite(u.sum()):
+        if not math.isfinite(sum(u.tolist())):
+            self._s = s.but(commanding=True)
             return Outputs(self.reject(now, 'nonfinite_output',
                                        f'allocation gave {u.tolist()}') + after)
         speeds = None
         if inputs.momentum_B is not None:          # the speed commands h / J [rad/s]
             speeds = state.momentum_command / snap.step.inertia
         answered = Answered(now, stamp, finish, state, tach_age, inputs.wheel_speeds)
-        self._s = s.but(pending=answered)
+        self._s = s.but(pending=answered, commanding=True)
         answer = CommandOutput(now, stamp, snap.config.wheel_names, u, speeds)
         answered.outputs = Outputs([answer] + after, lambda: self._settle(answered))
         return answered.outputs

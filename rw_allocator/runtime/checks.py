@@ -34,14 +34,15 @@ from rw_allocator.runtime.inputs import MAX_JOINT_STATE_NAMES
 Refusal = Tuple[str, str]
 
 
-def finite_vector(topic: str, v: np.ndarray) -> Optional[Refusal]:
+def finite_vector(topic: str, x: float, y: float, z: float) -> Optional[Refusal]:
     """
     Check a vector's three values: None when finite.
 
     :param topic: the input's topic
-    :param v: the vector, (3,)
+    :param x: first component
+    :param y: second component
+    :param z: third component
     """
-    x, y, z = v.tolist()
     if math.isfinite(x) and math.isfinite(y) and math.isfinite(z):
         return None
     return 'nonfinite', f'{topic} has NaN or Inf: {[x, y, z]}'

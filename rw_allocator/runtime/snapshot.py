@@ -37,7 +37,7 @@ from rw_allocator.control.health import HealthMonitor, HealthState, HealthVerdic
 from rw_allocator.control.step import AllocationStep, StepReport, StepState
 from rw_allocator.runtime.config_topic import config_yaml
 from rw_allocator.runtime.health_wiring import health_model
-from rw_allocator.runtime.inputs import NS
+from rw_allocator.runtime.inputs import jump_threshold_ns, NS
 from rw_allocator.runtime.status import INPUT_FAULTS, scaled, status_key
 
 
@@ -144,6 +144,8 @@ class Snapshot:
     control_period_ns: int                  #: momentum-mode control period [ns]
     diagnostics_period_ns: int              #: diagnostics period [ns]
     status_period_ns: int                   #: least time between two statuses [ns], 0: none
+    #: how far the time may step back without a clock jump (``stamp_tolerance``) [ns]
+    jump_ns: int
     #: rejected inputs by kind (:data:`INPUT_FAULTS`)
     faults: Mapping[str, int] = field(
         default_factory=lambda: MappingProxyType(dict.fromkeys(INPUT_FAULTS, 0)))
@@ -191,7 +193,8 @@ class Snapshot:
         return cls(cfg, candidate.step, 1.0 / cfg.control_rate_hz,
                    _period_ns(cfg.control_rate_hz),
                    _period_ns(cfg.diagnostics_rate_hz),
-                   _period_ns(cfg.status_rate_hz) if cfg.status_rate_hz > 0.0 else 0, **state)
+                   _period_ns(cfg.status_rate_hz) if cfg.status_rate_hz > 0.0 else 0,
+                   jump_threshold_ns(cfg), **state)
 
     def but(self, **changes: Any) -> 'Snapshot':
         """
