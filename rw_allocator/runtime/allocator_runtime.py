@@ -631,8 +631,9 @@ class AllocatorRuntime:
         """Return a Vector3Stamped's vector, or why it is refused."""
         v = getattr(msg, 'vector', msg)
         x, y, z = float(v.x), float(v.y), float(v.z)
-        why = finite_vector(topic, x, y, z) or self._stamp(now, topic,
-                                                          stamp_ns(msg.header.stamp))
+        why = finite_vector(topic, x, y, z)
+        if why is None:
+            why = self._stamp(now, topic, stamp_ns(msg.header.stamp))
         return np.array([x, y, z]) if why is None else why
 
     def _accept_speeds(self, now: int, topic: str, speeds: np.ndarray,
