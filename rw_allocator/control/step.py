@@ -138,6 +138,17 @@ class StepInputs:
                              wheel_speed_targets=wheel_speed_targets)
 
 
+def tach_fresh(age: float, tach_timeout: float) -> bool:
+    """
+    Tell whether wheel speeds of this age are used (the one rule of ``tach_timeout``).
+
+    :param age: age of the reading [s] (inf: none)
+    :param tach_timeout: the setting [s]
+    :return: True when ``age <= tach_timeout``
+    """
+    return age <= tach_timeout
+
+
 @dataclass(frozen=True)
 class StepState:
     """What the step carries from one tick to the next."""
@@ -651,7 +662,7 @@ class AllocationStep:
         if tach is None or key != tach.key:
             tach = self._tach = self._reading(key, speeds)
         tach_timeout = self.settings.tach_timeout
-        fresh = inputs.tach_age <= tach_timeout
+        fresh = tach_fresh(inputs.tach_age, tach_timeout)
         if not fresh:
             notes.append(f'tach data stale ({inputs.tach_age:.3g} s > {tach_timeout} s): '
                          f'null-space feedback off')

@@ -45,7 +45,7 @@ import numpy as np
 
 from rw_allocator.config.config import (AllocatorConfig, config_from_parameters,
                                         speed_target_reasons)
-from rw_allocator.control.step import StepInputError, StepInputs, StepState
+from rw_allocator.control.step import StepInputError, StepInputs, StepState, tach_fresh
 from rw_allocator.runtime import levels, topics
 from rw_allocator.runtime.checks import (array_of, checked_stamp, finite_vector, Refusal,
                                          velocities)
@@ -670,7 +670,7 @@ class AllocatorRuntime:
         """
         s = self._s
         age = s.tach_age(now)
-        return (None if age > s.snap.config.tach_timeout else s.snap.speeds), age
+        return (s.snap.speeds if tach_fresh(age, s.snap.config.tach_timeout) else None), age
 
     def _control(self, now: int, after: Optional[List[Output]] = None) -> Outputs:
         """Answer one momentum-mode tick (nothing outside momentum mode)."""

@@ -29,6 +29,7 @@ from __future__ import annotations
 from dataclasses import replace
 from typing import List, Optional, Tuple
 
+from rw_allocator.control.step import tach_fresh
 from rw_allocator.runtime.outputs import DiagnosticOutput
 from rw_allocator.runtime.snapshot import settled, Snapshot
 from rw_allocator.runtime.state import RuntimeState
@@ -51,7 +52,8 @@ def level(s: RuntimeState, now: int, snap: Optional[Snapshot] = None) -> Tuple[s
     cfg, latch = snap.config, s.latch
     age = s.tach_age(now)
     notes = []
-    if snap.speeds is not None and not s.deadline_missed and age > cfg.tach_timeout:
+    stale = not tach_fresh(age, cfg.tach_timeout)
+    if snap.speeds is not None and not s.deadline_missed and stale:
         notes.append(f'tachometer stale ({age:.3g} s > tach_timeout {cfg.tach_timeout:g} s)')
     if s.deadline_missed:                          # the watchdog speaks before the next step
         notes.append(DEADLINE_NOTE)

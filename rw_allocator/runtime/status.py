@@ -30,7 +30,8 @@ import numpy as np
 
 from rw_allocator.control.health import (HEALTH_FAILED, HEALTH_NAMES, HEALTH_SUSPECT,
                                          HealthVerdict)
-from rw_allocator.control.step import SAT_DISABLED, SAT_MOMENTUM, SAT_TORQUE, StepReport
+from rw_allocator.control.step import (SAT_DISABLED, SAT_MOMENTUM, SAT_TORQUE, StepReport,
+                                       tach_fresh)
 from rw_allocator.control.wheel_limits import BOUND_NAMES
 
 #: Kinds of rejected input, counted by the node and shown in diagnostics as ``rejected.<kind>``.
@@ -546,7 +547,7 @@ def tach_state(tach_age: float, tach_timeout: float) -> str:
     """
     if math.isinf(tach_age):
         return 'none'
-    return 'fresh' if tach_age <= tach_timeout else 'stale'
+    return 'fresh' if tach_fresh(tach_age, tach_timeout) else 'stale'
 
 
 def _text(x: float, applies: bool = True, fmt: str = '.6g') -> str:
