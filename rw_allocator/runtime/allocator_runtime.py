@@ -45,11 +45,11 @@ import numpy as np
 
 from rw_allocator.config.config import (AllocatorConfig, config_from_parameters,
                                         speed_target_reasons)
-from rw_allocator.control.step import StepInputError, StepInputs, StepState, tach_fresh
+from rw_allocator.control.step import StepInputError, StepInputs, tach_fresh
 from rw_allocator.runtime import levels, topics
 from rw_allocator.runtime.checks import (array_of, checked_stamp, finite_vector, Refusal,
                                          velocities)
-from rw_allocator.runtime.health_wiring import held_until, judged
+from rw_allocator.runtime.health_wiring import judged
 from rw_allocator.runtime.inputs import (jump_threshold_ns, MAX_JOINT_STATE_NAMES, NS,
                                          parameter_value, sec_nanosec, stamp_ns, vector_of)
 from rw_allocator.runtime.levels import DEADLINE_NOTE
@@ -57,9 +57,9 @@ from rw_allocator.runtime.outputs import (CommandOutput, ConfigOutput, Diagnosti
                                           JointStateFields, NODE_NAME, Output, Outputs,
                                           ParameterRequest, Rejection, StatusOutput,
                                           TimerOutput)
-from rw_allocator.runtime.snapshot import (build_step, Candidate, counted, settled, Snapshot,
+from rw_allocator.runtime.snapshot import (build_step, Candidate, counted, Snapshot,
                                            swapped)
-from rw_allocator.runtime.state import Answered, RuntimeState
+from rw_allocator.runtime.state import Answered, jumped, reported, RuntimeState
 from rw_allocator.runtime.status import (CLOCK_JUMPS, COMMANDS_DROPPED, COUNTERS,
                                          INPUT_FAULTS, INPUTS_LOST, SCALED_COMMANDS)
 
@@ -597,22 +597,9 @@ class AllocatorRuntime:
         return []
 
     def _jump(self, now: int) -> List[Output]:
-        s = self._s
-        if s.jumped_at == now == s.last_now:
-            return []
-        delta_s = (now - s.last_now) * 1e-9
-        snap = s.snap
-        monitor = snap.health_monitor
-        note = (f'clock jumped {"back" if delta_s < 0 else "forward"} {abs(delta_s):.3f} s: '
-                f'stamps, wheel speeds, speed targets, feed-forward and wheel health reset')
-        self._s = s.but(
-            snap=snap.but(clock_jumps=snap.clock_jumps + 1, speeds=None, speeds_t_ns=0,
-                          step_state=StepState(), speed_targets=None, health=None,
-                          health_state=None if monitor is None else monitor.initial()),
-            stamps=MappingProxyType({}), feedforward_t=None, deadline_missed=False,
-            diag_next=now + snap.diagnostics_period_ns, last_now=now, jumped_at=now,
-            control_next=(now + snap.control_period_ns) if s.momentum_mode else s.control_next,
-            status_t=None, latch=replace(s.latch, clock_note=note))
+        if self._s.jumped_at == now == self._s.last_now:
+            return []                           # this jump is handled already
+        self._s = jumped(self._s, now)
         return self._level_change(now)
 
     def _stamp(self, now: int, topic: str, ns: int) -> Optional[Refusal]:
@@ -715,33 +702,13 @@ class AllocatorRuntime:
             pending.outputs.settle()
 
     def _settle(self, answered: Answered) -> List[Output]:
-        """
-        Take an answered step's report: the new snapshot, and what it published.
-
-        The :class:`StatusOutput` goes out at most at ``status_rate_hz``: when that is 0, or
-        at least one period has passed on the step times since the last step whose status
-        went out (the first step, and the first after a clock jump, always). The report is
-        kept whatever the rate, so the diagnostic level and the counters follow every step.
-        """
-        s = self._s
-        if s.pending is not answered:             # taken already, by a later call
+        """Take an answered step's report: the new state, what it publishes (its own outputs)."""
+        if self._s.pending is not answered:      # taken already, by a later call
             return []
-        report = answered.report()
-        t, old = answered.t_ns, s.snap
-        snap = settled(old, report, answered.state)
-        if old.health_monitor is not None:
-            snap = snap.but(**held_until(old, t))
-        out: List[Output] = []
-        status_t = s.status_t
-        period = old.status_period_ns
-        if period == 0 or status_t is None or t - status_t >= period:
-            status_t = t
-            out.append(StatusOutput(t, answered.stamp_ns, old.config, report, answered.tach_age,
-                                    answered.wheel_speeds, snap.health, old.inputs_lost,
-                                    old.commands_dropped))
-        self._s = s.but(snap=snap, pending=None, status_t=status_t)
-        if snap.status_key != old.status_key:
-            out += self._level_change(t)
+        old = self._s.snap
+        self._s, out = reported(self._s, answered)
+        if self._s.snap.status_key != old.status_key:
+            out += self._level_change(answered.t_ns)
         return out
 
     def _level_change(self, now: int) -> List[Output]:

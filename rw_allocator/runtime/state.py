@@ -23,14 +23,16 @@ step answered and not yet reported, and the diagnostic level's latch (:class:`La
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from types import MappingProxyType
-from typing import Any, Callable, Mapping, Optional
+from typing import Any, Callable, List, Mapping, Optional, Tuple
 
 import numpy as np
 
 from rw_allocator.control.step import StepReport, StepState
-from rw_allocator.runtime.snapshot import copied, Snapshot
+from rw_allocator.runtime.health_wiring import held_until
+from rw_allocator.runtime.outputs import StatusOutput
+from rw_allocator.runtime.snapshot import copied, settled, Snapshot
 
 _NO_STAMPS: Mapping[str, int] = MappingProxyType({})
 
@@ -122,3 +124,55 @@ class RuntimeState:
 
 
 _FIELDS = frozenset(f.name for f in fields(RuntimeState))
+
+
+def jumped(s: RuntimeState, now: int) -> RuntimeState:
+    """
+    Return the state after a clock jump to ``now`` [ns] (the jump counted and noted).
+
+    The stamp history, the wheel speeds (their age is unknown on the new time line), the speed
+    targets of the topic, the feed-forward and the step state are dropped, the health monitor
+    restarts, both timers and the status rate restart from ``now``.
+    """
+    delta_s = (now - s.last_now) * 1e-9
+    snap = s.snap
+    monitor = snap.health_monitor
+    note = (f'clock jumped {"back" if delta_s < 0 else "forward"} {abs(delta_s):.3f} s: '
+            f'stamps, wheel speeds, speed targets, feed-forward and wheel health reset')
+    return s.but(
+        snap=snap.but(clock_jumps=snap.clock_jumps + 1, speeds=None, speeds_t_ns=0,
+                      step_state=StepState(), speed_targets=None, health=None,
+                      health_state=None if monitor is None else monitor.initial()),
+        stamps=_NO_STAMPS, feedforward_t=None, deadline_missed=False,
+        diag_next=now + snap.diagnostics_period_ns, last_now=now, jumped_at=now,
+        control_next=(now + snap.control_period_ns) if s.momentum_mode else s.control_next,
+        status_t=None, latch=replace(s.latch, clock_note=note))
+
+
+def reported(s: RuntimeState, answered: Answered) -> Tuple[RuntimeState, List[Any]]:
+    """
+    Return the state after an answered step's report is taken, and its status to publish.
+
+    The :class:`StatusOutput` goes out at most at ``status_rate_hz``: when that is 0, or at
+    least one period has passed on the step times since the last step whose status went out
+    (the first step, and the first after a clock jump, always). The report is kept whatever
+    the rate, so the diagnostic level and the counters follow every step.
+
+    :param s: the state, ``answered`` pending in it
+    :param answered: the step
+    :return: (the new state, [] or [the step's StatusOutput])
+    """
+    report = answered.report()
+    t, old = answered.t_ns, s.snap
+    snap = settled(old, report, answered.state)
+    if old.health_monitor is not None:
+        snap = snap.but(**held_until(old, t))
+    out: List[Any] = []
+    status_t = s.status_t
+    period = old.status_period_ns
+    if period == 0 or status_t is None or t - status_t >= period:
+        status_t = t
+        out.append(StatusOutput(t, answered.stamp_ns, old.config, report, answered.tach_age,
+                                answered.wheel_speeds, snap.health, old.inputs_lost,
+                                old.commands_dropped))
+    return s.but(snap=snap, pending=None, status_t=status_t), out
