@@ -36,7 +36,8 @@ when the node has none). The targets: 0 unanswered, max during <= 3x p99 before,
 figure.
 
 ``--tree PATH`` (repeatable) adds the node of another checkout (its ``.venv``'s
-``allocator_node`` and its ``config/six_wheel.yaml``), ``--node-cmd CMD`` any command that
+``allocator_node``, or its sources on this interpreter when it has no ``.venv``, and its
+``config/six_wheel.yaml``), ``--node-cmd CMD`` any command that
 starts the node (the ``--ros-args --params-file`` arguments are appended), so that a
 before/after runs in one invocation; ``--only`` drops this tree's own row.
 
@@ -85,7 +86,9 @@ def node_command(tree: Optional[Path] = None, cmd: Optional[str] = None) -> List
     """
     Return the command line that starts a node on ``config/six_wheel.yaml``.
 
-    :param tree: a checkout with its own ``.venv`` (None: this tree's interpreter's node)
+    :param tree: a checkout (None: this tree's interpreter's node); its own ``.venv``'s
+        ``allocator_node``, or, when it has none, its sources on this interpreter
+        (``PYTHONPATH=tree python -m rw_allocator.ros.allocator_node``)
     :param cmd: a command of its own (``--ros-args --params-file ...`` is appended)
     :return: the argument list
     """
@@ -97,9 +100,13 @@ def node_command(tree: Optional[Path] = None, cmd: Optional[str] = None) -> List
         params = root / 'config' / 'six_wheel.yaml'
         bindir = Path(sys.executable).parent if tree is None else root / '.venv' / 'bin'
         exe = shutil.which('allocator_node', path=str(bindir))
-        if exe is None:
-            raise SystemExit(f'no allocator_node in {bindir} (make venv there first)')
-        args = [exe]
+        if exe is not None:
+            args = [exe]
+        elif (root / 'rw_allocator' / 'ros' / 'allocator_node.py').is_file():
+            args = ['env', f'PYTHONPATH={root}', sys.executable, '-m',
+                    'rw_allocator.ros.allocator_node']
+        else:
+            raise SystemExit(f'no allocator_node in {bindir} and no sources in {root}')
     return args + ['--ros-args', '--params-file', str(params)]
 
 

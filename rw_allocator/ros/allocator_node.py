@@ -86,6 +86,7 @@ from rw_allocator.runtime.allocator_runtime import (
     AllocatorRuntime, Candidate, CommandOutput, ConfigOutput, DEADLINE_NOTE,
     DiagnosticOutput, jump_threshold_ns, NODE_NAME, Output, ParameterRequest, Rejection,
     StatusOutput, TimerOutput)
+from rw_allocator.runtime.prepare_worker import PrepareWorker
 from rw_allocator.runtime.state_file import StateFileError, StateStore
 from rw_allocator.runtime.status import diagnostic_name
 from sensor_msgs.msg import JointState
@@ -178,9 +179,16 @@ class AllocatorNode(LifecycleNode):
         self.add_pre_set_parameters_callback(self._pre_set)
         self.add_on_set_parameters_callback(self._on_set)
         self.add_post_set_parameters_callback(self._post_set)
-        #: the set-parameter services: each change prepared on a worker thread, swapped in
-        #: between two inputs, answered once in force
-        self._params = DeferredParameters(self, self._prepare_change, self._keep_later)
+        #: the child process that builds a requested change (configure to cleanup)
+        self._preparer: Optional[PrepareWorker] = None
+        #: what a request's swap leaves for before its reply: log lines (level, text), the
+        #: time of the markers of a new configuration
+        self._notes: List[Tuple[str, str]] = []
+        self._markers_due: Optional[int] = None
+        #: the set-parameter services: each change prepared off the command path (the
+        #: preparer process), swapped in between two inputs, answered once in force
+        self._params = DeferredParameters(
+            self, lambda params: self._prepare_change(params, remote=True), self._keep_later)
 
     # ------------------------------------------------------------------ lifecycle
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -202,6 +210,7 @@ class AllocatorNode(LifecycleNode):
                 self.get_logger().error(f'configure failed: {exc}')
             return TransitionCallbackReturn.FAILURE
         self.configure_error = None
+        self._preparer = PrepareWorker(self.get_fully_qualified_name())
         self._out = Publishers(self, cfg)
         self._create_inputs(cfg)
         self._watch_clock_jumps(cfg)
@@ -275,7 +284,11 @@ class AllocatorNode(LifecycleNode):
         be acknowledged: a writer destroyed at once may drop it.
         """
         self._active = False
-        self._pending = self._unkept = None
+        self._pending = self._unkept = self._markers_due = None
+        self._notes = []
+        if self._preparer is not None:
+            self._preparer.close()
+            self._preparer = None
         for destroy, entity in self._entities:
             destroy(entity)
         self._entities = []
@@ -543,7 +556,8 @@ class AllocatorNode(LifecycleNode):
             self._unkept = (change.candidate.config, params)
 
     # ------------------------------------------------------------------ the swap
-    def _prepare_change(self, params: List[Parameter]) -> Optional[_Change]:
+    def _prepare_change(self, params: List[Parameter], remote: bool = False
+                        ) -> Optional[_Change]:
         """
         Validate a change against the configuration in force and build what it needs.
 
@@ -551,6 +565,9 @@ class AllocatorNode(LifecycleNode):
         on-set hook for a change the node sets itself.
 
         :param params: the parameters of the request
+        :param remote: build it in the preparer process (the calling thread waits on its
+            pipe, then builds the markers from its envelopes), in this thread when False or
+            when the process is gone
         :return: the change (refused or built), None while unconfigured or when no table
             parameter is set
         """
@@ -562,6 +579,20 @@ class AllocatorNode(LifecycleNode):
         if not changes:
             return None
         base = rt.config
+        preparer = self._preparer if remote else None
+        if preparer is not None:
+            try:
+                built = preparer.prepare(base.parameters(), changes, self._markers_key)
+            except RuntimeError as exc:
+                self.get_logger().error(f'{exc}: changes are prepared in the node')
+                self._preparer = None
+            else:
+                if built.candidate is None:
+                    return _Change(base, changes, None, built.reason)
+                config = built.candidate.config
+                markers = (None if built.envelopes is None else
+                           EnvelopeMarkers(config, config.frame_id, built.envelopes))
+                return _Change(base, changes, built.candidate, '', markers)
         try:
             config = rt.validate(changes, base)
         except ValueError as exc:
@@ -587,26 +618,52 @@ class AllocatorNode(LifecycleNode):
         self._watch_clock_jumps(cfg)
         self._publish(outputs)
         if changed:
-            self.get_logger().info(
-                f'configuration {cfg.config_id}: {len(cfg.active_indices)} of {cfg.n} wheels '
-                f'enabled, rank {cfg.active_rank}')
-            for w in cfg.warnings:
-                self.get_logger().warn(w)
+            # a request's lines are logged off the command path (rclpy's logger looks up
+            # its caller: about a millisecond a line)
+            notes = [('info', f'configuration {cfg.config_id}: {len(cfg.active_indices)} of '
+                              f'{cfg.n} wheels enabled, rank {cfg.active_rank}')]
+            notes += [('warn', w) for w in cfg.warnings]
+            if self._params.prepared is None:
+                self._log(notes)
+            else:
+                self._notes += notes
+
+    def _log(self, notes: List[Tuple[str, str]]) -> None:
+        logger = self.get_logger()
+        for level, text in notes:
+            getattr(logger, level)(text)
 
     def _keep_later(self) -> Optional[Callable[[], Optional[Callable[[], None]]]]:
-        """Return the state-file write of the change just swapped in, for the worker."""
-        unkept, self._unkept = self._unkept, None
-        state = self._state
-        if unkept is None or state is None:
-            return None
-        cfg, params = unkept
-        values = cfg.parameters()
-        saved = {p.name: values[p.name] for p in params if p.name in values}
+        """
+        Return what follows the swap of a request, before its reply, for the worker.
 
-        def write() -> Callable[[], None]:
-            error = state.record(saved)                  # the worker: file I/O
-            return lambda: self._kept(error)             # the executor: log and diagnostics
-        return write
+        The worker writes the state file and logs the swap's lines; then, back in the
+        executor's thread, the markers of a new configuration go out (a large message: its
+        conversion holds the interpreter lock) and the write is reported.
+        """
+        unkept, self._unkept = self._unkept, None
+        notes, self._notes = self._notes, []
+        markers_due, self._markers_due = self._markers_due, None
+        state = self._state if unkept is not None else None
+        if state is None and not notes and markers_due is None:
+            return None
+        saved = {}
+        if state is not None:
+            cfg, params = unkept
+            values = cfg.parameters()
+            saved = {p.name: values[p.name] for p in params if p.name in values}
+
+        def then(error: Optional[str]) -> None:         # the executor
+            if markers_due is not None and self._active and self._markers is not None:
+                self._publish_markers(markers_due)
+            if state is not None:
+                self._kept(error)
+
+        def later() -> Callable[[], None]:              # the worker: file I/O, log lines
+            error = state.record(saved) if state is not None else None
+            self._log(notes)
+            return lambda: then(error)
+        return later
 
     def _keep(self, cfg: AllocatorConfig, params: List[Parameter]) -> None:
         """Write an applied change to the state file (a change the node set itself)."""
@@ -699,7 +756,10 @@ class AllocatorNode(LifecycleNode):
         self._markers_for(cfg)
         if self._active:
             self._out.config.publish(String(data=out.yaml))
-            self._publish_markers(out.t_ns)
+            if self._params.prepared is None:
+                self._publish_markers(out.t_ns)
+            else:                                  # a request: before its reply
+                self._markers_due = out.t_ns
 
     def _markers_for(self, cfg: AllocatorConfig) -> None:
         """Build the envelope markers again when the wheels or the frame changed."""

@@ -30,8 +30,11 @@ two services' callbacks by coroutines. Each request, in the order the requests c
    the request answered.
 
 So a command is never held by a change, and a command sent after a successful reply is
-answered with the new configuration. The worker holds the GIL while it computes Python code:
-the switch interval :data:`SWITCH_INTERVAL_S` bounds how long a command waits for it.
+answered with the new configuration. ``prepare`` may hand the heavy part to another process
+(the node's preparer): the worker then waits on it without the interpreter lock. Whatever
+Python code the worker runs holds the lock: the switch interval :data:`SWITCH_INTERVAL_S`
+bounds how long a command waits for it. A ``prepare`` that raises leaves the change to the
+on-set hook (built in the executor's thread).
 """
 
 from __future__ import annotations
@@ -120,7 +123,10 @@ class DeferredParameters:
         try:
             if before is not None and not before.done():
                 await before
-            self.prepared = await self._off_thread(lambda: self._prepare(params))
+            try:
+                self.prepared = await self._off_thread(lambda: self._prepare(params))
+            except Exception:                      # noqa: B902 - the on-set hook builds it
+                self.prepared = None
             try:
                 result = self._node.set_parameters_atomically(params)
             except ParameterNotDeclaredException as exc:

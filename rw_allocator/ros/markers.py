@@ -34,7 +34,7 @@ and the facet are DELETEd.
 
 from __future__ import annotations
 
-from typing import List, Optional
+from typing import List, Optional, Tuple
 
 from builtin_interfaces.msg import Time as TimeMsg
 from geometry_msgs.msg import Point
@@ -87,21 +87,28 @@ def triangle_points(msg: Marker) -> np.ndarray:
 class EnvelopeMarkers:
     """The marker array of one configuration: hulls built once, facet and arrows per update."""
 
-    def __init__(self, config: AllocatorConfig, frame_id: str):
+    def __init__(self, config: AllocatorConfig, frame_id: str,
+                 envelopes: Optional[Tuple[Optional[Envelope], Optional[Envelope]]] = None):
         """
         Build the envelopes of the enabled wheels and their triangle markers (configure time).
 
         :param config: the configuration in force
         :param frame_id: the body frame the markers are drawn in
+        :param envelopes: the (torque, momentum) envelopes of ``config``'s enabled wheels
+            when built elsewhere ((None, None) without three independent axes), None to
+            build them here
         """
         self.frame_id = frame_id
-        active = config.active_array()
         self._local = {k: m for m, k in enumerate(config.active_indices)}
         self.torque: Optional[Envelope] = None
         self.momentum: Optional[Envelope] = None
-        if active is not None and active.rank == 3:
-            self.torque = Envelope(active, 'torque')
-            self.momentum = Envelope(active, 'momentum')
+        if envelopes is not None:
+            self.torque, self.momentum = envelopes
+        else:
+            active = config.active_array()
+            if active is not None and active.rank == 3:
+                self.torque = Envelope(active, 'torque')
+                self.momentum = Envelope(active, 'momentum')
         self._markers = {ns: self._marker(ns) for ns in NAMESPACES}
         size = self.torque.min_capacity if self.torque is not None else 1.0
         for ns in ('commanded_torque', 'achieved_torque'):
