@@ -30,11 +30,16 @@ and on and ``enabled: []``, ``max_torque``, and the wheel count (6 -> 5 -> 6, wi
 - the node's loss counters (diagnostics keys and status fields whose name contains ``lost``,
   ``superseded`` or ``dropped`` and whose value is a count) read 0. A node that exposes no
   such counter has only the first two assertions.
+
+The same assertions hold over a shorter series once the node's preparer process is killed:
+the node then builds each change itself (and says so in its log).
 """
 
 from dataclasses import dataclass, replace
 import math
+import os
 from pathlib import Path
+import signal
 import time
 from typing import Dict, List, Optional, Sequence, Tuple
 
@@ -301,24 +306,24 @@ def rig_domain(launch):
     return launch(PARAMS).client.domain_id
 
 
-def test_every_command_is_answered_once_with_a_configuration_in_force(ros_client, commands):
-    cmds = commands
+def _series(cmds: SteadyCommands, client, changes: Sequence[Change]) -> None:
+    """Make ``changes`` while the commands go on; assert every answer and the counters."""
     configs = [Config()]
-    for change in CHANGES:
+    for change in changes:
         configs.append(replace(configs[-1], **change.makes))
 
     # a command sent just before a request may be taken after it: its successor is allowed
     cmds.count(SETTLE_COMMANDS, 0, 1)
-    for j, change in enumerate(CHANGES, start=1):
+    for j, change in enumerate(changes, start=1):
         cmds.change(change, j)
         # after the reply the new one (or, just before the next request, its successor)
-        cmds.count(SETTLE_COMMANDS, j, min(j + 1, len(CHANGES)))
+        cmds.count(SETTLE_COMMANDS, j, min(j + 1, len(changes)))
     cmds.drain()
 
     unanswered = [s for s in cmds.sent if s not in cmds.answers]
     assert not unanswered, (
         f'{len(unanswered)} of {len(cmds.sent)} commands unanswered at {RATE_HZ:g} Hz over '
-        f'{len(CHANGES)} changes ({sum(cmds.sent[s][3] for s in unanswered)} of them sent '
+        f'{len(changes)} changes ({sum(cmds.sent[s][3] for s in unanswered)} of them sent '
         f'while a change was made)')
     repeated = {s: len(a) for s, a in cmds.answers.items() if len(a) != 1}
     assert not repeated, f'commands answered more than once: {list(repeated.values())[:10]}'
@@ -333,9 +338,36 @@ def test_every_command_is_answered_once_with_a_configuration_in_force(ros_client
 
     # the node's loss counters, where it reports them, read 0 (the harness's client takes
     # in what arrived meanwhile, then a fresh status and /diagnostics)
-    ros_client.flush()
-    ros_client.command([0.0, 0.0, 0.0])
-    counters = _loss_counters(ros_client.latest_diag().values)
-    counters.update(_loss_counters({name: ros_client.statuses[-1][k]
+    client.flush()
+    client.command([0.0, 0.0, 0.0])
+    counters = _loss_counters(client.latest_diag().values)
+    counters.update(_loss_counters({name: client.statuses[-1][k]
                                     for name, k in FIELD.items()}))
     assert all(v == 0 for v in counters.values()), f'losses counted by the node: {counters}'
+
+
+def test_every_command_is_answered_once_with_a_configuration_in_force(ros_client, commands):
+    _series(commands, ros_client, CHANGES)
+
+
+def _preparer_of(pid: int) -> List[int]:
+    """Return the node's preparer processes (its children running the prepare worker)."""
+    children = []
+    for task in Path(f'/proc/{pid}/task').iterdir():
+        children += [int(c) for c in (task / 'children').read_text().split()]
+    return [c for c in children if b'prepare_worker' in Path(f'/proc/{c}/cmdline').read_bytes()]
+
+
+@pytest.mark.skipif(not Path('/proc/self/task').is_dir(), reason='needs /proc (Linux)')
+def test_changes_go_on_when_the_preparer_process_is_gone(launch_fresh):
+    rig = launch_fresh(PARAMS)
+    preparer = _preparer_of(rig.proc.proc.pid)
+    assert len(preparer) == 1, f'preparer processes of the node: {preparer}'
+    os.kill(preparer[0], signal.SIGKILL)
+    cmds = SteadyCommands(rig.client.domain_id, RATE_HZ)
+    try:
+        # the law, one wheel off, the wheel count: the node builds them itself
+        _series(cmds, rig.client, (CHANGES[0], CHANGES[5], CHANGES[10]))
+    finally:
+        cmds.close()
+    assert 'changes are prepared in the node' in rig.proc.output()
