@@ -44,8 +44,9 @@ import time
 from types import MappingProxyType
 from typing import Any, BinaryIO, Dict, Mapping, NamedTuple, Optional, Tuple
 
-#: The child's niceness increment: the node's threads (and DDS) come first on a busy CPU.
-NICE = 10
+#: The child's niceness increment (the lowest priority): the node's threads, DDS and the
+#: command sender come first on a busy CPU.
+NICE = 19
 
 #: The pause between two pieces of an answer being unpickled [s]: a waiting command takes
 #: the interpreter lock meanwhile.
