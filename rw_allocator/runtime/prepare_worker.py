@@ -45,7 +45,7 @@ from types import MappingProxyType
 from typing import Any, BinaryIO, Dict, Mapping, NamedTuple, Optional, Tuple
 
 #: The child's niceness increment (the lowest priority): the node's threads, DDS and the
-#: command sender come first on a busy CPU.
+#: rest of the stack come first on a busy CPU.
 NICE = 19
 
 #: The pause between two pieces of an answer being unpickled [s]: a waiting command takes
