@@ -39,18 +39,20 @@ an active node deactivates it first.
 The node is made of :mod:`~rw_allocator.ros.parameters` (the parameter bridge: descriptors,
 normalization, typed values, QoS advice), :mod:`~rw_allocator.ros.publishers` (every output
 and the records turned into messages) and this module (lifecycle, subscriptions, timers, the
-parameter hooks and the state file). A parameter request is validated and its tables built on
-a worker thread (:mod:`~rw_allocator.ros.deferred_parameters`) while the executor goes on
-answering commands with the configuration in force; it is then swapped in between two inputs,
-written to the state file off the command path, and only then answered: a command sent after
-a successful reply is answered with the new configuration.
+parameter hooks and the state file). A parameter request is validated and its tables built in
+a preparer process (:mod:`~rw_allocator.runtime.prepare_worker`, awaited by a worker thread
+of :mod:`~rw_allocator.ros.deferred_parameters`) while the executor goes on answering
+commands with the configuration in force; it is then swapped in between two inputs, written
+to the state file off the command path, and only then answered: a command sent after a
+successful reply is answered with the new configuration.
 
 With ``state_file`` set, every accepted runtime change is kept in that file
 (:mod:`rw_allocator.runtime.state_file`) and re-applied at the next configure. A jump of the
 node's clock is handed to the runtime from the clock's jump callback. A wheel the health
 monitor disables (``health.mode`` disable) is a :class:`ParameterRequest` like
-``wheel_enabled``: set through the parameter server (so validated, applied and kept in the
-state file as any change), its reason logged once.
+``wheel_enabled``: set through the parameter server the way of a request (so prepared off
+the command path, validated, applied and kept in the state file as any change), its reason
+logged once.
 """
 
 from __future__ import annotations
@@ -792,17 +794,19 @@ class AllocatorNode(LifecycleNode):
         """
         Set a requested parameter change through the parameter server (its hooks apply).
 
-        A change the runtime asks for on its own (the health monitor disabling a wheel) is
-        logged once, with its reason, before it is set.
+        It goes the way of a set-parameter request: prepared off the command path, in order
+        with the requests, and refused into the runtime's counters. A change the runtime
+        asks for on its own (the health monitor disabling a wheel) is logged once, with its
+        reason, before it is set.
         """
         if request.reason:
             self.get_logger().warn(request.reason)
-        results = self.set_parameters(
-            [Parameter(name, value=value) for name, value in request.changes.items()])
-        for r in results:
-            if not r.successful:
-                self._publish(self.runtime.reject(request.t_ns, request.fault, r.reason))
-                return
+
+        def done(result: SetParametersResult) -> None:
+            if not result.successful and self.runtime is not None:
+                self._publish(self.runtime.reject(request.t_ns, request.fault, result.reason))
+        self._params.submit(
+            [Parameter(name, value=value) for name, value in request.changes.items()], done)
 
     # ------------------------------------------------------------------ QoS events
     def _incompatible_qos(self, topic: str) -> Callable[[Any], None]:

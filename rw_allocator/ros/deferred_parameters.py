@@ -105,6 +105,22 @@ class DeferredParameters:
         self._poll.cancel()
         self._node.destroy_timer(self._poll)
 
+    def submit(self, params: List[Parameter],
+               done: Callable[[SetParametersResult], None]) -> None:
+        """
+        Set a change the node asks for itself (``wheel_enabled``, the health monitor).
+
+        It goes the way of a request (prepared off the command path, in order with the
+        requests); ``done(result)`` runs in the executor's thread once it is in force or
+        refused. Call from the executor's thread.
+
+        :param params: the parameters to set
+        :param done: what to do with the result
+        """
+        async def change() -> None:
+            done(await self._set(params))
+        self._node.executor.create_task(change())
+
     # ------------------------------------------------------------------ the services
     async def _set_parameters(self, request: Any, response: Any) -> Any:
         for p in request.parameters:         # one by one, as rclpy's own service does
