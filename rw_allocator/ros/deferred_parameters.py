@@ -83,11 +83,12 @@ class DeferredParameters:
         self._tail: Optional[Future] = None
         #: (worker job, future of the awaiting coroutine), in submission order
         self._jobs: List[Tuple[concurrent.futures.Future, Future]] = []
-        # the executor looks at the worker's jobs: nothing crosses from the worker into the
-        # executor (rclpy's executors are not thread-safe); a look with no job costs nothing.
+        # the executor looks at the worker's jobs while there are some: nothing crosses from
+        # the worker into the executor (rclpy's executors are not thread-safe).
         # Steady time: with use_sim_time a simulator waiting for the reply stops the clock.
         self._poll = node.create_timer(POLL_PERIOD_S, self._on_poll,
-                                       clock=Clock(clock_type=ClockType.STEADY_TIME))
+                                       clock=Clock(clock_type=ClockType.STEADY_TIME),
+                                       autostart=False)       # runs only while a job does
         #: what ``prepare`` returned for the change rclpy is setting now (None otherwise)
         self.prepared: Any = None
         sys.setswitchinterval(SWITCH_INTERVAL_S)
@@ -164,6 +165,8 @@ class DeferredParameters:
         """Run ``fn`` on the worker; the future completes in the executor's thread."""
         future = Future()
         self._jobs.append((self._worker.submit(fn), future))
+        if self._poll.is_canceled():
+            self._poll.reset()
         return future
 
     def _on_poll(self) -> None:
@@ -179,3 +182,5 @@ class DeferredParameters:
             else:
                 future.set_result(job.result())
         self._jobs = waiting
+        if not waiting:
+            self._poll.cancel()
