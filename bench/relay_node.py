@@ -41,7 +41,7 @@ from std_msgs.msg import Float64MultiArray
 #: QoS of every topic here: the allocator's defaults (reliable, depth 10)
 QOS = QoSProfile(depth=10, reliability=QoSReliabilityPolicy.RELIABLE)
 
-#: the allocator's per-step outputs and their types (issue 10), what a recorder subscribes to
+#: the allocator's per-step outputs and their types, what a recorder subscribes to
 OUTPUTS = (('wheel_torque_commands', Float64MultiArray), ('wheel_speed_commands',
            Float64MultiArray), ('allocation_status', Float64MultiArray),
            ('wheel_commands', JointState), ('allocation_fields', JointState),

@@ -893,7 +893,7 @@ def test_storages_constant_matches():
 
 
 def test_a_params_file_of_the_bag_s_node_applies_to_its_replay(tmp_path):
-    """R-core 4: a file keyed by the bag's node (/sc1/alloc) was read as '/allocator_node'."""
+    """A file keyed by the bag's node (/sc1/alloc) is read as that node's section."""
     bag, run4, cfg = four_wheel_bag(tmp_path / 'four', '/sc1/alloc', '/sc1')
     text = (ROOT / 'config' / 'four_pyramid.yaml').read_text(encoding='utf-8')
     both = tmp_path / 'both.yaml'                     # two named nodes: the bag's decides

@@ -817,8 +817,8 @@ def _keyed(tmp_path, key: str, name: str = 'sc1.yaml') -> Path:
 
 
 def test_a_file_keyed_by_a_namespaced_node_is_read_by_the_offline_tools(capsys, tmp_path):
-    # R-core 4: allocate, envelope and simulate read the sections of '/allocator_node' only,
-    # so a file keyed /sc1/allocator_node was refused ("no ros__parameters section")
+    # allocate, envelope and simulate read the section of the node the file names: reading
+    # '/allocator_node' only would refuse a file keyed /sc1/allocator_node
     four = load_config(CONFIG / 'four_pyramid.yaml')
     sc1 = _keyed(tmp_path, '/sc1/allocator_node')
     rep = run_json(capsys, 'allocate', sc1, '0.1', '0.2', '0.3')

@@ -310,8 +310,8 @@ def test_record_node_takes_a_best_effort_tachometer_that_comes_later(domain, tmp
     ``record --node``: an input topic with no publisher yet is recorded from any publisher.
 
     The node's own best-effort subscription puts ``wheel_speeds`` in the graph before anyone
-    publishes it; the recorder used to subscribe reliable then, and a sensor-data (best
-    effort) tachometer that came later never matched: no wheel speeds in the bag.
+    publishes it; a recorder that subscribed reliable then would never match a sensor-data
+    (best effort) tachometer that came later: no wheel speeds in the bag.
     """
     from ros_harness import AllocatorClient
     from rclpy.qos import qos_profile_sensor_data

@@ -159,8 +159,8 @@ def test_the_plain_node_comes_up_active_and_can_be_cycled(launch_fresh):
 
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
 def test_a_signal_stops_an_active_node_with_one_zero_command(launch_fresh, sig):
-    # the stop path used to destroy the node without the shutdown transition: the wheels
-    # kept the last torque
+    # the stop path goes through the shutdown transition: without it the wheels would keep
+    # the last torque
     rig = launch_fresh(SIX)
     client = rig.client
     cfg = load_config(rig.params_file)
@@ -225,7 +225,7 @@ def test_an_inactive_node_reports_ok_inactive_at_the_diagnostics_rate(lifecycle)
 
 
 def test_a_value_set_while_unconfigured_wins_over_the_state_file(tmp_path):
-    # it used to be overwritten at configure by the older saved value
+    # configure must not overwrite it with the older saved value
     state_file = tmp_path / 'state.json'
     client = AllocatorClient(allocate_domain_id('lifecycle state' + tmp_path.name))
     params_file = write_params(tmp_path / 'params.yaml', {
@@ -264,9 +264,10 @@ def _entity_counts(node):
 
 @pytest.mark.parametrize('executor', ['events', 'single'])
 def test_configure_cleanup_cycles_leave_no_destroyed_entities(tmp_path, executor):
-    # cleanup used to call entity.destroy(): the entities stayed registered on the node and
-    # the SingleThreadedExecutor then raised InvalidHandle. In-process: the executable always
-    # takes the EventsExecutor (spin.make_executor), so the fallback cannot be chosen there.
+    # cleanup destroys the entities through the node: entity.destroy() alone leaves them
+    # registered, and the SingleThreadedExecutor then raises InvalidHandle. In-process: the
+    # executable always takes the EventsExecutor (spin.make_executor), so the fallback cannot
+    # be chosen there.
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rw_allocator.ros import spin

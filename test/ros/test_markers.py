@@ -121,7 +121,7 @@ def _subscribe_markers(client):
 
 
 def test_markers_go_out_at_the_diagnostics_rate_only_while_subscribed(launch_fresh):
-    # the whole array used to be re-serialized at every diagnostics tick, subscribed or not
+    # the whole array costs milliseconds to serialize: not at every tick, and not unsubscribed
     rig = launch_fresh({**SIX, 'diagnostics_rate_hz': 1.0})
     client = rig.client
     client.command([0.1, 0.0, 0.0])

@@ -186,7 +186,7 @@ def test_feedforward_is_added_until_it_times_out(rig):
     reply = client.command(torque_B)
     np.testing.assert_allclose(reply.u, core(rig.cfg, torque_B + ff, speeds)[0], rtol=0,
                                atol=1e-12)
-    # feedforward_timeout (0.5 s) later it is no longer added
+    # feedforward_timeout (0.5 s) later it is not added
     n1 = len(client.statuses)
     assert client.spin_until(
         lambda: any(s[FIELD['torque_utilization']] == 0 for s in client.statuses[n1:]),
@@ -383,7 +383,7 @@ def test_sigint_stops_the_node_cleanly_even_in_momentum_mode(launch_fresh):
 @pytest.mark.parametrize('delay_ms', [0, 1, 3, 7])
 def test_sigint_while_messages_are_arriving_exits_cleanly(launch_fresh, delay_ms):
     # SIGINT lands while the node takes messages and builds wait sets: rclpy's handler shuts
-    # the context down from another thread (both used to end in a traceback now and then)
+    # the context down from another thread; neither may end in a traceback
     rig = launch_fresh(PARAMS)
     client = rig.client
     client.publish_momentum([0.2, 0.1, 0.0])

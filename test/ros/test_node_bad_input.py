@@ -375,7 +375,7 @@ def test_tach_deadline_watchdog_turns_feedback_off(launch_fresh):
 
 # ---------------------------------------------------------------------- robustness
 def test_a_joint_state_with_a_repeated_wheel_name_is_rejected(rig):
-    # failure 9: the repeated name's last value used to win
+    # the repeated name's last value must not win: which reading is the wheel's is unknown
     client = rig.client
     speeds = good_speeds(rig, 13)
     before = counters(client)['joint_names']
@@ -389,7 +389,7 @@ def test_a_joint_state_with_a_repeated_wheel_name_is_rejected(rig):
 
 
 def test_stale_speeds_at_the_momentum_limit_stop_holding_the_wheels(rig):
-    # failure 10: speeds older than tach_timeout held the wheels at the limit indefinitely
+    # speeds older than tach_timeout must not hold the wheels at the limit indefinitely
     client, cfg = rig.client, rig.cfg
     torque_B = [0.05, 0.1, -0.05]
     free = core(cfg, torque_B)[0]
@@ -416,9 +416,9 @@ def test_stale_speeds_at_the_momentum_limit_stop_holding_the_wheels(rig):
 
 
 def test_a_nan_flood_gives_diagnostics_at_their_rate_not_one_per_message(launch_fresh):
-    # failure 11: an ERROR /diagnostics went out on every bad message (~470/s in a NaN flood);
-    # round 2: NaN alternating with outside- and inside-envelope commands changed the level at
-    # every message, and each change went out at once (400 in 2 s at 5 Hz)
+    # a NaN flood must not send an ERROR /diagnostics per bad message (it would be ~470/s),
+    # nor NaN alternating with outside- and inside-envelope commands, which changes the level
+    # at every message, one per change (it would be 400 in 2 s at 5 Hz)
     client = launch_fresh(PARAMS).client          # diagnostics_rate_hz 5
     client.flush(quiet=0.3)
     good = ([10.0, -0.02, 0.03], [0.01, -0.02, 0.03])  # outside the envelope, inside
@@ -456,8 +456,8 @@ def _sim_command(client, t_s, torque_B=(0.01, 0.0, 0.0), timeout=REPLY_TIMEOUT):
 
 
 def test_a_backward_sim_clock_jump_resets_stamps_and_tach(launch_fresh):
-    # failure 12: after /clock went back (simulator restart), every stamped input was
-    # rejected as stamp_backwards until the old high-water mark, and silent tach read fresh
+    # after /clock went back (simulator restart), stamped inputs must not be rejected as
+    # stamp_backwards until the old high-water mark, nor silent tach read fresh
     client = launch_fresh({**PARAMS, 'use_sim_time': True}).client
     _sim_command(client, 100.0)
     client.publish_speed_array([10.0, 20.0, 30.0, 40.0, 50.0, 60.0])
@@ -491,8 +491,8 @@ def test_every_rejection_was_counted_by_kind_and_the_node_still_runs(rig):
 
 @pytest.mark.parametrize('bad', ['nan', 'future stamp'])
 def test_a_rejected_torque_command_does_not_stop_momentum_mode(launch_fresh, bad):
-    # the rejected command used to cancel the control timer while the runtime stayed in
-    # momentum mode: the speed commands stopped
+    # the control timer must not stop while the runtime stays in momentum mode: the speed
+    # commands would stop
     rig = launch_fresh(PARAMS)
     client = rig.client
     rate = rig.params['control_rate_hz']

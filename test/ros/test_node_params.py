@@ -459,7 +459,7 @@ def test_declared_ranges_only_where_both_bounds_are_finite():
 
 
 def test_use_sim_time_can_be_set_on_an_active_node(launch_fresh):
-    # rclpy's own parameters used to reach the runtime, which refused "unknown parameter(s)"
+    # rclpy's own parameters pass by the runtime, which would refuse "unknown parameter(s)"
     rig = launch_fresh(PARAMS)
     client = rig.client
     sim_ns = 1_000 * 1_000_000_000                    # far from the wall clock

@@ -83,7 +83,7 @@ def test_a_reliable_subscription_names_the_reliability_policy_not_the_deadline(t
 
 
 def test_each_incompatible_topic_is_reported_with_its_own_advice(tmp_path):
-    # one throttled call site used to report only the first topic
+    # every topic gets its own line: one throttled call site would report only the first
     client, proc = _reliable_tach_node(tmp_path, 'qos two')
     try:
         client.node.create_publisher(Vector3Stamped, 'torque_command', qos_profile_sensor_data)

@@ -75,8 +75,8 @@ def test_a_text_without_the_newer_parameters_takes_their_defaults():
 
 
 def test_unknown_top_level_keys_are_ignored_but_the_config_id_is_still_checked():
-    # R-core 8: any extra key refused the text, so a field a later version adds would break
-    # the replay of its bags by an older one
+    # an extra key is not refused: a field a later version adds must not break the replay of
+    # its bags by an older one
     cfg = config_from_parameters({'symmetric.count': 4})
     doc = yaml.safe_load(config_yaml(cfg, '/sc1/allocator_node'))
     doc['schema'] = 2

@@ -647,7 +647,7 @@ def test_another_node_name(tmp_path):
 
 
 @pytest.mark.parametrize('body, node', [
-    # R-core 4: the offline tools passed '/allocator_node' and refused a file keyed /sc1/...
+    # the offline tools read the section of the node the file names (/sc1/...)
     ('/sc1/allocator_node:\n  ros__parameters:\n    blend_k: 0.5\n', '/sc1/allocator_node'),
     # namespaces as nested mappings name the node as well
     ('sc2:\n  allocator_node:\n    ros__parameters:\n      blend_k: 0.5\n',
@@ -684,8 +684,8 @@ NAMESPACE_CHARACTERS = ("namespace must not contain characters other than alphan
 
 
 @pytest.mark.parametrize('key, reason', [
-    # R-core 7: keys rcl refuses (its messages, checked against rclpy Kilted) were accepted
-    # or silently ignored
+    # keys rcl refuses (its messages, checked against rclpy Kilted) are refused here too, never
+    # silently ignored
     ('/sc1/allocator_node/', 'node name must not be empty'),
     ('/**/', 'node name must not be empty'),
     ('/', 'node name must not be empty'),

@@ -312,11 +312,11 @@ def test_the_bounds_of_every_reading_are_torque_bounds_of_it():
         assert paths == {True, False}
 
 
-# ---------------------------------------------------------------------- review findings
+# ---------------------------------------------------------------------- friction at the limits
 def test_friction_a_wheel_cannot_cancel_is_taken_by_the_others():
-    # review: wheel 0 at max_speed may not speed up, so its friction cannot be cancelled; its
-    # body torque turned the delivered torque by 8.75 deg (0.02 N m command, 4 % of the
-    # envelope); a disabled wheel still spinning has friction too
+    # wheel 0 at max_speed may not speed up, so its friction cannot be cancelled; left alone
+    # its body torque would turn the delivered torque by 8.75 deg (0.02 N m command, 4 % of
+    # the envelope); a disabled wheel still spinning has friction too
     arr = WheelArray.symmetric(6, 30.0, h_max=1.0, tau_max=0.2)
     lim = WheelLimits.of(6, max_torque=0.2, max_momentum=1.0, inertia=0.01, power_limit=12.0,
                          max_speed=95.0)
