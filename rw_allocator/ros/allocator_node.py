@@ -586,8 +586,10 @@ class AllocatorNode(LifecycleNode):
             try:
                 built = preparer.prepare(base.parameters(), changes, self._markers_key)
             except RuntimeError as exc:
-                self.get_logger().error(f'{exc}: changes are prepared in the node')
-                self._preparer = None
+                # this change is built here; the next one goes to a new preparer
+                self.get_logger().error(f'{exc}: this change is prepared in the node')
+                preparer.close()
+                self._preparer = PrepareWorker(self.get_fully_qualified_name())
             else:
                 if built.candidate is None:
                     return _Change(base, changes, None, built.reason)

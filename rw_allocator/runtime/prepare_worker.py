@@ -22,7 +22,9 @@ milliseconds of Python would make each command wait for the lock while it is bui
 rw_allocator.runtime.prepare_worker``, started at configure time, at a lower CPU priority,
 :data:`NICE`), which imports only the pure core (configuration, runtime, allocation; never
 rclpy). A request and its answer cross a pipe as pickles: the node's side only waits on the
-pipe (the lock released) and unpickles the answer.
+pipe (the lock released) and unpickles the answer. A child that does not answer within
+:data:`ANSWER_TIMEOUT_S` is ended; the node then builds that change itself and starts a new
+child for the next.
 
 The child reads requests from its stdin until end of file (so it ends with the node, however
 the node ends) and ignores SIGINT (a Ctrl-C of the terminal is the node's to handle).
@@ -35,6 +37,7 @@ import dataclasses
 import io
 import os
 import pickle
+import select
 import signal
 import struct
 import subprocess
@@ -44,9 +47,14 @@ import time
 from types import MappingProxyType
 from typing import Any, BinaryIO, Dict, Mapping, NamedTuple, Optional, Tuple
 
-#: The child's niceness increment (the lowest priority): the node's threads, DDS and the
-#: rest of the stack come first on a busy CPU.
-NICE = 19
+#: The child's niceness increment: the node's threads, DDS and the rest of the stack come
+#: first on a busy CPU, while the child still gets a share of it (at the lowest priority, 19,
+#: a fully loaded machine starved it for tens of seconds).
+NICE = 10
+
+#: The longest wait for the child's answer [s]: a child that falls behind (a starved CPU, a
+#: child still importing) is ended, and the caller builds the change itself.
+ANSWER_TIMEOUT_S = 2.0
 
 #: The pause between two pieces of an answer being unpickled [s]: a waiting command takes
 #: the interpreter lock meanwhile.
@@ -187,20 +195,28 @@ class PrepareWorker:
             close_fds=True)
 
     def prepare(self, base: Mapping[str, Any], changes: Mapping[str, Any],
-                drawn: Optional[Tuple[str, str]]) -> Prepared:
+                drawn: Optional[Tuple[str, str]],
+                timeout_s: float = ANSWER_TIMEOUT_S) -> Prepared:
         """
         Have the child build a change; the calling thread waits on the pipe.
 
         :param base: the parameters of the configuration in force
         :param changes: the request {name: value}
         :param drawn: (config_id, frame_id) of the markers in force (see :func:`build`)
+        :param timeout_s: the longest wait for the answer [s]; past it the child is ended
+            (its late answer would be taken for the next request's)
         :return: what the child built
-        :raises RuntimeError: the child is gone or failed
+        :raises RuntimeError: the child is gone, failed or did not answer in time
         """
         with self._lock:
             try:
                 _send(self._proc.stdin, (dict(base), dict(changes), self._node_name,
                                          drawn))
+                ready, _, _ = select.select([self._proc.stdout], [], [], timeout_s)
+                if not ready:
+                    self._proc.kill()
+                    raise RuntimeError(f'the prepare worker did not answer within '
+                                       f'{timeout_s:g} s')
                 data = _receive(self._proc.stdout)
             except (OSError, ValueError) as exc:
                 raise RuntimeError(f'the prepare worker is gone: {exc}') from None

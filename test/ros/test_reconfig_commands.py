@@ -366,8 +366,10 @@ def test_changes_go_on_when_the_preparer_process_is_gone(launch_fresh):
     os.kill(preparer[0], signal.SIGKILL)
     cmds = SteadyCommands(rig.client.domain_id, RATE_HZ)
     try:
-        # the law, one wheel off, the wheel count: the node builds them itself
+        # the law, one wheel off, the wheel count: the first built by the node itself
         _series(cmds, rig.client, (CHANGES[0], CHANGES[5], CHANGES[10]))
     finally:
         cmds.close()
-    assert 'changes are prepared in the node' in rig.proc.output()
+    assert 'this change is prepared in the node' in rig.proc.output()
+    # the next change goes to a new preparer
+    assert len(_preparer_of(rig.proc.proc.pid)) == 1

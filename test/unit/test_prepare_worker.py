@@ -18,10 +18,13 @@ The preparer process: it builds what the node would build itself, and ends with 
 Each change goes through a real child process and is compared with the same change built in
 this process (:meth:`Candidate.of`, :class:`Envelope`): the configuration, the ``~/config``
 text, the step's answers to a few commands and the envelopes' triangles are equal; a refusal
-carries the reason :func:`config_from_parameters` gives.
+carries the reason :func:`config_from_parameters` gives; a child that does not answer in time
+is ended.
 """
 
+import os
 from pathlib import Path
+import signal
 
 import numpy as np
 import pytest
@@ -101,3 +104,15 @@ def test_the_child_ends_with_its_pipe_and_a_gone_child_is_reported(base):
     assert w._proc.returncode == 0
     with pytest.raises(RuntimeError, match='gone'):
         w.prepare(base, {'blend_k': 0.5}, drawn=None)
+
+
+def test_a_child_that_falls_behind_is_ended_within_the_timeout(base):
+    w = PrepareWorker(NODE)
+    try:
+        assert w.prepare(base, {'blend_k': 0.4}, drawn=None).candidate is not None
+        os.kill(w._proc.pid, signal.SIGSTOP)       # a starved child: it reads, never answers
+        with pytest.raises(RuntimeError, match='did not answer within 0.2 s'):
+            w.prepare(base, {'blend_k': 0.5}, drawn=None, timeout_s=0.2)
+        assert w._proc.wait(timeout=5.0) == -signal.SIGKILL     # its late answer never comes
+    finally:
+        w.close()
