@@ -88,7 +88,7 @@ from rw_allocator.runtime.allocator_runtime import (
     AllocatorRuntime, Candidate, CommandOutput, ConfigOutput, DEADLINE_NOTE,
     DiagnosticOutput, jump_threshold_ns, NODE_NAME, Output, ParameterRequest, Rejection,
     StatusOutput, TimerOutput)
-from rw_allocator.runtime.prepare_worker import PrepareWorker
+from rw_allocator.runtime.prepare_worker import NotReady, PrepareWorker
 from rw_allocator.runtime.state_file import StateFileError, StateStore
 from rw_allocator.runtime.status import diagnostic_name
 from sensor_msgs.msg import JointState
@@ -585,12 +585,15 @@ class AllocatorNode(LifecycleNode):
         if preparer is not None:
             try:
                 built = preparer.prepare(base.parameters(), changes, self._markers_key)
+            except NotReady:
+                built = None                       # still starting: this one is built here
             except RuntimeError as exc:
                 # this change is built here; the next one goes to a new preparer
                 self.get_logger().error(f'{exc}: this change is prepared in the node')
                 preparer.close()
                 self._preparer = PrepareWorker(self.get_fully_qualified_name())
-            else:
+                built = None
+            if built is not None:
                 if built.candidate is None:
                     return _Change(base, changes, None, built.reason)
                 config = built.candidate.config

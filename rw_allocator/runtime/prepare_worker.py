@@ -24,7 +24,8 @@ rw_allocator.runtime.prepare_worker``, started at configure time, at a lower CPU
 rclpy). A request and its answer cross a pipe as pickles: the node's side only waits on the
 pipe (the lock released) and unpickles the answer. A child that does not answer within
 :data:`ANSWER_TIMEOUT_S` is ended; the node then builds that change itself and starts a new
-child for the next.
+child for the next. Until the child has imported the core (it says so: :data:`READY`), the
+node builds changes itself (:class:`NotReady`).
 
 The child reads requests from its stdin until end of file (so it ends with the node, however
 the node ends) and ignores SIGINT (a Ctrl-C of the terminal is the node's to handle).
@@ -52,9 +53,12 @@ from typing import Any, BinaryIO, Dict, Mapping, NamedTuple, Optional, Tuple
 #: a fully loaded machine starved it for tens of seconds).
 NICE = 10
 
-#: The longest wait for the child's answer [s]: a child that falls behind (a starved CPU, a
-#: child still importing) is ended, and the caller builds the change itself.
-ANSWER_TIMEOUT_S = 2.0
+#: The longest wait for the child's answer [s]: a child that falls behind (a starved CPU) is
+#: ended, and the caller builds the change itself.
+ANSWER_TIMEOUT_S = 5.0
+
+#: What the child sends once it has imported the core, before it lowers its priority.
+READY = b'ready'
 
 #: The pause between two pieces of an answer being unpickled [s]: a waiting command takes
 #: the interpreter lock meanwhile.
@@ -179,6 +183,10 @@ def _whole(reason: str, fields: Optional[Dict[str, bytes]],
     return Prepared(candidate, reason, hulls)
 
 
+class NotReady(RuntimeError):
+    """The child is still starting (importing the core): the caller builds the change."""
+
+
 class PrepareWorker:
     """The child process that prepares changes, and the pipe to it (one request at a time)."""
 
@@ -190,6 +198,7 @@ class PrepareWorker:
         """
         self._node_name = node_name
         self._lock = threading.Lock()
+        self._ready = False
         self._proc = subprocess.Popen(
             [sys.executable, '-m', __name__], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
             close_fds=True)
@@ -206,9 +215,12 @@ class PrepareWorker:
         :param timeout_s: the longest wait for the answer [s]; past it the child is ended
             (its late answer would be taken for the next request's)
         :return: what the child built
+        :raises NotReady: the child is still starting (nothing was sent)
         :raises RuntimeError: the child is gone, failed or did not answer in time
         """
         with self._lock:
+            if not self._wait_ready(0.0):
+                raise NotReady('the prepare worker is still starting')
             try:
                 _send(self._proc.stdin, (dict(base), dict(changes), self._node_name,
                                          drawn))
@@ -230,6 +242,32 @@ class PrepareWorker:
             raise RuntimeError(f'the prepare worker answered garbage: {exc}') from None
         raise RuntimeError(f'the prepare worker failed: {answer}')
 
+    def wait_ready(self, timeout_s: float) -> bool:
+        """
+        Wait until the child has imported the core.
+
+        :param timeout_s: the longest wait [s]
+        :return: whether it is ready
+        :raises RuntimeError: the child is gone, or sent something else
+        """
+        with self._lock:
+            return self._wait_ready(timeout_s)
+
+    def _wait_ready(self, timeout_s: float) -> bool:
+        if self._ready:
+            return True
+        try:
+            ready, _, _ = select.select([self._proc.stdout], [], [], timeout_s)
+            data = _receive(self._proc.stdout) if ready else b''
+        except (OSError, ValueError) as exc:
+            raise RuntimeError(f'the prepare worker is gone: {exc}') from None
+        if data is None:
+            raise RuntimeError('the prepare worker is gone')
+        if data not in (b'', READY):
+            raise RuntimeError('the prepare worker answered garbage while starting')
+        self._ready = data == READY
+        return self._ready
+
     def close(self) -> None:
         """End the child (end of file on its stdin) and wait for it."""
         try:
@@ -245,14 +283,19 @@ class PrepareWorker:
 
 
 def main() -> None:
-    """Run the child: lower its priority, ignore SIGINT, serve stdin until end of file."""
+    """Run the child: import the core, say so, lower its priority, serve stdin to its end."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    answers = os.fdopen(os.dup(1), 'wb')
+    os.dup2(2, 1)                  # a stray print goes to stderr, not into the answers
+    # the imports at the node's priority: a loaded CPU would otherwise hold the start back
+    from rw_allocator.allocation.envelope import Envelope  # noqa: F401
+    from rw_allocator.runtime.snapshot import Candidate  # noqa: F401
+    answers.write(_LENGTH.pack(len(READY)) + READY)
+    answers.flush()
     try:
         os.nice(NICE)
     except OSError:
         pass
-    answers = os.fdopen(os.dup(1), 'wb')
-    os.dup2(2, 1)                  # a stray print goes to stderr, not into the answers
     serve(sys.stdin.buffer, answers)
 
 

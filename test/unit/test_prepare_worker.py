@@ -33,11 +33,21 @@ from rw_allocator.config.config import config_from_parameters
 from rw_allocator.config.params_file import load_params_file
 from rw_allocator.config.table import PARAMETERS
 from rw_allocator.control.step import StepInputs, StepState
-from rw_allocator.runtime.prepare_worker import PrepareWorker
+from rw_allocator.runtime.prepare_worker import NotReady, PrepareWorker
 from rw_allocator.runtime.snapshot import Candidate
 
 SIX = Path(__file__).resolve().parents[2] / 'config' / 'six_wheel.yaml'
 NODE = '/sc1/allocator_node'
+#: a bound for a loaded machine: the tests check what is built, the timeout has its own test
+SLOW_S = 120.0
+
+
+def started() -> PrepareWorker:
+    """Start a child and wait until it has imported the core."""
+    w = PrepareWorker(NODE)
+    assert w.wait_ready(SLOW_S)
+    return w
+
 
 #: changes of every kind, merged into the six-wheel file's configuration one at a time
 CHANGES = [
@@ -57,7 +67,7 @@ def base():
 
 @pytest.fixture(scope='module')
 def worker():
-    w = PrepareWorker(NODE)
+    w = started()
     yield w
     w.close()
 
@@ -69,7 +79,7 @@ def _answers(step, torques):
 
 @pytest.mark.parametrize('changes', CHANGES, ids=lambda c: ','.join(c))
 def test_the_child_builds_what_the_node_would(worker, base, changes):
-    built = worker.prepare(base, changes, drawn=None)
+    built = worker.prepare(base, changes, drawn=None, timeout_s=SLOW_S)
     here = Candidate.of(config_from_parameters({**base, **changes}), NODE)
     assert built.reason == ''
     assert built.candidate.config == here.config
@@ -82,15 +92,16 @@ def test_the_child_builds_what_the_node_would(worker, base, changes):
 
 
 def test_envelopes_only_when_the_drawn_ones_differ(worker, base):
-    first = worker.prepare(base, {'allocation_law': 'l2'}, drawn=None)
+    first = worker.prepare(base, {'allocation_law': 'l2'}, drawn=None, timeout_s=SLOW_S)
     cfg = first.candidate.config
-    again = worker.prepare(base, {'allocation_law': 'l2'}, drawn=(cfg.config_id, cfg.frame_id))
+    again = worker.prepare(base, {'allocation_law': 'l2'}, drawn=(cfg.config_id, cfg.frame_id),
+                           timeout_s=SLOW_S)
     assert first.envelopes is not None and again.envelopes is None
     assert again.candidate.config == cfg
 
 
 def test_a_refusal_carries_the_reason(worker, base):
-    built = worker.prepare(base, {'max_torque': [-1.0]}, drawn=None)
+    built = worker.prepare(base, {'max_torque': [-1.0]}, drawn=None, timeout_s=SLOW_S)
     with pytest.raises(ValueError) as exc:
         config_from_parameters({**base, 'max_torque': [-1.0]})
     assert built.candidate is None and built.envelopes is None
@@ -98,8 +109,9 @@ def test_a_refusal_carries_the_reason(worker, base):
 
 
 def test_the_child_ends_with_its_pipe_and_a_gone_child_is_reported(base):
-    w = PrepareWorker(NODE)
-    assert w.prepare(base, {'blend_k': 0.4}, drawn=None).candidate.config.blend_k == 0.4
+    w = started()
+    built = w.prepare(base, {'blend_k': 0.4}, drawn=None, timeout_s=SLOW_S)
+    assert built.candidate.config.blend_k == 0.4
     w.close()
     assert w._proc.returncode == 0
     with pytest.raises(RuntimeError, match='gone'):
@@ -107,12 +119,26 @@ def test_the_child_ends_with_its_pipe_and_a_gone_child_is_reported(base):
 
 
 def test_a_child_that_falls_behind_is_ended_within_the_timeout(base):
-    w = PrepareWorker(NODE)
+    w = started()
     try:
-        assert w.prepare(base, {'blend_k': 0.4}, drawn=None).candidate is not None
+        assert w.prepare(base, {'blend_k': 0.4}, drawn=None, timeout_s=SLOW_S).candidate
         os.kill(w._proc.pid, signal.SIGSTOP)       # a starved child: it reads, never answers
         with pytest.raises(RuntimeError, match='did not answer within 0.2 s'):
             w.prepare(base, {'blend_k': 0.5}, drawn=None, timeout_s=0.2)
         assert w._proc.wait(timeout=5.0) == -signal.SIGKILL     # its late answer never comes
+    finally:
+        w.close()
+
+
+def test_a_child_still_starting_is_not_asked(base):
+    w = PrepareWorker(NODE)
+    try:
+        os.kill(w._proc.pid, signal.SIGSTOP)       # held before it could say it is ready
+        with pytest.raises(NotReady, match='still starting'):
+            w.prepare(base, {'blend_k': 0.5}, drawn=None)
+        os.kill(w._proc.pid, signal.SIGCONT)
+        assert w.wait_ready(SLOW_S)                 # nothing was sent meanwhile: in step
+        built = w.prepare(base, {'blend_k': 0.5}, drawn=None, timeout_s=SLOW_S)
+        assert built.candidate.config.blend_k == 0.5
     finally:
         w.close()
