@@ -587,8 +587,7 @@ class AllocatorRuntime:
     # ------------------------------------------------------------------ internals
     def _enter(self, now: int) -> List[Output]:
         """Take the rest of an answered step, then note the time (a jump when too far back)."""
-        if self._s.pending is not None:
-            self._take_pending()
+        self._take_pending()
         s = self._s
         if now < s.last_now - s.snap.jump_ns:
             return self._jump(now)
@@ -677,15 +676,15 @@ class AllocatorRuntime:
         snap = s.snap
         try:
             u, state, finish = snap.step.command(inputs, snap.step_state)
+            # never publish a non-finite number (the sum of finite torques cannot overflow:
+            # each is at most max_torque <= 1e100, and NaN or Inf in any makes it non-finite)
+            refusal = None if math.isfinite(sum(u.tolist())) else (
+                'nonfinite_output', f'allocation gave {u.tolist()}')
         except StepInputError as exc:
+            refusal = ('invalid_input', str(exc))
+        if refusal is not None:
             self._s = s.but(commanding=True)
-            return Outputs(self.reject(now, 'invalid_input', str(exc)) + after)
-        # never publish a non-finite number (the sum of finite torques cannot overflow: each
-        # is at most max_torque <= 1e100, and NaN or Inf in any makes the sum non-finite)
-        if not math.isfinite(sum(u.tolist())):
-            self._s = s.but(commanding=True)
-            return Outputs(self.reject(now, 'nonfinite_output',
-                                       f'allocation gave {u.tolist()}') + after)
+            return Outputs(self.reject(now, *refusal) + after)
         speeds = None
         if inputs.momentum_B is not None:          # the speed commands h / J [rad/s]
             speeds = state.momentum_command / snap.step.inertia
