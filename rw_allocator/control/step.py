@@ -559,8 +559,8 @@ class AllocationStep:
                 inputs, state, h_meas, fresh, notes,
                 self._bounds(tach, speeds, inputs.dt) if fresh else None, carried,
                 flags if fresh else None, speeds)
-        torque_B = np.zeros(3) if inputs.torque_B is None else np.asarray(
-            inputs.torque_B, dtype=float)
+        torque_B = np.zeros(3) if inputs.torque_B is None else self._torque_input(
+            inputs.torque_B)
         c = -torque_B
         feedback = (tach, speeds) if fresh and self._feedback_on else None
         targets = (self.speed_targets if inputs.wheel_speed_targets is None
@@ -681,6 +681,17 @@ class AllocationStep:
         h_meas = self.inertia * speeds
         h_meas.setflags(write=False)              # shared by every report of this reading
         return _Tach(key, h_meas, values)
+
+    @staticmethod
+    def _torque_input(torque_B) -> np.ndarray:
+        """Return a torque command as 3 floats [N m] (raise :class:`StepInputError`)."""
+        t = np.asarray(torque_B, dtype=float)
+        if t.shape == (3,):
+            x, y, z = t.tolist()
+            if math.isfinite(x) and math.isfinite(y) and math.isfinite(z):
+                return t
+        raise StepInputError(f'torque_B must be 3 finite values [N m], got '
+                             f'{t.reshape(-1).tolist()}')
 
     def _targets(self, inputs: StepInputs) -> Optional[np.ndarray]:
         """Return the speed targets of this tick [rad/s]: the input's, the fixed ones or None."""

@@ -449,15 +449,17 @@ def test_counters_count_each_kind_and_survive_a_reconfiguration():
     assert rt.diagnostics_at(T0 + 2 * MS).key_values['rejected.nonfinite'] == '1'
 
 
-def test_a_non_finite_allocation_is_never_published():
-    # a finite command plus a finite feed-forward that overflow together: the step gives NaN
+def test_a_command_that_overflows_with_the_feedforward_is_never_published():
+    # a finite command plus a finite feed-forward that overflow together: the step refuses
+    # the infinite sum as its input (it never allocates it into NaN torques)
     rt = runtime()
     rt.handle_feedforward(T0, vector3((1.7e308, 0.0, 0.0)))
     with np.errstate(over='ignore', invalid='ignore'):
         out = rt.handle_torque(T0 + MS, vector3((1.7e308, 0.0, 0.0)))
     assert of(out, CommandOutput) == of(out, StatusOutput) == []
-    assert rejected(out, 'nonfinite_output').text.startswith('allocation gave [nan')
-    assert rt.faults['nonfinite_output'] == 1 and rt.steps == (0, 0)
+    assert rejected(out, 'invalid_input').text.startswith('torque_B must be 3 finite values')
+    assert rt.faults['invalid_input'] == 1 and rt.faults['nonfinite_output'] == 0
+    assert rt.steps == (0, 0)
     assert rt.snapshot.report is None                # nothing of it was kept
 
 

@@ -369,6 +369,21 @@ def test_a_bad_dt_is_an_input_error(dt):
                              tach_age=0.0, dt=dt))
 
 
+@pytest.mark.parametrize('torque_B, limits', [
+    ([math.nan, 0.0, 0.0], {}),                     # NaN, the paper's static limits
+    ([0.0, math.inf, 0.0], {}),                     # Inf
+    ([0.0, 0.0, -math.inf], {'power_limit': 6.0}),  # -Inf under active bounds
+    ([math.nan, 0.0, 0.0], {'min_torque': 0.01}),   # NaN with a deadband
+    ([0.1, 0.0], {}),                               # two values
+])
+def test_a_non_finite_or_misshapen_torque_is_an_input_error(torque_B, limits):
+    arr, lim, step = six(**limits)
+    for speeds in (None, np.full(6, 150.0)):
+        with pytest.raises(StepInputError, match=r'torque_B must be 3 finite values \[N m\]'):
+            step.step(StepInputs(torque_B=np.array(torque_B), wheel_speeds=speeds,
+                                 tach_age=0.0))
+
+
 def test_a_disabled_wheel_reports_no_bounds():
     arr = WheelArray.symmetric(6, ETA, h_max=H_MAX, tau_max=TAU)
     lim = WheelLimits.of(6, max_torque=TAU, max_momentum=H_MAX, inertia=J, power_limit=12.0)
