@@ -154,6 +154,9 @@ class ParamSpec:
     read_only: bool = False                     #: fixed after the node has started
     exclusive_min: bool = False                 #: the lower bound itself is not allowed
     exclusive_max: bool = False                 #: the upper bound itself is not allowed
+    #: 0 is allowed besides ``[min, max]`` (0: no such limit; a positive value below ``min``,
+    #: a denormal say, is refused)
+    or_zero: bool = False
 
     def __post_init__(self):
         """Check the declaration itself (a wrong table is a programming error)."""
@@ -190,8 +193,8 @@ class ParamSpec:
             return ' | '.join(repr(c) for c in self.choices)
         lo, hi = self.min, self.max
         if lo is not None and hi is not None:
-            return (('(' if self.exclusive_min else '[') + f'{_fmt(lo)}, {_fmt(hi)}'
-                    + (')' if self.exclusive_max else ']'))
+            return (('0 or ' if self.or_zero else '') + ('(' if self.exclusive_min else '[')
+                    + f'{_fmt(lo)}, {_fmt(hi)}' + (')' if self.exclusive_max else ']'))
         if lo is not None:
             return ('> ' if self.exclusive_min else '>= ') + _fmt(lo)
         if hi is not None:
@@ -207,6 +210,8 @@ class ParamSpec:
         if self.choices is not None:
             return 'one of ' + ', '.join(repr(c) for c in self.choices)
         rng = self.range_text()
+        if self.or_zero:
+            return '0 or in ' + rng[len('0 or '):]
         return f'in {rng}' if rng[:1] in '[(' else rng
 
     def ros_description(self) -> str:
@@ -322,6 +327,8 @@ class ParamSpec:
             return x in self.choices
         if self.element_type not in ('double', 'integer'):
             return True
+        if self.or_zero and x == 0:
+            return True
         if self.min is not None and (x < self.min or (self.exclusive_min and x == self.min)):
             return False
         if self.max is not None and (x > self.max or (self.exclusive_max and x == self.max)):
@@ -365,15 +372,16 @@ PARAMETERS: Tuple[ParamSpec, ...] = (
               'Deadband of each wheel (Basilisk u_min): a motor torque of smaller magnitude '
               'is not delivered, so in torque mode no wheel is commanded inside it (momentum '
               'mode keeps the box bounds only); one value for all wheels or one per wheel, '
-              'below max_torque; 0: none.', min=0.0, max=LIMIT_MAX),
+              'below max_torque; 0: none.', min=LIMIT_MIN, max=LIMIT_MAX, or_zero=True),
     ParamSpec('power_limit', 'double[]', (0.0,), 'W',
               'Motor power limit of each wheel (Basilisk P_max): at speed Omega the torque is '
               'bounded by power_limit / |Omega|; one value for all wheels or one per wheel; '
-              '0: none.', min=0.0, max=LIMIT_MAX),
+              '0: none.', min=LIMIT_MIN, max=LIMIT_MAX, or_zero=True),
     ParamSpec('max_speed', 'double[]', (0.0,), 'rad/s',
               'Speed limit of each wheel (Basilisk Omega_max): no torque drives a wheel '
               'beyond it within one control period (1 / control_rate_hz); one value for all '
-              'wheels or one per wheel; 0: none.', min=0.0, max=MAX_SPEED_BAND_RAD_S),
+              'wheels or one per wheel; 0: none.', min=LIMIT_MIN, max=MAX_SPEED_BAND_RAD_S,
+              or_zero=True),
     ParamSpec('friction.coulomb', 'double[]', (0.0,), 'N m',
               'Modelled Coulomb friction of each wheel (Basilisk fCoulomb); one value for all '
               'wheels or one per wheel.', min=0.0, max=LIMIT_MAX),
@@ -383,7 +391,8 @@ PARAMETERS: Tuple[ParamSpec, ...] = (
               max=LIMIT_MAX),
     ParamSpec('friction.stribeck_speed', 'double[]', (0.0,), 'rad/s',
               'Stribeck speed of each wheel (Basilisk betaStatic): the static friction decays '
-              'over this speed; 0: no Stribeck term.', min=0.0, max=MAX_SPEED_BAND_RAD_S),
+              'over this speed; 0: no Stribeck term.', min=LIMIT_MIN,
+              max=MAX_SPEED_BAND_RAD_S, or_zero=True),
     ParamSpec('friction.viscous', 'double[]', (0.0,), 'N m s/rad',
               'Modelled viscous friction coefficient of each wheel (Basilisk cViscous).',
               min=0.0, max=LIMIT_MAX),

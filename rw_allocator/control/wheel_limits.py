@@ -181,17 +181,24 @@ def torque_bounds(limits: WheelLimits, speeds: Optional[np.ndarray],
     """
     Return the box of motor torques delivered unchanged and safe over the next ``dt``.
 
-    Both sides are at most ``max_torque``. The side that slows the wheel down has the power
-    limit ``P / |Omega|``. The side that speeds it up (the sign of Omega; both sides at
-    Omega = 0) has the power limit at the speed the torque reaches by the end of ``dt``,
-    ``u (|Omega| + u dt / J) <= P``, i.e. ``u <= 2 P / (|Omega| + sqrt(Omega^2 + 4 P dt / J))``
-    (below ``P / |Omega|``: a drive that limits power continuously, or Basilisk's effector
-    updated faster than the commands, then still delivers the held torque), and the headroom
-    caps ``max(0, J (max_speed - |Omega|) / dt)`` and ``max(0, (max_momentum - J |Omega|) /
-    dt)``. Every u in the box passes :func:`applied_torque` unchanged (except the deadband, see
-    the module docstring) and keeps ``|Omega|`` within ``max_speed`` and ``J |Omega|`` within
+    The speed under a held torque u is linear in time, so ``|u Omega(t)|`` and ``|Omega(t)|``
+    peak at the start or the end of the tick: each side is the largest torque with both
+    within the limits at both ends. Both sides are at most ``max_torque``. The side that
+    speeds the wheel up (the sign of Omega; both sides at Omega = 0) has the power limit at
+    the speed it reaches by the end of ``dt``, ``u (|Omega| + u dt / J) <= P``, i.e.
+    ``u <= 2 P / (|Omega| + sqrt(Omega^2 + 4 P dt / J))``, and the headroom caps
+    ``max(0, J (max_speed - |Omega|) / dt)`` and ``max(0, (max_momentum - J |Omega|) / dt)``.
+    The side that slows it down has the power limit ``P / |Omega|`` at the start and, for a
+    torque that drives the wheel through zero within ``dt``, the limits at the reversed speed
+    ``u dt / J - |Omega|`` it ends at: ``u (u dt / J - |Omega|) <= P``, i.e.
+    ``u <= J (|Omega| + sqrt(Omega^2 + 4 P dt / J)) / (2 dt)``, and
+    ``(J max_speed + J |Omega|) / dt``, ``(max_momentum + J |Omega|) / dt``. So a drive that
+    limits power continuously, or Basilisk's effector updated faster than the commands,
+    still delivers the held torque over the whole tick. Every u in the box passes
+    :func:`applied_torque` unchanged at every speed of the tick (except the deadband, see the
+    module docstring) and keeps ``|Omega|`` within ``max_speed`` and ``J |Omega|`` within
     ``max_momentum`` over ``dt`` (friction and body motion aside). Ties name the limit first
-    in :data:`BOUND_NAMES`. Both headroom caps fall with ``J |Omega|`` at the same rate, so
+    in :data:`BOUND_NAMES`. The headroom caps move with ``J |Omega|`` at the same rate, so
     which of them is tighter is fixed per wheel (``min(J max_speed, max_momentum)``).
 
     :param limits: the wheel limits
@@ -212,12 +219,21 @@ def torque_bounds(limits: WheelLimits, speeds: Optional[np.ndarray],
         if p > 0.0:
             if a * tmax > p:                        # a > 0 here
                 inward, in_by = p / a, BOUND_POWER
-            grow = 2.0 * p / (a + math.sqrt(a * a + 4.0 * p * dt / j))
+            den = a + math.sqrt(a * a + 4.0 * p * dt / j)
+            # den is 0 only where a = 0 and p dt / J underflows: no torque is safe then
+            grow = 2.0 * p / den if den > 0.0 else 0.0
             if grow < tmax:
                 outward, out_by = grow, BOUND_POWER
+            # driven through zero within dt: v (v dt / J - a) <= P at the end of the tick
+            turn = j * den / (2.0 * dt)
+            if turn < inward:
+                inward, in_by = turn, BOUND_POWER
         cap = (room - j * a) / dt
         if cap < outward:
             outward, out_by = (cap if cap > 0.0 else 0.0), room_by
+        back = (room + j * a) / dt                  # through zero, then out to the room
+        if back < inward:
+            inward, in_by = back, room_by
         static = static and out_by == BOUND_TORQUE
         hi.append(outward if w >= 0.0 else inward)
         hi_by.append(out_by if w >= 0.0 else in_by)

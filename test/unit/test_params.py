@@ -949,8 +949,18 @@ def test_a_wrong_real_wheel_configuration_is_rejected_with_every_reason():
      r'wheel_speed_targets must keep inertia \* \|target\| below max_momentum \[N m s\], '
      r'wheel\(s\) \[5\]'),
     # per-element ranges of the table
-    ({'power_limit': [-1.0]}, r'power_limit elements must be in \[0, 1e\+100\] \[W\]'),
-    ({'max_speed': [2e4]}, r'max_speed elements must be in \[0, 10000\] \[rad/s\]'),
+    ({'power_limit': [-1.0]},
+     r'power_limit elements must be 0 or in \[1e-100, 1e\+100\] \[W\]'),
+    ({'max_speed': [2e4]}, r'max_speed elements must be 0 or in \[1e-100, 10000\] \[rad/s\]'),
+    # a denormal limit (0 means none; a positive one so small is not a limit the wheel can
+    # be held to, and its products underflow)
+    ({'power_limit': [5e-324]},
+     r'power_limit elements must be 0 or in \[1e-100, 1e\+100\] \[W\], element\(s\) \[0\] '
+     r'have \[5e-324\]'),
+    ({'max_speed': [1e-310]}, r'max_speed elements must be 0 or in \[1e-100, 10000\]'),
+    ({'min_torque': [2.2e-308]}, r'min_torque elements must be 0 or in \[1e-100, 1e\+100\]'),
+    ({'friction.stribeck_speed': [1e-200]},
+     r'friction.stribeck_speed elements must be 0 or in \[1e-100, 10000\]'),
     ({'health.persistence': 0.0}, r'health.persistence must be in \(0, 60\] \[s\], got 0.0'),
     # no excitation threshold would judge a wheel on noise (the monitor refuses it too)
     ({'health.min_excitation': 0.0}, r'health.min_excitation must be in \(0, 1\], got 0.0'),
