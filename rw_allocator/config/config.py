@@ -110,6 +110,8 @@ class AllocatorConfig:
     null_space_zero_band_mode: str      #: 'avoid' or 'cross'
     momentum_torque: str                #: 'derivative' or 'none'
     tach_timeout: float                 #: [s]
+    #: a reading beyond this multiple of a wheel's top speed is dropped (see plausible_speed)
+    speed_plausibility: float
     margin_warn: float                  #: envelope margin below which diagnostics warn
     control_rate_hz: float              #: [Hz]
     momentum_limit_margin: float        #: fraction of h_max counted as at the limit
@@ -210,6 +212,19 @@ class AllocatorConfig:
         return WheelLimits.of(self.n, max_torque=self.tau_max, max_momentum=self.h_max,
                               inertia=self.inertia, min_torque=self.min_torque,
                               power_limit=self.power_limit, max_speed=self.max_speed)
+
+    @functools.cached_property
+    def plausible_speed(self) -> np.ndarray:
+        """
+        Return the largest plausible |speed| of each wheel [rad/s], (n,), read-only.
+
+        ``speed_plausibility`` times the wheel's top speed: ``max_speed``, or
+        ``max_momentum / wheel_inertia`` where that is lower or ``max_speed`` is 0. A reading
+        beyond it is not a wheel's: the runtime drops it.
+        """
+        top = self.h_max / self.inertia
+        top = np.where((self.max_speed > 0.0) & (self.max_speed < top), self.max_speed, top)
+        return _readonly(self.speed_plausibility * top)
 
     @functools.cached_property
     def friction(self) -> FrictionModel:
@@ -377,7 +392,8 @@ def config_from_parameters(values: Mapping[str, Any]) -> AllocatorConfig:
             null_space_zero_speed_band=v['null_space.zero_speed_band'],
             null_space_zero_band_mode=v['null_space.zero_band_mode'],
             momentum_torque=v['momentum_torque'],
-            tach_timeout=v['tach_timeout'], margin_warn=v['margin_warn'],
+            tach_timeout=v['tach_timeout'], speed_plausibility=v['speed_plausibility'],
+            margin_warn=v['margin_warn'],
             control_rate_hz=v['control_rate_hz'],
             momentum_limit_margin=v['momentum_limit_margin'],
             feedforward_timeout=v['feedforward_timeout'], stamp_tolerance=v['stamp_tolerance'],

@@ -465,6 +465,12 @@ PARAMETERS: Tuple[ParamSpec, ...] = (
               'A wheel whose tachometer has not reported for this long is treated as '
               'unmeasured: its speeds drive neither null-space feedback nor momentum limiting.',
               min=0.0, max=MAX_TIMEOUT_S, exclusive_min=True),
+    ParamSpec('speed_plausibility', 'double', 10.0, '',
+              'A wheel-speed reading with a wheel faster than this multiple of its top speed '
+              '(max_speed, or max_momentum / wheel_inertia where that is lower or max_speed '
+              'is 0) is implausible: it is dropped and counted (rejected.implausible) and the '
+              'previous reading with it, so commands use the static torque bounds until a '
+              'plausible reading comes.', min=1.0, max=1e6),
     ParamSpec('margin_warn', 'double', 0.1, '',
               'Diagnostics warn when the margin 1 - utilization of the command in the torque '
               'envelope at the current wheel state (the bounds of this tick) falls below this '

@@ -625,8 +625,11 @@ class AllocatorRuntime:
 
     def _accept_speeds(self, now: int, topic: str, speeds: np.ndarray,
                        stamp: Optional[int]) -> List[Output]:
-        if not np.isfinite(speeds).all():
-            return self.reject(now, 'nonfinite', f'{topic} has NaN or Inf')
+        bound = self._s.snap.config.plausible_speed
+        if not (np.abs(speeds) <= bound).all():       # NaN compares False
+            if not np.isfinite(speeds).all():
+                return self.reject(now, 'nonfinite', f'{topic} has NaN or Inf')
+            return self._implausible(now, topic, speeds, bound)
         t = now
         if stamp is not None:
             why = self._stamp(now, topic, stamp)
@@ -647,6 +650,17 @@ class AllocatorRuntime:
         self._s = s.but(snap=snap, deadline_missed=False)
         out: List[Output] = [] if request is None else [request]
         return out + (self._level_change(now) if changed else [])
+
+    def _implausible(self, now: int, topic: str, speeds: np.ndarray,
+                     bound: np.ndarray) -> List[Output]:
+        """Drop a reading beyond the plausible speeds, and the reading before it."""
+        s = self._s
+        self._s = s.but(snap=s.snap.but(speeds=None, speeds_t_ns=0))
+        bad = np.nonzero(~(np.abs(speeds) <= bound))[0].tolist()
+        return self.reject(now, 'implausible', (
+            f'{topic}: wheel(s) {bad} at {speeds[bad].tolist()} rad/s, beyond '
+            f'speed_plausibility x their top speed ({bound[bad].tolist()} rad/s): reading '
+            f'dropped, static torque bounds until a plausible one'))
 
     def _tach_inputs(self, now: int) -> Tuple[Optional[np.ndarray], float]:
         """

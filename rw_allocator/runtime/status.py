@@ -38,7 +38,7 @@ from rw_allocator.control.wheel_limits import BOUND_NAMES
 #: (A command beyond what the law delivers is not rejected: it is scaled along its direction,
 #: answered, and counted apart as ``scaled_commands``.)
 INPUT_FAULTS = ('nonfinite', 'joint_names', 'wrong_length', 'future_stamp', 'stamp_backwards',
-                'invalid_enable', 'invalid_input', 'nonfinite_output')
+                'invalid_enable', 'invalid_input', 'nonfinite_output', 'implausible')
 
 #: Diagnostics key of the count of scaled commands (see :data:`INPUT_FAULTS`).
 SCALED_COMMANDS = 'scaled_commands'

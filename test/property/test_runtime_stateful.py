@@ -760,15 +760,23 @@ class RuntimeMachine(RuleBasedStateMachine):
     # ------------------------------------------------------------------ wheel inputs
     @rule(data=st.data(), kind=st.sampled_from(
         ['good', 'shuffled', 'stamped', 'nan', 'missing', 'duplicate', 'short', 'old',
-         'array', 'array_short']))
+         'array', 'array_short', 'absurd']))
     def speeds(self, data, kind):
         """Send wheel speeds [rad/s], good and bad, as JointState or on the array topic."""
-        names = list(self.config.wheel_names)
+        cfg = self.config
+        names = list(cfg.wheel_names)
         n = len(names)
         w = data.draw(st.lists(st.floats(-300.0, 300.0), min_size=n, max_size=n))
+        if kind == 'absurd':
+            w[data.draw(st.integers(0, n - 1))] = data.draw(st.sampled_from([1e102, -1e20]))
+        # a wheel beyond speed_plausibility x its top speed is not a wheel's reading
+        top = cfg.h_max / cfg.inertia
+        top = np.where((cfg.max_speed > 0) & (cfg.max_speed < top), cfg.max_speed, top)
+        implausible = bool(np.any(np.abs(w) > cfg.speed_plausibility * top))
         expect, t = None, 0
         if kind == 'array':
             out = self.call(self.rt.handle_speed_array, Float64MultiArray(data=w))
+            expect = 'implausible' if implausible else None
         elif kind == 'array_short':
             out = self.call(self.rt.handle_speed_array, Float64MultiArray(data=w[1:]))
             expect = 'wrong_length'
@@ -790,11 +798,18 @@ class RuntimeMachine(RuleBasedStateMachine):
                 expect = 'wrong_length'
             if kind in ('stamped', 'old'):
                 t = self.now if kind == 'stamped' else self.now - 100 * NS
-            if expect is None:
+            if expect is None and implausible:      # checked before the stamp
+                self._observe()
+                expect = 'implausible'
+            elif expect is None:
                 expect = self._stamp_ok(WHEEL_SPEEDS, t)
             out = self.call(self.rt.handle_joint_state, joint_state(names, vel, t))
         rejections = self._rejections(out)
-        if expect is None:
+        if expect == 'implausible':
+            assert rejections == [expect], (kind, out)
+            assert self.rt.snapshot.speeds is None     # the reading before it goes too
+            self.speeds_t = self.speeds_w = None
+        elif expect is None:
             assert rejections == [], out
             np.testing.assert_array_equal(self.rt.snapshot.speeds, w)
             self.speeds_t = t or self.now

@@ -1545,3 +1545,39 @@ def test_a_prepared_candidate_applies_as_one_prepared_at_once():
     assert whole[0].yaml == split[0].yaml
     np.testing.assert_array_equal(answer(one.handle_torque(T0 + 3 * MS, vector3(TORQUE_B))),
                                   answer(two.handle_torque(T0 + 3 * MS, vector3(TORQUE_B))))
+
+
+# ---------------------------------------------------------------------- implausible readings
+@pytest.mark.parametrize('params, speeds, wheel', [
+    ({}, [1e102, 0, 0, 0, 0, 0], 0),                          # far beyond any wheel
+    ({'wheel_inertia': [1e100], 'max_momentum': [4.0]},       # 2 rad/s of a 1e100 kg m^2
+     [0, 2.0, 0, 0, 0, 0], 1),                                #   wheel: 2e100 N m s
+    ({'max_speed': [190.0]}, [0, 0, -1901.0, 0, 0, 0], 2),    # beyond 10 x max_speed
+    ({'speed_plausibility': 2.0}, [0, 0, 0, 401.0, 0, 0], 3),  # beyond 2 x h_max / J
+])
+def test_an_implausible_reading_is_dropped_and_commands_use_static_bounds(params, speeds,
+                                                                          wheel):
+    rt = runtime(power_limit=[15.0], **params)
+    good = np.zeros(6)                          # plausible on every wheel of every row
+    assert of(rt.handle_joint_state(T0, joint_state(NAMES, good)), Rejection) == []
+    out = rt.handle_joint_state(T0 + MS, joint_state(NAMES, speeds))
+    rej = rejected(out, 'implausible')
+    assert f'wheel(s) [{wheel}]' in rej.text and 'reading dropped' in rej.text
+    assert rt.faults['implausible'] == 1 and rt.faults['nonfinite'] == 0
+    assert rt.snapshot.speeds is None            # the reading before it is dropped too
+    # the commands are answered, on the static bounds, and the status says so
+    out = rt.handle_torque(T0 + 2 * MS, vector3(TORQUE_B))
+    np.testing.assert_array_equal(answer(out), expected(rt, TORQUE_B))
+    values = status(out)
+    assert values[FIELD['bounds_measured']] == 0.0 and values[FIELD['tach_fresh']] == 0.0
+    # a plausible reading is taken again
+    rt.handle_joint_state(T0 + 3 * MS, joint_state(NAMES, good))
+    out = rt.handle_torque(T0 + 4 * MS, vector3(TORQUE_B))
+    assert status(out)[FIELD['bounds_measured']] == 1.0 and of(out, Rejection) == []
+
+
+def test_a_reading_at_the_plausible_speed_is_kept():
+    rt = runtime(max_speed=[190.0])
+    edge = [1900.0, -1900.0, 0, 0, 0, 0]                      # exactly 10 x max_speed
+    assert of(rt.handle_joint_state(T0, joint_state(NAMES, edge)), Rejection) == []
+    np.testing.assert_array_equal(rt.snapshot.speeds, edge)
