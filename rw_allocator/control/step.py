@@ -127,15 +127,20 @@ class StepInputs:
     dt: float = 0.02
     #: null-space speed targets [rad/s], (n,); None: the step's fixed targets or the law's
     wheel_speed_targets: Optional[np.ndarray] = None
+    #: the motor torques commanded since ``wheel_speeds`` were taken, integrated over their
+    #: age [N m s], (n,); None: none. The torque bounds are those of the speeds predicted
+    #: from them, ``wheel_speeds + impulse / J`` (friction and body motion aside)
+    impulse: Optional[np.ndarray] = None
 
     def __init__(self, torque_B: Optional[np.ndarray] = None,
                  momentum_B: Optional[np.ndarray] = None,
                  wheel_speeds: Optional[np.ndarray] = None, tach_age: float = math.inf,
-                 dt: float = 0.02, wheel_speed_targets: Optional[np.ndarray] = None):
+                 dt: float = 0.02, wheel_speed_targets: Optional[np.ndarray] = None,
+                 impulse: Optional[np.ndarray] = None):
         """Keep the inputs (one dict update: a third of a frozen dataclass's own __init__)."""
         self.__dict__.update(torque_B=torque_B, momentum_B=momentum_B,
                              wheel_speeds=wheel_speeds, tach_age=tach_age, dt=dt,
-                             wheel_speed_targets=wheel_speed_targets)
+                             wheel_speed_targets=wheel_speed_targets, impulse=impulse)
 
 
 def tach_fresh(age: float, tach_timeout: float) -> bool:
@@ -234,7 +239,8 @@ class _Tach:
     wheels only, not on the torque command: it is kept per set of usable wheels.
     """
 
-    __slots__ = ('key', 'h_meas', 'feedback', 'bounds', 'friction', 'values', 'figures')
+    __slots__ = ('key', 'h_meas', 'feedback', 'bounds', 'friction', 'values', 'figures',
+                 'slack')
 
     def __init__(self, key: bytes, h_meas: np.ndarray, values: List[float]):
         self.key = key                    #: the speeds [rad/s] as bytes
@@ -248,6 +254,9 @@ class _Tach:
         self.friction: Optional[np.ndarray] = None
         #: what the torque-mode reports say of this reading, built on first use
         self.figures: Optional[ReadingFigures] = None
+        #: (dt [s], the impulse [N m s] per wheel that keeps the predicted speeds within
+        #: static_speeds over dt), built on first use
+        self.slack: Optional[Tuple[float, List[float]]] = None
 
 
 def _limits_mismatch(limits: WheelLimits, array: WheelArray, inertia: np.ndarray) -> List[str]:
@@ -557,7 +566,7 @@ class AllocationStep:
         if inputs.momentum_B is not None:
             return self._momentum_step(
                 inputs, state, h_meas, fresh, notes,
-                self._bounds(tach, speeds, inputs.dt) if fresh else None, carried,
+                self._tick_box(tach, speeds, inputs) if fresh else None, carried,
                 flags if fresh else None, speeds)
         torque_B = np.zeros(3) if inputs.torque_B is None else self._torque_input(
             inputs.torque_B)
@@ -567,10 +576,12 @@ class AllocationStep:
                    else self._targets(inputs))
         if not fresh:
             box = self._static_box
-        else:                                  # the reading's bounds, built once per dt
+        elif inputs.impulse is None:           # the reading's bounds, built once per dt
             kept = tach.bounds
             box = kept[1] if kept is not None and kept[0] == inputs.dt else self._bounds(
                 tach, speeds, inputs.dt)
+        else:
+            box = self._tick_box(tach, speeds, inputs)
         sub = self.base
         if not fresh:
             flags = None                      # the friction model is not evaluated
@@ -715,6 +726,36 @@ class AllocationStep:
             box = _Box(torque_bounds(self._limits_sat, speeds, dt), self.base)
         tach.bounds = (dt, box)
         return box
+
+    def _tick_box(self, tach: _Tach, speeds: np.ndarray, inputs: StepInputs) -> '_Box':
+        """
+        Return the torque bounds of this tick: the reading's, at the speeds predicted now.
+
+        The reading's own bounds (kept per dt) when the impulse since it is None, or small
+        enough that the predicted speeds stay below :func:`static_speeds` (one comparison per
+        wheel); else those of ``speeds + impulse / J``.
+
+        :raises StepInputError: an impulse of the wrong shape or not finite
+        """
+        dt = inputs.dt
+        box = self._bounds(tach, speeds, dt)
+        impulse = inputs.impulse
+        if impulse is None:
+            return box
+        if box is self._measured_box:
+            slack = tach.slack
+            if slack is None or slack[0] != dt:
+                room = np.asarray(self._static_speeds(dt)) - np.abs(speeds)
+                slack = tach.slack = (dt, (room * self.inertia).tolist())
+            values = impulse.tolist() if type(impulse) is np.ndarray else list(impulse)
+            if len(values) == self._n and _within(values, slack[1]):
+                return box                  # (NaN compares False: checked below)
+        imp = np.asarray(impulse, dtype=float)
+        if imp.shape != (self._n,) or not np.isfinite(imp).all():
+            raise StepInputError(f'impulse must be {self._n} finite values [N m s], got '
+                                 f'{imp.reshape(-1).tolist()}')
+        predicted = speeds + imp / self.inertia
+        return _Box(torque_bounds(self._limits_sat, predicted, dt), self.base)
 
     def _stribeck_flags(self, state: StepState, speeds: np.ndarray) -> np.ndarray:
         """

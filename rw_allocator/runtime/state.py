@@ -98,6 +98,9 @@ class RuntimeState:
     #: not ours, and the health monitor does not judge them
     commanding: bool = True
     pending: Optional[Answered] = None  #: the step answered, its report not yet taken
+    #: (impulse [N m s] (n,) or None, time [ns], reading): the motor torque commanded since
+    #: the reading (``snap.speeds``, the same object) was taken, integrated up to that time
+    held: Optional[Tuple[Optional[np.ndarray], int, np.ndarray]] = None
     latch: Latch = field(default_factory=Latch)  #: the diagnostic level's latch
 
     @property
@@ -111,6 +114,29 @@ class RuntimeState:
         if snap.speeds is None or self.deadline_missed:
             return float('inf')
         return max((now - snap.speeds_t_ns) * 1e-9, 0.0)
+
+    def impulse(self, now: int) -> Optional[np.ndarray]:
+        """
+        Return the motor torque commanded since the wheel speeds were taken, integrated [N m s].
+
+        The last step's torques (``snap.last_torques``) are held from the later of the
+        reading's time and the previous command up to ``now``; commands before a reading
+        that arrives after them count as held since its time.
+
+        :param now: time [ns]
+        :return: (n,) or None (no reading, or nothing commanded since it)
+        """
+        snap = self.snap
+        if snap.speeds is None:
+            return None
+        held, since, base = self.held, snap.speeds_t_ns, None
+        if held is not None and held[2] is snap.speeds:
+            base, since = held[0], held[1]
+        u = snap.last_torques
+        if u is None or now <= since:
+            return base
+        add = u * ((now - since) * 1e-9)
+        return add if base is None else base + add
 
     def but(self, **changes: Any) -> 'RuntimeState':
         """

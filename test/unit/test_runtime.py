@@ -1213,14 +1213,17 @@ def test_torque_mode_gives_the_step_the_control_period_as_headroom_horizon():
 def test_a_live_power_limit_change_alters_the_bounds_in_the_status():
     rt = runtime()
     rt.handle_joint_state(T0, joint_state(NAMES, SPEEDS, T0))
-    before = status(rt.handle_torque(T0 + MS, vector3(TORQUE_B)))
+    out = rt.handle_torque(T0 + MS, vector3(TORQUE_B))
+    before, held = status(out), answer(out)
     assert before[FIELD['bounds_measured']] == 1.0 and before[FIELD['bounded_wheels']] == 0.0
     rt.change_parameters(T0 + 2 * MS, {'power_limit': [2.0]}, 'invalid_input')
     rt.handle_joint_state(T0 + 3 * MS, joint_state(NAMES, SPEEDS, T0 + 3 * MS))
     out = rt.handle_torque(T0 + 4 * MS, vector3(TORQUE_B))
     (st,) = of(out, StatusOutput)
-    # 2 W is below max_torque 0.2 N m above 10 rad/s: every wheel but rw4 on both sides
-    want = torque_bounds(rt.config.wheel_limits, SPEEDS, 0.02)
+    # 2 W is below max_torque 0.2 N m above 10 rad/s: every wheel but rw4 on both sides, at
+    # the speeds the first command's torques, held for the reading's age, lead to
+    impulse = held * 0.001
+    want = torque_bounds(rt.config.wheel_limits, SPEEDS + impulse / 0.02, 0.02)
     np.testing.assert_array_equal(st.report.upper_bounds, want.hi)
     np.testing.assert_array_equal(st.report.lower_bounds, want.lo)
     assert np.all((want.hi < 0.2) == (np.abs(SPEEDS) > 10.0))
@@ -1228,14 +1231,16 @@ def test_a_live_power_limit_change_alters_the_bounds_in_the_status():
     assert diag['bounds.rw6'] == (f'{want.lo[5]:.6g} {want.hi[5]:.6g} N m (lower: '
                                   f'power_limit, upper: power_limit)')
     assert diag['bounds.rw4'] == '-0.2 0.2 N m (lower: max_torque, upper: max_torque)'
-    np.testing.assert_array_equal(answer(out), expected_with(rt, TORQUE_B, SPEEDS, 0.001))
+    np.testing.assert_array_equal(answer(out), expected_with(rt, TORQUE_B, SPEEDS, 0.001,
+                                                             impulse=impulse))
 
 
-def expected_with(rt, torque_B, speeds, tach_age, targets=None) -> np.ndarray:
+def expected_with(rt, torque_B, speeds, tach_age, targets=None, impulse=None) -> np.ndarray:
     """Return the step's torques with fresh speeds, the control period and speed targets."""
     inputs = StepInputs(torque_B=np.asarray(torque_B, float), wheel_speeds=np.asarray(speeds),
                         tach_age=tach_age, dt=1.0 / rt.config.control_rate_hz,
-                        wheel_speed_targets=None if targets is None else np.asarray(targets))
+                        wheel_speed_targets=None if targets is None else np.asarray(targets),
+                        impulse=impulse)
     return build_step(rt.config).step(inputs, StepState())[0]
 
 
@@ -1581,3 +1586,34 @@ def test_a_reading_at_the_plausible_speed_is_kept():
     edge = [1900.0, -1900.0, 0, 0, 0, 0]                      # exactly 10 x max_speed
     assert of(rt.handle_joint_state(T0, joint_state(NAMES, edge)), Rejection) == []
     np.testing.assert_array_equal(rt.snapshot.speeds, edge)
+
+
+# ---------------------------------------------------------------------- a reading reused
+@pytest.mark.parametrize('tach_hz', [2.5, 5.0, 10.0, 50.0])
+@pytest.mark.parametrize('push', [0.15, 0.3])     # torque per wheel asked of the wheels [N m]
+def test_a_reading_reused_for_many_commands_never_carries_a_wheel_past_max_speed(tach_hz,
+                                                                                  push):
+    # 50 Hz commands that drive every wheel out toward max_speed 190 rad/s, the wheel speeds
+    # read at tach_hz from an exact plant outside the runtime (Basilisk's limiting at 10
+    # effector updates per command): the bounds count the torque held since the reading
+    from wheel_plant import limited
+    rt = runtime(power_limit=[15.0], max_speed=[190.0])
+    W, J = build_step(rt.config).array.W, 0.02
+    torque_B = -(W @ np.full(6, push))            # W u = -torque_B: u = push on each wheel
+    omega = np.array([170.0, 175.0, 180.0, 185.0, 188.0, 189.5])
+    period, updates = 20 * MS, 10
+    every = int(round(50.0 / tach_hz))
+    peak, changed = 0.0, 0
+    for k in range(200):                          # 4 s
+        now = T0 + k * period
+        if k % every == 0:
+            rt.handle_joint_state(now, joint_state(NAMES, omega, now))
+        u = answer(rt.handle_torque(now, vector3(torque_B)))
+        for _ in range(updates):
+            applied = np.array([limited(u[i], omega[i], 0.2, 0.0, 15.0, 190.0)
+                                for i in range(6)])
+            changed += int(np.any(np.abs(applied - u) > 1e-12))
+            omega = omega + applied * (period * 1e-9 / updates) / J
+            peak = max(peak, float(np.max(np.abs(omega))))
+    assert peak <= 190.0 * (1 + 1e-12)
+    assert changed == 0
