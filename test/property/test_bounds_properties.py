@@ -47,6 +47,7 @@ from rw_allocator.allocation.bounded import BoundedAllocator
 from rw_allocator.control.step import AllocationStep, StepInputs, StepSettings
 from rw_allocator.control.wheel_limits import applied_torque, torque_bounds, WheelLimits
 from rw_allocator.geometry.wheel_array import WheelArray
+from wheel_plant import violations
 
 pytestmark = pytest.mark.fuzzable
 
@@ -273,3 +274,96 @@ def test_step_keeps_the_wheels_inside_their_bounds(family, n, seed, deadband, po
 ])
 def test_step_bounds_hold_to_the_last_ulp(family, n, seed, deadband, power, dt, law, gain):
     check_step(step_case(family, n, seed, deadband, power), dt, law, gain)
+
+
+# ---------------------------------------------------------------- over the whole period
+def wheel_limits_of(draw, n):
+    """Draw the limits of n wheels: power and speed limits on some, 0 (none) on others."""
+    def each(values):
+        return np.array([draw(values) for _ in range(n)])
+    tau = each(st.floats(0.01, 1.0))
+    inertia = each(st.floats(1e-3, 0.1))
+    power = each(st.one_of(st.just(0.0), st.floats(0.1, 100.0)))
+    speed = each(st.one_of(st.just(0.0), st.floats(10.0, 1000.0)))
+    h_max = inertia * each(st.floats(10.0, 1200.0))
+    return WheelLimits.of(n, max_torque=tau, max_momentum=h_max, inertia=inertia,
+                          power_limit=power, max_speed=speed)
+
+
+@st.composite
+def period_cases(draw):
+    """Draw (limits, speeds, dt, effector updates per period, torques in the box)."""
+    n = draw(st.integers(1, 6))
+    lim = wheel_limits_of(draw, n)
+    top = np.where(lim.max_speed > 0, lim.max_speed, lim.max_momentum / lim.inertia)
+    # near zero (a wheel driven through it), anywhere, or near its top speed
+    where = [draw(st.sampled_from(['zero', 'any', 'top'])) for _ in range(n)]
+    frac = np.array([draw(st.floats(-1.0, 1.0)) for _ in range(n)])
+    speeds = np.where(np.array(where) == 'zero', frac * 0.05 * top,
+                      np.where(np.array(where) == 'top', np.sign(frac) * (0.9 + 0.12 * abs(frac))
+                               * top, frac * top))
+    dt = draw(st.sampled_from([0.005, 0.02, 0.1, 1.0, 10.0, 20.0, 100.0]))
+    updates = draw(st.sampled_from([1, 10, 100]))
+    b = torque_bounds(lim, speeds, dt)
+    pick = [draw(st.sampled_from(['lo', 'hi', 'inside'])) for _ in range(n)]
+    t = np.array([draw(st.floats(0.0, 1.0)) for _ in range(n)])
+    u = np.where(np.array(pick) == 'lo', b.lo, np.where(np.array(pick) == 'hi', b.hi,
+                                                         b.lo + t * (b.hi - b.lo)))
+    return lim, speeds, dt, updates, u
+
+
+@settings(max_examples=EXAMPLES * 10)
+@given(period_cases())
+def test_every_torque_of_the_box_holds_over_the_whole_period(case):
+    # wheel_plant: Basilisk's limiting at every effector update, the speed exact between
+    # them, and |u Omega| at every instant: the torque is delivered and every limit kept
+    lim, speeds, dt, updates, u = case
+    bad = violations(u, speeds, dt, updates, lim)
+    COUNTS['period_wheels'] += len(u)
+    COUNTS['period_reversals'] += int(np.sum(np.sign(speeds + u * dt / lim.inertia)
+                                             * np.sign(speeds) < 0))
+    assert not bad.any(), (speeds[bad], u[bad], dt, updates)
+
+
+@settings(max_examples=EXAMPLES)
+@given(st.integers(0, 2 ** 32 - 1), st.sampled_from([1.0, 10.0, 20.0]),
+       st.sampled_from([1, 10]), st.sampled_from([0.0, 0.5]))
+def test_the_step_holds_over_a_long_period_near_zero_speed(seed, dt, updates, gain):
+    # the step itself (feed-forward, exact bounded allocation, null-space feedback) at a slow
+    # control rate, wheels near zero: every wheel through the period on the plant
+    rng = np.random.default_rng(seed)
+    arr = WheelArray.symmetric(6, 35.26438968, h_max=4.0, tau_max=0.2)
+    lim = WheelLimits.of(6, max_torque=0.2, max_momentum=4.0, inertia=0.02,
+                         power_limit=rng.uniform(3.0, 30.0), max_speed=rng.uniform(150, 250))
+    step = AllocationStep(arr, 0.02, None, StepSettings(null_gain=gain), limits=lim)
+    speeds = rng.uniform(-5.0, 5.0, 6)
+    torque_B = rng.normal(size=3) * rng.uniform(0.01, 0.5)
+    u, _, _ = step.step(StepInputs(torque_B=torque_B, wheel_speeds=speeds, tach_age=0.0,
+                                   dt=dt))
+    assert not violations(u, speeds, dt, updates, lim).any()
+
+
+@settings(max_examples=EXAMPLES)
+@given(st.integers(0, 2 ** 32 - 1), st.sampled_from([2, 5, 10, 25]),
+       st.sampled_from([0.02, 0.1]))
+def test_a_reading_reused_with_its_impulse_keeps_the_wheels_within_their_limits(seed, reuse,
+                                                                                 dt):
+    # one reading for `reuse` commands, the impulse since it given: the plant (exact, one
+    # effector update per command) never passes max_speed and applies every command
+    # (tach_timeout 10 s: the reading stays in use for all of them)
+    rng = np.random.default_rng(seed)
+    arr = WheelArray.symmetric(6, 35.26438968, h_max=4.0, tau_max=0.2)
+    lim = WheelLimits.of(6, max_torque=0.2, max_momentum=4.0, inertia=0.02,
+                         power_limit=rng.choice([0.0, 15.0]), max_speed=190.0)
+    step = AllocationStep(arr, 0.02, None, StepSettings(tach_timeout=10.0), limits=lim)
+    omega = rng.uniform(150.0, 190.0, 6) * rng.choice([-1.0, 1.0], 6)
+    torque_B = -(arr.W @ (np.sign(omega) * rng.uniform(0.05, 0.2, 6)))   # outward
+    for _ in range(3):
+        reading, impulse = omega.copy(), np.zeros(6)
+        for k in range(reuse):
+            u, _, _ = step.step(StepInputs(torque_B=torque_B, wheel_speeds=reading,
+                                           tach_age=k * dt, dt=dt,
+                                           impulse=impulse if k else None))
+            assert not violations(u, omega, dt, 1, lim).any()
+            omega = omega + u * dt / 0.02
+            impulse = impulse + u * dt
