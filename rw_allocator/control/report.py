@@ -91,6 +91,12 @@ class StepReport:
     #: norm of the part of the speed targets the null space cannot reach [rad/s] (NaN: the
     #: law's targets)
     target_projection_error: float = math.nan
+    #: the fraction of the command delivered when the deadband holds wheels at 0 and the
+    #: others cannot make it up (1: not held back); state_envelope_utilization is then the
+    #: command's gauge in the bounds themselves, so a command inside them (<= 1) is not
+    #: called unreachable: no distribution with every wheel at 0 or beyond min_torque was
+    #: searched
+    deadband_scale: float = 1.0
 
     @property
     def torque_margin(self) -> float:
@@ -308,7 +314,8 @@ class ReportBuilder:
               state_envelope_utilization: float = math.nan,
               limiting_wheels: Tuple[int, ...] = (),
               target_projection_error: float = math.nan,
-              at_torque: Optional[List[int]] = None) -> StepReport:
+              at_torque: Optional[List[int]] = None,
+              deadband_scale: float = 1.0) -> StepReport:
         """
         Assemble the report of one tick.
 
@@ -338,6 +345,7 @@ class ReportBuilder:
         :param limiting_wheels: wheels whose bounds stop the command
         :param target_projection_error: see :attr:`StepReport.target_projection_error`
         :param at_torque: the wheels at their torque limit, when the caller has them
+        :param deadband_scale: see :attr:`StepReport.deadband_scale`
         :return: the report
         """
         if momentum_utilization is None:
@@ -362,4 +370,5 @@ class ReportBuilder:
             bounds_measured=box.bounds.measured,
             state_envelope_utilization=state_envelope_utilization,
             limiting_wheels=limiting_wheels, bounded_wheels=bounded_wheels,
-            friction_torque=friction_torque, target_projection_error=target_projection_error)
+            friction_torque=friction_torque, target_projection_error=target_projection_error,
+            deadband_scale=deadband_scale)

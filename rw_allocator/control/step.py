@@ -333,6 +333,8 @@ class _BoundedTick(NamedTuple):
     fixed: Tuple[int, ...]               #: wheels held at 0 by the deadband
     #: the bounds the command was distributed in [N m]: (lo, hi) of the usable wheels
     within: Optional[Tuple[np.ndarray, np.ndarray]] = None
+    #: the same before the deadband held wheels at 0 (None: it held none)
+    open: Optional[Tuple[np.ndarray, np.ndarray]] = None  # noqa: A003
 
 
 class _Torque(NamedTuple):
@@ -619,6 +621,7 @@ class AllocationStep:
             unallocated = self._controlled @ (torque_B - achieved)
         at_torque = fig.torque_limited(ul)
         limiting: Tuple[int, ...] = ()
+        held = 1.0
         if lim is None:
             friction = self._zeros
             state = math.nan
@@ -629,7 +632,7 @@ class AllocationStep:
                 state = ff[2]
         else:
             friction = lim.u_ff
-            ff, state, limiting, extra = self._bounded_report(c, sub, lim)
+            ff, state, limiting, extra, held = self._bounded_report(c, sub, lim)
             if extra:
                 notes = notes + extra
         if t.feedback is None:
@@ -644,7 +647,7 @@ class AllocationStep:
             bounded_wheels=self._bounded_wheels(ul, box), friction_torque=friction,
             unallocated=unallocated, state_envelope_utilization=state,
             limiting_wheels=limiting, target_projection_error=t.projection_error,
-            at_torque=at_torque)
+            at_torque=at_torque, deadband_scale=held)
 
     def _figures(self, tach: Optional[_Tach], speeds: Optional[np.ndarray]) -> ReadingFigures:
         """Return what the reports say of a reading (built once per reading)."""
@@ -864,6 +867,7 @@ class AllocationStep:
         lo_a, hi_a = lo - u_ff, hi - u_ff
         fixed: Tuple[int, ...] = ()
         scale = 0.0
+        open_box = None
         for _ in range(n + 1):
             # friction the feed-forward cannot cancel (a wheel whose bounds leave no room for
             # it, one held in the deadband, a disabled wheel still spinning) torques the body:
@@ -886,10 +890,12 @@ class AllocationStep:
             dead = np.nonzero((a > 0.0) & (a < self._min_torque))[0]
             if dead.size == 0:
                 break
+            if not fixed:
+                open_box = (lo_a[idx], hi_a[idx])       # (copies)
             fixed = tuple(sorted(set(fixed) | set(dead.tolist())))
             u_ff[dead] = 0.0
             lo_a[dead] = hi_a[dead] = 0.0
-        tick = _BoundedTick(res, law, u_ff, fixed, (lo_a[idx], hi_a[idx]))
+        tick = _BoundedTick(res, law, u_ff, fixed, (lo_a[idx], hi_a[idx]), open_box)
         if fb is None:
             return _Torque(u, None, None, scale, _NO_TARGET_INFO, math.nan, tick)
         return _Torque(u, None, None if fixed else fb.torque, scale, fb.target_info,
@@ -980,10 +986,11 @@ class AllocationStep:
         Return what the report says of a tick under the bounds.
 
         :return: (the feed-forward's (utilization, active facet pair, L-inf envelope gauge),
-            the gauge of the current envelope, the limiting wheels, notes)
+            the gauge of the current envelope, the limiting wheels, notes, the fraction of
+            the command delivered when the deadband held it back, else 1)
         """
         if sub.sub is None:
-            return (0.0, (-1, -1), 0.0), math.nan, (), []
+            return (0.0, (-1, -1), 0.0), math.nan, (), [], 1.0
         idx = sub.idx
         res = lim.res
         tau = sub.tau
@@ -1001,9 +1008,20 @@ class AllocationStep:
             pair = (int(idx[facet[0]]), int(idx[facet[1]]))
         notes: List[str] = []
         limiting: Tuple[int, ...] = ()
+        held = 1.0
+        if res is not None and res.scale < 1.0 and lim.open is not None:
+            # the deadband took wheels out: inside the bounds the command is not unreachable
+            gauge = sub.bounded.gauge(c, *lim.open)
+            if gauge <= 1.0:
+                state, held = gauge, float(res.scale)
         if res is not None:
             limiting = tuple(int(idx[k]) for k in res.limiting)
-            if res.scale < 1.0:
+            if held < 1.0:
+                notes.append(f'command inside the current torque envelope ({state:.4g}), '
+                             f'{held:.3g} of it delivered: the deadband holds wheel(s) '
+                             f'{list(lim.fixed)} at 0 (a distribution with every wheel at 0 '
+                             f'or beyond min_torque is not searched)')
+            elif res.scale < 1.0:
                 notes.append(f'command outside the current torque envelope ({state:.4g}): '
                              f'scaled back along its direction')
         if lim.law != self.settings.law and lim.law == 'linf':
@@ -1012,7 +1030,7 @@ class AllocationStep:
         if lim.fixed:
             notes.append(f'wheel(s) {list(lim.fixed)} in the deadband: held at 0, '
                          f'null-space feedback off')
-        return (util, pair, env), float(state), limiting, notes
+        return (util, pair, env), float(state), limiting, notes, held
 
     def _bounded_wheels(self, u: List[float], box: '_Box') -> Tuple[int, ...]:
         """

@@ -236,7 +236,8 @@ def scaled(report: StepReport) -> bool:
         or beyond the envelope at the current wheel state (NaN when not computed: no)
     """
     return (report.torque_utilization > 1.0 + SCALED_TOL
-            or report.state_envelope_utilization > 1.0 + SCALED_TOL)
+            or report.state_envelope_utilization > 1.0 + SCALED_TOL
+            or report.deadband_scale < 1.0 - SCALED_TOL)
 
 
 def warn_margin(report: StepReport) -> float:
@@ -459,6 +460,10 @@ def _names(cfg, wheels: Sequence[int]) -> str:
 
 def _beyond_state(report: StepReport, cfg) -> str:
     """Say that a command was outside the envelope of this tick's bounds, and who bounds it."""
+    if report.deadband_scale < 1.0 - SCALED_TOL:
+        return (f'torque command inside the envelope at the current wheel state '
+                f'({report.state_envelope_utilization:.4g}), {report.deadband_scale:.3g} of it '
+                f'delivered: the deadband holds wheels at 0')
     return (f'torque command outside the envelope at the current wheel state '
             f'({report.state_envelope_utilization:.4g}, bounded by '
             f'{_names(cfg, report.limiting_wheels)}), scaled along its direction')

@@ -395,3 +395,67 @@ def test_a_disabled_wheel_reports_no_bounds():
         _, _, rep = step.step(inputs)
         assert (rep.lower_bounds[5], rep.upper_bounds[5]) == (0.0, 0.0)
         assert rep.upper_bound_by[5] == 0 and rep.upper_bounds[0] < TAU
+
+
+def deadband_reachable(W, c, lo, hi, m):
+    """Tell whether some u with W u = c has every wheel at 0 or in [m, hi] / [lo, -m] (HiGHS)."""
+    from scipy.optimize import Bounds, LinearConstraint, milp
+    n = W.shape[1]
+    # x = (up, un, z+, z-): u = up - un, m z+ <= up <= hi z+, m z- <= un <= -lo z-
+    eye, zero = np.eye(n), np.zeros((n, n))
+    rows = [np.hstack([W, -W, np.zeros((3, 2 * n))]),
+            np.hstack([eye, zero, -np.diag(hi), zero]),
+            np.hstack([-eye, zero, np.diag(np.full(n, m)), zero]),
+            np.hstack([zero, eye, zero, np.diag(lo)]),
+            np.hstack([zero, -eye, zero, np.diag(np.full(n, m))]),
+            np.hstack([zero, zero, eye, eye])]
+    lb = np.r_[c, np.full(4 * n, -np.inf), np.zeros(n)]
+    ub = np.r_[c, np.zeros(4 * n), np.ones(n)]
+    res = milp(np.zeros(4 * n), constraints=LinearConstraint(np.vstack(rows), lb, ub),
+               integrality=np.r_[np.zeros(2 * n), np.ones(2 * n)],
+               bounds=Bounds(np.zeros(4 * n), np.r_[hi, -lo, np.ones(2 * n)]))
+    return res.status == 0
+
+
+@pytest.mark.parametrize('magnitude', [0.06, 0.12, 0.2])   # [N m]; min_torque 0.05
+def test_a_command_the_deadband_holds_back_is_not_called_unreachable(magnitude):
+    from rw_allocator.runtime.status import scaled, status_level
+    from rw_allocator.config.config import config_from_parameters
+    arr, lim, step = six(StepSettings(null_gain=0.0), min_torque=0.05)
+    cfg = config_from_parameters({'min_torque': [0.05]})
+    rng = np.random.default_rng(185)
+    held_back = 0
+    for _ in range(20):
+        d = rng.normal(size=3)
+        torque_B = magnitude * d / np.linalg.norm(d)
+        u, _, rep = step.step(StepInputs(torque_B=torque_B))
+        assert np.all((u == 0.0) | (np.abs(u) >= 0.05))          # never inside the deadband
+        assert deadband_reachable(arr.W, -torque_B, -lim.max_torque, lim.max_torque, 0.05)
+        # reachable, so never "outside the envelope"
+        assert rep.state_envelope_utilization <= 1.0
+        delivered = np.allclose(-(arr.W @ u), torque_B, atol=1e-12)
+        if delivered:
+            assert rep.deadband_scale == 1.0
+            continue
+        held_back += 1
+        # held back: the gauge is the one in the bounds themselves
+        assert rep.state_envelope_utilization == pytest.approx(
+            lp_gauge(arr.W, -torque_B, -lim.max_torque, lim.max_torque), rel=1e-9)
+        assert rep.deadband_scale < 1.0 and scaled(rep)
+        assert any('the deadband holds wheel(s)' in note and 'not searched' in note
+                   for note in rep.notes)
+        level, message = status_level(rep, cfg, False)
+        assert level == 'WARN' and 'inside the envelope at the current wheel state' in message
+        assert 'outside' not in message
+    if magnitude <= 0.12:                  # every wheel of the minimax inside the deadband
+        assert held_back > 0
+
+
+def lp_gauge(A, c, lo, hi):
+    """Return the gauge of c in {A u: lo <= u <= hi}: 1 / the largest s (HiGHS)."""
+    n = A.shape[1]
+    res = linprog(np.r_[np.zeros(n), -1.0], A_eq=np.c_[A, -c[:, None]],
+                  b_eq=np.zeros(A.shape[0]), bounds=list(zip(lo, hi)) + [(0.0, None)],
+                  method='highs')
+    assert res.status == 0
+    return 1.0 / float(res.x[-1])
