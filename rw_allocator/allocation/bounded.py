@@ -22,7 +22,10 @@ summand is coarser), so the facet table of :class:`MinimaxLevel` built once serv
 tick: with ``A = normals @ axes.T`` (both signs, exact zeros for the wheels in a facet plane)
 the envelope is ``{y : A_f . y <= G_f}``, ``G_f = sum_k max(A_fk hi_k, A_fk lo_k)``.
 
-A command ``y`` is allocated in three stages, each exact:
+A command c is allocated as its reachable part ``y = P c`` (P the projector onto the span of
+the wheel axes, on the control axes when given): on a rank-1 or rank-2 array the largest scale
+is that of ``W u = s P c``, not ``s c``, and ``c - P c`` is lost. ``y`` is allocated in three
+stages, each exact:
 
 1. the largest scale: ``lambda = max_f (a_f . y) / G_f`` (the gauge of y in the current
    envelope), ``s = min(1, 1 / lambda)``;
