@@ -54,7 +54,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import math
-from typing import Callable, Dict, List, NamedTuple, Optional, Sequence, Tuple
+from typing import Callable, Dict, List, NamedTuple, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
@@ -129,15 +129,20 @@ class StepInputs:
     #: null-space speed targets [rad/s], (n,); None: the step's fixed targets or the law's
     wheel_speed_targets: Optional[np.ndarray] = None
     #: the motor torques commanded since ``wheel_speeds`` were taken, integrated over their
-    #: age [N m s], (n,); None: none. The torque bounds are those of the speeds predicted
-    #: from them, ``wheel_speeds + impulse / J`` (friction and body motion aside)
-    impulse: Optional[np.ndarray] = None
+    #: age [N m s], (n,), or a function that returns it (or None), called only when the
+    #: reading's own bounds may not hold: a caller whose torques stayed within
+    #: ``+-max_torque`` over ``tach_age`` (the step's own) passes one, so that a reading far
+    #: from every limit costs one comparison; None: none. The torque bounds are those of the
+    #: speeds predicted from it, ``wheel_speeds + impulse / J`` (friction and body motion
+    #: aside)
+    impulse: Optional[Union[np.ndarray, Callable[[], Optional[np.ndarray]]]] = None
 
     def __init__(self, torque_B: Optional[np.ndarray] = None,
                  momentum_B: Optional[np.ndarray] = None,
                  wheel_speeds: Optional[np.ndarray] = None, tach_age: float = math.inf,
                  dt: float = 0.02, wheel_speed_targets: Optional[np.ndarray] = None,
-                 impulse: Optional[np.ndarray] = None):
+                 impulse: Optional[Union[np.ndarray, Callable[[], Optional[np.ndarray]]]]
+                 = None):
         """Keep the inputs (one dict update: a third of a frozen dataclass's own __init__)."""
         self.__dict__.update(torque_B=torque_B, momentum_B=momentum_B,
                              wheel_speeds=wheel_speeds, tach_age=tach_age, dt=dt,
@@ -256,8 +261,9 @@ class _Tach:
         #: what the torque-mode reports say of this reading, built on first use
         self.figures: Optional[ReadingFigures] = None
         #: (dt [s], the impulse [N m s] per wheel that keeps the predicted speeds within
-        #: static_speeds over dt), built on first use
-        self.slack: Optional[Tuple[float, List[float]]] = None
+        #: static_speeds over dt, and the age [s] within which max_torque on every wheel does),
+        #: built on first use
+        self.slack: Optional[Tuple[float, List[float], float]] = None
 
 
 def _limits_mismatch(limits: WheelLimits, array: WheelArray, inertia: np.ndarray) -> List[str]:
@@ -736,8 +742,9 @@ class AllocationStep:
         Return the torque bounds of this tick: the reading's, at the speeds predicted now.
 
         The reading's own bounds (kept per dt) when the impulse since it is None, or small
-        enough that the predicted speeds stay below :func:`static_speeds` (one comparison per
-        wheel); else those of ``speeds + impulse / J``.
+        enough that the predicted speeds stay below :func:`static_speeds` (for an impulse
+        given as a function, one comparison of the age; for an array, one per wheel); else
+        those of ``speeds + impulse / J``.
 
         :raises StepInputError: an impulse of the wrong shape or not finite
         """
@@ -746,14 +753,24 @@ class AllocationStep:
         impulse = inputs.impulse
         if impulse is None:
             return box
+        given = type(impulse) is np.ndarray
         if box is self._measured_box:
             slack = tach.slack
             if slack is None or slack[0] != dt:
-                room = np.asarray(self._static_speeds(dt)) - np.abs(speeds)
-                slack = tach.slack = (dt, (room * self.inertia).tolist())
-            values = impulse.tolist() if type(impulse) is np.ndarray else list(impulse)
-            if len(values) == self._n and _within(values, slack[1]):
-                return box                  # (NaN compares False: checked below)
+                room = (np.asarray(self._static_speeds(dt)) - np.abs(speeds)) * self.inertia
+                slack = tach.slack = (dt, room.tolist(),
+                                      float(np.min(room / self.array.tau_max)))
+            if not given and not callable(impulse):
+                given, impulse = True, np.asarray(impulse, dtype=float)
+            if given:
+                if impulse.shape == (self._n,) and _within(impulse.tolist(), slack[1]):
+                    return box              # (NaN compares False: checked below)
+            elif inputs.tach_age <= slack[2]:
+                return box
+        if not given and callable(impulse):
+            impulse = impulse()
+            if impulse is None:
+                return box
         imp = np.asarray(impulse, dtype=float)
         if imp.shape != (self._n,) or not np.isfinite(imp).all():
             raise StepInputError(f'impulse must be {self._n} finite values [N m s], got '

@@ -37,6 +37,7 @@ the middleware lost and commands received while inactive are counted.
 from __future__ import annotations
 
 from dataclasses import replace
+from functools import partial
 import math
 from types import MappingProxyType
 from typing import Any, Dict, List, Mapping, Optional, Tuple, Union
@@ -390,7 +391,7 @@ class AllocatorRuntime:
         # dt: the horizon of the speed and momentum headroom, the loop period
         inputs = StepInputs(torque_B=torque_B, wheel_speeds=speeds, tach_age=age, dt=s.snap.dt,
                             wheel_speed_targets=s.snap.speed_targets,
-                            impulse=None if speeds is None else s.impulse(now_ns))
+                            impulse=None if speeds is None else partial(s.impulse, now_ns))
         return self._answer(now_ns, stamp_ns(msg.header.stamp) or now_ns, inputs, age, after)
 
     def handle_momentum(self, now_ns: int, msg: Any) -> List[Output]:
@@ -683,7 +684,7 @@ class AllocatorRuntime:
         speeds, age = self._tach_inputs(now)
         inputs = StepInputs(momentum_B=s.momentum_cmd, wheel_speeds=speeds, tach_age=age,
                             wheel_speed_targets=s.snap.speed_targets, dt=s.snap.dt,
-                            impulse=None if speeds is None else s.impulse(now))
+                            impulse=None if speeds is None else partial(s.impulse, now))
         return self._answer(now, now, inputs, age, after)
 
     def _answer(self, now: int, stamp: int, inputs: StepInputs, tach_age: float,
@@ -706,8 +707,8 @@ class AllocatorRuntime:
         if inputs.momentum_B is not None:          # the speed commands h / J [rad/s]
             speeds = state.momentum_command / snap.step.inertia
         answered = Answered(now, stamp, finish, state, tach_age, inputs.wheel_speeds)
-        # the impulse since the reading, up to now: the new torques are held from here
-        held = None if snap.speeds is None else (inputs.impulse, now, snap.speeds)
+        # the new torques are held from now (kept while the reading is in use)
+        held = s.held if inputs.wheel_speeds is None else s.holding(now, u)
         self._s = s.but(pending=answered, commanding=True, held=held)
         answer = CommandOutput(now, stamp, snap.config.wheel_names, u, speeds)
         answered.outputs = Outputs([answer] + after, lambda: self._settle(answered))

@@ -98,9 +98,10 @@ class RuntimeState:
     #: not ours, and the health monitor does not judge them
     commanding: bool = True
     pending: Optional[Answered] = None  #: the step answered, its report not yet taken
-    #: (impulse [N m s] (n,) or None, time [ns], reading): the motor torque commanded since
-    #: the reading (``snap.speeds``, the same object) was taken, integrated up to that time
-    held: Optional[Tuple[Optional[np.ndarray], int, np.ndarray]] = None
+    #: (reading, ((t [ns], torques [N m] (n,)), ...)): the motor torques commanded since the
+    #: reading (``snap.speeds``, the same object) was taken, each held from its time to the
+    #: next one's (see :meth:`impulse`)
+    held: Optional[Tuple[np.ndarray, Tuple[Tuple[int, np.ndarray], ...]]] = None
     latch: Latch = field(default_factory=Latch)  #: the diagnostic level's latch
 
     @property
@@ -115,28 +116,47 @@ class RuntimeState:
             return float('inf')
         return max((now - snap.speeds_t_ns) * 1e-9, 0.0)
 
+    def segments(self) -> Tuple[Tuple[int, np.ndarray], ...]:
+        """
+        Return the torques held since the wheel speeds were taken: ((t [ns], u [N m]), ...).
+
+        The torques in force when the reading came (``snap.last_torques``) count from the
+        reading's time, then each command from its own; a command sent before a reading that
+        arrives after it thus counts as held since the reading's stamp.
+        """
+        snap = self.snap
+        held = self.held
+        if held is not None and held[0] is snap.speeds:
+            return held[1]
+        if snap.speeds is None or snap.last_torques is None:
+            return ()
+        return ((snap.speeds_t_ns, snap.last_torques),)
+
     def impulse(self, now: int) -> Optional[np.ndarray]:
         """
         Return the motor torque commanded since the wheel speeds were taken, integrated [N m s].
 
-        The last step's torques (``snap.last_torques``) are held from the later of the
-        reading's time and the previous command up to ``now``; commands before a reading
-        that arrives after them count as held since its time.
-
         :param now: time [ns]
-        :return: (n,) or None (no reading, or nothing commanded since it)
+        :return: (n,), or None (no reading, or nothing held since it)
+        """
+        return held_impulse(self.segments(), now)
+
+    def holding(self, now: int, u: np.ndarray) -> Optional[Tuple[Any, ...]]:
+        """
+        Return :attr:`held` once the torques u are commanded at ``now`` (None without speeds).
+
+        Past :data:`MAX_SEGMENTS` the earlier torques are merged into one of the same impulse.
         """
         snap = self.snap
         if snap.speeds is None:
             return None
-        held, since, base = self.held, snap.speeds_t_ns, None
-        if held is not None and held[2] is snap.speeds:
-            base, since = held[0], held[1]
-        u = snap.last_torques
-        if u is None or now <= since:
-            return base
-        add = u * ((now - since) * 1e-9)
-        return add if base is None else base + add
+        segs = self.segments() + ((now, u),)
+        if len(segs) > MAX_SEGMENTS:
+            t0, end = segs[0][0], segs[-1][0]
+            early = held_impulse(segs[:-1], end)
+            segs = segs[-1:] if early is None or end <= t0 else (
+                (t0, early / ((end - t0) * 1e-9)), segs[-1])
+        return snap.speeds, segs
 
     def but(self, **changes: Any) -> 'RuntimeState':
         """
@@ -150,6 +170,27 @@ class RuntimeState:
 
 
 _FIELDS = frozenset(f.name for f in fields(RuntimeState))
+
+#: Held torques kept per reading before the earlier ones are merged (:meth:`RuntimeState.holding`)
+MAX_SEGMENTS = 32
+
+
+def held_impulse(segments: Tuple[Tuple[int, np.ndarray], ...], now: int
+                 ) -> Optional[np.ndarray]:
+    """
+    Integrate held torques up to ``now``: each from its time to the next one's [N m s].
+
+    :param segments: ((t [ns], u [N m] (n,)), ...) in time order
+    :param now: end of the last one [ns]
+    :return: (n,), or None when none was held for any time
+    """
+    total = None
+    for k, (t, u) in enumerate(segments):
+        end = segments[k + 1][0] if k + 1 < len(segments) else now
+        if end > t:
+            part = u * ((end - t) * 1e-9)
+            total = part if total is None else total + part
+    return total
 
 
 def jumped(s: RuntimeState, now: int) -> RuntimeState:

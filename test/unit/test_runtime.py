@@ -1617,3 +1617,25 @@ def test_a_reading_reused_for_many_commands_never_carries_a_wheel_past_max_speed
             peak = max(peak, float(np.max(np.abs(omega))))
     assert peak <= 190.0 * (1 + 1e-12)
     assert changed == 0
+
+
+@pytest.mark.parametrize('commands', [1, 5, 100])     # 100: past the merging of the held
+def test_the_impulse_since_a_reading_is_the_sum_of_the_torques_held(commands):
+    rt = runtime(tach_timeout=5.0)
+    rng = np.random.default_rng(184 + commands)
+    first = answer(rt.handle_torque(T0, vector3(TORQUE_B)))      # held when the reading comes
+    t_read = T0 + 3 * MS
+    rt.handle_joint_state(t_read + MS, joint_state(NAMES, SPEEDS, t_read))   # 1 ms late
+    truth, last, held = np.zeros(6), t_read, first
+    now = t_read + MS
+    for _ in range(commands):
+        now += int(rng.integers(1, 40)) * MS
+        u = answer(rt.handle_torque(now, vector3(rng.uniform(-0.1, 0.1, 3))))
+        truth += held * ((now - last) * 1e-9)
+        last, held = now, u
+    end = now + 7 * MS
+    truth += held * ((end - last) * 1e-9)
+    np.testing.assert_allclose(rt.state.impulse(end), truth, rtol=1e-12, atol=1e-18)
+    # a new reading starts again from the torques in force
+    rt.handle_joint_state(end, joint_state(NAMES, SPEEDS, end))
+    np.testing.assert_allclose(rt.state.impulse(end + 2 * MS), held * 0.002, rtol=1e-12)
