@@ -41,10 +41,11 @@ bounds are ``+-max_torque`` on every usable wheel (and no control axes, deadband
 compensation are configured) the tick is the paper's, bit for bit. Otherwise the modelled
 friction is compensated first (within the bounds), the command is distributed by the exact
 bounded allocation (:class:`rw_allocator.allocation.bounded.BoundedAllocator`: the largest
-scale along c within the bounds (along its projection ``P c`` onto the span of the usable wheels
-when they span fewer than three axes), then the minimax among those; the L2 and blend laws keep their
-own distribution when it fits), the feedback is scaled into the bounds, and a wheel that would
-end in the deadband ``0 < |u| < min_torque`` is held at zero and the tick distributed again.
+scale along c within the bounds (along its projection ``P c`` onto the span of the usable
+wheels when they span fewer than three axes), then the minimax among those; the L2 and blend
+laws keep their own distribution when it fits), the feedback is scaled into the bounds, and a
+wheel that would end in the deadband ``0 < |u| < min_torque`` is held at zero and the tick
+distributed again.
 A wheel at its momentum limit is closed on its outward side only: it can still slow down.
 With control axes only the torque components along them are allocated (Basilisk's
 ``controlAxes_B``); the others are free.

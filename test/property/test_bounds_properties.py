@@ -307,8 +307,8 @@ def period_cases(draw):
     b = torque_bounds(lim, speeds, dt)
     pick = [draw(st.sampled_from(['lo', 'hi', 'inside'])) for _ in range(n)]
     t = np.array([draw(st.floats(0.0, 1.0)) for _ in range(n)])
-    u = np.where(np.array(pick) == 'lo', b.lo, np.where(np.array(pick) == 'hi', b.hi,
-                                                         b.lo + t * (b.hi - b.lo)))
+    inside = b.lo + t * (b.hi - b.lo)
+    u = np.where(np.array(pick) == 'lo', b.lo, np.where(np.array(pick) == 'hi', b.hi, inside))
     return lim, speeds, dt, updates, u
 
 
@@ -346,8 +346,8 @@ def test_the_step_holds_over_a_long_period_near_zero_speed(seed, dt, updates, ga
 @settings(max_examples=EXAMPLES)
 @given(st.integers(0, 2 ** 32 - 1), st.sampled_from([2, 5, 10, 25]),
        st.sampled_from([0.02, 0.1]))
-def test_a_reading_reused_with_its_impulse_keeps_the_wheels_within_their_limits(seed, reuse,
-                                                                                 dt):
+def test_a_reading_reused_with_its_impulse_keeps_the_wheels_within_their_limits(
+        seed, reuse, dt):
     # one reading for `reuse` commands, the impulse since it given: the plant (exact, one
     # effector update per command) never passes max_speed and applies every command
     # (tach_timeout 10 s: the reading stays in use for all of them)

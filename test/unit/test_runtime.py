@@ -1556,7 +1556,7 @@ def test_a_prepared_candidate_applies_as_one_prepared_at_once():
 @pytest.mark.parametrize('params, speeds, wheel', [
     ({}, [1e102, 0, 0, 0, 0, 0], 0),                          # far beyond any wheel
     ({'wheel_inertia': [1e100], 'max_momentum': [4.0]},       # 2 rad/s of a 1e100 kg m^2
-     [0, 2.0, 0, 0, 0, 0], 1),                                #   wheel: 2e100 N m s
+     [0, 2.0, 0, 0, 0, 0], 1),                                # wheel: 2e100 N m s
     ({'max_speed': [190.0]}, [0, 0, -1901.0, 0, 0, 0], 2),    # beyond 10 x max_speed
     ({'speed_plausibility': 2.0}, [0, 0, 0, 401.0, 0, 0], 3),  # beyond 2 x h_max / J
 ])
@@ -1591,8 +1591,8 @@ def test_a_reading_at_the_plausible_speed_is_kept():
 # ---------------------------------------------------------------------- a reading reused
 @pytest.mark.parametrize('tach_hz', [2.5, 5.0, 10.0, 50.0])
 @pytest.mark.parametrize('push', [0.15, 0.3])     # torque per wheel asked of the wheels [N m]
-def test_a_reading_reused_for_many_commands_never_carries_a_wheel_past_max_speed(tach_hz,
-                                                                                  push):
+def test_a_reading_reused_for_many_commands_never_carries_a_wheel_past_max_speed(
+        tach_hz, push):
     # 50 Hz commands that drive every wheel out toward max_speed 190 rad/s, the wheel speeds
     # read at tach_hz from an exact plant outside the runtime (Basilisk's limiting at 10
     # effector updates per command): the bounds count the torque held since the reading
