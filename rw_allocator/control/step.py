@@ -487,6 +487,7 @@ class AllocationStep:
         self._neg_tau = -array.tau_max
         self._neg_tau_list = self._neg_tau.tolist()
         self._speed_max_list = self._speed_max.tolist()
+        self._inertia_list = j.tolist()
         #: the bounds without a fresh speed reading: +-max_torque
         self._static_box = None                  # built with the base subset below
         #: the friction feed-forward of a tick without it [N m], read-only
@@ -586,12 +587,16 @@ class AllocationStep:
                    else self._targets(inputs))
         if not fresh:
             box = self._static_box
-        elif inputs.impulse is None:           # the reading's bounds, built once per dt
+        else:                                  # the reading's bounds, built once per dt
             kept = tach.bounds
             box = kept[1] if kept is not None and kept[0] == inputs.dt else self._bounds(
                 tach, speeds, inputs.dt)
-        else:
-            box = self._tick_box(tach, speeds, inputs)
+            if inputs.impulse is not None:     # (the one comparison first: see _tick_box)
+                slack = tach.slack
+                if not (box is self._measured_box and slack is not None
+                        and slack[0] == inputs.dt and inputs.tach_age <= slack[2]
+                        and type(inputs.impulse) is not np.ndarray):
+                    box = self._tick_box(tach, speeds, inputs)
         sub = self.base
         if not fresh:
             flags = None                      # the friction model is not evaluated
@@ -710,7 +715,7 @@ class AllocationStep:
         t = np.asarray(torque_B, dtype=float)
         if t.shape == (3,):
             x, y, z = t.tolist()
-            if math.isfinite(x) and math.isfinite(y) and math.isfinite(z):
+            if (x - x) + (y - y) + (z - z) == 0.0:    # NaN for a NaN or an infinity
                 return t
         raise StepInputError(f'torque_B must be 3 finite values [N m], got '
                              f'{t.reshape(-1).tolist()}')
@@ -738,6 +743,21 @@ class AllocationStep:
         tach.bounds = (dt, box)
         return box
 
+    def impulse_needed(self) -> bool:
+        """
+        Tell whether the bounds of the last command's reading may depend on the impulse.
+
+        False when ``max_torque`` on every wheel over ``tach_timeout`` keeps the predicted
+        speeds below :func:`static_speeds` (the last command's ``dt``): then no command on
+        that reading reads the impulse it was given as a function, and a caller need not
+        keep the torques it holds until the next reading.
+
+        :return: True unless that is known
+        """
+        tach = self._tach
+        slack = None if tach is None else tach.slack
+        return slack is None or not slack[2] >= self.settings.tach_timeout
+
     def _tick_box(self, tach: _Tach, speeds: np.ndarray, inputs: StepInputs) -> '_Box':
         """
         Return the torque bounds of this tick: the reading's, at the speeds predicted now.
@@ -758,9 +778,11 @@ class AllocationStep:
         if box is self._measured_box:
             slack = tach.slack
             if slack is None or slack[0] != dt:
-                room = (np.asarray(self._static_speeds(dt)) - np.abs(speeds)) * self.inertia
-                slack = tach.slack = (dt, room.tolist(),
-                                      float(np.min(room / self.array.tau_max)))
+                # floats: at n = 6 a third of the same in numpy operations
+                room = [(s - abs(w)) * j for s, w, j in zip(
+                    self._static_speeds(dt), tach.values, self._inertia_list)]
+                slack = tach.slack = (dt, room, min(
+                    r / t for r, t in zip(room, self._tau_list)))
             if not given and not callable(impulse):
                 given, impulse = True, np.asarray(impulse, dtype=float)
             if given:

@@ -707,8 +707,10 @@ class AllocatorRuntime:
         if inputs.momentum_B is not None:          # the speed commands h / J [rad/s]
             speeds = state.momentum_command / snap.step.inertia
         answered = Answered(now, stamp, finish, state, tach_age, inputs.wheel_speeds)
-        # the new torques are held from now (kept while the reading is in use)
-        held = s.held if inputs.wheel_speeds is None else s.holding(now, u)
+        # the new torques are held from now (kept while the reading's bounds may need them)
+        held = None
+        if inputs.wheel_speeds is not None and snap.step.impulse_needed():
+            held = s.holding(now, u)
         self._s = s.but(pending=answered, commanding=True, held=held)
         answer = CommandOutput(now, stamp, snap.config.wheel_names, u, speeds)
         answered.outputs = Outputs([answer] + after, lambda: self._settle(answered))

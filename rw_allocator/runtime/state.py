@@ -100,7 +100,9 @@ class RuntimeState:
     pending: Optional[Answered] = None  #: the step answered, its report not yet taken
     #: (reading, ((t [ns], torques [N m] (n,)), ...)): the motor torques commanded since the
     #: reading (``snap.speeds``, the same object) was taken, each held from its time to the
-    #: next one's (see :meth:`impulse`)
+    #: next one's (see :meth:`impulse`); kept only while the step's bounds may need them
+    #: (``AllocationStep.impulse_needed``; None otherwise: the last torques then count as
+    #: held since the reading, as for a reading that comes after them)
     held: Optional[Tuple[np.ndarray, Tuple[Tuple[int, np.ndarray], ...]]] = None
     latch: Latch = field(default_factory=Latch)  #: the diagnostic level's latch
 
@@ -148,9 +150,14 @@ class RuntimeState:
         Past :data:`MAX_SEGMENTS` the earlier torques are merged into one of the same impulse.
         """
         snap = self.snap
-        if snap.speeds is None:
+        speeds = snap.speeds
+        if speeds is None:
             return None
-        segs = self.segments() + ((now, u),)
+        held = self.held
+        if held is not None and held[0] is speeds:
+            segs = held[1] + ((now, u),)
+        else:
+            segs = self.segments() + ((now, u),)
         if len(segs) > MAX_SEGMENTS:
             t0, end = segs[0][0], segs[-1][0]
             early = held_impulse(segs[:-1], end)
@@ -172,7 +179,7 @@ class RuntimeState:
 _FIELDS = frozenset(f.name for f in fields(RuntimeState))
 
 #: Held torques kept per reading before the earlier ones are merged (:meth:`RuntimeState.holding`)
-MAX_SEGMENTS = 32
+MAX_SEGMENTS = 64
 
 
 def held_impulse(segments: Tuple[Tuple[int, np.ndarray], ...], now: int
@@ -184,13 +191,13 @@ def held_impulse(segments: Tuple[Tuple[int, np.ndarray], ...], now: int
     :param now: end of the last one [ns]
     :return: (n,), or None when none was held for any time
     """
-    total = None
-    for k, (t, u) in enumerate(segments):
-        end = segments[k + 1][0] if k + 1 < len(segments) else now
-        if end > t:
-            part = u * ((end - t) * 1e-9)
-            total = part if total is None else total + part
-    return total
+    if not segments:
+        return None
+    times = [t for t, _ in segments] + [now]
+    held = [max(b - a, 0) * 1e-9 for a, b in zip(times, times[1:])]
+    if not any(held):
+        return None
+    return np.dot(held, np.array([u for _, u in segments]))
 
 
 def jumped(s: RuntimeState, now: int) -> RuntimeState:

@@ -1621,7 +1621,9 @@ def test_a_reading_reused_for_many_commands_never_carries_a_wheel_past_max_speed
 
 @pytest.mark.parametrize('commands', [1, 5, 100])     # 100: past the merging of the held
 def test_the_impulse_since_a_reading_is_the_sum_of_the_torques_held(commands):
-    rt = runtime(tach_timeout=5.0)
+    # max_speed 100 rad/s: within tach_timeout the wheels at 70 rad/s could reach it, so the
+    # runtime keeps the torques it holds (it need not when no bound could depend on them)
+    rt = runtime(tach_timeout=5.0, max_speed=[100.0])
     rng = np.random.default_rng(184 + commands)
     first = answer(rt.handle_torque(T0, vector3(TORQUE_B)))      # held when the reading comes
     t_read = T0 + 3 * MS
