@@ -214,9 +214,9 @@ class AllocatorConfig:
                               power_limit=self.power_limit, max_speed=self.max_speed)
 
     @functools.cached_property
-    def plausible_speed(self) -> np.ndarray:
+    def plausible_speed(self) -> Tuple[float, ...]:
         """
-        Return the largest plausible |speed| of each wheel [rad/s], (n,), read-only.
+        Return the largest plausible |speed| of each wheel [rad/s], n floats.
 
         ``speed_plausibility`` times the wheel's top speed: ``max_speed``, or
         ``max_momentum / wheel_inertia`` where that is lower or ``max_speed`` is 0. A reading
@@ -224,7 +224,7 @@ class AllocatorConfig:
         """
         top = self.h_max / self.inertia
         top = np.where((self.max_speed > 0.0) & (self.max_speed < top), self.max_speed, top)
-        return _readonly(self.speed_plausibility * top)
+        return tuple((self.speed_plausibility * top).tolist())
 
     @functools.cached_property
     def friction(self) -> FrictionModel:

@@ -262,9 +262,9 @@ class _Tach:
         #: what the torque-mode reports say of this reading, built on first use
         self.figures: Optional[ReadingFigures] = None
         #: (dt [s], the impulse [N m s] per wheel that keeps the predicted speeds within
-        #: static_speeds over dt, and the age [s] within which max_torque on every wheel does),
-        #: built on first use
-        self.slack: Optional[Tuple[float, List[float], float]] = None
+        #: static_speeds over dt (None until needed), the age [s] within which max_torque on
+        #: every wheel does), with the bounds of a reading far from every limit
+        self.slack: Optional[Tuple[float, Optional[List[float]], float]] = None
 
 
 def _limits_mismatch(limits: WheelLimits, array: WheelArray, inertia: np.ndarray) -> List[str]:
@@ -488,6 +488,7 @@ class AllocationStep:
         self._neg_tau_list = self._neg_tau.tolist()
         self._speed_max_list = self._speed_max.tolist()
         self._inertia_list = j.tolist()
+        self._inertia_per_torque = (j / array.tau_max).tolist()
         #: the bounds without a fresh speed reading: +-max_torque
         self._static_box = None                  # built with the base subset below
         #: the friction feed-forward of a tick without it [N m], read-only
@@ -736,10 +737,19 @@ class AllocationStep:
         kept = tach.bounds
         if kept is not None and kept[0] == dt:
             return kept[1]
-        if _within(tach.values, self._static_speeds(dt)):
-            box = self._measured_box               # every bound is max_torque: one test
+        # every bound is max_torque (one test per wheel), and for how long max_torque on
+        # every wheel keeps it so [s] (for a reading reused with an impulse)
+        slack = math.inf
+        for w, top, r in zip(tach.values, self._static_speeds(dt), self._inertia_per_torque):
+            room = top - abs(w)
+            if not room >= 0.0:                    # (NaN too)
+                box = _Box(torque_bounds(self._limits_sat, speeds, dt), self.base)
+                break
+            if room * r < slack:
+                slack = room * r
         else:
-            box = _Box(torque_bounds(self._limits_sat, speeds, dt), self.base)
+            box = self._measured_box
+            tach.slack = (dt, None, slack)
         tach.bounds = (dt, box)
         return box
 
@@ -776,16 +786,13 @@ class AllocationStep:
             return box
         given = type(impulse) is np.ndarray
         if box is self._measured_box:
-            slack = tach.slack
-            if slack is None or slack[0] != dt:
-                # floats: at n = 6 a third of the same in numpy operations
-                room = [(s - abs(w)) * j for s, w, j in zip(
-                    self._static_speeds(dt), tach.values, self._inertia_list)]
-                slack = tach.slack = (dt, room, min(
-                    r / t for r, t in zip(room, self._tau_list)))
+            slack = tach.slack                  # (set with the box by _bounds)
             if not given and not callable(impulse):
                 given, impulse = True, np.asarray(impulse, dtype=float)
             if given:
+                if slack[1] is None:            # the impulse per wheel that keeps it so
+                    slack = tach.slack = (dt, [(s - abs(w)) * j for s, w, j in zip(
+                        self._static_speeds(dt), tach.values, self._inertia_list)], slack[2])
                 if impulse.shape == (self._n,) and _within(impulse.tolist(), slack[1]):
                     return box              # (NaN compares False: checked below)
             elif inputs.tach_age <= slack[2]:

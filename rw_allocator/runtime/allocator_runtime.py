@@ -628,10 +628,11 @@ class AllocatorRuntime:
     def _accept_speeds(self, now: int, topic: str, speeds: np.ndarray,
                        stamp: Optional[int]) -> List[Output]:
         bound = self._s.snap.config.plausible_speed
-        if not (np.abs(speeds) <= bound).all():       # NaN compares False
-            if not np.isfinite(speeds).all():
-                return self.reject(now, 'nonfinite', f'{topic} has NaN or Inf')
-            return self._implausible(now, topic, speeds, bound)
+        for v, top in zip(speeds.tolist(), bound):    # (floats: a third of numpy's cost)
+            if not abs(v) <= top:                     # NaN compares False
+                if not np.isfinite(speeds).all():
+                    return self.reject(now, 'nonfinite', f'{topic} has NaN or Inf')
+                return self._implausible(now, topic, speeds, np.array(bound))
         t = now
         if stamp is not None:
             why = self._stamp(now, topic, stamp)
@@ -708,10 +709,12 @@ class AllocatorRuntime:
             speeds = state.momentum_command / snap.step.inertia
         answered = Answered(now, stamp, finish, state, tach_age, inputs.wheel_speeds)
         # the new torques are held from now (kept while the reading's bounds may need them)
-        held = None
         if inputs.wheel_speeds is not None and snap.step.impulse_needed():
-            held = s.holding(now, u)
-        self._s = s.but(pending=answered, commanding=True, held=held)
+            self._s = s.but(pending=answered, commanding=True, held=s.holding(now, u))
+        elif s.held is not None:
+            self._s = s.but(pending=answered, commanding=True, held=None)
+        else:
+            self._s = s.but(pending=answered, commanding=True)
         answer = CommandOutput(now, stamp, snap.config.wheel_names, u, speeds)
         answered.outputs = Outputs([answer] + after, lambda: self._settle(answered))
         return answered.outputs
