@@ -145,10 +145,18 @@ def test_a_live_power_limit_change_alters_the_bounds_in_the_status(rig):
     np.testing.assert_array_equal(bounds.velocity, torque_bounds(rig.cfg.wheel_limits, SPEEDS,
                                                                  0.02).hi)
     assert reply['bounds_measured'] == 1.0 and reply['bounded_wheels'] == 0.0
-    res = client.set_parameters([param('power_limit', [2.0])])
-    assert res[0].successful, res[0].reason
-    cfg = config_from_parameters({**rig.cfg.parameters(), 'power_limit': (2.0,)})
+    # no null-space feedback, a zero command, and the speeds again: the wheels then hold zero
+    # torque, so the bounds are those of SPEEDS themselves (the node predicts the speeds from
+    # the torques held since the reading)
+    res = client.set_parameters([param('power_limit', [2.0]), param('null_space.gain', 0.0)])
+    assert all(r.successful for r in res), [r.reason for r in res]
+    cfg = config_from_parameters({**rig.cfg.parameters(), 'power_limit': (2.0,),
+                                  'null_space.gain': 0.0})
+    assert not np.any(client.command([0.0, 0.0, 0.0]).u)
+    client.send_speeds(SPEEDS, NAMES)
     reply, bounds = rig.extra.command(TORQUE_B)
+    res = client.set_parameters([param('null_space.gain', PARAMS['null_space']['gain'])])
+    assert res[0].successful, res[0].reason
     want = torque_bounds(cfg.wheel_limits, SPEEDS, 0.02)
     np.testing.assert_array_equal(bounds.velocity, want.hi)
     np.testing.assert_array_equal(bounds.position, want.lo)
