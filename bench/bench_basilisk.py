@@ -818,7 +818,7 @@ class BasiliskWheelPlant:
     """
 
     def __init__(self, bsk, array: WheelArray, limits: WheelLimits, inertia_B: np.ndarray,
-                 speeds: np.ndarray, dt: float):
+                 speeds: np.ndarray, dt: float, updates: int = 1):
         """
         Build the simulation, wheels created with ``rwFactory.create('custom', ...)``.
 
@@ -828,12 +828,14 @@ class BasiliskWheelPlant:
             -> Js; min_torque -> u_min)
         :param inertia_B: spacecraft inertia without the wheels' spin inertia [kg m^2]
         :param speeds: initial wheel speeds relative to the body [rad/s], (n,)
-        :param dt: task period = command period = integration step [s]
+        :param dt: command period [s]
+        :param updates: task periods (effector updates, integration steps) per command
         """
         self.n = array.n
         self.dt = dt
+        self.updates = updates
         self.wheel_inertia = limits.inertia
-        self._ns = bsk.macros.sec2nano(dt)
+        self._ns = bsk.macros.sec2nano(dt / updates)
         self.sim = bsk.SimulationBaseClass.SimBaseClass()
         proc = self.sim.CreateNewProcess('dynProcess')
         proc.addTask(self.sim.CreateNewTask('dynTask', self._ns))
@@ -900,6 +902,19 @@ class BasiliskWheelPlant:
         self._cmd_msg.write(self._cmd, self._tick * self._ns)
         self._tick += 1
         self._advance()
+
+    def hold(self, u_cmd: np.ndarray) -> np.ndarray:
+        """
+        Hold a motor torque command over one command period (``updates`` task periods).
+
+        :param u_cmd: motor torques [N m], (n,)
+        :return: ``u_current`` after each effector update [N m], (updates, n)
+        """
+        out = []
+        for _ in range(self.updates):
+            self.apply(u_cmd)
+            out.append([self.rw.rwOutMsgs[k].read().u_current for k in range(self.n)])
+        return np.array(out)
 
 
 class OurWheelPlant:
@@ -1144,6 +1159,57 @@ def part_d(bsk, array: WheelArray, markdown: bool) -> None:
     gaps.show(markdown)
 
 
+E_DT = 10.0            #: (e) command period [s] (0.1 Hz)
+E_JS = 0.02            #: (e) wheel spin inertia [kg m^2] (the shipped real wheels')
+E_POWER_LIMIT = 15.0   #: (e) P_max [W]
+E_MAX_SPEED = 190.0    #: (e) Omega_max [rad/s]
+
+
+def part_e(bsk, array: WheelArray, cfg: dict, rng: np.random.Generator, markdown: bool) -> None:
+    """Wheels driven through zero within a slow command period, on Basilisk's effector."""
+    limits = WheelLimits.of(array.n, max_torque=array.tau_max, max_momentum=array.h_max,
+                            inertia=E_JS, power_limit=E_POWER_LIMIT, max_speed=E_MAX_SPEED)
+    hub = SC_INERTIA * 1e4                 # the body barely turns: the wheels alone
+    cases = max(10, cfg['commands'] // 50)
+    draws = [(rng.uniform(-3.0, 3.0, array.n),
+              unit_vectors(1, rng)[0] * rng.uniform(0.3, 1.2)) for _ in range(cases)]
+    rwm = BasiliskRwMotorTorque(bsk, array, [True] * array.n)
+    ours = Ours(array, [True] * array.n, wheel_inertia=E_JS, limits=limits, dt=E_DT)
+    runs = [('Basilisk rwMotorTorque (L2)', lambda lr, w: rwm(lr)),
+            ('ours L-inf, current bounds', lambda lr, w: ours(lr, w)[0])]
+    table = Table(
+        f'(e) Wheels near zero speed, one command held for {E_DT:g} s '
+        f'({1 / E_DT:g} Hz): commands the effector changed within the period',
+        ['allocation', 'effector updates / command', 'commands', 'changed', 'impulse lost max',
+         'max |Omega| / Omega_max', 'max |u Omega| / P_max'],
+        notes=[f'Six wheels as in (a), u_max = {TAU_MAX} N m, Js = {E_JS} kg m^2, P_max = '
+               f'{E_POWER_LIMIT:g} W, Omega_max = {E_MAX_SPEED:g} rad/s; wheels start at '
+               'uniform(-3, 3) rad/s, commands of 0.3 to 1.2 N m (about the envelope) in random '
+               'directions; '
+               'hub inertia 1e4 x that of (c) (body motion negligible).',
+               'changed: an effector update gave u_current != u_cmd (1e-9 relative); impulse '
+               'lost: 1 - (delivered . commanded) / |commanded|^2 of the wheel impulses over '
+               'the period; |u Omega| at the updates.'])
+    for updates in (1, 10):
+        for label, allocate in runs:
+            changed, lost, speed, power = 0, 0.0, 0.0, 0.0
+            for speeds0, torque_B in draws:
+                plant = BasiliskWheelPlant(bsk, array, limits, hub, speeds0, E_DT, updates)
+                omega = plant.read()[2]
+                u = np.asarray(allocate(torque_B, omega), dtype=float)
+                u_cur = plant.hold(u)
+                changed += int(np.any(np.abs(u_cur - u) > 1e-9 * np.abs(u).max()))
+                given = u_cur.mean(axis=0)
+                if u.any():
+                    lost = max(lost, 1.0 - float(given @ u) / float(u @ u))
+                end = plant.read()[2]
+                speed = max(speed, float(np.max(np.abs(end))) / E_MAX_SPEED)
+                power = max(power, float(np.max(np.abs(u_cur[-1] * end))) / E_POWER_LIMIT)
+            table.add(label, updates, cases, changed, f'{lost:.3f}', f'{speed:.4f}',
+                      f'{power:.4f}')
+    table.show(markdown)
+
+
 # ---------------------------------------------------------------------- main
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """
@@ -1168,6 +1234,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     part_b(bsk, array, cfg, rng, args.markdown)
     part_c(bsk, array, cfg, args.markdown)
     part_d(bsk, array, args.markdown)
+    part_e(bsk, array, cfg, rng, args.markdown)
     return 0
 
 
