@@ -502,7 +502,7 @@ def test_the_wheel_count_changes_after_commands_both_directions(change, n):
 
 def test_a_change_that_keeps_the_wheels_keeps_the_report():
     # the last report describes these same wheels: diagnostics keep reporting it (WARN: no
-    # tach), as before the runtime core; only a change of the wheels drops it
+    # tach); only a change of the wheels drops it
     rt = runtime()
     rt.handle_torque(T0 + MS, vector3(TORQUE_B))
     report = rt.snapshot.report
@@ -574,7 +574,7 @@ def test_random_interleavings_keep_outputs_consistent_with_the_configuration():
 
 # ---------------------------------------------------------------------- input rules
 def test_a_joint_state_with_a_repeated_wheel_name_is_rejected_and_counted():
-    # the last of the two readings used to win
+    # never "the last of the two readings wins"
     rt = runtime()
     names = list(NAMES) + ['rw3']
     out = rt.handle_joint_state(T0, joint_state(names, list(SPEEDS) + [999.0]))
