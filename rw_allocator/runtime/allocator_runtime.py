@@ -391,7 +391,8 @@ class AllocatorRuntime:
         # dt: the horizon of the speed and momentum headroom, the loop period
         inputs = StepInputs(torque_B=torque_B, wheel_speeds=speeds, tach_age=age, dt=s.snap.dt,
                             wheel_speed_targets=s.snap.speed_targets,
-                            impulse=None if speeds is None else partial(s.impulse, now_ns))
+                            impulse=None if speeds is None or s.impulse_known_idle()
+                            else partial(s.impulse, now_ns))
         return self._answer(now_ns, stamp_ns(msg.header.stamp) or now_ns, inputs, age, after)
 
     def handle_momentum(self, now_ns: int, msg: Any) -> List[Output]:
@@ -685,7 +686,8 @@ class AllocatorRuntime:
         speeds, age = self._tach_inputs(now)
         inputs = StepInputs(momentum_B=s.momentum_cmd, wheel_speeds=speeds, tach_age=age,
                             wheel_speed_targets=s.snap.speed_targets, dt=s.snap.dt,
-                            impulse=None if speeds is None else partial(s.impulse, now))
+                            impulse=None if speeds is None or s.impulse_known_idle()
+                            else partial(s.impulse, now))
         return self._answer(now, now, inputs, age, after)
 
     def _answer(self, now: int, stamp: int, inputs: StepInputs, tach_age: float,
@@ -708,13 +710,18 @@ class AllocatorRuntime:
         if inputs.momentum_B is not None:          # the speed commands h / J [rad/s]
             speeds = state.momentum_command / snap.step.inertia
         answered = Answered(now, stamp, finish, state, tach_age, inputs.wheel_speeds)
-        # the new torques are held from now (kept while the reading's bounds may need them)
-        if inputs.wheel_speeds is not None and snap.step.impulse_needed():
-            self._s = s.but(pending=answered, commanding=True, held=s.holding(now, u))
-        elif s.held is not None:
-            self._s = s.but(pending=answered, commanding=True, held=None)
+        # the new torques are held from now (kept while the reading's bounds may need them;
+        # once the step needs none on this reading, that is noted and nothing more is kept)
+        if inputs.impulse is None:
+            held = s.held if inputs.wheel_speeds is not None else None
+        elif snap.step.impulse_needed():
+            held = s.holding(now, u)
         else:
+            held = (snap.speeds, None, snap.step)
+        if held is s.held:
             self._s = s.but(pending=answered, commanding=True)
+        else:
+            self._s = s.but(pending=answered, commanding=True, held=held)
         answer = CommandOutput(now, stamp, snap.config.wheel_names, u, speeds)
         answered.outputs = Outputs([answer] + after, lambda: self._settle(answered))
         return answered.outputs

@@ -103,7 +103,8 @@ class RuntimeState:
     #: next one's (see :meth:`impulse`); kept only while the step's bounds may need them
     #: (``AllocationStep.impulse_needed``; None otherwise: the last torques then count as
     #: held since the reading, as for a reading that comes after them)
-    held: Optional[Tuple[np.ndarray, Tuple[Tuple[int, np.ndarray], ...]]] = None
+    #: ``(reading, None, step)`` marks a reading on which that step needs none
+    held: Optional[Tuple[np.ndarray, Optional[Tuple[Tuple[int, np.ndarray], ...]], Any]] = None
     latch: Latch = field(default_factory=Latch)  #: the diagnostic level's latch
 
     @property
@@ -128,7 +129,7 @@ class RuntimeState:
         """
         snap = self.snap
         held = self.held
-        if held is not None and held[0] is snap.speeds:
+        if held is not None and held[0] is snap.speeds and held[1] is not None:
             return held[1]
         if snap.speeds is None or snap.last_torques is None:
             return ()
@@ -154,7 +155,7 @@ class RuntimeState:
         if speeds is None:
             return None
         held = self.held
-        if held is not None and held[0] is speeds:
+        if held is not None and held[0] is speeds and held[1] is not None:
             segs = held[1] + ((now, u),)
         else:
             segs = self.segments() + ((now, u),)
@@ -163,7 +164,12 @@ class RuntimeState:
             early = held_impulse(segs[:-1], end)
             segs = segs[-1:] if early is None or end <= t0 else (
                 (t0, early / ((end - t0) * 1e-9)), segs[-1])
-        return snap.speeds, segs
+        return snap.speeds, segs, None
+
+    def impulse_known_idle(self) -> bool:
+        """Tell whether the step in force needs no impulse on the reading in force."""
+        held, snap = self.held, self.snap
+        return held is not None and held[2] is snap.step and held[0] is snap.speeds
 
     def but(self, **changes: Any) -> 'RuntimeState':
         """
