@@ -41,9 +41,11 @@ bounds are ``+-max_torque`` on every usable wheel (and no control axes, deadband
 compensation are configured) the tick is the paper's, bit for bit. Otherwise the modelled
 friction is compensated first (within the bounds), the command is distributed by the exact
 bounded allocation (:class:`rw_allocator.allocation.bounded.BoundedAllocator`: the largest
-scale along c within the bounds, then the minimax among those; the L2 and blend laws keep their
-own distribution when it fits), the feedback is scaled into the bounds, and a wheel that would
-end in the deadband ``0 < |u| < min_torque`` is held at zero and the tick distributed again.
+scale along c within the bounds (along its projection ``P c`` onto the span of the usable
+wheels when they span fewer than three axes), then the minimax among those; the L2 and blend
+laws keep their own distribution when it fits), the feedback is scaled into the bounds, and a
+wheel that would end in the deadband ``0 < |u| < min_torque`` is held at zero and the tick
+distributed again.
 A wheel at its momentum limit is closed on its outward side only: it can still slow down.
 With control axes only the torque components along them are allocated (Basilisk's
 ``controlAxes_B``); the others are free.
@@ -53,7 +55,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import math
-from typing import Callable, Dict, List, NamedTuple, Optional, Sequence, Tuple
+from typing import Callable, Dict, List, NamedTuple, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
@@ -127,15 +129,25 @@ class StepInputs:
     dt: float = 0.02
     #: null-space speed targets [rad/s], (n,); None: the step's fixed targets or the law's
     wheel_speed_targets: Optional[np.ndarray] = None
+    #: the motor torques commanded since ``wheel_speeds`` were taken, integrated over their
+    #: age [N m s], (n,), or a function that returns it (or None), called only when the
+    #: reading's own bounds may not hold: a caller whose torques stayed within
+    #: ``+-max_torque`` over ``tach_age`` (the step's own) passes one, so that a reading far
+    #: from every limit costs one comparison; None: none. The torque bounds are those of the
+    #: speeds predicted from it, ``wheel_speeds + impulse / J`` (friction and body motion
+    #: aside)
+    impulse: Optional[Union[np.ndarray, Callable[[], Optional[np.ndarray]]]] = None
 
     def __init__(self, torque_B: Optional[np.ndarray] = None,
                  momentum_B: Optional[np.ndarray] = None,
                  wheel_speeds: Optional[np.ndarray] = None, tach_age: float = math.inf,
-                 dt: float = 0.02, wheel_speed_targets: Optional[np.ndarray] = None):
+                 dt: float = 0.02, wheel_speed_targets: Optional[np.ndarray] = None,
+                 impulse: Optional[Union[np.ndarray, Callable[[], Optional[np.ndarray]]]]
+                 = None):
         """Keep the inputs (one dict update: a third of a frozen dataclass's own __init__)."""
         self.__dict__.update(torque_B=torque_B, momentum_B=momentum_B,
                              wheel_speeds=wheel_speeds, tach_age=tach_age, dt=dt,
-                             wheel_speed_targets=wheel_speed_targets)
+                             wheel_speed_targets=wheel_speed_targets, impulse=impulse)
 
 
 def tach_fresh(age: float, tach_timeout: float) -> bool:
@@ -234,7 +246,8 @@ class _Tach:
     wheels only, not on the torque command: it is kept per set of usable wheels.
     """
 
-    __slots__ = ('key', 'h_meas', 'feedback', 'bounds', 'friction', 'values', 'figures')
+    __slots__ = ('key', 'h_meas', 'feedback', 'bounds', 'friction', 'values', 'figures',
+                 'slack')
 
     def __init__(self, key: bytes, h_meas: np.ndarray, values: List[float]):
         self.key = key                    #: the speeds [rad/s] as bytes
@@ -248,6 +261,10 @@ class _Tach:
         self.friction: Optional[np.ndarray] = None
         #: what the torque-mode reports say of this reading, built on first use
         self.figures: Optional[ReadingFigures] = None
+        #: (dt [s], the impulse [N m s] per wheel that keeps the predicted speeds within
+        #: static_speeds over dt (None until needed), the age [s] within which max_torque on
+        #: every wheel does), with the bounds of a reading far from every limit
+        self.slack: Optional[Tuple[float, Optional[List[float]], float]] = None
 
 
 def _limits_mismatch(limits: WheelLimits, array: WheelArray, inertia: np.ndarray) -> List[str]:
@@ -324,6 +341,8 @@ class _BoundedTick(NamedTuple):
     fixed: Tuple[int, ...]               #: wheels held at 0 by the deadband
     #: the bounds the command was distributed in [N m]: (lo, hi) of the usable wheels
     within: Optional[Tuple[np.ndarray, np.ndarray]] = None
+    #: the same before the deadband held wheels at 0 (None: it held none)
+    open: Optional[Tuple[np.ndarray, np.ndarray]] = None  # noqa: A003
 
 
 class _Torque(NamedTuple):
@@ -468,6 +487,8 @@ class AllocationStep:
         self._neg_tau = -array.tau_max
         self._neg_tau_list = self._neg_tau.tolist()
         self._speed_max_list = self._speed_max.tolist()
+        self._inertia_list = j.tolist()
+        self._inertia_per_torque = (j / array.tau_max).tolist()
         #: the bounds without a fresh speed reading: +-max_torque
         self._static_box = None                  # built with the base subset below
         #: the friction feed-forward of a tick without it [N m], read-only
@@ -557,10 +578,10 @@ class AllocationStep:
         if inputs.momentum_B is not None:
             return self._momentum_step(
                 inputs, state, h_meas, fresh, notes,
-                self._bounds(tach, speeds, inputs.dt) if fresh else None, carried,
+                self._tick_box(tach, speeds, inputs) if fresh else None, carried,
                 flags if fresh else None, speeds)
-        torque_B = np.zeros(3) if inputs.torque_B is None else np.asarray(
-            inputs.torque_B, dtype=float)
+        torque_B = np.zeros(3) if inputs.torque_B is None else self._torque_input(
+            inputs.torque_B)
         c = -torque_B
         feedback = (tach, speeds) if fresh and self._feedback_on else None
         targets = (self.speed_targets if inputs.wheel_speed_targets is None
@@ -571,6 +592,12 @@ class AllocationStep:
             kept = tach.bounds
             box = kept[1] if kept is not None and kept[0] == inputs.dt else self._bounds(
                 tach, speeds, inputs.dt)
+            if inputs.impulse is not None:     # (the one comparison first: see _tick_box)
+                slack = tach.slack
+                if not (box is self._measured_box and slack is not None
+                        and slack[0] == inputs.dt and inputs.tach_age <= slack[2]
+                        and type(inputs.impulse) is not np.ndarray):
+                    box = self._tick_box(tach, speeds, inputs)
         sub = self.base
         if not fresh:
             flags = None                      # the friction model is not evaluated
@@ -608,6 +635,7 @@ class AllocationStep:
             unallocated = self._controlled @ (torque_B - achieved)
         at_torque = fig.torque_limited(ul)
         limiting: Tuple[int, ...] = ()
+        held = 1.0
         if lim is None:
             friction = self._zeros
             state = math.nan
@@ -618,7 +646,7 @@ class AllocationStep:
                 state = ff[2]
         else:
             friction = lim.u_ff
-            ff, state, limiting, extra = self._bounded_report(c, sub, lim)
+            ff, state, limiting, extra, held = self._bounded_report(c, sub, lim)
             if extra:
                 notes = notes + extra
         if t.feedback is None:
@@ -633,7 +661,7 @@ class AllocationStep:
             bounded_wheels=self._bounded_wheels(ul, box), friction_torque=friction,
             unallocated=unallocated, state_envelope_utilization=state,
             limiting_wheels=limiting, target_projection_error=t.projection_error,
-            at_torque=at_torque)
+            at_torque=at_torque, deadband_scale=held)
 
     def _figures(self, tach: Optional[_Tach], speeds: Optional[np.ndarray]) -> ReadingFigures:
         """Return what the reports say of a reading (built once per reading)."""
@@ -682,6 +710,17 @@ class AllocationStep:
         h_meas.setflags(write=False)              # shared by every report of this reading
         return _Tach(key, h_meas, values)
 
+    @staticmethod
+    def _torque_input(torque_B) -> np.ndarray:
+        """Return a torque command as 3 floats [N m] (raise :class:`StepInputError`)."""
+        t = np.asarray(torque_B, dtype=float)
+        if t.shape == (3,):
+            x, y, z = t.tolist()
+            if (x - x) + (y - y) + (z - z) == 0.0:    # NaN for a NaN or an infinity
+                return t
+        raise StepInputError(f'torque_B must be 3 finite values [N m], got '
+                             f'{t.reshape(-1).tolist()}')
+
     def _targets(self, inputs: StepInputs) -> Optional[np.ndarray]:
         """Return the speed targets of this tick [rad/s]: the input's, the fixed ones or None."""
         t = inputs.wheel_speed_targets
@@ -698,12 +737,76 @@ class AllocationStep:
         kept = tach.bounds
         if kept is not None and kept[0] == dt:
             return kept[1]
-        if _within(tach.values, self._static_speeds(dt)):
-            box = self._measured_box               # every bound is max_torque: one test
+        # every bound is max_torque (one test per wheel), and for how long max_torque on
+        # every wheel keeps it so [s] (for a reading reused with an impulse)
+        slack = math.inf
+        for w, top, r in zip(tach.values, self._static_speeds(dt), self._inertia_per_torque):
+            room = top - abs(w)
+            if not room >= 0.0:                    # (NaN too)
+                box = _Box(torque_bounds(self._limits_sat, speeds, dt), self.base)
+                break
+            if room * r < slack:
+                slack = room * r
         else:
-            box = _Box(torque_bounds(self._limits_sat, speeds, dt), self.base)
+            box = self._measured_box
+            tach.slack = (dt, None, slack)
         tach.bounds = (dt, box)
         return box
+
+    def impulse_needed(self) -> bool:
+        """
+        Tell whether the bounds of the last command's reading may depend on the impulse.
+
+        False when ``max_torque`` on every wheel over ``tach_timeout`` keeps the predicted
+        speeds below :func:`static_speeds` (the last command's ``dt``): then no command on
+        that reading reads the impulse it was given as a function, and a caller need not
+        keep the torques it holds until the next reading.
+
+        :return: True unless that is known
+        """
+        tach = self._tach
+        slack = None if tach is None else tach.slack
+        return slack is None or not slack[2] >= self.settings.tach_timeout
+
+    def _tick_box(self, tach: _Tach, speeds: np.ndarray, inputs: StepInputs) -> '_Box':
+        """
+        Return the torque bounds of this tick: the reading's, at the speeds predicted now.
+
+        The reading's own bounds (kept per dt) when the impulse since it is None, or small
+        enough that the predicted speeds stay below :func:`static_speeds` (for an impulse
+        given as a function, one comparison of the age; for an array, one per wheel); else
+        those of ``speeds + impulse / J``.
+
+        :raises StepInputError: an impulse of the wrong shape or not finite
+        """
+        dt = inputs.dt
+        box = self._bounds(tach, speeds, dt)
+        impulse = inputs.impulse
+        if impulse is None:
+            return box
+        given = type(impulse) is np.ndarray
+        if box is self._measured_box:
+            slack = tach.slack                  # (set with the box by _bounds)
+            if not given and not callable(impulse):
+                given, impulse = True, np.asarray(impulse, dtype=float)
+            if given:
+                if slack[1] is None:            # the impulse per wheel that keeps it so
+                    slack = tach.slack = (dt, [(s - abs(w)) * j for s, w, j in zip(
+                        self._static_speeds(dt), tach.values, self._inertia_list)], slack[2])
+                if impulse.shape == (self._n,) and _within(impulse.tolist(), slack[1]):
+                    return box              # (NaN compares False: checked below)
+            elif inputs.tach_age <= slack[2]:
+                return box
+        if not given and callable(impulse):
+            impulse = impulse()
+            if impulse is None:
+                return box
+        imp = np.asarray(impulse, dtype=float)
+        if imp.shape != (self._n,) or not np.isfinite(imp).all():
+            raise StepInputError(f'impulse must be {self._n} finite values [N m s], got '
+                                 f'{imp.reshape(-1).tolist()}')
+        predicted = speeds + imp / self.inertia
+        return _Box(torque_bounds(self._limits_sat, predicted, dt), self.base)
 
     def _stribeck_flags(self, state: StepState, speeds: np.ndarray) -> np.ndarray:
         """
@@ -812,6 +915,7 @@ class AllocationStep:
         lo_a, hi_a = lo - u_ff, hi - u_ff
         fixed: Tuple[int, ...] = ()
         scale = 0.0
+        open_box = None
         for _ in range(n + 1):
             # friction the feed-forward cannot cancel (a wheel whose bounds leave no room for
             # it, one held in the deadband, a disabled wheel still spinning) torques the body:
@@ -834,10 +938,12 @@ class AllocationStep:
             dead = np.nonzero((a > 0.0) & (a < self._min_torque))[0]
             if dead.size == 0:
                 break
+            if not fixed:
+                open_box = (lo_a[idx], hi_a[idx])       # (copies)
             fixed = tuple(sorted(set(fixed) | set(dead.tolist())))
             u_ff[dead] = 0.0
             lo_a[dead] = hi_a[dead] = 0.0
-        tick = _BoundedTick(res, law, u_ff, fixed, (lo_a[idx], hi_a[idx]))
+        tick = _BoundedTick(res, law, u_ff, fixed, (lo_a[idx], hi_a[idx]), open_box)
         if fb is None:
             return _Torque(u, None, None, scale, _NO_TARGET_INFO, math.nan, tick)
         return _Torque(u, None, None if fixed else fb.torque, scale, fb.target_info,
@@ -928,10 +1034,11 @@ class AllocationStep:
         Return what the report says of a tick under the bounds.
 
         :return: (the feed-forward's (utilization, active facet pair, L-inf envelope gauge),
-            the gauge of the current envelope, the limiting wheels, notes)
+            the gauge of the current envelope, the limiting wheels, notes, the fraction of
+            the command delivered when the deadband held it back, else 1)
         """
         if sub.sub is None:
-            return (0.0, (-1, -1), 0.0), math.nan, (), []
+            return (0.0, (-1, -1), 0.0), math.nan, (), [], 1.0
         idx = sub.idx
         res = lim.res
         tau = sub.tau
@@ -949,9 +1056,20 @@ class AllocationStep:
             pair = (int(idx[facet[0]]), int(idx[facet[1]]))
         notes: List[str] = []
         limiting: Tuple[int, ...] = ()
+        held = 1.0
+        if res is not None and res.scale < 1.0 and lim.open is not None:
+            # the deadband took wheels out: inside the bounds the command is not unreachable
+            gauge = sub.bounded.gauge(c, *lim.open)
+            if gauge <= 1.0:
+                state, held = gauge, float(res.scale)
         if res is not None:
             limiting = tuple(int(idx[k]) for k in res.limiting)
-            if res.scale < 1.0:
+            if held < 1.0:
+                notes.append(f'command inside the current torque envelope ({state:.4g}), '
+                             f'{held:.3g} of it delivered: the deadband holds wheel(s) '
+                             f'{list(lim.fixed)} at 0 (a distribution with every wheel at 0 '
+                             f'or beyond min_torque is not searched)')
+            elif res.scale < 1.0:
                 notes.append(f'command outside the current torque envelope ({state:.4g}): '
                              f'scaled back along its direction')
         if lim.law != self.settings.law and lim.law == 'linf':
@@ -960,7 +1078,7 @@ class AllocationStep:
         if lim.fixed:
             notes.append(f'wheel(s) {list(lim.fixed)} in the deadband: held at 0, '
                          f'null-space feedback off')
-        return (util, pair, env), float(state), limiting, notes
+        return (util, pair, env), float(state), limiting, notes, held
 
     def _bounded_wheels(self, u: List[float], box: '_Box') -> Tuple[int, ...]:
         """

@@ -37,6 +37,7 @@ the middleware lost and commands received while inactive are counted.
 from __future__ import annotations
 
 from dataclasses import replace
+from functools import partial
 import math
 from types import MappingProxyType
 from typing import Any, Dict, List, Mapping, Optional, Tuple, Union
@@ -389,7 +390,9 @@ class AllocatorRuntime:
         speeds, age = self._tach_inputs(now_ns)
         # dt: the horizon of the speed and momentum headroom, the loop period
         inputs = StepInputs(torque_B=torque_B, wheel_speeds=speeds, tach_age=age, dt=s.snap.dt,
-                            wheel_speed_targets=s.snap.speed_targets)
+                            wheel_speed_targets=s.snap.speed_targets,
+                            impulse=None if speeds is None or s.impulse_known_idle()
+                            else partial(s.impulse, now_ns))
         return self._answer(now_ns, stamp_ns(msg.header.stamp) or now_ns, inputs, age, after)
 
     def handle_momentum(self, now_ns: int, msg: Any) -> List[Output]:
@@ -624,8 +627,12 @@ class AllocatorRuntime:
 
     def _accept_speeds(self, now: int, topic: str, speeds: np.ndarray,
                        stamp: Optional[int]) -> List[Output]:
-        if not np.isfinite(speeds).all():
-            return self.reject(now, 'nonfinite', f'{topic} has NaN or Inf')
+        bound = self._s.snap.config.plausible_speed
+        for v, top in zip(speeds.tolist(), bound):    # (floats: a third of numpy's cost)
+            if not abs(v) <= top:                     # NaN compares False
+                if not np.isfinite(speeds).all():
+                    return self.reject(now, 'nonfinite', f'{topic} has NaN or Inf')
+                return self._implausible(now, topic, speeds, np.array(bound))
         t = now
         if stamp is not None:
             why = self._stamp(now, topic, stamp)
@@ -647,6 +654,17 @@ class AllocatorRuntime:
         out: List[Output] = [] if request is None else [request]
         return out + (self._level_change(now) if changed else [])
 
+    def _implausible(self, now: int, topic: str, speeds: np.ndarray,
+                     bound: np.ndarray) -> List[Output]:
+        """Drop a reading beyond the plausible speeds, and the reading before it."""
+        s = self._s
+        self._s = s.but(snap=s.snap.but(speeds=None, speeds_t_ns=0))
+        bad = np.nonzero(~(np.abs(speeds) <= bound))[0].tolist()
+        return self.reject(now, 'implausible', (
+            f'{topic}: wheel(s) {bad} at {speeds[bad].tolist()} rad/s, beyond '
+            f'speed_plausibility x their top speed ({bound[bad].tolist()} rad/s): reading '
+            f'dropped, static torque bounds until a plausible one'))
+
     def _tach_inputs(self, now: int) -> Tuple[Optional[np.ndarray], float]:
         """
         Return the wheel speeds the step gets (None: none) and their age [s].
@@ -666,7 +684,9 @@ class AllocatorRuntime:
             return Outputs(after)
         speeds, age = self._tach_inputs(now)
         inputs = StepInputs(momentum_B=s.momentum_cmd, wheel_speeds=speeds, tach_age=age,
-                            wheel_speed_targets=s.snap.speed_targets, dt=s.snap.dt)
+                            wheel_speed_targets=s.snap.speed_targets, dt=s.snap.dt,
+                            impulse=None if speeds is None or s.impulse_known_idle()
+                            else partial(s.impulse, now))
         return self._answer(now, now, inputs, age, after)
 
     def _answer(self, now: int, stamp: int, inputs: StepInputs, tach_age: float,
@@ -689,7 +709,18 @@ class AllocatorRuntime:
         if inputs.momentum_B is not None:          # the speed commands h / J [rad/s]
             speeds = state.momentum_command / snap.step.inertia
         answered = Answered(now, stamp, finish, state, tach_age, inputs.wheel_speeds)
-        self._s = s.but(pending=answered, commanding=True)
+        # the new torques are held from now (kept while the reading's bounds may need them;
+        # once the step needs none on this reading, that is noted and nothing more is kept)
+        if inputs.impulse is None:
+            held = s.held if inputs.wheel_speeds is not None else None
+        elif snap.step.impulse_needed():
+            held = s.holding(now, u)
+        else:
+            held = (snap.speeds, None, snap.step)
+        if held is s.held:
+            self._s = s.but(pending=answered, commanding=True)
+        else:
+            self._s = s.but(pending=answered, commanding=True, held=held)
         answer = CommandOutput(now, stamp, snap.config.wheel_names, u, speeds)
         answered.outputs = Outputs([answer] + after, lambda: self._settle(answered))
         return answered.outputs

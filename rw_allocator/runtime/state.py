@@ -98,6 +98,13 @@ class RuntimeState:
     #: not ours, and the health monitor does not judge them
     commanding: bool = True
     pending: Optional[Answered] = None  #: the step answered, its report not yet taken
+    #: (reading, ((t [ns], torques [N m] (n,)), ...)): the motor torques commanded since the
+    #: reading (``snap.speeds``, the same object) was taken, each held from its time to the
+    #: next one's (see :meth:`impulse`); kept only while the step's bounds may need them
+    #: (``AllocationStep.impulse_needed``; None otherwise: the last torques then count as
+    #: held since the reading, as for a reading that comes after them)
+    #: ``(reading, None, step)`` marks a reading on which that step needs none
+    held: Optional[Tuple[np.ndarray, Optional[Tuple[Tuple[int, np.ndarray], ...]], Any]] = None
     latch: Latch = field(default_factory=Latch)  #: the diagnostic level's latch
 
     @property
@@ -112,6 +119,58 @@ class RuntimeState:
             return float('inf')
         return max((now - snap.speeds_t_ns) * 1e-9, 0.0)
 
+    def segments(self) -> Tuple[Tuple[int, np.ndarray], ...]:
+        """
+        Return the torques held since the wheel speeds were taken: ((t [ns], u [N m]), ...).
+
+        The torques in force when the reading came (``snap.last_torques``) count from the
+        reading's time, then each command from its own; a command sent before a reading that
+        arrives after it thus counts as held since the reading's stamp.
+        """
+        snap = self.snap
+        held = self.held
+        if held is not None and held[0] is snap.speeds and held[1] is not None:
+            return held[1]
+        if snap.speeds is None or snap.last_torques is None:
+            return ()
+        return ((snap.speeds_t_ns, snap.last_torques),)
+
+    def impulse(self, now: int) -> Optional[np.ndarray]:
+        """
+        Return the motor torque commanded since the wheel speeds were taken, integrated [N m s].
+
+        :param now: time [ns]
+        :return: (n,), or None (no reading, or nothing held since it)
+        """
+        return held_impulse(self.segments(), now)
+
+    def holding(self, now: int, u: np.ndarray) -> Optional[Tuple[Any, ...]]:
+        """
+        Return :attr:`held` once the torques u are commanded at ``now`` (None without speeds).
+
+        Past :data:`MAX_SEGMENTS` the earlier torques are merged into one of the same impulse.
+        """
+        snap = self.snap
+        speeds = snap.speeds
+        if speeds is None:
+            return None
+        held = self.held
+        if held is not None and held[0] is speeds and held[1] is not None:
+            segs = held[1] + ((now, u),)
+        else:
+            segs = self.segments() + ((now, u),)
+        if len(segs) > MAX_SEGMENTS:
+            t0, end = segs[0][0], segs[-1][0]
+            early = held_impulse(segs[:-1], end)
+            segs = segs[-1:] if early is None or end <= t0 else (
+                (t0, early / ((end - t0) * 1e-9)), segs[-1])
+        return snap.speeds, segs, None
+
+    def impulse_known_idle(self) -> bool:
+        """Tell whether the step in force needs no impulse on the reading in force."""
+        held, snap = self.held, self.snap
+        return held is not None and held[2] is snap.step and held[0] is snap.speeds
+
     def but(self, **changes: Any) -> 'RuntimeState':
         """
         Return a copy with some fields changed (``dataclasses.replace`` without ``__init__``).
@@ -124,6 +183,27 @@ class RuntimeState:
 
 
 _FIELDS = frozenset(f.name for f in fields(RuntimeState))
+
+#: Held torques kept per reading before the earlier ones are merged (:meth:`RuntimeState.holding`)
+MAX_SEGMENTS = 64
+
+
+def held_impulse(segments: Tuple[Tuple[int, np.ndarray], ...], now: int
+                 ) -> Optional[np.ndarray]:
+    """
+    Integrate held torques up to ``now``: each from its time to the next one's [N m s].
+
+    :param segments: ((t [ns], u [N m] (n,)), ...) in time order
+    :param now: end of the last one [ns]
+    :return: (n,), or None when none was held for any time
+    """
+    if not segments:
+        return None
+    times = [t for t, _ in segments] + [now]
+    held = [max(b - a, 0) * 1e-9 for a, b in zip(times, times[1:])]
+    if not any(held):
+        return None
+    return np.dot(held, np.array([u for _, u in segments]))
 
 
 def jumped(s: RuntimeState, now: int) -> RuntimeState:
