@@ -17,39 +17,66 @@ Wheel fault detection from the tachometers: is each wheel delivering the torque 
 
 The wheel obeys ``J dOmega/dt = u_delivered + friction(Omega)`` (the body-rate term
 ``J w . domega_B/dt`` is below 1e-4 of the motor torque for a spacecraft and is ignored).
-Between two speed readings ``dt`` apart the monitor forms, per wheel,
+Between a reading and the last *accepted* one, ``dt`` apart, the monitor forms, per wheel,
 
 * the modelled impulse ``x = u_applied dt`` [N m s] (``u_applied``: the caller's model of the
   applied motor torque, :func:`~rw_allocator.control.wheel_limits.applied_torque` of the
-  command that held since the previous reading), and
+  command that held since the previous reading; summed over the readings in between when
+  those were outliers), and
 * the measured impulse ``y = J dOmega - friction(Omega_mid) dt`` [N m s] (``dOmega``: the
-  speed change between the readings, ``Omega_mid``: their mean).
+  speed change since the accepted reading, ``Omega_mid``: the mean of the two).
 
-Their running sums ``X`` (the modelled impulse so far) and ``Y = J Omega - (friction impulse
-so far)`` are levels: ``Y = e X + const`` for a wheel that delivers the fraction ``e`` of its
-modelled torque. The **effectiveness** ``e`` is the weighted least-squares slope of ``Y`` on
-``X`` with an intercept over the window ``filter_time`` (exponential weights, ``1 -
-exp(-dt / filter_time)`` for the newest reading): 1 healthy, ~0 stuck or no torque, 0.5 for a
-50 % torque loss. Regressing the speed itself (the speed change over the window), not its
-derivative, keeps tachometer noise and quantization white in ``Y``: a differentiated speed
-would amplify them by ``1 / dt``, the newest reading most. The window's weighted mean and
-(co)variances are updated incrementally (West's algorithm), stored relative to the newest
-point, so nothing grows with time. It is estimated only while the spread of ``X`` over the
-window, ``std(X) / filter_time`` (``|u|`` for a constant torque once the window is full), is
-at least ``min_excitation * max_torque``, and NaN otherwise.
+**Outliers.** A reading is an outlier, not evidence, when the speed change it claims is one
+no wheel can make: ``|J dOmega - friction(Omega_a) dt| > 2 max_torque dt + delta``
+(``Omega_a``: the accepted reading). ``2 max_torque`` is the motor at its limit plus an
+unmodelled friction as large again (a friction beyond that stops a wheel at full torque: a
+failure, seen as outliers that persist); ``delta = min_excitation max_torque filter_time``
+[N m s] is the smallest impulse the monitor resolves (the excitation gate below), its
+allowance for tachometer noise and quantization (0.25 rad/s on the default wheel, J 0.02
+kg m^2). An outlier changes nothing but the outlier count and the run of outliers: the next
+reading is judged against the last accepted one, over the whole interval. Readings that stay
+outliers for ``persistence`` since the last accepted one (a wheel that seized between two
+readings, a tachometer that lost the wheel) fail the wheel.
 
-The **residual** is ``(y - x) / dt`` [N m] (``J dOmega/dt - (u_applied + friction)``), filtered
-first-order with the same time constant.
+**Effectiveness.** The running sums ``X`` (the modelled impulse so far) and ``Y = J Omega -
+(friction impulse so far)`` are levels: ``Y = e X + const`` for a wheel that delivers the
+fraction ``e`` of its modelled torque. The effectiveness ``e`` is the weighted least-squares
+slope of ``Y`` on ``X`` with an intercept over the window ``filter_time`` (exponential weights,
+``1 - exp(-dt / filter_time)`` for the newest reading): 1 healthy, ~0 stuck or no torque, 0.5
+for a 50 % torque loss. Regressing the speed itself, not its derivative, keeps tachometer
+noise and quantization white in ``Y``. The window's weighted mean and (co)variances are
+updated incrementally (West's algorithm), stored relative to the newest point, so nothing
+grows with time. It is estimated only while the spread of ``X`` over the window, ``std(X) /
+filter_time``, is at least ``min_excitation * max_torque``, and NaN otherwise.
 
-A wheel is *beyond the threshold* on a reading when it is excited and its effectiveness is
-below ``1 - loss_threshold``, or when ``|residual|`` exceeds ``loss_threshold * max_torque``
-(torque that was not commanded, a runaway drive, with or without excitation). The time beyond
-accumulates over such readings (each counts for at most ``filter_time``); an excited reading
-within the threshold clears it; a reading without excitation leaves it as it is (no
-evidence either way). ``suspect``: beyond for less than ``persistence``; ``failed``: beyond for
-``persistence`` or longer, and latched (the monitor never clears it; a new
-:meth:`HealthMonitor.initial` state does). Disabled wheels gather no evidence: their window,
-residual and time beyond are cleared, a latched failure stays.
+**Residual.** ``z = y - x`` is the impulse the wheel did not take as modelled;
+``residual = z / dt`` [N m], filtered first-order with the same time constant, is reported.
+The test on it is a two-sided CUSUM of ``z`` less ``loss_threshold * max_torque`` per second:
+``S+ = max(0, S+ + z - k dt)``, ``S- = max(0, S- - z - k dt)``; a side above ``delta`` means a
+torque beyond ``k = loss_threshold * max_torque`` not delivered (or delivered unasked: a
+runaway drive) since the last time that side was 0, its *onset*. Unlike a filter it has no
+lag: a total loss of a torque ``u > k`` shows after ``delta / (u - k)``.
+
+**Judging.** A reading is *beyond* on the residual while a CUSUM side is above ``delta``, and
+on the effectiveness when it is excited and ``e < 1 - loss_threshold``. Each has its time
+beyond: the residual's starts at the side's onset (at most ``filter_time`` before the
+reading), then grows by the interval (at most ``filter_time``) and is cleared by a reading
+within the threshold; the effectiveness's grows by the interval on an excited reading beyond,
+is cleared by an excited reading within, and kept by one without excitation (no evidence
+either way). A **return** forgives a glitch: one interval, itself beyond the threshold, whose
+``z`` gives back what a CUSUM side beyond has gathered since its onset (within ``delta`` plus
+``k / 2`` per second since the onset, for friction the model does not know: the readings are
+back on the modelled path of the last trusted reading, as after a tachometer that froze or
+read off for a while) clears both times beyond, both sides and the window.
+
+``suspect``: some time beyond, or an outlier, below ``persistence``; ``failed``: a time
+beyond of ``persistence`` or longer, or a second outlier in a row ``persistence`` or more
+after the last accepted reading; latched (the monitor never clears it; a new
+:meth:`HealthMonitor.initial` state does). So no single reading fails a wheel, whatever
+``persistence``; no burst of readings spanning less than ``persistence`` fails a healthy wheel
+whose readings come back to its modelled path; and a lasting loss of a torque above ``k``
+fails it about ``persistence`` after the loss. Disabled wheels gather no evidence: their
+window, residual, sums and times beyond are cleared, a latched failure stays.
 
 Everything is per wheel, vectorized, and pure: :meth:`HealthMonitor.update` takes a
 :class:`HealthState` and returns a new one with a :class:`HealthVerdict`. The settings'
@@ -117,16 +144,25 @@ def _num(value) -> float:
 class HealthState:
     """What the monitor carries from one speed reading to the next (read-only arrays)."""
 
-    stamp: np.ndarray        #: (n,) time of each wheel's last reading [s], NaN: none yet
-    speeds: np.ndarray       #: (n,) last reading Omega [rad/s]
+    stamp: np.ndarray        #: (n,) time of each wheel's last accepted reading [s], NaN: none
+    speeds: np.ndarray       #: (n,) last accepted reading Omega [rad/s]
     weight: np.ndarray       #: (n,) total weight of the window, 0 (empty) to 1
     mean_x: np.ndarray       #: (n,) window mean of X less the newest X [N m s]
     mean_y: np.ndarray       #: (n,) window mean of Y less the newest Y [N m s]
     var_x: np.ndarray        #: (n,) weighted variance of X [N^2 m^2 s^2]
     cov_xy: np.ndarray       #: (n,) weighted covariance of X and Y [N^2 m^2 s^2]
     residual: np.ndarray     #: (n,) filtered residual [N m]
-    time_beyond: np.ndarray  #: (n,) time beyond the threshold [s]
+    time_beyond: np.ndarray  #: (n,) the longest time beyond the threshold, or of outliers [s]
     status: np.ndarray       #: (n,) HEALTH_* codes
+    seen: np.ndarray         #: (n,) time of the last reading, accepted or outlier [s], NaN
+    carry: np.ndarray        #: (n,) modelled impulse from ``stamp`` to ``seen`` [N m s]
+    outliers: np.ndarray     #: (n,) outliers counted since :meth:`HealthMonitor.initial`
+    cusum_hi: np.ndarray     #: (n,) CUSUM of the impulse taken beyond the model [N m s]
+    cusum_lo: np.ndarray     #: (n,) CUSUM of the impulse not taken [N m s]
+    onset_hi: np.ndarray     #: (n,) time cusum_hi was last 0 [s], NaN: none yet
+    onset_lo: np.ndarray     #: (n,) time cusum_lo was last 0 [s], NaN: none yet
+    time_residual: np.ndarray      #: (n,) time beyond on the residual [s]
+    time_effectiveness: np.ndarray  #: (n,) time beyond on the effectiveness [s]
 
 
 @dataclass(frozen=True)
@@ -138,6 +174,8 @@ class HealthVerdict:
     #: (n,) estimated delivered / modelled torque over the window, NaN if not excited
     effectiveness: np.ndarray
     newly_failed: Tuple[int, ...]   #: wheels that turned failed on this reading (0-based)
+    #: (n,) readings found outliers (inconsistent with the wheel's physics) so far
+    outliers: np.ndarray
 
 
 def _frozen(arr: np.ndarray) -> np.ndarray:
@@ -172,10 +210,23 @@ class HealthMonitor:
                          * settings.filter_time) ** 2
         self._tau = settings.filter_time
         self._minus_inv_tau = -1.0 / settings.filter_time
-        self._max_residual = settings.loss_threshold * limits.max_torque  # [N m]
+        self._max_residual = settings.loss_threshold * limits.max_torque  # k [N m]
         self._min_effectiveness = 1.0 - settings.loss_threshold
+        #: delta [N m s]: the smallest impulse resolved, the tachometer's allowance
+        self._delta = settings.min_excitation * limits.max_torque * settings.filter_time
+        #: [N m] the largest torque a wheel can take: the motor and as much friction again
+        self._max_rate = 2.0 * limits.max_torque
         #: persistence less a rounding margin, so that 10 readings 0.1 s apart make 1 s
         self._persistence = settings.persistence - 1e-9 * settings.filter_time
+
+    @property
+    def outlier_bound(self) -> Tuple[np.ndarray, np.ndarray]:
+        """
+        Return the outlier bound ``|J dOmega - friction dt| <= rate dt + delta`` per wheel.
+
+        :return: (rate [N m], delta [N m s]), each (n,)
+        """
+        return self._max_rate, self._delta
 
     def initial(self) -> HealthState:
         """
@@ -184,9 +235,17 @@ class HealthMonitor:
         :return: the initial state
         """
         n = self.n
-        zeros = [_frozen(np.zeros(n)) for _ in range(8)]
-        return HealthState(_frozen(np.full(n, math.nan)), *zeros,
-                           _frozen(np.full(n, HEALTH_OK, dtype=int)))
+
+        def full(value):
+            return _frozen(np.full(n, value))
+        nan = math.nan
+        return HealthState(
+            stamp=full(nan), speeds=full(0.0), weight=full(0.0), mean_x=full(0.0),
+            mean_y=full(0.0), var_x=full(0.0), cov_xy=full(0.0), residual=full(0.0),
+            time_beyond=full(0.0), status=_frozen(np.full(n, HEALTH_OK, dtype=int)),
+            seen=full(nan), carry=full(0.0), outliers=_frozen(np.zeros(n, dtype=int)),
+            cusum_hi=full(0.0), cusum_lo=full(0.0), onset_hi=full(nan), onset_lo=full(nan),
+            time_residual=full(0.0), time_effectiveness=full(0.0))
 
     def restart(self, state: HealthState, clear: Optional[np.ndarray] = None) -> HealthState:
         """
@@ -194,8 +253,8 @@ class HealthMonitor:
 
         For a gap in the readings or torques the monitor did not see (an inactive node,
         speed-only momentum mode): the next reading only starts a new window. A latched
-        failure stays, except on the wheels in ``clear`` (a wheel enabled again is judged
-        afresh).
+        failure and the outlier counts stay, the failure except on the wheels in ``clear`` (a
+        wheel enabled again is judged afresh).
 
         :param state: the state so far
         :param clear: (n,) bool, wheels whose failure is forgotten too (default none)
@@ -204,17 +263,26 @@ class HealthMonitor:
         status = np.where(state.status == HEALTH_FAILED, HEALTH_FAILED, HEALTH_OK)
         if clear is not None:
             status[np.asarray(clear, dtype=bool)] = HEALTH_OK
-        return replace(self.initial(), status=_frozen(status))
+        return replace(self.initial(), status=_frozen(status), outliers=state.outliers)
+
+    def without_outliers(self, state: HealthState) -> HealthState:
+        """
+        Return the state with its outlier counts zeroed (a reset of the counters).
+
+        :param state: the state so far
+        :return: the same state, no outliers counted
+        """
+        return replace(state, outliers=_frozen(np.zeros(self.n, dtype=int)))
 
     def verdict(self, state: HealthState) -> HealthVerdict:
         """
         Return what a state says, without a new reading (``newly_failed`` empty).
 
         :param state: a state of this monitor
-        :return: status, residual and effectiveness of the state
+        :return: status, residual, effectiveness and outlier counts of the state
         """
         return HealthVerdict(state.status, state.residual,
-                             self._slope(state.var_x, state.cov_xy), ())
+                             self._slope(state.var_x, state.cov_xy), (), state.outliers)
 
     def _slope(self, var_x: np.ndarray, cov_xy: np.ndarray) -> np.ndarray:
         """Slope cov(X, Y) / var(X) where the spread of X passes the gate, else NaN."""
@@ -230,7 +298,8 @@ class HealthMonitor:
 
         A wheel whose speed or torque is not finite, or whose previous reading is not older
         than ``t``, gathers no evidence on this reading (a non-finite speed also keeps its
-        previous reading). A reading of a wheel without an earlier one only starts it.
+        previous reading). A reading of a wheel without an earlier one only starts it; so
+        does one of a disabled wheel. An outlier is counted and otherwise ignored.
 
         :param state: the state after the previous reading
         :param t: time of the speed reading [s]
@@ -250,15 +319,56 @@ class HealthMonitor:
                 raise ValueError(f'{name} must have shape ({n},), got {arr.shape}')
         t = float(t)
         finite = np.isfinite(speeds)
-        elapsed = t - state.stamp                  # NaN before the first reading
-        valid = finite & np.isfinite(u) & (elapsed > 0.0) & on
-        dt = np.where(valid, elapsed, 0.0)         # 0 where no evidence: alpha 0, sums kept
-        alpha = -np.expm1(dt * self._minus_inv_tau)
-        x = np.where(valid, u, 0.0) * dt
+        since_seen = t - state.seen                # NaN before the first reading
+        taken = finite & ~(since_seen <= 0.0)      # a new reading (NaN: the first one)
+        valid = taken & np.isfinite(since_seen) & np.isfinite(u) & on
+        elapsed = np.where(valid, t - state.stamp, 0.0)   # since the last accepted reading
+        # the modelled impulse since the last accepted reading, outliers' intervals included
+        x = np.where(valid, state.carry + np.where(valid, u * since_seen, 0.0), 0.0)
         d_speed = np.where(valid, speeds - state.speeds, 0.0)
+        jump = self._inertia * d_speed
+        if self._friction_on:
+            jump = jump - self.friction.torque(state.speeds) * elapsed
+        outlier = valid & ~(np.abs(jump) <= self._max_rate * elapsed + self._delta)
+        accepted = taken & ~outlier
+        ok = valid & ~outlier                      # evidence
+        dt = np.where(ok, elapsed, 0.0)            # 0 where no evidence: alpha 0, sums kept
+        carry = np.where(outlier, x, np.where(taken, 0.0, state.carry))
+        x = np.where(ok, x, 0.0)
+        d_speed = np.where(ok, d_speed, 0.0)
         y = self._inertia * d_speed
         if self._friction_on:
             y -= self.friction.torque(state.speeds + 0.5 * d_speed) * dt
+        z = y - x
+        window = self._window(state, -np.expm1(dt * self._minus_inv_tau), x, y, dt, z, ok)
+        cusum = self._cusum(state, t, z, dt, ok, accepted)
+        back = cusum.pop('back')
+        # a glitch given back leaves no evidence; a disabled wheel gathers none
+        forget = back | ~on
+        if forget.any():
+            for arr in window + (cusum['cusum_hi'], cusum['cusum_lo']):
+                arr[forget] = 0.0
+        weight, mean_x, mean_y, var_x, cov_xy, residual = window
+        eff = self._slope(var_x, cov_xy)
+        times, status = self._judge(state, t, eff, cusum, ok, outlier, forget, dt)
+        turned = (status == HEALTH_FAILED) & (state.status != HEALTH_FAILED)
+        newly = tuple(np.flatnonzero(turned).tolist()) if turned.any() else ()
+        new = HealthState(
+            stamp=_frozen(np.where(accepted, t, state.stamp)),
+            speeds=_frozen(np.where(accepted, speeds, state.speeds)),
+            weight=_frozen(weight), mean_x=_frozen(mean_x), mean_y=_frozen(mean_y),
+            var_x=_frozen(var_x), cov_xy=_frozen(cov_xy), residual=_frozen(residual),
+            time_beyond=_frozen(times[0]), status=_frozen(status),
+            seen=_frozen(np.where(taken, t, state.seen)), carry=_frozen(carry),
+            outliers=_frozen(state.outliers + outlier),
+            **{k: _frozen(v) for k, v in cusum.items()},
+            time_residual=_frozen(times[1]), time_effectiveness=_frozen(times[2]))
+        return new, HealthVerdict(new.status, new.residual, eff, newly, new.outliers)
+
+    def _window(self, state: HealthState, alpha: np.ndarray, x: np.ndarray, y: np.ndarray,
+                dt: np.ndarray, z: np.ndarray, ok: np.ndarray) -> Tuple[np.ndarray, ...]:
+        """Add one interval to the regression window and the residual filter."""
+        n = self.n
         # an empty window (first interval, or re-enabled) starts with the older reading as its
         # first point, weighted like the newest
         weight = np.where(state.weight > 0.0, state.weight, alpha)
@@ -271,36 +381,67 @@ class HealthMonitor:
         mean_y = -keep * dy
         var_x = keep * (state.var_x + a * dx * dx)
         cov_xy = keep * (state.cov_xy + a * dx * dy)
-        residual = state.residual + alpha * ((y - x) / np.where(valid, dt, 1.0) - state.residual)
-        if not on.all():                           # disabled: window and residual cleared
-            for arr in (weight, mean_x, mean_y, var_x, cov_xy, residual):
-                arr[~on] = 0.0
-        eff = self._slope(var_x, cov_xy)
-        time_beyond, status = self._judge(state, eff, residual, valid, on, dt)
-        turned = (status == HEALTH_FAILED) & (state.status != HEALTH_FAILED)
-        newly = tuple(np.flatnonzero(turned).tolist()) if turned.any() else ()
-        fresh = finite & ~(elapsed <= 0.0)         # NaN stamp: the first reading is fresh
-        new = HealthState(_frozen(np.where(fresh, t, state.stamp)),
-                          _frozen(np.where(fresh, speeds, state.speeds)),
-                          _frozen(weight), _frozen(mean_x), _frozen(mean_y), _frozen(var_x),
-                          _frozen(cov_xy), _frozen(residual), _frozen(time_beyond),
-                          _frozen(status))
-        return new, HealthVerdict(new.status, new.residual, eff, newly)
+        residual = state.residual + alpha * (z / np.where(ok, dt, 1.0) - state.residual)
+        return weight, mean_x, mean_y, var_x, cov_xy, residual
 
-    def _judge(self, old: HealthState, eff: np.ndarray, residual: np.ndarray,
-               valid: np.ndarray, on: np.ndarray, dt: np.ndarray
-               ) -> Tuple[np.ndarray, np.ndarray]:
-        """Advance the time beyond the threshold and the status codes of one reading."""
+    def _cusum(self, state: HealthState, t: float, z: np.ndarray, dt: np.ndarray,
+               ok: np.ndarray, accepted: np.ndarray) -> dict:
+        """Advance the residual's two CUSUM sides; ``back``: the wheels whose glitch returned."""
+        k_dt = self._max_residual * dt
+        hi = np.where(ok, np.maximum(0.0, state.cusum_hi + z - k_dt), state.cusum_hi)
+        lo = np.where(ok, np.maximum(0.0, state.cusum_lo - z - k_dt), state.cusum_lo)
+        delta, k = self._delta, self._max_residual
+        # a return: one interval, itself beyond the threshold, that gives back what a side
+        # beyond gathered since its onset (S + k T, T from the onset to the previous reading),
+        # within delta and half the threshold over T (friction the model does not know)
+        jump = delta + k_dt
+        t_hi = state.stamp - state.onset_hi
+        t_lo = state.stamp - state.onset_lo
+        back = ok & (
+            ((state.cusum_hi > delta) & (-z > jump)
+             & (np.abs(-z - (state.cusum_hi + k * t_hi)) <= delta + 0.5 * k * t_hi))
+            | ((state.cusum_lo > delta) & (z > jump)
+               & (np.abs(z - (state.cusum_lo + k * t_lo)) <= delta + 0.5 * k * t_lo)))
+        hi[back] = 0.0
+        lo[back] = 0.0
+        # the onset: the last accepted reading at which a side was 0 (the first reading too)
+        onset_hi = np.where(accepted & ((hi == 0.0) | ~ok), t, state.onset_hi)
+        onset_lo = np.where(accepted & ((lo == 0.0) | ~ok), t, state.onset_lo)
+        hi[accepted & ~ok] = 0.0
+        lo[accepted & ~ok] = 0.0
+        return {'cusum_hi': hi, 'cusum_lo': lo, 'onset_hi': onset_hi, 'onset_lo': onset_lo,
+                'back': back}
+
+    def _judge(self, old: HealthState, t: float, eff: np.ndarray, cusum: dict,
+               ok: np.ndarray, outlier: np.ndarray, forget: np.ndarray, dt: np.ndarray
+               ) -> Tuple[Tuple[np.ndarray, ...], np.ndarray]:
+        """Advance the times beyond the threshold and the status codes of one reading."""
+        tau, delta = self._tau, self._delta
+        hi_beyond = cusum['cusum_hi'] > delta
+        lo_beyond = cusum['cusum_lo'] > delta
+        res_beyond = ok & (hi_beyond | lo_beyond)
+        onset = np.fmin(np.where(hi_beyond, cusum['onset_hi'], math.nan),
+                        np.where(lo_beyond, cusum['onset_lo'], math.nan))
+        start = np.minimum(np.where(res_beyond, t - onset, 0.0), tau)
+        t_res = np.where(res_beyond,
+                         np.where(old.time_residual > 0.0,
+                                  old.time_residual + np.minimum(dt, tau), start),
+                         np.where(ok, 0.0, old.time_residual))
         excited = ~np.isnan(eff)
-        beyond = valid & ((eff < self._min_effectiveness)
-                          | (np.abs(residual) > self._max_residual))
-        clean = (valid & excited & ~beyond) | ~on
-        time_beyond = np.where(beyond, old.time_beyond + np.minimum(dt, self._tau),
-                               np.where(clean, 0.0, old.time_beyond))
-        status = np.where(time_beyond > 0.0, HEALTH_SUSPECT, HEALTH_OK)
-        status[(old.status == HEALTH_FAILED)
-               | (beyond & (time_beyond >= self._persistence))] = HEALTH_FAILED
-        return time_beyond, status
+        eff_beyond = ok & excited & (eff < self._min_effectiveness)
+        t_eff = np.where(eff_beyond, old.time_effectiveness + np.minimum(dt, tau),
+                         np.where(ok & excited, 0.0, old.time_effectiveness))
+        t_out = np.where(outlier, t - old.stamp, 0.0)
+        run = outlier & (old.seen > old.stamp)     # the previous reading an outlier too
+        t_res[forget] = 0.0
+        t_eff[forget] = 0.0
+        longest = np.maximum(np.maximum(t_res, t_eff), t_out)
+        status = np.where(longest > 0.0, HEALTH_SUSPECT, HEALTH_OK)
+        p = self._persistence
+        failed = ((res_beyond & (t_res >= p)) | (eff_beyond & (t_eff >= p))
+                  | (run & (t_out >= p)))
+        status[(old.status == HEALTH_FAILED) | failed] = HEALTH_FAILED
+        return (longest, t_res, t_eff), status
 
 
 __all__ = [

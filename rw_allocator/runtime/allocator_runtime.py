@@ -49,7 +49,7 @@ from rw_allocator.control.step import StepInputError, StepInputs, tach_fresh
 from rw_allocator.runtime import levels, topics
 from rw_allocator.runtime.checks import (array_of, checked_stamp, finite_vector, Refusal,
                                          velocities)
-from rw_allocator.runtime.health_wiring import judged
+from rw_allocator.runtime.health_wiring import judged, outliers, outliers_reset
 from rw_allocator.runtime.inputs import (jump_threshold_ns, MAX_JOINT_STATE_NAMES, NS,
                                          parameter_value, sec_nanosec, stamp_ns, vector_of)
 from rw_allocator.runtime.levels import DEADLINE_NOTE
@@ -61,7 +61,8 @@ from rw_allocator.runtime.snapshot import (build_step, Candidate, counted, Snaps
                                            swapped)
 from rw_allocator.runtime.state import Answered, jumped, reported, RuntimeState
 from rw_allocator.runtime.status import (CLOCK_JUMPS, COMMANDS_DROPPED, COUNTERS,
-                                         INPUT_FAULTS, INPUTS_LOST, SCALED_COMMANDS)
+                                         HEALTH_OUTLIERS, INPUT_FAULTS, INPUTS_LOST,
+                                         SCALED_COMMANDS)
 
 __all__ = [
     'AllocatorRuntime', 'build_step', 'Candidate', 'CommandOutput', 'ConfigOutput',
@@ -271,10 +272,11 @@ class AllocatorRuntime:
         snap = self._s.snap
         before = {f'rejected.{kind}': count for kind, count in snap.faults.items()}
         before.update({SCALED_COMMANDS: snap.scaled, CLOCK_JUMPS: snap.clock_jumps,
-                       INPUTS_LOST: snap.inputs_lost, COMMANDS_DROPPED: snap.commands_dropped})
+                       INPUTS_LOST: snap.inputs_lost, COMMANDS_DROPPED: snap.commands_dropped,
+                       HEALTH_OUTLIERS: outliers(snap)})
         self._s = self._s.but(snap=snap.but(
             faults=MappingProxyType(dict.fromkeys(INPUT_FAULTS, 0)), scaled=0, clock_jumps=0,
-            inputs_lost=0, commands_dropped=0))
+            inputs_lost=0, commands_dropped=0, **outliers_reset(snap)))
         return {name: before[name] for name in COUNTERS}, out + self._level_change(now_ns)
 
     def reject(self, now_ns: int, kind: str, text: str) -> List[Output]:

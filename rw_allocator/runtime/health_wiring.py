@@ -21,7 +21,7 @@ and the torque it was told to apply; these helpers give it the time-weighted mod
 torque of the commands held between two readings (:func:`held_until`), say whether its state
 carries over a configuration change (:func:`health_model`) and whether disabling failed
 wheels would cost the others a body axis (:func:`keeps_axes`); :func:`judged` runs the
-monitor on a reading.
+monitor on a reading; :func:`outliers` and :func:`outliers_reset` are its outlier counter.
 """
 
 from __future__ import annotations
@@ -43,6 +43,9 @@ def held_until(snap: Any, t_ns: int) -> Dict[str, Any]:
     """
     Add the torque held since ``health_since_ns`` up to ``t_ns`` to the health impulse.
 
+    The model limits the torque at the monitor's last accepted reading of each wheel (an
+    outlier says nothing about the speed), or at ``snap.speeds`` before it has one.
+
     :param snap: the snapshot before the torque changes (its ``last_torques`` held)
     :param t_ns: time the hold ends [ns] (a new command, or a speed reading)
     :return: the snapshot fields to change (``health_impulse``, ``health_held_s``,
@@ -53,11 +56,43 @@ def held_until(snap: Any, t_ns: int) -> Dict[str, Any]:
     if since is not None and t_ns > since and snap.speeds is not None:
         dt = (t_ns - since) * 1e-9
         u = snap.last_torques if snap.last_torques is not None else np.zeros(snap.config.n)
-        applied = applied_torque(u, snap.speeds, snap.config.wheel_limits) * dt
+        speeds = snap.speeds
+        state = snap.health_state
+        if state is not None and state.stamp.shape == speeds.shape:
+            speeds = np.where(np.isfinite(state.stamp), state.speeds, speeds)
+        applied = applied_torque(u, speeds, snap.config.wheel_limits) * dt
         impulse = applied if impulse is None else impulse + applied
         held += dt
     return {'health_impulse': impulse, 'health_held_s': held,
             'health_since_ns': t_ns if since is None else max(since, t_ns)}
+
+
+def outliers(snap: Any) -> int:
+    """
+    Count the readings the health monitor found outliers, over every wheel.
+
+    :param snap: the snapshot
+    :return: the count since the monitor started or the counters were reset (0 when off)
+    """
+    state = snap.health_state
+    return 0 if state is None else int(state.outliers.sum())
+
+
+def outliers_reset(snap: Any) -> Dict[str, Any]:
+    """
+    Zero the health monitor's outlier counter (``reset_counters``).
+
+    :param snap: the snapshot
+    :return: the snapshot fields to change (none when the monitor is off)
+    """
+    monitor, state = snap.health_monitor, snap.health_state
+    if monitor is None or state is None:
+        return {}
+    state = monitor.without_outliers(state)
+    health = snap.health
+    if health is not None:
+        health = replace(health, outliers=state.outliers)
+    return {'health_state': state, 'health': health}
 
 
 def keeps_axes(config: AllocatorConfig, wheels: Sequence[int]) -> bool:

@@ -53,9 +53,13 @@ INPUTS_LOST = 'inputs_lost'
 #: Diagnostics key of the count of commands received and not answered (the node inactive).
 COMMANDS_DROPPED = 'commands_dropped'
 
+#: Diagnostics key of the count of wheel-speed readings the health monitor found outliers
+#: (inconsistent with the wheel's physics: not taken as evidence).
+HEALTH_OUTLIERS = 'health_outliers'
+
 #: The counters ``~/reset_counters`` zeroes, as the diagnostics name them.
 COUNTERS = tuple(f'rejected.{kind}' for kind in INPUT_FAULTS) + (
-    SCALED_COMMANDS, CLOCK_JUMPS, INPUTS_LOST, COMMANDS_DROPPED)
+    SCALED_COMMANDS, CLOCK_JUMPS, INPUTS_LOST, COMMANDS_DROPPED, HEALTH_OUTLIERS)
 
 
 class StatusField(NamedTuple):
@@ -179,6 +183,11 @@ STATUS_FIELDS: Tuple[StatusField, ...] = (
     StatusField('commands_dropped', 'count',
                 'Commands received and not answered (the node inactive), since the start or '
                 'the last reset_counters.'),
+    StatusField('health_outliers', 'count',
+                'Wheel-speed readings the health monitor found inconsistent with the '
+                "wheel's physics (a speed change beyond 2 max_torque over the interval) and "
+                'did not take as evidence, over every wheel, since the monitor started or the '
+                'last reset_counters; 0 when health.mode is off.'),
 )
 
 #: The field names, in order (the ``allocation_fields`` joint names).
@@ -263,6 +272,16 @@ def health_counts(health: Optional[HealthVerdict], enabled: np.ndarray) -> Tuple
         return 0, 0
     st = health.status[np.asarray(enabled, dtype=bool)]
     return int(np.count_nonzero(st == HEALTH_SUSPECT)), int(np.count_nonzero(st == HEALTH_FAILED))
+
+
+def health_outliers(health: Optional[HealthVerdict]) -> int:
+    """
+    Count the readings the health monitor found outliers, over every wheel.
+
+    :param health: the latest verdict, or None (0)
+    :return: the count
+    """
+    return 0 if health is None else int(health.outliers.sum())
 
 
 def health_texts(cfg, health: Optional[HealthVerdict],
@@ -360,7 +379,8 @@ def status_values(report: StepReport, tach_age: float,
         float(n_torque + n_momentum), float(n_torque), float(n_momentum),
         float(sat_codes.count(SAT_DISABLED)),
         1.0 if scaled(report) else 0.0, MODES[report.mode],
-    ) + _state_values(report, health) + (float(inputs_lost), float(commands_dropped))
+    ) + _state_values(report, health) + (float(inputs_lost), float(commands_dropped),
+                                         float(health_outliers(health)))
 
 
 def _state_values(report: StepReport, health: Optional[HealthVerdict]) -> Tuple[float, ...]:
@@ -567,7 +587,7 @@ def diagnostic_values(cfg, report: Optional[StepReport],
 
     Per wheel, by name: ``bounds.<wheel>`` (this tick's torque box and the limit that sets
     each side) and, with ``health.mode`` on, ``health.<wheel>`` (ok / suspect / failed, the
-    estimated torque effectiveness and the filtered residual).
+    estimated torque effectiveness, the filtered residual and the outlier readings).
 
     :param cfg: the configuration in force
     :param report: the latest step report, or None
@@ -598,6 +618,7 @@ def diagnostic_values(cfg, report: Optional[StepReport],
         SCALED_COMMANDS: str(scaled_commands),
         INPUTS_LOST: str(inputs_lost),
         COMMANDS_DROPPED: str(commands_dropped),
+        HEALTH_OUTLIERS: str(health_outliers(health)),
         'state_file_ok': str(state_file_ok),
         'health_mode': cfg.health_mode,
         'health_disabled_wheels': ' '.join(health_disabled) or 'none',
@@ -665,5 +686,6 @@ def _health_values(cfg, health: HealthVerdict) -> Dict[str, str]:
         eff = float(health.effectiveness[k])
         kv[f'health.{name}'] = (f'{HEALTH_NAMES[int(health.status[k])]} (effectiveness '
                                 f'{_text(eff, fmt=".3g")}, residual '
-                                f'{float(health.residual[k]):.3g} N m)')
+                                f'{float(health.residual[k]):.3g} N m, outliers '
+                                f'{int(health.outliers[k])})')
     return kv

@@ -156,8 +156,10 @@ def test_injected_failure_detected_within_persistence_plus_filter(factor, stuck,
     assert T_FAIL + 1.0 <= t_detect <= T_FAIL + 1.0 + 2 * 0.5 + DT + 1e-9
     assert np.all(status[t < T_FAIL, 0] == HEALTH_OK)
     assert np.all(status[t >= t_detect - 1e-9, 0] == HEALTH_FAILED)   # latched
+    # suspect first: the time beyond counts from the residual's onset (the last reading
+    # before the loss), so the wheel shows suspect within two readings of it
     suspect = t[status[:, 0] == HEALTH_SUSPECT]
-    assert suspect.size and t_detect - suspect[0] >= 1.0 - 1e-9 - DT
+    assert suspect.size and t_detect - suspect[0] >= 1.0 - 1e-9 - 2 * DT
     later = eff[t > T_FAIL + 5.0, 0]
     assert np.nanmax(np.abs(later - expected)) < 0.1
     assert np.all(status[:, 1:] == HEALTH_OK)                          # the others healthy

@@ -1036,7 +1036,7 @@ def test_reset_counters_returns_the_counts_before_and_zeroes_them():
     before, out = rt.reset_counters(T0 + 4 * MS)
     assert before == {**{f'rejected.{k}': 0 for k in INPUT_FAULTS}, 'rejected.nonfinite': 1,
                       'scaled_commands': 2, 'clock_jumps': 1, 'inputs_lost': 3,
-                      'commands_dropped': 1}
+                      'commands_dropped': 1, 'health_outliers': 0}
     assert rt.faults == dict.fromkeys(INPUT_FAULTS, 0)
     assert rt.scaled_commands == rt.clock_jumps == 0 and rt.steps == (2, 0)
     kv = rt.diagnostics_at(T0 + 5 * MS).key_values
@@ -1056,7 +1056,7 @@ def test_lost_and_dropped_inputs_are_counted_in_diagnostics_and_status_over_a_ch
     (st,) = of(rt.handle_torque(T0 + 4 * MS, vector3(TORQUE_B)), StatusOutput)
     assert st.values[STATUS_INDEX['inputs_lost']] == 4.0
     assert st.values[STATUS_INDEX['commands_dropped']] == 3.0
-    assert STATUS_NAMES[-2:] == ('inputs_lost', 'commands_dropped')
+    assert STATUS_NAMES[-3:] == ('inputs_lost', 'commands_dropped', 'health_outliers')
 
 
 def test_a_candidate_built_with_the_node_name_carries_the_config_text():
