@@ -36,7 +36,11 @@ allowance for tachometer noise and quantization (0.25 rad/s on the default wheel
 kg m^2). An outlier changes nothing but the outlier count and the run of outliers: the next
 reading is judged against the last accepted one, over the whole interval. Readings that stay
 outliers for ``persistence`` since the last accepted one (a wheel that seized between two
-readings, a tachometer that lost the wheel) fail the wheel.
+readings, a tachometer that lost the wheel) fail the wheel. The accepted reading an outlier is
+judged against must be *established*: the end of a run of consistent readings spanning
+``persistence``. Against a reading that is not (after the first reading, a restart, a
+re-enabled wheel) the newer reading takes its place, since which of the two is wrong is not
+known: a wheel watched for less than ``persistence`` is not failed on outliers.
 
 **Effectiveness.** The running sums ``X`` (the modelled impulse so far) and ``Y = J Omega -
 (friction impulse so far)`` are levels: ``Y = e X + const`` for a wheel that delivers the
@@ -88,7 +92,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 import math
-from typing import Optional, Tuple
+from typing import Dict, Optional, Tuple
 
 import numpy as np
 
@@ -163,6 +167,12 @@ class HealthState:
     onset_lo: np.ndarray     #: (n,) time cusum_lo was last 0 [s], NaN: none yet
     time_residual: np.ndarray      #: (n,) time beyond on the residual [s]
     time_effectiveness: np.ndarray  #: (n,) time beyond on the effectiveness [s]
+    #: (n,) start of the run of consistent accepted readings that ends at ``stamp`` [s]
+    trusted_since: np.ndarray
+    episode_x: np.ndarray    #: (n,) modelled impulse of the episode (a time beyond) [N m s]
+    episode_y: np.ndarray    #: (n,) measured impulse of the episode [N m s]
+    episode_level: np.ndarray  #: (n,) sum of y - x since the last quiet reading [N m s]
+    episode_since: np.ndarray  #: (n,) the last quiet reading: nothing gathering [s]
 
 
 @dataclass(frozen=True)
@@ -245,7 +255,9 @@ class HealthMonitor:
             time_beyond=full(0.0), status=_frozen(np.full(n, HEALTH_OK, dtype=int)),
             seen=full(nan), carry=full(0.0), outliers=_frozen(np.zeros(n, dtype=int)),
             cusum_hi=full(0.0), cusum_lo=full(0.0), onset_hi=full(nan), onset_lo=full(nan),
-            time_residual=full(0.0), time_effectiveness=full(0.0))
+            time_residual=full(0.0), time_effectiveness=full(0.0), trusted_since=full(nan),
+            episode_x=full(0.0), episode_y=full(0.0), episode_level=full(0.0),
+            episode_since=full(nan))
 
     def restart(self, state: HealthState, clear: Optional[np.ndarray] = None) -> HealthState:
         """
@@ -329,9 +341,14 @@ class HealthMonitor:
         jump = self._inertia * d_speed
         if self._friction_on:
             jump = jump - self.friction.torque(state.speeds) * elapsed
-        outlier = valid & ~(np.abs(jump) <= self._max_rate * elapsed + self._delta)
+        beyond = valid & ~(np.abs(jump) <= self._max_rate * elapsed + self._delta)
+        # against an anchor not yet established (its consistent run of readings spans less
+        # than persistence: after the start, a restart, or a re-anchoring) the newer reading
+        # is the anchor: which of the two is wrong is not known, and neither is evidence
+        run = state.stamp - state.trusted_since
+        outlier = beyond & (run >= self._persistence) & (run > 0.0)
         accepted = taken & ~outlier
-        ok = valid & ~outlier                      # evidence
+        ok = valid & ~beyond                       # evidence
         dt = np.where(ok, elapsed, 0.0)            # 0 where no evidence: alpha 0, sums kept
         carry = np.where(outlier, x, np.where(taken, 0.0, state.carry))
         x = np.where(ok, x, 0.0)
@@ -342,15 +359,17 @@ class HealthMonitor:
         z = y - x
         window = self._window(state, -np.expm1(dt * self._minus_inv_tau), x, y, dt, z, ok)
         cusum = self._cusum(state, t, z, dt, ok, accepted)
-        back = cusum.pop('back')
-        # a glitch given back leaves no evidence; a disabled wheel gathers none
-        forget = back | ~on
+        episode = self._episode(state, x, y, z, dt, ok)
+        # a glitch given back leaves no evidence, nor do two readings that contradict; a
+        # disabled wheel gathers none
+        forget = episode.pop('back') | ~on | (beyond & ~outlier)
         if forget.any():
             for arr in window + (cusum['cusum_hi'], cusum['cusum_lo']):
                 arr[forget] = 0.0
         weight, mean_x, mean_y, var_x, cov_xy, residual = window
         eff = self._slope(var_x, cov_xy)
-        times, status = self._judge(state, t, eff, cusum, ok, outlier, forget, dt)
+        times, status = self._judge(state, t, eff, cusum, episode, ok, outlier, forget, dt,
+                                    accepted)
         turned = (status == HEALTH_FAILED) & (state.status != HEALTH_FAILED)
         newly = tuple(np.flatnonzero(turned).tolist()) if turned.any() else ()
         new = HealthState(
@@ -360,9 +379,13 @@ class HealthMonitor:
             var_x=_frozen(var_x), cov_xy=_frozen(cov_xy), residual=_frozen(residual),
             time_beyond=_frozen(times[0]), status=_frozen(status),
             seen=_frozen(np.where(taken, t, state.seen)), carry=_frozen(carry),
-            outliers=_frozen(state.outliers + outlier),
+            outliers=_frozen(state.outliers + beyond),
+            # a new run of trust: no evidence, or the first reading after outliers
+            trusted_since=_frozen(np.where((accepted & ~ok) | (ok & (state.seen > state.stamp)),
+                                           t, state.trusted_since)),
             **{k: _frozen(v) for k, v in cusum.items()},
-            time_residual=_frozen(times[1]), time_effectiveness=_frozen(times[2]))
+            time_residual=_frozen(times[1]), time_effectiveness=_frozen(times[2]),
+            **{k: _frozen(v) for k, v in episode.items()})
         return new, HealthVerdict(new.status, new.residual, eff, newly, new.outliers)
 
     def _window(self, state: HealthState, alpha: np.ndarray, x: np.ndarray, y: np.ndarray,
@@ -385,37 +408,46 @@ class HealthMonitor:
         return weight, mean_x, mean_y, var_x, cov_xy, residual
 
     def _cusum(self, state: HealthState, t: float, z: np.ndarray, dt: np.ndarray,
-               ok: np.ndarray, accepted: np.ndarray) -> dict:
-        """Advance the residual's two CUSUM sides; ``back``: the wheels whose glitch returned."""
+               ok: np.ndarray, accepted: np.ndarray) -> Dict[str, np.ndarray]:
+        """Advance the residual's two CUSUM sides and their onsets."""
         k_dt = self._max_residual * dt
         hi = np.where(ok, np.maximum(0.0, state.cusum_hi + z - k_dt), state.cusum_hi)
         lo = np.where(ok, np.maximum(0.0, state.cusum_lo - z - k_dt), state.cusum_lo)
-        delta, k = self._delta, self._max_residual
-        # a return: one interval, itself beyond the threshold, that gives back what a side
-        # beyond gathered since its onset (S + k T, T from the onset to the previous reading),
-        # within delta and half the threshold over T (friction the model does not know)
-        jump = delta + k_dt
-        t_hi = state.stamp - state.onset_hi
-        t_lo = state.stamp - state.onset_lo
-        back = ok & (
-            ((state.cusum_hi > delta) & (-z > jump)
-             & (np.abs(-z - (state.cusum_hi + k * t_hi)) <= delta + 0.5 * k * t_hi))
-            | ((state.cusum_lo > delta) & (z > jump)
-               & (np.abs(z - (state.cusum_lo + k * t_lo)) <= delta + 0.5 * k * t_lo)))
-        hi[back] = 0.0
-        lo[back] = 0.0
         # the onset: the last accepted reading at which a side was 0 (the first reading too)
         onset_hi = np.where(accepted & ((hi == 0.0) | ~ok), t, state.onset_hi)
         onset_lo = np.where(accepted & ((lo == 0.0) | ~ok), t, state.onset_lo)
         hi[accepted & ~ok] = 0.0
         lo[accepted & ~ok] = 0.0
-        return {'cusum_hi': hi, 'cusum_lo': lo, 'onset_hi': onset_hi, 'onset_lo': onset_lo,
-                'back': back}
+        return {'cusum_hi': hi, 'cusum_lo': lo, 'onset_hi': onset_hi, 'onset_lo': onset_lo}
 
-    def _judge(self, old: HealthState, t: float, eff: np.ndarray, cusum: dict,
-               ok: np.ndarray, outlier: np.ndarray, forget: np.ndarray, dt: np.ndarray
+    def _episode(self, state: HealthState, x: np.ndarray, y: np.ndarray, z: np.ndarray,
+                 dt: np.ndarray, ok: np.ndarray) -> Dict[str, np.ndarray]:
+        """
+        Add an interval to the level since the last quiet reading, and to the episode.
+
+        The level is ``sum(y - x)`` since the last accepted reading at which nothing was
+        gathering (both CUSUM sides 0, no time beyond): the reading before a disturbance.
+        ``back``: a time beyond on the residual whose level is back within ``delta + k/2 T``
+        of the path modelled from that reading (``T`` the time since it): the readings agree
+        with the model again, a glitch came back. (A lasting loss of ``u`` is never taken
+        back: the CUSUM is beyond only once ``T (u - k) > delta``.)
+        """
+        delta, k = self._delta, self._max_residual
+        level = state.episode_level + z
+        back = ok & (state.time_residual > 0.0) & (
+            np.abs(level) <= delta + 0.5 * k * (state.stamp + dt - state.episode_since))
+        going = (state.time_residual > 0.0) | (state.time_effectiveness > 0.0)
+        # the impulses of the episode after its first interval (the jump that started it
+        # may be the end of a glitch the window still holds)
+        return {'episode_x': np.where(going, state.episode_x + x, 0.0),
+                'episode_y': np.where(going, state.episode_y + y, 0.0),
+                'episode_level': level, 'episode_since': state.episode_since, 'back': back}
+
+    def _judge(self, old: HealthState, t: float, eff: np.ndarray, cusum: Dict[str, np.ndarray],
+               episode: Dict[str, np.ndarray], ok: np.ndarray, outlier: np.ndarray,
+               forget: np.ndarray, dt: np.ndarray, accepted: np.ndarray
                ) -> Tuple[Tuple[np.ndarray, ...], np.ndarray]:
-        """Advance the times beyond the threshold and the status codes of one reading."""
+        """Advance the times beyond the threshold, the episode and the status codes."""
         tau, delta = self._tau, self._delta
         hi_beyond = cusum['cusum_hi'] > delta
         lo_beyond = cusum['cusum_lo'] > delta
@@ -431,14 +463,27 @@ class HealthMonitor:
         eff_beyond = ok & excited & (eff < self._min_effectiveness)
         t_eff = np.where(eff_beyond, old.time_effectiveness + np.minimum(dt, tau),
                          np.where(ok & excited, 0.0, old.time_effectiveness))
+        # the episode's levels check what the window says (a glitch that came back leaves
+        # the window low, not the levels): delivered, or short of the threshold too
+        ep_x, ep_y = episode['episode_x'], episode['episode_y']
+        sign = np.where(ep_x < 0.0, -1.0, 1.0)
+        floor = self._min_effectiveness * np.abs(ep_x)
+        t_eff[ok & (ep_y * sign >= floor + delta)] = 0.0
+        short = ep_y * sign < floor - delta
         t_out = np.where(outlier, t - old.stamp, 0.0)
         run = outlier & (old.seen > old.stamp)     # the previous reading an outlier too
         t_res[forget] = 0.0
         t_eff[forget] = 0.0
+        over = (t_res == 0.0) & (t_eff == 0.0)     # no episode after this reading
+        ep_x[over] = 0.0
+        ep_y[over] = 0.0
+        quiet = accepted & over & (cusum['cusum_hi'] == 0.0) & (cusum['cusum_lo'] == 0.0)
+        episode['episode_level'][quiet] = 0.0
+        episode['episode_since'] = np.where(quiet, t, episode['episode_since'])
         longest = np.maximum(np.maximum(t_res, t_eff), t_out)
         status = np.where(longest > 0.0, HEALTH_SUSPECT, HEALTH_OK)
         p = self._persistence
-        failed = ((res_beyond & (t_res >= p)) | (eff_beyond & (t_eff >= p))
+        failed = ((res_beyond & (t_res >= p)) | (eff_beyond & short & (t_eff >= p))
                   | (run & (t_out >= p)))
         status[(old.status == HEALTH_FAILED) | failed] = HEALTH_FAILED
         return (longest, t_res, t_eff), status

@@ -29,8 +29,8 @@ import numpy as np
 import pytest
 from rw_allocator.config.config import config_from_parameters
 from rw_allocator.control.friction import FrictionModel
-from rw_allocator.control.health import (HEALTH_FAILED, HEALTH_OK, HealthMonitor,
-                                         HealthSettings)
+from rw_allocator.control.health import (HEALTH_FAILED, HEALTH_OK, HEALTH_SUSPECT,
+                                         HealthMonitor, HealthSettings)
 from rw_allocator.control.wheel_limits import applied_torque, WheelLimits
 from rw_allocator.runtime.allocator_runtime import (AllocatorRuntime, CommandOutput, NS,
                                                     ParameterRequest, StatusOutput)
@@ -155,18 +155,44 @@ def monitor(n=1, **settings):
                          FrictionModel.of(n, coulomb=1e-3, viscous=5e-6))
 
 
+def coasting(mon, seconds, omega=100.0, hz=10.0):
+    """Feed the monitor a wheel coasting on its modelled friction; return (state, t, speed)."""
+    on = np.ones(1, dtype=bool)
+    state, t = mon.initial(), 0.0
+    for k in range(int(round(seconds * hz)) + 1):
+        t = k / hz
+        state, _ = mon.update(state, t, np.array([omega]), np.zeros(1), on)
+        omega += -(1e-3 + 5e-6 * omega) / hz / J
+    return state, t, omega
+
+
 def test_outlier_bound_is_twice_max_torque_plus_the_resolution():
     mon = monitor()
     rate, delta = mon.outlier_bound
     assert rate.tolist() == [0.4] and delta.tolist() == [pytest.approx(0.05 * 0.2 * 0.5)]
     on = np.ones(1, dtype=bool)
-    state, _ = mon.update(mon.initial(), 0.0, np.array([100.0]), np.zeros(1), on)
+    state, t, omega = coasting(mon, 1.5)        # an anchor established for persistence
     # 0.1 s at up to 0.4 N m and 0.005 N m s: 2.25 rad/s on 0.02 kg m^2, plus the friction
-    friction = -(1e-3 + 5e-6 * 100.0) * 0.1 / J
-    inside, v = mon.update(state, 0.1, np.array([100.0 + friction + 2.24]), np.zeros(1), on)
-    assert v.outliers.tolist() == [0] and inside.stamp[0] == 0.1
-    beyond, v = mon.update(state, 0.1, np.array([100.0 + friction + 2.26]), np.zeros(1), on)
-    assert v.outliers.tolist() == [1] and beyond.stamp[0] == 0.0     # the anchor is kept
+    friction = -(1e-3 + 5e-6 * state.speeds[0]) * 0.1 / J
+    base = state.speeds[0] + friction
+    inside, v = mon.update(state, t + 0.1, np.array([base + 2.24]), np.zeros(1), on)
+    assert v.outliers.tolist() == [0] and inside.stamp[0] == t + 0.1
+    beyond, v = mon.update(state, t + 0.1, np.array([base - 2.26]), np.zeros(1), on)
+    assert v.outliers.tolist() == [1] and beyond.stamp[0] == t      # the anchor is kept
+    assert v.status[0] == HEALTH_SUSPECT
+
+
+def test_an_anchor_not_yet_established_gives_way_to_the_newer_reading():
+    # the very first readings glitched: the true ones that follow must not be outliers for
+    # ever (nor fail the wheel)
+    mon = monitor()
+    on = np.ones(1, dtype=bool)
+    state, events = mon.initial(), []
+    for k in range(60):
+        reading = 0.0 if k < 3 else 100.0
+        state, v = mon.update(state, k * 0.1, np.array([reading]), np.zeros(1), on)
+        events += v.newly_failed
+    assert events == [] and v.status[0] == HEALTH_OK and state.outliers[0] == 1
 
 
 def test_the_reading_after_an_outlier_is_judged_from_the_last_accepted_one():
