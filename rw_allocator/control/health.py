@@ -74,8 +74,8 @@ back on the modelled path of the last trusted reading, as after a tachometer tha
 read off for a while) clears both times beyond, both sides and the window.
 
 ``suspect``: some time beyond, or an outlier, below ``persistence``; ``failed``: a time
-beyond of ``persistence`` or longer, or a second outlier in a row ``persistence`` or more
-after the last accepted reading; latched (the monitor never clears it; a new
+beyond of ``persistence`` or longer over two readings at least, or a second outlier in a row
+``persistence`` or more after the last accepted reading; latched (the monitor never clears it; a new
 :meth:`HealthMonitor.initial` state does). So no single reading fails a wheel, whatever
 ``persistence``; no burst of readings spanning less than ``persistence`` fails a healthy wheel
 whose readings come back to its modelled path; and a lasting loss of a torque above ``k``
@@ -159,6 +159,8 @@ class HealthState:
     time_beyond: np.ndarray  #: (n,) the longest time beyond the threshold, or of outliers [s]
     status: np.ndarray       #: (n,) HEALTH_* codes
     seen: np.ndarray         #: (n,) time of the last reading, accepted or outlier [s], NaN
+    prev_stamp: np.ndarray   #: (n,) the accepted reading before the last, NaN: none [s]
+    prev_speeds: np.ndarray  #: (n,) its speeds [rad/s]
     carry: np.ndarray        #: (n,) modelled impulse from ``stamp`` to ``seen`` [N m s]
     outliers: np.ndarray     #: (n,) outliers counted since :meth:`HealthMonitor.initial`
     cusum_hi: np.ndarray     #: (n,) CUSUM of the impulse taken beyond the model [N m s]
@@ -169,10 +171,9 @@ class HealthState:
     time_effectiveness: np.ndarray  #: (n,) time beyond on the effectiveness [s]
     #: (n,) start of the run of consistent accepted readings that ends at ``stamp`` [s]
     trusted_since: np.ndarray
-    episode_x: np.ndarray    #: (n,) modelled impulse of the episode (a time beyond) [N m s]
-    episode_y: np.ndarray    #: (n,) measured impulse of the episode [N m s]
-    episode_level: np.ndarray  #: (n,) sum of y - x since the last quiet reading [N m s]
-    episode_since: np.ndarray  #: (n,) the last quiet reading: nothing gathering [s]
+    episode_x: np.ndarray    #: (n,) modelled impulse since the last quiet reading [N m s]
+    episode_y: np.ndarray    #: (n,) measured impulse since then [N m s]
+    episode_since: np.ndarray  #: (n,) the last quiet reading (nothing gathering) [s]
 
 
 @dataclass(frozen=True)
@@ -224,6 +225,9 @@ class HealthMonitor:
         self._min_effectiveness = 1.0 - settings.loss_threshold
         #: delta [N m s]: the smallest impulse resolved, the tachometer's allowance
         self._delta = settings.min_excitation * limits.max_torque * settings.filter_time
+        #: [N m] the drift a level may have from its modelled path: the excitation gate's
+        #: torque (min_excitation max_torque), the friction error the monitor tolerates
+        self._drift = settings.min_excitation * limits.max_torque
         #: [N m] the largest torque a wheel can take: the motor and as much friction again
         self._max_rate = 2.0 * limits.max_torque
         #: persistence less a rounding margin, so that 10 readings 0.1 s apart make 1 s
@@ -253,11 +257,11 @@ class HealthMonitor:
             stamp=full(nan), speeds=full(0.0), weight=full(0.0), mean_x=full(0.0),
             mean_y=full(0.0), var_x=full(0.0), cov_xy=full(0.0), residual=full(0.0),
             time_beyond=full(0.0), status=_frozen(np.full(n, HEALTH_OK, dtype=int)),
-            seen=full(nan), carry=full(0.0), outliers=_frozen(np.zeros(n, dtype=int)),
+            seen=full(nan), prev_stamp=full(nan), prev_speeds=full(0.0), carry=full(0.0),
+            outliers=_frozen(np.zeros(n, dtype=int)),
             cusum_hi=full(0.0), cusum_lo=full(0.0), onset_hi=full(nan), onset_lo=full(nan),
             time_residual=full(0.0), time_effectiveness=full(0.0), trusted_since=full(nan),
-            episode_x=full(0.0), episode_y=full(0.0), episode_level=full(0.0),
-            episode_since=full(nan))
+            episode_x=full(0.0), episode_y=full(0.0), episode_since=full(nan))
 
     def restart(self, state: HealthState, clear: Optional[np.ndarray] = None) -> HealthState:
         """
@@ -341,12 +345,23 @@ class HealthMonitor:
         jump = self._inertia * d_speed
         if self._friction_on:
             jump = jump - self.friction.torque(state.speeds) * elapsed
-        beyond = valid & ~(np.abs(jump) <= self._max_rate * elapsed + self._delta)
         # against an anchor not yet established (its consistent run of readings spans less
         # than persistence: after the start, a restart, or a re-anchoring) the newer reading
         # is the anchor: which of the two is wrong is not known, and neither is evidence
         run = state.stamp - state.trusted_since
-        outlier = beyond & (run >= self._persistence) & (run > 0.0)
+        # a reading that agrees with the accepted one before the last (by half the margin it
+        # misses the last by, or better: a jump that really happened misses both alike) says
+        # the last was a glitch, one a slow tachometer's wide bound let in
+        bound = self._max_rate * elapsed + self._delta
+        miss = np.abs(jump) / bound
+        beyond = valid & ~(miss <= 1.0)
+        before = self._inertia * (speeds - state.prev_speeds)
+        since_prev = t - state.prev_stamp
+        if self._friction_on:
+            before = before - self.friction.torque(state.prev_speeds) * since_prev
+        miss_before = np.abs(before) / (self._max_rate * since_prev + self._delta)
+        agrees = (miss_before <= 1.0) & (miss_before < 0.5 * miss)     # NaN: no
+        outlier = beyond & (run >= self._persistence) & (run > 0.0) & ~agrees
         accepted = taken & ~outlier
         ok = valid & ~beyond                       # evidence
         dt = np.where(ok, elapsed, 0.0)            # 0 where no evidence: alpha 0, sums kept
@@ -359,7 +374,7 @@ class HealthMonitor:
         z = y - x
         window = self._window(state, -np.expm1(dt * self._minus_inv_tau), x, y, dt, z, ok)
         cusum = self._cusum(state, t, z, dt, ok, accepted)
-        episode = self._episode(state, x, y, z, dt, ok)
+        episode = self._episode(state, x, y, dt, ok)
         # a glitch given back leaves no evidence, nor do two readings that contradict; a
         # disabled wheel gathers none
         forget = episode.pop('back') | ~on | (beyond & ~outlier)
@@ -379,6 +394,10 @@ class HealthMonitor:
             var_x=_frozen(var_x), cov_xy=_frozen(cov_xy), residual=_frozen(residual),
             time_beyond=_frozen(times[0]), status=_frozen(status),
             seen=_frozen(np.where(taken, t, state.seen)), carry=_frozen(carry),
+            prev_stamp=_frozen(np.where(accepted, np.where(ok, state.stamp, math.nan),
+                                        state.prev_stamp)),
+            prev_speeds=_frozen(np.where(accepted, np.where(ok, state.speeds, 0.0),
+                                         state.prev_speeds)),
             outliers=_frozen(state.outliers + beyond),
             # a new run of trust: no evidence, or the first reading after outliers
             trusted_since=_frozen(np.where((accepted & ~ok) | (ok & (state.seen > state.stamp)),
@@ -420,28 +439,29 @@ class HealthMonitor:
         lo[accepted & ~ok] = 0.0
         return {'cusum_hi': hi, 'cusum_lo': lo, 'onset_hi': onset_hi, 'onset_lo': onset_lo}
 
-    def _episode(self, state: HealthState, x: np.ndarray, y: np.ndarray, z: np.ndarray,
-                 dt: np.ndarray, ok: np.ndarray) -> Dict[str, np.ndarray]:
+    def _episode(self, state: HealthState, x: np.ndarray, y: np.ndarray, dt: np.ndarray,
+                 ok: np.ndarray) -> Dict[str, np.ndarray]:
         """
-        Add an interval to the level since the last quiet reading, and to the episode.
+        Add an interval to the impulses since the last quiet reading.
 
-        The level is ``sum(y - x)`` since the last accepted reading at which nothing was
-        gathering (both CUSUM sides 0, no time beyond): the reading before a disturbance.
-        ``back``: a time beyond on the residual whose level is back within ``delta + k/2 T``
-        of the path modelled from that reading (``T`` the time since it): the readings agree
-        with the model again, a glitch came back. (A lasting loss of ``u`` is never taken
-        back: the CUSUM is beyond only once ``T (u - k) > delta``.)
+        Quiet: an accepted reading at which nothing was gathering (both CUSUM sides 0, no
+        time beyond, the level ``sum(y - x)`` since the one before within ``delta + a T``,
+        ``a = min_excitation max_torque``, ``T`` the time since it): the reading before a
+        disturbance. ``back``: a time beyond on the residual, and one interval, itself
+        beyond the threshold, that puts the level back within ``delta + k/2 T`` of the path
+        modelled from the quiet reading (which may be a little into a glitch): the readings
+        jumped back to the model, a glitch came back. (A lasting loss of ``u`` is never taken
+        back: the CUSUM is beyond only once ``T (u - k) > delta``, so its level is beyond
+        ``delta + k T``; and a wheel that takes nothing while its command turns, its modelled
+        impulse summing back to zero, does not jump.)
         """
-        delta, k = self._delta, self._max_residual
-        level = state.episode_level + z
-        back = ok & (state.time_residual > 0.0) & (
-            np.abs(level) <= delta + 0.5 * k * (state.stamp + dt - state.episode_since))
-        going = (state.time_residual > 0.0) | (state.time_effectiveness > 0.0)
-        # the impulses of the episode after its first interval (the jump that started it
-        # may be the end of a glitch the window still holds)
-        return {'episode_x': np.where(going, state.episode_x + x, 0.0),
-                'episode_y': np.where(going, state.episode_y + y, 0.0),
-                'episode_level': level, 'episode_since': state.episode_since, 'back': back}
+        ep_x, ep_y = state.episode_x + x, state.episode_y + y
+        k = self._max_residual
+        back = ok & (state.time_residual > 0.0) & (np.abs(y - x) > self._delta + k * dt) & (
+            np.abs(ep_y - ep_x) <= self._delta + 0.5 * k * (state.stamp + dt
+                                                            - state.episode_since))
+        return {'episode_x': ep_x, 'episode_y': ep_y, 'episode_since': state.episode_since,
+                'back': back}
 
     def _judge(self, old: HealthState, t: float, eff: np.ndarray, cusum: Dict[str, np.ndarray],
                episode: Dict[str, np.ndarray], ok: np.ndarray, outlier: np.ndarray,
@@ -463,8 +483,8 @@ class HealthMonitor:
         eff_beyond = ok & excited & (eff < self._min_effectiveness)
         t_eff = np.where(eff_beyond, old.time_effectiveness + np.minimum(dt, tau),
                          np.where(ok & excited, 0.0, old.time_effectiveness))
-        # the episode's levels check what the window says (a glitch that came back leaves
-        # the window low, not the levels): delivered, or short of the threshold too
+        # the impulses since the quiet reading check what the window says (a glitch that came
+        # back leaves the window low, not the levels): delivered, or short of it too
         ep_x, ep_y = episode['episode_x'], episode['episode_y']
         sign = np.where(ep_x < 0.0, -1.0, 1.0)
         floor = self._min_effectiveness * np.abs(ep_x)
@@ -474,16 +494,21 @@ class HealthMonitor:
         run = outlier & (old.seen > old.stamp)     # the previous reading an outlier too
         t_res[forget] = 0.0
         t_eff[forget] = 0.0
-        over = (t_res == 0.0) & (t_eff == 0.0)     # no episode after this reading
-        ep_x[over] = 0.0
-        ep_y[over] = 0.0
-        quiet = accepted & over & (cusum['cusum_hi'] == 0.0) & (cusum['cusum_lo'] == 0.0)
-        episode['episode_level'][quiet] = 0.0
+        # quiet: nothing gathering, and the level on the path from the last quiet reading
+        # (a displacement the CUSUM forgot, a glitch that lasts, keeps the older one)
+        drift = np.abs(ep_y - ep_x) > delta + self._drift * (t - episode['episode_since'])
+        # (what was forgotten starts afresh from this reading)
+        quiet = accepted & (forget | ((t_res == 0.0) & (t_eff == 0.0) & ~drift
+                                      & (cusum['cusum_hi'] == 0.0) & (cusum['cusum_lo'] == 0.0)))
+        ep_x[quiet] = 0.0
+        ep_y[quiet] = 0.0
         episode['episode_since'] = np.where(quiet, t, episode['episode_since'])
         longest = np.maximum(np.maximum(t_res, t_eff), t_out)
         status = np.where(longest > 0.0, HEALTH_SUSPECT, HEALTH_OK)
         p = self._persistence
-        failed = ((res_beyond & (t_res >= p)) | (eff_beyond & short & (t_eff >= p))
+        # two readings at least: no single one fails a wheel, whatever its interval
+        failed = ((res_beyond & (t_res >= p) & (old.time_residual > 0.0))
+                  | (eff_beyond & short & (t_eff >= p) & (old.time_effectiveness > 0.0))
                   | (run & (t_out >= p)))
         status[(old.status == HEALTH_FAILED) | failed] = HEALTH_FAILED
         return (longest, t_res, t_eff), status

@@ -232,10 +232,13 @@ def test_runaway_drive_flagged_from_the_residual_without_excitation():
     assert res[-1] == pytest.approx([0.1, 0.1], rel=0.05)
 
 
-def test_persistence_zero_fails_at_the_first_reading_beyond():
+def test_persistence_zero_fails_at_the_second_reading_beyond():
+    # no single reading fails a wheel, whatever the persistence: the first reading beyond
+    # makes it suspect, the next one beyond fails it
     mon = monitor(1, persistence=0.0)
     t, status, _, _, events = run(mon, np.zeros(1))
-    assert not np.any(status == HEALTH_SUSPECT)
+    suspect = t[status[:, 0] == HEALTH_SUSPECT]
+    assert suspect.size == 1 and events[0][0] == pytest.approx(suspect[0] + DT)
     assert T_FAIL < events[0][0] <= T_FAIL + 0.5 + DT
 
 
@@ -251,16 +254,19 @@ def test_disabled_wheel_not_judged_and_failure_stays_latched():
     state = mon.initial()
     on = np.array([True, True])
     state, _ = mon.update(state, 0.0, np.zeros(2), np.zeros(2), on)
-    # wheel 0 gets 0.2 N m and does not move: failed at once; wheel 1 follows its torque
+    # wheel 0 gets 0.2 N m and does not move: failed at the second reading (no single one
+    # fails a wheel); wheel 1 follows its torque
     state, v = mon.update(state, 0.1, np.array([0.0, 1.0]), np.array([0.2, 0.2]), on)
+    assert v.newly_failed == () and list(v.status) == [HEALTH_SUSPECT, HEALTH_OK]
+    state, v = mon.update(state, 0.2, np.array([0.0, 2.0]), np.array([0.2, 0.2]), on)
     assert v.newly_failed == (0,)
     assert list(v.status) == [HEALTH_FAILED, HEALTH_OK]
     off = np.array([False, False])
-    state, v = mon.update(state, 0.2, np.array([0.0, 0.5]), np.array([0.0, 0.1]), off)
+    state, v = mon.update(state, 0.3, np.array([0.0, 1.5]), np.array([0.0, 0.1]), off)
     assert v.newly_failed == ()
     assert list(v.status) == [HEALTH_FAILED, HEALTH_OK]      # wheel 1 did not follow: no matter
     assert np.all(np.isnan(v.effectiveness)) and np.all(v.residual == 0.0)
-    state, v = mon.update(state, 0.3, np.array([0.0, 1.0]), np.array([0.1, 0.1]), on)
+    state, v = mon.update(state, 0.4, np.array([0.0, 2.0]), np.array([0.1, 0.1]), on)
     assert v.newly_failed == ()
     assert list(v.status) == [HEALTH_FAILED, HEALTH_OK]
 
