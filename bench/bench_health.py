@@ -69,8 +69,7 @@ from typing import Dict, List, Optional, Sequence, Tuple
 from benchlib import machine_report, median, parse_args, print_report, Table, unit_vectors
 import numpy as np
 from rw_allocator.control.friction import FrictionModel
-from rw_allocator.control.health import (HEALTH_FAILED, HEALTH_SUSPECT, HealthMonitor,
-                                         HealthSettings)
+from rw_allocator.control.health import HEALTH_SUSPECT, HealthMonitor, HealthSettings
 from rw_allocator.control.wheel_limits import applied_torque, WheelLimits
 from rw_allocator.sim.loop import Scenario, simulate, WheelFailure
 from rw_allocator.sim.result import SimResult
@@ -274,7 +273,7 @@ def false_alarm_table(results: Sequence[Result], persistence: float) -> Table:
                   notes=['glitches: ' + ', '.join(
                       f'{g} {sum(r.glitches[g] for r in results):,}' for g in GLITCHES)
                       + f' (bursts span less than persistence, {persistence:g} s);',
-                      'outliers: readings the monitor found beyond the wheel\'s physics and '
+                      "outliers: readings the monitor found beyond the wheel's physics and "
                       'did not take as evidence.'])
     for rate in RATES:
         mine = [r for r in results if r.run.rate == rate]
@@ -311,7 +310,7 @@ def latency_table(results: Sequence[Result], persistence: float) -> Table:
     table = Table(f'Detection latency of a real failure (failure at a random time in '
                   f'[{FAIL_FROM:g}, {FAIL_TO:g}] s, glitches and all, {FAIL_AFTER:g} s after it)',
                   ['failure', 'tach Hz', 'wheels', 'missed', 'early (false)',
-                   'median s', 'max s', f'within P + 2 periods'],
+                   'median s', 'max s', 'within P + 2 periods'],
                   notes=[f'latency: detection time less failure time; P: persistence '
                          f'({persistence:g} s); missed: not detected in {FAIL_AFTER:g} s; '
                          'early: failed before the failure (a false alarm);',
@@ -338,7 +337,7 @@ LOOP_QUICK = {'nominal_seconds': 2.0e3, 'failures': 4}
 
 #: Failure kinds of the latency table: (label, WheelFailure kind, factor).
 LOOP_KINDS = (('stuck', 'stuck', 0.0), ('no torque', 'no_torque', 0.0),
-         ('50 % torque loss', 'degraded', 0.5))
+              ('50 % torque loss', 'degraded', 0.5))
 
 FAIL_DURATION = 260.0  #: length of a failure run: the 90 deg slew ends near 182 s [s]
 FAIL_WINDOW = 150.0    #: failures happen in [5, this] s of the slew [s]

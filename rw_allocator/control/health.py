@@ -75,8 +75,8 @@ read off for a while) clears both times beyond, both sides and the window.
 
 ``suspect``: some time beyond, or an outlier, below ``persistence``; ``failed``: a time
 beyond of ``persistence`` or longer over two readings at least, or a second outlier in a row
-``persistence`` or more after the last accepted reading; latched (the monitor never clears it; a new
-:meth:`HealthMonitor.initial` state does). So no single reading fails a wheel, whatever
+``persistence`` or more after the last accepted reading; latched (the monitor never clears
+it; a new :meth:`HealthMonitor.initial` state does). So no single reading fails a wheel, whatever
 ``persistence``; no burst of readings spanning less than ``persistence`` fails a healthy wheel
 whose readings come back to its modelled path; and a lasting loss of a torque above ``k``
 fails it about ``persistence`` after the loss. Disabled wheels gather no evidence: their
@@ -174,6 +174,8 @@ class HealthState:
     episode_x: np.ndarray    #: (n,) modelled impulse since the last quiet reading [N m s]
     episode_y: np.ndarray    #: (n,) measured impulse since then [N m s]
     episode_since: np.ndarray  #: (n,) the last quiet reading (nothing gathering) [s]
+    #: (n,) bool, an interval since it was a jump by itself beyond the threshold
+    episode_jumped: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -261,7 +263,8 @@ class HealthMonitor:
             outliers=_frozen(np.zeros(n, dtype=int)),
             cusum_hi=full(0.0), cusum_lo=full(0.0), onset_hi=full(nan), onset_lo=full(nan),
             time_residual=full(0.0), time_effectiveness=full(0.0), trusted_since=full(nan),
-            episode_x=full(0.0), episode_y=full(0.0), episode_since=full(nan))
+            episode_x=full(0.0), episode_y=full(0.0), episode_since=full(nan),
+            episode_jumped=_frozen(np.zeros(n, dtype=bool)))
 
     def restart(self, state: HealthState, clear: Optional[np.ndarray] = None) -> HealthState:
         """
@@ -447,21 +450,26 @@ class HealthMonitor:
         Quiet: an accepted reading at which nothing was gathering (both CUSUM sides 0, no
         time beyond, the level ``sum(y - x)`` since the one before within ``delta + a T``,
         ``a = min_excitation max_torque``, ``T`` the time since it): the reading before a
-        disturbance. ``back``: a time beyond on the residual, and one interval, itself
-        beyond the threshold, that puts the level back within ``delta + k/2 T`` of the path
-        modelled from the quiet reading (which may be a little into a glitch): the readings
-        jumped back to the model, a glitch came back. (A lasting loss of ``u`` is never taken
+        disturbance. ``back``: the level back within ``delta + k/2 T`` of the path modelled
+        from the quiet reading (which may be a little into a glitch), by one interval itself
+        beyond the threshold from beyond ``delta``, or while a time beyond on the residual
+        runs that began with such a jump: the readings came back to the model, a glitch ended
+        (the truth may also have caught up with a reading that froze). (A lasting loss of ``u`` is never taken
         back: the CUSUM is beyond only once ``T (u - k) > delta``, so its level is beyond
         ``delta + k T``; and a wheel that takes nothing while its command turns, its modelled
         impulse summing back to zero, does not jump.)
         """
         ep_x, ep_y = state.episode_x + x, state.episode_y + y
         k = self._max_residual
-        back = ok & (state.time_residual > 0.0) & (np.abs(y - x) > self._delta + k * dt) & (
-            np.abs(ep_y - ep_x) <= self._delta + 0.5 * k * (state.stamp + dt
-                                                            - state.episode_since))
+        # (np.abs(NaN) <= ... is False: nothing to give back before a quiet reading)
+        held = state.stamp - state.episode_since
+        jump = ok & (np.abs(y - x) > self._delta + k * dt)
+        on_path = np.abs(ep_y - ep_x) <= self._delta + 0.5 * k * (held + dt)
+        back = ok & on_path & (
+            (jump & (np.abs(state.episode_y - state.episode_x) > self._delta))
+            | (state.episode_jumped & (state.time_residual > 0.0)))
         return {'episode_x': ep_x, 'episode_y': ep_y, 'episode_since': state.episode_since,
-                'back': back}
+                'episode_jumped': state.episode_jumped | jump, 'back': back}
 
     def _judge(self, old: HealthState, t: float, eff: np.ndarray, cusum: Dict[str, np.ndarray],
                episode: Dict[str, np.ndarray], ok: np.ndarray, outlier: np.ndarray,
@@ -502,6 +510,7 @@ class HealthMonitor:
                                       & (cusum['cusum_hi'] == 0.0) & (cusum['cusum_lo'] == 0.0)))
         ep_x[quiet] = 0.0
         ep_y[quiet] = 0.0
+        episode['episode_jumped'] = episode['episode_jumped'] & ~quiet
         episode['episode_since'] = np.where(quiet, t, episode['episode_since'])
         longest = np.maximum(np.maximum(t_res, t_eff), t_out)
         status = np.where(longest > 0.0, HEALTH_SUSPECT, HEALTH_OK)

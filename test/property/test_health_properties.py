@@ -44,7 +44,7 @@ from hypothesis import given, settings, strategies as st
 import numpy as np
 import pytest
 from rw_allocator.control.friction import FrictionModel
-from rw_allocator.control.health import HEALTH_FAILED, HealthMonitor, HealthSettings
+from rw_allocator.control.health import HealthMonitor, HealthSettings
 from rw_allocator.control.wheel_limits import WheelLimits
 
 pytestmark = pytest.mark.fuzzable
@@ -64,7 +64,7 @@ def monitor(**settings):
 
 @st.composite
 def traces(draw):
-    """A healthy wheel's trace: rate, speeds, the torque held before each reading."""
+    """Draw a healthy wheel's trace: rate, speeds, the torque held before each reading."""
     hz = draw(st.sampled_from([2.0, 5.0, 10.0, 20.0, 50.0, 100.0]))
     omega = draw(st.floats(-180.0, 180.0))
     scale = draw(st.floats(0.5, 1.5))
