@@ -420,7 +420,8 @@ PARAMETERS: Tuple[ParamSpec, ...] = (
               'Fraction of max_torque below which a command says nothing about the wheel '
               '(its effectiveness is not estimated); times max_torque and health.filter_time '
               "it is the tachometer's allowance in the outlier bound (a reading whose speed "
-              'change needs more than 2 max_torque is not evidence).', min=0.0, max=1.0, exclusive_min=True),
+              'change needs more than 2 max_torque is not evidence).', min=0.0, max=1.0,
+              exclusive_min=True),
     ParamSpec('enabled', 'bool[]', (), '',
               'Which wheels may be commanded, one per wheel; a disabled (failed) wheel gets no '
               'command and the allocation uses the others; empty list: all enabled.'),

@@ -454,10 +454,10 @@ class HealthMonitor:
         from the quiet reading (which may be a little into a glitch), by one interval itself
         beyond the threshold from beyond ``delta``, or while a time beyond on the residual
         runs that began with such a jump: the readings came back to the model, a glitch ended
-        (the truth may also have caught up with a reading that froze). (A lasting loss of ``u`` is never taken
-        back: the CUSUM is beyond only once ``T (u - k) > delta``, so its level is beyond
-        ``delta + k T``; and a wheel that takes nothing while its command turns, its modelled
-        impulse summing back to zero, does not jump.)
+        (the truth may also have caught up with a reading that froze). (A lasting loss of
+        ``u`` is never taken back: the CUSUM is beyond only once ``T (u - k) > delta``, so its
+        level is beyond ``delta + k T``; and a wheel that takes nothing while its command
+        turns, its modelled impulse summing back to zero, does not jump.)
         """
         ep_x, ep_y = state.episode_x + x, state.episode_y + y
         k = self._max_residual
