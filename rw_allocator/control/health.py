@@ -67,20 +67,23 @@ beyond: the residual's starts at the side's onset (at most ``filter_time`` befor
 reading), then grows by the interval (at most ``filter_time``) and is cleared by a reading
 within the threshold; the effectiveness's grows by the interval on an excited reading beyond,
 is cleared by an excited reading within, and kept by one without excitation (no evidence
-either way). A **return** forgives a glitch: one interval, itself beyond the threshold, whose
-``z`` gives back what a CUSUM side beyond has gathered since its onset (within ``delta`` plus
-``k / 2`` per second since the onset, for friction the model does not know: the readings are
-back on the modelled path of the last trusted reading, as after a tachometer that froze or
-read off for a while) clears both times beyond, both sides and the window.
+either way); it fails a wheel only when the impulses since the last quiet reading (over the
+intervals that were no jump) agree, and is cleared when they say the torque was taken. A
+**return** forgives a glitch: when the level ``sum(y - x)`` since the last *quiet* reading
+(nothing gathering, the level on its path) is back within
+``delta`` plus ``k / 2`` per second of the path modelled from it, by one interval that is
+itself a jump beyond the threshold, or while a time beyond runs that began with such a jump
+(the readings are back on the modelled path, as after a tachometer that froze or read off for
+a while), both times beyond, both CUSUM sides and the window are cleared.
 
 ``suspect``: some time beyond, or an outlier, below ``persistence``; ``failed``: a time
 beyond of ``persistence`` or longer over two readings at least, or a second outlier in a row
 ``persistence`` or more after the last accepted reading; latched (the monitor never clears
-it; a new :meth:`HealthMonitor.initial` state does). So no single reading fails a wheel, whatever
-``persistence``; no burst of readings spanning less than ``persistence`` fails a healthy wheel
-whose readings come back to its modelled path; and a lasting loss of a torque above ``k``
-fails it about ``persistence`` after the loss. Disabled wheels gather no evidence: their
-window, residual, sums and times beyond are cleared, a latched failure stays.
+it; a new :meth:`HealthMonitor.initial` state does). So no single reading fails a wheel,
+whatever ``persistence``; no burst of readings spanning less than ``persistence`` fails a
+healthy wheel whose readings come back to its modelled path; and a lasting loss of a torque
+above ``k`` fails it about ``persistence`` after the loss. Disabled wheels gather no
+evidence: their window, residual, sums and times beyond are cleared, a latched failure stays.
 
 Everything is per wheel, vectorized, and pure: :meth:`HealthMonitor.update` takes a
 :class:`HealthState` and returns a new one with a :class:`HealthVerdict`. The settings'
@@ -176,6 +179,8 @@ class HealthState:
     episode_since: np.ndarray  #: (n,) the last quiet reading (nothing gathering) [s]
     #: (n,) bool, an interval since it was a jump by itself beyond the threshold
     episode_jumped: np.ndarray
+    smooth_x: np.ndarray     #: (n,) episode_x over the intervals that were no jump [N m s]
+    smooth_y: np.ndarray     #: (n,) episode_y over the same intervals [N m s]
 
 
 @dataclass(frozen=True)
@@ -264,7 +269,8 @@ class HealthMonitor:
             cusum_hi=full(0.0), cusum_lo=full(0.0), onset_hi=full(nan), onset_lo=full(nan),
             time_residual=full(0.0), time_effectiveness=full(0.0), trusted_since=full(nan),
             episode_x=full(0.0), episode_y=full(0.0), episode_since=full(nan),
-            episode_jumped=_frozen(np.zeros(n, dtype=bool)))
+            episode_jumped=_frozen(np.zeros(n, dtype=bool)), smooth_x=full(0.0),
+            smooth_y=full(0.0))
 
     def restart(self, state: HealthState, clear: Optional[np.ndarray] = None) -> HealthState:
         """
@@ -468,8 +474,13 @@ class HealthMonitor:
         back = ok & on_path & (
             (jump & (np.abs(state.episode_y - state.episode_x) > self._delta))
             | (state.episode_jumped & (state.time_residual > 0.0)))
+        # the effectiveness is checked on the smooth intervals only: a loss of torque does
+        # not jump, a glitch's departure or return does
+        smooth = ~jump
         return {'episode_x': ep_x, 'episode_y': ep_y, 'episode_since': state.episode_since,
-                'episode_jumped': state.episode_jumped | jump, 'back': back}
+                'episode_jumped': state.episode_jumped | jump,
+                'smooth_x': state.smooth_x + np.where(smooth, x, 0.0),
+                'smooth_y': state.smooth_y + np.where(smooth, y, 0.0), 'back': back}
 
     def _judge(self, old: HealthState, t: float, eff: np.ndarray, cusum: Dict[str, np.ndarray],
                episode: Dict[str, np.ndarray], ok: np.ndarray, outlier: np.ndarray,
@@ -494,10 +505,11 @@ class HealthMonitor:
         # the impulses since the quiet reading check what the window says (a glitch that came
         # back leaves the window low, not the levels): delivered, or short of it too
         ep_x, ep_y = episode['episode_x'], episode['episode_y']
-        sign = np.where(ep_x < 0.0, -1.0, 1.0)
-        floor = self._min_effectiveness * np.abs(ep_x)
-        t_eff[ok & (ep_y * sign >= floor + delta)] = 0.0
-        short = ep_y * sign < floor - delta
+        sm_x, sm_y = episode['smooth_x'], episode['smooth_y']
+        sign = np.where(sm_x < 0.0, -1.0, 1.0)
+        floor = self._min_effectiveness * np.abs(sm_x)
+        t_eff[ok & (sm_y * sign >= floor + delta)] = 0.0
+        short = sm_y * sign < floor - delta
         t_out = np.where(outlier, t - old.stamp, 0.0)
         run = outlier & (old.seen > old.stamp)     # the previous reading an outlier too
         t_res[forget] = 0.0
@@ -508,8 +520,8 @@ class HealthMonitor:
         # (what was forgotten starts afresh from this reading)
         quiet = accepted & (forget | ((t_res == 0.0) & (t_eff == 0.0) & ~drift
                                       & (cusum['cusum_hi'] == 0.0) & (cusum['cusum_lo'] == 0.0)))
-        ep_x[quiet] = 0.0
-        ep_y[quiet] = 0.0
+        for arr in (ep_x, ep_y, sm_x, sm_y):
+            arr[quiet] = 0.0
         episode['episode_jumped'] = episode['episode_jumped'] & ~quiet
         episode['episode_since'] = np.where(quiet, t, episode['episode_since'])
         longest = np.maximum(np.maximum(t_res, t_eff), t_out)
