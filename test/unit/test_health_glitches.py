@@ -111,11 +111,20 @@ def test_a_single_zero_reading_at_10_hz_fails_no_wheel():
     assert rt.diagnostics_at(t + 2).key_values['health_outliers'] == '0'
 
 
-@pytest.mark.parametrize('spike', [300.0, -300.0, 1e6])
+@pytest.mark.parametrize('spike', [300.0, -300.0])
 def test_a_single_spike_at_50_hz_fails_no_wheel(spike):
     rt, out, _ = coast(50.0, 4.0, {100: {5: COAST[5] + spike}})
     assert_all_healthy(rt, out)
     assert rt.snapshot.health.outliers.tolist() == [0, 0, 0, 0, 0, 1]
+
+
+def test_a_spike_beyond_speed_plausibility_is_rejected_before_the_monitor_sees_it():
+    # 1e6 rad/s is beyond speed_plausibility x max_speed: the reading is refused at the
+    # input (rejected.implausible), so the monitor has no outlier to count
+    rt, out, t = coast(50.0, 4.0, {100: {5: COAST[5] + 1e6}})
+    assert_all_healthy(rt, out)
+    assert rt.snapshot.health.outliers.tolist() == [0] * 6
+    assert rt.diagnostics_at(t).key_values['rejected.implausible'] == '1'
 
 
 @pytest.mark.parametrize('gain', [0.0, 0.5])
