@@ -1044,7 +1044,9 @@ class AllocationStep:
         tau = sub.tau
         if self._controlled is None:
             env = float(sub.torque.utilization(c))
-            util = env if sub.torque.law == 'linf' else float(sub.torque.single(c)[1])
+            # saturate: only the utilization is read, and a huge command must not raise
+            util = env if sub.torque.law == 'linf' else float(
+                sub.torque.single(c, saturate=True)[1])
         else:
             env = sub.bounded.gauge(c, -tau, tau)
             util = env if self.settings.law == 'linf' else float(

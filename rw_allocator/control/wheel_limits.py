@@ -149,6 +149,12 @@ class WheelLimits:
         return WheelLimits(**{name: _frozen(getattr(self, name)[i].copy()) for name in _FIELDS})
 
 
+#: Headroom to ``max_speed`` or ``max_momentum`` below this fraction of the limit is rounding,
+#: not room: a speed predicted from a reading and the torques since it (a sum of floats) may
+#: sit a few ulps below a limit the wheel has reached, and an outward torque of that size is
+#: one the wheel's own limiting takes away.
+ROOM_ROUNDING = 64.0 * 2.0 ** -52
+
 #: The limits of a wheel, in field order.
 _FIELDS = ('max_torque', 'min_torque', 'power_limit', 'max_speed', 'max_momentum', 'inertia')
 
@@ -228,7 +234,8 @@ def torque_bounds(limits: WheelLimits, speeds: Optional[np.ndarray],
             turn = j * den / (2.0 * dt)
             if turn < inward:
                 inward, in_by = turn, BOUND_POWER
-        cap = (room - j * a) / dt
+        left = room - j * a
+        cap = (left if left > ROOM_ROUNDING * room else 0.0) / dt
         if cap < outward:
             outward, out_by = (cap if cap > 0.0 else 0.0), room_by
         back = (room + j * a) / dt                  # through zero, then out to the room

@@ -46,6 +46,7 @@ import pytest
 from rw_allocator.allocation.bounded import BoundedAllocator
 from rw_allocator.control.step import AllocationStep, StepInputs, StepSettings
 from rw_allocator.control.wheel_limits import applied_torque, torque_bounds, WheelLimits
+from rw_allocator.geometry.linalg import SPAN_TOL
 from rw_allocator.geometry.wheel_array import WheelArray
 from wheel_plant import violations
 
@@ -113,6 +114,9 @@ def examples(draw):
     if m:
         control = rng.normal(size=(m, 3))
         control /= np.linalg.norm(control, axis=1)[:, None]
+        # rows that are dependent to SPAN_TOL are refused (test_bounded.py): not drawn here
+        sv = np.linalg.svd(control, compute_uv=False)
+        assume(sv[-1] > 10.0 * SPAN_TOL * sv[0])
     tau = array.tau_max
     if draw(st.booleans()):
         lo, hi = synthetic_box(rng, tau)

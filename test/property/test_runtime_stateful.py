@@ -577,9 +577,21 @@ class RuntimeMachine(RuleBasedStateMachine):
     def _then_speeds(self, data):
         w = data.draw(st.lists(st.floats(-300.0, 300.0), min_size=self.config.n,
                                max_size=self.config.n))
-        assert self._rejections(self._seen(self.rt.handle_speed_array(
-            self.now, Float64MultiArray(data=w)))) == []
+        got = self._rejections(self._seen(self.rt.handle_speed_array(
+            self.now, Float64MultiArray(data=w))))
+        if self._implausible(w):
+            assert got == ['implausible'] and self.rt.snapshot.speeds is None
+            self.speeds_t = self.speeds_w = None
+            return
+        assert got == []
         self.speeds_t, self.speeds_w = self.now, np.asarray(w, dtype=float)
+
+    def _implausible(self, w) -> bool:
+        """Tell whether a wheel is beyond speed_plausibility x its top speed."""
+        cfg = self.config
+        top = cfg.h_max / cfg.inertia
+        top = np.where((cfg.max_speed > 0) & (cfg.max_speed < top), cfg.max_speed, top)
+        return bool(np.any(np.abs(w) > cfg.speed_plausibility * top))
 
     def _then_feedforward(self, data):
         ff = [0.01, 0.0, -0.02]
@@ -770,9 +782,7 @@ class RuntimeMachine(RuleBasedStateMachine):
         if kind == 'absurd':
             w[data.draw(st.integers(0, n - 1))] = data.draw(st.sampled_from([1e102, -1e20]))
         # a wheel beyond speed_plausibility x its top speed is not a wheel's reading
-        top = cfg.h_max / cfg.inertia
-        top = np.where((cfg.max_speed > 0) & (cfg.max_speed < top), cfg.max_speed, top)
-        implausible = bool(np.any(np.abs(w) > cfg.speed_plausibility * top))
+        implausible = self._implausible(w)
         expect, t = None, 0
         if kind == 'array':
             out = self.call(self.rt.handle_speed_array, Float64MultiArray(data=w))

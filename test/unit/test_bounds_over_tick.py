@@ -141,3 +141,17 @@ def test_the_step_holds_over_a_ten_second_period_on_random_commands():
                                        dt=10.0))
         bad += int(violations(u, speeds, 10.0, 10, lim).any())
     assert bad == 0
+
+
+@pytest.mark.parametrize('below', [0, 1, 4, 20])     # ulps of max_speed below it
+def test_a_speed_within_rounding_of_max_speed_has_no_outward_room(below):
+    # a speed predicted from a reading and the torques since it sat 1 ulp below 190 rad/s,
+    # where the wheel was at 190: an outward 8.9e-15 N m was allowed, and zeroed by the
+    # wheel's own limiting
+    w = 190.0
+    for _ in range(below):
+        w = math.nextafter(w, 0.0)
+    b = torque_bounds(one(max_speed=190.0), np.array([w]), 0.1)
+    assert b.hi[0] == 0.0 and b.lo[0] < 0.0
+    room = torque_bounds(one(max_speed=190.0), np.array([189.999]), 0.1)
+    assert room.hi[0] == pytest.approx(J * 0.001 / 0.1, rel=1e-6)     # real room is kept

@@ -459,3 +459,21 @@ def lp_gauge(A, c, lo, hi):
                   method='highs')
     assert res.status == 0
     return 1.0 / float(res.x[-1])
+
+
+@pytest.mark.parametrize('law', ['linf', 'l2', 'blend'])
+@pytest.mark.parametrize('magnitude', [1e3, 1e300, 1.7e308])
+@pytest.mark.parametrize('limit', ['power', 'momentum'])
+def test_a_huge_command_under_the_bounds_is_scaled_not_refused(law, magnitude, limit):
+    # the report's L2 utilization of a 1e300 N m command overflowed the unsaturated law
+    arr = WheelArray.symmetric(3, ETA, h_max=H_MAX, tau_max=TAU)
+    extra = {'power_limit': 15.0} if limit == 'power' else {}
+    lim = WheelLimits.of(3, max_torque=TAU, max_momentum=H_MAX, inertia=J, **extra)
+    step = AllocationStep(arr, J, None, StepSettings(law=law, blend_k=0.5), limits=lim)
+    # 15 W at 150 rad/s: 0.1 N m binds; 199.99 of 200 rad/s: 0.01 N m of momentum room
+    speeds = np.full(3, 150.0 if limit == 'power' else 199.99)
+    u, _, rep = step.step(StepInputs(torque_B=np.array([-magnitude, 0.3, 0.1]),
+                                     wheel_speeds=speeds, tach_age=0.0, dt=0.02))
+    assert np.all(np.isfinite(u)) and np.all(np.abs(u) <= TAU)
+    assert rep.torque_utilization > 1.0 and math.isfinite(rep.torque_utilization)
+    assert rep.state_envelope_utilization > 1.0
