@@ -60,7 +60,8 @@ from rw_allocator.bag.integrity import audit, read_facts, Tally
 from rw_allocator.bag.messages import deserialize, known_type, MessageError
 from rw_allocator.bag.replay_config import (BagConfig, choose_config, load_replay_config,
                                             read_bag_config, with_overrides)
-from rw_allocator.bag.replay_order import node_order, PARAMETER_EVENTS_ROLE
+from rw_allocator.bag.replay_order import (node_order, PARAMETER_EVENTS_ROLE, stamp_lag,
+                                           StampLag, STAMPED_ROLES)
 from rw_allocator.bag.replay_outputs import (COMPARED_TYPES, OutputWriter, Recorded,
                                              relative_topic)
 from rw_allocator.bag.replay_summary import format_summary, partial_counts, ReplayResult
@@ -75,8 +76,11 @@ from rw_allocator.runtime.topics import INPUT_TOPICS, OUTPUT_TOPICS, PARAMETER_E
 #: The replay's public names (its parts: replay_config, replay_order, replay_outputs,
 #: replay_summary).
 __all__ = ['BagConfig', 'format_summary', 'load_replay_config', 'partial_counts',
-           'read_bag_config', 'replay', 'ReplayResult', 'with_overrides']
+           'read_bag_config', 'replay', 'ReplayResult', 'StampLag', 'with_overrides']
 
+
+#: A stamp lag above which the replay warns that the recorder fell behind [ns].
+LAG_WARNING_NS = 1_000_000_000
 
 #: The runtime's handler of each allocator input, by role.
 _HANDLERS: Dict[str, Callable[[AllocatorRuntime, int, Any], List[Output]]] = {
@@ -113,8 +117,10 @@ def replay(input_path: os.PathLike, output_path: Optional[os.PathLike],
 
     Every message on an allocator input topic (``<namespace>/torque_command``, ...) and the
     allocator's own ``/parameter_events`` go through the node's runtime core (the same
-    rules, the same :meth:`AllocationStep.step`), in the order of :func:`_node_order`: at
-    their header stamps, tach before command. The configuration is the bag's (the first
+    rules, the same :meth:`AllocationStep.step`), in the order of
+    :func:`~rw_allocator.bag.replay_order.node_order`: at their header stamps, tach before
+    command, however far the recorder's log times trail the stamps (the lag is measured on
+    the bag first, :attr:`ReplayResult.lag`, and warned about above :data:`LAG_WARNING_NS`). The configuration is the bag's (the first
     ``<namespace>/<node>/config`` the node published, :func:`read_bag_config`) unless one is
     given; a given one must have the bag's ``config_id`` unless ``ignore_bag_config``. The
     output bag gets every input-bag topic except the allocator's outputs, copied unchanged,
@@ -303,17 +309,24 @@ def _replay_into(reader: Reader, writer: Optional[BagWriter], config: AllocatorC
     """Run every input of the bag through the runtime; write and collect its outputs."""
     out_name = {c.id: name for c, name in plan.copied}
     kept = _add_topics(writer, plan, warning) if writer is not None else {}
-    runtime = AllocatorRuntime(config, result.start_ns, result.node_name)
+    tolerance = jump_threshold_ns(config)
+    result.lag = _measure_lag(reader, plan.roles, tolerance)
+    if result.lag.max_ns > LAG_WARNING_NS:
+        warning(f'the log times of {result.input_path} trail the header stamps by up to '
+                f'{result.lag.max_ns * 1e-9:.3f} s (median {result.lag.median_ns * 1e-9:.3f} s, '
+                f'the recorder fell behind): inputs replayed in header-stamp order',
+                bag_problem=False)
+    # the node's clock starts at the first input it takes: the earliest stamp, if before
+    last_t = min(result.start_ns, result.lag.first_stamp_ns or result.start_ns)
+    runtime = AllocatorRuntime(config, last_t, result.node_name)
     out = OutputWriter(runtime, writer, ns)
-    out.emit(runtime.announce(result.start_ns))         # ~/config at activation
+    out.emit(runtime.announce(last_t))                  # ~/config at activation
     recorded = Recorded(config.wheel_names)
     undecodable: Dict[str, int] = {}
     first_bad: Dict[str, str] = {}
-    last_t = result.start_ns
-    tolerance = jump_threshold_ns(config)
     tally = Tally()                             # what was read, for _check_input
     for c, t_log, raw, t in node_order(iter_messages(reader, tally=tally), plan.roles,
-                                       tolerance):
+                                       tolerance, result.lag.max_ns):
         t = max(t, last_t)                      # reordered: the node's clock never goes back
         last_t = t
         out.emit(runtime.advance(t))
@@ -346,6 +359,23 @@ def _replay_into(reader: Reader, writer: Optional[BagWriter], config: AllocatorC
     return tally
 
 
+def _measure_lag(reader: Reader, roles: Dict[int, str], tolerance_ns: int) -> StampLag:
+    """Measure the bag's stamp lag on its stamped inputs (what a damaged storage lets read)."""
+    conns = [c for c in reader.connections if roles.get(c.id) in STAMPED_ROLES]
+    if not conns:
+        return StampLag()
+
+    def readable() -> Iterable[Tuple[Any, int, bytes]]:
+        try:
+            for c, t, raw in reader.messages(connections=conns):
+                if isinstance(t, int) and isinstance(raw, (bytes, bytearray, memoryview)):
+                    yield c, t, bytes(raw)
+        except Exception:                       # damage: the replay's own reading reports it
+            return
+
+    return stamp_lag(readable(), roles, tolerance_ns)
+
+
 def _finish(result: ReplayResult, runtime: AllocatorRuntime, out: OutputWriter,
             recorded: Optional[Recorded], ns: str, warning: Callable[..., None]) -> None:
     """Fill the result: counters, rejections, the replayed series and the comparison."""
@@ -357,13 +387,12 @@ def _finish(result: ReplayResult, runtime: AllocatorRuntime, out: OutputWriter,
         warning(f'the allocator rejected inputs, as the node would: {text} (first at '
                 f'{(first.t_ns - result.start_ns) * 1e-9:.3f} s: {first.text})',
                 bag_problem=False)
-    result.outputs = {t: stack_series(rows) for t, rows in out.replayed.items()}
-    result.labels = dict(out.labels)
+    result.outputs = {t: stack_series(series.rows()) for t, series in out.replayed.items()}
+    result.labels = {t: series.labels for t, series in out.replayed.items() if series.labels}
     for t in (topics.WHEEL_TORQUE_COMMANDS, topics.ALLOCATION_STATUS):
         times, vals = result.outputs[t]
         if vals.size == 0:
             width = len(STATUS_NAMES) if t == topics.ALLOCATION_STATUS else runtime.config.n
             result.outputs[t] = (times, np.zeros((0, width)))
     if recorded is not None:
-        result.compare = compare_outputs(recorded.series, result.outputs, result.labels, ns,
-                                         result.start_ns, recorded.labels)
+        result.compare = compare_outputs(recorded.series, out.replayed, ns, result.start_ns)

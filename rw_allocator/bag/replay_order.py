@@ -17,16 +17,18 @@
 The order a replay hands the allocator its inputs in: the order their senders meant.
 
 A recorder's log time says when the recorder got a message, which across topics need not be
-the order the sender meant; inputs with a header stamp are reordered by it (within
-:data:`REORDER_WINDOW_NS`), and inputs of the same time are taken in the node's subscription
-order (:data:`NODE_ORDER`).
+the order the sender meant; inputs with a header stamp are reordered by it, and inputs of the
+same time are taken in the node's subscription order (:data:`NODE_ORDER`). How far a log time
+may trail its stamp is measured on the bag (:func:`stamp_lag`): a recorder that fell behind
+by 15 s reorders over 15 s.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 import heapq
 import struct
-from typing import Any, Dict, Iterator, List, Tuple
+from typing import Any, Dict, Iterable, Iterator, List, Optional, Tuple
 
 from rw_allocator.runtime import topics
 from rw_allocator.runtime.inputs import NS
@@ -46,9 +48,16 @@ NODE_ORDER = {**{topic: k for k, topic in enumerate(topics.SUBSCRIPTION_ORDER)},
 STAMPED_ROLES = (topics.WHEEL_SPEEDS, topics.WHEEL_SPEED_TARGETS, topics.TORQUE_FEEDFORWARD,
                  topics.TORQUE_COMMAND, topics.MOMENTUM_COMMAND, PARAMETER_EVENTS_ROLE)
 
-#: How far a message's log time may lag its stamp and still be reordered [ns] (a recorder
-#: that falls behind a simulation running faster than real time logs late).
-REORDER_WINDOW_NS = 10_000_000_000
+
+@dataclass(frozen=True)
+class StampLag:
+    """How far the log times of a bag's stamped inputs trail their header stamps."""
+
+    max_ns: int = 0             #: the largest log time - stamp [ns] (0: none later)
+    median_ns: int = 0          #: the median [ns]
+    count: int = 0              #: stamped inputs measured
+    #: the earliest stamp handled as such (not later than its log time + the tolerance)
+    first_stamp_ns: Optional[int] = None
 
 
 def _cdr_stamp(raw: bytes) -> int:
@@ -60,8 +69,35 @@ def _cdr_stamp(raw: bytes) -> int:
     return sec * NS + nsec
 
 
+def stamp_lag(messages: Iterable[Tuple[Any, int, bytes]], roles: Dict[int, str],
+              tolerance_ns: int = 0) -> StampLag:
+    """
+    Measure how far the log times of the stamped inputs trail their header stamps.
+
+    :param messages: (connection, log time [ns], raw) of the bag (any order)
+    :param roles: the role of each input connection id (see :data:`STAMPED_ROLES`)
+    :param tolerance_ns: how far a stamp may be later than its log time [ns] (as
+        :func:`node_order` takes it)
+    :return: the largest and the median lag (a stamp later than its log time counts 0), and
+        the earliest stamp :func:`node_order` hands over
+    """
+    lags = []
+    first: Optional[int] = None
+    for conn, t, raw in messages:
+        if roles.get(conn.id) in STAMPED_ROLES:
+            stamp = _cdr_stamp(raw)
+            if 0 < stamp <= t + tolerance_ns:
+                lags.append(max(0, t - stamp))
+                first = stamp if first is None else min(first, stamp)
+    if not lags:
+        return StampLag()
+    lags.sort()
+    return StampLag(lags[-1], lags[len(lags) // 2], len(lags), first)
+
+
 def node_order(messages: Iterator[Tuple[Any, int, bytes]], roles: Dict[int, str],
-               tolerance_ns: int = 0) -> Iterator[Tuple[Any, int, bytes, int]]:
+               tolerance_ns: int = 0,
+               window_ns: int = 0) -> Iterator[Tuple[Any, int, bytes, int]]:
     """
     Hand the allocator its inputs in the order their senders meant.
 
@@ -71,8 +107,15 @@ def node_order(messages: Iterator[Tuple[Any, int, bytes]], roles: Dict[int, str]
     speeds later (two topics, no order between them), and is handled at its stamp, as a
     node that keeps up would. A stamp later than the log time plus ``tolerance_ns`` does not
     count (the message is handled at its log time, where the node's future-stamp check sees
-    it). Yields (connection, log time, raw, handling time) through a reorder window of
-    :data:`REORDER_WINDOW_NS`.
+    it), nor does one older than the log time minus ``window_ns``. Yields (connection, log
+    time, raw, handling time) through a reorder window of ``window_ns``: with the bag's
+    :attr:`StampLag.max_ns`, every stamped input is handled at its stamp, in stamp order.
+
+    :param messages: (connection, log time [ns], raw) in log-time order
+    :param roles: the role of each input connection id
+    :param tolerance_ns: how far a stamp may be later than its log time [ns]
+    :param window_ns: how far a log time may trail its stamp [ns]
+    :return: iterator of (connection, log time [ns], raw, handling time [ns])
     """
     heap: List[Tuple[int, int, int, Tuple[Any, int, bytes]]] = []
     seq = 0
@@ -82,11 +125,11 @@ def node_order(messages: Iterator[Tuple[Any, int, bytes]], roles: Dict[int, str]
         eff = t
         if role in STAMPED_ROLES:
             stamp = _cdr_stamp(raw)
-            if 0 < stamp <= t + tolerance_ns and stamp > t - REORDER_WINDOW_NS:
+            if 0 < stamp <= t + tolerance_ns and stamp >= t - window_ns:
                 eff = stamp
         heapq.heappush(heap, (eff, NODE_ORDER.get(role, -2), seq, item))
         seq += 1
-        while heap and heap[0][0] + REORDER_WINDOW_NS <= t:
+        while heap and heap[0][0] + window_ns < t:      # nothing later can come before it
             eff, _, _, (conn, t_log, raw) = heapq.heappop(heap)
             yield conn, t_log, raw, eff
     while heap:

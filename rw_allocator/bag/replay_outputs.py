@@ -26,7 +26,7 @@ from __future__ import annotations
 from typing import Any, Dict, Iterable, List, Optional, Sequence, Tuple
 
 import numpy as np
-from rw_allocator.bag.compare import COMPARED
+from rw_allocator.bag.compare import COMPARED, NO_STAMP, Series
 from rw_allocator.bag.messages import (default_qos, diagnostic_array, float64_array,
                                        joint_state_of, string, values_of, vector3_stamped)
 from rw_allocator.bag.storage import BagWriter
@@ -85,8 +85,8 @@ class OutputWriter:
         self.runtime = runtime
         self.writer = writer
         self.ns = ns
-        self.replayed: Dict[str, List[Tuple[int, np.ndarray]]] = {t: [] for t in COMPARED}
-        self.labels: Dict[str, List[str]] = {}
+        #: the compared outputs, stamped as the node stamps the answer they belong to
+        self.replayed: Dict[str, Series] = {t: Series() for t in COMPARED}
         self.rejections: List[Rejection] = []
         cfg = runtime.config
         data = default_qos(cfg.qos_depth, cfg.qos_reliability == 'reliable')
@@ -96,13 +96,12 @@ class OutputWriter:
         self.qos.update({t: data for t in topics.PRIVATE_OUTPUT_TOPICS
                          if t not in topics.LATCHED_TOPICS})
 
-    def _put(self, topic: str, t_ns: int, msg: Any) -> None:
+    def _put(self, topic: str, t_ns: int, msg: Any, stamp_ns: int = NO_STAMP) -> None:
         """Write one output message (relative topic) and keep its numbers if compared."""
         msgtype = OUTPUT_TOPICS.get(topic) or topics.PRIVATE_OUTPUT_TOPICS[topic]
         if topic in self.replayed:
             values, names = element_names(topic, msgtype, msg, self.runtime.config.wheel_names)
-            self.replayed[topic].append((t_ns, values))
-            self.labels.setdefault(topic, names)
+            self.replayed[topic].add(t_ns, stamp_ns, values, names)
         if self.writer is not None:
             name = (topics.private(self.runtime.node_name, topic)
                     if topic in topics.PRIVATE_OUTPUT_TOPICS else absolute_topic(topic, self.ns))
@@ -121,11 +120,13 @@ class OutputWriter:
             elif isinstance(o, Rejection):
                 self.rejections.append(o)
             elif isinstance(o, CommandOutput):
-                self._put(topics.WHEEL_TORQUE_COMMANDS, o.t_ns, float64_array(o.torques))
+                stamp = o.stamp_ns
+                self._put(topics.WHEEL_TORQUE_COMMANDS, o.t_ns, float64_array(o.torques), stamp)
                 self._put(topics.WHEEL_COMMANDS, o.t_ns,
-                          joint_state_of(o.joint_state_fields(), o.stamp_ns))
+                          joint_state_of(o.joint_state_fields(), stamp), stamp)
                 if o.speeds is not None:
-                    self._put(topics.WHEEL_SPEED_COMMANDS, o.t_ns, float64_array(o.speeds))
+                    self._put(topics.WHEEL_SPEED_COMMANDS, o.t_ns, float64_array(o.speeds),
+                              stamp)
             elif isinstance(o, StatusOutput):
                 self._status(o)
             elif isinstance(o, DiagnosticOutput):
@@ -148,7 +149,7 @@ class OutputWriter:
                 msg = joint_state_of(values, stamp)
             else:
                 msg = vector3_stamped(values, stamp, frame)
-            self._put(topic, t, msg)
+            self._put(topic, t, msg, stamp)
 
 
 class Recorded:
@@ -156,8 +157,7 @@ class Recorded:
 
     def __init__(self, wheel_names: Sequence[str]):
         self.wheel_names = wheel_names
-        self.series: Dict[str, List[Tuple[int, np.ndarray]]] = {t: [] for t in COMPARED}
-        self.labels: Dict[str, List[str]] = {}
+        self.series: Dict[str, Series] = {t: Series() for t in COMPARED}
 
     def add(self, topic: str, msgtype: str, t: int, msg: Any) -> None:
         """
@@ -169,8 +169,10 @@ class Recorded:
         :param msg: the decoded message
         """
         values, names = element_names(topic, msgtype, msg, self.wheel_names)
-        self.series[topic].append((t, values))
-        self.labels.setdefault(topic, names)
+        header = getattr(msg, 'header', None)
+        stamp = NO_STAMP if header is None else header.stamp.sec * 1_000_000_000 + \
+            header.stamp.nanosec
+        self.series[topic].add(t, stamp, values, names)
 
 
 #: The types of the compared outputs (a recorded topic of another type is not compared).

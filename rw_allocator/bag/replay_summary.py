@@ -23,6 +23,7 @@ from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 from rw_allocator.bag.compare import CompareRow
+from rw_allocator.bag.replay_order import StampLag
 from rw_allocator.runtime import topics
 
 
@@ -57,6 +58,8 @@ class ReplayResult:
     node_name: str = ''                            #: the replayed node (fully qualified)
     #: where the configuration came from: ``'<topic> of the bag'`` or ``'given'``
     config_source: str = 'given'
+    #: how far the input's log times trail the header stamps (the reorder window)
+    lag: StampLag = field(default_factory=StampLag)
 
     @property
     def wheel_torques(self) -> np.ndarray:
@@ -92,6 +95,9 @@ def format_summary(result: ReplayResult) -> str:
     lines = [f'replayed {result.input_path}: allocated {steps} with law {result.law}, wheel '
              f'config {result.config_id} ({result.config_source}), node {result.node_name}, '
              f'{where}']
+    if result.lag.count:
+        lines.append(f'  inputs in header-stamp order: log times trail the stamps by up to '
+                     f'{result.lag.max_ns * 1e-9:.3f} s (median {result.lag.median_ns * 1e-9:.3f} s)')
     if result.damage:
         lines.append(f'  PARTIAL input (--allow-partial), read {partial_counts(result)}')
     if result.counts:

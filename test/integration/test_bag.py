@@ -228,7 +228,8 @@ def test_other_params_change_the_commands_as_the_core_says(run, input_bag, tmp_p
     argv = ['replay', first, tmp_path / 'cmp', '--params-file', pfile, '--compare',
             '--ignore-bag-config']                     # other limits: another config_id
     rc, out, err = cli(capsys, *(argv + (['--law', law] if law else [])))
-    assert rc == 0, err
+    assert rc == 1 and err.count('\n') == 1, err     # the commands differ: --compare fails
+    assert '/wheel_torque_commands differs by' in err
     line = next(ln for ln in out.splitlines() if ln.strip().startswith('/wheel_torque'))
     cols = line.split()
     assert cols[1:4] == [str(run.torque_B.shape[0])] * 3        # recorded, replayed, matched
@@ -270,7 +271,7 @@ def test_compare_finds_a_changed_element_by_name(input_bag, tmp_path, capsys):
         reader.close()
     rc, out, err = cli(capsys, 'replay', bad, tmp_path / 'again', '--params-file', SIX,
                        '--compare', '--json')
-    assert rc == 0, err
+    assert rc == 1 and '/wheel_status differs by 1.000e-03' in err, err
     rows = {r['topic']: r for r in json.loads(out)['compare']}
     assert rows['/wheel_status']['max_abs_diff'] == pytest.approx(1e-3, rel=1e-9)
     assert rows['/wheel_status']['where'] == 'effort.rw3'

@@ -39,6 +39,9 @@ EXIT_USAGE = 2
 #: Exit status when the node answered but refused (a parameter change, a transition).
 EXIT_REFUSED = 1
 
+#: Exit status of ``replay --compare`` when the replay does not reproduce the recording.
+EXIT_DIFFERS = 1
+
 #: Exit status after Ctrl-C.
 EXIT_INTERRUPTED = 130
 

@@ -34,12 +34,13 @@ import argparse
 import json
 import math
 import sys
-from typing import Any, Dict
+from typing import Any, Dict, Sequence
 
 from rw_allocator.allocation.laws import LAWS
 from rw_allocator.bag.base import BagError, STORAGES
 from rw_allocator.tools.cli.common import (
-    add_node_argument, EXIT_INTERRUPTED, PROG, unit_interval, UsageError, warn)
+    add_node_argument, EXIT_DIFFERS, EXIT_INTERRUPTED, non_negative, PROG, unit_interval,
+    UsageError, warn)
 
 
 def add_replay_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -87,8 +88,15 @@ def add_replay_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument('--storage', choices=STORAGES, default=None,
                    help='storage of the output bag (default: that of the input)')
     p.add_argument('--compare', action='store_true',
-                   help='print, per output topic, how many messages matched the ones '
-                        'recorded in the input bag and the largest |difference|')
+                   help='print, per output topic, how many messages paired by header stamp '
+                        'with the ones recorded in the input bag, how many are on one side '
+                        'only, and the largest |difference|. Exit status 1 when a difference '
+                        'exceeds --tolerance or a recorded message has no replayed partner '
+                        '(the reasons on one line on stderr), 0 when the replay reproduces the '
+                        'recording, 2 for an error')
+    p.add_argument('--tolerance', type=non_negative, default=0.0, metavar='TOL',
+                   help='largest |difference| --compare accepts, in the unit of each topic '
+                        '(default 0: bit for bit)')
     p.add_argument('--keep-recorded', action='store_true',
                    help='keep the outputs recorded in the input bag, renamed '
                         '/recorded/<topic> (default: left out, replaced by the replay)')
@@ -108,11 +116,12 @@ def add_replay_parser(subparsers: Any) -> argparse.ArgumentParser:
     return p
 
 
-def replay_json(result: Any) -> Dict[str, Any]:
+def replay_json(result: Any, failures: Sequence[str] = ()) -> Dict[str, Any]:
     """
     Convert a replay result into the ``--json`` document (non-finite numbers as null).
 
     :param result: what :func:`rw_allocator.bag.replay.replay` returned
+    :param failures: why ``--compare`` fails (:func:`~rw_allocator.bag.compare.compare_failures`)
     :return: a JSON-serializable document
     """
     def num(x: float) -> Any:
@@ -137,11 +146,15 @@ def replay_json(result: Any) -> Dict[str, Any]:
         'expected': result.expected,
         'damage': result.damage,
         'verified': result.verified,
+        'stamp_lag': {'max_s': result.lag.max_ns * 1e-9, 'median_s': result.lag.median_ns * 1e-9,
+                      'inputs': result.lag.count},
         'compare': [{'topic': r.topic, 'recorded': r.recorded, 'replayed': r.replayed,
                      'matched': r.matched, 'max_abs_diff': num(r.max_abs_diff),
                      'at_s': num(r.at_s), 'where': r.where, 'method': r.method,
-                     'unit': r.unit, 'not_compared': list(r.skipped)}
+                     'unit': r.unit, 'not_compared': list(r.skipped),
+                     'recorded_only': r.recorded_only, 'replayed_only': r.replayed_only}
                     for r in result.compare],
+        'compare_failures': list(failures),
     }
 
 
@@ -176,7 +189,9 @@ def run_replay(args: argparse.Namespace) -> int:
     Run ``rw-allocator replay``.
 
     :param args: the parsed arguments
-    :return: exit status (0, 130 when interrupted: no output bag written)
+    :return: exit status (0; 1 with ``--compare`` when the replay differs from the recording
+        by more than ``--tolerance`` or a recorded answer has no replayed partner; 130 when
+        interrupted: no output bag written)
     :raises UsageError: for a bad parameter file, ``--k`` without the blend law, a bad bag,
         a damaged input (without ``--allow-partial``), an output that does not verify
     """
@@ -199,10 +214,14 @@ def run_replay(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         print(f'{PROG}: interrupted, no output bag written', file=sys.stderr)
         return EXIT_INTERRUPTED
+    failures = compare.compare_failures(result.compare, args.tolerance) if args.compare else []
     if args.json:
-        print(json.dumps(replay_json(result), indent=2))
-        return 0
-    print(replay.format_summary(result))
-    if args.compare:
-        print(compare.format_compare(result.compare, result.input_path))
-    return 0
+        print(json.dumps(replay_json(result, failures), indent=2))
+    else:
+        print(replay.format_summary(result))
+        if args.compare:
+            print(compare.format_compare(result.compare, result.input_path))
+    if failures:
+        print(f'{PROG}: compare: the replay differs from the recording: {"; ".join(failures)}',
+              file=sys.stderr)
+    return EXIT_DIFFERS if failures else 0
