@@ -42,10 +42,10 @@ import mmap
 import os
 from pathlib import Path
 import struct
-from typing import Dict, List, Optional, Tuple
+from typing import Any, Dict, List, Optional, Tuple
 import zlib
 
-import yaml
+from rw_allocator.config.bounded_yaml import load_bounded, read_bounded, YamlBounds
 
 #: The magic bytes that open and close an mcap file.
 MCAP_MAGIC = b'\x89MCAP0\r\n'
@@ -309,6 +309,24 @@ class BagFacts:
                                                           if self.digests else '')
 
 
+#: How much YAML a bag's metadata.yaml may hold (a regular file; no anchors or aliases).
+METADATA_BOUNDS = YamlBounds(max_bytes=4 << 20, max_depth=16, max_nodes=200_000)
+
+
+def read_metadata(bag: os.PathLike) -> Any:
+    """
+    Read a bag directory's ``metadata.yaml`` within :data:`METADATA_BOUNDS`.
+
+    :param bag: the bag directory
+    :return: the document
+    :raises ValueError: not a regular file, too large, too deep, too many nodes, an anchor or
+        an alias, or not YAML (one line, naming the file)
+    """
+    meta = Path(bag) / 'metadata.yaml'
+    return load_bounded(read_bounded(meta, METADATA_BOUNDS, 'bag metadata'), str(meta),
+                        METADATA_BOUNDS)
+
+
 def read_facts(path: os.PathLike) -> BagFacts:
     """
     Read what a bag says about itself, without rosbags: metadata.yaml, mcap CRCs and stats.
@@ -323,7 +341,7 @@ def read_facts(path: os.PathLike) -> BagFacts:
     meta = p / 'metadata.yaml'
     if p.is_dir() and meta.is_file():
         try:
-            info = yaml.safe_load(meta.read_text(encoding='utf-8'))['rosbag2_bagfile_information']
+            info = read_metadata(p)['rosbag2_bagfile_information']
             facts.storage = str(info.get('storage_identifier', ''))
             facts.counts = {}
             for t in info.get('topics_with_message_count') or ():
@@ -332,7 +350,7 @@ def read_facts(path: os.PathLike) -> BagFacts:
             text = (info.get('custom_data') or {}).get(DIGEST_KEY)
             facts.digests = json.loads(text) if text else None
             files = [p / Path(f).name for f in info.get('relative_file_paths') or ()]
-        except (yaml.YAMLError, KeyError, TypeError, ValueError, AttributeError):
+        except (KeyError, TypeError, ValueError, AttributeError):
             facts.counts = facts.digests = None
     for f in files:
         if f.suffix == '.mcap' and f.is_file():

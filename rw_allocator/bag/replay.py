@@ -56,12 +56,12 @@ from rosbags.rosbag2 import Reader
 from rw_allocator.bag.base import (BagError, DamagedBagError, normalize_namespace, normalize_topic,
                                    STORAGES)
 from rw_allocator.bag.compare import compare_outputs, stack_series
-from rw_allocator.bag.integrity import audit, read_facts, Tally
+from rw_allocator.bag.integrity import audit, read_facts, read_metadata, Tally
 from rw_allocator.bag.messages import deserialize, known_type, MessageError
 from rw_allocator.bag.replay_config import (BagConfig, choose_config, load_replay_config,
                                             read_bag_config, with_overrides)
 from rw_allocator.bag.replay_order import (node_order, PARAMETER_EVENTS_ROLE, stamp_lag,
-                                           StampLag, STAMPED_ROLES)
+                                           STAMPED_ROLES, StampLag)
 from rw_allocator.bag.replay_outputs import (COMPARED_TYPES, OutputWriter, Recorded,
                                              relative_topic)
 from rw_allocator.bag.replay_summary import format_summary, partial_counts, ReplayResult
@@ -120,7 +120,8 @@ def replay(input_path: os.PathLike, output_path: Optional[os.PathLike],
     rules, the same :meth:`AllocationStep.step`), in the order of
     :func:`~rw_allocator.bag.replay_order.node_order`: at their header stamps, tach before
     command, however far the recorder's log times trail the stamps (the lag is measured on
-    the bag first, :attr:`ReplayResult.lag`, and warned about above :data:`LAG_WARNING_NS`). The configuration is the bag's (the first
+    the bag first, :attr:`ReplayResult.lag`, and warned about above :data:`LAG_WARNING_NS`).
+    The configuration is the bag's (the first
     ``<namespace>/<node>/config`` the node published, :func:`read_bag_config`) unless one is
     given; a given one must have the bag's ``config_id`` unless ``ignore_bag_config``. The
     output bag gets every input-bag topic except the allocator's outputs, copied unchanged,
@@ -216,11 +217,19 @@ def _check_input(src: Path, result: ReplayResult, tally: Tally, allow_partial: b
 
 
 def _check_paths(src: Path, dst: Optional[Path]) -> None:
-    """Refuse to overwrite a bag or to write into the input."""
-    if dst is not None and (dst.exists() or dst.is_symlink()):
+    """Refuse to overwrite a bag, or to write the output into the input (or the input in it)."""
+    if dst is None:
+        return
+    if dst.exists() or dst.is_symlink():
         raise BagError(f'{dst} exists already, not overwriting it')
-    if dst is not None and src.exists() and dst.resolve() == src.resolve():
+    if not src.exists():
+        return
+    inside, out = src.resolve(), dst.resolve()
+    if out == inside:
         raise BagError('the output bag must differ from the input bag')
+    if inside in out.parents:
+        raise BagError(f'the output bag {dst} is inside the input bag {src}: write it '
+                       f'elsewhere')
 
 
 def _plan(conns: Iterable[Any], ns: str, keep_recorded: bool) -> _Plan:
@@ -269,8 +278,7 @@ def _storage_of(reader: Reader, path: Path) -> str:
     meta = path / 'metadata.yaml'
     if meta.exists():
         try:
-            import yaml
-            doc = yaml.safe_load(meta.read_text(encoding='utf-8'))
+            doc = read_metadata(path)
             ident = doc['rosbag2_bagfile_information']['storage_identifier']
         except Exception:                       # the reader has accepted the bag already
             ident = ''

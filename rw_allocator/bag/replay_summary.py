@@ -95,9 +95,10 @@ def format_summary(result: ReplayResult) -> str:
     lines = [f'replayed {result.input_path}: allocated {steps} with law {result.law}, wheel '
              f'config {result.config_id} ({result.config_source}), node {result.node_name}, '
              f'{where}']
-    if result.lag.count:
+    if result.lag.max_ns:
+        lag = result.lag
         lines.append(f'  inputs in header-stamp order: log times trail the stamps by up to '
-                     f'{result.lag.max_ns * 1e-9:.3f} s (median {result.lag.median_ns * 1e-9:.3f} s)')
+                     f'{lag.max_ns * 1e-9:.3f} s (median {lag.median_ns * 1e-9:.3f} s)')
     if result.damage:
         lines.append(f'  PARTIAL input (--allow-partial), read {partial_counts(result)}')
     if result.counts:

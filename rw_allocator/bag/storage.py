@@ -42,7 +42,7 @@ from rosbags.interfaces import Qos
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rw_allocator.bag.base import BagError, DamagedBagError, normalize_namespace, STORAGES
 from rw_allocator.bag.integrity import (
-    audit, DIGEST_KEY, read_facts, seal_mcap, Tally)
+    audit, DIGEST_KEY, read_facts, read_metadata, seal_mcap, Tally)
 from rw_allocator.bag.messages import (
     default_qos, joint_state, known_type, serialize, TYPESTORE, vector3_stamped)
 from rw_allocator.runtime.topics import (
@@ -71,6 +71,11 @@ def open_bag(path: os.PathLike) -> Reader:
     if p.is_dir() and not (p / 'metadata.yaml').exists():
         raise BagError(f'{p} is not a rosbag2 bag: it has no metadata.yaml (an unfinished '
                        f'recording, or not a bag)')
+    if p.is_dir():                              # before rosbags parses it
+        try:
+            read_metadata(p)
+        except ValueError as exc:
+            raise BagError(str(exc)) from None
     try:
         reader = Reader(p)
         reader.open()

@@ -42,9 +42,9 @@ from typing import Any, Dict, List, Optional, Tuple, Union
 
 # Google import order without application-import-names (as ament_flake8 runs it): one
 # third-party group in alphabetical order, so rw_allocator sorts before yaml.
+from rw_allocator.config.bounded_yaml import load_bounded, read_bounded, YamlBounds
 from rw_allocator.config.config import AllocatorConfig, config_from_parameters
 from rw_allocator.config.table import PARAMETERS_BY_NAME
-import yaml
 
 #: Parameters every ROS 2 node has; a parameter file may set them, the allocator ignores them.
 ROS_NODE_PARAMETERS = ('use_sim_time', 'start_type_description_service')
@@ -161,24 +161,14 @@ def _flatten(params: Dict[Any, Any], prefix: str, out: Dict[str, Any]) -> None:
             out[name] = value
 
 
+#: How much YAML a parameter file may hold (a regular file; no anchors or aliases).
+PARAMS_FILE_BOUNDS = YamlBounds(max_bytes=1 << 20, max_depth=32, max_nodes=100_000)
+
+
 def _read(p: Path) -> Any:
-    """Read a parameter file's YAML document (errors name the file and the line)."""
-    try:
-        text = p.read_text(encoding='utf-8')
-    except FileNotFoundError:
-        raise ValueError(f'parameter file not found: {p}') from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ValueError(f'cannot read parameter file {p}: {exc}') from None
-    try:
-        doc = yaml.safe_load(text)
-    except yaml.MarkedYAMLError as exc:
-        mark = exc.problem_mark or exc.context_mark
-        where = f' at line {mark.line + 1}, column {mark.column + 1}' if mark else ''
-        what = exc.problem or exc.context or 'syntax error'
-        raise ValueError(f'{p}: YAML syntax error{where}: {what}') from None
-    except yaml.YAMLError as exc:
-        raise ValueError(f'{p}: YAML error: {exc}') from None
-    return doc
+    """Read a parameter file's YAML document (errors name the file and the line, one line)."""
+    return load_bounded(read_bounded(p, PARAMS_FILE_BOUNDS, 'parameter file'), str(p),
+                        PARAMS_FILE_BOUNDS)
 
 
 def _default_node(doc: Any) -> str:
@@ -213,9 +203,10 @@ def load_params_file(path: Union[str, Path],
         is the node in the root namespace; see :func:`section_applies`); None: the file's
         own node (:func:`default_node_name`)
     :return: {dotted parameter name: value}, ROS's own node parameters left out
-    :raises ValueError: file missing or unreadable, YAML syntax error (with its line), a
-        section key rcl refuses, no ``ros__parameters`` section for the node, or unknown
-        parameter names (the message lists the known ones)
+    :raises ValueError: file missing, unreadable, not a regular file or beyond
+        :data:`PARAMS_FILE_BOUNDS` (size, depth, node count; anchors and aliases are refused),
+        YAML syntax error (with its line), a section key rcl refuses, no ``ros__parameters``
+        section for the node, or unknown parameter names (the message lists the known ones)
     """
     p = Path(path)
     doc = _read(p)

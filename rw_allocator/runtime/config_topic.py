@@ -37,11 +37,16 @@ from typing import Any, Tuple
 
 # Google import order without application-import-names (as ament_flake8 runs it): one
 # third-party group in alphabetical order, so rw_allocator sorts before yaml.
+from rw_allocator.config.bounded_yaml import load_bounded, YamlBounds, YamlSyntaxError
 from rw_allocator.config.config import AllocatorConfig, config_from_parameters
 import yaml
 
 #: The top-level keys of the document, in order.
 KEYS = ('node', 'config_id', 'parameters')
+
+#: How much YAML a ``~/config`` text may hold: a node's configuration is a few kB and three
+#: levels deep (a 64-wheel one under 64 kB and 3,000 nodes); anchors and aliases are refused.
+CONFIG_BOUNDS = YamlBounds(max_bytes=256 * 1024, max_depth=8, max_nodes=8192)
 
 
 def _plain(value: Any) -> Any:
@@ -71,13 +76,15 @@ def config_from_yaml(text: str) -> Tuple[AllocatorConfig, str]:
 
     :param text: the document :func:`config_yaml` wrote
     :return: (the validated configuration, the node's fully qualified name)
-    :raises ValueError: ``'~/config: ...'`` when the text is not such a document, its
-        parameters are not a valid configuration, or its ``config_id`` is not theirs
+    :raises ValueError: ``'~/config: ...'`` on one line when the text is beyond
+        :data:`CONFIG_BOUNDS` (size, depth, node count, an anchor or alias) or not YAML, not
+        such a document, its parameters are not a valid configuration, or its ``config_id``
+        is not theirs
     """
     try:
-        doc = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ValueError(f'~/config: not YAML: {exc}') from None
+        doc = load_bounded(text, '~/config', CONFIG_BOUNDS)
+    except YamlSyntaxError as exc:
+        raise ValueError(f'~/config: not YAML: {exc.detail}') from None
     if not isinstance(doc, dict) or not set(KEYS) <= set(doc):
         got = sorted(map(str, doc)) if isinstance(doc, dict) else type(doc).__name__
         raise ValueError(f'~/config: expected a mapping with keys {list(KEYS)}, got {got}')

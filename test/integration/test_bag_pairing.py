@@ -43,7 +43,7 @@ RECORDER_DELAY_NS = 30_000_000
 
 @pytest.fixture(scope='module')
 def run():
-    """Return the closed-loop run (3 s, 151 ticks)."""
+    """Simulate the closed-loop run the bags are made of (3 s, 151 ticks)."""
     return closed_loop()
 
 
@@ -85,7 +85,7 @@ def is_answer(topic: str) -> bool:
 
 
 def late_recorder(topic, t, msgtype, raw, k):
-    """A recorder that matched late (missed the first answers) and logs answers 30 ms late."""
+    """Keep a message as a late recorder would: not the first answers, the others 30 ms late."""
     if not is_answer(topic):
         return t, raw
     if k < MISSED.get(topic, MISSED_OTHERS):

@@ -30,6 +30,7 @@ from typing import List, Optional, Sequence
 import numpy as np
 from rw_allocator.config.config import AllocatorConfig
 from rw_allocator.config.params_file import DEFAULT_NODE, load_config
+from rw_allocator.tools.cli.names import node_name
 
 PROG = 'rw-allocator'
 
@@ -44,6 +45,9 @@ EXIT_DIFFERS = 1
 
 #: Exit status after Ctrl-C.
 EXIT_INTERRUPTED = 130
+
+#: The longest wait any option takes [s] (a day).
+MAX_WAIT_S = 86_400.0
 
 #: Unit of the W-space vectors of each envelope kind.
 UNITS = {'momentum': 'N m s', 'torque': 'N m'}
@@ -114,7 +118,7 @@ def add_node_argument(parser: argparse.ArgumentParser) -> None:
 
     :param parser: the subcommand's parser (it sets ``args.node``, None by default)
     """
-    parser.add_argument('--node', metavar='NAME', default=None,
+    parser.add_argument('--node', metavar='NAME', default=None, type=node_name,
                         help='fully qualified name of the node whose sections of the '
                              'parameter file apply, by the rules rcl applies (default: the '
                              "file's one section that names a node, e.g. /sc1/allocator_node, "
@@ -211,6 +215,22 @@ def non_negative(text: str) -> float:
     if not x >= 0:
         raise argparse.ArgumentTypeError(f'must be a finite number >= 0, got {text!r}')
     return x
+
+
+def within(option: str, value: float, low: float, high: float) -> float:
+    """
+    Refuse a parsed value outside [low, high] (a bound beyond the argparse type's).
+
+    :param option: the option, e.g. ``'--rate'``
+    :param value: its value
+    :param low: the smallest value accepted
+    :param high: the largest value accepted
+    :return: the value
+    :raises UsageError: outside the range, naming it
+    """
+    if not low <= value <= high:
+        raise UsageError(f'{option} must be in [{low:g}, {high:g}], got {value:g}')
+    return value
 
 
 def unit_interval(text: str) -> float:

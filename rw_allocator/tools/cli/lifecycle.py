@@ -33,7 +33,7 @@ import argparse
 from typing import Any
 
 from rw_allocator.tools.cli.common import refused, UsageError
-from rw_allocator.tools.cli.param import add_service_options
+from rw_allocator.tools.cli.param import add_service_options, check_service_options
 
 #: The actions of ``lifecycle``: reading the state, then the transitions.
 ACTIONS = ('get', 'list', 'configure', 'activate', 'deactivate', 'cleanup', 'shutdown')
@@ -70,6 +70,7 @@ def run_lifecycle(args: argparse.Namespace) -> int:
     :return: exit status 0, or 1 when the node refused the transition
     :raises UsageError: node not found (not a managed node, not running) or no answer
     """
+    check_service_options(args)
     from rw_allocator.ros.lifecycle_tool import LifecycleTool
     from rw_allocator.ros.param_tool import absolute_node_name, Refused, ToolError
     try:

@@ -95,5 +95,6 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     except BrokenPipeError:                     # e.g. `rw-allocator ... | head`
         return 0
     except Exception as exc:                    # never a traceback
-        print(f'{PROG}: internal error: {type(exc).__name__}: {exc}', file=sys.stderr)
+        text = ' '.join(str(exc).split())       # one line, whatever the library said
+        print(f'{PROG}: internal error: {type(exc).__name__}: {text}', file=sys.stderr)
         return 1

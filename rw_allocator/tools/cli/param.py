@@ -35,7 +35,9 @@ import json
 from pathlib import Path
 from typing import Any
 
-from rw_allocator.tools.cli.common import Parser, positive, refused, UsageError
+from rw_allocator.tools.cli.common import (
+    MAX_WAIT_S, Parser, positive, refused, UsageError, within)
+from rw_allocator.tools.cli.names import node_name
 
 #: What each action of ``param`` does (its help).
 ACTIONS = {
@@ -53,7 +55,7 @@ def add_service_options(p: argparse.ArgumentParser) -> None:
 
     :param p: a subcommand's parser
     """
-    p.add_argument('node', metavar='NODE',
+    p.add_argument('node', metavar='NODE', type=node_name,
                    help='the node, with its namespace (e.g. /sc1/allocator_node)')
     p.add_argument('--timeout', type=positive, default=5.0, metavar='S',
                    help="longest wait for the node's services to appear [s] (default 5)")
@@ -96,6 +98,17 @@ def add_param_parser(subparsers: Any) -> argparse.ArgumentParser:
     return p
 
 
+def check_service_options(args: argparse.Namespace) -> None:
+    """
+    Refuse timeouts longer than :data:`~rw_allocator.tools.cli.common.MAX_WAIT_S`.
+
+    :param args: the parsed arguments of a subcommand with :func:`add_service_options`
+    :raises UsageError: a timeout out of range
+    """
+    within('--timeout', args.timeout, 0.0, MAX_WAIT_S)
+    within('--call-timeout', args.call_timeout, 0.0, MAX_WAIT_S)
+
+
 def run_param(args: argparse.Namespace) -> int:
     """
     Run ``rw-allocator param ACTION``.
@@ -104,6 +117,7 @@ def run_param(args: argparse.Namespace) -> int:
     :return: exit status 0, or 1 when the node refused a change
     :raises UsageError: bad arguments, node not found, no answer in time, unknown parameter
     """
+    check_service_options(args)
     from rw_allocator.ros import param_tool
     try:
         pairs = (param_tool.name_value_pairs(args.pairs)

@@ -31,7 +31,18 @@ import argparse
 from typing import Any, Dict, Optional, Sequence, Tuple
 
 from rw_allocator.bag.base import BagError, normalize_topic
-from rw_allocator.tools.cli.common import info, non_negative, positive, UsageError, warn
+from rw_allocator.tools.cli.common import (
+    info, MAX_WAIT_S, non_negative, positive, UsageError, warn, within)
+from rw_allocator.tools.cli.names import namespace, topic_name
+
+#: The playback speed factors ``--rate`` takes (slower or faster than this is a mistake).
+RATES = (1e-3, 1e3)
+
+#: The fastest ``--clock-rate`` [Hz].
+MAX_CLOCK_RATE_HZ = 10_000.0
+
+#: The deepest publisher history ``--qos-depth`` takes.
+MAX_QOS_DEPTH = 100_000
 
 
 def add_play_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -49,12 +60,13 @@ def add_play_parser(subparsers: Any) -> argparse.ArgumentParser:
                     'before every message and at --clock-rate in between.')
     p.add_argument('input', metavar='INPUT_BAG', help='rosbag2 bag directory')
     p.add_argument('--rate', type=positive, default=1.0, metavar='R',
-                   help='playback speed factor (default 1: real time)')
-    p.add_argument('--topics', nargs='+', metavar='TOPIC',
+                   help=f'playback speed factor in [{RATES[0]:g}, {RATES[1]:g}] (default 1: '
+                        f'real time)')
+    p.add_argument('--topics', nargs='+', metavar='TOPIC', type=topic_name,
                    help='play only these topics (default: all)')
     p.add_argument('--clock-rate', type=non_negative, default=100.0, metavar='HZ',
-                   help='also publish /clock at this wall-clock rate between messages '
-                        '(default 100; 0: only before each message)')
+                   help='also publish /clock at this wall-clock rate between messages, at '
+                        f'most {MAX_CLOCK_RATE_HZ:g} (default 100; 0: only before each message)')
     p.add_argument('--no-clock', action='store_true', help='do not publish /clock')
     p.add_argument('--delay', type=non_negative, default=0.0, metavar='S',
                    help='wait this long [s] before the first message, publishing /clock '
@@ -70,11 +82,12 @@ def add_play_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument('--lockstep-timeout', type=positive, default=5.0, metavar='S',
                    help='longest wait for one reply [s] (default 5)')
     p.add_argument('--qos-depth', type=int, default=1000, metavar='N',
-                   help='history depth of the publishers (default 1000, reliable)')
+                   help=f'history depth of the publishers, 1 to {MAX_QOS_DEPTH} (default 1000, '
+                        'reliable)')
     p.add_argument('--remap', action='append', metavar='FROM:=TO',
                    help="publish the bag's topic FROM as TO (repeatable; a relative TO is "
                         'in --namespace; wins over --namespace for that topic)')
-    p.add_argument('--namespace', default='', metavar='NS',
+    p.add_argument('--namespace', default='', metavar='NS', type=namespace,
                    help="publish the bag's topics under NS (/torque_command as "
                         '/NS/torque_command), e.g. to drive a node started with '
                         '-r __ns:=/NS; /clock, /parameter_events, /rosout, /diagnostics, '
@@ -94,7 +107,15 @@ def parse_lockstep(text: str) -> Tuple[str, str]:
     cmd, sep, reply = text.partition(':')
     if not sep or not cmd.strip() or not reply.strip():
         raise UsageError(f'--lockstep takes IN_TOPIC:REPLY_TOPIC, got {text!r}')
-    return cmd.strip(), reply.strip()
+    return _topic('--lockstep', cmd), _topic('--lockstep', reply)
+
+
+def _topic(option: str, text: str) -> str:
+    """Check a topic name given inside an option's value."""
+    try:
+        return topic_name(text)
+    except argparse.ArgumentTypeError as exc:
+        raise UsageError(f'{option}: {exc}') from None
 
 
 def parse_remaps(items: Optional[Sequence[str]]) -> Dict[str, str]:
@@ -111,7 +132,7 @@ def parse_remaps(items: Optional[Sequence[str]]) -> Dict[str, str]:
         src, dst = src.strip(), dst.strip()
         if not sep or not src or not dst or dst.endswith('/'):
             raise UsageError(f'--remap takes FROM:=TO, got {text!r}')
-        src = normalize_topic(src)
+        src, dst = normalize_topic(_topic('--remap', src)), _topic('--remap', dst)
         if src in remap and remap[src] != dst:
             raise UsageError(f'--remap: {src} remapped twice ({remap[src]}, {dst})')
         remap[src] = dst
@@ -126,8 +147,13 @@ def run_play(args: argparse.Namespace) -> int:
     :return: exit status 0, also when stopped by a signal
     :raises UsageError: for a bad argument or bag, or a lockstep reply nobody publishes
     """
-    if args.qos_depth < 1:
-        raise UsageError(f'--qos-depth must be >= 1, got {args.qos_depth}')
+    if not 1 <= args.qos_depth <= MAX_QOS_DEPTH:
+        raise UsageError(f'--qos-depth must be >= 1, got {args.qos_depth}' if args.qos_depth < 1
+                         else f'--qos-depth must be <= {MAX_QOS_DEPTH}, got {args.qos_depth}')
+    within('--rate', args.rate, *RATES)
+    within('--clock-rate', args.clock_rate, 0.0, MAX_CLOCK_RATE_HZ)
+    for option in ('delay', 'wait_for_subscribers', 'lockstep_timeout'):
+        within('--' + option.replace('_', '-'), getattr(args, option), 0.0, MAX_WAIT_S)
     lockstep = parse_lockstep(args.lockstep) if args.lockstep else None
     remap = parse_remaps(args.remap)
     from rw_allocator.ros.bag_player import play, PlayError, PlayOptions

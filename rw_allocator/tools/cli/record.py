@@ -35,7 +35,8 @@ from typing import Any, List, Sequence, Tuple
 
 from rw_allocator.bag.base import BagError, normalize_topic, STORAGES
 from rw_allocator.runtime import topics as node_topics
-from rw_allocator.tools.cli.common import info, positive, UsageError, warn
+from rw_allocator.tools.cli.common import info, MAX_WAIT_S, positive, UsageError, warn, within
+from rw_allocator.tools.cli.names import node_name, topic_name
 
 
 def add_record_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -56,9 +57,9 @@ def add_record_parser(subparsers: Any) -> argparse.ArgumentParser:
                     'recorded with a transient-local subscription: their last message is '
                     'in the bag even if it was published before the recording started.')
     p.add_argument('output', metavar='OUTPUT_BAG', help='bag directory to create')
-    p.add_argument('--topics', nargs='+', default=[], metavar='TOPIC',
+    p.add_argument('--topics', nargs='+', default=[], metavar='TOPIC', type=topic_name,
                    help='topics to record')
-    p.add_argument('--node', action='append', default=[], metavar='NODE',
+    p.add_argument('--node', action='append', default=[], metavar='NODE', type=node_name,
                    help='record every topic of an allocator node (repeatable): its inputs '
                         'and outputs in its namespace, /diagnostics, /parameter_events and '
                         'its latched NODE/config and NODE/envelope_markers (what replay '
@@ -125,6 +126,8 @@ def run_record(args: argparse.Namespace) -> int:
         or the bag does not read back as written (counts per topic, CRCs: kept as
         ``OUTPUT_BAG.unverified``)
     """
+    if args.duration is not None:
+        within('--duration', args.duration, 0.0, 366 * MAX_WAIT_S)
     named = _unique_topics(args.topics)
     of_nodes = [node_topics_of(n) for n in args.node]
     required = _unique_topics([*named, *(t for out, _ in of_nodes for t in out)])

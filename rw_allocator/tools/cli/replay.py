@@ -41,6 +41,7 @@ from rw_allocator.bag.base import BagError, STORAGES
 from rw_allocator.tools.cli.common import (
     add_node_argument, EXIT_DIFFERS, EXIT_INTERRUPTED, non_negative, PROG, unit_interval,
     UsageError, warn)
+from rw_allocator.tools.cli.names import namespace
 
 
 def add_replay_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -83,7 +84,7 @@ def add_replay_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help='allocation law (default: allocation_law of the configuration)')
     p.add_argument('--k', type=unit_interval, default=None, metavar='K',
                    help='blend factor in [0, 1] (default: blend_k of the configuration)')
-    p.add_argument('--namespace', default='', metavar='NS',
+    p.add_argument('--namespace', default='', metavar='NS', type=namespace,
                    help="the node's namespace in the bag (default: none, /torque_command)")
     p.add_argument('--storage', choices=STORAGES, default=None,
                    help='storage of the output bag (default: that of the input)')
