@@ -109,7 +109,9 @@ def node_name(text: str) -> str:
     name = text.strip()
     ns, _, node = name.rpartition('/')
     why = ''
-    if not node:
+    if '//' in name:
+        why = 'namespace must not contain repeated forward slashes'
+    elif not node:
         why = 'node name must not be empty (e.g. /sc1/allocator_node)'
     elif not _TOKEN.fullmatch(node):
         why = ('node name must not start with a number' if node[0].isdigit()
