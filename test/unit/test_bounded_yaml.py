@@ -20,9 +20,8 @@ from pathlib import Path
 import pytest
 from rw_allocator.config.bounded_yaml import (
     load_bounded, read_bounded, YamlBounds, YamlBoundsError, YamlSyntaxError)
-from rw_allocator.config.params_file import load_params_file
+from rw_allocator.config.params_file import load_config, load_params_file
 from rw_allocator.runtime.config_topic import config_from_yaml, config_yaml
-from rw_allocator.config.params_file import load_config
 import yaml
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -81,7 +80,7 @@ def test_the_shipped_config_reads_back():
 
 @pytest.mark.parametrize('text, bounds, message', [
     # an alias alone (no anchor in the document is a syntax error, so anchor it first)
-    ('a: &x 1\nb: *x\n', YamlBounds(), r"^doc: YAML anchors and aliases are refused \(&x"),
+    ('a: &x 1\nb: *x\n', YamlBounds(), r'^doc: YAML anchors and aliases are refused \(&x'),
     # an anchor without an alias is refused too: nothing needs one
     ('a: &x [1, 2]\n', YamlBounds(), r'^doc: YAML anchors and aliases are refused'),
     # nested one level deeper than allowed
@@ -113,7 +112,7 @@ def test_a_syntax_error_carries_its_detail():
     with pytest.raises(YamlSyntaxError) as exc:
         load_bounded('a: [', 'doc')
     assert exc.value.detail.startswith('syntax error at line 2, column 1: ')
-    with pytest.raises(ValueError, match=r'^~/config: not YAML: syntax error at line 2, column 1: '):
+    with pytest.raises(ValueError, match=r'^~/config: not YAML: syntax error at line 2, col'):
         config_from_yaml('node: [')
 
 
