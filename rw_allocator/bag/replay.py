@@ -60,8 +60,8 @@ from rw_allocator.bag.integrity import audit, read_facts, read_metadata, Tally
 from rw_allocator.bag.messages import deserialize, known_type, MessageError
 from rw_allocator.bag.replay_config import (BagConfig, choose_config, load_replay_config,
                                             read_bag_config, with_overrides)
-from rw_allocator.bag.replay_order import (node_order, PARAMETER_EVENTS_ROLE, stamp_lag,
-                                           STAMPED_ROLES, StampLag)
+from rw_allocator.bag.replay_order import (ANSWERS_ROLE, node_order, PARAMETER_EVENTS_ROLE,
+                                           stamp_lag, STAMPED_ROLES, StampLag)
 from rw_allocator.bag.replay_outputs import (COMPARED_TYPES, OutputWriter, Recorded,
                                              relative_topic)
 from rw_allocator.bag.replay_summary import format_summary, partial_counts, ReplayResult
@@ -318,7 +318,8 @@ def _replay_into(reader: Reader, writer: Optional[BagWriter], config: AllocatorC
     out_name = {c.id: name for c, name in plan.copied}
     kept = _add_topics(writer, plan, warning) if writer is not None else {}
     tolerance = jump_threshold_ns(config)
-    result.lag = _measure_lag(reader, plan.roles, tolerance)
+    result.lag = _measure_lag(reader, plan, tolerance)
+    tolerance += result.lag.lead_ns
     if result.lag.max_ns > LAG_WARNING_NS:
         warning(f'the log times of {result.input_path} trail the header stamps by up to '
                 f'{result.lag.max_ns * 1e-9:.3f} s (median {result.lag.median_ns * 1e-9:.3f} s, '
@@ -367,9 +368,13 @@ def _replay_into(reader: Reader, writer: Optional[BagWriter], config: AllocatorC
     return tally
 
 
-def _measure_lag(reader: Reader, roles: Dict[int, str], tolerance_ns: int) -> StampLag:
+def _measure_lag(reader: Reader, plan: _Plan, tolerance_ns: int) -> StampLag:
     """Measure the bag's stamp lag on its stamped inputs (what a damaged storage lets read)."""
-    conns = [c for c in reader.connections if roles.get(c.id) in STAMPED_ROLES]
+    roles = {c.id: role for c, role in ((c, plan.roles.get(c.id)) for c in reader.connections)
+             if role in STAMPED_ROLES}
+    roles.update({i: ANSWERS_ROLE for i, rel in plan.recorded.items()
+                  if rel == topics.WHEEL_COMMANDS})
+    conns = [c for c in reader.connections if c.id in roles]
     if not conns:
         return StampLag()
 

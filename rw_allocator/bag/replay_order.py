@@ -58,6 +58,17 @@ class StampLag:
     count: int = 0              #: stamped inputs measured
     #: the earliest stamp handled as such (not later than its log time + the tolerance)
     first_stamp_ns: Optional[int] = None
+    #: how far the recorder's clock trailed the stamps of commands the node answered [ns]
+    #: (a recorder on /clock that took it late): a stamp that much ahead is no future stamp
+    lead_ns: int = 0
+
+
+#: Role of the recorded ``wheel_commands`` among the connections :func:`stamp_lag` reads: the
+#: stamps of the commands the node answered.
+ANSWERS_ROLE = 'recorded_answers'
+
+#: The command inputs (each answered by a ``wheel_commands`` of its stamp).
+COMMAND_ROLES = (topics.TORQUE_COMMAND, topics.MOMENTUM_COMMAND)
 
 
 def _cdr_stamp(raw: bytes) -> int:
@@ -74,25 +85,35 @@ def stamp_lag(messages: Iterable[Tuple[Any, int, bytes]], roles: Dict[int, str],
     """
     Measure how far the log times of the stamped inputs trail their header stamps.
 
+    A command logged before its stamp that the node answered (a recorded ``wheel_commands``
+    of its stamp, role :data:`ANSWERS_ROLE`) shows the recorder's clock trailing the node's:
+    the largest such lead widens ``tolerance_ns`` for every input.
+
     :param messages: (connection, log time [ns], raw) of the bag (any order)
-    :param roles: the role of each input connection id (see :data:`STAMPED_ROLES`)
+    :param roles: the role of each input connection id (see :data:`STAMPED_ROLES`), and
+        :data:`ANSWERS_ROLE` for the recorded ``wheel_commands``
     :param tolerance_ns: how far a stamp may be later than its log time [ns] (as
         :func:`node_order` takes it)
-    :return: the largest and the median lag (a stamp later than its log time counts 0), and
-        the earliest stamp :func:`node_order` hands over
+    :return: the largest and the median lag (a stamp later than its log time counts 0), the
+        earliest stamp :func:`node_order` hands over, and the recorder's clock lead
     """
-    lags = []
-    first: Optional[int] = None
+    answered = set()
+    stamped: List[Tuple[str, int, int]] = []
     for conn, t, raw in messages:
-        if roles.get(conn.id) in STAMPED_ROLES:
+        role = roles.get(conn.id)
+        if role == ANSWERS_ROLE or role in STAMPED_ROLES:
             stamp = _cdr_stamp(raw)
-            if 0 < stamp <= t + tolerance_ns:
-                lags.append(max(0, t - stamp))
-                first = stamp if first is None else min(first, stamp)
+            if stamp > 0 and role == ANSWERS_ROLE:
+                answered.add(stamp)
+            elif stamp > 0:
+                stamped.append((role, t, stamp))
+    lead = max([s - t for role, t, s in stamped if role in COMMAND_ROLES and s in answered]
+               + [0])
+    lags = sorted(max(0, t - s) for _, t, s in stamped if s <= t + tolerance_ns + lead)
     if not lags:
-        return StampLag()
-    lags.sort()
-    return StampLag(lags[-1], lags[len(lags) // 2], len(lags), first)
+        return StampLag(lead_ns=lead)
+    first = min(s for _, t, s in stamped if s <= t + tolerance_ns + lead)
+    return StampLag(lags[-1], lags[len(lags) // 2], len(lags), first, lead)
 
 
 def node_order(messages: Iterator[Tuple[Any, int, bytes]], roles: Dict[int, str],

@@ -27,11 +27,21 @@ Besides named topics, :class:`TopicFilter` can take every topic of the graph (``
 those whose name matches a regular expression (``--regex``): the graph is then searched for
 new topics for as long as the recording runs, and "ready" is announced once the named topics
 are subscribed and a discovery window has passed.
+
+The recorder says whether it kept up (:class:`KeepUp`): its lag is the time from a message's
+publication (the DDS source timestamp) to the moment it is written, and a message it could not
+keep up with is one its subscription's history dropped before it was taken (a gap in the
+publisher's sequence numbers). Both are reported when it ends and written into the bag's
+``custom_data`` (:data:`KEEP_UP_KEYS`). Every wake-up of the executor takes what is queued on
+the subscription, up to :data:`TAKE_BATCH` messages, so that a burst costs one executor
+round, not one per message.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+import json
+import math
 import re
 import time
 from typing import Any, Callable, Dict, List, Optional, Pattern, Sequence, Tuple
@@ -60,6 +70,92 @@ PROGRESS_PERIOD_S = 0.2
 #: How long the graph is searched before an open-ended recording (--all, --regex) is
 #: announced ready [s]; topics that appear later are still recorded.
 DISCOVERY_WINDOW_S = 1.0
+
+#: Most messages taken from one subscription per executor wake-up.
+TAKE_BATCH = 256
+
+#: Longest the recorder takes what is still queued after a stop [s].
+STOP_DRAIN_S = 2.0
+
+#: The bag's ``custom_data`` keys of :class:`KeepUp`.
+KEEP_UP_KEYS = {'received': 'rw_allocator.record.received',
+                'lost': 'rw_allocator.record.lost',
+                'lost_by_topic': 'rw_allocator.record.lost_by_topic',
+                'lag_p50_s': 'rw_allocator.record.lag_p50_s',
+                'lag_max_s': 'rw_allocator.record.lag_max_s'}
+
+#: Bins of the lag histogram per factor 10 (the p50 is good to 10 ** (1 / 20), 12 %).
+_LAG_BINS_PER_DECADE = 20
+
+
+@dataclass
+class KeepUp:
+    """Whether the recorder kept up: its lag behind the publishers and what it lost."""
+
+    received: int = 0                           #: messages taken
+    lost: Dict[str, int] = field(default_factory=dict)    #: dropped before taken, per topic
+    lag_max_ns: int = 0                         #: largest publication-to-write time [ns]
+    _bins: Dict[int, int] = field(default_factory=dict)
+    _last_seq: Dict[Tuple[str, bytes], int] = field(default_factory=dict)
+
+    def add(self, topic: str, now_ns: int, info: Optional[Dict[str, Any]]) -> None:
+        """
+        Count one message taken at ``now_ns`` (wall clock) with its DDS message info.
+
+        :param topic: its topic
+        :param now_ns: when it is written [ns since the epoch]
+        :param info: rclpy's message info (source timestamp, sequence number, publisher)
+        """
+        self.received += 1
+        if not info:
+            return
+        lag = now_ns - int(info.get('source_timestamp') or now_ns)
+        if lag > self.lag_max_ns:
+            self.lag_max_ns = lag
+        k = int(math.floor(math.log10(lag) * _LAG_BINS_PER_DECADE)) if lag > 0 else -1
+        self._bins[k] = self._bins.get(k, 0) + 1
+        seq = info.get('publication_sequence_number')
+        gid = (info.get('publisher_gid') or {}).get('data')
+        if seq is None or gid is None:
+            return
+        key = (topic, bytes(gid))
+        last = self._last_seq.get(key)
+        if last is not None and seq > last + 1:
+            self.lost[topic] = self.lost.get(topic, 0) + seq - last - 1
+        if last is None or seq > last:
+            self._last_seq[key] = seq
+
+    @property
+    def lost_total(self) -> int:
+        """Return the messages lost on every topic."""
+        return sum(self.lost.values())
+
+    @property
+    def lag_p50_ns(self) -> int:
+        """Return the median lag [ns] (to the histogram's 12 %; 0 with no message)."""
+        total = sum(self._bins.values())
+        seen = 0
+        for k in sorted(self._bins):
+            seen += self._bins[k]
+            if 2 * seen >= total:
+                return 0 if k < 0 else int(10 ** ((k + 0.5) / _LAG_BINS_PER_DECADE))
+        return 0
+
+    def custom_data(self) -> Dict[str, str]:
+        """Return the bag's ``custom_data`` entries (:data:`KEEP_UP_KEYS`)."""
+        return {KEEP_UP_KEYS['received']: str(self.received),
+                KEEP_UP_KEYS['lost']: str(self.lost_total),
+                KEEP_UP_KEYS['lost_by_topic']: json.dumps(self.lost, sort_keys=True),
+                KEEP_UP_KEYS['lag_p50_s']: f'{self.lag_p50_ns * 1e-9:.6f}',
+                KEEP_UP_KEYS['lag_max_s']: f'{self.lag_max_ns * 1e-9:.6f}'}
+
+    def describe(self) -> str:
+        """Say it on one line."""
+        lost = (f'{self.lost_total} message(s) lost that the recorder could not keep up with '
+                f'({", ".join(f"{t} {n}" for t, n in sorted(self.lost.items()))})'
+                if self.lost_total else '0 messages lost')
+        return (f'{self.received} message(s) taken, lag behind the publishers p50 '
+                f'{self.lag_p50_ns * 1e-6:.1f} ms, max {self.lag_max_ns * 1e-6:.1f} ms; {lost}')
 
 
 @dataclass(frozen=True)
@@ -115,6 +211,7 @@ class RecordStats:
 
     before_clock: int = 0   #: arrived before the first /clock, written at its time
     unclocked: int = 0      #: arrived, but no /clock ever did: not written
+    keep_up: KeepUp = field(default_factory=KeepUp)   #: lag and losses
 
 
 def record(writer: BagWriter, topics: TopicFilter, info: Callable[[str], None],
@@ -130,7 +227,8 @@ def record(writer: BagWriter, topics: TopicFilter, info: Callable[[str], None],
     :param duration_s: stop after this long [s] (wall clock; None: only on a signal)
     :param use_sim_time: log times from /clock (messages before the first are logged at it)
     :param progress: print the message counts whenever they change (at most 5 per second)
-    :return: the counts of late and unwritten messages
+    :return: the counts of late and unwritten messages, the lag and the losses (also written
+        into the bag's ``custom_data``)
     """
     context = node = None
     try:
@@ -141,12 +239,15 @@ def record(writer: BagWriter, topics: TopicFilter, info: Callable[[str], None],
             executor.add_node(node)
             try:
                 recorder.run(executor, shutdown, duration_s, progress)
+                recorder.drain()
             finally:
                 executor.remove_node(node)
                 executor.shutdown(timeout_sec=1.0)
             for sub in recorder.subs.values():
                 node.destroy_subscription(sub)
-            return RecordStats(recorder.before_clock, len(recorder.early))
+            for key, value in recorder.keep_up.custom_data().items():
+                writer.set_custom_data(key, value)
+            return RecordStats(recorder.before_clock, len(recorder.early), recorder.keep_up)
     finally:
         if context is not None:
             finish(context, [node])
@@ -172,20 +273,51 @@ class _Recorder:
         self.incompatible: set = set()
         self.early: List[Tuple[str, str, bytes]] = []    # before the first /clock
         self.before_clock = 0
+        self.keep_up = KeepUp()
+        self._clock = node.get_clock()
 
-    def _callback(self, topic: str, msgtype: str) -> Callable[[bytes], None]:
-        def on_message(data: bytes) -> None:
-            t = self.node.get_clock().now().nanoseconds
-            try:
-                data = messages.normalize_cdr(data, msgtype)
-            except messages.MessageError:
-                pass                            # keep rclpy's bytes as they came
-            if self.use_sim_time and t == 0:    # no /clock yet: log it at the first one
-                self.early.append((topic, msgtype, data))
-                return
-            self.flush(t)
-            self.writer.write(topic, msgtype, t, data)
+    def _write(self, topic: str, msgtype: str, data: bytes, info: Any) -> None:
+        """Write one message that arrived (normalized CDR), at the node's clock."""
+        wall = time.time_ns()
+        t = self._clock.now().nanoseconds if self.use_sim_time else wall    # the same clock
+        try:
+            data = messages.normalize_cdr(data, msgtype)
+        except messages.MessageError:
+            pass                                # keep rclpy's bytes as they came
+        self.keep_up.add(topic, wall, info)
+        if self.use_sim_time and t == 0:        # no /clock yet: log it at the first one
+            self.early.append((topic, msgtype, data))
+            return
+        self.flush(t)
+        self.writer.write(topic, msgtype, t, data)
+
+    def _take_queued(self, topic: str, msgtype: str, limit: int) -> int:
+        """Take up to ``limit`` messages queued on a subscription; return how many."""
+        sub = self.subs.get(topic)
+        taken = 0
+        while sub is not None and taken < limit:
+            with sub.handle:
+                got = sub.handle.take_message(sub.msg_type, sub.raw)
+            if got is None:
+                break
+            self._write(topic, msgtype, got[0], got[1])
+            taken += 1
+        return taken
+
+    def _callback(self, topic: str, msgtype: str) -> Callable[[bytes, Any], None]:
+        def on_message(data: bytes, info: Any) -> None:
+            self._write(topic, msgtype, data, info)
+            self._take_queued(topic, msgtype, TAKE_BATCH - 1)
         return on_message
+
+    def drain(self) -> None:
+        """Take what is still queued on every subscription (at most :data:`STOP_DRAIN_S`)."""
+        deadline = time.monotonic() + STOP_DRAIN_S
+        busy = True
+        while busy and time.monotonic() < deadline:
+            busy = False
+            for topic, (_, msgtype) in list(self.classes.items()):
+                busy |= self._take_queued(topic, msgtype, TAKE_BATCH) > 0
 
     def flush(self, t_ns: int) -> None:
         """Write the messages that came before the first /clock at its time ``t_ns``."""

@@ -230,3 +230,32 @@ def test_a_recorder_15_s_behind_replays_as_one_that_kept_up(run, tmp_path):
         np.testing.assert_array_equal(behind.outputs[topic][1], kept_up.outputs[topic][1],
                                       err_msg=topic)
     assert np.abs(behind.wheel_torques - run.u_loop).max() == 0.0
+
+
+def test_a_recorder_whose_clock_trailed_the_node_replays_what_the_node_answered(
+        run, recorded, tmp_path, capsys):
+    """
+    Inputs logged 150 ms before their stamps (a recorder on /clock that took it late).
+
+    The node answered every command: its recorded answers carry their stamps, so the replay
+    takes the recorder's clock as trailing, not the commands as stamped in the future.
+    Without recorded answers nothing says so, and the stamps are future stamps (refused).
+    """
+    early = 150_000_000                 # beyond stamp_tolerance (0.1 s)
+
+    def trailing_clock(topic, t, msgtype, raw, k):
+        return (t - early, raw) if topic in ('/wheel_speeds', '/torque_command') else (t, raw)
+
+    bag = rewrite(recorded, tmp_path / 'trailing', trailing_clock)
+    rc, rows, doc, err = compare_json(capsys, bag)
+    assert rc == 0, err
+    assert doc['rejected'] == {}
+    n = run.torque_B.shape[0]
+    r = rows['/wheel_torque_commands']
+    assert (r['matched'], r['recorded_only'], r['max_abs_diff']) == (n, 0, 0.0), r
+
+    def no_answers(topic, t, msgtype, raw, k):
+        return None if is_answer(topic) else trailing_clock(topic, t, msgtype, raw, k)
+
+    res = replay(rewrite(recorded, tmp_path / 'unanswered', no_answers), None)
+    assert res.rejected.get('future_stamp', 0) > 0, res.rejected
