@@ -31,6 +31,7 @@ import numpy as np
 import pytest
 from ros_harness import allocate_domain_id, assert_clean_exit, NodeProcess
 from rosbags.rosbag2 import Reader
+from rw_allocator.bag.integrity import read_metadata
 from rw_allocator.bag.messages import deserialize, joint_state, values_of, vector3_stamped
 from rw_allocator.bag.replay import replay
 from rw_allocator.bag.storage import BagWriter, iter_messages, open_bag, write_inputs_bag
@@ -120,6 +121,12 @@ def test_live_replay_equals_offline_replay(domain, tmp_path):
             'no CRCs in the sqlite3 format: counts and message checksums')
         assert (f'record: verified {live}: {2 * n_cmd} message(s) on 2 topic(s) read back, '
                 f'counts match; {crcs}') in text, text
+        # it kept up, says so, and the bag's metadata says it too
+        assert f'record: kept up: {2 * n_cmd} message(s) taken' in text, text
+        custom = read_metadata(live)['rosbag2_bagfile_information']['custom_data']
+        assert custom['rw_allocator.record.received'] == str(2 * n_cmd)
+        assert custom['rw_allocator.record.lost'] == '0'
+        assert 0.0 < float(custom['rw_allocator.record.lag_max_s']) < DRAIN_TIMEOUT
         if storage == 'mcap':                           # and by the independent reader
             independent = mcap_crcs(live / 'live_mcap.mcap')
             assert all(independent.chunks) and independent.data and independent.summary_valid
