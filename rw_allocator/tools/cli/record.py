@@ -152,14 +152,14 @@ def run_record(args: argparse.Namespace) -> int:
     except Exception as exc:
         raise UsageError(f'recording failed, no bag written: {type(exc).__name__}: '
                          f'{exc}') from None
-    counts = ', '.join(f'{t} {n}' for t, n in writer.counts.items()) or 'nothing'
-    info('record', f'wrote {args.output} ({args.storage}): {counts}')
-    info('record', f'verified {args.output}: {writer.verified}')
     keep = stats.keep_up
     if keep.lost_total:
         warn(f"the recorder could not keep up: {keep.describe()} (in the bag's custom_data)")
     else:
         info('record', f'kept up: {keep.describe()}')
+    counts = ', '.join(f'{t} {n}' for t, n in writer.counts.items()) or 'nothing'
+    info('record', f'wrote {args.output} ({args.storage}): {counts}')
+    info('record', f'verified {args.output}: {writer.verified}')
     for t in named:
         if t not in writer.counts:
             warn(f'{t} was never published: not in the bag')
