@@ -33,6 +33,7 @@ import time
 from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 from builtin_interfaces.msg import Time
+from rclpy.exceptions import InvalidNamespaceException, InvalidTopicNameException
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rosbags.rosbag2 import Reader
@@ -187,9 +188,15 @@ def play(input_bag: os.PathLike, options: PlayOptions, info: Callable[[str], Non
             for c in conns:
                 topic = normalize_topic(c.topic)
                 if topic not in pubs:
-                    pubs[topic] = node.create_publisher(
-                        classes[topic], published_name(topic, options),
-                        publisher_qos(c.ext.offered_qos_profiles, options.qos_depth))
+                    name = published_name(topic, options)
+                    try:
+                        pubs[topic] = node.create_publisher(
+                            classes[topic], name,
+                            publisher_qos(c.ext.offered_qos_profiles, options.qos_depth))
+                    except (InvalidTopicNameException, InvalidNamespaceException) as exc:
+                        why = ' '.join(str(exc).split(':', 1)[-1].split())
+                        raise PlayError(f'cannot publish {input_bag} topic {topic} as '
+                                        f'{name}: {why.split(":")[0]}') from None
             moved = [f'{t} -> {p.topic_name}' for t, p in pubs.items() if p.topic_name != t]
             if moved:
                 info(f'publishing {", ".join(moved)}')

@@ -74,6 +74,8 @@ def files(tmp_path_factory):
         f.write(billion_laughs('x'))
     (d / 'laughs.yaml').write_text(billion_laughs(), encoding='utf-8')
     (d / 'bad.yaml').write_text('a: [1,\n  b: ]\n  c\n', encoding='utf-8')
+    with BagWriter(d / 'bad_topic_bag') as w:                 # a topic rcl refuses
+        w.write_msg('/a-b', VECTOR3_STAMPED, 1, vector3_stamped([0.0, 0.0, 0.0], 1))
     os.mkfifo(d / 'fifo')
     with open(d / 'big.yaml', 'wb') as f:
         f.truncate(64 << 20)
@@ -135,6 +137,10 @@ ROWS = [
     (['replay', '{d}/bag', '{d}/o7', '--node', 'sc1//allocator_node'],
      'namespace must not contain repeated forward slashes'),
     (['play', '{d}/bag', '--namespace', '/' + 'a' * 300], 'namespace longer than 245'),
+    # a bag's own topic that rcl refuses (the one row that starts an rclpy context)
+    (['play', '{d}/bad_topic_bag'],
+     'cannot publish {d}/bad_topic_bag topic /a-b as /a-b: topic name must not contain '
+     'characters other than alphanumerics'),
     # the output never inside the input bag, nor the input itself
     (['replay', '{d}/bag', '{d}/bag/sub'],
      'the output bag {d}/bag/sub is inside the input bag {d}/bag: write it elsewhere'),
@@ -144,7 +150,8 @@ ROWS = [
 
 @pytest.mark.parametrize('argv, reason', ROWS, ids=[' '.join(r[0][:3]) for r in ROWS])
 def test_refused_with_one_line_and_exit_2(files, argv, reason):
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+               ROS_DOMAIN_ID=os.environ.get('ROS_DOMAIN_ID', '219'))
     args = [a.format(d=files) for a in argv]
     proc = subprocess.run([cli_executable(), *args], capture_output=True, text=True,
                           timeout=TIMEOUT_S, env=env, stdin=subprocess.DEVNULL)
