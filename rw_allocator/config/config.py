@@ -43,7 +43,7 @@ from typing import Any, Dict, Iterable, List, Mapping, Optional, Tuple
 
 import numpy as np
 
-from rw_allocator.config.table import MAX_WHEELS, PARAMETERS, PARAMETERS_BY_NAME
+from rw_allocator.config.table import MAX_WHEELS, PARAMETERS, PARAMETERS_BY_NAME, ParamSpec
 from rw_allocator.control.friction import FrictionModel
 from rw_allocator.control.health import HealthSettings
 from rw_allocator.control.step import StepSettings
@@ -143,6 +143,9 @@ class AllocatorConfig:
     wheel_assembly: str                 #: hardware_id of the /diagnostics status
     frame_id: str                       #: frame of the body-torque outputs and markers
     state_file: str                     #: file of the runtime changes, '' when off
+    lock: str                           #: 'none', 'tighten_only' or 'frozen' (LOCKS)
+    wheel_enabled_topic: bool           #: the wheel_enabled subscription exists
+    reset_counters_service: bool        #: the ~/reset_counters service exists
     #: symmetry axis of the symmetric array ('x', 'y', 'z'), None when wheel_axes was given
     symmetric_axis: Optional[str]
     #: (3 - rank, 3) unit vectors the enabled wheels cannot act along (empty when rank 3)
@@ -414,7 +417,9 @@ def config_from_parameters(values: Mapping[str, Any]) -> AllocatorConfig:
             health_filter_time=v['health.filter_time'],
             health_min_excitation=v['health.min_excitation'],
             wheel_assembly=v['wheel_assembly'], frame_id=v['frame_id'],
-            state_file=v['state_file'],
+            state_file=v['state_file'], lock=v['lock'],
+            wheel_enabled_topic=v['wheel_enabled_topic'],
+            reset_counters_service=v['reset_counters_service'],
             symmetric_axis=None if v['wheel_axes'] else v['symmetric.axis'],
             lost_axes=_readonly(lost), warnings=warnings, _parameters=v)
     except ValueError as exc:                   # the checks above should make this unreachable
@@ -475,9 +480,6 @@ def _names(v: Dict[str, Any], n: Optional[int], reasons: List[str]) -> Tuple[str
     empty = [k for k, s in enumerate(names) if not s.strip()]
     if empty:
         bad.append(f'wheel_names must be non-empty strings, element(s) {empty} are empty')
-    dup = sorted({s for s in names if names.count(s) > 1})
-    if dup:
-        bad.append(f'wheel_names must be unique, repeated: {dup}')
     reasons.extend(bad)
     return tuple(names)
 
@@ -631,3 +633,83 @@ def _control_axes(flat: Optional[Tuple[float, ...]], reasons: List[str]) -> Opti
                        f'rows of rank {rank}')
         return None
     return unit
+
+
+# ---------------------------------------------------------------------- the lock
+def _wheel_values(spec: ParamSpec, cfg: AllocatorConfig) -> np.ndarray:
+    """One value per wheel of a per-wheel parameter ('none' of a 0-means-none limit: inf)."""
+    raw = cfg.parameters()[spec.name]
+    if spec.element_type == 'bool':
+        return np.array(raw, dtype=bool) if raw else np.ones(cfg.n, dtype=bool)
+    vals = np.broadcast_to(np.array(raw, dtype=float), (cfg.n,)) if spec.is_array else (
+        np.full(cfg.n, float(raw)))
+    return np.where(vals == 0.0, np.inf, vals) if spec.or_zero else vals
+
+
+def lock_reasons(reference: AllocatorConfig, base: AllocatorConfig,
+                 candidate: AllocatorConfig, failed: Iterable[str] = ()) -> List[str]:
+    """
+    Tell why the ``lock`` of a configuration refuses a change, by the table's tighten column.
+
+    Under ``tighten_only`` a parameter whose :attr:`~rw_allocator.config.table.ParamSpec.tighten`
+    is ``lower`` (``higher``) may not end above (below) its start-up value on any wheel, a
+    ``fixed`` one may not change, a ``free`` one may, and ``enabled`` may enable a wheel only
+    when it was enabled at start-up and is not among ``failed``. Under ``frozen`` the only
+    change is ``enabled`` disabling wheels that are enabled now.
+
+    :param reference: the configuration the node started with (its lock is the one in force)
+    :param base: the configuration in force the change is merged into
+    :param candidate: the validated configuration of the change
+    :param failed: names of the wheels the health monitor failed
+    :return: the reasons, each ``'refused by lock <lock>: ...'``; empty when allowed (always
+        with lock ``none``)
+    """
+    lock = reference.lock
+    if lock == 'none':
+        return []
+    before, after = base.parameters(), candidate.parameters()
+    changed = [spec for spec in PARAMETERS if before[spec.name] != after[spec.name]]
+    reasons = []
+    for spec in changed:
+        why = _lock_refusal(lock, spec, reference, base, candidate, set(failed))
+        if why:
+            reasons.append(f'refused by lock {lock}: {why}')
+    return reasons
+
+
+def _lock_refusal(lock: str, spec: ParamSpec, reference: AllocatorConfig,
+                  base: AllocatorConfig, candidate: AllocatorConfig, failed: set) -> str:
+    """Why one changed parameter is refused by the lock ('' when it is not)."""
+    name, new = spec.name, candidate.parameters()[spec.name]
+    kind = spec.tighten
+    if lock == 'frozen' and kind != 'fewer':
+        return f'{name} cannot change (every parameter is fixed but enabled toward fewer wheels)'
+    if kind == 'free':
+        return ''
+    if kind == 'fixed' or spec.read_only or candidate.n != reference.n:
+        return f'{name} cannot change (fixed under this lock: only limits tighten)'
+    names = candidate.wheel_names
+    if kind == 'fewer':
+        back = _wheel_values(spec, candidate) & ~_wheel_values(spec, base)
+        if lock == 'tighten_only':         # back to the start-up value, unless it failed
+            back &= ~_wheel_values(spec, reference) | np.isin(names, sorted(failed))
+        if back.any():
+            what = 'disabled now' if lock == 'frozen' else 'disabled at start-up or failed'
+            return (f'enabled would enable {[names[k] for k in np.nonzero(back)[0]]} '
+                    f'({what}): wheels may only be disabled')
+        return ''
+    now, start = _wheel_values(spec, candidate), _wheel_values(spec, reference)
+    worse = np.nonzero(now > start if kind == 'lower' else now < start)[0]
+    if not len(worse):
+        return ''
+    side = 'above' if kind == 'lower' else 'below'
+    shown = [_show_limit(x) for x in (np.ravel(new) if spec.is_array else [new])]
+    which = f' (wheel(s) {[names[k] for k in worse]})' if len(worse) < candidate.n else ''
+    return (f'{name} {", ".join(shown)} {side} its start-up value '
+            f'{", ".join(_show_limit(x) for x in np.unique(start[worse]))}{which}')
+
+
+def _show_limit(x: float) -> str:
+    if x == np.inf:
+        return '0 (none)'
+    return f'{float(x):g}'

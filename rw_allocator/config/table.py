@@ -30,8 +30,10 @@ The defaults of the allocation step's parameters are the field defaults of
 from __future__ import annotations
 
 import array as _array
+from collections import Counter
 from dataclasses import dataclass
 import math
+import re
 from types import MappingProxyType
 from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 
@@ -65,7 +67,26 @@ MAGIC_ELEVATION_DEG = 35.26438968
 
 #: Most wheels a configuration may have: every facet table is built when a configuration is
 #: applied (a parameter change blocks the node for about 0.15 s at 32 wheels, 2 s at 64).
+#: Every per-wheel list of the table (``wheel_names``, ``enabled``, the limits) is bounded by
+#: it, and checked for its length before any of its elements.
 MAX_WHEELS = 32
+
+#: Longest wheel name (characters).
+MAX_NAME_LENGTH = 64
+
+#: A wheel name is a ROS name token: a letter or ``_``, then letters, digits and ``_``.
+NAME_PATTERN = r'[A-Za-z_][A-Za-z0-9_]*'
+
+#: The values of the ``lock`` parameter: who may change the configuration at run time.
+LOCKS = ('none', 'tighten_only', 'frozen')
+
+#: How a change of a parameter counts under ``lock`` tighten_only (:attr:`ParamSpec.tighten`):
+#: ``fixed`` never changes; ``free`` may change (the law switches); ``lower`` / ``higher``
+#: may go lower / higher than its start-up value, never the other way (per wheel; for a limit
+#: whose 0 means "none", 0 is the loosest value); ``fewer``: wheels may be disabled, and a
+#: wheel enabled again only when it was enabled at start-up and the health monitor did not
+#: fail it.
+TIGHTEN = ('fixed', 'free', 'lower', 'higher', 'fewer')
 
 #: Highest loop rate [Hz]: the allocation step costs tens of microseconds, the executor's
 #: per-message overhead a few hundred, so 1 kHz is what one core can serve with margin.
@@ -116,6 +137,28 @@ def _is_sequence(value: Any) -> bool:
     return isinstance(value, (list, tuple, _array.array))
 
 
+_NAME = re.compile(NAME_PATTERN)
+
+
+def _name_reasons(names: Sequence[str]) -> List[str]:
+    """Tell why wheel names cannot be used: too long, not ROS name tokens, repeated (linear)."""
+    long = [k for k, s in enumerate(names) if len(s) > MAX_NAME_LENGTH]
+    bad = [k for k, s in enumerate(names) if s.strip() and k not in long
+           and _NAME.fullmatch(s) is None]
+    reasons = []
+    if long:
+        reasons.append(f'wheel_names must be at most {MAX_NAME_LENGTH} characters long, '
+                       f'element(s) {long} are longer')
+    if bad:
+        reasons.append(f'wheel_names must be ROS name tokens (a letter or _, then letters, '
+                       f'digits and _), element(s) {bad} are not: '
+                       f'{_show([names[k] for k in bad])}')
+    dup = sorted(s for s, count in Counter(names).items() if count > 1)
+    if dup:
+        reasons.append(f'wheel_names must be unique, repeated: {_show(dup)}')
+    return reasons
+
+
 def _is_bool(x: Any) -> bool:
     return isinstance(x, (bool, np.bool_))
 
@@ -157,12 +200,20 @@ class ParamSpec:
     #: 0 is allowed besides ``[min, max]`` (0: no such limit; a positive value below ``min``,
     #: a denormal say, is refused)
     or_zero: bool = False
+    #: values per wheel of a per-wheel list (1, or 3 for ``wheel_axes``): the list has at
+    #: most :data:`MAX_WHEELS` times this many; None: not a per-wheel list
+    per_wheel: Optional[int] = None
+    #: which way a change tightens the configuration under ``lock`` (one of :data:`TIGHTEN`)
+    tighten: str = 'fixed'
 
     def __post_init__(self):
         """Check the declaration itself (a wrong table is a programming error)."""
         if self.type not in TYPES:
             raise ValueError(f'parameter {self.name}: type must be one of {TYPES}, '
                              f'got {self.type!r}')
+        if self.tighten not in TIGHTEN:
+            raise ValueError(f'parameter {self.name}: tighten must be one of {TIGHTEN}, '
+                             f'got {self.tighten!r}')
         _, reasons = self.check(self.default)
         if reasons:
             raise ValueError(f'parameter {self.name}: invalid default: {"; ".join(reasons)}')
@@ -268,6 +319,8 @@ class ParamSpec:
         if self.is_array:
             if not _is_sequence(value):
                 return None, [f'{self.name} must be a list ({self.type}), got {_show(value)}']
+            if self.per_wheel is not None and len(value) > MAX_WHEELS * self.per_wheel:
+                return None, [self._too_long(len(value))]    # before any element
             items = list(value.tolist()) if isinstance(value, np.ndarray) else list(value)
             out, bad_type, bad_range = [], [], []
             for k, item in enumerate(items):
@@ -286,6 +339,8 @@ class ParamSpec:
                 reasons.append(f'{self.name} elements must be {self.expectation()}'
                                f'{self._unit_suffix()}, element(s) {bad_range} have '
                                f'{[items[k] for k in bad_range]}')
+            if self.name == 'wheel_names' and not bad_type:
+                reasons.extend(_name_reasons(out))
             return (None if reasons else tuple(out)), reasons
         norm, ok = self._element(value)
         if not ok:
@@ -295,6 +350,14 @@ class ParamSpec:
             return None, [f'{self.name} must be {self.expectation()}{self._unit_suffix()}, '
                           f'got {_show(value)}']
         return norm, []
+
+    def _too_long(self, count: int) -> str:
+        most = MAX_WHEELS * self.per_wheel
+        if self.per_wheel == 1:
+            return (f'{self.name} must have at most {most} values (one per wheel, at most '
+                    f'{MAX_WHEELS} wheels), got {count}')
+        return (f'{self.name} must have at most {MAX_WHEELS} wheels ({most} values), got '
+                f'{count // self.per_wheel}')
 
     def _unit_suffix(self) -> str:
         return f' [{self.unit}]' if self.unit else ''
@@ -313,9 +376,13 @@ class ParamSpec:
         """Normalize one scalar of this parameter's element type: (value, type ok)."""
         kind = self.element_type
         if kind == 'double':
-            if not _is_number(x) or not math.isfinite(float(x)):
+            if not _is_number(x):
                 return None, False
-            return float(x), True
+            try:
+                value = float(x)
+            except OverflowError:                   # an integer beyond every double
+                return None, False
+            return (value, True) if math.isfinite(value) else (None, False)
         if kind == 'integer':
             return (int(x), True) if _is_int(x) else (None, False)
         if kind == 'bool':
@@ -337,14 +404,17 @@ class ParamSpec:
 
 
 #: The parameter table. Geometry and limits may change at run time (the node validates and
-#: swaps the whole configuration); only the QoS settings and the state file are read-only.
+#: swaps the whole configuration) unless ``lock`` says otherwise; the QoS settings, the names
+#: of things, the state file, the lock and the options of the node's inputs are read-only.
 PARAMETERS: Tuple[ParamSpec, ...] = (
     ParamSpec('wheel_names', 'string[]', (), '',
-              'Wheel names, one per wheel, unique and non-empty; empty list: rw1 .. rwn.'),
+              'Wheel names, one per wheel, unique, each a ROS name token (a letter or _, then '
+              f'letters, digits and _) of at most {MAX_NAME_LENGTH} characters; empty list: '
+              'rw1 .. rwn.', per_wheel=1),
     ParamSpec('wheel_axes', 'double[]', (), '',
               'Spin axes in the body frame B, 3 values per wheel, row after row '
               '(x1, y1, z1, x2, ...), normalized on input, 3 to 32 wheels; empty list: build '
-              'the symmetric array of symmetric.*.'),
+              'the symmetric array of symmetric.*.', per_wheel=3),
     ParamSpec('symmetric.count', 'integer', 6, '',
               'Number of wheels of the symmetric array (used when wheel_axes is empty).',
               min=3, max=MAX_WHEELS),
@@ -359,43 +429,45 @@ PARAMETERS: Tuple[ParamSpec, ...] = (
     ParamSpec('max_torque', 'double[]', (0.2,), 'N m',
               'Torque limit of each wheel: one value for all wheels or one per wheel; the '
               f'limits may differ by at most a factor {LIMIT_RATIO_MAX:g} between wheels.',
-              min=LIMIT_MIN, max=LIMIT_MAX),
+              min=LIMIT_MIN, max=LIMIT_MAX, per_wheel=1, tighten='lower'),
     ParamSpec('max_momentum', 'double[]', (4.0,), 'N m s',
               'Angular momentum limit of each wheel: one value for all wheels or one per '
               f'wheel; the limits may differ by at most a factor {LIMIT_RATIO_MAX:g} between '
-              'wheels.', min=LIMIT_MIN, max=LIMIT_MAX),
+              'wheels.', min=LIMIT_MIN, max=LIMIT_MAX, per_wheel=1, tighten='lower'),
     ParamSpec('wheel_inertia', 'double[]', (0.02,), 'kg m^2',
               'Spin-axis inertia of each wheel (converts wheel speed to momentum): one value '
               'for all wheels or one per wheel; the inertias may differ by at most a factor '
-              f'{LIMIT_RATIO_MAX:g} between wheels.', min=LIMIT_MIN, max=LIMIT_MAX),
+              f'{LIMIT_RATIO_MAX:g} between wheels.', min=LIMIT_MIN, max=LIMIT_MAX, per_wheel=1),
     ParamSpec('min_torque', 'double[]', (0.0,), 'N m',
               'Deadband of each wheel (Basilisk u_min): a motor torque of smaller magnitude '
               'is not delivered, so in torque mode no wheel is commanded inside it (momentum '
               'mode keeps the box bounds only); one value for all wheels or one per wheel, '
-              'below max_torque; 0: none.', min=LIMIT_MIN, max=LIMIT_MAX, or_zero=True),
+              'below max_torque; 0: none.', min=LIMIT_MIN, max=LIMIT_MAX, or_zero=True,
+              per_wheel=1),
     ParamSpec('power_limit', 'double[]', (0.0,), 'W',
               'Motor power limit of each wheel (Basilisk P_max): at speed Omega the torque is '
               'bounded by power_limit / |Omega|; one value for all wheels or one per wheel; '
-              '0: none.', min=LIMIT_MIN, max=LIMIT_MAX, or_zero=True),
+              '0: none.', min=LIMIT_MIN, max=LIMIT_MAX, or_zero=True, per_wheel=1,
+              tighten='lower'),
     ParamSpec('max_speed', 'double[]', (0.0,), 'rad/s',
               'Speed limit of each wheel (Basilisk Omega_max): no torque drives a wheel '
               'beyond it within one control period (1 / control_rate_hz); one value for all '
               'wheels or one per wheel; 0: none.', min=LIMIT_MIN, max=MAX_SPEED_BAND_RAD_S,
-              or_zero=True),
+              or_zero=True, per_wheel=1, tighten='lower'),
     ParamSpec('friction.coulomb', 'double[]', (0.0,), 'N m',
               'Modelled Coulomb friction of each wheel (Basilisk fCoulomb); one value for all '
-              'wheels or one per wheel.', min=0.0, max=LIMIT_MAX),
+              'wheels or one per wheel.', min=0.0, max=LIMIT_MAX, per_wheel=1),
     ParamSpec('friction.static', 'double[]', (0.0,), 'N m',
               'Modelled static (breakaway) friction of each wheel (Basilisk fStatic), at '
               'least friction.coulomb where non-zero; 0: no Stribeck peak.', min=0.0,
-              max=LIMIT_MAX),
+              max=LIMIT_MAX, per_wheel=1),
     ParamSpec('friction.stribeck_speed', 'double[]', (0.0,), 'rad/s',
               'Stribeck speed of each wheel (Basilisk betaStatic): the static friction decays '
               'over this speed; 0: no Stribeck term.', min=LIMIT_MIN,
-              max=MAX_SPEED_BAND_RAD_S, or_zero=True),
+              max=MAX_SPEED_BAND_RAD_S, or_zero=True, per_wheel=1),
     ParamSpec('friction.viscous', 'double[]', (0.0,), 'N m s/rad',
               'Modelled viscous friction coefficient of each wheel (Basilisk cViscous).',
-              min=0.0, max=LIMIT_MAX),
+              min=0.0, max=LIMIT_MAX, per_wheel=1),
     ParamSpec('friction.feedforward', 'bool', _STEP.friction_feedforward, '',
               'Add the torque that cancels the modelled friction at the measured wheel speeds '
               '(inside the torque bounds); off without fresh wheel speeds.'),
@@ -404,7 +476,7 @@ PARAMETERS: Tuple[ParamSpec, ...] = (
               'rwDesiredSpeedsInMsg), one per wheel, within max_speed and max_momentum; the '
               'wheel_speed_targets topic overrides them; the part the null space cannot reach '
               "is projected away and reported; empty list: the paper's law distribution.",
-              min=-MAX_SPEED_BAND_RAD_S, max=MAX_SPEED_BAND_RAD_S),
+              min=-MAX_SPEED_BAND_RAD_S, max=MAX_SPEED_BAND_RAD_S, per_wheel=1),
     ParamSpec('control_axes', 'double[]', (), '',
               'Body axes whose torque components are allocated (Basilisk controlAxes_B): 1 to '
               '3 rows of 3 values in the body frame B, normalized on input, linearly '
@@ -433,17 +505,18 @@ PARAMETERS: Tuple[ParamSpec, ...] = (
               exclusive_min=True),
     ParamSpec('enabled', 'bool[]', (), '',
               'Which wheels may be commanded, one per wheel; a disabled (failed) wheel gets no '
-              'command and the allocation uses the others; empty list: all enabled.'),
+              'command and the allocation uses the others; empty list: all enabled.',
+              per_wheel=1, tighten='fewer'),
     ParamSpec('allocation_law', 'string', _STEP.law, '',
               'Distribution law: exact minimax (linf), pseudo-inverse (l2) or their blend '
-              '(1 - k) linf + k l2 (blend).', choices=LAWS),
+              '(1 - k) linf + k l2 (blend).', choices=LAWS, tighten='free'),
     ParamSpec('blend_k', 'double', _STEP.blend_k, '',
               'Blend factor k of allocation_law blend: 0 is pure linf, 1 is pure l2.',
-              min=0.0, max=1.0),
+              min=0.0, max=1.0, tighten='free'),
     ParamSpec('null_space.gain', 'double', _STEP.null_gain, '1/s',
               'Rate at which null-space wheel torques drive the measured wheel momenta to '
               'the desired distribution without torquing the body; 0 disables.', min=0.0,
-              max=MAX_NULL_SPACE_GAIN),
+              max=MAX_NULL_SPACE_GAIN, tighten='lower'),
     ParamSpec('null_space.min_speed_separation', 'double', _STEP.min_speed_separation,
               'rad/s',
               'Smallest speed difference the null-space motion keeps between any two wheels; '
@@ -459,7 +532,7 @@ PARAMETERS: Tuple[ParamSpec, ...] = (
     ParamSpec('momentum_limit_margin', 'double', _STEP.momentum_limit_margin, '',
               'A wheel within this fraction of its momentum limit counts as at the limit: it is '
               'not driven further out, and the torque that would need it is reported '
-              'unallocated.', min=0.0, max=0.5),
+              'unallocated.', min=0.0, max=0.5, tighten='higher'),
     ParamSpec('momentum_torque', 'string', _STEP.momentum_torque, '',
               'Wheel torques in momentum mode (a commanded total wheel momentum): derivative '
               '(the rate of the L-inf momentum commands, paper Sec. VI) or none (momentum and '
@@ -533,7 +606,25 @@ PARAMETERS: Tuple[ParamSpec, ...] = (
     ParamSpec('state_file', 'string', '', '',
               'File that keeps every accepted runtime change (parameters, wheel_enabled) '
               'across a restart or crash: written atomically after each change, re-applied at '
-              'startup; a torn or invalid file refuses startup. Empty: off.', read_only=True),
+              'startup; a torn or invalid file refuses startup. The file names the node that '
+              'keeps it (another node refuses it), is written with mode 0600 and never through '
+              'a symbolic link, and is locked (state_file.lock, holder pid and node name '
+              'inside) while the node is configured: a second node on it refuses to configure. '
+              'Empty: off.', read_only=True),
+    ParamSpec('lock', 'string', 'none', '',
+              'Who may change the configuration at run time (parameter services, '
+              'wheel_enabled, the health monitor): none (any change that validates); '
+              'tighten_only (a change may lower a limit, disable a wheel, lower the gain or '
+              'switch the law, but never raise a limit above its start-up value or enable a '
+              'wheel the health monitor failed; the other parameters are fixed); frozen (no '
+              'change but disabling wheels). The state file may only tighten the start-up '
+              'parameters under a lock.', choices=LOCKS, read_only=True),
+    ParamSpec('wheel_enabled_topic', 'bool', True, '',
+              'Subscribe to wheel_enabled (another node may then disable or enable wheels); '
+              'false: the topic is not created.', read_only=True),
+    ParamSpec('reset_counters_service', 'bool', True, '',
+              'Offer ~/reset_counters (another node may then zero the diagnostics counters); '
+              'false: the service is not created.', read_only=True),
 )
 
 #: The table by name.

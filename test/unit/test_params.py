@@ -95,10 +95,12 @@ def test_table_has_the_specified_names_types_and_defaults():
         assert (spec.type, spec.default) == (typ, default), name
     assert len({p.name for p in PARAMETERS}) == len(PARAMETERS)
     assert all(p.type in TYPES for p in PARAMETERS)
-    # only the QoS settings, the names of things and the state file are fixed once it runs
+    # only the QoS settings, the names of things, the state file, the lock and the input
+    # options are fixed once it runs
     assert {p.name for p in PARAMETERS if p.read_only} == {
         'qos.reliability', 'qos.depth', 'qos.tach_deadline', 'qos.tach_reliability',
-        'wheel_assembly', 'frame_id', 'state_file'}
+        'wheel_assembly', 'frame_id', 'state_file', 'lock', 'wheel_enabled_topic',
+        'reset_counters_service'}
     assert math.isclose(PARAMETERS_BY_NAME['symmetric.elevation_deg'].default,
                         math.degrees(ETA), abs_tol=1e-8)
 

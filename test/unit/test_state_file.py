@@ -25,8 +25,9 @@ import os
 
 import pytest
 from rw_allocator.config.config import config_from_parameters
-from rw_allocator.runtime.state_file import (encode_state, read_state, StateFileError,
-                                             StateStore, write_state)
+from rw_allocator.runtime.state_file import (encode_state, MAX_STATE_BYTES, read_state,
+                                             StateFileError, StateLock, StateStore,
+                                             write_state)
 
 DISABLED = {'enabled': [True, True, False, True, True, True]}   #: rw3 failed
 LIMITS = {'max_torque': [0.15], 'allocation_law': 'blend', 'blend_k': 0.25}
@@ -179,3 +180,142 @@ def test_a_write_into_a_directory_that_became_a_file_says_why(tmp_path):
     folder.rmdir()
     folder.write_text('')                                    # root ignores chmod: no dir
     assert store.record(DISABLED) == f'cannot write {folder / "state.json"}: Not a directory'
+
+
+# ---------------------------------------------------------------------- other processes
+def test_a_link_planted_at_the_temp_path_is_never_followed(tmp_path):
+    victim = tmp_path / 'victim'
+    victim.write_bytes(b'precious')
+    path = tmp_path / 'state.json'
+    os.symlink(victim, tmp_path / 'state.json.tmp')
+    write_state(path, DISABLED)
+    assert victim.read_bytes() == b'precious' and read_state(path) == DISABLED
+    assert not os.path.lexists(tmp_path / 'state.json.tmp')
+
+
+def test_a_temp_file_planted_after_the_cleanup_is_refused_not_written_through(
+        tmp_path, monkeypatch):
+    # the race: a link appears between the unlink of a stray temp and the create
+    import rw_allocator.runtime.state_file as state_file
+    victim = tmp_path / 'victim'
+    victim.write_bytes(b'precious')
+    path = tmp_path / 'state.json'
+    store = StateStore(path)
+    os.symlink(victim, tmp_path / 'state.json.tmp')
+    monkeypatch.setattr(state_file, '_discard', lambda tmp: None)
+    assert store.record(DISABLED) == f'cannot write {path}: File exists'
+    assert victim.read_bytes() == b'precious' and not path.exists()
+
+
+def test_a_link_at_the_state_path_is_refused_with_its_reason(tmp_path):
+    other = tmp_path / 'other.json'
+    write_state(other, DISABLED)
+    path = tmp_path / 'state.json'
+    os.symlink(other, path)
+    with pytest.raises(StateFileError, match=r'state.json: cannot read: is a symbolic link '
+                                             r'\(refused, never followed\)'):
+        StateStore(path)
+
+
+def test_the_file_is_private_to_its_owner(tmp_path):
+    path = tmp_path / 'state.json'
+    write_state(path, DISABLED)
+    assert path.stat().st_mode & 0o777 == 0o600
+
+
+def test_a_file_of_another_node_is_refused_naming_both(tmp_path):
+    path = tmp_path / 'state.json'
+    StateStore(path, '/sc1/allocator_node').record(DISABLED)
+    assert StateStore(path, '/sc1/allocator_node').changes == DISABLED
+    with pytest.raises(StateFileError, match=r"kept by node '/sc1/allocator_node', not by "
+                                             r"this node '/sc2/allocator_node'"):
+        StateStore(path, '/sc2/allocator_node')
+    assert json.loads(path.read_text())['node'] == '/sc1/allocator_node'
+
+
+def test_a_second_holder_of_the_lock_is_refused_naming_the_first(tmp_path):
+    path = tmp_path / 'state.json'
+    first = StateLock(path, '/sc1/allocator_node')
+    with pytest.raises(StateFileError, match=rf'state.json: in use by pid {os.getpid()} '
+                                             rf'\(node \'/sc1/allocator_node\'\)'):
+        StateLock(path, '/sc2/allocator_node')
+    assert first.held
+    first.release()
+    first.release()                                          # idempotent
+    second = StateLock(path, '/sc2/allocator_node')
+    assert (tmp_path / 'state.json.lock').read_text() == f'{os.getpid()} /sc2/allocator_node\n'
+    assert (tmp_path / 'state.json.lock').stat().st_mode & 0o777 == 0o600
+    second.release()
+
+
+def test_a_link_at_the_lock_path_is_refused(tmp_path):
+    os.symlink(tmp_path / 'victim', tmp_path / 'state.json.lock')
+    with pytest.raises(StateFileError, match=r'cannot open the lock .*is a symbolic link'):
+        StateLock(tmp_path / 'state.json')
+    assert not (tmp_path / 'victim').exists()
+
+
+def _signed(params, node='/allocator_node'):
+    """Sign a state file over whatever it holds (a forger can compute the checksum)."""
+    import hashlib
+    body = {'format': 'rw_allocator/state_file', 'version': 1, 'node': node,
+            'parameters': params}
+    text = json.dumps(body, sort_keys=True, separators=(',', ':'))
+    return json.dumps(dict(body, sha256=hashlib.sha256(text.encode()).hexdigest())).encode()
+
+
+@pytest.mark.parametrize('data, match', [
+    (b'[' * 100000 + b']' * 100000, r'not a state file: nested too deeply'),
+    (b'{"a":' * 40000 + b'1' + b'}' * 40000, r'not a state file: nested too deeply'),
+    (b' ' * (MAX_STATE_BYTES + 1), rf'larger than {MAX_STATE_BYTES} bytes'),
+    (b'{"parameters": {"blend_k": ' + b'9' * 5000 + b'}}', r'not valid JSON'),  # int digits
+    (_signed({'enabled': [[True]] * 6}), r"\['enabled'\] must each be a value or a flat list"),
+    (_signed({'enabled': [True] * 6}, node=7), r'"node" must be a node name'),
+    (encode_state(DISABLED).replace(b'"node"', b'"nodes"'), r'not a state file: expected the '
+                                                            r'fields'),
+])
+def test_malformed_content_gives_one_line_with_its_reason(tmp_path, data, match):
+    path = tmp_path / 'state.json'
+    path.write_bytes(data)
+    with pytest.raises(StateFileError, match=match) as err:
+        StateStore(path)
+    assert '\n' not in str(err.value) and str(err.value).startswith(f'{path}: ')
+
+
+def test_a_huge_integer_that_parses_is_refused_by_the_validation(tmp_path):
+    path = tmp_path / 'state.json'
+    path.write_bytes(_signed({'max_torque': [10 ** 400]}))
+    with pytest.raises(StateFileError, match=r'max_torque must contain only finite numbers'):
+        StateStore(path).restore({})
+
+
+def test_a_hundred_thousand_names_are_refused_before_parsing(tmp_path):
+    path = tmp_path / 'state.json'
+    path.write_bytes(encode_state({'wheel_names': [f'w{k}' for k in range(100000)]}))
+    with pytest.raises(StateFileError, match=r'larger than'):
+        StateStore(path)
+
+
+@pytest.mark.parametrize('lock, saved, match', [
+    ('tighten_only', {'max_torque': [100.0]}, r'the saved changes loosen the parameters: '
+                                              r'refused by lock tighten_only: max_torque 100 '
+                                              r'above its start-up value 0.2'),
+    ('tighten_only', {'enabled': [True] * 6}, r"enabled would enable \['rw6'\]"),
+    ('frozen', {'allocation_law': 'l2'}, r'refused by lock frozen: allocation_law cannot '
+                                         r'change'),
+])
+def test_under_a_lock_a_forged_file_that_loosens_is_refused(tmp_path, lock, saved, match):
+    path = tmp_path / 'state.json'
+    write_state(path, saved)
+    start = {'lock': lock, 'enabled': [True] * 5 + [False]}
+    with pytest.raises(StateFileError, match=match):
+        StateStore(path).restore(start)
+
+
+def test_under_a_lock_a_file_that_tightens_is_restored(tmp_path):
+    path = tmp_path / 'state.json'
+    write_state(path, {'max_torque': [0.1], **DISABLED})
+    cfg = StateStore(path).restore({'lock': 'tighten_only'})
+    assert cfg.tau_max.tolist() == [0.1] * 6 and cfg.enabled.tolist() == DISABLED['enabled']
+    write_state(path, DISABLED)
+    assert StateStore(path).restore({'lock': 'frozen'}).enabled.tolist() == DISABLED['enabled']
