@@ -58,8 +58,10 @@ logged once.
 from __future__ import annotations
 
 import math
+import os
 import sys
 import time
+import warnings
 from typing import Any, Callable, Dict, List, NamedTuple, Optional, Tuple
 
 from geometry_msgs.msg import Vector3Stamped
@@ -75,7 +77,8 @@ from rclpy.qos import QoSDurabilityPolicy, QoSHistoryPolicy, QoSPolicyKind, QoSP
     QoSReliabilityPolicy
 from rclpy.time import Time
 from rw_allocator.config.config import (AllocatorConfig, config_from_parameters,
-                                        geometry_given, GEOMETRY_PARAMETERS, NO_GEOMETRY)
+                                        geometry_given, GEOMETRY_PARAMETERS, lock_reasons,
+                                        NO_GEOMETRY)
 from rw_allocator.config.table import PARAMETERS, PARAMETERS_BY_NAME, ParamSpec
 from rw_allocator.ros import spin
 from rw_allocator.ros.deferred_parameters import DeferredParameters
@@ -89,7 +92,7 @@ from rw_allocator.runtime.allocator_runtime import (
     DiagnosticOutput, jump_threshold_ns, NODE_NAME, Output, ParameterRequest, Rejection,
     StatusOutput, TimerOutput)
 from rw_allocator.runtime.prepare_worker import NotReady, PrepareWorker
-from rw_allocator.runtime.state_file import StateFileError, StateStore
+from rw_allocator.runtime.state_file import StateFileError, StateLock, StateStore
 from rw_allocator.runtime.status import diagnostic_name
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String, UInt8MultiArray
@@ -156,6 +159,10 @@ class AllocatorNode(LifecycleNode):
         #: the node's rules (the same core the offline replay runs); configure to cleanup
         self.runtime: Optional[AllocatorRuntime] = None
         self._state: Optional[StateStore] = None
+        #: the state file's lock, held from configure to cleanup
+        self._state_lock: Optional[StateLock] = None
+        #: the configuration the node was configured with: what ``lock`` compares against
+        self._reference: Optional[AllocatorConfig] = None
         #: what the on-set hook validated and built, for the post-set hook to swap in
         self._pending: Optional[_Change] = None
         #: the change the post-set hook swapped in, for the state file (written off the
@@ -206,12 +213,16 @@ class AllocatorNode(LifecycleNode):
             if not geometry_given(self._given):
                 raise ConfigurationError(NO_GEOMETRY)
             self.runtime = AllocatorRuntime(cfg, self._now(), self.get_fully_qualified_name())
-        except (ConfigurationError, ValueError) as exc:   # ValueError: the step refused
-            self.configure_error = str(exc)
+        except Exception as exc:                       # noqa: B902 - every refusal says why
+            self._release_state()
+            why = str(exc) if isinstance(exc, (ConfigurationError, ValueError)) else (
+                f'{type(exc).__name__}: {exc}')         # ValueError: the step refused
+            self.configure_error = why.splitlines()[0] if why else type(exc).__name__
             if not self._autostart:
-                self.get_logger().error(f'configure failed: {exc}')
+                self.get_logger().error(f'configure failed: {self.configure_error}')
             return TransitionCallbackReturn.FAILURE
         self.configure_error = None
+        self._reference = cfg
         self._preparer = PrepareWorker(self.get_fully_qualified_name())
         self._out = Publishers(self, cfg)
         self._create_inputs(cfg)
@@ -301,8 +312,15 @@ class AllocatorNode(LifecycleNode):
         if self._jump_handle is not None:
             self._jump_handle.unregister()
             self._jump_handle = None
-        self.runtime = self._state = self._markers = None
+        self._release_state()
+        self.runtime = self._markers = self._reference = None
         self._markers_key = None
+
+    def _release_state(self) -> None:
+        """Let go of the state file and its lock (another node may then take it)."""
+        lock, self._state_lock, self._state = self._state_lock, None, None
+        if lock is not None:
+            lock.release()
 
     def _startup_config(self) -> Tuple[AllocatorConfig, Optional[StateStore]]:
         """
@@ -323,8 +341,10 @@ class AllocatorNode(LifecycleNode):
             raise ConfigurationError('invalid configuration: ' + '; '.join(refused))
         if not cfg.state_file:
             return cfg, None
+        node = self.get_fully_qualified_name()
         try:
-            state = StateStore(cfg.state_file)
+            self._state_lock = StateLock(cfg.state_file, node)
+            state = StateStore(cfg.state_file, node)
             saved = state.summary()
             state.restore(values)                  # the saved changes alone must validate
         except StateFileError as exc:
@@ -414,6 +434,8 @@ class AllocatorNode(LifecycleNode):
                                       qos, None),
             topics.WHEEL_ENABLED: (UInt8MultiArray, self._on_wheel_enabled, enabled_qos, None)}
         for topic in topics.SUBSCRIPTION_ORDER:
+            if topic == topics.WHEEL_ENABLED and not cfg.wheel_enabled_topic:
+                continue                           # wheel_enabled_topic false: no such input
             msg_type, callback, profile, deadline = inputs[topic]
             sub(msg_type, topic, callback, profile, deadline)
         self._control_timer = self.create_timer(  # runs only in momentum mode
@@ -421,9 +443,10 @@ class AllocatorNode(LifecycleNode):
         self._diag_timer = self.create_timer(
             1.0 / cfg.diagnostics_rate_hz, self._on_diagnostics_tick, autostart=False)
         self._entities += [
-            (self.destroy_timer, self._control_timer), (self.destroy_timer, self._diag_timer),
-            (self.destroy_service, self.create_service(
-                Trigger, '~/' + topics.RESET_COUNTERS, self._on_reset_counters))]
+            (self.destroy_timer, self._control_timer), (self.destroy_timer, self._diag_timer)]
+        if cfg.reset_counters_service:
+            self._entities.append((self.destroy_service, self.create_service(
+                Trigger, '~/' + topics.RESET_COUNTERS, self._on_reset_counters)))
 
     def _callback(self, handler: Callable[[int, Any], List[Output]]) -> Callable:
         """Return a subscription callback: the runtime's handler at the node's time, published."""
@@ -537,6 +560,10 @@ class AllocatorNode(LifecycleNode):
             change = self._prepare_change(params)
         if change.candidate is None:
             return SetParametersResult(successful=False, reason=change.reason)
+        refused = lock_reasons(self._reference, self.runtime.config, change.candidate.config,
+                               self.runtime.failed_wheels)
+        if refused:
+            return SetParametersResult(successful=False, reason='; '.join(refused))
         self._pending = change
         return SetParametersResult(successful=True)
 
@@ -847,17 +874,41 @@ class AllocatorNode(LifecycleNode):
             self._publish(self.runtime.handle_tach_deadline(self._now()))
 
 
+def _middleware_error(exc: Exception) -> str:
+    """
+    Say in one line why rcl or the middleware refused to start (security named first).
+
+    With ``ROS_SECURITY_ENABLE=true`` the node runs secured or not at all: a keystore,
+    enclave or middleware without security is a refusal, never an unsecured start.
+    """
+    lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+    text = ' '.join(lines) or type(exc).__name__
+    if os.environ.get('ROS_SECURITY_ENABLE', '').lower() != 'true':
+        return text
+    if text.endswith('error not set') and not os.environ.get('ROS_SECURITY_KEYSTORE'):
+        text += ' (ROS_SECURITY_KEYSTORE is not set)'
+    strategy = os.environ.get('ROS_SECURITY_STRATEGY', 'Permissive')
+    return (f'DDS security is on (ROS_SECURITY_ENABLE=true, ROS_SECURITY_STRATEGY={strategy}) '
+            f'and could not be set up, so the node does not start: {text} (docs/security.md)')
+
+
 def _run(args, autostart: bool) -> int:
     """Start the node, bring it up when ``autostart`` and spin until a stop."""
     with spin.Shutdown() as stop:
         try:
             context = spin.init(args)
         except spin.RCLError as exc:               # e.g. a missing or unparsable params file
-            print(f'{NODE_NAME}: error: {exc}', file=sys.stderr)
+            print(f'{NODE_NAME}: error: {_middleware_error(exc)}', file=sys.stderr)
             return 2
         node = None
         try:
-            node = AllocatorNode(autostart=autostart)
+            try:
+                with warnings.catch_warnings():     # rclpy's own note of the failed node
+                    warnings.simplefilter('ignore', RuntimeWarning)
+                    node = AllocatorNode(autostart=autostart)
+            except spin.RCLError as exc:            # the middleware refused the node
+                print(f'{NODE_NAME}: error: {_middleware_error(exc)}', file=sys.stderr)
+                return 2
             if autostart:
                 if node.trigger_configure() != TransitionCallbackReturn.SUCCESS:
                     print(f'{NODE_NAME}: error: {node.configure_error}', file=sys.stderr)

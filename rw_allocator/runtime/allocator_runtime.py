@@ -46,6 +46,7 @@ import numpy as np
 
 from rw_allocator.config.config import (AllocatorConfig, config_from_parameters,
                                         speed_target_reasons)
+from rw_allocator.control.health import HEALTH_FAILED
 from rw_allocator.control.step import StepInputError, StepInputs, tach_fresh
 from rw_allocator.runtime import levels, topics
 from rw_allocator.runtime.checks import (array_of, checked_stamp, finite_vector, Refusal,
@@ -150,6 +151,20 @@ class AllocatorRuntime:
     def momentum_mode(self) -> bool:
         """Tell whether a momentum command is in force (the control timer runs)."""
         return self._s.momentum_mode
+
+    @property
+    def failed_wheels(self) -> Tuple[str, ...]:
+        """
+        Return the names of the wheels the health monitor failed (for ``lock`` tighten_only).
+
+        Those it disabled and those its verdict holds failed (latched in report mode).
+        """
+        snap = self._s.snap
+        names = list(snap.health_disabled)
+        if snap.health is not None:
+            names += [name for name, status in zip(snap.config.wheel_names, snap.health.status)
+                      if status == HEALTH_FAILED and name not in names]
+        return tuple(names)
 
     @property
     def deadline_missed(self) -> bool:
