@@ -61,8 +61,8 @@ import math
 import os
 import sys
 import time
-import warnings
 from typing import Any, Callable, Dict, List, NamedTuple, Optional, Tuple
+import warnings
 
 from geometry_msgs.msg import Vector3Stamped
 from rcl_interfaces.msg import SetParametersResult

@@ -23,13 +23,12 @@ real topics and services, ``--enclave`` with security off, and security on with 
 that has none: the node fails closed with one line.
 """
 
-import os
 from pathlib import Path
 import subprocess
 import xml.etree.ElementTree as ElementTree
 
 import pytest
-from ros_harness import (allocate_domain_id, assert_clean_exit, AllocatorClient, file_params,
+from ros_harness import (allocate_domain_id, AllocatorClient, assert_clean_exit, file_params,
                          node_executable, NodeProcess, param, ros_env, write_params)
 from rw_allocator.runtime import topics
 from rw_allocator.runtime.allocator_runtime import NODE_NAME
@@ -58,7 +57,7 @@ def _absolute(name: str, node: str = FQN) -> str:
 
 
 def _policy():
-    """(subscribed, published, services) of the shipped policy, as absolute names."""
+    """Read the shipped policy: (subscribed, published, services), absolute names."""
     root = ElementTree.parse(POLICY).getroot()
     (profile,) = root.iter('profile')
     assert (profile.get('ns'), profile.get('node')) == ('/', NODE_NAME)
@@ -146,8 +145,8 @@ def _run_to_exit(params_file: Path, domain: int, ros_args=()) -> str:
     return line
 
 
-def test_two_nodes_on_one_state_file_the_second_refuses_naming_the_holder(launch_fresh,
-                                                                            tmp_path):
+def test_two_nodes_on_one_state_file_the_second_refuses_naming_the_holder(
+        launch_fresh, tmp_path):
     state = tmp_path / 'state.json'
     params = {**SIX, 'state_file': str(state)}
     first = launch_fresh(params)
