@@ -35,6 +35,14 @@ when the node has none). The targets: 0 unanswered, max during <= 3x p99 before,
 <= 20 ms at 200 Hz. A benchmark, not a test: it reports PASS / MISS and never fails on a
 figure.
 
+``--flood N S`` measures a parameter flood instead: the node keeps a ``state_file``, and after
+the warm-up the harness sends commands for ``S`` seconds with no change ("no flood"), then for
+``S`` seconds more while it requests ``N`` accepted changes (``max_torque`` 0.2 <-> 0.19, each a
+new configuration with its envelopes, markers and state-file write), evenly spaced and
+without waiting for the replies, as a careless or hostile peer would. Rows: command latency
+p50 / p99 / max and unanswered of both spells side by side, the changes accepted, their reply
+times, and how many writes of the state file they took.
+
 ``--tree PATH`` (repeatable) adds the node of another checkout (its ``.venv``'s
 ``allocator_node``, or its sources on this interpreter when it has no ``.venv``, and its
 ``config/six_wheel.yaml``), ``--node-cmd CMD`` any command that
@@ -42,7 +50,7 @@ starts the node (the ``--ros-args --params-file`` arguments are appended), so th
 before/after runs in one invocation; ``--only`` drops this tree's own row.
 
     .venv/bin/python bench/bench_reconfig.py [--quick] [--markdown] [--rate HZ ...]
-        [--tree PATH] [--node-cmd CMD] [--domain ID]
+        [--tree PATH] [--node-cmd CMD] [--domain ID] [--flood N S]
 """
 
 import argparse
@@ -103,7 +111,9 @@ def node_command(tree: Optional[Path] = None, cmd: Optional[str] = None) -> List
         if exe is not None:
             args = [exe]
         elif (root / 'rw_allocator' / 'ros' / 'allocator_node.py').is_file():
-            args = ['env', f'PYTHONPATH={root}', sys.executable, '-m',
+            # run from the tree (``-m`` puts the working directory first on the path, for
+            # the node and for its preparer process alike)
+            args = ['env', '-C', str(root), f'PYTHONPATH={root}', sys.executable, '-m',
                     'rw_allocator.ros.allocator_node']
         else:
             raise SystemExit(f'no allocator_node in {bindir} and no sources in {root}')
@@ -207,46 +217,13 @@ def measure(label: str, cmd: List[str], rate_hz: float, changes: Sequence[Change
     :param seed: seed of the commands
     :return: the figures of the row
     """
-    import rclpy
-    from diagnostic_msgs.msg import DiagnosticArray
-    from geometry_msgs.msg import Vector3Stamped
-    from rclpy.parameter_client import AsyncParameterClient
-    from rclpy.qos import QoSProfile, QoSReliabilityPolicy
-    from sensor_msgs.msg import JointState
-
-    log = tempfile.TemporaryFile()        # the node's output: a file never blocks it
-    procs = [subprocess.Popen(cmd, env=ros_env(domain), stdin=subprocess.DEVNULL, stdout=log,
-                              stderr=subprocess.STDOUT)]
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=domain)
-    node = rclpy.create_node('reconfig_harness', context=ctx)
-    ex = _executor(context=ctx)
-    ex.add_node(node)
-    # the node's own QoS on the command; a deep history on the answers, so that the
-    # harness never drops one of them itself
-    pub = node.create_publisher(Vector3Stamped, 'torque_command',
-                                QoSProfile(depth=10, reliability=QoSReliabilityPolicy.RELIABLE))
-    cmds = Stamped()
-    node.create_subscription(JointState, 'wheel_commands', cmds.on_joint,
-                             QoSProfile(depth=1000, reliability=QoSReliabilityPolicy.RELIABLE))
-    diags: List[Dict[str, str]] = []
-    node.create_subscription(DiagnosticArray, '/diagnostics', lambda m: diags.append(
-        {kv.key: kv.value for s in m.status for kv in s.values}), QoSProfile(depth=10))
-    client = AsyncParameterClient(node, 'allocator_node')
+    ex, pub, cmds, diags, client, close = _harness(label, cmd, domain)
     stop = threading.Event()
     sender = threading.Thread(target=_send, args=(rate_hz, pub, cmds, stop, seed), daemon=True)
     windows: List[Tuple[int, int]] = []
     replies_ms: List[float] = []
     rejected: List[str] = []
     try:
-        deadline = time.monotonic() + 30.0
-        while not (pub.get_subscription_count() and node.count_publishers('wheel_commands')
-                   and client.services_are_ready()):
-            if procs[0].poll() is not None or time.monotonic() > deadline:
-                log.seek(0)
-                raise RuntimeError(f'{label}: no discovery within 30 s:\n'
-                                   f'{log.read().decode(errors="replace")[-2000:]}')
-            ex.spin_once(timeout_sec=0.05)
         sender.start()
         _spin_for(ex, WARM_S)
         n_warm = len(cmds.sent_ns)
@@ -276,12 +253,157 @@ def measure(label: str, cmd: List[str], rate_hz: float, changes: Sequence[Change
             ex.spin_once(timeout_sec=0.01)
     finally:
         stop.set()
+        close()
+    return figures(label, rate_hz, cmds, n_warm, windows, replies_ms, rejected,
+                   diags[-1] if diags else {})
+
+
+def _harness(label: str, cmd: List[str], domain: int):
+    """Start the node and the harness node; wait for discovery. Return what the runs use."""
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import Vector3Stamped
+    from rclpy.parameter_client import AsyncParameterClient
+    from rclpy.qos import QoSProfile, QoSReliabilityPolicy
+    from sensor_msgs.msg import JointState
+
+    log = tempfile.TemporaryFile()        # the node's output: a file never blocks it
+    procs = [subprocess.Popen(cmd, env=ros_env(domain), stdin=subprocess.DEVNULL, stdout=log,
+                              stderr=subprocess.STDOUT)]
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    node = rclpy.create_node('reconfig_harness', context=ctx)
+    ex = _executor(context=ctx)
+    ex.add_node(node)
+    # the node's own QoS on the command; a deep history on the answers, so that the
+    # harness never drops one of them itself
+    pub = node.create_publisher(Vector3Stamped, 'torque_command',
+                                QoSProfile(depth=10, reliability=QoSReliabilityPolicy.RELIABLE))
+    cmds = Stamped()
+    node.create_subscription(JointState, 'wheel_commands', cmds.on_joint,
+                             QoSProfile(depth=1000, reliability=QoSReliabilityPolicy.RELIABLE))
+    diags: List[Dict[str, str]] = []
+    node.create_subscription(DiagnosticArray, '/diagnostics', lambda m: diags.append(
+        {kv.key: kv.value for s in m.status for kv in s.values}), QoSProfile(depth=10))
+    client = AsyncParameterClient(node, 'allocator_node')
+    deadline = time.monotonic() + 30.0
+    while not (pub.get_subscription_count() and node.count_publishers('wheel_commands')
+               and client.services_are_ready()):
+        if procs[0].poll() is not None or time.monotonic() > deadline:
+            log.seek(0)
+            text = log.read().decode(errors='replace')[-2000:]
+            node.destroy_node()
+            rclpy.shutdown(context=ctx)
+            _stop(procs)
+            raise RuntimeError(f'{label}: no discovery within 30 s:\n{text}')
+        ex.spin_once(timeout_sec=0.05)
+
+    def close() -> None:
         node.destroy_node()
         rclpy.shutdown(context=ctx)
         _stop(procs)
         log.close()
-    return figures(label, rate_hz, cmds, n_warm, windows, replies_ms, rejected,
-                   diags[-1] if diags else {})
+    return ex, pub, cmds, diags, client, close
+
+
+def measure_flood(label: str, cmd: List[str], rate_hz: float, count: int, seconds: float,
+                  domain: int, seed: int) -> dict:
+    """
+    Run one node with a state file: a spell without changes, then one with a flood of them.
+
+    :param label: the row's node label
+    :param cmd: the node's command line (``-p state_file:=...`` is appended)
+    :param rate_hz: command rate [Hz]
+    :param count: changes requested during the flood
+    :param seconds: length of each spell [s]
+    :param domain: ROS_DOMAIN_ID of the node and the harness
+    :param seed: seed of the commands
+    :return: the figures of the row
+    """
+    from rclpy.parameter import Parameter
+
+    folder = tempfile.TemporaryDirectory()
+    state = Path(folder.name) / 'state.json'
+    ex, pub, cmds, diags, client, close = _harness(
+        label, cmd + ['-p', f'state_file:={state}'], domain)
+    stop = threading.Event()
+    sender = threading.Thread(target=_send, args=(rate_hz, pub, cmds, stop, seed), daemon=True)
+    futures, sent_at, replied = [], [], {}
+    writes = []
+    try:
+        sender.start()
+        _spin_for(ex, WARM_S)
+        n_warm = len(cmds.sent_ns)
+        t_quiet = time.perf_counter_ns()
+        _spin_for(ex, seconds)
+        t_flood = time.perf_counter_ns()
+        period_ns = seconds * 1e9 / count
+        last_mtime = None
+        while len(futures) < count or any(not f.done() for f in futures):
+            now = time.perf_counter_ns()
+            if len(futures) < count and now >= t_flood + len(futures) * period_ns:
+                value = [0.19] if len(futures) % 2 == 0 else [0.2]
+                futures.append(client.set_parameters([Parameter('max_torque', value=value)]))
+                sent_at.append(now)
+            ex.spin_once(timeout_sec=0.001)
+            for k, f in enumerate(futures):
+                if f.done() and k not in replied:
+                    replied[k] = time.perf_counter_ns()
+            try:
+                mtime = state.stat().st_mtime_ns
+            except FileNotFoundError:
+                mtime = None
+            if mtime is not None and mtime != last_mtime:
+                writes.append(mtime)
+                last_mtime = mtime
+            if now - t_flood > (seconds + REPLY_TIMEOUT_S) * 1e9:
+                break
+        t_end = max(replied.values(), default=time.perf_counter_ns())
+        stop.set()
+        sender.join()
+        drain = time.monotonic() + DRAIN_S
+        while len(cmds.arrived_ns) < len(cmds.sent_ns) and time.monotonic() < drain:
+            ex.spin_once(timeout_sec=0.01)
+    finally:
+        stop.set()
+        close()
+        folder.cleanup()
+    results = [f.result().results[0] for f in futures if f.done()]
+    accepted = sum(1 for r in results if r.successful)
+    superseded = sum(1 for r in results if r.reason.startswith('superseded'))
+    sent = np.array(cmds.sent_ns[n_warm:], dtype=np.int64)
+    ks = np.arange(n_warm, n_warm + sent.size)
+    answered = np.array([k in cmds.arrived_ns for k in ks], dtype=bool)
+    lat = (np.array([cmds.arrived_ns.get(int(k), 0) for k in ks], dtype=np.int64) - sent) * 1e-6
+    quiet = (sent >= t_quiet) & (sent < t_flood)
+    flood = (sent >= t_flood) & (sent <= t_end)
+    reply_ms = [(replied[k] - sent_at[k]) * 1e-6 for k in replied]
+    return {'node': label, 'rate_hz': rate_hz, 'requested': count, 'accepted': accepted,
+            'superseded': superseded, 'unreplied': count - len(results),
+            'flood_s': (t_end - t_flood) * 1e-9, 'writes': len(writes),
+            'quiet': latency_figures(lat[quiet & answered]),
+            'flood': latency_figures(lat[flood & answered]),
+            'sent_quiet': int(quiet.sum()), 'lost_quiet': int((quiet & ~answered).sum()),
+            'sent_flood': int(flood.sum()), 'lost_flood': int((flood & ~answered).sum()),
+            'reply_ms': latency_figures(reply_ms)}
+
+
+FLOOD_HEAD = ('rate', 'node', 'changes accepted / superseded / unreplied of requested',
+              'flood length [s]',
+              'state-file writes', 'no flood p50 / p99 / max [ms]',
+              'flood p50 / p99 / max [ms]', 'unanswered no flood', 'unanswered flood',
+              'flood p50 / no flood p50', 'change reply p50 / max [ms]')
+
+
+def _flood_cells(r: dict) -> List[str]:
+    q, f, rep = r['quiet'], r['flood'], r['reply_ms']
+    return [f'{r["rate_hz"]:.0f} Hz', r['node'],
+            f'{r["accepted"]} / {r["superseded"]} / {r["unreplied"]} of {r["requested"]}',
+            f'{r["flood_s"]:.1f}', str(r['writes']),
+            f'{q["p50"]:.2f} / {q["p99"]:.2f} / {q["max"]:.2f}',
+            f'{f["p50"]:.2f} / {f["p99"]:.2f} / {f["max"]:.2f}',
+            f'{r["lost_quiet"]} of {r["sent_quiet"]}', f'{r["lost_flood"]} of {r["sent_flood"]}',
+            fmt_ratio(f['p50'] / q['p50']), f'{rep["p50"]:.0f} / {rep["max"]:.0f}']
 
 
 def figures(label: str, rate_hz: float, cmds: Stamped, n_warm: int,
@@ -361,6 +483,9 @@ def _parse(argv: Optional[Sequence[str]]) -> argparse.Namespace:
                         help='rounds of changes (default 10, --quick 2): each one change of '
                              'every kind')
         ap.add_argument('--domain', type=int, default=231, help='ROS_DOMAIN_ID (default 231)')
+        ap.add_argument('--flood', nargs=2, type=float, metavar=('N', 'S'), default=None,
+                        help='measure a flood of N accepted changes in S seconds with the '
+                             'state file on, against S seconds without (e.g. 300 20)')
 
     return parse_args(__doc__.strip().splitlines()[0], argv, extra)
 
@@ -378,6 +503,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     nodes += [(c, node_command(cmd=c)) for c in args.node_cmd]
     if not nodes:
         raise SystemExit('--only needs a --tree or a --node-cmd')
+    if args.flood is not None:
+        return _flood_main(args, nodes)
     counts = kind_counts(changes)
     print_report(machine_report('Command latency during reconfiguration (bench_reconfig.py)', {
         'rates': ' '.join(f'{r:g} Hz' for r in args.rate), 'before': f'{before_s:g} s',
@@ -405,6 +532,30 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             print(f'{r["node"]} at {r["rate_hz"]:g} Hz refused {reason}')
         if r['repeats']:
             print(f'{r["node"]} at {r["rate_hz"]:g} Hz answered {r["repeats"]} command(s) twice')
+    return 0
+
+
+def _flood_main(args: argparse.Namespace, nodes: Sequence[Tuple[str, List[str]]]) -> int:
+    """Run ``--flood``: each node at each rate, no flood then the flood, one table."""
+    count, seconds = int(args.flood[0]), float(args.flood[1])
+    print_report(machine_report('Command latency under a parameter flood (bench_reconfig.py '
+                                '--flood)', {
+                                    'rates': ' '.join(f'{r:g} Hz' for r in args.rate),
+                                    'flood': f'{count} changes of max_torque in {seconds:g} s, '
+                                             'state_file on',
+                                    'domain': args.domain, 'seed': args.seed}), args.markdown)
+    for label, cmd in nodes:
+        print(f'{label}: {" ".join(cmd)}')
+    print()
+    rows = [measure_flood(label, cmd, rate, count, seconds, args.domain, args.seed)
+            for rate in args.rate for label, cmd in nodes]
+    table = Table('Answers to torque_command (wheel_commands by stamp) without and with a '
+                  'parameter flood', FLOOD_HEAD, notes=[
+                      'flood: from the first request to the last reply.',
+                      'The machine may be shared: compare rows of one run, not runs.'])
+    for r in rows:
+        table.add(*_flood_cells(r))
+    table.show(args.markdown)
     return 0
 
 

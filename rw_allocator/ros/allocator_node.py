@@ -81,7 +81,7 @@ from rw_allocator.config.config import (AllocatorConfig, config_from_parameters,
                                         NO_GEOMETRY)
 from rw_allocator.config.table import PARAMETERS, PARAMETERS_BY_NAME, ParamSpec
 from rw_allocator.ros import spin
-from rw_allocator.ros.deferred_parameters import DeferredParameters
+from rw_allocator.ros.deferred_parameters import DeferredParameters, SUPERSEDED
 from rw_allocator.ros.markers import EnvelopeMarkers
 from rw_allocator.ros.parameters import (as_double, ConfigurationError, descriptor,
                                          qos_advice, reliability, typed_parameter)
@@ -835,10 +835,13 @@ class AllocatorNode(LifecycleNode):
             self.get_logger().warn(request.reason)
 
         def done(result: SetParametersResult) -> None:
+            if result.reason == SUPERSEDED:        # a later wheel_enabled came in its place
+                return
             if not result.successful and self.runtime is not None:
                 self._publish(self.runtime.reject(request.t_ns, request.fault, result.reason))
         self._params.submit(
-            [Parameter(name, value=value) for name, value in request.changes.items()], done)
+            [Parameter(name, value=value) for name, value in request.changes.items()], done,
+            None if request.reason else topics.WHEEL_ENABLED)
 
     # ------------------------------------------------------------------ QoS events
     def _incompatible_qos(self, topic: str) -> Callable[[Any], None]:

@@ -30,7 +30,14 @@ two services' callbacks by coroutines. Each request, in the order the requests c
    the request answered.
 
 So a command is never held by a change, and a command sent after a successful reply is
-answered with the new configuration. ``prepare`` may hand the heavy part to another process
+answered with the new configuration.
+
+A flood of changes is bounded: a request from a peer (the services, ``wheel_enabled``) is
+prepared at most every :data:`MIN_CHANGE_INTERVAL_S` after the previous one was answered, and
+one that a later waiting request of the same kind and parameters supersedes is not applied at
+all: it is answered ``successful: false`` with :data:`SUPERSEDED` (the latest change wins, one
+is in flight). A change the node makes on its own account (the health monitor) is never
+delayed or superseded. ``prepare`` may hand the heavy part to another process
 (the node's preparer): the worker then waits on it without the interpreter lock. Whatever
 Python code the worker runs holds the lock: the switch interval :data:`SWITCH_INTERVAL_S`
 bounds how long a command waits for it. A ``prepare`` that raises leaves the change to the
@@ -42,7 +49,8 @@ from __future__ import annotations
 import concurrent.futures
 from concurrent.futures import ThreadPoolExecutor
 import sys
-from typing import Any, Callable, List, Optional, Tuple
+import time
+from typing import Any, Callable, FrozenSet, List, Optional, Tuple
 
 from rcl_interfaces.msg import SetParametersResult
 from rcl_interfaces.srv import SetParameters, SetParametersAtomically
@@ -57,6 +65,16 @@ SWITCH_INTERVAL_S = 0.0005
 
 #: How often the executor looks for a finished job of the worker [s].
 POLL_PERIOD_S = 0.005
+
+#: Shortest time from the answer of a peer's change to the preparation of the next [s]: a
+#: flood of changes takes at most about a fifth of the node's time (a change costs 50 ms).
+MIN_CHANGE_INTERVAL_S = 0.25
+
+#: The reason of a request superseded by a later one before it was applied.
+SUPERSEDED = 'superseded by a later request for the same parameters before it was applied'
+
+#: A request's coalescing key: (source, parameter names); None: never superseded or delayed.
+Key = Optional[Tuple[str, FrozenSet[str]]]
 
 
 class DeferredParameters:
@@ -81,6 +99,10 @@ class DeferredParameters:
         self._finish = finish
         self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix='rw_params')
         self._tail: Optional[Future] = None
+        #: keys of the requests waiting for their turn, in order
+        self._waiting: List[Key] = []
+        #: time.monotonic() of the answer of the last peer's change [s]
+        self._last_change = -float('inf')
         #: (worker job, future of the awaiting coroutine), in submission order
         self._jobs: List[Tuple[concurrent.futures.Future, Future]] = []
         # the executor looks at the worker's jobs while there are some: nothing crosses from
@@ -107,7 +129,8 @@ class DeferredParameters:
         self._node.destroy_timer(self._poll)
 
     def submit(self, params: List[Parameter],
-               done: Callable[[SetParametersResult], None]) -> None:
+               done: Callable[[SetParametersResult], None], source: Optional[str] = None
+               ) -> None:
         """
         Set a change the node asks for itself (``wheel_enabled``, the health monitor).
 
@@ -117,29 +140,49 @@ class DeferredParameters:
 
         :param params: the parameters to set
         :param done: what to do with the result
+        :param source: a peer's change (``'wheel_enabled'``): paced and superseded like a
+            service request of its kind; None: the node's own, never delayed or superseded
         """
+        key = None if source is None else _key(source, params)
+
         async def change() -> None:
-            done(await self._set(params))
+            done(await self._set(params, key))
         self._node.executor.create_task(change())
 
     # ------------------------------------------------------------------ the services
     async def _set_parameters(self, request: Any, response: Any) -> Any:
         for p in request.parameters:         # one by one, as rclpy's own service does
-            response.results.append(await self._set([Parameter.from_parameter_msg(p)]))
+            params = [Parameter.from_parameter_msg(p)]
+            response.results.append(await self._set(params, _key('service', params)))
         return response
 
     async def _set_parameters_atomically(self, request: Any, response: Any) -> Any:
-        response.result = await self._set(
-            [Parameter.from_parameter_msg(p) for p in request.parameters])
+        params = [Parameter.from_parameter_msg(p) for p in request.parameters]
+        response.result = await self._set(params, _key('service', params))
         return response
 
-    async def _set(self, params: List[Parameter]) -> SetParametersResult:
+    def _superseded(self, key: Key) -> bool:
+        """Tell whether a later waiting request of the same source sets these parameters."""
+        return key is not None and any(
+            later is not None and later[0] == key[0] and key[1] <= later[1]
+            for later in self._waiting)
+
+    async def _set(self, params: List[Parameter], key: Key = None) -> SetParametersResult:
         """Prepare, set and finish one change, after every change asked before it."""
         before, mine = self._tail, Future()
         self._tail = mine
+        self._waiting.append(key)
         try:
             if before is not None and not before.done():
                 await before
+            self._waiting.remove(key)            # the first of its key: the next ones are later
+            if self._superseded(key):
+                return SetParametersResult(successful=False, reason=SUPERSEDED)
+            wait = self._last_change + MIN_CHANGE_INTERVAL_S - time.monotonic()
+            if key is not None and wait > 0.0:
+                await self._off_thread(lambda: time.sleep(wait))    # the lock is free
+                if self._superseded(key):
+                    return SetParametersResult(successful=False, reason=SUPERSEDED)
             try:
                 self.prepared = await self._off_thread(lambda: self._prepare(params))
             except Exception:                      # noqa: B902 - the on-set hook builds it
@@ -155,6 +198,8 @@ class DeferredParameters:
                 then = await self._off_thread(follow_up)
                 if then is not None:
                     then()
+            if key is not None:
+                self._last_change = time.monotonic()
             return result
         finally:
             mine.set_result(None)
@@ -184,3 +229,8 @@ class DeferredParameters:
         self._jobs = waiting
         if not waiting:
             self._poll.cancel()
+
+
+def _key(source: str, params: List[Parameter]) -> Key:
+    """Return the coalescing key of a peer's request: its source and parameter names."""
+    return source, frozenset(p.name for p in params)

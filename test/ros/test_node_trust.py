@@ -30,6 +30,7 @@ import xml.etree.ElementTree as ElementTree
 import pytest
 from ros_harness import (allocate_domain_id, AllocatorClient, assert_clean_exit, file_params,
                          node_executable, NodeProcess, param, ros_env, write_params)
+from rw_allocator.ros.deferred_parameters import SUPERSEDED
 from rw_allocator.runtime import topics
 from rw_allocator.runtime.allocator_runtime import NODE_NAME
 from rw_allocator.runtime.state_file import read_state, write_state
@@ -232,7 +233,9 @@ def test_the_wheel_enabled_topic_and_the_reset_service_can_be_left_out(tmp_path)
                     and client.sub_torque.get_publisher_count() >= 1
                     and client.sub_status.get_publisher_count() >= 1)
         assert client.spin_until(up, 20.0), proc.output()
-        assert client.command([0.05, 0.0, 0.0]) is not None
+        n = len(client.torques)           # answered (the status topics follow a subscriber)
+        assert client.spin_until(lambda: len(client.torques) > n, 20.0, every=0.5,
+                                 poll=lambda: client.publish_torque([0.05, 0.0, 0.0]))
         sub, _, srv = _graph(client)
         assert '/wheel_enabled' not in sub and f'{FQN}/reset_counters' not in srv
         assert client.pub_enabled.get_subscription_count() == 0
@@ -240,3 +243,31 @@ def test_the_wheel_enabled_topic_and_the_reset_service_can_be_left_out(tmp_path)
     finally:
         proc.kill()
         client.close()
+
+
+# ---------------------------------------------------------------------- parameter floods
+def test_a_flood_of_changes_is_coalesced_the_latest_wins_and_every_request_is_answered(
+        launch_fresh, tmp_path):
+    state = tmp_path / 'state.json'
+    rig = launch_fresh({**SIX, 'state_file': str(state)})
+    client = rig.client
+    values = [0.19 - 0.001 * k for k in range(40)]
+    futures = []
+    for v in values:       # a burst beyond the service's history depth (10) would be lost
+        futures.append(client.params.set_parameters([param('max_torque', [v])]))
+        client.spin_until(lambda: False, 0.02)
+    assert client.spin_until(lambda: all(f.done() for f in futures), 60.0), 'not all answered'
+    results = [f.result().results[0] for f in futures]
+    superseded = [r for r in results if r.reason == SUPERSEDED]
+    accepted = [r for r in results if r.successful]
+    assert len(superseded) + len(accepted) == len(values), [r.reason for r in results]
+    assert superseded and results[-1].successful            # the latest wins
+    assert client.get_parameters(['max_torque'])['max_torque'] == [values[-1]]
+    assert read_state(state) == {'max_torque': [values[-1]]}
+    # a flood of wheel_enabled likewise: the last message is the state, nothing counted
+    flags = [[1] * 6, [1, 1, 1, 1, 1, 0]] * 10 + [[1, 1, 1, 1, 0, 1]]
+    for f in flags:
+        client.publish_enabled(f)
+    assert client.spin_until(lambda: client.get_parameters(['enabled'])['enabled'] == [
+        True, True, True, True, False, True], 30.0)
+    assert client.latest_diag().rejected('invalid_enable') == 0
