@@ -1367,6 +1367,18 @@ def test_health_disable_is_the_enabled_reconfiguration_asked_once():
     assert all(u[2] == 0.0 for u in (o.torques for o in of(more, CommandOutput)))
 
 
+def test_the_wheels_the_health_monitor_failed_are_named_for_the_lock():
+    # report mode latches the failure without disabling; disable mode disables it: both count
+    for mode in ('report', 'disable'):
+        rt = runtime(**{'health.mode': mode})
+        assert rt.failed_wheels == ()
+        out, t = fly(rt, 4.0, stuck=2)
+        for req in of(out, ParameterRequest):
+            rt.change_parameters(req.t_ns, req.changes, req.fault)
+        assert rt.failed_wheels == ('rw3',), mode
+    assert runtime().failed_wheels == ()                   # no monitor: none
+
+
 def test_healthy_wheels_are_never_flagged_and_off_means_no_monitor():
     rt = runtime(**{'health.mode': 'report'})
     out, t = fly(rt, 4.0, stuck=[])
