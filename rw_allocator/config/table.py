@@ -284,6 +284,26 @@ class ParamSpec:
             text += f' Range: {rng}' + (' per element.' if self.is_array else '.')
         return text
 
+    def lock_text(self) -> str:
+        """
+        Say what ``lock`` tighten_only lets a runtime change of this parameter do.
+
+        :return: e.g. ``'Under lock tighten_only: lower only, never above its start-up value
+            (per wheel; 0, none, is the loosest).'``; '' for a read-only or fixed parameter
+        """
+        if self.read_only or self.tighten == 'fixed':
+            return ''
+        what = {
+            'free': 'may change',
+            'lower': 'lower only, never above its start-up value'
+                     + (' (per wheel; 0, none, is the loosest)' if self.or_zero
+                        else ' (per wheel)' if self.per_wheel else ''),
+            'higher': 'higher only, never below its start-up value',
+            'fewer': 'wheels may be disabled; one enabled again only when it was enabled at '
+                     'start-up and the health monitor did not fail it (frozen: disabled only)',
+        }[self.tighten]
+        return f'Under lock tighten_only: {what}.'
+
     def ros_range(self) -> Optional[Tuple[float, float]]:
         """
         Return the closed range to declare to rclpy, or None when none should be declared.
@@ -680,5 +700,6 @@ def parameter_table_markdown(params: Sequence[ParamSpec] = PARAMETERS) -> str:
             rng += ' each'
         lines.append('| ' + ' | '.join(cell(c) for c in (
             f'`{p.name}`', f'`{p.type}`', p.unit, f'`{_default_text(p)}`', rng,
-            'yes' if p.read_only else 'no', p.description)) + ' |')
+            'yes' if p.read_only else 'no',
+            ' '.join(x for x in (p.description, p.lock_text()) if x))) + ' |')
     return '\n'.join(lines) + '\n'

@@ -151,9 +151,9 @@ class DeferredParameters:
 
     # ------------------------------------------------------------------ the services
     async def _set_parameters(self, request: Any, response: Any) -> Any:
-        for p in request.parameters:         # one by one, as rclpy's own service does
-            params = [Parameter.from_parameter_msg(p)]
-            response.results.append(await self._set(params, _key('service', params)))
+        for k, p in enumerate(request.parameters):   # one by one, as rclpy's own service does
+            params = [Parameter.from_parameter_msg(p)]    # (a request is paced, not each one)
+            response.results.append(await self._set(params, _key('service', params), k == 0))
         return response
 
     async def _set_parameters_atomically(self, request: Any, response: Any) -> Any:
@@ -167,8 +167,18 @@ class DeferredParameters:
             later is not None and later[0] == key[0] and key[1] <= later[1]
             for later in self._waiting)
 
-    async def _set(self, params: List[Parameter], key: Key = None) -> SetParametersResult:
-        """Prepare, set and finish one change, after every change asked before it."""
+    async def _set(self, params: List[Parameter], key: Key = None,
+                   paced: bool = True) -> SetParametersResult:
+        """
+        Prepare, set and finish one change, after every change asked before it.
+
+        :param params: the change
+        :param key: its coalescing key, None: the node's own change (never superseded or
+            delayed)
+        :param paced: a peer's change waits for :data:`MIN_CHANGE_INTERVAL_S` (not the second
+            and later parameters of one ``set_parameters`` request)
+        :return: the result
+        """
         before, mine = self._tail, Future()
         self._tail = mine
         self._waiting.append(key)
@@ -179,7 +189,7 @@ class DeferredParameters:
             if self._superseded(key):
                 return SetParametersResult(successful=False, reason=SUPERSEDED)
             wait = self._last_change + MIN_CHANGE_INTERVAL_S - time.monotonic()
-            if key is not None and wait > 0.0:
+            if key is not None and paced and wait > 0.0:
                 await self._off_thread(lambda: time.sleep(wait))    # the lock is free
                 if self._superseded(key):
                     return SetParametersResult(successful=False, reason=SUPERSEDED)

@@ -25,7 +25,8 @@ tighten column; under frozen only wheels may be disabled.
 import numpy as np
 import pytest
 from rw_allocator.config.config import config_from_parameters, lock_reasons
-from rw_allocator.config.table import (LOCKS, MAX_NAME_LENGTH, MAX_WHEELS, PARAMETERS,
+from rw_allocator.config.table import (LOCKS, MAX_NAME_LENGTH, MAX_WHEELS,
+                                       parameter_table_markdown, PARAMETERS,
                                        PARAMETERS_BY_NAME, TIGHTEN)
 
 
@@ -100,6 +101,17 @@ def test_the_lock_and_the_input_options_are_read_only_and_each_spec_says_how_it_
                      'max_speed': 'lower', 'enabled': 'fewer', 'allocation_law': 'free',
                      'blend_k': 'free', 'null_space.gain': 'lower',
                      'momentum_limit_margin': 'higher'}
+
+
+def test_the_docs_table_says_what_a_locked_change_may_do():
+    assert PARAMETERS_BY_NAME['max_torque'].lock_text() == (
+        'Under lock tighten_only: lower only, never above its start-up value (per wheel).')
+    assert '0, none, is the loosest' in PARAMETERS_BY_NAME['power_limit'].lock_text()
+    assert PARAMETERS_BY_NAME['control_rate_hz'].lock_text() == ''       # fixed
+    assert PARAMETERS_BY_NAME['lock'].lock_text() == ''                  # read-only
+    table = parameter_table_markdown()
+    assert sum('Under lock tighten_only' in line for line in table.splitlines()) == sum(
+        1 for p in PARAMETERS if p.tighten != 'fixed' and not p.read_only)
 
 
 def _locked(lock, **values):
