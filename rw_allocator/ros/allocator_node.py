@@ -344,6 +344,9 @@ class AllocatorNode(LifecycleNode):
         node = self.get_fully_qualified_name()
         try:
             self._state_lock = StateLock(cfg.state_file, node)
+        except StateFileError as exc:              # another node keeps it: not to remove
+            raise ConfigurationError(f'cannot take state_file: {exc}') from None
+        try:
             state = StateStore(cfg.state_file, node)
             saved = state.summary()
             state.restore(values)                  # the saved changes alone must validate

@@ -33,8 +33,10 @@ So a command is never held by a change, and a command sent after a successful re
 answered with the new configuration.
 
 A flood of changes is bounded: a request from a peer (the services, ``wheel_enabled``) is
-prepared at most every :data:`MIN_CHANGE_INTERVAL_S` after the previous one was answered, and
-one that a later waiting request of the same kind and parameters supersedes is not applied at
+prepared no sooner than :data:`PACE_FACTOR` times the previous one's own time after that one
+was answered (so peers' changes take at most a quarter of the node's time: a 50 ms change is
+followed by at least 150 ms without one, a refused one costs little and waits little), and one
+that a later waiting request of the same kind and parameters supersedes is not applied at
 all: it is answered ``successful: false`` with :data:`SUPERSEDED` (the latest change wins, one
 is in flight). A change the node makes on its own account (the health monitor) is never
 delayed or superseded. ``prepare`` may hand the heavy part to another process
@@ -66,9 +68,12 @@ SWITCH_INTERVAL_S = 0.0005
 #: How often the executor looks for a finished job of the worker [s].
 POLL_PERIOD_S = 0.005
 
-#: Shortest time from the answer of a peer's change to the preparation of the next [s]: a
-#: flood of changes takes at most about a fifth of the node's time (a change costs 50 ms).
-MIN_CHANGE_INTERVAL_S = 0.25
+#: A peer's change waits this many times the previous one's own time after that one's answer:
+#: changes take at most 1 / (1 + PACE_FACTOR) of the node's time.
+PACE_FACTOR = 3.0
+
+#: Longest wait of a paced change [s].
+MAX_PACE_S = 1.0
 
 #: The reason of a request superseded by a later one before it was applied.
 SUPERSEDED = 'superseded by a later request for the same parameters before it was applied'
@@ -101,8 +106,9 @@ class DeferredParameters:
         self._tail: Optional[Future] = None
         #: keys of the requests waiting for their turn, in order
         self._waiting: List[Key] = []
-        #: time.monotonic() of the answer of the last peer's change [s]
+        #: time.monotonic() of the answer of the last peer's change [s], and its own time [s]
         self._last_change = -float('inf')
+        self._last_cost = 0.0
         #: (worker job, future of the awaiting coroutine), in submission order
         self._jobs: List[Tuple[concurrent.futures.Future, Future]] = []
         # the executor looks at the worker's jobs while there are some: nothing crosses from
@@ -175,8 +181,8 @@ class DeferredParameters:
         :param params: the change
         :param key: its coalescing key, None: the node's own change (never superseded or
             delayed)
-        :param paced: a peer's change waits for :data:`MIN_CHANGE_INTERVAL_S` (not the second
-            and later parameters of one ``set_parameters`` request)
+        :param paced: a peer's change waits as :data:`PACE_FACTOR` says (not the second and
+            later parameters of one ``set_parameters`` request)
         :return: the result
         """
         before, mine = self._tail, Future()
@@ -188,11 +194,13 @@ class DeferredParameters:
             self._waiting.remove(key)            # the first of its key: the next ones are later
             if self._superseded(key):
                 return SetParametersResult(successful=False, reason=SUPERSEDED)
-            wait = self._last_change + MIN_CHANGE_INTERVAL_S - time.monotonic()
+            pace = min(PACE_FACTOR * self._last_cost, MAX_PACE_S)
+            wait = self._last_change + pace - time.monotonic()
             if key is not None and paced and wait > 0.0:
                 await self._off_thread(lambda: time.sleep(wait))    # the lock is free
                 if self._superseded(key):
                     return SetParametersResult(successful=False, reason=SUPERSEDED)
+            start = time.monotonic()
             try:
                 self.prepared = await self._off_thread(lambda: self._prepare(params))
             except Exception:                      # noqa: B902 - the on-set hook builds it
@@ -210,6 +218,7 @@ class DeferredParameters:
                     then()
             if key is not None:
                 self._last_change = time.monotonic()
+                self._last_cost = self._last_change - start
             return result
         finally:
             mine.set_result(None)

@@ -51,6 +51,7 @@ import hashlib
 import json
 import os
 from pathlib import Path
+import stat
 from types import MappingProxyType
 from typing import Any, Dict, Mapping, Optional, Tuple, Union
 
@@ -188,13 +189,22 @@ def decode_state(data: bytes, origin: str = 'state_file',
 
 
 def _open_nofollow(path: Path, flags: int, mode: int = 0o600) -> int:
-    """os.open without following a symbolic link at ``path`` (ELOOP says it is one)."""
+    """
+    Open a regular file, never through a symbolic link at ``path`` and never blocking.
+
+    A link gives ELOOP, a FIFO, device or directory there (which could block the reader or
+    is no file) is refused the same way, with its reason.
+    """
     try:
-        return os.open(path, flags | os.O_NOFOLLOW | os.O_CLOEXEC, mode)
+        fd = os.open(path, flags | os.O_NOFOLLOW | os.O_CLOEXEC | os.O_NONBLOCK, mode)
     except OSError as exc:
         if exc.errno == errno.ELOOP:
             raise OSError(errno.ELOOP, 'is a symbolic link (refused, never followed)') from None
         raise
+    if not stat.S_ISREG(os.fstat(fd).st_mode):
+        os.close(fd)
+        raise OSError(errno.EINVAL, 'is not a regular file')
+    return fd
 
 
 def read_state(path: Union[str, Path], node: Optional[str] = None) -> Optional[Dict[str, Any]]:

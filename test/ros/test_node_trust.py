@@ -33,7 +33,7 @@ from ros_harness import (allocate_domain_id, AllocatorClient, assert_clean_exit,
 from rw_allocator.ros.deferred_parameters import SUPERSEDED
 from rw_allocator.runtime import topics
 from rw_allocator.runtime.allocator_runtime import NODE_NAME
-from rw_allocator.runtime.state_file import read_state, write_state
+from rw_allocator.runtime.state_file import read_state, StateFileError, StateLock, write_state
 
 pytestmark = pytest.mark.ros
 
@@ -271,3 +271,28 @@ def test_a_flood_of_changes_is_coalesced_the_latest_wins_and_every_request_is_an
     assert client.spin_until(lambda: client.get_parameters(['enabled'])['enabled'] == [
         True, True, True, True, False, True], 30.0)
     assert client.latest_diag().rejected('invalid_enable') == 0
+
+
+def test_the_lock_is_held_from_configure_to_cleanup(tmp_path):
+    state = tmp_path / 'state.json'
+    client = AllocatorClient(allocate_domain_id('rw_allocator lock lifecycle'))
+    params = write_params(tmp_path / 'params.yaml', {**SIX, 'state_file': str(state)})
+    proc = NodeProcess(params, client.domain_id, tmp_path / 'node.log',
+                       executable='allocator_lifecycle_node')
+    try:
+        assert client.spin_until(lambda: client.params.services_are_ready()
+                                 and client.change_state.service_is_ready(), 20.0)
+        StateLock(state).release()                     # unconfigured: nobody holds it
+        assert client.transition('configure')
+        with pytest.raises(StateFileError, match=rf'in use by pid {proc.proc.pid}'):
+            StateLock(state)
+        assert client.transition('cleanup')
+        StateLock(state).release()                     # let go at cleanup
+        assert client.transition('configure')          # and taken again
+        with pytest.raises(StateFileError, match=r'in use by pid'):
+            StateLock(state)
+        assert_clean_exit(proc)
+        StateLock(state).release()                     # and at shutdown
+    finally:
+        proc.kill()
+        client.close()

@@ -217,6 +217,17 @@ def test_a_link_at_the_state_path_is_refused_with_its_reason(tmp_path):
         StateStore(path)
 
 
+def test_a_fifo_at_the_state_path_is_refused_without_blocking(tmp_path):
+    # opening a FIFO for reading would wait for a writer: the node would hang at configure
+    path = tmp_path / 'state.json'
+    os.mkfifo(path)
+    with pytest.raises(StateFileError, match=r'state.json: cannot read: is not a regular file'):
+        StateStore(path)
+    os.mkfifo(tmp_path / 'other.json.lock')
+    with pytest.raises(StateFileError, match=r'cannot open the lock .*is not a regular file'):
+        StateLock(tmp_path / 'other.json')
+
+
 def test_the_file_is_private_to_its_owner(tmp_path):
     path = tmp_path / 'state.json'
     write_state(path, DISABLED)
