@@ -52,7 +52,7 @@ import concurrent.futures
 from concurrent.futures import ThreadPoolExecutor
 import sys
 import time
-from typing import Any, Callable, FrozenSet, List, Optional, Tuple
+from typing import Any, Callable, FrozenSet, List, NamedTuple, Optional, Tuple
 
 from rcl_interfaces.msg import SetParametersResult
 from rcl_interfaces.srv import SetParameters, SetParametersAtomically
@@ -103,9 +103,9 @@ class DeferredParameters:
         self._prepare = prepare
         self._finish = finish
         self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix='rw_params')
-        self._tail: Optional[Future] = None
-        #: keys of the requests waiting for their turn, in order
-        self._waiting: List[Key] = []
+        #: the requests waiting for their turn, in order; whether one is in flight or paced
+        self._waiting: List[_Waiting] = []
+        self._busy = self._pacing = False
         #: time.monotonic() of the answer of the last peer's change [s], and its own time [s]
         self._last_change = -float('inf')
         self._last_cost = 0.0
@@ -167,12 +167,6 @@ class DeferredParameters:
         response.result = await self._set(params, _key('service', params))
         return response
 
-    def _superseded(self, key: Key) -> bool:
-        """Tell whether a later waiting request of the same source sets these parameters."""
-        return key is not None and any(
-            later is not None and later[0] == key[0] and key[1] <= later[1]
-            for later in self._waiting)
-
     async def _set(self, params: List[Parameter], key: Key = None,
                    paced: bool = True) -> SetParametersResult:
         """
@@ -185,22 +179,16 @@ class DeferredParameters:
             later parameters of one ``set_parameters`` request)
         :return: the result
         """
-        before, mine = self._tail, Future()
-        self._tail = mine
-        self._waiting.append(key)
+        entry = _Waiting(key, paced and key is not None, Future())
+        for earlier in [e for e in self._waiting if _supersedes(key, e.key)]:
+            self._waiting.remove(earlier)          # answered now: no burst of replies later
+            earlier.turn.set_result(False)
+        self._waiting.append(entry)
+        self._dispatch()
+        if not await entry.turn:
+            return SetParametersResult(successful=False, reason=SUPERSEDED)
+        start = time.monotonic()
         try:
-            if before is not None and not before.done():
-                await before
-            self._waiting.remove(key)            # the first of its key: the next ones are later
-            if self._superseded(key):
-                return SetParametersResult(successful=False, reason=SUPERSEDED)
-            pace = min(PACE_FACTOR * self._last_cost, MAX_PACE_S)
-            wait = self._last_change + pace - time.monotonic()
-            if key is not None and paced and wait > 0.0:
-                await self._off_thread(lambda: time.sleep(wait))    # the lock is free
-                if self._superseded(key):
-                    return SetParametersResult(successful=False, reason=SUPERSEDED)
-            start = time.monotonic()
             try:
                 self.prepared = await self._off_thread(lambda: self._prepare(params))
             except Exception:                      # noqa: B902 - the on-set hook builds it
@@ -216,14 +204,32 @@ class DeferredParameters:
                 then = await self._off_thread(follow_up)
                 if then is not None:
                     then()
+            return result
+        finally:
             if key is not None:
                 self._last_change = time.monotonic()
                 self._last_cost = self._last_change - start
-            return result
-        finally:
-            mine.set_result(None)
-            if self._tail is mine:
-                self._tail = None
+            self._busy = False
+            self._dispatch()
+
+    def _dispatch(self) -> None:
+        """Give the first waiting change its turn once none is in flight and its pace allows."""
+        if self._busy or self._pacing or not self._waiting:
+            return
+        head = self._waiting[0]
+        wait = (self._last_change + min(PACE_FACTOR * self._last_cost, MAX_PACE_S)
+                - time.monotonic()) if head.paced else 0.0
+        if wait > 0.0:                             # a later request may supersede it meanwhile
+            self._pacing = True
+            self._off_thread(lambda: time.sleep(wait)).add_done_callback(self._paced)
+            return
+        self._waiting.pop(0)
+        self._busy = True
+        head.turn.set_result(True)
+
+    def _paced(self, _: Future) -> None:
+        self._pacing = False
+        self._dispatch()
 
     def _off_thread(self, fn: Callable[[], Any]) -> Future:
         """Run ``fn`` on the worker; the future completes in the executor's thread."""
@@ -248,6 +254,20 @@ class DeferredParameters:
         self._jobs = waiting
         if not waiting:
             self._poll.cancel()
+
+
+class _Waiting(NamedTuple):
+    """A request waiting for its turn."""
+
+    key: Key                #: its coalescing key
+    paced: bool             #: it waits for the pace of the change before it
+    turn: Future            #: True: its turn; False: superseded by a later request
+
+
+def _supersedes(later: Key, earlier: Key) -> bool:
+    """Tell whether a later request makes an earlier one of the same source needless."""
+    return (later is not None and earlier is not None and later[0] == earlier[0]
+            and earlier[1] <= later[1])
 
 
 def _key(source: str, params: List[Parameter]) -> Key:
