@@ -106,6 +106,7 @@ class DeferredParameters:
         #: the requests waiting for their turn, in order; whether one is in flight or paced
         self._waiting: List[_Waiting] = []
         self._busy = self._pacing = False
+        self._pace_timer = None
         #: time.monotonic() of the answer of the last peer's change [s], and its own time [s]
         self._last_change = -float('inf')
         self._last_cost = 0.0
@@ -133,6 +134,9 @@ class DeferredParameters:
         self._worker.shutdown(wait=True, cancel_futures=True)
         self._poll.cancel()
         self._node.destroy_timer(self._poll)
+        if self._pace_timer is not None:
+            self._node.destroy_timer(self._pace_timer)
+            self._pace_timer = None
 
     def submit(self, params: List[Parameter],
                done: Callable[[SetParametersResult], None], source: Optional[str] = None
@@ -221,13 +225,18 @@ class DeferredParameters:
                 - time.monotonic()) if head.paced else 0.0
         if wait > 0.0:                             # a later request may supersede it meanwhile
             self._pacing = True
-            self._off_thread(lambda: time.sleep(wait)).add_done_callback(self._paced)
+            self._pace_timer = self._node.create_timer(
+                wait, self._paced, clock=Clock(clock_type=ClockType.STEADY_TIME))
             return
         self._waiting.pop(0)
         self._busy = True
         head.turn.set_result(True)
 
-    def _paced(self, _: Future) -> None:
+    def _paced(self) -> None:
+        """End the pace (a one-shot timer): the first waiting change may go."""
+        timer, self._pace_timer = self._pace_timer, None
+        if timer is not None:
+            self._node.destroy_timer(timer)
         self._pacing = False
         self._dispatch()
 
