@@ -30,7 +30,16 @@ two services' callbacks by coroutines. Each request, in the order the requests c
    the request answered.
 
 So a command is never held by a change, and a command sent after a successful reply is
-answered with the new configuration. ``prepare`` may hand the heavy part to another process
+answered with the new configuration.
+
+A flood of changes is bounded: a request from a peer (the services, ``wheel_enabled``) is
+prepared no sooner than :data:`PACE_FACTOR` times the previous one's own time after that one
+was answered (so peers' changes take at most a quarter of the node's time: a 50 ms change is
+followed by at least 150 ms without one, a refused one costs little and waits little), and one
+that a later waiting request of the same kind and parameters supersedes is not applied at
+all: it is answered ``successful: false`` with :data:`SUPERSEDED` (the latest change wins, one
+is in flight). A change the node makes on its own account (the health monitor) is never
+delayed or superseded. ``prepare`` may hand the heavy part to another process
 (the node's preparer): the worker then waits on it without the interpreter lock. Whatever
 Python code the worker runs holds the lock: the switch interval :data:`SWITCH_INTERVAL_S`
 bounds how long a command waits for it. A ``prepare`` that raises leaves the change to the
@@ -42,7 +51,8 @@ from __future__ import annotations
 import concurrent.futures
 from concurrent.futures import ThreadPoolExecutor
 import sys
-from typing import Any, Callable, List, Optional, Tuple
+import time
+from typing import Any, Callable, FrozenSet, List, NamedTuple, Optional, Tuple
 
 from rcl_interfaces.msg import SetParametersResult
 from rcl_interfaces.srv import SetParameters, SetParametersAtomically
@@ -57,6 +67,19 @@ SWITCH_INTERVAL_S = 0.0005
 
 #: How often the executor looks for a finished job of the worker [s].
 POLL_PERIOD_S = 0.005
+
+#: A peer's change waits this many times the previous one's own time after that one's answer:
+#: changes take at most 1 / (1 + PACE_FACTOR) of the node's time.
+PACE_FACTOR = 3.0
+
+#: Longest wait of a paced change [s].
+MAX_PACE_S = 1.0
+
+#: The reason of a request superseded by a later one before it was applied.
+SUPERSEDED = 'superseded by a later request for the same parameters before it was applied'
+
+#: A request's coalescing key: (source, parameter names); None: never superseded or delayed.
+Key = Optional[Tuple[str, FrozenSet[str]]]
 
 
 class DeferredParameters:
@@ -80,7 +103,13 @@ class DeferredParameters:
         self._prepare = prepare
         self._finish = finish
         self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix='rw_params')
-        self._tail: Optional[Future] = None
+        #: the requests waiting for their turn, in order; whether one is in flight or paced
+        self._waiting: List[_Waiting] = []
+        self._busy = self._pacing = False
+        self._pace_timer = None
+        #: time.monotonic() of the answer of the last peer's change [s], and its own time [s]
+        self._last_change = -float('inf')
+        self._last_cost = 0.0
         #: (worker job, future of the awaiting coroutine), in submission order
         self._jobs: List[Tuple[concurrent.futures.Future, Future]] = []
         # the executor looks at the worker's jobs while there are some: nothing crosses from
@@ -105,9 +134,13 @@ class DeferredParameters:
         self._worker.shutdown(wait=True, cancel_futures=True)
         self._poll.cancel()
         self._node.destroy_timer(self._poll)
+        if self._pace_timer is not None:
+            self._node.destroy_timer(self._pace_timer)
+            self._pace_timer = None
 
     def submit(self, params: List[Parameter],
-               done: Callable[[SetParametersResult], None]) -> None:
+               done: Callable[[SetParametersResult], None], source: Optional[str] = None
+               ) -> None:
         """
         Set a change the node asks for itself (``wheel_enabled``, the health monitor).
 
@@ -117,29 +150,49 @@ class DeferredParameters:
 
         :param params: the parameters to set
         :param done: what to do with the result
+        :param source: a peer's change (``'wheel_enabled'``): paced and superseded like a
+            service request of its kind; None: the node's own, never delayed or superseded
         """
+        key = None if source is None else _key(source, params)
+
         async def change() -> None:
-            done(await self._set(params))
+            done(await self._set(params, key))
         self._node.executor.create_task(change())
 
     # ------------------------------------------------------------------ the services
     async def _set_parameters(self, request: Any, response: Any) -> Any:
-        for p in request.parameters:         # one by one, as rclpy's own service does
-            response.results.append(await self._set([Parameter.from_parameter_msg(p)]))
+        for k, p in enumerate(request.parameters):   # one by one, as rclpy's own service does
+            params = [Parameter.from_parameter_msg(p)]    # (a request is paced, not each one)
+            response.results.append(await self._set(params, _key('service', params), k == 0))
         return response
 
     async def _set_parameters_atomically(self, request: Any, response: Any) -> Any:
-        response.result = await self._set(
-            [Parameter.from_parameter_msg(p) for p in request.parameters])
+        params = [Parameter.from_parameter_msg(p) for p in request.parameters]
+        response.result = await self._set(params, _key('service', params))
         return response
 
-    async def _set(self, params: List[Parameter]) -> SetParametersResult:
-        """Prepare, set and finish one change, after every change asked before it."""
-        before, mine = self._tail, Future()
-        self._tail = mine
+    async def _set(self, params: List[Parameter], key: Key = None,
+                   paced: bool = True) -> SetParametersResult:
+        """
+        Prepare, set and finish one change, after every change asked before it.
+
+        :param params: the change
+        :param key: its coalescing key, None: the node's own change (never superseded or
+            delayed)
+        :param paced: a peer's change waits as :data:`PACE_FACTOR` says (not the second and
+            later parameters of one ``set_parameters`` request)
+        :return: the result
+        """
+        entry = _Waiting(key, paced and key is not None, Future())
+        for earlier in [e for e in self._waiting if _supersedes(key, e.key)]:
+            self._waiting.remove(earlier)          # answered now: no burst of replies later
+            earlier.turn.set_result(False)
+        self._waiting.append(entry)
+        self._dispatch()
+        if not await entry.turn:
+            return SetParametersResult(successful=False, reason=SUPERSEDED)
+        start = time.monotonic()
         try:
-            if before is not None and not before.done():
-                await before
             try:
                 self.prepared = await self._off_thread(lambda: self._prepare(params))
             except Exception:                      # noqa: B902 - the on-set hook builds it
@@ -157,9 +210,35 @@ class DeferredParameters:
                     then()
             return result
         finally:
-            mine.set_result(None)
-            if self._tail is mine:
-                self._tail = None
+            if key is not None:
+                self._last_change = time.monotonic()
+                self._last_cost = self._last_change - start
+            self._busy = False
+            self._dispatch()
+
+    def _dispatch(self) -> None:
+        """Give the first waiting change its turn once none is in flight and its pace allows."""
+        if self._busy or self._pacing or not self._waiting:
+            return
+        head = self._waiting[0]
+        wait = (self._last_change + min(PACE_FACTOR * self._last_cost, MAX_PACE_S)
+                - time.monotonic()) if head.paced else 0.0
+        if wait > 0.0:                             # a later request may supersede it meanwhile
+            self._pacing = True
+            self._pace_timer = self._node.create_timer(
+                wait, self._paced, clock=Clock(clock_type=ClockType.STEADY_TIME))
+            return
+        self._waiting.pop(0)
+        self._busy = True
+        head.turn.set_result(True)
+
+    def _paced(self) -> None:
+        """End the pace (a one-shot timer): the first waiting change may go."""
+        timer, self._pace_timer = self._pace_timer, None
+        if timer is not None:
+            self._node.destroy_timer(timer)
+        self._pacing = False
+        self._dispatch()
 
     def _off_thread(self, fn: Callable[[], Any]) -> Future:
         """Run ``fn`` on the worker; the future completes in the executor's thread."""
@@ -184,3 +263,22 @@ class DeferredParameters:
         self._jobs = waiting
         if not waiting:
             self._poll.cancel()
+
+
+class _Waiting(NamedTuple):
+    """A request waiting for its turn."""
+
+    key: Key                #: its coalescing key
+    paced: bool             #: it waits for the pace of the change before it
+    turn: Future            #: True: its turn; False: superseded by a later request
+
+
+def _supersedes(later: Key, earlier: Key) -> bool:
+    """Tell whether a later request makes an earlier one of the same source needless."""
+    return (later is not None and earlier is not None and later[0] == earlier[0]
+            and earlier[1] <= later[1])
+
+
+def _key(source: str, params: List[Parameter]) -> Key:
+    """Return the coalescing key of a peer's request: its source and parameter names."""
+    return source, frozenset(p.name for p in params)
