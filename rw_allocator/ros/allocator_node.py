@@ -920,7 +920,11 @@ def _run(args, autostart: bool) -> int:
                     print(f'{NODE_NAME}: error: {node.configure_error}', file=sys.stderr)
                     return 2
                 node.trigger_activate()
-            executor = spin.make_executor(context)
+            # the lifecycle node destroys and makes again entities with QoS-event callbacks
+            # (cleanup, configure): rclpy's EventsExecutor may then take an event of a
+            # destroyed entity (InvalidHandle, or a crash in its C++: ros2/rclpy#1644), so it
+            # spins the SingleThreadedExecutor, which builds its wait set anew every turn
+            executor = spin.make_executor(context, events=autostart)
             executor.add_node(node)
             spin.spin(executor, stop, context)
         except (KeyboardInterrupt, ExternalShutdownException):

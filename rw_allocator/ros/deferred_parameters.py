@@ -56,6 +56,7 @@ from typing import Any, Callable, FrozenSet, List, NamedTuple, Optional, Tuple
 
 from rcl_interfaces.msg import SetParametersResult
 from rcl_interfaces.srv import SetParameters, SetParametersAtomically
+from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterNotDeclaredException
 from rclpy.parameter import Parameter
@@ -115,9 +116,13 @@ class DeferredParameters:
         # the executor looks at the worker's jobs while there are some: nothing crosses from
         # the worker into the executor (rclpy's executors are not thread-safe).
         # Steady time: with use_sim_time a simulator waiting for the reply stops the clock.
+        # the services' coroutines wait for this timer: on a SingleThreadedExecutor they and
+        # it must not share a mutually exclusive group (the EventsExecutor ignores groups)
+        self._group = ReentrantCallbackGroup()
         self._poll = node.create_timer(POLL_PERIOD_S, self._on_poll,
                                        clock=Clock(clock_type=ClockType.STEADY_TIME),
-                                       autostart=False)       # runs only while a job does
+                                       autostart=False,       # runs only while a job does
+                                       callback_group=self._group)
         #: what ``prepare`` returned for the change rclpy is setting now (None otherwise)
         self.prepared: Any = None
         sys.setswitchinterval(SWITCH_INTERVAL_S)
@@ -128,6 +133,8 @@ class DeferredParameters:
             raise RuntimeError('the node has no parameter services to take over')
         for srv in taken:
             srv.callback = callbacks[srv.srv_type]
+            srv.callback_group = self._group
+            self._group.add_entity(srv)
 
     def close(self) -> None:
         """Stop the worker (a change being prepared is finished first) and the poll timer."""
@@ -226,7 +233,8 @@ class DeferredParameters:
         if wait > 0.0:                             # a later request may supersede it meanwhile
             self._pacing = True
             self._pace_timer = self._node.create_timer(
-                wait, self._paced, clock=Clock(clock_type=ClockType.STEADY_TIME))
+                wait, self._paced, clock=Clock(clock_type=ClockType.STEADY_TIME),
+                callback_group=self._group)
             return
         self._waiting.pop(0)
         self._busy = True

@@ -59,13 +59,16 @@ def _nothing() -> None:
     """Do nothing: the task that ends an executor's wait."""
 
 
-def make_executor(context: Optional[Context] = None) -> Executor:
+def make_executor(context: Optional[Context] = None, events: bool = True) -> Executor:
     """
     Return rclpy's ``EventsExecutor``, or a ``SingleThreadedExecutor`` when it is missing.
 
     :param context: the executor's context (default rclpy's global one)
+    :param events: False: the ``SingleThreadedExecutor`` whatever rclpy has
     :return: the executor
     """
+    if not events:
+        return SingleThreadedExecutor(context=context)
     try:
         from rclpy.experimental import EventsExecutor
     except ImportError:                            # an rclpy without it

@@ -109,6 +109,24 @@ def test_unconfigured_to_active_to_unconfigured(lifecycle):
     np.testing.assert_allclose(reply.u, core(cfg, torque_B)[0], rtol=0, atol=1e-12)
 
 
+def test_configure_cleanup_cycles_over_dds_keep_the_node_answering(lifecycle):
+    # on rclpy's EventsExecutor, 1 in 3 configure-cleanup-configure cycles took a QoS event
+    # of a publisher the cleanup had destroyed (its subscriber matched it just before):
+    # InvalidHandle or a crash, and the next transition went unanswered
+    client, proc, params_file = lifecycle
+    cfg = load_config(params_file)
+    torque_B = [0.05, -0.1, 0.02]
+    for cycle in range(8):
+        assert client.transition('configure'), (cycle, proc.output())
+        assert client.transition('cleanup'), (cycle, proc.output())
+    assert client.transition('configure') and client.transition('activate'), proc.output()
+    reply = client.command(torque_B)
+    np.testing.assert_allclose(reply.u, core(cfg, torque_B)[0], rtol=0, atol=1e-12)
+    assert proc.proc.poll() is None
+    log = proc.output()
+    assert 'InvalidHandle' not in log and 'Fatal Python error' not in log, log
+
+
 def _latched():
     from rclpy.qos import QoSDurabilityPolicy, QoSProfile
     return QoSProfile(depth=1, durability=QoSDurabilityPolicy.TRANSIENT_LOCAL)
