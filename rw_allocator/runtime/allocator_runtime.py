@@ -74,6 +74,10 @@ __all__ = [
     'TimerOutput', 'vector_of']
 
 
+#: Most periods a timer catches up in one :meth:`AllocatorRuntime.advance` (beyond, it skips
+#: to its last due time, as an rcl timer that missed periods fires once).
+MAX_CATCH_UP = 10_000
+
 class AllocatorRuntime:
     """
     The node's rules with the time injected: one copy, run by the node and the replay.
@@ -347,6 +351,7 @@ class AllocatorRuntime:
         :return: what they published
         """
         out = self._enter(now_ns)
+        self._skip_missed(now_ns)
         while True:
             s = self._s
             ctl = s.control_next if s.momentum_mode else None
@@ -360,6 +365,24 @@ class AllocatorRuntime:
             else:
                 self._s = s.but(diag_next=s.diag_next + s.snap.diagnostics_period_ns)
                 out += self._tick(t)
+
+    def _skip_missed(self, now_ns: int) -> None:
+        """
+        Let a timer more than :data:`MAX_CATCH_UP` periods behind skip to its last due time.
+
+        An rcl timer that missed periods fires once; a replay catches up every tick of an
+        ordinary gap, but a time far ahead (a stamp decades off) must not cost a tick per
+        period.
+        """
+        s = self._s
+        changes = {}
+        for name, period in (('diag_next', s.snap.diagnostics_period_ns),
+                             ('control_next', s.snap.control_period_ns)):
+            t = getattr(s, name)
+            if t is not None and period > 0 and now_ns - t > MAX_CATCH_UP * period:
+                changes[name] = t + (now_ns - t) // period * period
+        if changes:
+            self._s = s.but(**changes)
 
     def handle_control_tick(self, now_ns: int) -> Outputs:
         """

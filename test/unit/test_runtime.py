@@ -1653,3 +1653,25 @@ def test_the_impulse_since_a_reading_is_the_sum_of_the_torques_held(commands):
     # a new reading starts again from the torques in force
     rt.handle_joint_state(end, joint_state(NAMES, SPEEDS, end))
     np.testing.assert_allclose(rt.state.impulse(end + 2 * MS), held * 0.002, rtol=1e-12)
+
+
+# ---------------------------------------------------------------------- a time far ahead
+def test_a_time_decades_ahead_costs_one_tick_not_one_per_period():
+    # a replayed stamp with a flipped high bit (decades ahead) made advance() run a
+    # diagnostics tick for every 0.2 s period in between, until memory ran out
+    from rw_allocator.runtime.allocator_runtime import MAX_CATCH_UP
+    from rw_allocator.runtime.outputs import DiagnosticOutput
+    rt = runtime()
+    period = rt.snapshot.diagnostics_period_ns
+    far = T0 + 10 * MAX_CATCH_UP * period + 7       # 20,000 s ahead at 5 Hz
+    out = rt.advance(far)
+    assert len(of(out, DiagnosticOutput)) <= 2
+    assert far < rt.state.diag_next <= far + period
+    # an ordinary gap is caught up tick by tick
+    rt = runtime()
+    gap = T0 + 50 * period
+    assert len(of(rt.advance(gap), DiagnosticOutput)) >= 1
+    assert rt.state.diag_next == T0 + 51 * period
+    assert MAX_CATCH_UP * period > 60 * NS          # a minute's gap is an ordinary one
+    rt = runtime()
+    assert of(rt.advance(T0 + (1 << 60)), DiagnosticOutput)      # decades: one tick
