@@ -67,6 +67,8 @@ class PlayOptions:
     clock_rate_hz: float = 100.0                #: /clock between messages [Hz] (0: none)
     delay_s: float = 0.0                        #: wait before the first message [s]
     wait_for_subscribers_s: float = 0.0         #: wait for a subscriber per publisher [s]
+    #: matched subscriptions each bag topic's publisher waits for (/clock: one)
+    subscribers: int = 1
     #: (input topic, reply topic) as published; relative names are in ``namespace``
     lockstep: Optional[Tuple[str, str]] = None
     lockstep_timeout_s: float = 5.0             #: longest wait for one reply [s]
@@ -277,7 +279,8 @@ class _Player:
                 self._subscribe_reply()
             lonely = []
             if waited < opt.wait_for_subscribers_s:
-                lonely = [p.topic_name for p in everything if p.get_subscription_count() < 1]
+                lonely = [p.topic_name for p in everything if p.get_subscription_count() < (
+                    1 if p is self.clock_pub else opt.subscribers)]
             unmatched = self.lockstep is not None and (
                 self.reply_sub is None or self.reply_sub.get_publisher_count() < 1)
             if not lonely and not unmatched:

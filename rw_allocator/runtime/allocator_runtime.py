@@ -78,6 +78,7 @@ __all__ = [
 #: to its last due time, as an rcl timer that missed periods fires once).
 MAX_CATCH_UP = 10_000
 
+
 class AllocatorRuntime:
     """
     The node's rules with the time injected: one copy, run by the node and the replay.

@@ -177,8 +177,10 @@ def test_four_wheel_bag_replays_without_a_params_file(domain, tmp_path, capsys):
         procs.append(rec)
         rec.wait_for_line(r'subscribed to /sc1/allocator_node/config', READY_TIMEOUT)
         rec.wait_for_line(r'record: ready', READY_TIMEOUT)
+        # the node and the recorder on every input: a recorder matched after the first
+        # commands went out missed them (the replay then had no input for their answers)
         play = Tool(['play', in_bag, '--namespace', '/sc1', '--wait-for-subscribers',
-                     READY_TIMEOUT, '--delay', '0.5',
+                     READY_TIMEOUT, '--subscribers', '2', '--delay', '0.5',
                      '--lockstep', 'torque_command:wheel_torque_commands'], domain)
         procs.append(play)
         assert play.finish(timeout=READY_TIMEOUT + 60.0) == 0, play.text()

@@ -74,6 +74,9 @@ def add_play_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument('--wait-for-subscribers', type=non_negative, default=0.0, metavar='S',
                    help='wait up to S seconds until every publisher (/clock included) '
                         'has a matched subscription')
+    p.add_argument('--subscribers', type=int, default=1, metavar='N',
+                   help='with --wait-for-subscribers: the matched subscriptions each bag '
+                        'topic waits for (e.g. 2: the node and a recorder; /clock: one)')
     p.add_argument('--lockstep', metavar='IN_TOPIC:REPLY_TOPIC',
                    help='after each message on IN_TOPIC, wait for one message on '
                         'REPLY_TOPIC before going on (e.g. torque_command:'
@@ -151,6 +154,7 @@ def run_play(args: argparse.Namespace) -> int:
         raise UsageError(f'--qos-depth must be >= 1, got {args.qos_depth}' if args.qos_depth < 1
                          else f'--qos-depth must be <= {MAX_QOS_DEPTH}, got {args.qos_depth}')
     within('--rate', args.rate, *RATES)
+    within('--subscribers', args.subscribers, 1, 1000)
     within('--clock-rate', args.clock_rate, 0.0, MAX_CLOCK_RATE_HZ)
     for option in ('delay', 'wait_for_subscribers', 'lockstep_timeout'):
         within('--' + option.replace('_', '-'), getattr(args, option), 0.0, MAX_WAIT_S)
@@ -160,7 +164,8 @@ def run_play(args: argparse.Namespace) -> int:
     options = PlayOptions(
         rate=args.rate, topics=args.topics, clock=not args.no_clock,
         clock_rate_hz=args.clock_rate, delay_s=args.delay,
-        wait_for_subscribers_s=args.wait_for_subscribers, lockstep=lockstep,
+        wait_for_subscribers_s=args.wait_for_subscribers, subscribers=args.subscribers,
+        lockstep=lockstep,
         lockstep_timeout_s=args.lockstep_timeout, qos_depth=args.qos_depth, remap=remap,
         namespace=args.namespace)
     try:
