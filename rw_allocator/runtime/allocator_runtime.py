@@ -432,8 +432,7 @@ class AllocatorRuntime:
         # dt: the horizon of the speed and momentum headroom, the loop period
         inputs = StepInputs(torque_B=torque_B, wheel_speeds=speeds, tach_age=age, dt=s.snap.dt,
                             wheel_speed_targets=s.snap.speed_targets,
-                            impulse=None if speeds is None or s.impulse_known_idle()
-                            else partial(s.impulse, now_ns))
+                            impulse=self._impulse(speeds, now_ns))
         return self._answer(now_ns, stamp_ns(msg.header.stamp) or now_ns, inputs, age, after)
 
     def handle_momentum(self, now_ns: int, msg: Any) -> List[Output]:
@@ -726,9 +725,13 @@ class AllocatorRuntime:
         speeds, age = self._tach_inputs(now)
         inputs = StepInputs(momentum_B=s.momentum_cmd, wheel_speeds=speeds, tach_age=age,
                             wheel_speed_targets=s.snap.speed_targets, dt=s.snap.dt,
-                            impulse=None if speeds is None or s.impulse_known_idle()
-                            else partial(s.impulse, now))
+                            impulse=self._impulse(speeds, now))
         return self._answer(now, now, inputs, age, after)
+
+    def _impulse(self, speeds: Optional[np.ndarray], now: int):
+        """The step's ``impulse`` input: the torques held since the reading, or None."""
+        s = self._s
+        return None if speeds is None or s.impulse_known_idle() else partial(s.impulse, now)
 
     def _answer(self, now: int, stamp: int, inputs: StepInputs, tach_age: float,
                 after: List[Output]) -> Outputs:
