@@ -729,7 +729,7 @@ class AllocatorRuntime:
         return self._answer(now, now, inputs, age, after)
 
     def _impulse(self, speeds: Optional[np.ndarray], now: int):
-        """The step's ``impulse`` input: the torques held since the reading, or None."""
+        """Return the step's ``impulse`` input: the torques held since the reading, or None."""
         s = self._s
         return None if speeds is None or s.impulse_known_idle() else partial(s.impulse, now)
 
