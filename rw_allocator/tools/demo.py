@@ -79,6 +79,10 @@ RECORDED_ANSWERS = (topics.WHEEL_TORQUE_COMMANDS, topics.WHEEL_COMMANDS,
                     topics.ALLOCATION_STATUS, topics.ALLOCATION_FIELDS, topics.WHEEL_STATUS,
                     topics.ACHIEVED_TORQUE, topics.private(ALLOCATOR, topics.WHEEL_BOUNDS))
 
+#: The topics with one message per tick of the run: what the recorder must have written in
+#: full before it is stopped.
+PER_TICK = (*SIM_PUBLISHES, *RECORDED_ANSWERS)
+
 
 def find_config(name: str) -> Path:
     """
@@ -131,10 +135,11 @@ def _wait_for_subscriptions(log: Path, proc: subprocess.Popen, names, timeout: f
 def _wait_for_recorded(log: Path, proc: subprocess.Popen, out: Path,
                        timeout: float = 30.0) -> None:
     """
-    Wait (bounded) until the recorder has written one answer per tick of the run.
+    Wait (bounded) until the recorder has written one message per tick on every per-tick topic.
 
-    A recorder on a loaded machine may lag behind ``sim_node``; stopping it at once would
-    cut the tail of the bag.
+    A recorder on a loaded machine may lag behind ``sim_node``, and a sample lost on the way
+    is sent again only after the writer's next heartbeat (seconds, on any topic): stopping the
+    recorder once the answers are in would cut the tail of another topic.
 
     :param log: the recorder's log file (``--progress`` lines: ``recorded /topic=count ...``)
     :param proc: the recorder
@@ -145,15 +150,16 @@ def _wait_for_recorded(log: Path, proc: subprocess.Popen, out: Path,
     if not (out / RESULT_FILE).is_file():
         return
     ticks = len(load_result(out / RESULT_FILE).t)
-    pattern = re.compile(rf'{re.escape(normalize_topic(topics.WHEEL_COMMANDS))}=(\d+)\b')
+    patterns = [re.compile(rf'{re.escape(normalize_topic(name))}=(\d+)\b') for name in PER_TICK]
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline and proc.poll() is None:
-        counts = pattern.findall(log.read_text(encoding='utf-8', errors='replace'))
-        if counts and int(counts[-1]) >= ticks:
+        text = log.read_text(encoding='utf-8', errors='replace')
+        counts = [p.findall(text) for p in patterns]
+        if all(c and int(c[-1]) >= ticks for c in counts):
             return
         time.sleep(0.1)
-    print(f'demo: the recorder did not have all {ticks} answers within {timeout:.0f} s',
-          file=sys.stderr)
+    print(f'demo: the recorder did not have {ticks} messages on every per-tick topic within '
+          f'{timeout:.0f} s', file=sys.stderr)
 
 
 def _health_on(config: Path) -> bool:
