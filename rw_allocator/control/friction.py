@@ -127,6 +127,8 @@ class FrictionModel:
 
     def _force(self, w: np.ndarray, stribeck: np.ndarray) -> np.ndarray:
         """Basilisk's frictionForce (opposes nothing yet: the sign is +sign(w))."""
+        if not stribeck.any():
+            return np.sign(w) * self.coulomb + self.viscous * w
         beta = np.where(stribeck, self.stribeck_speed, 1.0)
         x = w / beta
         strib = (_SQRT_E * (self.static - self.coulomb) * np.exp(-0.5 * x * x) * x

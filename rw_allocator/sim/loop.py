@@ -34,6 +34,7 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import dataclass, field, replace
 import math
+import time
 from typing import Any, Callable, Dict, List, Optional, Tuple
 
 import numpy as np
@@ -271,24 +272,86 @@ class Scenario:
         return simulate(self)
 
 
+@dataclass(frozen=True)
+class SettledStop:
+    """
+    End a run early once the attitude has settled.
+
+    The run ends at the first tick after which the attitude error has stayed below
+    ``error_deg`` for ``hold_s``, and not before every scheduled failure has happened and been
+    detected (``time + detection_delay``) and held that long after it. A run that never
+    settles lasts the scenario's ``duration``.
+    """
+
+    error_deg: float = 0.01       #: settled when the error stays below this [deg]
+    hold_s: float = 10.0          #: for this long [s]
+
+    def __post_init__(self):
+        """Validate the criterion; report every reason at once."""
+        reasons = []
+        if not (math.isfinite(self.error_deg) and self.error_deg > 0):
+            reasons.append(f'error_deg must be finite and > 0 [deg], got {self.error_deg!r}')
+        if not (math.isfinite(self.hold_s) and self.hold_s >= 0):
+            reasons.append(f'hold_s must be finite and >= 0 [s], got {self.hold_s!r}')
+        if reasons:
+            raise ValueError('invalid settled stop: ' + '; '.join(reasons))
+
+
+class SimTimeout(RuntimeError):
+    """A run used more CPU time than its limit (:func:`simulate`'s ``cpu_limit_s``)."""
+
+
 def simulate(scenario: Scenario, *, step_factory: Optional[StepFactory] = None,
-             on_tick: Optional[TickHook] = None) -> SimResult:
+             on_tick: Optional[TickHook] = None, stop: Optional[SettledStop] = None,
+             cpu_limit_s: Optional[float] = None) -> SimResult:
     """
     Run the closed loop of a scenario: tachometers, slew law, allocation step, dynamics.
 
-    :param scenario: what to run
+    :param scenario: what to run (its ``seed`` seeds the tachometer noise)
     :param step_factory: ``step_factory(enabled_mask)`` returns the allocation step to use,
         called at the start and at each failure detection; default: a local
         :class:`AllocationStep` on the scenario's wheels and settings
     :param on_tick: called as ``on_tick(t, q, omega_B, wheel_speeds, u_applied)`` at every
         tick before the allocation step, with the (possibly delayed) tachometer reading and
         the torque the wheels applied over the period that just ended
+    :param stop: end the run once the attitude has settled (None: run the whole
+        ``duration``); the run's last tick is then the one at which it settled
+    :param cpu_limit_s: CPU time the run may use [s] (None: no limit)
     :return: the time series
+    :raises SimTimeout: the run used more than ``cpu_limit_s`` of CPU time
     """
+    start = time.process_time()
     loop = _Loop(scenario, step_factory)
-    for k in range(loop.steps + 1):
+    settle = None if stop is None else _Settle(scenario, stop)
+    k = 0
+    while True:
+        if settle is not None and k < loop.steps and settle.met(loop.cols['error_deg'], k):
+            loop.steps = k                     # this tick is the last
         loop.tick(k, on_tick)
+        if k == loop.steps:
+            break
+        if cpu_limit_s is not None and time.process_time() - start > cpu_limit_s:
+            raise SimTimeout(f'scenario {scenario.name!r}: more than {cpu_limit_s:g} s of CPU '
+                             f'time at t = {k * scenario.dt:g} s of {scenario.duration:g} s')
+        k += 1
     return loop.result()
+
+
+class _Settle:
+    """:class:`SettledStop` on the ticks of one run."""
+
+    def __init__(self, sc: Scenario, stop: SettledStop):
+        self.limit = float(stop.error_deg)
+        self.hold = max(1, int(math.ceil(stop.hold_s / sc.dt - 1e-9)))
+        events = [f.time + f.detection_delay for f in sc.failures
+                  if math.isfinite(f.detection_delay)]
+        events += [f.time for f in sc.failures]
+        #: the first tick that may end the run
+        self.first = self.hold + (int(math.ceil(max(events) / sc.dt - 1e-9)) if events else 0)
+
+    def met(self, error_deg: np.ndarray, k: int) -> bool:
+        """Return whether the errors recorded before tick k stayed below the limit long enough."""
+        return k >= self.first and bool(np.all(error_deg[k - self.hold:k] < self.limit))
 
 
 def _columns(n: int, rows: int) -> Dict[str, np.ndarray]:
@@ -472,11 +535,13 @@ class _Loop:
             self.cols[name][k] = value
 
     def result(self) -> SimResult:
-        """Return the record of the run."""
+        """Return the record of the run (its ticks up to the last one run)."""
+        rows = self.steps + 1
+        cols = {name: col[:rows] for name, col in self.cols.items()}
         return SimResult(name=self.sc.name, plant=self.plant, settings=self.sc.settings,
                          dt=self.sc.dt, events=self.events, reports=tuple(self.reports),
-                         **self.cols)
+                         **cols)
 
 
-__all__ = ['CONTROL_MODES', 'FAILURE_KINDS', 'Scenario', 'StepFactory', 'TickHook',
-           'WheelFailure', 'simulate']
+__all__ = ['CONTROL_MODES', 'FAILURE_KINDS', 'Scenario', 'SettledStop', 'SimTimeout',
+           'StepFactory', 'TickHook', 'WheelFailure', 'simulate']
