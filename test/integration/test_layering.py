@@ -15,10 +15,12 @@
 """
 The layers of the package, read from its import graph (every import, also inside functions).
 
-``geometry <- allocation <- control <- config <- runtime <- {sim, bag} <- ros <- tools``: a
-module may import its own layer and the layers before it, never one after it; ``sim`` and
-``bag`` do not import each other; only ``ros/`` imports rclpy or ROS message packages; the
-module graph has no cycle. The checker is tested on a planted tree too, so that it cannot pass
+``geometry <- allocation <- control <- config <- runtime <- {sim, bag} <- {ros, campaign} <-
+tools``: a module may import its own layer and the layers before it, never one after it;
+``sim`` and ``bag`` do not import each other, nor ``ros`` and ``campaign``; only ``ros/``
+imports rclpy or ROS message packages, only ``campaign/`` the campaign extra (dask,
+distributed, pandas, pyarrow), so that the node never pays for it; the module graph has no
+cycle. The checker is tested on a planted tree too, so that it cannot pass
 by finding nothing.
 """
 
@@ -37,7 +39,10 @@ PACKAGE = 'rw_allocator'
 
 #: Layer rank: a module may import a layer of lower rank, or its own layer.
 LAYERS = {'geometry': 0, 'allocation': 1, 'control': 2, 'config': 3, 'runtime': 4,
-          'sim': 5, 'bag': 5, 'ros': 6, 'tools': 7}
+          'sim': 5, 'bag': 5, 'ros': 6, 'campaign': 6, 'tools': 7}
+
+#: The packages of the campaign extra, imported by ``campaign/`` alone.
+CAMPAIGN_EXTRA = ('dask', 'distributed', 'pandas', 'pyarrow')
 
 #: What the package's top level (``__init__``, ``__main__``) may import.
 TOP_LEVEL = {'__init__': {'geometry', 'allocation', 'control'}, '__main__': {'tools'}}
@@ -110,6 +115,9 @@ def violations(graph: Dict[str, Set[str]], package: str = PACKAGE) -> List[str]:
         for imp in sorted(imports):
             if is_ros_module(imp) and src != 'ros':
                 bad.append(f'{mod} imports {imp}: only {package}.ros may import ROS modules')
+            if imp.partition('.')[0] in CAMPAIGN_EXTRA and src != 'campaign':
+                bad.append(f'{mod} imports {imp}: only {package}.campaign may import the '
+                           f'campaign extra')
             if not imp.startswith(package + '.'):
                 continue
             dst = layer_of(imp)
@@ -212,6 +220,12 @@ def _plant(tmp_path: Path, files: Dict[str, str]) -> Path:
     # sim and bag are siblings
     ({'sim/bad.py': 'from rw_allocator.bag import io\n'},
      'rw_allocator.sim.bad (sim) imports rw_allocator.bag'),
+    # so are ros and campaign
+    ({'ros/bad.py': 'from rw_allocator.campaign import engine\n'},
+     'rw_allocator.ros.bad (ros) imports rw_allocator.campaign'),
+    # the campaign extra outside campaign/
+    ({'sim/bad.py': 'def f():\n    import pandas\n'},
+     'rw_allocator.sim.bad imports pandas: only rw_allocator.campaign may import the campaign'),
     # a cycle inside one layer
     ({'allocation/a.py': 'from rw_allocator.allocation import b\n',
       'allocation/b.py': 'from rw_allocator.allocation import a\n'},
@@ -233,8 +247,8 @@ def test_a_clean_planted_tree_passes(tmp_path):
 
 
 # Runs in a fresh interpreter, so modules imported by other tests cannot hide or fake a leak.
-# Exit code 0: clean; 3: a ROS module was loaded (listed on stdout); anything else: an import
-# failed (traceback on stderr).
+# Exit code 0: clean; 3: a ROS module was loaded, 4: a package of the campaign extra (listed
+# on stdout); anything else: an import failed (traceback on stderr).
 CHECK = textwrap.dedent("""
     import importlib
     import pkgutil
@@ -244,12 +258,18 @@ CHECK = textwrap.dedent("""
 
     imported = ['rw_allocator']
     for info in pkgutil.walk_packages(rw_allocator.__path__, 'rw_allocator.'):
-        if info.name.startswith(('rw_allocator.ros', 'rw_allocator.tools')):
+        if info.name.startswith(('rw_allocator.ros', 'rw_allocator.tools',
+                                 'rw_allocator.campaign')):
             continue
         importlib.import_module(info.name)
         imported.append(info.name)
     print('imported:', ' '.join(imported))
 
+    extra = sorted(name for name in sys.modules
+                   if name.partition('.')[0] in ('dask', 'distributed', 'pandas', 'pyarrow'))
+    if extra:
+        print('campaign packages loaded below campaign/:', ' '.join(extra))
+        sys.exit(4)
     leaked = sorted(name for name in sys.modules if is_ros_module(name))
     if leaked:
         packages = sorted({name.partition('.')[0] for name in leaked})

@@ -28,9 +28,11 @@ The ``rw-allocator`` command: builds the parser and dispatches to one module per
     rw-allocator param list|get|set|set-atomic|dump NODE ...
     rw-allocator lifecycle NODE get|list|configure|activate|deactivate|cleanup|shutdown
     rw-allocator demo [--out DIR]
+    rw-allocator campaign SPEC.yaml --out DIR [--workers N | --scheduler ADDR] [--resume]
+    rw-allocator campaign DIR --rerun ID [--plot]
 
 Each subcommand module (:mod:`~rw_allocator.tools.cli.envelope`, ``allocate``, ``simulate``,
-``replay``, ``play``, ``record``, ``param``, ``lifecycle``; ``demo`` from
+``replay``, ``play``, ``record``, ``param``, ``lifecycle``, ``campaign``; ``demo`` from
 :mod:`rw_allocator.tools.demo`) registers its parser with a ``func`` handler. Errors in a
 file or the arguments print one line, ``rw-allocator: error: ...``, and exit with 2; a change
 a node refused prints ``rw-allocator: refused by NODE: REASON`` and exits with 1. Building the
@@ -44,6 +46,7 @@ import sys
 from typing import Optional, Sequence
 
 from rw_allocator.tools.cli.allocate import add_allocate_parser
+from rw_allocator.tools.cli.campaign import add_campaign_parser
 from rw_allocator.tools.cli.common import error, Parser, PROG, UsageError
 from rw_allocator.tools.cli.envelope import add_envelope_parser
 from rw_allocator.tools.cli.lifecycle import add_lifecycle_parser
@@ -60,7 +63,8 @@ def build_parser() -> argparse.ArgumentParser:
     Build the argument parser of ``rw-allocator``.
 
     :return: the parser, with the subcommands ``envelope``, ``allocate``, ``simulate``,
-        ``demo``, ``replay``, ``play``, ``record``, ``param`` and ``lifecycle``
+        ``demo``, ``replay``, ``play``, ``record``, ``param``, ``lifecycle`` and
+        ``campaign``
     """
     parser = Parser(
         prog=PROG,
@@ -70,7 +74,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
     for add in (add_envelope_parser, add_allocate_parser, add_simulate_parser,
                 add_demo_parser, add_replay_parser, add_play_parser, add_record_parser,
-                add_param_parser, add_lifecycle_parser):
+                add_param_parser, add_lifecycle_parser, add_campaign_parser):
         add(sub)
     return parser
 

@@ -1,0 +1,169 @@
+# Copyright 2026 rw_allocator maintainers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+The ``rw-allocator campaign`` subcommand: thousands of closed-loop runs on Dask.
+
+::
+
+    rw-allocator campaign SPEC.yaml --out DIR [--workers N | --scheduler tcp://host:8786]
+                          [--resume] [--runs N] [--seed S]
+    rw-allocator campaign DIR --rerun ID [--plot]
+
+A bad campaign file prints one line per reason and exits with 2, before anything runs.
+Ctrl-C stops the cluster, keeps the rows so far and exits with 130 (``--resume`` completes
+the table). The campaign extra (``pip install rw_allocator[campaign]``: dask, distributed,
+pandas, pyarrow) is imported only here.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+import sys
+
+from rw_allocator.tools.cli.common import error, PROG, UsageError
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'an integer >= 1, got {text!r}') from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f'an integer >= 1, got {text!r}')
+    return v
+
+
+def _seed(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'an integer >= 0, got {text!r}') from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f'an integer >= 0, got {text!r}')
+    return v
+
+
+def add_campaign_parser(subparsers) -> argparse.ArgumentParser:
+    """
+    Register the ``campaign`` subcommand.
+
+    :param subparsers: the object ``ArgumentParser.add_subparsers()`` returned
+    :return: the subcommand's parser (its ``func`` is :func:`run_campaign_command`)
+    """
+    p = subparsers.add_parser(
+        'campaign', help='run a campaign of dispersed closed-loop runs on Dask',
+        description='Run every run of a campaign file (a base configuration, a scenario, '
+                    'dispersions and a grid, requirements) on an embedded local Dask cluster '
+                    'or an existing one, and write DIR/runs.parquet (one row per run), '
+                    'DIR/summary.md and the plots. With a campaign directory and --rerun, '
+                    'simulate one of its runs again alone.')
+    p.add_argument('spec', metavar='SPEC.yaml|DIR',
+                   help='the campaign file (or, with --rerun, a campaign directory)')
+    p.add_argument('--out', metavar='DIR', help='output directory (with SPEC.yaml)')
+    where = p.add_mutually_exclusive_group()
+    where.add_argument('--workers', type=_positive_int, default=None, metavar='N',
+                       help='worker processes of the local cluster (default: the cores)')
+    where.add_argument('--scheduler', metavar='ADDR',
+                       help='use the Dask cluster at ADDR (tcp://host:8786); start nothing')
+    p.add_argument('--resume', action='store_true',
+                   help='run only the runs not yet in DIR')
+    p.add_argument('--runs', type=_positive_int, default=None, metavar='N',
+                   help="runs per grid cell (default: the file's runs)")
+    p.add_argument('--seed', type=_seed, default=None, metavar='S',
+                   help="the campaign's seed (default: the file's seed)")
+    p.add_argument('--rerun', type=int, default=None, metavar='ID',
+                   help='simulate run ID of the campaign directory again and print its summary')
+    p.add_argument('--plot', action='store_true',
+                   help='with --rerun: write its plots into DIR/rerun-ID')
+    p.set_defaults(func=run_campaign_command)
+    return p
+
+
+def _rerun(args: argparse.Namespace) -> int:
+    from rw_allocator.campaign.engine import CampaignError, spec_of_dir
+    from rw_allocator.campaign.execute import figures, rerun
+    from rw_allocator.sim.result import summary_table
+    try:
+        spec = spec_of_dir(Path(args.spec))
+        run, result = rerun(spec, args.rerun)
+    except (CampaignError, ValueError) as exc:
+        return error(str(exc))
+    print(f'campaign {spec.name}, run {run.run_id} (seed {run.seed}): '
+          + ', '.join(f'{k}={v}' for k, v in run.values.items()))
+    print(summary_table([result.summary()]))
+    print(json.dumps(figures(result)))
+    if args.plot:
+        try:
+            from rw_allocator.tools.plots.sim import write_plots
+        except ImportError as exc:
+            return error(f'--plot needs matplotlib ({exc})')
+        files = write_plots(result, Path(args.spec) / f'rerun-{run.run_id}')
+        print('plots: ' + ', '.join(str(f) for f in files))
+    return 0
+
+
+def run_campaign_command(args: argparse.Namespace) -> int:
+    """
+    Run ``rw-allocator campaign``.
+
+    :param args: parsed arguments of the parser :func:`add_campaign_parser` built
+    :return: 0 when every run ran (a run that failed its requirements is still a row), 1
+        when some runs ended with an error, 2 for a bad campaign file or arguments, 130 on
+        Ctrl-C
+    """
+    if args.rerun is not None:
+        if args.out or args.resume or args.runs or args.seed is not None:
+            return error('--rerun takes a campaign directory and --plot only')
+        return _rerun(args)
+    if args.plot:
+        return error('--plot applies to --rerun')
+    if not args.out:
+        return error('campaign needs --out DIR')
+    try:
+        from rw_allocator.campaign.engine import CampaignError, run_campaign
+        from rw_allocator.campaign.spec import load_spec, SpecError
+    except ImportError as exc:
+        return error(f'campaign needs the campaign extra (pip install '
+                     f'"rw_allocator[campaign]"): {exc}')
+    try:
+        spec = load_spec(args.spec)
+        if args.runs is not None or args.seed is not None:
+            spec = spec.with_runs(args.runs, args.seed)
+    except SpecError as exc:
+        for why in exc.reasons:
+            print(f'{PROG}: error: {exc.origin}: {why}', file=sys.stderr)
+        return 2
+    try:
+        result = run_campaign(spec, out=args.out, workers=args.workers,
+                              scheduler=args.scheduler, resume=args.resume)
+    except KeyboardInterrupt:
+        print(f'{PROG}: interrupted: the runs so far are in {args.out}; --resume completes '
+              f'the table', file=sys.stderr)
+        return 130
+    except CampaignError as exc:
+        return error(str(exc))
+    except UsageError as exc:
+        return error(str(exc))
+    print(f'campaign {spec.name}: {result.runs} runs in {result.out} ({result.ran} run now, '
+          f'{result.wall_s:.1f} s on {result.workers} worker(s)); passed {result.passed}, '
+          f'errors {result.errors}')
+    for f in result.files:
+        print(f'  {f}')
+    return 1 if result.errors else 0
+
+
+__all__ = ['add_campaign_parser', 'run_campaign_command']
