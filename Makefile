@@ -76,7 +76,8 @@ venv: $(STAMP)
 # scripts (rw-allocator, allocator_node) into .venv/bin. Without it, pip 23.2 falls back to
 # `setup.py develop` whenever `wheel` is in the venv; that honours setup.cfg's [develop]
 # script_dir (kept for colcon and `ros2 run`) and puts them into .venv/lib/rw_allocator.
-$(STAMP): requirements.txt requirements-dev.txt setup.py setup.cfg package.xml
+$(STAMP): requirements.txt requirements-dev.txt requirements-campaign.txt setup.py setup.cfg \
+		package.xml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(PIP) install -r requirements-dev.txt
 	$(PIP) install --use-pep517 -e .

@@ -39,6 +39,10 @@ setup(
         # --plot, `rw-allocator demo` and `make run`; a plot without it is refused on one line
         'plot': ['matplotlib'],
         'test': ['pytest', 'scipy', 'hypothesis', 'mcap', 'mcap-ros2-support'],
+        # `rw-allocator campaign` (rw_allocator/campaign/): pinned as in
+        # requirements-campaign.txt; nothing else in the package imports them
+        'campaign': ['dask[distributed]==2026.11.0', 'distributed==2026.11.0',
+                     'pandas==3.1.2', 'pyarrow==27.0.0'],
     },
     entry_points={
         'console_scripts': [

@@ -199,6 +199,10 @@ def local_cluster(workers: Optional[int] = None, dashboard: bool = True):
     :param dashboard: serve the dashboard on a free port (it needs bokeh)
     :return: the ``distributed.LocalCluster``
     """
+    import multiprocessing
+    if multiprocessing.current_process().name != 'MainProcess':
+        raise CampaignError('a local cluster started while a worker process imports the '
+                            'script: start the campaign under if __name__ == "__main__":')
     from distributed import LocalCluster
     import dask
     n = workers or os.cpu_count() or 1

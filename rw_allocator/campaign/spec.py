@@ -67,6 +67,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field, fields, replace
 import math
 from pathlib import Path
+import re
 from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Union
 
 import numpy as np
@@ -266,7 +267,7 @@ class CampaignSpec:
                 fail[rest] = value
                 failing = failing or rest == 'wheel'
             else:
-                node[name] = list(value) if isinstance(value, tuple) else value
+                node[name] = _node_value(name, value)
         config = config_from_parameters(node)
         gains = {k: v for k, v in scen.items() if k in _GAIN_FIELDS and k not in
                  _SCENARIO_FIELDS}
@@ -281,6 +282,15 @@ class CampaignSpec:
         sc = replace(sc, name=f'{self.name}#{run.run_id}', seed=run.seed, failures=failures,
                      **own)
         return config, sc
+
+
+def _node_value(name: str, value: Any) -> Any:
+    """A run's value as the parameter table takes it (a number for a list: one for all)."""
+    if isinstance(value, tuple):
+        return list(value)
+    if PARAMETERS_BY_NAME[name].type.endswith('[]') and not isinstance(value, (list, str)):
+        return [value]
+    return value
 
 
 def wheel_count(params: Mapping[str, Any]) -> int:
@@ -533,13 +543,18 @@ def _check_runs(spec: CampaignSpec, count: int) -> List[str]:
     total = spec.total_runs
     ids = sorted({c * spec.runs_per_cell for c in range(min(spec.cells, count))}
                  | {int(i) for i in np.linspace(0, total - 1, min(total, count))})
-    seen: Dict[str, int] = {}
+    seen: Dict[str, List[Any]] = {}         # the reason without its numbers -> [run, text, n]
     for i in ids:
         try:
             spec.build(spec.run(i))
         except (TypeError, ValueError) as exc:
-            seen.setdefault(str(exc), i)
-    return [f'run {i} ({_describe(spec.run(i).values)}): {why}' for why, i in seen.items()]
+            key = re.sub(r'[-+]?\d[\d.eE+-]*', '#', str(exc))
+            seen.setdefault(key, [i, str(exc), 0])[2] += 1
+    out = []
+    for i, why, count in seen.values():
+        more = f' (and {count - 1} more of the {len(ids)} runs checked)' if count > 1 else ''
+        out.append(f'run {i} ({_describe(spec.run(i).values)}): {why}{more}')
+    return out
 
 
 def _describe(values: Mapping[str, Any]) -> str:
