@@ -269,6 +269,7 @@ class Plant:
         self.h_max = array.h_max
         #: relative wheel speed at the momentum limit, h_max / J [rad/s]
         self.speed_limit = array.h_max / j
+        self._plain = _PlainTerms(self)
 
     # ------------------------------------------------------------------ state helpers
     def pack(self, q: np.ndarray, omega_B: np.ndarray, h: np.ndarray) -> np.ndarray:
@@ -398,6 +399,9 @@ class Plant:
         :param stuck: per-wheel seized flags, held over the step
         :return: the new state
         """
+        if (stuck is None or not stuck.any()) and not tau_ext_B.any() and (
+                stribeck is None or not stribeck.any()):
+            return self._plain.rk4(x, dt, u_applied)
         k1 = self.derivatives(x, u_applied, tau_ext_B, stribeck, stuck)
         k2 = self.derivatives(x + 0.5 * dt * k1, u_applied, tau_ext_B, stribeck, stuck)
         k3 = self.derivatives(x + 0.5 * dt * k2, u_applied, tau_ext_B, stribeck, stuck)
@@ -417,6 +421,78 @@ class Plant:
         return float(0.5 * omega_B @ self.inertia_B @ omega_B
                      + 0.5 * np.sum(h * h / self.wheel_inertia))
 
+
+
+class _PlainTerms:
+    """
+    :meth:`Plant.rk4` over Python floats for the common case (no seized wheel, no external
+    torque, no wheel on Basilisk's Stribeck branch): the same equations as
+    :meth:`Plant.derivatives`, without the per-call cost of numpy on vectors of a few
+    elements (about a third of the time per step at n = 6).
+    """
+
+    def __init__(self, plant: 'Plant'):
+        fr = plant.friction
+        self.n = plant.n
+        self.inv_j = [1.0 / float(v) for v in plant.wheel_inertia]
+        self.axes = [tuple(float(c) for c in row) for row in plant.axes]
+        self.inertia = [tuple(float(c) for c in row) for row in plant.inertia_B]
+        self.inertia_inv = [tuple(float(c) for c in row) for row in plant.inertia_B_inv]
+        self.W = [tuple(float(c) for c in row) for row in plant.W]
+        self.iw = [tuple(float(c) for c in row) for row in plant._iw]
+        self.friction_on = plant._friction_on
+        self.coulomb = [float(v) for v in fr.coulomb]
+        self.viscous = [float(v) for v in fr.viscous]
+        self.lc = [float(v) for v in fr.limit_cycle_speed]
+
+    def derivatives(self, s: List[float], u: List[float]) -> List[float]:
+        """dx/dt of the state ``s`` (a list) under the motor torques ``u`` (a list)."""
+        n = self.n
+        qx, qy, qz, qw, wx, wy, wz = s[0:7]
+        h = s[7:7 + n]
+        hd = []
+        for i in range(n):
+            ui = u[i]
+            if self.friction_on:
+                a0, a1, a2 = self.axes[i]
+                w = h[i] * self.inv_j[i] - (a0 * wx + a1 * wy + a2 * wz)
+                c, v, lc = self.coulomb[i], self.viscous[i], self.lc[i]
+                if abs(w) < lc:
+                    f = (c + v * lc) / lc * w
+                else:
+                    f = (c if w > 0.0 else -c if w < 0.0 else 0.0) + v * w
+                ui = ui - f
+            hd.append(ui)
+        i0, i1, i2 = self.inertia
+        w0, w1, w2 = self.W
+        lx = i0[0] * wx + i0[1] * wy + i0[2] * wz + sum(a * b for a, b in zip(w0, h))
+        ly = i1[0] * wx + i1[1] * wy + i1[2] * wz + sum(a * b for a, b in zip(w1, h))
+        lz = i2[0] * wx + i2[1] * wy + i2[2] * wz + sum(a * b for a, b in zip(w2, h))
+        tx, ty, tz = -(wy * lz - wz * ly), -(wz * lx - wx * lz), -(wx * ly - wy * lx)
+        out = [0.5 * (qw * wx + qy * wz - qz * wy), 0.5 * (qw * wy - qx * wz + qz * wx),
+               0.5 * (qw * wz + qx * wy - qy * wx), -0.5 * (qx * wx + qy * wy + qz * wz)]
+        for row_inv, row_iw in zip(self.inertia_inv, self.iw):
+            out.append(row_inv[0] * tx + row_inv[1] * ty + row_inv[2] * tz
+                       - sum(a * b for a, b in zip(row_iw, hd)))
+        out.extend(hd)
+        out.extend((0.0, 0.0, 0.0))
+        return out
+
+    def rk4(self, x: np.ndarray, dt: float, u_applied: np.ndarray) -> np.ndarray:
+        """One RK4 step with held torques; the quaternion is renormalized."""
+        s = x.tolist()
+        u = u_applied.tolist()
+        half = 0.5 * dt
+        k1 = self.derivatives(s, u)
+        k2 = self.derivatives([a + half * b for a, b in zip(s, k1)], u)
+        k3 = self.derivatives([a + half * b for a, b in zip(s, k2)], u)
+        k4 = self.derivatives([a + dt * b for a, b in zip(s, k3)], u)
+        sixth = dt / 6.0
+        out = [a + sixth * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+               for a, b1, b2, b3, b4 in zip(s, k1, k2, k3, k4)]
+        norm = math.sqrt(out[0] * out[0] + out[1] * out[1] + out[2] * out[2] + out[3] * out[3])
+        out[0:4] = [c / norm for c in out[0:4]]
+        return np.array(out)
 
 __all__ = [
     'ELEVATION_DEG', 'H_MAX', 'IDENTITY_Q', 'INERTIA_B', 'Plant', 'TAU_MAX', 'WHEEL_INERTIA',
