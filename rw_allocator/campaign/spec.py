@@ -71,13 +71,13 @@ import re
 from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Union
 
 import numpy as np
+from rw_allocator.config.bounded_yaml import load_bounded, read_bounded, YamlBoundsError
 from rw_allocator.config.config import AllocatorConfig, config_from_parameters
 from rw_allocator.config.params_file import load_params_file
 from rw_allocator.config.table import PARAMETERS_BY_NAME
 from rw_allocator.sim.controller import SlewGains
 from rw_allocator.sim.loop import Scenario, SettledStop, WheelFailure
 from rw_allocator.sim.scenarios import apply_config, get_scenario, list_scenarios
-import yaml
 
 #: The figures of a run a requirement may bound (the columns of the campaign table).
 METRICS = {
@@ -580,17 +580,11 @@ def load_spec(path: Union[str, Path], check_runs: int = 64) -> CampaignSpec:
     """
     p = Path(path)
     try:
-        if not p.is_file():
-            raise SpecError(str(p), ['not a file'])
-        if p.stat().st_size > 1_000_000:
-            raise SpecError(str(p), ['larger than 1 MB'])
-        doc = yaml.safe_load(p.read_text(encoding='utf-8'))
-    except SpecError:
-        raise
-    except yaml.YAMLError as exc:
-        raise SpecError(str(p), [' '.join(str(exc).split())]) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise SpecError(str(p), [str(exc)]) from None
+        doc = load_bounded(read_bounded(p, what='campaign file'), str(p))
+    except YamlBoundsError as exc:
+        why = str(exc)
+        raise SpecError(str(p), [why[len(str(p)) + 2:] if why.startswith(f'{p}: ') else why]
+                        ) from None
     return spec_from_dict(doc, origin=str(p), base_dir=p.parent, check_runs=check_runs)
 
 
