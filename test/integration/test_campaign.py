@@ -247,8 +247,9 @@ def test_a_directory_of_another_campaign_is_refused(tmp_path, one_and_two):
         run_campaign(other, out=got[1].out, workers=1, progress=None)
 
 
-def test_a_scheduler_by_address_runs_the_campaign(tmp_path):
-    # a scheduler and two workers, each its own process on loopback, as on other hosts
+def start_scheduler(tmp_path, workers):
+    """Start a scheduler and workers, each its own process on loopback; return (address, procs)."""
+    import json
     bin_dir = Path(sys.executable).parent
     sched_file = tmp_path / 'scheduler.json'
     env = dict(os.environ, OMP_NUM_THREADS='1', OPENBLAS_NUM_THREADS='1')
@@ -256,20 +257,62 @@ def test_a_scheduler_by_address_runs_the_campaign(tmp_path):
                                '--port', '0', '--no-dashboard', '--scheduler-file',
                                str(sched_file)], env=env, stdout=subprocess.DEVNULL,
                               stderr=subprocess.DEVNULL)]
+    wait_for(lambda: sched_file.exists() and 'address' in json.loads(
+        sched_file.read_text() or '{}'), 60, 'the scheduler address')
+    address = json.loads(sched_file.read_text())['address']
+    for _ in range(workers):
+        procs.append(subprocess.Popen(
+            [str(bin_dir / 'dask'), 'worker', address, '--nthreads', '1', '--no-dashboard',
+             '--no-nanny', '--host', '127.0.0.1'], env=env, stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL))
+    from distributed import Client
+    with Client(address, timeout=30) as c:
+        wait_for(lambda: len(c.scheduler_info()['workers']) == workers, 60,
+                 f'{workers} workers')
+    return address, procs
+
+
+def stop(procs):
+    for p in reversed(procs):
+        if p.poll() is None:
+            p.terminate()
+    for p in procs:
+        try:
+            p.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            p.kill()
+
+
+def test_with_no_worker_left_the_watchdog_ends_the_campaign(tmp_path):
+    from rw_allocator.campaign.engine import CampaignStalled
+    address, procs = start_scheduler(tmp_path, 1)
     try:
-        wait_for(sched_file.exists, 60, 'the scheduler file')
-        import json
-        wait_for(lambda: 'address' in json.loads(sched_file.read_text() or '{}'), 30,
-                 'the scheduler address')
-        address = json.loads(sched_file.read_text())['address']
-        for _ in range(2):
-            procs.append(subprocess.Popen(
-                [str(bin_dir / 'dask'), 'worker', address, '--nthreads', '1',
-                 '--no-dashboard', '--host', '127.0.0.1'], env=env,
-                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
-        from distributed import Client
-        with Client(address, timeout=30) as c:
-            wait_for(lambda: len(c.scheduler_info()['workers']) == 2, 60, 'two workers')
+        spec = load_spec(write_spec(tmp_path, runs=20, duration=10.0))
+        out = tmp_path / 'out'
+
+        def kill_worker():
+            if any((out / 'parts').glob('part-*.parquet')):
+                procs[1].kill()                  # no nanny: nothing starts it again
+                return True
+            return False
+
+        import threading
+        watcher = threading.Thread(target=wait_for, args=(kill_worker, 120, 'a first part'))
+        watcher.start()
+        with pytest.raises(CampaignStalled, match='no worker left and no run finished for 3 s'):
+            run_campaign(spec, scheduler=address, out=out, progress=None, report=False,
+                         stall_timeout_s=3.0, flush_s=0.2)
+        watcher.join(timeout=130)
+        done = pd.concat([pd.read_parquet(p) for p in (out / 'parts').glob('*.parquet')])
+        assert 0 < len(done) < 40 and done['run_id'].is_unique    # kept for --resume
+    finally:
+        stop(procs)
+
+
+def test_a_scheduler_by_address_runs_the_campaign(tmp_path):
+    # a scheduler and two workers, each its own process on loopback, as on other hosts
+    address, procs = start_scheduler(tmp_path, 2)
+    try:
         spec = write_spec(tmp_path, runs=3)
         out = tmp_path / 'remote'
         proc = subprocess.run([CLI, 'campaign', str(spec), '--out', str(out), '--scheduler',
@@ -278,14 +321,9 @@ def test_a_scheduler_by_address_runs_the_campaign(tmp_path):
         assert 'on 2 worker(s)' in proc.stderr
         t = table(out)
         assert sorted(t['run_id']) == list(range(6))
+        assert t['worker'].nunique() == 2
         local = run_campaign(load_spec(spec), out=tmp_path / 'local', workers=1,
                              progress=None, report=False)
         pd.testing.assert_frame_equal(t.drop(columns=PLACE), local.frame().drop(columns=PLACE))
     finally:
-        for p in reversed(procs):
-            p.terminate()
-        for p in procs:
-            try:
-                p.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        stop(procs)
