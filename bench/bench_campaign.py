@@ -18,7 +18,7 @@ What a campaign costs beyond its simulations, side by side in one run.
 
 Usage::
 
-    python3 bench/bench_campaign.py [--runs 200] [--memory-runs 1000] [--markdown]
+    python3 bench/bench_campaign.py [--runs 200] [--repeats 3] [--memory-runs 1000] [--markdown]
 
 Prints:
 
@@ -26,11 +26,15 @@ Prints:
   of the scenarios timed), the floor of every campaign;
 * the floor: the same N short runs called directly in a loop (``run_one``, no Dask);
 * the campaign (``run_campaign``) of those N runs on an embedded cluster of 1 and of 2
-  workers: wall time per run, the overhead per run against the floor (as a fraction of one
-  run's cost) and the speed-up from 1 to 2 workers;
+  workers, cluster start aside: wall time per run; the overhead per run, measured within the
+  campaign itself (its wall time times the workers, less the time the runs took where they
+  ran, per run), as a fraction of one run's cost; the cost of a run in a worker against the
+  loop's; the speed-up from 1 to 2 workers;
 * the memory of each worker over ``--memory-runs`` very short runs (RSS at the start and at
   the end, and its growth).
 
+Every figure but the memory is the median of ``--repeats`` rounds, the floor and the two
+campaigns side by side in each round.
 The machine's own noise shows in the ratios: run it on a quiet machine and read ratios.
 """
 
@@ -91,9 +95,14 @@ def floor(sp) -> float:
     return time.perf_counter() - start
 
 
-def campaign(sp, workers: int) -> float:
-    """Return the wall time of the campaign on ``workers`` local workers [s], cluster start aside."""
+def campaign(sp, workers: int):
+    """
+    Run the campaign on ``workers`` local workers, cluster start aside.
+
+    :return: (wall time [s], the sum of the runs' own wall times where they ran [s])
+    """
     from distributed import Client
+    import pyarrow.parquet as pq
     from rw_allocator.campaign.engine import local_cluster, run_campaign
     cluster = local_cluster(workers, dashboard=False)
     client = Client(cluster)
@@ -102,7 +111,9 @@ def campaign(sp, workers: int) -> float:
         with tempfile.TemporaryDirectory() as out:
             start = time.perf_counter()
             run_campaign(sp, client, out=out, progress=None, report=False)
-            return time.perf_counter() - start
+            wall = time.perf_counter() - start
+            runs = sum(pq.read_table(Path(out) / 'runs.parquet').column('wall_s').to_pylist())
+            return wall, runs
     finally:
         client.close()
         cluster.close()
@@ -147,6 +158,8 @@ def main(argv=None) -> int:
     parser.add_argument('--runs', type=int, default=200, help='short runs timed (default 200)')
     parser.add_argument('--duration', type=float, default=20.0,
                         help='simulated seconds of a short run (default 20: 201 ticks)')
+    parser.add_argument('--repeats', type=int, default=3,
+                        help='rounds of floor and campaigns (default 3: medians)')
     parser.add_argument('--memory-runs', type=int, default=1000)
     parser.add_argument('--markdown', action='store_true')
     args = parser.parse_args(argv)
@@ -157,21 +170,31 @@ def main(argv=None) -> int:
                 ['scenario (n = 6)', 'ticks', 'CPU ms per tick'], args.markdown))
     print(f'median: {statistics.median(ms for _, _, ms in ticks):.3f} ms per tick\n')
     sp = spec('short', args.runs, args.duration)
-    direct = floor(sp)
-    one = campaign(sp, 1)
-    two = campaign(sp, 2)
-    per = direct / args.runs
-    rows = [['direct loop (floor)', f'{direct:.2f}', f'{per * 1e3:.1f}', '-', '-'],
-            ['campaign, 1 worker', f'{one:.2f}', f'{one / args.runs * 1e3:.1f}',
-             f'{(one - direct) / args.runs * 1e3:.1f}',
-             f'{(one - direct) / direct * 100:.1f} %'],
-            ['campaign, 2 workers', f'{two:.2f}', f'{two / args.runs * 1e3:.1f}',
-             f'{(2 * two - direct) / args.runs * 1e3:.1f}',
-             f'{(2 * two - direct) / direct * 100:.1f} %']]
-    print(table(rows, [f'{args.runs} runs of {args.duration:g} s', 'wall s', 'ms per run',
-                       'overhead ms per run (x workers)', 'overhead / run cost'],
-                args.markdown))
-    print(f'speed-up 1 -> 2 workers: {one / two:.2f}x\n')
+    rounds = []
+    for _ in range(args.repeats):
+        rounds.append((floor(sp), campaign(sp, 1), campaign(sp, 2)))
+    n = args.runs
+    direct = statistics.median(r[0] for r in rounds)
+    per = direct / n
+
+    def med(f):
+        return statistics.median(f(r) for r in rounds)
+
+    rows = [['direct loop (floor)', f'{direct:.2f}', f'{per * 1e3:.1f}', '-', '-', '1.00']]
+    for k, workers in ((1, 1), (2, 2)):
+        wall = med(lambda r: r[k][0])
+        over = med(lambda r: (workers * r[k][0] - r[k][1]) / n)
+        frac = med(lambda r: (workers * r[k][0] - r[k][1]) / r[k][1])
+        inside = med(lambda r: r[k][1] / r[0])
+        rows.append([f'campaign, {workers} worker{"s" if workers > 1 else ""}', f'{wall:.2f}',
+                     f'{wall / n * 1e3:.1f}', f'{over * 1e3:.2f}', f'{frac * 100:.1f} %',
+                     f'{inside:.2f}'])
+    print(table(rows, [f'{n} runs of {args.duration:g} s', 'wall s', 'ms per run',
+                       'overhead ms per run (x workers)', 'overhead / run cost',
+                       'run cost / floor'], args.markdown))
+    print(f'speed-up 1 -> 2 workers: {med(lambda r: r[1][0] / r[2][0]):.2f}x '
+          f'(median of {args.repeats} rounds: '
+          f'{", ".join(f"{r[1][0] / r[2][0]:.2f}" for r in rounds)})\n')
     mem = memory(spec('memory', args.memory_runs, 2.0))
     print(table([[f'worker {k}', f'{a:.0f}', f'{b:.0f}', f'{b - a:+.1f}']
                  for k, (a, b) in enumerate(mem)],

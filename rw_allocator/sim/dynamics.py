@@ -67,6 +67,7 @@ The project's default spacecraft (the scenarios' starting point): the paper's si
 from __future__ import annotations
 
 import math
+from operator import mul
 from typing import Dict, List, Optional, Tuple
 
 import numpy as np
@@ -450,30 +451,29 @@ class _PlainTerms:
         n = self.n
         qx, qy, qz, qw, wx, wy, wz = s[0:7]
         h = s[7:7 + n]
-        hd = []
-        for i in range(n):
-            ui = u[i]
-            if self.friction_on:
-                a0, a1, a2 = self.axes[i]
-                w = h[i] * self.inv_j[i] - (a0 * wx + a1 * wy + a2 * wz)
-                c, v, lc = self.coulomb[i], self.viscous[i], self.lc[i]
+        if self.friction_on:
+            hd = []
+            for ui, hi, inv_j, (a0, a1, a2), c, v, lc in zip(
+                    u, h, self.inv_j, self.axes, self.coulomb, self.viscous, self.lc):
+                w = hi * inv_j - (a0 * wx + a1 * wy + a2 * wz)
                 if abs(w) < lc:
                     f = (c + v * lc) / lc * w
                 else:
                     f = (c if w > 0.0 else -c if w < 0.0 else 0.0) + v * w
-                ui = ui - f
-            hd.append(ui)
+                hd.append(ui - f)
+        else:
+            hd = list(u)
         i0, i1, i2 = self.inertia
         w0, w1, w2 = self.W
-        lx = i0[0] * wx + i0[1] * wy + i0[2] * wz + sum(a * b for a, b in zip(w0, h))
-        ly = i1[0] * wx + i1[1] * wy + i1[2] * wz + sum(a * b for a, b in zip(w1, h))
-        lz = i2[0] * wx + i2[1] * wy + i2[2] * wz + sum(a * b for a, b in zip(w2, h))
+        lx = i0[0] * wx + i0[1] * wy + i0[2] * wz + sum(map(mul, w0, h))
+        ly = i1[0] * wx + i1[1] * wy + i1[2] * wz + sum(map(mul, w1, h))
+        lz = i2[0] * wx + i2[1] * wy + i2[2] * wz + sum(map(mul, w2, h))
         tx, ty, tz = -(wy * lz - wz * ly), -(wz * lx - wx * lz), -(wx * ly - wy * lx)
         out = [0.5 * (qw * wx + qy * wz - qz * wy), 0.5 * (qw * wy - qx * wz + qz * wx),
                0.5 * (qw * wz + qx * wy - qy * wx), -0.5 * (qx * wx + qy * wy + qz * wz)]
         for row_inv, row_iw in zip(self.inertia_inv, self.iw):
             out.append(row_inv[0] * tx + row_inv[1] * ty + row_inv[2] * tz
-                       - sum(a * b for a, b in zip(row_iw, hd)))
+                       - sum(map(mul, row_iw, hd)))
         out.extend(hd)
         out.extend((0.0, 0.0, 0.0))
         return out
