@@ -18,12 +18,14 @@ What a campaign costs beyond its simulations, side by side in one run.
 
 Usage::
 
-    python3 bench/bench_campaign.py [--runs 200] [--repeats 3] [--memory-runs 1000] [--markdown]
+    python3 bench/bench_campaign.py [--runs 200] [--repeats 3] [--memory-runs 1000] [--tree DIR]
+        [--markdown]
 
 Prints:
 
-* the simulator's cost per tick at n = 6 (CPU time of ``simulate()`` over its ticks, median
-  of the scenarios timed), the floor of every campaign;
+* the simulator's cost per tick at n = 6 (CPU time of ``simulate()`` over its ticks, in a
+  fresh process per scenario set), the floor of every campaign; with ``--tree`` the same of
+  another checkout, round after round beside it;
 * the floor: the same N short runs called directly in a loop (``run_one``, no Dask);
 * the campaign (``run_campaign``) of those N runs on an embedded cluster of 1 and of 2
   workers, cluster start aside: wall time per run; the overhead per run, measured within the
@@ -41,9 +43,11 @@ The machine's own noise shows in the ratios: run it on a quiet machine and read 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 from pathlib import Path
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -67,23 +71,35 @@ parameters:
 
 
 def spec(name: str, runs: int, duration: float):
+    """Return the short campaign of the benchmark: ``runs`` slews of ``duration`` [s]."""
     from rw_allocator.campaign.spec import spec_from_dict
     import yaml
     return spec_from_dict(yaml.safe_load(SHORT.format(name=name, runs=runs,
                                                       duration=duration)), origin=name)
 
 
-def tick_cost() -> list:
-    """Return (scenario, ticks, CPU ms per tick) for a few library scenarios."""
-    from rw_allocator.sim.loop import simulate
-    from rw_allocator.sim.scenarios import get_scenario
-    rows = []
-    for name in ('slew30_z', 'slew90_skew', 'slew90_wheel6_fails', 'power_limited'):
-        sc = get_scenario(name)
-        start = time.process_time()
-        r = simulate(sc)
-        rows.append((name, len(r.t), (time.process_time() - start) / len(r.t) * 1e3))
-    return rows
+SCENARIOS = ('slew30_z', 'slew90_skew', 'slew90_wheel6_fails', 'power_limited')
+
+TICK_COST = """
+import json, sys, time
+sys.path.insert(0, sys.argv[1])
+from rw_allocator.sim.loop import simulate
+from rw_allocator.sim.scenarios import get_scenario
+rows = []
+for name in sys.argv[2:]:
+    sc = get_scenario(name)
+    start = time.process_time()
+    r = simulate(sc)
+    rows.append((name, len(r.t), (time.process_time() - start) / len(r.t) * 1e3))
+print(json.dumps(rows))
+"""
+
+
+def tick_cost(tree: Path = ROOT) -> list:
+    """Return (scenario, ticks, CPU ms per tick) for a few library scenarios of a tree."""
+    out = subprocess.run([sys.executable, '-c', TICK_COST, str(tree), *SCENARIOS],
+                         capture_output=True, text=True, check=True).stdout
+    return [tuple(r) for r in json.loads(out.splitlines()[-1])]
 
 
 def floor(sp) -> float:
@@ -145,6 +161,7 @@ def memory(sp, workers: int = 2):
 
 
 def table(rows, head, markdown: bool) -> str:
+    """Format rows as a markdown or a plain aligned table."""
     if markdown:
         return '\n'.join(['| ' + ' | '.join(head) + ' |', '|' + '---|' * len(head)]
                          + ['| ' + ' | '.join(r) + ' |' for r in rows])
@@ -154,6 +171,7 @@ def table(rows, head, markdown: bool) -> str:
 
 
 def main(argv=None) -> int:
+    """Measure and print every table."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--runs', type=int, default=200, help='short runs timed (default 200)')
     parser.add_argument('--duration', type=float, default=20.0,
@@ -161,14 +179,31 @@ def main(argv=None) -> int:
     parser.add_argument('--repeats', type=int, default=3,
                         help='rounds of floor and campaigns (default 3: medians)')
     parser.add_argument('--memory-runs', type=int, default=1000)
+    parser.add_argument('--tree', help='another checkout: its per-tick cost side by side')
     parser.add_argument('--markdown', action='store_true')
     args = parser.parse_args(argv)
     print(f'# bench_campaign: {os.cpu_count()} cores, load {os.getloadavg()[0]:.2f}, '
           f'python {sys.version.split()[0]}')
-    ticks = tick_cost()
-    print(table([[n, str(k), f'{ms:.3f}'] for n, k, ms in ticks],
-                ['scenario (n = 6)', 'ticks', 'CPU ms per tick'], args.markdown))
-    print(f'median: {statistics.median(ms for _, _, ms in ticks):.3f} ms per tick\n')
+    trees = [('this tree', ROOT)] + ([('other', Path(args.tree))] if args.tree else [])
+    costs = {label: [] for label, _ in trees}
+    for _ in range(args.repeats):             # side by side, round after round
+        for label, tree in trees:
+            costs[label].append(tick_cost(tree))
+    head = ['scenario (n = 6)', 'ticks'] + [f'CPU ms per tick, {label}' for label, _ in trees]
+    if args.tree:
+        head.append('this / other')
+    med = {label: [statistics.median(r[k][2] for r in costs[label])
+                   for k in range(len(SCENARIOS))] for label, _ in trees}
+    rows = []
+    for k, (name, ticks, _) in enumerate(costs['this tree'][0]):
+        row = [name, str(ticks)] + [f'{med[label][k]:.3f}' for label, _ in trees]
+        if args.tree:
+            row.append(f'{med["this tree"][k] / med["other"][k]:.2f}')
+        rows.append(row)
+    print(table(rows, head, args.markdown))
+    print('median over the scenarios: '
+          + ', '.join(f'{label} {statistics.median(med[label]):.3f} ms per tick'
+                      for label, _ in trees) + f' (each the median of {args.repeats} rounds)\n')
     sp = spec('short', args.runs, args.duration)
     rounds = []
     for _ in range(args.repeats):

@@ -186,7 +186,7 @@ def _error_rows(spec: CampaignSpec, ids: Sequence[int], why: str) -> List[Dict[s
     for i in ids:
         run = spec.run(int(i))
         rows.append({'run_id': run.run_id, 'seed': run.seed, 'cell': run.cell, **run.values,
-                     **{m: None for m in METRICS}, 'passed': False, 'error': why,
+                     **dict.fromkeys(METRICS), 'passed': False, 'error': why,
                      'wall_s': None, 'cpu_s': None, 'worker': ''})
     return rows
 

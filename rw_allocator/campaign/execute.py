@@ -31,7 +31,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 from rw_allocator.campaign.spec import CampaignSpec, METRICS, Run
-from rw_allocator.sim.loop import simulate, SimTimeout
+from rw_allocator.sim.loop import SimTimeout, simulate
 from rw_allocator.sim.result import DIRECTION_MIN_UTILIZATION, SimResult
 
 #: The coarse slew-time threshold [deg] (``slew_time_coarse_s``).
@@ -91,7 +91,7 @@ def run_one(spec: CampaignSpec, run: Run) -> Dict[str, Any]:
     """
     wall, cpu = time.perf_counter(), time.process_time()
     row: Dict[str, Any] = {'run_id': run.run_id, 'seed': run.seed, 'cell': run.cell,
-                           **run.values, **{m: None for m in METRICS}}
+                           **run.values, **dict.fromkeys(METRICS)}
     error = ''
     try:
         _, scenario = spec.build(run)

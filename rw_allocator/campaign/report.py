@@ -22,14 +22,15 @@ What a campaign's table says: ``summary.md`` and the plots (PNG).
   drawn at the top, beyond the largest slew time, and counted in the label).
 * ``pass_map.png``: pass and fail over two parameters (``plots.map``, else the first two
   scalar parameters).
-* ``cdf.png``: the CDFs of the slew time and of the minimum torque margin.
+* ``cdf.png``: the CDFs of the slew time, the minimum torque margin and the momentum
+  margin.
 """
 
 from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence
+from typing import Any, List, Sequence
 
 import numpy as np
 from rw_allocator.campaign.spec import CampaignSpec
@@ -100,6 +101,14 @@ def summary_markdown(spec: CampaignSpec, frame, out: Path) -> str:
                      f'{100.0 * g["passed"].mean():.1f} % | {_percentiles(slew)} | '
                      f'{int(np.isnan(slew).sum())} | '
                      f'{_percentiles(g["min_torque_margin"].to_numpy(float, na_value=np.nan))} |')
+    beyond = frame['min_torque_margin'].to_numpy(dtype=float, na_value=np.nan) < 0.0
+    if beyond.any():
+        outside = frame['time_outside_envelope_s'].to_numpy(dtype=float, na_value=np.nan)
+        lines += ['', f'A negative torque margin: the slew law commanded beyond the torque '
+                      f'envelope ({int(beyond.sum())} of {n} runs, a median '
+                      f'{np.nanmedian(outside):.3g} s per run); the allocator scaled each such '
+                      f'command back along its direction onto the envelope '
+                      f'(`unallocated_impulse_Nms`).']
     kinds = err[err != ''].str.split(':').str[0].value_counts()
     if len(kinds):
         lines += ['', 'Errors: ' + ', '.join(f'{k} {v}' for k, v in kinds.items()) + '.']
@@ -192,10 +201,16 @@ def write_plots(spec: CampaignSpec, frame, out: Path) -> List[Path]:
         files.append(_save(fig, out / 'pass_map.png'))
         plt.close(fig)
 
-    fig, axes = plt.subplots(1, 2, figsize=(10.0, 4.0))
-    for ax, col, label in ((axes[0], 'slew_time_s', 'slew time to 0.01 deg [s]'),
-                           (axes[1], 'min_torque_margin', 'min torque margin')):
-        v = np.sort(frame[col].to_numpy(dtype=float, na_value=np.nan))
+    fig, axes = plt.subplots(1, 3, figsize=(14.0, 4.0))
+    columns = {name: frame[name].to_numpy(dtype=float, na_value=np.nan)
+               for name in ('slew_time_s', 'min_torque_margin', 'peak_momentum_fraction')}
+    for ax, values, label in (
+            (axes[0], columns['slew_time_s'], 'slew time to 0.01 deg [s]'),
+            (axes[1], columns['min_torque_margin'],
+             'min torque margin of the command (< 0: beyond the envelope)'),
+            (axes[2], 1.0 - columns['peak_momentum_fraction'],
+             'momentum margin: 1 - peak |h_k| / h_max_k')):
+        v = np.sort(values)
         v = v[np.isfinite(v)]
         if v.size:
             ax.step(v, np.arange(1, v.size + 1) / len(frame), where='post')

@@ -202,7 +202,7 @@ class CampaignSpec:
 
     @property
     def cells(self) -> int:
-        """Return the number of grid cells (1 without a grid)."""
+        """Return how many grid cells the campaign has (1 without a grid)."""
         return int(np.prod([len(d.args) for d in self.grid], dtype=np.int64)) if self.grid else 1
 
     @property
@@ -285,7 +285,7 @@ class CampaignSpec:
 
 
 def _node_value(name: str, value: Any) -> Any:
-    """A run's value as the parameter table takes it (a number for a list: one for all)."""
+    """Return a run's value as the parameter table takes it (a list for an array)."""
     if isinstance(value, tuple):
         return list(value)
     if PARAMETERS_BY_NAME[name].type.endswith('[]') and not isinstance(value, (list, str)):
@@ -338,8 +338,8 @@ def _dispersion(name: str, value: Any, reasons: List[str]) -> Optional[Dispersio
         clip = (float(clip[0]), float(clip[1]))
     if kind in ('uniform', 'normal', 'integers'):
         if not (isinstance(args, list) and len(args) == 2 and all(map(_number, args))):
-            reasons.append(f'{name}: {kind} takes [{"mean, std" if kind == "normal" else "low, high"}]'
-                           f' as two finite numbers, got {args!r}')
+            pair = 'mean, std' if kind == 'normal' else 'low, high'
+            reasons.append(f'{name}: {kind} takes [{pair}] as two finite numbers, got {args!r}')
             return None
         a, b = args
         if kind == 'normal' and b < 0:

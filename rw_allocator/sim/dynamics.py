@@ -423,9 +423,10 @@ class Plant:
                      + 0.5 * np.sum(h * h / self.wheel_inertia))
 
 
-
 class _PlainTerms:
     """
+    The plant's RK4 over Python floats.
+
     :meth:`Plant.rk4` over Python floats for the common case (no seized wheel, no external
     torque, no wheel on Basilisk's Stribeck branch): the same equations as
     :meth:`Plant.derivatives`, without the per-call cost of numpy on vectors of a few
@@ -493,6 +494,7 @@ class _PlainTerms:
         norm = math.sqrt(out[0] * out[0] + out[1] * out[1] + out[2] * out[2] + out[3] * out[3])
         out[0:4] = [c / norm for c in out[0:4]]
         return np.array(out)
+
 
 __all__ = [
     'ELEVATION_DEG', 'H_MAX', 'IDENTITY_Q', 'INERTIA_B', 'Plant', 'TAU_MAX', 'WHEEL_INERTIA',

@@ -13,8 +13,10 @@
 # limitations under the License.
 
 """
-Campaigns on real Dask clusters: determinism across worker counts, resume after Ctrl-C, a
-worker killed with SIGKILL, a bad file refused, a scheduler reached by address.
+Campaigns on real Dask clusters.
+
+Determinism across worker counts, resume after Ctrl-C, a worker killed with SIGKILL, a bad
+file refused, a scheduler reached by address.
 
 The campaigns are short (5 s slews at 10 Hz, a few dozen runs) so that the cluster, not the
 simulator, is what is tested. Every wait is bounded and polls (never a bare sleep).
@@ -79,7 +81,7 @@ def wait_for(predicate, timeout, what):
 
 @pytest.fixture(scope='module')
 def one_and_two(tmp_path_factory):
-    """The same campaign on one worker and on two."""
+    """Run the same campaign on one worker and on two."""
     tmp = tmp_path_factory.mktemp('campaign')
     spec = load_spec(write_spec(tmp))
     got = {}
