@@ -37,24 +37,21 @@ import sys
 from rw_allocator.tools.cli.common import error, PROG, UsageError
 
 
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'an integer >= 1, got {text!r}') from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f'an integer >= 1, got {text!r}')
-    return v
+def _int_at_least(low: int):
+    """Return an argparse type: an integer >= ``low``."""
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            v = low - 1
+        if v < low:
+            raise argparse.ArgumentTypeError(f'an integer >= {low}, got {text!r}')
+        return v
+    return parse
 
 
-def _seed(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'an integer >= 0, got {text!r}') from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f'an integer >= 0, got {text!r}')
-    return v
+_positive_int = _int_at_least(1)
+_seed = _int_at_least(0)
 
 
 def add_campaign_parser(subparsers) -> argparse.ArgumentParser:
