@@ -329,3 +329,22 @@ def test_a_scheduler_by_address_runs_the_campaign(tmp_path):
         pd.testing.assert_frame_equal(t.drop(columns=PLACE), local.frame().drop(columns=PLACE))
     finally:
         stop(procs)
+
+
+def test_a_run_past_its_cpu_limit_and_a_run_that_raises_are_rows_with_their_error(tmp_path):
+    import yaml
+    from rw_allocator.campaign.execute import run_one
+    doc = yaml.safe_load(SPEC.format(runs=2, duration=200.0))
+    doc['time_limit_s'] = 0.05
+    spec = spec_from_dict(doc, origin='limit')
+    row = run_one(spec, spec.run(0))
+    assert row['error'] == 'timeout' and row['passed'] is False
+    assert row['slew_time_s'] is None and row['run_id'] == 0
+    # a value the simulator refuses only while it runs: a failure of a wheel it does not have
+    doc = yaml.safe_load(SPEC.format(runs=1, duration=2.0))
+    doc['parameters']['failure.wheel'] = 7
+    spec = spec_from_dict(doc, origin='raises', check_runs=0)
+    row = run_one(spec, spec.run(0))
+    assert row['error'] == ("ValueError: invalid scenario 'quick#0': failure wheel index must "
+                            "be in 0..5, got 7")
+    assert row['passed'] is False
