@@ -346,5 +346,5 @@ def test_a_run_past_its_cpu_limit_and_a_run_that_raises_are_rows_with_their_erro
     spec = spec_from_dict(doc, origin='raises', check_runs=0)
     row = run_one(spec, spec.run(0))
     assert row['error'] == ("ValueError: invalid scenario 'quick#0': failure wheel index must "
-                            "be in 0..5, got 7")
+                            'be in 0..5, got 7')
     assert row['passed'] is False
