@@ -42,7 +42,7 @@ setup(
         # `rw-allocator campaign` (rw_allocator/campaign/): pinned as in
         # requirements-campaign.txt; nothing else in the package imports them
         'campaign': ['dask[distributed]==2026.11.0', 'distributed==2026.11.0',
-                     'pandas==3.1.2', 'pyarrow==27.0.0'],
+                     'pandas==3.1.2', 'pyarrow==27.0.0', 'bokeh==3.9.2'],
     },
     entry_points={
         'console_scripts': [

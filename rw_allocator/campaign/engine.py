@@ -196,7 +196,7 @@ def local_cluster(workers: Optional[int] = None, dashboard: bool = True):
     Start an embedded Dask cluster on loopback: processes with one thread and one BLAS thread.
 
     :param workers: worker processes (default: the machine's cores)
-    :param dashboard: serve the dashboard on a free port (it needs bokeh)
+    :param dashboard: serve the dashboard on a free loopback port (it needs bokeh)
     :return: the ``distributed.LocalCluster``
     """
     import multiprocessing
@@ -209,7 +209,8 @@ def local_cluster(workers: Optional[int] = None, dashboard: bool = True):
     with dask.config.set({'distributed.nanny.pre-spawn-environ': {
             'MALLOC_TRIM_THRESHOLD_': 65536, **WORKER_ENV}}):
         return LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                            host='127.0.0.1', dashboard_address=':0' if dashboard else None,
+                            host='127.0.0.1',
+                            dashboard_address='127.0.0.1:0' if dashboard else None,
                             silence_logs=40)
 
 

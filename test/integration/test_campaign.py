@@ -348,3 +348,17 @@ def test_a_run_past_its_cpu_limit_and_a_run_that_raises_are_rows_with_their_erro
     assert row['error'] == ("ValueError: invalid scenario 'quick#0': failure wheel index must "
                             'be in 0..5, got 7')
     assert row['passed'] is False
+
+
+def test_the_local_cluster_serves_its_dashboard_on_loopback():
+    from urllib.request import urlopen
+    from distributed import Client
+    cluster = local_cluster(1)
+    try:
+        with Client(cluster) as client:
+            link = client.dashboard_link
+            assert link.startswith('http://127.0.0.1:') and link.endswith('/status')
+            with urlopen(link, timeout=30) as page:
+                assert page.status == 200 and b'bokeh' in page.read().lower()
+    finally:
+        cluster.close()

@@ -18,7 +18,7 @@ The layers of the package, read from its import graph (every import, also inside
 ``geometry <- allocation <- control <- config <- runtime <- {sim, bag} <- {ros, campaign} <-
 tools``: a module may import its own layer and the layers before it, never one after it;
 ``sim`` and ``bag`` do not import each other, nor ``ros`` and ``campaign``; only ``ros/``
-imports rclpy or ROS message packages, only ``campaign/`` the campaign extra (dask,
+imports rclpy or ROS message packages, only ``campaign/`` the campaign extra (bokeh, dask,
 distributed, pandas, pyarrow), so that the node never pays for it; the module graph has no
 cycle. The checker is tested on a planted tree too, so that it cannot pass
 by finding nothing.
@@ -42,7 +42,7 @@ LAYERS = {'geometry': 0, 'allocation': 1, 'control': 2, 'config': 3, 'runtime': 
           'sim': 5, 'bag': 5, 'ros': 6, 'campaign': 6, 'tools': 7}
 
 #: The packages of the campaign extra, imported by ``campaign/`` alone.
-CAMPAIGN_EXTRA = ('dask', 'distributed', 'pandas', 'pyarrow')
+CAMPAIGN_EXTRA = ('bokeh', 'dask', 'distributed', 'pandas', 'pyarrow')
 
 #: What the package's top level (``__init__``, ``__main__``) may import.
 TOP_LEVEL = {'__init__': {'geometry', 'allocation', 'control'}, '__main__': {'tools'}}
