@@ -365,6 +365,15 @@ def _dispersion(name: str, value: Any, reasons: List[str]) -> Optional[Dispersio
     return Dispersion(name, kind)
 
 
+def _mapping(doc: Dict[str, Any], key: str, entries: str, reasons: List[str]) -> Dict[Any, Any]:
+    """Return ``doc[key]`` when it is a mapping (empty when absent), else say why and give {}."""
+    value = doc.get(key) or {}
+    if isinstance(value, dict):
+        return value
+    reasons.append(f'{key} must be a mapping of {entries}, got {value!r}')
+    return {}
+
+
 def _name_reason(name: str) -> Optional[str]:
     """Say why a parameter name is unknown (None: it is known)."""
     kind, _, rest = name.partition('.')
@@ -465,11 +474,7 @@ def spec_from_dict(doc: Any, origin: str = 'campaign', base_dir: Optional[Path] 
             except ValueError as exc:
                 reasons.append(f'base: {exc}')
     params: List[Dispersion] = []
-    given = doc.get('parameters') or {}
-    if not isinstance(given, dict):
-        reasons.append(f'parameters must be a mapping of name: value or dispersion, got '
-                       f'{given!r}')
-        given = {}
+    given = _mapping(doc, 'parameters', 'name: value or dispersion', reasons)
     for key, value in given.items():
         why = _name_reason(str(key))
         if why:
@@ -496,11 +501,7 @@ def spec_from_dict(doc: Any, origin: str = 'campaign', base_dir: Optional[Path] 
     if limit is not None and not (_number(limit) and limit > 0):
         reasons.append(f'time_limit_s must be a finite number > 0 [s], got {limit!r}')
     reqs: Dict[str, Tuple[Optional[float], Optional[float]]] = {}
-    raw_reqs = doc.get('requirements') or {}
-    if not isinstance(raw_reqs, dict):
-        reasons.append(f'requirements must be a mapping of figure: {{min, max}}, got '
-                       f'{raw_reqs!r}')
-        raw_reqs = {}
+    raw_reqs = _mapping(doc, 'requirements', 'figure: {min, max}', reasons)
     for key, value in raw_reqs.items():
         b = _bounds(str(key), value, reasons)
         if b is not None:

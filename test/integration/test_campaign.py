@@ -213,6 +213,8 @@ def test_a_worker_killed_mid_campaign_loses_no_run(tmp_path):
     ({'scenario': 'slew_nowhere'}, 'scenario must be one of'),
     ({'requirements': {'slew_time': {'max': 1}}}, "unknown figure 'slew_time'"),
     ({'runs': 0}, 'runs must be an integer >= 1'),
+    ({'parameters': [1, 2]}, 'parameters must be a mapping of name: value or dispersion'),
+    ({'requirements': 'fast'}, 'requirements must be a mapping of figure: {min, max}'),
 ])
 def test_a_bad_campaign_file_is_refused_before_anything_runs(tmp_path, change, reason):
     import yaml
