@@ -24,7 +24,7 @@ import dataclasses
 
 import numpy as np
 import pytest
-from rw_allocator.sim.loop import SettledStop, simulate, SimTimeout, WheelFailure
+from rw_allocator.sim.loop import SettledStop, SimTimeout, simulate, WheelFailure
 from rw_allocator.sim.scenarios import get_scenario
 
 STOP = SettledStop(error_deg=0.01, hold_s=5.0)
