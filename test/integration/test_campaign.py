@@ -175,13 +175,17 @@ def test_a_worker_killed_mid_campaign_loses_no_run(tmp_path):
     killed = []
     try:
         pids = client.run(os.getpid)
-        victim = sorted(pids.values())[0]
+        victim_addr, victim = sorted(pids.items(), key=lambda item: item[1])[0]
 
         def kill_once():
+            # kill the victim once rows are streaming and it holds runs of its own
             parts = list((tmp_path / 'out' / 'parts').glob('part-*.parquet'))
             if parts and not killed:
-                os.kill(victim, signal.SIGKILL)
-                killed.append(victim)
+                held = client.processing(workers=[victim_addr]).get(victim_addr, ())
+                if held:
+                    done = sum(len(pd.read_parquet(p)) for p in parts)
+                    os.kill(victim, signal.SIGKILL)
+                    killed.append((victim, len(held), done))
             return bool(killed)
 
         import threading
@@ -193,13 +197,14 @@ def test_a_worker_killed_mid_campaign_loses_no_run(tmp_path):
     finally:
         client.close()
         cluster.close()
-    assert killed == [victim]
+    assert len(killed) == 1 and killed[0][0] == victim
+    _, held, done = killed[0]
+    assert held >= 1 and done < 40       # killed mid-campaign, with runs on it
     t = result.frame()
     assert len(t) == 40 and t['run_id'].is_unique and sorted(t['run_id']) == list(range(40))
     assert (t['error'] == '').all()
-    # the killed worker had run some of them, and the others ran elsewhere
-    by_victim = int(t['worker'].str.endswith(f':{victim}').sum())
-    assert 0 < by_victim < 40
+    # the runs it held came back from the worker that took its place or the other one
+    assert int(t['worker'].str.endswith(f':{victim}').sum()) < 40
 
 
 @pytest.mark.parametrize('change, reason', [
