@@ -60,8 +60,9 @@ from rw_allocator.bag.integrity import audit, read_facts, read_metadata, Tally
 from rw_allocator.bag.messages import deserialize, known_type, MessageError
 from rw_allocator.bag.replay_config import (BagConfig, choose_config, load_replay_config,
                                             read_bag_config, with_overrides)
-from rw_allocator.bag.replay_order import (ANSWERS_ROLE, node_order, PARAMETER_EVENTS_ROLE,
-                                           stamp_lag, STAMPED_ROLES, StampLag)
+from rw_allocator.bag.replay_order import (ANSWERS_ROLE, DIAGNOSTICS_ROLE, node_order,
+                                           PARAMETER_EVENTS_ROLE, stamp_lag, STAMPED_ROLES,
+                                           StampLag)
 from rw_allocator.bag.replay_outputs import (COMPARED_TYPES, OutputWriter, Recorded,
                                              relative_topic)
 from rw_allocator.bag.replay_summary import format_summary, partial_counts, ReplayResult
@@ -70,7 +71,7 @@ from rw_allocator.config.config import AllocatorConfig
 from rw_allocator.runtime import topics
 from rw_allocator.runtime.allocator_runtime import AllocatorRuntime, Output
 from rw_allocator.runtime.inputs import jump_threshold_ns
-from rw_allocator.runtime.status import STATUS_NAMES
+from rw_allocator.runtime.status import diagnostic_name, STATUS_NAMES
 from rw_allocator.runtime.topics import INPUT_TOPICS, OUTPUT_TOPICS, PARAMETER_EVENT
 
 #: The replay's public names (its parts: replay_config, replay_order, replay_outputs,
@@ -318,7 +319,7 @@ def _replay_into(reader: Reader, writer: Optional[BagWriter], config: AllocatorC
     out_name = {c.id: name for c, name in plan.copied}
     kept = _add_topics(writer, plan, warning) if writer is not None else {}
     tolerance = jump_threshold_ns(config)
-    result.lag = _measure_lag(reader, plan, tolerance)
+    result.lag = _measure_lag(reader, plan, tolerance, diagnostic_name(result.node_name))
     tolerance += result.lag.lead_ns
     if result.lag.max_ns > LAG_WARNING_NS:
         warning(f'the log times of {result.input_path} trail the header stamps by up to '
@@ -368,12 +369,15 @@ def _replay_into(reader: Reader, writer: Optional[BagWriter], config: AllocatorC
     return tally
 
 
-def _measure_lag(reader: Reader, plan: _Plan, tolerance_ns: int) -> StampLag:
+def _measure_lag(reader: Reader, plan: _Plan, tolerance_ns: int, status_name: str) -> StampLag:
     """Measure the bag's stamp lag on its stamped inputs (what a damaged storage lets read)."""
     roles = {c.id: role for c, role in ((c, plan.roles.get(c.id)) for c in reader.connections)
              if role in STAMPED_ROLES}
     roles.update({i: ANSWERS_ROLE for i, rel in plan.recorded.items()
                   if rel == topics.WHEEL_COMMANDS})
+    roles.update({c.id: DIAGNOSTICS_ROLE for c in reader.connections
+                  if normalize_topic(c.topic) == topics.DIAGNOSTICS
+                  and c.msgtype == topics.DIAGNOSTIC_ARRAY})
     conns = [c for c in reader.connections if c.id in roles]
     if not conns:
         return StampLag()
@@ -386,7 +390,7 @@ def _measure_lag(reader: Reader, plan: _Plan, tolerance_ns: int) -> StampLag:
         except Exception:                       # damage: the replay's own reading reports it
             return
 
-    return stamp_lag(readable(), roles, tolerance_ns)
+    return stamp_lag(readable(), roles, tolerance_ns, status_name)
 
 
 def _finish(result: ReplayResult, runtime: AllocatorRuntime, out: OutputWriter,

@@ -20,7 +20,9 @@ A recorder's log time says when the recorder got a message, which across topics 
 the order the sender meant; inputs with a header stamp are reordered by it, and inputs of the
 same time are taken in the node's subscription order (:data:`NODE_ORDER`). How far a log time
 may trail its stamp is measured on the bag (:func:`stamp_lag`): a recorder that fell behind
-by 15 s reorders over 15 s.
+by 15 s reorders over 15 s. A recorder on ``/clock`` that logged inputs before their stamps
+(its clock trailed the node's) is read from the node's own record: the commands it answered,
+and its diagnostics when they show that it refused no input as stamped in the future.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ import heapq
 import struct
 from typing import Any, Dict, Iterable, Iterator, List, Optional, Tuple
 
+from rw_allocator.bag.messages import deserialize, MessageError
 from rw_allocator.runtime import topics
 from rw_allocator.runtime.inputs import NS
 
@@ -70,6 +73,29 @@ ANSWERS_ROLE = 'recorded_answers'
 #: The command inputs (each answered by a ``wheel_commands`` of its stamp).
 COMMAND_ROLES = (topics.TORQUE_COMMAND, topics.MOMENTUM_COMMAND)
 
+#: Role of the recorded node's ``/diagnostics`` among the connections :func:`stamp_lag` reads.
+DIAGNOSTICS_ROLE = 'recorded_diagnostics'
+
+#: The diagnostics key of the node's count of inputs refused as stamped in the future.
+FUTURE_STAMP_KEY = 'rejected.future_stamp'
+
+
+def _future_refused(raw: bytes, status_name: str) -> Optional[int]:
+    """Return the recorded node's count of future stamps in one DiagnosticArray (None: none)."""
+    try:
+        msg = deserialize(raw, topics.DIAGNOSTIC_ARRAY)
+    except MessageError:
+        return None
+    for st in msg.status:
+        if st.name == status_name:
+            for kv in st.values:
+                if kv.key == FUTURE_STAMP_KEY:
+                    try:
+                        return int(kv.value)
+                    except ValueError:
+                        return None
+    return None
+
 
 def _cdr_stamp(raw: bytes) -> int:
     """Header stamp [ns] of a message whose first field is std_msgs/Header (0 if unreadable)."""
@@ -81,27 +107,37 @@ def _cdr_stamp(raw: bytes) -> int:
 
 
 def stamp_lag(messages: Iterable[Tuple[Any, int, bytes]], roles: Dict[int, str],
-              tolerance_ns: int = 0) -> StampLag:
+              tolerance_ns: int = 0, status_name: str = '') -> StampLag:
     """
     Measure how far the log times of the stamped inputs trail their header stamps.
 
     A command logged before its stamp that the node answered (a recorded ``wheel_commands``
     of its stamp, role :data:`ANSWERS_ROLE`) shows the recorder's clock trailing the node's:
-    the largest such lead widens ``tolerance_ns`` for every input.
+    the largest such lead widens ``tolerance_ns`` for every input. So does any input's, when
+    the node's recorded diagnostics (role :data:`DIAGNOSTICS_ROLE`, status ``status_name``)
+    show that it refused no future stamp and the input's stamp is not beyond the last command
+    it answered: the node took it, so the recorder logged it early.
 
     :param messages: (connection, log time [ns], raw) of the bag (any order)
     :param roles: the role of each input connection id (see :data:`STAMPED_ROLES`), and
         :data:`ANSWERS_ROLE` for the recorded ``wheel_commands``
     :param tolerance_ns: how far a stamp may be later than its log time [ns] (as
         :func:`node_order` takes it)
+    :param status_name: the recorded node's diagnostics status name
+        (``'<node>: allocation'``)
     :return: the largest and the median lag (a stamp later than its log time counts 0), the
         earliest stamp :func:`node_order` hands over, and the recorder's clock lead
     """
     answered = set()
     stamped: List[Tuple[str, int, int]] = []
+    refused: List[int] = []                 # the node's future-stamp counts, as recorded
     for conn, t, raw in messages:
         role = roles.get(conn.id)
-        if role == ANSWERS_ROLE or role in STAMPED_ROLES:
+        if role == DIAGNOSTICS_ROLE:
+            count = _future_refused(raw, status_name)
+            if count is not None:
+                refused.append(count)
+        elif role == ANSWERS_ROLE or role in STAMPED_ROLES:
             stamp = _cdr_stamp(raw)
             if stamp > 0 and role == ANSWERS_ROLE:
                 answered.add(stamp)
@@ -109,6 +145,9 @@ def stamp_lag(messages: Iterable[Tuple[Any, int, bytes]], roles: Dict[int, str],
                 stamped.append((role, t, stamp))
     lead = max([s - t for role, t, s in stamped if role in COMMAND_ROLES and s in answered]
                + [0])
+    if answered and refused and max(refused) == 0:
+        last = max(answered) + tolerance_ns
+        lead = max([lead] + [s - t for _, t, s in stamped if s <= last])
     lags = sorted(max(0, t - s) for _, t, s in stamped if s <= t + tolerance_ns + lead)
     if not lags:
         return StampLag(lead_ns=lead)

@@ -259,3 +259,51 @@ def test_a_recorder_whose_clock_trailed_the_node_replays_what_the_node_answered(
 
     res = replay(rewrite(recorded, tmp_path / 'unanswered', no_answers), None)
     assert res.rejected.get('future_stamp', 0) > 0, res.rejected
+
+
+def test_tach_logged_before_its_stamps_replays_what_the_node_took(
+        run, recorded, tmp_path, capsys):
+    """
+    Wheel speeds logged 150 ms before their stamps, the commands at theirs.
+
+    A recorder on /clock that took a batch of tach while its own clock still waited in the
+    executor; no answered command shows that lead. The node's recorded diagnostics show that it
+    refused no future stamp, so it took every reading: the replay takes them at their stamps
+    too. Without those diagnostics nothing says so, and the readings are future stamps; with
+    diagnostics that show future stamps refused, the same.
+    """
+    early = 150_000_000                 # beyond stamp_tolerance (0.1 s)
+
+    def early_tach(topic, t, msgtype, raw, k):
+        return (t - early, raw) if topic == '/wheel_speeds' else (t, raw)
+
+    bag = rewrite(recorded, tmp_path / 'early_tach', early_tach)
+    rc, rows, doc, err = compare_json(capsys, bag)
+    assert rc == 0, err
+    assert doc['rejected'] == {}
+    n = run.torque_B.shape[0]
+    r = rows['/wheel_torque_commands']
+    assert (r['matched'], r['recorded_only'], r['max_abs_diff']) == (n, 0, 0.0), r
+
+    def undiagnosed(topic, t, msgtype, raw, k):
+        return None if topic == '/diagnostics' else early_tach(topic, t, msgtype, raw, k)
+
+    res = replay(rewrite(recorded, tmp_path / 'undiagnosed', undiagnosed), None)
+    assert res.rejected.get('future_stamp', 0) > 0, res.rejected
+
+    def refused(topic, t, msgtype, raw, k):
+        if topic == '/diagnostics':
+            raw = serialize(refusing(deserialize(raw, msgtype)), msgtype)
+        return early_tach(topic, t, msgtype, raw, k)
+
+    res = replay(rewrite(recorded, tmp_path / 'refused', refused), None)
+    assert res.rejected.get('future_stamp', 0) > 0, res.rejected
+
+
+def refusing(arr):
+    """Return a DiagnosticArray whose allocator status counts one future stamp refused."""
+    for st in arr.status:
+        for kv in st.values:
+            if kv.key == 'rejected.future_stamp':
+                kv.value = '1'
+    return arr
