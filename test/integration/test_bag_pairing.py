@@ -232,6 +232,16 @@ def test_a_recorder_15_s_behind_replays_as_one_that_kept_up(run, tmp_path):
     assert np.abs(behind.wheel_torques - run.u_loop).max() == 0.0
 
 
+def replays_as_recorded(run, capsys, bag: Path) -> None:
+    """Assert that ``replay --compare`` of a bag matches every recorded answer exactly."""
+    rc, rows, doc, err = compare_json(capsys, bag)
+    assert rc == 0, err
+    assert doc['rejected'] == {}
+    n = run.torque_B.shape[0]
+    r = rows['/wheel_torque_commands']
+    assert (r['matched'], r['recorded_only'], r['max_abs_diff']) == (n, 0, 0.0), r
+
+
 def test_a_recorder_whose_clock_trailed_the_node_replays_what_the_node_answered(
         run, recorded, tmp_path, capsys):
     """
@@ -246,13 +256,7 @@ def test_a_recorder_whose_clock_trailed_the_node_replays_what_the_node_answered(
     def trailing_clock(topic, t, msgtype, raw, k):
         return (t - early, raw) if topic in ('/wheel_speeds', '/torque_command') else (t, raw)
 
-    bag = rewrite(recorded, tmp_path / 'trailing', trailing_clock)
-    rc, rows, doc, err = compare_json(capsys, bag)
-    assert rc == 0, err
-    assert doc['rejected'] == {}
-    n = run.torque_B.shape[0]
-    r = rows['/wheel_torque_commands']
-    assert (r['matched'], r['recorded_only'], r['max_abs_diff']) == (n, 0, 0.0), r
+    replays_as_recorded(run, capsys, rewrite(recorded, tmp_path / 'trailing', trailing_clock))
 
     def no_answers(topic, t, msgtype, raw, k):
         return None if is_answer(topic) else trailing_clock(topic, t, msgtype, raw, k)
@@ -277,13 +281,7 @@ def test_tach_logged_before_its_stamps_replays_what_the_node_took(
     def early_tach(topic, t, msgtype, raw, k):
         return (t - early, raw) if topic == '/wheel_speeds' else (t, raw)
 
-    bag = rewrite(recorded, tmp_path / 'early_tach', early_tach)
-    rc, rows, doc, err = compare_json(capsys, bag)
-    assert rc == 0, err
-    assert doc['rejected'] == {}
-    n = run.torque_B.shape[0]
-    r = rows['/wheel_torque_commands']
-    assert (r['matched'], r['recorded_only'], r['max_abs_diff']) == (n, 0, 0.0), r
+    replays_as_recorded(run, capsys, rewrite(recorded, tmp_path / 'early_tach', early_tach))
 
     def undiagnosed(topic, t, msgtype, raw, k):
         return None if topic == '/diagnostics' else early_tach(topic, t, msgtype, raw, k)
