@@ -44,7 +44,7 @@ import time
 from typing import Any, Dict, List, Optional, Sequence, TextIO
 
 from rw_allocator.campaign import table as tables
-from rw_allocator.campaign.execute import run_batch
+from rw_allocator.campaign.execute import error_row, run_batch
 from rw_allocator.campaign.spec import CampaignSpec, spec_from_dict
 
 #: The file that names the campaign a directory holds.
@@ -179,18 +179,6 @@ def _duration(s: float) -> str:
     return f'{h}h{m:02d}m' if h else f'{m}m{sec:02d}s'
 
 
-def _error_rows(spec: CampaignSpec, ids: Sequence[int], why: str) -> List[Dict[str, Any]]:
-    """Rows of runs that could not run at all (their worker died on them)."""
-    from rw_allocator.campaign.spec import METRICS
-    rows = []
-    for i in ids:
-        run = spec.run(int(i))
-        rows.append({'run_id': run.run_id, 'seed': run.seed, 'cell': run.cell, **run.values,
-                     **dict.fromkeys(METRICS), 'passed': False, 'error': why,
-                     'wall_s': None, 'cpu_s': None, 'worker': ''})
-    return rows
-
-
 def local_cluster(workers: Optional[int] = None, dashboard: bool = True):
     """
     Start an embedded Dask cluster on loopback: processes with one thread and one BLAS thread.
@@ -263,7 +251,7 @@ def run_campaign(spec: CampaignSpec, client=None, *, out, workers: Optional[int]
             where = scheduler or (cluster and 'local cluster') or 'the given client'
             progress.write(f'campaign {spec.name}: {len(todo)} of {spec.total_runs} runs to '
                            f'go on {n_workers} worker(s) ({where}); '
-                           f'{_dashboard(client, cluster)}\n')
+                           f'{_dashboard(client)}\n')
         bar = _Progress(spec.total_runs, spec.total_runs - len(todo), progress)
         size = batch_size(spec, len(todo), max(1, n_workers))
         source, base = spec.source, spec.base
@@ -299,16 +287,13 @@ def run_campaign(spec: CampaignSpec, client=None, *, out, workers: Optional[int]
                             pending[g.key] = [i]
                             ac.add(g)
                         continue
-                    rows = _error_rows(spec, ids, f'KilledWorker: the run killed every worker '
-                                                  f'it ran on ({exc.args[-1]} tries)')
+                    why = (f'KilledWorker: the run killed every worker it ran on '
+                           f'({exc.args[-1]} tries)')
+                    rows = [error_row(spec.run(int(i)), why) for i in ids]
                 f.release()
                 writer.add(rows)
                 bar.add(rows)
                 last_progress = time.monotonic()
-        writer.flush()
-    except KeyboardInterrupt:
-        writer.flush()
-        raise
     finally:
         writer.flush()
         if own_client and client is not None:
@@ -333,7 +318,7 @@ def run_campaign(spec: CampaignSpec, client=None, *, out, workers: Optional[int]
                           workers=n_workers, files=files)
 
 
-def _dashboard(client, cluster) -> str:
+def _dashboard(client) -> str:
     """Say where the dashboard is (it needs bokeh)."""
     try:
         import bokeh  # noqa: F401

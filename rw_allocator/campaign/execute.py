@@ -30,9 +30,9 @@ import time
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
-from rw_allocator.campaign.spec import CampaignSpec, METRICS, Run
+from rw_allocator.campaign.spec import CampaignSpec, METRICS, Run, spec_from_dict
 from rw_allocator.sim.loop import SimTimeout, simulate
-from rw_allocator.sim.result import DIRECTION_MIN_UTILIZATION, SimResult
+from rw_allocator.sim.result import SimResult
 
 #: The coarse slew-time threshold [deg] (``slew_time_coarse_s``).
 COARSE_DEG = 0.1
@@ -46,24 +46,21 @@ def figures(result: SimResult) -> Dict[str, Optional[float]]:
     :return: {figure: value}; None where a figure has no value (a slew that never settled)
     """
     p = result.plant
-    dt = result.dt
-    util = result.torque_utilization
-    ang = np.where(util >= DIRECTION_MIN_UTILIZATION, result.torque_direction_error_deg, np.nan)
+    s = result.summary()
     momentum = p.wheel_inertia * np.abs(result.wheel_speeds) / p.h_max
-    fin = np.isfinite(ang)
     return {
-        'slew_time_s': result.slew_time(),
+        'slew_time_s': s['slew_time_s'],
         'slew_time_coarse_s': result.slew_time(COARSE_DEG),
-        'final_error_deg': float(result.error_deg[-1]),
+        'final_error_deg': s['final_error_deg'],
         'max_body_rate_deg_s': math.degrees(float(np.max(np.linalg.norm(result.omega_B,
                                                                         axis=1)))),
-        'peak_speed_fraction': float(np.max(np.abs(result.wheel_speeds) / p.speed_limit)),
+        'peak_speed_fraction': s['peak_speed_fraction'],
         'peak_momentum_fraction': float(np.max(momentum)),
-        'time_outside_envelope_s': float(np.sum(util > 1.0) * dt),
-        'min_torque_margin': float(np.min(result.torque_margin)),
-        'max_direction_error_deg': float(np.max(ang[fin])) if fin.any() else None,
-        'unallocated_impulse_Nms': float(np.sum(result.unallocated_norm) * dt),
-        'duration_s': float(result.t[-1]),
+        'time_outside_envelope_s': s['time_torque_saturated_s'],
+        'min_torque_margin': s['min_torque_margin'],
+        'max_direction_error_deg': s['max_direction_error_deg'],
+        'unallocated_impulse_Nms': float(np.sum(result.unallocated_norm) * result.dt),
+        'duration_s': s['duration_s'],
     }
 
 
@@ -90,11 +87,10 @@ def run_one(spec: CampaignSpec, run: Run) -> Dict[str, Any]:
         ``passed``, ``wall_s``, ``cpu_s``, ``worker``, ``error``
     """
     wall, cpu = time.perf_counter(), time.process_time()
-    row: Dict[str, Any] = {'run_id': run.run_id, 'seed': run.seed, 'cell': run.cell,
-                           **run.values, **dict.fromkeys(METRICS)}
+    row = error_row(run, '')
     error = ''
     try:
-        _, scenario = spec.build(run)
+        scenario = spec.build(run)
         result = simulate(scenario, stop=spec.stop, cpu_limit_s=spec.time_limit_s)
         row.update(figures(result))
     except SimTimeout:
@@ -109,6 +105,19 @@ def run_one(spec: CampaignSpec, run: Run) -> Dict[str, Any]:
     return row
 
 
+def error_row(run: Run, error: str) -> Dict[str, Any]:
+    """
+    Return the row of a run with no figures (yet): the run's columns and ``error``.
+
+    :param run: the run
+    :param error: why it has no figures ('' while it runs)
+    :return: {column: value}; the figures, ``wall_s`` and ``cpu_s`` None, ``passed`` False
+    """
+    return {'run_id': run.run_id, 'seed': run.seed, 'cell': run.cell, **run.values,
+            **dict.fromkeys(METRICS), 'passed': False, 'error': error, 'wall_s': None,
+            'cpu_s': None, 'worker': ''}
+
+
 def run_batch(source: Dict[str, Any], base: Dict[str, Any],
               run_ids: Sequence[int]) -> List[Dict[str, Any]]:
     """
@@ -119,23 +128,23 @@ def run_batch(source: Dict[str, Any], base: Dict[str, Any],
     :param run_ids: the runs
     :return: their rows, in order
     """
-    from rw_allocator.campaign.spec import spec_from_dict
-    spec = _spec_cache(source, base, spec_from_dict)
+    spec = _spec_cache(source, base)
     return [run_one(spec, spec.run(int(i))) for i in run_ids]
 
 
 _SPECS: Dict[str, CampaignSpec] = {}
 
 
-def _spec_cache(source, base, build) -> CampaignSpec:
-    """One validated spec per campaign per worker process (validation builds some runs)."""
+def _spec_cache(source: Dict[str, Any], base: Dict[str, Any]) -> CampaignSpec:
+    """One validated spec per campaign per worker process (read once, not per batch)."""
     key = json.dumps([source, base], default=repr)     # in order: the order of the draws
     spec = _SPECS.get(key)
     if spec is None:
         if len(_SPECS) > 8:
             _SPECS.clear()
-        spec = _SPECS[key] = build(source, origin=str(source.get('campaign', 'campaign')),
-                                   base=base, check_runs=0)
+        spec = _SPECS[key] = spec_from_dict(source, origin=str(source.get('campaign',
+                                                                          'campaign')),
+                                            base=base, check_runs=0)
     return spec
 
 
@@ -148,8 +157,7 @@ def rerun(spec: CampaignSpec, run_id: int) -> Tuple[Run, SimResult]:
     :return: (the run, its result)
     """
     run = spec.run(run_id)
-    _, scenario = spec.build(run)
-    return run, simulate(scenario, stop=spec.stop)
+    return run, simulate(spec.build(run), stop=spec.stop)
 
 
-__all__ = ['COARSE_DEG', 'figures', 'passed', 'rerun', 'run_batch', 'run_one']
+__all__ = ['COARSE_DEG', 'error_row', 'figures', 'passed', 'rerun', 'run_batch', 'run_one']

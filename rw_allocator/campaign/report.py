@@ -30,10 +30,10 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any, List, Sequence
+from typing import List, Sequence
 
 import numpy as np
-from rw_allocator.campaign.spec import CampaignSpec
+from rw_allocator.campaign.spec import CampaignSpec, format_value
 
 #: Worst runs listed in summary.md.
 WORST = 10
@@ -112,7 +112,7 @@ def summary_markdown(spec: CampaignSpec, frame, out: Path) -> str:
     kinds = err[err != ''].str.split(':').str[0].value_counts()
     if len(kinds):
         lines += ['', 'Errors: ' + ', '.join(f'{k} {v}' for k, v in kinds.items()) + '.']
-    rank = frame['slew_time_s'].to_numpy(dtype=float, na_value=np.inf)
+    rank = frame[RANK_BY].to_numpy(dtype=float, na_value=np.inf)
     rank = np.where(err != '', math.inf, rank)
     worst = np.argsort(-rank, kind='stable')[:WORST]
     lines += ['', f'Worst runs by {RANK_BY} (not settled or failed first):', '',
@@ -121,25 +121,15 @@ def summary_markdown(spec: CampaignSpec, frame, out: Path) -> str:
     params = [d.name for d in spec.parameters]
     for k in worst:
         row = frame.iloc[int(k)]
-        vals = ', '.join(f'{p}={_fmt(row[p])}' for p in params)
-        lines.append(f'| {int(row["run_id"])} | {_fmt(row["slew_time_s"])} | '
-                     f'{_fmt(row["final_error_deg"])} | {_fmt(row["min_torque_margin"])} | '
-                     f'{row["error"] or ""} | {vals} |')
+        vals = ', '.join(f'{p}={format_value(row[p])}' for p in params)
+        shown = (RANK_BY, 'final_error_deg', 'min_torque_margin')
+        figs = ' | '.join(format_value(row[m]) for m in shown)
+        lines.append(f'| {int(row["run_id"])} | {figs} | {row["error"] or ""} | {vals} |')
     if len(worst):
         first = int(frame.iloc[int(worst[0])]['run_id'])
         lines += ['', f'Re-run one alone and plot it: `rw-allocator campaign {out} --rerun '
                       f'{first} --plot`']
     return '\n'.join(lines) + '\n'
-
-
-def _fmt(v: Any) -> str:
-    if v is None or (isinstance(v, float) and math.isnan(v)):
-        return '-'
-    if isinstance(v, float):
-        return f'{v:.4g}'
-    if isinstance(v, (list, tuple, np.ndarray)):
-        return '[' + ', '.join(_fmt(float(x)) for x in v) + ']'
-    return str(v)
 
 
 def _scalar_params(spec: CampaignSpec, frame) -> List[str]:

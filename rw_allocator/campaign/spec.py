@@ -72,28 +72,19 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Union
 
 import numpy as np
 from rw_allocator.config.bounded_yaml import load_bounded, read_bounded, YamlBoundsError
-from rw_allocator.config.config import AllocatorConfig, config_from_parameters
+from rw_allocator.config.config import config_from_parameters
 from rw_allocator.config.params_file import load_params_file
 from rw_allocator.config.table import PARAMETERS_BY_NAME
 from rw_allocator.sim.controller import SlewGains
 from rw_allocator.sim.loop import Scenario, SettledStop, WheelFailure
 from rw_allocator.sim.scenarios import apply_config, get_scenario, list_scenarios
 
-#: The figures of a run a requirement may bound (the columns of the campaign table).
-METRICS = {
-    'slew_time_s': ('s', 'first time after which the error stays below 0.01 deg'),
-    'slew_time_coarse_s': ('s', 'first time after which the error stays below 0.1 deg'),
-    'final_error_deg': ('deg', 'attitude error at the end of the run'),
-    'max_body_rate_deg_s': ('deg/s', 'largest body rate |omega_B|'),
-    'peak_speed_fraction': ('', 'largest |Omega| / max_speed over the wheels'),
-    'peak_momentum_fraction': ('', 'largest J |Omega| / max_momentum over the wheels'),
-    'time_outside_envelope_s': ('s', 'time the command was beyond the torque envelope'),
-    'min_torque_margin': ('', 'smallest 1 - torque utilization (negative: beyond)'),
-    'max_direction_error_deg': ('deg', 'largest angle between the commanded and the '
-                                       'delivered torque (while utilization >= 1e-3)'),
-    'unallocated_impulse_Nms': ('N m s', 'integral of |unallocated torque| over the run'),
-    'duration_s': ('s', 'simulated time (shorter than the scenario when it settled)'),
-}
+#: The figures of a run a requirement may bound (the columns of the campaign table; their
+#: units and meanings: docs/campaigns.md, "What a campaign writes").
+METRICS = ('slew_time_s', 'slew_time_coarse_s', 'final_error_deg', 'max_body_rate_deg_s',
+           'peak_speed_fraction', 'peak_momentum_fraction', 'time_outside_envelope_s',
+           'min_torque_margin', 'max_direction_error_deg', 'unallocated_impulse_Nms',
+           'duration_s')
 
 #: Spec keys at the top level.
 TOP_KEYS = ('campaign', 'description', 'base', 'scenario', 'runs', 'seed', 'parameters',
@@ -203,7 +194,7 @@ class CampaignSpec:
     @property
     def cells(self) -> int:
         """Return how many grid cells the campaign has (1 without a grid)."""
-        return int(np.prod([len(d.args) for d in self.grid], dtype=np.int64)) if self.grid else 1
+        return math.prod(len(d.args) for d in self.grid)
 
     @property
     def total_runs(self) -> int:
@@ -247,12 +238,12 @@ class CampaignSpec:
                 values[d.name] = d.draw(rng, wheel_count({**self.base, **values}))
         return Run(run_id, run_seed, cell, {d.name: values[d.name] for d in self.parameters})
 
-    def build(self, run: Run) -> Tuple[AllocatorConfig, Scenario]:
+    def build(self, run: Run) -> Scenario:
         """
-        Build the node configuration and the scenario of a run.
+        Build the scenario of a run, on the wheels of its node configuration.
 
         :param run: a run of this campaign
-        :return: (the configuration, the scenario on its wheels)
+        :return: the scenario
         :raises ValueError: every reason the run's values are refused
         """
         node = dict(self.base)
@@ -269,8 +260,7 @@ class CampaignSpec:
             else:
                 node[name] = _node_value(name, value)
         config = config_from_parameters(node)
-        gains = {k: v for k, v in scen.items() if k in _GAIN_FIELDS and k not in
-                 _SCENARIO_FIELDS}
+        gains = {k: v for k, v in scen.items() if k in _GAIN_FIELDS}
         sc = apply_config(get_scenario(self.scenario, **gains), config)
         own = {k: (tuple(v) if isinstance(v, list) else v) for k, v in scen.items()
                if k in _SCENARIO_FIELDS}
@@ -279,9 +269,8 @@ class CampaignSpec:
             failures = (WheelFailure(time=float(fail['time']), wheel=int(fail['wheel']),
                                      detection_delay=float(fail['detection_delay']),
                                      kind=str(fail['kind']), factor=float(fail['factor'])),)
-        sc = replace(sc, name=f'{self.name}#{run.run_id}', seed=run.seed, failures=failures,
-                     **own)
-        return config, sc
+        return replace(sc, name=f'{self.name}#{run.run_id}', seed=run.seed, failures=failures,
+                       **own)
 
 
 def _node_value(name: str, value: Any) -> Any:
@@ -463,11 +452,7 @@ def spec_from_dict(doc: Any, origin: str = 'campaign', base_dir: Optional[Path] 
         if not isinstance(inline, dict):
             reasons.append(f'base.parameters must be a mapping, got {inline!r}')
             inline = {}
-        for key, value in inline.items():
-            if key not in PARAMETERS_BY_NAME:
-                reasons.append(f'base.parameters: {_name_reason(str(key))}')
-            else:
-                base[key] = value
+        base.update(inline)         # unknown names: config_from_parameters says which
         if not reasons:
             try:
                 config_from_parameters(base)
@@ -559,23 +544,29 @@ def _check_runs(spec: CampaignSpec, count: int) -> List[str]:
 
 
 def _describe(values: Mapping[str, Any]) -> str:
-    return ', '.join(f'{k}={_short(v)}' for k, v in values.items())
+    return ', '.join(f'{k}={format_value(v)}' for k, v in values.items())
 
 
-def _short(v: Any) -> str:
+def format_value(v: Any) -> str:
+    """Format a parameter or figure for a line of text: 4 digits, '-' for none or NaN."""
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return '-'
     if isinstance(v, float):
         return f'{v:.4g}'
-    if isinstance(v, tuple):
-        return '[' + ', '.join(_short(x) for x in v) + ']'
+    if isinstance(v, (list, tuple, np.ndarray)):
+        return '[' + ', '.join(format_value(float(x)) for x in v) + ']'
     return str(v)
 
 
-def load_spec(path: Union[str, Path], check_runs: int = 64) -> CampaignSpec:
+def load_spec(path: Union[str, Path], check_runs: int = 64, runs: Optional[int] = None,
+              seed: Optional[int] = None) -> CampaignSpec:
     """
     Read and validate a campaign file.
 
     :param path: the YAML file
     :param check_runs: runs built up front (:func:`spec_from_dict`)
+    :param runs: runs per grid cell in place of the file's (``--runs``)
+    :param seed: the seed in place of the file's (``--seed``)
     :return: the spec
     :raises SpecError: the file cannot be read, or every reason it cannot run
     """
@@ -586,8 +577,10 @@ def load_spec(path: Union[str, Path], check_runs: int = 64) -> CampaignSpec:
         why = str(exc)
         raise SpecError(str(p), [why[len(str(p)) + 2:] if why.startswith(f'{p}: ') else why]
                         ) from None
+    if isinstance(doc, dict):
+        doc.update({k: v for k, v in (('runs', runs), ('seed', seed)) if v is not None})
     return spec_from_dict(doc, origin=str(p), base_dir=p.parent, check_runs=check_runs)
 
 
-__all__ = ['CampaignSpec', 'Dispersion', 'METRICS', 'Run', 'SpecError',
+__all__ = ['CampaignSpec', 'Dispersion', 'format_value', 'METRICS', 'Run', 'SpecError',
            'load_spec', 'spec_from_dict', 'wheel_count']

@@ -220,6 +220,8 @@ def test_a_worker_killed_mid_campaign_loses_no_run(tmp_path):
     ({'runs': 0}, 'runs must be an integer >= 1'),
     ({'parameters': [1, 2]}, 'parameters must be a mapping of name: value or dispersion'),
     ({'requirements': 'fast'}, 'requirements must be a mapping of figure: {min, max}'),
+    ({'base': {'parameters': {'scenario.duration': 5.0}}},
+     "base: invalid configuration: unknown parameter(s) ['scenario.duration']"),
 ])
 def test_a_bad_campaign_file_is_refused_before_anything_runs(tmp_path, change, reason):
     import yaml

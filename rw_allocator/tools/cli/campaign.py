@@ -34,7 +34,7 @@ import json
 from pathlib import Path
 import sys
 
-from rw_allocator.tools.cli.common import error, PROG, UsageError
+from rw_allocator.tools.cli.common import error, EXIT_INTERRUPTED, EXIT_USAGE, PROG
 
 
 def _int_at_least(low: int):
@@ -122,6 +122,12 @@ def run_campaign_command(args: argparse.Namespace) -> int:
         when some runs ended with an error, 2 for a bad campaign file or arguments, 130 on
         Ctrl-C
     """
+    try:
+        from rw_allocator.campaign.engine import CampaignError, run_campaign
+        from rw_allocator.campaign.spec import load_spec, SpecError
+    except ImportError as exc:
+        return error(f'campaign needs the campaign extra (pip install '
+                     f'"rw_allocator[campaign]"): {exc}')
     if args.rerun is not None:
         if args.out or args.resume or args.runs or args.seed is not None:
             return error('--rerun takes a campaign directory and --plot only')
@@ -131,29 +137,19 @@ def run_campaign_command(args: argparse.Namespace) -> int:
     if not args.out:
         return error('campaign needs --out DIR')
     try:
-        from rw_allocator.campaign.engine import CampaignError, run_campaign
-        from rw_allocator.campaign.spec import load_spec, SpecError
-    except ImportError as exc:
-        return error(f'campaign needs the campaign extra (pip install '
-                     f'"rw_allocator[campaign]"): {exc}')
-    try:
-        spec = load_spec(args.spec)
-        if args.runs is not None or args.seed is not None:
-            spec = spec.with_runs(args.runs, args.seed)
+        spec = load_spec(args.spec, runs=args.runs, seed=args.seed)
     except SpecError as exc:
         for why in exc.reasons:
-            print(f'{PROG}: error: {exc.origin}: {why}', file=sys.stderr)
-        return 2
+            error(f'{exc.origin}: {why}')
+        return EXIT_USAGE
     try:
         result = run_campaign(spec, out=args.out, workers=args.workers,
                               scheduler=args.scheduler, resume=args.resume)
     except KeyboardInterrupt:
         print(f'{PROG}: interrupted: the runs so far are in {args.out}; --resume completes '
               f'the table', file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
     except CampaignError as exc:
-        return error(str(exc))
-    except UsageError as exc:
         return error(str(exc))
     print(f'campaign {spec.name}: {result.runs} runs in {result.out} ({result.ran} run now, '
           f'{result.wall_s:.1f} s on {result.workers} worker(s)); passed {result.passed}, '
