@@ -271,6 +271,8 @@ class Plant:
         #: relative wheel speed at the momentum limit, h_max / J [rad/s]
         self.speed_limit = array.h_max / j
         self._plain = _PlainTerms(self)
+        #: wheels whose friction has a Stribeck branch (the float path has none)
+        self._stribeck_wheels = self._friction_on & (self.friction.stribeck_speed > 0.0)
 
     # ------------------------------------------------------------------ state helpers
     def pack(self, q: np.ndarray, omega_B: np.ndarray, h: np.ndarray) -> np.ndarray:
@@ -400,8 +402,9 @@ class Plant:
         :param stuck: per-wheel seized flags, held over the step
         :return: the new state
         """
-        if (stuck is None or not stuck.any()) and not tau_ext_B.any() and (
-                stribeck is None or not stribeck.any()):
+        on_branch = self._stribeck_wheels if stribeck is None else (
+            self._stribeck_wheels & stribeck)
+        if (stuck is None or not stuck.any()) and not tau_ext_B.any() and not on_branch.any():
             return self._plain.rk4(x, dt, u_applied)
         k1 = self.derivatives(x, u_applied, tau_ext_B, stribeck, stuck)
         k2 = self.derivatives(x + 0.5 * dt * k1, u_applied, tau_ext_B, stribeck, stuck)

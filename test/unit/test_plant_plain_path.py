@@ -72,3 +72,19 @@ def test_an_external_torque_or_a_seized_wheel_takes_the_numpy_path():
     assert got[7 + 4:].any()                     # the inertial momentum moved: tau counted
     free = plant.rk4(x, 0.1, u, np.zeros(3))
     assert not np.allclose(got, free)
+
+
+@pytest.mark.parametrize('flags', [None, 'all', 'none'])
+def test_a_stribeck_branch_takes_the_numpy_path_unless_no_wheel_is_on_it(flags):
+    # stribeck=None is the stateless model: the branch wherever stribeck_speed > 0
+    n = 4
+    fr = FrictionModel.of(n, coulomb=1e-3, viscous=5e-6, static=3e-3, stribeck_speed=2.0)
+    plant = Plant(WheelArray.symmetric(n, 35.26438968, h_max=4.0, tau_max=0.2), 0.02,
+                  INERTIA_B, friction=fr)
+    x = np.concatenate([[0.0, 0.0, 0.0, 1.0], [0.01, -0.02, 0.0], [0.01, -0.02, 0.005, 0.0],
+                        [0.0, 0.0, 0.0]])
+    u = np.array([0.1, -0.1, 0.05, 0.0])
+    stribeck = {None: None, 'all': np.ones(n, dtype=bool), 'none': np.zeros(n, dtype=bool)}[flags]
+    got = plant.rk4(x, 0.1, u, np.zeros(3), stribeck)
+    np.testing.assert_allclose(got, numpy_rk4(plant, x, 0.1, u, stribeck), rtol=1e-13,
+                               atol=1e-15)
