@@ -373,11 +373,8 @@ def _measure_lag(reader: Reader, plan: _Plan, tolerance_ns: int, status_name: st
     """Measure the bag's stamp lag on its stamped inputs (what a damaged storage lets read)."""
     roles = {c.id: role for c, role in ((c, plan.roles.get(c.id)) for c in reader.connections)
              if role in STAMPED_ROLES}
-    roles.update({i: ANSWERS_ROLE for i, rel in plan.recorded.items()
-                  if rel == topics.WHEEL_COMMANDS})
-    roles.update({c.id: DIAGNOSTICS_ROLE for c in reader.connections
-                  if normalize_topic(c.topic) == topics.DIAGNOSTICS
-                  and c.msgtype == topics.DIAGNOSTIC_ARRAY})
+    recorded = {topics.WHEEL_COMMANDS: ANSWERS_ROLE, topics.DIAGNOSTICS: DIAGNOSTICS_ROLE}
+    roles.update({i: recorded[rel] for i, rel in plan.recorded.items() if rel in recorded})
     conns = [c for c in reader.connections if c.id in roles]
     if not conns:
         return StampLag()

@@ -35,6 +35,7 @@ from typing import Any, Dict, Iterable, Iterator, List, Optional, Tuple
 from rw_allocator.bag.messages import deserialize, MessageError
 from rw_allocator.runtime import topics
 from rw_allocator.runtime.inputs import NS
+from rw_allocator.runtime.status import counter_key
 
 
 #: Role of the allocator's own ``/parameter_events`` among its inputs.
@@ -77,7 +78,7 @@ COMMAND_ROLES = (topics.TORQUE_COMMAND, topics.MOMENTUM_COMMAND)
 DIAGNOSTICS_ROLE = 'recorded_diagnostics'
 
 #: The diagnostics key of the node's count of inputs refused as stamped in the future.
-FUTURE_STAMP_KEY = 'rejected.future_stamp'
+FUTURE_STAMP_KEY = counter_key('future_stamp')
 
 
 def _future_refused(raw: bytes, status_name: str) -> Optional[int]:
@@ -130,13 +131,13 @@ def stamp_lag(messages: Iterable[Tuple[Any, int, bytes]], roles: Dict[int, str],
     """
     answered = set()
     stamped: List[Tuple[str, int, int]] = []
-    refused: List[int] = []                 # the node's future-stamp counts, as recorded
+    counted = refused = False               # the node's future-stamp counts, as recorded
     for conn, t, raw in messages:
         role = roles.get(conn.id)
         if role == DIAGNOSTICS_ROLE:
             count = _future_refused(raw, status_name)
             if count is not None:
-                refused.append(count)
+                counted, refused = True, refused or count > 0
         elif role == ANSWERS_ROLE or role in STAMPED_ROLES:
             stamp = _cdr_stamp(raw)
             if stamp > 0 and role == ANSWERS_ROLE:
@@ -145,7 +146,7 @@ def stamp_lag(messages: Iterable[Tuple[Any, int, bytes]], roles: Dict[int, str],
                 stamped.append((role, t, stamp))
     lead = max([s - t for role, t, s in stamped if role in COMMAND_ROLES and s in answered]
                + [0])
-    if answered and refused and max(refused) == 0:
+    if answered and counted and not refused:
         last = max(answered) + tolerance_ns
         lead = max([lead] + [s - t for _, t, s in stamped if s <= last])
     lags = sorted(max(0, t - s) for _, t, s in stamped if s <= t + tolerance_ns + lead)

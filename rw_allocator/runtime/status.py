@@ -40,6 +40,11 @@ from rw_allocator.control.wheel_limits import BOUND_NAMES
 INPUT_FAULTS = ('nonfinite', 'joint_names', 'wrong_length', 'future_stamp', 'stamp_backwards',
                 'invalid_enable', 'invalid_input', 'nonfinite_output', 'implausible')
 
+def counter_key(kind: str) -> str:
+    """Return the diagnostics key of the count of one kind of rejected input."""
+    return f'rejected.{kind}'
+
+
 #: Diagnostics key of the count of scaled commands (see :data:`INPUT_FAULTS`).
 SCALED_COMMANDS = 'scaled_commands'
 
@@ -58,7 +63,7 @@ COMMANDS_DROPPED = 'commands_dropped'
 HEALTH_OUTLIERS = 'health_outliers'
 
 #: The counters ``~/reset_counters`` zeroes, as the diagnostics name them.
-COUNTERS = tuple(f'rejected.{kind}' for kind in INPUT_FAULTS) + (
+COUNTERS = tuple(counter_key(kind) for kind in INPUT_FAULTS) + (
     SCALED_COMMANDS, CLOCK_JUMPS, INPUTS_LOST, COMMANDS_DROPPED, HEALTH_OUTLIERS)
 
 
@@ -656,7 +661,7 @@ def diagnostic_values(cfg, report: Optional[StepReport],
     if health is not None:
         kv.update(_health_values(cfg, health))
     for kind, count in faults.items():
-        kv[f'rejected.{kind}'] = str(count)
+        kv[counter_key(kind)] = str(count)
     return kv
 
 
