@@ -30,7 +30,8 @@ the one thing that ends a wait of either executor from another thread. The wait 
 (:data:`SPIN_PERIOD_S`) is only a backstop.
 
 :func:`make_executor` gives rclpy's ``EventsExecutor`` (a C++ event queue: no wait set rebuilt
-on every wake-up) and falls back to the ``SingleThreadedExecutor`` where it cannot be imported.
+on every wake-up), and the ``SingleThreadedExecutor`` when asked (``events=False``: a node whose
+entities a cleanup destroys and a configure makes again) or where it cannot be imported.
 """
 
 from __future__ import annotations

@@ -343,9 +343,8 @@ class _Settle:
     def __init__(self, sc: Scenario, stop: SettledStop):
         self.limit = float(stop.error_deg)
         self.hold = max(1, int(math.ceil(stop.hold_s / sc.dt - 1e-9)))
-        events = [f.time + f.detection_delay for f in sc.failures
-                  if math.isfinite(f.detection_delay)]
-        events += [f.time for f in sc.failures]
+        events = [f.time + (f.detection_delay if math.isfinite(f.detection_delay) else 0.0)
+                  for f in sc.failures]
         #: the first tick that may end the run
         self.first = self.hold + (int(math.ceil(max(events) / sc.dt - 1e-9)) if events else 0)
 

@@ -283,9 +283,9 @@ def _entity_counts(node):
 @pytest.mark.parametrize('executor', ['events', 'single'])
 def test_configure_cleanup_cycles_leave_no_destroyed_entities(tmp_path, executor):
     # cleanup destroys the entities through the node: entity.destroy() alone leaves them
-    # registered, and the SingleThreadedExecutor then raises InvalidHandle. In-process: the
-    # executable always takes the EventsExecutor (spin.make_executor), so the fallback cannot
-    # be chosen there.
+    # registered, and the SingleThreadedExecutor then raises InvalidHandle. In-process, with
+    # either executor: allocator_node spins the EventsExecutor, allocator_lifecycle_node the
+    # SingleThreadedExecutor (spin.make_executor).
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rw_allocator.ros import spin
