@@ -48,6 +48,8 @@ import sys
 from types import SimpleNamespace
 from typing import Dict, List
 
+from benchlib import Table
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 RATES_HZ = (50.0, 10.0, 1.0, 0.1, 0.05)
 UPDATES = (1, 10, 100)
@@ -144,16 +146,6 @@ def measure_tree(tree: str, steps: int, seed: int) -> dict:
     return json.loads(got.stdout)
 
 
-def table(rows: List[List[str]], head: List[str], markdown: bool) -> str:
-    """Format rows as a markdown or a plain table."""
-    if markdown:
-        lines = ['| ' + ' | '.join(head) + ' |', '|' + '---|' * len(head)]
-        return '\n'.join(lines + ['| ' + ' | '.join(r) + ' |' for r in rows])
-    width = [max(len(str(c)) for c in col) for col in zip(head, *rows)]
-    return '\n'.join('  '.join(str(c).rjust(w) for c, w in zip(r, width))
-                     for r in [head] + rows)
-
-
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--steps', type=int, default=100_000)
@@ -173,9 +165,11 @@ def main(argv=None) -> int:
     rows = [[key, f'{per:,.0f}'] + [str(trees[t]['one_tick'][key]) for t in names]
             for key in trees[names[0]]['one_tick'] if key != 'all']
     rows.append(['all', f'{args.steps:,}'] + [str(trees[t]['one_tick']['all']) for t in names])
-    print(f'one tick: steps that break a limit (1, 10, 100 effector updates, seed {args.seed})')
-    print(table(rows, ['period', 'steps'] + names, args.markdown))
-    print()
+    t = Table(f'one tick: steps that break a limit (1, 10, 100 effector updates, seed '
+              f'{args.seed})', ['period', 'steps'] + names)
+    for r in rows:
+        t.add(*r)
+    t.show(args.markdown)
     rows = []
     for key in trees[names[0]]['reused']:
         row = [key]
@@ -184,8 +178,11 @@ def main(argv=None) -> int:
             row += [f'{changed} of {total}', f'{peak:.4f}']
         rows.append(row)
     head = ['tach'] + [f'{c} ({t})' for t in names for c in ('changed', 'peak rad/s')]
-    print('reused reading: 50 Hz commands toward max_speed 190 rad/s, 10 updates per command')
-    print(table(rows, head, args.markdown))
+    t = Table('reused reading: 50 Hz commands toward max_speed 190 rad/s, 10 updates per '
+              'command', head)
+    for r in rows:
+        t.add(*r)
+    print(t.render(args.markdown), end='')
     return 0
 
 

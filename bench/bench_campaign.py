@@ -46,11 +46,13 @@ import argparse
 import json
 import os
 from pathlib import Path
-import statistics
 import subprocess
 import sys
 import tempfile
 import time
+from typing import Sequence
+
+from benchlib import median, Table
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -160,14 +162,12 @@ def memory(sp, workers: int = 2):
         cluster.close()
 
 
-def table(rows, head, markdown: bool) -> str:
-    """Format rows as a markdown or a plain aligned table."""
-    if markdown:
-        return '\n'.join(['| ' + ' | '.join(head) + ' |', '|' + '---|' * len(head)]
-                         + ['| ' + ' | '.join(r) + ' |' for r in rows])
-    width = [max(len(str(c)) for c in col) for col in zip(head, *rows)]
-    return '\n'.join('  '.join(str(c).rjust(w) for c, w in zip(r, width))
-                     for r in [head] + rows)
+def table(title: str, head: Sequence[str], rows: Sequence[Sequence[str]]) -> Table:
+    """Return a :class:`benchlib.Table` of formatted rows."""
+    t = Table(title, head)
+    for r in rows:
+        t.add(*r)
+    return t
 
 
 def main(argv=None) -> int:
@@ -192,28 +192,28 @@ def main(argv=None) -> int:
     head = ['scenario (n = 6)', 'ticks'] + [f'CPU ms per tick, {label}' for label, _ in trees]
     if args.tree:
         head.append('this / other')
-    med = {label: [statistics.median(r[k][2] for r in costs[label])
-                   for k in range(len(SCENARIOS))] for label, _ in trees}
+    per_tick = {label: [median([r[k][2] for r in costs[label]]) for k in range(len(SCENARIOS))]
+                for label, _ in trees}
     rows = []
     for k, (name, ticks, _) in enumerate(costs['this tree'][0]):
-        row = [name, str(ticks)] + [f'{med[label][k]:.3f}' for label, _ in trees]
+        row = [name, str(ticks)] + [f'{per_tick[label][k]:.3f}' for label, _ in trees]
         if args.tree:
-            row.append(f'{med["this tree"][k] / med["other"][k]:.2f}')
+            row.append(f'{per_tick["this tree"][k] / per_tick["other"][k]:.2f}')
         rows.append(row)
-    print(table(rows, head, args.markdown))
+    print(table('CPU per tick', head, rows).render(args.markdown), end='')
     print('median over the scenarios: '
-          + ', '.join(f'{label} {statistics.median(med[label]):.3f} ms per tick'
+          + ', '.join(f'{label} {median(per_tick[label]):.3f} ms per tick'
                       for label, _ in trees) + f' (each the median of {args.repeats} rounds)\n')
     sp = spec('short', args.runs, args.duration)
     rounds = []
     for _ in range(args.repeats):
         rounds.append((floor(sp), campaign(sp, 1), campaign(sp, 2)))
     n = args.runs
-    direct = statistics.median(r[0] for r in rounds)
+    direct = median([r[0] for r in rounds])
     per = direct / n
 
     def med(f):
-        return statistics.median(f(r) for r in rounds)
+        return median([f(r) for r in rounds])
 
     rows = [['direct loop (floor)', f'{direct:.2f}', f'{per * 1e3:.1f}', '-', '-', '1.00']]
     for k, workers in ((1, 1), (2, 2)):
@@ -224,17 +224,18 @@ def main(argv=None) -> int:
         rows.append([f'campaign, {workers} worker{"s" if workers > 1 else ""}', f'{wall:.2f}',
                      f'{wall / n * 1e3:.1f}', f'{over * 1e3:.2f}', f'{frac * 100:.1f} %',
                      f'{inside:.2f}'])
-    print(table(rows, [f'{n} runs of {args.duration:g} s', 'wall s', 'ms per run',
-                       'overhead ms per run (x workers)', 'overhead / run cost',
-                       'run cost / floor'], args.markdown))
+    print(table('the floor and the campaigns', [
+        f'{n} runs of {args.duration:g} s', 'wall s', 'ms per run',
+        'overhead ms per run (x workers)', 'overhead / run cost', 'run cost / floor'],
+        rows).render(args.markdown), end='')
     print(f'speed-up 1 -> 2 workers: {med(lambda r: r[1][0] / r[2][0]):.2f}x '
           f'(median of {args.repeats} rounds: '
           f'{", ".join(f"{r[1][0] / r[2][0]:.2f}" for r in rounds)})\n')
     mem = memory(spec('memory', args.memory_runs, 2.0))
-    print(table([[f'worker {k}', f'{a:.0f}', f'{b:.0f}', f'{b - a:+.1f}']
-                 for k, (a, b) in enumerate(mem)],
-                [f'{args.memory_runs} runs', 'RSS start MB', 'RSS end MB', 'growth MB'],
-                args.markdown))
+    print(table('worker memory', [f'{args.memory_runs} runs', 'RSS start MB', 'RSS end MB',
+                                  'growth MB'],
+                [[f'worker {k}', f'{a:.0f}', f'{b:.0f}', f'{b - a:+.1f}']
+                 for k, (a, b) in enumerate(mem)]).render(args.markdown), end='')
     return 0
 
 
