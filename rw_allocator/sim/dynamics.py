@@ -369,7 +369,7 @@ class Plant:
             h_dot = u_applied
         wx, wy, wz = x[4:7].tolist()
         lx, ly, lz = (self._momentum_map @ wh).tolist()
-        torque = tau_ext_B - np.array([wy * lz - wz * ly, wz * lx - wx * lz, wx * ly - wy * lx])
+        torque = tau_ext_B - np.array(_cross(wx, wy, wz, lx, ly, lz))
         out = np.empty_like(x)
         if stuck is not None and stuck.any():
             inv, inv_w = self._stuck_products(stuck)
@@ -379,9 +379,7 @@ class Plant:
         else:
             out[4:7] = self.inertia_B_inv @ torque - self._iw @ h_dot
         out[7:7 + n] = h_dot
-        qx, qy, qz, qw = x[0:4].tolist()
-        out[0:4] = (0.5 * (qw * wx + qy * wz - qz * wy), 0.5 * (qw * wy - qx * wz + qz * wx),
-                    0.5 * (qw * wz + qx * wy - qy * wx), -0.5 * (qx * wx + qy * wy + qz * wz))
+        out[0:4] = _quat_rate(*x[0:4].tolist(), wx, wy, wz)
         if tau_ext_B.any():
             out[7 + n:] = quat_to_matrix(x[0:4]) @ tau_ext_B
         else:
@@ -424,6 +422,19 @@ class Plant:
         """
         return float(0.5 * omega_B @ self.inertia_B @ omega_B
                      + 0.5 * np.sum(h * h / self.wheel_inertia))
+
+
+def _cross(ax: float, ay: float, az: float, bx: float, by: float,
+           bz: float) -> Tuple[float, float, float]:
+    """Return the cross product a x b of two vectors given as floats."""
+    return ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+
+
+def _quat_rate(qx: float, qy: float, qz: float, qw: float, wx: float, wy: float,
+               wz: float) -> Tuple[float, float, float, float]:
+    """Return dq/dt of the scalar-last quaternion q under the body rate w [rad/s]."""
+    return (0.5 * (qw * wx + qy * wz - qz * wy), 0.5 * (qw * wy - qx * wz + qz * wx),
+            0.5 * (qw * wz + qx * wy - qy * wx), -0.5 * (qx * wx + qy * wy + qz * wz))
 
 
 class _PlainTerms:
@@ -472,9 +483,9 @@ class _PlainTerms:
         lx = i0[0] * wx + i0[1] * wy + i0[2] * wz + sum(map(mul, w0, h))
         ly = i1[0] * wx + i1[1] * wy + i1[2] * wz + sum(map(mul, w1, h))
         lz = i2[0] * wx + i2[1] * wy + i2[2] * wz + sum(map(mul, w2, h))
-        tx, ty, tz = -(wy * lz - wz * ly), -(wz * lx - wx * lz), -(wx * ly - wy * lx)
-        out = [0.5 * (qw * wx + qy * wz - qz * wy), 0.5 * (qw * wy - qx * wz + qz * wx),
-               0.5 * (qw * wz + qx * wy - qy * wx), -0.5 * (qx * wx + qy * wy + qz * wz)]
+        cx, cy, cz = _cross(wx, wy, wz, lx, ly, lz)
+        tx, ty, tz = -cx, -cy, -cz
+        out = list(_quat_rate(qx, qy, qz, qw, wx, wy, wz))
         for row_inv, row_iw in zip(self.inertia_inv, self.iw):
             out.append(row_inv[0] * tx + row_inv[1] * ty + row_inv[2] * tz
                        - sum(map(mul, row_iw, hd)))
