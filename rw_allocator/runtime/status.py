@@ -40,6 +40,7 @@ from rw_allocator.control.wheel_limits import BOUND_NAMES
 INPUT_FAULTS = ('nonfinite', 'joint_names', 'wrong_length', 'future_stamp', 'stamp_backwards',
                 'invalid_enable', 'invalid_input', 'nonfinite_output', 'implausible')
 
+
 def counter_key(kind: str) -> str:
     """Return the diagnostics key of the count of one kind of rejected input."""
     return f'rejected.{kind}'
