@@ -214,7 +214,9 @@ def test_health_disable_reconfigures_and_persists(launch_fresh, tmp_path):
         u_prev = client.command(0.12 * np.array([math.sin(phase), math.cos(0.7 * phase),
                                                  math.sin(1.3 * phase)])).u
         t_prev, k = t, k + 1
-    assert read_state(state) == {'enabled': flags}      # persisted like any accepted change
+    # persisted like any accepted change: written off the command path, once in force
+    assert client.spin_until(lambda: read_state(state) == {'enabled': flags}, 10.0), \
+        read_state(state)
     diag = client.wait_diag(lambda d: 'disabled by the health monitor: rw3' in d.message)
     assert diag.values['health_disabled_wheels'] == 'rw3'
     assert client.command(TORQUE_B).u[stuck] == 0.0
