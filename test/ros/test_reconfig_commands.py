@@ -156,7 +156,12 @@ class SteadyCommands:
 
     def __init__(self, domain_id: int, rate_hz: float, seed: int = 17):
         """
-        Start the node and wait until it sees allocator_node (bounded).
+        Start the node, wait until it sees allocator_node, then one round trip (bounded).
+
+        Matching is seen from each end on its own: this end may see the node's output before
+        the node's writer sees this reader, and an answer sent meanwhile reaches no one. The
+        round trip (zero probe commands, not among :attr:`sent`) shows that both directions
+        are matched before the first counted command.
 
         :param domain_id: the rig's ROS domain
         :param rate_hz: command rate [Hz]
@@ -173,6 +178,8 @@ class SteadyCommands:
         #: stamp -> (torque [N m], oldest and newest configuration allowed, sent in a change)
         self.sent: Dict[int, Tuple[np.ndarray, int, int, bool]] = {}
         self.answers: Dict[int, List[Tuple[List[str], np.ndarray]]] = {}
+        #: stamp of a probe command -> answered
+        self.probes: Dict[int, bool] = {}
         self._last = 0
         self._next = time.monotonic_ns()
         self.pub = self.node.create_publisher(Vector3Stamped, 'torque_command',
@@ -183,6 +190,7 @@ class SteadyCommands:
         self.run(lambda: (self.pub.get_subscription_count() and self.sub.get_publisher_count()
                           and self.params.services_are_ready()), 0, 0, DISCOVERY_TIMEOUT,
                  'discovery of allocator_node', send=False)
+        self._round_trip()
 
     def close(self) -> None:
         """Destroy the node and shut its context down."""
@@ -190,9 +198,40 @@ class SteadyCommands:
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)
 
+    def _round_trip(self) -> None:
+        """Probe every 0.5 s until one is answered; then a last probe, answered after all."""
+        due = [0.0]
+
+        def answered() -> bool:
+            if any(self.probes.values()):
+                return True
+            if time.monotonic() >= due[0]:
+                self._probe()
+                due[0] = time.monotonic() + 0.5
+            return False
+
+        self.run(answered, 0, 0, DISCOVERY_TIMEOUT, 'an answer to a probe', send=False)
+        last = self._probe()
+        self.run(lambda: self.probes[last], 0, 0, REPLY_TIMEOUT, 'the answer to the last probe',
+                 send=False)
+
+    def _stamp(self) -> int:
+        self._last = max(time.time_ns(), self._last + 1)
+        return self._last
+
+    def _probe(self) -> int:
+        msg = Vector3Stamped()
+        stamp = self._stamp()
+        msg.header.stamp = Time(nanoseconds=stamp).to_msg()
+        self.probes[stamp] = False
+        self.pub.publish(msg)
+        return stamp
+
     def _on(self, msg: JointState) -> None:
         stamp = Time.from_msg(msg.header.stamp).nanoseconds
-        if stamp in self.sent:
+        if stamp in self.probes:
+            self.probes[stamp] = True
+        elif stamp in self.sent:
             self.answers.setdefault(stamp, []).append(
                 (list(msg.name), np.array(msg.effort, dtype=float)))
 
@@ -200,9 +239,9 @@ class SteadyCommands:
         msg = Vector3Stamped()
         torque = self.rng.uniform(-0.08, 0.08, 3)
         msg.vector.x, msg.vector.y, msg.vector.z = (float(x) for x in torque)
-        self._last = max(time.time_ns(), self._last + 1)
-        msg.header.stamp = Time(nanoseconds=self._last).to_msg()
-        self.sent[self._last] = (torque, lo, hi, in_change)
+        stamp = self._stamp()
+        msg.header.stamp = Time(nanoseconds=stamp).to_msg()
+        self.sent[stamp] = (torque, lo, hi, in_change)
         self.pub.publish(msg)
 
     def run(self, done, lo: int, hi: int, timeout: float, what: str, send: bool = True,
@@ -320,11 +359,13 @@ def _series(cmds: SteadyCommands, client, changes: Sequence[Change]) -> None:
         cmds.count(SETTLE_COMMANDS, j, min(j + 1, len(changes)))
     cmds.drain()
 
+    order = {s: k for k, s in enumerate(cmds.sent)}
     unanswered = [s for s in cmds.sent if s not in cmds.answers]
     assert not unanswered, (
         f'{len(unanswered)} of {len(cmds.sent)} commands unanswered at {RATE_HZ:g} Hz over '
         f'{len(changes)} changes ({sum(cmds.sent[s][3] for s in unanswered)} of them sent '
-        f'while a change was made)')
+        f'while a change was made); (send order, configurations allowed): '
+        f'{[(order[s], cmds.sent[s][1:3]) for s in unanswered[:12]]}')
     repeated = {s: len(a) for s, a in cmds.answers.items() if len(a) != 1}
     assert not repeated, f'commands answered more than once: {list(repeated.values())[:10]}'
 
