@@ -494,6 +494,10 @@ def test_status_by_name_wheels_and_torque_vectors(rig):
     subs += [client.node.create_subscription(Vector3Stamped, t, got[t].append, 10)
              for t in ('commanded_torque', 'achieved_torque', 'unallocated_torque')]
     assert client.spin_until(lambda: all(s.get_publisher_count() for s in subs))
+    # each end sees the match on its own: zero commands until the node serves every one
+    assert client.spin_until(lambda: all(got.values()),
+                             poll=lambda: client.publish_torque([0.0, 0.0, 0.0]), every=0.1)
+    client.flush()
     speeds = random_speeds(np.random.default_rng(31))
     client.send_speeds(speeds, NAMES)
     torque_B = np.array([2.0, -0.5, 0.3])              # outside: something is unallocated
@@ -632,10 +636,10 @@ def test_a_late_status_subscriber_is_served_at_once(launch_fresh):
             client.node.create_subscription(Vector3Stamped, 'achieved_torque', vectors.append,
                                             QoSProfile(depth=10))]
     assert client.spin_until(lambda: all(s.get_publisher_count() >= 1 for s in subs))
-    client.spin_until(lambda: False, timeout=0.2)     # the node's side of the match
+    # the node's side of the match follows: the command again every 0.1 s until it serves both
     torque_B = [0.05, -0.02, 0.01]
-    client.command(torque_B)
-    assert client.spin_until(lambda: wheels and vectors, 1.0)
+    assert client.spin_until(lambda: wheels and vectors, 1.2,
+                             poll=lambda: client.publish_torque(torque_B), every=0.1)
     cfg = load_config(rig.params_file)
     _, report = core(cfg, torque_B)
     v = vectors[-1].vector
