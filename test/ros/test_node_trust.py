@@ -76,10 +76,15 @@ def _policy():
 
 
 def _graph(client: AllocatorClient, node: str = NODE_NAME, ns: str = '/'):
+    """Return the node's (subscribed, published, services) as seen here; None while unlisted."""
+    from rclpy.node import NodeNameNonExistentError
     n = client.node
-    return ({t for t, _ in n.get_subscriber_names_and_types_by_node(node, ns)},
-            {t for t, _ in n.get_publisher_names_and_types_by_node(node, ns)},
-            {s for s, _ in n.get_service_names_and_types_by_node(node, ns)})
+    try:
+        return ({t for t, _ in n.get_subscriber_names_and_types_by_node(node, ns)},
+                {t for t, _ in n.get_publisher_names_and_types_by_node(node, ns)},
+                {s for s, _ in n.get_service_names_and_types_by_node(node, ns)})
+    except NodeNameNonExistentError:    # the graph cache lists it again after an update
+        return None
 
 
 def test_the_policy_is_the_package_topic_table():
@@ -94,9 +99,10 @@ def test_the_policy_covers_exactly_the_running_node(launch_fresh):
     rig = launch_fresh(SIX)
     sub, pub, srv = _policy()
     sub -= {topics.CLOCK_TOPIC}                    # subscribed with use_sim_time only
-    assert rig.client.spin_until(lambda: _graph(rig.client) == (sub, pub, srv), 10.0), (
-        'the node and config/security/allocator_node.policy.xml differ: '
-        f'{[sorted(a ^ b) for a, b in zip(_graph(rig.client), (sub, pub, srv))]}')
+    same = rig.client.spin_until(lambda: _graph(rig.client) == (sub, pub, srv), 10.0)
+    seen = _graph(rig.client) or (set(), set(), set())
+    assert same, ('the node and config/security/allocator_node.policy.xml differ: '
+                  f'{[sorted(a ^ b) for a, b in zip(seen, (sub, pub, srv))]}')
 
 
 def test_the_enclave_argument_passes_through_with_security_off(launch_fresh):
