@@ -288,8 +288,12 @@ def run_campaign(spec: CampaignSpec, client=None, *, out, workers: Optional[int]
                             ac.add(g)
                         continue
                     why = (f'KilledWorker: the run killed every worker it ran on '
-                           f'({exc.args[-1]} tries)')
+                           f'({exc.allowed_failures + 1} tries)')
                     rows = [error_row(spec.run(int(i)), why) for i in ids]
+                except Exception as exc:    # noqa: B902 - a batch that no row can hold
+                    raise CampaignError(
+                        f'runs {ids[0]}..{ids[-1]}: {type(exc).__name__}: {exc} (the runs '
+                        f'so far are kept; --resume goes on from them)') from exc
                 f.release()
                 writer.add(rows)
                 bar.add(rows)

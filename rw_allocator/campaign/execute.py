@@ -47,7 +47,7 @@ def figures(result: SimResult) -> Dict[str, Optional[float]]:
     """
     p = result.plant
     s = result.summary()
-    momentum = p.wheel_inertia * np.abs(result.wheel_speeds) / p.h_max
+    momentum = np.abs(result.h) / p.h_max          # absolute wheel momentum: J (Omega + a.w)
     return {
         'slew_time_s': s['slew_time_s'],
         'slew_time_coarse_s': result.slew_time(COARSE_DEG),
@@ -86,7 +86,7 @@ def run_one(spec: CampaignSpec, run: Run) -> Dict[str, Any]:
     :return: {column: value}: ``run_id``, ``seed``, ``cell``, every parameter, every figure,
         ``passed``, ``wall_s``, ``cpu_s``, ``worker``, ``error``
     """
-    wall, cpu = time.perf_counter(), time.process_time()
+    wall, cpu = time.perf_counter(), time.thread_time()
     row = error_row(run, '')
     error = ''
     try:
@@ -100,7 +100,7 @@ def run_one(spec: CampaignSpec, run: Run) -> Dict[str, Any]:
     row['error'] = error
     row['passed'] = passed(spec, row)
     row['wall_s'] = time.perf_counter() - wall
-    row['cpu_s'] = time.process_time() - cpu
+    row['cpu_s'] = time.thread_time() - cpu
     row['worker'] = f'{socket.gethostname()}:{os.getpid()}'
     return row
 

@@ -55,6 +55,14 @@ def _groups(spec: CampaignSpec, frame) -> List[str]:
     return names
 
 
+def _grouped(frame, keys: Sequence[str]):
+    """Return the groups of ``frame`` by ``keys``, a vector key by its text (sorted)."""
+    keyed = frame.assign(**{k: frame[k].map(format_value) for k in keys
+                            if frame[k].map(lambda v: isinstance(v, (list, tuple, np.ndarray)))
+                            .any()})
+    return keyed.groupby(list(keys), sort=True)
+
+
 def _percentiles(x: np.ndarray) -> str:
     x = x[np.isfinite(x)]
     if x.size == 0:
@@ -94,7 +102,7 @@ def summary_markdown(spec: CampaignSpec, frame, out: Path) -> str:
               'not settled | min torque margin p5 | p50 | p95 |',
               '|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|']
     parts = [('all', frame)] + ([(
-        _label(keys, k), g) for k, g in frame.groupby(keys, sort=True)] if keys else [])
+        _label(keys, k), g) for k, g in _grouped(frame, keys)] if keys else [])
     for name, g in parts:
         slew = g['slew_time_s'].to_numpy(dtype=float, na_value=np.nan)
         lines.append(f'| {name} | {len(g)} | {int(g["passed"].sum())} | '
@@ -157,11 +165,11 @@ def write_plots(spec: CampaignSpec, frame, out: Path) -> List[Path]:
     files = []
     slew = frame['slew_time_s'].to_numpy(dtype=float, na_value=np.nan)
     keys = _groups(spec, frame)
-    fig, ax = plt.subplots(figsize=(max(6.0, 0.5 * len(frame.groupby(keys)) + 2) if keys
-                                    else 6.0, 4.5))
+    groups = list(_grouped(frame, keys)) if keys else [('all', frame)]
+    fig, ax = plt.subplots(figsize=(max(6.0, 0.5 * len(groups) + 2) if keys else 6.0, 4.5))
     top = np.nanmax(slew) * 1.1 if np.isfinite(slew).any() else 1.0
     data, labels = [], []
-    for k, g in (frame.groupby(keys, sort=True) if keys else [('all', frame)]):
+    for k, g in groups:
         s = g['slew_time_s'].to_numpy(dtype=float, na_value=np.nan)
         miss = int(np.isnan(s).sum())
         data.append(np.where(np.isnan(s), top, s))

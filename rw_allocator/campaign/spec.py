@@ -90,9 +90,9 @@ METRICS = ('slew_time_s', 'slew_time_coarse_s', 'final_error_deg', 'max_body_rat
 TOP_KEYS = ('campaign', 'description', 'base', 'scenario', 'runs', 'seed', 'parameters',
             'stop', 'time_limit_s', 'requirements', 'plots', 'batch_size')
 
-#: Failure fields and their defaults.
-FAILURE_FIELDS = {'wheel': None, 'time': 0.0, 'detection_delay': 0.0, 'kind': 'no_torque',
-                  'factor': 0.5}
+#: The fields of a ``failure.<field>`` parameter (those of :class:`WheelFailure`; time 0 s
+#: unless set).
+FAILURE_FIELDS = tuple(f.name for f in fields(WheelFailure))
 
 #: The dispersion kinds (``{kind: arguments}``).
 DISPERSIONS = ('uniform', 'normal', 'integers', 'choice', 'sphere', 'any_wheel', 'grid')
@@ -100,9 +100,17 @@ DISPERSIONS = ('uniform', 'normal', 'integers', 'choice', 'sphere', 'any_wheel',
 #: Most runs one campaign may have (a bound on a file's grid x runs).
 MAX_RUNS = 10_000_000
 
+#: Scenario fields :func:`apply_config` takes from the node configuration, and the node
+#: parameter that sets each (a campaign sets them there, under one name).
+_FROM_CONFIG = {'dt': 'control_rate_hz', 'wheel_inertia': 'inertia',
+                'min_torque': 'min_torque', 'power_limit': 'power_limit',
+                'max_speed': 'max_speed', 'coulomb_friction': 'friction.coulomb',
+                'static_friction': 'friction.static', 'stribeck_speed': 'friction.stribeck_speed',
+                'viscous_friction': 'friction.viscous'}
+
 _SCENARIO_FIELDS = {f.name for f in fields(Scenario)} - {'name', 'description', 'array',
                                                          'failures', 'settings', 'gains',
-                                                         'seed', 'enabled'}
+                                                         'seed', 'enabled'} - set(_FROM_CONFIG)
 _GAIN_FIELDS = {f.name for f in fields(SlewGains)}
 
 
@@ -124,6 +132,15 @@ class Dispersion:
     args: Tuple[Any, ...] = ()    #: the kind's arguments (the constant: its value)
     per_wheel: bool = False
     clip: Optional[Tuple[float, float]] = None
+
+    @property
+    def numeric(self) -> bool:
+        """Tell whether every value is one number (an axis of the pass map)."""
+        if self.kind in ('uniform', 'normal'):
+            return not self.per_wheel
+        if self.kind in ('integers', 'any_wheel'):
+            return True
+        return self.kind != 'sphere' and all(map(_number, self.args))
 
     def draw(self, rng: np.random.Generator, n: int) -> Any:
         """
@@ -235,7 +252,9 @@ class CampaignSpec:
         values = self.cell_values(cell)
         for d in self.parameters:
             if d.kind != 'grid':
-                values[d.name] = d.draw(rng, wheel_count({**self.base, **values}))
+                n = wheel_count({**self.base, **values}) if d.per_wheel or (
+                    d.kind == 'any_wheel') else 0
+                values[d.name] = d.draw(rng, n)
         return Run(run_id, run_seed, cell, {d.name: values[d.name] for d in self.parameters})
 
     def build(self, run: Run) -> Scenario:
@@ -248,15 +267,13 @@ class CampaignSpec:
         """
         node = dict(self.base)
         scen: Dict[str, Any] = {}
-        fail = dict(FAILURE_FIELDS)
-        failing = False
+        fail: Dict[str, Any] = {}
         for name, value in run.values.items():
             kind, _, rest = name.partition('.')
             if kind == 'scenario':
                 scen[rest] = value
             elif kind == 'failure':
                 fail[rest] = value
-                failing = failing or rest == 'wheel'
             else:
                 node[name] = _node_value(name, value)
         config = config_from_parameters(node)
@@ -265,19 +282,19 @@ class CampaignSpec:
         own = {k: (tuple(v) if isinstance(v, list) else v) for k, v in scen.items()
                if k in _SCENARIO_FIELDS}
         failures = sc.failures
-        if failing:
-            failures = (WheelFailure(time=float(fail['time']), wheel=int(fail['wheel']),
-                                     detection_delay=float(fail['detection_delay']),
-                                     kind=str(fail['kind']), factor=float(fail['factor'])),)
+        if fail:
+            wheel = fail['wheel']
+            if isinstance(wheel, bool) or not isinstance(wheel, (int, np.integer)):
+                raise ValueError(f'failure.wheel is a wheel index, got {wheel!r} (disperse it '
+                                 f'with any_wheel or integers)')
+            failures = (WheelFailure(**{'time': 0.0, **fail}),)
         return replace(sc, name=f'{self.name}#{run.run_id}', seed=run.seed, failures=failures,
                        **own)
 
 
 def _node_value(name: str, value: Any) -> Any:
-    """Return a run's value as the parameter table takes it (a list for an array)."""
-    if isinstance(value, tuple):
-        return list(value)
-    if PARAMETERS_BY_NAME[name].type.endswith('[]') and not isinstance(value, (list, str)):
+    """Return a run's value as the parameter table takes it (one number: a list of one)."""
+    if PARAMETERS_BY_NAME[name].is_array and not isinstance(value, (list, tuple, str)):
         return [value]
     return value
 
@@ -369,6 +386,9 @@ def _name_reason(name: str) -> Optional[str]:
     if kind == 'scenario':
         if rest in _SCENARIO_FIELDS or rest in _GAIN_FIELDS:
             return None
+        if rest in _FROM_CONFIG:
+            return (f'scenario.{rest} is set by the node configuration: disperse the node '
+                    f'parameter {_FROM_CONFIG[rest]!r}')
         return (f'unknown scenario field {rest!r} (fields: '
                 f'{", ".join(sorted(_SCENARIO_FIELDS | _GAIN_FIELDS))})')
     if kind == 'failure':
@@ -498,10 +518,11 @@ def spec_from_dict(doc: Any, origin: str = 'campaign', base_dir: Optional[Path] 
         plots = {}
     else:
         pair = plots.get('map')
+        numeric = [d.name for d in params if d.numeric]
         if pair is not None and not (isinstance(pair, list) and len(pair) == 2
-                                     and all(p in names for p in pair)):
-            reasons.append(f'plots.map names two of the parameters ({", ".join(names)}), '
-                           f'got {pair!r}')
+                                     and all(p in numeric for p in pair)):
+            reasons.append(f'plots.map names two of the parameters of one number each '
+                           f'({", ".join(numeric)}), got {pair!r}')
         if plots.get('group') is not None and plots['group'] not in names:
             reasons.append(f'plots.group names one of the parameters ({", ".join(names)}), '
                            f'got {plots["group"]!r}')
@@ -531,15 +552,18 @@ def _check_runs(spec: CampaignSpec, count: int) -> List[str]:
                  | {int(i) for i in np.linspace(0, total - 1, min(total, count))})
     seen: Dict[str, List[Any]] = {}         # the reason without its numbers -> [run, text, n]
     for i in ids:
+        what = f'run {i}'
         try:
-            spec.build(spec.run(i))
+            run = spec.run(i)
+            what = f'run {i} ({_describe(run.values)})'
+            spec.build(run)
         except (TypeError, ValueError) as exc:
             key = re.sub(r'[-+]?\d[\d.eE+-]*', '#', str(exc))
-            seen.setdefault(key, [i, str(exc), 0])[2] += 1
+            seen.setdefault(key, [what, str(exc), 0])[2] += 1
     out = []
-    for i, why, count in seen.values():
-        more = f' (and {count - 1} more of the {len(ids)} runs checked)' if count > 1 else ''
-        out.append(f'run {i} ({_describe(spec.run(i).values)}): {why}{more}')
+    for what, why, times in seen.values():
+        more = f' (and {times - 1} more of the {len(ids)} runs checked)' if times > 1 else ''
+        out.append(f'{what}: {why}{more}')
     return out
 
 
@@ -553,8 +577,10 @@ def format_value(v: Any) -> str:
         return '-'
     if isinstance(v, float):
         return f'{v:.4g}'
+    if isinstance(v, np.generic):
+        return format_value(v.item())
     if isinstance(v, (list, tuple, np.ndarray)):
-        return '[' + ', '.join(format_value(float(x)) for x in v) + ']'
+        return '[' + ', '.join(format_value(x) for x in v) + ']'
     return str(v)
 
 

@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Any, Dict, Iterable, List, Sequence, Set
+from typing import Any, Dict, Iterable, List, Optional, Sequence, Set
 
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -52,7 +52,11 @@ def _kind(values: Sequence[Any]) -> pa.DataType:
     if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
         return pa.float64()
     if all(isinstance(v, (tuple, list)) for v in values):
-        return pa.list_(pa.float64())
+        inner = _kind([x for v in values for x in v])
+        if pa.types.is_integer(inner):              # per-wheel numbers: one type, float
+            inner = pa.float64()
+        if not pa.types.is_list(inner):
+            return pa.list_(inner)
     return pa.string()
 
 
@@ -82,7 +86,7 @@ def _cell(value: Any, kind: pa.DataType) -> Any:
     if pa.types.is_string(kind):
         return value if isinstance(value, str) else repr(value)
     if pa.types.is_list(kind):
-        return [float(x) for x in value]
+        return [_cell(x, kind.value_type) for x in value]
     if pa.types.is_floating(kind):
         return float(value)
     return value
@@ -122,17 +126,18 @@ class PartWriter:
         self.rows = []
 
 
-def read_parts(out: Path, sch: pa.Schema) -> pa.Table:
+def read_parts(out: Path, sch: pa.Schema, columns: Optional[List[str]] = None) -> pa.Table:
     """Return every row written to ``DIR/parts`` (an empty table when there is none)."""
     paths = sorted((Path(out) / PARTS).glob('part-*.parquet'))
     if not paths:
-        return sch.empty_table()
-    return pa.concat_tables([pq.read_table(p, schema=sch) for p in paths])
+        empty = sch.empty_table()
+        return empty if columns is None else empty.select(columns)
+    return pa.concat_tables([pq.read_table(p, schema=sch, columns=columns) for p in paths])
 
 
 def done_ids(out: Path, sch: pa.Schema) -> Set[int]:
     """Return the run ids already in ``DIR``."""
-    return set(read_parts(out, sch).column('run_id').to_pylist())
+    return set(read_parts(out, sch, ['run_id']).column('run_id').to_pylist())
 
 
 def consolidate(out: Path, sch: pa.Schema) -> pa.Table:

@@ -222,6 +222,13 @@ def test_a_worker_killed_mid_campaign_loses_no_run(tmp_path):
     ({'requirements': 'fast'}, 'requirements must be a mapping of figure: {min, max}'),
     ({'base': {'parameters': {'scenario.duration': 5.0}}},
      "base: invalid configuration: unknown parameter(s) ['scenario.duration']"),
+    ({'parameters': {'failure.wheel': {'uniform': [0, 5.9]}}}, 'failure.wheel is a wheel index'),
+    ({'parameters': {'scenario.power_limit': 0.0}},
+     'scenario.power_limit is set by the node configuration: disperse the node parameter '
+     "'power_limit'"),
+    ({'parameters': {'blend_k': {'uniform': [0, 1]}, 'scenario.slew_axis_B': {'sphere': True}},
+      'plots': {'map': ['blend_k', 'scenario.slew_axis_B']}},
+     'plots.map names two of the parameters of one number each (blend_k)'),
 ])
 def test_a_bad_campaign_file_is_refused_before_anything_runs(tmp_path, change, reason):
     import yaml
@@ -357,6 +364,41 @@ def test_a_run_past_its_cpu_limit_and_a_run_that_raises_are_rows_with_their_erro
     assert row['error'] == ("ValueError: invalid scenario 'quick#0': failure wheel index must "
                             'be in 0..5, got 7')
     assert row['passed'] is False
+
+
+def test_text_lists_and_vector_axes_are_columns_and_groups_of_the_report(tmp_path):
+    import yaml
+    from rw_allocator.campaign.execute import run_one
+    from rw_allocator.campaign.report import write_report
+    from rw_allocator.campaign.table import schema, to_table
+    names = [f'rw{k}' for k in range(6)]
+    doc = yaml.safe_load(SPEC.format(runs=1, duration=1.0))
+    doc['parameters'] = {'wheel_names': names, 'scenario.duration': 1.0,
+                         'scenario.slew_axis_B': {'grid': [[1, 0, 0], [0, 0, 1]]}}
+    spec = spec_from_dict(doc, origin='lists')
+    table = to_table([run_one(spec, spec.run(i)) for i in range(spec.total_runs)],
+                     schema(spec))
+    assert table.column('error').to_pylist() == ['', '']
+    assert table.column('wheel_names').to_pylist() == [names, names]
+    assert table.column('scenario.slew_axis_B').to_pylist() == [[1.0, 0.0, 0.0],
+                                                                [0.0, 0.0, 1.0]]
+    write_report(spec, table, tmp_path)
+    text = (tmp_path / 'summary.md').read_text()
+    for axis in ('[1, 0, 0]', '[0, 0, 1]'):
+        assert f'| slew_axis_B={axis} | 1 |' in text, text
+
+
+def test_the_momentum_fraction_is_of_the_absolute_wheel_momentum():
+    from dataclasses import replace
+    from rw_allocator.campaign.execute import figures
+    from rw_allocator.sim.loop import simulate
+    from rw_allocator.sim.scenarios import get_scenario
+    res = simulate(replace(get_scenario('slew30_z'), duration=5.0))
+    got = figures(res)
+    # h = J (Omega + a.omega_B): not the relative speed's fraction while the body turns
+    assert got['peak_momentum_fraction'] == pytest.approx(
+        float(np.max(np.abs(res.h) / res.plant.h_max)), rel=1e-12)
+    assert got['peak_momentum_fraction'] != pytest.approx(got['peak_speed_fraction'], rel=1e-6)
 
 
 def test_the_local_cluster_serves_its_dashboard_on_loopback():

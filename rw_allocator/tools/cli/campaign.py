@@ -104,12 +104,10 @@ def _rerun(args: argparse.Namespace) -> int:
     print(summary_table([result.summary()]))
     print(json.dumps(figures(result)))
     if args.plot:
-        try:
-            from rw_allocator.tools.plots.sim import write_plots
-        except ImportError as exc:
-            return error(f'--plot needs matplotlib ({exc})')
-        files = write_plots(result, Path(args.spec) / f'rerun-{run.run_id}')
-        print('plots: ' + ', '.join(str(f) for f in files))
+        from rw_allocator.tools.cli.simulate import write_run_plots
+        (files,) = write_run_plots([result], str(Path(args.spec) / f'rerun-{run.run_id}')
+                                   ).values()
+        print('plots: ' + ', '.join(files))
     return 0
 
 

@@ -125,7 +125,7 @@ def _list_text() -> str:
     return '\n'.join(f'{n:<{width}}  {get_scenario(n).description}' for n in names)
 
 
-def _write_plots(results: Sequence[SimResult], directory: str) -> Dict[str, List[str]]:
+def write_run_plots(results: Sequence[SimResult], directory: str) -> Dict[str, List[str]]:
     """Plot each run into ``directory`` (one sub-directory per law for several runs)."""
     try:
         from rw_allocator.tools.plots.sim import write_plots
@@ -176,7 +176,7 @@ def run_simulate(args: argparse.Namespace) -> int:
         runs = build_runs(args)
         results = [r.run() for r in runs]
         summaries = [r.summary() for r in results]
-        plots = _write_plots(results, args.plot) if args.plot else {}
+        plots = write_run_plots(results, args.plot) if args.plot else {}
     except (UsageError, ValueError) as exc:
         return error(str(exc))
     if args.json:
