@@ -116,8 +116,9 @@ def stamp_lag(messages: Iterable[Tuple[Any, int, bytes]], roles: Dict[int, str],
     of its stamp, role :data:`ANSWERS_ROLE`) shows the recorder's clock trailing the node's:
     the largest such lead widens ``tolerance_ns`` for every input. So does any input's, when
     the node's recorded diagnostics (role :data:`DIAGNOSTICS_ROLE`, status ``status_name``)
-    show that it refused no future stamp and the input's stamp is not beyond the last command
-    it answered: the node took it, so the recorder logged it early.
+    show that it refused no future stamp and the input's stamp is neither beyond the last
+    command it answered nor beyond the last diagnostics (which count the refusals up to
+    their stamp): the node took it, so the recorder logged it early.
 
     :param messages: (connection, log time [ns], raw) of the bag (any order)
     :param roles: the role of each input connection id (see :data:`STAMPED_ROLES`), and
@@ -132,12 +133,14 @@ def stamp_lag(messages: Iterable[Tuple[Any, int, bytes]], roles: Dict[int, str],
     answered = set()
     stamped: List[Tuple[str, int, int]] = []
     counted = refused = False               # the node's future-stamp counts, as recorded
+    vouched = 0                             # stamp of the last diagnostics that count them
     for conn, t, raw in messages:
         role = roles.get(conn.id)
         if role == DIAGNOSTICS_ROLE:
             count = _future_refused(raw, status_name)
             if count is not None:
                 counted, refused = True, refused or count > 0
+                vouched = max(vouched, _cdr_stamp(raw))
         elif role == ANSWERS_ROLE or role in STAMPED_ROLES:
             stamp = _cdr_stamp(raw)
             if stamp > 0 and role == ANSWERS_ROLE:
@@ -147,7 +150,7 @@ def stamp_lag(messages: Iterable[Tuple[Any, int, bytes]], roles: Dict[int, str],
     lead = max([s - t for role, t, s in stamped if role in COMMAND_ROLES and s in answered]
                + [0])
     if answered and counted and not refused:
-        last = max(answered) + tolerance_ns
+        last = min(max(answered), vouched) + tolerance_ns
         lead = max([lead] + [s - t for _, t, s in stamped if s <= last])
     lags = sorted(max(0, t - s) for _, t, s in stamped if s <= t + tolerance_ns + lead)
     if not lags:

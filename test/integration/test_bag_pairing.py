@@ -28,6 +28,7 @@ import pytest
 from rw_allocator.bag.compare import COMPARED
 from rw_allocator.bag.messages import deserialize, joint_state, serialize, vector3_stamped
 from rw_allocator.bag.replay import replay
+from rw_allocator.bag.replay_order import FUTURE_STAMP_KEY
 from rw_allocator.bag.storage import BagWriter, iter_messages, open_bag
 from rw_allocator.config.params_file import load_config
 from rw_allocator.runtime.topics import JOINT_STATE, VECTOR3_STAMPED
@@ -274,7 +275,8 @@ def test_tach_logged_before_its_stamps_replays_what_the_node_took(
     executor; no answered command shows that lead. The node's recorded diagnostics show that it
     refused no future stamp, so it took every reading: the replay takes them at their stamps
     too. Without those diagnostics nothing says so, and the readings are future stamps; with
-    diagnostics that show future stamps refused, the same.
+    diagnostics that show future stamps refused, or that end before the early readings, the
+    same.
     """
     early = 150_000_000                 # beyond stamp_tolerance (0.1 s)
 
@@ -297,11 +299,21 @@ def test_tach_logged_before_its_stamps_replays_what_the_node_took(
     res = replay(rewrite(recorded, tmp_path / 'refused', refused), None)
     assert res.rejected.get('future_stamp', 0) > 0, res.rejected
 
+    def unvouched(topic, t, msgtype, raw, k):
+        # diagnostics up to 1.0 s (every 0.2 s), the readings from 1.5 s on early: nothing
+        # counts what the node refused after its last diagnostics
+        if topic == '/diagnostics':
+            return (t, raw) if k < 5 else None
+        return (t - early, raw) if topic == '/wheel_speeds' and k >= 75 else (t, raw)
+
+    res = replay(rewrite(recorded, tmp_path / 'unvouched', unvouched), None)
+    assert res.rejected.get('future_stamp', 0) > 0, res.rejected
+
 
 def refusing(arr):
     """Return a DiagnosticArray whose allocator status counts one future stamp refused."""
     for st in arr.status:
         for kv in st.values:
-            if kv.key == 'rejected.future_stamp':
+            if kv.key == FUTURE_STAMP_KEY:
                 kv.value = '1'
     return arr
