@@ -316,11 +316,11 @@ def simulate(scenario: Scenario, *, step_factory: Optional[StepFactory] = None,
         the torque the wheels applied over the period that just ended
     :param stop: end the run once the attitude has settled (None: run the whole
         ``duration``); the run's last tick is then the one at which it settled
-    :param cpu_limit_s: CPU time the run may use [s] (None: no limit)
+    :param cpu_limit_s: CPU time of the calling thread the run may use [s] (None: no limit)
     :return: the time series
     :raises SimTimeout: the run used more than ``cpu_limit_s`` of CPU time
     """
-    start = time.process_time()
+    start = time.thread_time()
     loop = _Loop(scenario, step_factory)
     settle = None if stop is None else _Settle(scenario, stop)
     k = 0
@@ -330,7 +330,7 @@ def simulate(scenario: Scenario, *, step_factory: Optional[StepFactory] = None,
         loop.tick(k, on_tick)
         if k == loop.steps:
             break
-        if cpu_limit_s is not None and time.process_time() - start > cpu_limit_s:
+        if cpu_limit_s is not None and time.thread_time() - start > cpu_limit_s:
             raise SimTimeout(f'scenario {scenario.name!r}: more than {cpu_limit_s:g} s of CPU '
                              f'time at t = {k * scenario.dt:g} s of {scenario.duration:g} s')
         k += 1

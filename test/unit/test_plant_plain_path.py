@@ -25,7 +25,22 @@ import numpy as np
 import pytest
 from rw_allocator.control.friction import FrictionModel
 from rw_allocator.geometry.wheel_array import WheelArray
+from rw_allocator.sim import dynamics
 from rw_allocator.sim.dynamics import INERTIA_B, Plant
+
+
+@pytest.fixture
+def plain_steps(monkeypatch):
+    """Count the steps the float path takes (a list that grows by one per step)."""
+    steps = []
+    rk4 = dynamics._PlainTerms.rk4
+
+    def counted(self, *args):
+        steps.append(1)
+        return rk4(self, *args)
+
+    monkeypatch.setattr(dynamics._PlainTerms, 'rk4', counted)
+    return steps
 
 
 def numpy_rk4(plant, x, dt, u, stribeck=None):
@@ -42,7 +57,7 @@ def numpy_rk4(plant, x, dt, u, stribeck=None):
 @pytest.mark.parametrize('n', [3, 4, 6, 12])
 @pytest.mark.parametrize('friction', [None, {'coulomb': 1e-3, 'viscous': 5e-6,
                                              'limit_cycle_speed': 0.05}])
-def test_the_float_path_is_the_numpy_equations(n, friction):
+def test_the_float_path_is_the_numpy_equations(n, friction, plain_steps):
     rng = np.random.default_rng(19 + n)
     array = WheelArray.symmetric(n, 35.26438968, h_max=4.0, tau_max=0.2) if n > 3 else \
         WheelArray(np.eye(3), h_max=4.0, tau_max=0.2)
@@ -58,9 +73,10 @@ def test_the_float_path_is_the_numpy_equations(n, friction):
         got = plant.rk4(x, dt, u, np.zeros(3), flags)            # the float path
         np.testing.assert_allclose(got, numpy_rk4(plant, x, dt, u, flags), rtol=1e-13,
                                    atol=1e-15)
+    assert len(plain_steps) == 300
 
 
-def test_an_external_torque_or_a_seized_wheel_takes_the_numpy_path():
+def test_an_external_torque_or_a_seized_wheel_takes_the_numpy_path(plain_steps):
     plant = Plant(WheelArray.symmetric(4, 35.26438968, h_max=4.0, tau_max=0.2), 0.02,
                   INERTIA_B)
     x = np.concatenate([[0.0, 0.0, 0.0, 1.0], [0.01, -0.02, 0.0], [0.5, -0.2, 0.1, 0.0],
@@ -70,12 +86,16 @@ def test_an_external_torque_or_a_seized_wheel_takes_the_numpy_path():
     stuck = np.array([False, True, False, False])
     got = plant.rk4(x, 0.1, u, tau, None, stuck)
     assert got[7 + 4:].any()                     # the inertial momentum moved: tau counted
+    plant.rk4(x, 0.1, u, tau)
+    plant.rk4(x, 0.1, u, np.zeros(3), None, stuck)
+    assert not plain_steps                       # each of the two on its own: numpy
     free = plant.rk4(x, 0.1, u, np.zeros(3))
     assert not np.allclose(got, free)
+    assert len(plain_steps) == 1
 
 
 @pytest.mark.parametrize('flags', [None, 'all', 'none'])
-def test_a_stribeck_branch_takes_the_numpy_path_unless_no_wheel_is_on_it(flags):
+def test_a_stribeck_branch_takes_the_numpy_path_unless_no_wheel_is_on_it(flags, plain_steps):
     # stribeck=None is the stateless model: the branch wherever stribeck_speed > 0
     n = 4
     fr = FrictionModel.of(n, coulomb=1e-3, viscous=5e-6, static=3e-3, stribeck_speed=2.0)
@@ -88,3 +108,4 @@ def test_a_stribeck_branch_takes_the_numpy_path_unless_no_wheel_is_on_it(flags):
     got = plant.rk4(x, 0.1, u, np.zeros(3), stribeck)
     np.testing.assert_allclose(got, numpy_rk4(plant, x, 0.1, u, stribeck), rtol=1e-13,
                                atol=1e-15)
+    assert len(plain_steps) == (flags == 'none')
