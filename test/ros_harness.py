@@ -65,7 +65,7 @@ from rw_allocator.config.table import PARAMETERS_BY_NAME
 from rw_allocator.control.step import StepInputs, StepState
 from rw_allocator.ros.allocator_node import typed_parameter
 from rw_allocator.runtime.allocator_runtime import build_step
-from rw_allocator.runtime.status import DIAGNOSTIC_SUFFIX, STATUS_NAMES
+from rw_allocator.runtime.status import counter_key, DIAGNOSTIC_SUFFIX, STATUS_NAMES
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String, UInt8MultiArray
 import yaml
@@ -369,7 +369,7 @@ class Diag:
 
     def rejected(self, kind: str) -> int:
         """Return the ``rejected.<kind>`` counter."""
-        return int(self.values[f'rejected.{kind}'])
+        return int(self.values[counter_key(kind)])
 
     def count(self, key: str) -> int:
         """Return a counter by its key (``scaled_commands``, ``clock_jumps``)."""

@@ -62,9 +62,9 @@ from rw_allocator.runtime.outputs import (CommandOutput, ConfigOutput, Diagnosti
 from rw_allocator.runtime.snapshot import (build_step, Candidate, counted, Snapshot,
                                            swapped)
 from rw_allocator.runtime.state import Answered, jumped, reported, RuntimeState
-from rw_allocator.runtime.status import (CLOCK_JUMPS, COMMANDS_DROPPED, COUNTERS,
-                                         HEALTH_OUTLIERS, INPUT_FAULTS, INPUTS_LOST,
-                                         SCALED_COMMANDS)
+from rw_allocator.runtime.status import (CLOCK_JUMPS, COMMANDS_DROPPED, counter_key,
+                                         COUNTERS, HEALTH_OUTLIERS, INPUT_FAULTS,
+                                         INPUTS_LOST, SCALED_COMMANDS)
 
 __all__ = [
     'AllocatorRuntime', 'build_step', 'Candidate', 'CommandOutput', 'ConfigOutput',
@@ -291,7 +291,7 @@ class AllocatorRuntime:
         """
         out = self._enter(now_ns)
         snap = self._s.snap
-        before = {f'rejected.{kind}': count for kind, count in snap.faults.items()}
+        before = {counter_key(kind): count for kind, count in snap.faults.items()}
         before.update({SCALED_COMMANDS: snap.scaled, CLOCK_JUMPS: snap.clock_jumps,
                        INPUTS_LOST: snap.inputs_lost, COMMANDS_DROPPED: snap.commands_dropped,
                        HEALTH_OUTLIERS: outliers(snap)})

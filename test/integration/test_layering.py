@@ -266,7 +266,7 @@ CHECK = textwrap.dedent("""
     print('imported:', ' '.join(imported))
 
     extra = sorted(name for name in sys.modules
-                   if name.partition('.')[0] in ('dask', 'distributed', 'pandas', 'pyarrow'))
+                   if name.partition('.')[0] in CAMPAIGN_EXTRA)
     if extra:
         print('campaign packages loaded below campaign/:', ' '.join(extra))
         sys.exit(4)
@@ -280,7 +280,8 @@ CHECK = textwrap.dedent("""
 
 def test_the_layers_below_ros_import_no_ros_module_at_run_time():
     # the same predicate as the static check, so both say the same about what is ROS
-    script = textwrap.dedent(inspect.getsource(is_ros_module)) + CHECK
+    script = (textwrap.dedent(inspect.getsource(is_ros_module))
+              + f'CAMPAIGN_EXTRA = {CAMPAIGN_EXTRA!r}\n' + CHECK)
     proc = subprocess.run(
         [sys.executable, '-c', script], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, (

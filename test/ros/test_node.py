@@ -622,14 +622,13 @@ def test_each_rejection_kind_has_its_own_log_throttle(launch_fresh):
 def test_a_late_status_subscriber_is_served_at_once(launch_fresh):
     # the "has subscribers" flags are cached (not asked on every step): the publisher's
     # matched event refreshes them, so a late subscriber does not wait for a diagnostics tick
-    # (0.5 Hz here: 2 s)
+    # (0.05 Hz here: the first tick is 20 s after the start, long after this test's end)
     from geometry_msgs.msg import Vector3Stamped
     from sensor_msgs.msg import JointState
     from rclpy.qos import QoSProfile
-    rig = launch_fresh({**PARAMS, 'diagnostics_rate_hz': 0.5})
+    rig = launch_fresh({**PARAMS, 'diagnostics_rate_hz': 0.05})
     client = rig.client
-    client.command([0.01, 0.0, 0.0])
-    client.spin_until(lambda: False, timeout=2.5)     # a tick since: nobody listens yet
+    client.command([0.01, 0.0, 0.0])                  # answered: nobody listens to these yet
     wheels, vectors = [], []
     subs = [client.node.create_subscription(JointState, 'wheel_status', wheels.append,
                                             QoSProfile(depth=10)),
@@ -638,7 +637,7 @@ def test_a_late_status_subscriber_is_served_at_once(launch_fresh):
     assert client.spin_until(lambda: all(s.get_publisher_count() >= 1 for s in subs))
     # the node's side of the match follows: the command again every 0.1 s until it serves both
     torque_B = [0.05, -0.02, 0.01]
-    assert client.spin_until(lambda: wheels and vectors, 1.2,
+    assert client.spin_until(lambda: wheels and vectors,
                              poll=lambda: client.publish_torque(torque_B), every=0.1)
     cfg = load_config(rig.params_file)
     _, report = core(cfg, torque_B)

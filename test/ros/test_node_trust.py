@@ -231,9 +231,10 @@ def test_the_wheel_enabled_topic_and_the_reset_service_can_be_left_out(tmp_path)
     try:
         def up():
             assert proc.alive, proc.output()
-            if (NODE_NAME, '/') not in client.node.get_node_names_and_namespaces():
+            seen = _graph(client)
+            if seen is None:
                 return False
-            sub, pub, srv = _graph(client)
+            sub, _, srv = seen
             return (f'{FQN}/set_parameters' in srv and '/torque_command' in sub
                     and client.pub_torque.get_subscription_count() >= 1
                     and client.sub_torque.get_publisher_count() >= 1
@@ -242,7 +243,9 @@ def test_the_wheel_enabled_topic_and_the_reset_service_can_be_left_out(tmp_path)
         n = len(client.torques)           # answered (the status topics follow a subscriber)
         assert client.spin_until(lambda: len(client.torques) > n, 20.0, every=0.5,
                                  poll=lambda: client.publish_torque([0.05, 0.0, 0.0]))
-        sub, _, srv = _graph(client)
+        seen = client.spin_until(lambda: _graph(client))
+        assert seen, 'allocator_node left the graph'
+        sub, _, srv = seen
         assert '/wheel_enabled' not in sub and f'{FQN}/reset_counters' not in srv
         assert client.pub_enabled.get_subscription_count() == 0
         assert_clean_exit(proc)
